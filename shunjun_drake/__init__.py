@@ -1,0 +1,7 @@
+"""shunjun_drake: a Drake controller for the robot-kendo arm "Shunjun"."""
+
+import logging
+
+__version__ = "0.1.0"
+
+logging.getLogger(__name__).addHandler(logging.NullHandler())
