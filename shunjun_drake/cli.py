@@ -1,0 +1,66 @@
+"""The `shunjun` command line.
+
+Subcommands live next to what they drive; each module offers
+``add_subparser(subparsers)`` that registers its parser and sets
+``func(args) -> int`` as the default. This file only collects them and is the
+only place logging is configured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from .errors import ShunjunError
+
+# (subcommand, module, help). A module that is not present yet is skipped.
+SUBCOMMANDS = [
+    ("demo", "shunjun_drake.demo", "simulate the robot: strike the opponent's targets"),
+    ("run", "shunjun_drake.run", "run the robot (real servos or the ICS emulator)"),
+    ("servo", "shunjun_drake.ics.tool", "KONDO ICS servo tool: scan, ids, parameters, EEPROM, emulator"),
+    ("calibrate", "shunjun_drake.calibration_cli", "collect calibration samples and solve the calibration"),
+    ("perceive", "shunjun_drake.perception_cli", "detect targets in camera frames; record and view"),
+    ("plan", "shunjun_drake.planning.cli", "plan a strike and show it"),
+    ("diagram", "shunjun_drake.station", "render the station's system diagram (SVG)"),
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="shunjun",
+        description="Shunjun: an autonomous robot-kendo arm on Drake.")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, module, help_text in SUBCOMMANDS:
+        try:
+            mod = importlib.import_module(module)
+        except ModuleNotFoundError as e:
+            if e.name == module:
+                continue
+            raise
+        if hasattr(mod, "add_subparser"):
+            mod.add_subparser(sub, name=name, help=help_text)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(levelname)s %(name)s: %(message)s")
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except ShunjunError as e:
+        print(f"shunjun {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""KONDO ICS 3.5 servo bus: protocol (pure bytes), pyserial bus, pty emulator, ServoInterface."""
