@@ -40,3 +40,15 @@ class ServoTimeoutError(ShunjunError, TimeoutError):
 
 class ServoProtocolError(ShunjunError, IOError):
     """Bytes on the servo bus do not follow the ICS protocol."""
+
+
+class ServoEchoError(ServoProtocolError):
+    """The adapter's loop-back echo differs from the bytes sent (collision or line noise)."""
+
+
+class ServoPortError(ShunjunError, OSError):
+    """The servo bus's serial port cannot be opened, configured, read or written."""
+
+
+class ServoValueError(ShunjunError, ValueError):
+    """A servo ID, parameter, position or EEPROM value is outside what the ICS protocol allows."""

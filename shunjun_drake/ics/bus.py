@@ -1,0 +1,427 @@
+"""IcsBus: one pyserial port to a chain of KONDO ICS servos (Dual USB adapter).
+
+One transaction is one ``write`` of the whole command and one read of
+``echo + reply`` against a wall-clock deadline, computed from the baud rate
+(11 bits per byte) plus a turnaround margin. The echo is compared in full;
+the reply is validated by :mod:`.protocol`. Timeouts and bad replies are
+retried a bounded number of times and counted per servo
+(:class:`~shunjun_drake.servo_status.ServoHealth`). Every method is
+thread-safe (one lock per bus).
+
+The port is configured by pyserial (8E1, raw mode: c_iflag = 0, so 0x0D
+arrives as 0x0D; the kondo-ics ICRNL mistake is not repeated here).
+
+Errors (all subclass builtins): :class:`ServoTimeoutError` (TimeoutError),
+:class:`ServoEchoError` / :class:`ServoProtocolError` (OSError),
+:class:`ServoPortError` (OSError), :class:`JointLimitError` (ValueError).
+"""
+
+from __future__ import annotations
+
+import copy
+import errno
+import logging
+import os
+import select
+import termios
+import threading
+import time
+from typing import Callable, Iterable
+
+import serial
+import serial.tools.list_ports
+
+from ..errors import (JointLimitError, ServoEchoError, ServoPortError, ServoProtocolError,
+                      ServoTimeoutError, ServoValueError)
+from ..servo_status import ServoHealth
+from . import protocol as P
+
+logger = logging.getLogger(__name__)
+
+#: KONDO Dual USB Adapter (HS), USB VID:PID.
+ADAPTER_VID = 0x165C
+ADAPTER_PID = 0x0008
+
+_perf = time.perf_counter
+
+
+def find_adapter_ports() -> list[str]:
+    """Device paths of the attached KONDO Dual USB adapters (USB id 165C:0008)."""
+    return [p.device for p in serial.tools.list_ports.comports()
+            if p.vid == ADAPTER_VID and p.pid == ADAPTER_PID]
+
+
+def _port_error(url: str, e: Exception) -> ServoPortError:
+    err = getattr(e, "errno", None)
+    text = str(e)
+    if err == errno.EACCES or "Permission denied" in text:
+        return ServoPortError(
+            f"permission denied opening servo port {url}: add your user to the `dialout` group "
+            f"(sudo usermod -aG dialout $USER, then log in again) or pass another --port")
+    if err in (errno.ENOENT, errno.ENODEV, errno.ENXIO) or "No such file" in text \
+            or "could not open port" in text:
+        found = find_adapter_ports()
+        hint = (f"KONDO adapters found: {found}" if found else
+                "no KONDO Dual USB adapter (165C:0008) is attached; plug it in, bind ftdi_sio "
+                "(see docs), or start `shunjun servo emulate`")
+        return ServoPortError(f"cannot open servo port {url}: {text}. {hint}; pass it with --port")
+    return ServoPortError(f"servo port {url}: {text}")
+
+
+class IcsBus:
+    """A KONDO ICS servo bus over pyserial.
+
+    Args:
+        port: a device path, any pyserial URL (``serial_for_url``), or an
+            already-configured ``serial.SerialBase``.
+        baudrate: 115200, 625000 or 1250000.
+        timeout_s: reply margin beyond the wire time for normal commands [s].
+        eeprom_timeout_s: reply margin for EEPROM and ID commands [s].
+        retries: extra attempts after a timeout or bad reply.
+        limits_ics: per servo ID, the (lower, upper) counts it may be sent;
+            anything else raises JointLimitError. IDs not listed get the ICS
+            range 3500..11500.
+        low_latency: ask the driver for the 1 ms FTDI latency timer.
+    """
+
+    def __init__(self, port, baudrate: int = 1250000, *, timeout_s: float = 0.02,
+                 eeprom_timeout_s: float = 1.0, retries: int = 1,
+                 limits_ics: dict[int, tuple[int, int]] | None = None,
+                 low_latency: bool = True):
+        if baudrate not in P.BAUDRATES:
+            raise ServoValueError(f"baud rate {baudrate!r} is not an ICS rate "
+                                  f"{list(P.BAUDRATES)}; run `shunjun servo probe` to find it")
+        if retries < 0:
+            raise ServoValueError(f"retries must be >= 0, got {retries}")
+        self.baudrate = baudrate
+        self.timeout_s = float(timeout_s)
+        self.eeprom_timeout_s = float(eeprom_timeout_s)
+        self.retries = int(retries)
+        self._limits: dict[int, tuple[int, int]] = {}
+        for sid, (lo, hi) in (limits_ics or {}).items():
+            self.set_limits(sid, lo, hi)
+        self._health: dict[int, ServoHealth] = {}
+        self._lock = threading.RLock()
+        self._byte_s = P.BITS_PER_BYTE / baudrate
+        if isinstance(port, serial.SerialBase):
+            self._ser = port
+            self.url = getattr(port, "portstr", None) or str(port.port)
+            self._set_baud(baudrate)
+        else:
+            self.url = str(port)
+            self._ser = self._open(self.url, baudrate)
+        if low_latency and hasattr(self._ser, "set_low_latency_mode"):
+            try:
+                self._ser.set_low_latency_mode(True)
+            except (OSError, ValueError, NotImplementedError, AttributeError, termios.error):
+                logger.debug("%s: low-latency mode not supported (fine on a pty)", self.url)
+        try:
+            self._fd = self._ser.fileno()
+        except (AttributeError, NotImplementedError, serial.SerialException, OSError):
+            self._fd = None  # loop://, socket:// ...: use the pyserial API
+
+    # ------------------------------------------------------------------ port
+    @staticmethod
+    def _open(url: str, baudrate: int):
+        try:
+            ser = serial.serial_for_url(url, baudrate=baudrate, bytesize=serial.EIGHTBITS,
+                                        parity=serial.PARITY_EVEN,
+                                        stopbits=serial.STOPBITS_ONE, timeout=0,
+                                        write_timeout=1.0, do_not_open=True)
+        except (ValueError, serial.SerialException) as e:
+            raise _port_error(url, e) from e
+        try:
+            ser.open()
+            return ser
+        except (serial.SerialException, termios.error, OSError) as e:
+            if not ("Invalid argument" in str(e) or getattr(e, "errno", None) == errno.EINVAL
+                    or (isinstance(e, termios.error) and e.args and e.args[0] == errno.EINVAL)):
+                raise _port_error(url, e) from e
+        # A pty still at a non-standard rate refuses to be set to one again
+        # (ics-protocol.md 12): open at 115200, then step to the rate.
+        try:
+            ser.baudrate = 115200
+            ser.open()
+            ser.baudrate = baudrate
+            return ser
+        except (serial.SerialException, termios.error, OSError, ValueError) as e:
+            raise _port_error(url, e) from e
+
+    def _set_baud(self, baudrate: int) -> None:
+        try:
+            self._ser.baudrate = baudrate
+        except (serial.SerialException, termios.error, OSError, ValueError):
+            try:  # the pty quirk again: go through a standard rate
+                self._ser.baudrate = 115200
+                self._ser.baudrate = baudrate
+            except (serial.SerialException, termios.error, OSError, ValueError) as e:
+                raise ServoPortError(f"{self.url}: cannot set {baudrate} baud: {e}") from e
+
+    def set_baudrate(self, baudrate: int) -> None:
+        """Switch the host side to another ICS baud rate."""
+        if baudrate not in P.BAUDRATES:
+            raise ServoValueError(f"baud rate {baudrate!r} is not one of {list(P.BAUDRATES)}")
+        with self._lock:
+            self._set_baud(baudrate)
+            self.baudrate = baudrate
+            self._byte_s = P.BITS_PER_BYTE / baudrate
+
+    def close(self) -> None:
+        with self._lock:
+            try:
+                self._ser.close()
+            except (OSError, serial.SerialException):
+                pass
+
+    def __enter__(self) -> "IcsBus":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ---------------------------------------------------------- bookkeeping
+    def set_limits(self, servo_id: int, lower_ics: int, upper_ics: int) -> None:
+        """Counts servo_id may be commanded to; anything outside raises JointLimitError."""
+        P.check_id(servo_id)
+        if not P.POSITION_MIN_ICS <= lower_ics <= upper_ics <= P.POSITION_MAX_ICS:
+            raise ServoValueError(f"servo {servo_id}: limits [{lower_ics}, {upper_ics}] must lie "
+                                  f"within {P.POSITION_MIN_ICS}..{P.POSITION_MAX_ICS}")
+        self._limits[servo_id] = (int(lower_ics), int(upper_ics))
+
+    def limits(self, servo_id: int) -> tuple[int, int]:
+        return self._limits.get(servo_id, (P.POSITION_MIN_ICS, P.POSITION_MAX_ICS))
+
+    def health(self, servo_id: int) -> ServoHealth:
+        """A copy of the counters of servo_id."""
+        with self._lock:
+            return copy.copy(self._health.setdefault(servo_id, ServoHealth()))
+
+    def _h(self, servo_id: int) -> ServoHealth:
+        h = self._health.get(servo_id)
+        if h is None:
+            h = self._health[servo_id] = ServoHealth()
+        return h
+
+    # ---------------------------------------------------------- transaction
+    def _exchange(self, tx: bytes, n_reply: int, margin_s: float) -> bytearray:
+        """Flush, write tx, read echo + reply until the deadline. Returns what came."""
+        n = len(tx) + n_reply
+        fd = self._fd
+        if fd is not None:
+            try:
+                termios.tcflush(fd, termios.TCIFLUSH)
+                sent = os.write(fd, tx)
+                while sent < len(tx):
+                    select.select([], [fd], [], margin_s)
+                    sent += os.write(fd, tx[sent:])
+                deadline = _perf() + (len(tx) + n_reply) * self._byte_s + margin_s
+                buf = bytearray()
+                while True:
+                    r, _, _ = select.select((fd,), (), (), max(0.0, deadline - _perf()))
+                    if r:
+                        chunk = os.read(fd, n - len(buf))
+                        if not chunk:  # hang-up: the other end of a pty went away
+                            raise ServoPortError(f"{self.url}: the port was closed (device "
+                                                 f"unplugged or emulator stopped)")
+                        buf += chunk
+                        if len(buf) >= n:
+                            return buf
+                    elif _perf() >= deadline:
+                        return buf
+            except BlockingIOError:
+                return bytearray()
+            except (OSError, termios.error) as e:
+                if isinstance(e, ServoPortError):
+                    raise
+                raise ServoPortError(f"{self.url}: I/O error on the servo port: {e}; check the "
+                                     f"cable and that the adapter is still attached") from e
+        ser = self._ser
+        try:
+            ser.reset_input_buffer()
+            ser.write(tx)
+            deadline = _perf() + (len(tx) + n_reply) * self._byte_s + margin_s
+            buf = bytearray()
+            while len(buf) < n:
+                chunk = ser.read(n - len(buf))
+                if chunk:
+                    buf += chunk
+                elif _perf() >= deadline:
+                    break
+                else:
+                    time.sleep(min(1e-4, max(0.0, deadline - _perf())))
+            return buf
+        except serial.SerialException as e:
+            raise ServoPortError(f"{self.url}: I/O error on the servo port: {e}") from e
+
+    def transact(self, servo_id, tx: bytes, n_reply: int, decode: Callable[[bytes], object],
+                 what: str, margin_s: float | None = None, retries: int | None = None):
+        """One command with retries: returns decode(reply). Raises the last typed error."""
+        margin = self.timeout_s if margin_s is None else margin_s
+        attempts = 1 + (self.retries if retries is None else retries)
+        n_tx = len(tx)
+        with self._lock:
+            h = self._h(servo_id) if isinstance(servo_id, int) else ServoHealth()
+            h.transactions += 1
+            err = None
+            for attempt in range(attempts):
+                if attempt:
+                    h.retries += 1
+                t0 = _perf()
+                rx = self._exchange(tx, n_reply, margin)
+                if len(rx) == n_tx + n_reply and rx[:n_tx] == tx:
+                    try:
+                        value = decode(bytes(rx[n_tx:]))
+                    except ServoProtocolError as e:
+                        err = e
+                        continue
+                    h.last_latency_s = _perf() - t0
+                    h.consecutive_failures = 0
+                    return value
+                err = self._classify(servo_id, tx, rx, n_reply, what)
+            h.failures += 1
+            h.consecutive_failures += 1
+            logger.debug("%s", err)
+            raise err
+
+    def _classify(self, servo_id, tx, rx, n_reply, what):
+        n_tx = len(tx)
+        got = bytes(rx).hex(" ")
+        if len(rx) >= n_tx and rx[:n_tx] != tx or 0 < len(rx) < n_tx and rx != tx[:len(rx)]:
+            return ServoEchoError(
+                f"servo {servo_id}: {what}: echo {bytes(rx[:n_tx]).hex(' ')} differs from the "
+                f"command {tx.hex(' ')} (collision, line noise or a late reply); retry, check "
+                f"the cable and that only one host drives the bus")
+        if len(rx) == 0:
+            return ServoTimeoutError(
+                f"servo {servo_id}: {what}: nothing came back, not even the echo of "
+                f"{tx.hex(' ')}; check the port, that the adapter is in ICS mode and powered")
+        if len(rx) <= n_tx:
+            return ServoTimeoutError(
+                f"servo {servo_id}: {what}: no reply after the echo at {self.baudrate} baud; "
+                f"check the servo's ID, power and baud rate (`shunjun servo probe`)")
+        return ServoTimeoutError(
+            f"servo {servo_id}: {what}: short reply ({len(rx) - n_tx} of {n_reply} bytes: "
+            f"{got}); check power and cabling")
+
+    # ------------------------------------------------------------- commands
+    def set_position(self, servo_id: int, position_ics: int) -> int:
+        """Command a position [counts]; returns the measured position [counts].
+
+        Raises JointLimitError (nothing is sent) outside this servo's limits.
+        """
+        lo, hi = self._limits.get(servo_id, (P.POSITION_MIN_ICS, P.POSITION_MAX_ICS))
+        if not (type(position_ics) is int and lo <= position_ics <= hi):
+            raise JointLimitError(
+                f"servo {servo_id}: position {position_ics!r} counts is outside its limits "
+                f"[{lo}, {hi}]; refused, nothing sent")
+        tx = bytes((0x80 | servo_id, position_ics >> 7, position_ics & 0x7F))
+        baud = self.baudrate
+        return self.transact(servo_id, tx, 3,
+                             lambda r: P.decode_position_reply(servo_id, r, baud), "position")
+
+    def free(self, servo_id: int) -> int:
+        """Torque off; returns the measured position [counts]."""
+        baud = self.baudrate
+        return self.transact(servo_id, P.encode_free(servo_id), 3,
+                             lambda r: P.decode_position_reply(servo_id, r, baud), "free")
+
+    def capture_and_hold(self, servo_id: int) -> int:
+        """Soft start of one servo: free it, read its position, command that position.
+
+        The captured position is clamped into the servo's limits before it is
+        held, so a servo resting just outside them is pulled gently inside.
+        Returns the held position [counts].
+        """
+        with self._lock:
+            pos = self.free(servo_id)
+            lo, hi = self.limits(servo_id)
+            hold = min(max(pos, lo), hi)
+            self.set_position(servo_id, hold)
+            return hold
+
+    def read_parameter(self, servo_id: int, parameter) -> int:
+        """stretch / speed / current / temperature (raw 0..127)."""
+        tx = P.encode_read(servo_id, parameter)
+        return self.transact(servo_id, tx, 3,
+                             lambda r: P.decode_read_reply(servo_id, parameter, r),
+                             f"read {parameter}")
+
+    def write_parameter(self, servo_id: int, parameter, value: int) -> None:
+        """stretch / speed / current (limit) / temperature (limit), RAM only."""
+        tx = P.encode_write(servo_id, parameter, value)
+        self.transact(servo_id, tx, 3,
+                      lambda r: P.decode_write_reply(servo_id, parameter, value, r),
+                      f"write {parameter}={value}")
+
+    def read_position(self, servo_id: int, retries: int = 0) -> int:
+        """ICS 3.6 position read (SC 5). An ICS 3.5 servo never answers: ServoTimeoutError."""
+        return self.transact(servo_id, P.encode_read_position(servo_id), 4,
+                             lambda r: P.decode_read_position_reply(servo_id, r),
+                             "read position (ICS 3.6 SC 5)", retries=retries)
+
+    def read_eeprom(self, servo_id: int) -> P.EepromImage:
+        return self.transact(servo_id, P.encode_eeprom_read(servo_id), P.REPLY_LEN_EEPROM_READ,
+                             lambda r: P.decode_eeprom_read_reply(servo_id, r), "EEPROM read",
+                             margin_s=self.eeprom_timeout_s)
+
+    def write_eeprom(self, servo_id: int, image: P.EepromImage, verify: bool = True
+                     ) -> P.EepromImage:
+        """Write the full image (header checked), then read it back and compare."""
+        tx = P.encode_eeprom_write(servo_id, image)
+        self.transact(servo_id, tx, P.REPLY_LEN_EEPROM_WRITE,
+                      lambda r: P.decode_eeprom_write_reply(servo_id, r), "EEPROM write",
+                      margin_s=self.eeprom_timeout_s, retries=0)
+        if not verify:
+            return image
+        back = self.read_eeprom(servo_id)
+        if back.nibbles != list(tx[2:]):
+            raise ServoProtocolError(
+                f"servo {servo_id}: EEPROM read back differs from what was written "
+                f"({bytes(back.nibbles).hex()} != {tx[2:].hex()}); restore the backup")
+        return back
+
+    def read_id(self) -> int:
+        """ID of the single servo on the bus."""
+        return self.transact("?", P.encode_id_read(), 1, P.decode_id_reply, "ID read",
+                             margin_s=self.eeprom_timeout_s, retries=0)
+
+    def write_id(self, new_id: int, settle_s: float = 0.5) -> int:
+        """Renumber the (single!) servo on the bus; waits settle_s afterwards."""
+        got = self.transact(new_id, P.encode_id_write(new_id), 1,
+                            lambda r: P.decode_id_reply(r, new_id), "ID write",
+                            margin_s=self.eeprom_timeout_s, retries=0)
+        time.sleep(settle_s)
+        return got
+
+    def ping(self, servo_id: int, timeout_s: float | None = None) -> bool:
+        """Does servo_id answer a stretch read (harmless)?"""
+        try:
+            self.transact(servo_id, P.encode_read(servo_id, P.SC_STRETCH), 3,
+                          lambda r: P.decode_read_reply(servo_id, P.SC_STRETCH, r), "ping",
+                          margin_s=timeout_s, retries=0)
+            return True
+        except (ServoTimeoutError, ServoProtocolError):
+            return False
+
+    def scan(self, ids: Iterable[int] = range(32), timeout_s: float | None = None) -> list[int]:
+        """IDs that answer a stretch read."""
+        return [i for i in ids if self.ping(i, timeout_s)]
+
+
+def probe_baudrate(port: str, ids: Iterable[int] = range(32), timeout_s: float = 0.01,
+                   baudrates: Iterable[int] = (1250000, 625000, 115200)) -> tuple[int, list[int]]:
+    """Find the baud rate at which servos answer. Returns (baudrate, ids found).
+
+    Raises ServoTimeoutError naming the rates tried when nothing answers.
+    """
+    ids = list(ids)
+    with IcsBus(port, baudrates[0] if not isinstance(baudrates, range) else 1250000,
+                timeout_s=timeout_s, retries=0) as bus:
+        for b in baudrates:
+            bus.set_baudrate(b)
+            found = bus.scan(ids, timeout_s)
+            if found:
+                return b, found
+    raise ServoTimeoutError(f"no servo answered on {port} at {list(baudrates)} baud (IDs "
+                            f"{ids[0]}..{ids[-1]}); check power, the adapter's ICS mode switch "
+                            f"and the cable")

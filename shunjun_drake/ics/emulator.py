@@ -1,0 +1,470 @@
+"""A byte-exact KONDO ICS servo-bus emulator on a real pseudo-terminal.
+
+The emulator owns the master side of a ``pty.openpty()`` pair (raw mode) and
+plays the Dual USB adapter plus a chain of servos: it writes back every byte
+the host sends (the adapter's loop-back echo) and then answers as the
+addressed servo would, or stays silent where a real one would (unknown IDs,
+SC 5 on an ICS 3.5 servo, a malformed EEPROM image). Clients open
+:attr:`IcsEmulator.port` with pyserial like a real ``/dev/ttyUSB0``.
+
+Each :class:`EmulatedServo` moves toward its target no faster than its rated
+no-load speed (servos.md section 2) scaled by its speed parameter / 127, and
+does not move while free, so position replies track a trajectory the way the
+hardware does.
+
+Faults (:data:`FAULTS`) are injected on demand (:meth:`IcsEmulator.inject`)
+or at random with ``fault_rate`` drawn from a seeded ``np.random.Generator``;
+:attr:`IcsEmulator.faults` counts them by kind.
+
+The pty baud-rate quirk (ics-protocol.md section 12): the emulator sets the
+slave to B115200 at start and :meth:`IcsEmulator.reset_line` does so again,
+so a client can (re)open it at 625000 or 1250000; :class:`~.bus.IcsBus` also
+tolerates it by itself.
+"""
+
+from __future__ import annotations
+
+import collections
+import heapq
+import logging
+import math
+import os
+import pty
+import select
+import termios
+import threading
+import time
+import tty
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import protocol as P
+
+logger = logging.getLogger(__name__)
+
+FAULTS = ("drop_byte", "corrupt_byte", "late", "no_reply", "wrong_id", "reset_free")
+
+#: servos.md section 2: no-load speed per joint at speed 127 [rad/s].
+RATED_SPEED_RAD_S = (4.76, 6.16, 6.16, 6.54, 6.54)
+
+
+def default_eeprom(servo_id: int, stretch: int = 60, speed: int = 127,
+                   lower_ics: int = P.POSITION_MIN_ICS, upper_ics: int = P.POSITION_MAX_ICS,
+                   baudrate: int = 1250000) -> list[int]:
+    """A plausible factory EEPROM image (64 nibbles) for servo_id."""
+    nib = [0] * P.EEPROM_NIBBLES
+    nib[0], nib[1] = 0x5, 0xA
+    img = P.EepromImage.from_nibbles(nib)
+    img.stretch, img.speed, img.punch, img.dead_band = stretch, speed, 1, 2
+    img.damping, img.safe_timer, img.flags = 40, 250, P.FLAG_PWMINH
+    img.upper_limit_ics, img.lower_limit_ics = upper_ics, lower_ics
+    img.baud_code = P.EEPROM_BAUD_CODES[baudrate]
+    img.temperature_limit, img.current_limit = 80, 63
+    img.response, img.user_offset, img.id = 1, 0, servo_id
+    img.stretch1, img.stretch2, img.stretch3 = stretch, stretch, stretch
+    return img.to_nibbles()
+
+
+@dataclass
+class EmulatedServo:
+    """State of one emulated servo. Positions in counts."""
+    id: int
+    # No-load speed at speed parameter 127 [rad/s].
+    max_speed_rad_s: float = 6.16
+    position_ics: float = float(P.POSITION_NEUTRAL_ICS)
+    target_ics: int = P.POSITION_NEUTRAL_ICS
+    # A servo powers up limp; a position command turns the torque on.
+    free: bool = True
+    stretch: int = 60
+    speed: int = 127
+    current_limit: int = 63
+    temperature_limit: int = 80
+    temperature_raw: int = 111
+    eeprom: list[int] = field(default_factory=list)
+    # "3.5" (silent on SC 5) or "3.6".
+    ics_version: str = "3.5"
+    _t: float = field(default=math.nan, repr=False)
+
+    def __post_init__(self):
+        if not self.eeprom:
+            self.eeprom = default_eeprom(self.id, self.stretch, self.speed)
+        img = P.EepromImage.from_nibbles(self.eeprom)
+        self.lower_ics, self.upper_ics = img.lower_limit_ics, img.upper_limit_ics
+
+    def advance(self, now: float) -> None:
+        """Move toward the target for the time since the last call."""
+        dt = 0.0 if math.isnan(self._t) else now - self._t
+        self._t = now
+        if self.free or dt <= 0.0:
+            return
+        step = self.max_speed_rad_s * (self.speed / 127.0) * P.COUNTS_PER_RAD * dt
+        err = self.target_ics - self.position_ics
+        self.position_ics = self.target_ics if abs(err) <= step else \
+            self.position_ics + math.copysign(step, err)
+
+    @property
+    def measured_ics(self) -> int:
+        return int(round(self.position_ics))
+
+    def power_reset(self) -> None:
+        """A brown-out: the servo restarts limp with its EEPROM's RAM values."""
+        img = P.EepromImage.from_nibbles(self.eeprom)
+        self.free = True
+        self.stretch, self.speed = img.stretch, img.speed
+        self.current_limit, self.temperature_limit = img.current_limit, img.temperature_limit
+
+
+def default_servos(ids=(0, 1, 2, 3, 4)) -> list[EmulatedServo]:
+    """The Shunjun arm's five servos, rated speeds per joint."""
+    return [EmulatedServo(id=i, max_speed_rad_s=RATED_SPEED_RAD_S[j % 5])
+            for j, i in enumerate(ids)]
+
+
+class IcsEmulator:
+    """ICS bus emulator on a pty; a context manager running a background thread.
+
+    Args:
+        servos: the servos on the bus (default: IDs 0..4 with Shunjun's speeds).
+        fault_rate: probability that an answered command gets a random fault.
+        fault_kinds: which faults the random draw picks from.
+        seed: seed of the fault generator.
+        late_s: delay of a "late" reply [s].
+        reply_delay_s: turnaround added before every reply [s].
+        eeprom_write_s: time an EEPROM write takes before its reply [s].
+        id0_header_0x80: answer ID 0's position command with 0x80 (ICS 2.0
+            compatibility at 115200).
+    """
+
+    def __init__(self, servos: list[EmulatedServo] | None = None, *, fault_rate: float = 0.0,
+                 fault_kinds=FAULTS, seed: int = 0, late_s: float = 0.05,
+                 reply_delay_s: float = 0.0, eeprom_write_s: float = 0.5,
+                 id0_header_0x80: bool = False):
+        self.servos: dict[int, EmulatedServo] = {}
+        for s in (servos if servos is not None else default_servos()):
+            self.servos[s.id] = s
+        for k in fault_kinds:
+            if k not in FAULTS:
+                raise ValueError(f"unknown fault {k!r}; valid faults are {FAULTS}")
+        self.fault_rate = float(fault_rate)
+        self.fault_kinds = tuple(fault_kinds)
+        self.rng = np.random.default_rng(seed)
+        self.late_s = late_s
+        self.reply_delay_s = reply_delay_s
+        self.eeprom_write_s = eeprom_write_s
+        self.id0_header_0x80 = id0_header_0x80
+        self.faults: collections.Counter = collections.Counter()
+        self.commands = 0
+        self._pending: collections.deque = collections.deque()  # (kind, servo_id or None)
+        self._later: list = []  # heap of (due, seq, bytes)
+        self._seq = 0
+        self._lock = threading.Lock()
+        self._cmd = bytearray()
+        self._need = 0
+        self._master = self._slave = None
+        self._thread = None
+        self._wake_r = self._wake_w = None
+        self._running = False
+        self.port = None
+
+    # ---------------------------------------------------------------- life
+    def start(self) -> "IcsEmulator":
+        self._master, self._slave = pty.openpty()
+        tty.setraw(self._master)
+        tty.setraw(self._slave)
+        self.port = os.ttyname(self._slave)
+        self.reset_line()
+        self._wake_r, self._wake_w = os.pipe()
+        self._running = True
+        self._thread = threading.Thread(target=self._loop, name="ics-emulator", daemon=True)
+        self._thread.start()
+        logger.info("ICS emulator on %s with servos %s", self.port, sorted(self.servos))
+        return self
+
+    def stop(self) -> None:
+        if not self._running:
+            return
+        self._running = False
+        os.write(self._wake_w, b"x")
+        self._thread.join(2.0)
+        for fd in (self._master, self._slave, self._wake_r, self._wake_w):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    def __enter__(self) -> "IcsEmulator":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def reset_line(self) -> None:
+        """Put the slave back to 115200 so clients can set 625000/1250000 again."""
+        try:
+            a = termios.tcgetattr(self._slave)
+            a[4] = a[5] = termios.B115200
+            termios.tcsetattr(self._slave, termios.TCSANOW, a)
+        except termios.error as e:
+            logger.debug("reset_line: %s", e)
+
+    # -------------------------------------------------------------- faults
+    def inject(self, kind: str, count: int = 1, servo_id: int | None = None) -> None:
+        """Apply fault `kind` to the next `count` answered commands (of servo_id, if given)."""
+        if kind not in FAULTS:
+            raise ValueError(f"unknown fault {kind!r}; valid faults are {FAULTS}")
+        with self._lock:
+            for _ in range(count):
+                self._pending.append((kind, servo_id))
+
+    def _draw_fault(self, servo_id: int) -> str | None:
+        if self._pending:
+            with self._lock:
+                for i, (kind, sid) in enumerate(self._pending):
+                    if sid is None or sid == servo_id:
+                        del self._pending[i]
+                        return kind
+        if self.fault_rate > 0.0 and self.rng.random() < self.fault_rate:
+            return self.fault_kinds[int(self.rng.integers(len(self.fault_kinds)))]
+        return None
+
+    # ---------------------------------------------------------------- loop
+    def _loop(self) -> None:
+        master, wake = self._master, self._wake_r
+        rlist = (master, wake)
+        while self._running:
+            timeout = 0.5
+            if self._later:
+                timeout = max(0.0, self._later[0][0] - time.perf_counter())
+            try:
+                r, _, _ = select.select(rlist, (), (), timeout)
+            except (OSError, ValueError):
+                break
+            if master in r:
+                try:
+                    data = os.read(master, 4096)
+                except OSError:  # EIO: no client has the slave open; keep serving
+                    time.sleep(0.001)
+                    continue
+                out = self._process(data)
+                if out:
+                    self._write(out)
+            if self._later:
+                now = time.perf_counter()
+                while self._later and self._later[0][0] <= now:
+                    self._write(heapq.heappop(self._later)[2])
+
+    def _write(self, out) -> None:
+        try:
+            os.write(self._master, out)
+        except OSError as e:
+            logger.debug("emulator write: %s", e)
+
+    def _later_write(self, delay: float, data: bytes) -> None:
+        self._seq += 1
+        heapq.heappush(self._later, (time.perf_counter() + delay, self._seq, bytes(data)))
+
+    def _process(self, data: bytes) -> bytearray:
+        """Echo every byte; frame commands by bit 7 and the length table; answer them."""
+        out = bytearray()
+        cmd = self._cmd
+        for b in data:
+            out.append(b)  # the adapter's loop-back
+            if b & 0x80:
+                cmd.clear()
+                cmd.append(b)
+                self._need = P.command_length(b) or 0
+            elif cmd:
+                cmd.append(b)
+                if len(cmd) == 2 and (cmd[0] & 0xE0) == P.CMD_WRITE:
+                    self._need = P.command_length(cmd[0], cmd[1])
+            else:
+                continue  # a stray data byte: nobody answers
+            if self._need and len(cmd) == self._need:
+                c = bytes(cmd)
+                cmd.clear()
+                self._need = 0
+                self.commands += 1
+                self._answer(c, out)
+        return out
+
+    def _answer(self, c: bytes, out: bytearray) -> None:
+        kind = c[0] & 0xE0
+        now = time.perf_counter()
+        if kind == P.CMD_ID:
+            return self._answer_id(c, out)
+        sid = c[0] & 0x1F
+        s = self.servos.get(sid)
+        if s is None:
+            return  # unknown ID: silence
+        s.advance(now)
+        delay = self.reply_delay_s
+        if kind == P.CMD_POSITION:
+            pos = (c[1] << 7) | c[2]
+            if pos != P.POSITION_FREE_ICS and not P.POSITION_MIN_ICS <= pos <= P.POSITION_MAX_ICS:
+                return  # not a valid ICS 3.5 position: stay silent
+            fault = self._draw_fault(sid)
+            if fault == "reset_free":
+                self.faults[fault] += 1
+                s.power_reset()
+                return
+            if pos == P.POSITION_FREE_ICS:
+                s.free = True
+            else:
+                s.free = False
+                s.target_ics = min(max(pos, s.lower_ics), s.upper_ics)
+            m = s.measured_ics
+            head = 0x80 if (sid == 0 and self.id0_header_0x80) else sid
+            reply = bytes((head, (m >> 7) & 0x7F, m & 0x7F))
+        elif kind == P.CMD_READ:
+            sc = c[1]
+            if sc == P.SC_TCH and s.ics_version == "3.5":
+                return
+            fault = self._draw_fault(sid)
+            if fault == "reset_free":
+                self.faults[fault] += 1
+                s.power_reset()
+                return
+            if sc == P.SC_EEPROM:
+                reply = bytes((0x20 | sid, 0, *s.eeprom))
+            elif sc == P.SC_TCH:
+                m = s.measured_ics
+                reply = bytes((0x20 | sid, sc, (m >> 7) & 0x7F, m & 0x7F))
+            elif sc in (1, 2, 3, 4):
+                value = {1: s.stretch, 2: s.speed, 3: 0 if s.free else 2,
+                         4: s.temperature_raw}[sc]
+                reply = bytes((0x20 | sid, sc, value))
+            else:
+                return
+        else:  # write
+            sc = c[1]
+            fault = self._draw_fault(sid)
+            if fault == "reset_free":
+                self.faults[fault] += 1
+                s.power_reset()
+                return
+            if sc == P.SC_EEPROM:
+                nib = list(c[2:])
+                if nib[0] != 0x5 or nib[1] != 0xA or any(x > 15 for x in nib):
+                    return  # a bad image: a careful servo ignores it
+                self._apply_eeprom(s, nib)
+                reply = bytes((0x40 | s.id, 0))
+                delay += self.eeprom_write_s
+            elif sc in P.WRITE_RANGES:
+                lo, hi = P.WRITE_RANGES[sc]
+                v = c[2]
+                if not lo <= v <= hi:
+                    return
+                if sc == 1:
+                    s.stretch = v
+                elif sc == 2:
+                    s.speed = v
+                elif sc == 3:
+                    s.current_limit = v
+                else:
+                    s.temperature_limit = v
+                reply = bytes((0x40 | sid, sc, v))
+            else:
+                return
+        self._emit(reply, fault, sid, out, delay)
+
+    def _emit(self, reply: bytes, fault, sid, out: bytearray, delay: float) -> None:
+        if fault is not None:
+            self.faults[fault] += 1
+            reply = bytearray(reply)
+            if fault == "no_reply":
+                return
+            if fault == "wrong_id":
+                other = (sid + 1 + int(self.rng.integers(31))) % 32
+                reply[0] = (reply[0] & 0xE0) | other
+            elif fault in ("drop_byte", "corrupt_byte"):
+                # the last echo byte or any reply byte
+                i = int(self.rng.integers(len(reply) + 1)) - 1
+                if fault == "drop_byte":
+                    if i < 0:
+                        out.pop()
+                    else:
+                        del reply[i]
+                elif i < 0:
+                    out[-1] ^= 0x80
+                else:
+                    reply[i] ^= 0x80
+            elif fault == "late":
+                delay += self.late_s
+        if delay > 0.0:
+            # what was echoed so far goes now, the reply after the delay
+            self._write(bytes(out))
+            out.clear()
+            self._later_write(delay, reply)
+        else:
+            out += reply
+
+    def _apply_eeprom(self, s: EmulatedServo, nib: list[int]) -> None:
+        img = P.EepromImage.from_nibbles(nib)
+        s.eeprom = list(nib)
+        s.lower_ics, s.upper_ics = img.lower_limit_ics, img.upper_limit_ics
+        s.stretch, s.speed = max(1, min(127, img.stretch)), max(1, min(127, img.speed))
+        if img.id != s.id and 0 <= img.id <= 31:
+            del self.servos[s.id]
+            s.id = img.id
+            self.servos[s.id] = s
+
+    def _answer_id(self, c: bytes, out: bytearray) -> None:
+        if not self.servos:
+            return
+        if c[1:] == b"\x00\x00\x00" and c[0] == 0xFF:  # read
+            ids = list(self.servos)
+        elif c[1:] == b"\x01\x01\x01":  # write: renumbers every servo on the bus
+            new = c[0] & 0x1F
+            servos = list(self.servos.values())
+            self.servos.clear()
+            for s in servos:
+                s.id = new
+                img = P.EepromImage.from_nibbles(s.eeprom)
+                img.id = new
+                s.eeprom = img.to_nibbles()
+            self.servos[new] = servos[-1]  # they now all answer as one
+            self._collided = len(servos) > 1
+            ids = [new] * len(servos)
+        else:
+            return
+        b = 0xFF
+        for i in ids:  # several talkers: the bytes collide (wired-AND)
+            b &= 0xE0 | i
+        out.append(b)
+
+
+def add_subparser_emulate(sub, name="emulate"):
+    """`shunjun servo emulate` (registered by ics.tool)."""
+    p = sub.add_parser(name, help="run the ICS bus emulator on a pty; prints the port path")
+    p.add_argument("--ids", default="0,1,2,3,4", help="servo IDs, comma separated")
+    p.add_argument("--fault-rate", type=float, default=0.0, help="random fault probability")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--ics", choices=("3.5", "3.6"), default="3.5", help="emulated ICS version")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after this many s (0: never)")
+    p.set_defaults(func=_run_emulate)
+    return p
+
+
+def _run_emulate(args) -> int:
+    import sys
+    try:
+        ids = [int(x) for x in args.ids.split(",") if x.strip()]
+        servos = default_servos(ids)
+    except ValueError:
+        from ..errors import ConfigError
+        raise ConfigError(f"--ids {args.ids!r}: expected comma-separated IDs 0..31") from None
+    for s in servos:
+        s.ics_version = args.ics
+    emu = IcsEmulator(servos, fault_rate=args.fault_rate, seed=args.seed)
+    with emu:
+        print(emu.port, flush=True)
+        sys.stderr.write(f"ICS emulator: servos {ids} on {emu.port}; Ctrl-C to stop\n")
+        t_end = time.monotonic() + args.duration if args.duration > 0 else math.inf
+        try:
+            while time.monotonic() < t_end:
+                time.sleep(min(0.2, max(0.0, t_end - time.monotonic())))
+        except KeyboardInterrupt:
+            pass
+        sys.stderr.write(f"ICS emulator: {emu.commands} commands, faults {dict(emu.faults)}\n")
+    return 0
