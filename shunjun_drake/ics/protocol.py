@@ -330,6 +330,13 @@ class EepromImage:
             setattr(img, name, v // scale if scale != 1 else v)
         return img
 
+    def _decoded(self, name: str) -> int:
+        _, off, n, signed, scale = next(f for f in _EEPROM_LAYOUT if f[0] == name)
+        v = _get(self.nibbles, off, n)
+        if signed and v >= 1 << (4 * n - 1):
+            v -= 1 << (4 * n)
+        return v // scale
+
     @property
     def header(self) -> int:
         return (self.nibbles[0] << 4) | self.nibbles[1]
@@ -348,9 +355,15 @@ class EepromImage:
         return {v: k for k, v in EEPROM_BAUD_CODES.items()}.get(self.baud_code & 0x0F)
 
     def to_nibbles(self) -> list[int]:
-        """The image with the named fields written in (range-checked)."""
+        """The image with the changed named fields written in (range-checked).
+
+        Fields left as decoded keep their raw nibbles (an odd stored stretch
+        stays odd).
+        """
         nib = list(self.nibbles)
         for name, off, n, signed, scale in _EEPROM_LAYOUT:
+            if getattr(self, name) == self._decoded(name):
+                continue
             v = getattr(self, name) * scale
             lo, hi = (-(1 << (4 * n - 1)), (1 << (4 * n - 1)) - 1) if signed else (0, (1 << 4 * n) - 1)
             if not isinstance(v, int) or not lo <= v <= hi:
