@@ -1,0 +1,83 @@
+"""CameraToArm: the Drake system that maps detected targets from C into A."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+
+from .io import Calibration, CameraArmTransform
+
+
+@dataclass
+class ArmTarget:
+    """A detected target in the arm frame A (what the strike selector consumes)."""
+
+    kind: str                    # "men", "kote", "do", or the detector's label
+    position_A: np.ndarray       # (3,) [m]
+    covariance_A: np.ndarray     # (3, 3) [m^2]
+    point_count: int = 0
+    colour_fraction: float = 0.0
+
+
+def target_to_arm(target, transform: CameraArmTransform) -> ArmTarget:
+    """Map one camera-frame target to A.
+
+    Works with perception's Target (``position_C``, ``covariance``) and, for
+    other detectors, any object with a ``position`` attribute.
+    """
+    p_C = getattr(target, "position_C", None)
+    if p_C is None:
+        p_C = getattr(target, "position")
+    cov_C = getattr(target, "covariance", None)
+    cov_C = np.zeros((3, 3)) if cov_C is None else np.asarray(cov_C, float)
+    return ArmTarget(kind=str(getattr(target, "kind", "")),
+                     position_A=transform.to_arm(np.asarray(p_C, float)),
+                     covariance_A=transform.covariance_to_arm(cov_C),
+                     point_count=int(getattr(target, "point_count", 0)),
+                     colour_fraction=float(getattr(target, "colour_fraction", 0.0)))
+
+
+class CameraToArm(LeafSystem):
+    """Map targets seen by the camera into the arm frame with a calibration.
+
+    .. pydrake_system::
+
+        name: CameraToArm
+        input_ports:
+        - targets_C
+        output_ports:
+        - targets_A
+
+    ``targets_C`` is an AbstractValue holding a list of targets (perception's
+    Target: ``kind``, ``position_C`` (3,), ``covariance`` (3, 3), ...);
+    ``targets_A`` a list of ArmTarget. The map is p_A = R^T S^-1 (p_C - t).
+    """
+
+    def __init__(self, calibration: Calibration | CameraArmTransform):
+        super().__init__()
+        self._transform = (calibration.transform() if isinstance(calibration, Calibration)
+                           else calibration)
+        self._targets_C = self.DeclareAbstractInputPort("targets_C", AbstractValue.Make([]))
+        self.DeclareAbstractOutputPort("targets_A", lambda: AbstractValue.Make([]),
+                                       self._calc_targets_A)
+
+    @property
+    def transform(self) -> CameraArmTransform:
+        return self._transform
+
+    def _calc_targets_A(self, context, output) -> None:
+        targets = self._targets_C.Eval(context) if self._targets_C.HasValue(context) else []
+        output.set_value([target_to_arm(t, self._transform) for t in targets])
+
+    @staticmethod
+    def AddToBuilder(builder, calibration, *, targets_C_port=None) -> "CameraToArm":
+        """Add the system, connect ``targets_C_port`` when given, and return it."""
+        system = builder.AddSystem(CameraToArm(calibration))
+        system.set_name("camera_to_arm")
+        if targets_C_port is not None:
+            builder.Connect(targets_C_port, system.get_input_port(0))
+        return system
