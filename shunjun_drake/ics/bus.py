@@ -137,22 +137,33 @@ class IcsBus:
             if not ("Invalid argument" in str(e) or getattr(e, "errno", None) == errno.EINVAL
                     or (isinstance(e, termios.error) and e.args and e.args[0] == errno.EINVAL)):
                 raise _port_error(url, e) from e
-        # A pty still at a non-standard rate refuses to be set to one again
-        # (ics-protocol.md 12): open at 115200, then step to the rate.
-        try:
-            ser.baudrate = 115200
-            ser.open()
-            ser.baudrate = baudrate
-            return ser
-        except (serial.SerialException, termios.error, OSError, ValueError) as e:
-            raise _port_error(url, e) from e
+        # A Linux pty refuses tcsetattr with PARENB unless the speed changes
+        # at the same time (ics-protocol.md 12 saw it for non-standard rates;
+        # on this kernel it holds for any rate): open at another rate, then
+        # step to the wanted one.
+        last = None
+        for alt in (38400, 57600):
+            try:
+                ser.baudrate = alt
+                ser.open()
+                ser.baudrate = baudrate
+                return ser
+            except (serial.SerialException, termios.error, OSError, ValueError) as e:
+                last = e
+                try:
+                    ser.close()
+                except (OSError, serial.SerialException):
+                    pass
+        raise _port_error(url, last) from last
 
     def _set_baud(self, baudrate: int) -> None:
+        if self._ser.baudrate == baudrate:
+            return  # re-applying the same settings is refused by a pty
         try:
             self._ser.baudrate = baudrate
         except (serial.SerialException, termios.error, OSError, ValueError):
-            try:  # the pty quirk again: go through a standard rate
-                self._ser.baudrate = 115200
+            try:  # the pty quirk again: change the speed in two steps
+                self._ser.baudrate = 38400
                 self._ser.baudrate = baudrate
             except (serial.SerialException, termios.error, OSError, ValueError) as e:
                 raise ServoPortError(f"{self.url}: cannot set {baudrate} baud: {e}") from e

@@ -1,6 +1,5 @@
 """Scenario configuration of the ICS servo backend."""
 
-from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field

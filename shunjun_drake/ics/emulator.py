@@ -17,8 +17,8 @@ or at random with ``fault_rate`` drawn from a seeded ``np.random.Generator``;
 :attr:`IcsEmulator.faults` counts them by kind.
 
 The pty baud-rate quirk (ics-protocol.md section 12): the emulator sets the
-slave to B115200 at start and :meth:`IcsEmulator.reset_line` does so again,
-so a client can (re)open it at 625000 or 1250000; :class:`~.bus.IcsBus` also
+slave to B38400 at start and :meth:`IcsEmulator.reset_line` does so again,
+so a client can (re)open it at any ICS rate; :class:`~.bus.IcsBus` also
 tolerates it by itself.
 """
 
@@ -200,10 +200,16 @@ class IcsEmulator:
         self.stop()
 
     def reset_line(self) -> None:
-        """Put the slave back to 115200 so clients can set 625000/1250000 again."""
+        """Put the slave at 38400 baud so a client can open it at any ICS rate.
+
+        On Linux a pty refuses pyserial's 8E1 tcsetattr unless it changes the
+        speed too (so a client cannot re-open at the rate the pty is already
+        at, nor change ``.timeout`` after opening); 38400 is a rate no ICS
+        client asks for.
+        """
         try:
             a = termios.tcgetattr(self._slave)
-            a[4] = a[5] = termios.B115200
+            a[4] = a[5] = termios.B38400
             termios.tcsetattr(self._slave, termios.TCSANOW, a)
         except termios.error as e:
             logger.debug("reset_line: %s", e)

@@ -1,0 +1,271 @@
+"""IcsServoInterface: the hardware ServoInterface, driving KONDO servos over an IcsBus."""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
+
+from ..errors import (JointLimitError, ServoPortError, ServoProtocolError, ServoTimeoutError,
+                      ShunjunError)
+from ..robot import JOINT_NAMES, NUM_JOINTS, RobotParams
+from ..servo_status import ServoHealth, ServoStatus
+from .bus import IcsBus
+from .config import IcsServos
+
+logger = logging.getLogger(__name__)
+
+_BUS_ERRORS = (ServoTimeoutError, ServoProtocolError, ServoPortError)
+
+
+class IcsServoInterface(LeafSystem):
+    """Sends servo angles to the five ICS servos and publishes what they report.
+
+    .. pydrake_system::
+
+        name: IcsServoInterface
+        input_ports:
+        - position
+        output_ports:
+        - position_commanded
+        - position_measured
+        - state_estimated
+        - status
+
+    ``position`` (5): desired servo angles [rad]. ``position_commanded`` (5):
+    the last command actually sent [rad]. ``position_measured`` (5): the
+    servos' replies [rad]. ``state_estimated`` (10): measured q, then v from a
+    low-pass-filtered finite difference [rad/s]. ``status``:
+    :class:`ServoStatus` (backend "ics") with per-servo health counters.
+
+    Every output is computed from state, so nothing feeds through from
+    ``position``. A periodic unrestricted update (``config.period_s``) sends
+    the five positions and stores the replies.
+
+    Safety: a NaN or out-of-limit input is never sent: the last good command
+    is held, ``status.rejected_commands`` counts it and ``status.last_error``
+    names the joint, value and limits. A failed transaction (after the bus's
+    retries) holds every joint at its last good command ("holding"); after
+    ``config.max_consecutive_failures`` failed updates of one servo the
+    interface latches a safe stop (``config.safe_stop``: "hold" keeps
+    commanding the last good positions, "free" turns the torque off). No bus
+    or input error escapes the update.
+
+    Soft start: at initialization each servo is captured (free, read, hold at
+    the read position); the command then ramps from there to the input over
+    ``config.soft_start_ramp_s``. A servo that does not answer at start is
+    captured at a later update and is not commanded until then.
+
+    Args:
+        config: the scenario's IcsServos block.
+        robot: joint limits (servo angles) the commands are checked against.
+        bus: an open IcsBus; when None one is opened from config at
+            initialization (and closed by :meth:`close`).
+    """
+
+    def __init__(self, config: IcsServos, robot: RobotParams, bus: IcsBus | None = None):
+        super().__init__()
+        self._config = copy.deepcopy(config).validate()
+        self._robot = copy.deepcopy(robot).validate()
+        self._maps = self._config.joint_maps()
+        self._ids = list(self._config.ids)
+        self._limits_ics = [m.ics_range(lo, hi) for m, lo, hi in
+                            zip(self._maps, self._robot.lower, self._robot.upper)]
+        self._bus = bus
+        self._own_bus = bus is None
+        self._dt = float(self._config.period_s)
+        tau = self._config.velocity_filter_s
+        self._alpha = self._dt / (tau + self._dt)
+
+        n = NUM_JOINTS
+        q0 = np.clip(np.asarray(self._config.neutral_angle_rad), self._robot.lower,
+                     self._robot.upper)
+        self._cmd = self.DeclareDiscreteState(q0)                  # last good command sent
+        self._q = self.DeclareDiscreteState(q0)                    # measured
+        self._x = self.DeclareDiscreteState(np.concatenate([q0, np.zeros(n)]))
+        # per joint: ramp start time, ramp start angle, captured (0/1)
+        self._ramp = self.DeclareDiscreteState(np.concatenate([np.zeros(n), q0, np.zeros(n)]))
+        self._status = self.DeclareAbstractState(
+            AbstractValue.Make(ServoStatus(backend="ics", mode="starting")))
+        self.DeclareVectorInputPort("position", n)
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._update)
+        self.DeclareStateOutputPort("position_commanded", self._cmd)
+        self.DeclareStateOutputPort("position_measured", self._q)
+        self.DeclareStateOutputPort("state_estimated", self._x)
+        self.DeclareStateOutputPort("status", self._status)
+
+    # ------------------------------------------------------------- helpers
+    @property
+    def bus(self) -> IcsBus | None:
+        return self._bus
+
+    def close(self) -> None:
+        """Close the bus if this system opened it."""
+        if self._own_bus and self._bus is not None:
+            self._bus.close()
+            self._bus = None
+
+    def _ensure_bus(self) -> IcsBus:
+        if self._bus is None:
+            c = self._config
+            self._bus = IcsBus(c.port, c.baudrate, timeout_s=c.timeout_s,
+                               eeprom_timeout_s=c.eeprom_timeout_s, retries=c.retries,
+                               low_latency=c.low_latency)
+            self._limits_set = False
+        if not getattr(self, "_limits_set", False):
+            for sid, (lo, hi) in zip(self._ids, self._limits_ics):
+                self._bus.set_limits(sid, lo, hi)
+            self._limits_set = True
+        return self._bus
+
+    def _capture(self, j: int, status: ServoStatus) -> float | None:
+        """capture_and_hold servo j (and apply configured stretch/speed); its angle or None."""
+        bus, sid, c = self._bus, self._ids[j], self._config
+        try:
+            if c.stretch:
+                bus.write_parameter(sid, "stretch", c.stretch[j])
+            if c.speed:
+                bus.write_parameter(sid, "speed", c.speed[j])
+            counts = bus.capture_and_hold(sid)
+        except _BUS_ERRORS as e:
+            status.last_error = f"soft start of joint `{JOINT_NAMES[j]}` (servo {sid}): {e}"
+            return None
+        return self._maps[j].to_rad(counts)
+
+    def _fill_health(self, status: ServoStatus) -> None:
+        for j, sid in enumerate(self._ids):
+            status.health[j] = self._bus.health(sid) if self._bus is not None else ServoHealth()
+
+    # -------------------------------------------------------------- events
+    def _initialize(self, context, state):
+        status = ServoStatus(backend="ics", mode="starting")
+        self._ensure_bus()  # a port that cannot be opened is a clear error at start
+        t = context.get_time()
+        ramp = np.array(context.get_discrete_state(self._ramp).value())
+        q = np.array(context.get_discrete_state(self._q).value())
+        for j in range(NUM_JOINTS):
+            qj = self._capture(j, status)
+            if qj is not None:
+                q[j] = qj
+                ramp[j], ramp[NUM_JOINTS + j], ramp[2 * NUM_JOINTS + j] = t, qj, 1.0
+        cmd = np.clip(q, self._robot.lower, self._robot.upper)
+        if ramp[2 * NUM_JOINTS:].all():
+            status.mode = "running"
+        self._fill_health(status)
+        state.get_mutable_discrete_state(self._cmd).set_value(cmd)
+        state.get_mutable_discrete_state(self._q).set_value(q)
+        state.get_mutable_discrete_state(self._x).set_value(np.concatenate([q, np.zeros(5)]))
+        state.get_mutable_discrete_state(self._ramp).set_value(ramp)
+        state.get_mutable_abstract_state(self._status).set_value(status)
+        return EventStatus.Succeeded()
+
+    def _update(self, context, state):
+        try:
+            self._do_update(context, state)
+        except Exception as e:  # the control loop never dies
+            logger.exception("IcsServoInterface update failed")
+            status = copy.deepcopy(context.get_abstract_state(self._status).get_value())
+            status.last_error = f"unexpected error in the servo update: {e!r}"
+            status.mode = status.mode if status.mode.startswith("safe_stop") else "holding"
+            state.get_mutable_abstract_state(self._status).set_value(status)
+        return EventStatus.Succeeded()
+
+    def _do_update(self, context, state):
+        n = NUM_JOINTS
+        c = self._config
+        status: ServoStatus = copy.deepcopy(context.get_abstract_state(self._status).get_value())
+        cmd_prev = np.array(context.get_discrete_state(self._cmd).value())
+        q_prev = np.array(context.get_discrete_state(self._q).value())
+        x_prev = np.array(context.get_discrete_state(self._x).value())
+        ramp = np.array(context.get_discrete_state(self._ramp).value())
+        t = context.get_time()
+        bus = self._ensure_bus()
+
+        # 1. what to send
+        for j in range(n):  # servos that missed the soft start
+            if not ramp[2 * n + j]:
+                qj = self._capture(j, status)
+                if qj is not None:
+                    ramp[j], ramp[n + j], ramp[2 * n + j] = t, qj, 1.0
+                    cmd_prev[j] = min(max(qj, self._robot.lower[j]), self._robot.upper[j])
+        captured = ramp[2 * n:].astype(bool)
+        safe = status.mode.startswith("safe_stop")
+        target = cmd_prev.copy()
+        if not safe and status.mode != "holding":
+            q_in = None
+            if self.get_input_port(0).HasValue(context):
+                q_in = np.array(self.get_input_port(0).Eval(context), dtype=float)
+            try:
+                if q_in is None:
+                    raise JointLimitError("input `position` is not connected; holding")
+                self._robot.check_command(q_in, source="IcsServoInterface input `position`")
+            except JointLimitError as e:
+                status.rejected_commands += 1
+                status.last_error = str(e)
+            else:
+                for j in range(n):
+                    r = c.soft_start_ramp_s
+                    a = 1.0 if r <= 0 else min(1.0, max(0.0, (t - ramp[j]) / r))
+                    target[j] = ramp[n + j] + a * (q_in[j] - ramp[n + j])
+
+        # 2. send it, read the replies
+        q = q_prev.copy()
+        fresh = np.zeros(n, dtype=bool)
+        cmd = cmd_prev.copy()
+        free = status.mode == "safe_stop_free"
+        for j in range(n):
+            if not captured[j]:
+                continue
+            sid, m = self._ids[j], self._maps[j]
+            try:
+                if free:
+                    counts = bus.free(sid)
+                else:
+                    counts = bus.set_position(sid, m.to_ics(target[j]))
+                    cmd[j] = target[j]
+            except JointLimitError as e:  # the bus's own guard (should not happen)
+                status.rejected_commands += 1
+                status.last_error = str(e)
+                continue
+            except _BUS_ERRORS as e:
+                status.last_error = f"joint `{JOINT_NAMES[j]}` (servo {sid}): {e}"
+                continue
+            q[j] = m.to_rad(counts)
+            fresh[j] = True
+
+        # 3. fault policy
+        self._fill_health(status)
+        worst = max(h.consecutive_failures for h in status.health)
+        if not status.mode.startswith("safe_stop"):
+            if worst >= c.max_consecutive_failures:
+                status.mode = f"safe_stop_{c.safe_stop}"
+                status.last_error = (f"safe stop ({c.safe_stop}) after {worst} consecutive "
+                                     f"failures: {status.last_error}")
+                logger.error("%s", status.last_error)
+            elif not fresh[captured].all() or not captured.all():
+                status.mode = "holding" if captured.all() else "starting"
+            else:
+                status.mode = "running"
+
+        # 4. state estimate
+        v = x_prev[n:].copy()
+        raw = (q - q_prev) / self._dt
+        v[fresh] += self._alpha * (raw[fresh] - v[fresh])
+        state.get_mutable_discrete_state(self._cmd).set_value(cmd)
+        state.get_mutable_discrete_state(self._q).set_value(q)
+        state.get_mutable_discrete_state(self._x).set_value(np.concatenate([q, v]))
+        state.get_mutable_discrete_state(self._ramp).set_value(ramp)
+        state.get_mutable_abstract_state(self._status).set_value(status)
+
+
+def add_ics_servo_interface(builder: DiagramBuilder, config: IcsServos,
+                            robot: RobotParams) -> IcsServoInterface:
+    """Add an IcsServoInterface (opening config.port at initialization) to builder."""
+    system = builder.AddSystem(IcsServoInterface(config, robot))
+    system.set_name("ics_servo_interface")
+    return system

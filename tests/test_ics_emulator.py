@@ -1,0 +1,173 @@
+"""The emulator on a real pty, driven with bare pyserial: bytes exactly as ics-protocol.md says."""
+
+import time
+
+import pytest
+import serial
+
+from shunjun_drake.ics import protocol as P
+from shunjun_drake.ics.emulator import EmulatedServo, IcsEmulator, default_servos
+
+H = bytes.fromhex
+
+
+def _xfer(port, tx: bytes, n: int, timeout=0.2) -> bytes:
+    # (port opened with timeout=0 and never reconfigured: a pty refuses
+    # pyserial's 8E1 settings again at an unchanged speed, section 12)
+    port.reset_input_buffer()
+    port.write(tx)
+    rx = b""
+    deadline = time.perf_counter() + timeout
+    while len(rx) < n and time.perf_counter() < deadline:
+        rx += port.read(n - len(rx))
+        time.sleep(0.0002)
+    return rx
+
+
+@pytest.fixture
+def emu():
+    with IcsEmulator(eeprom_write_s=0.02) as e:
+        yield e
+
+
+@pytest.fixture
+def port(emu):
+    with serial.Serial(emu.port, 115200, parity=serial.PARITY_EVEN, timeout=0) as p:
+        yield p
+
+
+def test_echo_then_position_reply(emu, port):
+    emu.servos[2].position_ics = 7998.0
+    rx = _xfer(port, H("82 3E 40"), 6)
+    assert rx == H("82 3E 40 02 3E 3E")
+    assert not emu.servos[2].free and emu.servos[2].target_ics == 8000
+
+
+def test_free_reply(emu, port):
+    emu.servos[2].position_ics = 8123.0
+    emu.servos[2].free = False
+    assert _xfer(port, H("82 00 00"), 6) == H("82 00 00 02 3F 3B")
+    assert emu.servos[2].free
+
+
+def test_parameter_examples(emu, port):
+    assert _xfer(port, H("A4 01"), 5) == H("A4 01 24 01 3C")
+    assert _xfer(port, H("A4 02"), 5) == H("A4 02 24 02 7F")
+    assert _xfer(port, H("C4 01 50"), 6) == H("C4 01 50 44 01 50")
+    assert _xfer(port, H("C4 02 64"), 6) == H("C4 02 64 44 02 64")
+    assert _xfer(port, H("A4 01"), 5) == H("A4 01 24 01 50")
+    assert (emu.servos[4].stretch, emu.servos[4].speed) == (80, 100)
+
+
+def test_silences(emu, port):
+    # unknown ID: echo only
+    assert _xfer(port, H("89 3A 4C"), 6, timeout=0.05) == H("89 3A 4C")
+    # ICS 3.5 servo asked for SC 5: echo only
+    assert _xfer(port, H("A4 05"), 6, timeout=0.05) == H("A4 05")
+    # a current limit outside 1..63 is not a valid write
+    assert _xfer(port, H("C4 03 50"), 6, timeout=0.05) == H("C4 03 50")
+
+
+def test_ics36_position_read():
+    servos = default_servos()
+    servos[4].ics_version = "3.6"
+    with IcsEmulator(servos) as e, serial.Serial(e.port, 115200, parity="E", timeout=0) as p:
+        assert _xfer(p, H("A4 05"), 6) == H("A4 05 24 05 3A 4C")
+
+
+def test_id_commands_single_servo():
+    with IcsEmulator([EmulatedServo(id=4)]) as e, serial.Serial(e.port, 115200, parity="E", timeout=0) as p:
+        assert _xfer(p, H("FF 00 00 00"), 5) == H("FF 00 00 00 E4")
+        assert _xfer(p, H("E7 01 01 01"), 5) == H("E7 01 01 01 E7")
+        assert list(e.servos) == [7]
+        assert P.EepromImage.from_nibbles(e.servos[7].eeprom).id == 7
+
+
+def test_eeprom_read_and_write(emu, port):
+    rx = _xfer(port, H("A1 00"), 68)
+    assert rx[:4] == H("A1 00 21 00") and len(rx) == 68
+    img = P.decode_eeprom_read_reply(1, rx[2:])
+    assert img.header_ok and img.id == 1 and img.upper_limit_ics == 11500
+    img.upper_limit_ics = 9000
+    tx = P.encode_eeprom_write(1, img)
+    t0 = time.perf_counter()
+    rx = _xfer(port, tx, 68, timeout=1.0)
+    assert rx == tx + H("41 00")
+    assert time.perf_counter() - t0 >= 0.02  # an EEPROM write takes time
+    # the new limit clamps targets
+    _xfer(port, P.encode_position(1, 11000), 6)
+    assert emu.servos[1].target_ics == 9000
+
+
+def test_eeprom_write_with_bad_header_ignored(emu, port):
+    tx = bytearray(P.encode_eeprom_write(1, P.EepromImage.from_nibbles(emu.servos[1].eeprom)))
+    tx[3] = 0xB
+    assert _xfer(port, bytes(tx), 68, timeout=0.1) == bytes(tx)
+
+
+def test_0x0d_bytes_pass_unchanged(emu, port):
+    pos = 62 * 128 + 13
+    emu.servos[1].position_ics = float(pos)
+    rx = _xfer(port, P.encode_position(1, pos), 6)
+    assert rx == bytes((0x81, 62, 13, 0x01, 62, 13))
+
+
+def test_motion_is_speed_limited(emu, port):
+    s = emu.servos[0]  # KRS-6003RHV: 4.76 rad/s
+    _xfer(port, P.encode_position(0, 7500), 6)
+    t0 = time.perf_counter()
+    _xfer(port, P.encode_position(0, 11000), 6)
+    time.sleep(0.1)
+    rx = _xfer(port, P.encode_position(0, 11000), 6)
+    dt = time.perf_counter() - t0
+    moved = P.decode_position_reply(0, rx[3:]) - 7500
+    assert moved == pytest.approx(4.76 * P.COUNTS_PER_RAD * dt, rel=0.05)
+    # a slower speed parameter slows it proportionally
+    _xfer(port, P.encode_write(0, "speed", 32), 6)
+    s.position_ics = 7500.0
+    t0 = time.perf_counter()
+    _xfer(port, P.encode_position(0, 11000), 6)
+    time.sleep(0.1)
+    rx = _xfer(port, P.encode_position(0, 11000), 6)
+    dt = time.perf_counter() - t0
+    moved = P.decode_position_reply(0, rx[3:]) - 7500
+    assert moved == pytest.approx(4.76 * 32 / 127 * P.COUNTS_PER_RAD * dt, rel=0.05)
+
+
+@pytest.mark.parametrize("kind", ["no_reply", "wrong_id", "corrupt_byte", "drop_byte", "late",
+                                  "reset_free"])
+def test_injected_faults_on_the_wire(emu, port, kind):
+    emu.servos[3].free = False
+    emu.inject(kind, servo_id=3)
+    good = H("83 3A 4C 03 3A 4C")
+    rx = _xfer(port, H("83 3A 4C"), 6, timeout=0.03)
+    assert rx != good
+    assert emu.faults[kind] == 1
+    if kind == "no_reply" or kind == "reset_free" or kind == "late":
+        assert rx == H("83 3A 4C")
+    if kind == "reset_free":
+        assert emu.servos[3].free
+    if kind == "wrong_id":
+        assert rx[:3] == H("83 3A 4C") and rx[3] != 0x03 and rx[3] & 0xE0 == 0
+    if kind == "drop_byte":
+        assert len(rx) == 5
+    time.sleep(0.06)
+    assert _xfer(port, H("83 3A 4C"), 6) == good  # next one is clean
+
+
+def test_pty_reopen_at_nonstandard_rate(emu):
+    for baud in (1250000, 625000, 1250000):
+        emu.reset_line()
+        with serial.Serial(emu.port, baud, parity="E", timeout=0) as p:
+            assert _xfer(p, H("A4 02"), 5, timeout=0.2) == H("A4 02 24 02 7F")
+
+
+def test_random_faults_are_seeded():
+    counts = []
+    for _ in range(2):
+        with IcsEmulator(fault_rate=0.2, seed=7, late_s=0.001) as e, \
+                serial.Serial(e.port, 115200, parity="E", timeout=0) as p:
+            for _ in range(100):
+                _xfer(p, H("A1 01"), 5, timeout=0.003)
+            counts.append(dict(e.faults))
+    assert counts[0] == counts[1] and 10 <= sum(counts[0].values()) <= 35
