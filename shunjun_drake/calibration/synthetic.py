@@ -62,10 +62,18 @@ def make_synthetic(q: np.ndarray, rng: np.random.Generator, *, noise_m: float = 
     truth = truth or true_parameters()
     q = np.asarray(q, float)
     m = predict(truth.to_vector(), q) + rng.normal(scale=noise_m, size=(len(q), 3))
-    n_out = int(round(outlier_fraction * len(q)))
-    idx = np.sort(rng.choice(len(q), size=n_out, replace=False)) if n_out else np.zeros(0, int)
-    if n_out:
-        d = rng.normal(size=(n_out, 3))
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
-        m[idx] += d * rng.uniform(*outlier_range_m, size=(n_out, 1))
-    return SyntheticData(q=q, marker_C=m, truth=truth, outliers=idx)
+    data = SyntheticData(q=q, marker_C=m, truth=truth, outliers=np.zeros(0, int))
+    return add_outliers(data, rng, outlier_fraction, outlier_range_m) if outlier_fraction else data
+
+
+def add_outliers(data: SyntheticData, rng: np.random.Generator, fraction: float = 0.1,
+                 range_m: tuple[float, float] = (0.03, 0.15)) -> SyntheticData:
+    """The same data with a fraction of its markers displaced grossly (a copy)."""
+    n = len(data.q)
+    n_out = int(round(fraction * n))
+    idx = np.sort(rng.choice(n, size=n_out, replace=False))
+    d = rng.normal(size=(n_out, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    m = data.marker_C.copy()
+    m[idx] += d * rng.uniform(*range_m, size=(n_out, 1))
+    return SyntheticData(q=data.q, marker_C=m, truth=data.truth, outliers=idx)
