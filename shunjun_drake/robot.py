@@ -13,7 +13,6 @@ Two named instances ship with the package:
   robot.
 """
 
-from __future__ import annotations
 
 import copy
 import dataclasses
@@ -246,9 +245,59 @@ def load_robot_params(filename: str | os.PathLike | None = None, *,
             params = yaml_load_typed(schema=RobotParams, filename=str(filename))
         else:
             params = yaml_load_typed(schema=RobotParams, data=data)
-    except RuntimeError as e:  # pydrake's YAML errors are RuntimeErrors
-        raise ConfigError(f"{source}: {e}") from e
+    except (RuntimeError, ValueError, TypeError) as e:
+        raise yaml_error(RobotParams, source, e, filename=filename, data=data) from e
     return params.validate(source)
+
+
+def yaml_error(schema, source: str, error: Exception, *, filename=None, data=None) -> ConfigError:
+    """A ConfigError for a YAML load failure that names the offending top-level field.
+
+    pydrake's loader reports a bad scalar ("could not convert string to float")
+    without saying where; re-loading each top-level key alone finds it.
+    """
+    import yaml  # pyyaml ships with drake's dependencies
+    try:
+        text = Path(filename).read_text() if filename is not None else data
+        doc = yaml.load(text, Loader=_TagTolerantLoader) or {}
+    except Exception:  # noqa: BLE001 - fall back to the loader's own message
+        doc = {}
+    if isinstance(doc, dict):
+        lines = (text or "").splitlines()
+        for key in doc:
+            snippet = [ln for ln in _top_level_block(lines, key)]
+            try:
+                yaml_load_typed(schema=schema, data="\n".join(snippet))
+            except Exception as e2:  # noqa: BLE001
+                return ConfigError(f"{source}: field `{key}`: {e2}. Fix that value in the YAML.")
+    return ConfigError(f"{source}: {error}")
+
+
+class _TagTolerantLoader(__import__("yaml").SafeLoader):
+    """SafeLoader that accepts pydrake's `!Tag` union markers."""
+
+
+def _any_tag(loader, suffix, node):
+    if isinstance(node, __import__("yaml").MappingNode):
+        return loader.construct_mapping(node)
+    if isinstance(node, __import__("yaml").SequenceNode):
+        return loader.construct_sequence(node)
+    return loader.construct_scalar(node)
+
+
+_TagTolerantLoader.add_multi_constructor("!", _any_tag)
+
+
+def _top_level_block(lines: list[str], key: str) -> list[str]:
+    """The lines of `key`'s top-level entry in a block-style YAML document."""
+    out, inside = [], False
+    for ln in lines:
+        top = ln and not ln[0].isspace() and not ln.startswith("#")
+        if top:
+            inside = ln.split(":", 1)[0].strip() == key
+        if inside:
+            out.append(ln)
+    return out
 
 
 def save_robot_params(params: RobotParams, filename: str | os.PathLike) -> None:

@@ -1,0 +1,156 @@
+"""SimServoInterface: KONDO-style position servos standing in for the real ones.
+
+A KONDO servo takes a target angle and runs toward it at its own speed limit,
+holding it with a stiff position loop. Here each servo is a rate-limited
+setpoint (at most the joint's velocity limit) tracked by the plant's PD
+actuators (effort-limited, evaluated implicitly inside the discrete plant).
+The servo works in its *own* angle: the true robot's zero offsets sit inside
+it (true = servo + offset), so the commanded angle is not the true angle until
+the controller is calibrated -- as on the real robot.
+
+The ports are the contract the ICS hardware interface keeps too.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+
+from .errors import JointLimitError
+from .robot import NUM_JOINTS, RobotParams
+from .servo_status import ServoStatus
+
+#: ICS resolution: 8000 counts over 270 degrees (ics-protocol.md section 4).
+ICS_COUNTS_PER_RAD = 8000.0 / math.radians(270.0)
+
+
+class SimServoInterface(LeafSystem):
+    """Five simulated KONDO servos driving a MultibodyPlant.
+
+    .. pydrake_system::
+
+        name: SimServoInterface
+        input_ports:
+        - position
+        - plant_state
+        output_ports:
+        - desired_state
+        - position_commanded
+        - position_measured
+        - state_estimated
+        - status
+
+    ``position``: servo angles [rad] (5). NaN or out-of-limit commands are
+    refused: the last good command is held and the refusal counted in
+    ``status``. ``plant_state``: the arm's true [q, v] (10) from the plant.
+    ``desired_state``: [q, v] (10) for the plant's PD actuators (true angles).
+    ``position_commanded``: the accepted command (5). ``position_measured``:
+    servo angles read back, quantised to ICS counts (5). ``state_estimated``:
+    [position_measured, v] (10). ``status``: a ServoStatus.
+    """
+
+    def __init__(self, true_robot: RobotParams, controller_limits: RobotParams | None = None, *,
+                 period_s: float = 1e-3, initial_position_rad=None, quantize: bool = True):
+        super().__init__()
+        self._true = true_robot
+        # Limits that the command is checked against: the controller's robot
+        # (its YAML is what the user wrote), defaulting to the true robot.
+        self._limits = controller_limits or true_robot
+        self._offsets = true_robot.offsets
+        self._step_max = true_robot.velocity_limit * period_s
+        self._lo, self._hi = self._limits.lower, self._limits.upper
+        self._dt = period_s
+        self._quantize = quantize
+        q0 = np.zeros(NUM_JOINTS) if initial_position_rad is None else np.asarray(
+            initial_position_rad, float)
+        self._limits.check_command(q0, "initial_position_rad")
+        # Discrete state: [command (5), setpoint (5), setpoint rate (5), rejected count,
+        # the last refused command (5)] -- the status words the refusal from it.
+        x0 = np.concatenate([q0, q0, np.zeros(NUM_JOINTS), [0.0], np.zeros(NUM_JOINTS)])
+        self._state = self.DeclareDiscreteState(x0)
+        self._position = self.DeclareVectorInputPort("position", NUM_JOINTS)
+        self._plant_state = self.DeclareVectorInputPort("plant_state", 2 * NUM_JOINTS)
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
+        state_only = {self.all_state_ticket()}
+        self.DeclareVectorOutputPort("desired_state", 2 * NUM_JOINTS, self._calc_desired,
+                                     prerequisites_of_calc=state_only)
+        self.DeclareVectorOutputPort("position_commanded", NUM_JOINTS, self._calc_commanded,
+                                     prerequisites_of_calc=state_only)
+        plant_only = {self._plant_state.ticket()}
+        self.DeclareVectorOutputPort("position_measured", NUM_JOINTS, self._calc_measured,
+                                     prerequisites_of_calc=plant_only)
+        self.DeclareVectorOutputPort("state_estimated", 2 * NUM_JOINTS, self._calc_estimated,
+                                     prerequisites_of_calc=plant_only)
+        self.DeclareAbstractOutputPort("status", lambda: AbstractValue.Make(ServoStatus()),
+                                       self._calc_status, prerequisites_of_calc=state_only)
+
+    # ------------------------------------------------------------------
+    def set_position(self, context, q_servo) -> None:
+        """Put command and setpoint at q_servo (servo angles) in this system's context."""
+        q = np.asarray(q_servo, float)
+        self._limits.check_command(q, "set_position")
+        x = context.get_mutable_discrete_state(self._state).get_mutable_value()
+        x[:NUM_JOINTS] = q
+        x[NUM_JOINTS:2 * NUM_JOINTS] = q
+        x[2 * NUM_JOINTS:3 * NUM_JOINTS] = 0.0
+
+    def true_position(self, q_servo) -> np.ndarray:
+        """The true joint angles a servo angle corresponds to."""
+        return np.asarray(q_servo, float) + self._offsets
+
+    # ------------------------------------------------------------------
+    def _update(self, context, discrete_state):
+        x = np.array(context.get_discrete_state(self._state).value())
+        n = NUM_JOINTS
+        cmd = x[:n]
+        if self._position.HasValue(context):
+            q_in = self._position.Eval(context)
+            # Fast path first (NaN fails both comparisons); the slow check words the error.
+            if np.all(q_in >= self._lo) and np.all(q_in <= self._hi):
+                cmd = q_in
+            else:
+                x[3 * n] += 1
+                x[3 * n + 1:] = q_in
+        sp = x[n:2 * n]
+        step = np.minimum(np.maximum(cmd - sp, -self._step_max), self._step_max)
+        x[:n] = cmd
+        x[n:2 * n] = sp + step
+        x[2 * n:3 * n] = step / self._dt
+        discrete_state.set_value(int(self._state), x)
+        return EventStatus.Succeeded()
+
+    def _calc_desired(self, context, output: BasicVector):
+        x = context.get_discrete_state(self._state).value()
+        n = NUM_JOINTS
+        output.SetFromVector(np.concatenate([x[n:2 * n] + self._offsets, x[2 * n:3 * n]]))
+
+    def _calc_commanded(self, context, output: BasicVector):
+        output.SetFromVector(context.get_discrete_state(self._state).value()[:NUM_JOINTS])
+
+    def _measured(self, context) -> np.ndarray:
+        q = self._plant_state.Eval(context)[:NUM_JOINTS] - self._offsets
+        if self._quantize:
+            q = np.round(q * ICS_COUNTS_PER_RAD) / ICS_COUNTS_PER_RAD
+        return q
+
+    def _calc_measured(self, context, output: BasicVector):
+        output.SetFromVector(self._measured(context))
+
+    def _calc_estimated(self, context, output: BasicVector):
+        v = self._plant_state.Eval(context)[NUM_JOINTS:]
+        output.SetFromVector(np.concatenate([self._measured(context), v]))
+
+    def _calc_status(self, context, output):
+        x = context.get_discrete_state(self._state).value()
+        rejected = int(x[3 * NUM_JOINTS])
+        error = ""
+        if rejected:
+            try:
+                self._limits.check_command(x[3 * NUM_JOINTS + 1:], "servo command")
+            except JointLimitError as e:
+                error = f"{e} (the last good command is held)"
+        output.set_value(ServoStatus(backend="sim", mode="running", rejected_commands=rejected,
+                                     last_error=error))
