@@ -135,7 +135,7 @@ def test_robust_loss_names_outliers_and_meets_figures(poses, loss):
     assert lm_len_err > 3 * np.abs(dut.x[8:11] - data.truth.lengths3_m).max()
     plain = solve_calibration(q=data.q, marker_C=data.marker_C,
                               options=SolveOptions(holdout_folds=0))
-    assert any("beyond the 99.9 % gate" in w for w in plain.warnings)
+    assert any("beyond the 99.99 % gate" in w for w in plain.warnings)
 
 
 def test_converges_from_perturbed_nominal_20_trials(poses):
@@ -273,3 +273,21 @@ def test_camera_to_arm_system_maps_targets():
     np.testing.assert_allclose(out.position_A, p_A, atol=1e-12)
     assert out.covariance_A.shape == (3, 3)
     np.testing.assert_allclose(np.trace(out.covariance_A), 3e-6, rtol=0.02)
+
+
+@pytest.mark.slow
+def test_converges_from_perturbed_nominal_200_trials(poses):
+    rng = np.random.default_rng(99)
+    data = make_synthetic(poses, rng)
+    floor = noise_floor_m(data)
+    for trial in range(200):
+        start = nominal().replace(
+            upper_arm_m=0.117 + rng.uniform(-0.02, 0.02),
+            lower_arm_m=0.121 + rng.uniform(-0.02, 0.02),
+            wrist_to_tip_m=0.337 + rng.uniform(-0.02, 0.02),
+            joint_offsets_rad=[0.0, *rng.uniform(-0.1, 0.1, 4)])
+        dut = solve_calibration(q=data.q, marker_C=data.marker_C,
+                                x0=ModelParameters.from_robot(start).to_vector(),
+                                options=SolveOptions(holdout_folds=0))
+        check_truth(f"trial {trial}", dut.x, data.truth)
+        assert abs(dut.rms_residual_m - floor) < 0.1 * floor

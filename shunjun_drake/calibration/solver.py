@@ -16,7 +16,7 @@ Why these steps:
 * Robust losses (Huber, Cauchy) sit inside the cost, with a scale schedule:
   least squares first, then the loss at a scale from the residuals' median,
   then at ~3 sigma of the inliers. Samples whose residual stays beyond the
-  chi-square 99.9 % gate are named as outliers.
+  chi-square 99.99 % gate are named as outliers.
 * Statistics: sigma^2 (J^T W J)^-1 at the optimum gives standard deviations and
   correlations; the column-normalised Jacobian's singular values flag
   parameters the poses do not determine; k-fold hold-out gives the error on
@@ -43,9 +43,9 @@ from .samples import CalibrationSample, samples_to_arrays
 
 log = logging.getLogger(__name__)
 
-#: chi-square(3) quantiles: median and 99.9 %, for a 3-D residual's norm^2.
+#: chi-square(3) quantiles: median and 99.99 %, for a 3-D residual's norm^2.
 _CHI2_3_MEDIAN = 2.366
-_CHI2_3_GATE = 16.27
+_CHI2_3_GATE = 21.11
 
 MIN_SAMPLES = 8          # below this the 15 parameters are barely determined
 RECOMMENDED_SAMPLES = 20
@@ -449,7 +449,7 @@ def solve_calibration(samples: list[CalibrationSample] | None = None, *,
         gate = np.sqrt(_CHI2_3_GATE) * _robust_sigma(norms**2)
         suspects = np.flatnonzero(norms > gate).tolist()
         if suspects:
-            warnings.append(f"samples {suspects} have residuals beyond the 99.9 % gate "
+            warnings.append(f"samples {suspects} have residuals beyond the 99.99 % gate "
                             f"({gate * 1e3:.1f} mm); consider --robust cauchy")
     if outliers:
         log.info("robust %s loss down-weighted samples %s", options.robust, outliers)
