@@ -233,7 +233,8 @@ class IcsServoInterface(LeafSystem):
                 status.last_error = str(e)
                 continue
             except _BUS_ERRORS as e:
-                status.last_error = f"joint `{JOINT_NAMES[j]}` (servo {sid}): {e}"
+                status.last_error = (f"safe stop ({c.safe_stop}); " if safe else "") + \
+                    f"joint `{JOINT_NAMES[j]}` (servo {sid}): {e}"
                 continue
             q[j] = m.to_rad(counts)
             fresh[j] = True
