@@ -72,11 +72,12 @@ def forward_kinematics(q, lengths, offsets=None):
     if theta.dtype == object:
         p = p * theta[..., :1]  # an array of the same scalar type (zeros)
     Rs, ps = [R], [p]
-    for n in range(NUM_JOINTS):
-        R = R @ _axis_rotation(JOINT_AXES[n], theta[..., n])
-        p = p + L[n] * R[..., :, 2]
-        Rs.append(R)
-        ps.append(p)
+    with np.errstate(invalid="ignore"):  # object arrays (Expression) trip numpy's checks
+        for n in range(NUM_JOINTS):
+            R = R @ _axis_rotation(JOINT_AXES[n], theta[..., n])
+            p = p + L[n] * R[..., :, 2]
+            Rs.append(R)
+            ps.append(p)
     return np.stack(ps, axis=-2), np.stack(Rs, axis=-3)
 
 

@@ -38,6 +38,7 @@ class SimServoInterface(LeafSystem):
         - plant_state
         output_ports:
         - desired_state
+        - feedforward_torque
         - position_commanded
         - position_measured
         - state_estimated
@@ -46,21 +47,29 @@ class SimServoInterface(LeafSystem):
     ``position``: servo angles [rad] (5). NaN or out-of-limit commands are
     refused: the last good command is held and the refusal counted in
     ``status``. ``plant_state``: the arm's true [q, v] (10) from the plant.
-    ``desired_state``: [q, v] (10) for the plant's PD actuators (true angles).
+    ``desired_state``: [q, v] (10) for the plant's PD actuators (true angles);
+    ``feedforward_torque``: the servo's acceleration feed-forward (5) [N m].
     ``position_commanded``: the accepted command (5). ``position_measured``:
     servo angles read back, quantised to ICS counts (5). ``state_estimated``:
     [position_measured, v] (10). ``status``: a ServoStatus.
     """
 
     def __init__(self, true_robot: RobotParams, controller_limits: RobotParams | None = None, *,
-                 period_s: float = 1e-3, initial_position_rad=None, quantize: bool = True):
+                 period_s: float = 1e-3, initial_position_rad=None, quantize: bool = True,
+                 acceleration_rad_s2=None, inertia_kgm2=None):
         super().__init__()
         self._true = true_robot
         # Limits that the command is checked against: the controller's robot
         # (its YAML is what the user wrote), defaulting to the true robot.
         self._limits = controller_limits or true_robot
         self._offsets = true_robot.offsets
-        self._step_max = true_robot.velocity_limit * period_s
+        self._vmax = true_robot.velocity_limit
+        # The servo's own acceleration (servos.md section 3 estimates); None = instant.
+        self._amax = (np.full(NUM_JOINTS, np.inf) if acceleration_rad_s2 is None
+                      else np.asarray(acceleration_rad_s2, float))
+        # Inertia each servo assumes for its acceleration feed-forward [kg m^2].
+        self._inertia = (np.zeros(NUM_JOINTS) if inertia_kgm2 is None
+                         else np.asarray(inertia_kgm2, float))
         self._lo, self._hi = self._limits.lower, self._limits.upper
         self._dt = period_s
         self._quantize = quantize
@@ -68,14 +77,17 @@ class SimServoInterface(LeafSystem):
             initial_position_rad, float)
         self._limits.check_command(q0, "initial_position_rad")
         # Discrete state: [command (5), setpoint (5), setpoint rate (5), rejected count,
-        # the last refused command (5)] -- the status words the refusal from it.
-        x0 = np.concatenate([q0, q0, np.zeros(NUM_JOINTS), [0.0], np.zeros(NUM_JOINTS)])
+        # the last refused command (5), setpoint acceleration (5)] -- the status words
+        # a refusal from the stored command.
+        x0 = np.concatenate([q0, q0, np.zeros(NUM_JOINTS), [0.0], np.zeros(2 * NUM_JOINTS)])
         self._state = self.DeclareDiscreteState(x0)
         self._position = self.DeclareVectorInputPort("position", NUM_JOINTS)
         self._plant_state = self.DeclareVectorInputPort("plant_state", 2 * NUM_JOINTS)
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
         state_only = {self.all_state_ticket()}
         self.DeclareVectorOutputPort("desired_state", 2 * NUM_JOINTS, self._calc_desired,
+                                     prerequisites_of_calc=state_only)
+        self.DeclareVectorOutputPort("feedforward_torque", NUM_JOINTS, self._calc_feedforward,
                                      prerequisites_of_calc=state_only)
         self.DeclareVectorOutputPort("position_commanded", NUM_JOINTS, self._calc_commanded,
                                      prerequisites_of_calc=state_only)
@@ -113,12 +125,22 @@ class SimServoInterface(LeafSystem):
                 cmd = q_in
             else:
                 x[3 * n] += 1
-                x[3 * n + 1:] = q_in
-        sp = x[n:2 * n]
-        step = np.minimum(np.maximum(cmd - sp, -self._step_max), self._step_max)
+                x[3 * n + 1:4 * n + 1] = q_in
+        sp, v = x[n:2 * n], x[2 * n:3 * n]
+        dt = self._dt
+        # Time-optimal approach: run at the speed limit, brake at the servo's
+        # acceleration so as to stop on the target.
+        e = cmd - sp
+        v_goal = np.sign(e) * np.minimum(self._vmax, np.sqrt(2.0 * self._amax * np.abs(e)))
+        v_new = v + np.clip(v_goal - v, -self._amax * dt, self._amax * dt)
+        step = v_new * dt
+        arrive = np.abs(e) <= np.abs(step) + 1e-12
+        step = np.where(arrive, e, step)
+        v_new = np.where(arrive, 0.0, v_new)
         x[:n] = cmd
         x[n:2 * n] = sp + step
-        x[2 * n:3 * n] = step / self._dt
+        x[2 * n:3 * n] = v_new
+        x[4 * n + 1:] = (v_new - v) / dt
         discrete_state.set_value(int(self._state), x)
         return EventStatus.Succeeded()
 
@@ -126,6 +148,10 @@ class SimServoInterface(LeafSystem):
         x = context.get_discrete_state(self._state).value()
         n = NUM_JOINTS
         output.SetFromVector(np.concatenate([x[n:2 * n] + self._offsets, x[2 * n:3 * n]]))
+
+    def _calc_feedforward(self, context, output: BasicVector):
+        x = context.get_discrete_state(self._state).value()
+        output.SetFromVector(self._inertia * x[4 * NUM_JOINTS + 1:])
 
     def _calc_commanded(self, context, output: BasicVector):
         output.SetFromVector(context.get_discrete_state(self._state).value()[:NUM_JOINTS])
@@ -149,7 +175,8 @@ class SimServoInterface(LeafSystem):
         error = ""
         if rejected:
             try:
-                self._limits.check_command(x[3 * NUM_JOINTS + 1:], "servo command")
+                self._limits.check_command(x[3 * NUM_JOINTS + 1:4 * NUM_JOINTS + 1],
+                                           "servo command")
             except JointLimitError as e:
                 error = f"{e} (the last good command is held)"
         output.set_value(ServoStatus(backend="sim", mode="running", rejected_commands=rejected,

@@ -56,10 +56,18 @@ class SimServos:
     time_step_s: float = 0.002
     # PD gains per joint [N m / rad] and [N m s / rad].
     position_gain: list[float] = field(default_factory=lambda: [300.0, 150.0, 120.0, 40.0, 40.0])
-    damping_gain: list[float] = field(default_factory=lambda: [4.0, 1.5, 1.2, 0.25, 0.25])
+    damping_gain: list[float] = field(default_factory=lambda: [9.0, 3.0, 3.5, 1.2, 1.2])
     # Motor inertia reflected through each servo's gearbox [kg m^2] (an estimate:
     # ~1e-7 kg m^2 rotors behind ~300:1 gears); it also keeps the dynamics well conditioned.
     rotor_inertia_kgm2: list[float] = field(default_factory=lambda: [0.008, 0.004, 0.004, 0.002, 0.002])
+    # The servos' own acceleration [rad/s^2]: between the planner's limits and servos.md's
+    # upper-bound estimates (section 3), so that the effort limits can deliver it.
+    servo_acceleration_rad_s2: list[float] = field(
+        default_factory=lambda: [60.0, 100.0, 60.0, 120.0, 120.0])
+    # Inertia each servo assumes for its acceleration feed-forward [kg m^2]: the
+    # rotor inertia plus half the worst-case arm inertia of servos.md section 3.
+    feedforward_inertia_kgm2: list[float] = field(
+        default_factory=lambda: [0.0185, 0.0076, 0.0076, 0.003, 0.003])
     # Quantise measured positions to ICS counts (0.034 deg), as the real servos report.
     quantize_measured: bool = True
 
@@ -143,7 +151,8 @@ def validate_scenario(s: Scenario, source: str = "scenario") -> None:
         if not 1e-4 <= s.servos.time_step_s <= 0.01:
             raise ConfigError(f"{source}: `servos.time_step_s` = {s.servos.time_step_s} s is out "
                               f"of range [1e-4, 0.01] s")
-        for name in ("position_gain", "damping_gain", "rotor_inertia_kgm2"):
+        for name in ("position_gain", "damping_gain", "rotor_inertia_kgm2",
+                     "servo_acceleration_rad_s2", "feedforward_inertia_kgm2"):
             v = getattr(s.servos, name)
             if len(v) != NUM_JOINTS or not all(math.isfinite(x) and x >= 0 for x in v):
                 raise ConfigError(f"{source}: `servos.{name}` must be {NUM_JOINTS} "
@@ -216,11 +225,14 @@ def _add_sim_servos(builder, plant, models, scenario, true_robot, ctrl_robot):
     servo = builder.AddSystem(SimServoInterface(
         true_robot, ctrl_robot, period_s=cfg.time_step_s,
         initial_position_rad=scenario.initial_position_rad,
-        quantize=cfg.quantize_measured))
+        quantize=cfg.quantize_measured, acceleration_rad_s2=cfg.servo_acceleration_rad_s2,
+        inertia_kgm2=cfg.feedforward_inertia_kgm2))
     servo.set_name("servo_interface")
     builder.Connect(plant.get_state_output_port(models.arm), servo.GetInputPort("plant_state"))
     builder.Connect(servo.GetOutputPort("desired_state"),
                     plant.get_desired_state_input_port(models.arm))
+    builder.Connect(servo.GetOutputPort("feedforward_torque"),
+                    plant.get_actuation_input_port(models.arm))
     return servo
 
 

@@ -1,0 +1,225 @@
+"""`shunjun demo`: the simulated robot strikes the opponent's men.
+
+This first version plays chudan -> front wind-up -> men strike -> home with a
+hand-computed plan: the strike posture by a small least-squares IK on the
+seed's kinematics, rest-to-rest cubic segments timed to the joint limits. It
+judges the strike from the station's contacts (valid part on the men and
+nothing else touched), prints a table and ends with one JSON line.
+"""
+
+import argparse
+import json
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.primitives import TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
+from pydrake.systems.framework import DiagramBuilder
+from scipy.optimize import least_squares
+
+from . import scene
+from .errors import UnreachableTargetError
+from .hits import StrikeOutcome, classify_strike
+from .kinematics import forward_kinematics
+from .robot import NUM_JOINTS, RobotParams
+from .station import CHUDAN_RAD, Scenario, load_scenario, make_station, resolve_robot
+
+log = logging.getLogger(__name__)
+
+#: Front wind-up (servo angles, rad): upper arm raised, shinai up and back.
+FRONT_WINDUP_RAD = [0.8, 0.0, 1.2, 0.0, 0.3]
+
+
+def target_centre_A(kind: str, placement: scene.OpponentPlacement) -> np.ndarray:
+    """True centre of one of the opponent's targets in the arm frame A [m]."""
+    p_O = scene.opponent_target_centres_O()[kind]
+    return (scene.X_WA.inverse() @ placement.X_WO()) @ p_O
+
+
+def strike_posture(robot: RobotParams, point_A, direction_A, *, distance_from_tip_m: float,
+                   q_guess=None) -> np.ndarray:
+    """Servo angles that put the shinai point `distance_from_tip_m` back from the tip at
+    `point_A` with the shinai along `direction_A` (least squares on the seed FK)."""
+    point_A = np.asarray(point_A, float)
+    d = np.asarray(direction_A, float) / np.linalg.norm(direction_A)
+    lengths = robot.link_lengths_m
+
+    def residual(q):
+        p, R = forward_kinematics(q, lengths, robot.offsets)
+        z = R[5, :, 2]
+        pt = p[5] - distance_from_tip_m * z
+        return np.concatenate([pt - point_A, 0.005 * (z - d)])
+
+    best = None
+    guesses = [q_guess] if q_guess is not None else []
+    guesses += [FRONT_WINDUP_RAD, CHUDAN_RAD, [0.3, 0.0, 0.8, 0.0, 0.3]]
+    for g in guesses:
+        r = least_squares(residual, np.asarray(g, float), bounds=(robot.lower, robot.upper))
+        if best is None or r.cost < best.cost:
+            best = r
+    err = np.linalg.norm(residual(best.x)[:3])
+    if err > 1e-3:
+        raise UnreachableTargetError(
+            f"no posture puts the shinai point {distance_from_tip_m:.3f} m from the tip at "
+            f"{np.round(point_A, 3).tolist()} m (A frame); best position error {err * 1000:.1f} mm")
+    return best.x
+
+
+def rest_to_rest(postures: list, robot: RobotParams, *, dwell_s=None) -> PiecewisePolynomial:
+    """Cubic rest-to-rest segments through postures, each as short as the limits allow.
+
+    A cubic from rest to rest over T peaks at 1.5 d/T in velocity and 6 d/T^2 in
+    acceleration, so T = max over joints of max(1.5 d/v, sqrt(6 d/a)).
+    """
+    q = [np.asarray(p, float) for p in postures]
+    dwell_s = dwell_s or [0.0] * len(q)
+    times, knots = [0.0], [q[0]]
+    for k in range(1, len(q)):
+        delta = np.abs(q[k] - q[k - 1])
+        T = max(float(np.max(1.5 * delta / robot.velocity_limit)),
+                float(np.max(np.sqrt(6.0 * delta / robot.acceleration_limit))), 0.05)
+        times.append(times[-1] + T)
+        knots.append(q[k])
+        if dwell_s[k] > 0:
+            times.append(times[-1] + dwell_s[k])
+            knots.append(q[k])
+    samples = np.array(knots).T
+    return PiecewisePolynomial.CubicHermite(times, samples, np.zeros_like(samples))
+
+
+@dataclass
+class StrikeRun:
+    """One simulated strike and its verdict."""
+    outcome: StrikeOutcome
+    duration_s: float
+    sim_wall_s: float
+    max_command_error_rad: float
+    figures: dict = field(default_factory=dict)
+
+
+def simulate_trajectory(scenario: Scenario, trajectory: PiecewisePolynomial, technique: str, *,
+                        meshcat=None, settle_s: float = 0.3) -> StrikeRun:
+    """Run `trajectory` (servo angles) on the station and judge the strike."""
+    station = make_station(scenario, meshcat=meshcat)
+    builder = DiagramBuilder()
+    builder.AddSystem(station)
+    source = builder.AddSystem(TrajectorySource(trajectory))
+    builder.Connect(source.get_output_port(), station.GetInputPort("position"))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    if meshcat is not None:
+        meshcat.StartRecording()
+    simulator.Initialize()
+    t_end = trajectory.end_time() + settle_s
+    wall = time.perf_counter()
+    simulator.AdvanceTo(t_end)
+    wall = time.perf_counter() - wall
+    if meshcat is not None:
+        meshcat.StopRecording()
+        meshcat.PublishRecording()
+    station_ctx = station.GetMyContextFromRoot(context)
+    contacts = station.GetOutputPort("contacts").Eval(station_ctx)
+    q_meas = station.GetOutputPort("position_measured").Eval(station_ctx)
+    err = float(np.max(np.abs(q_meas - trajectory.value(trajectory.end_time()).ravel())))
+    outcome = classify_strike(list(contacts), technique)
+    return StrikeRun(outcome, t_end, wall, err)
+
+
+def hand_planned_men(scenario: Scenario, robot: RobotParams, *, aim: str = "valid"):
+    """The demo's hand-computed men strike: (trajectory, strike posture, time of strike).
+
+    aim: "valid" (middle of the valid part on the men's top, 3 mm deep),
+    "wrong_part" (a point 0.2 m from the tip) or "miss" (6 cm above the men).
+    """
+    men = target_centre_A("men", scenario.opponent)
+    radius = 0.045
+    down = np.array([0.0, 1.0, 0.0])  # A: y is down
+    direction = np.array([0.0, 0.55, 0.835])  # forward and 33 degrees down
+    dist_from_tip = {"valid": 0.05, "wrong_part": 0.20, "miss": 0.05}[aim]
+    depth = 0.003
+    point = men - down * (radius - depth)
+    if aim == "miss":
+        point = men - down * (radius + 0.06)
+    q_strike = strike_posture(robot, point, direction, distance_from_tip_m=dist_from_tip)
+    home, windup = np.array(CHUDAN_RAD), np.array(FRONT_WINDUP_RAD)
+    traj = rest_to_rest([home, windup, q_strike, windup, home], robot,
+                        dwell_s=[0, 0, 0.08, 0, 0])
+    t_strike = float(traj.get_segment_times()[2])
+    return traj, q_strike, t_strike
+
+
+def run_demo(scenario: Scenario, *, html: str | None = None, quick: bool = False) -> dict:
+    """The demo's figures (also printed by the CLI)."""
+    meshcat = None
+    if html:
+        from pydrake.geometry import StartMeshcat
+        meshcat = StartMeshcat()
+    # Until calibration is wired in, plan with the true robot (a perfectly
+    # calibrated controller); the calibration issue replaces this.
+    robot = resolve_robot(scenario.true_robot)
+    t0 = time.perf_counter()
+    traj, q_strike, t_strike = hand_planned_men(scenario, robot)
+    plan_ms = (time.perf_counter() - t0) * 1000
+    run = simulate_trajectory(scenario, traj, "men", meshcat=meshcat)
+    figures = {
+        "technique": "men",
+        "result": run.outcome.result,
+        "valid_hits": int(run.outcome.valid),
+        "strikes": 1,
+        "message": run.outcome.message,
+        "time_to_contact_s": round(run.outcome.first_hit_time_s, 4)
+        if math.isfinite(run.outcome.first_hit_time_s) else None,
+        "planned_strike_time_s": round(t_strike, 4),
+        "trajectory_s": round(traj.end_time(), 4),
+        "plan_ms": round(plan_ms, 2),
+        "sim_real_time_factor": round(run.duration_s / run.sim_wall_s, 2),
+        "final_tracking_error_deg": round(math.degrees(run.max_command_error_rad), 3),
+        "contacts": [f"{c.arm_part}->{c.other_model}::{c.other_part}@{c.time_s:.3f}s"
+                     for c in run.outcome.contacts],
+    }
+    if html and meshcat is not None:
+        path = Path(html)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(meshcat.StaticHtml())
+        os.replace(tmp, path)
+        figures["html"] = str(path)
+    return figures
+
+
+def _print_table(figures: dict) -> None:
+    rows = [("technique", figures["technique"]), ("result", figures["result"]),
+            ("detail", figures["message"]),
+            ("contact time [s]", figures["time_to_contact_s"]),
+            ("planned strike [s]", figures["planned_strike_time_s"]),
+            ("trajectory [s]", figures["trajectory_s"]),
+            ("plan [ms]", figures["plan_ms"]),
+            ("sim real-time factor", figures["sim_real_time_factor"])]
+    width = max(len(r[0]) for r in rows)
+    for k, v in rows:
+        print(f"  {k:<{width}}  {v}")
+
+
+def add_subparser(subparsers, name: str, help: str) -> None:
+    p = subparsers.add_parser(name, help=help, description=(
+        "Simulate Shunjun against the opponent: plan a men strike, play it on the "
+        "simulated servos, and judge it from the contacts. Ends with one JSON line."))
+    p.add_argument("--scenario", default=None,
+                   help="scenario YAML (default: diagrams/sim.yaml)")
+    p.add_argument("--html", default=None, help="save the Meshcat recording as a standalone page")
+    p.set_defaults(func=_cli)
+
+
+def _cli(args: argparse.Namespace) -> int:
+    from .station import DIAGRAMS_DIR
+    scenario = load_scenario(args.scenario or DIAGRAMS_DIR / "sim.yaml")
+    figures = run_demo(scenario, html=args.html)
+    _print_table(figures)
+    print(json.dumps(figures))
+    return 0 if figures["result"] == "valid_hit" else 1
