@@ -49,3 +49,22 @@ def test_meshcat_page(tmp_path):
     page = html.read_text()
     assert page.startswith("<!DOCTYPE html>") or "<html" in page[:500]
     assert "calibration/measured" in page or len(page) > 100_000
+
+
+@pytest.mark.slow
+def test_sim_in_the_loop_collect_and_solve(tmp_path):
+    """Drive the simulated station, record 50 poses, calibrate: <= 5 mm from > 150 mm."""
+    from shunjun_drake.calibration import SolveOptions, solve_calibration, samples_to_arrays
+    from shunjun_drake.calibration.model import predict
+    from shunjun_drake.robot import nominal
+    out = tmp_path / "sim.jsonl"
+    assert main(["calibrate", "collect", "--scenario", "diagrams/sim.yaml", "-o", str(out),
+                 "-n", "50"]) == 0
+    _, samples = read_samples(out, robot="nominal")
+    assert len(samples) >= 40
+    q, m = samples_to_arrays(samples)
+    seed_style = ModelParameters.from_robot(nominal()).to_vector()  # S R = I, t = 0
+    assert np.linalg.norm(predict(seed_style, q) - m, axis=1).mean() > 0.150
+    result = solve_calibration(samples, options=SolveOptions(robust="cauchy"))
+    assert result.mean_residual_m <= 0.005
+    np.testing.assert_allclose(result.params.lengths3_m, seed_measured().lengths3_m, atol=1.5e-3)

@@ -65,11 +65,12 @@ class Workspace:
     shoulder, the stand a vertical column under it, the camera a sphere.
     """
 
-    floor_y_m: float = 0.60            # floor is at y_A = this (y points down)
+    floor_y_m: float = 0.30            # floor at y_A = this (scene: shoulder 0.30 m up; y down)
     clearance_m: float = 0.05          # every joint and the tip stay this far from obstacles
     stand_half_width_m: float = 0.08   # column |x|, |z| <= this, for y_A >= stand_top_y_m
     stand_top_y_m: float = 0.06
     camera_keepout_m: float = 0.12     # radius around the camera centre
+    max_forward_m: float = float("inf")  # stay behind z_A = this (e.g. the opponent's front)
 
     def free(self, points_A: np.ndarray, camera_A: np.ndarray) -> np.ndarray:
         """(N,) True where all points (N, K, 3) of a pose are in free space."""
@@ -79,7 +80,8 @@ class Workspace:
         in_stand = ((np.abs(points_A[..., 0]) <= w) & (np.abs(points_A[..., 2]) <= w)
                     & (points_A[..., 1] >= self.stand_top_y_m - c))
         near_cam = np.linalg.norm(points_A - camera_A, axis=-1) <= self.camera_keepout_m
-        return above_floor & ~in_stand.any(axis=-1) & ~near_cam.any(axis=-1)
+        behind = (points_A[..., 2] <= self.max_forward_m - c).all(axis=-1)
+        return above_floor & behind & ~in_stand.any(axis=-1) & ~near_cam.any(axis=-1)
 
 
 @dataclass
@@ -109,7 +111,9 @@ def feasible_candidates(robot: RobotParams, params: ModelParameters, rng: np.ran
     p, _ = forward_kinematics(q, params.lengths3_m, params.offsets5_rad)
     # The camera centre in A: p_A = R^T S^-1 (0 - t).
     cam_A = params.rotation.T @ (-params.translation_m / params.scale)
-    free = workspace.free(p[:, 1:, :], cam_A)
+    # Joints, tip and link midpoints must all be in free space.
+    pts = np.concatenate([p[:, 1:, :], 0.5 * (p[:, 1:, :] + p[:, :-1, :])], axis=1)
+    free = workspace.free(pts, cam_A)
     return q[seen & free]
 
 
@@ -156,12 +160,22 @@ def generate_poses(n: int = 50, *, robot: RobotParams | None = None,
         chosen.append(best)
         available[best] = False
         info = info + J[best].T @ J[best]
-    Q = q[chosen]
+    Q = _order_by_travel(q[chosen])
     from .solver import observability
     cond, _, _ = observability(x, Q, np.zeros((n, 3)))
     logdet = float(np.linalg.slogdet(info)[1])
     log.info("generated %d poses from %d candidates; condition number %.1f", n, len(q), cond)
     return PoseSet(q=Q, condition_number=cond, log_det=logdet, candidates=len(q))
+
+
+def _order_by_travel(q: np.ndarray) -> np.ndarray:
+    """Greedy nearest-neighbour order (joint space), so the arm travels little between poses."""
+    left = list(range(len(q)))
+    order = [left.pop(0)]
+    while left:
+        d = np.abs(q[left] - q[order[-1]]).max(axis=1)
+        order.append(left.pop(int(np.argmin(d))))
+    return q[order]
 
 
 def random_visible_poses(n: int, rng: np.random.Generator, **kw) -> np.ndarray:

@@ -1,0 +1,221 @@
+"""Collect calibration samples by driving the station (simulation or real) through poses.
+
+For each pose: command it on the station's ``position`` input, advance until
+``position_measured`` has settled, measure the marker on the shinai tip in
+the camera frame, gate the measurement against the current model's
+prediction, and append the sample (fsync'd) to the samples file. The model
+used for gating is refined by a quick calibration solve as samples arrive.
+
+Marker measurement, in order of preference:
+
+* the station's camera: an output port whose name contains ``point_cloud``
+  (an organized cloud in C with RGB); the green marker points' centroid,
+  pushed back by half the sphere's radius along the viewing ray (the camera
+  sees only the near cap);
+* in simulation without a camera: the marker's true position from the plant,
+  mapped into C with the scenario's camera pose and scale, plus Gaussian
+  noise -- so collection and calibration can run before perception exists.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import CalibrationError
+from ..robot import NUM_JOINTS, RobotParams
+from .model import ModelParameters, predict
+from .poses import generate_poses
+from .samples import CalibrationSample, SamplesHeader, SamplesWriter
+from .solver import SolveOptions, solve_calibration
+
+log = logging.getLogger(__name__)
+
+MARKER_RADIUS_M = 0.015
+MARKER_RGB = np.array([0.1, 0.8, 0.25])
+
+
+@dataclass
+class CollectOptions:
+    """How to wait for the arm and judge a marker measurement."""
+
+    settle_tolerance_rad: float = 0.02    # |q_measured - q_commanded| per joint (gravity droop)
+    settle_speed_rad_s: float = 0.02      # and joint speeds below this
+    settle_timeout_s: float = 4.0         # per pose (simulated or real time)
+    step_s: float = 0.05                  # simulator advance per check
+    initial_gate_m: float = 0.30          # gate before the model is refined [m]
+    min_gate_m: float = 0.03              # gate floor once calibrated [m]
+    refine_every: int = 10                # re-solve the gating model every this many samples
+    oracle_noise_m: float = 0.002         # simulated marker noise without a camera [m]
+
+
+def _cloud_port(station):
+    for i in range(station.num_output_ports()):
+        port = station.get_output_port(i)
+        if "point_cloud" in port.get_name():
+            return port
+    return None
+
+
+def marker_from_cloud(cloud, *, rgb=MARKER_RGB, tolerance=0.25, min_points=5) -> np.ndarray | None:
+    """The marker centre in the cloud's frame from its green points, or None."""
+    xyz = np.asarray(cloud.xyzs()).T
+    colours = np.asarray(cloud.rgbs()).T / 255.0 if cloud.has_rgbs() else None
+    if colours is None:
+        return None
+    ok = np.isfinite(xyz).all(axis=1) & (np.linalg.norm(colours - rgb, axis=1) < tolerance)
+    if ok.sum() < min_points:
+        return None
+    c = xyz[ok].mean(axis=0)
+    return c + 0.5 * MARKER_RADIUS_M * c / np.linalg.norm(c)
+
+
+class _StationRig:
+    """The station under a Simulator, with the ports collection needs."""
+
+    def __init__(self, scenario):
+        from pydrake.systems.analysis import Simulator
+        from ..station import make_station, station_plant
+        from .. import scene
+        self.scenario = scenario
+        self.station = make_station(scenario)
+        self.simulator = Simulator(self.station)
+        self.context = self.simulator.get_mutable_context()
+        self.position = self.station.GetInputPort("position")
+        self.measured = self.station.GetOutputPort("position_measured")
+        self.estimated = self.station.GetOutputPort("state_estimated")
+        self.cloud = _cloud_port(self.station)
+        self.plant = station_plant(self.station)
+        self.X_AC = scenario.camera_pose.X_AC()
+        self.scale_C = np.asarray(scenario.camera_pose.scale, float)
+        self.X_WA = scene.X_WA
+        self.rng = np.random.default_rng(scenario.random_seed)
+        from ..robot import resolve_robot
+        self.true_robot = resolve_robot(scenario.true_robot)
+        self.position.FixValue(self.context, np.asarray(scenario.initial_position_rad, float))
+        self.simulator.Initialize()
+
+    def move_to(self, q: np.ndarray, opts: CollectOptions) -> tuple[np.ndarray, bool]:
+        self.position.FixValue(self.context, q)
+        t_end = self.context.get_time() + opts.settle_timeout_s
+        while self.context.get_time() < t_end:
+            self.simulator.AdvanceTo(self.context.get_time() + opts.step_s)
+            qm = np.array(self.measured.Eval(self.context))
+            v = np.array(self.estimated.Eval(self.context))[NUM_JOINTS:]
+            if (np.abs(qm - q).max() < opts.settle_tolerance_rad
+                    and np.abs(v).max() < opts.settle_speed_rad_s):
+                return qm, True
+        return np.array(self.measured.Eval(self.context)), False
+
+    def measure_marker(self, opts: CollectOptions) -> np.ndarray | None:
+        if self.cloud is not None:
+            return marker_from_cloud(self.cloud.Eval(self.context))
+        plant_context = self.plant.GetMyContextFromRoot(self.context)
+        body = self.plant.GetBodyByName("shinai")
+        X_WB = self.plant.EvalBodyPoseInWorld(plant_context, body)
+        # The marker sphere sits at the shinai tip, (0, 0, L4) in the shinai body.
+        L4 = self.true_robot.wrist_to_tip_m
+        p_W = X_WB.multiply(np.array([0.0, 0.0, L4]))
+        p_C = self.X_AC.inverse().multiply(self.X_WA.inverse().multiply(p_W))
+        return self.scale_C * p_C + self.rng.normal(scale=opts.oracle_noise_m, size=3)
+
+
+def initial_model(robot: RobotParams, scenario) -> ModelParameters:
+    """The ruler model with the camera's nominal mounting pose (for poses and gating)."""
+    X_CA = scenario.camera_pose.X_AC().inverse()
+    return ModelParameters.from_robot(robot, SR=X_CA.rotation().matrix(),
+                                      t_m=X_CA.translation())
+
+
+def collect_samples(scenario_path: str, output: str, *, n: int = 50, resume: bool = False,
+                    seed: int = 0, options: CollectOptions | None = None,
+                    progress: Callable[[int, int, str], None] | None = None,
+                    scenario=None) -> list[CalibrationSample]:
+    """Drive the station through n generated poses and record samples to `output`.
+
+    Returns every sample in the file (including resumed ones).
+
+    Raises:
+        CalibrationError: when the arm does not settle or the marker is not
+            seen on too many poses.
+    """
+    from ..station import controller_robot, load_scenario
+    opts = options or CollectOptions()
+    scenario = copy.deepcopy(scenario) if scenario is not None else load_scenario(scenario_path)
+    scenario.calibration_marker = True
+    robot = controller_robot(scenario)
+    model = initial_model(robot, scenario)
+    from .poses import Workspace
+    from .. import scene
+    # Keep clear of the opponent: its front is about distance_m - 0.1 m ahead of the stand.
+    front_A = scenario.opponent.distance_m - 0.10 - float(scene.P_W_SHOULDER[0])
+    poses = generate_poses(n, robot=robot, params=model, rng=np.random.default_rng(seed),
+                           workspace=Workspace(max_forward_m=front_A)).q
+    header = SamplesHeader(robot=robot.name, camera=type(scenario.camera).__name__,
+                           note=f"scenario {scenario_path}; seed {seed}")
+    rig = _StationRig(scenario)
+    report = progress or (lambda i, k, msg: log.info("[%d/%d] %s", i, k, msg))
+    x_model = model.to_vector()
+    gate = opts.initial_gate_m
+    rejected = 0
+    with SamplesWriter(output, header, resume=resume) as writer:
+        start = len(writer.existing)
+        if start:
+            report(start, n, f"resuming after {start} samples")
+            x_model, gate = _refine(writer.existing, robot, x_model, gate, opts)
+        for i in range(start, n):
+            q = poses[i]
+            robot.check_command(q, f"calibration pose {i}")
+            q_meas, settled = rig.move_to(q, opts)
+            if not settled:  # blocked on the way? go via the home posture once
+                rig.move_to(np.asarray(scenario.initial_position_rad, float), opts)
+                q_meas, settled = rig.move_to(q, opts)
+            if not settled:
+                report(i + 1, n, f"pose {i} did not settle (error "
+                       f"{np.abs(q_meas - q).max():.4f} rad); skipped")
+                rejected += 1
+                continue
+            marker = rig.measure_marker(opts)
+            if marker is None:
+                report(i + 1, n, f"pose {i}: marker not seen; skipped")
+                rejected += 1
+                continue
+            predicted = predict(x_model, q_meas)[0]
+            err = float(np.linalg.norm(marker - predicted))
+            if err > gate:
+                report(i + 1, n, f"pose {i}: marker {err * 1e3:.0f} mm from the prediction "
+                       f"(gate {gate * 1e3:.0f} mm); skipped")
+                rejected += 1
+                continue
+            writer.append(CalibrationSample(q_commanded=q.tolist(), q_measured=q_meas.tolist(),
+                                            marker_C=marker.tolist(), confidence=1.0,
+                                            time_s=float(rig.context.get_time())))
+            k = len(writer.existing)
+            report(i + 1, n, f"sample {k}: marker {np.round(marker, 4).tolist()} m, "
+                   f"{err * 1e3:.1f} mm from the model")
+            if k >= 12 and k % opts.refine_every == 0:
+                x_model, gate = _refine(writer.existing, robot, x_model, gate, opts)
+        samples = list(writer.existing)
+    if rejected > n // 2:
+        raise CalibrationError(f"{rejected} of {n} poses gave no usable sample; check the "
+                               f"camera sees the marker (scenario calibration_marker) and the "
+                               f"servos settle")
+    return samples
+
+
+def _refine(samples, robot, x_model, gate, opts):
+    """A quick calibration of what is recorded so far, to tighten the gate."""
+    if len(samples) < 12:
+        return x_model, gate
+    try:
+        res = solve_calibration(samples, robot=robot,
+                                options=SolveOptions(robust="cauchy", holdout_folds=0,
+                                                     require_observable=False))
+    except CalibrationError as e:
+        log.info("gating model not refined yet: %s", e)
+        return x_model, gate
+    return res.x, max(opts.min_gate_m, 6.0 * res.rms_residual_m)
