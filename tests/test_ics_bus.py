@@ -167,6 +167,37 @@ def test_port_errors_are_clear(tmp_path):
         IcsBus("loop://", 9600)
 
 
+def test_permission_error_names_dialout_and_port():
+    import errno
+
+    import serial
+
+    from shunjun_drake.ics.bus import _port_error
+    e = serial.SerialException(errno.EACCES, "could not open port /dev/ttyUSB0: [Errno 13] "
+                                             "Permission denied: '/dev/ttyUSB0'")
+    msg = str(_port_error("/dev/ttyUSB0", e))
+    assert "dialout" in msg and "--port" in msg and "/dev/ttyUSB0" in msg
+
+
+def test_any_pyserial_url_loop():
+    # loop:// has no file descriptor: the pyserial read path. The echo comes
+    # back, no servo answers.
+    with IcsBus("loop://", 115200, timeout_s=0.003) as b:
+        with pytest.raises(ServoTimeoutError, match="servo 2: position: no reply after the echo"):
+            b.set_position(2, 7500)
+        assert b.health(2).retries == 1
+
+
+def test_wire_time_is_modelled_on_request():
+    with IcsEmulator(wire_baudrate=115200) as e, IcsBus(e.port, 115200, timeout_s=0.003) as b:
+        t0 = time.perf_counter()
+        for _ in range(20):
+            b.set_position(1, 7500)
+        per = (time.perf_counter() - t0) / 20
+        assert per >= P.wire_time_s(6, 115200)  # 573 us per position transaction
+        assert b.health(1).failures == 0
+
+
 def test_closed_emulator_is_a_port_error():
     e = IcsEmulator().start()
     b = IcsBus(e.port, 1250000, timeout_s=0.003)

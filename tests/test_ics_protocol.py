@@ -5,7 +5,7 @@ import math
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from shunjun_drake.errors import ServoProtocolError, ServoValueError
+from shunjun_drake.errors import ServoEchoError, ServoProtocolError, ServoValueError
 from shunjun_drake.ics import protocol as P
 
 H = bytes.fromhex
@@ -60,6 +60,25 @@ def test_id0_at_115200_quirk():
     assert P.decode_position_reply(0, H("80 3A 4C")) == 7500
     with pytest.raises(ServoProtocolError):
         P.decode_position_reply(0, H("80 3A 4C"), baudrate=1250000)
+
+
+def test_split_echo():
+    assert P.split_echo(H("82 3E 40"), H("82 3E 40 02 3E 3E"), 3) == H("02 3E 3E")
+    with pytest.raises(ServoEchoError, match="servo 2"):
+        P.split_echo(H("82 3E 40"), H("82 3E 41 02 3E 3E"), 3, servo_id=2)  # last byte differs
+    with pytest.raises(ServoEchoError):
+        P.split_echo(H("82 0D 40"), H("82 0A 40 02 3E 3E"), 3)  # the ICRNL mangling
+    with pytest.raises(ServoProtocolError, match="expected 3 echo"):
+        P.split_echo(H("82 3E 40"), H("82 3E 40"), 3)  # echo only: no servo answered
+
+
+@settings(max_examples=200, deadline=None)
+@given(rx=st.binary(max_size=10))
+def test_split_echo_raises_only_protocol_errors(rx):
+    try:
+        P.split_echo(H("82 3E 40"), rx, 3)
+    except ServoProtocolError:
+        pass
 
 
 # -- section 5/6: parameters ---------------------------------------------------

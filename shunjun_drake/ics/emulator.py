@@ -134,12 +134,15 @@ class IcsEmulator:
         eeprom_write_s: time an EEPROM write takes before its reply [s].
         id0_header_0x80: answer ID 0's position command with 0x80 (ICS 2.0
             compatibility at 115200).
+        wire_baudrate: when set, each reply waits for the wire time of the
+            command's echo and the reply at this rate (11 bits per byte), as
+            on the real line; None answers at once (fastest).
     """
 
     def __init__(self, servos: list[EmulatedServo] | None = None, *, fault_rate: float = 0.0,
                  fault_kinds=FAULTS, seed: int = 0, late_s: float = 0.05,
                  reply_delay_s: float = 0.0, eeprom_write_s: float = 0.5,
-                 id0_header_0x80: bool = False):
+                 id0_header_0x80: bool = False, wire_baudrate: int | None = None):
         self.servos: dict[int, EmulatedServo] = {}
         for s in (servos if servos is not None else default_servos()):
             self.servos[s.id] = s
@@ -153,6 +156,7 @@ class IcsEmulator:
         self.reply_delay_s = reply_delay_s
         self.eeprom_write_s = eeprom_write_s
         self.id0_header_0x80 = id0_header_0x80
+        self.wire_baudrate = wire_baudrate
         self.faults: collections.Counter = collections.Counter()
         self.commands = 0
         self._pending: collections.deque = collections.deque()  # (kind, servo_id or None)
@@ -397,6 +401,9 @@ class IcsEmulator:
                     reply[i] ^= 0x80
             elif fault == "late":
                 delay += self.late_s
+        if self.wire_baudrate:
+            delay += P.wire_time_s(P.command_length(0x80 | sid) + len(reply), self.wire_baudrate) \
+                if reply else 0.0
         if delay > 0.0:
             # what was echoed so far goes now, the reply after the delay
             self._write(bytes(out))

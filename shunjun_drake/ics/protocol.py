@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 
-from ..errors import ServoProtocolError, ServoValueError
+from ..errors import ServoEchoError, ServoProtocolError, ServoValueError
 
 #: Baud rates an ICS 3.5 servo can be set to.
 BAUDRATES = (115200, 625000, 1250000)
@@ -105,6 +105,26 @@ def _sc_of(parameter) -> int:
 def _fail(servo_id, what, reply) -> None:
     raise ServoProtocolError(f"servo {servo_id}: bad reply to {what}: {bytes(reply).hex(' ')!r}; "
                              f"check for stale bytes, another talker or the baud rate")
+
+
+# --------------------------------------------------------------------------
+# the adapter's echo
+
+def split_echo(tx: bytes, rx: bytes, n_reply: int, servo_id=None) -> bytes:
+    """Check that rx is the full echo of tx followed by n_reply bytes; return the reply.
+
+    Raises ServoEchoError when any echo byte differs, ServoProtocolError when
+    rx is too short or too long.
+    """
+    who = f"servo {servo_id}: " if servo_id is not None else ""
+    n = len(tx)
+    if rx[:n] != tx[:len(rx)] or (len(rx) >= n and rx[:n] != tx):
+        raise ServoEchoError(f"{who}echo {bytes(rx[:n]).hex(' ')} differs from the command "
+                             f"{bytes(tx).hex(' ')} (collision or line noise)")
+    if len(rx) != n + n_reply:
+        raise ServoProtocolError(f"{who}expected {n} echo + {n_reply} reply bytes, got "
+                                 f"{len(rx)}: {bytes(rx).hex(' ')}")
+    return bytes(rx[n:])
 
 
 # --------------------------------------------------------------------------
