@@ -54,7 +54,7 @@ def strike_posture(robot: RobotParams, point_A, direction_A, *, distance_from_ti
         p, R = forward_kinematics(q, lengths, robot.offsets)
         z = R[5, :, 2]
         pt = p[5] - distance_from_tip_m * z
-        return np.concatenate([pt - point_A, 0.005 * (z - d)])
+        return np.concatenate([pt - point_A, 0.001 * (z - d)])
 
     best = None
     guesses = [q_guess] if q_guess is not None else []
@@ -136,13 +136,14 @@ def hand_planned_men(scenario: Scenario, robot: RobotParams, *, aim: str = "vali
     """The demo's hand-computed men strike: (trajectory, strike posture, time of strike).
 
     aim: "valid" (middle of the valid part on the men's top, 3 mm deep),
-    "wrong_part" (a point 0.2 m from the tip) or "miss" (6 cm above the men).
+    "wrong_part" (a point 0.125 m from the tip, behind the valid part) or "miss"
+    (6 cm above the men).
     """
     men = target_centre_A("men", scenario.opponent)
     radius = 0.045
     down = np.array([0.0, 1.0, 0.0])  # A: y is down
     direction = np.array([0.0, 0.55, 0.835])  # forward and 33 degrees down
-    dist_from_tip = {"valid": 0.05, "wrong_part": 0.20, "miss": 0.05}[aim]
+    dist_from_tip = {"valid": 0.05, "wrong_part": 0.125, "miss": 0.05}[aim]
     depth = 0.003
     point = men - down * (radius - depth)
     if aim == "miss":

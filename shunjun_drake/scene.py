@@ -341,7 +341,7 @@ def stand_parts() -> list[Part]:
         Part("floor", "box", (1.6, 1.2, 0.01), (0.2, 0, -0.005), rgba=(0.33, 0.36, 0.33, 1),
              mass_kg=0.0),
         Part("base_plate", "box", (0.30, 0.24, 0.012), (-0.04, 0.02, 0.006), rgba=MDF,
-             mass_kg=0.65),
+             mass_kg=0.95),
         Part("shoulder_post", "box", (0.05, 0.04, 0.27), (0.06, 0.055, 0.147), rgba=MDF,
              mass_kg=0.35),
         Part("shoulder_servo", "box", (0.06, 0.03, 0.045), (0.06, 0.05, 0.30),

@@ -356,9 +356,8 @@ def render_diagram_svg(scenario: Scenario, path: str | os.PathLike, max_depth: i
         svg = subprocess.run(["dot", "-Tsvg"], input=dot.encode(), capture_output=True,
                              check=True).stdout
     except FileNotFoundError:
-        import pydot
-        (graph,) = pydot.graph_from_dot_data(dot)
-        svg = graph.create_svg()
+        raise ModelFileError("Graphviz `dot` is not installed; install it (Debian: "
+                             "`apt-get install graphviz`) to render the diagram") from None
     tmp.write_bytes(svg)
     os.replace(tmp, path)
     path.with_suffix(".dot").write_text(dot)

@@ -1,0 +1,38 @@
+"""The demo's strike judge tells a valid hit, a hit with the wrong part and a miss apart."""
+import json
+
+import pytest
+
+from shunjun_drake.cli import main
+from shunjun_drake.demo import hand_planned_men, simulate_trajectory
+from shunjun_drake.station import Scenario, resolve_robot
+
+
+@pytest.mark.parametrize("aim, expected", [
+    ("valid", "valid_hit"),
+    ("wrong_part", "wrong_part"),
+    ("miss", "miss"),
+])
+def test_strikes_are_told_apart(aim, expected):
+    scenario = Scenario()
+    robot = resolve_robot(scenario.true_robot)
+    traj, q_strike, t_strike = hand_planned_men(scenario, robot, aim=aim)
+    run = simulate_trajectory(scenario, traj, "men")
+    assert run.outcome.result == expected, run.outcome.message
+    if expected == "valid_hit":
+        # The contact happens around the planned strike, not on the way.
+        assert abs(run.outcome.first_hit_time_s - t_strike) < 0.1
+        assert all(c.other_part == "men" for c in run.outcome.contacts)
+    if expected == "miss":
+        assert run.outcome.contacts == []
+
+
+def test_demo_cli_prints_a_json_line_last(capsys, tmp_path):
+    html = tmp_path / "demo.html"
+    code = main(["demo", "--html", str(html)])
+    out = capsys.readouterr().out.strip().splitlines()
+    figures = json.loads(out[-1])
+    assert code == 0
+    assert figures["result"] == "valid_hit"
+    assert figures["valid_hits"] == 1
+    assert html.stat().st_size > 100_000  # a standalone Meshcat page

@@ -1,0 +1,74 @@
+"""Every shipped scenario builds; bad scenarios are refused with the field named."""
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from shunjun_drake.errors import ConfigError, ModelFileError
+from shunjun_drake.station import (DIAGRAMS_DIR, Scenario, SimServos, load_scenario,
+                                   make_station, render_diagram_svg)
+
+CONTRACT = {"position_commanded": 5, "position_measured": 5, "state_estimated": 10}
+
+
+def _needs_emulator(path: Path) -> bool:
+    return "IcsServos" in path.read_text()
+
+
+@pytest.mark.parametrize("path", sorted(DIAGRAMS_DIR.glob("*.yaml")), ids=lambda p: p.name)
+def test_every_shipped_scenario_loads(path):
+    scenario = load_scenario(path)
+    if not _needs_emulator(path) and "ReplayCamera" not in path.read_text():
+        station = make_station(scenario)
+        assert station.GetInputPort("position").size() == 5
+        for name, size in CONTRACT.items():
+            assert station.GetOutputPort(name).size() == size
+        station.GetOutputPort("status")
+
+
+def test_station_ports_are_the_servo_contract():
+    station = make_station(Scenario())
+    names = {station.get_output_port(i).get_name() for i in range(station.num_output_ports())}
+    assert {"position_commanded", "position_measured", "state_estimated", "status",
+            "query_object", "plant_state", "contacts"} <= names
+
+
+def test_make_station_does_not_mutate_the_scenario():
+    scenario = Scenario()
+    before = repr(scenario)
+    make_station(scenario)
+    assert repr(scenario) == before
+
+
+@pytest.mark.parametrize("text, field", [
+    ("random_seed: many", "random_seed"),
+    ("servos: !SimServos {time_step_s: 0.5}", "time_step_s"),
+    ("servos: !Servos {}", "servos"),
+    ("opponent: {distance_m: 9}", "distance_m"),
+    ("initial_position_rad: [0, 0]", "initial_position_rad"),
+    ("true_robot: shunjun_v9", "shunjun_v9"),
+    ("oponent: {}", "oponent"),
+])
+def test_bad_scenarios_name_the_field(text, field):
+    with pytest.raises(ConfigError, match=field):
+        load_scenario(data=text)
+
+
+def test_missing_scenario_file_lists_the_shipped_ones(tmp_path):
+    with pytest.raises(ModelFileError, match="sim.yaml"):
+        load_scenario(tmp_path / "nope.yaml")
+
+
+def test_out_of_limit_initial_position_is_refused():
+    with pytest.raises(ValueError, match="outside the limits"):
+        make_station(Scenario(initial_position_rad=[0, 0, 3.0, 0, 0]))
+
+
+@pytest.mark.skipif(shutil.which("dot") is None, reason="Graphviz dot not installed "
+                    "(.ci/run and `make setup` install it)")
+def test_diagram_svg_renders(tmp_path):
+    out = render_diagram_svg(Scenario(), tmp_path / "station.svg")
+    text = out.read_text()
+    assert text.lstrip().startswith("<?xml") or "<svg" in text[:500]
+    assert "servo_interface" in text and "plant" in text
