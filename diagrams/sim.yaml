@@ -6,7 +6,7 @@ true_robot: seed_measured
 robot: nominal
 calibration: ""
 servos: !SimServos
-  time_step_s: 0.002
+  time_step_s: 0.004
 camera: !NoCamera {}
 opponent:
   distance_m: 0.50

@@ -1,8 +1,8 @@
 """Who touched what: the HitMonitor system and strike classification.
 
-Every `period_s` the monitor asks the SceneGraph for geometry pairs closer
-than `contact_distance_m` that involve the arm, and records each new contact
-(time, the arm's part, the other part, distance, point). `classify_strike`
+Every `period_s` the monitor reads the plant's contact results and records
+each new contact between an arm part and anything else (time, the arm's part,
+the other part, penetration, point). `classify_strike`
 then tells a valid hit (the shinai's valid part on the intended target and
 nothing else touched) from a hit with the wrong part, a foul (the arm touched
 a non-target: the opponent's body, shinai, tsuba, our stand, camera or floor)
@@ -15,7 +15,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import QueryObject, Role
+from pydrake.geometry import Role
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import ContactResults
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from . import scene
@@ -94,83 +96,107 @@ def classify_strike(contacts: list[Contact], technique: str) -> StrikeOutcome:
 
 
 class HitMonitor(LeafSystem):
-    """Records contacts between the arm and everything else.
+    """Records contacts between the arm and everything else, from the plant's contact results.
 
     .. pydrake_system::
 
         name: HitMonitor
         input_ports:
-        - query_object
+        - contact_results
+        - body_poses
         output_ports:
         - contacts
 
     ``contacts``: list[Contact], each arm-part/other-part pair once, at its
-    first contact.
+    first contact. Reading the plant's own (sampled) contact results costs
+    almost nothing; a contact is a penetration the contact solver resolved.
     """
 
-    def __init__(self, scene_graph, plant, *, period_s: float = 0.002,
-                 contact_distance_m: float = 5e-4):
+    def __init__(self, scene_graph, plant, *, period_s: float = 0.004):
         super().__init__()
         inspector = scene_graph.model_inspector()
         self._names = {}
         self._arm = set()
-        shinai_frame = None
+        self._shinai_index = None
+        self._tip_length = None
         for gid in inspector.GetAllGeometryIds(Role.kProximity):
             model, _, part = inspector.GetName(gid).partition("::")
             self._names[gid] = (model, part)
             if model == scene.ARM_MODEL_NAME:
                 self._arm.add(gid)
                 if part == scene.SHINAI_VALID:
-                    shinai_frame = inspector.GetFrameId(gid)
-        self._tip_length = None
-        if shinai_frame is not None:
-            body = plant.GetBodyFromFrameId(shinai_frame)
-            self._shinai_frame_id = shinai_frame
-            # Tip = (0, 0, L4) in the shinai body frame; L4 from the valid part's pose.
-            for gid in self._arm:
-                if self._names[gid][1] == scene.SHINAI_VALID:
-                    X_BG = inspector.GetPoseInFrame(gid)
-                    shape = inspector.GetShape(gid)
-                    self._tip_length = X_BG.translation()[2] + shape.length() / 2
-            del body
-        self._dmax = contact_distance_m
-        self._query = self.DeclareAbstractInputPort("query_object", AbstractValue.Make(QueryObject()))
-        self._log = self.DeclareAbstractState(AbstractValue.Make([]))
-        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
-        self.DeclareStateOutputPort("contacts", self._log)
+                    body = plant.GetBodyFromFrameId(inspector.GetFrameId(gid))
+                    self._shinai_index = int(body.index())
+                    # The tip is the far end of the valid part's cylinder.
+                    self._tip_length = (inspector.GetPoseInFrame(gid).translation()[2]
+                                        + inspector.GetShape(gid).length() / 2)
+        self._contact_results = self.DeclareAbstractInputPort(
+            "contact_results", AbstractValue.Make(ContactResults()))
+        self._body_poses = self.DeclareAbstractInputPort(
+            "body_poses", AbstractValue.Make([RigidTransform()]))
+        # A fixed table, one row per (arm part, other part) pair: first contact
+        # time (NaN = never), penetration, point (3), tip distance. Discrete
+        # state keeps the per-step cost tiny (unrestricted updates copy the
+        # whole diagram state, the plant's caches included).
+        self._arm_ids = sorted(self._arm, key=lambda g: g.get_value())
+        self._other_ids = sorted((g for g in self._names if g not in self._arm),
+                                 key=lambda g: g.get_value())
+        self._row = {}
+        for i, ga in enumerate(self._arm_ids):
+            for j, gb in enumerate(self._other_ids):
+                self._row[(ga, gb)] = i * len(self._other_ids) + j
+        rows = len(self._row)
+        table = np.full((rows, _COLS), np.nan)
+        self._table = self.DeclareDiscreteState(table.ravel())
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
+        self.DeclareAbstractOutputPort("contacts", lambda: AbstractValue.Make([]),
+                                       self._calc_contacts,
+                                       prerequisites_of_calc={self.all_state_ticket()})
 
-    def _update(self, context, state):
-        query = self._query.Eval(context)
-        pairs = query.ComputeSignedDistancePairwiseClosestPoints(self._dmax)
-        log = list(context.get_abstract_state(int(self._log)).get_value())
-        seen = {(c.arm_part, c.other_model, c.other_part) for c in log}
-        inspector = query.inspector()
-        t = context.get_time()
-        for pair in pairs:
+    def _update(self, context, discrete_state):
+        results = self._contact_results.Eval(context)
+        n = results.num_point_pair_contacts()
+        if n == 0:
+            return EventStatus.DidNothing()
+        table = None
+        for i in range(n):
+            info = results.point_pair_contact_info(i)
+            pair = info.point_pair()
             a, b = pair.id_A, pair.id_B
-            if a in self._arm and b in self._arm:
-                continue
-            if a not in self._arm and b not in self._arm:
+            if (a in self._arm) == (b in self._arm):
                 continue
             if b in self._arm:
                 a, b = b, a
-                p_arm = pair.p_BCb
-            else:
-                p_arm = pair.p_ACa
-            arm_part = self._names[a][1]
-            other_model, other_part = self._names[b]
-            key = (arm_part, other_model, other_part)
-            if key in seen:
+            row = self._row[(a, b)]
+            if table is None:
+                table = np.array(context.get_discrete_state(self._table).value()).reshape(
+                    -1, _COLS)
+            if not np.isnan(table[row, 0]):
                 continue
-            seen.add(key)
-            frame = inspector.GetFrameId(a)
-            X_WF = query.GetPoseInWorld(frame)
-            X_FG = inspector.GetPoseInFrame(a)
-            p_F = X_FG @ p_arm
-            tip = float("nan")
-            if self._tip_length is not None and frame == self._shinai_frame_id:
-                tip = float(self._tip_length - p_F[2])
-            log.append(Contact(t, arm_part, other_model, other_part, float(pair.distance),
-                               X_WF @ p_F, tip))
-        state.get_mutable_abstract_state(int(self._log)).set_value(log)
+            p_W = np.array(info.contact_point())
+            tip = np.nan
+            if self._names[a][1] in (scene.SHINAI_VALID,) + scene.SHINAI_OTHER:
+                X_WS = self._body_poses.Eval(context)[self._shinai_index]
+                tip = self._tip_length - (X_WS.inverse() @ p_W)[2]
+            table[row] = [context.get_time(), -pair.depth, *p_W, tip]
+        if table is None:
+            return EventStatus.DidNothing()
+        discrete_state.set_value(int(self._table), table.ravel())
         return EventStatus.Succeeded()
+
+    def _calc_contacts(self, context, output):
+        table = context.get_discrete_state(self._table).value().reshape(-1, _COLS)
+        out = []
+        for (a, b), row in self._row.items():
+            r = table[row]
+            if np.isnan(r[0]):
+                continue
+            other_model, other_part = self._names[b]
+            out.append(Contact(float(r[0]), self._names[a][1], other_model, other_part,
+                               float(r[1]), np.array(r[2:5]), float(r[5])))
+        out.sort(key=lambda c: c.time_s)
+        output.set_value(out)
+
+
+#: Columns of the HitMonitor's table.
+_COLS = 6

@@ -27,6 +27,29 @@ from .servo_status import ServoStatus
 ICS_COUNTS_PER_RAD = 8000.0 / math.radians(270.0)
 
 
+def servo_setpoint_step(target, setpoint, rate, vmax, amax, dt):
+    """One step of a servo's time-optimal approach to its target, per joint.
+
+    Runs at up to vmax, changes speed by at most amax*dt, and brakes so as to
+    stop on the target (the speed is capped by sqrt(2 a |error|)). Returns the
+    new (setpoint, rate) as lists.
+    """
+    sp_out, v_out = [], []
+    for q, sp, v, vm, am in zip(target, setpoint, rate, vmax, amax):
+        e = q - sp
+        goal = math.copysign(min(vm, math.sqrt(2.0 * am * abs(e))), e) if e else 0.0
+        dv = am * dt
+        v_new = v + min(max(goal - v, -dv), dv)
+        step = v_new * dt
+        if abs(e) <= abs(step) + 1e-12:
+            sp_out.append(q)
+            v_out.append(0.0)
+        else:
+            sp_out.append(sp + step)
+            v_out.append(v_new)
+    return sp_out, v_out
+
+
 class SimServoInterface(LeafSystem):
     """Five simulated KONDO servos driving a MultibodyPlant.
 
@@ -71,6 +94,8 @@ class SimServoInterface(LeafSystem):
         self._inertia = (np.zeros(NUM_JOINTS) if inertia_kgm2 is None
                          else np.asarray(inertia_kgm2, float))
         self._lo, self._hi = self._limits.lower, self._limits.upper
+        self._lo_list, self._hi_list = self._lo.tolist(), self._hi.tolist()
+        self._vmax_list, self._amax_list = self._vmax.tolist(), self._amax.tolist()
         self._dt = period_s
         self._quantize = quantize
         q0 = np.zeros(NUM_JOINTS) if initial_position_rad is None else np.asarray(
@@ -115,33 +140,24 @@ class SimServoInterface(LeafSystem):
 
     # ------------------------------------------------------------------
     def _update(self, context, discrete_state):
-        x = np.array(context.get_discrete_state(self._state).value())
+        # Plain floats: for five joints per 2 ms step this is several times
+        # faster than numpy, and it runs every plant step.
         n = NUM_JOINTS
+        x = context.get_discrete_state(self._state).value().tolist()
         cmd = x[:n]
         if self._position.HasValue(context):
-            q_in = self._position.Eval(context)
-            # Fast path first (NaN fails both comparisons); the slow check words the error.
-            if np.all(q_in >= self._lo) and np.all(q_in <= self._hi):
+            q_in = self._position.Eval(context).tolist()
+            # NaN fails every comparison, so it is refused too.
+            if all(lo <= q <= hi for q, lo, hi in zip(q_in, self._lo_list, self._hi_list)):
                 cmd = q_in
             else:
                 x[3 * n] += 1
                 x[3 * n + 1:4 * n + 1] = q_in
-        sp, v = x[n:2 * n], x[2 * n:3 * n]
+        sp, v = servo_setpoint_step(cmd, x[n:2 * n], x[2 * n:3 * n], self._vmax_list,
+                                    self._amax_list, self._dt)
         dt = self._dt
-        # Time-optimal approach: run at the speed limit, brake at the servo's
-        # acceleration so as to stop on the target.
-        e = cmd - sp
-        v_goal = np.sign(e) * np.minimum(self._vmax, np.sqrt(2.0 * self._amax * np.abs(e)))
-        v_new = v + np.clip(v_goal - v, -self._amax * dt, self._amax * dt)
-        step = v_new * dt
-        arrive = np.abs(e) <= np.abs(step) + 1e-12
-        step = np.where(arrive, e, step)
-        v_new = np.where(arrive, 0.0, v_new)
-        x[:n] = cmd
-        x[n:2 * n] = sp + step
-        x[2 * n:3 * n] = v_new
-        x[4 * n + 1:] = (v_new - v) / dt
-        discrete_state.set_value(int(self._state), x)
+        acc = [(vn - vo) / dt for vn, vo in zip(v, x[2 * n:3 * n])]
+        discrete_state.set_value(int(self._state), cmd + sp + v + x[3 * n:4 * n + 1] + acc)
         return EventStatus.Succeeded()
 
     def _calc_desired(self, context, output: BasicVector):

@@ -53,7 +53,7 @@ CHUDAN_RAD = [-1.3, 0.0, 2.4, 0.0, -0.35]
 class SimServos:
     """Simulate the servos with the MultibodyPlant (PD actuators, speed-limited setpoints)."""
     # Plant and servo update period [s].
-    time_step_s: float = 0.002
+    time_step_s: float = 0.004
     # PD gains per joint [N m / rad] and [N m s / rad].
     position_gain: list[float] = field(default_factory=lambda: [300.0, 150.0, 120.0, 40.0, 40.0])
     damping_gain: list[float] = field(default_factory=lambda: [9.0, 3.0, 3.5, 1.2, 1.2])
@@ -301,7 +301,9 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram:
         monitor = builder.AddSystem(HitMonitor(scene_graph, plant,
                                                period_s=scenario.hit_check_period_s))
         monitor.set_name("hit_monitor")
-        builder.Connect(scene_graph.get_query_output_port(), monitor.get_input_port(0))
+        builder.Connect(plant.get_contact_results_output_port(),
+                        monitor.GetInputPort("contact_results"))
+        builder.Connect(plant.get_body_poses_output_port(), monitor.GetInputPort("body_poses"))
         builder.ExportOutput(monitor.get_output_port(0), "contacts")
 
     if not isinstance(scenario.camera, NoCamera):
