@@ -70,7 +70,8 @@ def forward_kinematics(q, lengths, offsets=None):
     R = eye.astype(theta.dtype) if theta.dtype != object else np.array(eye, dtype=object)
     p = np.zeros(batch + (3,), dtype=theta.dtype if theta.dtype == object else float)
     if theta.dtype == object:
-        p = p * theta[..., :1]  # an array of the same scalar type (zeros)
+        with np.errstate(invalid="ignore"):
+            p = p * theta[..., :1]  # an array of the same scalar type (zeros)
     Rs, ps = [R], [p]
     with np.errstate(invalid="ignore"):  # object arrays (Expression) trip numpy's checks
         for n in range(NUM_JOINTS):
