@@ -1,0 +1,210 @@
+"""The planner's world model: a MultibodyPlant of the controller's arm, our stand and camera,
+and (when known) the opponent, with one collision-filtered context per target.
+
+The plant is built from the *controller's* RobotParams, so its joints are the
+controller's true angles (servo angle + the controller's offsets). Each
+target (men, do, kote) gets a diagram context whose SceneGraph collision
+filter lets the shinai's valid part touch that target -- and nothing else is
+let off: the shaft, tsuba and the rest of the arm still must keep clear of it,
+as must everything of the arm from the opponent's non-target parts, our stand,
+the camera and the floor.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.geometry import CollisionFilterDeclaration, GeometrySet, Role
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+from pydrake.systems.framework import DiagramBuilder
+
+from .. import scene
+from ..robot import JOINT_NAMES, NUM_JOINTS, RobotParams
+from ..station import CameraPose, add_scene
+
+log = logging.getLogger(__name__)
+
+#: The targets a context can be filtered for; None is "touch nothing".
+TARGET_NAMES = scene.TARGET_KINDS
+
+
+@dataclass(frozen=True)
+class TargetShape:
+    """A target's contact geometry: a sphere, or a cylinder along `axis_O` (in O)."""
+    kind: str                 # "sphere" | "cylinder"
+    radius_m: float
+    length_m: float = 0.0
+    axis_O: tuple = (0.0, 0.0, 1.0)
+
+
+def target_shapes() -> dict[str, TargetShape]:
+    """The opponent's valid targets as the scene models them (scene.opponent_parts())."""
+    out = {}
+    for part in scene.opponent_parts():
+        if part.name not in scene.TARGET_KINDS:
+            continue
+        if part.kind == "sphere":
+            out[part.name] = TargetShape("sphere", part.size[0])
+        else:
+            from pydrake.math import RollPitchYaw
+            axis = RollPitchYaw(part.rpy).ToRotationMatrix().matrix()[:, 2]
+            out[part.name] = TargetShape("cylinder", part.size[0], part.size[1], tuple(axis))
+    return out
+
+
+class PlanningModel:
+    """The plant the planner plans in, with a collision-filtered context per target.
+
+    Args:
+        robot: the controller's RobotParams (its lengths, offsets and limits).
+        opponent: where the opponent is believed to stand; None leaves it out
+            (then only our stand, camera and floor are obstacles).
+        camera_pose: the camera mount (for its collision box).
+    """
+
+    def __init__(self, robot: RobotParams, *, opponent: scene.OpponentPlacement | None = None,
+                 camera_pose: CameraPose | None = None):
+        robot.validate()
+        self.robot = robot
+        self.opponent = opponent
+        builder = DiagramBuilder()
+        plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)
+        self.models = add_scene(plant, robot=robot, camera_pose=camera_pose, opponent=opponent)
+        plant.Finalize()
+        self.diagram = builder.Build()
+        self.plant = plant
+        self.scene_graph = scene_graph
+        if plant.num_positions() != NUM_JOINTS:
+            raise RuntimeError(f"planning plant has {plant.num_positions()} positions, "
+                               f"expected {NUM_JOINTS}")
+        self.shinai_frame = plant.GetFrameByName("shinai", self.models.arm)
+        self.wrist_frame = self.shinai_frame
+        self.arm_base_frame = plant.GetFrameByName("arm_base", self.models.arm)
+        self.world_frame = plant.world_frame()
+        self.X_WA = self.models.X_WA
+        inspector = scene_graph.model_inspector()
+        self.geometry_names = {}
+        self.arm_geometries = set()
+        for gid in inspector.GetAllGeometryIds(Role.kProximity):
+            model, _, part = inspector.GetName(gid).partition("::")
+            self.geometry_names[gid] = (model, part)
+            if model == scene.ARM_MODEL_NAME:
+                self.arm_geometries.add(gid)
+        self._arm_body = {}
+        for gid in self.arm_geometries:
+            body = plant.GetBodyFromFrameId(inspector.GetFrameId(gid))
+            self._arm_body[gid] = scene.ARM_BODIES.index(body.name())
+        self._shinai_valid = self._geometry(scene.ARM_MODEL_NAME, scene.SHINAI_VALID)
+        self.shapes = target_shapes()
+        # One context per target (plus None), each with its own collision filter.
+        self._contexts = {}
+        for target in (None,) + (TARGET_NAMES if opponent is not None else ()):
+            ctx = self.diagram.CreateDefaultContext()
+            if target is not None:
+                sg_ctx = scene_graph.GetMyMutableContextFromRoot(ctx)
+                manager = scene_graph.collision_filter_manager(sg_ctx)
+                manager.Apply(CollisionFilterDeclaration().ExcludeBetween(
+                    GeometrySet(self._shinai_valid),
+                    GeometrySet(self._geometry(scene.OPPONENT_MODEL_NAME, target))))
+            self._contexts[target] = ctx
+
+    # ------------------------------------------------------------------
+    def _geometry(self, model: str, part: str):
+        for gid, name in self.geometry_names.items():
+            if name == (model, part):
+                return gid
+        raise KeyError(f"no collision geometry {model}::{part} in the planning plant")
+
+    def root_context(self, target: str | None):
+        """The diagram context whose collision filter allows `target` (None: nothing)."""
+        if target is not None and target not in self._contexts:
+            if self.opponent is None:
+                return self._contexts[None]
+            raise KeyError(f"unknown target {target!r}; valid: {list(TARGET_NAMES)}")
+        return self._contexts[target]
+
+    def plant_context(self, target: str | None):
+        return self.plant.GetMyMutableContextFromRoot(self.root_context(target))
+
+    # --- angle conventions ------------------------------------------------
+    def to_true(self, q_servo) -> np.ndarray:
+        """Servo angles -> the plant's (true) joint angles of the controller's model."""
+        return np.asarray(q_servo, float) + self.robot.offsets
+
+    def to_servo(self, q_true) -> np.ndarray:
+        return np.asarray(q_true, float) - self.robot.offsets
+
+    @property
+    def lower_true(self) -> np.ndarray:
+        return self.robot.lower + self.robot.offsets
+
+    @property
+    def upper_true(self) -> np.ndarray:
+        return self.robot.upper + self.robot.offsets
+
+    # --- queries -----------------------------------------------------------
+    def target_centre_O_to_A(self, name: str) -> np.ndarray:
+        """A target's centre in A at the model's opponent placement (needs an opponent)."""
+        if self.opponent is None:
+            raise ValueError("this planning model has no opponent; pass a target position")
+        p_O = scene.opponent_target_centres_O()[name]
+        return np.asarray(self.X_WA.inverse() @ self.opponent.X_WO() @ p_O)
+
+    def target_axis_A(self, name: str) -> np.ndarray | None:
+        """A cylinder target's axis direction in A (from the opponent's yaw), or None."""
+        shape = self.shapes[name]
+        if shape.kind != "cylinder":
+            return None
+        X_WO = (self.opponent or scene.OpponentPlacement()).X_WO()
+        R_AO = self.X_WA.rotation().inverse() @ X_WO.rotation()
+        return R_AO.multiply(np.asarray(shape.axis_O))
+
+    def signed_distances(self, q_true, target: str | None, max_distance_m: float = 0.01):
+        """[(distance, name_a, name_b)] of pairs closer than max_distance_m at q_true."""
+        ctx = self.plant_context(target)
+        self.plant.SetPositions(ctx, np.asarray(q_true, float))
+        query = self.plant.get_geometry_query_input_port().Eval(ctx)
+        out = []
+        for pair in query.ComputeSignedDistancePairwiseClosestPoints(max_distance_m):
+            a, b = self.geometry_names[pair.id_A], self.geometry_names[pair.id_B]
+            out.append((float(pair.distance), "::".join(a), "::".join(b)))
+        return sorted(out)
+
+    def close_pairs(self, q_true, target: str | None, max_distance_m: float):
+        """[(distance, (arm body a | None, arm body b), (name a, name b))] closer than max."""
+        ctx = self.plant_context(target)
+        self.plant.SetPositions(ctx, np.asarray(q_true, float))
+        query = self.plant.get_geometry_query_input_port().Eval(ctx)
+        out = []
+        for pair in query.ComputeSignedDistancePairwiseClosestPoints(max_distance_m):
+            ka, kb = self._arm_body.get(pair.id_A), self._arm_body.get(pair.id_B)
+            if ka is None and kb is None:
+                continue
+            key = (None, ka if kb is None else kb) if ka is None or kb is None else (
+                min(ka, kb), max(ka, kb))
+            out.append((float(pair.distance), key, ("::".join(self.geometry_names[pair.id_A]),
+                                                    "::".join(self.geometry_names[pair.id_B]))))
+        return out
+
+    def min_distance(self, q_true, target: str | None, max_distance_m: float = 0.05):
+        """(closest distance, pair names) over every unfiltered pair, capped at max_distance_m."""
+        pairs = self.signed_distances(q_true, target, max_distance_m)
+        if not pairs:
+            return max_distance_m, None
+        d, a, b = pairs[0]
+        return d, (a, b)
+
+    def tip_and_axis_A(self, q_true) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(tip position, shinai axis unit vector, wrist position) in A for true angles."""
+        ctx = self.plant_context(None)
+        self.plant.SetPositions(ctx, np.asarray(q_true, float))
+        X_AS = self.plant.CalcRelativeTransform(ctx, self.arm_base_frame, self.shinai_frame)
+        axis = X_AS.rotation().matrix()[:, 2]
+        L4 = self.robot.wrist_to_tip_m
+        return X_AS.translation() + L4 * axis, axis, X_AS.translation()
+
+
+def joint_names() -> list[str]:
+    return list(JOINT_NAMES)

@@ -1,0 +1,387 @@
+"""Plan a strike (`plan_strike`) and run plans in a diagram (`StrikePlanner`).
+
+A plan is home -> wind-up -> strike posture, a short dwell on the target,
+and the same swing back (time-reversed, so it is as fast and as clear), in
+the controller's servo angles. Nothing leaves `plan_strike` that has not been
+checked densely against every joint limit and for collisions along the whole
+swing (the valid part touching the declared target being the one contact
+allowed).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+from pydrake.trajectories import PiecewisePolynomial
+
+from ..errors import ConfigError, UnreachableTargetError
+from ..robot import NUM_JOINTS, RobotParams
+from .ik import IkFailure, IkOptions, StrikePosture, solve_strike_posture
+from .model import PlanningModel
+from .techniques import TECHNIQUES, check_technique
+from .timing import (InfeasibleTimingError, PathCollisionError, ToppraParametrizer,
+                     certify, check_collisions, make_path, rest_to_rest_bound)
+from .waypoints import WaypointSet, load_waypoints
+
+log = logging.getLogger(__name__)
+
+
+class InvalidTargetError(ConfigError):
+    """A strike request's target is NaN, behind the robot or inside it."""
+
+
+@dataclass
+class StrikeRequest:
+    """Strike `technique` at target_A (arm frame A, m); a new `request_id` starts a plan."""
+    technique: str = "men"
+    target_A: list[float] = field(default_factory=lambda: [0.0, -0.08, 0.405])
+    # "front" | "right" | "left", or "" for the technique's preferred sides in order.
+    side: str = ""
+    request_id: int = 0
+
+
+@dataclass
+class PlannerOptions:
+    """How plans are made (SI units)."""
+    ik: IkOptions = field(default_factory=IkOptions)
+    # Plan to this fraction of each joint's limits (the dense check is at 1.0).
+    limit_fraction: float = 0.98
+    # Hold the strike posture this long on the target [s] (the hit monitor samples every 4 ms).
+    dwell_s: float = 0.03
+    # Clearance kept along the swing from everything but the struck target [m].
+    path_clearance_m: float = 0.001
+    # Nearest a target may be to the shoulder [m] (inside that is the robot itself).
+    min_target_distance_m: float = 0.12
+
+
+@dataclass
+class StrikePlan:
+    """A checked strike: servo angles over time, starting at t = 0 at home."""
+    request: StrikeRequest
+    side: str
+    trajectory: PiecewisePolynomial       # servo angles [rad] (5 x 1) over [0, duration]
+    contact_time_s: float                 # first touch of the target in the model [s]
+    strike_time_s: float                  # arrival at the strike posture [s]
+    duration_s: float
+    postures_servo: np.ndarray            # home, wind-up, strike (rows) [rad]
+    posture: StrikePosture
+    figures: dict = field(default_factory=dict)
+
+
+@dataclass
+class Unreachable:
+    """No plan: why, in words and as a reason code (out_of_reach | orientation |
+    collision | limits), with the solver's infeasible constraints."""
+    request: StrikeRequest
+    reason: str
+    message: str
+    infeasible_constraints: list[str] = field(default_factory=list)
+    failures: list = field(default_factory=list)
+
+    def error(self) -> "StrikeUnreachableError":
+        return StrikeUnreachableError(self)
+
+
+class StrikeUnreachableError(UnreachableTargetError):
+    """plan_strike's error; `.unreachable` holds the typed result."""
+
+    def __init__(self, unreachable: Unreachable):
+        names = unreachable.infeasible_constraints
+        super().__init__(unreachable.message + (f"; infeasible constraints: {names}" if names
+                                                else ""))
+        self.unreachable = unreachable
+
+
+def validate_request(request: StrikeRequest, robot: RobotParams, options: PlannerOptions) -> np.ndarray:
+    """Raise a typed error for a bad technique, side or target; return target_A."""
+    check_technique(request.technique)
+    p = np.asarray(request.target_A, float).ravel()
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise InvalidTargetError(f"target_A = {request.target_A!r} must be 3 finite coordinates "
+                                 f"[x right, y down, z forward] in metres in the arm frame A")
+    if p[2] <= 0.0:
+        raise InvalidTargetError(f"target_A = {np.round(p, 3).tolist()} m is behind the robot "
+                                 f"(z = {p[2]:.3f} m); targets must be in front, z > 0")
+    if np.linalg.norm(p) < options.min_target_distance_m:
+        raise InvalidTargetError(f"target_A = {np.round(p, 3).tolist()} m is inside the robot "
+                                 f"({np.linalg.norm(p):.3f} m from the shoulder); targets must be "
+                                 f"at least {options.min_target_distance_m} m away")
+    return p
+
+
+def _starts(model: PlanningModel, waypoints: WaypointSet, previous, windup_servo):
+    starts = []
+    if previous is not None:
+        starts.append(("previous", model.to_true(previous)))
+    starts.append(("windup", model.to_true(windup_servo)))
+    for name in waypoints.ik_starts:
+        starts.append((name, model.to_true(waypoints.posture(name))))
+    return starts
+
+
+def try_plan_strike(request: StrikeRequest, *, model: PlanningModel,
+                    waypoints: WaypointSet | None = None, previous=None,
+                    parametrizer=None, options: PlannerOptions | None = None,
+                    check_path: bool = True) -> StrikePlan | Unreachable:
+    """Plan a strike, or say why it cannot be done. Bad input raises (see plan_strike)."""
+    options = options or PlannerOptions()
+    robot = model.robot
+    waypoints = waypoints or load_waypoints(robot=robot)
+    parametrizer = parametrizer or ToppraParametrizer()
+    target_A = validate_request(request, robot, options)
+    sides = waypoints.sides(request.technique)
+    if request.side:
+        if request.side not in sides:
+            raise ConfigError(f"technique {request.technique!r} cannot strike from side "
+                              f"{request.side!r}; valid sides are {sides}")
+        sides = [request.side]
+    t0 = time.perf_counter()
+    v = robot.velocity_limit
+    a = robot.acceleration_limit
+    home = waypoints.home_posture
+    failures = []
+    for side in sides:
+        wname, windup = waypoints.windup(request.technique, side)
+        res = solve_strike_posture(model, request.technique, target_A, side=side,
+                                   starts=_starts(model, waypoints, previous, windup),
+                                   options=options.ik)
+        if isinstance(res, IkFailure):
+            failures.append(res)
+            continue
+        t_ik = time.perf_counter()
+        postures = np.array([home, windup, res.q_servo])
+        try:
+            plan = _time_plan(model, request, side, postures, res, parametrizer, options,
+                              check_path)
+        except (InfeasibleTimingError, PathCollisionError) as e:
+            failures.append(IkFailure(request.technique, side,
+                                      "limits" if isinstance(e, InfeasibleTimingError)
+                                      else "collision", str(e)))
+            if isinstance(e, InfeasibleTimingError):
+                break  # the limits, not the side, are at fault
+            continue
+        t_end = time.perf_counter()
+        plan.figures.update(ik_ms=(t_ik - t0) * 1e3, timing_ms=(t_end - t_ik) * 1e3,
+                            plan_ms=(t_end - t0) * 1e3, windup=wname, ik_start=res.start,
+                            ik_attempts=len(res.attempts))
+        return plan
+    worst = failures[0]
+    names = sorted({n for f in failures for n in f.infeasible_constraints})
+    message = "; ".join(f"from {f.side}: {f.message}" for f in failures)
+    return Unreachable(request, worst.reason, f"cannot strike {request.technique}: {message}",
+                       names, failures)
+
+
+def _time_plan(model, request, side, postures_servo, posture, parametrizer, options,
+               check_path) -> StrikePlan:
+    robot = model.robot
+    v, a = robot.velocity_limit, robot.acceleration_limit
+    frac = options.limit_fraction
+    # The plan is timed in servo angles (the same limits apply to the true angles).
+    path = make_path(postures_servo, v, a)
+    approach = parametrizer.parametrize(path, v * frac, a * frac)
+    approach, report = certify(approach, robot.lower, robot.upper, v, a)
+    T = approach.end_time()
+    traj = _strike_and_back(approach, options.dwell_s)
+    final, report = certify(traj, robot.lower, robot.upper, v, a)
+    if report.time_scale > 1.0:
+        T *= report.time_scale
+    figures = dict(limits=report.__dict__)
+    if check_path:
+        true_traj = _offset(approach, robot.offsets)
+        queries, closest, pair = check_collisions(model, true_traj, posture_target(request),
+                                                  clearance_m=options.path_clearance_m)
+        figures.update(collision_queries=queries, path_clearance_m=closest, path_closest=pair)
+    contact = _contact_time(model, approach, posture)
+    bound = rest_to_rest_bound(postures_servo, v, a)
+    figures.update(bangbang_s=bound, contact_vs_bangbang=T / bound,
+                   contact_error_m=posture.contact_error_m,
+                   contact_from_tip_m=posture.contact_from_tip_m)
+    return StrikePlan(request, side, final, contact, T, final.end_time(), postures_servo,
+                      posture, figures)
+
+
+def posture_target(request: StrikeRequest) -> str:
+    from ..hits import TECHNIQUE_TARGET
+    return TECHNIQUE_TARGET[request.technique]
+
+
+def _offset(traj: PiecewisePolynomial, offsets) -> PiecewisePolynomial:
+    breaks = np.asarray(traj.get_segment_times())
+    q = traj.vector_values(breaks) + np.asarray(offsets, float).reshape(-1, 1)
+    return PiecewisePolynomial.CubicHermite(breaks, q, traj.derivative(1).vector_values(breaks))
+
+
+def _strike_and_back(approach: PiecewisePolynomial, dwell_s: float) -> PiecewisePolynomial:
+    """approach, a hold of dwell_s, then approach backwards in time."""
+    T = approach.end_time()
+    breaks = np.asarray(approach.get_segment_times())
+    d1 = approach.derivative(1)
+    q = approach.vector_values(breaks)
+    qd = d1.vector_values(breaks)
+    back_t = T + dwell_s + (T - breaks[::-1])
+    t = np.concatenate([breaks, back_t])
+    qq = np.concatenate([q, q[:, ::-1]], axis=1)
+    vv = np.concatenate([qd, -qd[:, ::-1]], axis=1)
+    return PiecewisePolynomial.CubicHermite(t, qq, vv)
+
+
+def _contact_time(model, approach, posture: StrikePosture, dt_s: float = 1e-3) -> float:
+    """First time the aimed contact's distance reaches the touching distance."""
+    from ..kinematics import forward_kinematics
+    robot = model.robot
+    T = approach.end_time()
+    t = np.linspace(max(0.0, T - 0.15), T, 151)
+    q = approach.vector_values(t).T
+    p, R = forward_kinematics(q, robot.lengths3_m, robot.offsets)
+    C = posture.target_A
+    if posture.technique == "tsuki":
+        gap = np.linalg.norm(p[:, 5] - C, axis=1) - model.shapes["men"].radius_m
+    else:
+        w, ax = p[:, 4], R[:, 5, :, 2]
+        s = np.clip(np.einsum("ij,ij->i", C - w, ax), 0, robot.wrist_to_tip_m)
+        foot = w + s[:, None] * ax
+        radius = model.shapes[posture_target_name(posture)].radius_m
+        gap = np.linalg.norm(C - foot, axis=1) - radius - robot.shinai_radius_m
+    hit = np.nonzero(gap <= 0)[0]
+    return float(t[hit[0]]) if len(hit) else T
+
+
+def posture_target_name(posture: StrikePosture) -> str:
+    from ..hits import TECHNIQUE_TARGET
+    return TECHNIQUE_TARGET[posture.technique]
+
+
+def plan_strike(request: StrikeRequest, *, model: PlanningModel, previous=None,
+                waypoints: WaypointSet | None = None, parametrizer=None,
+                options: PlannerOptions | None = None) -> StrikePlan:
+    """Plan a strike; raise StrikeUnreachableError (with `.unreachable`) when it cannot be done.
+
+    Bad input raises ConfigError (unknown technique or side) or InvalidTargetError
+    (NaN target, behind or inside the robot).
+    """
+    out = try_plan_strike(request, model=model, previous=previous, waypoints=waypoints,
+                          parametrizer=parametrizer, options=options)
+    if isinstance(out, Unreachable):
+        raise out.error()
+    return out
+
+
+# --------------------------------------------------------------------------
+@dataclass
+class PlannerStatus:
+    """What the planner last did (the `plan_figures` output)."""
+    request_id: int = -1
+    ok: bool = False
+    message: str = "idle"
+    plan: StrikePlan | None = None
+    unreachable: Unreachable | None = None
+    start_time_s: float = math.nan
+
+
+class StrikePlanner(LeafSystem):
+    """Turns strike requests into desired servo angles over time.
+
+    .. pydrake_system::
+
+        name: StrikePlanner
+        input_ports:
+        - request
+        output_ports:
+        - position
+        - busy
+        - contact_time
+        - plan_figures
+
+    ``request``: a StrikeRequest (abstract; unconnected or a repeated
+    ``request_id`` does nothing). A new id while idle is planned at the next
+    update; while busy it is ignored (and reported in ``plan_figures``).
+    ``position``: desired servo angles [rad] (5); home when idle.
+    ``busy``: 1 while a plan runs. ``contact_time``: the running (or last)
+    plan's contact time in diagram time [s], NaN if none. ``plan_figures``:
+    a PlannerStatus. Outputs depend on state and time only, so
+    ``station.position <- planner.position`` makes no algebraic loop.
+    """
+
+    def __init__(self, model: PlanningModel, *, waypoints: WaypointSet | None = None,
+                 options: PlannerOptions | None = None, period_s: float = 0.01,
+                 parametrizer=None):
+        super().__init__()
+        self._model = model
+        self._waypoints = waypoints or load_waypoints(robot=model.robot)
+        self._options = options or PlannerOptions()
+        self._parametrizer = parametrizer or ToppraParametrizer()
+        self._home = self._waypoints.home_posture
+        self._request = self.DeclareAbstractInputPort("request", AbstractValue.Make(StrikeRequest()))
+        self._status = self.DeclareAbstractState(AbstractValue.Make(PlannerStatus()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
+        deps = {self.all_state_ticket(), self.time_ticket()}
+        self.DeclareVectorOutputPort("position", NUM_JOINTS, self._calc_position,
+                                     prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("busy", 1, self._calc_busy, prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("contact_time", 1, self._calc_contact,
+                                     prerequisites_of_calc=deps)
+        self.DeclareAbstractOutputPort("plan_figures", lambda: AbstractValue.Make(PlannerStatus()),
+                                       self._calc_figures,
+                                       prerequisites_of_calc={self.all_state_ticket()})
+
+    def _running(self, status: PlannerStatus, t: float) -> bool:
+        return status.plan is not None and t < status.start_time_s + status.plan.duration_s
+
+    def _update(self, context, state):
+        if not self._request.HasValue(context):
+            return EventStatus.DidNothing()
+        request = self._request.Eval(context)
+        status = context.get_abstract_state(int(self._status)).get_value()
+        if request.request_id == status.request_id:
+            return EventStatus.DidNothing()
+        t = context.get_time()
+        if self._running(status, t):
+            return EventStatus.DidNothing()
+        previous = status.plan.postures_servo[2] if status.plan is not None else None
+        try:
+            out = try_plan_strike(request, model=self._model, waypoints=self._waypoints,
+                                  previous=previous, parametrizer=self._parametrizer,
+                                  options=self._options)
+        except (ConfigError, UnreachableTargetError) as e:
+            new = PlannerStatus(request.request_id, False, str(e), None, None, math.nan)
+        else:
+            if isinstance(out, Unreachable):
+                log.warning("strike %d unreachable: %s", request.request_id, out.message)
+                new = PlannerStatus(request.request_id, False, out.message, None, out, math.nan)
+            else:
+                new = PlannerStatus(request.request_id, True, "planned", out, None, t)
+        state.get_mutable_abstract_state(int(self._status)).set_value(new)
+        return EventStatus.Succeeded()
+
+    def _calc_position(self, context, output: BasicVector):
+        status = context.get_abstract_state(int(self._status)).get_value()
+        t = context.get_time()
+        q = self._home
+        if status.plan is not None and status.ok:
+            tau = min(max(t - status.start_time_s, 0.0), status.plan.duration_s)
+            q = status.plan.trajectory.value(tau).ravel()
+        output.SetFromVector(q)
+
+    def _calc_busy(self, context, output: BasicVector):
+        status = context.get_abstract_state(int(self._status)).get_value()
+        output.SetFromVector([1.0 if self._running(status, context.get_time()) else 0.0])
+
+    def _calc_contact(self, context, output: BasicVector):
+        status = context.get_abstract_state(int(self._status)).get_value()
+        value = (status.start_time_s + status.plan.contact_time_s) if status.plan else math.nan
+        output.SetFromVector([value])
+
+    def _calc_figures(self, context, output):
+        output.set_value(context.get_abstract_state(int(self._status)).get_value())
+
+
+__all__ = ["StrikeRequest", "StrikePlan", "Unreachable", "StrikePlanner", "PlannerOptions",
+           "PlannerStatus", "plan_strike", "try_plan_strike", "StrikeUnreachableError",
+           "InvalidTargetError", "TECHNIQUES"]

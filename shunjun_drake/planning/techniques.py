@@ -1,0 +1,81 @@
+"""What each technique asks of the strike posture, as data: where on the shinai, which
+target, and the cones the shinai's direction and the contact normal must lie in.
+
+Directions are in the arm frame A (x right, y down, z forward). The contact
+normal n points from the target's centre to the shinai's axis, i.e. the side
+of the target the shinai lands on ("from above" is n near -y). The shinai's
+swing side is its -y body axis, so n is also the direction the wrist-pitch
+swing comes from: the strike is a swing, not a push.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..hits import TECHNIQUE_TARGET
+
+TECHNIQUES = tuple(sorted(TECHNIQUE_TARGET))
+SIDES = ("front", "right", "left")
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, float)
+    return v / np.linalg.norm(v)
+
+
+@dataclass(frozen=True)
+class TechniqueSpec:
+    """The geometric meaning of one technique from one side."""
+    technique: str
+    side: str
+    target: str                      # the opponent's part it scores on
+    contact: str                     # "valid_part" (anywhere on it) | "tip"
+    normal_A: tuple                  # nominal contact normal, target -> shinai axis
+    normal_cone_deg: float           # half-angle of the normal's cone
+    axis_A: tuple                    # nominal shinai direction (wrist -> tip)
+    axis_cone_deg: float             # half-angle of the axis cone
+    # For cylinder targets: the normal must be this close to perpendicular to
+    # the cylinder's axis [deg] (so the shinai lands on the side, not an end).
+    perpendicular_tolerance_deg: float = 12.0
+
+
+def _spec(technique, side, normal, ncone, axis, acone, contact="valid_part"):
+    return TechniqueSpec(technique, side, TECHNIQUE_TARGET[technique], contact,
+                         tuple(_unit(normal)), ncone, tuple(_unit(axis)), acone)
+
+
+#: (technique, side) -> spec. Men from above, do from the side (front-diagonal,
+#: horizontal normal), kote from above or diagonally, tsuki along the thrust.
+SPECS = {
+    ("men", "front"): _spec("men", "front", (0, -1, -0.25), 35, (0, 0.15, 1), 35),
+    ("do", "right"): _spec("do", "right", (1, 0, -1), 40, (0, 0.3, 1), 60),
+    ("do", "left"): _spec("do", "left", (-1, 0, -1), 40, (0, 0.3, 1), 60),
+    ("kote", "right"): _spec("kote", "right", (0.6, -1, 0), 35, (0, 0.3, 1), 60),
+    ("kote", "front"): _spec("kote", "front", (0, -1, -0.2), 35, (0, 0.3, 1), 60),
+    ("kote", "left"): _spec("kote", "left", (-0.6, -1, 0), 35, (0, 0.3, 1), 60),
+    ("tsuki", "front"): _spec("tsuki", "front", (0, 0, -1), 90, (0, 0.1, 1), 40,
+                              contact="tip"),
+}
+
+
+def check_technique(technique) -> str:
+    if technique not in TECHNIQUES:
+        raise ConfigError(f"unknown technique {technique!r}; valid techniques are "
+                          f"{list(TECHNIQUES)}")
+    return technique
+
+
+def sides_of(technique: str) -> list[str]:
+    check_technique(technique)
+    return [s for (t, s) in SPECS if t == technique]
+
+
+def technique_spec(technique: str, side: str) -> TechniqueSpec:
+    check_technique(technique)
+    if (technique, side) not in SPECS:
+        raise ConfigError(f"technique {technique!r} has no side {side!r}; valid sides for "
+                          f"{technique} are {sides_of(technique)}")
+    return SPECS[(technique, side)]

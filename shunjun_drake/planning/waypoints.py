@@ -1,0 +1,111 @@
+"""The planner's named postures and the wind-up each technique uses, as data.
+
+`waypoints.yaml` (shipped beside this module) holds chudan and the wind-up
+postures (front, 45 and 90 degrees left and right) in servo angles, which
+wind-up each technique passes through from each side, and the IK's starts.
+"""
+
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pydrake.common.yaml import yaml_load_typed
+
+from ..errors import ConfigError
+from ..robot import JOINT_NAMES, NUM_JOINTS, RobotParams
+from .techniques import check_technique, sides_of
+
+WAYPOINTS_FILE = Path(__file__).resolve().parent / "waypoints.yaml"
+
+
+@dataclass
+class TechniqueWaypoints:
+    """The sides a technique may strike from and the wind-up of each."""
+    # Sides in order of preference; the first is the default.
+    sides: list[str] = field(default_factory=list)
+    # side -> name of the wind-up posture.
+    windup: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass
+class WaypointSet:
+    """Named postures [servo rad] and the techniques' wind-ups."""
+    # Name of the home (guard) posture.
+    home: str = "chudan"
+    # name -> servo angles [rad] (5).
+    postures: dict[str, list[float]] = field(default_factory=dict)
+    # technique -> its sides and wind-ups.
+    techniques: dict[str, TechniqueWaypoints] = field(default_factory=dict)
+    # Names of the postures the IK starts from (after the previous solution).
+    ik_starts: list[str] = field(default_factory=list)
+
+    def posture(self, name: str) -> np.ndarray:
+        if name not in self.postures:
+            raise ConfigError(f"waypoint {name!r} is not defined; defined postures are "
+                              f"{sorted(self.postures)}")
+        return np.asarray(self.postures[name], float)
+
+    @property
+    def home_posture(self) -> np.ndarray:
+        return self.posture(self.home)
+
+    def sides(self, technique: str) -> list[str]:
+        check_technique(technique)
+        if technique not in self.techniques:
+            raise ConfigError(f"waypoints define no technique {technique!r}; they define "
+                              f"{sorted(self.techniques)}")
+        return list(self.techniques[technique].sides)
+
+    def windup(self, technique: str, side: str) -> tuple[str, np.ndarray]:
+        sides = self.sides(technique)
+        if side not in sides:
+            raise ConfigError(f"technique {technique!r} cannot strike from side {side!r}; "
+                              f"valid sides are {sides}")
+        name = self.techniques[technique].windup[side]
+        return name, self.posture(name)
+
+    def validate(self, robot: RobotParams, source: str = "waypoints") -> "WaypointSet":
+        """Every posture is 5 finite angles within robot's limits; every name resolves."""
+        for name, q in self.postures.items():
+            if len(q) != NUM_JOINTS or not all(math.isfinite(v) for v in q):
+                raise ConfigError(f"{source}: posture {name!r} = {q} must be {NUM_JOINTS} "
+                                  f"finite angles {list(JOINT_NAMES)} [rad]")
+            lo, hi = robot.lower, robot.upper
+            for i, v in enumerate(q):
+                if not lo[i] <= v <= hi[i]:
+                    raise ConfigError(f"{source}: posture {name!r} joint {JOINT_NAMES[i]} = "
+                                      f"{v} rad is outside [{lo[i]:.3f}, {hi[i]:.3f}] rad of "
+                                      f"robot `{robot.name}`")
+        self.posture(self.home)
+        for tech, tw in self.techniques.items():
+            check_technique(tech)
+            for side in tw.sides:
+                if side not in sides_of(tech):
+                    raise ConfigError(f"{source}: technique {tech!r} side {side!r} is not one "
+                                      f"of {sides_of(tech)}")
+                if side not in tw.windup:
+                    raise ConfigError(f"{source}: technique {tech!r} side {side!r} has no "
+                                      f"wind-up; add it under techniques.{tech}.windup")
+                self.posture(tw.windup[side])
+        for name in self.ik_starts:
+            self.posture(name)
+        return self
+
+
+def load_waypoints(filename: str | os.PathLike | None = None, *,
+                   robot: RobotParams | None = None) -> WaypointSet:
+    """Load the waypoint set (the shipped one by default) and check it against robot."""
+    path = Path(filename) if filename is not None else WAYPOINTS_FILE
+    if not path.is_file():
+        raise ConfigError(f"waypoint file {path} does not exist; the shipped one is "
+                          f"{WAYPOINTS_FILE}")
+    try:
+        wp = yaml_load_typed(schema=WaypointSet, filename=str(path))
+    except (RuntimeError, ValueError, TypeError) as e:
+        raise ConfigError(f"waypoint file {path}: {e}") from e
+    if robot is not None:
+        wp.validate(robot, str(path))
+    return wp

@@ -1,0 +1,31 @@
+# Named postures of the strike planner, in SERVO angles [rad]
+# (shoulder_pitch, upper_arm_twist, elbow_pitch, forearm_twist, wrist_pitch),
+# and which wind-up each technique swings through from each side.
+# Loaded with pydrake.common.yaml.yaml_load_typed into waypoints.WaypointSet.
+home: chudan
+postures:
+  # The guard posture (station.CHUDAN_RAD): shinai raised 43 deg.
+  chudan: [-1.3, 0.0, 2.4, 0.0, -0.35]
+  # Wind-ups, the shinai raised overhead (front) or swung out 45 / 90 deg to a side.
+  windup_front: [-0.996, -0.034, 2.392, 0.003, 0.002]
+  windup_right45: [-0.745, 0.776, 2.225, -0.270, -0.166]
+  windup_right90: [-1.087, 0.799, 2.228, -0.912, -0.753]
+  windup_left45: [-0.732, -0.798, 2.257, 0.345, -0.216]
+  windup_left90: [-1.104, -0.829, 2.239, 0.904, -0.786]
+techniques:
+  # side -> wind-up posture, the first side is the default; do and kote
+  # always wind up to the side or diagonally (the seed's obstacle heuristic).
+  men:
+    sides: [front]
+    windup: {front: windup_front}
+  tsuki:
+    sides: [front]
+    windup: {front: chudan}
+  do:
+    sides: [right, left]
+    windup: {right: windup_right90, left: windup_left90}
+  kote:
+    sides: [right, front, left]
+    windup: {right: windup_right45, front: windup_right45, left: windup_left45}
+# Initial guesses of the strike-posture IK after the previous solution, in order.
+ik_starts: [chudan, windup_front, windup_right45, windup_left45]
