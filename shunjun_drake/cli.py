@@ -37,7 +37,9 @@ def build_parser() -> argparse.ArgumentParser:
         try:
             mod = importlib.import_module(module)
         except ModuleNotFoundError as e:
-            if e.name == module:
+            # Skip a subcommand whose module (or package) is not there; a
+            # missing dependency *inside* it is a real error.
+            if e.name and module.startswith(e.name):
                 continue
             raise
         if hasattr(mod, "add_subparser"):
