@@ -73,6 +73,8 @@ class IkOptions:
     max_starts: int = 6
     # Stop after this many starts converged (keep the best of them).
     enough_solutions: int = 2
+    # Keep the strike posture this far inside the joint limits [rad].
+    limit_margin_rad: float = 0.02
     # SNOPT's major optimality tolerance (the cost need not be polished).
     optimality_tolerance: float = 1e-3
     # Accept a solution whose constraint residuals re-check within this [m].
@@ -251,7 +253,11 @@ def _verify(model: PlanningModel, spec: TechniqueSpec, target_A, q_true, options
 def _solve_once(model, spec, target_A, q0, options, *, orientation=True, collision=True,
                 cost=True):
     ctx = model.plant_context(spec.target if collision else None)
-    ik = InverseKinematics(model.plant, ctx, with_joint_limits=True)
+    ik = InverseKinematics(model.plant, ctx, with_joint_limits=False)
+    m = options.limit_margin_rad
+    ik.get_mutable_prog().AddBoundingBoxConstraint(
+        model.lower_true + m, model.upper_true - m, ik.q()).evaluator().set_description(
+        f"joint limits less {m} rad")
     _add_constraints(ik, model, spec, target_A, options, orientation=orientation,
                      collision=collision)
     prog = ik.get_mutable_prog()

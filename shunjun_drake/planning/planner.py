@@ -20,7 +20,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from pydrake.trajectories import PiecewisePolynomial
 
-from ..errors import ConfigError, UnreachableTargetError
+from ..errors import ConfigError, JointLimitError, UnreachableTargetError
 from ..robot import NUM_JOINTS, RobotParams
 from .ik import IkFailure, IkOptions, StrikePosture, solve_strike_posture
 from .model import PlanningModel
@@ -147,30 +147,31 @@ def try_plan_strike(request: StrikeRequest, *, model: PlanningModel,
     home = waypoints.home_posture
     failures = []
     for side in sides:
-        wname, windup = waypoints.windup(request.technique, side)
+        windups = waypoints.windups(request.technique, side)
         res = solve_strike_posture(model, request.technique, target_A, side=side,
-                                   starts=_starts(model, waypoints, previous, windup),
+                                   starts=_starts(model, waypoints, previous, windups[0][1]),
                                    options=options.ik)
         if isinstance(res, IkFailure):
             failures.append(res)
             continue
         t_ik = time.perf_counter()
-        postures = np.array([home, windup, res.q_servo])
-        try:
-            plan = _time_plan(model, request, side, postures, res, parametrizer, options,
-                              check_path)
-        except (InfeasibleTimingError, PathCollisionError) as e:
-            failures.append(IkFailure(request.technique, side,
-                                      "limits" if isinstance(e, InfeasibleTimingError)
-                                      else "collision", str(e)))
-            if isinstance(e, InfeasibleTimingError):
-                break  # the limits, not the side, are at fault
-            continue
-        t_end = time.perf_counter()
-        plan.figures.update(ik_ms=(t_ik - t0) * 1e3, timing_ms=(t_end - t_ik) * 1e3,
-                            plan_ms=(t_end - t0) * 1e3, windup=wname, ik_start=res.start,
-                            ik_attempts=len(res.attempts))
-        return plan
+        for wname, windup in windups:
+            postures = np.array([home, windup, res.q_servo])
+            try:
+                plan = _time_plan(model, request, side, postures, res, parametrizer, options,
+                                  check_path)
+            except (InfeasibleTimingError, PathCollisionError, JointLimitError) as e:
+                failures.append(IkFailure(request.technique, side,
+                                          "collision" if isinstance(e, PathCollisionError)
+                                          else "limits", f"via {wname}: {e}"))
+                if isinstance(e, InfeasibleTimingError):
+                    break  # the limits, not the wind-up, are at fault
+                continue
+            t_end = time.perf_counter()
+            plan.figures.update(ik_ms=(t_ik - t0) * 1e3, timing_ms=(t_end - t_ik) * 1e3,
+                                plan_ms=(t_end - t0) * 1e3, windup=wname, ik_start=res.start,
+                                ik_attempts=len(res.attempts))
+            return plan
     worst = failures[0]
     names = sorted({n for f in failures for n in f.infeasible_constraints})
     message = "; ".join(f"from {f.side}: {f.message}" for f in failures)

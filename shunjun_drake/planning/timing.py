@@ -169,13 +169,20 @@ class LimitReport:
     time_scale: float = 1.0
 
 
-def _times(traj, dt_s):
+def _times(traj, dt_s, with_breaks: bool = False):
     n = max(2, int(math.ceil((traj.end_time() - traj.start_time()) / dt_s)) + 1)
-    return np.linspace(traj.start_time(), traj.end_time(), n)
+    t = np.linspace(traj.start_time(), traj.end_time(), n)
+    if with_breaks:
+        # A piecewise cubic's acceleration is linear in each piece: its extremes
+        # sit at the breaks, approached from either side.
+        b = np.asarray(traj.get_segment_times())
+        t = np.unique(np.concatenate([t, b, np.clip(b - 1e-9, b[0], b[-1]),
+                                      np.clip(b + 1e-9, b[0], b[-1])]))
+    return t
 
 
 def limit_report(traj: PiecewisePolynomial, lower, upper, v, a, dt_s: float = 1e-3) -> LimitReport:
-    t = _times(traj, dt_s)
+    t = _times(traj, dt_s, with_breaks=True)
     q = traj.vector_values(t).T
     qd = traj.derivative(1).vector_values(t).T
     qdd = traj.derivative(2).vector_values(t).T
@@ -200,7 +207,7 @@ def certify(traj: PiecewisePolynomial, lower, upper, v, a, *, dt_s: float = 1e-3
     scale = 1.0
     for _ in range(4):
         rep = limit_report(traj, lower, upper, v, a, dt_s)
-        if rep.position_margin_rad < -1e-9:
+        if rep.position_margin_rad < -1e-6:
             raise JointLimitError(f"the swing leaves the joint limits by "
                                   f"{-rep.position_margin_rad:.4f} rad; refused")
         k = max(rep.max_velocity_ratio, math.sqrt(rep.max_acceleration_ratio))

@@ -26,8 +26,8 @@ class TechniqueWaypoints:
     """The sides a technique may strike from and the wind-up of each."""
     # Sides in order of preference; the first is the default.
     sides: list[str] = field(default_factory=list)
-    # side -> name of the wind-up posture.
-    windup: dict[str, str] = field(default_factory=dict)
+    # side -> names of the wind-up postures to try, in order.
+    windup: dict[str, list[str]] = field(default_factory=dict)
 
 
 @dataclass
@@ -59,13 +59,13 @@ class WaypointSet:
                               f"{sorted(self.techniques)}")
         return list(self.techniques[technique].sides)
 
-    def windup(self, technique: str, side: str) -> tuple[str, np.ndarray]:
+    def windups(self, technique: str, side: str) -> list[tuple[str, np.ndarray]]:
+        """The wind-ups to try for technique from side, in order: (name, servo angles)."""
         sides = self.sides(technique)
         if side not in sides:
             raise ConfigError(f"technique {technique!r} cannot strike from side {side!r}; "
                               f"valid sides are {sides}")
-        name = self.techniques[technique].windup[side]
-        return name, self.posture(name)
+        return [(n, self.posture(n)) for n in self.techniques[technique].windup[side]]
 
     def validate(self, robot: RobotParams, source: str = "waypoints") -> "WaypointSet":
         """Every posture is 5 finite angles within robot's limits; every name resolves."""
@@ -89,7 +89,8 @@ class WaypointSet:
                 if side not in tw.windup:
                     raise ConfigError(f"{source}: technique {tech!r} side {side!r} has no "
                                       f"wind-up; add it under techniques.{tech}.windup")
-                self.posture(tw.windup[side])
+                for name in tw.windup[side]:
+                    self.posture(name)
         for name in self.ik_starts:
             self.posture(name)
         return self

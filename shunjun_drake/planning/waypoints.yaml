@@ -13,19 +13,19 @@ postures:
   windup_left45: [-0.732, -0.798, 2.257, 0.345, -0.216]
   windup_left90: [-1.104, -0.829, 2.239, 0.904, -0.786]
 techniques:
-  # side -> wind-up posture, the first side is the default; do and kote
+  # side -> wind-ups to try in order, the first side is the default; do and kote
   # always wind up to the side or diagonally (the seed's obstacle heuristic).
   men:
     sides: [front]
-    windup: {front: windup_front}
+    windup: {front: [windup_front]}
   tsuki:
     sides: [front]
-    windup: {front: chudan}
+    windup: {front: [chudan]}
   do:
     sides: [right, left]
-    windup: {right: windup_right90, left: windup_left90}
+    windup: {right: [windup_right90, windup_right45], left: [windup_left90, windup_left45]}
   kote:
     sides: [right, front, left]
-    windup: {right: windup_right45, front: windup_right45, left: windup_left45}
+    windup: {right: [windup_right45, windup_right90], front: [windup_right45, windup_front], left: [windup_left45, windup_left90]}
 # Initial guesses of the strike-posture IK after the previous solution, in order.
 ik_starts: [chudan, windup_front, windup_right45, windup_left45]
