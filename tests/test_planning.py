@@ -88,7 +88,10 @@ def test_toppra_peers_agree(model):
     assert abs(a.end_time() / b.end_time() - 1.0) < 0.1
     bb = sum(bangbang_time(q1 - q0, r.velocity_limit, r.acceleration_limit).max()
              for q0, q1 in zip(P[:-1], P[1:]))
-    assert a.end_time() >= 0.95 * bb
+    # Passing through the wind-up beats stopping there, but no joint outruns its speed limit.
+    assert a.end_time() <= 1.05 * bb
+    travel = np.abs(np.diff(P, axis=0)).sum(axis=0)
+    assert a.end_time() >= (travel / r.velocity_limit).max()
 
 
 def test_out_of_reach_is_typed(model):
