@@ -1,0 +1,64 @@
+"""`shunjun plan`: plan one strike at the opponent's target and show it."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+
+from .techniques import TECHNIQUES
+
+log = logging.getLogger(__name__)
+
+
+def add_subparser(subparsers, name: str, help: str) -> None:
+    p = subparsers.add_parser(name, help=help, description=(
+        "Plan a strike at the default opponent's target (IK, wind-up, toppra timing, checks)."))
+    p.add_argument("--technique", default="men", choices=list(TECHNIQUES))
+    p.add_argument("--side", default="", help="front | right | left (default: preferred)")
+    p.add_argument("--robot", default="seed_measured", help="robot name or YAML")
+    p.add_argument("--target", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                   help="target in the arm frame A [m] (default: the opponent's)")
+    p.add_argument("--html", default=None, help="save a Meshcat page of the plan")
+    p.add_argument("--plot", default=None, help="save a PNG of q, qdot, qddot vs limits")
+    p.set_defaults(func=_cli)
+
+
+def _cli(args: argparse.Namespace) -> int:
+    from .. import scene
+    from ..robot import resolve_robot
+    from ..hits import TECHNIQUE_TARGET
+    from .model import PlanningModel
+    from .planner import StrikeRequest, plan_strike
+    from .show import plot_plan, show_plan
+    robot = resolve_robot(args.robot)
+    model = PlanningModel(robot, opponent=scene.OpponentPlacement())
+    target = args.target or list(model.target_centre_O_to_A(TECHNIQUE_TARGET[args.technique]))
+    plan = plan_strike(StrikeRequest(args.technique, list(target), args.side, 1), model=model)
+    if args.plot:
+        plot_plan(plan, robot, args.plot)
+    if args.html:
+        from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role
+        meshcat = Meshcat()
+        from pydrake.systems.framework import DiagramBuilder
+        from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+        from ..station import add_scene
+        builder = DiagramBuilder()
+        plant, sg = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)
+        add_scene(plant, robot=robot, opponent=scene.OpponentPlacement())
+        plant.Finalize()
+        MeshcatVisualizer.AddToBuilder(builder, sg, meshcat,
+                                       MeshcatVisualizerParams(role=Role.kIllustration))
+        diagram = builder.Build()
+        ctx = diagram.CreateDefaultContext()
+        plant.SetPositions(plant.GetMyMutableContextFromRoot(ctx),
+                           plan.postures_servo[2] + robot.offsets)
+        diagram.ForcedPublish(ctx)
+        show_plan(meshcat, model, plan)
+        with open(args.html, "w") as f:
+            f.write(meshcat.StaticHtml())
+    fig = {k: v for k, v in plan.figures.items() if isinstance(v, (int, float, str))}
+    fig.update(technique=args.technique, side=plan.side, contact_time_s=plan.contact_time_s,
+               duration_s=plan.duration_s, strike_servo_rad=plan.postures_servo[2].round(4).tolist())
+    print(json.dumps(fig))
+    return 0
