@@ -317,7 +317,7 @@ def opponent_parts() -> list[Part]:
         Part("neck", "cylinder", (0.02, 0.05), (0.01, 0, 0.325), rgba=GREY, mass_kg=0.05),
         Part("men", "sphere", (0.045,), (0.035, 0, 0.38), rgba=TARGET_RGBA["men"],
              mass_kg=0.1),
-        Part("do", "cylinder", (0.04, 0.12), (0.06, 0, 0.20), rgba=TARGET_RGBA["do"],
+        Part("do", "cylinder", (0.04, 0.12), (0.085, 0, 0.20), rgba=TARGET_RGBA["do"],
              mass_kg=0.1),
         Part("forearm", "box", (0.11, 0.025, 0.025), (0.045, -0.09, 0.24), rgba=GREY,
              mass_kg=0.1),

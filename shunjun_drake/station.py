@@ -45,8 +45,8 @@ REPO_DIR = Path(__file__).resolve().parent.parent
 DIAGRAMS_DIR = REPO_DIR / "diagrams"
 
 #: The chudan (home) guard posture in servo angles [rad]: upper arm down,
-#: elbow folded, shinai raised 43 degrees with its tip short of the opponent.
-CHUDAN_RAD = [-1.3, 0.0, 2.4, 0.0, -0.35]
+#: elbow folded, shinai raised about 40 degrees with its tip short of the opponent.
+CHUDAN_RAD = [-1.3, 0.0, 2.3, 0.0, -0.3]
 
 
 @dataclass
