@@ -157,6 +157,8 @@ def validate_scenario(s: Scenario, source: str = "scenario") -> None:
             if len(v) != NUM_JOINTS or not all(math.isfinite(x) and x >= 0 for x in v):
                 raise ConfigError(f"{source}: `servos.{name}` must be {NUM_JOINTS} "
                                   f"non-negative numbers, got {v}")
+    if isinstance(s.servos, IcsServos):
+        s.servos.validate(f"{source}: servos")
     if len(s.camera_pose.xyz_m) != 3 or len(s.camera_pose.rpy_deg) != 3 or len(
             s.camera_pose.scale) != 3:
         raise ConfigError(f"{source}: `camera_pose` needs 3 values each in xyz_m, rpy_deg, scale")

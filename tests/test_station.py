@@ -72,3 +72,34 @@ def test_diagram_svg_renders(tmp_path):
     text = out.read_text()
     assert text.lstrip().startswith("<?xml") or "<svg" in text[:500]
     assert "servo_interface" in text and "plant" in text
+
+
+def test_ics_config_errors_show_at_load_time():
+    with pytest.raises(ConfigError, match="baudrate"):
+        load_scenario(data="servos: !IcsServos {baudrate: 9600}")
+
+
+def test_station_applies_a_matching_calibration_and_refuses_a_foreign_one(tmp_path):
+    from shunjun_drake.calibration import generate_poses
+    from shunjun_drake.calibration.io import calibration_from_result, save_calibration
+    from shunjun_drake.calibration.solver import solve_calibration
+    from shunjun_drake.calibration.synthetic import make_synthetic
+    from shunjun_drake.errors import CalibrationError
+    from shunjun_drake.robot import nominal, save_robot_params
+    from shunjun_drake.station import controller_robot
+    poses = generate_poses(50, rng=np.random.default_rng(0), candidates=4000).q
+    data = make_synthetic(poses, np.random.default_rng(1))
+    result = solve_calibration(data.samples(), robot=nominal())
+    path = tmp_path / "calib.yaml"
+    save_calibration(calibration_from_result(result, nominal()), path)
+    scenario = load_scenario(data=f"calibration: {path}")
+    robot = controller_robot(scenario)
+    # The calibrated controller model is the seed's robot, not the ruler's.
+    np.testing.assert_allclose(robot.lengths3_m, [0.12435, 0.12345, 0.311703], atol=2e-3)
+    make_station(scenario)
+    # A calibration made for another robot is refused when the station loads it.
+    other = nominal().replace(name="other_arm")
+    other_path = tmp_path / "other.yaml"
+    save_robot_params(other, other_path)
+    with pytest.raises(CalibrationError, match="other_arm|nominal"):
+        make_station(load_scenario(data=f"robot: {other_path}\ncalibration: {path}"))
