@@ -723,3 +723,83 @@ def add_camera_source(builder, *, scenario, plant, scene_graph, models) -> Camer
         AbstractValue.Make(RigidTransform(models.X_WC))))
     builder.ExportOutput(x_wc.get_output_port(), "X_WC")
     return camera
+
+
+def make_camera_scene(scenario, *, position_rad=None) -> tuple[Diagram, CameraSource]:
+    """A light diagram of the scene and the scenario's camera, without servos.
+
+    The arm is held at ``position_rad`` (servo angles, default the scenario's
+    initial posture): gravity is off and nothing drives it, so time can
+    advance for several frames. Exports the camera ports as
+    :func:`add_camera_source` does. For snapshots, recordings and benchmarks.
+    """
+    from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+
+    from .robot import JOINT_NAMES, resolve_robot
+    from .station import add_scene
+    robot = resolve_robot(scenario.true_robot)
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)
+    models = add_scene(plant, robot=robot, camera_pose=scenario.camera_pose,
+                       opponent=scenario.opponent, marker=scenario.calibration_marker)
+    plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, 0.0])
+    plant.Finalize()
+    q = np.asarray(scenario.initial_position_rad if position_rad is None else position_rad,
+                   float) + robot.offsets
+    for i, name in enumerate(JOINT_NAMES):
+        plant.GetJointByName(name, models.arm).set_default_angle(float(q[i]))
+    camera = add_camera_source(builder, scenario=scenario, plant=plant, scene_graph=scene_graph,
+                               models=models)
+    diagram = builder.Build()
+    diagram.set_name("camera_scene")
+    return diagram, camera
+
+
+def ideal_depth(diagram: Diagram, camera: CameraSource, context) -> np.ndarray | None:
+    """The rendered, noise-free depth (H, W) [m] of a SimCamera (None for replay)."""
+    try:
+        sensor = camera.GetSubsystemByName("depth_sensor")
+    except RuntimeError:
+        return None
+    sub = sensor.GetMyContextFromRoot(context)
+    return np.array(sensor.depth_image_32F_output_port().Eval(sub).data[..., 0])
+
+
+# --------------------------------------------------------------------------
+# Ground truth of the simulated scene (tests, benchmarks)
+def opponent_truth_C(scenario, X_WC: RigidTransform) -> dict[str, np.ndarray]:
+    """True centres of the opponent's targets as the camera measures them.
+
+    diag(scale) * p_C: the design's camera model (measured = S * true), so a
+    perfect detector reports these; X_WC is the camera's true pose.
+    """
+    from . import scene
+    X_CO = X_WC.inverse() @ scenario.opponent.X_WO()
+    scale = np.asarray(scenario.camera_pose.scale, float)
+    return {k: scale * (X_CO @ v) for k, v in scene.opponent_target_centres_O().items()}
+
+
+def visible_target_pixels(depth_true: np.ndarray, valid: np.ndarray, intr: Intrinsics, scenario,
+                          X_WC: RigidTransform, tolerance_m: float = 0.004) -> dict[str, int]:
+    """Valid pixels whose true surface point lies on each target's surface (visibility)."""
+    from . import scene
+    z = np.where(np.isfinite(depth_true) & (depth_true > 0), depth_true, np.nan)
+    P_C = backproject(z, intr).reshape(-1, 3)
+    ok = valid.reshape(-1) & np.isfinite(P_C[:, 2])
+    X_OC = scenario.opponent.X_WO().inverse() @ X_WC
+    P_O = (X_OC.rotation().matrix() @ P_C[ok].T).T + X_OC.translation()
+    counts = {}
+    for part in scene.opponent_parts():
+        if part.name not in scene.TARGET_KINDS:
+            continue
+        X_OP = RigidTransform(RollPitchYaw(part.rpy), part.xyz)
+        Q = (X_OP.inverse().rotation().matrix() @ P_O.T).T + X_OP.inverse().translation()
+        if part.kind == "sphere":
+            on = np.abs(np.linalg.norm(Q, axis=1) - part.size[0]) <= tolerance_m
+        else:
+            r, length = part.size
+            rho = np.linalg.norm(Q[:, :2], axis=1)
+            on = (rho <= r + tolerance_m) & (np.abs(Q[:, 2]) <= length / 2 + tolerance_m) & (
+                (rho >= r - tolerance_m) | (np.abs(Q[:, 2]) >= length / 2 - tolerance_m))
+        counts[part.name] = int(on.sum())
+    return counts

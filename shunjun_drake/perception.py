@@ -32,6 +32,7 @@ camera frame C, then r, g, b in 0..255; invalid points have NaN coordinates.
 """
 
 
+import functools
 import logging
 import math
 from dataclasses import dataclass, field
@@ -69,7 +70,8 @@ class KindConfig:
     length_m: float = 0.0
     # Cylinder axis prior: "up" (the world vertical), "horizontal" or "free".
     axis: str = "up"
-    # Largest angle between the fitted and the prior axis [deg] ("up" only).
+    # Largest angle between the fitted and the prior axis [deg]: from the
+    # vertical ("up"), or from the viewing direction ("horizontal").
     max_axis_angle_deg: float = 30.0
     # Largest trimmed RMS distance of points from the fitted shape [m].
     max_fit_rms_m: float = 0.004
@@ -89,6 +91,7 @@ def _default_kinds() -> dict[str, KindConfig]:
                           max_extent_m=0.12),
         "kote": KindConfig(hue_min_deg=38, hue_max_deg=72, shape="cylinder", radius_m=0.022,
                            length_m=0.06, axis="horizontal", max_extent_m=0.09,
+                           max_axis_angle_deg=45.0, max_fit_rms_m=0.006,
                            min_points=15),
         "do": KindConfig(hue_min_deg=200, hue_max_deg=250, shape="cylinder", radius_m=0.04,
                          length_m=0.12, axis="up", min_elongation=1.2, max_extent_m=0.17),
@@ -119,10 +122,12 @@ class DetectorConfig:
     # Region size limits [points].
     min_cluster_size: int = 8
     max_cluster_size: int = 30000
+    # Join neighbours (and merge regions) only within one HSV colour class.
+    join_same_hsv_class: bool = True
     # The seed's rule: fraction of a region's points in the kind's HSV range.
     min_color_fraction: float = 0.6
     # Most points a shape fit uses (evenly subsampled beyond).
-    max_fit_points: int = 300
+    max_fit_points: int = 150
     # Kinds to report, and the colour and shape of every kind.
     kinds: list[str] = field(default_factory=lambda: ["men", "kote", "do"])
     kind_config: dict[str, KindConfig] = field(default_factory=_default_kinds)
@@ -286,9 +291,14 @@ def in_hsv_range(hsv: np.ndarray, kc: KindConfig) -> np.ndarray:
 _NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))
 
 
-def region_grow(cloud: np.ndarray, mask: np.ndarray, cfg: DetectorConfig
-                ) -> tuple[np.ndarray, np.ndarray, int]:
+def region_grow(cloud: np.ndarray, mask: np.ndarray, cfg: DetectorConfig,
+                classes: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int]:
     """Region growing over the organized grid (PCL RegionGrowingRGB criteria).
+
+    ``classes`` (H, W) int, optional: each pixel's HSV colour class (0 = none,
+    k = the k-th kind); neighbours and regions of different classes never
+    join. Without it a chain of anti-aliased or shaded pixels can walk from a
+    blue do into the grey body it is embedded in, as RGB distances alone allow.
 
     Returns:
         (pixels, labels, n): flat indices (N,) of the masked pixels inside the
@@ -313,6 +323,7 @@ def region_grow(cloud: np.ndarray, mask: np.ndarray, cfg: DetectorConfig
     planes = [np.ascontiguousarray(sub[..., k]) for k in range(6)]
     for k in range(3, 6):
         planes[k] = np.where(m & np.isfinite(planes[k]), planes[k], np.float32(0))
+    cls = None if classes is None else classes[r0:r1, c0:c1]
     src, dst, near_src, near_dst = [], [], [], []
     for dr, dc in _NEIGHBOURS:
         a_sl = (slice(0, h - dr), slice(max(0, -dc), w - max(0, dc)))
@@ -328,7 +339,12 @@ def region_grow(cloud: np.ndarray, mask: np.ndarray, cfg: DetectorConfig
         with np.errstate(invalid="ignore"):
             near = m[a_sl] & m[b_sl] & (d2 <= d_thr2)
         join = near & (c2 <= c_thr2)
-        cross = near & ~join
+        if cls is not None:
+            same = cls[a_sl] == cls[b_sl]
+            join &= same
+            cross = near & ~join & same
+        else:
+            cross = near & ~join
         ia, ib = index[a_sl], index[b_sl]
         src.append(ia[join])
         dst.append(ib[join])
@@ -368,6 +384,40 @@ def region_grow(cloud: np.ndarray, mask: np.ndarray, cfg: DetectorConfig
     return pixels, labels, int(keep.sum())
 
 
+@functools.lru_cache(maxsize=8)
+def _class_lut(ranges: tuple) -> np.ndarray:
+    """(64, 64, 64) int8 class of every RGB cell (4 units wide, its centre's HSV).
+
+    A pure memo keyed by the kinds' HSV ranges; classifying by table look-up
+    costs a tenth of computing HSV per pixel.
+    """
+    v = np.arange(64, dtype=np.float32) * 4 + 1.5
+    rgb = np.stack(np.meshgrid(v, v, v, indexing="ij"), axis=-1).reshape(-1, 3)
+    hsv = rgb_to_hsv(rgb)
+    cls = np.zeros(len(rgb), np.int8)
+    for k, r in enumerate(ranges):
+        kc = KindConfig(hue_min_deg=r[0], hue_max_deg=r[1], saturation_min=r[2], value_min=r[3])
+        cls[(cls == 0) & in_hsv_range(hsv, kc)] = k + 1
+    return cls.reshape(64, 64, 64)
+
+
+def pixel_classes(cloud: np.ndarray, mask: np.ndarray, cfg: DetectorConfig) -> np.ndarray:
+    """(H, W) int8 HSV class per pixel: 0 none, k for cfg.kinds[k-1], -1 masked out.
+
+    The first kind whose HSV range holds the pixel's colour wins; colours are
+    looked up at 4-unit RGB resolution.
+    """
+    ranges = tuple((kc.hue_min_deg, kc.hue_max_deg, kc.saturation_min, kc.value_min)
+                   for kc in (cfg.kind_config[k] for k in cfg.kinds))
+    lut = _class_lut(ranges)
+    flat = np.flatnonzero(mask)
+    rgb = cloud.reshape(-1, 6)[flat, 3:]
+    q = np.clip(np.nan_to_num(rgb), 0, 255).astype(np.uint8) >> 2
+    out = np.full(mask.shape, -1, np.int8)
+    out.flat[flat] = lut[q[:, 0], q[:, 1], q[:, 2]]
+    return out
+
+
 # --------------------------------------------------------------------------
 # Shape fits (robust Gauss-Newton with known size)
 def _trim_weights(res: np.ndarray, floor: float = 0.0015) -> np.ndarray:
@@ -379,7 +429,7 @@ def _trim_weights(res: np.ndarray, floor: float = 0.0015) -> np.ndarray:
     return (a <= 2.5 * s).astype(float)
 
 
-def fit_sphere(P: np.ndarray, radius: float, iterations: int = 12
+def fit_sphere(P: np.ndarray, radius: float, iterations: int = 8
                ) -> tuple[np.ndarray, np.ndarray, float]:
     """Centre (3,), its covariance (3, 3) and trimmed RMS [m] of a sphere of known radius.
 
@@ -396,9 +446,9 @@ def fit_sphere(P: np.ndarray, radius: float, iterations: int = 12
         w = _trim_weights(res)
         J = -d / np.maximum(dist, 1e-9)[:, None]
         JW = J * w[:, None]
-        step = np.linalg.lstsq(JW.T @ J + 1e-9 * np.eye(3), -JW.T @ res, rcond=None)[0]
+        step = np.linalg.solve(JW.T @ J + 1e-9 * np.eye(3), -JW.T @ res)
         c = c + step
-        if np.linalg.norm(step) < 2e-5:
+        if np.linalg.norm(step) < 5e-5:
             break
     d = P - c
     dist = np.linalg.norm(d, axis=1)
@@ -434,92 +484,127 @@ def _perp_basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e1, _cross(a, e1)
 
 
-def _cyl_residual(P, c, a, r):
+def capped_cylinder_sdf(P: np.ndarray, c: np.ndarray, a: np.ndarray, radius: float,
+                        length: float) -> np.ndarray:
+    """Signed distance [m] of points (N, 3) from a solid cylinder (centre c, unit axis a)."""
+    return _sdf_and_jacobian(P, c, a, radius, length, [])[0]
+
+
+def _sdf_and_jacobian(P, c, a, radius, length, axis_dirs):
+    """Capped-cylinder signed distance and its Jacobian w.r.t. (c, axis turns along axis_dirs)."""
     d = P - c
-    radial = d - np.outer(d @ a, a)
-    return np.linalg.norm(radial, axis=1) - r
+    t = d @ a
+    radial = d - t[:, None] * a
+    rho = np.sqrt(np.einsum("nk,nk->n", radial, radial))
+    u = radial / np.maximum(rho, 1e-9)[:, None]
+    sgn = np.where(t >= 0, 1.0, -1.0)
+    qr, qt = rho - radius, np.abs(t) - 0.5 * length
+    pr, pt = np.maximum(qr, 0.0), np.maximum(qt, 0.0)
+    out = np.sqrt(pr * pr + pt * pt)
+    inside = out == 0
+    res = np.where(inside, np.maximum(qr, qt), out)
+    # weights of the lateral and cap terms in the derivative
+    safe = np.maximum(out, 1e-12)
+    wr = np.where(inside, (qr >= qt).astype(float), pr / safe)
+    wt = np.where(inside, (qr < qt).astype(float), pt / safe)
+    cols = [-(wr[:, None] * u + (wt * sgn)[:, None] * a)]
+    for e in axis_dirs:
+        cols.append((-wr * t * (u @ e) + wt * sgn * (d @ e))[:, None])
+    return res, np.hstack(cols)
 
 
-def fit_cylinder(P: np.ndarray, radius: float, axis0: np.ndarray, *, mode: str,
-                 up: np.ndarray, iterations: int = 10):
-    """Axis point c (3,) and unit axis a (3,) of a cylinder of known radius, trimmed RMS [m].
+def refine_capped_cylinder(P: np.ndarray, c: np.ndarray, a: np.ndarray, radius: float,
+                           length: float, *, mode: str, up: np.ndarray, a0: np.ndarray,
+                           max_turn_deg: float, iterations: int = 6):
+    """Levenberg-Marquardt on the capped cylinder's signed distance (known size).
 
-    ``mode``: "up" or "free" (two axis angles free, from ``axis0``) or
-    "horizontal" (the axis kept perpendicular to ``up``, one angle free).
-    Residual: distance from the axis minus the radius; analytic Jacobian
-    (d r / d c = -u, d r / d a = -(d.a) u for the unit radial u).
-    Returns (c, a, rms, inlier mask).
+    Fits the centre itself (not just the axis line): points on a visible cap
+    fix it along the axis, the lateral surface across it. ``mode``: "up" and
+    "free" let the axis turn both ways; "horizontal" only about ``up``, at
+    most ``max_turn_deg`` from ``a0``. Along directions the points leave
+    free, the damping keeps the starting value. Returns (centre, axis, rms).
     """
-    a = axis0 / np.linalg.norm(axis0)
-    m = P.mean(axis=0)
-    view = m / max(np.linalg.norm(m), 1e-9)
-    push = view - (view @ a) * a
-    c = m + radius * 0.7 * push / max(np.linalg.norm(push), 1e-9)
+    b0 = _cross(up, a0)
+    phi_max = math.radians(max_turn_deg)
+    phi = 0.0
+    if mode == "horizontal":
+        phi = float(np.clip(math.atan2(a @ b0, a @ a0), -phi_max, phi_max))
+        a = math.cos(phi) * a0 + math.sin(phi) * b0
+    lam = 1e-3
     for _ in range(iterations):
-        e1, e2 = _perp_basis(a)
-        dirs = [_cross(up, a)] if mode == "horizontal" else [e1, e2]
-        d = P - c
-        t = d @ a
-        radial = d - t[:, None] * a
-        rn = np.maximum(np.linalg.norm(radial, axis=1), 1e-9)
-        u = radial / rn[:, None]
-        res = rn - radius
+        if mode == "horizontal":
+            dirs = [_cross(up, a)]
+        else:
+            dirs = list(_perp_basis(a))
+        res, J = _sdf_and_jacobian(P, c, a, radius, length, dirs)
         w = _trim_weights(res)
-        J = np.column_stack([-(u @ e1), -(u @ e2)] + [-t * (u @ e) for e in dirs])
         JW = J * w[:, None]
-        step = np.linalg.solve(JW.T @ J + 1e-9 * np.eye(J.shape[1]), -JW.T @ res)
-        step[2:] = np.clip(step[2:], -0.3, 0.3)
-        c = c + step[0] * e1 + step[1] * e2
-        a = a + sum(step[2 + i] * dirs[i] for i in range(len(dirs)))
-        a /= np.linalg.norm(a)
-        if np.linalg.norm(step) < 2e-5:
+        A = JW.T @ J
+        k = A.shape[0]
+        x = np.linalg.solve(A + lam * (np.diag(np.diag(A)) + 1e-6 * np.eye(k)), -(JW.T @ res))
+        x[:3] = np.clip(x[:3], -0.02, 0.02)  # trust region: 2 cm per step
+        c = c + x[:3]
+        if mode == "horizontal":
+            phi = float(np.clip(phi + x[3], -phi_max, phi_max))
+            a = math.cos(phi) * a0 + math.sin(phi) * b0
+        else:
+            v = a + np.clip(x[3], -0.3, 0.3) * dirs[0] + np.clip(x[4], -0.3, 0.3) * dirs[1]
+            a = v / math.sqrt(v @ v)
+        if np.linalg.norm(x[:3]) < 1e-4:
             break
-    res = _cyl_residual(P, c, a, radius)
+    res, _ = _sdf_and_jacobian(P, c, a, radius, length, [])
     w = _trim_weights(res)
-    rms = float(np.sqrt(np.sum(w * res ** 2) / max(w.sum(), 1)))
-    return c, a, rms, w > 0
+    return c, a, float(np.sqrt(np.sum(w * res ** 2) / max(w.sum(), 1)))
 
 
 def _locate_cylinder(P, kc: KindConfig, up: np.ndarray):
-    """Centre, covariance, rms, axis and elongation of a cylinder target."""
+    """Centre, covariance, rms, axis and elongation of a cylinder target.
+
+    The start: the axis prior (world vertical, or the horizontal viewing
+    direction), the centroid pushed back by the radius, and along the axis
+    the visible extent's middle -- or, when part of the object is hidden,
+    the cap the camera sees (the top cap of an upright cylinder seen from
+    above, the near cap of one seen along its axis) plus half the length.
+    Then the capped-cylinder fit of refine_capped_cylinder.
+    """
+    m = P.mean(axis=0)
+    v = m / np.linalg.norm(m)
     if kc.axis == "up":
-        axis0 = up
+        a0 = up
     else:
-        m = P.mean(axis=0)
-        v = m / np.linalg.norm(m)
-        axis0 = v - (v @ up) * up  # horizontal, pointing away from the camera
+        a0 = v - (v @ up) * up
+        a0 = a0 / np.linalg.norm(a0)
         if kc.axis == "free":
-            evals, evecs = np.linalg.eigh(np.cov((P - m).T))
-            axis0 = evecs[:, 2]
-    c, a, rms, inl = fit_cylinder(P, kc.radius_m, axis0, mode=kc.axis, up=up)
-    if kc.axis == "up":
-        a = a if a @ up >= 0 else -a  # a points up
-    elif a @ P.mean(axis=0) < 0:
-        a = -a  # a points away from the camera
-    Q = P[inl] if inl.sum() >= 5 else P
-    t = (Q - c) @ a
+            a0 = np.linalg.eigh(np.cov((P - m).T))[1][:, 2]
+    push = v - (v @ a0) * a0
+    c0 = m + 0.7 * kc.radius_m * push / max(np.linalg.norm(push), 1e-9)
+    t = (P - c0) @ a0
     t_lo, t_hi = np.percentile(t, [2, 98])
-    extent = t_hi - t_lo
-    radial = Q - c - np.outer(t, a)
-    e1, e2 = _perp_basis(a)
-    across = max(np.ptp(radial @ e1), np.ptp(radial @ e2)) if len(Q) else 0.0
-    view_dot = abs(a @ (c / np.linalg.norm(c)))
-    if extent >= 0.85 * kc.length_m:
+    view_dot = abs(a0 @ v)
+    if t_hi - t_lo >= 0.85 * kc.length_m:
         t_c = 0.5 * (t_lo + t_hi)
-    elif kc.axis == "up" and (-(c + t_hi * a)) @ a > 0:
-        t_c = t_hi - 0.5 * kc.length_m  # the camera sees the top cap: the top end is whole
+    elif kc.axis == "up" and (-(c0 + t_hi * a0)) @ a0 > 0:
+        t_c = t_hi - 0.5 * kc.length_m  # the camera sees the top cap
     elif view_dot >= 0.5:
-        t_c = t_hi - 0.5 * kc.length_m  # along the view: the far end is the one seen whole
+        t_c = t_lo + 0.5 * kc.length_m if a0 @ v > 0 else t_hi - 0.5 * kc.length_m
     else:
         t_c = 0.5 * (t_lo + t_hi)
-    centre = c + t_c * a
-    n = max(len(Q), 1)
-    sigma_ax = max(kc.length_m * 0.15, rms)
+    centre, a, rms = refine_capped_cylinder(P, c0 + t_c * a0, a0, kc.radius_m, kc.length_m,
+                                            mode=kc.axis, up=up, a0=a0,
+                                            max_turn_deg=kc.max_axis_angle_deg)
+    if kc.axis == "up" and a @ up < 0:
+        a = -a
+    d = P - centre
+    t = d @ a
+    radial = d - np.outer(t, a)
     e1, e2 = _perp_basis(a)
+    extent = float(np.subtract(*np.percentile(t, [98, 2])))
+    across = max(np.ptp(radial @ e1), np.ptp(radial @ e2), 1e-6)
+    n = max(len(P), 1)
+    sigma_ax = max(kc.length_m * 0.15, rms)
     cov = (max(rms, 1e-3) ** 2 * 4.0 / n) * (np.outer(e1, e1) + np.outer(e2, e2)) + (
         sigma_ax ** 2 / max(1.0, n / 10.0)) * np.outer(a, a)
-    elongation = extent / max(across, 1e-6)
-    return centre, cov, rms, a, elongation
+    return centre, cov, rms, a, extent / across
 
 
 # --------------------------------------------------------------------------
@@ -555,37 +640,65 @@ def detect_targets(cloud, config: DetectorConfig | None = None, *, robot=None, q
             mask.flat[flat[inside]] = False
         else:
             log.warning("joint angles %s are not 5 finite numbers; self-removal skipped", q)
-    pixels, labels, n = region_grow(cloud, mask, cfg)
+    classes = pixel_classes(cloud, mask, cfg)
+    if cfg.join_same_hsv_class:
+        # Regions never cross classes, so a region of uncoloured pixels can
+        # never pass the colour rule: leaving those pixels out is exact.
+        mask &= classes > 0
+    pixels, labels, n = region_grow(cloud, mask, cfg,
+                                    classes if cfg.join_same_hsv_class else None)
     if n == 0:
         return []
     kept = labels >= 0
     pixels, labels = pixels[kept], labels[kept]
     pts = cloud.reshape(-1, 6)[pixels]
-    pts[:, 3:] = np.nan_to_num(np.clip(pts[:, 3:], 0, 255))
-    hsv = rgb_to_hsv(pts[:, 3:])
+    cls = classes.reshape(-1)[pixels]
     counts = np.bincount(labels, minlength=n)
-    targets: list[Target] = []
     kinds = list(cfg.kinds)
-    fractions = np.stack([np.bincount(labels, in_hsv_range(hsv, cfg.kind_config[k]), n)
-                          for k in kinds], axis=1) / counts[:, None]
+    fractions = np.stack([np.bincount(labels, cls == k + 1, n) for k in range(len(kinds))],
+                         axis=1) / counts[:, None]
     best = np.argmax(fractions, axis=1)
     order = np.argsort(labels, kind="stable")
     starts = np.concatenate([[0], np.cumsum(counts)])
+    # Candidate regions per kind; pieces of one object split by an occluder
+    # (the kote around its tsuba) are merged when their centroids are closer
+    # than the object's size.
+    groups: dict[str, list[list[int]]] = {}
     for region in np.flatnonzero(fractions[np.arange(n), best] >= cfg.min_color_fraction):
         kind = kinds[best[region]]
+        groups.setdefault(kind, []).append([int(region)])
+    targets: list[Target] = []
+    for kind, regions in groups.items():
         kc = cfg.kind_config[kind]
-        if counts[region] < kc.min_points:
-            continue
-        P = pts[order[starts[region]:starts[region + 1]], :3].astype(float)
-        t = _locate(P, kind, kc, up, float(fractions[region, best[region]]),
-                    cfg.max_fit_points)
-        if t is not None:
-            targets.append(t)
+        size = max(2 * kc.radius_m, kc.length_m if kc.shape == "cylinder" else 0.0)
+        members = {r[0]: pts[order[starts[r[0]]:starts[r[0] + 1]], :3] for r in regions}
+        cents = {r: P.mean(axis=0) for r, P in members.items()}
+        boxes = {r: (P.min(axis=0), P.max(axis=0)) for r, P in members.items()}
+        merged: list[list[int]] = []
+        for r in sorted(cents, key=lambda r: -counts[r]):
+            for g in merged:
+                lo = np.minimum(boxes[r][0], np.min([boxes[x][0] for x in g], axis=0))
+                hi = np.maximum(boxes[r][1], np.max([boxes[x][1] for x in g], axis=0))
+                if (np.linalg.norm(cents[r] - cents[g[0]]) <= size
+                        and np.max(hi - lo) <= kc.max_extent_m):
+                    g.append(r)
+                    break
+            else:
+                merged.append([r])
+        for g in merged:
+            idx = np.concatenate([order[starts[r]:starts[r + 1]] for r in g])
+            if len(idx) < kc.min_points:
+                continue
+            frac = float(sum(fractions[r, best[r]] * counts[r] for r in g) / len(idx))
+            t = _locate(pts[idx, :3].astype(float), kind, kc, up, frac, cfg.max_fit_points)
+            if t is not None:
+                targets.append(t)
     return targets
 
 
 def _locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
-            fraction: float, max_fit_points: int = 300) -> Target | None:
+            fraction: float, max_fit_points: int = 150) -> Target | None:
+    count = len(P)
     extent = float(np.max(np.ptp(P, axis=0)))
     centroid = P.mean(axis=0)
     if len(P) > max_fit_points:  # the fit needs a few hundred points, not thousands
@@ -596,15 +709,21 @@ def _locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
         return None
     if kc.shape == "sphere":
         _, r_free = fit_sphere_free(P)
-        c, cov, rms = fit_sphere(P, kc.radius_m)
         if not (abs(r_free - kc.radius_m) <= kc.radius_tolerance * kc.radius_m):
             log.debug("%s candidate rejected: free radius %.4f m vs %.4f m", kind, r_free,
                       kc.radius_m)
             return None
+        c, cov, rms = fit_sphere(P, kc.radius_m)
         if rms > kc.max_fit_rms_m:
             log.debug("%s candidate rejected: sphere fit rms %.4f m", kind, rms)
             return None
-        return Target(kind, c, cov, len(P), fraction, centroid, rms, r_free)
+        return Target(kind, c, cov, count, fraction, centroid, rms, r_free)
+    if kc.min_elongation > 0:  # cheap pre-check on the principal extents
+        ev = np.linalg.eigvalsh(np.cov((P - centroid).T))
+        if math.sqrt(max(ev[2], 0) / max(ev[1], 1e-12)) < kc.min_elongation:
+            log.debug("%s candidate rejected: principal elongation %.2f", kind,
+                      math.sqrt(max(ev[2], 0) / max(ev[1], 1e-12)))
+            return None
     c, cov, rms, axis, elongation = _locate_cylinder(P, kc, up)
     if rms > kc.max_fit_rms_m:
         log.debug("%s candidate rejected: cylinder fit rms %.4f m", kind, rms)
@@ -617,7 +736,7 @@ def _locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
         log.debug("%s candidate rejected: axis %.0f deg from vertical", kind,
                   math.degrees(math.acos(min(1.0, abs(axis @ up)))))
         return None
-    return Target(kind, c, cov, len(P), fraction, centroid, rms, math.nan, axis)
+    return Target(kind, c, cov, count, fraction, centroid, rms, math.nan, axis)
 
 
 # --------------------------------------------------------------------------
