@@ -1,0 +1,143 @@
+"""`shunjun run`: drive the robot from a scenario -- the real servos or the ICS emulator.
+
+The station is built from the scenario (`diagrams/real.yaml` by default;
+`--port` and `--baud` override its `servos`), the servos soft-start into the
+chudan guard, then the chosen motion plays in real time: `home` holds the
+guard, `men` plays the demo's men strike planned with the controller's
+(calibrated) model. The run ends with one JSON line: tracking error,
+transactions, retries and failures per servo.
+"""
+
+import argparse
+import dataclasses
+import json
+import logging
+import math
+import time
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import TrajectorySource, VectorLogSink
+from pydrake.trajectories import PiecewisePolynomial
+
+from .errors import ConfigError
+from .ics.config import IcsServos
+from .station import (CHUDAN_RAD, DIAGRAMS_DIR, Scenario, controller_robot, load_scenario,
+                      make_station, validate_scenario)
+
+log = logging.getLogger(__name__)
+
+MOTIONS = ("home", "men")
+
+
+def motion_trajectory(scenario: Scenario, motion: str, *, preroll_s: float,
+                      hold_s: float) -> tuple[PiecewisePolynomial, float]:
+    """Servo-angle trajectory for `motion`, starting with `preroll_s` in chudan.
+
+    Returns (trajectory, time the motion itself starts).
+    """
+    home = np.array(CHUDAN_RAD if scenario.initial_position_rad is None
+                    else scenario.initial_position_rad)
+    if motion == "home":
+        knots = np.array([home, home]).T
+        return PiecewisePolynomial.ZeroOrderHold([0.0, preroll_s + hold_s], knots), preroll_s
+    if motion == "men":
+        from .demo import hand_planned_men
+        traj, _, _ = hand_planned_men(scenario, controller_robot(scenario))
+        traj.shiftRight(preroll_s)
+        pre = PiecewisePolynomial.ZeroOrderHold([0.0, preroll_s], np.array([home, home]).T)
+        pre.ConcatenateInTime(traj)
+        return pre, preroll_s
+    raise ConfigError(f"unknown motion {motion!r}; valid motions: {list(MOTIONS)}")
+
+
+def run(scenario: Scenario, *, motion: str = "home", hold_s: float = 1.0,
+        realtime: bool = True) -> dict:
+    """Build the station for `scenario`, play `motion`, return the run's figures."""
+    station = make_station(scenario)
+    ramp = getattr(scenario.servos, "soft_start_ramp_s", 0.0)
+    traj, t_motion = motion_trajectory(scenario, motion, preroll_s=ramp + 0.3, hold_s=hold_s)
+    builder = DiagramBuilder()
+    builder.AddSystem(station)
+    source = builder.AddSystem(TrajectorySource(traj))
+    builder.Connect(source.get_output_port(), station.GetInputPort("position"))
+    period = getattr(scenario.servos, "period_s", 0.01)
+    meas = builder.AddSystem(VectorLogSink(5, publish_period=period))
+    builder.Connect(station.GetOutputPort("position_measured"), meas.get_input_port())
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    if realtime:
+        simulator.set_target_realtime_rate(1.0)
+    context = simulator.get_mutable_context()
+    t_end = traj.end_time() + 0.5
+    wall = time.perf_counter()
+    try:
+        simulator.Initialize()
+        simulator.AdvanceTo(t_end)
+    finally:
+        interface = diagram.GetSubsystemByName(station.get_name()).GetSubsystemByName(
+            "servo_interface")
+        status = station.GetOutputPort("status").Eval(station.GetMyContextFromRoot(context))
+        if hasattr(interface, "close"):
+            interface.close()
+    wall = time.perf_counter() - wall
+    data = meas.FindLog(context)
+    t, q = data.sample_times(), data.data()
+    after = t >= t_motion
+    q_des = np.array([traj.value(x).ravel() for x in t[after]]).T
+    err = np.abs(q[:, after] - q_des) if after.any() else np.zeros((5, 1))
+    # The same against the command two periods earlier: the bus answers with the
+    # position from before the command, and the command is sent once a period.
+    lag = 2 * period
+    q_lag = np.array([traj.value(max(x - lag, 0.0)).ravel() for x in t[after]]).T
+    err_lag = np.abs(q[:, after] - q_lag) if after.any() else np.zeros((5, 1))
+    return {
+        "motion": motion,
+        "backend": status.backend,
+        "mode": status.mode,
+        "duration_s": round(t_end, 3),
+        "wall_s": round(wall, 3),
+        "max_tracking_error_deg": round(math.degrees(float(err.max())), 3),
+        "median_tracking_error_deg": round(math.degrees(float(np.median(err))), 3),
+        "max_error_after_lag_deg": round(math.degrees(float(err_lag.max())), 3),
+        "lag_s": lag,
+        "final_error_deg": round(math.degrees(float(np.max(np.abs(q[:, -1] - traj.value(
+            traj.end_time()).ravel())))), 3),
+        "rejected_commands": status.rejected_commands,
+        "transactions": [h.transactions for h in status.health],
+        "retries": [h.retries for h in status.health],
+        "failures": [h.failures for h in status.health],
+        "last_error": status.last_error,
+    }
+
+
+def add_subparser(subparsers, name: str, help: str) -> None:
+    p = subparsers.add_parser(name, help=help, description=(
+        "Run the robot from a scenario: the real KONDO servos (diagrams/real.yaml) or the "
+        "ICS emulator (`shunjun servo emulate`, then --port PTY). Soft-starts into chudan, "
+        "plays the motion in real time, ends with one JSON line."))
+    p.add_argument("--scenario", default=str(DIAGRAMS_DIR / "real.yaml"))
+    p.add_argument("--port", default=None, help="serial device or pyserial URL (overrides YAML)")
+    p.add_argument("--baud", type=int, default=None, help="115200, 625000 or 1250000")
+    p.add_argument("--motion", choices=MOTIONS, default="home",
+                   help="home: hold the guard; men: the demo's men strike")
+    p.add_argument("--hold", type=float, default=1.0, help="seconds to hold for `home`")
+    p.set_defaults(func=_cli)
+
+
+def _cli(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    if args.port or args.baud:
+        if not isinstance(scenario.servos, IcsServos):
+            raise ConfigError(f"--port/--baud need a scenario with `servos: !IcsServos`; "
+                              f"{args.scenario} uses {type(scenario.servos).__name__}")
+        changes = {"port": args.port} if args.port else {}
+        if args.baud:
+            changes["baudrate"] = args.baud
+        scenario = dataclasses.replace(scenario,
+                                       servos=dataclasses.replace(scenario.servos, **changes))
+        validate_scenario(scenario, args.scenario)
+    figures = run(scenario, motion=args.motion, hold_s=args.hold)
+    print(json.dumps(figures))
+    return 0 if figures["mode"] in ("running", "starting") else 1

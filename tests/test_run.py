@@ -1,0 +1,46 @@
+"""`shunjun run` drives the hardware station; here against the ICS emulator's pty."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from shunjun_drake.cli import main
+from shunjun_drake.ics.emulator import IcsEmulator
+
+
+@pytest.fixture
+def emu():
+    with IcsEmulator() as e:
+        yield e
+
+
+def test_men_strike_through_the_hardware_interface_follows_the_trajectory(emu, capsys):
+    code = main(["run", "--port", emu.port, "--motion", "men"])
+    figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert code == 0, figures
+    assert figures["backend"] == "ics" and figures["mode"] == "running"
+    # Every servo was driven at 100 Hz through the whole run, with no failure.
+    assert min(figures["transactions"]) >= 0.9 * figures["duration_s"] * 100
+    assert max(figures["failures"]) == 0 and figures["rejected_commands"] == 0
+    # The emulated servos (rated speeds above the planner's limits) follow the
+    # strike: within a degree of the command two periods (20 ms) earlier, the
+    # bus's own lag (a reply reports the position before the command).
+    assert figures["max_error_after_lag_deg"] < 1.5
+    assert figures["max_tracking_error_deg"] < 8.0
+    assert figures["median_tracking_error_deg"] < 1.0
+    assert figures["final_error_deg"] < 0.2
+
+
+def test_run_refuses_port_with_a_sim_scenario(capsys):
+    code = main(["run", "--scenario", "diagrams/sim.yaml", "--port", "/dev/null"])
+    assert code == 1
+    assert "IcsServos" in capsys.readouterr().err
+
+
+def test_missing_port_is_a_clear_error(capsys):
+    code = main(["run", "--port", "/dev/ttyUSB_does_not_exist", "--hold", "0.1"])
+    err = capsys.readouterr()
+    assert code != 0
+    text = err.err + err.out
+    assert "ttyUSB_does_not_exist" in text
