@@ -14,11 +14,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pydrake.systems.analysis import Simulator  # noqa: E402
-from pydrake.systems.framework import DiagramBuilder  # noqa: E402
-from pydrake.systems.primitives import TrajectorySource  # noqa: E402
 
-from shunjun_drake.demo import hand_planned_men  # noqa: E402
-from shunjun_drake.station import DIAGRAMS_DIR, load_scenario, make_station, resolve_robot  # noqa: E402
+from shunjun_drake.demo import hand_planned_men, station_playing  # noqa: E402
+from shunjun_drake.station import DIAGRAMS_DIR, load_scenario, resolve_robot  # noqa: E402
 from shunjun_drake.hits import classify_strike  # noqa: E402
 
 SIM_S = 2.0
@@ -28,12 +26,7 @@ def main(repeats: int = 7) -> dict:
     scenario = load_scenario(DIAGRAMS_DIR / "sim.yaml")
     robot = resolve_robot(scenario.true_robot)
     traj, _, t_strike = hand_planned_men(scenario, robot)
-    station = make_station(scenario)
-    builder = DiagramBuilder()
-    builder.AddSystem(station)
-    source = builder.AddSystem(TrajectorySource(traj))
-    builder.Connect(source.get_output_port(), station.GetInputPort("position"))
-    diagram = builder.Build()
+    diagram, station = station_playing(scenario, traj)
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
     walls, results = [], []

@@ -103,15 +103,20 @@ class StrikeRun:
     figures: dict = field(default_factory=dict)
 
 
-def simulate_trajectory(scenario: Scenario, trajectory: PiecewisePolynomial, technique: str, *,
-                        meshcat=None, settle_s: float = 0.3) -> StrikeRun:
-    """Run `trajectory` (servo angles) on the station and judge the strike."""
+def station_playing(scenario: Scenario, trajectory: PiecewisePolynomial, *, meshcat=None):
+    """(diagram, station): the station with `trajectory` (servo angles) on its `position`."""
     station = make_station(scenario, meshcat=meshcat)
     builder = DiagramBuilder()
     builder.AddSystem(station)
     source = builder.AddSystem(TrajectorySource(trajectory))
     builder.Connect(source.get_output_port(), station.GetInputPort("position"))
-    diagram = builder.Build()
+    return builder.Build(), station
+
+
+def simulate_trajectory(scenario: Scenario, trajectory: PiecewisePolynomial, technique: str, *,
+                        meshcat=None, settle_s: float = 0.3) -> StrikeRun:
+    """Run `trajectory` (servo angles) on the station and judge the strike."""
+    diagram, station = station_playing(scenario, trajectory, meshcat=meshcat)
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
     if meshcat is not None:
