@@ -291,9 +291,31 @@ def in_hsv_range(hsv: np.ndarray, kc: KindConfig) -> np.ndarray:
 _NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))
 
 
+def _components(n: int, src: np.ndarray, dst: np.ndarray) -> tuple[int, np.ndarray]:
+    """Connected components of an undirected graph on n nodes given by its edges.
+
+    Builds the CSR arrays directly (sorted by source) so scipy skips its
+    COO conversion; the labels are scipy.sparse.csgraph's.
+    """
+    order = np.argsort(src, kind="stable")
+    indices = dst[order].astype(np.int32)
+    indptr = np.zeros(n + 1, np.int32)
+    np.cumsum(np.bincount(src, minlength=n), out=indptr[1:])
+    graph = csr_matrix((np.ones(len(indices)), indices, indptr), shape=(n, n))
+    return connected_components(graph, directed=False)
+
+
 def region_grow(cloud: np.ndarray, mask: np.ndarray, cfg: DetectorConfig,
                 classes: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int]:
     """Region growing over the organized grid (PCL RegionGrowingRGB criteria).
+
+    Every masked pixel is tested against its right, down and two diagonal
+    neighbours (8-connectivity); a pair joins when the points are within
+    ``distance_threshold_m`` and the colours within ``point_color_threshold``.
+    Connected components of the joined pairs are the first regions; adjacent
+    regions (near pairs that failed only the colour test) whose mean colours
+    are within ``region_color_threshold`` then merge; regions outside
+    [min_cluster_size, max_cluster_size] points get label -1.
 
     ``classes`` (H, W) int, optional: each pixel's HSV colour class (0 = none,
     k = the k-th kind); neighbours and regions of different classes never
@@ -301,87 +323,72 @@ def region_grow(cloud: np.ndarray, mask: np.ndarray, cfg: DetectorConfig,
     blue do into the grey body it is embedded in, as RGB distances alone allow.
 
     Returns:
-        (pixels, labels, n): flat indices (N,) of the masked pixels inside the
-        grid, their region labels (N,) in [0, n) or -1 for points in regions
-        outside the size limits, and the number n of kept regions.
+        (pixels, labels, n): the flat indices (N,) of the masked pixels (the
+        order of ``np.flatnonzero(mask)``), their region labels (N,) in
+        [0, n) or -1, and the number n of kept regions.
     """
     H, W = mask.shape
-    rows = np.flatnonzero(mask.any(axis=1))
-    cols = np.flatnonzero(mask.any(axis=0))
-    if len(rows) == 0:
-        return np.zeros(0, np.intp), np.zeros(0, np.intp), 0
-    r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
-    sub = cloud[r0:r1, c0:c1]
-    m = mask[r0:r1, c0:c1]
-    h, w = m.shape
-    index = np.full((h, w), -1, np.int64)
-    n_pts = int(m.sum())
-    index[m] = np.arange(n_pts)
+    pixels = np.flatnonzero(mask)
+    n_pts = len(pixels)
+    if n_pts == 0:
+        return pixels, np.zeros(0, np.intp), 0
+    pts = cloud.reshape(-1, 6)[pixels]
+    xyz = pts[:, :3]
+    rgb = np.nan_to_num(pts[:, 3:])
+    cls = None if classes is None else classes.reshape(-1)[pixels]
+    index = np.full(H * W, -1, np.int32)
+    index[pixels] = np.arange(n_pts, dtype=np.int32)
+    row, col = np.divmod(pixels, W)
     d_thr2 = np.float32(cfg.distance_threshold_m ** 2)
     c_thr2 = np.float32(cfg.point_color_threshold ** 2)
-    # Contiguous channel planes; colours of invalid points zeroed (NaN-safe).
-    planes = [np.ascontiguousarray(sub[..., k]) for k in range(6)]
-    for k in range(3, 6):
-        planes[k] = np.where(m & np.isfinite(planes[k]), planes[k], np.float32(0))
-    cls = None if classes is None else classes[r0:r1, c0:c1]
     src, dst, near_src, near_dst = [], [], [], []
     for dr, dc in _NEIGHBOURS:
-        a_sl = (slice(0, h - dr), slice(max(0, -dc), w - max(0, dc)))
-        b_sl = (slice(dr, h), slice(max(0, dc), w - max(0, -dc)))
-        d2 = np.zeros((h - dr, w - abs(dc)), np.float32)
-        for k in range(3):
-            t = planes[k][a_sl] - planes[k][b_sl]
-            d2 += t * t
-        c2 = np.zeros_like(d2)
-        for k in range(3, 6):
-            t = planes[k][a_sl] - planes[k][b_sl]
-            c2 += t * t
+        ok = row < H - dr
+        if dc > 0:
+            ok &= col < W - dc
+        elif dc < 0:
+            ok &= col >= -dc
+        i = np.flatnonzero(ok)
+        j = index[pixels[i] + (dr * W + dc)]
+        has = j >= 0
+        i, j = i[has], j[has]
+        dx = xyz[i] - xyz[j]
         with np.errstate(invalid="ignore"):
-            near = m[a_sl] & m[b_sl] & (d2 <= d_thr2)
-        join = near & (c2 <= c_thr2)
+            near = np.einsum("nk,nk->n", dx, dx) <= d_thr2
+        dcol = rgb[i] - rgb[j]
+        join = near & (np.einsum("nk,nk->n", dcol, dcol) <= c_thr2)
         if cls is not None:
-            same = cls[a_sl] == cls[b_sl]
+            same = cls[i] == cls[j]
             join &= same
             cross = near & ~join & same
         else:
             cross = near & ~join
-        ia, ib = index[a_sl], index[b_sl]
-        src.append(ia[join])
-        dst.append(ib[join])
-        near_src.append(ia[cross])
-        near_dst.append(ib[cross])
-    src, dst = np.concatenate(src), np.concatenate(dst)
-    n1, lab = connected_components(
-        csr_matrix((np.ones(len(src), np.int8), (src, dst)), shape=(n_pts, n_pts)),
-        directed=False)
+        src.append(i[join])
+        dst.append(j[join])
+        near_src.append(i[cross])
+        near_dst.append(j[cross])
+    n1, lab = _components(n_pts, np.concatenate(src), np.concatenate(dst))
+    counts = np.bincount(lab, minlength=n1)
     # Merge adjacent regions of similar mean colour.
     ns, nd = np.concatenate(near_src), np.concatenate(near_dst)
-    pts = sub[m]
-    counts = np.bincount(lab, minlength=n1).astype(np.float32)
     if len(ns):
         la, lb = lab[ns], lab[nd]
         diff = la != lb
         la, lb = la[diff], lb[diff]
         if len(la):
-            mean_rgb = np.stack([np.bincount(lab, pts[:, 3 + k], n1) for k in range(3)],
+            mean_rgb = np.stack([np.bincount(lab, rgb[:, k], n1) for k in range(3)],
                                 axis=1) / counts[:, None]
-            dc = mean_rgb[la] - mean_rgb[lb]
-            ok = np.einsum("nk,nk->n", dc, dc) <= cfg.region_color_threshold ** 2
+            dcm = mean_rgb[la] - mean_rgb[lb]
+            ok = np.einsum("nk,nk->n", dcm, dcm) <= cfg.region_color_threshold ** 2
             if ok.any():
-                _, merged = connected_components(
-                    csr_matrix((np.ones(int(ok.sum()), np.int8), (la[ok], lb[ok])),
-                               shape=(n1, n1)), directed=False)
+                _, merged = _components(n1, la[ok], lb[ok])
                 lab = merged[lab]
                 n1 = int(lab.max()) + 1
                 counts = np.bincount(lab, minlength=n1)
     keep = (counts >= cfg.min_cluster_size) & (counts <= cfg.max_cluster_size)
     remap = np.full(n1, -1, np.int64)
     remap[keep] = np.arange(int(keep.sum()))
-    labels = remap[lab]
-    # Flat indices in the full grid.
-    rr, cc = np.nonzero(m)
-    pixels = (rr + r0) * W + (cc + c0)
-    return pixels, labels, int(keep.sum())
+    return pixels, remap[lab], int(keep.sum())
 
 
 @functools.lru_cache(maxsize=8)
@@ -515,7 +522,7 @@ def _sdf_and_jacobian(P, c, a, radius, length, axis_dirs):
 
 def refine_capped_cylinder(P: np.ndarray, c: np.ndarray, a: np.ndarray, radius: float,
                            length: float, *, mode: str, up: np.ndarray, a0: np.ndarray,
-                           max_turn_deg: float, iterations: int = 6):
+                           max_turn_deg: float, iterations: int = 5):
     """Levenberg-Marquardt on the capped cylinder's signed distance (known size).
 
     Fits the centre itself (not just the axis line): points on a visible cap
@@ -557,6 +564,14 @@ def refine_capped_cylinder(P: np.ndarray, c: np.ndarray, a: np.ndarray, radius: 
     return c, a, float(np.sqrt(np.sum(w * res ** 2) / max(w.sum(), 1)))
 
 
+def _robust_range(t: np.ndarray) -> tuple[float, float]:
+    """The 2nd and 98th percentiles (by partition, cheaper than np.percentile)."""
+    n = len(t)
+    k = min(n - 1, max(0, int(0.02 * n)))
+    part = np.partition(t, (k, n - 1 - k))
+    return float(part[k]), float(part[n - 1 - k])
+
+
 def _locate_cylinder(P, kc: KindConfig, up: np.ndarray):
     """Centre, covariance, rms, axis and elongation of a cylinder target.
 
@@ -579,7 +594,7 @@ def _locate_cylinder(P, kc: KindConfig, up: np.ndarray):
     push = v - (v @ a0) * a0
     c0 = m + 0.7 * kc.radius_m * push / max(np.linalg.norm(push), 1e-9)
     t = (P - c0) @ a0
-    t_lo, t_hi = np.percentile(t, [2, 98])
+    t_lo, t_hi = _robust_range(t)
     view_dot = abs(a0 @ v)
     if t_hi - t_lo >= 0.85 * kc.length_m:
         t_c = 0.5 * (t_lo + t_hi)
@@ -598,7 +613,8 @@ def _locate_cylinder(P, kc: KindConfig, up: np.ndarray):
     t = d @ a
     radial = d - np.outer(t, a)
     e1, e2 = _perp_basis(a)
-    extent = float(np.subtract(*np.percentile(t, [98, 2])))
+    lo, hi = _robust_range(t)
+    extent = float(hi - lo)
     across = max(np.ptp(radial @ e1), np.ptp(radial @ e2), 1e-6)
     n = max(len(P), 1)
     sigma_ax = max(kc.length_m * 0.15, rms)
@@ -631,6 +647,12 @@ def detect_targets(cloud, config: DetectorConfig | None = None, *, robot=None, q
     if X_AC is not None:
         up = X_AC.rotation().inverse() @ UP_A
     up = up / np.linalg.norm(up)
+    classes = pixel_classes(cloud, mask, cfg)
+    if cfg.join_same_hsv_class:
+        # Regions never cross classes, so a region of uncoloured pixels can
+        # never pass the colour rule: leaving those pixels out is exact.
+        mask &= classes > 0
+    # Self-removal after the colour mask: on far fewer points, same result.
     if robot is not None and q is not None and X_AC is not None and mask.any():
         q = np.asarray(q, float)
         if q.shape == (5,) and np.all(np.isfinite(q)):
@@ -640,11 +662,6 @@ def detect_targets(cloud, config: DetectorConfig | None = None, *, robot=None, q
             mask.flat[flat[inside]] = False
         else:
             log.warning("joint angles %s are not 5 finite numbers; self-removal skipped", q)
-    classes = pixel_classes(cloud, mask, cfg)
-    if cfg.join_same_hsv_class:
-        # Regions never cross classes, so a region of uncoloured pixels can
-        # never pass the colour rule: leaving those pixels out is exact.
-        mask &= classes > 0
     pixels, labels, n = region_grow(cloud, mask, cfg,
                                     classes if cfg.join_same_hsv_class else None)
     if n == 0:
