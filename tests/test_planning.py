@@ -35,7 +35,8 @@ def target(model, technique):
 
 def test_waypoints_load_and_validate():
     wp = load_waypoints(robot=seed_measured())
-    np.testing.assert_allclose(wp.home_posture, [-1.3, 0.0, 2.4, 0.0, -0.35])
+    from shunjun_drake.station import CHUDAN_RAD
+    np.testing.assert_allclose(wp.home_posture, CHUDAN_RAD)
     for tech in ("do", "kote"):
         for side in wp.sides(tech):
             for name, _ in wp.windups(tech, side):

@@ -72,7 +72,9 @@ class IkOptions:
     # Solve from at most this many starts.
     max_starts: int = 6
     # Stop after this many starts converged (keep the best of them).
-    enough_solutions: int = 2
+    enough_solutions: int = 1
+    # SNOPT's major iteration limit per start (a good start converges in < 30).
+    major_iterations: int = 60
     # Keep the strike posture this far inside the joint limits [rad].
     limit_margin_rad: float = 0.02
     # SNOPT's major optimality tolerance (the cost need not be polished).
@@ -272,7 +274,7 @@ def _solve_once(model, spec, target_A, q0, options, *, orientation=True, collisi
     prog.SetInitialGuess(q, q0)
     solver = SnoptSolver()
     opts = SolverOptions()
-    opts.SetOption(solver.solver_id(), "Major iterations limit", 200)
+    opts.SetOption(solver.solver_id(), "Major iterations limit", options.major_iterations)
     opts.SetOption(solver.solver_id(), "Major optimality tolerance", options.optimality_tolerance)
     result = solver.Solve(prog, q0, opts)
     return prog, result, result.GetSolution(q)
@@ -308,23 +310,15 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
                              cost=float(result.get_optimal_cost())))
         if ok and (best is None or result.get_optimal_cost() < best[0]):
             best = (float(result.get_optimal_cost()), name, q, figures)
-        # A converged posture that only lacks clearance is a good start for phase 2.
-        return q if result.is_success() and not ok and "apart" in why else None
 
-    # Phase 1: without the (costly) clearance constraint; most strikes are clear anyway.
-    retry = []
+    # One phase, clearance included: the starts (the previous solution, the
+    # technique's stored seed) are near a clear posture, where the constraint
+    # costs ~1 ms; solving without it first only wastes solves on postures that
+    # then fail the clearance re-check.
     for name, q0 in starts[:options.max_starts]:
-        q_near = consider(name, q0, collision=False)
-        if q_near is not None:
-            retry.append((name + "+clearance", q_near))
+        consider(name, q0, collision=True)
         if sum(a["success"] for a in attempts) >= options.enough_solutions:
             break
-    # Phase 2: with it, from the near misses and then the starts themselves.
-    if best is None:
-        for name, q0 in (retry + [(n + "+clearance", q) for n, q in starts])[:options.max_starts]:
-            consider(name, q0, collision=True)
-            if best is not None:
-                break
     elapsed = time.perf_counter() - t0
     if best is not None:
         cost, name, q, fig = best

@@ -173,20 +173,30 @@ class PlanningModel:
         return sorted(out)
 
     def close_pairs(self, q_true, target: str | None, max_distance_m: float):
-        """[(distance, (arm body a | None, arm body b), (name a, name b))] closer than max."""
+        """[(distance, (arm body a | None, arm body b), (id a, id b))] closer than max.
+
+        Pairs not involving the arm are skipped; `pair_names` turns the ids into names.
+        """
         ctx = self.plant_context(target)
-        self.plant.SetPositions(ctx, np.asarray(q_true, float))
+        self.plant.SetPositions(ctx, q_true)
         query = self.plant.get_geometry_query_input_port().Eval(ctx)
         out = []
+        body = self._arm_body
         for pair in query.ComputeSignedDistancePairwiseClosestPoints(max_distance_m):
-            ka, kb = self._arm_body.get(pair.id_A), self._arm_body.get(pair.id_B)
-            if ka is None and kb is None:
-                continue
-            key = (None, ka if kb is None else kb) if ka is None or kb is None else (
-                min(ka, kb), max(ka, kb))
-            out.append((float(pair.distance), key, ("::".join(self.geometry_names[pair.id_A]),
-                                                    "::".join(self.geometry_names[pair.id_B]))))
+            ka, kb = body.get(pair.id_A), body.get(pair.id_B)
+            if ka is None:
+                if kb is None:
+                    continue
+                key = (None, kb)
+            elif kb is None:
+                key = (None, ka)
+            else:
+                key = (ka, kb) if ka < kb else (kb, ka)
+            out.append((pair.distance, key, (pair.id_A, pair.id_B)))
         return out
+
+    def pair_names(self, ids) -> tuple[str, str]:
+        return tuple("::".join(self.geometry_names[g]) for g in ids)
 
     def min_distance(self, q_true, target: str | None, max_distance_m: float = 0.05):
         """(closest distance, pair names) over every unfiltered pair, capped at max_distance_m."""

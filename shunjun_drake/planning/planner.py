@@ -25,8 +25,8 @@ from ..robot import NUM_JOINTS, RobotParams
 from .ik import IkFailure, IkOptions, StrikePosture, solve_strike_posture
 from .model import PlanningModel
 from .techniques import TECHNIQUES, check_technique
-from .timing import (InfeasibleTimingError, PathCollisionError, ToppraParametrizer,
-                     certify, check_collisions, make_path, rest_to_rest_bound)
+from .timing import (InfeasibleTimingError, PathCollisionError, certify, check_collisions,
+                     make_path, rest_to_rest_bound, swing_trajectory)
 from .waypoints import WaypointSet, load_waypoints
 
 log = logging.getLogger(__name__)
@@ -51,7 +51,9 @@ class PlannerOptions:
     """How plans are made (SI units)."""
     ik: IkOptions = field(default_factory=IkOptions)
     # Plan to this fraction of each joint's limits (the dense check is at 1.0).
-    limit_fraction: float = 0.98
+    limit_fraction: float = 0.999
+    # Sample spacing of the dense limit check (plus every break, both sides) [s].
+    check_dt_s: float = 2e-3
     # Hold the strike posture this long on the target [s] (the hit monitor samples every 4 ms).
     dwell_s: float = 0.03
     # Clearance kept along the swing from everything but the struck target [m].
@@ -115,10 +117,19 @@ def validate_request(request: StrikeRequest, robot: RobotParams, options: Planne
     return p
 
 
-def _starts(model: PlanningModel, waypoints: WaypointSet, previous, windup_servo):
+def _starts(model: PlanningModel, waypoints: WaypointSet, previous, technique: str, side: str,
+            windup_servo):
+    """IK starts, best first: the previous strike posture of this technique and side
+    (servo angles; a dict keyed (technique, side) or one posture), its stored seed,
+    the wind-up, then the waypoint set's generic starts."""
     starts = []
+    if isinstance(previous, dict):
+        previous = previous.get((technique, side))
     if previous is not None:
         starts.append(("previous", model.to_true(previous)))
+    seed = waypoints.seed(technique, side)
+    if seed is not None:
+        starts.append(("seed", model.to_true(seed)))
     starts.append(("windup", model.to_true(windup_servo)))
     for name in waypoints.ik_starts:
         starts.append((name, model.to_true(waypoints.posture(name))))
@@ -133,7 +144,6 @@ def try_plan_strike(request: StrikeRequest, *, model: PlanningModel,
     options = options or PlannerOptions()
     robot = model.robot
     waypoints = waypoints or load_waypoints(robot=robot)
-    parametrizer = parametrizer or ToppraParametrizer()
     target_A = validate_request(request, robot, options)
     sides = waypoints.sides(request.technique)
     if request.side:
@@ -149,13 +159,17 @@ def try_plan_strike(request: StrikeRequest, *, model: PlanningModel,
     for side in sides:
         windups = waypoints.windups(request.technique, side)
         res = solve_strike_posture(model, request.technique, target_A, side=side,
-                                   starts=_starts(model, waypoints, previous, windups[0][1]),
+                                   starts=_starts(model, waypoints, previous, request.technique,
+                                                 side, windups[0][1]),
                                    options=options.ik)
         if isinstance(res, IkFailure):
             failures.append(res)
             continue
         t_ik = time.perf_counter()
-        for wname, windup in windups:
+        tw = waypoints.techniques[request.technique]
+        derived = (_retract_windups(model, res, tw.retract_m)
+                   + _backoff_windups(model, res, tw.backoff_rad))
+        for wname, windup in derived + windups:
             postures = np.array([home, windup, res.q_servo])
             try:
                 plan = _time_plan(model, request, side, postures, res, parametrizer, options,
@@ -185,14 +199,17 @@ def _time_plan(model, request, side, postures_servo, posture, parametrizer, opti
     v, a = robot.velocity_limit, robot.acceleration_limit
     frac = options.limit_fraction
     # The plan is timed in servo angles (the same limits apply to the true angles).
-    path = make_path(postures_servo, v, a)
-    approach = parametrizer.parametrize(path, v * frac, a * frac)
-    approach, report = certify(approach, robot.lower, robot.upper, v, a)
+    if parametrizer is None:
+        approach = swing_trajectory(postures_servo, v * frac, a * frac)
+    else:
+        path = make_path(postures_servo, v, a)
+        approach = parametrizer.parametrize(path, v * frac, a * frac)
+    # Dense check of every limit (stretching time, never the path, if needed). The
+    # way back is the approach reversed and the dwell a hold, so this covers the plan.
+    approach, report = certify(approach, robot.lower, robot.upper, v, a,
+                               dt_s=options.check_dt_s)
     T = approach.end_time()
-    traj = _strike_and_back(approach, options.dwell_s)
-    final, report = certify(traj, robot.lower, robot.upper, v, a)
-    if report.time_scale > 1.0:
-        T *= report.time_scale
+    final = _strike_and_back(approach, options.dwell_s)
     figures = dict(limits=report.__dict__)
     if check_path:
         true_traj = _offset(approach, robot.offsets)
@@ -201,11 +218,79 @@ def _time_plan(model, request, side, postures_servo, posture, parametrizer, opti
         figures.update(collision_queries=queries, path_clearance_m=closest, path_closest=pair)
     contact = _contact_time(model, approach, posture)
     bound = rest_to_rest_bound(postures_servo, v, a)
-    figures.update(bangbang_s=bound, contact_vs_bangbang=T / bound,
-                   contact_error_m=posture.contact_error_m,
-                   contact_from_tip_m=posture.contact_from_tip_m)
+    figures.update(bangbang_s=bound, contact_vs_bangbang=contact / bound,
+                   strike_vs_bangbang=T / bound, contact_error_m=posture.contact_error_m,
+                   contact_from_tip_m=posture.contact_from_tip_m,
+                   timing=getattr(parametrizer, "name", "swing"))
     return StrikePlan(request, side, final, contact, T, final.end_time(), postures_servo,
                       posture, figures)
+
+
+def _retract_windups(model: PlanningModel, posture: StrikePosture, retract_m: float) -> list:
+    """The strike posture drawn back retract_m along the shinai, its direction kept.
+
+    Newton steps on the square 5x5 system (tip position 3 + shinai direction 2)
+    with the package's forward kinematics; [] if it does not converge in the limits.
+    """
+    from ..kinematics import forward_kinematics
+    if retract_m <= 0.0:
+        return []
+    robot = model.robot
+    q = model.to_true(posture.q_servo)
+    p, R = forward_kinematics(q, robot.lengths3_m)
+    axis = R[5][:, 2]
+    goal = p[5] - retract_m * axis
+    basis = R[5][:, :2]                        # directions across the shinai
+
+    def residual(x):
+        pp, RR = forward_kinematics(x, robot.lengths3_m)
+        return np.concatenate([pp[5] - goal, basis.T @ RR[5][:, 2]])
+
+    x = q.copy()
+    for _ in range(12):
+        r = residual(x)
+        if np.abs(r).max() < 1e-6:
+            break
+        J = np.empty((5, 5))
+        for j in range(5):
+            dx = np.zeros(5)
+            dx[j] = 1e-6
+            J[:, j] = (residual(x + dx) - r) / 1e-6
+        try:
+            x = x - np.linalg.solve(J, r)
+        except np.linalg.LinAlgError:
+            return []
+    w = model.to_servo(x)
+    if np.abs(residual(x)).max() > 1e-4 or np.any(w < robot.lower) or np.any(w > robot.upper):
+        return []
+    return [(f"retract{retract_m:g}", w)]
+
+
+def _backoff_windups(model: PlanningModel, posture: StrikePosture, backoffs) -> list:
+    """Wind-ups that are the strike posture with the wrist pitch backed off [servo rad].
+
+    The sign is the one that moves the tip toward the contact normal (the side the
+    blow comes from); back-offs that leave the joint limits are shortened to them.
+    """
+    from ..kinematics import forward_kinematics
+    if not backoffs:
+        return []
+    robot = model.robot
+    q = posture.q_servo
+    p, R = forward_kinematics(model.to_true(q), robot.lengths3_m)
+    normal = -R[5][:, 1]                        # the swing side (-y of the shinai)
+    probe = q.copy()
+    probe[4] += 0.05
+    p2, _ = forward_kinematics(model.to_true(probe), robot.lengths3_m)
+    sign = 1.0 if (p2[5] - p[5]) @ normal > 0 else -1.0
+    m = 0.02
+    out = []
+    for b in backoffs:
+        w = q.copy()
+        w[4] = float(np.clip(q[4] + sign * b, robot.lower[4] + m, robot.upper[4] - m))
+        if abs(w[4] - q[4]) > 0.2:
+            out.append((f"backoff{b:g}", w))
+    return out
 
 
 def posture_target(request: StrikeRequest) -> str:
@@ -284,6 +369,9 @@ class PlannerStatus:
     plan: StrikePlan | None = None
     unreachable: Unreachable | None = None
     start_time_s: float = math.nan
+    # (technique, side) -> the last strike posture planned for it [servo rad]: the IK's
+    # first start next time.
+    previous: dict = field(default_factory=dict)
 
 
 class StrikePlanner(LeafSystem):
@@ -317,7 +405,7 @@ class StrikePlanner(LeafSystem):
         self._model = model
         self._waypoints = waypoints or load_waypoints(robot=model.robot)
         self._options = options or PlannerOptions()
-        self._parametrizer = parametrizer or ToppraParametrizer()
+        self._parametrizer = parametrizer
         self._home = self._waypoints.home_posture
         self._request = self.DeclareAbstractInputPort("request", AbstractValue.Make(StrikeRequest()))
         self._status = self.DeclareAbstractState(AbstractValue.Make(PlannerStatus()))
@@ -345,7 +433,7 @@ class StrikePlanner(LeafSystem):
         t = context.get_time()
         if self._running(status, t):
             return EventStatus.DidNothing()
-        previous = status.plan.postures_servo[2] if status.plan is not None else None
+        previous = dict(status.previous)
         try:
             out = try_plan_strike(request, model=self._model, waypoints=self._waypoints,
                                   previous=previous, parametrizer=self._parametrizer,
@@ -355,9 +443,11 @@ class StrikePlanner(LeafSystem):
         else:
             if isinstance(out, Unreachable):
                 log.warning("strike %d unreachable: %s", request.request_id, out.message)
-                new = PlannerStatus(request.request_id, False, out.message, None, out, math.nan)
+                new = PlannerStatus(request.request_id, False, out.message, None, out, math.nan,
+                                    previous)
             else:
-                new = PlannerStatus(request.request_id, True, "planned", out, None, t)
+                previous[(request.technique, out.side)] = out.postures_servo[2]
+                new = PlannerStatus(request.request_id, True, "planned", out, None, t, previous)
         state.get_mutable_abstract_state(int(self._status)).set_value(new)
         return EventStatus.Succeeded()
 

@@ -8,6 +8,12 @@
   package: SplineInterpolator, JointVelocityConstraint,
   JointAccelerationConstraint, TOPPRA) and `DrakeToppraParametrizer`
   (pydrake.multibody.optimization.Toppra) implement it.
+* `swing_trajectory` -- the planner's own timing: each segment between postures
+  takes exactly the slowest joint's rest-to-rest bang-bang time, and every
+  joint runs a trapezoidal (bang-coast-bang) profile at full acceleration
+  that arrives at the same instant. Piecewise quadratic and exact, so the
+  dense check never has to stretch it, and the time to the strike posture
+  equals the rest-to-rest bound by construction.
 * `certify` -- dense resampling of a timed PiecewisePolynomial against every
   position, velocity and acceleration limit; stretches time (never the path)
   until it passes, and refuses what it cannot fix.
@@ -69,6 +75,90 @@ def make_path(postures, v, a) -> PiecewisePolynomial:
     if len(postures) == 2:
         return PiecewisePolynomial.FirstOrderHold(s, postures.T)
     return PiecewisePolynomial.CubicShapePreserving(s, postures.T, zero_end_point_derivatives=False)
+
+
+def _trapezoid(dq: float, T: float, v: float, a: float):
+    """Cruise speed and ramp time of a full-acceleration trapezoid covering dq in T [s]."""
+    dq = abs(dq)
+    if dq <= 1e-12 or T <= 0.0:
+        return 0.0, 0.0
+    disc = max(a * a * T * T - 4.0 * a * dq, 0.0)
+    vc = min((a * T - math.sqrt(disc)) / 2.0, v)
+    return vc, vc / a
+
+
+def _trapezoid_state(t, dq, T, vc, ta, a):
+    """(q, qd) of the trapezoid at t in [0, T], starting at 0 (sign from dq)."""
+    sgn = 1.0 if dq >= 0 else -1.0
+    if vc == 0.0:
+        return 0.0, 0.0
+    if t <= ta:
+        return sgn * 0.5 * a * t * t, sgn * a * t
+    if t >= T - ta:
+        r = max(T - t, 0.0)
+        return dq - sgn * 0.5 * a * r * r, sgn * a * r
+    return sgn * (0.5 * a * ta * ta + vc * (t - ta)), sgn * vc
+
+
+def swing_trajectory(postures, v, a, *, straight_last: bool = True) -> PiecewisePolynomial:
+    """Rest-to-rest through each posture (rows), each segment near its bang-bang time.
+
+    In a free segment every joint accelerates at its limit, coasts at the speed
+    that makes it arrive with the slowest joint, and brakes at its limit: the
+    segment takes exactly max_j bangbang_time(dq_j). The last segment (onto
+    the target) is, with `straight_last`, a straight line in joint space under
+    one common trapezoid (the fastest the line allows), so the shinai comes in
+    along the strike's own direction rather than sweeping through the target.
+    Returns the exact piecewise quadratic as a PiecewisePolynomial (cubic
+    Hermite on every switch time).
+    """
+    postures = np.asarray(postures, float)
+    v, a = np.asarray(v, float), np.asarray(a, float)
+    n = len(v)
+    if len(postures) < 2:
+        raise ValueError("a swing needs at least two postures")
+    segments = [(q0, q1) for q0, q1 in zip(postures[:-1], postures[1:])
+                if float(np.abs(q1 - q0).max()) > 1e-9]
+    times, qs, qds = [0.0], [postures[0]], [np.zeros(n)]
+    t0 = 0.0
+    for k, (q0, q1) in enumerate(segments):
+        dq = q1 - q0
+        if straight_last and k == len(segments) - 1:
+            moving = np.abs(dq) > 1e-12
+            vs = float((v[moving] / np.abs(dq[moving])).min())
+            as_ = float((a[moving] / np.abs(dq[moving])).min())
+            T = float(bangbang_time(1.0, vs, as_))
+            vc, ta = _trapezoid(1.0, T, vs, as_)
+            prof = [(vc * abs(dq[j]), ta) for j in range(n)]
+            acc = [as_ * abs(dq[j]) for j in range(n)]
+        else:
+            T = float(bangbang_time(dq, v, a).max())
+            prof = [_trapezoid(dq[j], T, v[j], a[j]) for j in range(n)]
+            acc = list(a)
+        cuts = sorted({x for vc, ta in prof if vc > 0 for x in (ta, T - ta)} | {T})
+        kept = []
+        for c in cuts:
+            if c > 1e-6 and (not kept or c - kept[-1] > 1e-6):
+                kept.append(c)
+        if T - kept[-1] > 1e-6:
+            kept.append(T)
+        kept[-1] = T
+        for c in kept:
+            st = [_trapezoid_state(c, dq[j], T, prof[j][0], prof[j][1], acc[j])
+                  for j in range(n)]
+            q = q0 + np.array([x[0] for x in st])
+            qd = np.array([x[1] for x in st])
+            if c == T:
+                q, qd = q1.copy(), np.zeros(n)
+            times.append(t0 + c)
+            qs.append(q)
+            qds.append(qd)
+        t0 += T
+    if len(times) < 2:
+        times.append(1e-3)
+        qs.append(postures[-1])
+        qds.append(np.zeros(n))
+    return PiecewisePolynomial.CubicHermite(np.array(times), np.array(qs).T, np.array(qds).T)
 
 
 class TimeParametrizer(Protocol):
@@ -231,19 +321,7 @@ def reach_radii(robot) -> np.ndarray:
     return np.array([L.sum(), L.sum(), L[1] + L[2], L[2], L[2]]) + pad
 
 
-def check_collisions(model, traj: PiecewisePolynomial, target: str | None, *,
-                     clearance_m: float = 0.001, dt_s: float = 1e-3, cap_m: float = 0.04):
-    """Conservative advancement along traj (true angles) in target's filtered context.
-
-    Two bodies d apart cannot touch while their relative motion moves no point
-    more than d - clearance; that motion is bounded by sum_j |dq_j| rho_j over
-    the joints between them (all joints up to the arm body for an obstacle).
-    Returns (queries, closest distance, pair); raises PathCollisionError.
-    """
-    rho = reach_radii(model.robot)
-    t = _times(traj, dt_s)
-    q = traj.vector_values(t).T
-    dq = np.abs(np.diff(q, axis=0))
+def _advancement_masks():
     masks = {}
     for k in range(5):                      # an obstacle vs arm body k: joints 0..k
         m = np.zeros(5)
@@ -253,25 +331,53 @@ def check_collisions(model, traj: PiecewisePolynomial, target: str | None, *,
             m = np.zeros(5)
             m[k + 1:k2 + 1] = 1
             masks[(k, k2)] = m
-    travelled = {key: np.concatenate([[0.0], np.cumsum(dq @ (rho * m))])
-                 for key, m in masks.items()}
-    full = travelled[(None, 4)]
-    i, queries, closest, closest_pair = 0, 0, cap_m, None
+    return masks
+
+
+_MASKS = _advancement_masks()
+_MASK_KEYS = list(_MASKS)
+_MASK_MATRIX = np.array([_MASKS[k] for k in _MASK_KEYS])          # (pairs, 5)
+
+
+def check_collisions(model, traj: PiecewisePolynomial, target: str | None, *,
+                     clearance_m: float = 0.001, dt_s: float = 1e-3, cap_m: float = 0.08):
+    """Conservative advancement along traj (true angles) in target's filtered context.
+
+    Two bodies d apart cannot touch while their relative motion moves no point
+    more than d - clearance; that motion is bounded by sum_j |dq_j| rho_j over
+    the joints between them (all joints up to the arm body for an obstacle).
+    So each distance query certifies the path up to the first sample where
+    some pair's bound is used up, and the next query goes there: far from
+    everything the steps are long (pairs beyond cap_m count as cap_m away),
+    near an obstacle they shrink. Returns (queries, closest distance, pair
+    names); raises PathCollisionError.
+    """
+    rho = reach_radii(model.robot)
+    t = _times(traj, dt_s)
+    q = traj.vector_values(t).T
+    dq = np.abs(np.diff(q, axis=0))
+    # travelled[p, i]: motion bound of pair family p from sample 0 to sample i [m].
+    travelled = np.concatenate([np.zeros((len(_MASK_KEYS), 1)),
+                                np.cumsum((dq * rho) @ _MASK_MATRIX.T, axis=0).T], axis=1)
+    row = {k: i for i, k in enumerate(_MASK_KEYS)}
+    full = travelled[row[(None, 4)]]
+    i, queries, closest, closest_ids = 0, 0, cap_m, None
     n = len(t)
     while True:
         pairs = model.close_pairs(q[i], target, cap_m)
         queries += 1
         j = int(np.searchsorted(full, full[i] + cap_m - clearance_m, side="right"))
-        for d, key, names in pairs:
+        for d, key, ids in pairs:
             if d < closest:
-                closest, closest_pair = d, names
+                closest, closest_ids = d, ids
             if d < clearance_m:
+                a, b = model.pair_names(ids)
                 raise PathCollisionError(
-                    f"the swing brings {names[0]} within {d * 1e3:.1f} mm of {names[1]} at "
+                    f"the swing brings {a} within {d * 1e3:.1f} mm of {b} at "
                     f"t = {t[i]:.3f} s (clearance {clearance_m * 1e3:.1f} mm); refused")
-            tr = travelled[key]
+            tr = travelled[row[key]]
             j = min(j, int(np.searchsorted(tr, tr[i] + d - clearance_m, side="right")))
         if i == n - 1:
             break
         i = min(max(j - 1, i + 1), n - 1)
-    return queries, closest, closest_pair
+    return queries, closest, (model.pair_names(closest_ids) if closest_ids else None)

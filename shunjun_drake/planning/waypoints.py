@@ -28,6 +28,14 @@ class TechniqueWaypoints:
     sides: list[str] = field(default_factory=list)
     # side -> names of the wind-up postures to try, in order.
     windup: dict[str, list[str]] = field(default_factory=dict)
+    # Wind-ups made from the strike posture itself, tried before the named ones:
+    # the wrist pitch backed off by each of these angles [rad] toward the side the
+    # blow comes from, so the last part of the swing is a wrist snap in the
+    # strike's own plane (the seed's do: wound up to the side, struck sideways).
+    backoff_rad: list[float] = field(default_factory=list)
+    # Tsuki: a wind-up made by drawing the strike posture back along the shinai by
+    # this much [m], direction kept, so the thrust comes in along its own axis (0: none).
+    retract_m: float = 0.0
 
 
 @dataclass
@@ -41,6 +49,13 @@ class WaypointSet:
     techniques: dict[str, TechniqueWaypoints] = field(default_factory=dict)
     # Names of the postures the IK starts from (after the previous solution).
     ik_starts: list[str] = field(default_factory=list)
+    # "technique/side" -> a strike posture [servo rad] solved at the default
+    # opponent placement: the IK's first start when there is no previous solution.
+    ik_seeds: dict[str, list[float]] = field(default_factory=dict)
+
+    def seed(self, technique: str, side: str) -> np.ndarray | None:
+        q = self.ik_seeds.get(f"{technique}/{side}")
+        return None if q is None else np.asarray(q, float)
 
     def posture(self, name: str) -> np.ndarray:
         if name not in self.postures:
@@ -93,6 +108,15 @@ class WaypointSet:
                     self.posture(name)
         for name in self.ik_starts:
             self.posture(name)
+        for key, q in self.ik_seeds.items():
+            tech, _, side = key.partition("/")
+            check_technique(tech)
+            if side not in sides_of(tech):
+                raise ConfigError(f"{source}: ik_seeds key {key!r}: side {side!r} is not one of "
+                                  f"{sides_of(tech)}")
+            if len(q) != NUM_JOINTS or not all(math.isfinite(v) for v in q):
+                raise ConfigError(f"{source}: ik_seeds {key!r} = {q} must be {NUM_JOINTS} "
+                                  f"finite angles [rad]")
         return self
 
 

@@ -4,8 +4,8 @@
 # Loaded with pydrake.common.yaml.yaml_load_typed into waypoints.WaypointSet.
 home: chudan
 postures:
-  # The guard posture (station.CHUDAN_RAD): shinai raised 43 deg.
-  chudan: [-1.3, 0.0, 2.4, 0.0, -0.35]
+  # The guard posture (station.CHUDAN_RAD, where the station starts).
+  chudan: [-1.3, 0.0, 2.3, 0.0, -0.3]
   # Wind-ups, the shinai raised overhead (front) or swung out 45 / 90 deg to a side.
   windup_front: [-0.996, -0.034, 2.392, 0.003, 0.002]
   windup_right45: [-0.745, 0.776, 2.225, -0.270, -0.166]
@@ -20,9 +20,11 @@ techniques:
     windup: {front: [windup_front]}
   tsuki:
     sides: [front]
+    retract_m: 0.07
     windup: {front: [chudan]}
   do:
     sides: [right, left]
+    backoff_rad: [1.2, 0.8]
     windup: {right: [windup_right90, windup_right45], left: [windup_left90, windup_left45]}
   kote:
     sides: [right, front, left]
