@@ -222,9 +222,13 @@ def tof_measurement(depth_true: np.ndarray, color_registered: np.ndarray, intr: 
     with np.errstate(invalid="ignore", divide="ignore"):
         cos_inc = np.abs(np.einsum("hwk,hwk->hw", n, P)) / nn
     cos_inc = np.where(np.isfinite(cos_inc), cos_inc, 0.5).astype(np.float32)
-    # Depth edges.
+    # Depth edges: a jump shows in the second difference, which a smooth
+    # (even steep) surface keeps near zero.
     zmin, zmax = _neighbour_range(zf)
-    edge = (zmax - zmin) > cfg.edge_threshold_m
+    p = np.pad(zf, 1, mode="edge")
+    d2h = np.abs(p[1:-1, :-2] + p[1:-1, 2:] - 2 * zf)
+    d2v = np.abs(p[:-2, 1:-1] + p[2:, 1:-1] - 2 * zf)
+    edge = np.maximum(d2h, d2v) > cfg.edge_threshold_m
     albedo = color_registered.astype(np.float32).mean(axis=-1) / 255.0
     with np.errstate(divide="ignore"):
         amplitude = cfg.amplitude_at_1m * albedo * cos_inc / np.maximum(zf, 1e-3) ** 2
@@ -434,7 +438,11 @@ class RecordingWriter:
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         existing = sorted(self.folder.glob("frame_*.npz"))
-        self._next = len(existing)
+        if existing:
+            raise PerceptionError(f"recording folder {self.folder} already holds "
+                                  f"{len(existing)} frames; record into a new folder or "
+                                  f"delete them first")
+        self._next = 0
         self._store_cloud = store_cloud
         meta = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "rate_hz": float(rate_hz),
                 "scale": [float(s) for s in scale], "depth_intrinsics": depth.to_dict(),
@@ -467,17 +475,21 @@ class FrameRecorder(LeafSystem):
         input_ports:
         - camera_frame
 
-    Connect ``camera_frame`` of any CameraSource. Errors while writing are
-    logged and counted (``errors``), never raised into the simulation.
+    Connect ``camera_frame`` of any CameraSource. It samples half a period
+    after each camera update (Drake runs a publish before an update due at
+    the same time) and skips a frame whose time stamp it has written already.
+    Errors while writing are logged and counted (``errors``), never raised
+    into the simulation.
     """
 
     def __init__(self, writer: RecordingWriter, *, rate_hz: float, max_frames: int | None = None):
         super().__init__()
         self._writer, self._max = writer, max_frames
         self.errors = 0
+        self._last_time = -math.inf
         self._port = self.DeclareAbstractInputPort(
             "camera_frame", AbstractValue.Make(CameraFrame(0, *([np.zeros(0)] * 5))))
-        self.DeclarePeriodicPublishEvent(1.0 / rate_hz, 0.0, self._publish)
+        self.DeclarePeriodicPublishEvent(1.0 / rate_hz, 0.5 / rate_hz, self._publish)
 
     @property
     def count(self) -> int:
@@ -487,7 +499,11 @@ class FrameRecorder(LeafSystem):
         if self._max is not None and self._writer.count >= self._max:
             return
         try:
-            self._writer.write(self._port.Eval(context))
+            frame = self._port.Eval(context)
+            if frame.time_s <= self._last_time or frame.depth_m.size == 0:
+                return
+            self._writer.write(frame)
+            self._last_time = frame.time_s
         except Exception as e:  # a full disk must not stop the robot
             self.errors += 1
             log.error("recording frame at t=%.3f s to %s failed: %s", context.get_time(),
@@ -525,7 +541,7 @@ def _load_frame(path: Path, depth: Intrinsics, color: Intrinsics, scale) -> Came
         if a.shape != shape or not np.issubdtype(a.dtype, dtype):
             raise PerceptionError(f"replay frame {path}: `{k}` has shape {a.shape} dtype "
                                   f"{a.dtype}, meta.json's intrinsics need {shape} "
-                                  f"{np.dtype(dtype).name}")
+                                  f"{dtype.__name__}")
     if data["time_s"].shape != () or not np.isfinite(data["time_s"]):
         raise PerceptionError(f"replay frame {path}: `time_s` must be one finite number, got "
                               f"{data['time_s']!r}")
@@ -551,6 +567,9 @@ def load_recording(folder: str | os.PathLike) -> Recording:
         raise PerceptionError("ReplayCamera `folder` is empty; set it to a folder written by "
                               "`shunjun perceive record`")
     folder = Path(folder)
+    repo = Path(__file__).resolve().parent.parent
+    if not folder.is_absolute() and not folder.exists() and (repo / folder).exists():
+        folder = repo / folder  # relative to the checkout, as diagrams/replay.yaml is
     meta_path = folder / "meta.json"
     if not folder.is_dir():
         raise PerceptionError(f"replay folder {folder} does not exist; record one with "

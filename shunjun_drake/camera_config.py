@@ -72,7 +72,7 @@ class SimCamera:
     # bright surface facing the camera; it grows as 1/sqrt(confidence).
     noise_floor_m: float = 0.001
     noise_quadratic_m_per_m2: float = 0.003
-    # Depth discontinuity between neighbours that makes a pixel an edge pixel [m].
+    # Depth discontinuity (second difference across a pixel) that makes it an edge pixel [m].
     edge_threshold_m: float = 0.02
     # Probability that an edge pixel is a flying pixel (a depth between the
     # foreground and the background).

@@ -1,0 +1,214 @@
+"""`shunjun perceive ...`: look through the camera, detect the targets, record frames.
+
+    shunjun perceive snapshot --scenario diagrams/sim.yaml -o out.png [--html PATH] [--meshcat]
+    shunjun perceive record --scenario diagrams/sim.yaml -o FOLDER [-n 30]
+    shunjun perceive snapshot --scenario diagrams/replay.yaml --folder FOLDER -o out.png
+
+A scenario with ``camera: !NoCamera {}`` (diagrams/sim.yaml) gets the default
+``!SimCamera {}``. The detector removes our own arm with the controller's
+robot model at the scenario's initial posture and the configured camera pose.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+KIND_RGB = {"men": (1.0, 0.2, 0.2), "kote": (1.0, 0.9, 0.1), "do": (0.2, 0.4, 1.0),
+            "marker": (0.1, 0.9, 0.3)}
+
+
+def add_subparser(subparsers, name: str = "perceive", help: str = "") -> None:
+    p = subparsers.add_parser(name, help=help, description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="perceive_command", metavar="ACTION")
+
+    def common(s):
+        s.add_argument("--scenario", default="diagrams/sim.yaml", help="scenario YAML")
+        s.add_argument("--folder", help="replay folder (overrides the scenario's camera)")
+        s.add_argument("--detector", help="DetectorConfig YAML")
+        s.add_argument("--kinds", help="comma-separated kinds to detect (e.g. marker)")
+
+    s = sub.add_parser("snapshot", help="one frame with the detections drawn on it")
+    common(s)
+    s.add_argument("-o", "--output", default="snapshot.png", help="PNG to write")
+    s.add_argument("--html", metavar="PATH", help="save a Meshcat page (cloud + targets)")
+    s.add_argument("--meshcat", action="store_true", help="show the cloud in a live Meshcat")
+    s.add_argument("--json", action="store_true", help="print the targets as one JSON line")
+    s.set_defaults(func=_snapshot)
+
+    r = sub.add_parser("record", help="save camera frames to a replay folder")
+    common(r)
+    r.add_argument("-o", "--output", required=True, help="folder to write (created)")
+    r.add_argument("-n", type=int, default=30, help="number of frames")
+    r.set_defaults(func=_record)
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+# --------------------------------------------------------------------------
+def load_camera_scenario(path: str, folder: str | None = None):
+    """The scenario with a camera: SimCamera when it has none; ReplayCamera(folder) if given."""
+    from .camera_config import NoCamera, ReplayCamera, SimCamera
+    from .station import load_scenario
+    scenario = load_scenario(path)
+    if folder:
+        scenario.camera = ReplayCamera(folder=str(folder))
+    elif isinstance(scenario.camera, NoCamera):
+        scenario.camera = SimCamera()
+    return scenario
+
+
+def _detector_config(args):
+    from .perception import DetectorConfig, load_detector_config
+    cfg = load_detector_config(args.detector) if args.detector else DetectorConfig()
+    if args.kinds:
+        cfg.kinds = [k.strip() for k in args.kinds.split(",") if k.strip()]
+        cfg.validate("--kinds")
+    return cfg
+
+
+def take_snapshot(scenario, config=None):
+    """(frame, targets, X_WC) of the scenario's camera at t = 0 (or the first replay frame)."""
+    from pydrake.systems.analysis import Simulator
+
+    from .camera import make_camera_scene
+    from .perception import detect_targets
+    from .station import controller_robot
+    diagram, _ = make_camera_scene(scenario)
+    context = diagram.CreateDefaultContext()
+    Simulator(diagram, context).Initialize()
+    frame = diagram.GetOutputPort("camera_frame").Eval(context)
+    X_WC = diagram.GetOutputPort("X_WC").Eval(context)
+    targets = detect_targets(frame.point_cloud_C, config, robot=controller_robot(scenario),
+                             q=scenario.initial_position_rad, X_AC=scenario.camera_pose.X_AC())
+    return frame, targets, X_WC
+
+
+def draw_snapshot(frame, targets, path, *, color_intrinsics, title: str = "") -> Path:
+    """PNG of the colour image with each target's centre and outline projected on it."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+    K = color_intrinsics
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5))
+    axes[0].imshow(frame.color)
+    for t in targets:
+        x, y, z = t.position_C
+        if z <= 0:
+            continue
+        u, v = K.fx * x / z + K.cx, K.fy * y / z + K.cy
+        radius_m = {"men": 0.045, "kote": 0.03, "do": 0.06, "marker": 0.015}.get(t.kind, 0.03)
+        col = KIND_RGB.get(t.kind, (1, 1, 1))
+        axes[0].add_patch(Circle((u, v), K.fx * radius_m / z, fill=False, lw=2, color=col))
+        axes[0].plot(u, v, "+", color=col, ms=12, mew=2)
+        axes[0].text(u + 6, v - 6, f"{t.kind} {1e3 * z:.0f} mm", color=col, fontsize=9,
+                     bbox=dict(facecolor="black", alpha=0.5, lw=0))
+    axes[0].set_title(title or f"{len(targets)} targets")
+    axes[1].imshow(frame.confidence, cmap="viridis", vmin=0, vmax=1)
+    axes[1].set_title("ToF confidence")
+    for a in axes:
+        a.set_axis_off()
+    fig.tight_layout()
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=80)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def show_in_meshcat(meshcat, frame, targets, X_WC, *, prefix: str = "perception") -> None:
+    """The cloud (in C, placed at X_WC) and a sphere per target."""
+    from pydrake.geometry import Rgba, Sphere
+    from pydrake.math import RigidTransform
+    from pydrake.perception import BaseField, Fields, PointCloud
+    cloud = frame.point_cloud_C.reshape(-1, 6)
+    ok = np.isfinite(cloud[:, :3]).all(axis=1)
+    pc = PointCloud(int(ok.sum()), Fields(BaseField.kXYZs | BaseField.kRGBs))
+    pc.mutable_xyzs()[:] = cloud[ok, :3].T
+    pc.mutable_rgbs()[:] = np.clip(cloud[ok, 3:], 0, 255).astype(np.uint8).T
+    meshcat.SetObject(f"{prefix}/cloud", pc, point_size=0.003)
+    meshcat.SetTransform(prefix, X_WC)
+    for i, t in enumerate(targets):
+        path = f"{prefix}/targets/{i}_{t.kind}"
+        meshcat.SetObject(path, Sphere(0.012), Rgba(*KIND_RGB.get(t.kind, (1, 1, 1)), 0.9))
+        meshcat.SetTransform(path, RigidTransform(np.asarray(t.position_C, float)))
+
+
+def _snapshot(args) -> int:
+    from .camera import color_intrinsics, load_recording
+    from .camera_config import ReplayCamera
+    scenario = load_camera_scenario(args.scenario, args.folder)
+    cfg = _detector_config(args)
+    frame, targets, X_WC = take_snapshot(scenario, cfg)
+    if isinstance(scenario.camera, ReplayCamera):
+        K = load_recording(scenario.camera.folder).color_intrinsics
+    else:
+        K = color_intrinsics(scenario.camera)
+    out = draw_snapshot(frame, targets, args.output, color_intrinsics=K,
+                        title=f"{args.scenario}: " + ", ".join(t.kind for t in targets))
+    for t in targets:
+        print(f"{t.kind:6s} position_C [mm] {np.round(1e3 * t.position_C, 1)}  "
+              f"points {t.point_count}  colour {t.color_fraction:.0%}  fit rms "
+              f"{1e3 * t.fit_rms_m:.1f} mm")
+    print(f"wrote {out}")
+    if args.html or args.meshcat:
+        from pydrake.geometry import StartMeshcat
+        meshcat = StartMeshcat()
+        show_in_meshcat(meshcat, frame, targets, X_WC)
+        if args.html:
+            Path(args.html).write_text(meshcat.StaticHtml())
+            print(f"wrote {args.html}")
+        if args.meshcat:
+            input(f"Meshcat at {meshcat.web_url()}; press Enter to quit ")
+    if args.json:
+        print(json.dumps({"targets": [{"kind": t.kind, "position_C": [float(v) for v in
+                                                                     t.position_C],
+                                       "point_count": t.point_count} for t in targets]}))
+    return 0
+
+
+def record_frames(scenario, folder, n: int) -> int:
+    """Simulate the scenario's camera for n frames and save them; returns frames written."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+
+    from .camera import FrameRecorder, RecordingWriter, make_camera_scene
+    scene, camera = make_camera_scene(scenario)
+    builder = DiagramBuilder()
+    builder.AddSystem(scene)
+    writer = RecordingWriter(folder, depth=camera.depth_intrinsics, color=camera.color_intrinsics,
+                             rate_hz=camera.rate_hz, scale=camera.scale,
+                             source=f"shunjun perceive record ({type(scenario.camera).__name__})")
+    rec = builder.AddSystem(FrameRecorder(writer, rate_hz=camera.rate_hz, max_frames=n))
+    builder.Connect(scene.GetOutputPort("camera_frame"), rec.get_input_port(0))
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    # Frames at k / rate for k = 0..n-1; the recorder samples each half a
+    # period later.
+    sim.AdvanceTo((n - 0.5) / camera.rate_hz + 1e-6)
+    return rec.count
+
+
+def _record(args) -> int:
+    from .errors import ConfigError
+    if args.n < 1:
+        raise ConfigError(f"-n {args.n}: record at least 1 frame")
+    scenario = load_camera_scenario(args.scenario, args.folder)
+    count = record_frames(scenario, args.output, args.n)
+    print(f"wrote {count} frames to {args.output}")
+    return 0
+
+
+def main(argv=None) -> int:  # pragma: no cover - convenience
+    parser = argparse.ArgumentParser(prog="perceive")
+    add_subparser(parser.add_subparsers(), "perceive")
+    args = parser.parse_args(argv)
+    return args.func(args)
