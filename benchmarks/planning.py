@@ -1,10 +1,16 @@
-"""Strike-planner benchmark: latency, IK success, time to contact against two peers.
+"""Strike-planner benchmark: latency, IK success, time to contact against three peers.
 
 Over a grid of opponent placements, for each technique: plan latency (IK +
-timing + checks), IK success rate, time from start to contact against (a) the
-rest-to-rest per-joint bang-bang bound for the same postures and (b) the
-servo-native script (each posture sent as a step, each servo running at its
-own speed limit, waiting for arrival), and Drake's Toppra on the same path.
+timing + dense limit check + path collision check; the planning model is
+built once per placement, as the station does), IK success rate, and the
+time to the strike against
+(a) the rest-to-rest per-joint bang-bang bound for the same postures
+    (home -> wind-up -> strike, stopping at the wind-up);
+(b) the servo-native script: each posture sent as one step to the sim servos
+    as they are modelled now (servos.servo_setpoint_step at the joints'
+    velocity limits and SimServos.servo_acceleration_rad_s2, 4 ms steps), the
+    next step sent on arrival;
+and Drake's Toppra against the toppra package on the same geometric path.
 Prints one JSON line last.
 """
 
@@ -16,63 +22,91 @@ import time
 import numpy as np
 
 from shunjun_drake import scene
-from shunjun_drake.errors import UnreachableTargetError
 from shunjun_drake.hits import TECHNIQUE_TARGET
 from shunjun_drake.planning.model import PlanningModel
-from shunjun_drake.planning.planner import StrikeRequest, try_plan_strike, Unreachable
-from shunjun_drake.planning.timing import DrakeToppraParametrizer, make_path
+from shunjun_drake.planning.planner import StrikeRequest, Unreachable, try_plan_strike
+from shunjun_drake.planning.timing import DrakeToppraParametrizer, ToppraParametrizer, make_path
 from shunjun_drake.robot import seed_measured
+from shunjun_drake.servos import servo_setpoint_step
+from shunjun_drake.station import SimServos
+
+TECHNIQUES = ("men", "kote", "tsuki", "do")
 
 
-def servo_steps_time(postures, v, arrive_rad=0.005):
-    """Each posture a step target; each servo at its own speed; next step on arrival [s]."""
-    return float(sum((np.maximum(np.abs(q1 - q0) - arrive_rad, 0) / v).max()
-                     for q0, q1 in zip(postures[:-1], postures[1:])))
+def servo_steps_time(postures, vmax, amax, dt_s: float) -> float:
+    """Each posture a step command to the simulated servos; the next sent on arrival [s]."""
+    sp, rate, t = list(postures[0]), [0.0] * len(vmax), 0.0
+    for target in postures[1:]:
+        target = list(target)
+        while sp != target or any(rate):
+            sp, rate = servo_setpoint_step(target, sp, rate, list(vmax), list(amax), dt_s)
+            t += dt_s
+            if t > 10.0:
+                raise RuntimeError("servo model did not arrive")
+    return t
 
 
 def main(quick: bool = "--quick" in sys.argv) -> dict:
     robot = seed_measured()
-    grid = [scene.OpponentPlacement(distance_m=d, lateral_m=y)
-            for d in (0.48, 0.50, 0.52) for y in ((-0.02, 0.0, 0.02) if not quick else (0.0,))]
-    latency, ok, n, r_bb, r_servo, r_drake = [], 0, 0, [], [], []
+    servo_cfg = SimServos()
+    grid = [scene.OpponentPlacement(distance_m=d, lateral_m=y, height_m=h)
+            for d in (0.48, 0.50, 0.52)
+            for y in ((-0.02, 0.0, 0.02) if not quick else (0.0,))
+            for h in ((-0.015, 0.015) if not quick else (0.0,))]
+    latency, r_bb, r_strike, r_servo, r_drake = [], [], [], [], []
+    per = {t: dict(n=0, ok=0, ratios=[], ms=[]) for t in TECHNIQUES}
     for placement in grid:
         model = PlanningModel(robot, opponent=placement)
         drake = DrakeToppraParametrizer(model.plant)
-        for tech in ("men", "kote", "tsuki", "do"):
+        for tech in TECHNIQUES:
             C = model.target_centre_O_to_A(TECHNIQUE_TARGET[tech])
-            n += 1
+            per[tech]["n"] += 1
             t0 = time.perf_counter()
-            try:
-                out = try_plan_strike(StrikeRequest(tech, list(C), "", n), model=model)
-            except UnreachableTargetError:
-                out = None
-            dt = time.perf_counter() - t0
-            if out is None or isinstance(out, Unreachable):
-                print(f"{tech} at {placement}: unreachable", file=sys.stderr)
+            out = try_plan_strike(StrikeRequest(tech, list(C), "", 1), model=model)
+            dt = (time.perf_counter() - t0) * 1e3
+            if isinstance(out, Unreachable):
+                print(f"{tech} at {placement}: unreachable: {out.message}", file=sys.stderr)
                 continue
-            ok += 1
-            latency.append(dt * 1e3)
+            per[tech]["ok"] += 1
+            per[tech]["ms"].append(dt)
+            per[tech]["ratios"].append(out.figures["strike_vs_bangbang"])
+            latency.append(dt)
             P = out.postures_servo
-            r_bb.append(out.strike_time_s / out.figures["bangbang_s"])
-            r_servo.append(out.strike_time_s / servo_steps_time(P, robot.velocity_limit))
+            r_bb.append(out.figures["contact_vs_bangbang"])
+            r_strike.append(out.figures["strike_vs_bangbang"])
+            steps = servo_steps_time(P, robot.velocity_limit, servo_cfg.servo_acceleration_rad_s2,
+                                     servo_cfg.time_step_s)
+            r_servo.append(out.strike_time_s / steps)
             path = make_path(P, robot.velocity_limit, robot.acceleration_limit)
-            own = out.figures["toppra_raw_s"] if "toppra_raw_s" in out.figures else None
-            from shunjun_drake.planning.timing import ToppraParametrizer
-            a = ToppraParametrizer().parametrize(path, robot.velocity_limit, robot.acceleration_limit)
+            a = ToppraParametrizer().parametrize(path, robot.velocity_limit,
+                                                 robot.acceleration_limit)
             b = drake.parametrize(path, robot.velocity_limit, robot.acceleration_limit)
             r_drake.append(b.end_time() / a.end_time())
-            del own
             print(f"{tech:5s} d={placement.distance_m:.2f} y={placement.lateral_m:+.2f} "
-                  f"plan {dt * 1e3:6.1f} ms contact {out.contact_time_s:.3f} s "
-                  f"bb x{r_bb[-1]:.3f} servo-steps x{r_servo[-1]:.3f}", file=sys.stderr)
+                  f"h={placement.height_m:+.3f} plan {dt:6.1f} ms (ik {out.figures['ik_ms']:.1f}"
+                  f", {out.figures['ik_attempts']} starts) via {out.figures['windup']:14s} "
+                  f"contact {out.contact_time_s:.3f} s strike {out.strike_time_s:.3f} s "
+                  f"bb x{r_strike[-1]:.3f} servo-steps {steps:.3f} s x{r_servo[-1]:.3f}",
+                  file=sys.stderr)
+    n = sum(p["n"] for p in per.values())
+    ok = sum(p["ok"] for p in per.values())
     result = dict(
-        plan_median_ms=statistics.median(latency[1:] or latency),
+        plan_median_ms=statistics.median(latency),
+        plan_p90_ms=float(np.percentile(latency, 90)),
+        plan_max_ms=max(latency),
         ik_success_rate=ok / n,
         contact_vs_bangbang_ratio=statistics.median(r_bb),
         contact_vs_bangbang_ratio_max=max(r_bb),
+        strike_vs_bangbang_ratio=statistics.median(r_strike),
+        strike_vs_bangbang_ratio_max=max(r_strike),
         contact_vs_servo_steps_ratio=statistics.median(r_servo),
+        contact_vs_servo_steps_ratio_max=max(r_servo),
         drake_toppra_duration_ratio=statistics.median(r_drake),
         cases=n)
+    for tech, p in per.items():
+        result[f"{tech}_success"] = p["ok"] / p["n"]
+        result[f"{tech}_max_ratio"] = max(p["ratios"]) if p["ratios"] else None
+        result[f"{tech}_median_ms"] = statistics.median(p["ms"]) if p["ms"] else None
     print(json.dumps(result))
     return result
 

@@ -315,28 +315,32 @@ def certify(traj: PiecewisePolynomial, lower, upper, v, a, *, dt_s: float = 1e-3
 
 
 def reach_radii(robot) -> np.ndarray:
-    """Upper bound of the distance from each joint's axis to any arm point [m]."""
-    L = robot.lengths3_m
+    """radius[j, k]: bound on the distance from joint j's axis to any point of arm body k
+    (the links from j to k, plus the servo boxes and tsuba off the link axis) [m]."""
+    L = robot.link_lengths_m
     pad = 0.04  # servo boxes and the tsuba stick out of the link axis
-    return np.array([L.sum(), L.sum(), L[1] + L[2], L[2], L[2]]) + pad
+    r = np.zeros((5, 5))
+    for j in range(5):
+        for k in range(j, 5):
+            r[j, k] = L[j:k + 1].sum() + pad
+    return r
 
 
-def _advancement_masks():
-    masks = {}
-    for k in range(5):                      # an obstacle vs arm body k: joints 0..k
+def _advancement_rows(radii):
+    """Pair family -> per-joint motion weights: an obstacle vs arm body k moves with
+    joints 0..k, arm bodies k < k2 relative to each other with joints k+1..k2."""
+    keys, rows = [], []
+    for k in range(5):
         m = np.zeros(5)
-        m[:k + 1] = 1
-        masks[(None, k)] = m
-        for k2 in range(k + 1, 5):          # arm body k vs k2: joints k+1..k2
+        m[:k + 1] = radii[:k + 1, k]
+        keys.append((None, k))
+        rows.append(m)
+        for k2 in range(k + 1, 5):
             m = np.zeros(5)
-            m[k + 1:k2 + 1] = 1
-            masks[(k, k2)] = m
-    return masks
-
-
-_MASKS = _advancement_masks()
-_MASK_KEYS = list(_MASKS)
-_MASK_MATRIX = np.array([_MASKS[k] for k in _MASK_KEYS])          # (pairs, 5)
+            m[k + 1:k2 + 1] = radii[k + 1:k2 + 1, k2]
+            keys.append((k, k2))
+            rows.append(m)
+    return keys, np.array(rows)
 
 
 def check_collisions(model, traj: PiecewisePolynomial, target: str | None, *,
@@ -352,22 +356,26 @@ def check_collisions(model, traj: PiecewisePolynomial, target: str | None, *,
     near an obstacle they shrink. Returns (queries, closest distance, pair
     names); raises PathCollisionError.
     """
-    rho = reach_radii(model.robot)
+    keys, weights = _advancement_rows(reach_radii(model.robot))
     t = _times(traj, dt_s)
     q = traj.vector_values(t).T
     dq = np.abs(np.diff(q, axis=0))
     # travelled[p, i]: motion bound of pair family p from sample 0 to sample i [m].
-    travelled = np.concatenate([np.zeros((len(_MASK_KEYS), 1)),
-                                np.cumsum((dq * rho) @ _MASK_MATRIX.T, axis=0).T], axis=1)
-    row = {k: i for i, k in enumerate(_MASK_KEYS)}
-    full = travelled[row[(None, 4)]]
+    travelled = np.concatenate([np.zeros((len(keys), 1)), np.cumsum(dq @ weights.T, axis=0).T],
+                               axis=1)
+    row = {k: i for i, k in enumerate(keys)}
+    # Pairs beyond cap_m are bounded by the fastest-moving family.
+    full = travelled.max(axis=0)
     i, queries, closest, closest_ids = 0, 0, cap_m, None
     n = len(t)
     while True:
-        pairs = model.close_pairs(q[i], target, cap_m)
+        nearest = {}
+        for d, key, ids in model.close_pairs(q[i], target, cap_m):
+            if d < nearest.get(key, (cap_m,))[0]:
+                nearest[key] = (d, ids)
         queries += 1
         j = int(np.searchsorted(full, full[i] + cap_m - clearance_m, side="right"))
-        for d, key, ids in pairs:
+        for key, (d, ids) in nearest.items():
             if d < closest:
                 closest, closest_ids = d, ids
             if d < clearance_m:

@@ -27,7 +27,17 @@ techniques:
     backoff_rad: [1.2, 0.8]
     windup: {right: [windup_right90, windup_right45], left: [windup_left90, windup_left45]}
   kote:
-    sides: [right, front, left]
-    windup: {right: [windup_right45, windup_right90], front: [windup_right45, windup_front], left: [windup_left45, windup_left90]}
+    sides: [left, front, right]
+    windup: {right: [windup_right45, windup_right90], front: [windup_left45, windup_right45], left: [windup_left45, windup_left90]}
 # Initial guesses of the strike-posture IK after the previous solution, in order.
 ik_starts: [chudan, windup_front, windup_right45, windup_left45]
+# Strike postures [servo rad] at the default opponent placement, the IK's first
+# start (after the previous solution); regenerate with
+# `python -m shunjun_drake.planning.seeds`.
+ik_seeds:
+  do/right: [-1.4755, -0.7129, 1.4241, 1.3072, 1.219]
+  do/left: [-1.5508, 0.5771, 1.5035, -1.3085, 1.1313]
+  kote/front: [-1.2848, -1.0107, 2.4094, -0.8365, -1.3177]
+  kote/left: [-1.3095, -0.9287, 2.4508, -0.6985, -1.2835]
+  men/front: [-0.8102, -0.0108, 1.9128, 0.0735, -0.59]
+  tsuki/front: [-1.5508, 0.4601, 2.4511, 0.9051, -0.6793]
