@@ -156,7 +156,7 @@ def test_planner_has_no_direct_feedthrough(model):
         assert not dut.HasDirectFeedthrough(0, j)
 
 
-@pytest.mark.parametrize("technique", ["men", "tsuki"])
+@pytest.mark.parametrize("technique", ["men", "kote", "do", "tsuki"])
 def test_sim_strike_is_a_valid_hit(technique):
     outcome, plan, status = run_strike(technique)
     assert status.ok and status.plan is not None
@@ -181,3 +181,101 @@ def test_sim_strikes_over_placements(technique, placement):
     except UnreachableTargetError as e:
         pytest.fail(f"{technique} at {placement}: {e}")
     assert outcome.result == "valid_hit", outcome.message
+
+
+def placement_for_target(technique, target_A, model):
+    """The opponent placement (yaw 0) that puts technique's target centre at target_A."""
+    name = "men" if technique == "tsuki" else technique
+    p_O = scene.opponent_target_centres_O()[name]
+    p_W = model.X_WA @ np.asarray(target_A, float)
+    # X_WO = (yaw pi, [d, l, h]): p_W = (d - x_O, l - y_O, h + z_O).
+    return scene.OpponentPlacement(distance_m=float(p_W[0] + p_O[0]),
+                                   lateral_m=float(p_W[1] + p_O[1]),
+                                   height_m=float(p_W[2] - p_O[2]))
+
+
+@pytest.mark.parametrize("technique", ["men", "kote", "do", "tsuki"])
+def test_reachable_targets_from_sampled_postures_all_plan(model, technique):
+    """Targets made by FK from valid strike postures (cones, clearance, limits) all plan."""
+    from shunjun_drake.planning.ik import IkOptions, _verify, aimed_distance_m
+    from shunjun_drake.planning.techniques import technique_spec
+    wp = load_waypoints()
+    robot = model.robot
+    side = wp.sides(technique)[0]
+    spec = technique_spec(technique, side)
+    seed = wp.seed(technique, side)
+    rng = np.random.default_rng(7)
+    opts = IkOptions()
+    d = aimed_distance_m(model, spec, opts)
+    tried, planned = 0, 0
+    while planned < 3 and tried < 40:
+        tried += 1
+        q_servo = seed + rng.uniform(-0.06, 0.06, 5)
+        q_true = model.to_true(q_servo)
+        p, R = forward_kinematics(q_true, robot.lengths3_m)
+        axis, wrist, swing = R[5][:, 2], p[4], -R[5][:, 1]
+        if spec.contact == "tip":
+            C = p[5] + d * axis
+        else:
+            s_along = robot.wrist_to_tip_m - rng.uniform(0.025, 0.07)
+            C = wrist + s_along * axis - d * swing     # the normal points target -> shinai
+        other = PlanningModel(robot, opponent=placement_for_target(technique, C, model))
+        ok, _, _ = _verify(other, spec, C, q_true, opts)
+        cone_ok = (np.degrees(np.arccos(np.clip(axis @ np.asarray(spec.axis_A), -1, 1)))
+                   < spec.axis_cone_deg - 5)
+        if spec.contact != "tip":
+            cone_ok &= (np.degrees(np.arccos(np.clip(swing @ np.asarray(spec.normal_A), -1, 1)))
+                        < spec.normal_cone_deg - 5)
+        if not (ok and cone_ok):
+            continue                      # not a valid strike posture: sample again
+        plan = plan_strike(StrikeRequest(technique, list(C), side, request_id=1), model=other)
+        assert plan.posture.contact_error_m <= 0.002
+        assert plan.figures["strike_vs_bangbang"] <= 1.05
+        planned += 1
+    assert planned == 3, f"only {planned} valid postures sampled in {tried} tries"
+
+
+@pytest.mark.parametrize("target_A", [[0.0, -0.08, 0.9], [0.45, 0.3, 0.45], [-0.5, -0.4, 0.5],
+                                      [0.0, 0.62, 0.1]])
+def test_targets_beyond_reach_are_typed_unreachable(model, target_A):
+    assert np.linalg.norm(target_A) > model.robot.reach_m
+    for technique in ("men", "do"):
+        out = try_plan_strike(StrikeRequest(technique, target_A, request_id=1), model=model)
+        assert isinstance(out, Unreachable), f"{technique} planned to {target_A}"
+        assert out.reason == "out_of_reach"
+
+
+def test_unknown_side_names_choices(model):
+    with pytest.raises(ConfigError, match=r"valid sides are \['right', 'left'\]"):
+        try_plan_strike(StrikeRequest("do", [0.0, 0.1, 0.35], "front", request_id=1),
+                        model=model)
+
+
+def test_infeasible_limits_are_refused():
+    from shunjun_drake.planning.timing import certify
+    from pydrake.trajectories import PiecewisePolynomial
+    r = seed_measured()
+    wp = load_waypoints()
+    P = np.array([wp.home_posture, wp.posture("windup_front")])
+    traj = PiecewisePolynomial.FirstOrderHold([0.0, 0.01], P.T)
+    with pytest.raises(UnreachableTargetError, match="exceeds its limits"):
+        certify(traj, r.lower, r.upper, r.velocity_limit, r.acceleration_limit)
+    bad = P.copy()
+    bad[1, 0] = r.upper[0] + 0.2
+    with pytest.raises(ValueError, match="leaves the joint limits"):
+        certify(PiecewisePolynomial.FirstOrderHold([0.0, 5.0], bad.T), r.lower, r.upper,
+                r.velocity_limit, r.acceleration_limit)
+
+
+def test_swing_is_exactly_bangbang_and_within_limits():
+    from shunjun_drake.planning.timing import rest_to_rest_bound, swing_trajectory
+    r = seed_measured()
+    wp = load_waypoints()
+    P = np.array([wp.home_posture, wp.posture("windup_right45"), wp.posture("windup_left45")])
+    traj = swing_trajectory(P, r.velocity_limit, r.acceleration_limit, straight_last=False)
+    np.testing.assert_allclose(traj.end_time(),
+                               rest_to_rest_bound(P, r.velocity_limit, r.acceleration_limit),
+                               rtol=1e-9)
+    rep = limit_report(traj, r.lower, r.upper, r.velocity_limit, r.acceleration_limit, 1e-4)
+    assert rep.max_velocity_ratio <= 1 + 1e-9 and rep.max_acceleration_ratio <= 1 + 1e-9
+    np.testing.assert_allclose(traj.value(traj.end_time()).ravel(), P[-1], atol=1e-12)
