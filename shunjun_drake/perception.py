@@ -77,8 +77,12 @@ class KindConfig:
     max_fit_rms_m: float = 0.004
     # Sphere: the free-radius fit must lie within this fraction of radius_m.
     radius_tolerance: float = 0.35
-    # Cylinder: smallest visible extent along the axis / across it ("do is long").
+    # Cylinder: smallest visible extent along the axis / across it ("do is long";
+    # occlusion by the opponent's own shinai can cut it to about 1).
     min_elongation: float = 0.0
+    # Cylinder: reject a region that a free sphere fits within this RMS [m]
+    # (a ball is round, a cylinder is straight along its axis); 0 = off.
+    round_rms_m: float = 0.0
     # Largest visible extent of the region [m] (rejects big look-alikes).
     max_extent_m: float = 0.2
     # Fewest points the region needs to count as this kind.
@@ -94,7 +98,8 @@ def _default_kinds() -> dict[str, KindConfig]:
                            max_axis_angle_deg=45.0, max_fit_rms_m=0.006,
                            min_points=15),
         "do": KindConfig(hue_min_deg=200, hue_max_deg=250, shape="cylinder", radius_m=0.04,
-                         length_m=0.12, axis="up", min_elongation=1.2, max_extent_m=0.17),
+                         length_m=0.12, axis="up", min_elongation=0.9, round_rms_m=0.0032,
+                         max_extent_m=0.17),
         "marker": KindConfig(hue_min_deg=95, hue_max_deg=165, shape="sphere", radius_m=0.015,
                              max_extent_m=0.045, min_points=8),
     }
@@ -735,6 +740,13 @@ def _locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
             log.debug("%s candidate rejected: sphere fit rms %.4f m", kind, rms)
             return None
         return Target(kind, c, cov, count, fraction, centroid, rms, r_free)
+    if kc.round_rms_m > 0:
+        c_s, r_s = fit_sphere_free(P)
+        rms_s = float(np.sqrt(np.mean((np.linalg.norm(P - c_s, axis=1) - r_s) ** 2)))
+        if rms_s < kc.round_rms_m:
+            log.debug("%s candidate rejected: round (a %.3f m sphere fits it within %.4f m)",
+                      kind, r_s, rms_s)
+            return None
     if kc.min_elongation > 0:  # cheap pre-check on the principal extents
         ev = np.linalg.eigvalsh(np.cov((P - centroid).T))
         if math.sqrt(max(ev[2], 0) / max(ev[1], 1e-12)) < kc.min_elongation:
