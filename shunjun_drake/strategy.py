@@ -10,9 +10,13 @@ strike a random one of a ∩ b, record what and when, return to chudan. The
 rules are pure functions here so they can be tested without a diagram.
 """
 
+import copy
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import EventStatus, LeafSystem
 
 from .errors import ConfigError
 from .hits import TECHNIQUE_TARGET
@@ -79,3 +83,88 @@ def choose_strike(history: list[Attack], now_s: float, seen: dict, rules: MatchR
         return None
     technique = options[int(rng.integers(len(options)))]
     return technique, TECHNIQUE_TARGET[technique]
+
+
+class StrikeSelector(LeafSystem):
+    """Chooses the next strike under the rules, from the targets seen, when the arm is idle.
+
+    .. pydrake_system::
+
+        name: StrikeSelector
+        input_ports:
+        - targets_A
+        - busy
+        output_ports:
+        - request
+        - history
+
+    ``targets_A``: list of ArmTarget (CameraToArm's output). ``busy``: the
+    planner's busy flag (1 while a strike runs). ``request``: a StrikeRequest
+    whose ``request_id`` grows by one per new strike (the planner starts a
+    plan on a new id). ``history``: the list of Attack made so far. Every
+    `period_s` while idle, after `rest_s` back in chudan, it picks at random
+    among the allowed techniques whose target is seen; nothing while busy.
+    """
+
+    def __init__(self, rules: MatchRules | None = None, *, seed: int = 0,
+                 period_s: float = 0.1, rest_s: float = 0.2, start_s: float = 0.0):
+        super().__init__()
+        from .planning.planner import StrikeRequest
+        self._Request = StrikeRequest
+        self._rules = (rules or MatchRules()).validate()
+        self._seed = seed
+        self._rest_s = rest_s
+        self._start_s = start_s
+        self._targets = self.DeclareAbstractInputPort("targets_A", AbstractValue.Make([]))
+        self._busy = self.DeclareVectorInputPort("busy", 1)
+        # State: (request, history, time the arm was last seen busy, rng).
+        self._state = self.DeclareAbstractState(AbstractValue.Make(
+            _SelectorState(StrikeRequest(request_id=0), [], -math.inf,
+                           np.random.default_rng(seed))))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
+        self.DeclareAbstractOutputPort(
+            "request", lambda: AbstractValue.Make(StrikeRequest(request_id=0)),
+            self._calc_request, prerequisites_of_calc={self.all_state_ticket()})
+        self.DeclareAbstractOutputPort(
+            "history", lambda: AbstractValue.Make([]), self._calc_history,
+            prerequisites_of_calc={self.all_state_ticket()})
+
+    def _update(self, context, state):
+        now = context.get_time()
+        s = context.get_abstract_state(int(self._state)).get_value()
+        busy = self._busy.HasValue(context) and self._busy.Eval(context)[0] > 0.5
+        if busy:
+            if s.last_busy_s < now:
+                state.get_mutable_abstract_state(int(self._state)).set_value(
+                    _SelectorState(s.request, s.history, now, s.rng))
+            return EventStatus.Succeeded()
+        if now < self._start_s or now - s.last_busy_s < self._rest_s:
+            return EventStatus.DidNothing()
+        targets = self._targets.Eval(context) if self._targets.HasValue(context) else []
+        seen = {t.kind: t for t in targets}
+        rng = copy.deepcopy(s.rng)
+        pick = choose_strike(s.history, now, seen, self._rules, rng)
+        if pick is None:
+            return EventStatus.DidNothing()
+        technique, kind = pick
+        request = self._Request(technique=technique,
+                                target_A=[float(v) for v in seen[kind].position_A],
+                                request_id=s.request.request_id + 1)
+        # Count the arm busy from now, so the next choice waits for this strike.
+        state.get_mutable_abstract_state(int(self._state)).set_value(
+            _SelectorState(request, s.history + [Attack(technique, now)], now, rng))
+        return EventStatus.Succeeded()
+
+    def _calc_request(self, context, output):
+        output.set_value(context.get_abstract_state(int(self._state)).get_value().request)
+
+    def _calc_history(self, context, output):
+        output.set_value(list(context.get_abstract_state(int(self._state)).get_value().history))
+
+
+@dataclass
+class _SelectorState:
+    request: object
+    history: list
+    last_busy_s: float
+    rng: np.random.Generator

@@ -55,3 +55,36 @@ def test_a_whole_match_never_breaks_a_rule():
 def test_unknown_technique_is_refused():
     with pytest.raises(ConfigError, match="valid techniques"):
         MatchRules(techniques=["men", "gyaku-do"]).validate()
+
+
+def test_selector_system_issues_requests_under_the_rules():
+    from pydrake.common.value import AbstractValue
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
+
+    from shunjun_drake.calibration.system import ArmTarget
+    from shunjun_drake.strategy import StrikeSelector
+
+    targets = [ArmTarget("men", np.array([0.0, -0.08, 0.4]), np.eye(3) * 1e-6),
+               ArmTarget("do", np.array([0.0, 0.1, 0.36]), np.eye(3) * 1e-6)]
+    builder = DiagramBuilder()
+    selector = builder.AddSystem(StrikeSelector(seed=3))
+    src = builder.AddSystem(ConstantValueSource(AbstractValue.Make(targets)))
+    idle = builder.AddSystem(ConstantVectorSource([0.0]))
+    builder.Connect(src.get_output_port(), selector.GetInputPort("targets_A"))
+    builder.Connect(idle.get_output_port(), selector.GetInputPort("busy"))
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    sim.AdvanceTo(12.0)
+    ctx = selector.GetMyContextFromRoot(sim.get_context())
+    history = selector.GetOutputPort("history").Eval(ctx)
+    request = selector.GetOutputPort("request").Eval(ctx)
+    assert request.request_id == len(history) >= 4
+    assert {a.technique for a in history} == {"men", "do"}  # no kote: it is not seen
+    for i, a in enumerate(history):
+        for b in history[:i]:
+            assert not (a.technique == b.technique and a.time_s - b.time_s < 3.0 - 1e-9)
+    np.testing.assert_allclose(request.target_A,
+                               targets[0].position_A if request.technique == "men"
+                               else targets[1].position_A)
