@@ -258,13 +258,18 @@ def robot_capsules_C(q, robot, X_AC: RigidTransform, cfg: DetectorConfig):
 
 
 def self_mask(xyz: np.ndarray, segments: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    """(N,) bool: points (N, 3) inside any capsule."""
+    """(N,) bool: points (N, 3) inside any capsule (segment (2, 3) and radius)."""
     inside = np.zeros(len(xyz), bool)
     for (a, b), r in zip(segments, radii):
+        lo, hi = np.minimum(a, b) - r, np.maximum(a, b) + r
+        near = np.flatnonzero((xyz >= lo).all(axis=1) & (xyz <= hi).all(axis=1))
+        if len(near) == 0:
+            continue
+        q = xyz[near]
         ab = b - a
-        t = np.clip((xyz - a) @ ab / max(ab @ ab, 1e-12), 0.0, 1.0)
-        d = xyz - a - t[:, None] * ab
-        inside |= np.einsum("nk,nk->n", d, d) <= r * r
+        t = np.clip((q - a) @ ab / max(ab @ ab, 1e-12), 0.0, 1.0)
+        d = q - a - t[:, None] * ab
+        inside[near[np.einsum("nk,nk->n", d, d) <= r * r]] = True
     return inside
 
 
@@ -436,40 +441,43 @@ def _trim_weights(res: np.ndarray, floor: float = 0.0015) -> np.ndarray:
     """0/1 weights keeping residuals within 2.5 robust sigmas (sigma from the mean
     absolute residual of the points within 3 times it, cheaper than a median)."""
     a = np.abs(res)
-    s = 1.2533 * float(a.mean())
-    s = max(1.2533 * float(a[a <= 3 * s].mean()) if np.any(a <= 3 * s) else s, floor)
-    return (a <= 2.5 * s).astype(float)
+    n = len(a)
+    s = 1.2533 * float(np.add.reduce(a)) / max(n, 1)
+    keep = a <= 3 * s
+    k = int(np.count_nonzero(keep))
+    if k:
+        s = 1.2533 * float(np.add.reduce(a[keep])) / k
+    return (a <= 2.5 * max(s, floor)).astype(float)
 
 
 def fit_sphere(P: np.ndarray, radius: float, iterations: int = 8
                ) -> tuple[np.ndarray, np.ndarray, float]:
     """Centre (3,), its covariance (3, 3) and trimmed RMS [m] of a sphere of known radius.
 
-    Starts from the centroid pushed one radius away from the camera (the
-    visible cap faces the camera at the origin of C).
+    Gauss-Newton on |p - c| - r with trimmed weights, from the centroid
+    pushed 0.7 radius away from the camera (the visible cap faces the
+    camera at the origin of C).
     """
     m = P.mean(axis=0)
-    c = m + radius * 0.7 * m / max(np.linalg.norm(m), 1e-9)
-    w = np.ones(len(P))
+    c = m + radius * 0.7 * m / max(math.sqrt(m @ m), 1e-9)
     for _ in range(iterations):
         d = P - c
-        dist = np.linalg.norm(d, axis=1)
+        dist = np.sqrt(np.einsum("nk,nk->n", d, d))
         res = dist - radius
         w = _trim_weights(res)
-        J = -d / np.maximum(dist, 1e-9)[:, None]
+        J = d / np.maximum(dist, 1e-9)[:, None]  # = -d res / d c
         JW = J * w[:, None]
-        step = np.linalg.solve(JW.T @ J + 1e-9 * np.eye(3), -JW.T @ res)
+        step = np.linalg.solve(JW.T @ J + 1e-9 * np.eye(3), JW.T @ res)
         c = c + step
-        if np.linalg.norm(step) < 5e-5:
+        if step @ step < 1e-8:
             break
     d = P - c
-    dist = np.linalg.norm(d, axis=1)
+    dist = np.sqrt(np.einsum("nk,nk->n", d, d))
     res = dist - radius
     w = _trim_weights(res)
     rms = float(np.sqrt(np.sum(w * res ** 2) / max(w.sum(), 1)))
-    J = -d / np.maximum(dist, 1e-9)[:, None]
-    JtJ = (J * w[:, None]).T @ J
-    cov = max(rms, 1e-4) ** 2 * np.linalg.pinv(JtJ)
+    J = d / np.maximum(dist, 1e-9)[:, None]
+    cov = max(rms, 1e-4) ** 2 * np.linalg.pinv((J * w[:, None]).T @ J)
     return c, cov, rms
 
 
@@ -499,7 +507,7 @@ def _perp_basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def capped_cylinder_sdf(P: np.ndarray, c: np.ndarray, a: np.ndarray, radius: float,
                         length: float) -> np.ndarray:
     """Signed distance [m] of points (N, 3) from a solid cylinder (centre c, unit axis a)."""
-    return _sdf_and_jacobian(P, c, a, radius, length, [])[0]
+    return _sdf_and_jacobian(P, c, a, radius, length, None)[0]
 
 
 def _sdf_and_jacobian(P, c, a, radius, length, axis_dirs):
@@ -515,14 +523,18 @@ def _sdf_and_jacobian(P, c, a, radius, length, axis_dirs):
     out = np.sqrt(pr * pr + pt * pt)
     inside = out == 0
     res = np.where(inside, np.maximum(qr, qt), out)
+    if axis_dirs is None:
+        return res, None
     # weights of the lateral and cap terms in the derivative
     safe = np.maximum(out, 1e-12)
     wr = np.where(inside, (qr >= qt).astype(float), pr / safe)
     wt = np.where(inside, (qr < qt).astype(float), pt / safe)
-    cols = [-(wr[:, None] * u + (wt * sgn)[:, None] * a)]
-    for e in axis_dirs:
-        cols.append((-wr * t * (u @ e) + wt * sgn * (d @ e))[:, None])
-    return res, np.hstack(cols)
+    J = np.empty((len(P), 3 + len(axis_dirs)))
+    ws = wt * sgn
+    J[:, :3] = -(wr[:, None] * u + ws[:, None] * a)
+    for i, e in enumerate(axis_dirs):
+        J[:, 3 + i] = ws * (d @ e) - wr * t * (u @ e)
+    return res, J
 
 
 def refine_capped_cylinder(P: np.ndarray, c: np.ndarray, a: np.ndarray, radius: float,
@@ -553,7 +565,9 @@ def refine_capped_cylinder(P: np.ndarray, c: np.ndarray, a: np.ndarray, radius: 
         JW = J * w[:, None]
         A = JW.T @ J
         k = A.shape[0]
-        x = np.linalg.solve(A + lam * (np.diag(np.diag(A)) + 1e-6 * np.eye(k)), -(JW.T @ res))
+        A[np.diag_indices(k)] *= 1.0 + lam
+        A[np.diag_indices(k)] += 1e-9
+        x = np.linalg.solve(A, -(JW.T @ res))
         x[:3] = np.clip(x[:3], -0.02, 0.02)  # trust region: 2 cm per step
         c = c + x[:3]
         if mode == "horizontal":
@@ -564,7 +578,7 @@ def refine_capped_cylinder(P: np.ndarray, c: np.ndarray, a: np.ndarray, radius: 
             a = v / math.sqrt(v @ v)
         if np.linalg.norm(x[:3]) < 1e-4:
             break
-    res, _ = _sdf_and_jacobian(P, c, a, radius, length, [])
+    res, _ = _sdf_and_jacobian(P, c, a, radius, length, None)
     w = _trim_weights(res)
     return c, a, float(np.sqrt(np.sum(w * res ** 2) / max(w.sum(), 1)))
 
@@ -723,8 +737,8 @@ def _locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
     count = len(P)
     extent = float(np.max(np.ptp(P, axis=0)))
     centroid = P.mean(axis=0)
-    if len(P) > max_fit_points:  # the fit needs a few hundred points, not thousands
-        P = P[np.linspace(0, len(P) - 1, max_fit_points).astype(np.intp)]
+    if len(P) > max_fit_points:  # the fit needs a hundred or two points, not thousands
+        P = P[::-(-len(P) // max_fit_points)]
     if extent > kc.max_extent_m:
         log.debug("%s candidate of %d points rejected: extent %.3f m > %.3f m", kind, len(P),
                   extent, kc.max_extent_m)
