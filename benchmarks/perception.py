@@ -23,7 +23,12 @@ import argparse
 import json
 import logging
 import math
+import os
 import sys
+
+# Open3D's OpenMP workers otherwise spin after each call and take the core
+# the next measurement runs on; passive waiting keeps the interleaved timings fair.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import time
 from pathlib import Path
 
@@ -185,6 +190,8 @@ def main(argv=None) -> int:
     tot = {"missed": 0, "false": 0, "visible": 0, "o3d_missed": 0, "o3d_false": 0,
            "kd_missed": 0, "kd_false": 0}
     robot = resolve_robot("seed_measured")
+    # Phase 1: render every frame (the renderer's threads are idle before timing starts).
+    frames = []
     for i, pose in enumerate(poses):
         sc = Scenario(camera=cam_cfg, opponent=pose, random_seed=args.seed + i)
         diagram, camera = make_camera_scene(sc, position_rad=RAISED_RAD)
@@ -198,6 +205,11 @@ def main(argv=None) -> int:
                                     np.isfinite(cloud[..., 2]), intr, sc, X_WC)
         visible = {k: pix[k] >= args.min_visible for k in KINDS}
         tot["visible"] += sum(visible.values())
+        frames.append((pose, sc, cloud, truth, visible, pix))
+    # Phase 2: per frame, the three pipelines in turn (interleaved, so a change in
+    # the machine's load hits them alike).
+    lines = []
+    for i, (pose, sc, cloud, truth, visible, pix) in enumerate(frames):
         X_AC = sc.camera_pose.X_AC()
         targets, t_ours = timed(lambda: detect_targets(cloud, cfg, robot=robot, q=RAISED_RAD,
                                                        X_AC=X_AC), args.repeats)
@@ -208,11 +220,17 @@ def main(argv=None) -> int:
             errs[k].append(1e3 * v)
         tot["missed"] += m
         tot["false"] += f
+        line = (f"pose {i:2d}: d={pose.distance_m:.2f} lat={pose.lateral_m:+.2f} "
+                f"yaw={pose.yaw_deg:+5.1f}  visible px {pix}  ours {1e3 * t_ours:5.2f} ms "
+                + str([(t.kind, round(1e3 * float(np.linalg.norm(t.position_C
+                                                                  - truth[t.kind])), 1))
+                       if t.kind in truth else t.kind for t in targets]))
         kd, t_kd = timed(lambda: kdtree_pipeline(cloud, cfg), args.repeats)
         kd_ms.append(1e3 * t_kd)
         _, m, f = match(kd, truth, visible)
         tot["kd_missed"] += m
         tot["kd_false"] += f
+        line += f"  kdtree {1e3 * t_kd:6.2f} ms"
         if have_o3d:
             peer, t_o3d = timed(lambda: open3d_pipeline(cloud, cfg, args.eps, 10), args.repeats)
             o3d_ms.append(1e3 * t_o3d)
@@ -221,11 +239,9 @@ def main(argv=None) -> int:
                 peer_errs[k].append(1e3 * v)
             tot["o3d_missed"] += m
             tot["o3d_false"] += f
-        print(f"pose {i:2d}: d={pose.distance_m:.2f} lat={pose.lateral_m:+.2f} "
-              f"yaw={pose.yaw_deg:+5.1f}  visible px {pix}  ours {1e3 * t_ours:5.2f} ms "
-              f"{[(t.kind, round(1e3 * float(np.linalg.norm(t.position_C - truth[t.kind])), 1)) if t.kind in truth else t.kind for t in targets]}"
-              + (f"  open3d {1e3 * t_o3d:6.2f} ms" if have_o3d else "")
-              + f"  kdtree {1e3 * t_kd:6.2f} ms", flush=True)
+            line += f"  open3d {1e3 * t_o3d:6.2f} ms"
+        lines.append(line)
+    print("\n".join(lines), flush=True)
 
     def stats(v):
         return {"median": round(float(np.median(v)), 2) if v else None,

@@ -80,9 +80,13 @@ class KindConfig:
     # Cylinder: smallest visible extent along the axis / across it ("do is long";
     # occlusion by the opponent's own shinai can cut it to about 1).
     min_elongation: float = 0.0
-    # Cylinder: reject a region that a free sphere fits within this RMS [m]
-    # (a ball is round, a cylinder is straight along its axis); 0 = off.
-    round_rms_m: float = 0.0
+    # Cylinder: reject a region that a free sphere fits better than this
+    # factor times the cylinder's RMS (a ball is round, a cylinder straight
+    # along its axis); 0 = off.
+    round_ratio: float = 0.0
+    # Sphere: largest trimmed RMS of the free-radius sphere fit [m] (a box's
+    # faces and edges do not lie on a sphere).
+    max_free_rms_m: float = 0.005
     # Largest visible extent of the region [m] (rejects big look-alikes).
     max_extent_m: float = 0.2
     # Fewest points the region needs to count as this kind.
@@ -98,7 +102,7 @@ def _default_kinds() -> dict[str, KindConfig]:
                            max_axis_angle_deg=45.0, max_fit_rms_m=0.006,
                            min_points=15),
         "do": KindConfig(hue_min_deg=200, hue_max_deg=250, shape="cylinder", radius_m=0.04,
-                         length_m=0.12, axis="up", min_elongation=0.9, round_rms_m=0.0032,
+                         length_m=0.12, axis="up", min_elongation=0.9, round_ratio=1.3,
                          max_extent_m=0.17),
         "marker": KindConfig(hue_min_deg=95, hue_max_deg=165, shape="sphere", radius_m=0.015,
                              max_extent_m=0.045, min_points=8),
@@ -497,6 +501,16 @@ def _cross(a, b) -> np.ndarray:
                      a[0] * b[1] - a[1] * b[0]])
 
 
+def _free_sphere_rms(P: np.ndarray) -> tuple[float, float]:
+    """Radius and trimmed RMS [m] of the free (algebraic) sphere fit."""
+    c, r = fit_sphere_free(P)
+    if not math.isfinite(r):
+        return math.nan, math.inf
+    res = np.sqrt(np.einsum("nk,nk->n", P - c, P - c)) - r
+    w = _trim_weights(res)
+    return r, float(np.sqrt(np.sum(w * res * res) / max(w.sum(), 1)))
+
+
 def _perp_basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     t = (1.0, 0.0, 0.0) if abs(a[0]) < 0.9 else (0.0, 1.0, 0.0)
     e1 = _cross(a, t)
@@ -737,30 +751,29 @@ def _locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
     count = len(P)
     extent = float(np.max(np.ptp(P, axis=0)))
     centroid = P.mean(axis=0)
-    if len(P) > max_fit_points:  # the fit needs a hundred or two points, not thousands
+    # Shape features on every point (one linear solve); the iterative fits
+    # need a hundred or two points, not thousands.
+    r_free, rms_free = _free_sphere_rms(P)
+    if len(P) > max_fit_points:
         P = P[::-(-len(P) // max_fit_points)]
     if extent > kc.max_extent_m:
         log.debug("%s candidate of %d points rejected: extent %.3f m > %.3f m", kind, len(P),
                   extent, kc.max_extent_m)
         return None
     if kc.shape == "sphere":
-        _, r_free = fit_sphere_free(P)
         if not (abs(r_free - kc.radius_m) <= kc.radius_tolerance * kc.radius_m):
             log.debug("%s candidate rejected: free radius %.4f m vs %.4f m", kind, r_free,
                       kc.radius_m)
+            return None
+        if rms_free > kc.max_free_rms_m:
+            log.debug("%s candidate rejected: not round (free sphere rms %.4f m)", kind,
+                      rms_free)
             return None
         c, cov, rms = fit_sphere(P, kc.radius_m)
         if rms > kc.max_fit_rms_m:
             log.debug("%s candidate rejected: sphere fit rms %.4f m", kind, rms)
             return None
         return Target(kind, c, cov, count, fraction, centroid, rms, r_free)
-    if kc.round_rms_m > 0:
-        c_s, r_s = fit_sphere_free(P)
-        rms_s = float(np.sqrt(np.mean((np.linalg.norm(P - c_s, axis=1) - r_s) ** 2)))
-        if rms_s < kc.round_rms_m:
-            log.debug("%s candidate rejected: round (a %.3f m sphere fits it within %.4f m)",
-                      kind, r_s, rms_s)
-            return None
     if kc.min_elongation > 0:  # cheap pre-check on the principal extents
         ev = np.linalg.eigvalsh(np.cov((P - centroid).T))
         if math.sqrt(max(ev[2], 0) / max(ev[1], 1e-12)) < kc.min_elongation:
@@ -771,6 +784,10 @@ def _locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
     if rms > kc.max_fit_rms_m:
         log.debug("%s candidate rejected: cylinder fit rms %.4f m", kind, rms)
         return None
+    if kc.round_ratio > 0 and rms_free < kc.round_ratio * rms:
+            log.debug("%s candidate rejected: round (a %.3f m sphere fits it within %.4f m, "
+                      "the cylinder within %.4f m)", kind, r_free, rms_free, rms)
+            return None
     if elongation < kc.min_elongation:
         log.debug("%s candidate rejected: elongation %.2f < %.2f", kind, elongation,
                   kc.min_elongation)
