@@ -831,6 +831,28 @@ class TargetDetector(LeafSystem):
         self.DeclareAbstractOutputPort("targets_C", lambda: AbstractValue.Make([]),
                                        self._calc_targets)
 
+    @staticmethod
+    def AddToBuilder(builder, station, *, config: DetectorConfig | None = None, robot=None,
+                     X_AC: RigidTransform | None = None, name: str = "target_detector"
+                     ) -> "TargetDetector":
+        """Add a detector wired to ``station``'s ``point_cloud_C`` (and, given ``robot``,
+        its ``position_measured`` plus a constant ``X_AC`` estimate for self-removal).
+
+        Leaves ``X_AC`` unconnected when it is None, so a calibration system can
+        feed it; returns the detector (its ``targets_C`` is for the caller to wire).
+        """
+        from pydrake.systems.primitives import ConstantValueSource
+        det = builder.AddNamedSystem(name, TargetDetector(config, robot=robot))
+        builder.Connect(station.GetOutputPort("point_cloud_C"), det.GetInputPort("point_cloud_C"))
+        if robot is not None:
+            builder.Connect(station.GetOutputPort("position_measured"),
+                            det.GetInputPort("position_measured"))
+        if X_AC is not None:
+            src = builder.AddNamedSystem(f"{name}_X_AC",
+                                         ConstantValueSource(AbstractValue.Make(X_AC)))
+            builder.Connect(src.get_output_port(), det.GetInputPort("X_AC"))
+        return det
+
     def _calc_targets(self, context, output):
         try:
             q = self._q.Eval(context) if self._q.HasValue(context) else None

@@ -269,17 +269,13 @@ def test_detector_in_the_station_with_self_removal():
     sc = load_scenario("diagrams/sim.yaml", overrides="camera: !SimCamera {}")
     builder = DiagramBuilder()
     station = builder.AddSystem(make_station(sc))
-    det = builder.AddSystem(TargetDetector(robot=resolve_robot(sc.robot)))
-    builder.Connect(station.GetOutputPort("point_cloud_C"), det.GetInputPort("point_cloud_C"))
-    builder.Connect(station.GetOutputPort("position_measured"),
-                    det.GetInputPort("position_measured"))
+    det = TargetDetector.AddToBuilder(builder, station, robot=resolve_robot(sc.robot),
+                                      X_AC=sc.camera_pose.X_AC())
     builder.ExportInput(station.GetInputPort("position"), "position")
-    builder.ExportInput(det.GetInputPort("X_AC"), "X_AC")
     diagram = builder.Build()
     sim = Simulator(diagram)
     ctx = sim.get_mutable_context()
     diagram.GetInputPort("position").FixValue(ctx, sc.initial_position_rad)
-    diagram.GetInputPort("X_AC").FixValue(ctx, AbstractValue.Make(sc.camera_pose.X_AC()))
     sim.Initialize()
     targets = det.GetOutputPort("targets_C").Eval(det.GetMyContextFromRoot(ctx))
     truth = opponent_truth_C(sc, station.GetOutputPort("X_WC").Eval(
