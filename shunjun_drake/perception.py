@@ -1,31 +1,52 @@
 """Target detection in an organized RGB point cloud: crop, self-removal, region growing, HSV, fit.
 
-The pipeline (``detect_targets(cloud, config) -> list[Target]``):
+API: ``detect_targets(cloud, config=None, *, robot=None, q=None, X_AC=None) -> list[Target]``
+(pure), and the ``TargetDetector`` LeafSystem around it (``TargetDetector.AddToBuilder``
+wires it to a station). ``Target``: ``kind`` (men | kote | do | marker), ``position_C``
+(3,) [m] -- the object's centre, not its visible surface --, ``covariance`` (3, 3)
+[m^2], ``point_count``, ``color_fraction``, plus ``centroid_C``, ``fit_rms_m``,
+``radius_m`` (free-radius estimate, spheres) and ``axis_C`` (cylinders).
+``DetectorConfig(kinds=["marker"])`` finds the calibration marker (the green
+15 mm sphere on the shinai tip) with the same pipeline.
+
+The pipeline:
 
 1. **Crop**: drop NaN/inf points, points nearer than ``min_distance_m`` or
    farther than ``max_distance_m`` from the camera, and (optionally) outside
    a workspace box in C.
-2. **Self-removal** (when the measured joint angles and an X_AC estimate are
-   given): drop points within a capsule around each link and the shinai of
-   our own arm, from the seed's forward kinematics.
-3. **Region growing** over the pixel grid (PCL's RegionGrowingRGB criteria,
-   vectorised): 8-neighbour pixels are joined when their points are closer
-   than ``distance_threshold_m`` [m] *and* their colours closer than
-   ``point_color_threshold`` (Euclidean RGB distance, 0-255 units); then
-   adjacent regions whose mean colours are closer than
-   ``region_color_threshold`` (same units) merge; regions with fewer than
-   ``min_cluster_size`` or more than ``max_cluster_size`` points are dropped.
-   Components come from ``scipy.sparse.csgraph.connected_components``.
-4. **Classification**: a region is of a kind when at least
-   ``min_color_fraction`` (the seed's 60 %) of its points fall in that
-   kind's HSV range (hue in degrees, wrapping through 0 for red when
-   ``hue_min_deg > hue_max_deg``; saturation and value in [0, 1]).
-5. **Position and shape**: a robust Gauss-Newton fit of the kind's shape
-   with its known size -- a sphere (men, marker) or a cylinder (do: its axis
-   near the world's vertical; kote: horizontal) -- which removes the
-   visible-surface centroid's bias toward the camera. Shape features reject
-   look-alikes: the fit's RMS residual, the free-radius sphere fit (men is
-   round), elongation along the axis (do is long) and the axis direction.
+2. **Colour class** of every pixel: the first kind whose HSV range holds it
+   (hue in degrees, wrapping through 0 for red when ``hue_min_deg >
+   hue_max_deg``; saturation and value in [0, 1]), by a 64^3 RGB look-up.
+3. **Self-removal** (when ``robot``, the measured servo angles ``q`` and an
+   ``X_AC`` estimate are given): drop points within a capsule around each
+   link and the shinai of our own arm, from the seed's forward kinematics.
+4. **Region growing** over the pixel grid (PCL's RegionGrowingRGB criteria,
+   vectorised): 8-neighbour pixels join when their points are closer than
+   ``distance_threshold_m`` [m] *and* their colours closer than
+   ``point_color_threshold`` (Euclidean RGB distance, 0-255 units) *and*
+   (``join_same_hsv_class``, default) they share a colour class; adjacent
+   regions whose mean colours are closer than ``region_color_threshold``
+   merge; regions outside [``min_cluster_size``, ``max_cluster_size``]
+   points are dropped. Components: ``scipy.sparse.csgraph``. With the class
+   gate, uncoloured pixels can never form a target region, so they are left
+   out before growing -- the same result, a fraction of the work.
+5. **Classification**: the seed's rule, a region is of a kind when at least
+   ``min_color_fraction`` (60 %) of its points are in that kind's range.
+   Regions of one kind whose centroids lie within the object's size merge
+   (the kote seen on both sides of its tsuba).
+6. **Position and shape**: a robust fit of the kind's shape with its known
+   size -- a sphere (men, marker: Gauss-Newton on |p - c| - r) or a capped
+   cylinder (do upright, kote horizontal: Levenberg-Marquardt on the signed
+   distance, so a visible cap fixes the centre along the axis) -- which
+   removes the ~3 cm bias of the visible-surface centroid toward the
+   camera. Shape features reject look-alikes: extent, the free-radius
+   sphere's radius and RMS (men is round: a red box is not), a ball fitting a
+   free sphere better than the cylinder (do is straight), the fit's RMS,
+   elongation and the axis direction.
+
+Bad input: NaN/inf points are ignored; an empty or all-invalid frame gives
+``[]``; a cloud that is not (H, W, 6) raises ``PerceptionError`` (the system
+logs it and outputs ``[]``).
 
 Cloud convention (camera.py): float array (H, W, 6) of x, y, z [m] in the
 camera frame C, then r, g, b in 0..255; invalid points have NaN coordinates.
