@@ -22,7 +22,6 @@ camera-frame measurement reads). A target counts as visible with at least
 import argparse
 import json
 import logging
-import math
 import os
 import sys
 

@@ -55,7 +55,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import (Box, ClippingRange, ColorRenderCamera, Cylinder, DepthRange,
-                              DepthRenderCamera, GeometryInstance, IllustrationProperties,
+                              DepthRenderCamera, GeometryInstance,
                               MakePhongIllustrationProperties, MakeRenderEngineVtk,
                               PerceptionProperties, RenderCameraCore, RenderEngineVtkParams,
                               Rgba, Sphere)

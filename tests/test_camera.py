@@ -1,4 +1,4 @@
-"""CameraSource: Drake-rendered ToF frames, the noise model, the station ports, record and replay."""
+"""CameraSource: Drake-rendered ToF frames, the noise model, station ports, record, replay."""
 
 import json
 import math
@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from shunjun_drake import scene
-from shunjun_drake.camera import (CameraFrame, CameraSource, FrameRecorder, Intrinsics,
+from shunjun_drake.camera import (CameraFrame, CameraSource, Intrinsics,
                                   RecordingWriter, depth_intrinsics, ideal_depth,
                                   load_recording, make_camera_scene, opponent_truth_C,
                                   tof_measurement)

@@ -1,7 +1,6 @@
 """TargetDetector and its pure steps, on Drake-rendered ToF frames and on analytic points."""
 
 import logging
-import math
 
 import numpy as np
 import pytest
