@@ -230,7 +230,9 @@ def test_reachable_targets_from_sampled_postures_all_plan(model, technique):
             continue                      # not a valid strike posture: sample again
         plan = plan_strike(StrikeRequest(technique, list(C), side, request_id=1), model=other)
         assert plan.posture.contact_error_m <= 0.002
-        assert plan.figures["strike_vs_bangbang"] <= 1.05
+        # The issue's figure: time to contact within 1.05x the rest-to-rest bound.
+        assert plan.figures["contact_vs_bangbang"] <= 1.05
+        assert plan.figures["timing"] == "toppra"
         planned += 1
     assert planned == 3, f"only {planned} valid postures sampled in {tried} tries"
 
@@ -265,6 +267,35 @@ def test_infeasible_limits_are_refused():
     with pytest.raises(ValueError, match="leaves the joint limits"):
         certify(PiecewisePolynomial.FirstOrderHold([0.0, 5.0], bad.T), r.lower, r.upper,
                 r.velocity_limit, r.acceleration_limit)
+
+
+def test_toppra_on_the_synchronized_path_reaches_the_bound():
+    """toppra (the default) on the synchronised bang-bang geometry times the swing within
+    2 % of the rest-to-rest bound, and the dense check finds every limit kept."""
+    from shunjun_drake.planning.timing import certify, rest_to_rest_bound, swing_path
+    r = seed_measured()
+    wp = load_waypoints()
+    P = np.array([wp.home_posture, wp.posture("windup_right45"), wp.posture("windup_left45")])
+    v, a = r.velocity_limit, r.acceleration_limit
+    path = swing_path(P, v, a, geometry="synchronized")
+    traj, rep = certify(ToppraParametrizer().parametrize(path, v, a), r.lower, r.upper, v, a)
+    bound = rest_to_rest_bound(P, v, a)
+    assert 0.9 * bound <= traj.end_time() <= 1.03 * bound
+    fine = limit_report(traj, r.lower, r.upper, v, a, 1e-4)
+    assert fine.max_velocity_ratio <= 1.0 + 1e-6 and fine.max_acceleration_ratio <= 1.0 + 1e-6
+    np.testing.assert_allclose(traj.value(traj.end_time()).ravel(), P[-1], atol=1e-9)
+    np.testing.assert_allclose(traj.derivative(1).value(traj.end_time()).ravel(), np.zeros(5),
+                               atol=1e-9)
+
+
+def test_plans_are_timed_by_toppra(model):
+    plan = plan_strike(StrikeRequest("do", list(target(model, "do")), request_id=1), model=model)
+    assert plan.figures["timing"] == "toppra"
+    assert plan.figures["contact_vs_bangbang"] <= 1.05
+    drake = plan_strike(StrikeRequest("men", list(target(model, "men")), request_id=1),
+                        model=model, parametrizer=DrakeToppraParametrizer(model.plant))
+    assert drake.figures["timing"] == "drake_toppra"
+    assert drake.figures["contact_vs_bangbang"] <= 1.05
 
 
 def test_swing_is_exactly_bangbang_and_within_limits():

@@ -195,6 +195,32 @@ class PlanningModel:
             out.append((pair.distance, key, (pair.id_A, pair.id_B)))
         return out
 
+    def body_radii(self) -> np.ndarray:
+        """rho[k]: bound on the distance of any collision geometry of arm body k from the
+        body's origin (its joint) [m]. Every arm geometry sits on its body's z axis."""
+        if getattr(self, "_body_radii", None) is None:
+            from pydrake.geometry import Box, Cylinder, Sphere
+            inspector = self.scene_graph.model_inspector()
+            rho = np.zeros(NUM_JOINTS)
+            for gid in self.arm_geometries:
+                shape = inspector.GetShape(gid)
+                x = inspector.GetPoseInFrame(gid).translation()
+                if isinstance(shape, Cylinder):
+                    ext = np.hypot(abs(x[2]) + shape.length() / 2, shape.radius())
+                elif isinstance(shape, Box):
+                    ext = np.linalg.norm(np.abs(x) + 0.5 * np.array(
+                        [shape.width(), shape.depth(), shape.height()]))
+                elif isinstance(shape, Sphere):
+                    ext = np.linalg.norm(x) + shape.radius()
+                else:
+                    raise TypeError(f"arm geometry {self.geometry_names[gid]} has an "
+                                    f"unsupported shape {shape}")
+                ext += np.hypot(x[0], x[1])
+                k = self._arm_body[gid]
+                rho[k] = max(rho[k], ext + 1e-3)
+            self._body_radii = rho
+        return self._body_radii
+
     def pair_names(self, ids) -> tuple[str, str]:
         return tuple("::".join(self.geometry_names[g]) for g in ids)
 

@@ -25,8 +25,8 @@ from ..robot import NUM_JOINTS, RobotParams
 from .ik import IkFailure, IkOptions, StrikePosture, solve_strike_posture
 from .model import PlanningModel
 from .techniques import TECHNIQUES, check_technique
-from .timing import (InfeasibleTimingError, PathCollisionError, certify, check_collisions,
-                     make_path, rest_to_rest_bound, swing_trajectory)
+from .timing import (InfeasibleTimingError, PathCollisionError, ToppraParametrizer, certify,
+                     check_collisions, rest_to_rest_bound, swing_path)
 from .waypoints import WaypointSet, load_waypoints
 
 log = logging.getLogger(__name__)
@@ -56,6 +56,13 @@ class PlannerOptions:
     check_dt_s: float = 2e-3
     # Hold the strike posture this long on the target [s] (the hit monitor samples every 4 ms).
     dwell_s: float = 0.03
+    # Path geometries timed in turn: "through" (shape-preserving cubic through the
+    # postures: joints that do not reverse at the wind-up pass it without stopping) and
+    # "synchronized" (every joint's rest-to-rest bang-bang profile, synchronised per
+    # segment, the last segment straight: toppra on it reaches the bound).
+    geometries: tuple = ("through", "synchronized")
+    # Accept a timing whose time to contact is within this of the rest-to-rest bound.
+    max_contact_ratio: float = 1.05
     # Clearance kept along the swing from everything but the struck target [m].
     path_clearance_m: float = 0.001
     # Nearest a target may be to the shoulder [m] (inside that is the robot itself).
@@ -193,37 +200,59 @@ def try_plan_strike(request: StrikeRequest, *, model: PlanningModel,
                        names, failures)
 
 
+def _geometries(technique: str, options: PlannerOptions) -> tuple[str, ...]:
+    """The path geometries to time, in order (tsuki keeps its straight thrust)."""
+    return ("synchronized",) if technique == "tsuki" else options.geometries
+
+
 def _time_plan(model, request, side, postures_servo, posture, parametrizer, options,
                check_path) -> StrikePlan:
+    """Time the swing with the parametriser on each candidate geometry in turn; the first
+    whose time to contact is within `max_contact_ratio` of the rest-to-rest bang-bang
+    bound and whose path is clear is the plan."""
     robot = model.robot
     v, a = robot.velocity_limit, robot.acceleration_limit
     frac = options.limit_fraction
-    # The plan is timed in servo angles (the same limits apply to the true angles).
-    if parametrizer is None:
-        approach = swing_trajectory(postures_servo, v * frac, a * frac)
-    else:
-        path = make_path(postures_servo, v, a)
-        approach = parametrizer.parametrize(path, v * frac, a * frac)
-    # Dense check of every limit (stretching time, never the path, if needed). The
-    # way back is the approach reversed and the dwell a hold, so this covers the plan.
-    approach, report = certify(approach, robot.lower, robot.upper, v, a,
-                               dt_s=options.check_dt_s)
-    T = approach.end_time()
-    final = _strike_and_back(approach, options.dwell_s)
-    figures = dict(limits=report.__dict__)
-    if check_path:
-        true_traj = _offset(approach, robot.offsets)
-        queries, closest, pair = check_collisions(model, true_traj, posture_target(request),
-                                                  clearance_m=options.path_clearance_m)
-        figures.update(collision_queries=queries, path_clearance_m=closest, path_closest=pair)
-    contact = _contact_time(model, approach, posture)
+    parametrizer = parametrizer or ToppraParametrizer()
     bound = rest_to_rest_bound(postures_servo, v, a)
-    figures.update(bangbang_s=bound, contact_vs_bangbang=contact / bound,
-                   strike_vs_bangbang=T / bound, contact_error_m=posture.contact_error_m,
-                   contact_from_tip_m=posture.contact_from_tip_m,
-                   timing=getattr(parametrizer, "name", "swing"))
-    return StrikePlan(request, side, final, contact, T, final.end_time(), postures_servo,
-                      posture, figures)
+    errors = []
+    for geometry in _geometries(request.technique, options):
+        # The plan is timed in servo angles (the same limits apply to the true angles).
+        path = swing_path(postures_servo, v, a, geometry=geometry)
+        approach = parametrizer.parametrize(path, v * frac, a * frac)
+        # Dense check of every limit (stretching time, never the path, if needed). The
+        # way back is the approach reversed and the dwell a hold, so this covers the plan.
+        approach, report = certify(approach, robot.lower, robot.upper, v, a,
+                                   dt_s=options.check_dt_s)
+        contact = _contact_time(model, approach, posture)
+        if contact > options.max_contact_ratio * bound:
+            errors.append(InfeasibleTimingError(
+                f"{geometry} path: contact at {contact:.3f} s is {contact / bound:.3f}x the "
+                f"rest-to-rest bound {bound:.3f} s"))
+            continue
+        figures = dict(limits=report.__dict__)
+        if check_path:
+            true_traj = _offset(approach, robot.offsets)
+            try:
+                queries, closest, pair = check_collisions(
+                    model, true_traj, posture_target(request),
+                    clearance_m=options.path_clearance_m)
+            except PathCollisionError as e:
+                errors.append(e)
+                continue
+            figures.update(collision_queries=queries, path_clearance_m=closest,
+                           path_closest=pair)
+        T = approach.end_time()
+        final = _strike_and_back(approach, options.dwell_s)
+        figures.update(bangbang_s=bound, contact_vs_bangbang=contact / bound,
+                       strike_vs_bangbang=T / bound, contact_error_m=posture.contact_error_m,
+                       contact_from_tip_m=posture.contact_from_tip_m,
+                       timing=getattr(parametrizer, "name", type(parametrizer).__name__),
+                       geometry=geometry)
+        return StrikePlan(request, side, final, contact, T, final.end_time(), postures_servo,
+                          posture, figures)
+    collisions = [e for e in errors if isinstance(e, PathCollisionError)]
+    raise (collisions[0] if collisions else errors[0])
 
 
 def _retract_windups(model: PlanningModel, posture: StrikePosture, retract_m: float) -> list:
@@ -242,20 +271,21 @@ def _retract_windups(model: PlanningModel, posture: StrikePosture, retract_m: fl
     goal = p[5] - retract_m * axis
     basis = R[5][:, :2]                        # directions across the shinai
 
+    def residuals(xs):
+        pp, RR = forward_kinematics(xs, robot.lengths3_m)     # all configurations at once
+        return np.concatenate([pp[:, 5] - goal, RR[:, 5, :, 2] @ basis], axis=1)
+
     def residual(x):
-        pp, RR = forward_kinematics(x, robot.lengths3_m)
-        return np.concatenate([pp[5] - goal, basis.T @ RR[5][:, 2]])
+        return residuals(x[None])[0]
 
     x = q.copy()
+    h = 1e-6
     for _ in range(12):
-        r = residual(x)
+        rr = residuals(np.vstack([x, x + h * np.eye(5)]))
+        r = rr[0]
         if np.abs(r).max() < 1e-6:
             break
-        J = np.empty((5, 5))
-        for j in range(5):
-            dx = np.zeros(5)
-            dx[j] = 1e-6
-            J[:, j] = (residual(x + dx) - r) / 1e-6
+        J = (rr[1:] - r).T / h
         try:
             x = x - np.linalg.solve(J, r)
         except np.linalg.LinAlgError:

@@ -161,6 +161,22 @@ def swing_trajectory(postures, v, a, *, straight_last: bool = True) -> Piecewise
     return PiecewisePolynomial.CubicHermite(np.array(times), np.array(qs).T, np.array(qds).T)
 
 
+def swing_path(postures, v, a, *, geometry: str = "synchronized") -> PiecewisePolynomial:
+    """The geometric path of a swing through postures (rows), to be time-parametrised.
+
+    "synchronized": the exact per-segment bang-bang swing (`swing_trajectory`, the
+    last segment straight) read as a path q(s), s in seconds, stopping at each
+    posture: timed by toppra it reaches the rest-to-rest bound. "through": the
+    shape-preserving cubic (`make_path`), on which joints that keep their direction
+    pass the wind-up without stopping (and may beat the bound).
+    """
+    if geometry == "synchronized":
+        return swing_trajectory(postures, v, a)
+    if geometry == "through":
+        return make_path(postures, v, a)
+    raise ValueError(f"unknown path geometry {geometry!r}; valid: ['synchronized', 'through']")
+
+
 class TimeParametrizer(Protocol):
     """Time-parametrise a geometric path q(s), s in [0, 1], from rest to rest."""
     name: str
@@ -170,49 +186,102 @@ class TimeParametrizer(Protocol):
         ...
 
 
-def _path_samples(path: PiecewisePolynomial, per_segment: int) -> np.ndarray:
-    breaks = np.asarray(path.get_segment_times())
-    ss = [np.linspace(b0, b1, per_segment, endpoint=False) for b0, b1 in zip(breaks[:-1], breaks[1:])]
-    return np.concatenate(ss + [[breaks[-1]]])
+class _DrakeGeometricPath:
+    """A Drake PiecewisePolynomial q(s) as a toppra geometric path (exact derivatives)."""
+
+    def __init__(self, path: PiecewisePolynomial):
+        self._d = [path, path.derivative(1), path.derivative(2)]
+        self._interval = np.array([path.start_time(), path.end_time()])
+        self._dof = path.rows()
+
+    def __call__(self, ss, order: int = 0):
+        scalar = np.ndim(ss) == 0
+        vals = self._d[order].vector_values(np.atleast_1d(np.asarray(ss, float))).T
+        return vals[0] if scalar else vals
+
+    @property
+    def dof(self) -> int:
+        return self._dof
+
+    @property
+    def path_interval(self):
+        return self._interval
+
+    @property
+    def waypoints(self):
+        return None
+
+    def eval(self, ss):
+        return self(ss, 0)
+
+    def evald(self, ss):
+        return self(ss, 1)
+
+    def evaldd(self, ss):
+        return self(ss, 2)
+
+
+def _gridpoints(path: PiecewisePolynomial, count: int) -> np.ndarray:
+    """count uniform points over the path, plus every break of it (where q'' jumps)."""
+    b = np.asarray(path.get_segment_times())
+    g = np.unique(np.concatenate([np.linspace(b[0], b[-1], count), b]))
+    # Drop points closer than 1e-6 of the interval (toppra divides by the spacing).
+    keep = np.concatenate([[True], np.diff(g) > 1e-6 * (b[-1] - b[0])])
+    g = g[keep]
+    g[-1] = b[-1]
+    return g
+
+
+def timed_from_parameters(path: PiecewisePolynomial, grid, sd) -> PiecewisePolynomial:
+    """q(t) from a path q(s) and the path speed sd at gridpoints, constant s-acceleration
+    between them (TOPP-RA's own parametrisation), as a cubic Hermite spline on the
+    gridpoints and the midpoints between them: positions and velocities exact there."""
+    grid, sd = np.asarray(grid, float), np.maximum(np.asarray(sd, float), 0.0)
+    x = sd * sd
+    ds = np.diff(grid)
+    xm = 0.5 * (x[:-1] + x[1:])                       # x = sd^2 is linear in s
+    sdm = np.sqrt(xm)
+    t_half1 = ds / np.maximum(sd[:-1] + sdm, 1e-12)    # 2 (ds/2) / (sd_i + sd_m)
+    t_half2 = ds / np.maximum(sdm + sd[1:], 1e-12)
+    s = np.empty(2 * len(grid) - 1)
+    s[0::2], s[1::2] = grid, grid[:-1] + 0.5 * ds
+    v = np.empty_like(s)
+    v[0::2], v[1::2] = sd, sdm
+    dt = np.empty(len(s) - 1)
+    dt[0::2], dt[1::2] = t_half1, t_half2
+    t = np.concatenate([[0.0], np.cumsum(dt)])
+    q = path.vector_values(s)
+    qd = path.derivative(1).vector_values(s) * v
+    return PiecewisePolynomial.CubicHermite(t, q, qd)
 
 
 @dataclass
 class ToppraParametrizer:
-    """TOPP-RA from the `toppra` package on a cubic spline through samples of the path."""
+    """TOPP-RA from the `toppra` package, run on the path itself (its exact
+    derivatives, gridpoints at every break of it), rest to rest."""
     name: str = "toppra"
-    # Path samples per segment given to toppra's SplineInterpolator.
-    samples_per_segment: int = 12
-    # Grid points of the TOPP-RA problem.
-    gridpoints: int = 120
-    # Resampled times of the output Hermite spline.
-    output_samples: int = 160
+    # Uniform gridpoints of the TOPP-RA problem (the path's breaks are added).
+    gridpoints: int = 100
 
     def parametrize(self, path, velocity_limit, acceleration_limit):
-        import toppra as ta
         import toppra.algorithm as algo
         import toppra.constraint as constraint
-        ss = _path_samples(path, self.samples_per_segment)
-        qs = np.array([path.value(s).ravel() for s in ss])
-        spline = ta.SplineInterpolator(ss, qs)
         v = np.asarray(velocity_limit, float)
         a = np.asarray(acceleration_limit, float)
         cons = [constraint.JointVelocityConstraint(np.stack([-v, v], axis=1)),
-                constraint.JointAccelerationConstraint(np.stack([-a, a], axis=1))]
-        grid = np.unique(np.concatenate([np.linspace(0, ss[-1], self.gridpoints),
-                                         np.asarray(path.get_segment_times())]))
-        instance = algo.TOPPRA(cons, spline, gridpoints=grid, parametrizer="ParametrizeConstAccel")
-        traj = instance.compute_trajectory(0.0, 0.0)
-        if traj is None:
+                constraint.JointAccelerationConstraint(
+                    np.stack([-a, a], axis=1),
+                    discretization_scheme=constraint.DiscretizationType.Interpolation)]
+        grid = _gridpoints(path, self.gridpoints)
+        instance = algo.TOPPRA(cons, _DrakeGeometricPath(path), gridpoints=grid)
+        _, sd, _ = instance.compute_parameterization(0.0, 0.0)
+        if sd is None or not np.all(np.isfinite(sd)):
             raise InfeasibleTimingError(
                 f"toppra found no time parametrisation of the swing under velocity limits "
                 f"{np.round(v, 3).tolist()} rad/s and acceleration limits "
                 f"{np.round(a, 3).tolist()} rad/s^2 (joints {list(JOINT_NAMES)}); raise the "
                 f"limits in the robot YAML or choose other waypoints")
-        T = float(traj.duration)
-        t = np.linspace(0.0, T, self.output_samples)
-        q = traj(t)
-        return PiecewisePolynomial.CubicWithContinuousSecondDerivatives(
-            t, q.T, np.zeros(q.shape[1]), np.zeros(q.shape[1]))
+        return timed_from_parameters(path, grid, sd)
 
 
 @dataclass
@@ -343,18 +412,62 @@ def _advancement_rows(radii):
     return keys, np.array(rows)
 
 
+def _first_exceeding(bound: np.ndarray, limit: float) -> int:
+    """Index of the first entry of a non-decreasing bound above limit (len if none)."""
+    return int(np.searchsorted(bound, limit, side="right"))
+
+
+class _BodyMotion:
+    """How far any point of each arm body moves from sample i on [m], from the package's
+    vectorised forward kinematics at every sample (true angles q, N x 5).
+
+    A point x of body k (|x| <= rho_k from the body's origin p_k) moves by at most
+    |p_k(m) - p_k(i)| + rho_k ||R_k(m) - R_k(i)||_F; the running maximum of that
+    over the samples, plus the largest one-sample step so far (the motion between
+    two samples), bounds the swept motion.
+    """
+
+    def __init__(self, model, q: np.ndarray):
+        from ..kinematics import forward_kinematics
+        p, R = forward_kinematics(q, model.robot.link_lengths_m)
+        n = len(q)
+        self._rho = model.body_radii()
+        self._o = p[:, :5]                                   # (N, 5, 3)
+        self._r = R[:, 1:6].reshape(n, 5, 9)                 # (N, 5, 9)
+        st = (np.linalg.norm(np.diff(self._o, axis=0), axis=2)
+              + self._rho * np.linalg.norm(np.diff(self._r, axis=0), axis=2))
+        self._step = np.concatenate([st, np.zeros((1, 5))])
+        self.n = n
+
+    def first_exceeding(self, i: int, limits: np.ndarray, window: int = 48) -> int:
+        """The first sample m > i where some body k's bound from i exceeds limits[k]."""
+        hi = i
+        while hi < self.n - 1:
+            lo, hi = i, min(self.n, i + window)
+            d = (np.linalg.norm(self._o[lo:hi] - self._o[i], axis=2)
+                 + self._rho * np.linalg.norm(self._r[lo:hi] - self._r[i], axis=2))
+            b = np.maximum.accumulate(d, axis=0) + np.maximum.accumulate(self._step[lo:hi],
+                                                                          axis=0)
+            over = np.nonzero((b > limits).any(axis=1))[0]
+            if len(over):
+                return i + int(over[0])
+            window *= 4
+        return self.n
+
+
 def check_collisions(model, traj: PiecewisePolynomial, target: str | None, *,
-                     clearance_m: float = 0.001, dt_s: float = 1e-3, cap_m: float = 0.08):
+                     clearance_m: float = 0.001, dt_s: float = 1e-3, cap_m: float = 0.05):
     """Conservative advancement along traj (true angles) in target's filtered context.
 
     Two bodies d apart cannot touch while their relative motion moves no point
-    more than d - clearance; that motion is bounded by sum_j |dq_j| rho_j over
-    the joints between them (all joints up to the arm body for an obstacle).
-    So each distance query certifies the path up to the first sample where
-    some pair's bound is used up, and the next query goes there: far from
-    everything the steps are long (pairs beyond cap_m count as cap_m away),
-    near an obstacle they shrink. Returns (queries, closest distance, pair
-    names); raises PathCollisionError.
+    more than d - clearance. For an obstacle against arm body k that motion is
+    bounded from the forward kinematics at every dense sample (how far the body's
+    frame has moved and turned since the query, `_body_motion_bounds`); between two
+    arm bodies by sum_j |dq_j| rho_j over the joints between them. So each distance
+    query certifies the path up to the first sample where some pair's bound is used
+    up, and the next query goes there: far from everything the steps are long
+    (pairs beyond cap_m count as cap_m away), near an obstacle they shrink.
+    Returns (queries, closest distance, pair names); raises PathCollisionError.
     """
     keys, weights = _advancement_rows(reach_radii(model.robot))
     t = _times(traj, dt_s)
@@ -364,8 +477,9 @@ def check_collisions(model, traj: PiecewisePolynomial, target: str | None, *,
     travelled = np.concatenate([np.zeros((len(keys), 1)), np.cumsum(dq @ weights.T, axis=0).T],
                                axis=1)
     row = {k: i for i, k in enumerate(keys)}
-    # Pairs beyond cap_m are bounded by the fastest-moving family.
-    full = travelled.max(axis=0)
+    self_rows = [row[k] for k in keys if k[0] is not None]
+    full_self = travelled[self_rows].max(axis=0)
+    motion = _BodyMotion(model, q)
     i, queries, closest, closest_ids = 0, 0, cap_m, None
     n = len(t)
     while True:
@@ -374,7 +488,9 @@ def check_collisions(model, traj: PiecewisePolynomial, target: str | None, *,
             if d < nearest.get(key, (cap_m,))[0]:
                 nearest[key] = (d, ids)
         queries += 1
-        j = int(np.searchsorted(full, full[i] + cap_m - clearance_m, side="right"))
+        # Pairs beyond cap_m count as cap_m away.
+        j = _first_exceeding(full_self, full_self[i] + cap_m - clearance_m)
+        limits = np.full(5, cap_m - clearance_m)
         for key, (d, ids) in nearest.items():
             if d < closest:
                 closest, closest_ids = d, ids
@@ -383,8 +499,12 @@ def check_collisions(model, traj: PiecewisePolynomial, target: str | None, *,
                 raise PathCollisionError(
                     f"the swing brings {a} within {d * 1e3:.1f} mm of {b} at "
                     f"t = {t[i]:.3f} s (clearance {clearance_m * 1e3:.1f} mm); refused")
-            tr = travelled[row[key]]
-            j = min(j, int(np.searchsorted(tr, tr[i] + d - clearance_m, side="right")))
+            if key[0] is None:
+                limits[key[1]] = min(limits[key[1]], d - clearance_m)
+            else:
+                tr = travelled[row[key]]
+                j = min(j, _first_exceeding(tr, tr[i] + d - clearance_m))
+        j = min(j, motion.first_exceeding(i, limits))
         if i == n - 1:
             break
         i = min(max(j - 1, i + 1), n - 1)

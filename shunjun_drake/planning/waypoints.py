@@ -6,6 +6,7 @@ wind-up each technique passes through from each side, and the IK's starts.
 """
 
 
+import copy
 import math
 import os
 from dataclasses import dataclass, field
@@ -19,6 +20,10 @@ from ..robot import JOINT_NAMES, NUM_JOINTS, RobotParams
 from .techniques import check_technique, sides_of
 
 WAYPOINTS_FILE = Path(__file__).resolve().parent / "waypoints.yaml"
+
+# (path, modification time) -> the parsed file: parsing the YAML costs ~20 ms, a
+# copy of the result ~0.1 ms, and every plan without a waypoint set loads it.
+_PARSED: dict = {}
 
 
 @dataclass
@@ -127,10 +132,13 @@ def load_waypoints(filename: str | os.PathLike | None = None, *,
     if not path.is_file():
         raise ConfigError(f"waypoint file {path} does not exist; the shipped one is "
                           f"{WAYPOINTS_FILE}")
-    try:
-        wp = yaml_load_typed(schema=WaypointSet, filename=str(path))
-    except (RuntimeError, ValueError, TypeError) as e:
-        raise ConfigError(f"waypoint file {path}: {e}") from e
+    key = (str(path), path.stat().st_mtime_ns)
+    if key not in _PARSED:
+        try:
+            _PARSED[key] = yaml_load_typed(schema=WaypointSet, filename=str(path))
+        except (RuntimeError, ValueError, TypeError) as e:
+            raise ConfigError(f"waypoint file {path}: {e}") from e
+    wp = copy.deepcopy(_PARSED[key])
     if robot is not None:
         wp.validate(robot, str(path))
     return wp
