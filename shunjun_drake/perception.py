@@ -475,7 +475,7 @@ def _trim_weights(res: np.ndarray, floor: float = 0.0015) -> np.ndarray:
     return (a <= 2.5 * max(s, floor)).astype(float)
 
 
-def fit_sphere(P: np.ndarray, radius: float, iterations: int = 8
+def fit_sphere(P: np.ndarray, radius: float, iterations: int = 8, start=None
                ) -> tuple[np.ndarray, np.ndarray, float]:
     """Centre (3,), its covariance (3, 3) and trimmed RMS [m] of a sphere of known radius.
 
@@ -484,7 +484,7 @@ def fit_sphere(P: np.ndarray, radius: float, iterations: int = 8
     camera at the origin of C).
     """
     m = P.mean(axis=0)
-    c = m + radius * 0.7 * m / max(math.sqrt(m @ m), 1e-9)
+    c = m + radius * 0.7 * m / max(math.sqrt(m @ m), 1e-9) if start is None else start
     for _ in range(iterations):
         d = P - c
         dist = np.sqrt(np.einsum("nk,nk->n", d, d))
@@ -522,14 +522,14 @@ def _cross(a, b) -> np.ndarray:
                      a[0] * b[1] - a[1] * b[0]])
 
 
-def _free_sphere_rms(P: np.ndarray) -> tuple[float, float]:
-    """Radius and trimmed RMS [m] of the free (algebraic) sphere fit."""
+def _free_sphere_rms(P: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """Centre, radius and trimmed RMS [m] of the free (algebraic) sphere fit."""
     c, r = fit_sphere_free(P)
     if not math.isfinite(r):
-        return math.nan, math.inf
+        return c, math.nan, math.inf
     res = np.sqrt(np.einsum("nk,nk->n", P - c, P - c)) - r
     w = _trim_weights(res)
-    return r, float(np.sqrt(np.sum(w * res * res) / max(w.sum(), 1)))
+    return c, r, float(np.sqrt(np.sum(w * res * res) / max(w.sum(), 1)))
 
 
 def _perp_basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -574,7 +574,7 @@ def _sdf_and_jacobian(P, c, a, radius, length, axis_dirs):
 
 def refine_capped_cylinder(P: np.ndarray, c: np.ndarray, a: np.ndarray, radius: float,
                            length: float, *, mode: str, up: np.ndarray, a0: np.ndarray,
-                           max_turn_deg: float, iterations: int = 5):
+                           max_turn_deg: float, iterations: int = 4):
     """Levenberg-Marquardt on the capped cylinder's signed distance (known size).
 
     Fits the centre itself (not just the axis line): points on a visible cap
@@ -646,7 +646,20 @@ def _locate_cylinder(P, kc: KindConfig, up: np.ndarray):
         if kc.axis == "free":
             a0 = np.linalg.eigh(np.cov((P - m).T))[1][:, 2]
     push = v - (v @ a0) * a0
-    c0 = m + 0.7 * kc.radius_m * push / max(np.linalg.norm(push), 1e-9)
+    push = push / max(np.linalg.norm(push), 1e-9)
+    c0 = m + 0.7 * kc.radius_m * push
+    # A circle fitted to the points projected along the axis places the axis
+    # line when the lateral surface shows (not for a cap seen end-on).
+    e1, e2 = _perp_basis(a0)
+    X = np.column_stack([(P - m) @ e1, (P - m) @ e2])
+    sol = np.linalg.lstsq(np.column_stack([2 * X, np.ones(len(X))]),
+                          np.einsum("nk,nk->n", X, X), rcond=None)[0]
+    r2 = sol[2] + sol[0] ** 2 + sol[1] ** 2
+    if r2 > 0 and 0.6 * kc.radius_m < math.sqrt(r2) < 1.6 * kc.radius_m:
+        c_axis = m + sol[0] * e1 + sol[1] * e2
+        c_axis = c_axis + (kc.radius_m - math.sqrt(r2)) * push
+        if (c_axis - m) @ v > 0:  # behind the surface, as it must be
+            c0 = c_axis
     t = (P - c0) @ a0
     t_lo, t_hi = _robust_range(t)
     view_dot = abs(a0 @ v)
@@ -774,7 +787,7 @@ def _locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
     centroid = P.mean(axis=0)
     # Shape features on every point (one linear solve); the iterative fits
     # need a hundred or two points, not thousands.
-    r_free, rms_free = _free_sphere_rms(P)
+    c_free, r_free, rms_free = _free_sphere_rms(P)
     if len(P) > max_fit_points:
         P = P[::-(-len(P) // max_fit_points)]
     if extent > kc.max_extent_m:
@@ -790,7 +803,10 @@ def _locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
             log.debug("%s candidate rejected: not round (free sphere rms %.4f m)", kind,
                       rms_free)
             return None
-        c, cov, rms = fit_sphere(P, kc.radius_m)
+        # The free fit's centre, moved along the view ray by the radius
+        # difference, starts the known-radius fit next to its answer.
+        dirn = c_free / max(float(np.linalg.norm(c_free)), 1e-9)
+        c, cov, rms = fit_sphere(P, kc.radius_m, start=c_free + (kc.radius_m - r_free) * dirn)
         if rms > kc.max_fit_rms_m:
             log.debug("%s candidate rejected: sphere fit rms %.4f m", kind, rms)
             return None
