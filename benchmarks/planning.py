@@ -5,7 +5,9 @@ timing + dense limit check + path collision check; the planning model is
 built once per placement, as the station does), IK success rate, and the
 time to the strike against
 (a) the rest-to-rest per-joint bang-bang bound for the same postures
-    (home -> wind-up -> strike, stopping at the wind-up);
+    (home -> wind-up -> strike, stopping at the wind-up; timing.swing_trajectory
+    is its exact reference); the plans themselves are timed by toppra (the default
+    parametriser) on the "through" or "synchronized" path geometry;
 (b) the servo-native script: each posture sent as one step to the sim servos
     as they are modelled now (servos.servo_setpoint_step at the joints'
     velocity limits and SimServos.servo_acceleration_rad_s2, 4 ms steps), the
@@ -55,6 +57,9 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
             for h in ((-0.015, 0.015) if not quick else (0.0,))]
     latency, r_bb, r_strike, r_servo, r_drake = [], [], [], [], []
     per = {t: dict(n=0, ok=0, ratios=[], ms=[]) for t in TECHNIQUES}
+    geometries, timings = {}, set()
+    # Warm up (imports toppra and its solvers once, as the station does at start).
+    try_plan_strike(StrikeRequest("men", [0.0, -0.08, 0.4], "", 1), model=PlanningModel(robot))
     for placement in grid:
         model = PlanningModel(robot, opponent=placement)
         drake = DrakeToppraParametrizer(model.plant)
@@ -69,7 +74,9 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
                 continue
             per[tech]["ok"] += 1
             per[tech]["ms"].append(dt)
-            per[tech]["ratios"].append(out.figures["strike_vs_bangbang"])
+            per[tech]["ratios"].append(out.figures["contact_vs_bangbang"])
+            geometries[out.figures["geometry"]] = geometries.get(out.figures["geometry"], 0) + 1
+            timings.add(out.figures["timing"])
             latency.append(dt)
             P = out.postures_servo
             r_bb.append(out.figures["contact_vs_bangbang"])
@@ -102,10 +109,10 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
         contact_vs_servo_steps_ratio=statistics.median(r_servo),
         contact_vs_servo_steps_ratio_max=max(r_servo),
         drake_toppra_duration_ratio=statistics.median(r_drake),
-        cases=n)
+        cases=n, timing=sorted(timings), geometries=geometries)
     for tech, p in per.items():
         result[f"{tech}_success"] = p["ok"] / p["n"]
-        result[f"{tech}_max_ratio"] = max(p["ratios"]) if p["ratios"] else None
+        result[f"{tech}_max_contact_ratio"] = max(p["ratios"]) if p["ratios"] else None
         result[f"{tech}_median_ms"] = statistics.median(p["ms"]) if p["ms"] else None
     print(json.dumps(result))
     return result
