@@ -5,10 +5,12 @@
   there while the others pass through it without stopping, and no joint
   overshoots a waypoint).
 * `TimeParametrizer` -- our interface; `ToppraParametrizer` (the `toppra`
-  package: SplineInterpolator, JointVelocityConstraint,
+  package, the default: the path itself with its exact derivatives, JointVelocityConstraint,
   JointAccelerationConstraint, TOPPRA) and `DrakeToppraParametrizer`
   (pydrake.multibody.optimization.Toppra) implement it.
-* `swing_trajectory` -- the planner's own timing: each segment between postures
+* `swing_path` -- the geometry the planner hands toppra: "through" (the cubic
+  above) or "synchronized" (`swing_trajectory` read as a path q(s)).
+* `swing_trajectory` -- the exact reference timing: each segment between postures
   takes exactly the slowest joint's rest-to-rest bang-bang time, and every
   joint runs a trapezoidal (bang-coast-bang) profile at full acceleration
   that arrives at the same instant. Piecewise quadratic and exact, so the
