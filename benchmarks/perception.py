@@ -149,6 +149,46 @@ def match(found: list[tuple[str, np.ndarray]], truth: dict, visible: dict):
     return errors, missed, false
 
 
+def _render_frames(poses, cam_cfg, args, intr):
+    """Render each pose; (pose, scenario, cloud, truth, visible, visible pixels) per frame."""
+    frames = []
+    for i, pose in enumerate(poses):
+        sc = Scenario(camera=cam_cfg, opponent=pose, random_seed=args.seed + i)
+        diagram, camera = make_camera_scene(sc, position_rad=RAISED_RAD)
+        ctx = diagram.CreateDefaultContext()
+        Simulator(diagram, ctx).Initialize()
+        frame = diagram.GetOutputPort("camera_frame").Eval(ctx)
+        X_WC = diagram.GetOutputPort("X_WC").Eval(ctx)
+        cloud = frame.point_cloud_C
+        truth = opponent_truth_C(sc, X_WC)
+        pix = visible_target_pixels(ideal_depth(diagram, camera, ctx),
+                                    np.isfinite(cloud[..., 2]), intr, sc, X_WC)
+        visible = {k: pix[k] >= args.min_visible for k in KINDS}
+        frames.append((pose, sc, cloud, truth, visible, pix))
+    return frames
+
+
+def _save_frames(path, frames) -> None:
+    np.savez(path, clouds=np.stack([f[2] for f in frames]),
+             truth=np.array([[f[3][k] for k in KINDS] for f in frames]),
+             pix=np.array([[f[5][k] for k in KINDS] for f in frames]),
+             visible=np.array([[f[4][k] for k in KINDS] for f in frames]),
+             poses=np.array([[f[0].distance_m, f[0].lateral_m, f[0].yaw_deg] for f in frames]))
+
+
+def _load_frames(path):
+    z = np.load(path)
+    out = []
+    for cloud, truth, pix, vis, p in zip(z["clouds"], z["truth"], z["pix"], z["visible"],
+                                         z["poses"]):
+        pose = OpponentPlacement(distance_m=float(p[0]), lateral_m=float(p[1]),
+                                 yaw_deg=float(p[2]))
+        out.append((pose, Scenario(opponent=pose), np.ascontiguousarray(cloud),
+                    dict(zip(KINDS, truth)), dict(zip(KINDS, map(bool, vis))),
+                    dict(zip(KINDS, map(int, pix)))))
+    return out
+
+
 def timed(fn, repeats: int):
     ts = []
     out = None
@@ -164,10 +204,15 @@ def main(argv=None) -> int:
     ap.add_argument("--poses", type=int, default=20)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--eps", type=float, default=0.012, help="Open3D DBSCAN eps [m]")
+    ap.add_argument("--eps", type=float, default=0.008,
+                    help="Open3D DBSCAN eps [m]; 8 mm finds every target, 12 mm and more join "
+                         "the kote to the forearm and the men to the neck")
     ap.add_argument("--min-visible", type=int, default=40,
                     help="valid pixels on a target's surface for it to count as visible")
     ap.add_argument("--no-open3d", action="store_true")
+    ap.add_argument("--in-process", action="store_true",
+                    help="time in the process that rendered (slower: see the module docstring)")
+    ap.add_argument("--frames", help=argparse.SUPPRESS)  # internal: time these saved frames
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     rng = np.random.default_rng(args.seed)
@@ -189,22 +234,24 @@ def main(argv=None) -> int:
     tot = {"missed": 0, "false": 0, "visible": 0, "o3d_missed": 0, "o3d_false": 0,
            "kd_missed": 0, "kd_false": 0}
     robot = resolve_robot("seed_measured")
-    # Phase 1: render every frame (the renderer's threads are idle before timing starts).
-    frames = []
-    for i, pose in enumerate(poses):
-        sc = Scenario(camera=cam_cfg, opponent=pose, random_seed=args.seed + i)
-        diagram, camera = make_camera_scene(sc, position_rad=RAISED_RAD)
-        ctx = diagram.CreateDefaultContext()
-        Simulator(diagram, ctx).Initialize()
-        frame = diagram.GetOutputPort("camera_frame").Eval(ctx)
-        X_WC = diagram.GetOutputPort("X_WC").Eval(ctx)
-        cloud = frame.point_cloud_C
-        truth = opponent_truth_C(sc, X_WC)
-        pix = visible_target_pixels(ideal_depth(diagram, camera, ctx),
-                                    np.isfinite(cloud[..., 2]), intr, sc, X_WC)
-        visible = {k: pix[k] >= args.min_visible for k in KINDS}
-        tot["visible"] += sum(visible.values())
-        frames.append((pose, sc, cloud, truth, visible, pix))
+    if args.frames:
+        frames = _load_frames(args.frames)
+        tot["visible"] = sum(sum(f[4].values()) for f in frames)
+    else:
+        frames = _render_frames(poses, cam_cfg, args, intr)
+        tot["visible"] = sum(sum(f[4].values()) for f in frames)
+        if not args.in_process:
+            # Time in a fresh interpreter that never rendered: after Drake's VTK
+            # (Mesa llvmpipe) rendering, numpy's large temporaries come back slower
+            # in this process (malloc behaviour), which would penalise every pipeline.
+            import subprocess
+            import tempfile
+            with tempfile.TemporaryDirectory() as tmp:
+                path = os.path.join(tmp, "frames.npz")
+                _save_frames(path, frames)
+                rest = [a for a in (argv if argv is not None else sys.argv[1:])]
+                return subprocess.run([sys.executable, os.path.abspath(__file__), *rest,
+                                       "--frames", path]).returncode
     # Phase 2: per frame, the three pipelines in turn (interleaved, so a change in
     # the machine's load hits them alike).
     lines = []

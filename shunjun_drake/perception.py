@@ -371,9 +371,15 @@ def region_grow(cloud: np.ndarray, mask: np.ndarray, cfg: DetectorConfig,
     xyz = pts[:, :3]
     rgb = np.nan_to_num(pts[:, 3:])
     cls = None if classes is None else classes.reshape(-1)[pixels]
-    index = np.full(H * W, -1, np.int32)
-    index[pixels] = np.arange(n_pts, dtype=np.int32)
     row, col = np.divmod(pixels, W)
+    # Pixel -> point index over the masked pixels' bounding box only (one
+    # spare row and column): a small array, not a full-frame one, every frame.
+    r0, c0 = int(row.min()), int(col.min())
+    bw = int(col.max()) - c0 + 2
+    bh = int(row.max()) - r0 + 2
+    index = np.full(bh * bw + 1, -1, np.int32)  # the last entry: "outside"
+    local = (row - r0) * bw + (col - c0)
+    index[local] = np.arange(n_pts, dtype=np.int32)
     d_thr2 = np.float32(cfg.distance_threshold_m ** 2)
     c_thr2 = np.float32(cfg.point_color_threshold ** 2)
     src, dst, near_src, near_dst = [], [], [], []
@@ -384,7 +390,8 @@ def region_grow(cloud: np.ndarray, mask: np.ndarray, cfg: DetectorConfig,
         elif dc < 0:
             ok &= col >= -dc
         i = np.flatnonzero(ok)
-        j = index[pixels[i] + (dr * W + dc)]
+        nb = local[i] + (dr * bw + dc)
+        j = index[np.where((nb >= 0) & (nb < bh * bw), nb, bh * bw)]
         has = j >= 0
         i, j = i[has], j[has]
         dx = xyz[i] - xyz[j]
@@ -618,6 +625,27 @@ def refine_capped_cylinder(P: np.ndarray, c: np.ndarray, a: np.ndarray, radius: 
     return c, a, float(np.sqrt(np.sum(w * res ** 2) / max(w.sum(), 1)))
 
 
+def axis_circle(P: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """Algebraic circle fit of the points projected along the unit axis a.
+
+    Returns a point on the fitted axis line (3,), the radius and the RMS [m].
+    A cylinder about a collapses onto one circle of its radius; a ball gives
+    a smaller circle with a large RMS (its parallels have different radii).
+    """
+    m = P.mean(axis=0)
+    e1, e2 = _perp_basis(a)
+    D = P - m
+    X = np.column_stack([D @ e1, D @ e2])
+    q = np.einsum("nk,nk->n", X, X)
+    sol = np.linalg.lstsq(np.column_stack([2 * X, np.ones(len(X))]), q, rcond=None)[0]
+    r2 = sol[2] + sol[0] ** 2 + sol[1] ** 2
+    if not r2 > 0:
+        return m, 0.0, math.inf
+    r = math.sqrt(r2)
+    res = np.sqrt(np.einsum("nk,nk->n", X - sol[:2], X - sol[:2])) - r
+    return m + sol[0] * e1 + sol[1] * e2, r, float(np.sqrt(np.mean(res * res)))
+
+
 def _robust_range(t: np.ndarray) -> tuple[float, float]:
     """The 2nd and 98th percentiles (by partition, cheaper than np.percentile)."""
     n = len(t)
@@ -650,14 +678,9 @@ def _locate_cylinder(P, kc: KindConfig, up: np.ndarray):
     c0 = m + 0.7 * kc.radius_m * push
     # A circle fitted to the points projected along the axis places the axis
     # line when the lateral surface shows (not for a cap seen end-on).
-    e1, e2 = _perp_basis(a0)
-    X = np.column_stack([(P - m) @ e1, (P - m) @ e2])
-    sol = np.linalg.lstsq(np.column_stack([2 * X, np.ones(len(X))]),
-                          np.einsum("nk,nk->n", X, X), rcond=None)[0]
-    r2 = sol[2] + sol[0] ** 2 + sol[1] ** 2
-    if r2 > 0 and 0.6 * kc.radius_m < math.sqrt(r2) < 1.6 * kc.radius_m:
-        c_axis = m + sol[0] * e1 + sol[1] * e2
-        c_axis = c_axis + (kc.radius_m - math.sqrt(r2)) * push
+    c_axis, r_axis, _ = axis_circle(P, a0)
+    if 0.6 * kc.radius_m < r_axis < 1.6 * kc.radius_m:
+        c_axis = c_axis + (kc.radius_m - r_axis) * push
         if (c_axis - m) @ v > 0:  # behind the surface, as it must be
             c0 = c_axis
     t = (P - c0) @ a0
@@ -811,6 +834,13 @@ def _locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
             log.debug("%s candidate rejected: sphere fit rms %.4f m", kind, rms)
             return None
         return Target(kind, c, cov, count, fraction, centroid, rms, r_free)
+    if kc.axis == "up":  # cheap pre-check: straight about the vertical
+        _, r_axis, rms_axis = axis_circle(P, up)
+        if not (0.6 * kc.radius_m < r_axis < 1.6 * kc.radius_m
+                and rms_axis <= 1.2 * kc.max_fit_rms_m):
+            log.debug("%s candidate rejected: not a cylinder about the vertical (circle r "
+                      "%.4f m, rms %.4f m)", kind, r_axis, rms_axis)
+            return None
     if kc.min_elongation > 0:  # cheap pre-check on the principal extents
         ev = np.linalg.eigvalsh(np.cov((P - centroid).T))
         if math.sqrt(max(ev[2], 0) / max(ev[1], 1e-12)) < kc.min_elongation:

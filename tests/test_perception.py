@@ -72,7 +72,7 @@ def test_distractors_are_rejected_by_shape(scene_frames, caplog):
         detect_targets(frame.point_cloud_C)
     text = caplog.text
     assert "men candidate rejected: free radius" in text  # the red cube is not round
-    assert "do candidate rejected: round" in text  # the ball is round, the do straight
+    assert "do candidate rejected: not a cylinder" in text  # the ball is round, the do straight
 
 
 def _bulge_cloud(seed=0):
