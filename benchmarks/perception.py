@@ -14,7 +14,19 @@ cube and a blue ball: target colours, wrong shapes). On each frame it times
 Accuracy: centre error against the simulation's true centres transformed
 into C (and scaled by the camera's scale error, which is what a perfect
 camera-frame measurement reads). A target counts as visible with at least
-``--min-visible`` valid pixels on its surface. Prints one JSON line last.
+``--min-visible`` valid pixels on its surface; a detection matches a visible
+target of its kind within 60 mm (the seed's centroid sits ~35 mm in front of
+the centre), and every other detection is a false target. The arm is raised
+out of view (in the chudan posture it hides most of the kote).
+
+Timing: the frames are rendered in this process, then timed in a fresh
+interpreter (``--in-process`` to time here): after Drake's VTK (Mesa
+llvmpipe) rendering, numpy code in the same process ran ~1.5x slower in our
+runs (large temporaries; ``mallopt(M_MMAP_THRESHOLD, 64 MB)`` removed most of
+it), which would penalise every pipeline. Per frame the pipelines run in
+turn, ``--repeats`` times each, and the median is kept; the figures are the
+medians over frames. Open3D runs with its default threads and
+``OMP_WAIT_POLICY=PASSIVE``.
 
     .venv/bin/python benchmarks/perception.py [--poses 20] [--repeats 5] [--seed 0]
 """

@@ -482,7 +482,7 @@ def _trim_weights(res: np.ndarray, floor: float = 0.0015) -> np.ndarray:
     return (a <= 2.5 * max(s, floor)).astype(float)
 
 
-def fit_sphere(P: np.ndarray, radius: float, iterations: int = 8, start=None
+def fit_sphere(P: np.ndarray, radius: float, iterations: int = 6, start=None
                ) -> tuple[np.ndarray, np.ndarray, float]:
     """Centre (3,), its covariance (3, 3) and trimmed RMS [m] of a sphere of known radius.
 
