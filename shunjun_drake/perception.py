@@ -285,8 +285,13 @@ def robot_capsules_C(q, robot, X_AC: RigidTransform, cfg: DetectorConfig):
 def self_mask(xyz: np.ndarray, segments: np.ndarray, radii: np.ndarray) -> np.ndarray:
     """(N,) bool: points (N, 3) inside any capsule (segment (2, 3) and radius)."""
     inside = np.zeros(len(xyz), bool)
+    if len(xyz) == 0:
+        return inside
+    p_lo, p_hi = xyz.min(axis=0), xyz.max(axis=0)
     for (a, b), r in zip(segments, radii):
         lo, hi = np.minimum(a, b) - r, np.maximum(a, b) + r
+        if np.any(lo > p_hi) or np.any(hi < p_lo):
+            continue  # the capsule is clear of every point
         near = np.flatnonzero((xyz >= lo).all(axis=1) & (xyz <= hi).all(axis=1))
         if len(near) == 0:
             continue
@@ -461,7 +466,8 @@ def pixel_classes(cloud: np.ndarray, mask: np.ndarray, cfg: DetectorConfig) -> n
     lut = _class_lut(ranges)
     flat = np.flatnonzero(mask)
     rgb = cloud.reshape(-1, 6)[flat, 3:]
-    q = np.clip(np.nan_to_num(rgb), 0, 255).astype(np.uint8) >> 2
+    with np.errstate(invalid="ignore"):  # NaN colours cast to 0 (black: no class)
+        q = np.clip(rgb, 0, 255, out=rgb).astype(np.uint8) >> 2
     out = np.full(mask.shape, -1, np.int8)
     out.flat[flat] = lut[q[:, 0], q[:, 1], q[:, 2]]
     return out
