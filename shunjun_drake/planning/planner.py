@@ -25,8 +25,9 @@ from ..robot import NUM_JOINTS, RobotParams
 from .ik import IkFailure, IkOptions, StrikePosture, solve_strike_posture
 from .model import PlanningModel
 from .techniques import TECHNIQUES, check_technique
-from .timing import (InfeasibleTimingError, PathCollisionError, ToppraParametrizer, certify,
-                     check_collisions, rest_to_rest_bound, swing_path)
+from .timing import (HermiteSpline, InfeasibleTimingError, PathCollisionError,
+                     ToppraParametrizer, certify, check_collisions, rest_to_rest_bound,
+                     swing_path)
 from .waypoints import WaypointSet, load_waypoints
 
 log = logging.getLogger(__name__)
@@ -328,24 +329,18 @@ def posture_target(request: StrikeRequest) -> str:
     return TECHNIQUE_TARGET[request.technique]
 
 
-def _offset(traj: PiecewisePolynomial, offsets) -> PiecewisePolynomial:
-    breaks = np.asarray(traj.get_segment_times())
-    q = traj.vector_values(breaks) + np.asarray(offsets, float).reshape(-1, 1)
-    return PiecewisePolynomial.CubicHermite(breaks, q, traj.derivative(1).vector_values(breaks))
+def _offset(traj, offsets) -> HermiteSpline:
+    return HermiteSpline.from_trajectory(traj).offset(offsets)
 
 
-def _strike_and_back(approach: PiecewisePolynomial, dwell_s: float) -> PiecewisePolynomial:
+def _strike_and_back(approach, dwell_s: float) -> PiecewisePolynomial:
     """approach, a hold of dwell_s, then approach backwards in time."""
-    T = approach.end_time()
-    breaks = np.asarray(approach.get_segment_times())
-    d1 = approach.derivative(1)
-    q = approach.vector_values(breaks)
-    qd = d1.vector_values(breaks)
-    back_t = T + dwell_s + (T - breaks[::-1])
-    t = np.concatenate([breaks, back_t])
-    qq = np.concatenate([q, q[:, ::-1]], axis=1)
-    vv = np.concatenate([qd, -qd[:, ::-1]], axis=1)
-    return PiecewisePolynomial.CubicHermite(t, qq, vv)
+    a = HermiteSpline.from_trajectory(approach)
+    T = a.end_time()
+    t = np.concatenate([a.t, T + dwell_s + (T - a.t[::-1])])
+    qq = np.concatenate([a.q, a.q[::-1]], axis=0)
+    vv = np.concatenate([a.qd, -a.qd[::-1]], axis=0)
+    return PiecewisePolynomial.CubicHermite(t, qq.T, vv.T)
 
 
 def _contact_time(model, approach, posture: StrikePosture, dt_s: float = 1e-3) -> float:

@@ -179,6 +179,123 @@ def swing_path(postures, v, a, *, geometry: str = "synchronized") -> PiecewisePo
     raise ValueError(f"unknown path geometry {geometry!r}; valid: ['synchronized', 'through']")
 
 
+# --------------------------------------------------------------------------
+class HermiteSpline:
+    """A piecewise cubic Hermite q(t) held as knot arrays, evaluated in numpy.
+
+    The timed swing is exactly this (TOPP-RA's output, the bang-bang swing, time
+    scalings and offsets of them), and its limits are checked exactly per piece,
+    so the planner builds a Drake PiecewisePolynomial only once, for the output.
+    Quacks like a PiecewisePolynomial where the planner needs it (value,
+    vector_values, derivative(n).value, start/end_time, get_segment_times).
+    """
+
+    def __init__(self, breaks, q, qd):
+        self.t = np.asarray(breaks, float)            # (N,)
+        self.q = np.asarray(q, float)                 # (N, n)
+        self.qd = np.asarray(qd, float)               # (N, n)
+        h = np.diff(self.t)[:, None]
+        p0, p1, m0, m1 = self.q[:-1], self.q[1:], self.qd[:-1], self.qd[1:]
+        # q = c0 + c1 tau + c2 tau^2 + c3 tau^3 on each piece, tau = t - t_i.
+        self._c = (p0, m0, (3 * (p1 - p0) / h - 2 * m0 - m1) / h,
+                   (2 * (p0 - p1) / h + m0 + m1) / (h * h))
+        self._h = h
+
+    @classmethod
+    def from_trajectory(cls, traj) -> "HermiteSpline":
+        """A (C1, piecewise cubic) PiecewisePolynomial as knots; exact for such curves."""
+        if isinstance(traj, cls):
+            return traj
+        b = np.asarray(traj.get_segment_times(), float)
+        return cls(b, traj.vector_values(b).T, traj.derivative(1).vector_values(b).T)
+
+    def to_piecewise_polynomial(self) -> PiecewisePolynomial:
+        return PiecewisePolynomial.CubicHermite(self.t, self.q.T, self.qd.T)
+
+    # --- PiecewisePolynomial-like access ------------------------------------
+    def start_time(self) -> float:
+        return float(self.t[0])
+
+    def end_time(self) -> float:
+        return float(self.t[-1])
+
+    def get_segment_times(self):
+        return list(self.t)
+
+    def rows(self) -> int:
+        return self.q.shape[1]
+
+    def eval(self, ts, order: int = 0) -> np.ndarray:
+        """(len(ts), n) values of the order-th derivative (0, 1, 2) at times ts."""
+        ts = np.clip(np.atleast_1d(np.asarray(ts, float)), self.t[0], self.t[-1])
+        i = np.clip(np.searchsorted(self.t, ts, side="right") - 1, 0, len(self.t) - 2)
+        tau = (ts - self.t[i])[:, None]
+        c0, c1, c2, c3 = (c[i] for c in self._c)
+        if order == 0:
+            return c0 + tau * (c1 + tau * (c2 + tau * c3))
+        if order == 1:
+            return c1 + tau * (2 * c2 + 3 * tau * c3)
+        if order == 2:
+            return 2 * c2 + 6 * tau * c3
+        raise ValueError(f"derivative order {order} of a cubic; valid orders are 0, 1, 2")
+
+    def vector_values(self, ts) -> np.ndarray:
+        return self.eval(ts).T
+
+    def value(self, t) -> np.ndarray:
+        return self.eval([t]).T
+
+    def derivative(self, order: int = 1) -> "_HermiteDerivative":
+        return _HermiteDerivative(self, order)
+
+    # --- transformations ------------------------------------------------------
+    def offset(self, offsets) -> "HermiteSpline":
+        return HermiteSpline(self.t, self.q + np.asarray(offsets, float), self.qd)
+
+    def time_scaled(self, k: float) -> "HermiteSpline":
+        return HermiteSpline(self.t[0] + (self.t - self.t[0]) * k, self.q, self.qd / k)
+
+    # --- exact extremes -----------------------------------------------------------
+    def extremes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Exact per-joint (min q, max q, max |qd|, max |qdd|) over the whole curve."""
+        c0, c1, c2, c3 = self._c
+        h = self._h
+        acc = np.maximum(np.abs(2 * c2), np.abs(2 * c2 + 6 * c3 * h)).max(axis=0)
+        vel = np.abs(self.qd).max(axis=0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tv = np.where(np.abs(c3) > 1e-300, -c2 / (3 * c3), -1.0)     # qdd = 0
+        inside = (tv > 0) & (tv < h)
+        vv = np.where(inside, np.abs(c1 + tv * (2 * c2 + 3 * tv * c3)), 0.0)
+        vel = np.maximum(vel, vv.max(axis=0))
+        qmin, qmax = self.q.min(axis=0), self.q.max(axis=0)
+        # Interior stationary points: roots of c1 + 2 c2 tau + 3 c3 tau^2.
+        A, B, C = 3 * c3, 2 * c2, c1
+        with np.errstate(divide="ignore", invalid="ignore"):
+            disc = np.sqrt(np.maximum(B * B - 4 * A * C, 0.0))
+            lin = np.where(np.abs(B) > 1e-300, -C / B, -1.0)
+            quad = np.abs(A) > 1e-12 * (np.abs(B) + np.abs(C) + 1e-300)
+            roots = [np.where(quad, (-B + disc) / (2 * A), lin),
+                     np.where(quad, (-B - disc) / (2 * A), lin)]
+        for r in roots:
+            ok = (r > 0) & (r < h) & np.isfinite(r)
+            r = np.where(ok, r, 0.0)
+            val = c0 + r * (c1 + r * (c2 + r * c3))
+            qmin = np.minimum(qmin, np.where(ok, val, np.inf).min(axis=0))
+            qmax = np.maximum(qmax, np.where(ok, val, -np.inf).max(axis=0))
+        return qmin, qmax, vel, acc
+
+
+class _HermiteDerivative:
+    def __init__(self, spline: HermiteSpline, order: int):
+        self._s, self._k = spline, order
+
+    def value(self, t) -> np.ndarray:
+        return self._s.eval([t], self._k).T
+
+    def vector_values(self, ts) -> np.ndarray:
+        return self._s.eval(ts, self._k).T
+
+
 class TimeParametrizer(Protocol):
     """Time-parametrise a geometric path q(s), s in [0, 1], from rest to rest."""
     name: str
@@ -234,10 +351,11 @@ def _gridpoints(path: PiecewisePolynomial, count: int) -> np.ndarray:
     return g
 
 
-def timed_from_parameters(path: PiecewisePolynomial, grid, sd) -> PiecewisePolynomial:
+def timed_from_parameters(path: PiecewisePolynomial, grid, sd) -> "HermiteSpline":
     """q(t) from a path q(s) and the path speed sd at gridpoints, constant s-acceleration
-    between them (TOPP-RA's own parametrisation), as a cubic Hermite spline on the
-    gridpoints and the midpoints between them: positions and velocities exact there."""
+    between them (TOPP-RA's own parametrisation), as a cubic Hermite spline (a
+    HermiteSpline) on the gridpoints and the midpoints between them: positions and
+    velocities exact there."""
     grid, sd = np.asarray(grid, float), np.maximum(np.asarray(sd, float), 0.0)
     x = sd * sd
     ds = np.diff(grid)
@@ -254,7 +372,7 @@ def timed_from_parameters(path: PiecewisePolynomial, grid, sd) -> PiecewisePolyn
     t = np.concatenate([[0.0], np.cumsum(dt)])
     q = path.vector_values(s)
     qd = path.derivative(1).vector_values(s) * v
-    return PiecewisePolynomial.CubicHermite(t, q, qd)
+    return HermiteSpline(t, q.T, qd.T)
 
 
 @dataclass
@@ -342,14 +460,19 @@ def _times(traj, dt_s, with_breaks: bool = False):
     return t
 
 
-def limit_report(traj: PiecewisePolynomial, lower, upper, v, a, dt_s: float = 1e-3) -> LimitReport:
-    t = _times(traj, dt_s, with_breaks=True)
-    q = traj.vector_values(t).T
-    qd = traj.derivative(1).vector_values(t).T
-    qdd = traj.derivative(2).vector_values(t).T
-    margin = float(min((q - np.asarray(lower)).min(), (np.asarray(upper) - q).min()))
-    return LimitReport(float((np.abs(qd) / v).max()), float((np.abs(qdd) / a).max()), margin,
-                       len(t))
+def limit_report(traj, lower, upper, v, a, dt_s: float = 1e-3) -> LimitReport:
+    """Worst use of every limit by traj (a HermiteSpline or a C1 piecewise-cubic
+    PiecewisePolynomial): exact per piece (a cubic's extremes), and on a dense
+    resampling every dt_s (plus both sides of every break) as a cross-check."""
+    spline = HermiteSpline.from_trajectory(traj)
+    t = _times(spline, dt_s, with_breaks=True)
+    q, qd, qdd = spline.eval(t, 0), spline.eval(t, 1), spline.eval(t, 2)
+    qmin, qmax, vmax, amax = spline.extremes()
+    qmin, qmax = np.minimum(qmin, q.min(axis=0)), np.maximum(qmax, q.max(axis=0))
+    vmax = np.maximum(vmax, np.abs(qd).max(axis=0))
+    amax = np.maximum(amax, np.abs(qdd).max(axis=0))
+    margin = float(min((qmin - np.asarray(lower)).min(), (np.asarray(upper) - qmax).min()))
+    return LimitReport(float((vmax / v).max()), float((amax / a).max()), margin, len(t))
 
 
 def time_scaled(traj: PiecewisePolynomial, k: float) -> PiecewisePolynomial:
@@ -361,10 +484,12 @@ def time_scaled(traj: PiecewisePolynomial, k: float) -> PiecewisePolynomial:
     return PiecewisePolynomial.CubicHermite(breaks[0] + (breaks - breaks[0]) * k, q.T, qd.T)
 
 
-def certify(traj: PiecewisePolynomial, lower, upper, v, a, *, dt_s: float = 1e-3,
-            max_stretch: float = 1.5) -> tuple[PiecewisePolynomial, LimitReport]:
-    """Check traj densely against every limit; stretch time until it passes, or raise."""
+def certify(traj, lower, upper, v, a, *, dt_s: float = 1e-3,
+            max_stretch: float = 1.5) -> tuple["HermiteSpline", LimitReport]:
+    """Check traj (exactly per piece and densely) against every limit; stretch time
+    until it passes, or raise. Returns the (stretched) swing as a HermiteSpline."""
     v, a = np.asarray(v, float), np.asarray(a, float)
+    traj = HermiteSpline.from_trajectory(traj)
     scale = 1.0
     for _ in range(4):
         rep = limit_report(traj, lower, upper, v, a, dt_s)
@@ -379,7 +504,7 @@ def certify(traj: PiecewisePolynomial, lower, upper, v, a, *, dt_s: float = 1e-3
         scale *= k
         if scale > max_stretch:
             break
-        traj = time_scaled(traj, k)
+        traj = traj.time_scaled(k)
     raise InfeasibleTimingError(f"the timed swing exceeds its limits (velocity x"
                                 f"{rep.max_velocity_ratio:.3f}, acceleration x"
                                 f"{rep.max_acceleration_ratio:.3f}) even stretched {scale:.2f}x")
