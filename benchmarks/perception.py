@@ -161,12 +161,17 @@ def match(found: list[tuple[str, np.ndarray]], truth: dict, visible: dict):
     return errors, missed, false
 
 
+def _posture(args) -> list[float]:
+    from shunjun_drake.station import CHUDAN_RAD
+    return list(CHUDAN_RAD) if args.posture == "chudan" else RAISED_RAD
+
+
 def _render_frames(poses, cam_cfg, args, intr):
     """Render each pose; (pose, scenario, cloud, truth, visible, visible pixels) per frame."""
     frames = []
     for i, pose in enumerate(poses):
         sc = Scenario(camera=cam_cfg, opponent=pose, random_seed=args.seed + i)
-        diagram, camera = make_camera_scene(sc, position_rad=RAISED_RAD)
+        diagram, camera = make_camera_scene(sc, position_rad=_posture(args))
         ctx = diagram.CreateDefaultContext()
         Simulator(diagram, ctx).Initialize()
         frame = diagram.GetOutputPort("camera_frame").Eval(ctx)
@@ -222,6 +227,9 @@ def main(argv=None) -> int:
     ap.add_argument("--min-visible", type=int, default=40,
                     help="valid pixels on a target's surface for it to count as visible")
     ap.add_argument("--no-open3d", action="store_true")
+    ap.add_argument("--posture", choices=["raised", "chudan"], default="raised",
+                    help="our arm: raised out of view, or in the chudan guard in front of the "
+                         "camera (self-removal at work; it hides parts of the targets)")
     ap.add_argument("--in-process", action="store_true",
                     help="time in the process that rendered (slower: see the module docstring)")
     ap.add_argument("--frames", help=argparse.SUPPRESS)  # internal: time these saved frames
@@ -269,8 +277,9 @@ def main(argv=None) -> int:
     lines = []
     for i, (pose, sc, cloud, truth, visible, pix) in enumerate(frames):
         X_AC = sc.camera_pose.X_AC()
-        targets, t_ours = timed(lambda: detect_targets(cloud, cfg, robot=robot, q=RAISED_RAD,
-                                                       X_AC=X_AC), args.repeats)
+        targets, t_ours = timed(lambda: detect_targets(cloud, cfg, robot=robot,
+                                                       q=_posture(args), X_AC=X_AC),
+                                args.repeats)
         ours_ms.append(1e3 * t_ours)
         found = [(t.kind, t.position_C) for t in targets]
         e, m, f = match(found, truth, visible)
@@ -321,7 +330,7 @@ def main(argv=None) -> int:
         "open3d_missed": tot["o3d_missed"] if o3d_ms else None,
         "open3d_false_targets": tot["o3d_false"] if o3d_ms else None,
         "kdtree_missed": tot["kd_missed"], "kdtree_false_targets": tot["kd_false"],
-        "open3d_eps_m": args.eps, "seed": args.seed,
+        "open3d_eps_m": args.eps, "seed": args.seed, "posture": args.posture,
     }
     print(json.dumps(result))
     return 0
