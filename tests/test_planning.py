@@ -313,3 +313,24 @@ def test_swing_is_exactly_bangbang_and_within_limits():
     rep = limit_report(traj, r.lower, r.upper, r.velocity_limit, r.acceleration_limit, 1e-4)
     assert rep.max_velocity_ratio <= 1 + 1e-9 and rep.max_acceleration_ratio <= 1 + 1e-9
     np.testing.assert_allclose(traj.value(traj.end_time()).ravel(), P[-1], atol=1e-12)
+
+
+@pytest.mark.parametrize("technique", ["men", "kote", "do", "tsuki"])
+def test_path_check_agrees_with_dense_scene_graph_queries(model, technique):
+    """The FK-bounded coarse/fine path check passes only paths that a SceneGraph query at
+    every millisecond finds clear, and refuses the same path once the target counts as
+    an obstacle (the strike touches it)."""
+    from shunjun_drake.planning.timing import HermiteSpline, PathCollisionError, check_collisions
+    from shunjun_drake.hits import TECHNIQUE_TARGET
+    plan = plan_strike(StrikeRequest(technique, list(target(model, technique)), request_id=1),
+                       model=model)
+    name = TECHNIQUE_TARGET[technique]
+    true = HermiteSpline.from_trajectory(plan.trajectory).offset(model.robot.offsets)
+    t = np.arange(0.0, plan.strike_time_s, 1e-3)
+    dense = min(model.min_distance(q, name, 0.05)[0] for q in true.vector_values(t).T)
+    assert dense >= 0.001 - 1e-6
+    queries, closest, _ = check_collisions(model, true, name, clearance_m=0.001)
+    assert queries < len(t) / 4            # far fewer queries than samples
+    assert closest >= dense - 1e-9         # it never saw a pair nearer than the truth
+    with pytest.raises(PathCollisionError, match="refused"):
+        check_collisions(model, true, None, clearance_m=0.001)

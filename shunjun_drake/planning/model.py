@@ -221,6 +221,57 @@ class PlanningModel:
             self._body_radii = rho
         return self._body_radii
 
+    def geometry_spheres(self):
+        """(index of each arm geometry id, body of each, centre in its body's frame as the
+        package's forward kinematics orients it, bounding radius about that centre [m]).
+
+        Centres come from the SceneGraph at one posture and are re-checked at another
+        (to 1e-9 m), so they agree with the plant whatever the URDF's frame conventions.
+        """
+        if getattr(self, "_geometry_spheres", None) is None:
+            from pydrake.geometry import Box, Cylinder, Sphere
+            from ..kinematics import forward_kinematics
+            inspector = self.scene_graph.model_inspector()
+            gids = sorted(self.arm_geometries, key=lambda g: g.get_value())
+            body = np.array([self._arm_body[g] for g in gids])
+            radius = np.zeros(len(gids))
+            for n, gid in enumerate(gids):
+                shape = inspector.GetShape(gid)
+                if isinstance(shape, Cylinder):
+                    radius[n] = np.hypot(shape.length() / 2, shape.radius())
+                elif isinstance(shape, Box):
+                    radius[n] = 0.5 * np.linalg.norm([shape.width(), shape.depth(),
+                                                      shape.height()])
+                elif isinstance(shape, Sphere):
+                    radius[n] = shape.radius()
+                else:
+                    raise TypeError(f"arm geometry {self.geometry_names[gid]} has an "
+                                    f"unsupported shape {shape}")
+            radius += 1e-4
+
+            def centres_A(q):
+                ctx = self.plant_context(None)
+                self.plant.SetPositions(ctx, q)
+                query = self.plant.get_geometry_query_input_port().Eval(ctx)
+                X_AW = self.X_WA.inverse()
+                return np.array([(X_AW @ query.GetPoseInWorld(g)).translation() for g in gids])
+
+            def fk(q):
+                p, R = forward_kinematics(q, self.robot.link_lengths_m)
+                return p[body], R[body + 1]
+
+            qa = 0.5 * (self.lower_true + self.upper_true)
+            pk, Rk = fk(qa)
+            centre = np.einsum("nji,nj->ni", Rk, centres_A(qa) - pk)
+            qb = self.lower_true + 0.3 * (self.upper_true - self.lower_true)
+            pk, Rk = fk(qb)
+            err = np.abs(pk + np.einsum("nij,nj->ni", Rk, centre) - centres_A(qb)).max()
+            if err > 1e-9:
+                raise RuntimeError(f"arm geometry centres disagree with the forward kinematics "
+                                   f"by {err:.2e} m; the FK-based path check cannot be used")
+            self._geometry_spheres = ({g: n for n, g in enumerate(gids)}, body, centre, radius)
+        return self._geometry_spheres
+
     def pair_names(self, ids) -> tuple[str, str]:
         return tuple("::".join(self.geometry_names[g]) for g in ids)
 

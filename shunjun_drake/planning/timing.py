@@ -545,94 +545,141 @@ def _first_exceeding(bound: np.ndarray, limit: float) -> int:
 
 
 class _BodyMotion:
-    """How far any point of each arm body moves from sample i on [m], from the package's
-    vectorised forward kinematics at every sample (true angles q, N x 5).
+    """How far any point of each arm body moves from sample i on [m] (in A, or relative
+    to another arm body), from the package's vectorised forward kinematics at every
+    sample (true angles q, N x 5).
 
-    A point x of body k (|x| <= rho_k from the body's origin p_k) moves by at most
-    |p_k(m) - p_k(i)| + rho_k ||R_k(m) - R_k(i)||_F; the running maximum of that
-    over the samples, plus the largest one-sample step so far (the motion between
-    two samples), bounds the swept motion.
+    A point x of body k within rho of a point c fixed in the body (p = p_k + R_k c)
+    moves by at most |p(m) - p(i)| + rho ||R_k(m) - R_k(i)||_2, and for two rotations
+    ||R_a - R_b||_2 = 2 sin(angle / 2) = ||R_a - R_b||_F / sqrt(2). Summed over the
+    samples from i to m, plus the largest one-sample step (the motion between two
+    samples), that bounds the swept motion; the sums are cumulative, so finding
+    where a budget runs out is one binary search per geometry.
     """
 
-    def __init__(self, model, q: np.ndarray):
+    def __init__(self, o: np.ndarray, r: np.ndarray, rho: np.ndarray):
+        n = len(o)
+        rho = np.asarray(rho, float) / math.sqrt(2.0)         # Frobenius -> spectral norm
+        self._rho, self._o, self._r = rho, o, r               # (F,), (N, F, 3), (N, F, 9)
+        st = (np.linalg.norm(np.diff(o, axis=0), axis=2)
+              + rho * np.linalg.norm(np.diff(r, axis=0), axis=2))     # (N-1, F)
+        # arc[m, f]: the bound summed from sample 0 to m (the motion from i to m is at
+        # most arc[m] - arc[i]); plus the largest one-sample step, for the motion
+        # between samples.
+        self._arc = np.concatenate([np.zeros((1, len(rho))), np.cumsum(st, axis=0)])
+        self._slack = st.max(axis=0) if len(st) else np.zeros(len(rho))
+        self.n = n
+
+    @classmethod
+    def of_arm(cls, model, q: np.ndarray, self_pairs) -> tuple["_BodyMotion", "_BodyMotion"]:
+        """(motion in A of each arm geometry's bounding sphere, motion of body b in body
+        a's frame for each (a, b) in self_pairs): the bounds for obstacle pairs (per
+        geometry) and for the arm's own pairs (per pair of bodies)."""
         from ..kinematics import forward_kinematics
         p, R = forward_kinematics(q, model.robot.link_lengths_m)
         n = len(q)
-        self._rho = model.body_radii()
-        self._o = p[:, :5]                                   # (N, 5, 3)
-        self._r = R[:, 1:6].reshape(n, 5, 9)                 # (N, 5, 9)
-        st = (np.linalg.norm(np.diff(self._o, axis=0), axis=2)
-              + self._rho * np.linalg.norm(np.diff(self._r, axis=0), axis=2))
-        self._step = np.concatenate([st, np.zeros((1, 5))])
-        self.n = n
+        _, body, centre, radius = model.geometry_spheres()
+        Rg = R[:, body + 1]                                   # (N, G, 3, 3)
+        o = p[:, body] + np.einsum("ngij,gj->ngi", Rg, centre)
+        world = cls(o, Rg.reshape(n, len(body), 9), radius)
+        rho = model.body_radii()
+        a = np.array([k for k, _ in self_pairs])
+        b = np.array([k for _, k in self_pairs])
+        Rt = np.swapaxes(R[:, a + 1], -1, -2)                 # (N, P, 3, 3)
+        o = np.einsum("npij,npj->npi", Rt, p[:, b] - p[:, a])
+        r = (Rt @ R[:, b + 1]).reshape(n, len(a), 9)
+        return world, cls(o, r, rho[b])
 
-    def first_exceeding(self, i: int, limits: np.ndarray, window: int = 48) -> int:
-        """The first sample m > i where some body k's bound from i exceeds limits[k]."""
-        hi = i
-        while hi < self.n - 1:
-            lo, hi = i, min(self.n, i + window)
-            d = (np.linalg.norm(self._o[lo:hi] - self._o[i], axis=2)
-                 + self._rho * np.linalg.norm(self._r[lo:hi] - self._r[i], axis=2))
-            b = np.maximum.accumulate(d, axis=0) + np.maximum.accumulate(self._step[lo:hi],
-                                                                          axis=0)
-            over = np.nonzero((b > limits).any(axis=1))[0]
-            if len(over):
-                return i + int(over[0])
-            window *= 4
-        return self.n
+    def first_exceeding(self, i: int, limits: np.ndarray) -> int:
+        """The first sample m > i where some entry f's bound from i exceeds limits[f]."""
+        best = self.n
+        arc = self._arc
+        for f in np.nonzero(np.isfinite(limits))[0]:
+            m = int(np.searchsorted(arc[:, f], arc[i, f] + limits[f] - self._slack[f],
+                                    side="right"))
+            best = min(best, max(m, i + 1))
+        return best
 
 
-def check_collisions(model, traj: PiecewisePolynomial, target: str | None, *,
-                     clearance_m: float = 0.001, dt_s: float = 1e-3, cap_m: float = 0.05):
+def check_collisions(model, traj, target: str | None, *, clearance_m: float = 0.001,
+                     dt_s: float = 1e-3, cap_m: float = 0.05, fine_m: float = 0.025):
     """Conservative advancement along traj (true angles) in target's filtered context.
 
     Two bodies d apart cannot touch while their relative motion moves no point
-    more than d - clearance. For an obstacle against arm body k that motion is
-    bounded from the forward kinematics at every dense sample (how far the body's
-    frame has moved and turned since the query, `_body_motion_bounds`); between two
-    arm bodies by sum_j |dq_j| rho_j over the joints between them. So each distance
+    more than d - clearance. That motion is bounded from the forward kinematics at
+    every dense sample (`_BodyMotion`): for an obstacle against an arm geometry, how
+    far its bounding sphere has moved and turned in A since the query; between arm bodies a
+    and b, how far b's frame has moved and turned in a's frame. So each distance
     query certifies the path up to the first sample where some pair's bound is used
-    up, and the next query goes there: far from everything the steps are long
-    (pairs beyond cap_m count as cap_m away), near an obstacle they shrink.
+    up, and the next query goes there.
+
+    Coarse then fine: a full query (every unfiltered pair within cap_m; pairs beyond
+    count as cap_m away) certifies the pairs farther than fine_m for as long as their
+    budget from that sample lasts; meanwhile only the pairs nearer than fine_m are
+    re-queried, each on its own (ComputeSignedDistancePairClosestPoints, ~3x cheaper
+    than the full query), with their own, shorter budgets. When the far budget runs
+    out, the next query is a full one again.
     Returns (queries, closest distance, pair names); raises PathCollisionError.
     """
-    keys, weights = _advancement_rows(reach_radii(model.robot))
     t = _times(traj, dt_s)
     q = traj.vector_values(t).T
-    dq = np.abs(np.diff(q, axis=0))
-    # travelled[p, i]: motion bound of pair family p from sample 0 to sample i [m].
-    travelled = np.concatenate([np.zeros((len(keys), 1)), np.cumsum(dq @ weights.T, axis=0).T],
-                               axis=1)
-    row = {k: i for i, k in enumerate(keys)}
-    self_rows = [row[k] for k in keys if k[0] is not None]
-    full_self = travelled[self_rows].max(axis=0)
-    motion = _BodyMotion(model, q)
-    i, queries, closest, closest_ids = 0, 0, cap_m, None
+    self_keys = [(k, k2) for k in range(5) for k2 in range(k + 1, 5)]
+    row = {k: i for i, k in enumerate(self_keys)}
+    motion, relative = _BodyMotion.of_arm(model, q, self_keys)
+    geometry = model.geometry_spheres()[0]
+    num_geometries = len(geometry)
+    ctx = model.plant_context(target)
+    port = model.plant.get_geometry_query_input_port()
+    state = dict(closest=cap_m, ids=None)
     n = len(t)
-    while True:
-        nearest = {}
-        for d, key, ids in model.close_pairs(q[i], target, cap_m):
-            if d < nearest.get(key, (cap_m,))[0]:
-                nearest[key] = (d, ids)
-        queries += 1
-        # Pairs beyond cap_m count as cap_m away.
-        j = _first_exceeding(full_self, full_self[i] + cap_m - clearance_m)
-        limits = np.full(5, cap_m - clearance_m)
-        for key, (d, ids) in nearest.items():
-            if d < closest:
-                closest, closest_ids = d, ids
+
+    def budget(pairs, i, j, limits):
+        """Fold pairs [(d, key, ids)] at sample i into per-geometry obstacle limits and the
+        self pairs' limits (`self_limits`, by family)."""
+        for d, key, ids in pairs:
+            if d < state["closest"]:
+                state["closest"], state["ids"] = d, ids
             if d < clearance_m:
                 a, b = model.pair_names(ids)
                 raise PathCollisionError(
                     f"the swing brings {a} within {d * 1e3:.1f} mm of {b} at "
                     f"t = {t[i]:.3f} s (clearance {clearance_m * 1e3:.1f} mm); refused")
             if key[0] is None:
-                limits[key[1]] = min(limits[key[1]], d - clearance_m)
+                g = geometry.get(ids[0], geometry.get(ids[1]))
+                limits[g] = min(limits[g], d - clearance_m)
             else:
-                tr = travelled[row[key]]
-                j = min(j, _first_exceeding(tr, tr[i] + d - clearance_m))
-        j = min(j, motion.first_exceeding(i, limits))
-        if i == n - 1:
-            break
-        i = min(max(j - 1, i + 1), n - 1)
-    return queries, closest, (model.pair_names(closest_ids) if closest_ids else None)
+                self_limits[row[key]] = min(self_limits[row[key]], d - clearance_m)
+        return j
+
+    i, queries, full_queries = 0, 0, 0
+    while True:
+        # Full query at i: the far pairs' budget runs from here to j_far.
+        pairs = model.close_pairs(q[i], target, cap_m)
+        queries += 1
+        full_queries += 1
+        near = [p for p in pairs if p[0] < fine_m]
+        far_limits = np.full(num_geometries, cap_m - clearance_m)
+        self_limits = np.full(len(self_keys), cap_m - clearance_m)
+        j_far = budget([p for p in pairs if p[0] >= fine_m], i, n, far_limits)
+        j_far = min(j_far, motion.first_exceeding(i, far_limits),
+                    relative.first_exceeding(i, self_limits))
+        while True:
+            limits = np.full(num_geometries, np.inf)
+            self_limits = np.full(len(self_keys), np.inf)
+            j = budget(near, i, j_far, limits)
+            if np.isfinite(limits).any():
+                j = min(j, motion.first_exceeding(i, limits))
+            if np.isfinite(self_limits).any():
+                j = min(j, relative.first_exceeding(i, self_limits))
+            if i == n - 1:
+                return queries, state["closest"], (model.pair_names(state["ids"])
+                                                   if state["ids"] else None)
+            i = min(max(j - 1, i + 1), n - 1)
+            if i >= j_far - 1 or not near:
+                break
+            # Fine query: only the near pairs, each on its own.
+            model.plant.SetPositions(ctx, q[i])
+            query = port.Eval(ctx)
+            near = [(query.ComputeSignedDistancePairClosestPoints(*ids).distance, key, ids)
+                    for _, key, ids in near]
+            queries += 1
