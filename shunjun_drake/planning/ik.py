@@ -71,6 +71,9 @@ class IkOptions:
     posture_weight: float = 0.01
     # Solve from at most this many starts.
     max_starts: int = 6
+    # When no start converges clear, retry this many of them from their solution
+    # without the clearance constraint.
+    max_relaxed_starts: int = 6
     # Stop after this many starts converged (keep the best of them).
     enough_solutions: int = 1
     # SNOPT's major iteration limit per start (a good start converges in < 30).
@@ -297,9 +300,21 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
     t0 = time.perf_counter()
     best, attempts, last_prog, last_result = None, [], None, None
 
-    def consider(name, q0, collision):
+    def consider(name, q0, collision, relaxed_first=False):
         nonlocal best, last_prog, last_result
-        prog, result, q = _solve_once(model, spec, target_A, np.asarray(q0, float), options,
+        q0 = np.asarray(q0, float)
+        if relaxed_first:
+            # The same problem without clearance first (~3 ms): its solution has the
+            # shinai on the target, often folded into the arm or the stand, and the
+            # clearance problem started there only has to back out of that.
+            _, relaxed, q_relaxed = _solve_once(model, spec, target_A, q0, options,
+                                                collision=False)
+            if not relaxed.is_success():
+                attempts.append(dict(start=name, collision_constraint=False, success=False,
+                                     why=str(relaxed.get_solution_result()), cost=math.nan))
+                return
+            q0, name = q_relaxed, f"{name}+relaxed"
+        prog, result, q = _solve_once(model, spec, target_A, q0, options,
                                       collision=collision)
         last_prog, last_result = prog, result
         ok, figures = result.is_success(), {}
@@ -319,6 +334,13 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
         consider(name, q0, collision=True)
         if sum(a["success"] for a in attempts) >= options.enough_solutions:
             break
+    # None converged clear: start each again from its no-clearance solution (the
+    # opponent close in, where kote folds the elbow near the arm and the stand).
+    if best is None:
+        for name, q0 in starts[:options.max_relaxed_starts]:
+            consider(name, q0, collision=True, relaxed_first=True)
+            if best is not None:
+                break
     elapsed = time.perf_counter() - t0
     if best is not None:
         cost, name, q, fig = best
