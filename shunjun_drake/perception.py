@@ -62,6 +62,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
+from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 
@@ -248,25 +249,31 @@ def check_cloud(cloud) -> np.ndarray:
     return a.astype(np.float32, copy=False)
 
 
-def crop_mask(cloud: np.ndarray, cfg: DetectorConfig) -> np.ndarray:
-    """(H, W) bool: finite points inside the distance range and the workspace box.
+def _crop_points(cloud: np.ndarray, cfg: DetectorConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Flat indices (N,) and points (N, 6) of the pixels crop_mask keeps.
 
-    NaN or inf in any coordinate makes the squared distance NaN or inf, which
-    fails the range test, so bad points drop out without a separate check.
+    One strided pass over z (NaN fails ``z <= max``), then the exact tests on
+    the gathered points only; NaN or inf in any coordinate makes the squared
+    distance NaN or inf, which fails the range test.
     """
-    x, y, z = cloud[..., 0], cloud[..., 1], cloud[..., 2]
+    with np.errstate(invalid="ignore"):
+        idx = np.flatnonzero(cloud[..., 2] <= cfg.max_distance_m)
+    pts = cloud.reshape(-1, 6)[idx]
+    xyz = pts[:, :3]
     with np.errstate(invalid="ignore", over="ignore"):
-        ok = (z >= -cfg.max_distance_m) & (z <= cfg.max_distance_m)  # cheap prefilter
-        idx = np.flatnonzero(ok)
-        xs, ys, zs = x.flat[idx], y.flat[idx], z.flat[idx]
-        d2 = xs * xs + ys * ys + zs * zs
+        d2 = np.einsum("nk,nk->n", xyz, xyz)
         good = (d2 >= cfg.min_distance_m ** 2) & (d2 <= cfg.max_distance_m ** 2)
         if cfg.workspace_min_C:
-            lo, hi = cfg.workspace_min_C, cfg.workspace_max_C
-            good &= ((xs >= lo[0]) & (xs <= hi[0]) & (ys >= lo[1]) & (ys <= hi[1])
-                     & (zs >= lo[2]) & (zs <= hi[2]))
-    out = np.zeros(z.shape, bool)
-    out.flat[idx[good]] = True
+            good &= (xyz >= np.asarray(cfg.workspace_min_C, np.float32)).all(axis=1)
+            good &= (xyz <= np.asarray(cfg.workspace_max_C, np.float32)).all(axis=1)
+    return idx[good], pts[good]
+
+
+def crop_mask(cloud: np.ndarray, cfg: DetectorConfig) -> np.ndarray:
+    """(H, W) bool: finite points inside the distance range and the workspace box."""
+    idx, _ = _crop_points(cloud, cfg)
+    out = np.zeros(cloud.shape[:2], bool)
+    out.flat[idx] = True
     return out
 
 
@@ -329,6 +336,8 @@ def in_hsv_range(hsv: np.ndarray, kc: KindConfig) -> np.ndarray:
 
 #: Pixel offsets of the 4 "forward" neighbours that make 8-connectivity.
 _NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))
+#: 8-connectivity for scipy.ndimage.label.
+_EIGHT = np.ones((3, 3), bool)
 
 
 def _components(n: int, src: np.ndarray, dst: np.ndarray) -> tuple[int, np.ndarray]:
@@ -337,6 +346,8 @@ def _components(n: int, src: np.ndarray, dst: np.ndarray) -> tuple[int, np.ndarr
     Builds the CSR arrays directly (sorted by source) so scipy skips its
     COO conversion; the labels are scipy.sparse.csgraph's.
     """
+    if len(src) == 0:
+        return n, np.arange(n)
     order = np.argsort(src, kind="stable")
     indices = dst[order].astype(np.int32)
     indptr = np.zeros(n + 1, np.int32)
@@ -349,13 +360,13 @@ def region_grow(cloud: np.ndarray, mask: np.ndarray, cfg: DetectorConfig,
                 classes: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int]:
     """Region growing over the organized grid (PCL RegionGrowingRGB criteria).
 
-    Every masked pixel is tested against its right, down and two diagonal
-    neighbours (8-connectivity); a pair joins when the points are within
-    ``distance_threshold_m`` and the colours within ``point_color_threshold``.
+    Every masked pixel is tested against its 8 neighbours; a pair joins when
+    the points are within ``distance_threshold_m`` [m] and the colours within
+    ``point_color_threshold`` (Euclidean RGB distance, 0-255 units).
     Connected components of the joined pairs are the first regions; adjacent
     regions (near pairs that failed only the colour test) whose mean colours
-    are within ``region_color_threshold`` then merge; regions outside
-    [min_cluster_size, max_cluster_size] points get label -1.
+    are within ``region_color_threshold`` [RGB units] then merge; regions
+    outside [min_cluster_size, max_cluster_size] points get label -1.
 
     ``classes`` (H, W) int, optional: each pixel's HSV colour class (0 = none,
     k = the k-th kind); neighbours and regions of different classes never
@@ -369,60 +380,89 @@ def region_grow(cloud: np.ndarray, mask: np.ndarray, cfg: DetectorConfig,
     """
     H, W = mask.shape
     pixels = np.flatnonzero(mask)
+    pts = cloud.reshape(-1, 6)[pixels]
+    cls = None if classes is None else classes.reshape(-1)[pixels]
+    labels, n = grow_regions(pixels, pts, cls, W, cfg)
+    return pixels, labels, n
+
+
+def grow_regions(pixels: np.ndarray, pts: np.ndarray, cls: np.ndarray | None, width: int,
+                 cfg: DetectorConfig) -> tuple[np.ndarray, int]:
+    """Region labels (N,) in [0, n) or -1, and n, of points (N, 6) at flat pixels (N,).
+
+    The criteria of region_grow, computed exactly with C loops: the points
+    go onto a dense grid over their bounding box; per neighbour direction,
+    whole-grid array tests give the joined pairs (near, similar colour, same
+    class) and the cut ones (both present, not joined). A pixel with no cut
+    pair is *interior*: any two adjacent interior pixels are joined, so
+    ``scipy.ndimage.label`` of the interior pixels (8-connected) gives the
+    components among them; the few *boundary* pixels then join those
+    components through their own joined pairs (a small graph for
+    scipy.sparse.csgraph). Region-colour merge and the size limits work on
+    per-region sums (bincount).
+    """
     n_pts = len(pixels)
     if n_pts == 0:
-        return pixels, np.zeros(0, np.intp), 0
-    pts = cloud.reshape(-1, 6)[pixels]
-    xyz = pts[:, :3]
-    rgb = np.nan_to_num(pts[:, 3:])
-    cls = None if classes is None else classes.reshape(-1)[pixels]
-    row, col = np.divmod(pixels, W)
-    # Pixel -> point index over the masked pixels' bounding box only (one
-    # spare row and column): a small array, not a full-frame one, every frame.
+        return np.zeros(0, np.intp), 0
+    row, col = np.divmod(pixels, width)
     r0, c0 = int(row.min()), int(col.min())
-    bw = int(col.max()) - c0 + 2
-    bh = int(row.max()) - r0 + 2
-    index = np.full(bh * bw + 1, -1, np.int32)  # the last entry: "outside"
-    local = (row - r0) * bw + (col - c0)
-    index[local] = np.arange(n_pts, dtype=np.int32)
+    bh, bw = int(row.max()) - r0 + 3, int(col.max()) - c0 + 3  # one spare pixel around
+    rr, cc = row - r0 + 1, col - c0 + 1
+    grid = np.zeros((6, bh, bw), np.float32)
+    grid[:, rr, cc] = pts.T
+    np.nan_to_num(grid[3:], copy=False)
+    key = np.zeros((bh, bw), np.int16)  # 0: no point; else the class + 2
+    key[rr, cc] = 2 if cls is None else cls.astype(np.int16) + 2
     d_thr2 = np.float32(cfg.distance_threshold_m ** 2)
     c_thr2 = np.float32(cfg.point_color_threshold ** 2)
-    src, dst, near_src, near_dst = [], [], [], []
+    inner = (slice(1, bh - 1), slice(1, bw - 1))
+    ka = key[inner]
+    present = ka > 0
+    bad = np.zeros((bh, bw), bool)
+    joins, crosses = [], []
     for dr, dc in _NEIGHBOURS:
-        ok = row < H - dr
-        if dc > 0:
-            ok &= col < W - dc
-        elif dc < 0:
-            ok &= col >= -dc
-        i = np.flatnonzero(ok)
-        nb = local[i] + (dr * bw + dc)
-        j = index[np.where((nb >= 0) & (nb < bh * bw), nb, bh * bw)]
-        has = j >= 0
-        i, j = i[has], j[has]
-        dx = xyz[i] - xyz[j]
+        other = (slice(1 + dr, bh - 1 + dr), slice(1 + dc, bw - 1 + dc))
+        kb = key[other]
+        both = present & (kb > 0)
+        d = grid[(slice(None),) + inner] - grid[(slice(None),) + other]
+        d *= d
         with np.errstate(invalid="ignore"):
-            near = np.einsum("nk,nk->n", dx, dx) <= d_thr2
-        dcol = rgb[i] - rgb[j]
-        join = near & (np.einsum("nk,nk->n", dcol, dcol) <= c_thr2)
-        if cls is not None:
-            same = cls[i] == cls[j]
-            join &= same
-            cross = near & ~join & same
-        else:
-            cross = near & ~join
-        src.append(i[join])
-        dst.append(j[join])
-        near_src.append(i[cross])
-        near_dst.append(j[cross])
-    n1, lab = _components(n_pts, np.concatenate(src), np.concatenate(dst))
+            near = both & (ka == kb) & ((d[0] + d[1] + d[2]) <= d_thr2)
+        join = near & ((d[3] + d[4] + d[5]) <= c_thr2)
+        cut = both & ~join
+        bad[inner] |= cut
+        bad[other] |= cut
+        joins.append(join)
+        crosses.append(near & ~join)
+    interior = (key > 0) & ~bad
+    node, n_int = ndimage.label(interior, _EIGHT)
+    node -= 1  # interior components 0..n_int-1; -1 elsewhere
+    boundary = np.flatnonzero(bad)
+    if len(boundary):
+        node.flat[boundary] = n_int + np.arange(len(boundary))
+        src, dst = [], []
+        for (dr, dc), join in zip(_NEIGHBOURS, joins):
+            other = (slice(1 + dr, bh - 1 + dr), slice(1 + dc, bw - 1 + dc))
+            e = join & (bad[inner] | bad[other])
+            src.append(node[inner][e])
+            dst.append(node[other][e])
+        n1, comp = _components(n_int + len(boundary), np.concatenate(src),
+                               np.concatenate(dst))
+        lab = comp[node[rr, cc]]
+    else:
+        n1, lab = n_int, node[rr, cc]
     counts = np.bincount(lab, minlength=n1)
     # Merge adjacent regions of similar mean colour.
-    ns, nd = np.concatenate(near_src), np.concatenate(near_dst)
-    if len(ns):
-        la, lb = lab[ns], lab[nd]
+    la = np.concatenate([node[inner][x] for x in crosses])
+    if len(la):
+        lb = np.concatenate([node[(slice(1 + dr, bh - 1 + dr), slice(1 + dc, bw - 1 + dc))][x]
+                             for (dr, dc), x in zip(_NEIGHBOURS, crosses)])
+        if len(boundary):
+            la, lb = comp[la], comp[lb]
         diff = la != lb
         la, lb = la[diff], lb[diff]
         if len(la):
+            rgb = np.nan_to_num(pts[:, 3:])
             mean_rgb = np.stack([np.bincount(lab, rgb[:, k], n1) for k in range(3)],
                                 axis=1) / counts[:, None]
             dcm = mean_rgb[la] - mean_rgb[lb]
@@ -435,7 +475,7 @@ def region_grow(cloud: np.ndarray, mask: np.ndarray, cfg: DetectorConfig,
     keep = (counts >= cfg.min_cluster_size) & (counts <= cfg.max_cluster_size)
     remap = np.full(n1, -1, np.int64)
     remap[keep] = np.arange(int(keep.sum()))
-    return pixels, remap[lab], int(keep.sum())
+    return remap[lab], int(keep.sum())
 
 
 @functools.lru_cache(maxsize=8)
@@ -455,21 +495,28 @@ def _class_lut(ranges: tuple) -> np.ndarray:
     return cls.reshape(64, 64, 64)
 
 
-def pixel_classes(cloud: np.ndarray, mask: np.ndarray, cfg: DetectorConfig) -> np.ndarray:
-    """(H, W) int8 HSV class per pixel: 0 none, k for cfg.kinds[k-1], -1 masked out.
+def point_classes(rgb: np.ndarray, cfg: DetectorConfig) -> np.ndarray:
+    """(N,) int8 HSV class of colours (N, 3) in 0..255: 0 none, k for cfg.kinds[k-1].
 
-    The first kind whose HSV range holds the pixel's colour wins; colours are
-    looked up at 4-unit RGB resolution.
+    The first kind whose HSV range holds the colour wins; colours are looked
+    up at 4-unit RGB resolution (NaN colours count as black: no class).
     """
     ranges = tuple((kc.hue_min_deg, kc.hue_max_deg, kc.saturation_min, kc.value_min)
                    for kc in (cfg.kind_config[k] for k in cfg.kinds))
-    lut = _class_lut(ranges)
+    lut = _class_lut(ranges).reshape(-1)
+    with np.errstate(invalid="ignore"):
+        q = np.clip(rgb, 0, 255).astype(np.uint8) >> 2
+    cell = q[:, 0].astype(np.intp) << 12
+    cell |= q[:, 1].astype(np.intp) << 6
+    cell |= q[:, 2]
+    return lut[cell]
+
+
+def pixel_classes(cloud: np.ndarray, mask: np.ndarray, cfg: DetectorConfig) -> np.ndarray:
+    """(H, W) int8 HSV class per pixel: 0 none, k for cfg.kinds[k-1], -1 masked out."""
     flat = np.flatnonzero(mask)
-    rgb = cloud.reshape(-1, 6)[flat, 3:]
-    with np.errstate(invalid="ignore"):  # NaN colours cast to 0 (black: no class)
-        q = np.clip(rgb, 0, 255, out=rgb).astype(np.uint8) >> 2
     out = np.full(mask.shape, -1, np.int8)
-    out.flat[flat] = lut[q[:, 0], q[:, 1], q[:, 2]]
+    out.flat[flat] = point_classes(cloud.reshape(-1, 6)[flat, 3:], cfg)
     return out
 
 
@@ -738,34 +785,31 @@ def detect_targets(cloud, config: DetectorConfig | None = None, *, robot=None, q
     cfg = config or DetectorConfig()
     cloud = check_cloud(cloud)
     H, W, _ = cloud.shape
-    mask = crop_mask(cloud, cfg)
+    idx, pts = _crop_points(cloud, cfg)
     up = np.asarray(cfg.up_C, float)
     if X_AC is not None:
         up = X_AC.rotation().inverse() @ UP_A
     up = up / np.linalg.norm(up)
-    classes = pixel_classes(cloud, mask, cfg)
+    cls = point_classes(pts[:, 3:], cfg)
     if cfg.join_same_hsv_class:
         # Regions never cross classes, so a region of uncoloured pixels can
         # never pass the colour rule: leaving those pixels out is exact.
-        mask &= classes > 0
+        keep = cls > 0
+        idx, pts, cls = idx[keep], pts[keep], cls[keep]
     # Self-removal after the colour mask: on far fewer points, same result.
-    if robot is not None and q is not None and X_AC is not None and mask.any():
+    if robot is not None and q is not None and X_AC is not None and len(idx):
         q = np.asarray(q, float)
         if q.shape == (5,) and np.all(np.isfinite(q)):
             seg, radii = robot_capsules_C(q, robot, X_AC, cfg)
-            flat = np.flatnonzero(mask)
-            inside = self_mask(cloud.reshape(-1, 6)[flat, :3], seg.astype(np.float32), radii)
-            mask.flat[flat[inside]] = False
+            keep = ~self_mask(pts[:, :3], seg.astype(np.float32), radii)
+            idx, pts, cls = idx[keep], pts[keep], cls[keep]
         else:
             log.warning("joint angles %s are not 5 finite numbers; self-removal skipped", q)
-    pixels, labels, n = region_grow(cloud, mask, cfg,
-                                    classes if cfg.join_same_hsv_class else None)
+    labels, n = grow_regions(idx, pts, cls if cfg.join_same_hsv_class else None, W, cfg)
     if n == 0:
         return []
     kept = labels >= 0
-    pixels, labels = pixels[kept], labels[kept]
-    pts = cloud.reshape(-1, 6)[pixels]
-    cls = classes.reshape(-1)[pixels]
+    pts, labels, cls = pts[kept], labels[kept], cls[kept]
     counts = np.bincount(labels, minlength=n)
     kinds = list(cfg.kinds)
     fractions = np.stack([np.bincount(labels, cls == k + 1, n) for k in range(len(kinds))],
