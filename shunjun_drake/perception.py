@@ -566,14 +566,29 @@ def fit_sphere(P: np.ndarray, radius: float, iterations: int = 6, start=None
     return c, cov, rms
 
 
+def _lstsq_normal(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Least squares by the normal equations (small, centred problems), lstsq if singular."""
+    try:
+        return np.linalg.solve(A.T @ A, A.T @ b)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(A, b, rcond=None)[0]
+
+
 def fit_sphere_free(P: np.ndarray) -> tuple[np.ndarray, float]:
-    """Algebraic sphere fit (centre, radius), for the roundness check."""
-    A = np.column_stack([2 * P, np.ones(len(P))])
-    b = np.einsum("nk,nk->n", P, P)
-    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    """Algebraic sphere fit (centre, radius), for the roundness check.
+
+    One linear solve on the points taken about their mean (which keeps the
+    normal equations well conditioned): |q|^2 = 2 c.q + k.
+    """
+    m = P.mean(axis=0)
+    A = np.empty((len(P), 4))
+    np.multiply(P - m, 2.0, out=A[:, :3])
+    A[:, 3] = 1.0
+    b = 0.25 * np.einsum("nk,nk->n", A[:, :3], A[:, :3])
+    sol = _lstsq_normal(A, b)
     c = sol[:3]
     r2 = sol[3] + c @ c
-    return c, float(math.sqrt(r2)) if r2 > 0 else math.nan
+    return m + c, float(math.sqrt(r2)) if r2 > 0 else math.nan
 
 
 def _cross(a, b) -> np.ndarray:
@@ -612,7 +627,6 @@ def _sdf_and_jacobian(P, c, a, radius, length, axis_dirs):
     radial = d - t[:, None] * a
     rho = np.sqrt(np.einsum("nk,nk->n", radial, radial))
     u = radial / np.maximum(rho, 1e-9)[:, None]
-    sgn = np.where(t >= 0, 1.0, -1.0)
     qr, qt = rho - radius, np.abs(t) - 0.5 * length
     pr, pt = np.maximum(qr, 0.0), np.maximum(qt, 0.0)
     out = np.sqrt(pr * pr + pt * pt)
@@ -622,10 +636,10 @@ def _sdf_and_jacobian(P, c, a, radius, length, axis_dirs):
         return res, None
     # weights of the lateral and cap terms in the derivative
     safe = np.maximum(out, 1e-12)
-    wr = np.where(inside, (qr >= qt).astype(float), pr / safe)
-    wt = np.where(inside, (qr < qt).astype(float), pt / safe)
+    wr = np.where(inside, qr >= qt, pr / safe)
+    wt = np.where(inside, qr < qt, pt / safe)
     J = np.empty((len(P), 3 + len(axis_dirs)))
-    ws = wt * sgn
+    ws = np.where(t >= 0, wt, -wt)
     J[:, :3] = -(wr[:, None] * u + ws[:, None] * a)
     for i, e in enumerate(axis_dirs):
         J[:, 3 + i] = ws * (d @ e) - wr * t * (u @ e)
@@ -659,19 +673,20 @@ def refine_capped_cylinder(P: np.ndarray, c: np.ndarray, a: np.ndarray, radius: 
         w = _trim_weights(res)
         JW = J * w[:, None]
         A = JW.T @ J
-        k = A.shape[0]
-        A[np.diag_indices(k)] *= 1.0 + lam
-        A[np.diag_indices(k)] += 1e-9
+        diag = A.reshape(-1)[::A.shape[0] + 1]  # a view of the diagonal
+        diag *= 1.0 + lam
+        diag += 1e-9
         x = np.linalg.solve(A, -(JW.T @ res))
-        x[:3] = np.clip(x[:3], -0.02, 0.02)  # trust region: 2 cm per step
-        c = c + x[:3]
+        step = np.minimum(np.maximum(x[:3], -0.02), 0.02)  # trust region: 2 cm per step
+        c = c + step
         if mode == "horizontal":
             phi = float(np.clip(phi + x[3], -phi_max, phi_max))
             a = math.cos(phi) * a0 + math.sin(phi) * b0
         else:
-            v = a + np.clip(x[3], -0.3, 0.3) * dirs[0] + np.clip(x[4], -0.3, 0.3) * dirs[1]
+            v = (a + min(max(x[3], -0.3), 0.3) * dirs[0]
+                 + min(max(x[4], -0.3), 0.3) * dirs[1])
             a = v / math.sqrt(v @ v)
-        if np.linalg.norm(x[:3]) < 1e-4:
+        if step @ step < 1e-8:
             break
     res, _ = _sdf_and_jacobian(P, c, a, radius, length, None)
     w = _trim_weights(res)
@@ -688,9 +703,11 @@ def axis_circle(P: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, float, float]
     m = P.mean(axis=0)
     e1, e2 = _perp_basis(a)
     D = P - m
-    X = np.column_stack([D @ e1, D @ e2])
-    q = np.einsum("nk,nk->n", X, X)
-    sol = np.linalg.lstsq(np.column_stack([2 * X, np.ones(len(X))]), q, rcond=None)[0]
+    X = D @ np.column_stack([e1, e2])
+    A = np.empty((len(X), 3))
+    np.multiply(X, 2.0, out=A[:, :2])
+    A[:, 2] = 1.0
+    sol = _lstsq_normal(A, np.einsum("nk,nk->n", X, X))
     r2 = sol[2] + sol[0] ** 2 + sol[1] ** 2
     if not r2 > 0:
         return m, 0.0, math.inf
@@ -707,7 +724,7 @@ def _robust_range(t: np.ndarray) -> tuple[float, float]:
     return float(part[k]), float(part[n - 1 - k])
 
 
-def _locate_cylinder(P, kc: KindConfig, up: np.ndarray):
+def _locate_cylinder(P, kc: KindConfig, up: np.ndarray, circle=None):
     """Centre, covariance, rms, axis and elongation of a cylinder target.
 
     The start: the axis prior (world vertical, or the horizontal viewing
@@ -731,7 +748,8 @@ def _locate_cylinder(P, kc: KindConfig, up: np.ndarray):
     c0 = m + 0.7 * kc.radius_m * push
     # A circle fitted to the points projected along the axis places the axis
     # line when the lateral surface shows (not for a cap seen end-on).
-    c_axis, r_axis, _ = axis_circle(P, a0)
+    # (``circle``: axis_circle(P, up) when the caller has it, for axis "up".)
+    c_axis, r_axis, _ = circle if circle is not None and kc.axis == "up" else axis_circle(P, a0)
     if 0.6 * kc.radius_m < r_axis < 1.6 * kc.radius_m:
         c_axis = c_axis + (kc.radius_m - r_axis) * push
         if (c_axis - m) @ v > 0:  # behind the surface, as it must be
@@ -856,17 +874,18 @@ def detect_targets(cloud, config: DetectorConfig | None = None, *, robot=None, q
 def _locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
             fraction: float, max_fit_points: int = 150) -> Target | None:
     count = len(P)
-    extent = float(np.max(np.ptp(P, axis=0)))
+    lo, hi = P.min(axis=0), P.max(axis=0)
+    extent = float(np.max(hi - lo))
+    if extent > kc.max_extent_m:  # the cheapest feature first
+        log.debug("%s candidate of %d points rejected: extent %.3f m > %.3f m", kind, count,
+                  extent, kc.max_extent_m)
+        return None
     centroid = P.mean(axis=0)
     # Shape features on every point (one linear solve); the iterative fits
     # need a hundred or two points, not thousands.
     c_free, r_free, rms_free = _free_sphere_rms(P)
     if len(P) > max_fit_points:
         P = P[::-(-len(P) // max_fit_points)]
-    if extent > kc.max_extent_m:
-        log.debug("%s candidate of %d points rejected: extent %.3f m > %.3f m", kind, len(P),
-                  extent, kc.max_extent_m)
-        return None
     if kc.shape == "sphere":
         if not (abs(r_free - kc.radius_m) <= kc.radius_tolerance * kc.radius_m):
             log.debug("%s candidate rejected: free radius %.4f m vs %.4f m", kind, r_free,
@@ -884,8 +903,10 @@ def _locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
             log.debug("%s candidate rejected: sphere fit rms %.4f m", kind, rms)
             return None
         return Target(kind, c, cov, count, fraction, centroid, rms, r_free)
+    circle = None
     if kc.axis == "up":  # cheap pre-check: straight about the vertical
-        _, r_axis, rms_axis = axis_circle(P, up)
+        circle = axis_circle(P, up)
+        _, r_axis, rms_axis = circle
         if not (0.6 * kc.radius_m < r_axis < 1.6 * kc.radius_m
                 and rms_axis <= 1.2 * kc.max_fit_rms_m):
             log.debug("%s candidate rejected: not a cylinder about the vertical (circle r "
@@ -897,7 +918,7 @@ def _locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
             log.debug("%s candidate rejected: principal elongation %.2f", kind,
                       math.sqrt(max(ev[2], 0) / max(ev[1], 1e-12)))
             return None
-    c, cov, rms, axis, elongation = _locate_cylinder(P, kc, up)
+    c, cov, rms, axis, elongation = _locate_cylinder(P, kc, up, circle)
     if rms > kc.max_fit_rms_m:
         log.debug("%s candidate rejected: cylinder fit rms %.4f m", kind, rms)
         return None
