@@ -27,9 +27,13 @@ The pipeline:
    (``join_same_hsv_class``, default) they share a colour class; adjacent
    regions whose mean colours are closer than ``region_color_threshold``
    merge; regions outside [``min_cluster_size``, ``max_cluster_size``]
-   points are dropped. Components: ``scipy.sparse.csgraph``. With the class
-   gate, uncoloured pixels can never form a target region, so they are left
-   out before growing -- the same result, a fraction of the work.
+   points are dropped. Components, exactly and in C loops: the pair tests
+   run as whole-array operations on a dense grid over the points' bounding
+   box; pixels with no failed pair are labelled by ``scipy.ndimage.label``
+   and the remaining boundary pixels join those labels through
+   ``scipy.sparse.csgraph`` (grow_regions). With the class gate, uncoloured
+   pixels can never form a target region, so they are left out before
+   growing -- the same result, a fraction of the work.
 5. **Classification**: the seed's rule, a region is of a kind when at least
    ``min_color_fraction`` (60 %) of its points are in that kind's range.
    Regions of one kind whose centroids lie within the object's size merge

@@ -291,3 +291,58 @@ def test_detector_config_from_yaml():
         load_detector_config(data="kinds: [tsuki]\n")
     with pytest.raises(ConfigError, match="min_distance_m"):
         DetectorConfig(min_distance_m=2.0).validate()
+
+
+def _reference_regions(cloud, mask, classes, cfg):
+    """Region growing by plain union-find over every 8-neighbour pair (slow, obvious)."""
+    H, W = mask.shape
+    parent = list(range(H * W))
+
+    def find(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+    pairs = []
+    for r in range(H):
+        for c in range(W):
+            for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+                r2, c2 = r + dr, c + dc
+                if 0 <= r2 < H and 0 <= c2 < W and mask[r, c] and mask[r2, c2] \
+                        and classes[r, c] == classes[r2, c2]:
+                    p, q = cloud[r, c], cloud[r2, c2]
+                    near = np.sum((p[:3] - q[:3]) ** 2) <= cfg.distance_threshold_m ** 2
+                    if near and np.sum((p[3:] - q[3:]) ** 2) <= cfg.point_color_threshold ** 2:
+                        parent[find(r * W + c)] = find(r2 * W + c2)
+                    elif near:
+                        pairs.append((r * W + c, r2 * W + c2))
+    lab = {i: find(i) for i in np.flatnonzero(mask)}
+    return lab, pairs
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_region_growing_matches_plain_union_find(seed):
+    """The grid algorithm (ndimage interior labels + boundary graph) gives exactly the
+    components of the joined pairs, on a noisy frame with depth steps and colour noise
+    (colour merge off, so the components themselves are compared)."""
+    rng = np.random.default_rng(seed)
+    h, w = 24, 30
+    v, u = np.mgrid[0:h, 0:w]
+    cloud = np.zeros((h, w, 6), np.float32)
+    cloud[..., 0], cloud[..., 1] = u * 0.004, v * 0.004
+    cloud[..., 2] = 0.6 + 0.03 * (rng.random((h, w)) < 0.15)  # depth steps
+    cloud[..., 3:] = 120 + rng.normal(scale=14, size=(h, w, 3))  # colour noise
+    mask = rng.random((h, w)) < 0.85
+    classes = rng.integers(1, 3, size=(h, w)).astype(np.int8)
+    classes[:, : w // 2] = 1
+    cfg = DetectorConfig(min_cluster_size=1, region_color_threshold=1e-6)
+    pixels, labels, n = region_grow(cloud, mask, cfg, classes)
+    ref, _ = _reference_regions(cloud, mask, classes, cfg)
+    got = {}
+    for p, l in zip(pixels, labels):
+        got.setdefault(l, set()).add(int(p))
+    want = {}
+    for p, root in ref.items():
+        want.setdefault(root, set()).add(int(p))
+    assert n == len(want)
+    assert sorted(map(sorted, got.values())) == sorted(map(sorted, want.values()))
