@@ -58,9 +58,11 @@ def test_sim_in_the_loop_collect_and_solve(tmp_path):
     from shunjun_drake.calibration.model import predict
     from shunjun_drake.robot import nominal
     out = tmp_path / "sim.jsonl"
-    assert main(["calibrate", "collect", "--scenario", "diagrams/sim.yaml", "-o", str(out),
+    # The simulated camera and the TargetDetector measure the marker.
+    assert main(["calibrate", "collect", "--scenario", "diagrams/sim_camera.yaml", "-o", str(out),
                  "-n", "50"]) == 0
-    _, samples = read_samples(out, robot="nominal")
+    header, samples = read_samples(out, robot="nominal")
+    assert header.camera == "SimCamera"
     assert len(samples) >= 40
     q, m = samples_to_arrays(samples)
     seed_style = ModelParameters.from_robot(nominal()).to_vector()  # S R = I, t = 0
@@ -68,3 +70,5 @@ def test_sim_in_the_loop_collect_and_solve(tmp_path):
     result = solve_calibration(samples, options=SolveOptions(robust="cauchy"))
     assert result.mean_residual_m <= 0.005
     np.testing.assert_allclose(result.params.lengths3_m, seed_measured().lengths3_m, atol=1.5e-3)
+    np.testing.assert_allclose(result.params.offsets4_rad, seed_measured().offsets[1:],
+                               atol=0.005)

@@ -8,10 +8,11 @@ used for gating is refined by a quick calibration solve as samples arrive.
 
 Marker measurement, in order of preference:
 
-* the station's camera: an output port whose name contains ``point_cloud``
-  (an organized cloud in C with RGB); the green marker points' centroid,
-  pushed back by half the sphere's radius along the viewing ray (the camera
-  sees only the near cap);
+* the station's camera: an output port whose name contains ``point_cloud``;
+  perception's organized (H, W, 6) cloud goes through the TargetDetector's
+  marker kind (region growing, HSV rule, sphere fit on the visible cap); a
+  Drake PointCloud falls back to the green points' centroid pushed back by
+  half the sphere's radius along the viewing ray;
 * in simulation without a camera: the marker's true position from the plant,
   mapped into C with the scenario's camera pose and scale, plus Gaussian
   noise -- so collection and calibration can run before perception exists.
@@ -51,6 +52,10 @@ class CollectOptions:
     min_gate_m: float = 0.03              # gate floor once calibrated [m]
     refine_every: int = 10                # re-solve the gating model every this many samples
     oracle_noise_m: float = 0.002         # simulated marker noise without a camera [m]
+    # A simulated camera renders at most this often while collecting [Hz]: the
+    # arm is still when the marker is measured, so a frame per pose is enough,
+    # and rendering at 30 Hz through every move dominates the run time.
+    sim_camera_rate_hz: float = 5.0
 
 
 def _cloud_port(station):
@@ -72,6 +77,21 @@ def marker_from_cloud(cloud, *, rgb=MARKER_RGB, tolerance=0.25, min_points=5) ->
         return None
     c = xyz[ok].mean(axis=0)
     return c + 0.5 * MARKER_RADIUS_M * c / np.linalg.norm(c)
+
+
+def marker_from_detector(cloud: np.ndarray) -> np.ndarray | None:
+    """The marker centre in C by perception's detector (green sphere fit), or None.
+
+    The robot is not removed from the cloud here: the marker sits on the shinai.
+    The detection with most points wins when there are several.
+    """
+    from ..perception import DetectorConfig, detect_targets
+    found = [t for t in detect_targets(cloud, DetectorConfig(kinds=["marker"]))
+             if t.kind == "marker"]
+    if not found:
+        return None
+    best = max(found, key=lambda t: t.point_count)
+    return np.asarray(best.position_C, float)
 
 
 class _StationRig:
@@ -113,7 +133,14 @@ class _StationRig:
 
     def measure_marker(self, opts: CollectOptions) -> np.ndarray | None:
         if self.cloud is not None:
-            return marker_from_cloud(self.cloud.Eval(self.context))
+            # A frame taken after the arm settled: wait for the next camera update.
+            rate = getattr(self.scenario.camera, "rate_hz", None)
+            if rate:
+                self.simulator.AdvanceTo(self.context.get_time() + 1.0 / rate + 1e-3)
+            cloud = self.cloud.Eval(self.context)
+            if isinstance(cloud, np.ndarray):  # perception's organized (H, W, 6) cloud in C
+                return marker_from_detector(cloud)
+            return marker_from_cloud(cloud)
         plant_context = self.plant.GetMyContextFromRoot(self.context)
         body = self.plant.GetBodyByName("shinai")
         X_WB = self.plant.EvalBodyPoseInWorld(plant_context, body)
@@ -147,6 +174,9 @@ def collect_samples(scenario_path: str, output: str, *, n: int = 50, resume: boo
     opts = options or CollectOptions()
     scenario = copy.deepcopy(scenario) if scenario is not None else load_scenario(scenario_path)
     scenario.calibration_marker = True
+    from ..camera_config import SimCamera
+    if isinstance(scenario.camera, SimCamera):
+        scenario.camera.rate_hz = min(scenario.camera.rate_hz, opts.sim_camera_rate_hz)
     robot = controller_robot(scenario)
     model = initial_model(robot, scenario)
     from .poses import Workspace
