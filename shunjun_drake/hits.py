@@ -1,8 +1,8 @@
 """Who touched what: the HitMonitor system and strike classification.
 
 Every `period_s` the monitor reads the plant's contact results and records
-each new contact between an arm part and anything else (time, the arm's part,
-the other part, penetration, point). `classify_strike`
+each new contact episode between an arm part and anything else (time, the
+arm's part, the other part, penetration, point). `classify_strike`
 then tells a valid hit (the shinai's valid part on the intended target and
 nothing else touched) from a hit with the wrong part, a foul (the arm touched
 a non-target: the opponent's body, shinai, tsuba, our stand, camera or floor)
@@ -107,12 +107,14 @@ class HitMonitor(LeafSystem):
         output_ports:
         - contacts
 
-    ``contacts``: list[Contact], each arm-part/other-part pair once, at its
-    first contact. Reading the plant's own (sampled) contact results costs
-    almost nothing; a contact is a penetration the contact solver resolved.
+    ``contacts``: list[Contact] sorted by time, one per contact episode of an
+    arm-part/other-part pair (the first `max_episodes` of each pair), so one
+    run can hold several strikes (see `contacts_between`). Reading the plant's
+    own (sampled) contact results costs almost nothing; a contact is a
+    penetration the contact solver resolved.
     """
 
-    def __init__(self, scene_graph, plant, *, period_s: float = 0.004):
+    def __init__(self, scene_graph, plant, *, period_s: float = 0.004, max_episodes: int = 8):
         super().__init__()
         inspector = scene_graph.model_inspector()
         self._names = {}
@@ -134,10 +136,12 @@ class HitMonitor(LeafSystem):
             "contact_results", AbstractValue.Make(ContactResults()))
         self._body_poses = self.DeclareAbstractInputPort(
             "body_poses", AbstractValue.Make([RigidTransform()]))
-        # A fixed table, one row per (arm part, other part) pair: first contact
-        # time (NaN = never), penetration, point (3), tip distance. Discrete
-        # state keeps the per-step cost tiny (unrestricted updates copy the
-        # whole diagram state, the plant's caches included).
+        # A fixed table, one row per (arm part, other part) pair and up to
+        # `max_episodes` contact episodes each (an episode starts when the pair
+        # touches after not touching at the previous check): start time (NaN =
+        # none), penetration, point (3), tip distance; then one flag column
+        # "touching at the last check". Discrete state keeps the per-step cost
+        # tiny (unrestricted updates copy the whole diagram state).
         self._arm_ids = sorted(self._arm, key=lambda g: g.get_value())
         self._other_ids = sorted((g for g in self._names if g not in self._arm),
                                  key=lambda g: g.get_value())
@@ -145,8 +149,10 @@ class HitMonitor(LeafSystem):
         for i, ga in enumerate(self._arm_ids):
             for j, gb in enumerate(self._other_ids):
                 self._row[(ga, gb)] = i * len(self._other_ids) + j
-        rows = len(self._row)
-        table = np.full((rows, _COLS), np.nan)
+        self._episodes = max_episodes
+        self._cols = max_episodes * _EPISODE + 1
+        table = np.full((len(self._row), self._cols), np.nan)
+        table[:, -1] = 0.0
         self._table = self.DeclareDiscreteState(table.ravel())
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
         self.DeclareAbstractOutputPort("contacts", lambda: AbstractValue.Make([]),
@@ -156,9 +162,11 @@ class HitMonitor(LeafSystem):
     def _update(self, context, discrete_state):
         results = self._contact_results.Eval(context)
         n = results.num_point_pair_contacts()
-        if n == 0:
+        flags = context.get_discrete_state(self._table).value()[self._cols - 1::self._cols]
+        if n == 0 and not flags.any():
             return EventStatus.DidNothing()
-        table = None
+        table = np.array(context.get_discrete_state(self._table).value()).reshape(-1, self._cols)
+        touching = set()
         for i in range(n):
             info = results.point_pair_contact_info(i)
             pair = info.point_pair()
@@ -168,35 +176,45 @@ class HitMonitor(LeafSystem):
             if b in self._arm:
                 a, b = b, a
             row = self._row[(a, b)]
-            if table is None:
-                table = np.array(context.get_discrete_state(self._table).value()).reshape(
-                    -1, _COLS)
-            if not np.isnan(table[row, 0]):
+            if row in touching:
                 continue
+            touching.add(row)
+            if table[row, -1] > 0:
+                continue  # the same episode goes on
+            free = np.flatnonzero(np.isnan(table[row, 0:-1:_EPISODE]))
+            if free.size == 0:
+                continue  # episodes full: the first max_episodes are kept
             p_W = np.array(info.contact_point())
             tip = np.nan
             if self._names[a][1] in (scene.SHINAI_VALID,) + scene.SHINAI_OTHER:
                 X_WS = self._body_poses.Eval(context)[self._shinai_index]
                 tip = self._tip_length - (X_WS.inverse() @ p_W)[2]
-            table[row] = [context.get_time(), -pair.depth, *p_W, tip]
-        if table is None:
-            return EventStatus.DidNothing()
+            k = free[0] * _EPISODE
+            table[row, k:k + _EPISODE] = [context.get_time(), -pair.depth, *p_W, tip]
+        table[:, -1] = 0.0
+        table[list(touching), -1] = 1.0
         discrete_state.set_value(int(self._table), table.ravel())
         return EventStatus.Succeeded()
 
     def _calc_contacts(self, context, output):
-        table = context.get_discrete_state(self._table).value().reshape(-1, _COLS)
+        table = context.get_discrete_state(self._table).value().reshape(-1, self._cols)
         out = []
         for (a, b), row in self._row.items():
-            r = table[row]
-            if np.isnan(r[0]):
-                continue
             other_model, other_part = self._names[b]
-            out.append(Contact(float(r[0]), self._names[a][1], other_model, other_part,
-                               float(r[1]), np.array(r[2:5]), float(r[5])))
+            for k in range(0, self._cols - 1, _EPISODE):
+                r = table[row, k:k + _EPISODE]
+                if np.isnan(r[0]):
+                    break
+                out.append(Contact(float(r[0]), self._names[a][1], other_model, other_part,
+                                   float(r[1]), np.array(r[2:5]), float(r[5])))
         out.sort(key=lambda c: c.time_s)
         output.set_value(out)
 
 
-#: Columns of the HitMonitor's table.
-_COLS = 6
+#: Columns of one contact episode in the HitMonitor's table.
+_EPISODE = 6
+
+
+def contacts_between(contacts: list[Contact], t0_s: float, t1_s: float) -> list[Contact]:
+    """The contacts that started within [t0_s, t1_s) (one strike of several)."""
+    return [c for c in contacts if t0_s <= c.time_s < t1_s]

@@ -36,3 +36,22 @@ def test_demo_cli_prints_a_json_line_last(capsys, tmp_path):
     assert figures["result"] == "valid_hit"
     assert figures["valid_hits"] == 1
     assert html.stat().st_size > 100_000  # a standalone Meshcat page
+
+
+def test_two_strikes_in_one_run_are_two_contact_episodes():
+    from shunjun_drake.hits import contacts_between
+    scenario = Scenario()
+    robot = resolve_robot(scenario.true_robot)
+    first, _, t1 = hand_planned_men(scenario, robot)
+    second, _, _ = hand_planned_men(scenario, robot)
+    gap = first.end_time()
+    second.shiftRight(gap)
+    both = first
+    both.ConcatenateInTime(second)
+    run = simulate_trajectory(scenario, both, "men")
+    men = [c for c in run.outcome.contacts if c.other_part == "men"]
+    assert len(men) == 2
+    assert abs(men[1].time_s - men[0].time_s - gap) < 0.05
+    for t0, t1_ in ((0.0, gap), (gap, both.end_time() + 1)):
+        from shunjun_drake.hits import classify_strike
+        assert classify_strike(contacts_between(run.outcome.contacts, t0, t1_), "men").valid
