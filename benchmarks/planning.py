@@ -2,7 +2,9 @@
 
 Over a grid of opponent placements, for each technique: plan latency (IK +
 timing + dense limit check + path collision check; the planning model is
-built once per placement, as the station does), IK success rate, and the
+built once per placement, as the station does; the IK starts from the
+technique's strike at the previous placement, as the StrikePlanner starts from
+its last strike), IK success rate, and the
 time to the strike against
 (a) the rest-to-rest per-joint bang-bang bound for the same postures
     (home -> wind-up -> strike, stopping at the wind-up; timing.swing_trajectory
@@ -27,6 +29,7 @@ from shunjun_drake import scene
 from shunjun_drake.hits import TECHNIQUE_TARGET
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.planner import StrikeRequest, Unreachable, try_plan_strike
+from shunjun_drake.planning.waypoints import load_waypoints
 from shunjun_drake.planning.timing import DrakeToppraParametrizer, ToppraParametrizer, make_path
 from shunjun_drake.robot import seed_measured
 from shunjun_drake.servos import servo_setpoint_step
@@ -58,8 +61,14 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
     latency, r_bb, r_strike, r_servo, r_drake = [], [], [], [], []
     per = {t: dict(n=0, ok=0, ratios=[], ms=[]) for t in TECHNIQUES}
     geometries, timings = {}, set()
+    # The waypoint set is loaded once and each technique's last strike posture kept, as
+    # the StrikePlanner does: a robot's next strike starts its IK from its last one, here
+    # the neighbouring placement's (the grid is walked in order).
+    waypoints = load_waypoints(robot=robot)
+    previous = {}
     # Warm up (imports toppra and its solvers once, as the station does at start).
-    try_plan_strike(StrikeRequest("men", [0.0, -0.08, 0.4], "", 1), model=PlanningModel(robot))
+    try_plan_strike(StrikeRequest("men", [0.0, -0.08, 0.4], "", 1), model=PlanningModel(robot),
+                    waypoints=waypoints)
     for placement in grid:
         model = PlanningModel(robot, opponent=placement)
         drake = DrakeToppraParametrizer(model.plant)
@@ -67,11 +76,13 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
             C = model.target_centre_O_to_A(TECHNIQUE_TARGET[tech])
             per[tech]["n"] += 1
             t0 = time.perf_counter()
-            out = try_plan_strike(StrikeRequest(tech, list(C), "", 1), model=model)
+            out = try_plan_strike(StrikeRequest(tech, list(C), "", 1), model=model,
+                                  waypoints=waypoints, previous=previous)
             dt = (time.perf_counter() - t0) * 1e3
             if isinstance(out, Unreachable):
                 print(f"{tech} at {placement}: unreachable: {out.message}", file=sys.stderr)
                 continue
+            previous[(tech, out.side)] = out.postures_servo[2]
             per[tech]["ok"] += 1
             per[tech]["ms"].append(dt)
             per[tech]["ratios"].append(out.figures["contact_vs_bangbang"])

@@ -375,6 +375,25 @@ def timed_from_parameters(path: PiecewisePolynomial, grid, sd) -> "HermiteSpline
     return HermiteSpline(t, q.T, qd.T)
 
 
+_TOPPRA_CONSTRAINTS: dict = {}
+
+
+def _toppra_constraints(v: tuple, a: tuple) -> list:
+    """toppra's joint velocity and acceleration constraints for limits (v, a), built once
+    per pair of limits: their constructors format a description of every limit (~0.5 ms
+    each) and the objects hold nothing that depends on the path."""
+    key = (v, a)
+    if key not in _TOPPRA_CONSTRAINTS:
+        import toppra.constraint as constraint
+        vv, aa = np.asarray(v), np.asarray(a)
+        _TOPPRA_CONSTRAINTS[key] = [
+            constraint.JointVelocityConstraint(np.stack([-vv, vv], axis=1)),
+            constraint.JointAccelerationConstraint(
+                np.stack([-aa, aa], axis=1),
+                discretization_scheme=constraint.DiscretizationType.Interpolation)]
+    return _TOPPRA_CONSTRAINTS[key]
+
+
 @dataclass
 class ToppraParametrizer:
     """TOPP-RA from the `toppra` package, run on the path itself (its exact
@@ -385,13 +404,9 @@ class ToppraParametrizer:
 
     def parametrize(self, path, velocity_limit, acceleration_limit):
         import toppra.algorithm as algo
-        import toppra.constraint as constraint
         v = np.asarray(velocity_limit, float)
         a = np.asarray(acceleration_limit, float)
-        cons = [constraint.JointVelocityConstraint(np.stack([-v, v], axis=1)),
-                constraint.JointAccelerationConstraint(
-                    np.stack([-a, a], axis=1),
-                    discretization_scheme=constraint.DiscretizationType.Interpolation)]
+        cons = _toppra_constraints(tuple(v.tolist()), tuple(a.tolist()))
         grid = _gridpoints(path, self.gridpoints)
         instance = algo.TOPPRA(cons, _DrakeGeometricPath(path), gridpoints=grid)
         _, sd, _ = instance.compute_parameterization(0.0, 0.0)
@@ -592,13 +607,15 @@ class _BodyMotion:
 
     def first_exceeding(self, i: int, limits: np.ndarray) -> int:
         """The first sample m > i where some entry f's bound from i exceeds limits[f]."""
-        best = self.n
+        f = np.nonzero(np.isfinite(limits))[0]
+        if len(f) == 0:
+            return self.n
         arc = self._arc
-        for f in np.nonzero(np.isfinite(limits))[0]:
-            m = int(np.searchsorted(arc[:, f], arc[i, f] + limits[f] - self._slack[f],
-                                    side="right"))
-            best = min(best, max(m, i + 1))
-        return best
+        threshold = arc[i, f] + limits[f] - self._slack[f]
+        # arc is non-decreasing down each column: the first row past any threshold.
+        over = (arc[i + 1:, f] > threshold).any(axis=1)
+        m = i + 1 + int(np.argmax(over)) if over.any() else self.n
+        return max(m, i + 1)
 
 
 def check_collisions(model, traj, target: str | None, *, clearance_m: float = 0.001,
