@@ -66,10 +66,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
-from scipy import ndimage
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import connected_components
 
+from . import perception_kernels as _kernels
 from .errors import ConfigError, PerceptionError
 
 log = logging.getLogger(__name__)
@@ -281,6 +279,25 @@ def crop_mask(cloud: np.ndarray, cfg: DetectorConfig) -> np.ndarray:
     return out
 
 
+def _crop_classify(cloud: np.ndarray, cfg: DetectorConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Flat indices (N,) of the pixels crop_mask keeps, and their classes (point_classes).
+
+    One compiled pass (perception_kernels.crop_classify) with the tests of
+    _crop_points in float32; with ``join_same_hsv_class`` pixels of class 0
+    are left out too (regions never cross classes, so a region of uncoloured
+    pixels could never pass the colour rule: the same result).
+    """
+    flat = np.ascontiguousarray(cloud.reshape(-1, 6))
+    box = bool(cfg.workspace_min_C)
+    lo = np.asarray(cfg.workspace_min_C if box else [0, 0, 0], np.float32)
+    hi = np.asarray(cfg.workspace_max_C if box else [0, 0, 0], np.float32)
+    return _kernels.crop_classify(flat, np.float32(cfg.max_distance_m),
+                                  np.float32(cfg.min_distance_m ** 2),
+                                  np.float32(cfg.max_distance_m ** 2), box, lo, hi,
+                                  _class_lut(_class_ranges(cfg)).reshape(-1),
+                                  bool(cfg.join_same_hsv_class))
+
+
 def robot_capsules_C(q, robot, X_AC: RigidTransform, cfg: DetectorConfig):
     """Segments (K, 2, 3) in C and radii (K,) of our own arm at servo angles q."""
     from .kinematics import forward_kinematics
@@ -294,24 +311,16 @@ def robot_capsules_C(q, robot, X_AC: RigidTransform, cfg: DetectorConfig):
 
 
 def self_mask(xyz: np.ndarray, segments: np.ndarray, radii: np.ndarray) -> np.ndarray:
-    """(N,) bool: points (N, 3) inside any capsule (segment (2, 3) and radius)."""
-    inside = np.zeros(len(xyz), bool)
+    """(N,) bool: points (N, 3) inside any capsule (segment (2, 3) and radius).
+
+    A point is inside when its distance from the segment, (float64, the
+    segment parameter clamped to [0, 1]) is at most the radius; a compiled loop
+    with a bounding-box test per capsule (perception_kernels.capsule_mask).
+    """
     if len(xyz) == 0:
-        return inside
-    p_lo, p_hi = xyz.min(axis=0), xyz.max(axis=0)
-    for (a, b), r in zip(segments, radii):
-        lo, hi = np.minimum(a, b) - r, np.maximum(a, b) + r
-        if np.any(lo > p_hi) or np.any(hi < p_lo):
-            continue  # the capsule is clear of every point
-        near = np.flatnonzero((xyz >= lo).all(axis=1) & (xyz <= hi).all(axis=1))
-        if len(near) == 0:
-            continue
-        q = xyz[near]
-        ab = b - a
-        t = np.clip((q - a) @ ab / max(ab @ ab, 1e-12), 0.0, 1.0)
-        d = q - a - t[:, None] * ab
-        inside[near[np.einsum("nk,nk->n", d, d) <= r * r]] = True
-    return inside
+        return np.zeros(0, bool)
+    return _kernels.capsule_mask(np.ascontiguousarray(xyz), np.asarray(segments, np.float64),
+                                 np.asarray(radii, np.float64))
 
 
 def rgb_to_hsv(rgb: np.ndarray) -> np.ndarray:
@@ -336,28 +345,6 @@ def in_hsv_range(hsv: np.ndarray, kc: KindConfig) -> np.ndarray:
     else:
         hue_ok = (h >= kc.hue_min_deg) | (h <= kc.hue_max_deg)
     return hue_ok & (hsv[:, 1] >= kc.saturation_min) & (hsv[:, 2] >= kc.value_min)
-
-
-#: Pixel offsets of the 4 "forward" neighbours that make 8-connectivity.
-_NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))
-#: 8-connectivity for scipy.ndimage.label.
-_EIGHT = np.ones((3, 3), bool)
-
-
-def _components(n: int, src: np.ndarray, dst: np.ndarray) -> tuple[int, np.ndarray]:
-    """Connected components of an undirected graph on n nodes given by its edges.
-
-    Builds the CSR arrays directly (sorted by source) so scipy skips its
-    COO conversion; the labels are scipy.sparse.csgraph's.
-    """
-    if len(src) == 0:
-        return n, np.arange(n)
-    order = np.argsort(src, kind="stable")
-    indices = dst[order].astype(np.int32)
-    indptr = np.zeros(n + 1, np.int32)
-    np.cumsum(np.bincount(src, minlength=n), out=indptr[1:])
-    graph = csr_matrix((np.ones(len(indices)), indices, indptr), shape=(n, n))
-    return connected_components(graph, directed=False)
 
 
 def region_grow(cloud: np.ndarray, mask: np.ndarray, cfg: DetectorConfig,
@@ -394,92 +381,26 @@ def grow_regions(pixels: np.ndarray, pts: np.ndarray, cls: np.ndarray | None, wi
                  cfg: DetectorConfig) -> tuple[np.ndarray, int]:
     """Region labels (N,) in [0, n) or -1, and n, of points (N, 6) at flat pixels (N,).
 
-    The criteria of region_grow, computed exactly with C loops: the points
-    go onto a dense grid over their bounding box; per neighbour direction,
-    whole-grid array tests give the joined pairs (near, similar colour, same
-    class) and the cut ones (both present, not joined). A pixel with no cut
-    pair is *interior*: any two adjacent interior pixels are joined, so
-    ``scipy.ndimage.label`` of the interior pixels (8-connected) gives the
-    components among them; the few *boundary* pixels then join those
-    components through their own joined pairs (a small graph for
-    scipy.sparse.csgraph). Region-colour merge and the size limits work on
-    per-region sums (bincount).
+    The criteria of region_grow in one compiled pass (perception_kernels.grow):
+    union-find over the 8-neighbour pairs in pixel order, each pair tested in
+    float32 as a whole-grid numpy test would; then the region-colour merge on
+    the first regions' mean colours and the size limits. ``pixels`` must be
+    ascending (np.flatnonzero order). Labels are numbered by each region's
+    first pixel without a failed pair (else its first pixel), the numbering of
+    the earlier ndimage.label + csgraph version.
     """
     n_pts = len(pixels)
     if n_pts == 0:
         return np.zeros(0, np.intp), 0
-    row, col = np.divmod(pixels, width)
-    r0, c0 = int(row.min()), int(col.min())
-    bh, bw = int(row.max()) - r0 + 3, int(col.max()) - c0 + 3  # one spare pixel around
-    rr, cc = row - r0 + 1, col - c0 + 1
-    grid = np.zeros((6, bh, bw), np.float32)
-    grid[:, rr, cc] = pts.T
-    np.nan_to_num(grid[3:], copy=False)
-    key = np.zeros((bh, bw), np.int16)  # 0: no point; else the class + 2
-    key[rr, cc] = 2 if cls is None else cls.astype(np.int16) + 2
-    d_thr2 = np.float32(cfg.distance_threshold_m ** 2)
-    c_thr2 = np.float32(cfg.point_color_threshold ** 2)
-    inner = (slice(1, bh - 1), slice(1, bw - 1))
-    ka = key[inner]
-    present = ka > 0
-    bad = np.zeros((bh, bw), bool)
-    joins, crosses = [], []
-    for dr, dc in _NEIGHBOURS:
-        other = (slice(1 + dr, bh - 1 + dr), slice(1 + dc, bw - 1 + dc))
-        kb = key[other]
-        both = present & (kb > 0)
-        d = grid[(slice(None),) + inner] - grid[(slice(None),) + other]
-        d *= d
-        with np.errstate(invalid="ignore"):
-            near = both & (ka == kb) & ((d[0] + d[1] + d[2]) <= d_thr2)
-        join = near & ((d[3] + d[4] + d[5]) <= c_thr2)
-        cut = both & ~join
-        bad[inner] |= cut
-        bad[other] |= cut
-        joins.append(join)
-        crosses.append(near & ~join)
-    interior = (key > 0) & ~bad
-    node, n_int = ndimage.label(interior, _EIGHT)
-    node -= 1  # interior components 0..n_int-1; -1 elsewhere
-    boundary = np.flatnonzero(bad)
-    if len(boundary):
-        node.flat[boundary] = n_int + np.arange(len(boundary))
-        src, dst = [], []
-        for (dr, dc), join in zip(_NEIGHBOURS, joins):
-            other = (slice(1 + dr, bh - 1 + dr), slice(1 + dc, bw - 1 + dc))
-            e = join & (bad[inner] | bad[other])
-            src.append(node[inner][e])
-            dst.append(node[other][e])
-        n1, comp = _components(n_int + len(boundary), np.concatenate(src),
-                               np.concatenate(dst))
-        lab = comp[node[rr, cc]]
-    else:
-        n1, lab = n_int, node[rr, cc]
-    counts = np.bincount(lab, minlength=n1)
-    # Merge adjacent regions of similar mean colour.
-    la = np.concatenate([node[inner][x] for x in crosses])
-    if len(la):
-        lb = np.concatenate([node[(slice(1 + dr, bh - 1 + dr), slice(1 + dc, bw - 1 + dc))][x]
-                             for (dr, dc), x in zip(_NEIGHBOURS, crosses)])
-        if len(boundary):
-            la, lb = comp[la], comp[lb]
-        diff = la != lb
-        la, lb = la[diff], lb[diff]
-        if len(la):
-            rgb = np.nan_to_num(pts[:, 3:])
-            mean_rgb = np.stack([np.bincount(lab, rgb[:, k], n1) for k in range(3)],
-                                axis=1) / counts[:, None]
-            dcm = mean_rgb[la] - mean_rgb[lb]
-            ok = np.einsum("nk,nk->n", dcm, dcm) <= cfg.region_color_threshold ** 2
-            if ok.any():
-                _, merged = _components(n1, la[ok], lb[ok])
-                lab = merged[lab]
-                n1 = int(lab.max()) + 1
-                counts = np.bincount(lab, minlength=n1)
-    keep = (counts >= cfg.min_cluster_size) & (counts <= cfg.max_cluster_size)
-    remap = np.full(n1, -1, np.int64)
-    remap[keep] = np.arange(int(keep.sum()))
-    return remap[lab], int(keep.sum())
+    pixels = np.ascontiguousarray(pixels, np.int64)
+    height = int(pixels[-1]) // width + 1
+    key = np.zeros(n_pts, np.int16) if cls is None else np.ascontiguousarray(cls, np.int16)
+    labels, n = _kernels.grow(pixels, np.ascontiguousarray(pts, np.float32), key, height,
+                              int(width), np.float32(cfg.distance_threshold_m ** 2),
+                              np.float32(cfg.point_color_threshold ** 2),
+                              float(cfg.region_color_threshold ** 2),
+                              int(cfg.min_cluster_size), int(cfg.max_cluster_size))
+    return labels, int(n)
 
 
 @functools.lru_cache(maxsize=8)
@@ -499,15 +420,18 @@ def _class_lut(ranges: tuple) -> np.ndarray:
     return cls.reshape(64, 64, 64)
 
 
+def _class_ranges(cfg: DetectorConfig) -> tuple:
+    return tuple((kc.hue_min_deg, kc.hue_max_deg, kc.saturation_min, kc.value_min)
+                 for kc in (cfg.kind_config[k] for k in cfg.kinds))
+
+
 def point_classes(rgb: np.ndarray, cfg: DetectorConfig) -> np.ndarray:
     """(N,) int8 HSV class of colours (N, 3) in 0..255: 0 none, k for cfg.kinds[k-1].
 
     The first kind whose HSV range holds the colour wins; colours are looked
     up at 4-unit RGB resolution (NaN colours count as black: no class).
     """
-    ranges = tuple((kc.hue_min_deg, kc.hue_max_deg, kc.saturation_min, kc.value_min)
-                   for kc in (cfg.kind_config[k] for k in cfg.kinds))
-    lut = _class_lut(ranges).reshape(-1)
+    lut = _class_lut(_class_ranges(cfg)).reshape(-1)
     with np.errstate(invalid="ignore"):
         q = np.clip(rgb, 0, 255).astype(np.uint8) >> 2
     cell = q[:, 0].astype(np.intp) << 12
@@ -807,17 +731,12 @@ def detect_targets(cloud, config: DetectorConfig | None = None, *, robot=None, q
     cfg = config or DetectorConfig()
     cloud = check_cloud(cloud)
     H, W, _ = cloud.shape
-    idx, pts = _crop_points(cloud, cfg)
+    idx, cls = _crop_classify(cloud, cfg)
     up = np.asarray(cfg.up_C, float)
     if X_AC is not None:
         up = X_AC.rotation().inverse() @ UP_A
     up = up / np.linalg.norm(up)
-    cls = point_classes(pts[:, 3:], cfg)
-    if cfg.join_same_hsv_class:
-        # Regions never cross classes, so a region of uncoloured pixels can
-        # never pass the colour rule: leaving those pixels out is exact.
-        keep = cls > 0
-        idx, pts, cls = idx[keep], pts[keep], cls[keep]
+    pts = cloud.reshape(-1, 6)[idx]
     # Self-removal after the colour mask: on far fewer points, same result.
     if robot is not None and q is not None and X_AC is not None and len(idx):
         q = np.asarray(q, float)
