@@ -469,29 +469,14 @@ def fit_sphere(P: np.ndarray, radius: float, iterations: int = 6, start=None
 
     Gauss-Newton on |p - c| - r with trimmed weights, from the centroid
     pushed 0.7 radius away from the camera (the visible cap faces the
-    camera at the origin of C).
+    camera at the origin of C); compiled (perception_kernels.fit_sphere).
     """
+    P = np.ascontiguousarray(P, float)
     m = P.mean(axis=0)
     c = m + radius * 0.7 * m / max(math.sqrt(m @ m), 1e-9) if start is None else start
-    for _ in range(iterations):
-        d = P - c
-        dist = np.sqrt(np.einsum("nk,nk->n", d, d))
-        res = dist - radius
-        w = _trim_weights(res)
-        J = d / np.maximum(dist, 1e-9)[:, None]  # = -d res / d c
-        JW = J * w[:, None]
-        step = np.linalg.solve(JW.T @ J + 1e-9 * np.eye(3), JW.T @ res)
-        c = c + step
-        if step @ step < 1e-8:
-            break
-    d = P - c
-    dist = np.sqrt(np.einsum("nk,nk->n", d, d))
-    res = dist - radius
-    w = _trim_weights(res)
-    rms = float(np.sqrt(np.sum(w * res ** 2) / max(w.sum(), 1)))
-    J = d / np.maximum(dist, 1e-9)[:, None]
-    cov = max(rms, 1e-4) ** 2 * np.linalg.pinv((J * w[:, None]).T @ J)
-    return c, cov, rms
+    c, cov, rms = _kernels.fit_sphere(P, float(radius), int(iterations),
+                                      np.asarray(c, float).copy())
+    return c, cov, float(rms)
 
 
 def _lstsq_normal(A: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -526,13 +511,9 @@ def _cross(a, b) -> np.ndarray:
 
 
 def _free_sphere_rms(P: np.ndarray) -> tuple[np.ndarray, float, float]:
-    """Centre, radius and trimmed RMS [m] of the free (algebraic) sphere fit."""
-    c, r = fit_sphere_free(P)
-    if not math.isfinite(r):
-        return c, math.nan, math.inf
-    res = np.sqrt(np.einsum("nk,nk->n", P - c, P - c)) - r
-    w = _trim_weights(res)
-    return c, r, float(np.sqrt(np.sum(w * res * res) / max(w.sum(), 1)))
+    """Centre, radius and trimmed RMS [m] of the free (algebraic) sphere fit (compiled)."""
+    c, r, rms = _kernels.free_sphere_rms(np.ascontiguousarray(P, float))
+    return c, float(r), float(rms)
 
 
 def _perp_basis(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -585,40 +566,11 @@ def refine_capped_cylinder(P: np.ndarray, c: np.ndarray, a: np.ndarray, radius: 
     most ``max_turn_deg`` from ``a0``. Along directions the points leave
     free, the damping keeps the starting value. Returns (centre, axis, rms).
     """
-    b0 = _cross(up, a0)
-    phi_max = math.radians(max_turn_deg)
-    phi = 0.0
-    if mode == "horizontal":
-        phi = float(np.clip(math.atan2(a @ b0, a @ a0), -phi_max, phi_max))
-        a = math.cos(phi) * a0 + math.sin(phi) * b0
-    lam = 1e-3
-    for _ in range(iterations):
-        if mode == "horizontal":
-            dirs = [_cross(up, a)]
-        else:
-            dirs = list(_perp_basis(a))
-        res, J = _sdf_and_jacobian(P, c, a, radius, length, dirs)
-        w = _trim_weights(res)
-        JW = J * w[:, None]
-        A = JW.T @ J
-        diag = A.reshape(-1)[::A.shape[0] + 1]  # a view of the diagonal
-        diag *= 1.0 + lam
-        diag += 1e-9
-        x = np.linalg.solve(A, -(JW.T @ res))
-        step = np.minimum(np.maximum(x[:3], -0.02), 0.02)  # trust region: 2 cm per step
-        c = c + step
-        if mode == "horizontal":
-            phi = float(np.clip(phi + x[3], -phi_max, phi_max))
-            a = math.cos(phi) * a0 + math.sin(phi) * b0
-        else:
-            v = (a + min(max(x[3], -0.3), 0.3) * dirs[0]
-                 + min(max(x[4], -0.3), 0.3) * dirs[1])
-            a = v / math.sqrt(v @ v)
-        if step @ step < 1e-8:
-            break
-    res, _ = _sdf_and_jacobian(P, c, a, radius, length, None)
-    w = _trim_weights(res)
-    return c, a, float(np.sqrt(np.sum(w * res ** 2) / max(w.sum(), 1)))
+    c, a, rms = _kernels.refine_capped_cylinder(
+        np.ascontiguousarray(P, float), np.asarray(c, float), np.asarray(a, float),
+        float(radius), float(length), mode == "horizontal", np.asarray(up, float),
+        np.asarray(a0, float), math.radians(max_turn_deg), int(iterations))
+    return c, a, float(rms)
 
 
 def axis_circle(P: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, float, float]:
@@ -628,20 +580,8 @@ def axis_circle(P: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, float, float]
     A cylinder about a collapses onto one circle of its radius; a ball gives
     a smaller circle with a large RMS (its parallels have different radii).
     """
-    m = P.mean(axis=0)
-    e1, e2 = _perp_basis(a)
-    D = P - m
-    X = D @ np.column_stack([e1, e2])
-    A = np.empty((len(X), 3))
-    np.multiply(X, 2.0, out=A[:, :2])
-    A[:, 2] = 1.0
-    sol = _lstsq_normal(A, np.einsum("nk,nk->n", X, X))
-    r2 = sol[2] + sol[0] ** 2 + sol[1] ** 2
-    if not r2 > 0:
-        return m, 0.0, math.inf
-    r = math.sqrt(r2)
-    res = np.sqrt(np.einsum("nk,nk->n", X - sol[:2], X - sol[:2])) - r
-    return m + sol[0] * e1 + sol[1] * e2, r, float(np.sqrt(np.mean(res * res)))
+    c, r, rms = _kernels.axis_circle(np.ascontiguousarray(P, float), np.asarray(a, float))
+    return c, float(r), float(rms)
 
 
 def _robust_range(t: np.ndarray) -> tuple[float, float]:

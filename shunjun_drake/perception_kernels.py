@@ -239,3 +239,298 @@ def grow(pixels, pts, key, height, width, d_thr2, c_thr2, region_thr2, min_size,
     for k in range(n):
         labels[k] = new[root[k]]
     return labels, n_keep
+
+
+# --------------------------------------------------------------------------
+# Shape fits (perception.py's Gauss-Newton / Levenberg-Marquardt loops)
+@numba.njit(cache=True)
+def solve_small(A, b):
+    """x with A x = b by Gaussian elimination with partial pivoting, and False if singular."""
+    n = A.shape[0]
+    M = A.copy()
+    x = b.copy()
+    for k in range(n):
+        p = k
+        for i in range(k + 1, n):
+            if abs(M[i, k]) > abs(M[p, k]):
+                p = i
+        if M[p, k] == 0.0:
+            return x, False
+        if p != k:
+            for j in range(n):
+                M[k, j], M[p, j] = M[p, j], M[k, j]
+            x[k], x[p] = x[p], x[k]
+        for i in range(k + 1, n):
+            f = M[i, k] / M[k, k]
+            for j in range(k, n):
+                M[i, j] -= f * M[k, j]
+            x[i] -= f * x[k]
+    for k in range(n - 1, -1, -1):
+        s = x[k]
+        for j in range(k + 1, n):
+            s -= M[k, j] * x[j]
+        x[k] = s / M[k, k]
+    return x, True
+
+
+@numba.njit(cache=True)
+def lstsq_normal(A, b):
+    """Least squares by the normal equations, lstsq if they are singular."""
+    AtA = A.T @ A
+    Atb = A.T @ b
+    x, ok = solve_small(AtA, Atb)
+    if ok:
+        return x
+    return np.linalg.lstsq(A, b)[0]
+
+
+@numba.njit(cache=True)
+def trim_weights(res, floor):
+    """0/1 weights keeping residuals within 2.5 robust sigmas (perception._trim_weights)."""
+    n = res.shape[0]
+    s = 0.0
+    for i in range(n):
+        s += abs(res[i])
+    s = 1.2533 * s / max(n, 1)
+    s2 = 0.0
+    k = 0
+    for i in range(n):
+        a = abs(res[i])
+        if a <= 3 * s:
+            s2 += a
+            k += 1
+    if k:
+        s = 1.2533 * s2 / k
+    lim = 2.5 * max(s, floor)
+    w = np.empty(n)
+    for i in range(n):
+        w[i] = 1.0 if abs(res[i]) <= lim else 0.0
+    return w
+
+
+@numba.njit(cache=True)
+def _mean3(P):
+    m = np.zeros(3)
+    for i in range(P.shape[0]):
+        for j in range(3):
+            m[j] += P[i, j]
+    return m / max(P.shape[0], 1)
+
+
+@numba.njit(cache=True)
+def _trimmed_rms(res):
+    w = trim_weights(res, 0.0015)
+    s = 0.0
+    sw = 0.0
+    for i in range(res.shape[0]):
+        s += w[i] * res[i] * res[i]
+        sw += w[i]
+    return np.sqrt(s / max(sw, 1.0))
+
+
+@numba.njit(cache=True)
+def fit_sphere(P, radius, iterations, c0):
+    """Centre, covariance and trimmed RMS of a known-radius sphere (Gauss-Newton)."""
+    n = P.shape[0]
+    c = c0.copy()
+    res = np.empty(n)
+    J = np.empty((n, 3))
+    for it in range(iterations + 1):
+        for i in range(n):
+            d0, d1, d2 = P[i, 0] - c[0], P[i, 1] - c[1], P[i, 2] - c[2]
+            dist = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            res[i] = dist - radius
+            s = max(dist, 1e-9)
+            J[i, 0], J[i, 1], J[i, 2] = d0 / s, d1 / s, d2 / s
+        w = trim_weights(res, 0.0015)
+        A = np.zeros((3, 3))
+        g = np.zeros(3)
+        for i in range(n):
+            if w[i] == 0.0:
+                continue
+            for j in range(3):
+                g[j] += J[i, j] * res[i]
+                for k in range(3):
+                    A[j, k] += J[i, j] * J[i, k]
+        if it == iterations:  # the final evaluation
+            s = 0.0
+            sw = 0.0
+            for i in range(n):
+                s += w[i] * res[i] * res[i]
+                sw += w[i]
+            rms = np.sqrt(s / max(sw, 1.0))
+            cov = max(rms, 1e-4) ** 2 * np.linalg.pinv(A)
+            return c, cov, rms
+        for j in range(3):
+            A[j, j] += 1e-9
+        step, _ = solve_small(A, g)
+        c = c + step
+        if step[0] ** 2 + step[1] ** 2 + step[2] ** 2 < 1e-8:
+            iterations = it + 1  # evaluate once more at the new centre and stop
+    return c, np.zeros((3, 3)), np.inf  # not reached
+
+
+@numba.njit(cache=True)
+def free_sphere_rms(P):
+    """Centre, radius (NaN if none) and trimmed RMS of the algebraic sphere fit."""
+    n = P.shape[0]
+    m = _mean3(P)
+    A = np.empty((n, 4))
+    b = np.empty(n)
+    for i in range(n):
+        s = 0.0
+        for j in range(3):
+            A[i, j] = (P[i, j] - m[j]) * 2.0
+            s += A[i, j] * A[i, j]
+        A[i, 3] = 1.0
+        b[i] = 0.25 * s
+    sol = lstsq_normal(A, b)
+    c = m + sol[:3]
+    r2 = sol[3] + sol[0] * sol[0] + sol[1] * sol[1] + sol[2] * sol[2]
+    if not r2 > 0:
+        return c, np.nan, np.inf
+    r = np.sqrt(r2)
+    res = np.empty(n)
+    for i in range(n):
+        d0, d1, d2 = P[i, 0] - c[0], P[i, 1] - c[1], P[i, 2] - c[2]
+        res[i] = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - r
+    return c, r, _trimmed_rms(res)
+
+
+@numba.njit(cache=True)
+def _cross(a, b):
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
+
+
+@numba.njit(cache=True)
+def perp_basis(a):
+    if abs(a[0]) < 0.9:
+        t = np.array([1.0, 0.0, 0.0])
+    else:
+        t = np.array([0.0, 1.0, 0.0])
+    e1 = _cross(a, t)
+    e1 = e1 / np.sqrt(e1 @ e1)
+    return e1, _cross(a, e1)
+
+
+@numba.njit(cache=True)
+def axis_circle(P, a):
+    """Point on the axis line, radius and RMS of the circle fit along unit axis a."""
+    n = P.shape[0]
+    m = _mean3(P)
+    e1, e2 = perp_basis(a)
+    X = np.empty((n, 2))
+    A = np.empty((n, 3))
+    b = np.empty(n)
+    for i in range(n):
+        d0, d1, d2 = P[i, 0] - m[0], P[i, 1] - m[1], P[i, 2] - m[2]
+        x = d0 * e1[0] + d1 * e1[1] + d2 * e1[2]
+        y = d0 * e2[0] + d1 * e2[1] + d2 * e2[2]
+        X[i, 0], X[i, 1] = x, y
+        A[i, 0], A[i, 1], A[i, 2] = 2.0 * x, 2.0 * y, 1.0
+        b[i] = x * x + y * y
+    sol = lstsq_normal(A, b)
+    r2 = sol[2] + sol[0] ** 2 + sol[1] ** 2
+    if not r2 > 0:
+        return m, 0.0, np.inf
+    r = np.sqrt(r2)
+    s = 0.0
+    for i in range(n):
+        dx, dy = X[i, 0] - sol[0], X[i, 1] - sol[1]
+        e = np.sqrt(dx * dx + dy * dy) - r
+        s += e * e
+    return m + sol[0] * e1 + sol[1] * e2, r, np.sqrt(s / max(n, 1))
+
+
+@numba.njit(cache=True)
+def cylinder_sdf(P, c, a, radius, length, dirs, nd, J):
+    """Capped-cylinder signed distance (N,); fills J (N, 3 + nd) when nd >= 0."""
+    n = P.shape[0]
+    res = np.empty(n)
+    for i in range(n):
+        d0, d1, d2 = P[i, 0] - c[0], P[i, 1] - c[1], P[i, 2] - c[2]
+        t = d0 * a[0] + d1 * a[1] + d2 * a[2]
+        r0, r1, r2 = d0 - t * a[0], d1 - t * a[1], d2 - t * a[2]
+        rho = np.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+        qr = rho - radius
+        qt = abs(t) - 0.5 * length
+        pr = max(qr, 0.0)
+        pt = max(qt, 0.0)
+        out = np.sqrt(pr * pr + pt * pt)
+        inside = out == 0
+        res[i] = max(qr, qt) if inside else out
+        if nd < 0:
+            continue
+        s = max(rho, 1e-9)
+        u0, u1, u2 = r0 / s, r1 / s, r2 / s
+        if inside:
+            wr = 1.0 if qr >= qt else 0.0
+            wt = 1.0 if qr < qt else 0.0
+        else:
+            safe = max(out, 1e-12)
+            wr = pr / safe
+            wt = pt / safe
+        ws = wt if t >= 0 else -wt
+        J[i, 0] = -(wr * u0 + ws * a[0])
+        J[i, 1] = -(wr * u1 + ws * a[1])
+        J[i, 2] = -(wr * u2 + ws * a[2])
+        for k in range(nd):
+            e = dirs[k]
+            J[i, 3 + k] = ws * (d0 * e[0] + d1 * e[1] + d2 * e[2]) - wr * t * (
+                u0 * e[0] + u1 * e[1] + u2 * e[2])
+    return res
+
+
+@numba.njit(cache=True)
+def refine_capped_cylinder(P, c, a, radius, length, horizontal, up, a0, phi_max, iterations):
+    """Levenberg-Marquardt on the capped cylinder's signed distance; (centre, axis, rms)."""
+    n = P.shape[0]
+    b0 = _cross(up, a0)
+    phi = 0.0
+    c = c.copy()
+    a = a.copy()
+    if horizontal:
+        phi = min(max(np.arctan2(a @ b0, a @ a0), -phi_max), phi_max)
+        a = np.cos(phi) * a0 + np.sin(phi) * b0
+    lam = 1e-3
+    nd = 1 if horizontal else 2
+    m = 3 + nd
+    J = np.empty((n, m))
+    dirs = np.empty((2, 3))
+    for _ in range(iterations):
+        if horizontal:
+            dirs[0] = _cross(up, a)
+        else:
+            e1, e2 = perp_basis(a)
+            dirs[0] = e1
+            dirs[1] = e2
+        res = cylinder_sdf(P, c, a, radius, length, dirs, nd, J)
+        w = trim_weights(res, 0.0015)
+        A = np.zeros((m, m))
+        g = np.zeros(m)
+        for i in range(n):
+            if w[i] == 0.0:
+                continue
+            for j in range(m):
+                g[j] -= J[i, j] * res[i]
+                for k in range(m):
+                    A[j, k] += J[i, j] * J[i, k]
+        for j in range(m):
+            A[j, j] = A[j, j] * (1.0 + lam) + 1e-9
+        x, _ = solve_small(A, g)
+        step = np.empty(3)
+        for j in range(3):
+            step[j] = min(max(x[j], -0.02), 0.02)  # trust region: 2 cm per step
+        c = c + step
+        if horizontal:
+            phi = min(max(phi + x[3], -phi_max), phi_max)
+            a = np.cos(phi) * a0 + np.sin(phi) * b0
+        else:
+            v = (a + min(max(x[3], -0.3), 0.3) * dirs[0]
+                 + min(max(x[4], -0.3), 0.3) * dirs[1])
+            a = v / np.sqrt(v @ v)
+        if step @ step < 1e-8:
+            break
+    res = cylinder_sdf(P, c, a, radius, length, dirs, -1, J)
+    return c, a, _trimmed_rms(res)
