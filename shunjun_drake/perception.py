@@ -69,6 +69,7 @@ from pydrake.systems.framework import LeafSystem
 
 from . import perception_kernels as _kernels
 from .errors import ConfigError, PerceptionError
+from .robot import JOINT_AXES
 
 log = logging.getLogger(__name__)
 
@@ -298,10 +299,15 @@ def _crop_classify(cloud: np.ndarray, cfg: DetectorConfig) -> tuple[np.ndarray, 
                                   bool(cfg.join_same_hsv_class))
 
 
+_AXIS_IS_X = np.array([axis == "x" for axis in JOINT_AXES])
+
+
 def robot_capsules_C(q, robot, X_AC: RigidTransform, cfg: DetectorConfig):
     """Segments (K, 2, 3) in C and radii (K,) of our own arm at servo angles q."""
-    from .kinematics import forward_kinematics
-    p, _ = forward_kinematics(np.asarray(q, float), robot.link_lengths_m, robot.offsets)
+    L = np.asarray(robot.link_lengths_m, float)
+    if L.shape == (3,):  # the calibrated sums (kinematics.forward_kinematics)
+        L = np.array([L[0], 0.0, L[1], 0.0, L[2]])
+    p = _kernels.arm_points(np.asarray(q, float) + robot.offsets, L, _AXIS_IS_X)
     X_CA = X_AC.inverse()
     pC = (X_CA.rotation().matrix() @ p.T).T + X_CA.translation()
     seg = np.stack([pC[:-1], pC[1:]], axis=1)
@@ -689,15 +695,11 @@ def detect_targets(cloud, config: DetectorConfig | None = None, *, robot=None, q
     labels, n = grow_regions(idx, pts, cls if cfg.join_same_hsv_class else None, W, cfg)
     if n == 0:
         return []
-    kept = labels >= 0
-    pts, labels, cls = pts[kept], labels[kept], cls[kept]
-    counts = np.bincount(labels, minlength=n)
     kinds = list(cfg.kinds)
-    fractions = np.stack([np.bincount(labels, cls == k + 1, n) for k in range(len(kinds))],
-                         axis=1) / counts[:, None]
+    counts, per_class, box_lo, box_hi, order, starts = _kernels.region_stats(
+        pts, labels, n, cls, len(kinds))
+    fractions = per_class / counts[:, None]
     best = np.argmax(fractions, axis=1)
-    order = np.argsort(labels, kind="stable")
-    starts = np.concatenate([[0], np.cumsum(counts)])
     # Candidate regions per kind; pieces of one object split by an occluder
     # (the kote around its tsuba) are merged when their centroids are closer
     # than the object's size.
@@ -705,13 +707,13 @@ def detect_targets(cloud, config: DetectorConfig | None = None, *, robot=None, q
     for region in np.flatnonzero(fractions[np.arange(n), best] >= cfg.min_color_fraction):
         kind = kinds[best[region]]
         groups.setdefault(kind, []).append([int(region)])
+    xyz = pts[:, :3]
     targets: list[Target] = []
     for kind, regions in groups.items():
         kc = cfg.kind_config[kind]
         size = max(2 * kc.radius_m, kc.length_m if kc.shape == "cylinder" else 0.0)
-        members = {r[0]: pts[order[starts[r[0]]:starts[r[0] + 1]], :3] for r in regions}
-        cents = {r: P.mean(axis=0) for r, P in members.items()}
-        boxes = {r: (P.min(axis=0), P.max(axis=0)) for r, P in members.items()}
+        cents = {r[0]: xyz[order[starts[r[0]]:starts[r[0] + 1]]].mean(axis=0) for r in regions}
+        boxes = {r: (box_lo[r], box_hi[r]) for r in cents}
         merged: list[list[int]] = []
         for r in sorted(cents, key=lambda r: -counts[r]):
             for g in merged:
@@ -728,7 +730,7 @@ def detect_targets(cloud, config: DetectorConfig | None = None, *, robot=None, q
             if len(idx) < kc.min_points:
                 continue
             frac = float(sum(fractions[r, best[r]] * counts[r] for r in g) / len(idx))
-            t = _locate(pts[idx, :3].astype(float), kind, kc, up, frac, cfg.max_fit_points)
+            t = _locate(xyz[idx].astype(float), kind, kc, up, frac, cfg.max_fit_points)
             if t is not None:
                 targets.append(t)
     return targets
@@ -737,13 +739,12 @@ def detect_targets(cloud, config: DetectorConfig | None = None, *, robot=None, q
 def _locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
             fraction: float, max_fit_points: int = 150) -> Target | None:
     count = len(P)
-    lo, hi = P.min(axis=0), P.max(axis=0)
+    lo, hi, centroid = _kernels.bounds_mean(P)
     extent = float(np.max(hi - lo))
     if extent > kc.max_extent_m:  # the cheapest feature first
         log.debug("%s candidate of %d points rejected: extent %.3f m > %.3f m", kind, count,
                   extent, kc.max_extent_m)
         return None
-    centroid = P.mean(axis=0)
     # Shape features on every point (one linear solve); the iterative fits
     # need a hundred or two points, not thousands.
     c_free, r_free, rms_free = _free_sphere_rms(P)
@@ -776,10 +777,9 @@ def _locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
                       "%.4f m, rms %.4f m)", kind, r_axis, rms_axis)
             return None
     if kc.min_elongation > 0:  # cheap pre-check on the principal extents
-        ev = np.linalg.eigvalsh(np.cov((P - centroid).T))
-        if math.sqrt(max(ev[2], 0) / max(ev[1], 1e-12)) < kc.min_elongation:
-            log.debug("%s candidate rejected: principal elongation %.2f", kind,
-                      math.sqrt(max(ev[2], 0) / max(ev[1], 1e-12)))
+        elong = _kernels.principal_elongation(P, P.mean(axis=0))
+        if elong < kc.min_elongation:
+            log.debug("%s candidate rejected: principal elongation %.2f", kind, elong)
             return None
     c, cov, rms, axis, elongation = _locate_cylinder(P, kc, up, circle)
     if rms > kc.max_fit_rms_m:

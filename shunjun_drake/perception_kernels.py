@@ -534,3 +534,96 @@ def refine_capped_cylinder(P, c, a, radius, length, horizontal, up, a0, phi_max,
             break
     res = cylinder_sdf(P, c, a, radius, length, dirs, -1, J)
     return c, a, _trimmed_rms(res)
+
+
+# --------------------------------------------------------------------------
+# Region statistics and forward kinematics for self-removal
+@numba.njit(cache=True)
+def region_stats(pts, labels, n, cls, n_kinds):
+    """Per region of labels in [0, n) (-1 skipped): point count, count per colour class
+    1..n_kinds (n, n_kinds), the bounding box lo, hi (n, 3) of the points, and the
+    points grouped by region (a stable counting sort): region r's point indices
+    are order[starts[r]:starts[r + 1]], ascending."""
+    count = np.zeros(n, np.int64)
+    per_class = np.zeros((n, n_kinds))
+    lo = np.full((n, 3), np.inf)
+    hi = np.full((n, 3), -np.inf)
+    for k in range(labels.shape[0]):
+        r = labels[k]
+        if r < 0:
+            continue
+        count[r] += 1
+        c = cls[k]
+        if 1 <= c <= n_kinds:
+            per_class[r, c - 1] += 1.0
+        for j in range(3):
+            v = np.float64(pts[k, j])
+            if v < lo[r, j]:
+                lo[r, j] = v
+            if v > hi[r, j]:
+                hi[r, j] = v
+    starts = np.zeros(n + 1, np.int64)
+    for r in range(n):
+        starts[r + 1] = starts[r] + count[r]
+    fill = starts[:n].copy()
+    order = np.empty(starts[n], np.int64)
+    for k in range(labels.shape[0]):
+        r = labels[k]
+        if r >= 0:
+            order[fill[r]] = k
+            fill[r] += 1
+    return count, per_class, lo, hi, order, starts
+
+
+@numba.njit(cache=True)
+def bounds_mean(P):
+    """Bounding box lo, hi (3,) and mean (3,) of points (N, 3), N >= 1."""
+    lo = P[0].copy()
+    hi = P[0].copy()
+    s = np.zeros(3)
+    for i in range(P.shape[0]):
+        for j in range(3):
+            v = P[i, j]
+            s[j] += v
+            if v < lo[j]:
+                lo[j] = v
+            if v > hi[j]:
+                hi[j] = v
+    return lo, hi, s / P.shape[0]
+
+
+@numba.njit(cache=True)
+def principal_elongation(P, m):
+    """sqrt of the largest over the middle eigenvalue of the covariance of P about m."""
+    C = np.zeros((3, 3))
+    n = P.shape[0]
+    for i in range(n):
+        d0, d1, d2 = P[i, 0] - m[0], P[i, 1] - m[1], P[i, 2] - m[2]
+        C[0, 0] += d0 * d0
+        C[0, 1] += d0 * d1
+        C[0, 2] += d0 * d2
+        C[1, 1] += d1 * d1
+        C[1, 2] += d1 * d2
+        C[2, 2] += d2 * d2
+    C[1, 0], C[2, 0], C[2, 1] = C[0, 1], C[0, 2], C[1, 2]
+    C /= max(n - 1, 1)
+    ev = np.linalg.eigvalsh(C)
+    return np.sqrt(max(ev[2], 0.0) / max(ev[1], 1e-12))
+
+
+@numba.njit(cache=True)
+def arm_points(theta, lengths, axis_is_x):
+    """Joint positions (6, 3) in A of the seed's forward kinematics (kinematics.py):
+    R_{n+1} = R_n Rot(axis_n, theta_n), p_{n+1} = p_n + L_n R_{n+1} e_z."""
+    R = np.eye(3)
+    p = np.zeros((6, 3))
+    for n in range(5):
+        c, s = np.cos(theta[n]), np.sin(theta[n])
+        if axis_is_x[n]:
+            Q = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+        else:
+            Q = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        R = R @ Q
+        for j in range(3):
+            p[n + 1, j] = p[n, j] + lengths[n] * R[j, 2]
+    return p
