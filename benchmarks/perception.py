@@ -5,7 +5,7 @@ random poses (distance, lateral offset, yaw; every target centre 0.3-0.8 m
 from the camera and inside the image), with two look-alike distractors (a red
 cube and a blue ball: target colours, wrong shapes). On each frame it times
 
-* ours: ``detect_targets`` (crop, grid region growing, HSV, shape fits);
+* ours: ``detect_targets`` (crop, region growing, HSV, shape fits; numba kernels);
 * the peer: Open3D ``cluster_dbscan`` on the cropped points, then the same
   HSV >= 60 % rule, position = centroid (eps chosen to find every target);
 * a kd-tree region growing (scipy cKDTree pairs within the distance
@@ -27,6 +27,12 @@ it), which would penalise every pipeline. Per frame the pipelines run in
 turn, ``--repeats`` times each, and the median is kept; the figures are the
 medians over frames. Open3D runs with its default threads and
 ``OMP_WAIT_POLICY=PASSIVE``.
+
+Warm-up: our kernels are numba-compiled on the first call of a process (or
+loaded from ``__pycache__`` when cached), so before any timing every pipeline
+runs once on the first frame; that first call's time is reported apart
+(``warmup_first_call_ms``, compile or cache load included) and is not in the
+medians (``"warmed_up": true``).
 
     .venv/bin/python benchmarks/perception.py [--poses 20] [--repeats 5] [--seed 0]
 """
@@ -275,6 +281,14 @@ def main(argv=None) -> int:
     # Phase 2: per frame, the three pipelines in turn (interleaved, so a change in
     # the machine's load hits them alike).
     lines = []
+    # Warm-up (numba compiles or loads its cache on the first call): not timed.
+    t0 = time.perf_counter()
+    detect_targets(frames[0][2], cfg, robot=robot, q=_posture(args),
+                   X_AC=frames[0][1].camera_pose.X_AC())
+    warmup_ms = 1e3 * (time.perf_counter() - t0)
+    kdtree_pipeline(frames[0][2], cfg)
+    if have_o3d:
+        open3d_pipeline(frames[0][2], cfg, args.eps, 10)
     for i, (pose, sc, cloud, truth, visible, pix) in enumerate(frames):
         X_AC = sc.camera_pose.X_AC()
         targets, t_ours = timed(lambda: detect_targets(cloud, cfg, robot=robot,
@@ -317,7 +331,8 @@ def main(argv=None) -> int:
     detect = float(np.median(ours_ms))
     result = {
         "benchmark": "perception", "frames": len(poses), "image": [intr.width, intr.height],
-        "detect_median_ms": round(detect, 3),
+        "detect_median_ms": round(detect, 3), "warmed_up": True,
+        "warmup_first_call_ms": round(warmup_ms, 1),
         "open3d_median_ms": round(float(np.median(o3d_ms)), 3) if o3d_ms else None,
         "speedup_vs_open3d": round(float(np.median(o3d_ms)) / detect, 2) if o3d_ms else None,
         "kdtree_median_ms": round(float(np.median(kd_ms)), 3),

@@ -20,20 +20,17 @@ The pipeline:
 3. **Self-removal** (when ``robot``, the measured servo angles ``q`` and an
    ``X_AC`` estimate are given): drop points within a capsule around each
    link and the shinai of our own arm, from the seed's forward kinematics.
-4. **Region growing** over the pixel grid (PCL's RegionGrowingRGB criteria,
-   vectorised): 8-neighbour pixels join when their points are closer than
+4. **Region growing** over the pixel grid (PCL's RegionGrowingRGB criteria):
+   8-neighbour pixels join when their points are closer than
    ``distance_threshold_m`` [m] *and* their colours closer than
    ``point_color_threshold`` (Euclidean RGB distance, 0-255 units) *and*
    (``join_same_hsv_class``, default) they share a colour class; adjacent
    regions whose mean colours are closer than ``region_color_threshold``
    merge; regions outside [``min_cluster_size``, ``max_cluster_size``]
-   points are dropped. Components, exactly and in C loops: the pair tests
-   run as whole-array operations on a dense grid over the points' bounding
-   box; pixels with no failed pair are labelled by ``scipy.ndimage.label``
-   and the remaining boundary pixels join those labels through
-   ``scipy.sparse.csgraph`` (grow_regions). With the class gate, uncoloured
-   pixels can never form a target region, so they are left out before
-   growing -- the same result, a fraction of the work.
+   points are dropped. Components by union-find over the pixel pairs in one
+   compiled pass (grow_regions). With the class gate, uncoloured pixels can
+   never form a target region, so they are left out before growing -- the
+   same result, a fraction of the work.
 5. **Classification**: the seed's rule, a region is of a kind when at least
    ``min_color_fraction`` (60 %) of its points are in that kind's range.
    Regions of one kind whose centroids lie within the object's size merge
@@ -51,6 +48,12 @@ The pipeline:
 Bad input: NaN/inf points are ignored; an empty or all-invalid frame gives
 ``[]``; a cloud that is not (H, W, 6) raises ``PerceptionError`` (the system
 logs it and outputs ``[]``).
+
+Speed: the per-pixel and per-point loops (crop and colour class, self-removal,
+region growing, region statistics, the shape fits) are numba kernels in
+perception_kernels.py, compiled on the first call of a process that has no
+cached machine code (a few seconds; ``cache=True`` keeps it in
+``__pycache__`` for the next process). Time detection after a warm-up call.
 
 Cloud convention (camera.py): float array (H, W, 6) of x, y, z [m] in the
 camera frame C, then r, g, b in 0..255; invalid points have NaN coordinates.
