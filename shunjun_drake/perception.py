@@ -52,8 +52,9 @@ logs it and outputs ``[]``).
 Speed: the per-pixel and per-point loops (crop and colour class, self-removal,
 region growing, region statistics, the shape fits) are numba kernels in
 perception_kernels.py, compiled on the first call of a process that has no
-cached machine code (a few seconds; ``cache=True`` keeps it in
-``__pycache__`` for the next process). Time detection after a warm-up call.
+cached machine code (about 15 s on two busy cores; ``cache=True`` keeps it in
+``__pycache__`` for the next process, which loads it in ~0.5 s). Time detection
+after a warm-up call.
 
 Cloud convention (camera.py): float array (H, W, 6) of x, y, z [m] in the
 camera frame C, then r, g, b in 0..255; invalid points have NaN coordinates.
