@@ -1,10 +1,10 @@
-"""`shunjun demo`: the simulated robot strikes the opponent's men.
+"""`shunjun demo`: the whole simulated robot -- calibrate, detect, strike (match.py).
 
-This first version plays chudan -> front wind-up -> men strike -> home with a
-hand-computed plan: the strike posture by a small least-squares IK on the
-seed's kinematics, rest-to-rest cubic segments timed to the joint limits. It
-judges the strike from the station's contacts (valid part on the men and
-nothing else touched), prints a table and ends with one JSON line.
+Also here: the first demo's hand-computed men strike (chudan -> front wind-up
+-> men -> home by a small least-squares IK on the seed's kinematics,
+rest-to-rest cubic segments timed to the joint limits), kept as a planner-free
+reference for the station, the strike judge, `shunjun run` and the sim
+benchmark.
 """
 
 import argparse
@@ -161,35 +161,20 @@ def hand_planned_men(scenario: Scenario, robot: RobotParams, *, aim: str = "vali
     return traj, q_strike, t_strike
 
 
-def run_demo(scenario: Scenario, *, html: str | None = None, quick: bool = False) -> dict:
-    """The demo's figures (also printed by the CLI)."""
+def run_demo(scenario: Scenario, *, html: str | None = None, poses: int = 50,
+             techniques=None, seed: int = 0, workdir=None, progress=None) -> dict:
+    """The demo: calibrate, look, locate the opponent, strike every seen target under the
+    rules (see match.py); returns the figures. `html` saves the Meshcat recording."""
+    from .match import DemoOptions, run_match_demo
     meshcat = None
     if html:
         from pydrake.geometry import StartMeshcat
         meshcat = StartMeshcat()
-    # Until calibration is wired in, plan with the true robot (a perfectly
-    # calibrated controller); the calibration issue replaces this.
-    robot = resolve_robot(scenario.true_robot)
-    t0 = time.perf_counter()
-    traj, q_strike, t_strike = hand_planned_men(scenario, robot)
-    plan_ms = (time.perf_counter() - t0) * 1000
-    run = simulate_trajectory(scenario, traj, "men", meshcat=meshcat)
-    figures = {
-        "technique": "men",
-        "result": run.outcome.result,
-        "valid_hits": int(run.outcome.valid),
-        "strikes": 1,
-        "message": run.outcome.message,
-        "time_to_contact_s": round(run.outcome.first_hit_time_s, 4)
-        if math.isfinite(run.outcome.first_hit_time_s) else None,
-        "planned_strike_time_s": round(t_strike, 4),
-        "trajectory_s": round(traj.end_time(), 4),
-        "plan_ms": round(plan_ms, 2),
-        "sim_real_time_factor": round(run.duration_s / run.sim_wall_s, 2),
-        "final_tracking_error_deg": round(math.degrees(run.max_command_error_rad), 3),
-        "contacts": [f"{c.arm_part}->{c.other_model}::{c.other_part}@{c.time_s:.3f}s"
-                     for c in run.outcome.contacts],
-    }
+    options = DemoOptions(poses=poses, seed=seed)
+    if techniques:
+        options.techniques = list(techniques)
+    figures = run_match_demo(scenario, options=options, meshcat=meshcat,
+                             workdir=Path(workdir) if workdir else None, progress=progress)
     if html and meshcat is not None:
         path = Path(html)
         tmp = path.with_name(path.name + ".tmp")
@@ -200,32 +185,53 @@ def run_demo(scenario: Scenario, *, html: str | None = None, quick: bool = False
 
 
 def _print_table(figures: dict) -> None:
-    rows = [("technique", figures["technique"]), ("result", figures["result"]),
-            ("detail", figures["message"]),
-            ("contact time [s]", figures["time_to_contact_s"]),
-            ("planned strike [s]", figures["planned_strike_time_s"]),
-            ("trajectory [s]", figures["trajectory_s"]),
-            ("plan [ms]", figures["plan_ms"]),
-            ("sim real-time factor", figures["sim_real_time_factor"])]
-    width = max(len(r[0]) for r in rows)
-    for k, v in rows:
-        print(f"  {k:<{width}}  {v}")
+    print()
+    print(f"  calibration: {figures['calibration_samples']} samples, mean residual "
+          f"{figures['calibration_initial_mean_mm']:.0f} mm -> {figures['calibration_mean_mm']:.2f} mm "
+          f"(hold-out RMS {figures['calibration_holdout_rms_mm']:.2f} mm)")
+    print("  targets:     " + ", ".join(f"{k} {v:.1f} mm off" for k, v in
+                                        figures["target_error_mm"].items())
+          + (f"; not seen: {figures['targets_missed']}" if figures["targets_missed"] else ""))
+    header = ("technique", "result", "contact [s]", "planned [s]", "plan [ms]")
+    rows = [(d["technique"], d["result"],
+             "-" if d["time_to_contact_s"] is None else f"{d['time_to_contact_s']:.3f}",
+             "-" if d["planned_time_to_contact_s"] is None else
+             f"{d['planned_time_to_contact_s']:.3f}", f"{d['plan_ms']:.1f}")
+            for d in figures["strike_details"]]
+    widths = [max(len(str(r[i])) for r in rows + [header]) for i in range(len(header))]
+    line = lambda r: "  " + "  ".join(str(v).ljust(w) for v, w in zip(r, widths))
+    print(line(header))
+    for r in rows:
+        print(line(r))
+    print(f"  {figures['valid_hits']} of {figures['strikes']} strikes valid; match "
+          f"{figures['match_s']:.1f} s simulated at {figures['match_sim_real_time_factor']}x "
+          f"real time; {figures['total_wall_s']:.0f} s in all")
 
 
 def add_subparser(subparsers, name: str, help: str) -> None:
     p = subparsers.add_parser(name, help=help, description=(
-        "Simulate Shunjun against the opponent: plan a men strike, play it on the "
-        "simulated servos, and judge it from the contacts. Ends with one JSON line."))
+        "Simulate Shunjun against the opponent, headless: calibrate camera and arm with the "
+        "marker (the seed's 15 parameters), detect the targets, locate the opponent, and "
+        "strike each seen target under the ROBO-ken rules with planned strikes played on "
+        "the simulated servos. Prints a table and ends with one JSON line."))
     p.add_argument("--scenario", default=None,
-                   help="scenario YAML (default: diagrams/sim.yaml)")
+                   help="scenario YAML (default: diagrams/sim_camera.yaml)")
+    p.add_argument("--poses", type=int, default=50, help="calibration poses (default 50)")
+    p.add_argument("--techniques", default="men,kote,do,tsuki",
+                   help="comma-separated techniques to strike (default men,kote,do,tsuki)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the strategy's choices")
+    p.add_argument("--out", default=None,
+                   help="folder to keep the calibration samples and YAML (default: temporary)")
     p.add_argument("--html", default=None, help="save the Meshcat recording as a standalone page")
     p.set_defaults(func=_cli)
 
 
 def _cli(args: argparse.Namespace) -> int:
     from .station import DIAGRAMS_DIR
-    scenario = load_scenario(args.scenario or DIAGRAMS_DIR / "sim.yaml")
-    figures = run_demo(scenario, html=args.html)
+    scenario = load_scenario(args.scenario or DIAGRAMS_DIR / "sim_camera.yaml")
+    techniques = [t.strip() for t in args.techniques.split(",") if t.strip()]
+    figures = run_demo(scenario, html=args.html, poses=args.poses, techniques=techniques,
+                       seed=args.seed, workdir=args.out, progress=print)
     _print_table(figures)
     print(json.dumps(figures))
-    return 0 if figures["result"] == "valid_hit" else 1
+    return 0

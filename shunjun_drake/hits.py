@@ -114,7 +114,8 @@ class HitMonitor(LeafSystem):
     penetration the contact solver resolved.
     """
 
-    def __init__(self, scene_graph, plant, *, period_s: float = 0.004, max_episodes: int = 8):
+    def __init__(self, scene_graph, plant, *, period_s: float = 0.004, max_episodes: int = 8,
+                 rejoin_s: float = 0.05):
         super().__init__()
         inspector = scene_graph.model_inspector()
         self._names = {}
@@ -138,10 +139,11 @@ class HitMonitor(LeafSystem):
             "body_poses", AbstractValue.Make([RigidTransform()]))
         # A fixed table, one row per (arm part, other part) pair and up to
         # `max_episodes` contact episodes each (an episode starts when the pair
-        # touches after not touching at the previous check): start time (NaN =
-        # none), penetration, point (3), tip distance; then one flag column
-        # "touching at the last check". Discrete state keeps the per-step cost
-        # tiny (unrestricted updates copy the whole diagram state).
+        # touches after `rejoin_s` without touching, so a shinai that bounces
+        # on a target is one strike): start time (NaN = none), penetration,
+        # point (3), tip distance; then the time the pair last touched.
+        # Discrete state keeps the per-step cost tiny (unrestricted updates
+        # copy the whole diagram state).
         self._arm_ids = sorted(self._arm, key=lambda g: g.get_value())
         self._other_ids = sorted((g for g in self._names if g not in self._arm),
                                  key=lambda g: g.get_value())
@@ -151,8 +153,9 @@ class HitMonitor(LeafSystem):
                 self._row[(ga, gb)] = i * len(self._other_ids) + j
         self._episodes = max_episodes
         self._cols = max_episodes * _EPISODE + 1
+        self._rejoin_s = rejoin_s
         table = np.full((len(self._row), self._cols), np.nan)
-        table[:, -1] = 0.0
+        table[:, -1] = -np.inf
         self._table = self.DeclareDiscreteState(table.ravel())
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
         self.DeclareAbstractOutputPort("contacts", lambda: AbstractValue.Make([]),
@@ -162,9 +165,9 @@ class HitMonitor(LeafSystem):
     def _update(self, context, discrete_state):
         results = self._contact_results.Eval(context)
         n = results.num_point_pair_contacts()
-        flags = context.get_discrete_state(self._table).value()[self._cols - 1::self._cols]
-        if n == 0 and not flags.any():
+        if n == 0:
             return EventStatus.DidNothing()
+        now = context.get_time()
         table = np.array(context.get_discrete_state(self._table).value()).reshape(-1, self._cols)
         touching = set()
         for i in range(n):
@@ -179,7 +182,9 @@ class HitMonitor(LeafSystem):
             if row in touching:
                 continue
             touching.add(row)
-            if table[row, -1] > 0:
+            last = table[row, -1]
+            table[row, -1] = now
+            if now - last <= self._rejoin_s:
                 continue  # the same episode goes on
             free = np.flatnonzero(np.isnan(table[row, 0:-1:_EPISODE]))
             if free.size == 0:
@@ -190,9 +195,9 @@ class HitMonitor(LeafSystem):
                 X_WS = self._body_poses.Eval(context)[self._shinai_index]
                 tip = self._tip_length - (X_WS.inverse() @ p_W)[2]
             k = free[0] * _EPISODE
-            table[row, k:k + _EPISODE] = [context.get_time(), -pair.depth, *p_W, tip]
-        table[:, -1] = 0.0
-        table[list(touching), -1] = 1.0
+            table[row, k:k + _EPISODE] = [now, -pair.depth, *p_W, tip]
+        if not touching:
+            return EventStatus.DidNothing()
         discrete_state.set_value(int(self._table), table.ravel())
         return EventStatus.Succeeded()
 

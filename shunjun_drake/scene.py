@@ -306,7 +306,7 @@ _OPP_KOTE = np.array([0.13, -0.09, 0.24])
 def opponent_parts() -> list[Part]:
     """The opponent in its frame O (origin on the floor at its centre, x toward us, z up)."""
     d = _OPP_SHINAI_DIR
-    tsuba_c = _OPP_KOTE + 0.045 * d
+    tsuba_c = _OPP_KOTE + 0.065 * d
     shinai_len = 0.22
     shinai_c = tsuba_c + (0.005 + shinai_len / 2) * d
     return [

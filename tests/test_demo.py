@@ -27,14 +27,24 @@ def test_strikes_are_told_apart(aim, expected):
         assert run.outcome.contacts == []
 
 
-def test_demo_cli_prints_a_json_line_last(capsys, tmp_path):
+def test_demo_calibrates_detects_and_strikes_every_target(capsys, tmp_path):
+    """The main job end to end, with fewer calibration poses to keep the suite fast."""
     html = tmp_path / "demo.html"
-    code = main(["demo", "--html", str(html)])
+    code = main(["demo", "--poses", "24", "--out", str(tmp_path), "--html", str(html)])
     out = capsys.readouterr().out.strip().splitlines()
     figures = json.loads(out[-1])
     assert code == 0
-    assert figures["result"] == "valid_hit"
-    assert figures["valid_hits"] == 1
+    # Calibration from the ruler model (hundreds of mm off) to a few mm.
+    assert figures["calibration_initial_mean_mm"] > 150
+    assert figures["calibration_mean_mm"] < 5
+    assert (tmp_path / "calibration.yaml").is_file()
+    # Every target seen and located to within a centimetre through the calibration.
+    assert figures["targets_seen"] == ["do", "kote", "men"]
+    assert max(figures["target_error_mm"].values()) < 10
+    # Every technique strikes its target with the valid part, nothing else touched.
+    assert figures["results"] == {"men": "valid_hit", "kote": "valid_hit", "do": "valid_hit",
+                                  "tsuki": "valid_hit"}
+    assert figures["valid_hits"] == figures["strikes"] == 4
     assert html.stat().st_size > 100_000  # a standalone Meshcat page
 
 

@@ -25,7 +25,8 @@ from ..robot import NUM_JOINTS, RobotParams
 from .ik import IkFailure, IkOptions, StrikePosture, solve_strike_posture
 from .model import PlanningModel
 from .techniques import TECHNIQUES, check_technique
-from .timing import (HermiteSpline, InfeasibleTimingError, PathCollisionError,
+from .timing import (DrakeToppraParametrizer, HermiteSpline, InfeasibleTimingError,
+                     PathCollisionError,
                      ToppraParametrizer, certify, check_collisions, rest_to_rest_bound,
                      swing_path)
 from .waypoints import WaypointSet, load_waypoints
@@ -220,7 +221,17 @@ def _time_plan(model, request, side, postures_servo, posture, parametrizer, opti
     for geometry in _geometries(request.technique, options):
         # The plan is timed in servo angles (the same limits apply to the true angles).
         path = swing_path(postures_servo, v, a, geometry=geometry)
-        approach = parametrizer.parametrize(path, v * frac, a * frac)
+        try:
+            approach = parametrizer.parametrize(path, v * frac, a * frac)
+        except InfeasibleTimingError as e:
+            # toppra can fail numerically on one geometry; Drake's Toppra stands in
+            # (the interface exists for that), then the next geometry.
+            try:
+                approach = DrakeToppraParametrizer(model.plant).parametrize(path, v * frac,
+                                                                        a * frac)
+            except InfeasibleTimingError as e2:
+                errors.append(InfeasibleTimingError(f"{geometry} path: {e}; Drake Toppra: {e2}"))
+                continue
         # Dense check of every limit (stretching time, never the path, if needed). The
         # way back is the approach reversed and the dwell a hold, so this covers the plan.
         approach, report = certify(approach, robot.lower, robot.upper, v, a,

@@ -1,0 +1,387 @@
+"""The whole robot in simulation: calibrate, look, locate the opponent, strike under the rules.
+
+What `shunjun demo` runs, step by step, as the seed's robot did it:
+
+1. **Calibrate** -- drive the simulated arm (the seed's measured robot) through
+   generated poses with the marker on the shinai tip, measure the marker with
+   the simulated ToF camera and the TargetDetector, solve the 15 parameters
+   starting from the ruler model.
+2. **Look** -- raise the arm out of the camera's view, take one frame, detect
+   the targets, map them into the arm frame with the calibration.
+3. **Locate** -- fit the opponent model's placement (distance, sideways,
+   height, turn) to the detected targets, so the planner can keep clear of
+   the opponent's body, arm, shinai and tsuba.
+4. **Strike** -- choose each next technique under the ROBO-剣 timing rules from
+   the targets seen, plan it with constrained IK and toppra in the calibrated
+   model, and play the whole match open loop on the simulated servos; the
+   hit monitor judges each strike.
+
+Everything the controller uses comes from its own sensing and calibration; the
+simulation's truth is used only to score it.
+"""
+
+import dataclasses
+import logging
+import math
+import statistics
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.systems.analysis import Simulator
+from pydrake.trajectories import PiecewisePolynomial
+from scipy.optimize import least_squares
+
+from . import scene
+from .camera_config import NoCamera, SimCamera
+from .errors import UnreachableTargetError
+from .hits import TECHNIQUE_TARGET, StrikeOutcome, classify_strike, contacts_between
+from .robot import RobotParams
+from .station import CHUDAN_RAD, CameraPose, Scenario, controller_robot, make_station
+from .strategy import Attack, MatchRules, allowed_techniques
+
+log = logging.getLogger(__name__)
+
+#: The arm straight up, out of the camera's view, for the look (servo angles).
+LOOK_RAD = [1.55, 0.0, 0.0, 0.0, 0.0]
+
+
+# --------------------------------------------------------------------------
+# 1. Calibrate
+@dataclass
+class CalibrationStep:
+    calibration: object            # calibration.Calibration
+    robot: RobotParams             # the controller's calibrated model
+    samples: int
+    initial_mean_mm: float         # ruler model with S R = I, t = 0 (the seed's start)
+    mean_mm: float
+    rms_mm: float
+    holdout_rms_mm: float
+    wall_s: float
+    path: Path
+
+
+def calibrate_in_sim(scenario: Scenario, workdir: Path, *, poses: int = 50,
+                     progress=None) -> CalibrationStep:
+    """Collect `poses` marker samples on the simulated station and solve the calibration."""
+    from .calibration import (ModelParameters, SolveOptions, calibration_from_result,
+                              samples_to_arrays, save_calibration, solve_calibration)
+    from .calibration.collect import collect_samples
+    from .calibration.model import predict
+    from .calibration.io import apply_calibration
+    t0 = time.perf_counter()
+    robot = controller_robot(scenario)
+    samples_path = workdir / "calibration_samples.jsonl"
+    samples = collect_samples("demo", str(samples_path), n=poses, scenario=scenario,
+                              progress=progress)
+    result = solve_calibration(samples, robot=robot, options=SolveOptions(robust="cauchy"))
+    calib = calibration_from_result(result, robot, samples_file=samples_path)
+    path = save_calibration(calib, workdir / "calibration.yaml")
+    q, m = samples_to_arrays(samples)
+    seed_start = ModelParameters.from_robot(robot).to_vector()
+    initial = float(np.linalg.norm(predict(seed_start, q) - m, axis=1).mean())
+    return CalibrationStep(calib, apply_calibration(robot, calib), len(samples),
+                           initial * 1e3, result.mean_residual_m * 1e3,
+                           result.rms_residual_m * 1e3,
+                           (result.holdout_rms_m or math.nan) * 1e3,
+                           time.perf_counter() - t0, path)
+
+
+def camera_pose_from(calibration) -> CameraPose:
+    """The camera mount as the calibration sees it (for the planner's collision model)."""
+    T = calibration.transform()
+    rpy = RollPitchYaw(RotationMatrix(T.R.T)).vector()
+    return CameraPose(xyz_m=[float(v) for v in T.camera_position_A()],
+                      rpy_deg=[float(v) for v in np.degrees(rpy)],
+                      scale=[float(v) for v in T.scale])
+
+
+# --------------------------------------------------------------------------
+# 2. Look
+@dataclass
+class LookStep:
+    targets_A: dict                 # kind -> ArmTarget (position_A in the calibrated frame)
+    error_mm: dict                  # kind -> |detected - true centre| in A [mm]
+    detect_ms: float
+    missed: list
+
+
+def look(scenario: Scenario, cal: CalibrationStep) -> LookStep:
+    """One camera frame with the arm raised; targets in A through the calibration."""
+    from .calibration import target_to_arm
+    from .perception import DetectorConfig, detect_targets
+    s = dataclasses.replace(scenario, initial_position_rad=list(LOOK_RAD),
+                            calibration_marker=False)
+    station = make_station(s)
+    simulator = Simulator(station)
+    context = simulator.get_mutable_context()
+    station.GetInputPort("position").FixValue(context, np.array(LOOK_RAD))
+    simulator.Initialize()
+    simulator.AdvanceTo(0.05)
+    cloud = station.GetOutputPort("point_cloud_C").Eval(context)
+    q = station.GetOutputPort("position_measured").Eval(context)
+    T = cal.calibration.transform()
+    X_AC = RigidTransform(RotationMatrix(T.R.T), T.camera_position_A())
+    config = DetectorConfig()
+    found = detect_targets(cloud, config, robot=cal.robot, q=q, X_AC=X_AC)
+    t0 = time.perf_counter()  # timed on a second pass: the first includes one-off set-up
+    found = detect_targets(cloud, config, robot=cal.robot, q=q, X_AC=X_AC)
+    detect_ms = (time.perf_counter() - t0) * 1e3
+    targets = {}
+    for t in found:  # the strongest detection of each kind
+        if t.kind in scene.TARGET_KINDS and (t.kind not in targets or
+                                             t.point_count > targets[t.kind].point_count):
+            targets[t.kind] = target_to_arm(t, T)
+    from .demo import target_centre_A
+    errors = {k: float(np.linalg.norm(v.position_A - target_centre_A(k, scenario.opponent)))
+              * 1e3 for k, v in targets.items()}
+    missed = [k for k in scene.TARGET_KINDS if k not in targets]
+    return LookStep(targets, errors, detect_ms, missed)
+
+
+# --------------------------------------------------------------------------
+# 3. Locate
+def fit_opponent(targets_A: dict, prior: scene.OpponentPlacement | None = None
+                 ) -> scene.OpponentPlacement:
+    """The opponent placement whose model targets best match the detected ones.
+
+    Least squares over (distance, sideways, height, turn) with a weak pull
+    toward `prior` (the rules' 50 cm, facing us), so two or even one target
+    still give a sensible answer.
+    """
+    prior = prior or scene.OpponentPlacement()
+    model_O = scene.opponent_target_centres_O()
+    kinds = [k for k in targets_A if k in model_O]
+    if not kinds:
+        return prior
+    p_W = np.array([scene.X_WA @ np.asarray(targets_A[k].position_A) for k in kinds])
+    p_O = np.array([model_O[k] for k in kinds])
+    x0 = np.array([prior.distance_m, prior.lateral_m, prior.height_m, prior.yaw_deg])
+    weak = np.array([0.3, 0.3, 0.3, 30.0])  # prior scale: 30 cm, 30 deg
+
+    def residual(x):
+        X = scene.OpponentPlacement(*x).X_WO()
+        return np.concatenate([(np.array([X @ p for p in p_O]) - p_W).ravel(),
+                               0.01 * (x - x0) / weak])
+
+    x = least_squares(residual, x0).x
+    return scene.OpponentPlacement(float(x[0]), float(x[1]), float(x[2]), float(x[3]))
+
+
+# --------------------------------------------------------------------------
+# 4. Strike
+@dataclass
+class StrikeRow:
+    technique: str
+    start_s: float
+    plan_ms: float
+    planned_contact_s: float
+    outcome: StrikeOutcome | None = None
+    unreachable: str = ""
+
+
+@dataclass
+class MatchResult:
+    rows: list = field(default_factory=list)
+    duration_s: float = 0.0
+    sim_wall_s: float = 0.0
+
+
+def sensing_margins(margin_m: float) -> "PlannerOptions":
+    """Planner options that allow for `margin_m` of sensing and calibration error.
+
+    The planner's defaults suit exactly known targets (3 mm deep, 1 mm path
+    clearance); a target located by the camera through the calibration is a
+    few mm off, so aim deeper and keep the swing further from the obstacles.
+    The strike posture's own clearance stays the planner's (the kote sits
+    between the opponent's tsuba and forearm: more would leave no posture).
+    """
+    from .planning.ik import IkOptions
+    from .planning.planner import PlannerOptions
+    base = PlannerOptions()
+    return dataclasses.replace(
+        base, path_clearance_m=max(base.path_clearance_m, margin_m),
+        ik=dataclasses.replace(base.ik, depth_m=max(base.ik.depth_m, margin_m + 0.003),
+                               depth_tolerance_m=max(base.ik.depth_tolerance_m, 0.002)))
+
+
+def plan_match(model, targets_A: dict, techniques, rules: MatchRules, *,
+               rest_s: float = 0.3, rng=None, options=None) -> tuple[list, PiecewisePolynomial]:
+    """Strike every technique whose target was seen once, in an order the rules allow.
+
+    Returns (rows, the whole match as one servo-angle trajectory from chudan).
+    """
+    from .planning.planner import StrikeRequest, try_plan_strike, Unreachable
+    rng = rng or np.random.default_rng(0)
+    home = np.array(CHUDAN_RAD)
+    pieces = [PiecewisePolynomial.ZeroOrderHold([0.0, rest_s], np.array([home, home]).T)]
+    t = rest_s
+    history, rows, previous = [], [], {}
+    remaining = [k for k in techniques if TECHNIQUE_TARGET[k] in targets_A]
+    while remaining:
+        allowed = [k for k in allowed_techniques(history, t, rules) if k in remaining]
+        if not allowed:  # wait in chudan until the rules allow one
+            wait = 0.1
+            pieces.append(PiecewisePolynomial.ZeroOrderHold([t, t + wait],
+                                                            np.array([home, home]).T))
+            t += wait
+            continue
+        technique = allowed[int(rng.integers(len(allowed)))]
+        remaining.remove(technique)
+        target = targets_A[TECHNIQUE_TARGET[technique]]
+        request = StrikeRequest(technique=technique,
+                                target_A=[float(v) for v in target.position_A],
+                                request_id=len(rows) + 1)
+        t0 = time.perf_counter()
+        out = try_plan_strike(request, model=model, previous=previous, options=options)
+        plan_ms = (time.perf_counter() - t0) * 1e3
+        if isinstance(out, Unreachable):
+            rows.append(StrikeRow(technique, t, plan_ms, math.nan, unreachable=out.message))
+            continue
+        previous[(technique, out.side)] = out.postures_servo[2]
+        traj = out.trajectory
+        traj.shiftRight(t)
+        pieces.append(traj)
+        rows.append(StrikeRow(technique, t, plan_ms, t + out.contact_time_s))
+        history.append(Attack(technique, t))
+        t = traj.end_time()
+        pieces.append(PiecewisePolynomial.ZeroOrderHold([t, t + rest_s],
+                                                        np.array([home, home]).T))
+        t += rest_s
+    whole = pieces[0]
+    for p in pieces[1:]:
+        whole.ConcatenateInTime(p)
+    return rows, whole
+
+
+def play_match(scenario: Scenario, rows: list, trajectory: PiecewisePolynomial, *,
+               meshcat=None) -> MatchResult:
+    """Play the match on the simulated servos (true robot) and judge every strike."""
+    from .demo import station_playing
+    s = dataclasses.replace(scenario, camera=NoCamera(), calibration_marker=False)
+    diagram, station = station_playing(s, trajectory, meshcat=meshcat)
+    simulator = Simulator(diagram)
+    if meshcat is not None:
+        meshcat.StartRecording()
+    simulator.Initialize()
+    wall = time.perf_counter()
+    simulator.AdvanceTo(trajectory.end_time())
+    wall = time.perf_counter() - wall
+    if meshcat is not None:
+        meshcat.StopRecording()
+        meshcat.PublishRecording()
+    contacts = station.GetOutputPort("contacts").Eval(station.GetMyContextFromRoot(
+        simulator.get_context()))
+    starts = [r.start_s for r in rows if not r.unreachable] + [math.inf]
+    k = 0
+    for r in rows:
+        if r.unreachable:
+            continue
+        window = contacts_between(list(contacts), starts[k], starts[k + 1])
+        r.outcome = classify_strike(window, r.technique)
+        k += 1
+    return MatchResult(rows, trajectory.end_time(), wall)
+
+
+@dataclass
+class DemoOptions:
+    """What the demo does."""
+    # Calibration poses (the seed used about 50).
+    poses: int = 50
+    # Techniques to strike, each once (tsuki goes to the men).
+    techniques: list = field(default_factory=lambda: ["men", "kote", "do", "tsuki"])
+    # Seed of the strategy's random choices.
+    seed: int = 0
+    # Sensing and calibration error the strikes allow for [m] (aim deeper, keep clear).
+    margin_m: float = 0.002
+
+
+def run_match_demo(scenario: Scenario, *, options: DemoOptions | None = None, meshcat=None,
+                   workdir: Path | None = None, progress=None) -> dict:
+    """Calibrate, look, locate, strike; return the figures."""
+    from .planning.model import PlanningModel
+    options = options or DemoOptions()
+    if isinstance(scenario.camera, NoCamera):
+        scenario = dataclasses.replace(scenario, camera=SimCamera())
+    say = progress or (lambda msg: log.info(msg))
+    t_all = time.perf_counter()
+    tmp = None
+    if workdir is None:
+        tmp = tempfile.TemporaryDirectory(prefix="shunjun_demo_")
+        workdir = Path(tmp.name)
+    workdir.mkdir(parents=True, exist_ok=True)
+
+    say(f"1/4 calibrating: {options.poses} poses with the marker on the shinai tip")
+    cal = calibrate_in_sim(scenario, workdir, poses=options.poses,
+                           progress=lambda i, n, msg: say(f"    [{i}/{n}] {msg}")
+                           if i % 10 == 0 or i == n else None)
+    say(f"    mean residual {cal.initial_mean_mm:.0f} mm -> {cal.mean_mm:.2f} mm "
+        f"({cal.samples} samples)")
+
+    say("2/4 looking: one frame with the arm raised")
+    seen = look(scenario, cal)
+    say("    seen: " + ", ".join(f"{k} ({seen.error_mm[k]:.1f} mm off)" for k in seen.targets_A)
+        + (f"; missed {seen.missed}" if seen.missed else ""))
+
+    say("3/4 locating the opponent")
+    placement = fit_opponent(seen.targets_A)
+    truth = scenario.opponent
+    say(f"    {placement.distance_m:.3f} m away, {placement.lateral_m * 100:+.1f} cm sideways, "
+        f"turned {placement.yaw_deg:+.1f} deg (truth {truth.distance_m:.3f} m, "
+        f"{truth.lateral_m * 100:+.1f} cm, {truth.yaw_deg:+.1f} deg)")
+    model = PlanningModel(cal.robot, opponent=placement,
+                          camera_pose=camera_pose_from(cal.calibration))
+
+    say("4/4 striking under the rules")
+    rules = MatchRules(techniques=list(options.techniques)).validate()
+    rows, trajectory = plan_match(model, seen.targets_A, options.techniques, rules,
+                                  rng=np.random.default_rng(options.seed),
+                                  options=sensing_margins(options.margin_m))
+    match = play_match(scenario, rows, trajectory, meshcat=meshcat)
+    if tmp is not None:
+        tmp.cleanup()
+
+    strikes = [r for r in match.rows]
+    valid = [r for r in strikes if r.outcome is not None and r.outcome.valid]
+    plan_ms = [r.plan_ms for r in strikes]
+    return {
+        "valid_hits": len(valid),
+        "strikes": len(strikes),
+        "targets_seen": sorted(seen.targets_A),
+        "targets_missed": seen.missed,
+        "results": {r.technique: (r.outcome.result if r.outcome else "unreachable")
+                    for r in strikes},
+        "strike_details": [{
+            "technique": r.technique,
+            "result": r.outcome.result if r.outcome else "unreachable",
+            "start_s": round(r.start_s, 3),
+            "time_to_contact_s": round(r.outcome.first_hit_time_s - r.start_s, 3)
+            if r.outcome and math.isfinite(r.outcome.first_hit_time_s) else None,
+            "planned_time_to_contact_s": round(r.planned_contact_s - r.start_s, 3)
+            if math.isfinite(r.planned_contact_s) else None,
+            "plan_ms": round(r.plan_ms, 1),
+            "detail": r.outcome.message if r.outcome else r.unreachable,
+        } for r in strikes],
+        "calibration_samples": cal.samples,
+        "calibration_initial_mean_mm": round(cal.initial_mean_mm, 1),
+        "calibration_mean_mm": round(cal.mean_mm, 2),
+        "calibration_holdout_rms_mm": round(cal.holdout_rms_mm, 2),
+        "calibrated_lengths_mm": [round(v * 1e3, 2) for v in cal.robot.lengths3_m],
+        "true_lengths_mm": [round(v * 1e3, 2) for v in
+                            __import__("shunjun_drake.robot", fromlist=["x"]).resolve_robot(
+                                scenario.true_robot).lengths3_m],
+        "target_error_mm": {k: round(v, 1) for k, v in seen.error_mm.items()},
+        "detect_ms": round(seen.detect_ms, 2),
+        "opponent_fit": {"distance_m": round(placement.distance_m, 4),
+                         "lateral_m": round(placement.lateral_m, 4),
+                         "height_m": round(placement.height_m, 4),
+                         "yaw_deg": round(placement.yaw_deg, 2)},
+        "plan_median_ms": round(statistics.median(plan_ms), 1) if plan_ms else None,
+        "match_s": round(match.duration_s, 2),
+        "match_sim_real_time_factor": round(match.duration_s / match.sim_wall_s, 1),
+        "calibration_wall_s": round(cal.wall_s, 1),
+        "total_wall_s": round(time.perf_counter() - t_all, 1),
+    }
