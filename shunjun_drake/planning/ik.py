@@ -220,6 +220,12 @@ def _add_constraints(ik: InverseKinematics, model: PlanningModel, spec: Techniqu
                                       f"from obstacles and the arm itself")
 
 
+#: A solution SNOPT did not certify is still re-checked when every constraint holds
+#: to this (constraint units: m for distances, cosines for cones; 1e-3 ~ 2.6 deg at
+#: a 35 deg cone edge, less than the cones' own slack).
+_ACCEPT_TOLERANCE = 1e-3
+
+
 def _verify(model: PlanningModel, spec: TechniqueSpec, target_A, q_true, options: IkOptions):
     """Re-check a solution with the package's FK and a SceneGraph query: (ok, figures, why)."""
     robot = model.robot
@@ -319,6 +325,11 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
         last_prog, last_result = prog, result
         ok, figures = result.is_success(), {}
         why = str(result.get_solution_result())
+        if not ok and not result.GetInfeasibleConstraintNames(prog, _ACCEPT_TOLERANCE):
+            # SNOPT stopped (iteration limit, or "infeasible" by a hair) at a point
+            # that meets every constraint within the tolerance: let the
+            # independent re-check below decide.
+            ok = True
         if ok:
             ok, figures, why = _verify(model, spec, target_A, q, options)
         attempts.append(dict(start=name, collision_constraint=collision, success=ok, why=why,
