@@ -22,7 +22,7 @@ from shunjun_drake.hits import classify_strike  # noqa: E402
 SIM_S = 2.0
 
 
-def main(repeats: int = 7) -> dict:
+def main(repeats: int = 21) -> dict:
     scenario = load_scenario(DIAGRAMS_DIR / "sim.yaml")
     robot = resolve_robot(scenario.true_robot)
     traj, _, t_strike = hand_planned_men(scenario, robot)
