@@ -568,16 +568,17 @@ class _BodyMotion:
     moves by at most |p(m) - p(i)| + rho ||R_k(m) - R_k(i)||_2, and for two rotations
     ||R_a - R_b||_2 = 2 sin(angle / 2) = ||R_a - R_b||_F / sqrt(2). Summed over the
     samples from i to m, plus the largest one-sample step (the motion between two
-    samples), that bounds the swept motion; the sums are cumulative, so finding
-    where a budget runs out is one binary search per geometry.
+    samples), that bounds the swept motion; the sums are cumulative, so where a
+    budget runs out is one comparison of every later sample against a threshold.
     """
 
     def __init__(self, o: np.ndarray, r: np.ndarray, rho: np.ndarray):
         n = len(o)
         rho = np.asarray(rho, float) / math.sqrt(2.0)         # Frobenius -> spectral norm
         self._rho, self._o, self._r = rho, o, r               # (F,), (N, F, 3), (N, F, 9)
-        st = (np.linalg.norm(np.diff(o, axis=0), axis=2)
-              + rho * np.linalg.norm(np.diff(r, axis=0), axis=2))     # (N-1, F)
+        do, dr = np.diff(o, axis=0), np.diff(r, axis=0)
+        st = (np.sqrt(np.einsum("nfi,nfi->nf", do, do))
+              + rho * np.sqrt(np.einsum("nfi,nfi->nf", dr, dr)))     # (N-1, F)
         # arc[m, f]: the bound summed from sample 0 to m (the motion from i to m is at
         # most arc[m] - arc[i]); plus the largest one-sample step, for the motion
         # between samples.
@@ -586,36 +587,37 @@ class _BodyMotion:
         self.n = n
 
     @classmethod
-    def of_arm(cls, model, q: np.ndarray, self_pairs) -> tuple["_BodyMotion", "_BodyMotion"]:
-        """(motion in A of each arm geometry's bounding sphere, motion of body b in body
-        a's frame for each (a, b) in self_pairs): the bounds for obstacle pairs (per
-        geometry) and for the arm's own pairs (per pair of bodies)."""
+    def of_arm(cls, model, q: np.ndarray, self_pairs) -> "_BodyMotion":
+        """One entry per arm geometry (the motion in A of its bounding sphere: the bound
+        for obstacle pairs), then one per (a, b) in self_pairs (the motion of body b in
+        body a's frame: the bound for the arm's own pairs)."""
         from ..kinematics import forward_kinematics
         p, R = forward_kinematics(q, model.robot.link_lengths_m)
         n = len(q)
         _, body, centre, radius = model.geometry_spheres()
         Rg = R[:, body + 1]                                   # (N, G, 3, 3)
-        o = p[:, body] + np.einsum("ngij,gj->ngi", Rg, centre)
-        world = cls(o, Rg.reshape(n, len(body), 9), radius)
+        o_world = p[:, body] + (Rg @ centre[:, :, None])[..., 0]
         rho = model.body_radii()
         a = np.array([k for k, _ in self_pairs])
         b = np.array([k for _, k in self_pairs])
         Rt = np.swapaxes(R[:, a + 1], -1, -2)                 # (N, P, 3, 3)
-        o = np.einsum("npij,npj->npi", Rt, p[:, b] - p[:, a])
-        r = (Rt @ R[:, b + 1]).reshape(n, len(a), 9)
-        return world, cls(o, r, rho[b])
+        o_rel = (Rt @ (p[:, b] - p[:, a])[..., None])[..., 0]
+        r_rel = Rt @ R[:, b + 1]
+        o = np.concatenate([o_world, o_rel], axis=1)
+        r = np.concatenate([Rg, r_rel], axis=1).reshape(n, len(body) + len(a), 9)
+        return cls(o, r, np.concatenate([radius, rho[b]]))
 
     def first_exceeding(self, i: int, limits: np.ndarray) -> int:
-        """The first sample m > i where some entry f's bound from i exceeds limits[f]."""
-        f = np.nonzero(np.isfinite(limits))[0]
-        if len(f) == 0:
+        """The first sample m > i where some entry f's bound from i exceeds limits[f]
+        (entries with an infinite limit never do)."""
+        if i + 1 >= self.n:
             return self.n
         arc = self._arc
-        threshold = arc[i, f] + limits[f] - self._slack[f]
+        threshold = arc[i] + (limits - self._slack)
         # arc is non-decreasing down each column: the first row past any threshold.
-        over = (arc[i + 1:, f] > threshold).any(axis=1)
-        m = i + 1 + int(np.argmax(over)) if over.any() else self.n
-        return max(m, i + 1)
+        over = (arc[i + 1:] > threshold).any(axis=1)
+        k = int(over.argmax())
+        return i + 1 + k if over[k] else self.n
 
 
 def check_collisions(model, traj, target: str | None, *, clearance_m: float = 0.001,
@@ -642,18 +644,42 @@ def check_collisions(model, traj, target: str | None, *, clearance_m: float = 0.
     q = traj.vector_values(t).T
     self_keys = [(k, k2) for k in range(5) for k2 in range(k + 1, 5)]
     row = {k: i for i, k in enumerate(self_keys)}
-    motion, relative = _BodyMotion.of_arm(model, q, self_keys)
+    motion = _BodyMotion.of_arm(model, q, self_keys)
     geometry = model.geometry_spheres()[0]
     num_geometries = len(geometry)
+    num_entries = num_geometries + len(self_keys)
+    arm_body = model._arm_body
     ctx = model.plant_context(target)
-    port = model.plant.get_geometry_query_input_port()
+    plant = model.plant
+    port = plant.get_geometry_query_input_port()
     state = dict(closest=cap_m, ids=None)
     n = len(t)
+    column = {}          # (id a, id b) -> its entry in the motion bound (-1: not the arm's)
 
-    def budget(pairs, i, j, limits):
-        """Fold pairs [(d, key, ids)] at sample i into per-geometry obstacle limits and the
-        self pairs' limits (`self_limits`, by family)."""
-        for d, key, ids in pairs:
+    def column_of(ids):
+        ka, kb = arm_body.get(ids[0]), arm_body.get(ids[1])
+        if ka is None and kb is None:
+            return -1
+        if ka is None or kb is None:
+            return geometry[ids[0] if ka is not None else ids[1]]
+        return num_geometries + row[(ka, kb) if ka < kb else (kb, ka)]
+
+    def full_query(i):
+        """[(d, entry, ids)] of the arm's pairs within cap_m at sample i."""
+        plant.SetPositions(ctx, q[i])
+        out = []
+        for pair in port.Eval(ctx).ComputeSignedDistancePairwiseClosestPoints(cap_m):
+            ids = (pair.id_A, pair.id_B)
+            c = column.get(ids)
+            if c is None:
+                c = column[ids] = column_of(ids)
+            if c >= 0:
+                out.append((pair.distance, c, ids))
+        return out
+
+    def budget(pairs, i, limits):
+        """Fold pairs [(d, entry, ids)] at sample i into the entries' limits."""
+        for d, c, ids in pairs:
             if d < state["closest"]:
                 state["closest"], state["ids"] = d, ids
             if d < clearance_m:
@@ -661,33 +687,24 @@ def check_collisions(model, traj, target: str | None, *, clearance_m: float = 0.
                 raise PathCollisionError(
                     f"the swing brings {a} within {d * 1e3:.1f} mm of {b} at "
                     f"t = {t[i]:.3f} s (clearance {clearance_m * 1e3:.1f} mm); refused")
-            if key[0] is None:
-                g = geometry.get(ids[0], geometry.get(ids[1]))
-                limits[g] = min(limits[g], d - clearance_m)
-            else:
-                self_limits[row[key]] = min(self_limits[row[key]], d - clearance_m)
-        return j
+            if d - clearance_m < limits[c]:
+                limits[c] = d - clearance_m
 
-    i, queries, full_queries = 0, 0, 0
+    i, queries = 0, 0
     while True:
         # Full query at i: the far pairs' budget runs from here to j_far.
-        pairs = model.close_pairs(q[i], target, cap_m)
+        pairs = full_query(i)
         queries += 1
-        full_queries += 1
         near = [p for p in pairs if p[0] < fine_m]
-        far_limits = np.full(num_geometries, cap_m - clearance_m)
-        self_limits = np.full(len(self_keys), cap_m - clearance_m)
-        j_far = budget([p for p in pairs if p[0] >= fine_m], i, n, far_limits)
-        j_far = min(j_far, motion.first_exceeding(i, far_limits),
-                    relative.first_exceeding(i, self_limits))
+        limits = np.full(num_entries, cap_m - clearance_m)
+        budget([p for p in pairs if p[0] >= fine_m], i, limits)
+        j_far = motion.first_exceeding(i, limits)
         while True:
-            limits = np.full(num_geometries, np.inf)
-            self_limits = np.full(len(self_keys), np.inf)
-            j = budget(near, i, j_far, limits)
-            if np.isfinite(limits).any():
+            j = j_far
+            if near:
+                limits = np.full(num_entries, np.inf)
+                budget(near, i, limits)
                 j = min(j, motion.first_exceeding(i, limits))
-            if np.isfinite(self_limits).any():
-                j = min(j, relative.first_exceeding(i, self_limits))
             if i == n - 1:
                 return queries, state["closest"], (model.pair_names(state["ids"])
                                                    if state["ids"] else None)
@@ -695,8 +712,8 @@ def check_collisions(model, traj, target: str | None, *, clearance_m: float = 0.
             if i >= j_far - 1 or not near:
                 break
             # Fine query: only the near pairs, each on its own.
-            model.plant.SetPositions(ctx, q[i])
+            plant.SetPositions(ctx, q[i])
             query = port.Eval(ctx)
-            near = [(query.ComputeSignedDistancePairClosestPoints(*ids).distance, key, ids)
-                    for _, key, ids in near]
+            near = [(query.ComputeSignedDistancePairClosestPoints(*ids).distance, c, ids)
+                    for _, c, ids in near]
             queries += 1
