@@ -560,8 +560,8 @@ def _first_exceeding(bound: np.ndarray, limit: float) -> int:
 
 
 class _BodyMotion:
-    """How far any point of each arm body moves from sample i on [m] (in A, or relative
-    to another arm body), from the package's vectorised forward kinematics at every
+    """How far any point of each arm geometry moves from sample i on [m] (in A, or
+    relative to a lower arm body), from the package's vectorised forward kinematics at every
     sample (true angles q, N x 5).
 
     A point x of body k within rho of a point c fixed in the body (p = p_k + R_k c)
@@ -572,40 +572,54 @@ class _BodyMotion:
     budget runs out is one comparison of every later sample against a threshold.
     """
 
-    def __init__(self, o: np.ndarray, r: np.ndarray, rho: np.ndarray):
-        n = len(o)
-        rho = np.asarray(rho, float) / math.sqrt(2.0)         # Frobenius -> spectral norm
-        self._rho, self._o, self._r = rho, o, r               # (F,), (N, F, 3), (N, F, 9)
-        do, dr = np.diff(o, axis=0), np.diff(r, axis=0)
-        st = (np.sqrt(np.einsum("nfi,nfi->nf", do, do))
-              + rho * np.sqrt(np.einsum("nfi,nfi->nf", dr, dr)))     # (N-1, F)
+    def __init__(self, st: np.ndarray):
+        """st[m, f]: bound on entry f's motion from sample m to m + 1 [m], (N-1, F)."""
+        n, num = len(st) + 1, st.shape[1]
         # arc[m, f]: the bound summed from sample 0 to m (the motion from i to m is at
         # most arc[m] - arc[i]); plus the largest one-sample step, for the motion
         # between samples.
-        self._arc = np.concatenate([np.zeros((1, len(rho))), np.cumsum(st, axis=0)])
-        self._slack = st.max(axis=0) if len(st) else np.zeros(len(rho))
+        self._arc = np.concatenate([np.zeros((1, num)), np.cumsum(st, axis=0)])
+        self._slack = st.max(axis=0) if len(st) else np.zeros(num)
         self.n = n
+
+    @staticmethod
+    def _norms(x: np.ndarray) -> np.ndarray:
+        """|x[m + 1] - x[m]| over the last axis (Frobenius for flattened matrices)."""
+        d = np.diff(x, axis=0)
+        return np.sqrt(np.einsum("n...i,n...i->n...", d, d))
 
     @classmethod
     def of_arm(cls, model, q: np.ndarray, self_pairs) -> "_BodyMotion":
         """One entry per arm geometry (the motion in A of its bounding sphere: the bound
-        for obstacle pairs), then one per (a, b) in self_pairs (the motion of body b in
-        body a's frame: the bound for the arm's own pairs)."""
+        for obstacle pairs), then one per (a, g) in self_pairs, arm body a below the
+        body of geometry g (the motion of g's bounding sphere in body a's frame: the
+        bound for the arm's own pairs, a geometry of body a against g)."""
         from ..kinematics import forward_kinematics
         p, R = forward_kinematics(q, model.robot.link_lengths_m)
         n = len(q)
         _, body, centre, radius = model.geometry_spheres()
+        rho = radius / math.sqrt(2.0)                         # Frobenius -> spectral norm
         Rg = R[:, body + 1]                                   # (N, G, 3, 3)
-        o_world = p[:, body] + (Rg @ centre[:, :, None])[..., 0]
-        rho = model.body_radii()
-        a = np.array([k for k, _ in self_pairs])
-        b = np.array([k for _, k in self_pairs])
-        Rt = np.swapaxes(R[:, a + 1], -1, -2)                 # (N, P, 3, 3)
-        o_rel = (Rt @ (p[:, b] - p[:, a])[..., None])[..., 0]
-        r_rel = Rt @ R[:, b + 1]
-        o = np.concatenate([o_world, o_rel], axis=1)
-        r = np.concatenate([Rg, r_rel], axis=1).reshape(n, len(body) + len(a), 9)
-        return cls(o, r, np.concatenate([radius, rho[b]]))
+        o_world = p[:, body] + np.einsum("ngij,gj->ngi", Rg, centre)
+        turn = cls._norms(R[:, 1:].reshape(n, 5, 9))          # (N-1, 5) per body
+        st_world = cls._norms(o_world) + rho * turn[:, body]
+        a = np.array([k for k, _ in self_pairs], dtype=int)
+        g = np.array([k for _, k in self_pairs], dtype=int)
+        b = body[g]
+        # Body b's rotation in a's frame is the same for all of b's geometries: one
+        # per pair of bodies.
+        pairs = sorted(set(zip(a.tolist(), b.tolist())))
+        index = {ab: i for i, ab in enumerate(pairs)}
+        pa = np.array([x for x, _ in pairs], dtype=int)
+        pb = np.array([y for _, y in pairs], dtype=int)
+        Rt = np.swapaxes(R[:, pa + 1], -1, -2)               # (N, pairs, 3, 3)
+        R_rel = Rt @ R[:, pb + 1]
+        t_rel = (Rt @ (p[:, pb] - p[:, pa])[..., None])[..., 0]
+        turn_rel = cls._norms(R_rel.reshape(n, len(pairs), 9))
+        k = np.array([index[(x, y)] for x, y in zip(a.tolist(), b.tolist())], dtype=int)
+        o_rel = t_rel[:, k] + np.einsum("npij,pj->npi", R_rel[:, k], centre[g])
+        st_rel = cls._norms(o_rel) + rho[g] * turn_rel[:, k]
+        return cls(np.concatenate([st_world, st_rel], axis=1))
 
     def first_exceeding(self, i: int, limits: np.ndarray) -> int:
         """The first sample m > i where some entry f's bound from i exceeds limits[f]
@@ -627,8 +641,9 @@ def check_collisions(model, traj, target: str | None, *, clearance_m: float = 0.
     Two bodies d apart cannot touch while their relative motion moves no point
     more than d - clearance. That motion is bounded from the forward kinematics at
     every dense sample (`_BodyMotion`): for an obstacle against an arm geometry, how
-    far its bounding sphere has moved and turned in A since the query; between arm bodies a
-    and b, how far b's frame has moved and turned in a's frame. So each distance
+    far its bounding sphere has moved and turned in A since the query; between a geometry
+    of arm body a and one of a higher body b, how far the latter's bounding sphere has
+    moved and turned in a's frame. So each distance
     query certifies the path up to the first sample where some pair's bound is used
     up, and the next query goes there.
 
@@ -642,11 +657,11 @@ def check_collisions(model, traj, target: str | None, *, clearance_m: float = 0.
     """
     t = _times(traj, dt_s)
     q = traj.vector_values(t).T
-    self_keys = [(k, k2) for k in range(5) for k2 in range(k + 1, 5)]
+    geometry, body = model.geometry_spheres()[:2]
+    num_geometries = len(geometry)
+    self_keys = [(k, g) for g in range(num_geometries) for k in range(body[g])]
     row = {k: i for i, k in enumerate(self_keys)}
     motion = _BodyMotion.of_arm(model, q, self_keys)
-    geometry = model.geometry_spheres()[0]
-    num_geometries = len(geometry)
     num_entries = num_geometries + len(self_keys)
     arm_body = model._arm_body
     ctx = model.plant_context(target)
@@ -662,7 +677,11 @@ def check_collisions(model, traj, target: str | None, *, clearance_m: float = 0.
             return -1
         if ka is None or kb is None:
             return geometry[ids[0] if ka is not None else ids[1]]
-        return num_geometries + row[(ka, kb) if ka < kb else (kb, ka)]
+        if ka == kb:              # cannot move relative to each other: any bound holds
+            return geometry[ids[0]]
+        # The geometry of the higher body, moving in the lower body's frame.
+        return num_geometries + (row[(ka, geometry[ids[1]])] if ka < kb
+                                 else row[(kb, geometry[ids[0]])])
 
     def full_query(i):
         """[(d, entry, ids)] of the arm's pairs within cap_m at sample i."""
