@@ -108,7 +108,7 @@ class HitMonitor(LeafSystem):
         - contacts
 
     ``contacts``: list[Contact] sorted by time, one per contact episode of an
-    arm-part/other-part pair (the first `max_episodes` of each pair), so one
+    arm-part/other-part pair (the other part may be the arm's own, a foul) (the first `max_episodes` of each pair), so one
     run can hold several strikes (see `contacts_between`). Reading the plant's
     own (sampled) contact results costs almost nothing; a contact is a
     penetration the contact solver resolved.
@@ -148,9 +148,13 @@ class HitMonitor(LeafSystem):
         self._other_ids = sorted((g for g in self._names if g not in self._arm),
                                  key=lambda g: g.get_value())
         self._row = {}
+        for ga in self._arm_ids:
+            for gb in self._other_ids:
+                self._row[(ga, gb)] = len(self._row)
+        # The arm touching itself (pairs the plant does not filter) is a foul too.
         for i, ga in enumerate(self._arm_ids):
-            for j, gb in enumerate(self._other_ids):
-                self._row[(ga, gb)] = i * len(self._other_ids) + j
+            for gb in self._arm_ids[i + 1:]:
+                self._row[(ga, gb)] = len(self._row)
         self._episodes = max_episodes
         self._cols = max_episodes * _EPISODE + 1
         self._rejoin_s = rejoin_s
@@ -174,9 +178,9 @@ class HitMonitor(LeafSystem):
             info = results.point_pair_contact_info(i)
             pair = info.point_pair()
             a, b = pair.id_A, pair.id_B
-            if (a in self._arm) == (b in self._arm):
+            if a not in self._arm and b not in self._arm:
                 continue
-            if b in self._arm:
+            if b in self._arm and (a not in self._arm or b.get_value() < a.get_value()):
                 a, b = b, a
             row = self._row[(a, b)]
             if row in touching:

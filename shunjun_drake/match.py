@@ -190,7 +190,7 @@ class MatchResult:
     sim_wall_s: float = 0.0
 
 
-def sensing_margins(margin_m: float) -> "PlannerOptions":
+def sensing_margins(margin_m: float, dwell_s: float = 0.08) -> "PlannerOptions":
     """Planner options that allow for `margin_m` of sensing and calibration error.
 
     The planner's defaults suit exactly known targets (3 mm deep, 1 mm path
@@ -198,12 +198,16 @@ def sensing_margins(margin_m: float) -> "PlannerOptions":
     few mm off, so aim deeper and keep the swing further from the obstacles.
     The strike posture's own clearance stays the planner's (the kote sits
     between the opponent's tsuba and forearm: more would leave no posture).
+    The posture is held `dwell_s` on the target: servos at their limits lag
+    the time-optimal swing by a few mm at the reversal, and a longer press
+    lets them arrive.
     """
     from .planning.ik import IkOptions
     from .planning.planner import PlannerOptions
     base = PlannerOptions()
     return dataclasses.replace(
         base, path_clearance_m=max(base.path_clearance_m, margin_m),
+        dwell_s=max(base.dwell_s, dwell_s),
         ik=dataclasses.replace(base.ik, depth_m=max(base.ik.depth_m, margin_m + 0.003),
                                depth_tolerance_m=max(base.ik.depth_tolerance_m, 0.002)))
 
@@ -296,7 +300,7 @@ class DemoOptions:
     # Seed of the strategy's random choices.
     seed: int = 0
     # Sensing and calibration error the strikes allow for [m] (aim deeper, keep clear).
-    margin_m: float = 0.002
+    margin_m: float = 0.0
 
 
 def run_match_demo(scenario: Scenario, *, options: DemoOptions | None = None, meshcat=None,

@@ -87,6 +87,8 @@ class Part:
     mass_kg: float = 0.0
     collide: bool = True
     visual: bool = True
+    # Coulomb friction of the collision geometry (None: Drake's default).
+    friction: float | None = None
 
     def unit_inertia(self) -> UnitInertia:
         if self.kind == "box":
@@ -102,7 +104,13 @@ class Part:
         if self.visual:
             out.append(f'<visual name="{self.name}">{pose}{geom}{_material(self.rgba)}</visual>')
         if self.collide:
-            out.append(f'<collision name="{self.name}">{pose}{geom}</collision>')
+            props = ""
+            if self.friction is not None:
+                props = ("<drake:proximity_properties>"
+                         f"<drake:mu_dynamic>{self.friction:.3g}</drake:mu_dynamic>"
+                         f"<drake:mu_static>{self.friction:.3g}</drake:mu_static>"
+                         "</drake:proximity_properties>")
+            out.append(f'<collision name="{self.name}">{pose}{geom}{props}</collision>')
         return "".join(out)
 
 
@@ -143,6 +151,10 @@ SHINAI_VALID = "shinai_valid"
 SHINAI_OTHER = ("shinai_shaft", "hilt", "tsuba")
 CALIBRATION_MARKER = "calibration_marker"
 ALUMINIUM = (0.72, 0.74, 0.78, 1.0)
+#: Friction of the resin shinai and of the targets' padding (an estimate; with
+#: Drake's default of 1 a shinai pressed into a target could wedge there).
+SHINAI_FRICTION = 0.2
+TARGET_FRICTION = 0.3
 SERVO_BLACK = (0.12, 0.12, 0.14, 1.0)
 SHINAI_WHITE = (0.92, 0.9, 0.82, 1.0)
 MARKER_GREEN = (0.1, 0.8, 0.25, 1.0)
@@ -191,9 +203,11 @@ def _arm_parts(params: RobotParams, marker: bool) -> list[list[Part]]:
              mass_kg=0.015),
         Part("shinai_shaft", "cylinder", (rs, L4 - v - shaft_start),
              (0, 0, (shaft_start + L4 - v) / 2), rgba=SHINAI_WHITE,
-             mass_kg=0.06 * (L4 - v - shaft_start) / (L4 - shaft_start)),
+             mass_kg=0.06 * (L4 - v - shaft_start) / (L4 - shaft_start),
+             friction=SHINAI_FRICTION),
         Part(SHINAI_VALID, "cylinder", (rs, v), (0, 0, L4 - v / 2),
-             rgba=(0.95, 0.93, 0.86, 1), mass_kg=0.06 * v / (L4 - shaft_start)),
+             rgba=(0.95, 0.93, 0.86, 1), mass_kg=0.06 * v / (L4 - shaft_start),
+             friction=SHINAI_FRICTION),
     ]
     if marker:
         shinai.append(Part(CALIBRATION_MARKER, "sphere", (0.015,), (0, 0, L4),
@@ -316,13 +330,13 @@ def opponent_parts() -> list[Part]:
         Part("body", "box", (0.10, 0.14, 0.20), (0, 0, 0.20), rgba=GREY, mass_kg=0.8),
         Part("neck", "cylinder", (0.02, 0.05), (0.01, 0, 0.325), rgba=GREY, mass_kg=0.05),
         Part("men", "sphere", (0.045,), (0.035, 0, 0.38), rgba=TARGET_RGBA["men"],
-             mass_kg=0.1),
+             mass_kg=0.1, friction=TARGET_FRICTION),
         Part("do", "cylinder", (0.04, 0.12), (0.085, 0, 0.20), rgba=TARGET_RGBA["do"],
-             mass_kg=0.1),
+             mass_kg=0.1, friction=TARGET_FRICTION),
         Part("forearm", "box", (0.11, 0.025, 0.025), (0.045, -0.09, 0.24), rgba=GREY,
              mass_kg=0.1),
         Part("kote", "cylinder", (0.022, 0.06), tuple(_OPP_KOTE), (0, math.pi / 2, 0),
-             rgba=TARGET_RGBA["kote"], mass_kg=0.05),
+             rgba=TARGET_RGBA["kote"], mass_kg=0.05, friction=TARGET_FRICTION),
         Part("tsuba", "cylinder", (0.035, 0.006), tuple(tsuba_c), _along(d),
              rgba=(0.1, 0.1, 0.1, 1), mass_kg=0.02),
         Part("shinai", "cylinder", (0.011, shinai_len), tuple(shinai_c), _along(d),
