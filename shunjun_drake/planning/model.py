@@ -109,6 +109,13 @@ class PlanningModel:
                     GeometrySet(self._shinai_valid),
                     GeometrySet(self._geometry(scene.OPPONENT_MODEL_NAME, target))))
             self._contexts[target] = ctx
+        # The path check's per-geometry bounding spheres (~2 ms of SceneGraph queries):
+        # built with the model, not in its first plan. Should they disagree with the
+        # forward kinematics, the check raises when it needs them.
+        try:
+            self.geometry_spheres()
+        except RuntimeError:
+            pass
 
     # ------------------------------------------------------------------
     def _geometry(self, model: str, part: str):
