@@ -628,10 +628,17 @@ class _BodyMotion:
             return self.n
         arc = self._arc
         threshold = arc[i] + (limits - self._slack)
-        # arc is non-decreasing down each column: the first row past any threshold.
-        over = (arc[i + 1:] > threshold).any(axis=1)
-        k = int(over.argmax())
-        return i + 1 + k if over[k] else self.n
+        # arc is non-decreasing down each column: the first row past any threshold,
+        # looked for in windows (a budget mostly lasts tens of samples).
+        lo, width = i + 1, 64
+        while lo < self.n:
+            hi = min(lo + width, self.n)
+            over = (arc[lo:hi] > threshold).any(axis=1)
+            k = int(over.argmax())
+            if over[k]:
+                return lo + k
+            lo, width = hi, 4 * width
+        return self.n
 
 
 def check_collisions(model, traj, target: str | None, *, clearance_m: float = 0.001,
