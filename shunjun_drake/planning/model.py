@@ -114,6 +114,7 @@ class PlanningModel:
         # forward kinematics, the check raises when it needs them.
         try:
             self.geometry_spheres()
+            self.arm_self_entries()
         except RuntimeError:
             pass
 
@@ -278,6 +279,29 @@ class PlanningModel:
                                    f"by {err:.2e} m; the FK-based path check cannot be used")
             self._geometry_spheres = ({g: n for n, g in enumerate(gids)}, body, centre, radius)
         return self._geometry_spheres
+
+    def arm_self_entries(self) -> list[tuple[int, int]]:
+        """(arm body a, index g of a geometry of a higher body) for every pair of the arm's
+        own geometries the collision filter lets through (the same in every context:
+        the targets' filters only let the shinai touch the opponent)."""
+        if getattr(self, "_arm_self_entries", None) is None:
+            index, body = self.geometry_spheres()[:2]
+            ctx = self.plant_context(None)
+            self.plant.SetPositions(ctx, 0.5 * (self.lower_true + self.upper_true))
+            query = self.plant.get_geometry_query_input_port().Eval(ctx)
+            inspector = query.inspector()
+            entries = set()
+            gids = sorted(self.arm_geometries, key=lambda g: g.get_value())
+            for n, ga in enumerate(gids):
+                for gb in gids[n + 1:]:
+                    if inspector.CollisionFiltered(ga, gb):
+                        continue
+                    ka, kb = self._arm_body[ga], self._arm_body[gb]
+                    if ka == kb:
+                        continue
+                    entries.add((ka, index[gb]) if ka < kb else (kb, index[ga]))
+            self._arm_self_entries = sorted(entries, key=lambda e: (e[1], e[0]))
+        return self._arm_self_entries
 
     def pair_names(self, ids) -> tuple[str, str]:
         return tuple("::".join(self.geometry_names[g]) for g in ids)

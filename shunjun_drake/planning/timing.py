@@ -641,8 +641,23 @@ class _BodyMotion:
         return self.n
 
 
+class _UnlistedPair(Exception):
+    """A pair of the arm's own geometries not in model.arm_self_entries() came up."""
+
+
 def check_collisions(model, traj, target: str | None, *, clearance_m: float = 0.001,
                      dt_s: float = 1e-3, cap_m: float = 0.05, fine_m: float = 0.025):
+    """Conservative advancement along traj (true angles); see `_check_collisions`."""
+    kw = dict(clearance_m=clearance_m, dt_s=dt_s, cap_m=cap_m, fine_m=fine_m)
+    try:
+        return _check_collisions(model, traj, target, **kw)
+    except _UnlistedPair:
+        return _check_collisions(model, traj, target, all_self_pairs=True, **kw)
+
+
+def _check_collisions(model, traj, target: str | None, *, clearance_m: float = 0.001,
+                      dt_s: float = 1e-3, cap_m: float = 0.05, fine_m: float = 0.025,
+                      all_self_pairs: bool = False):
     """Conservative advancement along traj (true angles) in target's filtered context.
 
     Two bodies d apart cannot touch while their relative motion moves no point
@@ -666,7 +681,9 @@ def check_collisions(model, traj, target: str | None, *, clearance_m: float = 0.
     q = traj.vector_values(t).T
     geometry, body = model.geometry_spheres()[:2]
     num_geometries = len(geometry)
-    self_keys = [(k, g) for g in range(num_geometries) for k in range(body[g])]
+    # The arm's own pairs the filter lets through; every one, should another turn up.
+    self_keys = (model.arm_self_entries() if not all_self_pairs else
+                 [(k, g) for g in range(num_geometries) for k in range(body[g])])
     row = {k: i for i, k in enumerate(self_keys)}
     motion = _BodyMotion.of_arm(model, q, self_keys)
     num_entries = num_geometries + len(self_keys)
@@ -687,8 +704,10 @@ def check_collisions(model, traj, target: str | None, *, clearance_m: float = 0.
         if ka == kb:              # cannot move relative to each other: any bound holds
             return geometry[ids[0]]
         # The geometry of the higher body, moving in the lower body's frame.
-        return num_geometries + (row[(ka, geometry[ids[1]])] if ka < kb
-                                 else row[(kb, geometry[ids[0]])])
+        key = (ka, geometry[ids[1]]) if ka < kb else (kb, geometry[ids[0]])
+        if key not in row:
+            raise _UnlistedPair
+        return num_geometries + row[key]
 
     def full_query(i):
         """[(d, entry, ids)] of the arm's pairs within cap_m at sample i."""
