@@ -38,6 +38,15 @@ def _as_lengths5(lengths) -> np.ndarray:
 def _axis_rotation(axis: str, theta: np.ndarray) -> np.ndarray:
     """Rotation matrices (..., 3, 3) about x or z, elementwise over theta."""
     c, s = np.cos(theta), np.sin(theta)
+    if theta.dtype != object:  # floats: fill a preallocated array (several times faster)
+        R = np.zeros(np.shape(theta) + (3, 3))
+        i, j, k = (1, 2, 0) if axis == "x" else (0, 1, 2)
+        R[..., k, k] = 1.0
+        R[..., i, i] = c
+        R[..., j, j] = c
+        R[..., i, j] = -s
+        R[..., j, i] = s
+        return R
     one = c * 0 + 1
     zero = c * 0
     if axis == "x":
