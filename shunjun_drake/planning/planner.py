@@ -237,6 +237,13 @@ def _time_plan(model, request, side, postures_servo, posture, parametrizer, opti
         approach, report = certify(approach, robot.lower, robot.upper, v, a,
                                    dt_s=options.check_dt_s)
         contact = _contact_time(model, approach, posture)
+        if request.technique == "tsuki":
+            from_tip = _tsuki_first_touch_from_tip(model, approach, posture)
+            if from_tip > TSUKI_FIRST_TOUCH_FROM_TIP_M:
+                errors.append(InfeasibleTimingError(
+                    f"{geometry} path: the shinai would first touch the men "
+                    f"{from_tip * 1e3:.0f} mm from its tip (a tsuki lands with the tip)"))
+                continue
         if contact > options.max_contact_ratio * bound:
             errors.append(InfeasibleTimingError(
                 f"{geometry} path: contact at {contact:.3f} s is {contact / bound:.3f}x the "
@@ -373,6 +380,34 @@ def _contact_time(model, approach, posture: StrikePosture, dt_s: float = 1e-3) -
         gap = np.linalg.norm(C - foot, axis=1) - radius - robot.shinai_radius_m
     hit = np.nonzero(gap <= 0)[0]
     return float(t[hit[0]]) if len(hit) else T
+
+
+#: A tsuki must land with the tip (hits.TSUKI_TIP_TOLERANCE_M = 2 cm); the model's
+#: first touch must be within this of the tip, leaving room for the servos' lag.
+TSUKI_FIRST_TOUCH_FROM_TIP_M = 0.012
+
+
+def _tsuki_first_touch_from_tip(model, approach, posture: StrikePosture) -> float:
+    """Where along the shinai (from the tip) the valid part first touches the men [m].
+
+    The tip is aimed at the men, but a swing that comes in from the side can
+    touch it first with the side of the shinai: a wrong-part tsuki.
+    """
+    from ..kinematics import forward_kinematics
+    robot = model.robot
+    T = approach.end_time()
+    t = np.linspace(max(0.0, T - 0.2), T, 201)
+    q = approach.vector_values(t).T
+    p, R = forward_kinematics(q, robot.lengths3_m, robot.offsets)
+    u = np.linspace(0.0, robot.valid_part_m, 41)                    # back from the tip
+    pts = p[:, 5][:, None, :] - u[None, :, None] * R[:, 5, :, 2][:, None, :]
+    gap = (np.linalg.norm(pts - posture.target_A, axis=2) - model.shapes["men"].radius_m
+           - robot.shinai_radius_m)
+    touching = np.nonzero((gap <= 0).any(axis=1))[0]
+    if not len(touching):
+        return 0.0
+    k = touching[0]
+    return float(u[np.argmin(gap[k])])
 
 
 def posture_target_name(posture: StrikePosture) -> str:
