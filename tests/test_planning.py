@@ -63,6 +63,48 @@ def test_men_posture_hits_the_aim(model):
     assert plan.contact_time_s <= plan.strike_time_s < plan.duration_s
 
 
+@pytest.mark.parametrize("technique", ["men", "kote", "do", "tsuki"])
+def test_swing_goes_no_deeper_than_the_aim(model, technique):
+    """The valid part never goes into the target deeper than the aimed depth + 4 mm
+    along the swing (a tsuki is a thrust: it does not sweep through the men first)."""
+    from shunjun_drake.planning.planner import PlannerOptions, deepest_penetration
+    from shunjun_drake.planning.timing import HermiteSpline
+    plan = plan_strike(StrikeRequest(technique, list(target(model, technique)), request_id=1),
+                       model=model)
+    opts = PlannerOptions()
+    limit = opts.ik.depth_m + opts.max_overshoot_m
+    assert plan.figures["deepest_penetration_m"] <= limit
+    approach = HermiteSpline.from_trajectory(plan.trajectory)
+
+    class Approach:                      # the swing up to the strike posture
+        def end_time(self):
+            return plan.strike_time_s
+
+        def vector_values(self, t):
+            return approach.vector_values(t)
+
+    depth, _ = deepest_penetration(model, Approach(), plan.posture, dt_s=2e-4)
+    assert depth <= limit + 2e-4
+    if technique == "tsuki":
+        # Drawn back along the shinai before the thrust: over its last 50 mm the tip
+        # keeps within 8 mm of the thrust line and the shinai its direction (2 deg).
+        t = np.linspace(0.0, plan.strike_time_s, 2000)
+        p, R = forward_kinematics(plan.trajectory.vector_values(t).T, model.robot.lengths3_m,
+                                  model.robot.offsets)
+        e = p[:, 5] - p[-1, 5]
+        axis = R[-1, 5, :, 2]
+        k = np.nonzero(np.linalg.norm(e, axis=1) > 0.05)[0][-1] + 1
+        along = e[k:] @ axis
+        assert np.linalg.norm(e[k:] - along[:, None] * axis, axis=1).max() < 0.008
+        assert np.degrees(np.arccos(np.clip(R[k:, 5, :, 2] @ axis, -1, 1))).max() < 2.0
+        assert plan.strike_time_s - t[k] > 0.05     # a thrust, not a blip
+    # A swing deeper than allowed is refused.
+    out = try_plan_strike(StrikeRequest(technique, list(target(model, technique)),
+                                        request_id=1), model=model,
+                          options=PlannerOptions(max_overshoot_m=-0.002))
+    assert isinstance(out, Unreachable) and "mm into the" in out.message
+
+
 def test_plan_within_limits_and_at_rest(model):
     plan = plan_strike(StrikeRequest("tsuki", list(target(model, "tsuki")), request_id=1),
                        model=model)

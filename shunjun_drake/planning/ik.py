@@ -69,6 +69,10 @@ class IkOptions:
     wrist_weight: float = 100.0
     # Weight of the pull toward the start posture [1/rad^2].
     posture_weight: float = 0.01
+    # Tsuki: weight of the pull of the twists (upper arm, forearm) toward 0, so the
+    # strike posture is a thrust in the arm's pitch plane, not a twisted reach
+    # round the side of the men [1/rad^2].
+    tsuki_twist_weight: float = 1.0
     # Solve from at most this many starts.
     max_starts: int = 6
     # When no start converges clear, retry this many of them from their solution
@@ -280,6 +284,11 @@ def _solve_once(model, spec, target_A, q0, options, *, orientation=True, collisi
         prog.AddCost(_WristCost(model, target_A, ell, options.wrist_weight), q).evaluator(
         ).set_description("seed wrist term")
         prog.AddQuadraticErrorCost(options.posture_weight * np.eye(len(q)), q0, q)
+        if spec.contact == "tip" and options.tsuki_twist_weight > 0:
+            W = np.zeros((len(q), len(q)))
+            W[1, 1] = W[3, 3] = options.tsuki_twist_weight
+            prog.AddQuadraticErrorCost(W, np.zeros(len(q)), q).evaluator().set_description(
+                "tsuki: twists toward 0")
     prog.SetInitialGuess(q, q0)
     solver = SnoptSolver()
     opts = SolverOptions()
@@ -291,7 +300,8 @@ def _solve_once(model, spec, target_A, q0, options, *, orientation=True, collisi
 
 def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side: str,
                          starts: list[tuple[str, np.ndarray]],
-                         options: IkOptions | None = None) -> StrikePosture | IkFailure:
+                         options: IkOptions | None = None,
+                         spec: TechniqueSpec | None = None) -> StrikePosture | IkFailure:
     """Find a strike posture for `technique` from `side` at target_A (A frame, m).
 
     Args:
@@ -299,9 +309,11 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
 
     Returns:
         the best re-checked posture over the starts, or an IkFailure saying why.
+
+    `spec` replaces the technique's own (e.g. one thrust direction of a tsuki).
     """
     options = options or IkOptions()
-    spec = technique_spec(technique, side)
+    spec = spec or technique_spec(technique, side)
     target_A = np.asarray(target_A, float)
     t0 = time.perf_counter()
     best, attempts, last_prog, last_result = None, [], None, None

@@ -69,6 +69,10 @@ class PlannerOptions:
     path_clearance_m: float = 0.001
     # Nearest a target may be to the shoulder [m] (inside that is the robot itself).
     min_target_distance_m: float = 0.12
+    # Refuse a swing whose valid part goes deeper into the target than the aimed
+    # depth (IkOptions.depth_m) plus this [m]: the strike lands, it does not pass
+    # through the target on the way (the simulated contact would stop it short).
+    max_overshoot_m: float = 0.004
 
 
 @dataclass
@@ -166,11 +170,12 @@ def try_plan_strike(request: StrikeRequest, *, model: PlanningModel,
     home = waypoints.home_posture
     failures = []
     for side in sides:
-        windups = waypoints.windups(request.technique, side)
+      windups = waypoints.windups(request.technique, side)
+      for spec in _spec_variants(request.technique, side):
         res = solve_strike_posture(model, request.technique, target_A, side=side,
                                    starts=_starts(model, waypoints, previous, request.technique,
                                                  side, windups[0][1]),
-                                   options=options.ik)
+                                   options=options.ik, spec=spec)
         if isinstance(res, IkFailure):
             failures.append(res)
             continue
@@ -178,8 +183,22 @@ def try_plan_strike(request: StrikeRequest, *, model: PlanningModel,
         tw = waypoints.techniques[request.technique]
         derived = (_retract_windups(model, res, tw.retract_m)
                    + _backoff_windups(model, res, tw.backoff_rad))
-        for wname, windup in derived + windups:
-            postures = np.array([home, windup, res.q_servo])
+        if spec.contact == "tip":
+            # A thrust starts from its pull-back; without one there is no thrust. The
+            # pull-back is reached via the technique's wind-ups (the shinai raised
+            # first, so it does not sweep up past the men), or directly.
+            windups_here = [
+                (f"{wn}+{n}", [wq, w]) for n, w in derived for wn, wq in windups
+                if not np.allclose(wq, home)] + [(n, [w]) for n, w in derived]
+            if not derived:
+                failures.append(IkFailure(request.technique, side, "limits",
+                                          f"thrust {np.round(spec.axis_A, 2).tolist()}: the "
+                                          f"strike posture cannot be drawn back "
+                                          f"{tw.retract_m:g} m along the shinai"))
+        else:
+            windups_here = [(n, [w]) for n, w in derived + windups]
+        for wname, via in windups_here:
+            postures = np.array([home, *via, res.q_servo])
             try:
                 plan = _time_plan(model, request, side, postures, res, parametrizer, options,
                                   check_path)
@@ -187,19 +206,32 @@ def try_plan_strike(request: StrikeRequest, *, model: PlanningModel,
                 failures.append(IkFailure(request.technique, side,
                                           "collision" if isinstance(e, PathCollisionError)
                                           else "limits", f"via {wname}: {e}"))
-                if isinstance(e, InfeasibleTimingError):
+                if isinstance(e, InfeasibleTimingError) and spec.contact != "tip":
                     break  # the limits, not the wind-up, are at fault
                 continue
             t_end = time.perf_counter()
             plan.figures.update(ik_ms=(t_ik - t0) * 1e3, timing_ms=(t_end - t_ik) * 1e3,
                                 plan_ms=(t_end - t0) * 1e3, windup=wname, ik_start=res.start,
-                                ik_attempts=len(res.attempts))
+                                ik_attempts=len(res.attempts),
+                                thrust_axis_A=(list(spec.axis_A) if spec.contact == "tip"
+                                               else None))
             return plan
     worst = failures[0]
     names = sorted({n for f in failures for n in f.infeasible_constraints})
     message = "; ".join(f"from {f.side}: {f.message}" for f in failures)
     return Unreachable(request, worst.reason, f"cannot strike {request.technique}: {message}",
                        names, failures)
+
+
+def _spec_variants(technique: str, side: str):
+    """The technique's spec, or for a thrust one spec per thrust direction, in order."""
+    import dataclasses
+    from .techniques import technique_spec
+    spec = technique_spec(technique, side)
+    if not spec.thrust_axes_A:
+        return [spec]
+    return [dataclasses.replace(spec, axis_A=a, axis_cone_deg=spec.thrust_cone_deg)
+            for a in spec.thrust_axes_A]
 
 
 def _geometries(technique: str, options: PlannerOptions) -> tuple[str, ...]:
@@ -244,6 +276,27 @@ def _time_plan(model, request, side, postures_servo, posture, parametrizer, opti
                     f"{geometry} path: the shinai would first touch the men "
                     f"{from_tip * 1e3:.0f} mm from its tip (a tsuki lands with the tip)"))
                 continue
+        t_s, depths, q_s = _penetration_profile(model, approach, posture)
+        k = int(np.argmax(depths))
+        depth, t_deep = float(depths[k]), float(t_s[k])
+        if request.technique == "tsuki" and len(postures_servo) > 2:
+            # The thrust starts at the pull-back: until the swing gets there the
+            # shinai keeps clear of the men (the servos lag the plan; a swing that
+            # grazes the men on the way touches it in the simulation).
+            k_pull = int(np.argmin(np.abs(q_s - postures_servo[-2]).max(axis=1)))
+            gap = -float(depths[:k_pull + 1].max())
+            if gap < TSUKI_CLEAR_BEFORE_THRUST_M:
+                errors.append(InfeasibleTimingError(
+                    f"{geometry} path: the shinai passes {gap * 1e3:.0f} mm from the men "
+                    f"before the thrust (keeps {TSUKI_CLEAR_BEFORE_THRUST_M * 1e3:.0f} mm)"))
+                continue
+        if depth > options.ik.depth_m + options.max_overshoot_m:
+            errors.append(InfeasibleTimingError(
+                f"{geometry} path: the shinai would go {depth * 1e3:.1f} mm into the "
+                f"{posture_target_name(posture)} at t = {t_deep:.3f} s (aimed "
+                f"{options.ik.depth_m * 1e3:.0f} mm, allowed "
+                f"{options.max_overshoot_m * 1e3:.0f} mm more)"))
+            continue
         if contact > options.max_contact_ratio * bound:
             errors.append(InfeasibleTimingError(
                 f"{geometry} path: contact at {contact:.3f} s is {contact / bound:.3f}x the "
@@ -263,13 +316,16 @@ def _time_plan(model, request, side, postures_servo, posture, parametrizer, opti
                            path_closest=pair)
         T = approach.end_time()
         final = _strike_and_back(approach, options.dwell_s)
-        figures.update(bangbang_s=bound, contact_vs_bangbang=contact / bound,
+        figures.update(bangbang_s=bound, deepest_penetration_m=depth, contact_vs_bangbang=contact / bound,
                        strike_vs_bangbang=T / bound, contact_error_m=posture.contact_error_m,
                        contact_from_tip_m=posture.contact_from_tip_m,
                        timing=getattr(parametrizer, "name", type(parametrizer).__name__),
                        geometry=geometry)
-        return StrikePlan(request, side, final, contact, T, final.end_time(), postures_servo,
-                          posture, figures)
+        # The plan's postures are home, the (last) wind-up and the strike posture; a
+        # thrust's full list (home, wind-up, pull-back, strike) is in the figures.
+        figures.update(postures_servo=np.asarray(postures_servo).tolist())
+        return StrikePlan(request, side, final, contact, T, final.end_time(),
+                          np.asarray(postures_servo)[[0, -2, -1]], posture, figures)
     collisions = [e for e in errors if isinstance(e, PathCollisionError)]
     raise (collisions[0] if collisions else errors[0])
 
@@ -387,6 +443,10 @@ def _contact_time(model, approach, posture: StrikePosture, dt_s: float = 1e-3) -
 TSUKI_FIRST_TOUCH_FROM_TIP_M = 0.012
 
 
+#: Until a tsuki's swing reaches the pull-back, the shinai keeps this far from the men.
+TSUKI_CLEAR_BEFORE_THRUST_M = 0.015
+
+
 def _tsuki_first_touch_from_tip(model, approach, posture: StrikePosture) -> float:
     """Where along the shinai (from the tip) the valid part first touches the men [m].
 
@@ -408,6 +468,40 @@ def _tsuki_first_touch_from_tip(model, approach, posture: StrikePosture) -> floa
         return 0.0
     k = touching[0]
     return float(u[np.argmin(gap[k])])
+
+
+def deepest_penetration(model, approach, posture: StrikePosture, dt_s: float = 1e-3):
+    """(depth [m], time [s]) of the deepest the valid part goes into the target along
+    the approach, the valid part being the flat-ended cylinder it is in the scene and
+    the target a sphere of its radius round its centre (for the do, a lower bound of
+    the cylinder's depth)."""
+    t, depth, _ = _penetration_profile(model, approach, posture, dt_s)
+    k = int(np.argmax(depth))
+    return float(depth[k]), float(t[k])
+
+
+def _penetration_profile(model, approach, posture: StrikePosture, dt_s: float = 1e-3):
+    """Sample times, the valid part's depth into the target (negative: the gap) and
+    the joint angles along the approach (see deepest_penetration)."""
+    from ..kinematics import forward_kinematics
+    robot = model.robot
+    T = approach.end_time()
+    t = np.arange(0.0, T, dt_s)
+    t = np.append(t, T)
+    q = approach.vector_values(t).T
+    p, R = forward_kinematics(q, robot.lengths3_m, robot.offsets)
+    tip, ax = p[:, 5], R[:, 5, :, 2]
+    r = posture.target_A - tip
+    s = np.einsum("ij,ij->i", r, ax)                       # beyond the tip along the axis
+    rho = np.linalg.norm(r - s[:, None] * ax, axis=1)      # off the axis
+    v, rs = robot.valid_part_m, robot.shinai_radius_m
+    s_out = np.where(s > 0, s, np.where(s < -v, -v - s, 0.0))
+    rho_out = np.maximum(rho - rs, 0.0)
+    dist = np.hypot(s_out, rho_out)
+    inside = (s_out == 0) & (rho_out == 0)
+    dist = np.where(inside, -np.minimum(rs - rho, np.minimum(-s, v + s)), dist)
+    depth = model.shapes[posture_target_name(posture)].radius_m - dist
+    return t, depth, q
 
 
 def posture_target_name(posture: StrikePosture) -> str:
@@ -517,7 +611,7 @@ class StrikePlanner(LeafSystem):
                 new = PlannerStatus(request.request_id, False, out.message, None, out, math.nan,
                                     previous)
             else:
-                previous[(request.technique, out.side)] = out.postures_servo[2]
+                previous[(request.technique, out.side)] = out.postures_servo[-1]
                 new = PlannerStatus(request.request_id, True, "planned", out, None, t, previous)
         state.get_mutable_abstract_state(int(self._status)).set_value(new)
         return EventStatus.Succeeded()

@@ -40,11 +40,19 @@ class TechniqueSpec:
     # For cylinder targets: the normal must be this close to perpendicular to
     # the cylinder's axis [deg] (so the shinai lands on the side, not an end).
     perpendicular_tolerance_deg: float = 12.0
+    # Thrusts (contact "tip"): directions inside the axis cone tried in turn, each
+    # within thrust_cone_deg, so that the strike posture can be drawn back along
+    # its own axis (the pull-back the thrust starts from). The target sits so close
+    # to the shoulder that the free choice folds the arm against its limits with
+    # no room behind the wrist, and the swing then sweeps the tip round the side.
+    thrust_axes_A: tuple = ()
+    thrust_cone_deg: float = 5.0
 
 
-def _spec(technique, side, normal, ncone, axis, acone, contact="valid_part"):
+def _spec(technique, side, normal, ncone, axis, acone, contact="valid_part", thrusts=()):
     return TechniqueSpec(technique, side, TECHNIQUE_TARGET[technique], contact,
-                         tuple(_unit(normal)), ncone, tuple(_unit(axis)), acone)
+                         tuple(_unit(normal)), ncone, tuple(_unit(axis)), acone,
+                         thrust_axes_A=tuple(tuple(_unit(t)) for t in thrusts))
 
 
 #: (technique, side) -> spec. Men from above, do from the side (front-diagonal,
@@ -56,8 +64,13 @@ SPECS = {
     ("kote", "right"): _spec("kote", "right", (0.6, -1, 0), 35, (0, 0.3, 1), 60),
     ("kote", "front"): _spec("kote", "front", (0, -1, -0.2), 35, (0, 0.3, 1), 60),
     ("kote", "left"): _spec("kote", "left", (-0.6, -1, 0), 35, (0, 0.3, 1), 60),
+    # Thrust directions, the most often feasible first (tilted down 24 deg and 11 deg
+    # to a side, then the others inside the 40 deg cone).
     ("tsuki", "front"): _spec("tsuki", "front", (0, 0, -1), 90, (0, 0.1, 1), 40,
-                              contact="tip"),
+                              contact="tip",
+                              thrusts=((-0.2, 0.45, 1), (0.2, 0.45, 1), (0, 0.45, 1),
+                                       (-0.2, 0.3, 1), (0.2, 0.3, 1), (0.35, 0.1, 1),
+                                       (-0.35, 0.1, 1))),
 }
 
 

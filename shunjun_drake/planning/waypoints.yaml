@@ -21,7 +21,7 @@ techniques:
   tsuki:
     sides: [front]
     retract_m: 0.07
-    windup: {front: [chudan]}
+    windup: {front: [chudan, windup_front]}
   do:
     sides: [right, left]
     backoff_rad: [1.2, 0.8]
