@@ -227,6 +227,15 @@ class IcsEmulator:
             for _ in range(count):
                 self._pending.append((kind, servo_id))
 
+    def _draw_fault_or_sag(self, servo: "EmulatedServo", servo_id: int) -> str | None:
+        """This reply's fault; a voltage sag ("reset_free") is counted and applied here:
+        the servo resets to free and sends nothing."""
+        fault = self._draw_fault(servo_id)
+        if fault == "reset_free":
+            self.faults[fault] += 1
+            servo.power_reset()
+        return fault
+
     def _draw_fault(self, servo_id: int) -> str | None:
         if self._pending:
             with self._lock:
@@ -313,10 +322,8 @@ class IcsEmulator:
             pos = (c[1] << 7) | c[2]
             if pos != P.POSITION_FREE_ICS and not P.POSITION_MIN_ICS <= pos <= P.POSITION_MAX_ICS:
                 return  # not a valid ICS 3.5 position: stay silent
-            fault = self._draw_fault(sid)
+            fault = self._draw_fault_or_sag(s, sid)
             if fault == "reset_free":
-                self.faults[fault] += 1
-                s.power_reset()
                 return
             if pos == P.POSITION_FREE_ICS:
                 s.free = True
@@ -330,10 +337,8 @@ class IcsEmulator:
             sc = c[1]
             if sc == P.SC_TCH and s.ics_version == "3.5":
                 return
-            fault = self._draw_fault(sid)
+            fault = self._draw_fault_or_sag(s, sid)
             if fault == "reset_free":
-                self.faults[fault] += 1
-                s.power_reset()
                 return
             if sc == P.SC_EEPROM:
                 reply = bytes((0x20 | sid, 0, *s.eeprom))
@@ -348,10 +353,8 @@ class IcsEmulator:
                 return
         else:  # write
             sc = c[1]
-            fault = self._draw_fault(sid)
+            fault = self._draw_fault_or_sag(s, sid)
             if fault == "reset_free":
-                self.faults[fault] += 1
-                s.power_reset()
                 return
             if sc == P.SC_EEPROM:
                 nib = list(c[2:])
