@@ -39,7 +39,7 @@ from . import scene
 from .camera_config import NoCamera, SimCamera
 from .errors import UnreachableTargetError
 from .hits import TECHNIQUE_TARGET, StrikeOutcome, classify_strike, contacts_between
-from .robot import RobotParams
+from .robot import RobotParams, resolve_robot
 from .station import CHUDAN_RAD, CameraPose, Scenario, controller_robot, make_station
 from .strategy import Attack, MatchRules, allowed_techniques
 
@@ -375,8 +375,7 @@ def run_match_demo(scenario: Scenario, *, options: DemoOptions | None = None, me
         "calibration_holdout_rms_mm": round(cal.holdout_rms_mm, 2),
         "calibrated_lengths_mm": [round(v * 1e3, 2) for v in cal.robot.lengths3_m],
         "true_lengths_mm": [round(v * 1e3, 2) for v in
-                            __import__("shunjun_drake.robot", fromlist=["x"]).resolve_robot(
-                                scenario.true_robot).lengths3_m],
+                            resolve_robot(scenario.true_robot).lengths3_m],
         "target_error_mm": {k: round(v, 1) for k, v in seen.error_mm.items()},
         "detect_ms": round(seen.detect_ms, 2),
         "opponent_fit": {"distance_m": round(placement.distance_m, 4),

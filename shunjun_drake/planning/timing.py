@@ -443,11 +443,7 @@ class DrakeToppraParametrizer:
         T = s_of_t.end_time()
         t = np.linspace(0.0, T, self.output_samples)
         s = np.clip([s_of_t.value(ti)[0, 0] for ti in t], 0.0, path.end_time())
-        sd = np.array([s_of_t.EvalDerivative(ti, 1)[0, 0] for ti in t])
-        dpath = path.derivative(1)
         q = np.array([path.value(si).ravel() for si in s])
-        qd = np.array([dpath.value(si).ravel() * sdi for si, sdi in zip(s, sd)])
-        del qd
         return PiecewisePolynomial.CubicWithContinuousSecondDerivatives(
             t, q.T, np.zeros(q.shape[1]), np.zeros(q.shape[1]))
 
