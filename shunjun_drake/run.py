@@ -92,6 +92,16 @@ def run(scenario: Scenario, *, motion: str = "home", hold_s: float = 1.0,
     lag = 2 * period
     q_lag = np.array([traj.value(max(x - lag, 0.0)).ravel() for x in t[after]]).T
     err_lag = np.abs(q[:, after] - q_lag) if after.any() else np.zeros((5, 1))
+    # How close each reading is to the command at some moment in the last
+    # `max_delay` (the bus lag plus the real-time loop's jitter on a busy PC).
+    max_delay = 3 * period
+    delays = np.arange(0.0, max_delay + 1e-9, 0.002)
+    if after.any():
+        cand = np.stack([np.array([traj.value(max(x - dly, 0.0)).ravel() for x in t[after]]).T
+                         for dly in delays])
+        err_within = np.min(np.max(np.abs(cand - q[None, :, after]), axis=1), axis=0)
+    else:
+        err_within = np.zeros(1)
     return {
         "motion": motion,
         "backend": status.backend,
@@ -102,6 +112,8 @@ def run(scenario: Scenario, *, motion: str = "home", hold_s: float = 1.0,
         "median_tracking_error_deg": round(math.degrees(float(np.median(err))), 3),
         "max_error_after_lag_deg": round(math.degrees(float(err_lag.max())), 3),
         "lag_s": lag,
+        "max_error_within_delay_deg": round(math.degrees(float(err_within.max())), 3),
+        "max_delay_s": max_delay,
         "final_error_deg": round(math.degrees(float(np.max(np.abs(q[:, -1] - traj.value(
             traj.end_time()).ravel())))), 3),
         "rejected_commands": status.rejected_commands,

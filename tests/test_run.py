@@ -24,9 +24,11 @@ def test_men_strike_through_the_hardware_interface_follows_the_trajectory(emu, c
     assert min(figures["transactions"]) >= 0.9 * figures["duration_s"] * 100
     assert max(figures["failures"]) == 0 and figures["rejected_commands"] == 0
     # The emulated servos (rated speeds above the planner's limits) follow the
-    # strike: within a degree of the command two periods (20 ms) earlier, the
-    # bus's own lag (a reply reports the position before the command).
-    assert figures["max_error_after_lag_deg"] < 1.5
+    # strike: every reading is within a degree of the command at some moment in
+    # the last three periods (the bus's own lag -- a reply reports the position
+    # before the command -- plus the real-time loop's jitter; a fixed 20 ms lag
+    # failed on a busy machine).
+    assert figures["max_error_within_delay_deg"] < 1.0
     assert figures["max_tracking_error_deg"] < 8.0
     assert figures["median_tracking_error_deg"] < 1.0
     assert figures["final_error_deg"] < 0.2
