@@ -56,6 +56,9 @@ def _axis_rotation(axis: str, theta: np.ndarray) -> np.ndarray:
     return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
 
 
+_AXIS_IS_X = np.array([axis == "x" for axis in JOINT_AXES])
+
+
 def forward_kinematics(q, lengths, offsets=None):
     """Every joint position and frame of the arm.
 
@@ -75,6 +78,10 @@ def forward_kinematics(q, lengths, offsets=None):
     theta = q if offsets is None else q + np.asarray(offsets)
     L = _as_lengths5(lengths)
     batch = theta.shape[:-1]
+    if theta.dtype == np.float64 and L.dtype == np.float64:
+        from .kinematics_kernels import fk_batch          # compiled loop, same product
+        p, R = fk_batch(np.ascontiguousarray(theta.reshape(-1, NUM_JOINTS)), L, _AXIS_IS_X)
+        return p.reshape(batch + (6, 3)), R.reshape(batch + (6, 3, 3))
     eye = np.broadcast_to(np.eye(3), batch + (3, 3))
     R = eye.astype(theta.dtype) if theta.dtype != object else np.array(eye, dtype=object)
     p = np.zeros(batch + (3,), dtype=theta.dtype if theta.dtype == object else float)

@@ -121,3 +121,20 @@ def test_zero_pose_points_straight_forward():
     np.testing.assert_allclose(tip_position(np.zeros(5), robot.lengths3_m),
                                [0, 0, robot.reach_m], atol=1e-15)
     assert len(JOINT_NAMES) == 5
+
+
+def test_compiled_fk_equals_the_numpy_product(rng):
+    """The float fast path (numba) gives the generic moving-axis product to rounding,
+    for one posture and for a batch."""
+    robot = seed_measured()
+    Q = rng.uniform(-3, 3, size=(200, 5))
+    p, R = forward_kinematics(Q, robot.link_lengths_m, robot.offsets)
+    # long double takes the generic numpy path
+    pg, Rg = forward_kinematics(Q.astype(np.longdouble),
+                                np.asarray(robot.link_lengths_m, np.longdouble),
+                                np.asarray(robot.offsets, np.longdouble))
+    np.testing.assert_allclose(p, pg.astype(float), atol=1e-14)
+    np.testing.assert_allclose(R, Rg.astype(float), atol=1e-14)
+    p1, R1 = forward_kinematics(Q[7], robot.link_lengths_m, robot.offsets)
+    assert p1.shape == (6, 3) and R1.shape == (6, 3, 3)
+    np.testing.assert_array_equal(p1, p[7])

@@ -376,3 +376,73 @@ def test_path_check_agrees_with_dense_scene_graph_queries(model, technique):
     assert closest >= dense - 1e-9         # it never saw a pair nearer than the truth
     with pytest.raises(PathCollisionError, match="refused"):
         check_collisions(model, true, None, clearance_m=0.001)
+
+
+def test_path_check_bounds_are_conservative(model, rng):
+    """The path check's two bounds never claim more than is true: no point of an arm
+    geometry moves farther between samples than its corner bound (points drawn inside
+    each geometry's bounding box, compared with SceneGraph's poses), and the
+    bounding-volume distance of every entry is at most SceneGraph's distance."""
+    from shunjun_drake.planning.kernels import corner_steps
+    from shunjun_drake.planning.timing import _EntryLowerBounds
+    index, body, _, _ = model.geometry_spheres()
+    corners = model.geometry_corners()
+    gids = sorted(index, key=index.get)
+    ctx = model.plant_context("men")
+    port = model.plant.get_geometry_query_input_port()
+    X_AW = model.X_WA.inverse()
+    entries = model.arm_self_entries()
+    bounds = _EntryLowerBounds(model, "men", entries)
+    q0 = rng.uniform(model.lower_true, model.upper_true, size=(40, 5))
+    q = np.concatenate([q0, q0 + rng.normal(0.0, 0.05, size=q0.shape)])
+    q = np.clip(q, model.lower_true, model.upper_true)
+    p, R = forward_kinematics(q, model.robot.link_lengths_m)
+    steps = corner_steps(p, R, body.astype(np.int64), corners,
+                         np.array([a for a, _ in entries], dtype=np.int64),
+                         np.array([g for _, g in entries], dtype=np.int64))
+    poses = []
+    for qk in q:
+        model.plant.SetPositions(ctx, qk)
+        poses.append([X_AW @ port.Eval(ctx).GetPoseInWorld(g) for g in gids])
+    # Points inside each geometry, in the geometry's frame (inside its bounding box).
+    lo, hi = corners.min(axis=1), corners.max(axis=1)
+    checked = 0
+    for k in range(len(q0)):
+        m = k + len(q0)                        # the sample after k in a two-sample path
+        st = corner_steps(p[[k, m]], R[[k, m]], body.astype(np.int64), corners,
+                          np.zeros(0, np.int64), np.zeros(0, np.int64))[0]
+        for g in range(len(gids)):
+            # random points in the box, expressed in the body frame (FK), mapped by FK
+            x = rng.uniform(lo[g], hi[g], size=(20, 3))
+            a = p[k, body[g]] + x @ R[k, body[g] + 1].T
+            b = p[m, body[g]] + x @ R[m, body[g] + 1].T
+            assert np.linalg.norm(b - a, axis=1).max() <= st[g] + 1e-12
+            checked += 1
+        # lower bounds against the SceneGraph distances of the same entries
+        lb = bounds(p[k], R[k])
+        model.plant.SetPositions(ctx, q[k])
+        for pair in port.Eval(ctx).ComputeSignedDistancePairwiseClosestPoints(1.0):
+            ka, kb = model._arm_body.get(pair.id_A), model._arm_body.get(pair.id_B)
+            if ka is None and kb is None:
+                continue
+            if ka is None or kb is None:
+                e = index[pair.id_A if ka is not None else pair.id_B]
+            elif ka == kb:
+                continue
+            else:
+                key = (ka, index[pair.id_B]) if ka < kb else (kb, index[pair.id_A])
+                e = len(gids) + entries.index(key)
+            assert lb[e] <= pair.distance + 1e-9, model.pair_names((pair.id_A, pair.id_B))
+    assert checked == len(q0) * len(gids)
+    # The corners are where the SceneGraph puts the geometry: its box's corners in A.
+    from pydrake.geometry import Box
+    inspector = model.scene_graph.model_inspector()
+    for g, gid in enumerate(gids):
+        shape = inspector.GetShape(gid)
+        if isinstance(shape, Box):
+            half = 0.5 * np.array([shape.width(), shape.depth(), shape.height()])
+            signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
+            sg = np.array([poses[3][g] @ (s * (half + 1e-4)) for s in signs])
+            fk = p[3, body[g]] + corners[g] @ R[3, body[g] + 1].T
+            np.testing.assert_allclose(fk, sg, atol=1e-9)
+    assert steps.shape == (len(q) - 1, len(gids) + len(entries))

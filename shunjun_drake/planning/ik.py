@@ -78,8 +78,10 @@ class IkOptions:
     # When no start converges clear, retry this many of them from their solution
     # without the clearance constraint.
     max_relaxed_starts: int = 6
-    # Stop after this many starts converged (keep the best of them).
-    enough_solutions: int = 1
+    # Rounds of the active-set clearance (each adds the pairs found too close).
+    active_set_rounds: int = 3
+    # ... each constraining the pairs nearer than the clearance plus this [m].
+    active_set_margin_m: float = 0.005
     # SNOPT's major iteration limit per start (a good start converges in < 30).
     major_iterations: int = 60
     # Keep the strike posture this far inside the joint limits [rad].
@@ -266,15 +268,23 @@ def _verify(model: PlanningModel, spec: TechniqueSpec, target_A, q_true, options
 
 
 def _solve_once(model, spec, target_A, q0, options, *, orientation=True, collision=True,
-                cost=True):
-    ctx = model.plant_context(spec.target if collision else None)
+                cost=True, pairs=None, guess=None):
+    """One SNOPT solve (from `guess`, default q0; the posture term pulls toward q0).
+    collision: the minimum-distance constraint over every pair; or, with `pairs`
+    [(id a, id b)], one distance constraint per listed pair."""
+    ctx = model.plant_context(spec.target if (collision or pairs) else None)
     ik = InverseKinematics(model.plant, ctx, with_joint_limits=False)
     m = options.limit_margin_rad
     ik.get_mutable_prog().AddBoundingBoxConstraint(
         model.lower_true + m, model.upper_true - m, ik.q()).evaluator().set_description(
         f"joint limits less {m} rad")
     _add_constraints(ik, model, spec, target_A, options, orientation=orientation,
-                     collision=collision)
+                     collision=collision and pairs is None)
+    for ids in pairs or ():
+        a, b = model.pair_names(ids)
+        ik.AddDistanceConstraint(ids, options.clearance_m, np.inf).evaluator().set_description(
+            f"{spec.technique}/{spec.side}: {a} clear of {b} by "
+            f"{options.clearance_m * 1e3:.0f} mm")
     prog = ik.get_mutable_prog()
     q = ik.q()
     if cost:
@@ -289,12 +299,13 @@ def _solve_once(model, spec, target_A, q0, options, *, orientation=True, collisi
             W[1, 1] = W[3, 3] = options.tsuki_twist_weight
             prog.AddQuadraticErrorCost(W, np.zeros(len(q)), q).evaluator().set_description(
                 "tsuki: twists toward 0")
-    prog.SetInitialGuess(q, q0)
+    guess = q0 if guess is None else guess
+    prog.SetInitialGuess(q, guess)
     solver = SnoptSolver()
     opts = SolverOptions()
     opts.SetOption(solver.solver_id(), "Major iterations limit", options.major_iterations)
     opts.SetOption(solver.solver_id(), "Major optimality tolerance", options.optimality_tolerance)
-    result = solver.Solve(prog, q0, opts)
+    result = solver.Solve(prog, guess, opts)
     return prog, result, result.GetSolution(q)
 
 
@@ -349,14 +360,63 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
         if ok and (best is None or result.get_optimal_cost() < best[0]):
             best = (float(result.get_optimal_cost()), name, q, figures)
 
-    # One phase, clearance included: the starts (the previous solution, the
-    # technique's stored seed) are near a clear posture, where the constraint
-    # costs ~1 ms; solving without it first only wastes solves on postures that
-    # then fail the clearance re-check.
+    def accept_if_ok(name, prog, result, q, collision):
+        nonlocal best, last_prog, last_result
+        if collision:
+            last_prog, last_result = prog, result
+        ok, figures = result.is_success(), {}
+        why = str(result.get_solution_result())
+        if not ok and not result.GetInfeasibleConstraintNames(prog, _ACCEPT_TOLERANCE):
+            ok = True          # met within the tolerance: the re-check decides
+        if ok:
+            ok, figures, why = _verify(model, spec, target_A, q, options)
+        attempts.append(dict(start=name, collision_constraint=collision, success=ok, why=why,
+                             cost=float(result.get_optimal_cost())))
+        if ok and (best is None or result.get_optimal_cost() < best[0]):
+            best = (float(result.get_optimal_cost()), name, q, figures)
+        return ok, figures
+
+    def consider_active_set(name, q0):
+        """Clearance as an active set: solve without it; if that posture is clear it is
+        the clearance problem's solution too. Else constrain, pair by pair, the pairs
+        near the start and the relaxed posture (one cheap distance query each per
+        iteration, where the minimum-distance constraint queries every pair), adding
+        any pair the re-check finds too close."""
+        q0 = np.asarray(q0, float)
+        prog, relaxed, q_r = _solve_once(model, spec, target_A, q0, options, collision=False)
+        ok, figures = accept_if_ok(f"{name} (clear unconstrained)", prog, relaxed, q_r, False)
+        if ok:
+            return
+        if "min_clearance_m" not in figures:      # failed before the clearance check
+            return
+        reach = options.clearance_m + options.active_set_margin_m
+        pairs = {ids for _, _, ids in model.close_pairs(q_r, spec.target, reach)}
+        guess = q_r
+        for _ in range(options.active_set_rounds):
+            prog, result, q = _solve_once(model, spec, target_A, q0, options, collision=True,
+                                          pairs=sorted(pairs, key=lambda p: (p[0].get_value(),
+                                                                             p[1].get_value())),
+                                          guess=guess)
+            ok, figures = accept_if_ok(f"{name} ({len(pairs)} pairs)", prog, result, q, True)
+            if ok:
+                return
+            new = {ids for _, _, ids in model.close_pairs(q, spec.target, reach)} - pairs
+            if not new:
+                return
+            pairs |= new
+            guess = q
+
     for name, q0 in starts[:options.max_starts]:
-        consider(name, q0, collision=True)
-        if sum(a["success"] for a in attempts) >= options.enough_solutions:
+        consider_active_set(name, q0)
+        if best is not None:
             break
+    # Should that fail: every pair at once (the minimum-distance constraint), from
+    # each start, then from each start's no-clearance solution.
+    if best is None:
+        for name, q0 in starts[:options.max_starts]:
+            consider(name, q0, collision=True)
+            if best is not None:
+                break
     # None converged clear: start each again from its no-clearance solution (the
     # opponent close in, where kote folds the elbow near the arm and the stand).
     if best is None:

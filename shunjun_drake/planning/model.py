@@ -109,6 +109,7 @@ class PlanningModel:
                     GeometrySet(self._shinai_valid),
                     GeometrySet(self._geometry(scene.OPPONENT_MODEL_NAME, target))))
             self._contexts[target] = ctx
+        self._entry_bounds = {}     # the path check's lower bounds, per (target, pairs)
         # The path check's per-geometry bounding spheres (~2 ms of SceneGraph queries):
         # built with the model, not in its first plan. Should they disagree with the
         # forward kinematics, the check raises when it needs them.
@@ -279,6 +280,45 @@ class PlanningModel:
                                    f"by {err:.2e} m; the FK-based path check cannot be used")
             self._geometry_spheres = ({g: n for n, g in enumerate(gids)}, body, centre, radius)
         return self._geometry_spheres
+
+    def geometry_corners(self) -> np.ndarray:
+        """corners[g, 8, 3]: the corners of arm geometry g's bounding box (its own box; a
+        cylinder's or sphere's enclosing box) in its body's frame as the package's
+        forward kinematics orients it [m], in the order of geometry_spheres().
+
+        A rigid motion moves a point by an affine function of it, so no point of the
+        geometry moves farther than the farthest-moving corner.
+        """
+        if getattr(self, "_geometry_corners", None) is None:
+            from pydrake.geometry import Box, Cylinder, Sphere
+            from ..kinematics import forward_kinematics
+            index, body, centre, _ = self.geometry_spheres()
+            inspector = self.scene_graph.model_inspector()
+            gids = sorted(index, key=index.get)
+            signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)],
+                             float)
+            q = 0.5 * (self.lower_true + self.upper_true)
+            ctx = self.plant_context(None)
+            self.plant.SetPositions(ctx, q)
+            query = self.plant.get_geometry_query_input_port().Eval(ctx)
+            _, R = forward_kinematics(q, self.robot.link_lengths_m)
+            R_AW = self.X_WA.inverse().rotation().matrix()
+            corners = np.zeros((len(gids), 8, 3))
+            for n, gid in enumerate(gids):
+                shape = inspector.GetShape(gid)
+                if isinstance(shape, Box):
+                    half = 0.5 * np.array([shape.width(), shape.depth(), shape.height()])
+                elif isinstance(shape, Cylinder):
+                    half = np.array([shape.radius(), shape.radius(), 0.5 * shape.length()])
+                elif isinstance(shape, Sphere):
+                    half = np.full(3, shape.radius())
+                else:
+                    raise TypeError(f"arm geometry {self.geometry_names[gid]} has an "
+                                    f"unsupported shape {shape}")
+                R_BG = R[body[n] + 1].T @ R_AW @ query.GetPoseInWorld(gid).rotation().matrix()
+                corners[n] = centre[n] + (signs * (half + 1e-4)) @ R_BG.T
+            self._geometry_corners = corners
+        return self._geometry_corners
 
     def arm_self_entries(self) -> list[tuple[int, int]]:
         """(arm body a, index g of a geometry of a higher body) for every pair of the arm's

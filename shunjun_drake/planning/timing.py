@@ -521,51 +521,17 @@ def certify(traj, lower, upper, v, a, *, dt_s: float = 1e-3,
                                 f"{rep.max_acceleration_ratio:.3f}) even stretched {scale:.2f}x")
 
 
-def reach_radii(robot) -> np.ndarray:
-    """radius[j, k]: bound on the distance from joint j's axis to any point of arm body k
-    (the links from j to k, plus the servo boxes and tsuba off the link axis) [m]."""
-    L = robot.link_lengths_m
-    pad = 0.04  # servo boxes and the tsuba stick out of the link axis
-    r = np.zeros((5, 5))
-    for j in range(5):
-        for k in range(j, 5):
-            r[j, k] = L[j:k + 1].sum() + pad
-    return r
-
-
-def _advancement_rows(radii):
-    """Pair family -> per-joint motion weights: an obstacle vs arm body k moves with
-    joints 0..k, arm bodies k < k2 relative to each other with joints k+1..k2."""
-    keys, rows = [], []
-    for k in range(5):
-        m = np.zeros(5)
-        m[:k + 1] = radii[:k + 1, k]
-        keys.append((None, k))
-        rows.append(m)
-        for k2 in range(k + 1, 5):
-            m = np.zeros(5)
-            m[k + 1:k2 + 1] = radii[k + 1:k2 + 1, k2]
-            keys.append((k, k2))
-            rows.append(m)
-    return keys, np.array(rows)
-
-
-def _first_exceeding(bound: np.ndarray, limit: float) -> int:
-    """Index of the first entry of a non-decreasing bound above limit (len if none)."""
-    return int(np.searchsorted(bound, limit, side="right"))
-
-
 class _BodyMotion:
     """How far any point of each arm geometry moves from sample i on [m] (in A, or
     relative to a lower arm body), from the package's vectorised forward kinematics at every
     sample (true angles q, N x 5).
 
-    A point x of body k within rho of a point c fixed in the body (p = p_k + R_k c)
-    moves by at most |p(m) - p(i)| + rho ||R_k(m) - R_k(i)||_2, and for two rotations
-    ||R_a - R_b||_2 = 2 sin(angle / 2) = ||R_a - R_b||_F / sqrt(2). Summed over the
-    samples from i to m, plus the largest one-sample step (the motion between two
-    samples), that bounds the swept motion; the sums are cumulative, so where a
-    budget runs out is one comparison of every later sample against a threshold.
+    Between two samples a rigid motion moves a point x by an affine function of x,
+    so no point of a geometry moves farther than the farthest corner of its bounding
+    box (`kinematics_kernels.corner_steps`). Summed over the samples from i to m,
+    plus the largest one-sample step (the motion between two samples), that bounds
+    the swept motion; the sums are cumulative, so where a budget runs out is one
+    comparison of every later sample against a threshold.
     """
 
     def __init__(self, st: np.ndarray):
@@ -578,44 +544,23 @@ class _BodyMotion:
         self._slack = st.max(axis=0) if len(st) else np.zeros(num)
         self.n = n
 
-    @staticmethod
-    def _norms(x: np.ndarray) -> np.ndarray:
-        """|x[m + 1] - x[m]| over the last axis (Frobenius for flattened matrices)."""
-        d = np.diff(x, axis=0)
-        return np.sqrt(np.einsum("n...i,n...i->n...", d, d))
-
     @classmethod
     def of_arm(cls, model, q: np.ndarray, self_pairs) -> "_BodyMotion":
-        """One entry per arm geometry (the motion in A of its bounding sphere: the bound
+        """One entry per arm geometry (the motion in A of its bounding box: the bound
         for obstacle pairs), then one per (a, g) in self_pairs, arm body a below the
-        body of geometry g (the motion of g's bounding sphere in body a's frame: the
-        bound for the arm's own pairs, a geometry of body a against g)."""
+        body of geometry g (the motion of g's bounding box in body a's frame: the
+        bound for the arm's own pairs, a geometry of body a against g). Each step is
+        the farthest any corner of the box moves (a point's motion is affine in the
+        point, so its length is largest at a corner)."""
         from ..kinematics import forward_kinematics
+        from .kernels import corner_steps
         p, R = forward_kinematics(q, model.robot.link_lengths_m)
-        n = len(q)
-        _, body, centre, radius = model.geometry_spheres()
-        rho = radius / math.sqrt(2.0)                         # Frobenius -> spectral norm
-        Rg = R[:, body + 1]                                   # (N, G, 3, 3)
-        o_world = p[:, body] + np.einsum("ngij,gj->ngi", Rg, centre)
-        turn = cls._norms(R[:, 1:].reshape(n, 5, 9))          # (N-1, 5) per body
-        st_world = cls._norms(o_world) + rho * turn[:, body]
-        a = np.array([k for k, _ in self_pairs], dtype=int)
-        g = np.array([k for _, k in self_pairs], dtype=int)
-        b = body[g]
-        # Body b's rotation in a's frame is the same for all of b's geometries: one
-        # per pair of bodies.
-        pairs = sorted(set(zip(a.tolist(), b.tolist())))
-        index = {ab: i for i, ab in enumerate(pairs)}
-        pa = np.array([x for x, _ in pairs], dtype=int)
-        pb = np.array([y for _, y in pairs], dtype=int)
-        Rt = np.swapaxes(R[:, pa + 1], -1, -2)               # (N, pairs, 3, 3)
-        R_rel = Rt @ R[:, pb + 1]
-        t_rel = (Rt @ (p[:, pb] - p[:, pa])[..., None])[..., 0]
-        turn_rel = cls._norms(R_rel.reshape(n, len(pairs), 9))
-        k = np.array([index[(x, y)] for x, y in zip(a.tolist(), b.tolist())], dtype=int)
-        o_rel = t_rel[:, k] + np.einsum("npij,pj->npi", R_rel[:, k], centre[g])
-        st_rel = cls._norms(o_rel) + rho[g] * turn_rel[:, k]
-        return cls(np.concatenate([st_world, st_rel], axis=1))
+        body = np.asarray(model.geometry_spheres()[1], dtype=np.int64)
+        a = np.array([k for k, _ in self_pairs], dtype=np.int64)
+        g = np.array([k for _, k in self_pairs], dtype=np.int64)
+        motion = cls(corner_steps(p, R, body, model.geometry_corners(), a, g))
+        motion.p, motion.R = p, R          # the samples' kinematics, for the lower bounds
+        return motion
 
     def first_exceeding(self, i: int, limits: np.ndarray) -> int:
         """The first sample m > i where some entry f's bound from i exceeds limits[f]
@@ -635,6 +580,66 @@ class _BodyMotion:
                 return lo + k
             lo, width = hi, 4 * width
         return self.n
+
+
+class _EntryLowerBounds:
+    """Cheap lower bounds on each motion entry's distance at one posture [m], from
+    bounding volumes: an arm geometry's bounding sphere against the bounding box of
+    every obstacle its filter lets it touch (obstacles are static), and for the arm's
+    own pairs, sphere against sphere. Pairs beyond the full query's cap are known to
+    be at least this far, so their budget need not stop at the cap."""
+
+    def __init__(self, model, target, self_keys):
+        from pydrake.geometry import Box, Cylinder, Sphere
+        index, body, centre, radius = model.geometry_spheres()
+        self._body = np.asarray(body, dtype=np.int64)
+        self._centre, self._radius = np.asarray(centre, float), np.asarray(radius, float)
+        ctx = model.plant_context(target)
+        model.plant.SetPositions(ctx, 0.5 * (model.lower_true + model.upper_true))
+        query = model.plant.get_geometry_query_input_port().Eval(ctx)
+        inspector = query.inspector()
+        arm = sorted(index, key=index.get)
+        others = [g for g in model.geometry_names if g not in index]
+        X_AW = model.X_WA.inverse()
+        R_list, c_list, h_list = [], [], []
+        for gid in others:
+            shape = inspector.GetShape(gid)
+            if isinstance(shape, Box):
+                half = 0.5 * np.array([shape.width(), shape.depth(), shape.height()])
+            elif isinstance(shape, Cylinder):
+                half = np.array([shape.radius(), shape.radius(), 0.5 * shape.length()])
+            elif isinstance(shape, Sphere):
+                half = np.full(3, shape.radius())
+            else:                      # a shape without a box: never certified from afar
+                half = np.full(3, np.inf)
+            X = X_AW @ query.GetPoseInWorld(gid)
+            R_list.append(X.rotation().matrix())
+            c_list.append(X.translation())
+            h_list.append(half)
+        self._R_AH = np.array(R_list).reshape(-1, 3, 3)
+        self._c_H = np.array(c_list).reshape(-1, 3)
+        self._half = np.array(h_list).reshape(-1, 3)
+        # world[g, h]: obstacle h counts for arm geometry g (not filtered).
+        self._world = np.array([[not inspector.CollisionFiltered(ga, gh) for gh in others]
+                                for ga in arm], dtype=bool).reshape(len(arm), len(others))
+        # Self entry (a, g): g against the geometries of body a it is not filtered with.
+        ent_g, ent_h = [], []
+        for e, (a, g) in enumerate(self_keys):
+            for h, gh in enumerate(arm):
+                if body[h] == a and not inspector.CollisionFiltered(arm[g], gh):
+                    ent_g.append(e)
+                    ent_h.append((g, h))
+        self._num_self = len(self_keys)
+        self._self_e = np.array(ent_g, dtype=np.int64)
+        gh = np.array(ent_h, dtype=np.int64).reshape(-1, 2)
+        self._self_g, self._self_h = gh[:, 0].copy(), gh[:, 1].copy()
+
+    def __call__(self, p: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """Per-entry lower bounds [m] at a sample with kinematics p (6, 3), R (6, 3, 3)."""
+        from .kernels import entry_lower_bounds
+        return entry_lower_bounds(p, R, self._body, self._centre, self._radius, self._R_AH,
+                                  self._c_H, self._half, self._world, self._self_e,
+                                  self._self_g, self._self_h, self._num_self)
 
 
 class _UnlistedPair(Exception):
@@ -688,6 +693,10 @@ def _check_collisions(model, traj, target: str | None, *, clearance_m: float = 0
     plant = model.plant
     port = plant.get_geometry_query_input_port()
     state = dict(closest=cap_m, ids=None)
+    key = (target, tuple(self_keys))
+    bounds = model._entry_bounds.get(key)
+    if bounds is None:
+        bounds = model._entry_bounds[key] = _EntryLowerBounds(model, target, self_keys)
     n = len(t)
     column = {}          # (id a, id b) -> its entry in the motion bound (-1: not the arm's)
 
@@ -737,7 +746,9 @@ def _check_collisions(model, traj, target: str | None, *, clearance_m: float = 0
         pairs = full_query(i)
         queries += 1
         near = [p for p in pairs if p[0] < fine_m]
-        limits = np.full(num_entries, cap_m - clearance_m)
+        # Pairs not listed are at least cap_m away, and at least their bounding
+        # volumes' distance.
+        limits = np.maximum(bounds(motion.p[i], motion.R[i]), cap_m) - clearance_m
         budget([p for p in pairs if p[0] >= fine_m], i, limits)
         j_far = motion.first_exceeding(i, limits)
         while True:

@@ -1,0 +1,124 @@
+"""Compiled (numba) loops of the path collision check (timing.check_collisions).
+
+`corner_steps` bounds how far each arm geometry moves between dense samples;
+`entry_lower_bounds` bounds each geometry's distance from what it may hit at
+one sample from bounding volumes. Both run on `kinematics_kernels.fk_batch`'s
+output. ``cache=True`` keeps the machine code in ``__pycache__``.
+"""
+
+import math
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True)
+def corner_steps(p, R, body, corners, ent_a, ent_g):
+    """Bounds on how far each arm geometry moves between consecutive samples [m].
+
+    p (N, 6, 3), R (N, 6, 3, 3): the forward kinematics at N samples; body[g]:
+    the arm body of geometry g, fixed at p[:, body] with orientation
+    R[:, body + 1]; corners (G, 8, 3): its bounding box in that frame. Returns
+    st (N - 1, G + E): for g < G the farthest any corner of g moves in A from
+    sample m to m + 1; for entry e (arm body ent_a[e] below geometry ent_g[e])
+    the farthest a corner of ent_g[e] moves in body ent_a[e]'s frame
+    (origin p[:, a], orientation R[:, a + 1]). A rigid motion moves a point by
+    an affine function of it, so no point of the box moves farther than that.
+    """
+    n = p.shape[0]
+    G = corners.shape[0]
+    E = ent_a.shape[0]
+    st = np.zeros((max(n - 1, 0), G + E))
+    X = np.zeros((2, G, 8, 3))          # corners in A at the previous / this sample
+    Y = np.zeros((2, E, 8, 3))          # entry corners in body a's frame
+    for m in range(n):
+        cur = m % 2
+        prv = 1 - cur
+        for g in range(G):
+            b = body[g]
+            for c in range(8):
+                for r in range(3):
+                    X[cur, g, c, r] = (p[m, b, r] + R[m, b + 1, r, 0] * corners[g, c, 0]
+                                       + R[m, b + 1, r, 1] * corners[g, c, 1]
+                                       + R[m, b + 1, r, 2] * corners[g, c, 2])
+        for e in range(E):
+            a = ent_a[e]
+            g = ent_g[e]
+            for c in range(8):
+                d0 = X[cur, g, c, 0] - p[m, a, 0]
+                d1 = X[cur, g, c, 1] - p[m, a, 1]
+                d2 = X[cur, g, c, 2] - p[m, a, 2]
+                for r in range(3):
+                    Y[cur, e, c, r] = (R[m, a + 1, 0, r] * d0 + R[m, a + 1, 1, r] * d1
+                                       + R[m, a + 1, 2, r] * d2)
+        if m == 0:
+            continue
+        for g in range(G):
+            best = 0.0
+            for c in range(8):
+                d = 0.0
+                for r in range(3):
+                    x = X[cur, g, c, r] - X[prv, g, c, r]
+                    d += x * x
+                if d > best:
+                    best = d
+            st[m - 1, g] = math.sqrt(best)
+        for e in range(E):
+            best = 0.0
+            for c in range(8):
+                d = 0.0
+                for r in range(3):
+                    y = Y[cur, e, c, r] - Y[prv, e, c, r]
+                    d += y * y
+                if d > best:
+                    best = d
+            st[m - 1, G + e] = math.sqrt(best)
+    return st
+
+
+@numba.njit(cache=True)
+def entry_lower_bounds(p, R, body, centre, radius, R_AH, c_H, half, world, self_e, self_g,
+                       self_h, num_self):
+    """Lower bounds on each entry's distance at one sample [m] (see corner_steps' entries).
+
+    p (6, 3), R (6, 3, 3): the forward kinematics at the sample; arm geometry g's
+    bounding sphere is centre[g] (in its body's frame) with radius[g]. World
+    entry g: the sphere against the bounding box (R_AH[h], c_H[h], half[h], in A)
+    of every obstacle h with world[g, h]. Self entry self_e[k]: the spheres of
+    geometries self_g[k] and self_h[k]. Entries with nothing to hit get inf.
+    """
+    G = centre.shape[0]
+    H = c_H.shape[0]
+    cw = np.empty((G, 3))
+    for g in range(G):
+        b = body[g]
+        for r in range(3):
+            cw[g, r] = (p[b, r] + R[b + 1, r, 0] * centre[g, 0] + R[b + 1, r, 1] * centre[g, 1]
+                        + R[b + 1, r, 2] * centre[g, 2])
+    out = np.full(G + num_self, np.inf)
+    for g in range(G):
+        best = np.inf
+        for h in range(H):
+            if not world[g, h]:
+                continue
+            d2 = 0.0
+            for r in range(3):
+                # the centre's r-th coordinate in the box frame, outside the box
+                x = (R_AH[h, 0, r] * (cw[g, 0] - c_H[h, 0]) + R_AH[h, 1, r] * (cw[g, 1] - c_H[h, 1])
+                     + R_AH[h, 2, r] * (cw[g, 2] - c_H[h, 2]))
+                o = abs(x) - half[h, r]
+                if o > 0.0:
+                    d2 += o * o
+            d = math.sqrt(d2)
+            if d < best:
+                best = d
+        out[g] = best - radius[g]
+    for k in range(self_e.shape[0]):
+        g = self_g[k]
+        h = self_h[k]
+        d = math.sqrt((cw[g, 0] - cw[h, 0]) ** 2 + (cw[g, 1] - cw[h, 1]) ** 2
+                      + (cw[g, 2] - cw[h, 2]) ** 2) - radius[g] - radius[h]
+        e = G + self_e[k]
+        if d < out[e]:
+            out[e] = d
+    return out
