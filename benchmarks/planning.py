@@ -15,7 +15,10 @@ time to the strike against
     velocity limits and SimServos.servo_acceleration_rad_s2, 4 ms steps), the
     next step sent on arrival;
 and Drake's Toppra against the toppra package on the same geometric path.
-Prints one JSON line last.
+The grid is planned in `PASSES` passes (the machine's speed drifts by up to
+1.6x over tens of seconds; the latency median is over every pass, the medians
+of each pass are reported beside it); the other figures are deterministic and
+come from the first pass. Prints one JSON line last.
 """
 
 import json
@@ -28,6 +31,7 @@ import numpy as np
 from shunjun_drake import scene
 from shunjun_drake.hits import TECHNIQUE_TARGET
 from shunjun_drake.planning.model import PlanningModel
+from shunjun_drake.planning.planner import StrikePlan as Plan
 from shunjun_drake.planning.planner import StrikeRequest, Unreachable, try_plan_strike
 from shunjun_drake.planning.waypoints import load_waypoints
 from shunjun_drake.planning.timing import DrakeToppraParametrizer, ToppraParametrizer, make_path
@@ -36,6 +40,7 @@ from shunjun_drake.servos import servo_setpoint_step
 from shunjun_drake.station import SimServos
 
 TECHNIQUES = ("men", "kote", "tsuki", "do")
+PASSES = 3
 
 
 def servo_steps_time(postures, vmax, amax, dt_s: float) -> float:
@@ -69,8 +74,25 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
     # Warm up (imports toppra and its solvers once, as the station does at start).
     try_plan_strike(StrikeRequest("men", [0.0, -0.08, 0.4], "", 1), model=PlanningModel(robot),
                     waypoints=waypoints)
-    for placement in grid:
-        model = PlanningModel(robot, opponent=placement)
+    models = [PlanningModel(robot, opponent=placement) for placement in grid]
+    pass_medians = []
+    for k in range(1 if quick else PASSES):
+        pass_latency = []
+        for placement, model in zip(grid, models):
+            for tech in TECHNIQUES:
+                C = model.target_centre_O_to_A(TECHNIQUE_TARGET[tech])
+                t0 = time.perf_counter()
+                out = try_plan_strike(StrikeRequest(tech, list(C), "", 1), model=model,
+                                      waypoints=waypoints, previous=previous)
+                dt = (time.perf_counter() - t0) * 1e3
+                if isinstance(out, Plan):
+                    previous[(tech, out.side)] = out.postures_servo[2]
+                    pass_latency.append(dt)
+                    per[tech]["ms"].append(dt)
+        pass_medians.append(statistics.median(pass_latency))
+        latency += pass_latency
+    # The figures of the plans (deterministic), once more over the grid.
+    for placement, model in zip(grid, models):
         drake = DrakeToppraParametrizer(model.plant)
         for tech in TECHNIQUES:
             C = model.target_centre_O_to_A(TECHNIQUE_TARGET[tech])
@@ -84,11 +106,9 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
                 continue
             previous[(tech, out.side)] = out.postures_servo[2]
             per[tech]["ok"] += 1
-            per[tech]["ms"].append(dt)
             per[tech]["ratios"].append(out.figures["contact_vs_bangbang"])
             geometries[out.figures["geometry"]] = geometries.get(out.figures["geometry"], 0) + 1
             timings.add(out.figures["timing"])
-            latency.append(dt)
             P = out.postures_servo
             r_bb.append(out.figures["contact_vs_bangbang"])
             r_strike.append(out.figures["strike_vs_bangbang"])
@@ -110,6 +130,7 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
     ok = sum(p["ok"] for p in per.values())
     result = dict(
         plan_median_ms=statistics.median(latency),
+        plan_median_ms_per_pass=pass_medians,
         plan_p90_ms=float(np.percentile(latency, 90)),
         plan_max_ms=max(latency),
         ik_success_rate=ok / n,

@@ -313,7 +313,7 @@ def test_infeasible_limits_are_refused():
 
 def test_toppra_on_the_synchronized_path_reaches_the_bound():
     """toppra (the default) on the synchronised bang-bang geometry times the swing within
-    4 % of that geometry's exact bang-bang timing (and 5 % of the rest-to-rest bound),
+    2 % of that geometry's exact bang-bang timing (and 5 % of the rest-to-rest bound),
     and a dense check finds every limit kept."""
     from shunjun_drake.planning.timing import certify, rest_to_rest_bound, swing_path
     r = seed_measured()
@@ -324,7 +324,8 @@ def test_toppra_on_the_synchronized_path_reaches_the_bound():
     traj, rep = certify(ToppraParametrizer().parametrize(path, v, a), r.lower, r.upper, v, a)
     from shunjun_drake.planning.timing import swing_trajectory
     exact = swing_trajectory(P, v, a).end_time()     # the same geometry's own exact timing
-    assert traj.end_time() <= 1.04 * exact      # TOPP-RA's grid costs ~3 % at 100 points
+    # TOPP-RA's grid costs ~1.4 % with points beside the kinks (~5 % without them)
+    assert traj.end_time() <= 1.02 * exact
     assert traj.end_time() <= 1.05 * rest_to_rest_bound(P, v, a)
     fine = limit_report(traj, r.lower, r.upper, v, a, 1e-4)
     assert fine.max_velocity_ratio <= 1.0 + 1e-6 and fine.max_acceleration_ratio <= 1.0 + 1e-6
@@ -432,7 +433,9 @@ def test_path_check_bounds_are_conservative(model, rng):
             else:
                 key = (ka, index[pair.id_B]) if ka < kb else (kb, index[pair.id_A])
                 e = len(gids) + entries.index(key)
-            assert lb[e] <= pair.distance + 1e-9, model.pair_names((pair.id_A, pair.id_B))
+            # (a penetration's depth is not bounded, only that there is one)
+            assert max(lb[e], 0.0) <= max(pair.distance, 0.0) + 1e-9, \
+                model.pair_names((pair.id_A, pair.id_B))
     assert checked == len(q0) * len(gids)
     # The corners are where the SceneGraph puts the geometry: its box's corners in A.
     from pydrake.geometry import Box
@@ -446,3 +449,21 @@ def test_path_check_bounds_are_conservative(model, rng):
             fk = p[3, body[g]] + corners[g] @ R[3, body[g] + 1].T
             np.testing.assert_allclose(fk, sg, atol=1e-9)
     assert steps.shape == (len(q) - 1, len(gids) + len(entries))
+
+
+def test_a_thrust_tries_the_last_thrust_direction_first(model):
+    """After a tsuki, the next one starts with the thrust direction nearest the last
+    strike's shinai direction (the neighbouring target is most often struck the same
+    way), and plans a valid thrust along it."""
+    from shunjun_drake.planning.planner import _spec_variants
+    first = plan_strike(StrikeRequest("tsuki", list(target(model, "tsuki")), request_id=1),
+                        model=model)
+    axis = np.asarray(first.figures["thrust_axis_A"])
+    order = _spec_variants("tsuki", first.side, first.postures_servo[-1], model)
+    assert np.allclose(order[0].axis_A, axis)
+    default = _spec_variants("tsuki", first.side)
+    assert sorted(map(tuple, (s.axis_A for s in order))) == sorted(
+        map(tuple, (s.axis_A for s in default)))
+    again = plan_strike(StrikeRequest("tsuki", list(target(model, "tsuki")), request_id=2),
+                        model=model, previous={("tsuki", first.side): first.postures_servo[-1]})
+    assert np.allclose(again.figures["thrust_axis_A"], axis)

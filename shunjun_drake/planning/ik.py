@@ -81,7 +81,7 @@ class IkOptions:
     # Rounds of the active-set clearance (each adds the pairs found too close).
     active_set_rounds: int = 3
     # ... each constraining the pairs nearer than the clearance plus this [m].
-    active_set_margin_m: float = 0.005
+    active_set_margin_m: float = 0.002
     # SNOPT's major iteration limit per start (a good start converges in < 30).
     major_iterations: int = 60
     # Keep the strike posture this far inside the joint limits [rad].
@@ -379,19 +379,23 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
     def consider_active_set(name, q0):
         """Clearance as an active set: solve without it; if that posture is clear it is
         the clearance problem's solution too. Else constrain, pair by pair, the pairs
-        near the start and the relaxed posture (one cheap distance query each per
-        iteration, where the minimum-distance constraint queries every pair), adding
-        any pair the re-check finds too close."""
+        near the relaxed posture (one cheap distance query each per iteration, where
+        the minimum-distance constraint queries every pair), adding any pair the
+        re-check finds too close. A start that is itself near an obstacle (the last
+        kote, folded by the stand) goes straight to the pairs near it."""
         q0 = np.asarray(q0, float)
-        prog, relaxed, q_r = _solve_once(model, spec, target_A, q0, options, collision=False)
-        ok, figures = accept_if_ok(f"{name} (clear unconstrained)", prog, relaxed, q_r, False)
-        if ok:
-            return
-        if "min_clearance_m" not in figures:      # failed before the clearance check
-            return
         reach = options.clearance_m + options.active_set_margin_m
-        pairs = {ids for _, _, ids in model.close_pairs(q_r, spec.target, reach)}
-        guess = q_r
+        pairs = {ids for _, _, ids in model.close_pairs(q0, spec.target, reach)}
+        guess = q0
+        if not pairs:
+            prog, relaxed, q_r = _solve_once(model, spec, target_A, q0, options,
+                                             collision=False)
+            ok, figures = accept_if_ok(f"{name} (clear unconstrained)", prog, relaxed, q_r,
+                                       False)
+            if ok or "min_clearance_m" not in figures:   # done, or failed before clearance
+                return
+            pairs = {ids for _, _, ids in model.close_pairs(q_r, spec.target, reach)}
+            guess = q_r
         for _ in range(options.active_set_rounds):
             prog, result, q = _solve_once(model, spec, target_A, q0, options, collision=True,
                                           pairs=sorted(pairs, key=lambda p: (p[0].get_value(),

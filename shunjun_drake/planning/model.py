@@ -116,6 +116,10 @@ class PlanningModel:
         try:
             self.geometry_spheres()
             self.arm_self_entries()
+            self.geometry_corners()
+            from .timing import entry_lower_bounds
+            for target in self._contexts:
+                entry_lower_bounds(self, target, self.arm_self_entries())
         except RuntimeError:
             pass
 
@@ -281,29 +285,24 @@ class PlanningModel:
             self._geometry_spheres = ({g: n for n, g in enumerate(gids)}, body, centre, radius)
         return self._geometry_spheres
 
-    def geometry_corners(self) -> np.ndarray:
-        """corners[g, 8, 3]: the corners of arm geometry g's bounding box (its own box; a
-        cylinder's or sphere's enclosing box) in its body's frame as the package's
-        forward kinematics orients it [m], in the order of geometry_spheres().
-
-        A rigid motion moves a point by an affine function of it, so no point of the
-        geometry moves farther than the farthest-moving corner.
-        """
-        if getattr(self, "_geometry_corners", None) is None:
+    def geometry_boxes(self):
+        """(centre (G, 3), R_BG (G, 3, 3), half extents (G, 3)): each arm geometry's
+        bounding box (its own box; a cylinder's or sphere's enclosing box) in its
+        body's frame as the package's forward kinematics orients it [m], in the order
+        of geometry_spheres()."""
+        if getattr(self, "_geometry_boxes", None) is None:
             from pydrake.geometry import Box, Cylinder, Sphere
             from ..kinematics import forward_kinematics
             index, body, centre, _ = self.geometry_spheres()
             inspector = self.scene_graph.model_inspector()
             gids = sorted(index, key=index.get)
-            signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)],
-                             float)
             q = 0.5 * (self.lower_true + self.upper_true)
             ctx = self.plant_context(None)
             self.plant.SetPositions(ctx, q)
             query = self.plant.get_geometry_query_input_port().Eval(ctx)
             _, R = forward_kinematics(q, self.robot.link_lengths_m)
             R_AW = self.X_WA.inverse().rotation().matrix()
-            corners = np.zeros((len(gids), 8, 3))
+            rot, halves = np.zeros((len(gids), 3, 3)), np.zeros((len(gids), 3))
             for n, gid in enumerate(gids):
                 shape = inspector.GetShape(gid)
                 if isinstance(shape, Box):
@@ -315,10 +314,18 @@ class PlanningModel:
                 else:
                     raise TypeError(f"arm geometry {self.geometry_names[gid]} has an "
                                     f"unsupported shape {shape}")
-                R_BG = R[body[n] + 1].T @ R_AW @ query.GetPoseInWorld(gid).rotation().matrix()
-                corners[n] = centre[n] + (signs * (half + 1e-4)) @ R_BG.T
-            self._geometry_corners = corners
-        return self._geometry_corners
+                rot[n] = R[body[n] + 1].T @ R_AW @ query.GetPoseInWorld(gid).rotation().matrix()
+                halves[n] = half + 1e-4
+            self._geometry_boxes = (np.asarray(centre, float), rot, halves)
+        return self._geometry_boxes
+
+    def geometry_corners(self) -> np.ndarray:
+        """corners[g, 8, 3]: the corners of arm geometry g's bounding box (geometry_boxes)
+        in its body's frame [m]. A rigid motion moves a point by an affine function of
+        it, so no point of the geometry moves farther than the farthest-moving corner."""
+        centre, rot, half = self.geometry_boxes()
+        signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+        return centre[:, None, :] + np.einsum("gij,gcj->gci", rot, signs[None] * half[:, None])
 
     def arm_self_entries(self) -> list[tuple[int, int]]:
         """(arm body a, index g of a geometry of a higher body) for every pair of the arm's

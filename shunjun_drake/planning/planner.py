@@ -136,8 +136,7 @@ def _starts(model: PlanningModel, waypoints: WaypointSet, previous, technique: s
     (servo angles; a dict keyed (technique, side) or one posture), its stored seed,
     the wind-up, then the waypoint set's generic starts."""
     starts = []
-    if isinstance(previous, dict):
-        previous = previous.get((technique, side))
+    previous = _previous_posture(previous, technique, side)
     if previous is not None:
         starts.append(("previous", model.to_true(previous)))
     seed = waypoints.seed(technique, side)
@@ -171,7 +170,8 @@ def try_plan_strike(request: StrikeRequest, *, model: PlanningModel,
     failures = []
     for side in sides:
       windups = waypoints.windups(request.technique, side)
-      for spec in _spec_variants(request.technique, side):
+      for spec in _spec_variants(request.technique, side,
+                                 _previous_posture(previous, request.technique, side), model):
         res = solve_strike_posture(model, request.technique, target_A, side=side,
                                    starts=_starts(model, waypoints, previous, request.technique,
                                                  side, windups[0][1]),
@@ -223,15 +223,30 @@ def try_plan_strike(request: StrikeRequest, *, model: PlanningModel,
                        names, failures)
 
 
-def _spec_variants(technique: str, side: str):
-    """The technique's spec, or for a thrust one spec per thrust direction, in order."""
+def _previous_posture(previous, technique: str, side: str):
+    """The last strike posture of this technique and side [servo rad], or None."""
+    if isinstance(previous, dict):
+        return previous.get((technique, side))
+    return previous
+
+
+def _spec_variants(technique: str, side: str, previous=None, model=None):
+    """The technique's spec, or for a thrust one spec per thrust direction: in the
+    technique's order, or, after a previous thrust, nearest its shinai direction
+    first (the neighbouring target is most often struck the same way)."""
     import dataclasses
     from .techniques import technique_spec
     spec = technique_spec(technique, side)
     if not spec.thrust_axes_A:
         return [spec]
+    axes = list(spec.thrust_axes_A)
+    if previous is not None and model is not None:
+        from ..kinematics import forward_kinematics
+        _, R = forward_kinematics(model.to_true(previous), model.robot.lengths3_m)
+        last = R[5][:, 2]
+        axes.sort(key=lambda a: -float(np.dot(a, last)))
     return [dataclasses.replace(spec, axis_A=a, axis_cone_deg=spec.thrust_cone_deg)
-            for a in spec.thrust_axes_A]
+            for a in axes]
 
 
 def _geometries(technique: str, options: PlannerOptions) -> tuple[str, ...]:

@@ -340,10 +340,16 @@ class _DrakeGeometricPath:
         return self(ss, 2)
 
 
-def _gridpoints(path: PiecewisePolynomial, count: int) -> np.ndarray:
-    """count uniform points over the path, plus every break of it (where q'' jumps)."""
+def _gridpoints(path: PiecewisePolynomial, count: int, near_break: float = 0.15) -> np.ndarray:
+    """count uniform points over the path, plus every break of it (where q'' jumps) and a
+    point near_break of the uniform spacing either side of each break: TOPP-RA's
+    interpolated constraints hold one path acceleration over each step, so the steps
+    next to a kink of the path are kept short (the swing loses ~1 % there, not ~5 %)."""
     b = np.asarray(path.get_segment_times())
-    g = np.unique(np.concatenate([np.linspace(b[0], b[-1], count), b]))
+    h = (b[-1] - b[0]) / max(count - 1, 1)
+    extra = np.concatenate([b - near_break * h, b + near_break * h])
+    extra = extra[(extra > b[0]) & (extra < b[-1])]
+    g = np.unique(np.concatenate([np.linspace(b[0], b[-1], count), b, extra]))
     # Drop points closer than 1e-6 of the interval (toppra divides by the spacing).
     keep = np.concatenate([[True], np.diff(g) > 1e-6 * (b[-1] - b[0])])
     g = g[keep]
@@ -400,7 +406,7 @@ class ToppraParametrizer:
     derivatives, gridpoints at every break of it), rest to rest."""
     name: str = "toppra"
     # Uniform gridpoints of the TOPP-RA problem (the path's breaks are added).
-    gridpoints: int = 100
+    gridpoints: int = 64
 
     def parametrize(self, path, velocity_limit, acceleration_limit):
         import toppra.algorithm as algo
@@ -642,6 +648,14 @@ class _EntryLowerBounds:
                                   self._self_g, self._self_h, self._num_self)
 
 
+def entry_lower_bounds(model, target, self_keys) -> _EntryLowerBounds:
+    """The path check's bounding-volume distances for target's context, kept with the model."""
+    key = (target, tuple(self_keys))
+    if key not in model._entry_bounds:
+        model._entry_bounds[key] = _EntryLowerBounds(model, target, self_keys)
+    return model._entry_bounds[key]
+
+
 class _UnlistedPair(Exception):
     """A pair of the arm's own geometries not in model.arm_self_entries() came up."""
 
@@ -693,10 +707,7 @@ def _check_collisions(model, traj, target: str | None, *, clearance_m: float = 0
     plant = model.plant
     port = plant.get_geometry_query_input_port()
     state = dict(closest=cap_m, ids=None)
-    key = (target, tuple(self_keys))
-    bounds = model._entry_bounds.get(key)
-    if bounds is None:
-        bounds = model._entry_bounds[key] = _EntryLowerBounds(model, target, self_keys)
+    bounds = entry_lower_bounds(model, target, self_keys)
     n = len(t)
     column = {}          # (id a, id b) -> its entry in the motion bound (-1: not the arm's)
 
