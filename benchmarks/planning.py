@@ -32,7 +32,7 @@ from shunjun_drake import scene
 from shunjun_drake.hits import TECHNIQUE_TARGET
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.planner import StrikePlan as Plan
-from shunjun_drake.planning.planner import StrikeRequest, Unreachable, try_plan_strike
+from shunjun_drake.planning.planner import StrikeRequest, Unreachable, try_plan_strike, warm_up
 from shunjun_drake.planning.waypoints import load_waypoints
 from shunjun_drake.planning.timing import DrakeToppraParametrizer, ToppraParametrizer, make_path
 from shunjun_drake.robot import seed_measured
@@ -71,9 +71,9 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
     # the neighbouring placement's (the grid is walked in order).
     waypoints = load_waypoints(robot=robot)
     previous = {}
-    # Warm up (imports toppra and its solvers once, as the station does at start).
-    try_plan_strike(StrikeRequest("men", [0.0, -0.08, 0.4], "", 1), model=PlanningModel(robot),
-                    waypoints=waypoints)
+    # Warm up (imports toppra and loads the kernels once, as the StrikePlanner and the
+    # demo do before the match).
+    warm_up(PlanningModel(robot), waypoints)
     models = [PlanningModel(robot, opponent=placement) for placement in grid]
     pass_medians = []
     for k in range(1 if quick else PASSES):

@@ -338,6 +338,9 @@ def run_match_demo(scenario: Scenario, *, options: DemoOptions | None = None, me
         f"{truth.lateral_m * 100:+.1f} cm, {truth.yaw_deg:+.1f} deg)")
     model = PlanningModel(cal.robot, opponent=placement,
                           camera_pose=camera_pose_from(cal.calibration))
+    from .planning.planner import warm_up
+    say(f"    planner ready (first plan's imports and kernels: "
+        f"{warm_up(model, options=sensing_margins(options.margin_m)) * 1e3:.0f} ms)")
 
     say("4/4 striking under the rules")
     rules = MatchRules(techniques=list(options.techniques)).validate()

@@ -539,6 +539,22 @@ def plan_strike(request: StrikeRequest, *, model: PlanningModel, previous=None,
     return out
 
 
+def warm_up(model: PlanningModel, waypoints: WaypointSet | None = None,
+            options: PlannerOptions | None = None) -> float:
+    """Plan one men strike and throw it away; returns how long it took [s].
+
+    The first plan in a process imports toppra (and SciPy under it) and loads the
+    compiled kernels, ~0.7 s; a robot does that before the match, not on its first
+    strike. The target is the model's opponent's men, or the default request's.
+    """
+    t0 = time.perf_counter()
+    target = (model.target_centre_O_to_A("men") if model.opponent is not None
+              else StrikeRequest().target_A)
+    try_plan_strike(StrikeRequest("men", list(target), "", 0), model=model,
+                    waypoints=waypoints, options=options)
+    return time.perf_counter() - t0
+
+
 # --------------------------------------------------------------------------
 @dataclass
 class PlannerStatus:
@@ -580,10 +596,12 @@ class StrikePlanner(LeafSystem):
 
     def __init__(self, model: PlanningModel, *, waypoints: WaypointSet | None = None,
                  options: PlannerOptions | None = None, period_s: float = 0.01,
-                 parametrizer=None):
+                 parametrizer=None, warm: bool = True):
         super().__init__()
         self._model = model
         self._waypoints = waypoints or load_waypoints(robot=model.robot)
+        if warm:   # the first plan's one-time imports now, not on the first strike
+            warm_up(model, self._waypoints, options)
         self._options = options or PlannerOptions()
         self._parametrizer = parametrizer
         self._home = self._waypoints.home_posture
@@ -654,5 +672,5 @@ class StrikePlanner(LeafSystem):
 
 
 __all__ = ["StrikeRequest", "StrikePlan", "Unreachable", "StrikePlanner", "PlannerOptions",
-           "PlannerStatus", "plan_strike", "try_plan_strike", "StrikeUnreachableError",
+           "PlannerStatus", "plan_strike", "try_plan_strike", "warm_up", "StrikeUnreachableError",
            "InvalidTargetError", "TECHNIQUES"]
