@@ -75,7 +75,8 @@ def forward_kinematics(q, lengths, offsets=None):
     q = np.asarray(q)
     if q.shape[-1] != NUM_JOINTS:
         raise ValueError(f"q must end in {NUM_JOINTS} joint angles; got shape {q.shape}")
-    theta = q if offsets is None else q + np.asarray(offsets)
+    with np.errstate(invalid="ignore"):  # object arrays (Expression) trip numpy's checks
+        theta = q if offsets is None else q + np.asarray(offsets)
     L = _as_lengths5(lengths)
     batch = theta.shape[:-1]
     if theta.dtype == np.float64 and L.dtype == np.float64:
