@@ -330,7 +330,6 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
     best, attempts, last_prog, last_result = None, [], None, None
 
     def consider(name, q0, collision, relaxed_first=False):
-        nonlocal best, last_prog, last_result
         q0 = np.asarray(q0, float)
         if relaxed_first:
             # The same problem without clearance first (~3 ms): its solution has the
@@ -345,20 +344,7 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
             q0, name = q_relaxed, f"{name}+relaxed"
         prog, result, q = _solve_once(model, spec, target_A, q0, options,
                                       collision=collision)
-        last_prog, last_result = prog, result
-        ok, figures = result.is_success(), {}
-        why = str(result.get_solution_result())
-        if not ok and not result.GetInfeasibleConstraintNames(prog, _ACCEPT_TOLERANCE):
-            # SNOPT stopped (iteration limit, or "infeasible" by a hair) at a point
-            # that meets every constraint within the tolerance: let the
-            # independent re-check below decide.
-            ok = True
-        if ok:
-            ok, figures, why = _verify(model, spec, target_A, q, options)
-        attempts.append(dict(start=name, collision_constraint=collision, success=ok, why=why,
-                             cost=float(result.get_optimal_cost())))
-        if ok and (best is None or result.get_optimal_cost() < best[0]):
-            best = (float(result.get_optimal_cost()), name, q, figures)
+        accept_if_ok(name, prog, result, q, collision)
 
     def accept_if_ok(name, prog, result, q, collision):
         nonlocal best, last_prog, last_result

@@ -13,6 +13,20 @@ import numpy as np
 
 
 @numba.njit(cache=True)
+def _farthest(a, b):
+    """max over rows c of |a[c] - b[c]| (corners (8, 3) at two samples) [m]."""
+    best = 0.0
+    for c in range(a.shape[0]):
+        d = 0.0
+        for r in range(3):
+            x = a[c, r] - b[c, r]
+            d += x * x
+        if d > best:
+            best = d
+    return math.sqrt(best)
+
+
+@numba.njit(cache=True)
 def corner_steps(p, R, body, corners, ent_a, ent_g):
     """Bounds on how far each arm geometry moves between consecutive samples [m].
 
@@ -54,25 +68,9 @@ def corner_steps(p, R, body, corners, ent_a, ent_g):
         if m == 0:
             continue
         for g in range(G):
-            best = 0.0
-            for c in range(8):
-                d = 0.0
-                for r in range(3):
-                    x = X[cur, g, c, r] - X[prv, g, c, r]
-                    d += x * x
-                if d > best:
-                    best = d
-            st[m - 1, g] = math.sqrt(best)
+            st[m - 1, g] = _farthest(X[cur, g], X[prv, g])
         for e in range(E):
-            best = 0.0
-            for c in range(8):
-                d = 0.0
-                for r in range(3):
-                    y = Y[cur, e, c, r] - Y[prv, e, c, r]
-                    d += y * y
-                if d > best:
-                    best = d
-            st[m - 1, G + e] = math.sqrt(best)
+            st[m - 1, G + e] = _farthest(Y[cur, e], Y[prv, e])
     return st
 
 

@@ -291,7 +291,6 @@ class PlanningModel:
         body's frame as the package's forward kinematics orients it [m], in the order
         of geometry_spheres()."""
         if getattr(self, "_geometry_boxes", None) is None:
-            from pydrake.geometry import Box, Cylinder, Sphere
             from ..kinematics import forward_kinematics
             index, body, centre, _ = self.geometry_spheres()
             inspector = self.scene_graph.model_inspector()
@@ -304,16 +303,10 @@ class PlanningModel:
             R_AW = self.X_WA.inverse().rotation().matrix()
             rot, halves = np.zeros((len(gids), 3, 3)), np.zeros((len(gids), 3))
             for n, gid in enumerate(gids):
-                shape = inspector.GetShape(gid)
-                if isinstance(shape, Box):
-                    half = 0.5 * np.array([shape.width(), shape.depth(), shape.height()])
-                elif isinstance(shape, Cylinder):
-                    half = np.array([shape.radius(), shape.radius(), 0.5 * shape.length()])
-                elif isinstance(shape, Sphere):
-                    half = np.full(3, shape.radius())
-                else:
+                half = box_half_extents(inspector.GetShape(gid))
+                if half is None:
                     raise TypeError(f"arm geometry {self.geometry_names[gid]} has an "
-                                    f"unsupported shape {shape}")
+                                    f"unsupported shape {inspector.GetShape(gid)}")
                 rot[n] = R[body[n] + 1].T @ R_AW @ query.GetPoseInWorld(gid).rotation().matrix()
                 halves[n] = half + 1e-4
             self._geometry_boxes = (np.asarray(centre, float), rot, halves)
@@ -369,6 +362,19 @@ class PlanningModel:
         axis = X_AS.rotation().matrix()[:, 2]
         L4 = self.robot.wrist_to_tip_m
         return X_AS.translation() + L4 * axis, axis, X_AS.translation()
+
+
+def box_half_extents(shape) -> np.ndarray | None:
+    """Half extents of a Box, or of the box enclosing a Cylinder or Sphere, in the
+    shape's frame [m]; None for other shapes."""
+    from pydrake.geometry import Box, Cylinder, Sphere
+    if isinstance(shape, Box):
+        return 0.5 * np.array([shape.width(), shape.depth(), shape.height()])
+    if isinstance(shape, Cylinder):
+        return np.array([shape.radius(), shape.radius(), 0.5 * shape.length()])
+    if isinstance(shape, Sphere):
+        return np.full(3, shape.radius())
+    return None
 
 
 def joint_names() -> list[str]:

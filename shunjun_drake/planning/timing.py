@@ -596,7 +596,7 @@ class _EntryLowerBounds:
     be at least this far, so their budget need not stop at the cap."""
 
     def __init__(self, model, target, self_keys):
-        from pydrake.geometry import Box, Cylinder, Sphere
+        from .model import box_half_extents
         index, body, centre, radius = model.geometry_spheres()
         self._body = np.asarray(body, dtype=np.int64)
         self._centre, self._radius = np.asarray(centre, float), np.asarray(radius, float)
@@ -609,14 +609,8 @@ class _EntryLowerBounds:
         X_AW = model.X_WA.inverse()
         R_list, c_list, h_list = [], [], []
         for gid in others:
-            shape = inspector.GetShape(gid)
-            if isinstance(shape, Box):
-                half = 0.5 * np.array([shape.width(), shape.depth(), shape.height()])
-            elif isinstance(shape, Cylinder):
-                half = np.array([shape.radius(), shape.radius(), 0.5 * shape.length()])
-            elif isinstance(shape, Sphere):
-                half = np.full(3, shape.radius())
-            else:                      # a shape without a box: never certified from afar
+            half = box_half_extents(inspector.GetShape(gid))
+            if half is None:           # a shape without a box: never certified from afar
                 half = np.full(3, np.inf)
             X = X_AW @ query.GetPoseInWorld(gid)
             R_list.append(X.rotation().matrix())
