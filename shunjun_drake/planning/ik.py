@@ -11,10 +11,13 @@
 * **technique** -- the shinai's direction and the swing side in cones
   (`AddAngleBetweenVectorsConstraint`), and for cylinder targets a normal
   perpendicular to the cylinder;
-* **clearance** -- `AddMinimumDistanceLowerBoundConstraint` over every pair the
-  target's collision-filtered context keeps (our stand, camera, floor, the
-  opponent's non-target parts, the arm itself); only the valid part may touch
-  the target;
+* **clearance** -- from every pair the target's collision-filtered context
+  keeps (our stand, camera, floor, the opponent's non-target parts, the arm
+  itself; only the valid part may touch the target), as an active set: the
+  problem is solved without it, and if that posture is clear it is the answer;
+  else one `AddDistanceConstraint` per pair found near it (a cheap query each
+  per iteration), adding pairs the re-check finds too close. Should that fail,
+  `AddMinimumDistanceLowerBoundConstraint` over every pair at once;
 * joint limits (the plant's, i.e. the controller's servo limits + offsets);
 * cost: the seed's wrist term w (|wrist - C| - l*)^2, which keeps the wrist a
   shinai's length from the target so the arm does not lunge, plus a small
