@@ -380,12 +380,13 @@ def test_path_check_agrees_with_dense_scene_graph_queries(model, technique):
 
 
 def test_path_check_bounds_are_conservative(model, rng):
-    """The path check's two bounds never claim more than is true: no point of an arm
+    """The path check's bounds never claim more than is true: no point of an arm
     geometry moves farther between samples than its corner bound (points drawn inside
-    each geometry's bounding box, compared with SceneGraph's poses), and the
-    bounding-volume distance of every entry is at most SceneGraph's distance."""
+    each geometry's bounding box, compared with SceneGraph's poses), the
+    bounding-volume distance of every watched pair is at most SceneGraph's distance,
+    and the pairs it does not watch stay apart over the whole shoulder range."""
     from shunjun_drake.planning.kernels import corner_steps
-    from shunjun_drake.planning.timing import _EntryLowerBounds
+    from shunjun_drake.planning.timing import path_pairs
     index, body, _, _ = model.geometry_spheres()
     corners = model.geometry_corners()
     gids = sorted(index, key=index.get)
@@ -393,7 +394,7 @@ def test_path_check_bounds_are_conservative(model, rng):
     port = model.plant.get_geometry_query_input_port()
     X_AW = model.X_WA.inverse()
     entries = model.arm_self_entries()
-    bounds = _EntryLowerBounds(model, "men", entries)
+    watched = path_pairs(model, "men", entries)
     q0 = rng.uniform(model.lower_true, model.upper_true, size=(40, 5))
     q = np.concatenate([q0, q0 + rng.normal(0.0, 0.05, size=q0.shape)])
     q = np.clip(q, model.lower_true, model.upper_true)
@@ -419,24 +420,24 @@ def test_path_check_bounds_are_conservative(model, rng):
             b = p[m, body[g]] + x @ R[m, body[g] + 1].T
             assert np.linalg.norm(b - a, axis=1).max() <= st[g] + 1e-12
             checked += 1
-        # lower bounds against the SceneGraph distances of the same entries
-        lb = bounds(p[k], R[k])
+        # lower bounds against the SceneGraph distances of the same pairs
+        lb = watched.lower_bounds(p[k], R[k])
         model.plant.SetPositions(ctx, q[k])
-        for pair in port.Eval(ctx).ComputeSignedDistancePairwiseClosestPoints(1.0):
-            ka, kb = model._arm_body.get(pair.id_A), model._arm_body.get(pair.id_B)
-            if ka is None and kb is None:
-                continue
-            if ka is None or kb is None:
-                e = index[pair.id_A if ka is not None else pair.id_B]
-            elif ka == kb:
-                continue
-            else:
-                key = (ka, index[pair.id_B]) if ka < kb else (kb, index[pair.id_A])
-                e = len(gids) + entries.index(key)
+        query = port.Eval(ctx)
+        for bound, ids in zip(lb, watched.ids):
+            d = query.ComputeSignedDistancePairClosestPoints(*ids).distance
             # (a penetration's depth is not bounded, only that there is one)
-            assert max(lb[e], 0.0) <= max(pair.distance, 0.0) + 1e-9, \
-                model.pair_names((pair.id_A, pair.id_B))
+            assert max(bound, 0.0) <= max(d, 0.0) + 1e-9, model.pair_names(ids)
     assert checked == len(q0) * len(gids)
+    safe = model.never_near_pairs()
+    assert safe and not any(ids in safe or ids[::-1] in safe for ids in watched.ids)
+    for q_shoulder in np.linspace(model.lower_true[0], model.upper_true[0], 301):
+        qk = q[0].copy()
+        qk[0] = q_shoulder
+        model.plant.SetPositions(ctx, qk)
+        query = port.Eval(ctx)
+        for ids in safe:
+            assert query.ComputeSignedDistancePairClosestPoints(*ids).distance >= 0.01
     # The corners are where the SceneGraph puts the geometry: its box's corners in A.
     from pydrake.geometry import Box
     inspector = model.scene_graph.model_inspector()

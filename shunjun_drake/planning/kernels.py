@@ -1,8 +1,8 @@
 """Compiled (numba) loops of the path collision check (timing.check_collisions).
 
 `corner_steps` bounds how far each arm geometry moves between dense samples;
-`entry_lower_bounds` bounds each geometry's distance from what it may hit at
-one sample from bounding volumes. Both run on `kinematics_kernels.fk_batch`'s
+`pair_lower_bounds` bounds each watched pair's distance at one sample from
+bounding volumes (the check's broad phase). Both run on `kinematics_kernels.fk_batch`'s
 output. ``cache=True`` keeps the machine code in ``__pycache__``.
 """
 
@@ -75,48 +75,39 @@ def corner_steps(p, R, body, corners, ent_a, ent_g):
 
 
 @numba.njit(cache=True)
-def entry_lower_bounds(p, R, body, centre, radius, R_AH, c_H, half, world, self_e, self_g,
-                       self_h, num_self):
-    """Lower bounds on each entry's distance at one sample [m] (see corner_steps' entries).
+def pair_lower_bounds(p, R, body, centre, radius, R_AH, c_H, half, wg, wh, sa, sb):
+    """Lower bounds on pairs' distances at one sample [m]: world pairs first, then self.
 
     p (6, 3), R (6, 3, 3): the forward kinematics at the sample; arm geometry g's
-    bounding sphere is centre[g] (in its body's frame) with radius[g]. World
-    entry g: the sphere against the bounding box (R_AH[h], c_H[h], half[h], in A)
-    of every obstacle h with world[g, h]. Self entry self_e[k]: the spheres of
-    geometries self_g[k] and self_h[k]. Entries with nothing to hit get inf.
+    bounding sphere is centre[g] (in its body's frame, body[g]) with radius[g].
+    World pair k: the sphere of wg[k] against the bounding box of obstacle wh[k]
+    (R_AH, c_H, half, in A). Self pair k: the spheres of sa[k] and sb[k]. A bound
+    > 0 holds; a pair that overlaps gets one <= 0.
     """
     G = centre.shape[0]
-    H = c_H.shape[0]
     cw = np.empty((G, 3))
     for g in range(G):
         b = body[g]
         for r in range(3):
             cw[g, r] = (p[b, r] + R[b + 1, r, 0] * centre[g, 0] + R[b + 1, r, 1] * centre[g, 1]
                         + R[b + 1, r, 2] * centre[g, 2])
-    out = np.full(G + num_self, np.inf)
-    for g in range(G):
-        best = np.inf
-        for h in range(H):
-            if not world[g, h]:
-                continue
-            d2 = 0.0
-            for r in range(3):
-                # the centre's r-th coordinate in the box frame, outside the box
-                x = (R_AH[h, 0, r] * (cw[g, 0] - c_H[h, 0]) + R_AH[h, 1, r] * (cw[g, 1] - c_H[h, 1])
-                     + R_AH[h, 2, r] * (cw[g, 2] - c_H[h, 2]))
-                o = abs(x) - half[h, r]
-                if o > 0.0:
-                    d2 += o * o
-            d = math.sqrt(d2)
-            if d < best:
-                best = d
-        out[g] = best - radius[g]
-    for k in range(self_e.shape[0]):
-        g = self_g[k]
-        h = self_h[k]
-        d = math.sqrt((cw[g, 0] - cw[h, 0]) ** 2 + (cw[g, 1] - cw[h, 1]) ** 2
-                      + (cw[g, 2] - cw[h, 2]) ** 2) - radius[g] - radius[h]
-        e = G + self_e[k]
-        if d < out[e]:
-            out[e] = d
+    W = wg.shape[0]
+    out = np.empty(W + sa.shape[0])
+    for k in range(W):
+        g = wg[k]
+        h = wh[k]
+        d2 = 0.0
+        for r in range(3):
+            # the centre's r-th coordinate in the box frame, outside the box
+            x = (R_AH[h, 0, r] * (cw[g, 0] - c_H[h, 0]) + R_AH[h, 1, r] * (cw[g, 1] - c_H[h, 1])
+                 + R_AH[h, 2, r] * (cw[g, 2] - c_H[h, 2]))
+            o = abs(x) - half[h, r]
+            if o > 0.0:
+                d2 += o * o
+        out[k] = math.sqrt(d2) - radius[g]
+    for k in range(sa.shape[0]):
+        g = sa[k]
+        h = sb[k]
+        out[W + k] = (math.sqrt((cw[g, 0] - cw[h, 0]) ** 2 + (cw[g, 1] - cw[h, 1]) ** 2
+                                + (cw[g, 2] - cw[h, 2]) ** 2) - radius[g] - radius[h])
     return out

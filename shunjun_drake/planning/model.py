@@ -109,7 +109,7 @@ class PlanningModel:
                     GeometrySet(self._shinai_valid),
                     GeometrySet(self._geometry(scene.OPPONENT_MODEL_NAME, target))))
             self._contexts[target] = ctx
-        self._entry_bounds = {}     # the path check's lower bounds, per (target, pairs)
+        self._path_pairs = {}       # the path check's watched pairs, per (target, entries)
         # The path check's per-geometry bounding spheres (~2 ms of SceneGraph queries):
         # built with the model, not in its first plan. Should they disagree with the
         # forward kinematics, the check raises when it needs them.
@@ -117,9 +117,9 @@ class PlanningModel:
             self.geometry_spheres()
             self.arm_self_entries()
             self.geometry_corners()
-            from .timing import entry_lower_bounds
+            from .timing import path_pairs
             for target in self._contexts:
-                entry_lower_bounds(self, target, self.arm_self_entries())
+                path_pairs(self, target, self.arm_self_entries())
         except RuntimeError:
             pass
 
@@ -319,6 +319,56 @@ class PlanningModel:
         centre, rot, half = self.geometry_boxes()
         signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
         return centre[:, None, :] + np.einsum("gij,gcj->gci", rot, signs[None] * half[:, None])
+
+    def never_near_pairs(self, min_distance_m: float = 0.01, step_rad: float = 0.01) -> set:
+        """Pairs (id a, id b) of a shoulder geometry (arm body 0, moved by the shoulder
+        pitch alone) and a static obstacle that stay at least min_distance_m apart over
+        the whole pitch range: the path check need not watch them.
+
+        The pitch is swept in steps of step_rad; between two steps no point of the
+        geometry moves more than its distance from the pitch axis times half a step,
+        which is taken off every distance. Pairs are those within 5 cm at some step
+        of a coarse sweep (the others are far from everything anyway).
+        """
+        if getattr(self, "_never_near", None) is None:
+            index, body = self.geometry_spheres()[:2]
+            corners = self.geometry_corners()
+            ctx = self.plant_context(None)
+            port = self.plant.get_geometry_query_input_port()
+            lo, hi = self.lower_true[0], self.upper_true[0]
+            q = 0.5 * (self.lower_true + self.upper_true)
+            shoulder = {g for g, n in index.items() if body[n] == 0}
+            # Farthest a shoulder geometry's point gets from the pitch axis (A's x axis).
+            reach = {g: float(np.hypot(corners[index[g]][:, 1], corners[index[g]][:, 2]).max())
+                     for g in shoulder}
+            candidates = set()
+            for q0 in np.linspace(lo, hi, 48):
+                q[0] = q0
+                self.plant.SetPositions(ctx, q)
+                for pair in port.Eval(ctx).ComputeSignedDistancePairwiseClosestPoints(0.05):
+                    ids = (pair.id_A, pair.id_B)
+                    arm = [g for g in ids if g in self.arm_geometries]
+                    if len(arm) == 1 and arm[0] in shoulder:
+                        candidates.add(ids)
+            # the coarse sweep's own gaps: anything it missed is > 5 cm - reach * step / 2
+            safe = set()
+            n = int(np.ceil((hi - lo) / step_rad)) + 1
+            sweep = np.linspace(lo, hi, n)
+            h = (hi - lo) / max(n - 1, 1)
+            closest = {ids: np.inf for ids in candidates}
+            for q0 in sweep:
+                q[0] = q0
+                self.plant.SetPositions(ctx, q)
+                query = port.Eval(ctx)
+                for ids in candidates:
+                    d = query.ComputeSignedDistancePairClosestPoints(*ids).distance
+                    closest[ids] = min(closest[ids], d)
+            for ids, d in closest.items():
+                g = ids[0] if ids[0] in shoulder else ids[1]
+                if d - reach[g] * h / 2 >= min_distance_m:
+                    safe.add(ids)
+            self._never_near = safe
+        return self._never_near
 
     def arm_self_entries(self) -> list[tuple[int, int]]:
         """(arm body a, index g of a geometry of a higher body) for every pair of the arm's

@@ -588,16 +588,22 @@ class _BodyMotion:
         return self.n
 
 
-class _EntryLowerBounds:
-    """Cheap lower bounds on each motion entry's distance at one posture [m], from
-    bounding volumes: an arm geometry's bounding sphere against the bounding box of
-    every obstacle its filter lets it touch (obstacles are static), and for the arm's
-    own pairs, sphere against sphere. Pairs beyond the full query's cap are known to
-    be at least this far, so their budget need not stop at the cap."""
+class _PathPairs:
+    """Every pair of geometries the path check watches in one collision-filtered
+    context -- each arm geometry against each static obstacle it may not touch, and
+    the arm's own unfiltered pairs -- with its motion entry and a cheap lower bound on
+    its distance at a posture: the arm geometry's bounding sphere against the
+    obstacle's bounding box, or sphere against sphere (`kernels.pair_lower_bounds`).
+
+    This is the check's broad phase: a pair whose bound is beyond the cap needs no
+    SceneGraph query, the rest get one each (ComputeSignedDistancePairClosestPoints).
+    """
 
     def __init__(self, model, target, self_keys):
         from .model import box_half_extents
         index, body, centre, radius = model.geometry_spheres()
+        G = len(index)
+        row = {k: i for i, k in enumerate(self_keys)}
         self._body = np.asarray(body, dtype=np.int64)
         self._centre, self._radius = np.asarray(centre, float), np.asarray(radius, float)
         ctx = model.plant_context(target)
@@ -610,7 +616,7 @@ class _EntryLowerBounds:
         R_list, c_list, h_list = [], [], []
         for gid in others:
             half = box_half_extents(inspector.GetShape(gid))
-            if half is None:           # a shape without a box: never certified from afar
+            if half is None:           # a shape without a box: always queried
                 half = np.full(3, np.inf)
             X = X_AW @ query.GetPoseInWorld(gid)
             R_list.append(X.rotation().matrix())
@@ -619,35 +625,52 @@ class _EntryLowerBounds:
         self._R_AH = np.array(R_list).reshape(-1, 3, 3)
         self._c_H = np.array(c_list).reshape(-1, 3)
         self._half = np.array(h_list).reshape(-1, 3)
-        # world[g, h]: obstacle h counts for arm geometry g (not filtered).
-        self._world = np.array([[not inspector.CollisionFiltered(ga, gh) for gh in others]
-                                for ga in arm], dtype=bool).reshape(len(arm), len(others))
-        # Self entry (a, g): g against the geometries of body a it is not filtered with.
-        ent_g, ent_h = [], []
-        for e, (a, g) in enumerate(self_keys):
-            for h, gh in enumerate(arm):
-                if body[h] == a and not inspector.CollisionFiltered(arm[g], gh):
-                    ent_g.append(e)
-                    ent_h.append((g, h))
-        self._num_self = len(self_keys)
-        self._self_e = np.array(ent_g, dtype=np.int64)
-        gh = np.array(ent_h, dtype=np.int64).reshape(-1, 2)
-        self._self_g, self._self_h = gh[:, 0].copy(), gh[:, 1].copy()
+        ids, cols, wg, wh, sa, sb = [], [], [], [], [], []
+        safe = model.never_near_pairs()
+        for g, ga in enumerate(arm):
+            for h, gh in enumerate(others):
+                if (not inspector.CollisionFiltered(ga, gh) and (ga, gh) not in safe
+                        and (gh, ga) not in safe):
+                    ids.append((ga, gh))
+                    cols.append(g)
+                    wg.append(g)
+                    wh.append(h)
+        for g, ga in enumerate(arm):
+            for h in range(g + 1, G):
+                if inspector.CollisionFiltered(ga, arm[h]):
+                    continue
+                lo, hi = (g, h) if body[g] <= body[h] else (h, g)
+                if body[lo] == body[hi]:   # fixed to each other: any bound holds
+                    col = lo
+                else:                      # the higher body's geometry in the lower's frame
+                    key = (int(body[lo]), hi)
+                    if key not in row:
+                        raise _UnlistedPair
+                    col = G + row[key]
+                ids.append((arm[lo], arm[hi]))
+                cols.append(col)
+                sa.append(lo)
+                sb.append(hi)
+        self.ids = ids
+        self.cols = np.array(cols, dtype=np.int64)
+        self._wg, self._wh = np.array(wg, dtype=np.int64), np.array(wh, dtype=np.int64)
+        self._sa, self._sb = np.array(sa, dtype=np.int64), np.array(sb, dtype=np.int64)
 
-    def __call__(self, p: np.ndarray, R: np.ndarray) -> np.ndarray:
-        """Per-entry lower bounds [m] at a sample with kinematics p (6, 3), R (6, 3, 3)."""
-        from .kernels import entry_lower_bounds
-        return entry_lower_bounds(p, R, self._body, self._centre, self._radius, self._R_AH,
-                                  self._c_H, self._half, self._world, self._self_e,
-                                  self._self_g, self._self_h, self._num_self)
+    def lower_bounds(self, p: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """Each pair's distance lower bound [m] (in the order of `ids`) at a sample with
+        kinematics p (6, 3), R (6, 3, 3); a positive bound holds, a pair that overlaps
+        gets one <= 0."""
+        from .kernels import pair_lower_bounds
+        return pair_lower_bounds(p, R, self._body, self._centre, self._radius, self._R_AH,
+                                 self._c_H, self._half, self._wg, self._wh, self._sa, self._sb)
 
 
-def entry_lower_bounds(model, target, self_keys) -> _EntryLowerBounds:
-    """The path check's bounding-volume distances for target's context, kept with the model."""
+def path_pairs(model, target, self_keys) -> _PathPairs:
+    """The path check's pairs for target's context, built once and kept with the model."""
     key = (target, tuple(self_keys))
-    if key not in model._entry_bounds:
-        model._entry_bounds[key] = _EntryLowerBounds(model, target, self_keys)
-    return model._entry_bounds[key]
+    if key not in model._path_pairs:
+        model._path_pairs[key] = _PathPairs(model, target, self_keys)
+    return model._path_pairs[key]
 
 
 class _UnlistedPair(Exception):
@@ -693,44 +716,28 @@ def _check_collisions(model, traj, target: str | None, *, clearance_m: float = 0
     # The arm's own pairs the filter lets through; every one, should another turn up.
     self_keys = (model.arm_self_entries() if not all_self_pairs else
                  [(k, g) for g in range(num_geometries) for k in range(body[g])])
-    row = {k: i for i, k in enumerate(self_keys)}
     motion = _BodyMotion.of_arm(model, q, self_keys)
     num_entries = num_geometries + len(self_keys)
-    arm_body = model._arm_body
     ctx = model.plant_context(target)
     plant = model.plant
     port = plant.get_geometry_query_input_port()
     state = dict(closest=cap_m, ids=None)
-    bounds = entry_lower_bounds(model, target, self_keys)
+    pairs_watched = path_pairs(model, target, self_keys)
+    ids, cols = pairs_watched.ids, pairs_watched.cols
     n = len(t)
-    column = {}          # (id a, id b) -> its entry in the motion bound (-1: not the arm's)
-
-    def column_of(ids):
-        ka, kb = arm_body.get(ids[0]), arm_body.get(ids[1])
-        if ka is None and kb is None:
-            return -1
-        if ka is None or kb is None:
-            return geometry[ids[0] if ka is not None else ids[1]]
-        if ka == kb:              # cannot move relative to each other: any bound holds
-            return geometry[ids[0]]
-        # The geometry of the higher body, moving in the lower body's frame.
-        key = (ka, geometry[ids[1]]) if ka < kb else (kb, geometry[ids[0]])
-        if key not in row:
-            raise _UnlistedPair
-        return num_geometries + row[key]
 
     def full_query(i):
-        """[(d, entry, ids)] of the arm's pairs within cap_m at sample i."""
+        """([(d, entry, ids)] of every pair whose lower bound is within cap_m, queried at
+        sample i; the entries' limits from the others' lower bounds, all >= cap_m)."""
+        lb = pairs_watched.lower_bounds(motion.p[i], motion.R[i])
+        near = lb < cap_m
+        limits = np.full(num_entries, np.inf)
+        np.minimum.at(limits, cols[~near], lb[~near])
         plant.SetPositions(ctx, q[i])
-        out = []
-        for pair in port.Eval(ctx).ComputeSignedDistancePairwiseClosestPoints(cap_m):
-            ids = (pair.id_A, pair.id_B)
-            c = column.get(ids)
-            if c is None:
-                c = column[ids] = column_of(ids)
-            if c >= 0:
-                out.append((pair.distance, c, ids))
-        return out
+        query = port.Eval(ctx)
+        out = [(query.ComputeSignedDistancePairClosestPoints(*ids[k]).distance, int(cols[k]),
+                ids[k]) for k in np.flatnonzero(near)]
+        return out, limits - clearance_m
 
     def budget(pairs, i, limits):
         """Fold pairs [(d, entry, ids)] at sample i into the entries' limits."""
@@ -748,12 +755,9 @@ def _check_collisions(model, traj, target: str | None, *, clearance_m: float = 0
     i, queries = 0, 0
     while True:
         # Full query at i: the far pairs' budget runs from here to j_far.
-        pairs = full_query(i)
+        pairs, limits = full_query(i)
         queries += 1
         near = [p for p in pairs if p[0] < fine_m]
-        # Pairs not listed are at least cap_m away, and at least their bounding
-        # volumes' distance.
-        limits = np.maximum(bounds(motion.p[i], motion.R[i]), cap_m) - clearance_m
         budget([p for p in pairs if p[0] >= fine_m], i, limits)
         j_far = motion.first_exceeding(i, limits)
         while True:
