@@ -384,7 +384,8 @@ def test_path_check_bounds_are_conservative(model, rng):
     geometry moves farther between samples than its corner bound (points drawn inside
     each geometry's bounding box, compared with SceneGraph's poses), the
     bounding-volume distance of every watched pair is at most SceneGraph's distance,
-    and the pairs it does not watch stay apart over the whole shoulder range."""
+    and the pairs it does not watch stay apart over the whole shoulder range and at
+    random postures."""
     from shunjun_drake.planning.kernels import corner_steps
     from shunjun_drake.planning.timing import path_pairs
     index, body, _, _ = model.geometry_spheres()
@@ -431,9 +432,10 @@ def test_path_check_bounds_are_conservative(model, rng):
     assert checked == len(q0) * len(gids)
     safe = model.never_near_pairs()
     assert safe and not any(ids in safe or ids[::-1] in safe for ids in watched.ids)
-    for q_shoulder in np.linspace(model.lower_true[0], model.upper_true[0], 301):
-        qk = q[0].copy()
-        qk[0] = q_shoulder
+    sweep = np.repeat(q[:1], 301, axis=0)
+    sweep[:, 0] = np.linspace(model.lower_true[0], model.upper_true[0], 301)
+    for qk in np.concatenate([sweep, rng.uniform(model.lower_true, model.upper_true,
+                                                 size=(300, 5))]):
         model.plant.SetPositions(ctx, qk)
         query = port.Eval(ctx)
         for ids in safe:

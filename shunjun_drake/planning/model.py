@@ -320,53 +320,81 @@ class PlanningModel:
         signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
         return centre[:, None, :] + np.einsum("gij,gcj->gci", rot, signs[None] * half[:, None])
 
-    def never_near_pairs(self, min_distance_m: float = 0.01, step_rad: float = 0.01) -> set:
-        """Pairs (id a, id b) of a shoulder geometry (arm body 0, moved by the shoulder
-        pitch alone) and a static obstacle that stay at least min_distance_m apart over
-        the whole pitch range: the path check need not watch them.
+    def never_near_pairs(self, min_distance_m: float = 0.01, max_queries: int = 100) -> set:
+        """Pairs (id a, id b) that stay at least min_distance_m apart anywhere in the joint
+        limits, so the path check need not watch them: an arm geometry and a static
+        obstacle moved relative to each other by at most two joints (the shoulder and
+        upper arm against our stand), or two arm geometries moved relative to each
+        other by at most two joints (upper arm against forearm).
 
-        The pitch is swept in steps of step_rad; between two steps no point of the
-        geometry moves more than its distance from the pitch axis times half a step,
-        which is taken off every distance. Pairs are those within 5 cm at some step
-        of a coarse sweep (the others are far from everything anyway).
+        Proven by branch and bound over those joints' box: a cell is clear when the
+        distance at its centre, less how far any point of the geometry can move within
+        the cell (its distance from each joint's axis times the cell's half width), is
+        at least min_distance_m; else it is split, and the pair is kept (watched) when
+        a centre comes nearer than min_distance_m or the query budget runs out.
+        Candidates are the pairs within 5 cm in at least half of 64 sampled postures
+        (every query of the check would list them; the others are cheap to watch).
         """
         if getattr(self, "_never_near", None) is None:
             index, body = self.geometry_spheres()[:2]
             corners = self.geometry_corners()
+            L = np.asarray(self.robot.link_lengths_m, float)
             ctx = self.plant_context(None)
             port = self.plant.get_geometry_query_input_port()
-            lo, hi = self.lower_true[0], self.upper_true[0]
-            q = 0.5 * (self.lower_true + self.upper_true)
-            shoulder = {g for g, n in index.items() if body[n] == 0}
-            # Farthest a shoulder geometry's point gets from the pitch axis (A's x axis).
-            reach = {g: float(np.hypot(corners[index[g]][:, 1], corners[index[g]][:, 2]).max())
-                     for g in shoulder}
-            candidates = set()
-            for q0 in np.linspace(lo, hi, 48):
-                q[0] = q0
+            lo, hi = self.lower_true, self.upper_true
+            rng = np.random.default_rng(0)
+
+            def moving(ids):
+                """(joints that move the pair relative to each other, the moving
+                geometry's body, its corners' farthest distance from its body origin)."""
+                ka = body[index[ids[0]]] if ids[0] in index else -1
+                kb = body[index[ids[1]]] if ids[1] in index else -1
+                low, high = min(ka, kb), max(ka, kb)
+                g = ids[0] if ka == high else ids[1]
+                return list(range(low + 1, high + 1)), high, float(
+                    np.linalg.norm(corners[index[g]], axis=1).max())
+
+            seen = {}
+            samples = 64
+            for q in rng.uniform(lo, hi, size=(samples, NUM_JOINTS)):
                 self.plant.SetPositions(ctx, q)
                 for pair in port.Eval(ctx).ComputeSignedDistancePairwiseClosestPoints(0.05):
                     ids = (pair.id_A, pair.id_B)
-                    arm = [g for g in ids if g in self.arm_geometries]
-                    if len(arm) == 1 and arm[0] in shoulder:
-                        candidates.add(ids)
-            # the coarse sweep's own gaps: anything it missed is > 5 cm - reach * step / 2
+                    if len(moving(ids)[0]) <= 2:
+                        seen[ids] = seen.get(ids, 0) + 1
+            # The pairs near in most postures: every query of the check would list them.
+            candidates = {ids for ids, k in seen.items() if k >= samples // 2}
             safe = set()
-            n = int(np.ceil((hi - lo) / step_rad)) + 1
-            sweep = np.linspace(lo, hi, n)
-            h = (hi - lo) / max(n - 1, 1)
-            closest = {ids: np.inf for ids in candidates}
-            for q0 in sweep:
-                q[0] = q0
-                self.plant.SetPositions(ctx, q)
-                query = port.Eval(ctx)
-                for ids in candidates:
-                    d = query.ComputeSignedDistancePairClosestPoints(*ids).distance
-                    closest[ids] = min(closest[ids], d)
-            for ids, d in closest.items():
-                g = ids[0] if ids[0] in shoulder else ids[1]
-                if d - reach[g] * h / 2 >= min_distance_m:
+            for ids in sorted(candidates, key=lambda x: (x[0].get_value(), x[1].get_value())):
+                joints, b, c = moving(ids)
+                if not joints:
+                    continue
+                # radius[j]: bound on a point's distance from joint j's axis (through p[j])
+                radius = [float(L[j:b].sum() + c) for j in joints]
+                q = 0.5 * (lo + hi)
+                children = ([(-0.5,), (0.5,)] if len(joints) == 1 else
+                            [(-0.5, -0.5), (-0.5, 0.5), (0.5, -0.5), (0.5, 0.5)])
+                cells = [([float(0.5 * (lo[j] + hi[j])) for j in joints],
+                          [float(0.5 * (hi[j] - lo[j])) for j in joints])]
+                queries, ok = 0, True
+                while cells:
+                    centre, half = cells.pop()
+                    for j, x in zip(joints, centre):
+                        q[j] = x
+                    self.plant.SetPositions(ctx, q)
+                    d = port.Eval(ctx).ComputeSignedDistancePairClosestPoints(*ids).distance
+                    queries += 1
+                    if d < min_distance_m or queries > max_queries:
+                        ok = False
+                        break
+                    if d - sum(r * w for r, w in zip(radius, half)) < min_distance_m:
+                        for sign in children:
+                            cells.append(([x + k * w for x, k, w in zip(centre, sign, half)],
+                                          [0.5 * w for w in half]))
+                if ok:
                     safe.add(ids)
+                log.debug("never-near %s: %s after %d queries", self.pair_names(ids),
+                          "proven" if ok else "kept", queries)
             self._never_near = safe
         return self._never_near
 
