@@ -426,11 +426,11 @@ class PlanningModel:
 
     def min_distance(self, q_true, target: str | None, max_distance_m: float = 0.05):
         """(closest distance, pair names) over every unfiltered pair, capped at max_distance_m."""
-        pairs = self.signed_distances(q_true, target, max_distance_m)
+        pairs = self.close_pairs(np.asarray(q_true, float), target, max_distance_m)
         if not pairs:
             return max_distance_m, None
-        d, a, b = pairs[0]
-        return d, (a, b)
+        d, _, ids = min(pairs, key=lambda p: p[0])
+        return float(d), self.pair_names(ids)
 
     def tip_and_axis_A(self, q_true) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(tip position, shinai axis unit vector, wrist position) in A for true angles."""

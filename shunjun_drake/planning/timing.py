@@ -227,17 +227,25 @@ class HermiteSpline:
 
     def eval(self, ts, order: int = 0) -> np.ndarray:
         """(len(ts), n) values of the order-th derivative (0, 1, 2) at times ts."""
+        if order not in (0, 1, 2):
+            raise ValueError(f"derivative order {order} of a cubic; valid orders are 0, 1, 2")
+        return self.eval_all(ts, orders=(order,))[0]
+
+    def eval_all(self, ts, orders=(0, 1, 2)) -> list[np.ndarray]:
+        """[(len(ts), n) values of each derivative in orders] at times ts, one lookup."""
         ts = np.clip(np.atleast_1d(np.asarray(ts, float)), self.t[0], self.t[-1])
         i = np.clip(np.searchsorted(self.t, ts, side="right") - 1, 0, len(self.t) - 2)
         tau = (ts - self.t[i])[:, None]
-        c0, c1, c2, c3 = (c[i] for c in self._c)
-        if order == 0:
-            return c0 + tau * (c1 + tau * (c2 + tau * c3))
-        if order == 1:
-            return c1 + tau * (2 * c2 + 3 * tau * c3)
-        if order == 2:
-            return 2 * c2 + 6 * tau * c3
-        raise ValueError(f"derivative order {order} of a cubic; valid orders are 0, 1, 2")
+        c1, c2, c3 = (c[i] for c in self._c[1:])
+        out = []
+        for order in orders:
+            if order == 0:
+                out.append(self._c[0][i] + tau * (c1 + tau * (c2 + tau * c3)))
+            elif order == 1:
+                out.append(c1 + tau * (2 * c2 + 3 * tau * c3))
+            else:
+                out.append(2 * c2 + 6 * tau * c3)
+        return out
 
     def vector_values(self, ts) -> np.ndarray:
         return self.eval(ts).T
@@ -483,7 +491,7 @@ def limit_report(traj, lower, upper, v, a, dt_s: float = 1e-3) -> LimitReport:
     resampling every dt_s (plus both sides of every break) as a cross-check."""
     spline = HermiteSpline.from_trajectory(traj)
     t = _times(spline, dt_s, with_breaks=True)
-    q, qd, qdd = spline.eval(t, 0), spline.eval(t, 1), spline.eval(t, 2)
+    q, qd, qdd = spline.eval_all(t)
     qmin, qmax, vmax, amax = spline.extremes()
     qmin, qmax = np.minimum(qmin, q.min(axis=0)), np.maximum(qmax, q.max(axis=0))
     vmax = np.maximum(vmax, np.abs(qd).max(axis=0))
