@@ -29,10 +29,11 @@ def _cli(args: argparse.Namespace) -> int:
     from ..robot import resolve_robot
     from ..hits import TECHNIQUE_TARGET
     from .model import PlanningModel
-    from .planner import StrikeRequest, plan_strike
+    from .planner import StrikeRequest, plan_strike, warm_up
     from .show import plot_plan, show_plan
     robot = resolve_robot(args.robot)
     model = PlanningModel(robot, opponent=scene.OpponentPlacement())
+    warm_s = warm_up(model)        # one-time imports, so plan_ms is the plan's own time
     target = args.target or list(model.target_centre_O_to_A(TECHNIQUE_TARGET[args.technique]))
     plan = plan_strike(StrikeRequest(args.technique, list(target), args.side, 1), model=model)
     if args.plot:
@@ -58,7 +59,8 @@ def _cli(args: argparse.Namespace) -> int:
         with open(args.html, "w") as f:
             f.write(meshcat.StaticHtml())
     fig = {k: v for k, v in plan.figures.items() if isinstance(v, (int, float, str))}
-    fig.update(technique=args.technique, side=plan.side, contact_time_s=plan.contact_time_s,
+    fig.update(warm_up_ms=round(warm_s * 1e3, 1), technique=args.technique, side=plan.side,
+               contact_time_s=plan.contact_time_s,
                duration_s=plan.duration_s, strike_servo_rad=plan.postures_servo[2].round(4).tolist())
     print(json.dumps(fig))
     return 0
