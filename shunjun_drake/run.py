@@ -3,9 +3,11 @@
 The station is built from the scenario (`diagrams/real.yaml` by default;
 `--port` and `--baud` override its `servos`), the servos soft-start into the
 chudan guard, then the chosen motion plays in real time: `home` holds the
-guard, `men` plays the demo's men strike planned with the controller's
-(calibrated) model. The run ends with one JSON line: tracking error,
-transactions, retries and failures per servo.
+guard; `men`, `kote`, `do` or `tsuki` plays that strike as the StrikePlanner
+plans it (constrained IK, wind-up, toppra, every limit and the swing's
+clearance checked) in the controller's (calibrated) model, at the scenario's
+opponent placement. The run ends with one JSON line: the plan's figures,
+tracking error, transactions, retries and failures per servo.
 """
 
 import argparse
@@ -28,27 +30,52 @@ from .station import (CHUDAN_RAD, DIAGRAMS_DIR, Scenario, controller_robot, load
 
 log = logging.getLogger(__name__)
 
-MOTIONS = ("home", "men")
+MOTIONS = ("home", "men", "kote", "do", "tsuki")
+
+
+def planned_strike(scenario: Scenario, technique: str):
+    """The StrikePlan for `technique` at the scenario's opponent, in the controller's model
+    (the calibration's camera pose for the camera's collision box, when calibrated)."""
+    from .hits import TECHNIQUE_TARGET
+    from .planning.model import PlanningModel
+    from .planning.planner import StrikeRequest, plan_strike
+    camera_pose = scenario.camera_pose
+    if scenario.calibration:
+        from .calibration import load_calibration
+        from .match import camera_pose_from
+        camera_pose = camera_pose_from(load_calibration(scenario.calibration))
+    model = PlanningModel(controller_robot(scenario), opponent=scenario.opponent,
+                          camera_pose=camera_pose)
+    target = model.target_centre_O_to_A(TECHNIQUE_TARGET[technique])
+    return plan_strike(StrikeRequest(technique, [float(v) for v in target], "", 1), model=model)
 
 
 def motion_trajectory(scenario: Scenario, motion: str, *, preroll_s: float,
-                      hold_s: float) -> tuple[PiecewisePolynomial, float]:
-    """Servo-angle trajectory for `motion`, starting with `preroll_s` in chudan.
+                      hold_s: float) -> tuple[PiecewisePolynomial, float, dict]:
+    """Servo-angle trajectory for `motion`, starting with `preroll_s` held at its start.
 
-    Returns (trajectory, time the motion itself starts).
+    Returns (trajectory, time the motion itself starts, the plan's figures).
     """
-    home = np.array(CHUDAN_RAD if scenario.initial_position_rad is None
-                    else scenario.initial_position_rad)
     if motion == "home":
+        home = np.array(CHUDAN_RAD if scenario.initial_position_rad is None
+                        else scenario.initial_position_rad)
         knots = np.array([home, home]).T
-        return PiecewisePolynomial.ZeroOrderHold([0.0, preroll_s + hold_s], knots), preroll_s
-    if motion == "men":
-        from .demo import hand_planned_men
-        traj, _, _ = hand_planned_men(scenario, controller_robot(scenario))
+        return (PiecewisePolynomial.ZeroOrderHold([0.0, preroll_s + hold_s], knots), preroll_s,
+                {})
+    if motion in MOTIONS:
+        plan = planned_strike(scenario, motion)
+        traj = plan.trajectory
+        start = traj.value(0.0).ravel()     # the planner's home (chudan)
         traj.shiftRight(preroll_s)
-        pre = PiecewisePolynomial.ZeroOrderHold([0.0, preroll_s], np.array([home, home]).T)
+        pre = PiecewisePolynomial.ZeroOrderHold([0.0, preroll_s], np.array([start, start]).T)
         pre.ConcatenateInTime(traj)
-        return pre, preroll_s
+        figures = dict(technique=motion, side=plan.side,
+                       plan_contact_time_s=round(plan.contact_time_s, 3),
+                       plan_duration_s=round(plan.duration_s, 3),
+                       plan_ms=round(plan.figures["plan_ms"], 1),
+                       plan_clearance_mm=round(plan.figures.get("path_clearance_m", math.nan)
+                                               * 1e3, 2))
+        return pre, preroll_s, figures
     raise ConfigError(f"unknown motion {motion!r}; valid motions: {list(MOTIONS)}")
 
 
@@ -57,7 +84,8 @@ def run(scenario: Scenario, *, motion: str = "home", hold_s: float = 1.0,
     """Build the station for `scenario`, play `motion`, return the run's figures."""
     station = make_station(scenario)
     ramp = getattr(scenario.servos, "soft_start_ramp_s", 0.0)
-    traj, t_motion = motion_trajectory(scenario, motion, preroll_s=ramp + 0.3, hold_s=hold_s)
+    traj, t_motion, plan_figures = motion_trajectory(scenario, motion, preroll_s=ramp + 0.3,
+                                                     hold_s=hold_s)
     builder = DiagramBuilder()
     builder.AddSystem(station)
     source = builder.AddSystem(TrajectorySource(traj))
@@ -104,6 +132,7 @@ def run(scenario: Scenario, *, motion: str = "home", hold_s: float = 1.0,
         err_within = np.zeros(1)
     return {
         "motion": motion,
+        **plan_figures,
         "backend": status.backend,
         "mode": status.mode,
         "duration_s": round(t_end, 3),
@@ -133,7 +162,8 @@ def add_subparser(subparsers, name: str, help: str) -> None:
     p.add_argument("--port", default=None, help="serial device or pyserial URL (overrides YAML)")
     p.add_argument("--baud", type=int, default=None, help="115200, 625000 or 1250000")
     p.add_argument("--motion", choices=MOTIONS, default="home",
-                   help="home: hold the guard; men: the demo's men strike")
+                   help="home: hold the guard; men, kote, do, tsuki: that strike as the "
+                        "planner plans it at the scenario's opponent placement")
     p.add_argument("--hold", type=float, default=1.0, help="seconds to hold for `home`")
     p.set_defaults(func=_cli)
 

@@ -15,11 +15,15 @@ def emu():
         yield e
 
 
-def test_men_strike_through_the_hardware_interface_follows_the_trajectory(emu, capsys):
-    code = main(["run", "--port", emu.port, "--motion", "men"])
+@pytest.mark.parametrize("technique", ["men", "kote"])
+def test_strike_through_the_hardware_interface_follows_the_trajectory(emu, capsys, technique):
+    """The planner's strike (IK, toppra, checked) plays on the ICS bus in real time."""
+    code = main(["run", "--port", emu.port, "--motion", technique])
     figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert code == 0, figures
     assert figures["backend"] == "ics" and figures["mode"] == "running"
+    assert figures["technique"] == technique and figures["plan_clearance_mm"] >= 1.0
+    assert figures["duration_s"] > figures["plan_duration_s"] > figures["plan_contact_time_s"]
     # Every servo was driven at 100 Hz through the whole run, with no failure.
     assert min(figures["transactions"]) >= 0.9 * figures["duration_s"] * 100
     assert max(figures["failures"]) == 0 and figures["rejected_commands"] == 0
