@@ -703,18 +703,19 @@ def _check_collisions(model, traj, target: str | None, *, clearance_m: float = 0
     Two bodies d apart cannot touch while their relative motion moves no point
     more than d - clearance. That motion is bounded from the forward kinematics at
     every dense sample (`_BodyMotion`): for an obstacle against an arm geometry, how
-    far its bounding sphere has moved and turned in A since the query; between a geometry
-    of arm body a and one of a higher body b, how far the latter's bounding sphere has
-    moved and turned in a's frame. So each distance
-    query certifies the path up to the first sample where some pair's bound is used
-    up, and the next query goes there.
+    far the farthest corner of its bounding box has moved in A since the query;
+    between a geometry of arm body a and one of a higher body b, how far the
+    latter's corners have moved in a's frame. So each distance query certifies the
+    path up to the first sample where some pair's bound is used up, and the next
+    query goes there.
 
-    Coarse then fine: a full query (every unfiltered pair within cap_m; pairs beyond
-    count as cap_m away) certifies the pairs farther than fine_m for as long as their
-    budget from that sample lasts; meanwhile only the pairs nearer than fine_m are
-    re-queried, each on its own (ComputeSignedDistancePairClosestPoints, ~3x cheaper
-    than the full query), with their own, shorter budgets. When the far budget runs
-    out, the next query is a full one again.
+    Coarse then fine: a full query looks at every watched pair (`_PathPairs`:
+    unfiltered, and not proven apart over the joint limits): those whose
+    bounding-volume distance is beyond cap_m count as that far, the others get a
+    SceneGraph distance each. It certifies the pairs farther than fine_m for as long
+    as their budget from that sample lasts; meanwhile only the pairs nearer than
+    fine_m are re-queried, with their own, shorter budgets. When the far budget
+    runs out, the next query is a full one again.
     Returns (queries, closest distance, pair names); raises PathCollisionError.
     """
     t = _times(traj, dt_s)
