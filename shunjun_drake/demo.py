@@ -162,7 +162,8 @@ def hand_planned_men(scenario: Scenario, robot: RobotParams, *, aim: str = "vali
 
 
 def run_demo(scenario: Scenario, *, html: str | None = None, poses: int = 50,
-             techniques=None, seed: int = 0, workdir=None, progress=None) -> dict:
+             techniques=None, seed: int = 0, workdir=None, progress=None,
+             closed_loop: bool = False) -> dict:
     """The demo: calibrate, look, locate the opponent, strike every seen target under the
     rules (see match.py); returns the figures. `html` saves the Meshcat recording."""
     from .match import DemoOptions, run_match_demo
@@ -170,7 +171,7 @@ def run_demo(scenario: Scenario, *, html: str | None = None, poses: int = 50,
     if html:
         from pydrake.geometry import StartMeshcat
         meshcat = StartMeshcat()
-    options = DemoOptions(poses=poses, seed=seed)
+    options = DemoOptions(poses=poses, seed=seed, closed_loop=closed_loop)
     if techniques:
         options.techniques = list(techniques)
     figures = run_match_demo(scenario, options=options, meshcat=meshcat,
@@ -223,6 +224,10 @@ def add_subparser(subparsers, name: str, help: str) -> None:
     p.add_argument("--out", default=None,
                    help="folder to keep the calibration samples and YAML (default: temporary)")
     p.add_argument("--html", default=None, help="save the Meshcat recording as a standalone page")
+    p.add_argument("--closed-loop", action="store_true",
+                   help="fight with the whole robot in one diagram: each strike chosen from what "
+                        "the camera sees then and planned then (default: plan the match from "
+                        "the look, play it open loop)")
     p.set_defaults(func=_cli)
 
 
@@ -231,7 +236,8 @@ def _cli(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario or DIAGRAMS_DIR / "sim_camera.yaml")
     techniques = [t.strip() for t in args.techniques.split(",") if t.strip()]
     figures = run_demo(scenario, html=args.html, poses=args.poses, techniques=techniques,
-                       seed=args.seed, workdir=args.out, progress=print)
+                       seed=args.seed, workdir=args.out, progress=print,
+                       closed_loop=args.closed_loop)
     _print_table(figures)
     print(json.dumps(figures))
     return 0

@@ -290,6 +290,20 @@ def play_match(scenario: Scenario, rows: list, trajectory: PiecewisePolynomial, 
     return MatchResult(rows, trajectory.end_time(), wall)
 
 
+def play_closed_loop(scenario: Scenario, cal: CalibrationStep, model, rules: MatchRules, *,
+                     seed: int = 0, planner_options=None, meshcat=None) -> MatchResult:
+    """Fight the bout closed loop (bout.py) until every technique was struck once."""
+    from .bout import BoutOptions, make_bout, play_bout
+    options = BoutOptions(seed=seed, duration_s=6.0 * len(rules.techniques) + 3.0)
+    bout = make_bout(scenario, cal.calibration, cal.robot, model, rules=rules, options=options,
+                     planner_options=planner_options, meshcat=meshcat)
+    result = play_bout(bout, options, meshcat=meshcat)
+    rows = [StrikeRow(s.technique, s.start_s, s.plan_ms, s.contact_time_s, s.outcome,
+                      "" if s.planned else (s.message or "not planned"))
+            for s in result.strikes]
+    return MatchResult(rows, result.sim_s, result.wall_s)
+
+
 @dataclass
 class DemoOptions:
     """What the demo does."""
@@ -301,6 +315,10 @@ class DemoOptions:
     seed: int = 0
     # Sensing and calibration error the strikes allow for [m] (aim deeper, keep clear).
     margin_m: float = 0.0
+    # Fight closed loop (bout.py: the whole robot in one diagram, each strike chosen from
+    # what the camera sees then and planned then), each technique once; else plan the
+    # match from the look and play it open loop.
+    closed_loop: bool = False
 
 
 def run_match_demo(scenario: Scenario, *, options: DemoOptions | None = None, meshcat=None,
@@ -342,12 +360,19 @@ def run_match_demo(scenario: Scenario, *, options: DemoOptions | None = None, me
     say(f"    planner ready (first plan's imports and kernels: "
         f"{warm_up(model, options=sensing_margins(options.margin_m)) * 1e3:.0f} ms)")
 
-    say("4/4 striking under the rules")
     rules = MatchRules(techniques=list(options.techniques)).validate()
-    rows, trajectory = plan_match(model, seen.targets_A, options.techniques, rules,
-                                  rng=np.random.default_rng(options.seed),
-                                  options=sensing_margins(options.margin_m))
-    match = play_match(scenario, rows, trajectory, meshcat=meshcat)
+    if options.closed_loop:
+        say("4/4 fighting closed loop: camera -> detector -> calibration -> rules -> planner "
+            "-> servos")
+        match = play_closed_loop(scenario, cal, model, rules, seed=options.seed,
+                                 planner_options=sensing_margins(options.margin_m),
+                                 meshcat=meshcat)
+    else:
+        say("4/4 striking under the rules")
+        rows, trajectory = plan_match(model, seen.targets_A, options.techniques, rules,
+                                      rng=np.random.default_rng(options.seed),
+                                      options=sensing_margins(options.margin_m))
+        match = play_match(scenario, rows, trajectory, meshcat=meshcat)
     if tmp is not None:
         tmp.cleanup()
 

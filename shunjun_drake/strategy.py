@@ -129,6 +129,10 @@ class StrikeSelector(LeafSystem):
             "history", lambda: AbstractValue.Make([]), self._calc_history,
             prerequisites_of_calc={self.all_state_ticket()})
 
+    @property
+    def rules(self) -> MatchRules:
+        return self._rules
+
     def _update(self, context, state):
         now = context.get_time()
         s = context.get_abstract_state(int(self._state)).get_value()

@@ -470,3 +470,21 @@ def test_a_thrust_tries_the_last_thrust_direction_first(model):
     again = plan_strike(StrikeRequest("tsuki", list(target(model, "tsuki")), request_id=2),
                         model=model, previous={("tsuki", first.side): first.postures_servo[-1]})
     assert np.allclose(again.figures["thrust_axis_A"], axis)
+
+
+def test_planner_waits_for_a_request(model):
+    """request_id 0 (a StrikeRequest's default, the StrikeSelector's "nothing yet") plans
+    nothing: the arm stays home and the planner is not busy."""
+    from shunjun_drake.planning.waypoints import load_waypoints
+    builder = DiagramBuilder()
+    planner = builder.AddSystem(StrikePlanner(model, warm=False))
+    src = builder.AddSystem(ConstantValueSource(AbstractValue.Make(StrikeRequest())))
+    builder.Connect(src.get_output_port(), planner.GetInputPort("request"))
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    sim.AdvanceTo(0.5)
+    ctx = planner.GetMyContextFromRoot(sim.get_context())
+    assert planner.GetOutputPort("busy").Eval(ctx)[0] == 0.0
+    np.testing.assert_array_equal(planner.GetOutputPort("position").Eval(ctx),
+                                  load_waypoints().home_posture)
+    assert planner.GetOutputPort("plan_figures").Eval(ctx).request_id == -1

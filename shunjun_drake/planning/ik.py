@@ -259,7 +259,8 @@ def _verify(model: PlanningModel, spec: TechniqueSpec, target_A, q_true, options
                        axis @ np.asarray(spec.axis_A), -1, 1)))))
     if not (np.all(q_true >= model.lower_true - 1e-7) and np.all(q_true <= model.upper_true + 1e-7)):
         return False, figures, "joint limits"
-    if err > options.verify_tolerance_m:
+    # The constraint allows depth_tolerance_m; a solution on its edge is not a failure.
+    if err > max(options.verify_tolerance_m, options.depth_tolerance_m + 5e-4):
         return False, figures, f"contact distance off by {err * 1e3:.2f} mm"
     if spec.contact != "tip" and not (robot.valid_part_m - 1e-3 >= from_tip >= -1e-3):
         return False, figures, f"contact {from_tip * 1e3:.0f} mm from the tip, off the valid part"

@@ -584,8 +584,8 @@ class StrikePlanner(LeafSystem):
         - contact_time
         - plan_figures
 
-    ``request``: a StrikeRequest (abstract; unconnected or a repeated
-    ``request_id`` does nothing). A new id while idle is planned at the next
+    ``request``: a StrikeRequest (abstract; unconnected, ``request_id`` <= 0 (the
+    StrikeSelector's "nothing yet") or a repeated ``request_id`` does nothing). A new id while idle is planned at the next
     update; while busy it is ignored (and reported in ``plan_figures``).
     ``position``: desired servo angles [rad] (5); home when idle.
     ``busy``: 1 while a plan runs. ``contact_time``: the running (or last)
@@ -626,8 +626,8 @@ class StrikePlanner(LeafSystem):
             return EventStatus.DidNothing()
         request = self._request.Eval(context)
         status = context.get_abstract_state(int(self._status)).get_value()
-        if request.request_id == status.request_id:
-            return EventStatus.DidNothing()
+        if request.request_id <= 0 or request.request_id == status.request_id:
+            return EventStatus.DidNothing()      # no request yet, or this one is done
         t = context.get_time()
         if self._running(status, t):
             return EventStatus.DidNothing()
