@@ -44,8 +44,9 @@ class BoutOptions:
     """How the bout is fought (SI units)."""
     # Simulated length of the bout [s].
     duration_s: float = 12.0
-    # Camera frame rate during the bout [Hz] (the selector looks every selector_period_s).
-    camera_rate_hz: float = 10.0
+    # Camera frame rate during the bout [Hz] (the selector looks every selector_period_s,
+    # after rest_s in chudan, so the frame it uses shows the arm back in chudan).
+    camera_rate_hz: float = 5.0
     selector_period_s: float = 0.1
     # Back in chudan this long before the next choice (the servos settle, a fresh frame).
     rest_s: float = 0.3

@@ -488,3 +488,18 @@ def test_planner_waits_for_a_request(model):
     np.testing.assert_array_equal(planner.GetOutputPort("position").Eval(ctx),
                                   load_waypoints().home_posture)
     assert planner.GetOutputPort("plan_figures").Eval(ctx).request_id == -1
+
+
+def test_planner_state_copies_share_the_plan(model):
+    """Drake copies the planner's state at every update: the (immutable) plan is shared,
+    the warm-start table is not."""
+    import copy
+    from shunjun_drake.planning.planner import PlannerStatus
+    plan = plan_strike(StrikeRequest("men", list(target(model, "men")), request_id=1),
+                       model=model)
+    status = PlannerStatus(1, True, "planned", plan, None, 0.0,
+                           {("men", "front"): plan.postures_servo[-1]})
+    twin = copy.deepcopy(status)
+    assert twin.plan is plan and twin == status
+    twin.previous[("men", "front")] = None
+    assert status.previous[("men", "front")] is not None

@@ -10,6 +10,7 @@ allowed).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -234,7 +235,6 @@ def _spec_variants(technique: str, side: str, previous=None, model=None):
     """The technique's spec, or for a thrust one spec per thrust direction: in the
     technique's order, or, after a previous thrust, nearest its shinai direction
     first (the neighbouring target is most often struck the same way)."""
-    import dataclasses
     from .techniques import technique_spec
     spec = technique_spec(technique, side)
     if not spec.thrust_axes_A:
@@ -568,6 +568,12 @@ class PlannerStatus:
     # (technique, side) -> the last strike posture planned for it [servo rad]: the IK's
     # first start next time.
     previous: dict = field(default_factory=dict)
+
+    def __deepcopy__(self, memo):
+        """A copy that shares the plan: plans are never changed once made, and Drake copies
+        the planner's state at every update (a deep copy of a plan's trajectory each
+        10 ms cost a tenth of the simulation's time)."""
+        return dataclasses.replace(self, previous=dict(self.previous))
 
 
 class StrikePlanner(LeafSystem):
