@@ -13,8 +13,9 @@ opponent's body that the look fitted. Nothing is planned ahead: what the
 camera sees decides each strike. `play_bout` runs it in simulation and judges
 every strike with the station's hit monitor.
 
-The same diagram with `IcsServos` drives the real servos; its camera then has
-to be a device or replayed frames.
+`make_bout` takes any scenario with a camera, so the same wiring can be built on
+`IcsServos` with replayed frames; `play_bout` judges hits with the simulated
+station's hit monitor and is simulation only. Only simulation is tested here.
 """
 
 from __future__ import annotations
