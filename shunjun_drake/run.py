@@ -38,7 +38,7 @@ def planned_strike(scenario: Scenario, technique: str):
     (the calibration's camera pose for the camera's collision box, when calibrated)."""
     from .hits import TECHNIQUE_TARGET
     from .planning.model import PlanningModel
-    from .planning.planner import StrikeRequest, plan_strike
+    from .planning.planner import StrikeRequest, plan_strike, warm_up
     camera_pose = scenario.camera_pose
     if scenario.calibration:
         from .calibration import load_calibration
@@ -47,6 +47,7 @@ def planned_strike(scenario: Scenario, technique: str):
     model = PlanningModel(controller_robot(scenario), opponent=scenario.opponent,
                           camera_pose=camera_pose)
     target = model.target_centre_O_to_A(TECHNIQUE_TARGET[technique])
+    warm_up(model)              # one-time imports first, so plan_ms is the plan's own time
     return plan_strike(StrikeRequest(technique, [float(v) for v in target], "", 1), model=model)
 
 
