@@ -485,17 +485,20 @@ def _times(traj, dt_s, with_breaks: bool = False):
     return t
 
 
-def limit_report(traj, lower, upper, v, a, dt_s: float = 1e-3) -> LimitReport:
+def limit_report(traj, lower, upper, v, a, dt_s: float = 1e-3, *,
+                 dense: bool = True) -> LimitReport:
     """Worst use of every limit by traj (a HermiteSpline or a C1 piecewise-cubic
-    PiecewisePolynomial): exact per piece (a cubic's extremes), and on a dense
-    resampling every dt_s (plus both sides of every break) as a cross-check."""
+    PiecewisePolynomial): exact per piece (a cubic's extremes), and, with `dense`, on
+    a resampling every dt_s (plus both sides of every break) as a cross-check."""
     spline = HermiteSpline.from_trajectory(traj)
-    t = _times(spline, dt_s, with_breaks=True)
-    q, qd, qdd = spline.eval_all(t)
     qmin, qmax, vmax, amax = spline.extremes()
-    qmin, qmax = np.minimum(qmin, q.min(axis=0)), np.maximum(qmax, q.max(axis=0))
-    vmax = np.maximum(vmax, np.abs(qd).max(axis=0))
-    amax = np.maximum(amax, np.abs(qdd).max(axis=0))
+    t = np.zeros(0)
+    if dense:
+        t = _times(spline, dt_s, with_breaks=True)
+        q, qd, qdd = spline.eval_all(t)
+        qmin, qmax = np.minimum(qmin, q.min(axis=0)), np.maximum(qmax, q.max(axis=0))
+        vmax = np.maximum(vmax, np.abs(qd).max(axis=0))
+        amax = np.maximum(amax, np.abs(qdd).max(axis=0))
     margin = float(min((qmin - np.asarray(lower)).min(), (np.asarray(upper) - qmax).min()))
     return LimitReport(float((vmax / v).max()), float((amax / a).max()), margin, len(t))
 
@@ -517,11 +520,19 @@ def certify(traj, lower, upper, v, a, *, dt_s: float = 1e-3,
     traj = HermiteSpline.from_trajectory(traj)
     scale = 1.0
     for _ in range(4):
-        rep = limit_report(traj, lower, upper, v, a, dt_s)
+        # The exact per-piece extremes find the stretch; the dense resampling
+        # cross-checks the one that passes.
+        rep = limit_report(traj, lower, upper, v, a, dt_s, dense=False)
         if rep.position_margin_rad < -1e-6:
             raise JointLimitError(f"the swing leaves the joint limits by "
                                   f"{-rep.position_margin_rad:.4f} rad; refused")
         k = max(rep.max_velocity_ratio, math.sqrt(rep.max_acceleration_ratio))
+        if k <= 1.0:
+            rep = limit_report(traj, lower, upper, v, a, dt_s)
+            k = max(rep.max_velocity_ratio, math.sqrt(rep.max_acceleration_ratio))
+            if rep.position_margin_rad < -1e-6:
+                raise JointLimitError(f"the swing leaves the joint limits by "
+                                      f"{-rep.position_margin_rad:.4f} rad; refused")
         if k <= 1.0:
             rep.time_scale = scale
             return traj, rep
