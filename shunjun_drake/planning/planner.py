@@ -10,7 +10,6 @@ allowed).
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import logging
 import math
@@ -424,19 +423,14 @@ def _offset(traj, offsets) -> HermiteSpline:
 
 
 def _strike_and_back(approach, dwell_s: float) -> PiecewisePolynomial:
-    """approach, a hold of dwell_s, then approach backwards in time (Drake reverses the
-    pieces; the approach is built once)."""
+    """approach, a hold of dwell_s, then approach backwards in time (one CubicHermite:
+    Drake's ReverseTime and ConcatenateInTime on the pieces cost 5x more)."""
     a = HermiteSpline.from_trajectory(approach)
     T = a.end_time()
-    out = a.to_piecewise_polynomial()
-    back = copy.copy(out)
-    back.ReverseTime()                               # back(t) = out(-t), on [-T, 0]
-    back.shiftRight(2 * T + dwell_s)                 # on [T + dwell, 2 T + dwell]
-    end = a.q[-1]
-    out.ConcatenateInTime(PiecewisePolynomial.FirstOrderHold([T, T + dwell_s],
-                                                             np.array([end, end]).T))
-    out.ConcatenateInTime(back)
-    return out
+    t = np.concatenate([a.t, T + dwell_s + (T - a.t[::-1])])
+    qq = np.concatenate([a.q, a.q[::-1]], axis=0)
+    vv = np.concatenate([a.qd, -a.qd[::-1]], axis=0)
+    return PiecewisePolynomial.CubicHermite(t, qq.T, vv.T)
 
 
 def _contact_time(model, approach, posture: StrikePosture, dt_s: float = 1e-3) -> float:
