@@ -264,8 +264,11 @@ def _verify(model: PlanningModel, spec: TechniqueSpec, target_A, q_true, options
         return False, figures, f"contact distance off by {err * 1e3:.2f} mm"
     if spec.contact != "tip" and not (robot.valid_part_m - 1e-3 >= from_tip >= -1e-3):
         return False, figures, f"contact {from_tip * 1e3:.0f} mm from the tip, off the valid part"
-    dmin, pair = model.min_distance(q_true, spec.target, 0.05)
-    figures.update(min_clearance_m=dmin, clearance_pair=pair)
+    near = [(float(d), ids) for d, _, ids in model.close_pairs(q_true, spec.target, 0.05)]
+    dmin, ids = min(near, key=lambda p: p[0]) if near else (0.05, None)
+    pair = model.pair_names(ids) if ids is not None else None
+    # near_pairs: every pair within 5 cm, for the active-set clearance to reuse.
+    figures.update(min_clearance_m=dmin, clearance_pair=pair, near_pairs=near)
     if dmin < options.clearance_m - 1e-3:
         return False, figures, f"{pair} only {dmin * 1e3:.1f} mm apart"
     return True, figures, ""
@@ -375,7 +378,14 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
         kote, folded by the stand) goes straight to the pairs near it."""
         q0 = np.asarray(q0, float)
         reach = options.clearance_m + options.active_set_margin_m
-        pairs = {ids for _, _, ids in model.close_pairs(q0, spec.target, reach)}
+
+        def near(q, figures):
+            """The pairs within reach at q: from the re-check's query when it got there."""
+            if "near_pairs" in figures:
+                return {ids for d, ids in figures["near_pairs"] if d <= reach}
+            return {ids for _, _, ids in model.close_pairs(q, spec.target, reach)}
+
+        pairs = near(q0, {})
         guess = q0
         if not pairs:
             prog, relaxed, q_r = _solve_once(model, spec, target_A, q0, options,
@@ -384,7 +394,7 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
                                        False)
             if ok or "min_clearance_m" not in figures:   # done, or failed before clearance
                 return
-            pairs = {ids for _, _, ids in model.close_pairs(q_r, spec.target, reach)}
+            pairs = near(q_r, figures)
             guess = q_r
         for _ in range(options.active_set_rounds):
             prog, result, q = _solve_once(model, spec, target_A, q0, options, collision=True,
@@ -394,7 +404,7 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
             ok, figures = accept_if_ok(f"{name} ({len(pairs)} pairs)", prog, result, q, True)
             if ok:
                 return
-            new = {ids for _, _, ids in model.close_pairs(q, spec.target, reach)} - pairs
+            new = near(q, figures) - pairs
             if not new:
                 return
             pairs |= new

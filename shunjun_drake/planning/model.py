@@ -316,9 +316,13 @@ class PlanningModel:
         """corners[g, 8, 3]: the corners of arm geometry g's bounding box (geometry_boxes)
         in its body's frame [m]. A rigid motion moves a point by an affine function of
         it, so no point of the geometry moves farther than the farthest-moving corner."""
-        centre, rot, half = self.geometry_boxes()
-        signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
-        return centre[:, None, :] + np.einsum("gij,gcj->gci", rot, signs[None] * half[:, None])
+        if getattr(self, "_geometry_corners", None) is None:
+            centre, rot, half = self.geometry_boxes()
+            signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)],
+                             float)
+            self._geometry_corners = centre[:, None, :] + np.einsum(
+                "gij,gcj->gci", rot, signs[None] * half[:, None])
+        return self._geometry_corners
 
     def never_near_pairs(self, min_distance_m: float = 0.01, max_queries: int = 100) -> set:
         """Pairs (id a, id b) that stay at least min_distance_m apart anywhere in the joint

@@ -592,8 +592,9 @@ class StrikePlanner(LeafSystem):
         - plan_figures
 
     ``request``: a StrikeRequest (abstract; unconnected, ``request_id`` <= 0 (the
-    StrikeSelector's "nothing yet") or a repeated ``request_id`` does nothing). A new id while idle is planned at the next
-    update; while busy it is ignored (and reported in ``plan_figures``).
+    StrikeSelector's "nothing yet") or a repeated ``request_id`` does nothing). A
+    new id while idle is planned at the next update; while busy it is ignored (and
+    reported in ``plan_figures``).
     ``position``: desired servo angles [rad] (5); home when idle.
     ``busy``: 1 while a plan runs. ``contact_time``: the running (or last)
     plan's contact time in diagram time [s], NaN if none. ``plan_figures``:

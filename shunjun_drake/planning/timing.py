@@ -523,16 +523,13 @@ def certify(traj, lower, upper, v, a, *, dt_s: float = 1e-3,
         # The exact per-piece extremes find the stretch; the dense resampling
         # cross-checks the one that passes.
         rep = limit_report(traj, lower, upper, v, a, dt_s, dense=False)
-        if rep.position_margin_rad < -1e-6:
-            raise JointLimitError(f"the swing leaves the joint limits by "
-                                  f"{-rep.position_margin_rad:.4f} rad; refused")
         k = max(rep.max_velocity_ratio, math.sqrt(rep.max_acceleration_ratio))
         if k <= 1.0:
             rep = limit_report(traj, lower, upper, v, a, dt_s)
             k = max(rep.max_velocity_ratio, math.sqrt(rep.max_acceleration_ratio))
-            if rep.position_margin_rad < -1e-6:
-                raise JointLimitError(f"the swing leaves the joint limits by "
-                                      f"{-rep.position_margin_rad:.4f} rad; refused")
+        if rep.position_margin_rad < -1e-6:
+            raise JointLimitError(f"the swing leaves the joint limits by "
+                                  f"{-rep.position_margin_rad:.4f} rad; refused")
         if k <= 1.0:
             rep.time_scale = scale
             return traj, rep
@@ -553,7 +550,7 @@ class _BodyMotion:
 
     Between two samples a rigid motion moves a point x by an affine function of x,
     so no point of a geometry moves farther than the farthest corner of its bounding
-    box (`kinematics_kernels.corner_steps`). Summed over the samples from i to m,
+    box (`kernels.corner_steps`). Summed over the samples from i to m,
     plus the largest one-sample step (the motion between two samples), that bounds
     the swept motion; the sums are cumulative, so where a budget runs out is one
     comparison of every later sample against a threshold.
