@@ -35,6 +35,15 @@ def poses():
     return generate_poses(50, rng=np.random.default_rng(0), candidates=8000).q
 
 
+def perturbed_nominal(rng):
+    """The ruler model with lengths +-2 cm and offsets +-0.1 rad: a calibration's start."""
+    return nominal().replace(
+        upper_arm_m=0.117 + rng.uniform(-0.02, 0.02),
+        lower_arm_m=0.121 + rng.uniform(-0.02, 0.02),
+        wrist_to_tip_m=0.337 + rng.uniform(-0.02, 0.02),
+        joint_offsets_rad=[0.0, *rng.uniform(-0.1, 0.1, 4)])
+
+
 def check_truth(test, x, truth, length_tol_m=1e-3):
     """The issue's figures: lengths 1 mm, offsets 0.005 rad, t 2 mm, rotation 0.3 deg."""
     e = x - truth.to_vector()
@@ -154,11 +163,7 @@ def test_converges_from_perturbed_nominal_20_trials(poses):
     rng = np.random.default_rng(13)
     data = make_synthetic(poses, rng)
     for trial in range(20):
-        start = nominal().replace(
-            upper_arm_m=0.117 + rng.uniform(-0.02, 0.02),
-            lower_arm_m=0.121 + rng.uniform(-0.02, 0.02),
-            wrist_to_tip_m=0.337 + rng.uniform(-0.02, 0.02),
-            joint_offsets_rad=[0.0, *rng.uniform(-0.1, 0.1, 4)])
+        start = perturbed_nominal(rng)
         dut = solve_calibration(q=data.q, marker_C=data.marker_C, robot=nominal(),
                                 x0=ModelParameters.from_robot(start).to_vector(),
                                 options=SolveOptions(holdout_folds=0))
@@ -293,11 +298,7 @@ def test_converges_from_perturbed_nominal_200_trials(poses):
     data = make_synthetic(poses, rng)
     floor = noise_floor_m(data)
     for trial in range(200):
-        start = nominal().replace(
-            upper_arm_m=0.117 + rng.uniform(-0.02, 0.02),
-            lower_arm_m=0.121 + rng.uniform(-0.02, 0.02),
-            wrist_to_tip_m=0.337 + rng.uniform(-0.02, 0.02),
-            joint_offsets_rad=[0.0, *rng.uniform(-0.1, 0.1, 4)])
+        start = perturbed_nominal(rng)
         dut = solve_calibration(q=data.q, marker_C=data.marker_C,
                                 x0=ModelParameters.from_robot(start).to_vector(),
                                 options=SolveOptions(holdout_folds=0))

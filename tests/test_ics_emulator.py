@@ -114,23 +114,21 @@ def test_0x0d_bytes_pass_unchanged(emu, port):
 
 def test_motion_is_speed_limited(emu, port):
     s = emu.servos[0]  # KRS-6003RHV: 4.76 rad/s
+    def move_for_100_ms():
+        """(counts moved from 7500 toward 11000, seconds) over ~0.1 s."""
+        t0 = time.perf_counter()
+        _xfer(port, P.encode_position(0, 11000), 6)
+        time.sleep(0.1)
+        rx = _xfer(port, P.encode_position(0, 11000), 6)
+        return P.decode_position_reply(0, rx[3:]) - 7500, time.perf_counter() - t0
+
     _xfer(port, P.encode_position(0, 7500), 6)
-    t0 = time.perf_counter()
-    _xfer(port, P.encode_position(0, 11000), 6)
-    time.sleep(0.1)
-    rx = _xfer(port, P.encode_position(0, 11000), 6)
-    dt = time.perf_counter() - t0
-    moved = P.decode_position_reply(0, rx[3:]) - 7500
+    moved, dt = move_for_100_ms()
     assert moved == pytest.approx(4.76 * P.COUNTS_PER_RAD * dt, rel=0.05)
     # a slower speed parameter slows it proportionally
     _xfer(port, P.encode_write(0, "speed", 32), 6)
     s.position_ics = 7500.0
-    t0 = time.perf_counter()
-    _xfer(port, P.encode_position(0, 11000), 6)
-    time.sleep(0.1)
-    rx = _xfer(port, P.encode_position(0, 11000), 6)
-    dt = time.perf_counter() - t0
-    moved = P.decode_position_reply(0, rx[3:]) - 7500
+    moved, dt = move_for_100_ms()
     assert moved == pytest.approx(4.76 * 32 / 127 * P.COUNTS_PER_RAD * dt, rel=0.05)
 
 
