@@ -58,14 +58,14 @@ from scipy.sparse import csr_matrix  # noqa: E402
 from scipy.sparse.csgraph import connected_components  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
-from shunjun_drake.camera import (ideal_depth, make_camera_scene, opponent_truth_C,  # noqa: E402
+from shunjun_drake.camera.sources import (ideal_depth, make_camera_scene, opponent_truth_C,  # noqa: E402
                                   visible_target_pixels)
-from shunjun_drake.camera_config import Distractor, SimCamera  # noqa: E402
-from shunjun_drake.perception import (DetectorConfig, crop_mask, detect_targets,  # noqa: E402
+from shunjun_drake.camera.config import Distractor, SimCamera  # noqa: E402
+from shunjun_drake.perception.detector import (DetectorConfig, crop_mask, detect_targets,  # noqa: E402
                                       in_hsv_range, rgb_to_hsv)
 from shunjun_drake.robot import resolve_robot  # noqa: E402
-from shunjun_drake.station import Scenario  # noqa: E402
-from shunjun_drake.scene import OpponentPlacement  # noqa: E402
+from shunjun_drake.station.scenario import Scenario
+from shunjun_drake.scene.models import OpponentPlacement  # noqa: E402
 
 log = logging.getLogger("benchmarks.perception")
 
@@ -85,7 +85,7 @@ def distractors() -> list[Distractor]:
 
 def random_poses(n: int, rng: np.random.Generator, intr) -> list[OpponentPlacement]:
     """Opponent placements whose targets are 0.3-0.8 m from the camera and in view."""
-    from shunjun_drake.station import CameraPose
+    from shunjun_drake.scene.placement import CameraPose
     from shunjun_drake import scene
     X_WC = scene.X_WA @ CameraPose().X_AC()
     out = []
@@ -168,7 +168,7 @@ def match(found: list[tuple[str, np.ndarray]], truth: dict, visible: dict):
 
 
 def _posture(args) -> list[float]:
-    from shunjun_drake.station import CHUDAN_RAD
+    from shunjun_drake.robot import CHUDAN_RAD
     return list(CHUDAN_RAD) if args.posture == "chudan" else RAISED_RAD
 
 
@@ -243,7 +243,7 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.WARNING)
     rng = np.random.default_rng(args.seed)
     cam_cfg = SimCamera(distractors=distractors())
-    from shunjun_drake.camera import depth_intrinsics
+    from shunjun_drake.camera.sources import depth_intrinsics
     intr = depth_intrinsics(cam_cfg)
     poses = random_poses(args.poses, rng, intr)
     cfg = DetectorConfig()

@@ -37,7 +37,7 @@ from shunjun_drake.planning.waypoints import load_waypoints
 from shunjun_drake.planning.timing import DrakeToppraParametrizer, ToppraParametrizer, make_path
 from shunjun_drake.robot import seed_measured
 from shunjun_drake.servos import servo_setpoint_step
-from shunjun_drake.station import SimServos
+from shunjun_drake.station.scenario import SimServos
 
 TECHNIQUES = ("men", "kote", "tsuki", "do")
 PASSES = 3

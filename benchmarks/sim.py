@@ -15,15 +15,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pydrake.systems.analysis import Simulator  # noqa: E402
 
-from shunjun_drake.demo import hand_planned_men, station_playing  # noqa: E402
-from shunjun_drake.station import DIAGRAMS_DIR, load_scenario, resolve_robot  # noqa: E402
+from shunjun_drake.app.demo import hand_planned_men, station_playing  # noqa: E402
+from shunjun_drake.station.scenario import load_scenario
+from shunjun_drake.robot import resolve_robot
 from shunjun_drake.hits import classify_strike  # noqa: E402
 
 SIM_S = 2.0
 
 
 def main(repeats: int = 21) -> dict:
-    scenario = load_scenario(DIAGRAMS_DIR / "sim.yaml")
+    scenario = load_scenario("sim")
     robot = resolve_robot(scenario.true_robot)
     traj, _, t_strike = hand_planned_men(scenario, robot)
     diagram, station = station_playing(scenario, traj)

@@ -20,7 +20,7 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.plant import ContactResults
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from . import scene
+from shunjun_drake import scene
 
 #: Techniques and the target each one scores on.
 TECHNIQUE_TARGET = {"men": "men", "kote": "kote", "do": "do", "tsuki": "men"}

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
-from .errors import ConfigError, ModelFileError
+from shunjun_drake.errors import ConfigError, ModelFileError
 
 NUM_JOINTS = 5
 
@@ -188,7 +188,7 @@ class RobotParams:
 
     def check_command(self, q: np.ndarray, source: str = "command") -> None:
         """Raise JointLimitError if q (servo angles, rad) is NaN or out of limits."""
-        from .errors import JointLimitError
+        from shunjun_drake.errors import JointLimitError
         q = np.asarray(q, dtype=float)
         if q.shape != (NUM_JOINTS,):
             raise JointLimitError(f"{source}: expected {NUM_JOINTS} joint angles, got shape {q.shape}")
@@ -316,3 +316,8 @@ def resolve_robot(spec: str) -> RobotParams:
     if spec.endswith((".yaml", ".yml")) or os.sep in spec:
         return load_robot_params(spec)
     return named_robot(spec)
+
+
+#: The chudan (home) guard posture in servo angles [rad]: upper arm down,
+#: elbow folded, shinai raised about 40 degrees with its tip short of the opponent.
+CHUDAN_RAD = [-1.3, 0.0, 2.3, 0.0, -0.3]

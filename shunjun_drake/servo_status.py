@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from .robot import NUM_JOINTS
+from shunjun_drake.robot import NUM_JOINTS
 
 
 @dataclass

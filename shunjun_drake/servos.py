@@ -19,9 +19,9 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
-from .errors import JointLimitError
-from .robot import NUM_JOINTS, RobotParams
-from .servo_status import ServoStatus
+from shunjun_drake.errors import JointLimitError
+from shunjun_drake.robot import NUM_JOINTS, RobotParams
+from shunjun_drake.servo_status import ServoStatus
 
 #: ICS resolution: 8000 counts over 270 degrees (ics-protocol.md section 4).
 ICS_COUNTS_PER_RAD = 8000.0 / math.radians(270.0)

@@ -18,8 +18,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from .errors import ConfigError
-from .hits import TECHNIQUE_TARGET
+from shunjun_drake.errors import ConfigError
+from shunjun_drake.hits import TECHNIQUE_TARGET
 
 
 @dataclass
@@ -109,7 +109,7 @@ class StrikeSelector(LeafSystem):
     def __init__(self, rules: MatchRules | None = None, *, seed: int = 0,
                  period_s: float = 0.1, rest_s: float = 0.2, start_s: float = 0.0):
         super().__init__()
-        from .planning.planner import StrikeRequest
+        from shunjun_drake.planning.planner import StrikeRequest
         self._Request = StrikeRequest
         self._rules = (rules or MatchRules()).validate()
         self._seed = seed

@@ -7,13 +7,14 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from shunjun_drake.camera import (CameraFrame, CameraSource, Intrinsics,
+from shunjun_drake.camera.sources import (CameraFrame, CameraSource, Intrinsics,
                                   RecordingWriter, depth_intrinsics, ideal_depth,
                                   load_recording, make_camera_scene, opponent_truth_C,
                                   tof_measurement)
-from shunjun_drake.camera_config import Distractor, ReplayCamera, SimCamera
+from shunjun_drake.camera.config import Distractor, ReplayCamera, SimCamera
 from shunjun_drake.errors import ConfigError, PerceptionError
-from shunjun_drake.station import Scenario, load_scenario, make_station
+from shunjun_drake.station.scenario import Scenario, load_scenario
+from shunjun_drake.station.builder import make_station
 
 RAISED_RAD = [-2.4, 0.0, 0.6, 0.0, 0.0]
 
@@ -197,7 +198,7 @@ def test_replay_plays_frames_by_time(tmp_path):
 
 def test_recorder_in_a_simulation_and_replay_in_the_station(tmp_path):
     """Record sim frames with FrameRecorder, then run diagrams/replay.yaml on them."""
-    from shunjun_drake.perception_cli import record_frames
+    from shunjun_drake.cli.perceive import record_frames
     sc = Scenario(camera=SimCamera())
     assert record_frames(sc, tmp_path / "rec", 2) == 2
     rec = load_recording(tmp_path / "rec")

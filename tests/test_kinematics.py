@@ -8,7 +8,7 @@ from shunjun_drake import scene
 from shunjun_drake.kinematics import (forward_kinematics, tip_and_jacobians, tip_jacobian,
                                       tip_position)
 from shunjun_drake.robot import JOINT_NAMES, nominal, seed_measured
-from shunjun_drake.station import add_scene
+from shunjun_drake.scene.placement import add_scene
 
 
 def _plant(robot):

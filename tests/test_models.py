@@ -6,21 +6,22 @@ from pydrake.multibody.plant import MultibodyPlant
 
 from shunjun_drake import scene
 from shunjun_drake.errors import ModelFileError
+from shunjun_drake.resources import models_dir
 from shunjun_drake.robot import nominal, seed_measured
-from shunjun_drake.station import CameraPose, add_scene
+from shunjun_drake.scene.placement import CameraPose, add_scene
 
 
 def test_generated_model_files_are_current():
     for name, text in scene.generated_models().items():
-        assert (scene.MODELS_DIR / name).read_text() == text, (
-            f"models/{name} is stale: run `python -m shunjun_drake.scene`")
+        assert (models_dir() / name).read_text() == text, (
+            f"models/{name} is stale: run `python -m shunjun_drake.scene.models`")
 
 
 @pytest.mark.parametrize("name", ["arm_nominal.sdf", "arm_seed_measured.sdf", "stand.sdf",
                                   "camera.sdf", "opponent.sdf"])
 def test_each_model_file_parses(name):
     plant = MultibodyPlant(0.0)
-    models = Parser(plant).AddModels(str(scene.MODELS_DIR / name))
+    models = Parser(plant).AddModels(str(models_dir() / name))
     assert len(models) == 1
 
 
@@ -34,8 +35,8 @@ def test_directives_build_the_same_scene_as_add_scene():
                 + plant.GetBodyIndices(plant.GetModelInstanceByName("camera"))}
     a = MultibodyPlant(0.0)
     parser = Parser(a)
-    parser.package_map().Add("shunjun_drake", str(scene.MODELS_DIR))
-    ProcessModelDirectives(LoadModelDirectives(str(scene.MODELS_DIR / "shunjun.dmd.yaml")),
+    parser.package_map().Add("shunjun_drake", str(models_dir()))
+    ProcessModelDirectives(LoadModelDirectives(str(models_dir() / "shunjun.dmd.yaml")),
                            a, parser)
     b = MultibodyPlant(0.0)
     add_scene(b, robot=seed_measured(), camera_pose=CameraPose(),

@@ -8,17 +8,17 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from shunjun_drake.camera import make_camera_scene, opponent_truth_C
-from shunjun_drake.camera_config import Distractor, SimCamera
+from shunjun_drake.camera.sources import make_camera_scene, opponent_truth_C
+from shunjun_drake.camera.config import Distractor, SimCamera
 from shunjun_drake.errors import ConfigError, PerceptionError
 from shunjun_drake.kinematics import forward_kinematics, tip_position
-from shunjun_drake.perception import (DetectorConfig, KindConfig, TargetDetector,
+from shunjun_drake.perception.detector import (DetectorConfig, KindConfig, TargetDetector,
                                       capped_cylinder_sdf, crop_mask, detect_targets,
                                       fit_sphere, in_hsv_range, load_detector_config,
                                       refine_capped_cylinder, region_grow, rgb_to_hsv)
 from shunjun_drake.robot import resolve_robot
-from shunjun_drake.scene import OpponentPlacement
-from shunjun_drake.station import Scenario
+from shunjun_drake.scene.models import OpponentPlacement
+from shunjun_drake.station.scenario import Scenario
 
 RAISED_RAD = [-2.4, 0.0, 0.6, 0.0, 0.0]
 DISTRACTORS = [
@@ -68,7 +68,7 @@ def test_finds_every_target_with_mm_accuracy(scene_frames):
 
 def test_distractors_are_rejected_by_shape(scene_frames, caplog):
     sc, frame, _ = scene_frames[0]
-    with caplog.at_level(logging.DEBUG, logger="shunjun_drake.perception"):
+    with caplog.at_level(logging.DEBUG, logger="shunjun_drake.perception.detector"):
         detect_targets(frame.point_cloud_C)
     text = caplog.text
     assert "men candidate rejected: free radius" in text  # the red cube is not round
@@ -78,7 +78,7 @@ def test_distractors_are_rejected_by_shape(scene_frames, caplog):
 def _bulge_cloud(seed=0):
     """A grey wall 0.6 m away with a red half-sphere (r 4.5 cm) bulging out of it: the
     target touches the body along a continuous contour. Ray-cast, 1 mm noise."""
-    from shunjun_drake.camera import Intrinsics
+    from shunjun_drake.camera.sources import Intrinsics
     intr = Intrinsics.from_fov_x(320, 240, 74.0)
     rays = np.concatenate([intr.rays(), np.ones((240, 320, 1), np.float32)], axis=-1)
     rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
@@ -257,14 +257,15 @@ def test_detector_system_survives_a_bad_frame(scene_frames, caplog):
     got = dut.GetOutputPort("targets_C").Eval(dut.GetMyContextFromRoot(ctx))
     assert sorted(t.kind for t in got) == ["do", "kote", "men"]
     diagram.get_input_port(0).FixValue(ctx, AbstractValue.Make(np.zeros((3, 3))))
-    with caplog.at_level(logging.ERROR, logger="shunjun_drake.perception"):
+    with caplog.at_level(logging.ERROR, logger="shunjun_drake.perception.detector"):
         assert dut.GetOutputPort("targets_C").Eval(dut.GetMyContextFromRoot(ctx)) == []
     assert "expected an organized" in caplog.text
 
 
 def test_detector_in_the_station_with_self_removal():
     """TargetDetector wired to the station's camera and measured joint angles."""
-    from shunjun_drake.station import load_scenario, make_station
+    from shunjun_drake.station.scenario import load_scenario
+    from shunjun_drake.station.builder import make_station
     sc = load_scenario("diagrams/sim.yaml", overrides="camera: !SimCamera {}")
     builder = DiagramBuilder()
     station = builder.AddSystem(make_station(sc))

@@ -13,10 +13,10 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 
 from shunjun_drake.kinematics import forward_kinematics
-from shunjun_drake.perception import (DetectorConfig, _crop_classify, _crop_points,
+from shunjun_drake.perception.detector import (DetectorConfig, _crop_classify, _crop_points,
                                       grow_regions, point_classes, robot_capsules_C, self_mask)
 from shunjun_drake.robot import resolve_robot
-from shunjun_drake.scene import seed_X_AC
+from shunjun_drake.scene.models import seed_X_AC
 
 
 #: Pixel offsets of the 4 "forward" neighbours that make 8-connectivity.

@@ -21,7 +21,8 @@ from shunjun_drake.planning.timing import (DrakeToppraParametrizer, ToppraParame
                                            bangbang_time, limit_report, make_path)
 from shunjun_drake.planning.waypoints import load_waypoints
 from shunjun_drake.robot import seed_measured
-from shunjun_drake.station import Scenario, make_station
+from shunjun_drake.station.scenario import Scenario
+from shunjun_drake.station.builder import make_station
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +36,7 @@ def target(model, technique):
 
 def test_waypoints_load_and_validate():
     wp = load_waypoints(robot=seed_measured())
-    from shunjun_drake.station import CHUDAN_RAD
+    from shunjun_drake.robot import CHUDAN_RAD
     np.testing.assert_allclose(wp.home_posture, CHUDAN_RAD)
     for tech in ("do", "kote"):
         for side in wp.sides(tech):

@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from shunjun_drake.errors import ConfigError, ModelFileError
-from shunjun_drake.station import (DIAGRAMS_DIR, Scenario, SimServos, load_scenario,
-                                   make_station, render_diagram_svg)
+from shunjun_drake.resources import diagrams_dir
+from shunjun_drake.station.builder import make_station
+from shunjun_drake.station.scenario import Scenario, SimServos, load_scenario
+from shunjun_drake.station.diagram import render_diagram_svg
 
 CONTRACT = {"position_commanded": 5, "position_measured": 5, "state_estimated": 10}
 
@@ -16,7 +18,7 @@ def _needs_emulator(path: Path) -> bool:
     return "IcsServos" in path.read_text()
 
 
-@pytest.mark.parametrize("path", sorted(DIAGRAMS_DIR.glob("*.yaml")), ids=lambda p: p.name)
+@pytest.mark.parametrize("path", sorted(diagrams_dir().glob("*.yaml")), ids=lambda p: p.name)
 def test_every_shipped_scenario_loads(path):
     scenario = load_scenario(path)
     if not _needs_emulator(path) and "ReplayCamera" not in path.read_text():
@@ -56,7 +58,7 @@ def test_bad_scenarios_name_the_field(text, field):
 
 
 def test_missing_scenario_file_lists_the_shipped_ones(tmp_path):
-    with pytest.raises(ModelFileError, match="sim.yaml"):
+    with pytest.raises(ModelFileError, match=r"shipped: \[.*'sim'"):
         load_scenario(tmp_path / "nope.yaml")
 
 
@@ -86,7 +88,7 @@ def test_station_applies_a_matching_calibration_and_refuses_a_foreign_one(tmp_pa
     from shunjun_drake.calibration.synthetic import make_synthetic
     from shunjun_drake.errors import CalibrationError
     from shunjun_drake.robot import nominal, save_robot_params
-    from shunjun_drake.station import controller_robot
+    from shunjun_drake.station.scenario import controller_robot
     poses = generate_poses(50, rng=np.random.default_rng(0), candidates=4000).q
     data = make_synthetic(poses, np.random.default_rng(1))
     result = solve_calibration(data.samples(), robot=nominal())

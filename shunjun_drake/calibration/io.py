@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_file, yaml_load_typed
 
-from .. import __version__
-from ..errors import CalibrationError, ConfigError, ModelFileError
-from ..robot import NUM_JOINTS, RobotParams
-from .model import PARAMETER_NAMES, ModelParameters, rotation_from_vector
+from shunjun_drake import __version__
+from shunjun_drake.errors import CalibrationError, ConfigError, ModelFileError
+from shunjun_drake.robot import NUM_JOINTS, RobotParams
+from shunjun_drake.calibration.model import PARAMETER_NAMES, ModelParameters, rotation_from_vector
 
 SCHEMA_VERSION = 1
 

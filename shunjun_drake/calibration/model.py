@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..kinematics import tip_and_jacobians
-from ..robot import RobotParams
+from shunjun_drake.kinematics import tip_and_jacobians
+from shunjun_drake.robot import RobotParams
 
 PARAMETER_NAMES = (
     "rotation_x", "rotation_y", "rotation_z",          # rotation vector R [rad]

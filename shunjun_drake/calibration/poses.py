@@ -16,10 +16,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import CalibrationError
-from ..kinematics import forward_kinematics
-from ..robot import RobotParams, nominal
-from .model import NUM_PARAMETERS, ModelParameters, predict, residuals_and_jacobian
+from shunjun_drake.errors import CalibrationError
+from shunjun_drake.kinematics import forward_kinematics
+from shunjun_drake.robot import RobotParams, nominal
+from shunjun_drake.calibration.model import NUM_PARAMETERS, ModelParameters, predict, residuals_and_jacobian
 
 log = logging.getLogger(__name__)
 
@@ -137,7 +137,7 @@ def generate_poses(n: int = 50, *, robot: RobotParams | None = None,
     robot = robot or nominal()
     rng = rng or np.random.default_rng(0)
     if params is None:
-        from .synthetic import SEED_SR, SEED_T_M
+        from shunjun_drake.calibration.synthetic import SEED_SR, SEED_T_M
         params = ModelParameters.from_robot(robot, SR=SEED_SR, t_m=SEED_T_M)
     q = feasible_candidates(robot, params, rng, n=candidates, camera=camera, workspace=workspace)
     if len(q) < max(n, 8):
@@ -161,7 +161,7 @@ def generate_poses(n: int = 50, *, robot: RobotParams | None = None,
         available[best] = False
         info = info + J[best].T @ J[best]
     Q = _order_by_travel(q[chosen])
-    from .solver import observability
+    from shunjun_drake.calibration.solver import observability
     cond, _, _ = observability(x, Q, np.zeros((n, 3)))
     logdet = float(np.linalg.slogdet(info)[1])
     log.info("generated %d poses from %d candidates; condition number %.1f", n, len(q), cond)
@@ -183,7 +183,7 @@ def random_visible_poses(n: int, rng: np.random.Generator, **kw) -> np.ndarray:
     robot = kw.pop("robot", None) or nominal()
     params = kw.pop("params", None)
     if params is None:
-        from .synthetic import SEED_SR, SEED_T_M
+        from shunjun_drake.calibration.synthetic import SEED_SR, SEED_T_M
         params = ModelParameters.from_robot(robot, SR=SEED_SR, t_m=SEED_T_M)
     q = feasible_candidates(robot, params, rng, n=max(40 * n, 2000), **kw)
     if len(q) < n:

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .model import PARAMETER_NAMES, ModelParameters, predict
-from .solver import CalibrationResult
+from shunjun_drake.calibration.model import PARAMETER_NAMES, ModelParameters, predict
+from shunjun_drake.calibration.solver import CalibrationResult
 
 log = logging.getLogger(__name__)
 

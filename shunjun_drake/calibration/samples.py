@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import CalibrationError, ConfigError, ModelFileError
-from ..robot import NUM_JOINTS
+from shunjun_drake.errors import CalibrationError, ConfigError, ModelFileError
+from shunjun_drake.robot import NUM_JOINTS
 
 log = logging.getLogger(__name__)
 

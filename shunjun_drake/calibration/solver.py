@@ -34,12 +34,12 @@ from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue
 from pydrake.solvers import (IpoptSolver, MathematicalProgram, NloptSolver, SnoptSolver,
                              SolverOptions)
 
-from ..errors import CalibrationError
-from ..robot import RobotParams, nominal
-from .model import (LENGTHS, NUM_PARAMETERS, OFFSETS, PARAMETER_NAMES, ROT, SCALE, TRANS,
+from shunjun_drake.errors import CalibrationError
+from shunjun_drake.robot import RobotParams, nominal
+from shunjun_drake.calibration.model import (LENGTHS, NUM_PARAMETERS, OFFSETS, PARAMETER_NAMES, ROT, SCALE, TRANS,
                     ModelParameters, kabsch, predict, residuals_and_jacobian,
                     vector_from_rotation)
-from .samples import CalibrationSample, samples_to_arrays
+from shunjun_drake.calibration.samples import CalibrationSample, samples_to_arrays
 
 log = logging.getLogger(__name__)
 
@@ -135,7 +135,7 @@ class CalibrationResult:
         return ModelParameters.from_vector(self.x)
 
     def estimates(self) -> list[ParameterEstimate]:
-        from .model import PARAMETER_UNITS
+        from shunjun_drake.calibration.model import PARAMETER_UNITS
         return [ParameterEstimate(n, float(v), float(s), u)
                 for n, v, s, u in zip(PARAMETER_NAMES, self.x, self.std, PARAMETER_UNITS)]
 

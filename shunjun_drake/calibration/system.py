@@ -9,7 +9,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from .io import Calibration, CameraArmTransform
+from shunjun_drake.calibration.io import Calibration, CameraArmTransform
 
 
 @dataclass

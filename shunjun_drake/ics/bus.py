@@ -31,10 +31,10 @@ from typing import Callable, Iterable
 import serial
 import serial.tools.list_ports
 
-from ..errors import (JointLimitError, ServoEchoError, ServoPortError, ServoProtocolError,
+from shunjun_drake.errors import (JointLimitError, ServoEchoError, ServoPortError, ServoProtocolError,
                       ServoTimeoutError, ServoValueError)
-from ..servo_status import ServoHealth
-from . import protocol as P
+from shunjun_drake.servo_status import ServoHealth
+from shunjun_drake.ics import protocol as P
 
 logger = logging.getLogger(__name__)
 

@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import protocol as P
+from shunjun_drake.ics import protocol as P
 
 logger = logging.getLogger(__name__)
 
@@ -448,39 +448,3 @@ class IcsEmulator:
         for i in ids:  # several talkers: the bytes collide (wired-AND)
             b &= 0xE0 | i
         out.append(b)
-
-
-def add_subparser_emulate(sub, name="emulate"):
-    """`shunjun servo emulate` (registered by ics.tool)."""
-    p = sub.add_parser(name, help="run the ICS bus emulator on a pty; prints the port path")
-    p.add_argument("--ids", default="0,1,2,3,4", help="servo IDs, comma separated")
-    p.add_argument("--fault-rate", type=float, default=0.0, help="random fault probability")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--ics", choices=("3.5", "3.6"), default="3.5", help="emulated ICS version")
-    p.add_argument("--duration", type=float, default=0.0, help="stop after this many s (0: never)")
-    p.set_defaults(func=_run_emulate)
-    return p
-
-
-def _run_emulate(args) -> int:
-    import sys
-    try:
-        ids = [int(x) for x in args.ids.split(",") if x.strip()]
-        servos = default_servos(ids)
-    except ValueError:
-        from ..errors import ConfigError
-        raise ConfigError(f"--ids {args.ids!r}: expected comma-separated IDs 0..31") from None
-    for s in servos:
-        s.ics_version = args.ics
-    emu = IcsEmulator(servos, fault_rate=args.fault_rate, seed=args.seed)
-    with emu:
-        print(emu.port, flush=True)
-        sys.stderr.write(f"ICS emulator: servos {ids} on {emu.port}; Ctrl-C to stop\n")
-        t_end = time.monotonic() + args.duration if args.duration > 0 else math.inf
-        try:
-            while time.monotonic() < t_end:
-                time.sleep(min(0.2, max(0.0, t_end - time.monotonic())))
-        except KeyboardInterrupt:
-            pass
-        sys.stderr.write(f"ICS emulator: {emu.commands} commands, faults {dict(emu.faults)}\n")
-    return 0

@@ -10,12 +10,12 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 
-from ..errors import (JointLimitError, ServoPortError, ServoProtocolError, ServoTimeoutError,
+from shunjun_drake.errors import (JointLimitError, ServoPortError, ServoProtocolError, ServoTimeoutError,
                       ShunjunError)
-from ..robot import JOINT_NAMES, NUM_JOINTS, RobotParams
-from ..servo_status import ServoHealth, ServoStatus
-from .bus import IcsBus
-from .config import IcsServos
+from shunjun_drake.robot import JOINT_NAMES, NUM_JOINTS, RobotParams
+from shunjun_drake.servo_status import ServoHealth, ServoStatus
+from shunjun_drake.ics.bus import IcsBus
+from shunjun_drake.ics.config import IcsServos
 
 logger = logging.getLogger(__name__)
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 
-from ..errors import ServoEchoError, ServoProtocolError, ServoValueError
+from shunjun_drake.errors import ServoEchoError, ServoProtocolError, ServoValueError
 
 #: Baud rates an ICS 3.5 servo can be set to.
 BAUDRATES = (115200, 625000, 1250000)

@@ -40,9 +40,9 @@ from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue
 from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.solvers import SnoptSolver, SolverOptions
 
-from ..kinematics import forward_kinematics
-from .model import PlanningModel
-from .techniques import TechniqueSpec, technique_spec
+from shunjun_drake.kinematics import forward_kinematics
+from shunjun_drake.planning.model import PlanningModel
+from shunjun_drake.planning.techniques import TechniqueSpec, technique_spec
 
 log = logging.getLogger(__name__)
 

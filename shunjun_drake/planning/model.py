@@ -20,9 +20,9 @@ from pydrake.geometry import CollisionFilterDeclaration, GeometrySet, Role
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.framework import DiagramBuilder
 
-from .. import scene
-from ..robot import JOINT_NAMES, NUM_JOINTS, RobotParams
-from ..station import CameraPose, add_scene
+from shunjun_drake import scene
+from shunjun_drake.robot import JOINT_NAMES, NUM_JOINTS, RobotParams
+from shunjun_drake.scene.placement import CameraPose, add_scene
 
 log = logging.getLogger(__name__)
 
@@ -117,7 +117,7 @@ class PlanningModel:
             self.geometry_spheres()
             self.arm_self_entries()
             self.geometry_corners()
-            from .timing import path_pairs
+            from shunjun_drake.planning.timing import path_pairs
             for target in self._contexts:
                 path_pairs(self, target, self.arm_self_entries())
         except RuntimeError:
@@ -243,7 +243,7 @@ class PlanningModel:
         """
         if getattr(self, "_geometry_spheres", None) is None:
             from pydrake.geometry import Box, Cylinder, Sphere
-            from ..kinematics import forward_kinematics
+            from shunjun_drake.kinematics import forward_kinematics
             inspector = self.scene_graph.model_inspector()
             gids = sorted(self.arm_geometries, key=lambda g: g.get_value())
             body = np.array([self._arm_body[g] for g in gids])
@@ -291,7 +291,7 @@ class PlanningModel:
         body's frame as the package's forward kinematics orients it [m], in the order
         of geometry_spheres()."""
         if getattr(self, "_geometry_boxes", None) is None:
-            from ..kinematics import forward_kinematics
+            from shunjun_drake.kinematics import forward_kinematics
             index, body, centre, _ = self.geometry_spheres()
             inspector = self.scene_graph.model_inspector()
             gids = sorted(index, key=index.get)

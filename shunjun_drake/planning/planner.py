@@ -21,16 +21,16 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from pydrake.trajectories import PiecewisePolynomial
 
-from ..errors import ConfigError, JointLimitError, UnreachableTargetError
-from ..robot import NUM_JOINTS, RobotParams
-from .ik import IkFailure, IkOptions, StrikePosture, solve_strike_posture
-from .model import PlanningModel
-from .techniques import TECHNIQUES, check_technique
-from .timing import (DrakeToppraParametrizer, HermiteSpline, InfeasibleTimingError,
+from shunjun_drake.errors import ConfigError, JointLimitError, UnreachableTargetError
+from shunjun_drake.robot import NUM_JOINTS, RobotParams
+from shunjun_drake.planning.ik import IkFailure, IkOptions, StrikePosture, solve_strike_posture
+from shunjun_drake.planning.model import PlanningModel
+from shunjun_drake.planning.techniques import TECHNIQUES, check_technique
+from shunjun_drake.planning.timing import (DrakeToppraParametrizer, HermiteSpline, InfeasibleTimingError,
                      PathCollisionError,
                      ToppraParametrizer, certify, check_collisions, rest_to_rest_bound,
                      swing_path)
-from .waypoints import WaypointSet, load_waypoints
+from shunjun_drake.planning.waypoints import WaypointSet, load_waypoints
 
 log = logging.getLogger(__name__)
 
@@ -235,13 +235,13 @@ def _spec_variants(technique: str, side: str, previous=None, model=None):
     """The technique's spec, or for a thrust one spec per thrust direction: in the
     technique's order, or, after a previous thrust, nearest its shinai direction
     first (the neighbouring target is most often struck the same way)."""
-    from .techniques import technique_spec
+    from shunjun_drake.planning.techniques import technique_spec
     spec = technique_spec(technique, side)
     if not spec.thrust_axes_A:
         return [spec]
     axes = list(spec.thrust_axes_A)
     if previous is not None and model is not None:
-        from ..kinematics import forward_kinematics
+        from shunjun_drake.kinematics import forward_kinematics
         _, R = forward_kinematics(model.to_true(previous), model.robot.lengths3_m)
         last = R[5][:, 2]
         axes.sort(key=lambda a: -float(np.dot(a, last)))
@@ -351,7 +351,7 @@ def _retract_windups(model: PlanningModel, posture: StrikePosture, retract_m: fl
     Newton steps on the square 5x5 system (tip position 3 + shinai direction 2)
     with the package's forward kinematics; [] if it does not converge in the limits.
     """
-    from ..kinematics import forward_kinematics
+    from shunjun_drake.kinematics import forward_kinematics
     if retract_m <= 0.0:
         return []
     robot = model.robot
@@ -392,7 +392,7 @@ def _backoff_windups(model: PlanningModel, posture: StrikePosture, backoffs) -> 
     The sign is the one that moves the tip toward the contact normal (the side the
     blow comes from); back-offs that leave the joint limits are shortened to them.
     """
-    from ..kinematics import forward_kinematics
+    from shunjun_drake.kinematics import forward_kinematics
     if not backoffs:
         return []
     robot = model.robot
@@ -414,7 +414,7 @@ def _backoff_windups(model: PlanningModel, posture: StrikePosture, backoffs) -> 
 
 
 def posture_target(request: StrikeRequest) -> str:
-    from ..hits import TECHNIQUE_TARGET
+    from shunjun_drake.hits import TECHNIQUE_TARGET
     return TECHNIQUE_TARGET[request.technique]
 
 
@@ -435,7 +435,7 @@ def _strike_and_back(approach, dwell_s: float) -> PiecewisePolynomial:
 
 def _contact_time(model, approach, posture: StrikePosture, dt_s: float = 1e-3) -> float:
     """First time the aimed contact's distance reaches the touching distance."""
-    from ..kinematics import forward_kinematics
+    from shunjun_drake.kinematics import forward_kinematics
     robot = model.robot
     T = approach.end_time()
     t = np.linspace(max(0.0, T - 0.15), T, 151)
@@ -469,7 +469,7 @@ def _tsuki_first_touch_from_tip(model, approach, posture: StrikePosture) -> floa
     The tip is aimed at the men, but a swing that comes in from the side can
     touch it first with the side of the shinai: a wrong-part tsuki.
     """
-    from ..kinematics import forward_kinematics
+    from shunjun_drake.kinematics import forward_kinematics
     robot = model.robot
     T = approach.end_time()
     t = np.linspace(max(0.0, T - 0.2), T, 201)
@@ -499,7 +499,7 @@ def deepest_penetration(model, approach, posture: StrikePosture, dt_s: float = 1
 def _penetration_profile(model, approach, posture: StrikePosture, dt_s: float = 1e-3):
     """Sample times, the valid part's depth into the target (negative: the gap) and
     the joint angles along the approach (see deepest_penetration)."""
-    from ..kinematics import forward_kinematics
+    from shunjun_drake.kinematics import forward_kinematics
     robot = model.robot
     T = approach.end_time()
     t = np.arange(0.0, T, dt_s)
@@ -521,7 +521,7 @@ def _penetration_profile(model, approach, posture: StrikePosture, dt_s: float = 
 
 
 def posture_target_name(posture: StrikePosture) -> str:
-    from ..hits import TECHNIQUE_TARGET
+    from shunjun_drake.hits import TECHNIQUE_TARGET
     return TECHNIQUE_TARGET[posture.technique]
 
 

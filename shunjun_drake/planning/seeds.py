@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import scene
-from ..hits import TECHNIQUE_TARGET
-from ..robot import RobotParams, seed_measured
-from .ik import IkOptions, StrikePosture, solve_strike_posture
-from .model import PlanningModel
-from .planner import StrikeRequest, try_plan_strike
-from .waypoints import load_waypoints
+from shunjun_drake import scene
+from shunjun_drake.hits import TECHNIQUE_TARGET
+from shunjun_drake.robot import RobotParams, seed_measured
+from shunjun_drake.planning.ik import IkOptions, StrikePosture, solve_strike_posture
+from shunjun_drake.planning.model import PlanningModel
+from shunjun_drake.planning.planner import StrikeRequest, try_plan_strike
+from shunjun_drake.planning.waypoints import load_waypoints
 
 
 def find_seeds(robot: RobotParams | None = None, *, starts: int = 40, seed: int = 0) -> dict:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..kinematics import forward_kinematics
-from ..robot import JOINT_NAMES
+from shunjun_drake.kinematics import forward_kinematics
+from shunjun_drake.robot import JOINT_NAMES
 
 
 def plot_plan(plan, robot, path) -> None:

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ConfigError
-from ..hits import TECHNIQUE_TARGET
+from shunjun_drake.errors import ConfigError
+from shunjun_drake.hits import TECHNIQUE_TARGET
 
 TECHNIQUES = tuple(sorted(TECHNIQUE_TARGET))
 SIDES = ("front", "right", "left")

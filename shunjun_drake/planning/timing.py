@@ -34,8 +34,8 @@ from typing import Protocol
 import numpy as np
 from pydrake.trajectories import PiecewisePolynomial
 
-from ..errors import JointLimitError, UnreachableTargetError
-from ..robot import JOINT_NAMES
+from shunjun_drake.errors import JointLimitError, UnreachableTargetError
+from shunjun_drake.robot import JOINT_NAMES
 
 log = logging.getLogger(__name__)
 
@@ -574,8 +574,8 @@ class _BodyMotion:
         bound for the arm's own pairs, a geometry of body a against g). Each step is
         the farthest any corner of the box moves (a point's motion is affine in the
         point, so its length is largest at a corner)."""
-        from ..kinematics import forward_kinematics
-        from .kernels import corner_steps
+        from shunjun_drake.kinematics import forward_kinematics
+        from shunjun_drake.planning.kernels import corner_steps
         p, R = forward_kinematics(q, model.robot.link_lengths_m)
         body = np.asarray(model.geometry_spheres()[1], dtype=np.int64)
         a = np.array([k for k, _ in self_pairs], dtype=np.int64)
@@ -616,7 +616,7 @@ class _PathPairs:
     """
 
     def __init__(self, model, target, self_keys):
-        from .model import box_half_extents
+        from shunjun_drake.planning.model import box_half_extents
         index, body, centre, radius = model.geometry_spheres()
         G = len(index)
         row = {k: i for i, k in enumerate(self_keys)}
@@ -676,7 +676,7 @@ class _PathPairs:
         """Each pair's distance lower bound [m] (in the order of `ids`) at a sample with
         kinematics p (6, 3), R (6, 3, 3); a positive bound holds, a pair that overlaps
         gets one <= 0."""
-        from .kernels import pair_lower_bounds
+        from shunjun_drake.planning.kernels import pair_lower_bounds
         return pair_lower_bounds(p, R, self._body, self._centre, self._radius, self._R_AH,
                                  self._c_H, self._half, self._wg, self._wh, self._sa, self._sb)
 

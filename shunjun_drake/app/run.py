@@ -23,10 +23,11 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import TrajectorySource, VectorLogSink
 from pydrake.trajectories import PiecewisePolynomial
 
-from .errors import ConfigError
-from .ics.config import IcsServos
-from .station import (CHUDAN_RAD, DIAGRAMS_DIR, Scenario, controller_robot, load_scenario,
-                      make_station, validate_scenario)
+from shunjun_drake.errors import ConfigError
+from shunjun_drake.ics.config import IcsServos
+from shunjun_drake.robot import CHUDAN_RAD
+from shunjun_drake.station.builder import make_station
+from shunjun_drake.station.scenario import Scenario, controller_robot, load_scenario, validate_scenario
 
 log = logging.getLogger(__name__)
 
@@ -36,13 +37,13 @@ MOTIONS = ("home", "men", "kote", "do", "tsuki")
 def planned_strike(scenario: Scenario, technique: str):
     """The StrikePlan for `technique` at the scenario's opponent, in the controller's model
     (the calibration's camera pose for the camera's collision box, when calibrated)."""
-    from .hits import TECHNIQUE_TARGET
-    from .planning.model import PlanningModel
-    from .planning.planner import StrikeRequest, plan_strike, warm_up
+    from shunjun_drake.hits import TECHNIQUE_TARGET
+    from shunjun_drake.planning.model import PlanningModel
+    from shunjun_drake.planning.planner import StrikeRequest, plan_strike, warm_up
     camera_pose = scenario.camera_pose
     if scenario.calibration:
-        from .calibration import load_calibration
-        from .match import camera_pose_from
+        from shunjun_drake.calibration import load_calibration
+        from shunjun_drake.app.match import camera_pose_from
         camera_pose = camera_pose_from(load_calibration(scenario.calibration))
     model = PlanningModel(controller_robot(scenario), opponent=scenario.opponent,
                           camera_pose=camera_pose)
@@ -152,35 +153,3 @@ def run(scenario: Scenario, *, motion: str = "home", hold_s: float = 1.0,
         "failures": [h.failures for h in status.health],
         "last_error": status.last_error,
     }
-
-
-def add_subparser(subparsers, name: str, help: str) -> None:
-    p = subparsers.add_parser(name, help=help, description=(
-        "Run the robot from a scenario: the real KONDO servos (diagrams/real.yaml) or the "
-        "ICS emulator (`shunjun servo emulate`, then --port PTY). Soft-starts into chudan, "
-        "plays the motion in real time, ends with one JSON line."))
-    p.add_argument("--scenario", default=str(DIAGRAMS_DIR / "real.yaml"))
-    p.add_argument("--port", default=None, help="serial device or pyserial URL (overrides YAML)")
-    p.add_argument("--baud", type=int, default=None, help="115200, 625000 or 1250000")
-    p.add_argument("--motion", choices=MOTIONS, default="home",
-                   help="home: hold the guard; men, kote, do, tsuki: that strike as the "
-                        "planner plans it at the scenario's opponent placement")
-    p.add_argument("--hold", type=float, default=1.0, help="seconds to hold for `home`")
-    p.set_defaults(func=_cli)
-
-
-def _cli(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.scenario)
-    if args.port or args.baud:
-        if not isinstance(scenario.servos, IcsServos):
-            raise ConfigError(f"--port/--baud need a scenario with `servos: !IcsServos`; "
-                              f"{args.scenario} uses {type(scenario.servos).__name__}")
-        changes = {"port": args.port} if args.port else {}
-        if args.baud:
-            changes["baudrate"] = args.baud
-        scenario = dataclasses.replace(scenario,
-                                       servos=dataclasses.replace(scenario.servos, **changes))
-        validate_scenario(scenario, args.scenario)
-    figures = run(scenario, motion=args.motion, hold_s=args.hold)
-    print(json.dumps(figures))
-    return 0 if figures["mode"] in ("running", "starting") else 1

@@ -65,8 +65,8 @@ from pydrake.systems.primitives import ConstantValueSource
 from pydrake.systems.sensors import (CameraInfo, ImageDepth32F, ImageGrey8U, ImageRgba8U,
                                      RgbdSensor)
 
-from .camera_config import Distractor, NoCamera, ReplayCamera, SimCamera
-from .errors import ConfigError, PerceptionError
+from shunjun_drake.camera.config import Distractor, NoCamera, ReplayCamera, SimCamera
+from shunjun_drake.errors import ConfigError, PerceptionError
 
 log = logging.getLogger(__name__)
 
@@ -754,8 +754,8 @@ def make_camera_scene(scenario, *, position_rad=None) -> tuple[Diagram, CameraSo
     """
     from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 
-    from .robot import JOINT_NAMES, resolve_robot
-    from .station import add_scene
+    from shunjun_drake.robot import JOINT_NAMES, resolve_robot
+    from shunjun_drake.scene.placement import add_scene
     robot = resolve_robot(scenario.true_robot)
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)
@@ -792,7 +792,7 @@ def opponent_truth_C(scenario, X_WC: RigidTransform) -> dict[str, np.ndarray]:
     diag(scale) * p_C: the design's camera model (measured = S * true), so a
     perfect detector reports these; X_WC is the camera's true pose.
     """
-    from . import scene
+    from shunjun_drake import scene
     X_CO = X_WC.inverse() @ scenario.opponent.X_WO()
     scale = np.asarray(scenario.camera_pose.scale, float)
     return {k: scale * (X_CO @ v) for k, v in scene.opponent_target_centres_O().items()}
@@ -801,7 +801,7 @@ def opponent_truth_C(scenario, X_WC: RigidTransform) -> dict[str, np.ndarray]:
 def visible_target_pixels(depth_true: np.ndarray, valid: np.ndarray, intr: Intrinsics, scenario,
                           X_WC: RigidTransform, tolerance_m: float = 0.004) -> dict[str, int]:
     """Valid pixels whose true surface point lies on each target's surface (visibility)."""
-    from . import scene
+    from shunjun_drake import scene
     z = np.where(np.isfinite(depth_true) & (depth_true > 0), depth_true, np.nan)
     P_C = backproject(z, intr).reshape(-1, 3)
     ok = valid.reshape(-1) & np.isfinite(P_C[:, 2])

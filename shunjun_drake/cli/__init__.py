@@ -13,17 +13,17 @@ import importlib
 import logging
 import sys
 
-from .errors import ShunjunError
+from shunjun_drake.errors import ShunjunError
 
 # (subcommand, module, help). A module that is not present yet is skipped.
 SUBCOMMANDS = [
-    ("demo", "shunjun_drake.demo", "simulate the robot: strike the opponent's targets"),
-    ("run", "shunjun_drake.run", "run the robot (real servos or the ICS emulator)"),
-    ("servo", "shunjun_drake.ics.tool", "KONDO ICS servo tool: scan, ids, parameters, EEPROM, emulator"),
-    ("calibrate", "shunjun_drake.calibration_cli", "collect calibration samples and solve the calibration"),
-    ("perceive", "shunjun_drake.perception_cli", "detect targets in camera frames; record and view"),
-    ("plan", "shunjun_drake.planning.cli", "plan a strike and show it"),
-    ("diagram", "shunjun_drake.station", "render the station's system diagram (SVG)"),
+    ("demo", "shunjun_drake.cli.demo", "simulate the robot: strike the opponent's targets"),
+    ("run", "shunjun_drake.cli.run", "run the robot (real servos or the ICS emulator)"),
+    ("servo", "shunjun_drake.cli.servo", "KONDO ICS servo tool: scan, ids, parameters, EEPROM, emulator"),
+    ("calibrate", "shunjun_drake.cli.calibrate", "collect calibration samples and solve the calibration"),
+    ("perceive", "shunjun_drake.cli.perceive", "detect targets in camera frames; record and view"),
+    ("plan", "shunjun_drake.cli.plan", "plan a strike and show it"),
+    ("diagram", "shunjun_drake.cli.diagram", "render the station's system diagram (SVG)"),
 ]
 
 
@@ -65,6 +65,3 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         return 130
 
-
-if __name__ == "__main__":
-    sys.exit(main())

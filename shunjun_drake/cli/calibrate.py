@@ -64,10 +64,10 @@ def add_subparser(subparsers, name: str = "calibrate", help: str = "") -> None:
 
 
 def _solve(args: argparse.Namespace) -> int:
-    from .calibration import (SolveOptions, calibration_from_result, read_samples,
+    from shunjun_drake.calibration import (SolveOptions, calibration_from_result, read_samples,
                               save_calibration, solve_calibration)
-    from .calibration.report import text_report, write_report
-    from .robot import resolve_robot
+    from shunjun_drake.calibration.report import text_report, write_report
+    from shunjun_drake.robot import resolve_robot
 
     robot = resolve_robot(args.robot)
     header, samples = read_samples(args.samples, robot=robot.name)
@@ -88,9 +88,9 @@ def _solve(args: argparse.Namespace) -> int:
             print(f"wrote {path}")
     if args.html:
         from pydrake.geometry import StartMeshcat
-        from .calibration import samples_to_arrays
-        from .calibration.report import show_in_meshcat
-        from .scene import X_WA
+        from shunjun_drake.calibration import samples_to_arrays
+        from shunjun_drake.calibration.report import show_in_meshcat
+        from shunjun_drake.scene.models import X_WA
         meshcat = StartMeshcat()
         q, m = samples_to_arrays(samples)
         show_in_meshcat(meshcat, result, q, m, X_WA=X_WA)
@@ -100,8 +100,8 @@ def _solve(args: argparse.Namespace) -> int:
 
 
 def _poses(args: argparse.Namespace) -> int:
-    from .calibration import generate_poses
-    from .robot import resolve_robot
+    from shunjun_drake.calibration import generate_poses
+    from shunjun_drake.robot import resolve_robot
     ps = generate_poses(args.n, robot=resolve_robot(args.robot), rng=np.random.default_rng(args.seed))
     Path(args.output).write_text(json.dumps({"q_rad": ps.q.tolist(),
                                              "condition_number": ps.condition_number}))
@@ -111,8 +111,8 @@ def _poses(args: argparse.Namespace) -> int:
 
 
 def _synth(args: argparse.Namespace) -> int:
-    from .calibration import SamplesHeader, generate_poses, write_samples
-    from .calibration.synthetic import make_synthetic
+    from shunjun_drake.calibration import SamplesHeader, generate_poses, write_samples
+    from shunjun_drake.calibration.synthetic import make_synthetic
     rng = np.random.default_rng(args.seed)
     q = generate_poses(args.n, rng=rng).q
     data = make_synthetic(q, rng, noise_m=args.noise_mm * 1e-3, outlier_fraction=args.outliers)
@@ -125,7 +125,7 @@ def _synth(args: argparse.Namespace) -> int:
 
 
 def _collect(args: argparse.Namespace) -> int:
-    from .calibration.collect import collect_samples
+    from shunjun_drake.app.collect import collect_samples
     collect_samples(args.scenario, args.output, n=args.n, resume=args.resume, seed=args.seed,
                     progress=lambda i, n, msg: print(f"[{i}/{n}] {msg}", file=sys.stderr,
                                                      flush=True))

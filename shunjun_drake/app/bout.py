@@ -31,11 +31,12 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from .camera_config import NoCamera
-from .errors import ConfigError
-from .hits import StrikeOutcome, classify_strike, contacts_between
-from .station import Scenario, make_station
-from .strategy import MatchRules, StrikeSelector
+from shunjun_drake.camera.config import NoCamera
+from shunjun_drake.errors import ConfigError
+from shunjun_drake.hits import StrikeOutcome, classify_strike, contacts_between
+from shunjun_drake.station.scenario import Scenario
+from shunjun_drake.station.builder import make_station
+from shunjun_drake.strategy import MatchRules, StrikeSelector
 
 log = logging.getLogger(__name__)
 
@@ -104,9 +105,9 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
         robot: the controller's (calibrated) RobotParams.
         model: the PlanningModel, with the opponent's placement (from the look).
     """
-    from .calibration import CameraToArm
-    from .perception import TargetDetector
-    from .planning.planner import StrikePlanner
+    from shunjun_drake.calibration import CameraToArm
+    from shunjun_drake.perception.detector import TargetDetector
+    from shunjun_drake.planning.planner import StrikePlanner
     options = options or BoutOptions()
     if isinstance(scenario.camera, NoCamera):
         raise ConfigError("a bout decides from what the camera sees; the scenario has "

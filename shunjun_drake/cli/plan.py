@@ -6,7 +6,7 @@ import argparse
 import json
 import logging
 
-from .techniques import TECHNIQUES
+from shunjun_drake.planning.techniques import TECHNIQUES
 
 log = logging.getLogger(__name__)
 
@@ -25,12 +25,12 @@ def add_subparser(subparsers, name: str, help: str) -> None:
 
 
 def _cli(args: argparse.Namespace) -> int:
-    from .. import scene
-    from ..robot import resolve_robot
-    from ..hits import TECHNIQUE_TARGET
-    from .model import PlanningModel
-    from .planner import StrikeRequest, plan_strike, warm_up
-    from .show import plot_plan, show_plan
+    from shunjun_drake import scene
+    from shunjun_drake.robot import resolve_robot
+    from shunjun_drake.hits import TECHNIQUE_TARGET
+    from shunjun_drake.planning.model import PlanningModel
+    from shunjun_drake.planning.planner import StrikeRequest, plan_strike, warm_up
+    from shunjun_drake.planning.show import plot_plan, show_plan
     robot = resolve_robot(args.robot)
     model = PlanningModel(robot, opponent=scene.OpponentPlacement())
     warm_s = warm_up(model)        # one-time imports, so plan_ms is the plan's own time
@@ -43,7 +43,7 @@ def _cli(args: argparse.Namespace) -> int:
         meshcat = Meshcat()
         from pydrake.systems.framework import DiagramBuilder
         from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
-        from ..station import add_scene
+        from shunjun_drake.scene.placement import add_scene
         builder = DiagramBuilder()
         plant, sg = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)
         add_scene(plant, robot=robot, opponent=scene.OpponentPlacement())

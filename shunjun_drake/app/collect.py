@@ -27,12 +27,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import CalibrationError
-from ..robot import NUM_JOINTS, RobotParams
-from .model import ModelParameters, predict
-from .poses import generate_poses
-from .samples import CalibrationSample, SamplesHeader, SamplesWriter
-from .solver import SolveOptions, solve_calibration
+from shunjun_drake.errors import CalibrationError
+from shunjun_drake.robot import NUM_JOINTS, RobotParams
+from shunjun_drake.calibration.model import ModelParameters, predict
+from shunjun_drake.calibration.poses import generate_poses
+from shunjun_drake.calibration.samples import CalibrationSample, SamplesHeader, SamplesWriter
+from shunjun_drake.calibration.solver import SolveOptions, solve_calibration
 
 log = logging.getLogger(__name__)
 
@@ -85,7 +85,7 @@ def marker_from_detector(cloud: np.ndarray) -> np.ndarray | None:
     The robot is not removed from the cloud here: the marker sits on the shinai.
     The detection with most points wins when there are several.
     """
-    from ..perception import DetectorConfig, detect_targets
+    from shunjun_drake.perception.detector import DetectorConfig, detect_targets
     found = [t for t in detect_targets(cloud, DetectorConfig(kinds=["marker"]))
              if t.kind == "marker"]
     if not found:
@@ -99,8 +99,8 @@ class _StationRig:
 
     def __init__(self, scenario):
         from pydrake.systems.analysis import Simulator
-        from ..station import make_station, station_plant
-        from .. import scene
+        from shunjun_drake.station.builder import make_station
+        from shunjun_drake import scene
         self.scenario = scenario
         self.station = make_station(scenario)
         self.simulator = Simulator(self.station)
@@ -109,12 +109,12 @@ class _StationRig:
         self.measured = self.station.GetOutputPort("position_measured")
         self.estimated = self.station.GetOutputPort("state_estimated")
         self.cloud = _cloud_port(self.station)
-        self.plant = station_plant(self.station)
+        self.plant = self.station.plant()
         self.X_AC = scenario.camera_pose.X_AC()
         self.scale_C = np.asarray(scenario.camera_pose.scale, float)
         self.X_WA = scene.X_WA
         self.rng = np.random.default_rng(scenario.random_seed)
-        from ..robot import resolve_robot
+        from shunjun_drake.robot import resolve_robot
         self.true_robot = resolve_robot(scenario.true_robot)
         self.position.FixValue(self.context, np.asarray(scenario.initial_position_rad, float))
         self.simulator.Initialize()
@@ -170,17 +170,17 @@ def collect_samples(scenario_path: str, output: str, *, n: int = 50, resume: boo
         CalibrationError: when the arm does not settle or the marker is not
             seen on too many poses.
     """
-    from ..station import controller_robot, load_scenario
+    from shunjun_drake.station.scenario import controller_robot, load_scenario
     opts = options or CollectOptions()
     scenario = copy.deepcopy(scenario) if scenario is not None else load_scenario(scenario_path)
     scenario.calibration_marker = True
-    from ..camera_config import SimCamera
+    from shunjun_drake.camera.config import SimCamera
     if isinstance(scenario.camera, SimCamera):
         scenario.camera.rate_hz = min(scenario.camera.rate_hz, opts.sim_camera_rate_hz)
     robot = controller_robot(scenario)
     model = initial_model(robot, scenario)
-    from .poses import Workspace
-    from .. import scene
+    from shunjun_drake.calibration.poses import Workspace
+    from shunjun_drake import scene
     # Keep clear of the opponent: its front is about distance_m - 0.1 m ahead of the stand.
     front_A = scenario.opponent.distance_m - 0.10 - float(scene.P_W_SHOULDER[0])
     poses = generate_poses(n, robot=robot, params=model, rng=np.random.default_rng(seed),

@@ -71,9 +71,9 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
-from . import perception_kernels as _kernels
-from .errors import ConfigError, PerceptionError
-from .robot import JOINT_AXES
+from shunjun_drake.perception import kernels as _kernels
+from shunjun_drake.errors import ConfigError, PerceptionError
+from shunjun_drake.robot import JOINT_AXES
 
 log = logging.getLogger(__name__)
 
@@ -211,7 +211,7 @@ class DetectorConfig:
 
 
 def _seed_up_C() -> list[float]:
-    from .scene import seed_X_AC
+    from shunjun_drake.scene.models import seed_X_AC
     return [float(v) for v in seed_X_AC().rotation().inverse() @ UP_A]
 
 

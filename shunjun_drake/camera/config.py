@@ -13,7 +13,7 @@ Every backend exports the same ports (camera.py documents them).
 import math
 from dataclasses import dataclass, field
 
-from .errors import ConfigError
+from shunjun_drake.errors import ConfigError
 
 
 @dataclass

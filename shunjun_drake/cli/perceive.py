@@ -54,8 +54,8 @@ def add_subparser(subparsers, name: str = "perceive", help: str = "") -> None:
 # --------------------------------------------------------------------------
 def load_camera_scenario(path: str, folder: str | None = None):
     """The scenario with a camera: SimCamera when it has none; ReplayCamera(folder) if given."""
-    from .camera_config import NoCamera, ReplayCamera, SimCamera
-    from .station import load_scenario
+    from shunjun_drake.camera.config import NoCamera, ReplayCamera, SimCamera
+    from shunjun_drake.station.scenario import load_scenario
     scenario = load_scenario(path)
     if folder:
         scenario.camera = ReplayCamera(folder=str(folder))
@@ -65,7 +65,7 @@ def load_camera_scenario(path: str, folder: str | None = None):
 
 
 def _detector_config(args):
-    from .perception import DetectorConfig, load_detector_config
+    from shunjun_drake.perception.detector import DetectorConfig, load_detector_config
     cfg = load_detector_config(args.detector) if args.detector else DetectorConfig()
     if args.kinds:
         cfg.kinds = [k.strip() for k in args.kinds.split(",") if k.strip()]
@@ -77,9 +77,9 @@ def take_snapshot(scenario, config=None):
     """(frame, targets, X_WC) of the scenario's camera at t = 0 (or the first replay frame)."""
     from pydrake.systems.analysis import Simulator
 
-    from .camera import make_camera_scene
-    from .perception import detect_targets
-    from .station import controller_robot
+    from shunjun_drake.camera.sources import make_camera_scene
+    from shunjun_drake.perception.detector import detect_targets
+    from shunjun_drake.station.scenario import controller_robot
     diagram, _ = make_camera_scene(scenario)
     context = diagram.CreateDefaultContext()
     Simulator(diagram, context).Initialize()
@@ -143,8 +143,8 @@ def show_in_meshcat(meshcat, frame, targets, X_WC, *, prefix: str = "perception"
 
 
 def _snapshot(args) -> int:
-    from .camera import color_intrinsics, load_recording
-    from .camera_config import ReplayCamera
+    from shunjun_drake.camera.sources import color_intrinsics, load_recording
+    from shunjun_drake.camera.config import ReplayCamera
     scenario = load_camera_scenario(args.scenario, args.folder)
     cfg = _detector_config(args)
     frame, targets, X_WC = take_snapshot(scenario, cfg)
@@ -180,7 +180,7 @@ def record_frames(scenario, folder, n: int) -> int:
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
 
-    from .camera import FrameRecorder, RecordingWriter, make_camera_scene
+    from shunjun_drake.camera.sources import FrameRecorder, RecordingWriter, make_camera_scene
     scene, camera = make_camera_scene(scenario)
     builder = DiagramBuilder()
     builder.AddSystem(scene)
@@ -198,7 +198,7 @@ def record_frames(scenario, folder, n: int) -> int:
 
 
 def _record(args) -> int:
-    from .errors import ConfigError
+    from shunjun_drake.errors import ConfigError
     if args.n < 1:
         raise ConfigError(f"-n {args.n}: record at least 1 frame")
     scenario = load_camera_scenario(args.scenario, args.folder)

@@ -1,0 +1,35 @@
+"""CameraSource: the ToF RGB-D camera, simulated with Drake's renderer or replayed from recordings."""
+
+from shunjun_drake.camera.config import (  # noqa: F401
+    NoCamera,
+    Distractor,
+    SimCamera,
+    ReplayCamera,
+)
+from shunjun_drake.camera.sources import (  # noqa: F401
+    RENDERER_NAME,
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    Intrinsics,
+    depth_intrinsics,
+    color_intrinsics,
+    CameraFrame,
+    empty_frame,
+    backproject,
+    organized_cloud,
+    tof_measurement,
+    SimToFCamera,
+    ReplayFrames,
+    RecordingWriter,
+    FrameRecorder,
+    Recording,
+    load_recording,
+    add_distractors,
+    ensure_renderer,
+    CameraSource,
+    add_camera_source,
+    make_camera_scene,
+    ideal_depth,
+    opponent_truth_C,
+    visible_target_pixels,
+)

@@ -1,0 +1,43 @@
+"""`shunjun run`: the robot on the real servos or the ICS emulator; one JSON line."""
+
+import argparse
+import dataclasses
+import json
+
+from shunjun_drake.app.run import MOTIONS, run
+from shunjun_drake.errors import ConfigError
+from shunjun_drake.ics.config import IcsServos
+from shunjun_drake.station.scenario import load_scenario, validate_scenario
+
+
+def add_subparser(subparsers, name: str, help: str) -> None:
+    p = subparsers.add_parser(name, help=help, description=(
+        "Run the robot from a scenario: the real KONDO servos (diagrams/real.yaml) or the "
+        "ICS emulator (`shunjun servo emulate`, then --port PTY). Soft-starts into chudan, "
+        "plays the motion in real time, ends with one JSON line."))
+    p.add_argument("--scenario", default="real",
+                   help="scenario: a YAML path or a shipped name (default: real)")
+    p.add_argument("--port", default=None, help="serial device or pyserial URL (overrides YAML)")
+    p.add_argument("--baud", type=int, default=None, help="115200, 625000 or 1250000")
+    p.add_argument("--motion", choices=MOTIONS, default="home",
+                   help="home: hold the guard; men, kote, do, tsuki: that strike as the "
+                        "planner plans it at the scenario's opponent placement")
+    p.add_argument("--hold", type=float, default=1.0, help="seconds to hold for `home`")
+    p.set_defaults(func=_cli)
+
+
+def _cli(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    if args.port or args.baud:
+        if not isinstance(scenario.servos, IcsServos):
+            raise ConfigError(f"--port/--baud need a scenario with `servos: !IcsServos`; "
+                              f"{args.scenario} uses {type(scenario.servos).__name__}")
+        changes = {"port": args.port} if args.port else {}
+        if args.baud:
+            changes["baudrate"] = args.baud
+        scenario = dataclasses.replace(scenario,
+                                       servos=dataclasses.replace(scenario.servos, **changes))
+        validate_scenario(scenario, args.scenario)
+    figures = run(scenario, motion=args.motion, hold_s=args.hold)
+    print(json.dumps(figures))
+    return 0 if figures["mode"] in ("running", "starting") else 1

@@ -1,0 +1,26 @@
+"""Target detection in organized point clouds: crop, HSV classes, region growing, shape fits."""
+
+from shunjun_drake.perception.detector import (  # noqa: F401
+    UP_A,
+    KindConfig,
+    DetectorConfig,
+    load_detector_config,
+    Target,
+    check_cloud,
+    crop_mask,
+    robot_capsules_C,
+    self_mask,
+    rgb_to_hsv,
+    in_hsv_range,
+    region_grow,
+    grow_regions,
+    point_classes,
+    pixel_classes,
+    fit_sphere,
+    fit_sphere_free,
+    capped_cylinder_sdf,
+    refine_capped_cylinder,
+    axis_circle,
+    detect_targets,
+    TargetDetector,
+)

@@ -1,0 +1,10 @@
+"""The station: scenario dataclasses and make_station (simulation, replay or the real robot)."""
+
+from shunjun_drake.station.builder import ServoToTrueState, Station, make_station  # noqa: F401
+from shunjun_drake.station.scenario import (  # noqa: F401
+    Scenario,
+    SimServos,
+    controller_robot,
+    load_scenario,
+    validate_scenario,
+)

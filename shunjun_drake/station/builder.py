@@ -1,0 +1,195 @@
+"""The station: one Diagram for simulation, replay or the real robot.
+
+`make_station(scenario)` builds a `Station`, a Drake Diagram that also hands
+back its plant, scene graph, model instances and scenario (as the
+manipulation course's station does). Whatever the backend, it exports the
+ServoInterface contract:
+
+* input ``position`` -- servo angles [rad] (5);
+* outputs ``position_commanded``, ``position_measured`` (5),
+  ``state_estimated`` (10) and ``status`` (ServoStatus);
+* plus ``query_object``, ``body_poses`` and ``plant_state`` of the plant (in
+  the real station the plant mirrors the measured positions), ``contacts``
+  (HitMonitor events, simulation only) and the camera's ports when a camera is
+  configured.
+"""
+
+import copy
+import logging
+
+import numpy as np
+from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role, SceneGraph
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
+from pydrake.multibody.tree import PdControllerGains
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.rendering import MultibodyPositionToGeometryPose
+
+from shunjun_drake.camera.config import NoCamera
+from shunjun_drake.camera.sources import add_camera_source
+from shunjun_drake.hits import HitMonitor
+from shunjun_drake.ics.config import IcsServos
+from shunjun_drake.ics.interface import add_ics_servo_interface
+from shunjun_drake.robot import JOINT_NAMES, NUM_JOINTS, RobotParams, resolve_robot
+from shunjun_drake.scene.placement import SceneModels, add_scene
+from shunjun_drake.servos import SimServoInterface
+from shunjun_drake.station.scenario import Scenario, SimServos, controller_robot, validate_scenario
+
+log = logging.getLogger(__name__)
+
+
+class Station(Diagram):
+    """The station Diagram with the parts that tools need from it.
+
+    Ports: see the module docstring. In simulation the plant and scene graph
+    are subsystems of the diagram; on hardware the plant is a geometry-only
+    mirror outside it (never simulated: the measured positions place its
+    geometry in the scene graph), kept alive here.
+    """
+
+    def __init__(self, builder: DiagramBuilder, *, plant: MultibodyPlant, scene_graph: SceneGraph,
+                 models: SceneModels, scenario: Scenario, controller_robot: RobotParams,
+                 hardware: bool):
+        super().__init__()
+        builder.BuildInto(self)
+        self._plant = plant
+        self._scene_graph = scene_graph
+        #: Model instances and frames of the scene (arm, stand, camera, opponent).
+        self.models = models
+        #: The (validated, copied) scenario the station was built from.
+        self.scenario = scenario
+        #: The controller's model of the robot (the scenario's calibration applied).
+        self.controller_robot = controller_robot
+        #: True for the real servos (IcsServos), False for the simulation.
+        self.hardware = hardware
+
+    def plant(self) -> MultibodyPlant:
+        """The MultibodyPlant: the simulated robot, or on hardware the geometry mirror."""
+        return self._plant
+
+    def scene_graph(self) -> SceneGraph:
+        return self._scene_graph
+
+    def has_camera(self) -> bool:
+        return self.HasOutputPort("point_cloud_C")
+
+
+def _add_sim_servos(builder, plant, models, scenario, true_robot, ctrl_robot):
+    cfg: SimServos = scenario.servos
+    servo = builder.AddSystem(SimServoInterface(
+        true_robot, ctrl_robot, period_s=cfg.time_step_s,
+        initial_position_rad=scenario.initial_position_rad,
+        quantize=cfg.quantize_measured, acceleration_rad_s2=cfg.servo_acceleration_rad_s2,
+        inertia_kgm2=cfg.feedforward_inertia_kgm2))
+    servo.set_name("servo_interface")
+    builder.Connect(plant.get_state_output_port(models.arm), servo.GetInputPort("plant_state"))
+    builder.Connect(servo.GetOutputPort("desired_state"),
+                    plant.get_desired_state_input_port(models.arm))
+    builder.Connect(servo.GetOutputPort("feedforward_torque"),
+                    plant.get_actuation_input_port(models.arm))
+    return servo
+
+
+def make_station(scenario: Scenario, meshcat: Meshcat | None = None) -> "Station":
+    """Build the Station described by `scenario` (which is not modified)."""
+    scenario = copy.deepcopy(scenario)
+    validate_scenario(scenario)
+    ctrl_robot = controller_robot(scenario)
+    hardware = isinstance(scenario.servos, IcsServos)
+    # In simulation the plant is the true robot; on hardware it mirrors the
+    # controller's model, driven by the measured positions.
+    plant_robot = ctrl_robot if hardware else resolve_robot(scenario.true_robot)
+    builder = DiagramBuilder()
+    if hardware:
+        # A plant that is never simulated: it holds the geometry, and the
+        # measured positions place it in the SceneGraph.
+        scene_graph = builder.AddSystem(SceneGraph())
+        plant = MultibodyPlant(0.0)
+        plant.RegisterAsSourceForSceneGraph(scene_graph)
+    else:
+        plant, scene_graph = AddMultibodyPlant(
+            MultibodyPlantConfig(time_step=scenario.servos.time_step_s,
+                                 discrete_contact_approximation="sap"), builder)
+    plant.set_name("plant")
+    scene_graph.set_name("scene_graph")
+    models = add_scene(plant, robot=plant_robot, camera_pose=scenario.camera_pose,
+                       opponent=scenario.opponent, marker=scenario.calibration_marker)
+    if not hardware:
+        cfg: SimServos = scenario.servos
+        for i, name in enumerate(JOINT_NAMES):
+            actuator = plant.GetJointActuatorByName(name, models.arm)
+            actuator.set_controller_gains(PdControllerGains(p=cfg.position_gain[i],
+                                                            d=cfg.damping_gain[i]))
+            actuator.set_default_rotor_inertia(cfg.rotor_inertia_kgm2[i])
+            actuator.set_default_gear_ratio(1.0)
+    plant.Finalize()
+    _set_default_positions(plant, models,
+                           np.asarray(scenario.initial_position_rad) + plant_robot.offsets)
+
+    if hardware:
+        servo = add_ics_servo_interface(builder, scenario.servos, ctrl_robot)
+        servo.set_name("servo_interface")
+        plant_state = builder.AddSystem(ServoToTrueState(ctrl_robot))
+        plant_state.set_name("servo_to_true_state")
+        builder.Connect(servo.GetOutputPort("state_estimated"), plant_state.get_input_port(0))
+        to_pose = builder.AddSystem(MultibodyPositionToGeometryPose(plant,
+                                                                    input_multibody_state=True))
+        builder.Connect(plant_state.get_output_port(0), to_pose.get_input_port())
+        builder.Connect(to_pose.get_output_port(),
+                        scene_graph.get_source_pose_port(plant.get_source_id()))
+        plant_state_port = plant_state.get_output_port(0)
+    else:
+        servo = _add_sim_servos(builder, plant, models, scenario, plant_robot, ctrl_robot)
+        plant_state_port = plant.get_state_output_port(models.arm)
+        builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
+
+    builder.ExportInput(servo.GetInputPort("position"), "position")
+    for name in ("position_commanded", "position_measured", "state_estimated", "status"):
+        builder.ExportOutput(servo.GetOutputPort(name), name)
+    builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
+    builder.ExportOutput(plant_state_port, "plant_state")
+
+    if not hardware:
+        monitor = builder.AddSystem(HitMonitor(scene_graph, plant,
+                                               period_s=scenario.hit_check_period_s))
+        monitor.set_name("hit_monitor")
+        builder.Connect(plant.get_contact_results_output_port(),
+                        monitor.GetInputPort("contact_results"))
+        builder.Connect(plant.get_body_poses_output_port(), monitor.GetInputPort("body_poses"))
+        builder.ExportOutput(monitor.get_output_port(0), "contacts")
+
+    if not isinstance(scenario.camera, NoCamera):
+        add_camera_source(builder, scenario=scenario, plant=plant, scene_graph=scene_graph,
+                          models=models)
+
+    if meshcat is not None:
+        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat,
+                                       MeshcatVisualizerParams(role=Role.kIllustration))
+
+    station = Station(builder, plant=plant, scene_graph=scene_graph, models=models,
+                      scenario=scenario, controller_robot=ctrl_robot, hardware=hardware)
+    station.set_name("shunjun_station")
+    return station
+
+
+def _set_default_positions(plant, models, q_true) -> None:
+    for i, name in enumerate(JOINT_NAMES):
+        plant.GetJointByName(name, models.arm).set_default_angle(float(q_true[i]))
+
+
+class ServoToTrueState(LeafSystem):
+    """[servo q, v] (10) -> the plant's true [q + offsets, v] (10), for the hardware mirror."""
+
+    def __init__(self, robot: RobotParams):
+        super().__init__()
+        self._offsets = robot.offsets
+        self.DeclareVectorInputPort("state_estimated", 2 * NUM_JOINTS)
+        self.DeclareVectorOutputPort("plant_state", 2 * NUM_JOINTS, self._calc)
+
+    def _calc(self, context, output):
+        x = np.array(self.get_input_port(0).Eval(context))
+        x[:NUM_JOINTS] += self._offsets
+        output.SetFromVector(x)
+
+
+
+
