@@ -58,14 +58,23 @@ from scipy.sparse import csr_matrix  # noqa: E402
 from scipy.sparse.csgraph import connected_components  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
-from shunjun_drake.camera.sources import (ideal_depth, make_camera_scene, opponent_truth_C,  # noqa: E402
-                                  visible_target_pixels)
 from shunjun_drake.camera.config import Distractor, SimCamera  # noqa: E402
-from shunjun_drake.perception.detector import (DetectorConfig, crop_mask, detect_targets,  # noqa: E402
-                                      in_hsv_range, rgb_to_hsv)
+from shunjun_drake.camera.sources import (  # noqa: E402
+    ideal_depth,
+    make_camera_scene,
+    opponent_truth_C,
+    visible_target_pixels,
+)
+from shunjun_drake.perception.detector import (  # noqa: E402
+    DetectorConfig,
+    crop_mask,
+    detect_targets,
+    in_hsv_range,
+    rgb_to_hsv,
+)
 from shunjun_drake.robot import resolve_robot  # noqa: E402
-from shunjun_drake.station.scenario import Scenario
 from shunjun_drake.scene.models import OpponentPlacement  # noqa: E402
+from shunjun_drake.station.scenario import Scenario
 
 log = logging.getLogger("benchmarks.perception")
 
@@ -85,8 +94,8 @@ def distractors() -> list[Distractor]:
 
 def random_poses(n: int, rng: np.random.Generator, intr) -> list[OpponentPlacement]:
     """Opponent placements whose targets are 0.3-0.8 m from the camera and in view."""
-    from shunjun_drake.scene.placement import CameraPose
     from shunjun_drake import scene
+    from shunjun_drake.scene.placement import CameraPose
     X_WC = scene.X_WA @ CameraPose().X_AC()
     out = []
     while len(out) < n:

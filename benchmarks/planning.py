@@ -29,13 +29,13 @@ import time
 import numpy as np
 
 from shunjun_drake import scene
-from shunjun_drake.hits import TECHNIQUE_TARGET
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.planner import StrikePlan as Plan
 from shunjun_drake.planning.planner import StrikeRequest, Unreachable, try_plan_strike, warm_up
-from shunjun_drake.planning.waypoints import load_waypoints
 from shunjun_drake.planning.timing import DrakeToppraParametrizer, ToppraParametrizer, make_path
+from shunjun_drake.planning.waypoints import load_waypoints
 from shunjun_drake.robot import seed_measured
+from shunjun_drake.rules import TECHNIQUE_TARGET
 from shunjun_drake.servos import servo_setpoint_step
 from shunjun_drake.station.scenario import SimServos
 

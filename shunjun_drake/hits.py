@@ -21,11 +21,7 @@ from pydrake.multibody.plant import ContactResults
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from shunjun_drake import scene
-
-#: Techniques and the target each one scores on.
-TECHNIQUE_TARGET = {"men": "men", "kote": "kote", "do": "do", "tsuki": "men"}
-#: Tsuki must land with the tip: the contact point within this of the tip [m].
-TSUKI_TIP_TOLERANCE_M = 0.02
+from shunjun_drake.rules import TARGET_KINDS, TECHNIQUE_TARGET, TSUKI_TIP_TOLERANCE_M
 
 
 @dataclass
@@ -41,7 +37,7 @@ class Contact:
 
     @property
     def on_target(self) -> bool:
-        return self.other_model == scene.OPPONENT_MODEL_NAME and self.other_part in scene.TARGET_KINDS
+        return self.other_model == scene.OPPONENT_MODEL_NAME and self.other_part in TARGET_KINDS
 
 
 @dataclass

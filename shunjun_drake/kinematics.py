@@ -80,7 +80,7 @@ def forward_kinematics(q, lengths, offsets=None):
     L = _as_lengths5(lengths)
     batch = theta.shape[:-1]
     if theta.dtype == np.float64 and L.dtype == np.float64:
-        from shunjun_drake.kinematics_kernels import fk_batch          # compiled loop, same product
+        from shunjun_drake.kinematics_kernels import fk_batch  # compiled loop, same product
         p, R = fk_batch(np.ascontiguousarray(theta.reshape(-1, NUM_JOINTS)), L, _AXIS_IS_X)
         return p.reshape(batch + (6, 3)), R.reshape(batch + (6, 3, 3))
     eye = np.broadcast_to(np.eye(3), batch + (3, 3))

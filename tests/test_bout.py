@@ -4,14 +4,14 @@ import numpy as np
 import pytest
 
 from shunjun_drake.app.bout import BoutOptions, make_bout, play_bout
+from shunjun_drake.app.match import CalibrationStep, camera_pose_from, fit_opponent, look
 from shunjun_drake.calibration import Calibration, apply_calibration
 from shunjun_drake.calibration.synthetic import true_parameters
 from shunjun_drake.errors import ConfigError
-from shunjun_drake.app.match import CalibrationStep, camera_pose_from, fit_opponent, look
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.robot import resolve_robot
+from shunjun_drake.rules import MatchRules
 from shunjun_drake.station.scenario import load_scenario
-from shunjun_drake.strategy import MatchRules
 
 
 def true_calibration(robot_name: str) -> Calibration:

@@ -6,16 +6,30 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from shunjun_drake.calibration import (Calibration, CalibrationSample, CameraToArm,
-                                       SamplesHeader, SamplesWriter, SolveOptions,
-                                       apply_calibration, calibration_from_result,
-                                       generate_poses, load_calibration, read_samples,
-                                       residuals_and_jacobian, save_calibration,
-                                       solve_calibration, write_samples)
-from shunjun_drake.calibration.model import (PARAMETER_NAMES, ModelParameters,
-                                             factor_scale_rotation, predict)
-from shunjun_drake.calibration.synthetic import (SEED_SR, SEED_T_M, add_outliers, make_synthetic,
-                                                 true_parameters)
+from shunjun_drake.calibration import (
+    Calibration,
+    CameraToArm,
+    SamplesHeader,
+    SamplesWriter,
+    SolveOptions,
+    apply_calibration,
+    calibration_from_result,
+    generate_poses,
+    load_calibration,
+    read_samples,
+    residuals_and_jacobian,
+    save_calibration,
+    solve_calibration,
+    write_samples,
+)
+from shunjun_drake.calibration.model import PARAMETER_NAMES, ModelParameters, factor_scale_rotation, predict
+from shunjun_drake.calibration.synthetic import (
+    SEED_SR,
+    SEED_T_M,
+    add_outliers,
+    make_synthetic,
+    true_parameters,
+)
 from shunjun_drake.errors import CalibrationError, ConfigError
 from shunjun_drake.kinematics import tip_position
 from shunjun_drake.robot import nominal, seed_measured

@@ -7,7 +7,6 @@ import pytest
 
 from shunjun_drake.calibration import load_calibration, read_samples
 from shunjun_drake.calibration.model import ModelParameters
-from shunjun_drake.calibration.synthetic import true_parameters
 from shunjun_drake.cli import main
 from shunjun_drake.robot import seed_measured
 
@@ -54,7 +53,7 @@ def test_meshcat_page(tmp_path):
 @pytest.mark.slow
 def test_sim_in_the_loop_collect_and_solve(tmp_path):
     """Drive the simulated station, record 50 poses, calibrate: <= 5 mm from > 150 mm."""
-    from shunjun_drake.calibration import SolveOptions, solve_calibration, samples_to_arrays
+    from shunjun_drake.calibration import SolveOptions, samples_to_arrays, solve_calibration
     from shunjun_drake.calibration.model import predict
     from shunjun_drake.robot import nominal
     out = tmp_path / "sim.jsonl"

@@ -3,10 +3,10 @@ import json
 
 import pytest
 
-from shunjun_drake.cli import main
 from shunjun_drake.app.demo import hand_planned_men, simulate_trajectory
-from shunjun_drake.station.scenario import Scenario
+from shunjun_drake.cli import main
 from shunjun_drake.robot import resolve_robot
+from shunjun_drake.station.scenario import Scenario
 
 
 @pytest.mark.parametrize("aim, expected", [

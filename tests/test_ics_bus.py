@@ -6,8 +6,14 @@ import time
 
 import pytest
 
-from shunjun_drake.errors import (JointLimitError, ServoEchoError, ServoPortError,
-                                  ServoProtocolError, ServoTimeoutError, ServoValueError)
+from shunjun_drake.errors import (
+    JointLimitError,
+    ServoEchoError,
+    ServoPortError,
+    ServoProtocolError,
+    ServoTimeoutError,
+    ServoValueError,
+)
 from shunjun_drake.ics import protocol as P
 from shunjun_drake.ics.bus import IcsBus, find_adapter_ports, probe_baudrate
 from shunjun_drake.ics.emulator import FAULTS, EmulatedServo, IcsEmulator

@@ -1,7 +1,6 @@
 """IcsServoInterface in Drake diagrams, against the pty emulator."""
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -10,12 +9,10 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource, VectorLogSink
 from pydrake.trajectories import PiecewisePolynomial
 
-from shunjun_drake.ics import protocol as P
-from shunjun_drake.ics.bus import IcsBus
 from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.ics.emulator import RATED_SPEED_RAD_S, IcsEmulator
 from shunjun_drake.ics.interface import IcsServoInterface, add_ics_servo_interface
-from shunjun_drake.robot import JOINT_NAMES, nominal
+from shunjun_drake.robot import nominal
 from shunjun_drake.servo_status import ServoStatus
 
 

@@ -3,7 +3,8 @@
 import math
 
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from shunjun_drake.errors import ServoEchoError, ServoProtocolError, ServoValueError
 from shunjun_drake.ics import protocol as P

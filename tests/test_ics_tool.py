@@ -7,9 +7,9 @@ import sys
 import pytest
 
 from shunjun_drake.cli import main
+from shunjun_drake.cli.servo import load_eeprom
 from shunjun_drake.ics import protocol as P
 from shunjun_drake.ics.emulator import EmulatedServo, IcsEmulator
-from shunjun_drake.cli.servo import load_eeprom
 
 
 @pytest.fixture

@@ -5,8 +5,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.symbolic import Evaluate, Expression, Variable
 
 from shunjun_drake import scene
-from shunjun_drake.kinematics import (forward_kinematics, tip_and_jacobians, tip_jacobian,
-                                      tip_position)
+from shunjun_drake.kinematics import forward_kinematics, tip_and_jacobians, tip_jacobian, tip_position
 from shunjun_drake.robot import JOINT_NAMES, nominal, seed_measured
 from shunjun_drake.scene.placement import add_scene
 

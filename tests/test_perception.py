@@ -8,14 +8,24 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from shunjun_drake.camera.sources import make_camera_scene, opponent_truth_C
 from shunjun_drake.camera.config import Distractor, SimCamera
+from shunjun_drake.camera.sources import make_camera_scene, opponent_truth_C
 from shunjun_drake.errors import ConfigError, PerceptionError
 from shunjun_drake.kinematics import forward_kinematics, tip_position
-from shunjun_drake.perception.detector import (DetectorConfig, KindConfig, TargetDetector,
-                                      capped_cylinder_sdf, crop_mask, detect_targets,
-                                      fit_sphere, in_hsv_range, load_detector_config,
-                                      refine_capped_cylinder, region_grow, rgb_to_hsv)
+from shunjun_drake.perception.detector import (
+    DetectorConfig,
+    KindConfig,
+    TargetDetector,
+    capped_cylinder_sdf,
+    crop_mask,
+    detect_targets,
+    fit_sphere,
+    in_hsv_range,
+    load_detector_config,
+    refine_capped_cylinder,
+    region_grow,
+    rgb_to_hsv,
+)
 from shunjun_drake.robot import resolve_robot
 from shunjun_drake.scene.models import OpponentPlacement
 from shunjun_drake.station.scenario import Scenario
@@ -264,8 +274,8 @@ def test_detector_system_survives_a_bad_frame(scene_frames, caplog):
 
 def test_detector_in_the_station_with_self_removal():
     """TargetDetector wired to the station's camera and measured joint angles."""
-    from shunjun_drake.station.scenario import load_scenario
     from shunjun_drake.station.builder import make_station
+    from shunjun_drake.station.scenario import load_scenario
     sc = load_scenario("diagrams/sim.yaml", overrides="camera: !SimCamera {}")
     builder = DiagramBuilder()
     station = builder.AddSystem(make_station(sc))

@@ -13,11 +13,17 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 
 from shunjun_drake.kinematics import forward_kinematics
-from shunjun_drake.perception.detector import (DetectorConfig, _crop_classify, _crop_points,
-                                      grow_regions, point_classes, robot_capsules_C, self_mask)
+from shunjun_drake.perception.detector import (
+    DetectorConfig,
+    _crop_classify,
+    _crop_points,
+    grow_regions,
+    point_classes,
+    robot_capsules_C,
+    self_mask,
+)
 from shunjun_drake.robot import resolve_robot
 from shunjun_drake.scene.models import seed_X_AC
-
 
 #: Pixel offsets of the 4 "forward" neighbours that make 8-connectivity.
 _NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))

@@ -14,15 +14,26 @@ from shunjun_drake.errors import ConfigError, UnreachableTargetError
 from shunjun_drake.hits import classify_strike
 from shunjun_drake.kinematics import forward_kinematics
 from shunjun_drake.planning.model import PlanningModel
-from shunjun_drake.planning.planner import (InvalidTargetError, StrikePlanner, StrikeRequest,
-                                            StrikeUnreachableError, Unreachable, plan_strike,
-                                            try_plan_strike)
-from shunjun_drake.planning.timing import (DrakeToppraParametrizer, ToppraParametrizer,
-                                           bangbang_time, limit_report, make_path)
+from shunjun_drake.planning.planner import (
+    InvalidTargetError,
+    StrikePlanner,
+    StrikeRequest,
+    StrikeUnreachableError,
+    Unreachable,
+    plan_strike,
+    try_plan_strike,
+)
+from shunjun_drake.planning.timing import (
+    DrakeToppraParametrizer,
+    ToppraParametrizer,
+    bangbang_time,
+    limit_report,
+    make_path,
+)
 from shunjun_drake.planning.waypoints import load_waypoints
 from shunjun_drake.robot import seed_measured
-from shunjun_drake.station.scenario import Scenario
 from shunjun_drake.station.builder import make_station
+from shunjun_drake.station.scenario import Scenario
 
 
 @pytest.fixture(scope="module")
@@ -297,8 +308,9 @@ def test_unknown_side_names_choices(model):
 
 
 def test_infeasible_limits_are_refused():
-    from shunjun_drake.planning.timing import certify
     from pydrake.trajectories import PiecewisePolynomial
+
+    from shunjun_drake.planning.timing import certify
     r = seed_measured()
     wp = load_waypoints()
     P = np.array([wp.home_posture, wp.posture("windup_front")])
@@ -365,7 +377,7 @@ def test_path_check_agrees_with_dense_scene_graph_queries(model, technique):
     every millisecond finds clear, and refuses the same path once the target counts as
     an obstacle (the strike touches it)."""
     from shunjun_drake.planning.timing import HermiteSpline, PathCollisionError, check_collisions
-    from shunjun_drake.hits import TECHNIQUE_TARGET
+    from shunjun_drake.rules import TECHNIQUE_TARGET
     plan = plan_strike(StrikeRequest(technique, list(target(model, technique)), request_id=1),
                        model=model)
     name = TECHNIQUE_TARGET[technique]
@@ -495,6 +507,7 @@ def test_planner_state_copies_share_the_plan(model):
     """Drake copies the planner's state at every update: the (immutable) plan is shared,
     the warm-start table is not."""
     import copy
+
     from shunjun_drake.planning.planner import PlannerStatus
     plan = plan_strike(StrikeRequest("men", list(target(model, "men")), request_id=1),
                        model=model)

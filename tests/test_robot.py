@@ -4,8 +4,14 @@ import numpy as np
 import pytest
 
 from shunjun_drake.errors import ConfigError, JointLimitError, ModelFileError
-from shunjun_drake.robot import (JOINT_NAMES, RobotParams, load_robot_params, named_robot,
-                                 nominal, save_robot_params, seed_measured)
+from shunjun_drake.robot import (
+    JOINT_NAMES,
+    load_robot_params,
+    named_robot,
+    nominal,
+    save_robot_params,
+    seed_measured,
+)
 
 
 def test_named_instances_carry_the_seed_numbers():

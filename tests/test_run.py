@@ -1,8 +1,6 @@
 """`shunjun run` drives the hardware station; here against the ICS emulator's pty."""
 import json
-import math
 
-import numpy as np
 import pytest
 
 from shunjun_drake.cli import main

@@ -7,10 +7,9 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import VectorLogSink
 
-from shunjun_drake.robot import JOINT_NAMES
-from shunjun_drake.robot import CHUDAN_RAD, resolve_robot
-from shunjun_drake.station.scenario import Scenario
+from shunjun_drake.robot import CHUDAN_RAD, JOINT_NAMES, resolve_robot
 from shunjun_drake.station.builder import make_station
+from shunjun_drake.station.scenario import Scenario
 
 #: A posture with free space around it for the step tests (the front wind-up).
 START_RAD = [0.8, 0.0, 1.2, 0.0, 0.3]

@@ -8,8 +8,8 @@ import pytest
 from shunjun_drake.errors import ConfigError, ModelFileError
 from shunjun_drake.resources import diagrams_dir
 from shunjun_drake.station.builder import make_station
-from shunjun_drake.station.scenario import Scenario, SimServos, load_scenario
 from shunjun_drake.station.diagram import render_diagram_svg
+from shunjun_drake.station.scenario import Scenario, load_scenario
 
 CONTRACT = {"position_commanded": 5, "position_measured": 5, "state_estimated": 10}
 

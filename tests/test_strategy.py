@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from shunjun_drake.errors import ConfigError
-from shunjun_drake.strategy import (Attack, MatchRules, allowed_techniques, choose_strike,
-                                    combo_length)
+from shunjun_drake.rules import Attack, MatchRules, allowed_techniques, combo_length
+from shunjun_drake.strategy import choose_strike
 
 RULES = MatchRules()
 

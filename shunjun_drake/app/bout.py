@@ -26,7 +26,6 @@ import math
 import time
 from dataclasses import dataclass, field
 
-import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
@@ -34,9 +33,10 @@ from pydrake.systems.framework import DiagramBuilder
 from shunjun_drake.camera.config import NoCamera
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.hits import StrikeOutcome, classify_strike, contacts_between
-from shunjun_drake.station.scenario import Scenario
+from shunjun_drake.rules import MatchRules
 from shunjun_drake.station.builder import make_station
-from shunjun_drake.strategy import MatchRules, StrikeSelector
+from shunjun_drake.station.scenario import Scenario
+from shunjun_drake.strategy import StrikeSelector
 
 log = logging.getLogger(__name__)
 

@@ -27,12 +27,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shunjun_drake.errors import CalibrationError
-from shunjun_drake.robot import NUM_JOINTS, RobotParams
 from shunjun_drake.calibration.model import ModelParameters, predict
 from shunjun_drake.calibration.poses import generate_poses
 from shunjun_drake.calibration.samples import CalibrationSample, SamplesHeader, SamplesWriter
 from shunjun_drake.calibration.solver import SolveOptions, solve_calibration
+from shunjun_drake.errors import CalibrationError
+from shunjun_drake.robot import NUM_JOINTS, RobotParams
 
 log = logging.getLogger(__name__)
 
@@ -99,8 +99,9 @@ class _StationRig:
 
     def __init__(self, scenario):
         from pydrake.systems.analysis import Simulator
-        from shunjun_drake.station.builder import make_station
+
         from shunjun_drake import scene
+        from shunjun_drake.station.builder import make_station
         self.scenario = scenario
         self.station = make_station(scenario)
         self.simulator = Simulator(self.station)
@@ -179,8 +180,8 @@ def collect_samples(scenario_path: str, output: str, *, n: int = 50, resume: boo
         scenario.camera.rate_hz = min(scenario.camera.rate_hz, opts.sim_camera_rate_hz)
     robot = controller_robot(scenario)
     model = initial_model(robot, scenario)
-    from shunjun_drake.calibration.poses import Workspace
     from shunjun_drake import scene
+    from shunjun_drake.calibration.poses import Workspace
     # Keep clear of the opponent: its front is about distance_m - 0.1 m ahead of the stand.
     front_A = scenario.opponent.distance_m - 0.10 - float(scene.P_W_SHOULDER[0])
     poses = generate_poses(n, robot=robot, params=model, rng=np.random.default_rng(seed),

@@ -7,10 +7,7 @@ reference for the station, the strike judge, `shunjun run` and the sim
 benchmark.
 """
 
-import argparse
-import json
 import logging
-import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -18,19 +15,18 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
-from pydrake.systems.framework import DiagramBuilder
 from scipy.optimize import least_squares
 
 from shunjun_drake import scene
 from shunjun_drake.errors import UnreachableTargetError
 from shunjun_drake.hits import StrikeOutcome, classify_strike
 from shunjun_drake.kinematics import forward_kinematics
-from shunjun_drake.robot import NUM_JOINTS, RobotParams
-from shunjun_drake.robot import CHUDAN_RAD, resolve_robot
-from shunjun_drake.station.scenario import Scenario, load_scenario
+from shunjun_drake.robot import CHUDAN_RAD, RobotParams
 from shunjun_drake.station.builder import make_station
+from shunjun_drake.station.scenario import Scenario
 
 log = logging.getLogger(__name__)
 

@@ -37,14 +37,12 @@ from scipy.optimize import least_squares
 
 from shunjun_drake import scene
 from shunjun_drake.camera.config import NoCamera, SimCamera
-from shunjun_drake.errors import UnreachableTargetError
-from shunjun_drake.hits import TECHNIQUE_TARGET, StrikeOutcome, classify_strike, contacts_between
-from shunjun_drake.robot import RobotParams, resolve_robot
-from shunjun_drake.robot import CHUDAN_RAD
+from shunjun_drake.hits import StrikeOutcome, classify_strike, contacts_between
+from shunjun_drake.robot import CHUDAN_RAD, RobotParams, resolve_robot
+from shunjun_drake.rules import TARGET_KINDS, TECHNIQUE_TARGET, Attack, MatchRules, allowed_techniques
 from shunjun_drake.scene.placement import CameraPose
-from shunjun_drake.station.scenario import Scenario, controller_robot
 from shunjun_drake.station.builder import make_station
-from shunjun_drake.strategy import Attack, MatchRules, allowed_techniques
+from shunjun_drake.station.scenario import Scenario, controller_robot
 
 log = logging.getLogger(__name__)
 
@@ -70,11 +68,17 @@ class CalibrationStep:
 def calibrate_in_sim(scenario: Scenario, workdir: Path, *, poses: int = 50,
                      progress=None) -> CalibrationStep:
     """Collect `poses` marker samples on the simulated station and solve the calibration."""
-    from shunjun_drake.calibration import (ModelParameters, SolveOptions, calibration_from_result,
-                              samples_to_arrays, save_calibration, solve_calibration)
     from shunjun_drake.app.collect import collect_samples
-    from shunjun_drake.calibration.model import predict
+    from shunjun_drake.calibration import (
+        ModelParameters,
+        SolveOptions,
+        calibration_from_result,
+        samples_to_arrays,
+        save_calibration,
+        solve_calibration,
+    )
     from shunjun_drake.calibration.io import apply_calibration
+    from shunjun_drake.calibration.model import predict
     t0 = time.perf_counter()
     robot = controller_robot(scenario)
     samples_path = workdir / "calibration_samples.jsonl"
@@ -135,13 +139,13 @@ def look(scenario: Scenario, cal: CalibrationStep) -> LookStep:
     detect_ms = (time.perf_counter() - t0) * 1e3
     targets = {}
     for t in found:  # the strongest detection of each kind
-        if t.kind in scene.TARGET_KINDS and (t.kind not in targets or
+        if t.kind in TARGET_KINDS and (t.kind not in targets or
                                              t.point_count > targets[t.kind].point_count):
             targets[t.kind] = target_to_arm(t, T)
     from shunjun_drake.app.demo import target_centre_A
     errors = {k: float(np.linalg.norm(v.position_A - target_centre_A(k, scenario.opponent)))
               * 1e3 for k, v in targets.items()}
-    missed = [k for k in scene.TARGET_KINDS if k not in targets]
+    missed = [k for k in TARGET_KINDS if k not in targets]
     return LookStep(targets, errors, detect_ms, missed)
 
 
@@ -205,7 +209,6 @@ def sensing_margins(margin_m: float, dwell_s: float = 0.08) -> "PlannerOptions":
     the time-optimal swing by a few mm at the reversal, and a longer press
     lets them arrive.
     """
-    from shunjun_drake.planning.ik import IkOptions
     from shunjun_drake.planning.planner import PlannerOptions
     base = PlannerOptions()
     return dataclasses.replace(
@@ -221,7 +224,7 @@ def plan_match(model, targets_A: dict, techniques, rules: MatchRules, *,
 
     Returns (rows, the whole match as one servo-angle trajectory from chudan).
     """
-    from shunjun_drake.planning.planner import StrikeRequest, try_plan_strike, Unreachable
+    from shunjun_drake.planning.planner import StrikeRequest, Unreachable, try_plan_strike
     rng = rng or np.random.default_rng(0)
     home = np.array(CHUDAN_RAD)
     pieces = [PiecewisePolynomial.ZeroOrderHold([0.0, rest_s], np.array([home, home]).T)]

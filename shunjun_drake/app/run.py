@@ -10,9 +10,6 @@ opponent placement. The run ends with one JSON line: the plan's figures,
 tracking error, transactions, retries and failures per servo.
 """
 
-import argparse
-import dataclasses
-import json
 import logging
 import math
 import time
@@ -24,10 +21,9 @@ from pydrake.systems.primitives import TrajectorySource, VectorLogSink
 from pydrake.trajectories import PiecewisePolynomial
 
 from shunjun_drake.errors import ConfigError
-from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.robot import CHUDAN_RAD
 from shunjun_drake.station.builder import make_station
-from shunjun_drake.station.scenario import Scenario, controller_robot, load_scenario, validate_scenario
+from shunjun_drake.station.scenario import Scenario, controller_robot
 
 log = logging.getLogger(__name__)
 
@@ -37,13 +33,13 @@ MOTIONS = ("home", "men", "kote", "do", "tsuki")
 def planned_strike(scenario: Scenario, technique: str):
     """The StrikePlan for `technique` at the scenario's opponent, in the controller's model
     (the calibration's camera pose for the camera's collision box, when calibrated)."""
-    from shunjun_drake.hits import TECHNIQUE_TARGET
     from shunjun_drake.planning.model import PlanningModel
     from shunjun_drake.planning.planner import StrikeRequest, plan_strike, warm_up
+    from shunjun_drake.rules import TECHNIQUE_TARGET
     camera_pose = scenario.camera_pose
     if scenario.calibration:
-        from shunjun_drake.calibration import load_calibration
         from shunjun_drake.app.match import camera_pose_from
+        from shunjun_drake.calibration import load_calibration
         camera_pose = camera_pose_from(load_calibration(scenario.calibration))
     model = PlanningModel(controller_robot(scenario), opponent=scenario.opponent,
                           camera_pose=camera_pose)

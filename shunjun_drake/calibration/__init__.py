@@ -11,14 +11,34 @@ Public entry points:
 * ``generate_poses``: D-optimal, visible, collision-free calibration poses
 """
 
-from shunjun_drake.calibration.io import (Calibration, CalibrationProvenance, CameraArmTransform, SCHEMA_VERSION,
-                 apply_calibration, calibration_from_result, file_sha256, load_calibration,
-                 save_calibration)
-from shunjun_drake.calibration.model import (NUM_PARAMETERS, PARAMETER_NAMES, ModelParameters, factor_scale_rotation,
-                    predict, residuals_and_jacobian)
+from shunjun_drake.calibration.io import (
+                 SCHEMA_VERSION,
+                 Calibration,
+                 CalibrationProvenance,
+                 CameraArmTransform,
+                 apply_calibration,
+                 calibration_from_result,
+                 file_sha256,
+                 load_calibration,
+                 save_calibration,
+)
+from shunjun_drake.calibration.model import (
+                 NUM_PARAMETERS,
+                 PARAMETER_NAMES,
+                 ModelParameters,
+                 factor_scale_rotation,
+                 predict,
+                 residuals_and_jacobian,
+)
 from shunjun_drake.calibration.poses import CameraModel, PoseSet, Workspace, generate_poses
-from shunjun_drake.calibration.samples import (CalibrationSample, SamplesHeader, SamplesWriter, read_samples,
-                      samples_to_arrays, write_samples)
+from shunjun_drake.calibration.samples import (
+                 CalibrationSample,
+                 SamplesHeader,
+                 SamplesWriter,
+                 read_samples,
+                 samples_to_arrays,
+                 write_samples,
+)
 from shunjun_drake.calibration.solver import CalibrationResult, SolveOptions, solve_calibration
 from shunjun_drake.calibration.system import ArmTarget, CameraToArm, target_to_arm
 

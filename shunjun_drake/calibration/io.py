@@ -7,7 +7,6 @@ RobotParams; ``calib.transform()`` gives the camera<->arm map.
 """
 
 
-import dataclasses
 import datetime
 import hashlib
 import os
@@ -18,9 +17,9 @@ import numpy as np
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_file, yaml_load_typed
 
 from shunjun_drake import __version__
+from shunjun_drake.calibration.model import PARAMETER_NAMES, ModelParameters
 from shunjun_drake.errors import CalibrationError, ConfigError, ModelFileError
 from shunjun_drake.robot import NUM_JOINTS, RobotParams
-from shunjun_drake.calibration.model import PARAMETER_NAMES, ModelParameters, rotation_from_vector
 
 SCHEMA_VERSION = 1
 

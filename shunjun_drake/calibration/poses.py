@@ -12,14 +12,14 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
+from shunjun_drake.calibration.model import NUM_PARAMETERS, ModelParameters, predict, residuals_and_jacobian
 from shunjun_drake.errors import CalibrationError
 from shunjun_drake.kinematics import forward_kinematics
 from shunjun_drake.robot import RobotParams, nominal
-from shunjun_drake.calibration.model import NUM_PARAMETERS, ModelParameters, predict, residuals_and_jacobian
 
 log = logging.getLogger(__name__)
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shunjun_drake.calibration.model import PARAMETER_NAMES, ModelParameters, predict
+from shunjun_drake.calibration.model import PARAMETER_NAMES, predict
 from shunjun_drake.calibration.solver import CalibrationResult
 
 log = logging.getLogger(__name__)

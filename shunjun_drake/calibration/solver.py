@@ -27,19 +27,29 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue
-from pydrake.solvers import (IpoptSolver, MathematicalProgram, NloptSolver, SnoptSolver,
-                             SolverOptions)
+from pydrake.solvers import IpoptSolver, MathematicalProgram, NloptSolver, SnoptSolver, SolverOptions
 
+from shunjun_drake.calibration.model import (
+    LENGTHS,
+    NUM_PARAMETERS,
+    OFFSETS,
+    PARAMETER_NAMES,
+    ROT,
+    SCALE,
+    TRANS,
+    ModelParameters,
+    kabsch,
+    predict,
+    residuals_and_jacobian,
+    vector_from_rotation,
+)
+from shunjun_drake.calibration.samples import CalibrationSample, samples_to_arrays
 from shunjun_drake.errors import CalibrationError
 from shunjun_drake.robot import RobotParams, nominal
-from shunjun_drake.calibration.model import (LENGTHS, NUM_PARAMETERS, OFFSETS, PARAMETER_NAMES, ROT, SCALE, TRANS,
-                    ModelParameters, kabsch, predict, residuals_and_jacobian,
-                    vector_from_rotation)
-from shunjun_drake.calibration.samples import CalibrationSample, samples_to_arrays
 
 log = logging.getLogger(__name__)
 

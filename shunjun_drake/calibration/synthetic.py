@@ -11,9 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shunjun_drake.robot import RobotParams, seed_measured
-from shunjun_drake.calibration.model import ModelParameters, factor_scale_rotation, predict
+from shunjun_drake.calibration.model import ModelParameters, predict
 from shunjun_drake.calibration.samples import CalibrationSample
+from shunjun_drake.robot import RobotParams, seed_measured
 
 #: The seed's S R and t (DESIGN.md).
 SEED_SR = np.array([[0.9793281, 0.0655680, 0.1913563],

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,7 +30,7 @@ def target_to_arm(target, transform: CameraArmTransform) -> ArmTarget:
     """
     p_C = getattr(target, "position_C", None)
     if p_C is None:
-        p_C = getattr(target, "position")
+        p_C = target.position
     cov_C = getattr(target, "covariance", None)
     cov_C = np.zeros((3, 3)) if cov_C is None else np.asarray(cov_C, float)
     return ArmTarget(kind=str(getattr(target, "kind", "")),

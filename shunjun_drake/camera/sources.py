@@ -54,19 +54,30 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import (Box, ClippingRange, ColorRenderCamera, Cylinder, DepthRange,
-                              DepthRenderCamera, GeometryInstance,
-                              MakePhongIllustrationProperties, MakeRenderEngineVtk,
-                              PerceptionProperties, RenderCameraCore, RenderEngineVtkParams,
-                              Rgba, Sphere)
+from pydrake.geometry import (
+    Box,
+    ClippingRange,
+    ColorRenderCamera,
+    Cylinder,
+    DepthRange,
+    DepthRenderCamera,
+    GeometryInstance,
+    MakePhongIllustrationProperties,
+    MakeRenderEngineVtk,
+    PerceptionProperties,
+    RenderCameraCore,
+    RenderEngineVtkParams,
+    Rgba,
+    Sphere,
+)
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.primitives import ConstantValueSource
-from pydrake.systems.sensors import (CameraInfo, ImageDepth32F, ImageGrey8U, ImageRgba8U,
-                                     RgbdSensor)
+from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageGrey8U, ImageRgba8U, RgbdSensor
 
 from shunjun_drake.camera.config import Distractor, NoCamera, ReplayCamera, SimCamera
 from shunjun_drake.errors import ConfigError, PerceptionError
+from shunjun_drake.rules import TARGET_KINDS
 
 log = logging.getLogger(__name__)
 
@@ -809,7 +820,7 @@ def visible_target_pixels(depth_true: np.ndarray, valid: np.ndarray, intr: Intri
     P_O = (X_OC.rotation().matrix() @ P_C[ok].T).T + X_OC.translation()
     counts = {}
     for part in scene.opponent_parts():
-        if part.name not in scene.TARGET_KINDS:
+        if part.name not in TARGET_KINDS:
             continue
         X_OP = RigidTransform(RollPitchYaw(part.rpy), part.xyz)
         Q = (X_OP.inverse().rotation().matrix() @ P_O.T).T + X_OP.inverse().translation()

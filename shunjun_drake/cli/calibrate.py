@@ -64,8 +64,13 @@ def add_subparser(subparsers, name: str = "calibrate", help: str = "") -> None:
 
 
 def _solve(args: argparse.Namespace) -> int:
-    from shunjun_drake.calibration import (SolveOptions, calibration_from_result, read_samples,
-                              save_calibration, solve_calibration)
+    from shunjun_drake.calibration import (
+        SolveOptions,
+        calibration_from_result,
+        read_samples,
+        save_calibration,
+        solve_calibration,
+    )
     from shunjun_drake.calibration.report import text_report, write_report
     from shunjun_drake.robot import resolve_robot
 
@@ -88,6 +93,7 @@ def _solve(args: argparse.Namespace) -> int:
             print(f"wrote {path}")
     if args.html:
         from pydrake.geometry import StartMeshcat
+
         from shunjun_drake.calibration import samples_to_arrays
         from shunjun_drake.calibration.report import show_in_meshcat
         from shunjun_drake.scene.models import X_WA

@@ -1,7 +1,6 @@
 """`shunjun diagram`: render the station's system diagram."""
 
 import argparse
-from pathlib import Path
 
 from shunjun_drake.resources import scenario_path
 from shunjun_drake.station.diagram import render_diagram_svg

@@ -143,8 +143,8 @@ def show_in_meshcat(meshcat, frame, targets, X_WC, *, prefix: str = "perception"
 
 
 def _snapshot(args) -> int:
-    from shunjun_drake.camera.sources import color_intrinsics, load_recording
     from shunjun_drake.camera.config import ReplayCamera
+    from shunjun_drake.camera.sources import color_intrinsics, load_recording
     scenario = load_camera_scenario(args.scenario, args.folder)
     cfg = _detector_config(args)
     frame, targets, X_WC = take_snapshot(scenario, cfg)

@@ -6,7 +6,7 @@ import argparse
 import json
 import logging
 
-from shunjun_drake.planning.techniques import TECHNIQUES
+from shunjun_drake.rules import TECHNIQUES
 
 log = logging.getLogger(__name__)
 
@@ -26,11 +26,11 @@ def add_subparser(subparsers, name: str, help: str) -> None:
 
 def _cli(args: argparse.Namespace) -> int:
     from shunjun_drake import scene
-    from shunjun_drake.robot import resolve_robot
-    from shunjun_drake.hits import TECHNIQUE_TARGET
     from shunjun_drake.planning.model import PlanningModel
     from shunjun_drake.planning.planner import StrikeRequest, plan_strike, warm_up
     from shunjun_drake.planning.show import plot_plan, show_plan
+    from shunjun_drake.robot import resolve_robot
+    from shunjun_drake.rules import TECHNIQUE_TARGET
     robot = resolve_robot(args.robot)
     model = PlanningModel(robot, opponent=scene.OpponentPlacement())
     warm_s = warm_up(model)        # one-time imports, so plan_ms is the plan's own time
@@ -41,8 +41,9 @@ def _cli(args: argparse.Namespace) -> int:
     if args.html:
         from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role
         meshcat = Meshcat()
-        from pydrake.systems.framework import DiagramBuilder
         from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+        from pydrake.systems.framework import DiagramBuilder
+
         from shunjun_drake.scene.placement import add_scene
         builder = DiagramBuilder()
         plant, sg = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)

@@ -20,19 +20,23 @@ image, then writes and verifies by reading back.
 
 from __future__ import annotations
 
-import math
-import sys
-
 import argparse
 import json
 import logging
+import math
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-from shunjun_drake.errors import (ConfigError, ServoPortError, ServoProtocolError, ServoTimeoutError,
-                      ServoValueError)
+from shunjun_drake.errors import (
+    ConfigError,
+    ServoPortError,
+    ServoProtocolError,
+    ServoTimeoutError,
+    ServoValueError,
+)
 from shunjun_drake.ics import protocol as P
 from shunjun_drake.ics.bus import IcsBus, find_adapter_ports, probe_baudrate
 from shunjun_drake.ics.emulator import IcsEmulator, default_servos

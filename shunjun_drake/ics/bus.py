@@ -31,10 +31,16 @@ from typing import Callable, Iterable
 import serial
 import serial.tools.list_ports
 
-from shunjun_drake.errors import (JointLimitError, ServoEchoError, ServoPortError, ServoProtocolError,
-                      ServoTimeoutError, ServoValueError)
-from shunjun_drake.servo_status import ServoHealth
+from shunjun_drake.errors import (
+    JointLimitError,
+    ServoEchoError,
+    ServoPortError,
+    ServoProtocolError,
+    ServoTimeoutError,
+    ServoValueError,
+)
 from shunjun_drake.ics import protocol as P
+from shunjun_drake.servo_status import ServoHealth
 
 logger = logging.getLogger(__name__)
 

@@ -4,18 +4,21 @@ from __future__ import annotations
 
 import copy
 import logging
-import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 
-from shunjun_drake.errors import (JointLimitError, ServoPortError, ServoProtocolError, ServoTimeoutError,
-                      ShunjunError)
-from shunjun_drake.robot import JOINT_NAMES, NUM_JOINTS, RobotParams
-from shunjun_drake.servo_status import ServoHealth, ServoStatus
+from shunjun_drake.errors import (
+    JointLimitError,
+    ServoPortError,
+    ServoProtocolError,
+    ServoTimeoutError,
+)
 from shunjun_drake.ics.bus import IcsBus
 from shunjun_drake.ics.config import IcsServos
+from shunjun_drake.robot import JOINT_NAMES, NUM_JOINTS, RobotParams
+from shunjun_drake.servo_status import ServoHealth, ServoStatus
 
 logger = logging.getLogger(__name__)
 

@@ -71,8 +71,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
-from shunjun_drake.perception import kernels as _kernels
 from shunjun_drake.errors import ConfigError, PerceptionError
+from shunjun_drake.perception import kernels as _kernels
 from shunjun_drake.robot import JOINT_AXES
 
 log = logging.getLogger(__name__)

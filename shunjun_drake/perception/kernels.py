@@ -8,8 +8,8 @@ are compiled on first call (``cache=True`` keeps the machine code in
 perception only after one warm-up call.
 """
 
-import numpy as np
 import numba
+import numpy as np
 
 _FLT_MAX = np.float32(np.finfo(np.float32).max)
 

@@ -22,12 +22,13 @@ from pydrake.systems.framework import DiagramBuilder
 
 from shunjun_drake import scene
 from shunjun_drake.robot import JOINT_NAMES, NUM_JOINTS, RobotParams
+from shunjun_drake.rules import TARGET_KINDS
 from shunjun_drake.scene.placement import CameraPose, add_scene
 
 log = logging.getLogger(__name__)
 
 #: The targets a context can be filtered for; None is "touch nothing".
-TARGET_NAMES = scene.TARGET_KINDS
+TARGET_NAMES = TARGET_KINDS
 
 
 @dataclass(frozen=True)
@@ -43,7 +44,7 @@ def target_shapes() -> dict[str, TargetShape]:
     """The opponent's valid targets as the scene models them (scene.opponent_parts())."""
     out = {}
     for part in scene.opponent_parts():
-        if part.name not in scene.TARGET_KINDS:
+        if part.name not in TARGET_KINDS:
             continue
         if part.kind == "sphere":
             out[part.name] = TargetShape("sphere", part.size[0])
@@ -243,6 +244,7 @@ class PlanningModel:
         """
         if getattr(self, "_geometry_spheres", None) is None:
             from pydrake.geometry import Box, Cylinder, Sphere
+
             from shunjun_drake.kinematics import forward_kinematics
             inspector = self.scene_graph.model_inspector()
             gids = sorted(self.arm_geometries, key=lambda g: g.get_value())

@@ -22,15 +22,23 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from pydrake.trajectories import PiecewisePolynomial
 
 from shunjun_drake.errors import ConfigError, JointLimitError, UnreachableTargetError
-from shunjun_drake.robot import NUM_JOINTS, RobotParams
 from shunjun_drake.planning.ik import IkFailure, IkOptions, StrikePosture, solve_strike_posture
 from shunjun_drake.planning.model import PlanningModel
-from shunjun_drake.planning.techniques import TECHNIQUES, check_technique
-from shunjun_drake.planning.timing import (DrakeToppraParametrizer, HermiteSpline, InfeasibleTimingError,
-                     PathCollisionError,
-                     ToppraParametrizer, certify, check_collisions, rest_to_rest_bound,
-                     swing_path)
+from shunjun_drake.planning.techniques import check_technique
+from shunjun_drake.planning.timing import (
+    DrakeToppraParametrizer,
+    HermiteSpline,
+    InfeasibleTimingError,
+    PathCollisionError,
+    ToppraParametrizer,
+    certify,
+    check_collisions,
+    rest_to_rest_bound,
+    swing_path,
+)
 from shunjun_drake.planning.waypoints import WaypointSet, load_waypoints
+from shunjun_drake.robot import NUM_JOINTS, RobotParams
+from shunjun_drake.rules import TECHNIQUES
 
 log = logging.getLogger(__name__)
 
@@ -414,7 +422,7 @@ def _backoff_windups(model: PlanningModel, posture: StrikePosture, backoffs) -> 
 
 
 def posture_target(request: StrikeRequest) -> str:
-    from shunjun_drake.hits import TECHNIQUE_TARGET
+    from shunjun_drake.rules import TECHNIQUE_TARGET
     return TECHNIQUE_TARGET[request.technique]
 
 
@@ -521,7 +529,7 @@ def _penetration_profile(model, approach, posture: StrikePosture, dt_s: float = 
 
 
 def posture_target_name(posture: StrikePosture) -> str:
-    from shunjun_drake.hits import TECHNIQUE_TARGET
+    from shunjun_drake.rules import TECHNIQUE_TARGET
     return TECHNIQUE_TARGET[posture.technique]
 
 

@@ -9,12 +9,12 @@ from __future__ import annotations
 import numpy as np
 
 from shunjun_drake import scene
-from shunjun_drake.hits import TECHNIQUE_TARGET
-from shunjun_drake.robot import RobotParams, seed_measured
 from shunjun_drake.planning.ik import IkOptions, StrikePosture, solve_strike_posture
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.planner import StrikeRequest, try_plan_strike
 from shunjun_drake.planning.waypoints import load_waypoints
+from shunjun_drake.robot import RobotParams, seed_measured
+from shunjun_drake.rules import TECHNIQUE_TARGET
 
 
 def find_seeds(robot: RobotParams | None = None, *, starts: int = 40, seed: int = 0) -> dict:

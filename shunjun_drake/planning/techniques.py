@@ -15,9 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from shunjun_drake.errors import ConfigError
-from shunjun_drake.hits import TECHNIQUE_TARGET
+from shunjun_drake.rules import TECHNIQUE_TARGET, TECHNIQUES
 
-TECHNIQUES = tuple(sorted(TECHNIQUE_TARGET))
 SIDES = ("front", "right", "left")
 
 

@@ -16,8 +16,8 @@ import numpy as np
 from pydrake.common.yaml import yaml_load_typed
 
 from shunjun_drake.errors import ConfigError
-from shunjun_drake.robot import JOINT_NAMES, NUM_JOINTS, RobotParams
 from shunjun_drake.planning.techniques import check_technique, sides_of
+from shunjun_drake.robot import JOINT_NAMES, NUM_JOINTS, RobotParams
 
 WAYPOINTS_FILE = Path(__file__).resolve().parent / "waypoints.yaml"
 

@@ -13,7 +13,7 @@ test keeps them current; `python -m shunjun_drake.scene.models` rewrites them).
 
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -22,8 +22,8 @@ from pydrake.multibody.tree import UnitInertia
 
 from shunjun_drake.errors import ModelFileError
 from shunjun_drake.resources import models_dir
-from shunjun_drake.robot import JOINT_AXES, JOINT_NAMES, NUM_JOINTS, RobotParams, named_robot
-
+from shunjun_drake.robot import JOINT_AXES, JOINT_NAMES, RobotParams, named_robot
+from shunjun_drake.rules import TARGET_KINDS
 
 #: Shoulder-pitch axis in W [m].
 P_W_SHOULDER = np.array([0.06, 0.0, 0.30])
@@ -274,7 +274,6 @@ class OpponentPlacement:
 
 OPPONENT_MODEL_NAME = "opponent"
 #: Valid targets on the opponent: geometry name -> technique-facing kind.
-TARGET_KINDS = ("men", "kote", "do")
 OPPONENT_OBSTACLES = ("body", "neck", "post", "base", "forearm", "shinai", "tsuba")
 TARGET_RGBA = {"men": (0.85, 0.08, 0.08, 1.0), "kote": (0.95, 0.82, 0.08, 1.0),
                "do": (0.08, 0.22, 0.85, 1.0)}

@@ -9,7 +9,6 @@ are refused with the field named.
 import math
 import os
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from pydrake.common.yaml import yaml_load_typed
 
