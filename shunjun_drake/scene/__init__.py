@@ -5,9 +5,14 @@ from shunjun_drake.scene.models import (  # noqa: F401
     ARM_BODIES,
     ARM_MODEL_NAME,
     CALIBRATION_MARKER,
+    DO_LENGTH_M,
+    DO_RADIUS_M,
     GREY,
+    KOTE_LENGTH_M,
+    KOTE_RADIUS_M,
     MARKER_GREEN,
     MDF,
+    MEN_RADIUS_M,
     OPPONENT_MODEL_NAME,
     OPPONENT_OBSTACLES,
     P_W_SHOULDER,
@@ -36,4 +41,4 @@ from shunjun_drake.scene.models import (  # noqa: F401
     stand_parts,
     write_generated_models,
 )
-from shunjun_drake.scene.placement import CameraPose, SceneModels, add_scene, arm_joint_indices  # noqa: F401
+from shunjun_drake.scene.placement import CameraPose, SceneModels, add_scene, arm_joint_indices

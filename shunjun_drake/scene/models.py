@@ -311,6 +311,14 @@ def _along(d) -> tuple:
     return tuple(RollPitchYaw(R).vector())
 
 
+#: The shipped opponent's targets, the one place their sizes are written [m]:
+#: men a sphere, kote and do cylinders (kote across the forearm, do upright).
+MEN_RADIUS_M = 0.045
+KOTE_RADIUS_M = 0.022
+KOTE_LENGTH_M = 0.06
+DO_RADIUS_M = 0.04
+DO_LENGTH_M = 0.12
+
 #: Opponent's own shinai: from its kote forward (toward us), to its right and down.
 _OPP_SHINAI_DIR = np.array([0.844, -0.298, -0.447]) / np.linalg.norm([0.844, -0.298, -0.447])
 _OPP_KOTE = np.array([0.13, -0.09, 0.24])
@@ -328,13 +336,13 @@ def opponent_parts() -> list[Part]:
         Part("post", "cylinder", (0.03, 0.09), (0, 0, 0.057), rgba=GREY, mass_kg=0.2),
         Part("body", "box", (0.10, 0.14, 0.20), (0, 0, 0.20), rgba=GREY, mass_kg=0.8),
         Part("neck", "cylinder", (0.02, 0.05), (0.01, 0, 0.325), rgba=GREY, mass_kg=0.05),
-        Part("men", "sphere", (0.045,), (0.035, 0, 0.38), rgba=TARGET_RGBA["men"],
+        Part("men", "sphere", (MEN_RADIUS_M,), (0.035, 0, 0.38), rgba=TARGET_RGBA["men"],
              mass_kg=0.1, friction=TARGET_FRICTION),
-        Part("do", "cylinder", (0.04, 0.12), (0.085, 0, 0.20), rgba=TARGET_RGBA["do"],
+        Part("do", "cylinder", (DO_RADIUS_M, DO_LENGTH_M), (0.085, 0, 0.20), rgba=TARGET_RGBA["do"],
              mass_kg=0.1, friction=TARGET_FRICTION),
         Part("forearm", "box", (0.11, 0.025, 0.025), (0.045, -0.09, 0.24), rgba=GREY,
              mass_kg=0.1),
-        Part("kote", "cylinder", (0.022, 0.06), tuple(_OPP_KOTE), (0, math.pi / 2, 0),
+        Part("kote", "cylinder", (KOTE_RADIUS_M, KOTE_LENGTH_M), tuple(_OPP_KOTE), (0, math.pi / 2, 0),
              rgba=TARGET_RGBA["kote"], mass_kg=0.05, friction=TARGET_FRICTION),
         Part("tsuba", "cylinder", (0.035, 0.006), tuple(tsuba_c), _along(d),
              rgba=(0.1, 0.1, 0.1, 1), mass_kg=0.02),
