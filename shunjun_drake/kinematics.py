@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from shunjun_drake.kinematics_kernels import fk_batch  # compiled loop, same product
 from shunjun_drake.robot import JOINT_AXES, NUM_JOINTS
 
 
@@ -80,7 +81,6 @@ def forward_kinematics(q, lengths, offsets=None):
     L = _as_lengths5(lengths)
     batch = theta.shape[:-1]
     if theta.dtype == np.float64 and L.dtype == np.float64:
-        from shunjun_drake.kinematics_kernels import fk_batch  # compiled loop, same product
         p, R = fk_batch(np.ascontiguousarray(theta.reshape(-1, NUM_JOINTS)), L, _AXIS_IS_X)
         return p.reshape(batch + (6, 3)), R.reshape(batch + (6, 3, 3))
     eye = np.broadcast_to(np.eye(3), batch + (3, 3))
@@ -103,12 +103,6 @@ def tip_position(q, lengths, offsets=None):
     """The shinai tip p5 in A [m], shape (..., 3)."""
     p, _ = forward_kinematics(q, lengths, offsets)
     return p[..., 5, :]
-
-
-def point_on_shinai(q, lengths, offsets=None, distance_from_tip_m=0.0):
-    """A point on the shinai axis, distance_from_tip_m back from the tip [m]."""
-    p, R = forward_kinematics(q, lengths, offsets)
-    return p[..., 5, :] - distance_from_tip_m * R[..., 5, :, 2]
 
 
 def joint_axes_in_A(R: np.ndarray) -> np.ndarray:

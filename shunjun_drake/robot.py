@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
-from shunjun_drake.errors import ConfigError, ModelFileError
+from shunjun_drake.errors import ConfigError, JointLimitError, ModelFileError
 
 NUM_JOINTS = 5
 
@@ -188,7 +188,6 @@ class RobotParams:
 
     def check_command(self, q: np.ndarray, source: str = "command") -> None:
         """Raise JointLimitError if q (servo angles, rad) is NaN or out of limits."""
-        from shunjun_drake.errors import JointLimitError
         q = np.asarray(q, dtype=float)
         if q.shape != (NUM_JOINTS,):
             raise JointLimitError(f"{source}: expected {NUM_JOINTS} joint angles, got shape {q.shape}")

@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from shunjun_drake.kinematics import tip_and_jacobians
 from shunjun_drake.robot import RobotParams
@@ -58,7 +59,6 @@ def rotation_from_vector(r: np.ndarray) -> np.ndarray:
 
 def vector_from_rotation(R: np.ndarray) -> np.ndarray:
     """The rotation vector of a rotation matrix (inverse of rotation_from_vector)."""
-    from scipy.spatial.transform import Rotation
     return Rotation.from_matrix(np.asarray(R, dtype=float)).as_rotvec()
 
 

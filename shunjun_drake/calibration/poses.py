@@ -17,9 +17,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from shunjun_drake.calibration.model import NUM_PARAMETERS, ModelParameters, predict, residuals_and_jacobian
+from shunjun_drake.calibration.solver import observability
 from shunjun_drake.errors import CalibrationError
 from shunjun_drake.kinematics import forward_kinematics
 from shunjun_drake.robot import RobotParams, nominal
+from shunjun_drake.scene import SEED_SR, SEED_T_C
 
 log = logging.getLogger(__name__)
 
@@ -137,8 +139,7 @@ def generate_poses(n: int = 50, *, robot: RobotParams | None = None,
     robot = robot or nominal()
     rng = rng or np.random.default_rng(0)
     if params is None:
-        from shunjun_drake.calibration.synthetic import SEED_SR, SEED_T_M
-        params = ModelParameters.from_robot(robot, SR=SEED_SR, t_m=SEED_T_M)
+        params = ModelParameters.from_robot(robot, SR=SEED_SR, t_m=SEED_T_C)
     q = feasible_candidates(robot, params, rng, n=candidates, camera=camera, workspace=workspace)
     if len(q) < max(n, 8):
         raise CalibrationError(
@@ -161,7 +162,6 @@ def generate_poses(n: int = 50, *, robot: RobotParams | None = None,
         available[best] = False
         info = info + J[best].T @ J[best]
     Q = _order_by_travel(q[chosen])
-    from shunjun_drake.calibration.solver import observability
     cond, _, _ = observability(x, Q, np.zeros((n, 3)))
     logdet = float(np.linalg.slogdet(info)[1])
     log.info("generated %d poses from %d candidates; condition number %.1f", n, len(q), cond)
@@ -176,16 +176,3 @@ def _order_by_travel(q: np.ndarray) -> np.ndarray:
         d = np.abs(q[left] - q[order[-1]]).max(axis=1)
         order.append(left.pop(int(np.argmin(d))))
     return q[order]
-
-
-def random_visible_poses(n: int, rng: np.random.Generator, **kw) -> np.ndarray:
-    """n random feasible poses (no D-optimal selection): the 'spread' baseline."""
-    robot = kw.pop("robot", None) or nominal()
-    params = kw.pop("params", None)
-    if params is None:
-        from shunjun_drake.calibration.synthetic import SEED_SR, SEED_T_M
-        params = ModelParameters.from_robot(robot, SR=SEED_SR, t_m=SEED_T_M)
-    q = feasible_candidates(robot, params, rng, n=max(40 * n, 2000), **kw)
-    if len(q) < n:
-        raise CalibrationError(f"only {len(q)} feasible poses found; need {n}")
-    return q[:n]

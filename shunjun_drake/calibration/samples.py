@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -182,9 +181,3 @@ def read_samples(path: str | os.PathLike, *, robot: str | None = None
         except TypeError as e:
             raise CalibrationError(f"{p}:{i}: not a calibration sample ({e})") from e
     return header, samples
-
-
-def nan_samples(samples: list[CalibrationSample]) -> list[int]:
-    """Indices of samples with a non-finite entry."""
-    return [i for i, s in enumerate(samples)
-            if not all(math.isfinite(v) for v in [*s.q_measured, *s.marker_C])]

@@ -38,6 +38,7 @@ from shunjun_drake.calibration.model import (
     NUM_PARAMETERS,
     OFFSETS,
     PARAMETER_NAMES,
+    PARAMETER_UNITS,
     ROT,
     SCALE,
     TRANS,
@@ -145,7 +146,6 @@ class CalibrationResult:
         return ModelParameters.from_vector(self.x)
 
     def estimates(self) -> list[ParameterEstimate]:
-        from shunjun_drake.calibration.model import PARAMETER_UNITS
         return [ParameterEstimate(n, float(v), float(s), u)
                 for n, v, s, u in zip(PARAMETER_NAMES, self.x, self.std, PARAMETER_UNITS)]
 

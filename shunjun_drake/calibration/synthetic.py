@@ -14,12 +14,11 @@ import numpy as np
 from shunjun_drake.calibration.model import ModelParameters, predict
 from shunjun_drake.calibration.samples import CalibrationSample
 from shunjun_drake.robot import RobotParams, seed_measured
+from shunjun_drake.scene import SEED_SR, SEED_T_C
 
-#: The seed's S R and t (DESIGN.md).
-SEED_SR = np.array([[0.9793281, 0.0655680, 0.1913563],
-                    [-0.0664952, 1.0027907, -0.0032941],
-                    [-0.1914953, -0.0094680, 0.9832837]])
-SEED_T_M = np.array([0.13355, 0.16149, 0.16974])
+#: The seed's t [m] (DESIGN.md); its S R is the scene's (the simulated camera's true pose).
+SEED_T_M = SEED_T_C
+#: S as DESIGN.md states it (the factoring of SEED_SR rounded to the digits given there).
 SEED_SCALE = np.array([1.0, 1.005, 1.0018])
 
 

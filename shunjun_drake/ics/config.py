@@ -5,6 +5,7 @@ import math
 from dataclasses import dataclass, field
 
 from shunjun_drake.errors import ConfigError
+from shunjun_drake.ics.protocol import BAUDRATES, POSITION_MAX_ICS, POSITION_MIN_ICS, JointMap
 
 _DEG = math.pi / 180.0
 
@@ -56,7 +57,6 @@ class IcsServos:
 
     def validate(self, source: str = "IcsServos") -> "IcsServos":
         """Raise ConfigError naming the first bad field; return self."""
-        from shunjun_drake.ics.protocol import BAUDRATES, POSITION_MAX_ICS, POSITION_MIN_ICS
 
         def bad(name, value, want):
             raise ConfigError(f"{source}: field `{name}` = {value!r} is invalid: {want}. "
@@ -108,7 +108,6 @@ class IcsServos:
 
     def joint_maps(self):
         """One protocol.JointMap per joint."""
-        from shunjun_drake.ics.protocol import JointMap
         return [JointMap(neutral_ics=self.neutral_ics[j], sign=self.sign[j],
                          neutral_angle_rad=self.neutral_angle_rad[j],
                          lower_limit_ics=self.lower_limit_ics[j],
