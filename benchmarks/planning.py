@@ -76,9 +76,9 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
     warm_up(PlanningModel(robot), waypoints)
     models = [PlanningModel(robot, opponent=placement) for placement in grid]
     pass_medians = []
-    for k in range(1 if quick else PASSES):
+    for _ in range(1 if quick else PASSES):
         pass_latency = []
-        for placement, model in zip(grid, models):
+        for model in models:
             for tech in TECHNIQUES:
                 C = model.target_centre_O_to_A(TECHNIQUE_TARGET[tech])
                 t0 = time.perf_counter()
