@@ -105,8 +105,9 @@ class HitMonitor(LeafSystem):
 
     ``contacts``: list[Contact] sorted by time, one per contact episode of an
     arm-part/other-part pair (the other part may be the arm's own, a foul; the
-    first `max_episodes` of each pair), so one run can hold several strikes (see `contacts_between`). Reading the plant's
-    own (sampled) contact results costs almost nothing; a contact is a
+    first `max_episodes` of each pair), so one run can hold several strikes
+    (see `contacts_between`). Reading the plant's own (sampled) contact
+    results costs almost nothing; a contact is a
     penetration the contact solver resolved.
     """
 
