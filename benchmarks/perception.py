@@ -65,7 +65,7 @@ from shunjun_drake.camera.sources import (  # noqa: E402
     opponent_truth_C,
     visible_target_pixels,
 )
-from shunjun_drake.perception.detector import (  # noqa: E402
+from shunjun_drake.perception import (  # noqa: E402
     DetectorConfig,
     crop_mask,
     detect_targets,

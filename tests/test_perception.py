@@ -12,18 +12,17 @@ from shunjun_drake.camera.config import Distractor, SimCamera
 from shunjun_drake.camera.sources import make_camera_scene, opponent_truth_C
 from shunjun_drake.errors import ConfigError, PerceptionError
 from shunjun_drake.kinematics import forward_kinematics, tip_position
-from shunjun_drake.perception.detector import (
+from shunjun_drake.perception import (
     DetectorConfig,
     KindConfig,
     TargetDetector,
-    capped_cylinder_sdf,
     crop_mask,
     detect_targets,
     fit_sphere,
+    grow_regions,
     in_hsv_range,
     load_detector_config,
     refine_capped_cylinder,
-    region_grow,
     rgb_to_hsv,
 )
 from shunjun_drake.robot import resolve_robot
@@ -187,6 +186,15 @@ def test_sphere_fit_removes_the_cap_bias():
     assert 0.0015 < rms < 0.0025
 
 
+def capped_cylinder_sdf(P, c, a, radius, length):
+    """Signed distance [m] of points (N, 3) from a solid cylinder (centre c, unit axis a)."""
+    t = (P - c) @ a
+    rho = np.linalg.norm(P - c - t[:, None] * a, axis=1)
+    qr, qt = rho - radius, np.abs(t) - 0.5 * length
+    out = np.hypot(np.maximum(qr, 0.0), np.maximum(qt, 0.0))
+    return np.where(out > 0, out, np.maximum(qr, qt))
+
+
 def test_capped_cylinder_fit_from_a_visible_end_cap():
     """A horizontal cylinder seen end-on: only its near cap shows; the fit puts the centre
     half a length behind it."""
@@ -202,6 +210,14 @@ def test_capped_cylinder_fit_from_a_visible_end_cap():
     got, axis, rms = refine_capped_cylinder(P, start, a, 0.022, 0.06, mode="horizontal", up=up,
                                             a0=a, max_turn_deg=45)
     np.testing.assert_allclose(got, c, atol=0.003)
+
+
+def region_grow(cloud, mask, cfg, classes=None):
+    """grow_regions on the masked pixels of an (H, W, 6) cloud: (pixels, labels, n)."""
+    pixels = np.flatnonzero(mask)
+    cls = None if classes is None else classes.reshape(-1)[pixels]
+    labels, n = grow_regions(pixels, cloud.reshape(-1, 6)[pixels], cls, mask.shape[1], cfg)
+    return pixels, labels, n
 
 
 def test_region_growing_separates_touching_colours_and_sizes():

@@ -13,12 +13,12 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 
 from shunjun_drake.kinematics import forward_kinematics
-from shunjun_drake.perception.detector import (
-    DetectorConfig,
-    _crop_classify,
+from shunjun_drake.perception.config import DetectorConfig
+from shunjun_drake.perception.segmentation import (
     _crop_points,
+    class_lut,
+    crop_classify,
     grow_regions,
-    point_classes,
     robot_capsules_C,
     self_mask,
 )
@@ -141,6 +141,17 @@ def grid_grow_regions(pixels: np.ndarray, pts: np.ndarray, cls: np.ndarray | Non
 
 
 
+def point_classes(rgb: np.ndarray, cfg: DetectorConfig) -> np.ndarray:
+    """(N,) int8 class of colours (N, 3) in 0..255 by numpy indexing into the 64^3 table."""
+    lut = class_lut(cfg)
+    with np.errstate(invalid="ignore"):
+        q = np.clip(rgb, 0, 255).astype(np.uint8) >> 2
+    cell = q[:, 0].astype(np.intp) << 12
+    cell |= q[:, 1].astype(np.intp) << 6
+    cell |= q[:, 2]
+    return lut[cell]
+
+
 def numpy_self_mask(xyz: np.ndarray, segments: np.ndarray, radii: np.ndarray) -> np.ndarray:
     """(N,) bool: points (N, 3) inside any capsule (segment (2, 3) and radius)."""
     inside = np.zeros(len(xyz), bool)
@@ -190,7 +201,7 @@ def test_region_growing_kernel_gives_the_grid_versions_labels(seed, gate):
     if gate:
         keep = cls > 0
         idx, pts, cls = idx[keep], pts[keep], cls[keep]
-    got_idx, got_cls = _crop_classify(cloud, cfg)
+    got_idx, got_cls = crop_classify(cloud, cfg)
     np.testing.assert_array_equal(got_idx, idx)
     np.testing.assert_array_equal(got_cls, cls)
     key = cls if gate else None

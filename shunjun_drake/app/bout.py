@@ -106,7 +106,7 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
         model: the PlanningModel, with the opponent's placement (from the look).
     """
     from shunjun_drake.calibration import CameraToArm
-    from shunjun_drake.perception.detector import TargetDetector
+    from shunjun_drake.perception import TargetDetector
     from shunjun_drake.planning.planner import StrikePlanner
     options = options or BoutOptions()
     if isinstance(scenario.camera, NoCamera):

@@ -85,7 +85,7 @@ def marker_from_detector(cloud: np.ndarray) -> np.ndarray | None:
     The robot is not removed from the cloud here: the marker sits on the shinai.
     The detection with most points wins when there are several.
     """
-    from shunjun_drake.perception.detector import DetectorConfig, detect_targets
+    from shunjun_drake.perception import DetectorConfig, detect_targets
     found = [t for t in detect_targets(cloud, DetectorConfig(kinds=["marker"]))
              if t.kind == "marker"]
     if not found:

@@ -119,7 +119,7 @@ class LookStep:
 def look(scenario: Scenario, cal: CalibrationStep) -> LookStep:
     """One camera frame with the arm raised; targets in A through the calibration."""
     from shunjun_drake.calibration import target_to_arm
-    from shunjun_drake.perception.detector import DetectorConfig, detect_targets
+    from shunjun_drake.perception import DetectorConfig, detect_targets
     s = dataclasses.replace(scenario, initial_position_rad=list(LOOK_RAD),
                             calibration_marker=False)
     station = make_station(s)

@@ -65,7 +65,7 @@ def load_camera_scenario(path: str, folder: str | None = None):
 
 
 def _detector_config(args):
-    from shunjun_drake.perception.detector import DetectorConfig, load_detector_config
+    from shunjun_drake.perception import DetectorConfig, load_detector_config
     cfg = load_detector_config(args.detector) if args.detector else DetectorConfig()
     if args.kinds:
         cfg.kinds = [k.strip() for k in args.kinds.split(",") if k.strip()]
@@ -78,7 +78,7 @@ def take_snapshot(scenario, config=None):
     from pydrake.systems.analysis import Simulator
 
     from shunjun_drake.camera.sources import make_camera_scene
-    from shunjun_drake.perception.detector import detect_targets
+    from shunjun_drake.perception import detect_targets
     from shunjun_drake.station.scenario import controller_robot
     diagram, _ = make_camera_scene(scenario)
     context = diagram.CreateDefaultContext()

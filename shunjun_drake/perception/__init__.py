@@ -1,25 +1,30 @@
-"""Target detection in organized point clouds: crop, HSV classes, region growing, shape fits."""
+"""Target detection in organized point clouds: crop, HSV classes, region growing, shape fits.
 
-from shunjun_drake.perception.detector import (  # noqa: F401
+config (DetectorConfig, KindConfig), segmentation (crop, colour classes,
+self-removal, region growing), fits (sphere and capped-cylinder fits),
+detector (Target, detect_targets, the TargetDetector system), kernels (the
+numba loops).
+"""
+
+from shunjun_drake.perception.config import (  # noqa: F401
     UP_A,
     DetectorConfig,
     KindConfig,
-    Target,
-    TargetDetector,
+    load_detector_config,
+)
+from shunjun_drake.perception.detector import Target, TargetDetector, detect_targets  # noqa: F401
+from shunjun_drake.perception.fits import (  # noqa: F401
     axis_circle,
-    capped_cylinder_sdf,
-    check_cloud,
-    crop_mask,
-    detect_targets,
     fit_sphere,
-    fit_sphere_free,
+    free_sphere_rms,
+    refine_capped_cylinder,
+)
+from shunjun_drake.perception.segmentation import (  # noqa: F401
+    check_cloud,
+    crop_classify,
+    crop_mask,
     grow_regions,
     in_hsv_range,
-    load_detector_config,
-    pixel_classes,
-    point_classes,
-    refine_capped_cylinder,
-    region_grow,
     rgb_to_hsv,
     robot_capsules_C,
     self_mask,

@@ -1,11 +1,11 @@
-"""Compiled (numba) loops of perception.py: crop and colour class, self-removal, region growing.
+"""Compiled (numba) loops of perception: crop and colour class, self-removal, region growing, fits.
 
-Each kernel is a plain loop over pixels or points that computes exactly
-what the documented numpy steps compute (same float32 tests, same order of
-operations), so perception.py's results do not depend on it. The kernels
-are compiled on first call (``cache=True`` keeps the machine code in
-``__pycache__``, so later processes load it in a fraction of a second); time
-perception only after one warm-up call.
+Plain loops over pixels or points. The crop, self-removal and region-growing
+kernels compute exactly what whole-array numpy versions compute (same float32
+tests, same order of operations; tests/test_perception_kernels.py keeps those
+versions as oracles). The kernels are compiled on first call (``cache=True``
+keeps the machine code in ``__pycache__``, so later processes load it in a
+fraction of a second); time perception only after one warm-up call.
 """
 
 import numba
@@ -115,7 +115,7 @@ def _union(parent, i, j):
 
 @numba.njit(cache=True)
 def grow(pixels, pts, key, height, width, d_thr2, c_thr2, region_thr2, min_size, max_size):
-    """Region labels (N,) in [0, n) or -1, and n (see perception.grow_regions).
+    """Region labels (N,) in [0, n) or -1, and n (see segmentation.grow_regions).
 
     ``pixels`` (N,) ascending flat indices in an image ``height`` x ``width``;
     ``pts`` (N, 6) float32; ``key`` (N,) int: neighbours join only with equal
@@ -242,7 +242,7 @@ def grow(pixels, pts, key, height, width, d_thr2, c_thr2, region_thr2, min_size,
 
 
 # --------------------------------------------------------------------------
-# Shape fits (perception.py's Gauss-Newton / Levenberg-Marquardt loops)
+# Shape fits (the Gauss-Newton / Levenberg-Marquardt loops of fits.py)
 @numba.njit(cache=True)
 def solve_small(A, b):
     """x with A x = b by Gaussian elimination with partial pivoting, and False if singular."""
@@ -286,7 +286,11 @@ def lstsq_normal(A, b):
 
 @numba.njit(cache=True)
 def trim_weights(res, floor):
-    """0/1 weights keeping residuals within 2.5 robust sigmas (perception._trim_weights)."""
+    """0/1 weights keeping residuals within 2.5 robust sigmas.
+
+    Sigma from the mean absolute residual (x sqrt(pi / 2), a Gaussian's sigma) of
+    the residuals within 3 times it, cheaper than a median; at least ``floor``.
+    """
     n = res.shape[0]
     s = 0.0
     for i in range(n):
