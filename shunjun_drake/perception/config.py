@@ -1,7 +1,9 @@
 """Detector parameters: the colour and shape of every target kind, and the pipeline's thresholds.
 
 ``DetectorConfig`` (with its ``validate``) and ``KindConfig`` are plain
-dataclasses, loaded from YAML by ``load_detector_config``.
+dataclasses, loaded from YAML by ``load_detector_config``. The default kinds
+take their sizes from the opponent model (shunjun_drake.scene), so the
+detector fits the shapes the scene draws.
 """
 
 from dataclasses import dataclass, field
@@ -10,7 +12,14 @@ import numpy as np
 from pydrake.common.yaml import yaml_load_typed
 
 from shunjun_drake.errors import ConfigError
-from shunjun_drake.scene import seed_X_AC
+from shunjun_drake.scene import (
+    DO_LENGTH_M,
+    DO_RADIUS_M,
+    KOTE_LENGTH_M,
+    KOTE_RADIUS_M,
+    MEN_RADIUS_M,
+    seed_X_AC,
+)
 
 #: World up (W +z) in the arm frame A (x right, y down, z forward).
 UP_A = np.array([0.0, -1.0, 0.0])
@@ -27,8 +36,9 @@ class KindConfig:
     value_min: float = 0.12
     # Shape to fit: "sphere" or "cylinder".
     shape: str = "sphere"
-    # Known radius [m] (sphere or cylinder); length along the axis [m] (cylinder).
-    radius_m: float = 0.045
+    # Known radius [m] (sphere or cylinder; default the men's); length along the
+    # axis [m] (cylinder).
+    radius_m: float = MEN_RADIUS_M
     length_m: float = 0.0
     # Cylinder axis prior: "up" (the world vertical), "horizontal" or "free".
     axis: str = "up"
@@ -58,7 +68,7 @@ class KindConfig:
 def _default_kinds() -> dict[str, KindConfig]:
     """The shipped opponent's targets and the calibration marker.
 
-    Hue ranges around the models' colours (red men,
+    Sizes from the scene; hue ranges around the models' colours (red men,
     yellow kote, blue do, green marker). Each ``max_extent_m`` lies a little
     above the object's largest extent (men 9 cm, kote 7.4 cm and do 14.4 cm
     corner to corner, marker 3 cm), a margin for noise and edge pixels. The
@@ -67,14 +77,14 @@ def _default_kinds() -> dict[str, KindConfig]:
     gates were tuned on the sim frames of benchmarks/perception.py.
     """
     return {
-        "men": KindConfig(hue_min_deg=340, hue_max_deg=12, shape="sphere", radius_m=0.045,
+        "men": KindConfig(hue_min_deg=340, hue_max_deg=12, shape="sphere", radius_m=MEN_RADIUS_M,
                           max_extent_m=0.12),
         "kote": KindConfig(hue_min_deg=38, hue_max_deg=72, shape="cylinder",
-                           radius_m=0.022, length_m=0.06, axis="horizontal",
+                           radius_m=KOTE_RADIUS_M, length_m=KOTE_LENGTH_M, axis="horizontal",
                            max_extent_m=0.09, max_axis_angle_deg=45.0, max_fit_rms_m=0.006,
                            min_points=15),
-        "do": KindConfig(hue_min_deg=200, hue_max_deg=250, shape="cylinder", radius_m=0.04,
-                         length_m=0.12, axis="up", min_elongation=0.9, round_ratio=1.3,
+        "do": KindConfig(hue_min_deg=200, hue_max_deg=250, shape="cylinder", radius_m=DO_RADIUS_M,
+                         length_m=DO_LENGTH_M, axis="up", min_elongation=0.9, round_ratio=1.3,
                          max_extent_m=0.17),
         # The scene's calibration marker (scene/models.py writes its radius unnamed).
         "marker": KindConfig(hue_min_deg=95, hue_max_deg=165, shape="sphere", radius_m=0.015,
