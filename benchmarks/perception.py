@@ -300,9 +300,8 @@ def main(argv=None) -> int:
         open3d_pipeline(frames[0][2], cfg, args.eps, 10)
     for i, (pose, sc, cloud, truth, visible, pix) in enumerate(frames):
         X_AC = sc.camera_pose.X_AC()
-        targets, t_ours = timed(lambda: detect_targets(cloud, cfg, robot=robot,
-                                                       q=_posture(args), X_AC=X_AC),
-                                args.repeats)
+        targets, t_ours = timed(lambda cloud=cloud, X_AC=X_AC: detect_targets(
+            cloud, cfg, robot=robot, q=_posture(args), X_AC=X_AC), args.repeats)
         ours_ms.append(1e3 * t_ours)
         found = [(t.kind, t.position_C) for t in targets]
         e, m, f = match(found, truth, visible)
@@ -315,14 +314,15 @@ def main(argv=None) -> int:
                 + str([(t.kind, round(1e3 * float(np.linalg.norm(t.position_C
                                                                   - truth[t.kind])), 1))
                        if t.kind in truth else t.kind for t in targets]))
-        kd, t_kd = timed(lambda: kdtree_pipeline(cloud, cfg), args.repeats)
+        kd, t_kd = timed(lambda cloud=cloud: kdtree_pipeline(cloud, cfg), args.repeats)
         kd_ms.append(1e3 * t_kd)
         _, m, f = match(kd, truth, visible)
         tot["kd_missed"] += m
         tot["kd_false"] += f
         line += f"  kdtree {1e3 * t_kd:6.2f} ms"
         if have_o3d:
-            peer, t_o3d = timed(lambda: open3d_pipeline(cloud, cfg, args.eps, 10), args.repeats)
+            peer, t_o3d = timed(lambda cloud=cloud: open3d_pipeline(cloud, cfg, args.eps, 10),
+                                args.repeats)
             o3d_ms.append(1e3 * t_o3d)
             e, m, f = match(peer, truth, visible)
             for k, v in e.items():

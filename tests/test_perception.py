@@ -60,7 +60,7 @@ def scene_frames():
 
 
 def test_finds_every_target_with_mm_accuracy(scene_frames):
-    for sc, frame, truth in scene_frames:
+    for _sc, frame, truth in scene_frames:
         targets = detect_targets(frame.point_cloud_C)
         kinds = sorted(t.kind for t in targets)
         assert kinds == ["do", "kote", "men"]  # and neither distractor
@@ -366,8 +366,8 @@ def test_region_growing_matches_plain_union_find(seed):
     pixels, labels, n = region_grow(cloud, mask, cfg, classes)
     ref, _ = _reference_regions(cloud, mask, classes, cfg)
     got = {}
-    for p, l in zip(pixels, labels):
-        got.setdefault(l, set()).add(int(p))
+    for p, lab in zip(pixels, labels):
+        got.setdefault(lab, set()).add(int(p))
     want = {}
     for p, root in ref.items():
         want.setdefault(root, set()).add(int(p))
