@@ -65,7 +65,7 @@ from shunjun_drake.camera.sources import (  # noqa: E402
     opponent_truth_C,
     visible_target_pixels,
 )
-from shunjun_drake.perception.detector import (  # noqa: E402
+from shunjun_drake.perception import (  # noqa: E402
     DetectorConfig,
     crop_mask,
     detect_targets,
@@ -301,8 +301,7 @@ def main(argv=None) -> int:
     for i, (pose, sc, cloud, truth, visible, pix) in enumerate(frames):
         X_AC = sc.camera_pose.X_AC()
         targets, t_ours = timed(lambda cloud=cloud, X_AC=X_AC: detect_targets(
-            cloud, cfg, robot=robot, q=_posture(args), X_AC=X_AC),
-                                args.repeats)
+            cloud, cfg, robot=robot, q=_posture(args), X_AC=X_AC), args.repeats)
         ours_ms.append(1e3 * t_ours)
         found = [(t.kind, t.position_C) for t in targets]
         e, m, f = match(found, truth, visible)
