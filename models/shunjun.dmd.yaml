@@ -1,9 +1,11 @@
 # Model directives of the default simulated scene (the seed_measured arm, the
 # stand, the camera at the seed's pose, the opponent 50 cm away). The station
-# builds the same scene in code (shunjun_drake.station.add_scene) so that the
-# arm can follow any RobotParams; this file is for Drake's own tools, e.g.
-#   python -m pydrake.visualization.model_visualizer package://shunjun_drake/shunjun.dmd.yaml
-# (with ROS_PACKAGE_PATH=models). tests/test_models.py checks it matches add_scene.
+# builds the same scene in code (shunjun_drake.scene.placement.add_scene) so that
+# the arm can follow any RobotParams; this file is for Drake's own tools, e.g.
+#   ROS_PACKAGE_PATH=models python -m pydrake.visualization.model_visualizer \
+#     package://shunjun_drake/shunjun.dmd.yaml
+# (package.xml names this folder; installed, it is shunjun_drake.resources.models_dir()).
+# tests/test_models.py checks it matches add_scene.
 directives:
 - add_model:
     name: shunjun_arm

@@ -18,17 +18,25 @@ _PACKAGE_DIR = Path(__file__).resolve().parent
 
 
 def _data_dir(name: str) -> Path:
-    """The folder of the data package `shunjun_drake.<name>`."""
+    """The folder of the data package `shunjun_drake.<name>` that belongs to this copy of the code.
+
+    importlib.resources answers for an installed wheel (`shunjun_drake/<name>`
+    in site-packages) and an editable install (the top-level folder it maps).
+    A source tree on sys.path (a checkout run with PYTHONPATH) has the folder
+    beside `shunjun_drake/`; that one wins when importlib.resources finds
+    another tree's (an editable install of a second checkout answers for the
+    name while this copy of the package was imported from the first).
+    """
+    inside = _PACKAGE_DIR / name         # an installed wheel
+    beside = _PACKAGE_DIR.parent / name  # a source tree (checkout, editable install)
     try:
-        path = Path(str(resources.files(f"shunjun_drake.{name}")))
+        found = Path(str(resources.files(f"shunjun_drake.{name}"))).resolve()
     except ModuleNotFoundError:
-        path = _PACKAGE_DIR / name
-    if path.is_dir():
-        return path
-    beside = _PACKAGE_DIR.parent / name  # a source tree on sys.path, not installed
-    if beside.is_dir():
-        return beside
-    raise ModelFileError(f"the package's `{name}` folder is missing (looked in {path} and "
+        found = None
+    for path in ([found] if found in (inside, beside) else []) + [inside, beside]:
+        if path.is_dir():
+            return path
+    raise ModelFileError(f"the package's `{name}` folder is missing (looked in {inside} and "
                          f"{beside}); reinstall shunjun_drake")
 
 
