@@ -1,7 +1,7 @@
 # The real Shunjun: five KONDO ICS servos on the Dual USB adapter (HS).
-# Run with `shunjun run --scenario diagrams/real.yaml` (or --port / --baud);
+# The shipped scenario `real`, the default of `shunjun run` (or --port / --baud);
 # the same file runs against the emulator: start `shunjun servo emulate` and
-# pass the pty it prints with --port. Load with shunjun_drake.station.load_scenario.
+# pass the pty it prints with --port. Load with shunjun_drake.station.load_scenario("real").
 random_seed: 0
 robot: nominal
 calibration: ""

@@ -1,6 +1,7 @@
 # The simulated Shunjun: the seed's measured robot as the true robot, the
 # controller starting from the ruler model, the seed's camera pose, the
-# opponent 50 cm away. Load with shunjun_drake.station.load_scenario.
+# opponent 50 cm away. The shipped scenario `sim`: load with
+# shunjun_drake.station.load_scenario("sim").
 random_seed: 0
 true_robot: seed_measured
 robot: nominal

@@ -1,6 +1,6 @@
 """`shunjun run`: drive the robot from a scenario -- the real servos or the ICS emulator.
 
-The station is built from the scenario (`diagrams/real.yaml` by default;
+The station is built from the scenario (the shipped `real` by default;
 `--port` and `--baud` override its `servos`), the servos soft-start into the
 chudan guard, then the chosen motion plays in real time: `home` holds the
 guard; `men`, `kote`, `do` or `tsuki` plays that strike as the StrikePlanner

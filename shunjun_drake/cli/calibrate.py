@@ -3,7 +3,7 @@
     shunjun calibrate solve SAMPLES -o CALIBRATION [--robust huber|cauchy] [--report DIR] [--html PATH]
     shunjun calibrate poses -o POSES.json [-n 50]
     shunjun calibrate synth -o SAMPLES [-n 50] [--noise-mm 2] [--outliers 0.1]
-    shunjun calibrate collect --scenario diagrams/sim.yaml -o SAMPLES [--resume] [-n 50]
+    shunjun calibrate collect [--scenario sim] -o SAMPLES [--resume] [-n 50]
 """
 
 from __future__ import annotations
@@ -54,7 +54,8 @@ def add_subparser(subparsers, name: str = "calibrate", help: str = "") -> None:
     y.set_defaults(func=_synth)
 
     c = sub.add_parser("collect", help="drive the arm through poses and record samples")
-    c.add_argument("--scenario", default="diagrams/sim.yaml", help="scenario YAML")
+    c.add_argument("--scenario", default="sim",
+                   help="scenario: a YAML path or a shipped name (default: sim)")
     c.add_argument("-o", "--output", required=True, help="samples file to write / resume")
     c.add_argument("-n", type=int, default=50, help="number of poses")
     c.add_argument("--resume", action="store_true", help="continue an existing samples file")

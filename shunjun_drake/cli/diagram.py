@@ -1,6 +1,7 @@
 """`shunjun diagram`: render the station's system diagram."""
 
 import argparse
+from pathlib import Path
 
 from shunjun_drake.resources import scenario_path
 from shunjun_drake.station.diagram import render_diagram_svg
@@ -9,17 +10,28 @@ from shunjun_drake.station.scenario import load_scenario
 
 def add_subparser(subparsers, name: str, help: str) -> None:
     p = subparsers.add_parser(name, help=help, description=(
-        "Render the station's system diagram. Regenerates diagrams/<scenario>.svg "
-        "(and the .dot source) from the scenario file."))
+        "Render the station's system diagram as SVG (and its .dot source): beside a "
+        "scenario file given by path (`diagrams/sim.yaml` in a checkout regenerates "
+        "diagrams/sim.svg), in the working directory for a shipped name."))
     p.add_argument("--scenario", default="sim",
                    help="scenario: a YAML path or a shipped name (default: sim)")
-    p.add_argument("-o", "--output", default=None, help="SVG path (default: beside the scenario)")
+    p.add_argument("-o", "--output", default=None,
+                   help="SVG path (default: beside the scenario file, or ./NAME.svg)")
     p.add_argument("--max-depth", type=int, default=1)
     p.set_defaults(func=_cli)
 
 
+def default_output(scenario: str) -> Path:
+    """Beside a scenario file in the working directory; ./NAME.svg for a shipped scenario
+    (never inside the installed package)."""
+    given = Path(scenario)
+    if given.is_file():
+        return given.with_suffix(".svg")
+    return Path(scenario_path(scenario).stem + ".svg")
+
+
 def _cli(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
-    out = args.output or str(scenario_path(args.scenario).with_suffix(".svg"))
-    print(render_diagram_svg(scenario, out, args.max_depth))
+    print(render_diagram_svg(scenario, args.output or default_output(args.scenario),
+                             args.max_depth))
     return 0

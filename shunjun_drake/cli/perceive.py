@@ -1,10 +1,10 @@
 """`shunjun perceive ...`: look through the camera, detect the targets, record frames.
 
-    shunjun perceive snapshot --scenario diagrams/sim.yaml -o out.png [--html PATH] [--meshcat]
-    shunjun perceive record --scenario diagrams/sim.yaml -o FOLDER [-n 30]
-    shunjun perceive snapshot --scenario diagrams/replay.yaml --folder FOLDER -o out.png
+    shunjun perceive snapshot [--scenario sim] -o out.png [--html PATH] [--meshcat]
+    shunjun perceive record [--scenario sim] -o FOLDER [-n 30]
+    shunjun perceive snapshot --scenario replay --folder FOLDER -o out.png
 
-A scenario with ``camera: !NoCamera {}`` (diagrams/sim.yaml) gets the default
+A scenario with ``camera: !NoCamera {}`` (the shipped `sim`) gets the default
 ``!SimCamera {}``. The detector removes our own arm with the controller's
 robot model at the scenario's initial posture and the configured camera pose.
 """
@@ -30,7 +30,8 @@ def add_subparser(subparsers, name: str = "perceive", help: str = "") -> None:
     sub = p.add_subparsers(dest="perceive_command", metavar="ACTION")
 
     def common(s):
-        s.add_argument("--scenario", default="diagrams/sim.yaml", help="scenario YAML")
+        s.add_argument("--scenario", default="sim",
+                       help="scenario: a YAML path or a shipped name (default: sim)")
         s.add_argument("--folder", help="replay folder (overrides the scenario's camera)")
         s.add_argument("--detector", help="DetectorConfig YAML")
         s.add_argument("--kinds", help="comma-separated kinds to detect (e.g. marker)")

@@ -12,7 +12,7 @@ from shunjun_drake.station.scenario import load_scenario, validate_scenario
 
 def add_subparser(subparsers, name: str, help: str) -> None:
     p = subparsers.add_parser(name, help=help, description=(
-        "Run the robot from a scenario: the real KONDO servos (diagrams/real.yaml) or the "
+        "Run the robot from a scenario: the real KONDO servos (the shipped `real`) or the "
         "ICS emulator (`shunjun servo emulate`, then --port PTY). Soft-starts into chudan, "
         "plays the motion in real time, ends with one JSON line."))
     p.add_argument("--scenario", default="real",

@@ -1,9 +1,11 @@
 """Scenario dataclasses and load_scenario: what the station is made of, from YAML.
 
-A scenario file (diagrams/*.yaml, loaded with yaml_load_typed) decides the
-servo backend (`!SimServos {}` or `!IcsServos {...}`), the camera backend and
-where the opponent stands. Unknown keys, wrong types and out-of-range values
-are refused with the field named.
+A scenario (a shipped name such as `sim_camera`, or a YAML path; loaded with
+yaml_load_typed) decides the servo backend (`!SimServos {}` or
+`!IcsServos {...}`), the camera backend and where the opponent stands. Unknown
+keys, wrong types and out-of-range values are refused with the field named.
+The files a scenario names (robot and calibration YAML, a replay folder) are
+resolved against the working directory.
 """
 
 import math
