@@ -279,7 +279,7 @@ def test_detector_in_the_station_with_self_removal():
     sc = load_scenario("diagrams/sim.yaml", overrides="camera: !SimCamera {}")
     builder = DiagramBuilder()
     station = builder.AddSystem(make_station(sc))
-    det = TargetDetector.AddToBuilder(builder, station, robot=resolve_robot(sc.robot),
+    det = TargetDetector.AddToBuilder(builder, station, robot=station.controller_robot,
                                       X_AC=sc.camera_pose.X_AC())
     builder.ExportInput(station.GetInputPort("position"), "position")
     diagram = builder.Build()

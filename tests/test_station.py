@@ -1,11 +1,15 @@
-"""Every shipped scenario builds; bad scenarios are refused with the field named."""
+"""Every shipped scenario builds; bad scenarios are refused with the field named; the
+Station hands out its plant, models and robots on both backends."""
+import dataclasses
 import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
+from pydrake.systems.analysis import Simulator
 
 from shunjun_drake.errors import ConfigError, ModelFileError
+from shunjun_drake.ics.emulator import IcsEmulator
 from shunjun_drake.resources import diagrams_dir
 from shunjun_drake.station.builder import make_station
 from shunjun_drake.station.diagram import render_diagram_svg
@@ -105,3 +109,44 @@ def test_station_applies_a_matching_calibration_and_refuses_a_foreign_one(tmp_pa
     save_robot_params(other, other_path)
     with pytest.raises(CalibrationError, match="other_arm|nominal"):
         make_station(load_scenario(data=f"robot: {other_path}\ncalibration: {path}"))
+
+
+def test_station_hands_out_its_plant_models_and_robots():
+    station = make_station(Scenario())
+    assert station.plant().get_name() == "plant" and not station.hardware
+    assert station.plant_robot.name == "seed_measured"          # the true robot
+    assert station.controller_robot.name == "nominal"
+    assert station.plant().GetModelInstanceName(station.models.arm) == "shunjun_arm"
+    simulator = Simulator(station)
+    station.GetInputPort("position").FixValue(simulator.get_mutable_context(),
+                                              np.array(station.scenario.initial_position_rad))
+    simulator.AdvanceTo(0.02)
+    plant_context = station.plant_context(simulator.get_context())
+    # The plant's own subcontext: what the simulation runs on.
+    assert plant_context is station.plant().GetMyContextFromRoot(simulator.get_context())
+    station.close()  # nothing to close in simulation
+
+
+def test_hardware_plant_context_mirrors_the_measured_positions():
+    with IcsEmulator() as emu:
+        scenario = load_scenario("real")
+        scenario.servos = dataclasses.replace(scenario.servos, port=emu.port,
+                                              soft_start_ramp_s=0.0)
+        station = make_station(scenario)
+        assert station.hardware and station.plant_robot is station.controller_robot
+        simulator = Simulator(station)
+        simulator.set_target_realtime_rate(1.0)  # the emulated servos move in real time
+        context = simulator.get_mutable_context()
+        q_cmd = np.array(scenario.initial_position_rad)
+        station.GetInputPort("position").FixValue(context, q_cmd)
+        simulator.AdvanceTo(0.8)
+        q = station.GetOutputPort("position_measured").Eval(context)
+        plant_context = station.plant_context(context)
+        arm = station.models.arm
+        np.testing.assert_allclose(station.plant().GetPositions(plant_context, arm),
+                                   q + station.controller_robot.offsets)
+        np.testing.assert_allclose(q, q_cmd, atol=0.01)
+        interface = station.GetSubsystemByName("servo_interface")
+        assert interface.bus is not None
+        station.close()
+        assert interface.bus is None

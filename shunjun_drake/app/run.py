@@ -22,38 +22,41 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.robot import CHUDAN_RAD
-from shunjun_drake.station.builder import make_station
-from shunjun_drake.station.scenario import Scenario, controller_robot
+from shunjun_drake.station.builder import Station, make_station
+from shunjun_drake.station.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
 MOTIONS = ("home", "men", "kote", "do", "tsuki")
 
 
-def planned_strike(scenario: Scenario, technique: str):
-    """The StrikePlan for `technique` at the scenario's opponent, in the controller's model
-    (the calibration's camera pose for the camera's collision box, when calibrated)."""
+def planned_strike(station: Station, technique: str):
+    """The StrikePlan for `technique` at the station's opponent, in the station's controller
+    model (the calibration's camera pose for the camera's collision box, when calibrated)."""
     from shunjun_drake.planning.model import PlanningModel
     from shunjun_drake.planning.planner import StrikeRequest, plan_strike, warm_up
     from shunjun_drake.rules import TECHNIQUE_TARGET
+    scenario = station.scenario
     camera_pose = scenario.camera_pose
     if scenario.calibration:
         from shunjun_drake.app.match import camera_pose_from
         from shunjun_drake.calibration import load_calibration
         camera_pose = camera_pose_from(load_calibration(scenario.calibration))
-    model = PlanningModel(controller_robot(scenario), opponent=scenario.opponent,
+    model = PlanningModel(station.controller_robot, opponent=scenario.opponent,
                           camera_pose=camera_pose)
     target = model.target_centre_O_to_A(TECHNIQUE_TARGET[technique])
     warm_up(model)              # one-time imports first, so plan_ms is the plan's own time
     return plan_strike(StrikeRequest(technique, [float(v) for v in target], "", 1), model=model)
 
 
-def motion_trajectory(scenario: Scenario, motion: str, *, preroll_s: float,
+def motion_trajectory(station: Station, motion: str, *, preroll_s: float,
                       hold_s: float) -> tuple[PiecewisePolynomial, float, dict]:
-    """Servo-angle trajectory for `motion`, starting with `preroll_s` held at its start.
+    """Servo-angle trajectory for `motion` on `station`, starting with `preroll_s` held at
+    its start.
 
     Returns (trajectory, time the motion itself starts, the plan's figures).
     """
+    scenario = station.scenario
     if motion == "home":
         home = np.array(CHUDAN_RAD if scenario.initial_position_rad is None
                         else scenario.initial_position_rad)
@@ -61,7 +64,7 @@ def motion_trajectory(scenario: Scenario, motion: str, *, preroll_s: float,
         return (PiecewisePolynomial.ZeroOrderHold([0.0, preroll_s + hold_s], knots), preroll_s,
                 {})
     if motion in MOTIONS:
-        plan = planned_strike(scenario, motion)
+        plan = planned_strike(station, motion)
         traj = plan.trajectory
         start = traj.value(0.0).ravel()     # the planner's home (chudan)
         traj.shiftRight(preroll_s)
@@ -82,7 +85,7 @@ def run(scenario: Scenario, *, motion: str = "home", hold_s: float = 1.0,
     """Build the station for `scenario`, play `motion`, return the run's figures."""
     station = make_station(scenario)
     ramp = getattr(scenario.servos, "soft_start_ramp_s", 0.0)
-    traj, t_motion, plan_figures = motion_trajectory(scenario, motion, preroll_s=ramp + 0.3,
+    traj, t_motion, plan_figures = motion_trajectory(station, motion, preroll_s=ramp + 0.3,
                                                      hold_s=hold_s)
     builder = DiagramBuilder()
     builder.AddSystem(station)
@@ -102,11 +105,8 @@ def run(scenario: Scenario, *, motion: str = "home", hold_s: float = 1.0,
         simulator.Initialize()
         simulator.AdvanceTo(t_end)
     finally:
-        interface = diagram.GetSubsystemByName(station.get_name()).GetSubsystemByName(
-            "servo_interface")
         status = station.GetOutputPort("status").Eval(station.GetMyContextFromRoot(context))
-        if hasattr(interface, "close"):
-            interface.close()
+        station.close()
     wall = time.perf_counter() - wall
     data = meas.FindLog(context)
     t, q = data.sample_times(), data.data()

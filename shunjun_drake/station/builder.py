@@ -21,7 +21,7 @@ import numpy as np
 from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role, SceneGraph
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
 from pydrake.multibody.tree import PdControllerGains
-from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
 from shunjun_drake.camera.config import NoCamera
@@ -43,12 +43,13 @@ class Station(Diagram):
     Ports: see the module docstring. In simulation the plant and scene graph
     are subsystems of the diagram; on hardware the plant is a geometry-only
     mirror outside it (never simulated: the measured positions place its
-    geometry in the scene graph), kept alive here.
+    geometry in the scene graph), kept alive here. :meth:`plant_context`
+    hides the difference.
     """
 
     def __init__(self, builder: DiagramBuilder, *, plant: MultibodyPlant, scene_graph: SceneGraph,
                  models: SceneModels, scenario: Scenario, controller_robot: RobotParams,
-                 hardware: bool):
+                 plant_robot: RobotParams, hardware: bool):
         super().__init__()
         builder.BuildInto(self)
         self._plant = plant
@@ -59,6 +60,9 @@ class Station(Diagram):
         self.scenario = scenario
         #: The controller's model of the robot (the scenario's calibration applied).
         self.controller_robot = controller_robot
+        #: The robot the plant is built from: the true robot in simulation, the
+        #: controller's model on hardware (the mirror).
+        self.plant_robot = plant_robot
         #: True for the real servos (IcsServos), False for the simulation.
         self.hardware = hardware
 
@@ -71,6 +75,26 @@ class Station(Diagram):
 
     def has_camera(self) -> bool:
         return self.HasOutputPort("point_cloud_C")
+
+    def plant_context(self, root_context: Context) -> Context:
+        """The plant's context at the station's state in `root_context` (a root context
+        holding the station, or the station's own).
+
+        Simulation: the plant's own subcontext (changing it changes the
+        simulation). Hardware: a new context of the mirror plant with the arm
+        at the station's ``plant_state`` (a copy; changing it changes nothing).
+        """
+        if not self.hardware:
+            return self._plant.GetMyContextFromRoot(root_context)
+        x = self.GetOutputPort("plant_state").Eval(self.GetMyContextFromRoot(root_context))
+        context = self._plant.CreateDefaultContext()
+        self._plant.SetPositionsAndVelocities(context, self.models.arm, x)
+        return context
+
+    def close(self) -> None:
+        """Close the servo bus the station opened (hardware); nothing to do in simulation."""
+        if self.hardware:
+            self.GetSubsystemByName("servo_interface").close()
 
 
 def _add_sim_servos(builder, plant, models, scenario, true_robot, ctrl_robot):
@@ -166,7 +190,8 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None) -> "Station
                                        MeshcatVisualizerParams(role=Role.kIllustration))
 
     station = Station(builder, plant=plant, scene_graph=scene_graph, models=models,
-                      scenario=scenario, controller_robot=ctrl_robot, hardware=hardware)
+                      scenario=scenario, controller_robot=ctrl_robot, plant_robot=plant_robot,
+                      hardware=hardware)
     station.set_name("shunjun_station")
     return station
 
@@ -189,7 +214,3 @@ class ServoToTrueState(LeafSystem):
         x = np.array(self.get_input_port(0).Eval(context))
         x[:NUM_JOINTS] += self._offsets
         output.SetFromVector(x)
-
-
-
-
