@@ -6,6 +6,12 @@ the camera frame, gate the measurement against the current model's
 prediction, and append the sample (fsync'd) to the samples file. The model
 used for gating is refined by a quick calibration solve as samples arrive.
 
+The simulated station runs as fast as it computes. The real one (IcsServos)
+runs under a real-time Simulator, as `shunjun run` drives it: the ICS
+interface talks to the bus once a period, so the settle timeout and the wait
+for a camera frame are wall-clock seconds there, and a safe stop of the
+servos ends the collection (the samples so far are kept; `--resume`).
+
 Marker measurement, in order of preference:
 
 * the station's camera: an output port whose name contains ``point_cloud``;
@@ -16,6 +22,8 @@ Marker measurement, in order of preference:
 * in simulation without a camera: the marker's true position from the plant,
   mapped into C with the scenario's camera pose and scale, plus Gaussian
   noise -- so collection and calibration can run before perception exists.
+  The real station has no such truth: without a camera it refuses
+  (ConfigError) before the servos are touched.
 """
 
 from __future__ import annotations
@@ -26,13 +34,19 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.systems.analysis import Simulator
 
+from shunjun_drake import scene
 from shunjun_drake.calibration.model import ModelParameters, predict
-from shunjun_drake.calibration.poses import generate_poses
+from shunjun_drake.calibration.poses import Workspace, generate_poses
 from shunjun_drake.calibration.samples import CalibrationSample, SamplesHeader, SamplesWriter
 from shunjun_drake.calibration.solver import SolveOptions, solve_calibration
-from shunjun_drake.errors import CalibrationError
+from shunjun_drake.camera.config import SimCamera
+from shunjun_drake.errors import CalibrationError, ConfigError
+from shunjun_drake.perception import DetectorConfig, detect_targets
 from shunjun_drake.robot import NUM_JOINTS, RobotParams
+from shunjun_drake.station.builder import Station, make_station
+from shunjun_drake.station.scenario import load_scenario
 
 log = logging.getLogger(__name__)
 
@@ -85,7 +99,6 @@ def marker_from_detector(cloud: np.ndarray) -> np.ndarray | None:
     The robot is not removed from the cloud here: the marker sits on the shinai.
     The detection with most points wins when there are several.
     """
-    from shunjun_drake.perception.detector import DetectorConfig, detect_targets
     found = [t for t in detect_targets(cloud, DetectorConfig(kinds=["marker"]))
              if t.kind == "marker"]
     if not found:
@@ -95,36 +108,58 @@ def marker_from_detector(cloud: np.ndarray) -> np.ndarray | None:
 
 
 class _StationRig:
-    """The station under a Simulator, with the ports collection needs."""
+    """The station under a Simulator (real time on hardware), with the ports collection needs.
 
-    def __init__(self, scenario):
-        from pydrake.systems.analysis import Simulator
+    Nothing moves until :meth:`start`.
 
-        from shunjun_drake import scene
-        from shunjun_drake.station.builder import make_station
-        self.scenario = scenario
-        self.station = make_station(scenario)
-        self.simulator = Simulator(self.station)
+    Raises:
+        ConfigError: on hardware without a camera.
+    """
+
+    def __init__(self, station: Station):
+        self.station = station
+        scenario = station.scenario
+        self.cloud = _cloud_port(station)
+        if station.hardware and self.cloud is None:
+            raise ConfigError(
+                "calibration on the real servos measures the marker with the camera, and the "
+                "scenario has `camera: !NoCamera {}` (the marker's true position is known "
+                "only in simulation); configure the camera (or !ReplayCamera {folder: ...})")
+        self.simulator = Simulator(station)
+        if station.hardware:
+            self.simulator.set_target_realtime_rate(1.0)
         self.context = self.simulator.get_mutable_context()
-        self.position = self.station.GetInputPort("position")
-        self.measured = self.station.GetOutputPort("position_measured")
-        self.estimated = self.station.GetOutputPort("state_estimated")
-        self.cloud = _cloud_port(self.station)
-        self.plant = self.station.plant()
-        self.X_AC = scenario.camera_pose.X_AC()
+        self.position = station.GetInputPort("position")
+        self.measured = station.GetOutputPort("position_measured")
+        self.estimated = station.GetOutputPort("state_estimated")
+        self.status = station.GetOutputPort("status")
+        self.frame_period_s = (1.0 / station.GetSubsystemByName("camera").rate_hz
+                               if self.cloud is not None else 0.0)
         self.scale_C = np.asarray(scenario.camera_pose.scale, float)
-        self.X_WA = scene.X_WA
         self.rng = np.random.default_rng(scenario.random_seed)
-        from shunjun_drake.robot import resolve_robot
-        self.true_robot = resolve_robot(scenario.true_robot)
-        self.position.FixValue(self.context, np.asarray(scenario.initial_position_rad, float))
+
+    def start(self) -> None:
+        """Hold the scenario's initial posture (on hardware: open the bus, soft start)."""
+        self.position.FixValue(self.context,
+                               np.asarray(self.station.scenario.initial_position_rad, float))
         self.simulator.Initialize()
 
+    def _advance(self, dt: float) -> None:
+        self.simulator.AdvanceTo(self.context.get_time() + dt)
+        if self.station.hardware:
+            status = self.status.Eval(self.context)
+            if status.mode.startswith("safe_stop"):
+                raise CalibrationError(f"the servos stopped ({status.mode}): "
+                                       f"{status.last_error}; the samples so far are kept")
+
     def move_to(self, q: np.ndarray, opts: CollectOptions) -> tuple[np.ndarray, bool]:
+        # Real time from here: the wall time spent measuring and solving since the
+        # last move is not made up in a burst of bus updates.
+        self.simulator.ResetStatistics()
         self.position.FixValue(self.context, q)
         t_end = self.context.get_time() + opts.settle_timeout_s
         while self.context.get_time() < t_end:
-            self.simulator.AdvanceTo(self.context.get_time() + opts.step_s)
+            self._advance(opts.step_s)
             qm = np.array(self.measured.Eval(self.context))
             v = np.array(self.estimated.Eval(self.context))[NUM_JOINTS:]
             if (np.abs(qm - q).max() < opts.settle_tolerance_rad
@@ -135,21 +170,22 @@ class _StationRig:
     def measure_marker(self, opts: CollectOptions) -> np.ndarray | None:
         if self.cloud is not None:
             # A frame taken after the arm settled: wait for the next camera update.
-            rate = getattr(self.scenario.camera, "rate_hz", None)
-            if rate:
-                self.simulator.AdvanceTo(self.context.get_time() + 1.0 / rate + 1e-3)
+            self._advance(self.frame_period_s + 1e-3)
             cloud = self.cloud.Eval(self.context)
             if isinstance(cloud, np.ndarray):  # perception's organized (H, W, 6) cloud in C
                 return marker_from_detector(cloud)
             return marker_from_cloud(cloud)
-        plant_context = self.plant.GetMyContextFromRoot(self.context)
-        body = self.plant.GetBodyByName("shinai")
-        X_WB = self.plant.EvalBodyPoseInWorld(plant_context, body)
+        # Simulation only (the rig refuses hardware without a camera): the truth.
+        plant = self.station.plant()
+        X_WB = plant.EvalBodyPoseInWorld(self.station.plant_context(self.context),
+                                         plant.GetBodyByName("shinai", self.station.models.arm))
         # The marker sphere sits at the shinai tip, (0, 0, L4) in the shinai body.
-        L4 = self.true_robot.wrist_to_tip_m
-        p_W = X_WB.multiply(np.array([0.0, 0.0, L4]))
-        p_C = self.X_AC.inverse().multiply(self.X_WA.inverse().multiply(p_W))
+        p_W = X_WB.multiply(np.array([0.0, 0.0, self.station.plant_robot.wrist_to_tip_m]))
+        p_C = self.station.models.X_WC.inverse().multiply(p_W)
         return self.scale_C * p_C + self.rng.normal(scale=opts.oracle_noise_m, size=3)
+
+    def close(self) -> None:
+        self.station.close()
 
 
 def initial_model(robot: RobotParams, scenario) -> ModelParameters:
@@ -171,24 +207,20 @@ def collect_samples(scenario_path: str, output: str, *, n: int = 50, resume: boo
         CalibrationError: when the arm does not settle or the marker is not
             seen on too many poses.
     """
-    from shunjun_drake.station.scenario import controller_robot, load_scenario
     opts = options or CollectOptions()
     scenario = copy.deepcopy(scenario) if scenario is not None else load_scenario(scenario_path)
     scenario.calibration_marker = True
-    from shunjun_drake.camera.config import SimCamera
     if isinstance(scenario.camera, SimCamera):
         scenario.camera.rate_hz = min(scenario.camera.rate_hz, opts.sim_camera_rate_hz)
-    robot = controller_robot(scenario)
+    rig = _StationRig(make_station(scenario))
+    robot = rig.station.controller_robot
     model = initial_model(robot, scenario)
-    from shunjun_drake import scene
-    from shunjun_drake.calibration.poses import Workspace
     # Keep clear of the opponent: its front is about distance_m - 0.1 m ahead of the stand.
     front_A = scenario.opponent.distance_m - 0.10 - float(scene.P_W_SHOULDER[0])
     poses = generate_poses(n, robot=robot, params=model, rng=np.random.default_rng(seed),
                            workspace=Workspace(max_forward_m=front_A)).q
     header = SamplesHeader(robot=robot.name, camera=type(scenario.camera).__name__,
                            note=f"scenario {scenario_path}; seed {seed}")
-    rig = _StationRig(scenario)
     report = progress or (lambda i, k, msg: log.info("[%d/%d] %s", i, k, msg))
     x_model = model.to_vector()
     gate = opts.initial_gate_m
@@ -198,38 +230,43 @@ def collect_samples(scenario_path: str, output: str, *, n: int = 50, resume: boo
         if start:
             report(start, n, f"resuming after {start} samples")
             x_model, gate = _refine(writer.existing, robot, x_model, gate, opts)
-        for i in range(start, n):
-            q = poses[i]
-            robot.check_command(q, f"calibration pose {i}")
-            q_meas, settled = rig.move_to(q, opts)
-            if not settled:  # blocked on the way? go via the home posture once
-                rig.move_to(np.asarray(scenario.initial_position_rad, float), opts)
+        try:
+            if start < n:
+                rig.start()
+            for i in range(start, n):
+                q = poses[i]
+                robot.check_command(q, f"calibration pose {i}")
                 q_meas, settled = rig.move_to(q, opts)
-            if not settled:
-                report(i + 1, n, f"pose {i} did not settle (error "
-                       f"{np.abs(q_meas - q).max():.4f} rad); skipped")
-                rejected += 1
-                continue
-            marker = rig.measure_marker(opts)
-            if marker is None:
-                report(i + 1, n, f"pose {i}: marker not seen; skipped")
-                rejected += 1
-                continue
-            predicted = predict(x_model, q_meas)[0]
-            err = float(np.linalg.norm(marker - predicted))
-            if err > gate:
-                report(i + 1, n, f"pose {i}: marker {err * 1e3:.0f} mm from the prediction "
-                       f"(gate {gate * 1e3:.0f} mm); skipped")
-                rejected += 1
-                continue
-            writer.append(CalibrationSample(q_commanded=q.tolist(), q_measured=q_meas.tolist(),
-                                            marker_C=marker.tolist(), confidence=1.0,
-                                            time_s=float(rig.context.get_time())))
-            k = len(writer.existing)
-            report(i + 1, n, f"sample {k}: marker {np.round(marker, 4).tolist()} m, "
-                   f"{err * 1e3:.1f} mm from the model")
-            if k >= 12 and k % opts.refine_every == 0:
-                x_model, gate = _refine(writer.existing, robot, x_model, gate, opts)
+                if not settled:  # blocked on the way? go via the home posture once
+                    rig.move_to(np.asarray(scenario.initial_position_rad, float), opts)
+                    q_meas, settled = rig.move_to(q, opts)
+                if not settled:
+                    report(i + 1, n, f"pose {i} did not settle (error "
+                           f"{np.abs(q_meas - q).max():.4f} rad); skipped")
+                    rejected += 1
+                    continue
+                marker = rig.measure_marker(opts)
+                if marker is None:
+                    report(i + 1, n, f"pose {i}: marker not seen; skipped")
+                    rejected += 1
+                    continue
+                predicted = predict(x_model, q_meas)[0]
+                err = float(np.linalg.norm(marker - predicted))
+                if err > gate:
+                    report(i + 1, n, f"pose {i}: marker {err * 1e3:.0f} mm from the prediction "
+                           f"(gate {gate * 1e3:.0f} mm); skipped")
+                    rejected += 1
+                    continue
+                writer.append(CalibrationSample(q_commanded=q.tolist(), q_measured=q_meas.tolist(),
+                                                marker_C=marker.tolist(), confidence=1.0,
+                                                time_s=float(rig.context.get_time())))
+                k = len(writer.existing)
+                report(i + 1, n, f"sample {k}: marker {np.round(marker, 4).tolist()} m, "
+                       f"{err * 1e3:.1f} mm from the model")
+                if k >= 12 and k % opts.refine_every == 0:
+                    x_model, gate = _refine(writer.existing, robot, x_model, gate, opts)
+        finally:
+            rig.close()
         samples = list(writer.existing)
     if rejected > n // 2:
         raise CalibrationError(f"{rejected} of {n} poses gave no usable sample; check the "
