@@ -59,12 +59,8 @@ from scipy.sparse.csgraph import connected_components  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
 from shunjun_drake.camera.config import Distractor, SimCamera  # noqa: E402
-from shunjun_drake.camera.sources import (  # noqa: E402
-    ideal_depth,
-    make_camera_scene,
-    opponent_truth_C,
-    visible_target_pixels,
-)
+from shunjun_drake.camera.frames import depth_intrinsics  # noqa: E402
+from shunjun_drake.camera.sources import ideal_depth  # noqa: E402
 from shunjun_drake.perception.detector import (  # noqa: E402
     DetectorConfig,
     crop_mask,
@@ -73,8 +69,11 @@ from shunjun_drake.perception.detector import (  # noqa: E402
     rgb_to_hsv,
 )
 from shunjun_drake.robot import resolve_robot  # noqa: E402
-from shunjun_drake.scene.models import OpponentPlacement  # noqa: E402
-from shunjun_drake.station.scenario import Scenario
+from shunjun_drake.scene.models import X_WA, OpponentPlacement  # noqa: E402
+from shunjun_drake.scene.placement import CameraPose  # noqa: E402
+from shunjun_drake.station.camera import make_camera_scene  # noqa: E402
+from shunjun_drake.station.scenario import Scenario  # noqa: E402
+from tests.truth import opponent_truth_C, visible_target_pixels  # noqa: E402
 
 log = logging.getLogger("benchmarks.perception")
 
@@ -94,9 +93,7 @@ def distractors() -> list[Distractor]:
 
 def random_poses(n: int, rng: np.random.Generator, intr) -> list[OpponentPlacement]:
     """Opponent placements whose targets are 0.3-0.8 m from the camera and in view."""
-    from shunjun_drake import scene
-    from shunjun_drake.scene.placement import CameraPose
-    X_WC = scene.X_WA @ CameraPose().X_AC()
+    X_WC = X_WA @ CameraPose().X_AC()
     out = []
     while len(out) < n:
         p = OpponentPlacement(distance_m=float(rng.uniform(0.2, 0.75)),
@@ -252,7 +249,6 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.WARNING)
     rng = np.random.default_rng(args.seed)
     cam_cfg = SimCamera(distractors=distractors())
-    from shunjun_drake.camera.sources import depth_intrinsics
     intr = depth_intrinsics(cam_cfg)
     poses = random_poses(args.poses, rng, intr)
     cfg = DetectorConfig()
@@ -300,9 +296,8 @@ def main(argv=None) -> int:
         open3d_pipeline(frames[0][2], cfg, args.eps, 10)
     for i, (pose, sc, cloud, truth, visible, pix) in enumerate(frames):
         X_AC = sc.camera_pose.X_AC()
-        targets, t_ours = timed(lambda: detect_targets(cloud, cfg, robot=robot,
-                                                       q=_posture(args), X_AC=X_AC),
-                                args.repeats)
+        targets, t_ours = timed(lambda cloud=cloud, X_AC=X_AC: detect_targets(
+            cloud, cfg, robot=robot, q=_posture(args), X_AC=X_AC), args.repeats)
         ours_ms.append(1e3 * t_ours)
         found = [(t.kind, t.position_C) for t in targets]
         e, m, f = match(found, truth, visible)
@@ -315,14 +310,15 @@ def main(argv=None) -> int:
                 + str([(t.kind, round(1e3 * float(np.linalg.norm(t.position_C
                                                                   - truth[t.kind])), 1))
                        if t.kind in truth else t.kind for t in targets]))
-        kd, t_kd = timed(lambda: kdtree_pipeline(cloud, cfg), args.repeats)
+        kd, t_kd = timed(lambda cloud=cloud: kdtree_pipeline(cloud, cfg), args.repeats)
         kd_ms.append(1e3 * t_kd)
         _, m, f = match(kd, truth, visible)
         tot["kd_missed"] += m
         tot["kd_false"] += f
         line += f"  kdtree {1e3 * t_kd:6.2f} ms"
         if have_o3d:
-            peer, t_o3d = timed(lambda: open3d_pipeline(cloud, cfg, args.eps, 10), args.repeats)
+            peer, t_o3d = timed(lambda cloud=cloud: open3d_pipeline(cloud, cfg, args.eps, 10),
+                                args.repeats)
             o3d_ms.append(1e3 * t_o3d)
             e, m, f = match(peer, truth, visible)
             for k, v in e.items():

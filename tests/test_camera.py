@@ -8,21 +8,15 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from shunjun_drake.camera.config import Distractor, ReplayCamera, SimCamera
-from shunjun_drake.camera.sources import (
-    CameraFrame,
-    CameraSource,
-    Intrinsics,
-    RecordingWriter,
-    depth_intrinsics,
-    ideal_depth,
-    load_recording,
-    make_camera_scene,
-    opponent_truth_C,
-    tof_measurement,
-)
+from shunjun_drake.camera.frames import CameraFrame, Intrinsics, depth_intrinsics
+from shunjun_drake.camera.recording import RecordingWriter, load_recording
+from shunjun_drake.camera.sources import CameraSource, ideal_depth
+from shunjun_drake.camera.tof import tof_measurement
 from shunjun_drake.errors import ConfigError, PerceptionError
 from shunjun_drake.station.builder import make_station
+from shunjun_drake.station.camera import make_camera_scene
 from shunjun_drake.station.scenario import Scenario, load_scenario
+from tests.truth import opponent_truth_C
 
 RAISED_RAD = [-2.4, 0.0, 0.6, 0.0, 0.0]
 

@@ -9,7 +9,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from shunjun_drake.camera.config import Distractor, SimCamera
-from shunjun_drake.camera.sources import make_camera_scene, opponent_truth_C
+from shunjun_drake.camera.frames import Intrinsics
 from shunjun_drake.errors import ConfigError, PerceptionError
 from shunjun_drake.kinematics import forward_kinematics, tip_position
 from shunjun_drake.perception.detector import (
@@ -28,7 +28,9 @@ from shunjun_drake.perception.detector import (
 )
 from shunjun_drake.robot import resolve_robot
 from shunjun_drake.scene.models import OpponentPlacement
+from shunjun_drake.station.camera import make_camera_scene
 from shunjun_drake.station.scenario import Scenario
+from tests.truth import opponent_truth_C
 
 RAISED_RAD = [-2.4, 0.0, 0.6, 0.0, 0.0]
 DISTRACTORS = [
@@ -88,7 +90,6 @@ def test_distractors_are_rejected_by_shape(scene_frames, caplog):
 def _bulge_cloud(seed=0):
     """A grey wall 0.6 m away with a red half-sphere (r 4.5 cm) bulging out of it: the
     target touches the body along a continuous contour. Ray-cast, 1 mm noise."""
-    from shunjun_drake.camera.sources import Intrinsics
     intr = Intrinsics.from_fov_x(320, 240, 74.0)
     rays = np.concatenate([intr.rays(), np.ones((240, 320, 1), np.float32)], axis=-1)
     rays /= np.linalg.norm(rays, axis=-1, keepdims=True)

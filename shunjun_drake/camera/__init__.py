@@ -6,30 +6,31 @@ from shunjun_drake.camera.config import (  # noqa: F401
     ReplayCamera,
     SimCamera,
 )
-from shunjun_drake.camera.sources import (  # noqa: F401
-    FORMAT_NAME,
-    FORMAT_VERSION,
-    RENDERER_NAME,
+from shunjun_drake.camera.distractors import add_distractors  # noqa: F401
+from shunjun_drake.camera.frames import (  # noqa: F401
     CameraFrame,
-    CameraSource,
-    FrameRecorder,
     Intrinsics,
-    Recording,
-    RecordingWriter,
-    ReplayFrames,
-    SimToFCamera,
-    add_camera_source,
-    add_distractors,
     backproject,
     color_intrinsics,
     depth_intrinsics,
     empty_frame,
+    organized_cloud,
+)
+from shunjun_drake.camera.recording import (  # noqa: F401
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    FrameRecorder,
+    Recording,
+    RecordingWriter,
+    load_recording,
+)
+from shunjun_drake.camera.sources import (  # noqa: F401
+    CAMERA_PORTS,
+    RENDERER_NAME,
+    CameraSource,
+    ReplayFrames,
+    SimToFCamera,
     ensure_renderer,
     ideal_depth,
-    load_recording,
-    make_camera_scene,
-    opponent_truth_C,
-    organized_cloud,
-    tof_measurement,
-    visible_target_pixels,
 )
+from shunjun_drake.camera.tof import tof_measurement  # noqa: F401

@@ -1,4 +1,4 @@
-"""Scenario configuration of the camera backends (the CameraSource system is in camera.py).
+"""Scenario configuration of the camera backends (the CameraSource system is in camera/sources.py).
 
 Pick one in a scenario file::
 
@@ -6,7 +6,7 @@ Pick one in a scenario file::
     camera: !SimCamera {rate_hz: 30.0}
     camera: !ReplayCamera {folder: recordings/sim_3frames}
 
-Every backend exports the same ports (camera.py documents them).
+Every backend exports the same ports (camera/sources.py documents them).
 """
 
 

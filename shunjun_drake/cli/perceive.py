@@ -18,6 +18,21 @@ import os
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle
+from pydrake.geometry import Rgba, Sphere, StartMeshcat
+from pydrake.math import RigidTransform
+from pydrake.perception import BaseField, Fields, PointCloud
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from shunjun_drake.camera.config import NoCamera, ReplayCamera, SimCamera
+from shunjun_drake.camera.frames import color_intrinsics
+from shunjun_drake.camera.recording import FrameRecorder, RecordingWriter, load_recording
+from shunjun_drake.errors import ConfigError
+from shunjun_drake.perception.detector import DetectorConfig, detect_targets, load_detector_config
+from shunjun_drake.station.camera import make_camera_scene
+from shunjun_drake.station.scenario import controller_robot, load_scenario
 
 log = logging.getLogger(__name__)
 
@@ -54,8 +69,6 @@ def add_subparser(subparsers, name: str = "perceive", help: str = "") -> None:
 # --------------------------------------------------------------------------
 def load_camera_scenario(path: str, folder: str | None = None):
     """The scenario with a camera: SimCamera when it has none; ReplayCamera(folder) if given."""
-    from shunjun_drake.camera.config import NoCamera, ReplayCamera, SimCamera
-    from shunjun_drake.station.scenario import load_scenario
     scenario = load_scenario(path)
     if folder:
         scenario.camera = ReplayCamera(folder=str(folder))
@@ -65,7 +78,6 @@ def load_camera_scenario(path: str, folder: str | None = None):
 
 
 def _detector_config(args):
-    from shunjun_drake.perception.detector import DetectorConfig, load_detector_config
     cfg = load_detector_config(args.detector) if args.detector else DetectorConfig()
     if args.kinds:
         cfg.kinds = [k.strip() for k in args.kinds.split(",") if k.strip()]
@@ -75,11 +87,6 @@ def _detector_config(args):
 
 def take_snapshot(scenario, config=None):
     """(frame, targets, X_WC) of the scenario's camera at t = 0 (or the first replay frame)."""
-    from pydrake.systems.analysis import Simulator
-
-    from shunjun_drake.camera.sources import make_camera_scene
-    from shunjun_drake.perception.detector import detect_targets
-    from shunjun_drake.station.scenario import controller_robot
     diagram, _ = make_camera_scene(scenario)
     context = diagram.CreateDefaultContext()
     Simulator(diagram, context).Initialize()
@@ -92,12 +99,9 @@ def take_snapshot(scenario, config=None):
 
 def draw_snapshot(frame, targets, path, *, color_intrinsics, title: str = "") -> Path:
     """PNG of the colour image with each target's centre and outline projected on it."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Circle
     K = color_intrinsics
-    fig, axes = plt.subplots(1, 2, figsize=(13, 5))
+    fig = Figure(figsize=(13, 5))
+    axes = fig.subplots(1, 2)
     axes[0].imshow(frame.color)
     for t in targets:
         x, y, z = t.position_C
@@ -119,16 +123,12 @@ def draw_snapshot(frame, targets, path, *, color_intrinsics, title: str = "") ->
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp, dpi=80)
-    plt.close(fig)
     os.replace(tmp, path)
     return path
 
 
 def show_in_meshcat(meshcat, frame, targets, X_WC, *, prefix: str = "perception") -> None:
     """The cloud (in C, placed at X_WC) and a sphere per target."""
-    from pydrake.geometry import Rgba, Sphere
-    from pydrake.math import RigidTransform
-    from pydrake.perception import BaseField, Fields, PointCloud
     cloud = frame.point_cloud_C.reshape(-1, 6)
     ok = np.isfinite(cloud[:, :3]).all(axis=1)
     pc = PointCloud(int(ok.sum()), Fields(BaseField.kXYZs | BaseField.kRGBs))
@@ -143,8 +143,6 @@ def show_in_meshcat(meshcat, frame, targets, X_WC, *, prefix: str = "perception"
 
 
 def _snapshot(args) -> int:
-    from shunjun_drake.camera.config import ReplayCamera
-    from shunjun_drake.camera.sources import color_intrinsics, load_recording
     scenario = load_camera_scenario(args.scenario, args.folder)
     cfg = _detector_config(args)
     frame, targets, X_WC = take_snapshot(scenario, cfg)
@@ -160,7 +158,6 @@ def _snapshot(args) -> int:
               f"{1e3 * t.fit_rms_m:.1f} mm")
     print(f"wrote {out}")
     if args.html or args.meshcat:
-        from pydrake.geometry import StartMeshcat
         meshcat = StartMeshcat()
         show_in_meshcat(meshcat, frame, targets, X_WC)
         if args.html:
@@ -177,10 +174,6 @@ def _snapshot(args) -> int:
 
 def record_frames(scenario, folder, n: int) -> int:
     """Simulate the scenario's camera for n frames and save them; returns frames written."""
-    from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import DiagramBuilder
-
-    from shunjun_drake.camera.sources import FrameRecorder, RecordingWriter, make_camera_scene
     scene, camera = make_camera_scene(scenario)
     builder = DiagramBuilder()
     builder.AddSystem(scene)
@@ -198,7 +191,6 @@ def record_frames(scenario, folder, n: int) -> int:
 
 
 def _record(args) -> int:
-    from shunjun_drake.errors import ConfigError
     if args.n < 1:
         raise ConfigError(f"-n {args.n}: record at least 1 frame")
     scenario = load_camera_scenario(args.scenario, args.folder)

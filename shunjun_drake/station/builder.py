@@ -25,13 +25,13 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
 from shunjun_drake.camera.config import NoCamera
-from shunjun_drake.camera.sources import add_camera_source
 from shunjun_drake.hits import HitMonitor
 from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.ics.interface import add_ics_servo_interface
 from shunjun_drake.robot import JOINT_NAMES, NUM_JOINTS, RobotParams, resolve_robot
 from shunjun_drake.scene.placement import SceneModels, add_scene
 from shunjun_drake.servos import SimServoInterface
+from shunjun_drake.station.camera import add_camera_source
 from shunjun_drake.station.scenario import Scenario, SimServos, controller_robot, validate_scenario
 
 log = logging.getLogger(__name__)
@@ -158,8 +158,7 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None) -> "Station
         builder.ExportOutput(monitor.get_output_port(0), "contacts")
 
     if not isinstance(scenario.camera, NoCamera):
-        add_camera_source(builder, scenario=scenario, plant=plant, scene_graph=scene_graph,
-                          models=models)
+        add_camera_source(builder, scenario=scenario, scene_graph=scene_graph, models=models)
 
     if meshcat is not None:
         MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat,
