@@ -1,7 +1,7 @@
 # Replay recorded camera frames through the same diagram: the simulated robot
 # and servos, with the camera's frames read from a recording folder instead of
-# rendered. Make one first (relative folders resolve against the working
-# directory, then the checkout):
+# rendered. Make one first (a relative folder resolves against the working
+# directory, so run both commands from the same one):
 #   shunjun perceive record --scenario diagrams/sim.yaml -o recordings/sim -n 30
 # then: shunjun perceive snapshot --scenario diagrams/replay.yaml -o replay.png
 random_seed: 0

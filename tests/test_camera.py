@@ -224,6 +224,17 @@ def test_a_crash_keeps_what_was_recorded(tmp_path):
     assert len(load_recording(tmp_path).frames) == 2
 
 
+def test_a_relative_folder_is_relative_to_the_working_directory(tmp_path, monkeypatch):
+    _writer(tmp_path / "run" / "rec").write(_frames(1)[0])
+    monkeypatch.chdir(tmp_path / "run")
+    assert len(load_recording("rec").frames) == 1
+    monkeypatch.chdir(tmp_path)
+    # Never looked up elsewhere: not beside the checkout's models/ nor the package's camera/.
+    for name in ("rec", "models", "camera"):
+        with pytest.raises(PerceptionError, match=f"replay folder {name} does not exist"):
+            load_recording(name)
+
+
 def test_recorder_refuses_a_used_folder(tmp_path):
     wr = _writer(tmp_path)
     wr.write(_frames(1)[0])

@@ -185,14 +185,14 @@ def _load_frame(path: Path, depth: Intrinsics, color: Intrinsics, scale) -> Came
 
 
 def load_recording(folder: str | os.PathLike) -> Recording:
-    """Read and check a recording folder; PerceptionError names the file and the problem."""
+    """Read and check a recording folder; PerceptionError names the file and the problem.
+
+    A relative ``folder`` is relative to the working directory.
+    """
     if not folder:
         raise PerceptionError("ReplayCamera `folder` is empty; set it to a folder written by "
                               "`shunjun perceive record`")
     folder = Path(folder)
-    repo = Path(__file__).resolve().parent.parent
-    if not folder.is_absolute() and not folder.exists() and (repo / folder).exists():
-        folder = repo / folder  # relative to the checkout, as diagrams/replay.yaml is
     meta_path = folder / "meta.json"
     if not folder.is_dir():
         raise PerceptionError(f"replay folder {folder} does not exist; record one with "
