@@ -69,8 +69,8 @@ from shunjun_drake.perception.detector import (  # noqa: E402
     rgb_to_hsv,
 )
 from shunjun_drake.robot import resolve_robot  # noqa: E402
-from shunjun_drake.scene.models import X_WA, OpponentPlacement  # noqa: E402
-from shunjun_drake.scene.placement import CameraPose  # noqa: E402
+from shunjun_drake.scene.opponent import OpponentPlacement  # noqa: E402
+from shunjun_drake.scene.placement import X_WA, CameraPose  # noqa: E402
 from shunjun_drake.station.camera import make_camera_scene  # noqa: E402
 from shunjun_drake.station.scenario import Scenario  # noqa: E402
 from tests.truth import opponent_truth_C, visible_target_pixels  # noqa: E402

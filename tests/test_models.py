@@ -14,7 +14,7 @@ from shunjun_drake.scene.placement import CameraPose, add_scene
 def test_generated_model_files_are_current():
     for name, text in scene.generated_models().items():
         assert (models_dir() / name).read_text() == text, (
-            f"models/{name} is stale: run `python -m shunjun_drake.scene.models`")
+            f"models/{name} is stale: run `python -m shunjun_drake.scene`")
 
 
 @pytest.mark.parametrize("name", ["arm_nominal.sdf", "arm_seed_measured.sdf", "stand.sdf",

@@ -27,7 +27,7 @@ from shunjun_drake.perception.detector import (
     rgb_to_hsv,
 )
 from shunjun_drake.robot import resolve_robot
-from shunjun_drake.scene.models import OpponentPlacement
+from shunjun_drake.scene.opponent import OpponentPlacement
 from shunjun_drake.station.camera import make_camera_scene
 from shunjun_drake.station.scenario import Scenario
 from tests.truth import opponent_truth_C

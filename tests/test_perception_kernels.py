@@ -23,7 +23,7 @@ from shunjun_drake.perception.detector import (
     self_mask,
 )
 from shunjun_drake.robot import resolve_robot
-from shunjun_drake.scene.models import seed_X_AC
+from shunjun_drake.scene.placement import seed_X_AC
 
 #: Pixel offsets of the 4 "forward" neighbours that make 8-connectivity.
 _NEIGHBOURS = ((0, 1), (1, 0), (1, 1), (1, -1))

@@ -9,7 +9,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 
 from shunjun_drake.camera.frames import Intrinsics, backproject
 from shunjun_drake.rules import TARGET_KINDS
-from shunjun_drake.scene.models import opponent_parts, opponent_target_centres_O
+from shunjun_drake.scene.opponent import opponent_parts, opponent_target_centres_O
 
 
 def opponent_truth_C(scenario, X_WC: RigidTransform) -> dict[str, np.ndarray]:

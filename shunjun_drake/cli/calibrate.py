@@ -96,7 +96,7 @@ def _solve(args: argparse.Namespace) -> int:
 
         from shunjun_drake.calibration import samples_to_arrays
         from shunjun_drake.calibration.report import show_in_meshcat
-        from shunjun_drake.scene.models import X_WA
+        from shunjun_drake.scene.placement import X_WA
         meshcat = StartMeshcat()
         q, m = samples_to_arrays(samples)
         show_in_meshcat(meshcat, result, q, m, X_WA=X_WA)

@@ -211,7 +211,7 @@ class DetectorConfig:
 
 
 def _seed_up_C() -> list[float]:
-    from shunjun_drake.scene.models import seed_X_AC
+    from shunjun_drake.scene.placement import seed_X_AC
     return [float(v) for v in seed_X_AC().rotation().inverse() @ UP_A]
 
 

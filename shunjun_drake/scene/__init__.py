@@ -1,44 +1,61 @@
-"""The scene: models generated from RobotParams (arm, stand, camera, opponent) and their placement."""
+"""The scene: models generated from RobotParams (arm, stand, camera, opponent) and their placement.
 
-from shunjun_drake.scene.models import (  # noqa: F401
-    ALUMINIUM,
+`python -m shunjun_drake.scene` rewrites the generated files under models/.
+"""
+
+from shunjun_drake.scene.arm import (  # noqa: F401
     ARM_BODIES,
     ARM_MODEL_NAME,
     CALIBRATION_MARKER,
-    DO_LENGTH_M,
-    DO_RADIUS_M,
-    GREY,
-    KOTE_LENGTH_M,
-    KOTE_RADIUS_M,
-    MARKER_GREEN,
-    MDF,
-    MEN_RADIUS_M,
-    OPPONENT_MODEL_NAME,
-    OPPONENT_OBSTACLES,
-    P_W_SHOULDER,
-    R_WA,
-    SEED_SR,
-    SEED_T_C,
-    SERVO_BLACK,
+    MARKER_RADIUS_M,
     SHINAI_FRICTION,
     SHINAI_OTHER,
     SHINAI_VALID,
-    SHINAI_WHITE,
-    TARGET_FRICTION,
-    TARGET_RGBA,
-    X_WA,
-    OpponentPlacement,
-    Part,
     arm_sdf,
-    camera_parts,
-    factor_scaled_rotation,
+)
+from shunjun_drake.scene.fixtures import camera_parts, stand_parts  # noqa: F401
+from shunjun_drake.scene.models import (  # noqa: F401
     generated_models,
     model_file,
     opponent_file,
-    opponent_parts,
-    opponent_target_centres_O,
-    seed_X_AC,
-    stand_parts,
     write_generated_models,
 )
-from shunjun_drake.scene.placement import CameraPose, SceneModels, add_scene, arm_joint_indices
+from shunjun_drake.scene.opponent import (  # noqa: F401
+    DO_LENGTH_M,
+    DO_RADIUS_M,
+    KOTE_LENGTH_M,
+    KOTE_RADIUS_M,
+    MEN_RADIUS_M,
+    OPPONENT_MODEL_NAME,
+    OPPONENT_OBSTACLES,
+    TARGET_FRICTION,
+    TARGET_RGBA,
+    OpponentPlacement,
+    opponent_parts,
+    opponent_target_centres_O,
+)
+from shunjun_drake.scene.parts import (  # noqa: F401
+    ALUMINIUM,
+    GREY,
+    MARKER_GREEN,
+    MDF,
+    SERVO_BLACK,
+    SHINAI_WHITE,
+    Part,
+    link_sdf,
+)
+from shunjun_drake.scene.placement import (  # noqa: F401
+    P_W_SHOULDER,
+    R_WA,
+    SEED_R_CA,
+    SEED_SCALE,
+    SEED_SR,
+    SEED_T_C,
+    X_WA,
+    CameraPose,
+    SceneModels,
+    add_scene,
+    arm_joint_indices,
+    factor_scaled_rotation,
+    seed_X_AC,
+)

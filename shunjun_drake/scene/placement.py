@@ -1,21 +1,53 @@
 """Where things stand: the arm frame A in the world, the camera's mount, and add_scene.
 
-World frame W: x toward the opponent, z up. The arm frame A sits on the
+World frame W: origin on the floor under our stand's centre, x toward the
+opponent, y left, z up. The arm frame A (kinematics.py) sits on the
 shoulder-pitch axis (x right, y down, z forward), the camera's optical frame C
-is mounted in A (`CameraPose`), and the opponent stands at
-`OpponentPlacement`. `add_scene` puts the generated models into a plant.
+is mounted in A (`CameraPose`, by default the seed's pose), and the opponent
+stands at `OpponentPlacement`. `add_scene` puts the generated models into a
+plant.
 """
 
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
 from shunjun_drake.resources import models_dir
 from shunjun_drake.robot import JOINT_NAMES, RobotParams
-from shunjun_drake.scene import models as scene
+from shunjun_drake.scene.arm import arm_sdf
+from shunjun_drake.scene.models import model_file, opponent_file
+from shunjun_drake.scene.opponent import OpponentPlacement
+
+#: Shoulder-pitch axis in W [m].
+P_W_SHOULDER = np.array([0.06, 0.0, 0.30])
+#: Rotation from A (x right, y down, z forward) to W (x forward, y left, z up).
+R_WA = RotationMatrix(np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]))
+X_WA = RigidTransform(R_WA, P_W_SHOULDER)
+
+#: The seed's camera-to-arm map (DESIGN.md), factored: S R with S = diag(1, s_y, s_z).
+SEED_SR = np.array([[0.9793281, 0.0655680, 0.1913563],
+                    [-0.0664952, 1.0027907, -0.0032941],
+                    [-0.1914953, -0.0094680, 0.9832837]])
+SEED_T_C = np.array([0.13355, 0.16149, 0.16974])
+
+
+def factor_scaled_rotation(SR: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Split S R (S diagonal, R a rotation) into (scales (3,), R) by row norms."""
+    s = np.linalg.norm(SR, axis=1)
+    u, _, vt = np.linalg.svd(SR / s[:, None])
+    return s, u @ vt
+
+
+SEED_SCALE, SEED_R_CA = factor_scaled_rotation(SEED_SR)
+
+
+def seed_X_AC() -> RigidTransform:
+    """The seed camera's pose in A: p_C = R_CA p_A + t, so X_AC = (R^T, -R^T t)."""
+    X_CA = RigidTransform(RotationMatrix(SEED_R_CA), SEED_T_C)
+    return X_CA.inverse()
 
 
 @dataclass
@@ -23,16 +55,15 @@ class CameraPose:
     """The camera's optical frame C in the arm frame A (x right, y down, z forward)."""
     # Position of C's origin in A [m].
     xyz_m: list[float] = field(
-        default_factory=lambda: [float(v) for v in scene.seed_X_AC().translation()])
+        default_factory=lambda: [float(v) for v in seed_X_AC().translation()])
     # Orientation of C in A as roll, pitch, yaw [deg].
     rpy_deg: list[float] = field(default_factory=lambda: [
-        float(v) for v in np.degrees(RollPitchYaw(scene.seed_X_AC().rotation()).vector())])
+        float(v) for v in np.degrees(RollPitchYaw(seed_X_AC().rotation()).vector())])
     # The camera's per-axis scale error on (x, y, z) of measured points (DESIGN.md's S).
-    scale: list[float] = field(default_factory=lambda: [float(v) for v in scene.SEED_SCALE])
+    scale: list[float] = field(default_factory=lambda: [float(v) for v in SEED_SCALE])
 
     def X_AC(self) -> RigidTransform:
         return RigidTransform(RollPitchYaw(np.radians(self.rpy_deg)), self.xyz_m)
-
 
 
 @dataclass
@@ -47,7 +78,7 @@ class SceneModels:
 
 
 def add_scene(plant: MultibodyPlant, *, robot: RobotParams, camera_pose: CameraPose | None = None,
-              opponent: scene.OpponentPlacement | None = None,
+              opponent: OpponentPlacement | None = None,
               marker: bool = False) -> SceneModels:
     """Add the arm (from `robot`), stand, camera and opponent to `plant` (not finalized).
 
@@ -57,17 +88,16 @@ def add_scene(plant: MultibodyPlant, *, robot: RobotParams, camera_pose: CameraP
     camera_pose = camera_pose or CameraPose()
     parser = Parser(plant)
     parser.package_map().Add("shunjun_drake", str(models_dir()))
-    (arm,) = parser.AddModelsFromString(scene.arm_sdf(robot, marker=marker), "sdf")
-    (stand,) = parser.AddModels(str(scene.model_file("stand.sdf")))
-    (camera,) = parser.AddModels(str(scene.model_file("camera.sdf")))
-    X_WA = scene.X_WA
+    (arm,) = parser.AddModelsFromString(arm_sdf(robot, marker=marker), "sdf")
+    (stand,) = parser.AddModels(str(model_file("stand.sdf")))
+    (camera,) = parser.AddModels(str(model_file("camera.sdf")))
     X_WC = X_WA @ camera_pose.X_AC()
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("arm_base", arm), X_WA)
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("stand_body", stand))
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("camera_body", camera), X_WC)
     opp = None
     if opponent is not None:
-        (opp,) = parser.AddModels(str(scene.opponent_file()))
+        (opp,) = parser.AddModels(str(opponent_file()))
         plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("opponent_body", opp),
                          opponent.X_WO())
     return SceneModels(arm, stand, camera, opp, X_WA, X_WC)
@@ -75,5 +105,3 @@ def add_scene(plant: MultibodyPlant, *, robot: RobotParams, camera_pose: CameraP
 
 def arm_joint_indices(plant: MultibodyPlant, arm) -> list:
     return [plant.GetJointByName(n, arm).index() for n in JOINT_NAMES]
-
-

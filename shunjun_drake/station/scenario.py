@@ -18,7 +18,7 @@ from shunjun_drake.errors import ConfigError
 from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.resources import scenario_path
 from shunjun_drake.robot import CHUDAN_RAD, JOINT_NAMES, NUM_JOINTS, RobotParams, resolve_robot, yaml_error
-from shunjun_drake.scene.models import OpponentPlacement
+from shunjun_drake.scene.opponent import OpponentPlacement
 from shunjun_drake.scene.placement import CameraPose
 
 
