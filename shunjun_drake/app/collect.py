@@ -33,10 +33,10 @@ from shunjun_drake.calibration.samples import CalibrationSample, SamplesHeader, 
 from shunjun_drake.calibration.solver import SolveOptions, solve_calibration
 from shunjun_drake.errors import CalibrationError
 from shunjun_drake.robot import NUM_JOINTS, RobotParams
+from shunjun_drake.scene.arm import MARKER_RADIUS_M
 
 log = logging.getLogger(__name__)
 
-MARKER_RADIUS_M = 0.015
 MARKER_RGB = np.array([0.1, 0.8, 0.25])
 
 

@@ -31,6 +31,8 @@ from shunjun_drake.camera.frames import color_intrinsics
 from shunjun_drake.camera.recording import FrameRecorder, RecordingWriter, load_recording
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.perception.detector import DetectorConfig, detect_targets, load_detector_config
+from shunjun_drake.scene.arm import MARKER_RADIUS_M
+from shunjun_drake.scene.opponent import DO_RADIUS_M, KOTE_RADIUS_M, MEN_RADIUS_M
 from shunjun_drake.station.camera import make_camera_scene
 from shunjun_drake.station.scenario import controller_robot, load_scenario
 
@@ -38,6 +40,11 @@ log = logging.getLogger(__name__)
 
 KIND_RGB = {"men": (1.0, 0.2, 0.2), "kote": (1.0, 0.9, 0.1), "do": (0.2, 0.4, 1.0),
             "marker": (0.1, 0.9, 0.3)}
+#: Radius of the outline drawn around each kind [m]: the scene's sizes (a kind
+#: of the user's own gets OTHER_RADIUS_M).
+KIND_RADIUS_M = {"men": MEN_RADIUS_M, "kote": KOTE_RADIUS_M, "do": DO_RADIUS_M,
+                 "marker": MARKER_RADIUS_M}
+OTHER_RADIUS_M = 0.03
 
 
 def add_subparser(subparsers, name: str = "perceive", help: str = "") -> None:
@@ -108,7 +115,7 @@ def draw_snapshot(frame, targets, path, *, color_intrinsics, title: str = "") ->
         if z <= 0:
             continue
         u, v = K.fx * x / z + K.cx, K.fy * y / z + K.cy
-        radius_m = {"men": 0.045, "kote": 0.03, "do": 0.06, "marker": 0.015}.get(t.kind, 0.03)
+        radius_m = KIND_RADIUS_M.get(t.kind, OTHER_RADIUS_M)
         col = KIND_RGB.get(t.kind, (1, 1, 1))
         axes[0].add_patch(Circle((u, v), K.fx * radius_m / z, fill=False, lw=2, color=col))
         axes[0].plot(u, v, "+", color=col, ms=12, mew=2)
