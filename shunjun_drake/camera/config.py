@@ -133,7 +133,7 @@ class SimCamera:
 
 @dataclass
 class ReplayCamera:
-    """Play back frames recorded to disk (see camera.py for the folder format)."""
+    """Play back frames recorded to disk (camera/recording.py has the folder format)."""
     # Folder holding the recording (meta.json + frame_NNNNNN.npz).
     folder: str = ""
     # Loop at the end of the recording (else the last frame is held).
