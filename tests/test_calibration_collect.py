@@ -8,7 +8,7 @@ import pytest
 from shunjun_drake.app.collect import CollectOptions, collect_samples, marker_from_detector
 from shunjun_drake.calibration import read_samples
 from shunjun_drake.camera.config import ReplayCamera
-from shunjun_drake.camera.sources import load_recording
+from shunjun_drake.camera.recording import load_recording
 from shunjun_drake.cli import main
 from shunjun_drake.ics.emulator import IcsEmulator
 from shunjun_drake.station.scenario import load_scenario

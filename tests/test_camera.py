@@ -8,21 +8,15 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from shunjun_drake.camera.config import Distractor, ReplayCamera, SimCamera
-from shunjun_drake.camera.sources import (
-    CameraFrame,
-    CameraSource,
-    Intrinsics,
-    RecordingWriter,
-    depth_intrinsics,
-    ideal_depth,
-    load_recording,
-    make_camera_scene,
-    opponent_truth_C,
-    tof_measurement,
-)
+from shunjun_drake.camera.frames import CameraFrame, Intrinsics, depth_intrinsics
+from shunjun_drake.camera.recording import RecordingWriter, load_recording
+from shunjun_drake.camera.sources import CameraSource, ideal_depth
+from shunjun_drake.camera.tof import tof_measurement
 from shunjun_drake.errors import ConfigError, PerceptionError
 from shunjun_drake.station.builder import make_station
+from shunjun_drake.station.camera import make_camera_scene
 from shunjun_drake.station.scenario import Scenario, load_scenario
+from tests.truth import opponent_truth_C
 
 RAISED_RAD = [-2.4, 0.0, 0.6, 0.0, 0.0]
 
@@ -228,6 +222,17 @@ def test_a_crash_keeps_what_was_recorded(tmp_path):
         wr.write(f)
     (tmp_path / ".frame_000002.npz.tmp123").write_bytes(b"half a frame")  # died mid-write
     assert len(load_recording(tmp_path).frames) == 2
+
+
+def test_a_relative_folder_is_relative_to_the_working_directory(tmp_path, monkeypatch):
+    _writer(tmp_path / "run" / "rec").write(_frames(1)[0])
+    monkeypatch.chdir(tmp_path / "run")
+    assert len(load_recording("rec").frames) == 1
+    monkeypatch.chdir(tmp_path)
+    # Never looked up elsewhere: not beside the checkout's models/ nor the package's camera/.
+    for name in ("rec", "models", "camera"):
+        with pytest.raises(PerceptionError, match=f"replay folder {name} does not exist"):
+            load_recording(name)
 
 
 def test_recorder_refuses_a_used_folder(tmp_path):

@@ -1,4 +1,4 @@
-"""Scenario configuration of the camera backends (the CameraSource system is in camera.py).
+"""Scenario configuration of the camera backends (the CameraSource system is in camera/sources.py).
 
 Pick one in a scenario file::
 
@@ -6,7 +6,7 @@ Pick one in a scenario file::
     camera: !SimCamera {rate_hz: 30.0}
     camera: !ReplayCamera {folder: recordings/sim_3frames}
 
-Every backend exports the same ports (camera.py documents them).
+Every backend exports the same ports (camera/sources.py documents them).
 """
 
 
@@ -133,7 +133,7 @@ class SimCamera:
 
 @dataclass
 class ReplayCamera:
-    """Play back frames recorded to disk (see camera.py for the folder format)."""
+    """Play back frames recorded to disk (camera/recording.py has the folder format)."""
     # Folder holding the recording (meta.json + frame_NNNNNN.npz).
     folder: str = ""
     # Loop at the end of the recording (else the last frame is held).

@@ -18,11 +18,33 @@ import os
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle
+from pydrake.geometry import Rgba, Sphere, StartMeshcat
+from pydrake.math import RigidTransform
+from pydrake.perception import BaseField, Fields, PointCloud
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from shunjun_drake.camera.config import NoCamera, ReplayCamera, SimCamera
+from shunjun_drake.camera.frames import color_intrinsics
+from shunjun_drake.camera.recording import FrameRecorder, RecordingWriter, load_recording
+from shunjun_drake.errors import ConfigError
+from shunjun_drake.perception import DetectorConfig, detect_targets, load_detector_config
+from shunjun_drake.scene.arm import MARKER_RADIUS_M
+from shunjun_drake.scene.opponent import DO_RADIUS_M, KOTE_RADIUS_M, MEN_RADIUS_M
+from shunjun_drake.station.camera import make_camera_scene
+from shunjun_drake.station.scenario import controller_robot, load_scenario
 
 log = logging.getLogger(__name__)
 
 KIND_RGB = {"men": (1.0, 0.2, 0.2), "kote": (1.0, 0.9, 0.1), "do": (0.2, 0.4, 1.0),
             "marker": (0.1, 0.9, 0.3)}
+#: Radius of the outline drawn around each kind [m]: the scene's sizes (a kind
+#: of the user's own gets OTHER_RADIUS_M).
+KIND_RADIUS_M = {"men": MEN_RADIUS_M, "kote": KOTE_RADIUS_M, "do": DO_RADIUS_M,
+                 "marker": MARKER_RADIUS_M}
+OTHER_RADIUS_M = 0.03
 
 
 def add_subparser(subparsers, name: str = "perceive", help: str = "") -> None:
@@ -55,8 +77,6 @@ def add_subparser(subparsers, name: str = "perceive", help: str = "") -> None:
 # --------------------------------------------------------------------------
 def load_camera_scenario(path: str, folder: str | None = None):
     """The scenario with a camera: SimCamera when it has none; ReplayCamera(folder) if given."""
-    from shunjun_drake.camera.config import NoCamera, ReplayCamera, SimCamera
-    from shunjun_drake.station.scenario import load_scenario
     scenario = load_scenario(path)
     if folder:
         scenario.camera = ReplayCamera(folder=str(folder))
@@ -66,7 +86,6 @@ def load_camera_scenario(path: str, folder: str | None = None):
 
 
 def _detector_config(args):
-    from shunjun_drake.perception import DetectorConfig, load_detector_config
     cfg = load_detector_config(args.detector) if args.detector else DetectorConfig()
     if args.kinds:
         cfg.kinds = [k.strip() for k in args.kinds.split(",") if k.strip()]
@@ -76,11 +95,6 @@ def _detector_config(args):
 
 def take_snapshot(scenario, config=None):
     """(frame, targets, X_WC) of the scenario's camera at t = 0 (or the first replay frame)."""
-    from pydrake.systems.analysis import Simulator
-
-    from shunjun_drake.camera.sources import make_camera_scene
-    from shunjun_drake.perception import detect_targets
-    from shunjun_drake.station.scenario import controller_robot
     diagram, _ = make_camera_scene(scenario)
     context = diagram.CreateDefaultContext()
     Simulator(diagram, context).Initialize()
@@ -93,19 +107,16 @@ def take_snapshot(scenario, config=None):
 
 def draw_snapshot(frame, targets, path, *, color_intrinsics, title: str = "") -> Path:
     """PNG of the colour image with each target's centre and outline projected on it."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Circle
     K = color_intrinsics
-    fig, axes = plt.subplots(1, 2, figsize=(13, 5))
+    fig = Figure(figsize=(13, 5))
+    axes = fig.subplots(1, 2)
     axes[0].imshow(frame.color)
     for t in targets:
         x, y, z = t.position_C
         if z <= 0:
             continue
         u, v = K.fx * x / z + K.cx, K.fy * y / z + K.cy
-        radius_m = {"men": 0.045, "kote": 0.03, "do": 0.06, "marker": 0.015}.get(t.kind, 0.03)
+        radius_m = KIND_RADIUS_M.get(t.kind, OTHER_RADIUS_M)
         col = KIND_RGB.get(t.kind, (1, 1, 1))
         axes[0].add_patch(Circle((u, v), K.fx * radius_m / z, fill=False, lw=2, color=col))
         axes[0].plot(u, v, "+", color=col, ms=12, mew=2)
@@ -120,16 +131,12 @@ def draw_snapshot(frame, targets, path, *, color_intrinsics, title: str = "") ->
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp, dpi=80)
-    plt.close(fig)
     os.replace(tmp, path)
     return path
 
 
 def show_in_meshcat(meshcat, frame, targets, X_WC, *, prefix: str = "perception") -> None:
     """The cloud (in C, placed at X_WC) and a sphere per target."""
-    from pydrake.geometry import Rgba, Sphere
-    from pydrake.math import RigidTransform
-    from pydrake.perception import BaseField, Fields, PointCloud
     cloud = frame.point_cloud_C.reshape(-1, 6)
     ok = np.isfinite(cloud[:, :3]).all(axis=1)
     pc = PointCloud(int(ok.sum()), Fields(BaseField.kXYZs | BaseField.kRGBs))
@@ -144,8 +151,6 @@ def show_in_meshcat(meshcat, frame, targets, X_WC, *, prefix: str = "perception"
 
 
 def _snapshot(args) -> int:
-    from shunjun_drake.camera.config import ReplayCamera
-    from shunjun_drake.camera.sources import color_intrinsics, load_recording
     scenario = load_camera_scenario(args.scenario, args.folder)
     cfg = _detector_config(args)
     frame, targets, X_WC = take_snapshot(scenario, cfg)
@@ -161,7 +166,6 @@ def _snapshot(args) -> int:
               f"{1e3 * t.fit_rms_m:.1f} mm")
     print(f"wrote {out}")
     if args.html or args.meshcat:
-        from pydrake.geometry import StartMeshcat
         meshcat = StartMeshcat()
         show_in_meshcat(meshcat, frame, targets, X_WC)
         if args.html:
@@ -178,10 +182,6 @@ def _snapshot(args) -> int:
 
 def record_frames(scenario, folder, n: int) -> int:
     """Simulate the scenario's camera for n frames and save them; returns frames written."""
-    from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import DiagramBuilder
-
-    from shunjun_drake.camera.sources import FrameRecorder, RecordingWriter, make_camera_scene
     scene, camera = make_camera_scene(scenario)
     builder = DiagramBuilder()
     builder.AddSystem(scene)
@@ -199,7 +199,6 @@ def record_frames(scenario, folder, n: int) -> int:
 
 
 def _record(args) -> int:
-    from shunjun_drake.errors import ConfigError
     if args.n < 1:
         raise ConfigError(f"-n {args.n}: record at least 1 frame")
     scenario = load_camera_scenario(args.scenario, args.folder)
