@@ -1,4 +1,9 @@
-"""IcsServoInterface in Drake diagrams, against the pty emulator."""
+"""IcsServoInterface in Drake diagrams, against the pty emulator.
+
+The emulated servos move in simulation time (a SteppedClock that follows the
+Simulator), so what they report does not depend on how fast the machine runs
+the loop; the reply margin is one a busy machine meets.
+"""
 
 import math
 
@@ -15,15 +20,19 @@ from shunjun_drake.ics.interface import IcsServoInterface, add_ics_servo_interfa
 from shunjun_drake.robot import nominal
 from shunjun_drake.servo_status import ServoStatus
 
+#: reply margin [s]: long enough for a loaded machine to answer in (every injected
+#: silence costs one margin per attempt, so not longer)
+MARGIN_S = 0.05
+
 
 @pytest.fixture
-def emu():
-    with IcsEmulator() as e:
+def emu(stepped_clock):
+    with IcsEmulator(clock=stepped_clock) as e:
         yield e
 
 
 def _cfg(emu, **kw):
-    kw.setdefault("timeout_s", 0.003)
+    kw.setdefault("timeout_s", MARGIN_S)
     kw.setdefault("soft_start_ramp_s", 0.0)
     return IcsServos(port=emu.port, **kw)
 
@@ -43,6 +52,7 @@ def _rig(emu, source, cfg=None, bus=None):
         b.Connect(ics.GetOutputPort(name), logs[name].get_input_port())
     d = b.Build()
     sim = Simulator(d)
+    emu.clock.follow(sim)
     return sim, ics, logs
 
 
@@ -78,7 +88,6 @@ def test_tracks_a_trajectory_within_servo_speed(emu):
     traj = PiecewisePolynomial.FirstOrderHold(ts, Q)
     cfg = _cfg(emu)
     sim, ics, logs = _rig(emu, TrajectorySource(traj), cfg)
-    sim.set_target_realtime_rate(1.0)
     sim.AdvanceTo(1.0)
     st = _status(sim, ics)
     assert st.backend == "ics" and st.mode == "running" and st.last_error == ""
@@ -89,8 +98,7 @@ def test_tracks_a_trajectory_within_servo_speed(emu):
     mid = (t > 0.3) & (t < 0.58)
     q_des = np.array([traj.value(x).ravel() for x in t[mid]]).T
     np.testing.assert_allclose(qm[:, mid], q_des, atol=0.08)
-    # the step is slewed no faster than each servo's rated speed (over 0.1 s
-    # windows: the emulator moves by wall-clock time, the log is in sim time)
+    # the step is slewed no faster than each servo's rated speed (over 0.1 s windows)
     w = 10
     rates = np.abs(qm[:, w:] - qm[:, :-w]) / (t[w:] - t[:-w])[None, :]
     speeds = np.array(RATED_SPEED_RAD_S)
@@ -165,8 +173,6 @@ def test_fault_policy_hold_then_safe_stop(emu, policy):
     sim.AdvanceTo(0.04)
     st = _status(sim, ics)
     assert st.mode == "holding" and "servo 2" in st.last_error
-    cmd = ics.GetOutputPort("position_commanded").Eval(ics.GetMyContextFromRoot(
-        sim.get_context()))
     sim.AdvanceTo(0.08)
     st = _status(sim, ics)
     assert st.mode == "running" and st.health[2].consecutive_failures == 0
@@ -192,7 +198,7 @@ def test_fault_policy_hold_then_safe_stop(emu, policy):
 
 def test_random_faults_never_crash_and_are_counted(emu):
     emu.fault_rate = 0.05
-    emu.late_s = 0.004
+    emu.late_s = 4 * MARGIN_S  # late: after the bus has given up on it
     cfg = _cfg(emu, max_consecutive_failures=1000)
     ts = np.linspace(0, 0.5, 6)
     Q = np.array([[0.5 + 0.3 * np.sin(6 * t), 0.2, 0.3, 0.1 * t, -0.1] for t in ts]).T
@@ -219,7 +225,8 @@ def test_station_real_matches_sim_ports(emu):
     station = pytest.importorskip("shunjun_drake.station")
     import pathlib
     real_yaml = pathlib.Path(__file__).resolve().parent.parent / "diagrams" / "real.yaml"
-    real = station.load_scenario(real_yaml, overrides=f"servos: !IcsServos {{port: {emu.port}}}")
+    real = station.load_scenario(real_yaml, overrides=f"servos: !IcsServos {{port: {emu.port}, "
+                                                      f"timeout_s: {MARGIN_S}}}")
     assert isinstance(real.servos, IcsServos) and real.servos.port == emu.port
     sim_scn = station.load_scenario(real_yaml.parent / "sim.yaml")
     d_real = station.make_station(real)
@@ -241,6 +248,7 @@ def test_station_real_matches_sim_ports(emu):
         assert ro[name] == so[name], name
     # and it runs against the emulator
     sim = Simulator(d_real)
+    emu.clock.follow(sim)
     d_real.get_input_port(d_real.GetInputPort("position").get_index()).FixValue(
         sim.get_mutable_context(), np.array(real.initial_position_rad))
     sim.AdvanceTo(0.05)

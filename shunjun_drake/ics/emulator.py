@@ -10,7 +10,9 @@ SC 5 on an ICS 3.5 servo, a malformed EEPROM image). Clients open
 Each :class:`EmulatedServo` moves toward its target no faster than its rated
 no-load speed (servos.md section 2) scaled by its speed parameter / 127, and
 does not move while free, so position replies track a trajectory the way the
-hardware does.
+hardware does. Motion follows the wall clock by default; ``clock`` can make it
+follow a simulation's time instead, so that tracking does not depend on how
+fast the host runs (reply delays stay wall-clock: they are what the bus waits for).
 
 Faults (:data:`FAULTS`) are injected on demand (:meth:`IcsEmulator.inject`)
 or at random with ``fault_rate`` drawn from a seeded ``np.random.Generator``;
@@ -36,6 +38,7 @@ import threading
 import time
 import tty
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -137,12 +140,15 @@ class IcsEmulator:
         wire_baudrate: when set, each reply waits for the wire time of the
             command's echo and the reply at this rate (11 bits per byte), as
             on the real line; None answers at once (fastest).
+        clock: the time the servos move by [s], read when a command is
+            answered (default: the wall clock, ``time.perf_counter``).
     """
 
     def __init__(self, servos: list[EmulatedServo] | None = None, *, fault_rate: float = 0.0,
                  fault_kinds=FAULTS, seed: int = 0, late_s: float = 0.05,
                  reply_delay_s: float = 0.0, eeprom_write_s: float = 0.5,
-                 id0_header_0x80: bool = False, wire_baudrate: int | None = None):
+                 id0_header_0x80: bool = False, wire_baudrate: int | None = None,
+                 clock: Callable[[], float] = time.perf_counter):
         self.servos: dict[int, EmulatedServo] = {}
         for s in (servos if servos is not None else default_servos()):
             self.servos[s.id] = s
@@ -157,6 +163,7 @@ class IcsEmulator:
         self.eeprom_write_s = eeprom_write_s
         self.id0_header_0x80 = id0_header_0x80
         self.wire_baudrate = wire_baudrate
+        self.clock = clock
         self.faults: collections.Counter = collections.Counter()
         self.commands = 0
         self._pending: collections.deque = collections.deque()  # (kind, servo_id or None)
@@ -309,14 +316,13 @@ class IcsEmulator:
 
     def _answer(self, c: bytes, out: bytearray) -> None:
         kind = c[0] & 0xE0
-        now = time.perf_counter()
         if kind == P.CMD_ID:
             return self._answer_id(c, out)
         sid = c[0] & 0x1F
         s = self.servos.get(sid)
         if s is None:
             return  # unknown ID: silence
-        s.advance(now)
+        s.advance(self.clock())
         delay = self.reply_delay_s
         if kind == P.CMD_POSITION:
             pos = (c[1] << 7) | c[2]
