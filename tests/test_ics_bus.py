@@ -18,25 +18,32 @@ from shunjun_drake.ics import protocol as P
 from shunjun_drake.ics.bus import IcsBus, find_adapter_ports, probe_baudrate
 from shunjun_drake.ics.emulator import FAULTS, EmulatedServo, IcsEmulator
 
+#: reply margin [s]: one a busy machine meets (each expected silence waits it out)
+MARGIN_S = 0.05
+#: a "late" reply comes this long after the command [s]: well after the bus gave up
+LATE_S = 5 * MARGIN_S
+
 
 @pytest.fixture
 def emu():
-    with IcsEmulator(eeprom_write_s=0.02, late_s=0.02) as e:
+    with IcsEmulator(eeprom_write_s=0.02, late_s=LATE_S) as e:
         yield e
 
 
 @pytest.fixture
 def bus(emu):
-    with IcsBus(emu.port, 1250000, timeout_s=0.004, retries=1) as b:
+    with IcsBus(emu.port, 1250000, timeout_s=MARGIN_S, retries=1) as b:
         yield b
 
 
 def test_position_transaction(emu, bus):
     emu.servos[2].position_ics = 7998.0
+    t0 = time.perf_counter()
     assert bus.set_position(2, 8000) == 7998
+    took = time.perf_counter() - t0
     h = bus.health(2)
     assert (h.transactions, h.retries, h.failures) == (1, 0, 0)
-    assert 0 < h.last_latency_s < 0.004
+    assert 0 < h.last_latency_s <= took  # (how fast: benchmarks/ics.py)
 
 
 def test_errors_subclass_builtins():
@@ -64,8 +71,8 @@ def test_unknown_id_times_out_with_advice(emu, bus):
     t0 = time.perf_counter()
     with pytest.raises(ServoTimeoutError, match="servo 9: position: no reply after the echo"):
         bus.set_position(9, 7500)
-    # 2 attempts x (6 bytes of wire time + 4 ms margin)
-    assert time.perf_counter() - t0 < 0.05
+    # 2 attempts, each waiting out the position margin (not the EEPROM one)
+    assert 2 * MARGIN_S <= time.perf_counter() - t0 < 2 * bus.eeprom_timeout_s
     h = bus.health(9)
     assert (h.transactions, h.retries, h.failures, h.consecutive_failures) == (1, 1, 1, 1)
 
@@ -141,19 +148,19 @@ def test_eeprom_write_is_verified(emu, bus):
 
 
 def test_id_read_and_write_single_servo():
-    with IcsEmulator([EmulatedServo(id=4)]) as e, IcsBus(e.port, 115200, timeout_s=0.01) as b:
+    with IcsEmulator([EmulatedServo(id=4)]) as e, IcsBus(e.port, 115200, timeout_s=MARGIN_S) as b:
         assert b.read_id() == 4
         assert b.write_id(9, settle_s=0.0) == 9
         assert b.scan(range(12)) == [9]
 
 
 def test_scan_and_probe(emu):
-    assert probe_baudrate(emu.port, ids=range(8), timeout_s=0.003) == (1250000, [0, 1, 2, 3, 4])
+    assert probe_baudrate(emu.port, ids=range(8), timeout_s=MARGIN_S) == (1250000, [0, 1, 2, 3, 4])
 
 
 def test_reopen_and_baud_switch_on_pty(emu):
     for baud in (1250000, 1250000, 625000, 115200, 115200):
-        with IcsBus(emu.port, baud, timeout_s=0.004) as b:
+        with IcsBus(emu.port, baud, timeout_s=MARGIN_S) as b:
             assert b.set_position(1, 7500) == 7500
             b.set_baudrate(625000)
             b.set_baudrate(1250000)
@@ -188,14 +195,15 @@ def test_permission_error_names_dialout_and_port():
 def test_any_pyserial_url_loop():
     # loop:// has no file descriptor: the pyserial read path. The echo comes
     # back, no servo answers.
-    with IcsBus("loop://", 115200, timeout_s=0.003) as b:
+    with IcsBus("loop://", 115200, timeout_s=MARGIN_S) as b:
         with pytest.raises(ServoTimeoutError, match="servo 2: position: no reply after the echo"):
             b.set_position(2, 7500)
         assert b.health(2).retries == 1
 
 
 def test_wire_time_is_modelled_on_request():
-    with IcsEmulator(wire_baudrate=115200) as e, IcsBus(e.port, 115200, timeout_s=0.003) as b:
+    with IcsEmulator(wire_baudrate=115200) as e, \
+            IcsBus(e.port, 115200, timeout_s=MARGIN_S) as b:
         t0 = time.perf_counter()
         for _ in range(20):
             b.set_position(1, 7500)
@@ -206,7 +214,7 @@ def test_wire_time_is_modelled_on_request():
 
 def test_closed_emulator_is_a_port_error():
     e = IcsEmulator().start()
-    b = IcsBus(e.port, 1250000, timeout_s=0.003)
+    b = IcsBus(e.port, 1250000, timeout_s=MARGIN_S)
     e.stop()
     with pytest.raises((ServoPortError, ServoTimeoutError)):
         b.set_position(1, 7500)
@@ -236,10 +244,24 @@ def test_thread_safety(emu, bus):
     assert sum(bus.health(i).failures for i in range(4)) == 0
 
 
-def _soak(n, seed):
+def test_a_late_reply_is_rejected_by_a_later_transaction(emu, bus):
+    """A reply that comes after the bus gave up lands in a later transaction, whose checks
+    reject it instead of taking it for that servo's answer."""
+    emu.late_s = 0.3
+    emu.inject("late", servo_id=3)
+    assert 7500 <= bus.set_position(3, 7600) <= 7600  # the first attempt is given up
+    # servo 9 is absent: its echo comes, then (within this margin) servo 3's late reply
+    with pytest.raises(ServoProtocolError, match="servo 9: bad reply to position: '03 "):
+        bus.transact(9, P.encode_position(9, 7500), 3,
+                     lambda r: P.decode_position_reply(9, r, bus.baudrate), "position",
+                     margin_s=2.0, retries=0)
+    assert bus.set_position(3, 7600) == 7600  # and the line is clean again
+
+
+def _soak(n, seed, late_s):
     limits = (5000, 10000)
-    with IcsEmulator(fault_rate=0.01, seed=seed, late_s=0.006) as e, \
-            IcsBus(e.port, 1250000, timeout_s=0.003, retries=2) as b:
+    with IcsEmulator(fault_rate=0.01, seed=seed, late_s=late_s) as e, \
+            IcsBus(e.port, 1250000, timeout_s=MARGIN_S, retries=2) as b:
         for sid in e.servos:
             b.set_limits(sid, *limits)
         rng = __import__("numpy").random.default_rng(seed)
@@ -272,22 +294,26 @@ def _check_soak(r, n):
     assert r["sent_outside"] == 0 and r["outside"] == []
     assert r["refused"] == r["expected_refused"]
     assert r["injected"] >= 0.004 * (n - r["refused"])
-    # every injected fault was seen by the bus; a late reply lands in a later
-    # attempt, where it can spoil one more or coincide with another fault
+    # every injected fault was seen by the bus; a late reply that lands in a later
+    # attempt can spoil one more or coincide with another fault
     assert r["injected"] - r["late"] <= r["detected"] <= r["injected"] + 3 * r["late"]
     assert r["detected"] >= 0.9 * r["injected"]
     assert r["failed"] <= r["injected"] // 20 + 2
 
 
 def test_soak_short():
+    # Late replies come after the run: in a short soak most of the time is spent waiting
+    # out faults' margins, and one landing in such a wait can pass for the missing
+    # reply, which would make the count a matter of timing (the landing itself:
+    # test_a_late_reply_is_rejected_by_a_later_transaction; the long soak lets them land).
     n = 2000
-    r = _soak(n, seed=3)
+    r = _soak(n, seed=3, late_s=60.0)
     _check_soak(r, n)
 
 
 @pytest.mark.slow
 def test_soak_100k():
     n = 100_000
-    r = _soak(n, seed=11)
+    r = _soak(n, seed=11, late_s=2 * MARGIN_S)
     _check_soak(r, n)
     assert r["kinds"] == set(FAULTS)

@@ -1,4 +1,8 @@
-"""The emulator on a real pty, driven with bare pyserial: bytes exactly as ics-protocol.md says."""
+"""The emulator on a real pty, driven with bare pyserial: bytes exactly as ics-protocol.md says.
+
+Reads wait for the bytes expected with a generous cap (a busy machine may be slow
+to answer); where silence is expected they then wait SILENCE_S for anything more.
+"""
 
 import time
 
@@ -10,18 +14,32 @@ from shunjun_drake.ics.emulator import EmulatedServo, IcsEmulator, default_servo
 
 H = bytes.fromhex
 
+#: how long a read waits where the test expects nothing (more) to come [s]
+SILENCE_S = 0.1
 
-def _xfer(port, tx: bytes, n: int, timeout=0.2) -> bytes:
+
+def _read(port, n: int, timeout=2.0, quiet_s=0.0) -> bytes:
+    """Read until n bytes came (or `timeout` [s] passed), then whatever else comes within
+    `quiet_s` [s]."""
     # (port opened with timeout=0 and never reconfigured: a pty refuses
     # pyserial's 8E1 settings again at an unchanged speed, section 12)
-    port.reset_input_buffer()
-    port.write(tx)
     rx = b""
     deadline = time.perf_counter() + timeout
     while len(rx) < n and time.perf_counter() < deadline:
         rx += port.read(n - len(rx))
         time.sleep(0.0002)
+    end = time.perf_counter() + quiet_s
+    while time.perf_counter() < end:
+        rx += port.read(256)
+        time.sleep(0.0002)
     return rx
+
+
+def _xfer(port, tx: bytes, n: int, **kw) -> bytes:
+    """Write tx on an emptied input buffer; _read what comes back."""
+    port.reset_input_buffer()
+    port.write(tx)
+    return _read(port, n, **kw)
 
 
 @pytest.fixture
@@ -61,11 +79,11 @@ def test_parameter_examples(emu, port):
 
 def test_silences(emu, port):
     # unknown ID: echo only
-    assert _xfer(port, H("89 3A 4C"), 6, timeout=0.05) == H("89 3A 4C")
+    assert _xfer(port, H("89 3A 4C"), 3, quiet_s=SILENCE_S) == H("89 3A 4C")
     # ICS 3.5 servo asked for SC 5: echo only
-    assert _xfer(port, H("A4 05"), 6, timeout=0.05) == H("A4 05")
+    assert _xfer(port, H("A4 05"), 2, quiet_s=SILENCE_S) == H("A4 05")
     # a current limit outside 1..63 is not a valid write
-    assert _xfer(port, H("C4 03 50"), 6, timeout=0.05) == H("C4 03 50")
+    assert _xfer(port, H("C4 03 50"), 3, quiet_s=SILENCE_S) == H("C4 03 50")
 
 
 def test_ics36_position_read():
@@ -91,7 +109,7 @@ def test_eeprom_read_and_write(emu, port):
     img.upper_limit_ics = 9000
     tx = P.encode_eeprom_write(1, img)
     t0 = time.perf_counter()
-    rx = _xfer(port, tx, 68, timeout=1.0)
+    rx = _xfer(port, tx, 68)
     assert rx == tx + H("41 00")
     assert time.perf_counter() - t0 >= 0.02  # an EEPROM write takes time
     # the new limit clamps targets
@@ -102,7 +120,7 @@ def test_eeprom_read_and_write(emu, port):
 def test_eeprom_write_with_bad_header_ignored(emu, port):
     tx = bytearray(P.encode_eeprom_write(1, P.EepromImage.from_nibbles(emu.servos[1].eeprom)))
     tx[3] = 0xB
-    assert _xfer(port, bytes(tx), 68, timeout=0.1) == bytes(tx)
+    assert _xfer(port, bytes(tx), len(tx), quiet_s=SILENCE_S) == bytes(tx)
 
 
 def test_0x0d_bytes_pass_unchanged(emu, port):
@@ -112,33 +130,35 @@ def test_0x0d_bytes_pass_unchanged(emu, port):
     assert rx == bytes((0x81, 62, 13, 0x01, 62, 13))
 
 
-def test_motion_is_speed_limited(emu, port):
+def test_motion_is_speed_limited(emu, port, stepped_clock):
+    emu.clock = stepped_clock  # the servos move by the time the test steps, not by read times
     s = emu.servos[0]  # KRS-6003RHV: 4.76 rad/s
-    def move_for_100_ms():
-        """(counts moved from 7500 toward 11000, seconds) over ~0.1 s."""
-        t0 = time.perf_counter()
+
+    def move_for(dt):
+        """Counts moved from 7500 toward 11000 in dt [s]."""
         _xfer(port, P.encode_position(0, 11000), 6)
-        time.sleep(0.1)
+        stepped_clock.t += dt
         rx = _xfer(port, P.encode_position(0, 11000), 6)
-        return P.decode_position_reply(0, rx[3:]) - 7500, time.perf_counter() - t0
+        return P.decode_position_reply(0, rx[3:]) - 7500
 
     _xfer(port, P.encode_position(0, 7500), 6)
-    moved, dt = move_for_100_ms()
-    assert moved == pytest.approx(4.76 * P.COUNTS_PER_RAD * dt, rel=0.05)
+    assert move_for(0.1) == pytest.approx(4.76 * P.COUNTS_PER_RAD * 0.1, abs=1)
     # a slower speed parameter slows it proportionally
     _xfer(port, P.encode_write(0, "speed", 32), 6)
     s.position_ics = 7500.0
-    moved, dt = move_for_100_ms()
-    assert moved == pytest.approx(4.76 * 32 / 127 * P.COUNTS_PER_RAD * dt, rel=0.05)
+    assert move_for(0.1) == pytest.approx(4.76 * 32 / 127 * P.COUNTS_PER_RAD * 0.1, abs=1)
 
 
 @pytest.mark.parametrize("kind", ["no_reply", "wrong_id", "corrupt_byte", "drop_byte", "late",
                                   "reset_free"])
 def test_injected_faults_on_the_wire(emu, port, kind):
     emu.servos[3].free = False
+    emu.late_s = 5 * SILENCE_S  # a late reply comes well after the read below stops
     emu.inject(kind, servo_id=3)
     good = H("83 3A 4C 03 3A 4C")
-    rx = _xfer(port, H("83 3A 4C"), 6, timeout=0.03)
+    # wait for the bytes this fault leaves, then for anything more
+    n = {"no_reply": 3, "reset_free": 3, "late": 3, "drop_byte": 5}.get(kind, 6)
+    rx = _xfer(port, H("83 3A 4C"), n, quiet_s=SILENCE_S)
     assert rx != good
     assert emu.faults[kind] == 1
     if kind == "no_reply" or kind == "reset_free" or kind == "late":
@@ -149,7 +169,8 @@ def test_injected_faults_on_the_wire(emu, port, kind):
         assert rx[:3] == H("83 3A 4C") and rx[3] != 0x03 and rx[3] & 0xE0 == 0
     if kind == "drop_byte":
         assert len(rx) == 5
-    time.sleep(0.06)
+    if kind == "late":
+        assert _read(port, 3) == good[3:]  # the reply does come, later
     assert _xfer(port, H("83 3A 4C"), 6) == good  # next one is clean
 
 
@@ -157,15 +178,21 @@ def test_pty_reopen_at_nonstandard_rate(emu):
     for baud in (1250000, 625000, 1250000):
         emu.reset_line()
         with serial.Serial(emu.port, baud, parity="E", timeout=0) as p:
-            assert _xfer(p, H("A4 02"), 5, timeout=0.2) == H("A4 02 24 02 7F")
+            assert _xfer(p, H("A4 02"), 5) == H("A4 02 24 02 7F")
 
 
 def test_random_faults_are_seeded():
+    # The draws depend on the commands answered, not on when: send one command at a
+    # time (the replies are not read), count once the emulator has stopped.
     counts = []
     for _ in range(2):
         with IcsEmulator(fault_rate=0.2, seed=7, late_s=0.001) as e, \
                 serial.Serial(e.port, 115200, parity="E", timeout=0) as p:
-            for _ in range(100):
-                _xfer(p, H("A1 01"), 5, timeout=0.003)
-            counts.append(dict(e.faults))
+            for k in range(100):
+                p.write(H("A1 01"))
+                end = time.monotonic() + 5.0
+                while e.commands <= k and time.monotonic() < end:
+                    time.sleep(0.0002)
+            assert e.commands == 100
+        counts.append(dict(e.faults))
     assert counts[0] == counts[1] and 10 <= sum(counts[0].values()) <= 35

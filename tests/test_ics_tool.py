@@ -1,4 +1,8 @@
-"""`shunjun servo ...` against the pty emulator."""
+"""`shunjun servo ...` against the pty emulator.
+
+Replies get a margin a busy machine meets: ANSWER for commands to servos that answer
+(waited out only if something fails), SCAN where absent IDs are tried (each waits it out).
+"""
 
 import json
 import subprocess
@@ -10,6 +14,9 @@ from shunjun_drake.cli import main
 from shunjun_drake.cli.servo import load_eeprom
 from shunjun_drake.ics import protocol as P
 from shunjun_drake.ics.emulator import EmulatedServo, IcsEmulator
+
+ANSWER = ["--timeout", "0.5"]
+SCAN = ["--timeout", "0.05"]
 
 
 @pytest.fixture
@@ -25,8 +32,8 @@ def run(capsys, *argv):
 
 
 def test_scan_get_set_move_free(emu, capsys):
-    p = ["--port", emu.port, "--timeout", "0.003"]
-    assert run(capsys, "scan", *p) == (0, "0 1 2 3 4\n", "")
+    assert run(capsys, "scan", "--port", emu.port, *SCAN) == (0, "0 1 2 3 4\n", "")
+    p = ["--port", emu.port, *ANSWER]
     rc, out, _ = run(capsys, "get", *p, "4", "stretch")
     assert rc == 0 and out == "servo 4: stretch 60\n"
     rc, out, _ = run(capsys, "set", *p, "4", "speed", "100")
@@ -42,7 +49,7 @@ def test_scan_get_set_move_free(emu, capsys):
 
 
 def test_limits_need_the_eeprom_flag_and_back_up(emu, capsys, tmp_path):
-    p = ["--port", emu.port, "--timeout", "0.003"]
+    p = ["--port", emu.port, *ANSWER]
     rc, _, err = run(capsys, "set", *p, "2", "limits", "4000", "11000")
     assert rc == 1 and "--write-eeprom" in err and emu.servos[2].lower_ics == 3500
     backup = tmp_path / "b.json"
@@ -57,7 +64,7 @@ def test_limits_need_the_eeprom_flag_and_back_up(emu, capsys, tmp_path):
 
 
 def test_eeprom_save_edit_write(emu, capsys, tmp_path):
-    p = ["--port", emu.port, "--timeout", "0.003"]
+    p = ["--port", emu.port, *ANSWER]
     f = tmp_path / "e.json"
     rc, out, _ = run(capsys, "eeprom", *p, "3", "--save", str(f))
     assert rc == 0 and "upper_limit_ics" in out
@@ -80,14 +87,14 @@ def test_eeprom_save_edit_write(emu, capsys, tmp_path):
 
 
 def test_set_id_refuses_several_servos(emu, capsys):
-    rc, _, err = run(capsys, "set-id", "--port", emu.port, "--timeout", "0.003", "9")
+    rc, _, err = run(capsys, "set-id", "--port", emu.port, *SCAN, "9")
     assert rc == 1 and "servos [0, 1, 2, 3, 4] answer" in err
     assert sorted(emu.servos) == [0, 1, 2, 3, 4]
 
 
 def test_set_id_single_servo(capsys):
     with IcsEmulator([EmulatedServo(id=4)]) as e:
-        rc, out, err = run(capsys, "set-id", "--port", e.port, "--timeout", "0.003", "9")
+        rc, out, err = run(capsys, "set-id", "--port", e.port, *SCAN, "9")
         assert rc == 0, err
         assert out == "servo 4 is now servo 9\n" and list(e.servos) == [9]
 
@@ -95,25 +102,25 @@ def test_set_id_single_servo(capsys):
 def test_bad_input_messages(emu, capsys, tmp_path):
     rc, _, err = run(capsys, "scan", "--port", str(tmp_path / "ttyUSB7"))
     assert rc == 1 and "--port" in err
-    rc, _, err = run(capsys, "get", "--port", emu.port, "--timeout", "0.003", "12", "speed")
+    rc, _, err = run(capsys, "get", "--port", emu.port, *SCAN, "12", "speed")
     assert rc == 1 and "servo 12" in err and "probe" in err
     # garbage on the line: every reply has a wrong ID
     emu.inject("wrong_id", count=10, servo_id=1)
-    rc, _, err = run(capsys, "get", "--port", emu.port, "--timeout", "0.003", "1", "speed")
+    rc, _, err = run(capsys, "get", "--port", emu.port, *ANSWER, "1", "speed")
     assert rc == 1 and "servo 1: bad reply" in err and "another talker" in err
-    rc, _, err = run(capsys, "get", "--port", emu.port, "--timeout", "0.003", "1", "position")
+    rc, _, err = run(capsys, "get", "--port", emu.port, *SCAN, "1", "position")
     assert rc == 1 and "ICS 3.5" in err
 
 
 def test_emulate_subcommand_prints_the_pty():
     proc = subprocess.Popen([sys.executable, "-m", "shunjun_drake.cli", "servo", "emulate",
-                             "--duration", "5"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             "--duration", "60"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     try:
         port = proc.stdout.readline().strip()
         assert port.startswith("/dev/pts/")
         from shunjun_drake.ics.bus import IcsBus
-        with IcsBus(port, 1250000, timeout_s=0.01) as bus:
+        with IcsBus(port, 1250000, timeout_s=0.1) as bus:
             assert bus.scan(range(6)) == [0, 1, 2, 3, 4]
     finally:
         proc.terminate()
