@@ -7,6 +7,12 @@ client do not share a GIL), then measures in the same run:
   6 read: echo + reply, full checks): median and p99 [us];
 * a bare pyserial write + read of the same 3/6 bytes on the same pty;
 * the five-servo update rate (five position transactions per update) [Hz];
+* how far past its deadline (wire time + margin) a transaction to an absent
+  servo returns: median and p99 [us];
+* `shunjun run --motion men` in real time against the emulator, whose servos
+  move by the wall clock: tracking error and the run's wall time (the tests
+  let the servos move in simulation time instead, so they do not depend on
+  how busy the machine is);
 * the wire-time limit at each ICS baud rate (11 bits per byte).
 
 Prints a table, then ONE JSON line last.
@@ -17,6 +23,7 @@ Prints a table, then ONE JSON line last.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import subprocess
 import sys
@@ -25,8 +32,11 @@ import time
 import numpy as np
 import serial
 
+from shunjun_drake.app.run import run
+from shunjun_drake.errors import ServoTimeoutError
 from shunjun_drake.ics import protocol as P
 from shunjun_drake.ics.bus import IcsBus
+from shunjun_drake.station.scenario import load_scenario
 
 
 def _bare(port: str, n: int) -> np.ndarray:
@@ -67,10 +77,41 @@ def _bus(port: str, n: int, n_updates: int) -> tuple[np.ndarray, float]:
     return out, rate
 
 
+def _overshoot(port: str, n: int, margin_s: float = 0.005) -> np.ndarray:
+    """Seconds past wire time + margin at which a position command to absent ID 9 returns."""
+    out = np.empty(n)
+    with IcsBus(port, 1250000, timeout_s=margin_s, retries=0) as bus:
+        limit = P.wire_time_s(6, 1250000) + margin_s
+        for k in range(n):
+            t0 = time.perf_counter()
+            try:
+                bus.set_position(9, 7500)
+            except ServoTimeoutError:
+                pass
+            out[k] = time.perf_counter() - t0 - limit
+    return out
+
+
+def _realtime_run(port: str, motion: str) -> dict:
+    """`shunjun run` figures for `motion` in real time on the emulator at `port`."""
+    scenario = load_scenario("real")
+    scenario = dataclasses.replace(scenario, servos=dataclasses.replace(scenario.servos,
+                                                                         port=port))
+    f = run(scenario, motion=motion)
+    return {"run_motion": motion, "run_mode": f["mode"], "run_duration_s": f["duration_s"],
+            "run_wall_s": f["wall_s"],
+            "run_max_error_within_delay_deg": f["max_error_within_delay_deg"],
+            "run_max_tracking_error_deg": f["max_tracking_error_deg"],
+            "run_median_tracking_error_deg": f["median_tracking_error_deg"],
+            "run_retries": sum(f["retries"]), "run_failures": sum(f["failures"])}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=20000, help="transactions per measurement")
     ap.add_argument("--updates", type=int, default=4000, help="five-servo updates")
+    ap.add_argument("--absent", type=int, default=200, help="transactions to an absent servo")
+    ap.add_argument("--motion", default="men", help="motion of the real-time run")
     args = ap.parse_args(argv)
 
     proc = subprocess.Popen([sys.executable, "-m", "shunjun_drake.cli", "servo", "emulate",
@@ -88,6 +129,8 @@ def main(argv=None) -> int:
             ours.append(o)
             rate = max(rate, r)
         bare, ours = np.concatenate(bare), np.concatenate(ours)
+        over = _overshoot(port, args.absent)
+        realtime = _realtime_run(port, args.motion)
     finally:
         proc.terminate()
         proc.wait(5)
@@ -101,6 +144,9 @@ def main(argv=None) -> int:
         "ratio_transaction_to_bare": round(float(np.median(ours) / np.median(bare)), 3),
         "update_rate_hz": round(rate, 1),
         "n_transactions": int(ours.size),
+        "absent_overshoot_median_us": round(float(np.median(over)) * us, 1),
+        "absent_overshoot_p99_us": round(float(np.percentile(over, 99)) * us, 1),
+        **realtime,
     }
     for b in P.BAUDRATES:
         t = P.wire_time_s(6, b)
