@@ -8,7 +8,6 @@ benchmark.
 """
 
 import logging
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +26,7 @@ from shunjun_drake.kinematics import forward_kinematics
 from shunjun_drake.robot import CHUDAN_RAD, RobotParams
 from shunjun_drake.station.builder import make_station
 from shunjun_drake.station.scenario import Scenario
+from shunjun_drake.visualization import frame_scene, save_page
 
 log = logging.getLogger(__name__)
 
@@ -175,9 +175,6 @@ def run_demo(scenario: Scenario, *, html: str | None = None, poses: int = 50,
     figures = run_match_demo(scenario, options=options, meshcat=meshcat,
                              workdir=Path(workdir) if workdir else None, progress=progress)
     if html and meshcat is not None:
-        path = Path(html)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(meshcat.StaticHtml())
-        os.replace(tmp, path)
-        figures["html"] = str(path)
+        frame_scene(meshcat, opponent=scenario.opponent)
+        figures["html"] = str(save_page(meshcat, html))
     return figures

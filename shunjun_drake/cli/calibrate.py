@@ -96,11 +96,15 @@ def _solve(args: argparse.Namespace) -> int:
 
         from shunjun_drake.calibration import samples_to_arrays
         from shunjun_drake.calibration.report import show_in_meshcat
+        from shunjun_drake.kinematics import forward_kinematics
         from shunjun_drake.scene.models import X_WA
+        from shunjun_drake.visualization import frame_scene, save_page
         meshcat = StartMeshcat()
         q, m = samples_to_arrays(samples)
         show_in_meshcat(meshcat, result, q, m, X_WA=X_WA)
-        Path(args.html).write_text(meshcat.StaticHtml())
+        tips_A = forward_kinematics(q, robot.lengths3_m, robot.offsets)[0][:, 5]
+        frame_scene(meshcat, X_WA=X_WA, points_W=(X_WA @ tips_A.T).T)  # every marker in view
+        save_page(meshcat, args.html)
         print(f"wrote {args.html}")
     return 0
 

@@ -161,10 +161,13 @@ def _snapshot(args) -> int:
     print(f"wrote {out}")
     if args.html or args.meshcat:
         from pydrake.geometry import StartMeshcat
+
+        from shunjun_drake.visualization import frame_scene, save_page
         meshcat = StartMeshcat()
         show_in_meshcat(meshcat, frame, targets, X_WC)
+        frame_scene(meshcat, opponent=scenario.opponent)
         if args.html:
-            Path(args.html).write_text(meshcat.StaticHtml())
+            save_page(meshcat, args.html)
             print(f"wrote {args.html}")
         if args.meshcat:
             input(f"Meshcat at {meshcat.web_url()}; press Enter to quit ")

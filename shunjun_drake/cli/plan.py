@@ -45,6 +45,7 @@ def _cli(args: argparse.Namespace) -> int:
         from pydrake.systems.framework import DiagramBuilder
 
         from shunjun_drake.scene.placement import add_scene
+        from shunjun_drake.visualization import frame_scene, save_page
         builder = DiagramBuilder()
         plant, sg = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)
         add_scene(plant, robot=robot, opponent=scene.OpponentPlacement())
@@ -57,8 +58,8 @@ def _cli(args: argparse.Namespace) -> int:
                            plan.postures_servo[2] + robot.offsets)
         diagram.ForcedPublish(ctx)
         show_plan(meshcat, model, plan)
-        with open(args.html, "w") as f:
-            f.write(meshcat.StaticHtml())
+        frame_scene(meshcat, X_WA=model.X_WA, opponent=scene.OpponentPlacement())
+        save_page(meshcat, args.html)
     fig = {k: v for k, v in plan.figures.items() if isinstance(v, (int, float, str))}
     fig.update(warm_up_ms=round(warm_s * 1e3, 1), technique=args.technique, side=plan.side,
                contact_time_s=plan.contact_time_s,
