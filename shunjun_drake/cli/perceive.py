@@ -35,6 +35,7 @@ from shunjun_drake.scene.arm import MARKER_RADIUS_M
 from shunjun_drake.scene.opponent import DO_RADIUS_M, KOTE_RADIUS_M, MEN_RADIUS_M
 from shunjun_drake.station.camera import make_camera_scene
 from shunjun_drake.station.scenario import controller_robot, load_scenario
+from shunjun_drake.visualization import frame_scene, save_page
 
 log = logging.getLogger(__name__)
 
@@ -168,8 +169,9 @@ def _snapshot(args) -> int:
     if args.html or args.meshcat:
         meshcat = StartMeshcat()
         show_in_meshcat(meshcat, frame, targets, X_WC)
+        frame_scene(meshcat, opponent=scenario.opponent)
         if args.html:
-            Path(args.html).write_text(meshcat.StaticHtml())
+            save_page(meshcat, args.html)
             print(f"wrote {args.html}")
         if args.meshcat:
             input(f"Meshcat at {meshcat.web_url()}; press Enter to quit ")
