@@ -7,7 +7,7 @@ technique's strike at the previous placement, as the StrikePlanner starts from
 its last strike), IK success rate, and the
 time to the strike against
 (a) the rest-to-rest per-joint bang-bang bound for the same postures
-    (home -> wind-up -> strike, stopping at the wind-up; timing.swing_trajectory
+    (home -> wind-up -> strike, stopping at the wind-up; path.swing_trajectory
     is its exact reference); the plans themselves are timed by toppra (the default
     parametriser) on the "through" or "synchronized" path geometry;
 (b) the servo-native script: each posture sent as one step to the sim servos
@@ -30,9 +30,11 @@ import numpy as np
 
 from shunjun_drake import scene
 from shunjun_drake.planning.model import PlanningModel
-from shunjun_drake.planning.planner import StrikePlan as Plan
-from shunjun_drake.planning.planner import StrikeRequest, Unreachable, try_plan_strike, warm_up
-from shunjun_drake.planning.timing import DrakeToppraParametrizer, ToppraParametrizer, make_path
+from shunjun_drake.planning.path import make_path
+from shunjun_drake.planning.planner import try_plan_strike, warm_up
+from shunjun_drake.planning.strike import StrikePlan as Plan
+from shunjun_drake.planning.strike import StrikeRequest, Unreachable
+from shunjun_drake.planning.timing import DrakeToppraParametrizer, ToppraParametrizer
 from shunjun_drake.planning.waypoints import load_waypoints
 from shunjun_drake.robot import seed_measured
 from shunjun_drake.rules import TECHNIQUE_TARGET
@@ -71,14 +73,14 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
     # the neighbouring placement's (the grid is walked in order).
     waypoints = load_waypoints(robot=robot)
     previous = {}
-    # Warm up (imports toppra and loads the kernels once, as the StrikePlanner and the
+    # Warm up (loads the kernels and fills the caches once, as the StrikePlanner and the
     # demo do before the match).
     warm_up(PlanningModel(robot), waypoints)
     models = [PlanningModel(robot, opponent=placement) for placement in grid]
     pass_medians = []
-    for k in range(1 if quick else PASSES):
+    for _ in range(1 if quick else PASSES):
         pass_latency = []
-        for placement, model in zip(grid, models):
+        for model in models:
             for tech in TECHNIQUES:
                 C = model.target_centre_O_to_A(TECHNIQUE_TARGET[tech])
                 t0 = time.perf_counter()

@@ -18,6 +18,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
 
+from shunjun_drake.planning.strike import StrikeRequest
 from shunjun_drake.rules import TECHNIQUE_TARGET, Attack, MatchRules, allowed_techniques
 
 
@@ -59,8 +60,6 @@ class StrikeSelector(LeafSystem):
     def __init__(self, rules: MatchRules | None = None, *, seed: int = 0,
                  period_s: float = 0.1, rest_s: float = 0.2, start_s: float = 0.0):
         super().__init__()
-        from shunjun_drake.planning.planner import StrikeRequest
-        self._Request = StrikeRequest
         self._rules = (rules or MatchRules()).validate()
         self._seed = seed
         self._rest_s = rest_s
@@ -101,7 +100,7 @@ class StrikeSelector(LeafSystem):
         if pick is None:
             return EventStatus.DidNothing()
         technique, kind = pick
-        request = self._Request(technique=technique,
+        request = StrikeRequest(technique=technique,
                                 target_A=[float(v) for v in seen[kind].position_A],
                                 request_id=s.request.request_id + 1)
         # Count the arm busy from now, so the next choice waits for this strike.

@@ -1,37 +1,50 @@
 """Strike planner: IK, waypoints, timing, the planner system, strikes in the simulated station."""
 
+import copy
 import math
 
 import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
+from pydrake.geometry import Box
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource
+from pydrake.trajectories import PiecewisePolynomial
 
 from shunjun_drake import scene
 from shunjun_drake.errors import ConfigError, UnreachableTargetError
 from shunjun_drake.hits import classify_strike
 from shunjun_drake.kinematics import forward_kinematics
+from shunjun_drake.planning.broad_phase import path_pairs
+from shunjun_drake.planning.certify import certify, deepest_penetration, limit_report
+from shunjun_drake.planning.collision import PathCollisionError, check_collisions
+from shunjun_drake.planning.ik import _verify
+from shunjun_drake.planning.ik_problem import IkOptions, aimed_distance_m
+from shunjun_drake.planning.kernels import corner_steps
 from shunjun_drake.planning.model import PlanningModel
-from shunjun_drake.planning.planner import (
+from shunjun_drake.planning.path import (
+    bangbang_time,
+    make_path,
+    rest_to_rest_bound,
+    swing_path,
+    swing_trajectory,
+)
+from shunjun_drake.planning.planner import _spec_variants, plan_strike, try_plan_strike
+from shunjun_drake.planning.spline import HermiteSpline
+from shunjun_drake.planning.strike import (
     InvalidTargetError,
-    StrikePlanner,
+    PlannerOptions,
     StrikeRequest,
     StrikeUnreachableError,
     Unreachable,
-    plan_strike,
-    try_plan_strike,
 )
-from shunjun_drake.planning.timing import (
-    DrakeToppraParametrizer,
-    ToppraParametrizer,
-    bangbang_time,
-    limit_report,
-    make_path,
-)
+from shunjun_drake.planning.system import PlannerStatus, StrikePlanner
+from shunjun_drake.planning.techniques import technique_spec
+from shunjun_drake.planning.timing import DrakeToppraParametrizer, ToppraParametrizer
 from shunjun_drake.planning.waypoints import load_waypoints
-from shunjun_drake.robot import seed_measured
+from shunjun_drake.robot import CHUDAN_RAD, seed_measured
+from shunjun_drake.rules import TECHNIQUE_TARGET
 from shunjun_drake.station.builder import make_station
 from shunjun_drake.station.scenario import Scenario
 
@@ -47,7 +60,6 @@ def target(model, technique):
 
 def test_waypoints_load_and_validate():
     wp = load_waypoints(robot=seed_measured())
-    from shunjun_drake.robot import CHUDAN_RAD
     np.testing.assert_allclose(wp.home_posture, CHUDAN_RAD)
     for tech in ("do", "kote"):
         for side in wp.sides(tech):
@@ -79,8 +91,6 @@ def test_men_posture_hits_the_aim(model):
 def test_swing_goes_no_deeper_than_the_aim(model, technique):
     """The valid part never goes into the target deeper than the aimed depth + 4 mm
     along the swing (a tsuki is a thrust: it does not sweep through the men first)."""
-    from shunjun_drake.planning.planner import PlannerOptions, deepest_penetration
-    from shunjun_drake.planning.timing import HermiteSpline
     plan = plan_strike(StrikeRequest(technique, list(target(model, technique)), request_id=1),
                        model=model)
     opts = PlannerOptions()
@@ -251,8 +261,6 @@ def placement_for_target(technique, target_A, model):
 @pytest.mark.parametrize("technique", ["men", "kote", "do", "tsuki"])
 def test_reachable_targets_from_sampled_postures_all_plan(model, technique):
     """Targets made by FK from valid strike postures (cones, clearance, limits) all plan."""
-    from shunjun_drake.planning.ik import IkOptions, _verify, aimed_distance_m
-    from shunjun_drake.planning.techniques import technique_spec
     wp = load_waypoints()
     robot = model.robot
     side = wp.sides(technique)[0]
@@ -308,9 +316,6 @@ def test_unknown_side_names_choices(model):
 
 
 def test_infeasible_limits_are_refused():
-    from pydrake.trajectories import PiecewisePolynomial
-
-    from shunjun_drake.planning.timing import certify
     r = seed_measured()
     wp = load_waypoints()
     P = np.array([wp.home_posture, wp.posture("windup_front")])
@@ -328,14 +333,12 @@ def test_toppra_on_the_synchronized_path_reaches_the_bound():
     """toppra (the default) on the synchronised bang-bang geometry times the swing within
     2 % of that geometry's exact bang-bang timing (and 5 % of the rest-to-rest bound),
     and a dense check finds every limit kept."""
-    from shunjun_drake.planning.timing import certify, rest_to_rest_bound, swing_path
     r = seed_measured()
     wp = load_waypoints()
     P = np.array([wp.home_posture, wp.posture("windup_right45"), wp.posture("windup_left45")])
     v, a = r.velocity_limit, r.acceleration_limit
     path = swing_path(P, v, a, geometry="synchronized")
     traj, rep = certify(ToppraParametrizer().parametrize(path, v, a), r.lower, r.upper, v, a)
-    from shunjun_drake.planning.timing import swing_trajectory
     exact = swing_trajectory(P, v, a).end_time()     # the same geometry's own exact timing
     # TOPP-RA's grid costs ~1.4 % with points beside the kinks (~5 % without them)
     assert traj.end_time() <= 1.02 * exact
@@ -358,7 +361,6 @@ def test_plans_are_timed_by_toppra(model):
 
 
 def test_swing_is_exactly_bangbang_and_within_limits():
-    from shunjun_drake.planning.timing import rest_to_rest_bound, swing_trajectory
     r = seed_measured()
     wp = load_waypoints()
     P = np.array([wp.home_posture, wp.posture("windup_right45"), wp.posture("windup_left45")])
@@ -376,8 +378,6 @@ def test_path_check_agrees_with_dense_scene_graph_queries(model, technique):
     """The FK-bounded coarse/fine path check passes only paths that a SceneGraph query at
     every millisecond finds clear, and refuses the same path once the target counts as
     an obstacle (the strike touches it)."""
-    from shunjun_drake.planning.timing import HermiteSpline, PathCollisionError, check_collisions
-    from shunjun_drake.rules import TECHNIQUE_TARGET
     plan = plan_strike(StrikeRequest(technique, list(target(model, technique)), request_id=1),
                        model=model)
     name = TECHNIQUE_TARGET[technique]
@@ -399,8 +399,6 @@ def test_path_check_bounds_are_conservative(model, rng):
     bounding-volume distance of every watched pair is at most SceneGraph's distance,
     and the pairs it does not watch stay apart over the whole shoulder range and at
     random postures."""
-    from shunjun_drake.planning.kernels import corner_steps
-    from shunjun_drake.planning.timing import path_pairs
     index, body, _, _ = model.geometry_spheres()
     corners = model.geometry_corners()
     gids = sorted(index, key=index.get)
@@ -454,7 +452,6 @@ def test_path_check_bounds_are_conservative(model, rng):
         for ids in safe:
             assert query.ComputeSignedDistancePairClosestPoints(*ids).distance >= 0.01
     # The corners are where the SceneGraph puts the geometry: its box's corners in A.
-    from pydrake.geometry import Box
     inspector = model.scene_graph.model_inspector()
     for g, gid in enumerate(gids):
         shape = inspector.GetShape(gid)
@@ -471,7 +468,6 @@ def test_a_thrust_tries_the_last_thrust_direction_first(model):
     """After a tsuki, the next one starts with the thrust direction nearest the last
     strike's shinai direction (the neighbouring target is most often struck the same
     way), and plans a valid thrust along it."""
-    from shunjun_drake.planning.planner import _spec_variants
     first = plan_strike(StrikeRequest("tsuki", list(target(model, "tsuki")), request_id=1),
                         model=model)
     axis = np.asarray(first.figures["thrust_axis_A"])
@@ -488,7 +484,6 @@ def test_a_thrust_tries_the_last_thrust_direction_first(model):
 def test_planner_waits_for_a_request(model):
     """request_id 0 (a StrikeRequest's default, the StrikeSelector's "nothing yet") plans
     nothing: the arm stays home and the planner is not busy."""
-    from shunjun_drake.planning.waypoints import load_waypoints
     builder = DiagramBuilder()
     planner = builder.AddSystem(StrikePlanner(model, warm=False))
     src = builder.AddSystem(ConstantValueSource(AbstractValue.Make(StrikeRequest())))
@@ -506,9 +501,6 @@ def test_planner_waits_for_a_request(model):
 def test_planner_state_copies_share_the_plan(model):
     """Drake copies the planner's state at every update: the (immutable) plan is shared,
     the warm-start table is not."""
-    import copy
-
-    from shunjun_drake.planning.planner import PlannerStatus
     plan = plan_strike(StrikeRequest("men", list(target(model, "men")), request_id=1),
                        model=model)
     status = PlannerStatus(1, True, "planned", plan, None, 0.0,

@@ -107,7 +107,7 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
     """
     from shunjun_drake.calibration import CameraToArm
     from shunjun_drake.perception.detector import TargetDetector
-    from shunjun_drake.planning.planner import StrikePlanner
+    from shunjun_drake.planning.system import StrikePlanner
     options = options or BoutOptions()
     if isinstance(scenario.camera, NoCamera):
         raise ConfigError("a bout decides from what the camera sees; the scenario has "

@@ -209,7 +209,7 @@ def sensing_margins(margin_m: float, dwell_s: float = 0.08) -> "PlannerOptions":
     the time-optimal swing by a few mm at the reversal, and a longer press
     lets them arrive.
     """
-    from shunjun_drake.planning.planner import PlannerOptions
+    from shunjun_drake.planning.strike import PlannerOptions
     base = PlannerOptions()
     return dataclasses.replace(
         base, path_clearance_m=max(base.path_clearance_m, margin_m),
@@ -224,7 +224,8 @@ def plan_match(model, targets_A: dict, techniques, rules: MatchRules, *,
 
     Returns (rows, the whole match as one servo-angle trajectory from chudan).
     """
-    from shunjun_drake.planning.planner import StrikeRequest, Unreachable, try_plan_strike
+    from shunjun_drake.planning.planner import try_plan_strike
+    from shunjun_drake.planning.strike import StrikeRequest, Unreachable
     rng = rng or np.random.default_rng(0)
     home = np.array(CHUDAN_RAD)
     pieces = [PiecewisePolynomial.ZeroOrderHold([0.0, rest_s], np.array([home, home]).T)]
@@ -363,7 +364,7 @@ def run_match_demo(scenario: Scenario, *, options: DemoOptions | None = None, me
     model = PlanningModel(cal.robot, opponent=placement,
                           camera_pose=camera_pose_from(cal.calibration))
     from shunjun_drake.planning.planner import warm_up
-    say(f"    planner ready (first plan's imports and kernels: "
+    say(f"    planner ready (first plan's kernels and caches: "
         f"{warm_up(model, options=sensing_margins(options.margin_m)) * 1e3:.0f} ms)")
 
     rules = MatchRules(techniques=list(options.techniques)).validate()

@@ -34,7 +34,8 @@ def planned_strike(scenario: Scenario, technique: str):
     """The StrikePlan for `technique` at the scenario's opponent, in the controller's model
     (the calibration's camera pose for the camera's collision box, when calibrated)."""
     from shunjun_drake.planning.model import PlanningModel
-    from shunjun_drake.planning.planner import StrikeRequest, plan_strike, warm_up
+    from shunjun_drake.planning.planner import plan_strike, warm_up
+    from shunjun_drake.planning.strike import StrikeRequest
     from shunjun_drake.rules import TECHNIQUE_TARGET
     camera_pose = scenario.camera_pose
     if scenario.calibration:
@@ -44,7 +45,7 @@ def planned_strike(scenario: Scenario, technique: str):
     model = PlanningModel(controller_robot(scenario), opponent=scenario.opponent,
                           camera_pose=camera_pose)
     target = model.target_centre_O_to_A(TECHNIQUE_TARGET[technique])
-    warm_up(model)              # one-time imports first, so plan_ms is the plan's own time
+    warm_up(model)              # one-time costs first, so plan_ms is the plan's own time
     return plan_strike(StrikeRequest(technique, [float(v) for v in target], "", 1), model=model)
 
 

@@ -6,7 +6,14 @@ import argparse
 import json
 import logging
 
-from shunjun_drake.rules import TECHNIQUES
+from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+from pydrake.systems.framework import DiagramBuilder
+
+from shunjun_drake import scene
+from shunjun_drake.robot import resolve_robot
+from shunjun_drake.rules import TECHNIQUE_TARGET, TECHNIQUES
+from shunjun_drake.scene.placement import add_scene
 
 log = logging.getLogger(__name__)
 
@@ -25,26 +32,21 @@ def add_subparser(subparsers, name: str, help: str) -> None:
 
 
 def _cli(args: argparse.Namespace) -> int:
-    from shunjun_drake import scene
+    # Deferred: every `shunjun` command imports this module to register its parser, and
+    # the planner (toppra, the IK, the numba kernels) and matplotlib take ~1.5 s to import.
     from shunjun_drake.planning.model import PlanningModel
-    from shunjun_drake.planning.planner import StrikeRequest, plan_strike, warm_up
+    from shunjun_drake.planning.planner import plan_strike, warm_up
     from shunjun_drake.planning.show import plot_plan, show_plan
-    from shunjun_drake.robot import resolve_robot
-    from shunjun_drake.rules import TECHNIQUE_TARGET
+    from shunjun_drake.planning.strike import StrikeRequest
     robot = resolve_robot(args.robot)
     model = PlanningModel(robot, opponent=scene.OpponentPlacement())
-    warm_s = warm_up(model)        # one-time imports, so plan_ms is the plan's own time
+    warm_s = warm_up(model)        # one-time costs, so plan_ms is the plan's own time
     target = args.target or list(model.target_centre_O_to_A(TECHNIQUE_TARGET[args.technique]))
     plan = plan_strike(StrikeRequest(args.technique, list(target), args.side, 1), model=model)
     if args.plot:
         plot_plan(plan, robot, args.plot)
     if args.html:
-        from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role
         meshcat = Meshcat()
-        from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
-        from pydrake.systems.framework import DiagramBuilder
-
-        from shunjun_drake.scene.placement import add_scene
         builder = DiagramBuilder()
         plant, sg = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)
         add_scene(plant, robot=robot, opponent=scene.OpponentPlacement())

@@ -1,31 +1,15 @@
 """The strike posture by constrained inverse kinematics on the planning plant.
 
-`solve_strike_posture` poses one Drake `InverseKinematics` problem per start:
+`solve_strike_posture` solves the IK problem (ik_problem.py) from each start in
+turn, with the clearance as an active set: the problem is solved without it, and
+if that posture is clear it is the answer; else one `AddDistanceConstraint` per
+pair found near it (a cheap query each per iteration), adding pairs the re-check
+finds too close. Should that fail, `AddMinimumDistanceLowerBoundConstraint` over
+every pair at once, then the same from each start's no-clearance solution.
 
-* **on target** -- the target's centre C lies at the aimed distance from the
-  shinai's axis (`AddPointToLineDistanceConstraint`: target radius + shinai
-  radius - `depth_m`, so the contact registers in simulation), and the foot of
-  that distance lies on the valid part (`AddPositionConstraint` of C in the
-  shinai frame S: z within the valid part, C on the swing side -y of S). For
-  tsuki the tip itself sits `depth_m` inside the men, on the thrust line;
-* **technique** -- the shinai's direction and the swing side in cones
-  (`AddAngleBetweenVectorsConstraint`), and for cylinder targets a normal
-  perpendicular to the cylinder;
-* **clearance** -- from every pair the target's collision-filtered context
-  keeps (our stand, camera, floor, the opponent's non-target parts, the arm
-  itself; only the valid part may touch the target), as an active set: the
-  problem is solved without it, and if that posture is clear it is the answer;
-  else one `AddDistanceConstraint` per pair found near it (a cheap query each
-  per iteration), adding pairs the re-check finds too close. Should that fail,
-  `AddMinimumDistanceLowerBoundConstraint` over every pair at once;
-* joint limits (the plant's, i.e. the controller's servo limits + offsets);
-* cost: the seed's wrist term w (|wrist - C| - l*)^2, which keeps the wrist a
-  shinai's length from the target so the arm does not lunge, plus a small
-  pull toward the start posture.
-
-Every constraint carries a description, so a failure names what was
-infeasible. Each solution is re-checked with the package's own forward
-kinematics and a SceneGraph distance query before it is accepted.
+Each solution is re-checked with the package's own forward kinematics and a
+SceneGraph distance query before it is accepted; when none is, the problem is
+relaxed step by step to say which family of constraints is to blame.
 """
 
 from __future__ import annotations
@@ -36,63 +20,13 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue
-from pydrake.multibody.inverse_kinematics import InverseKinematics
-from pydrake.solvers import SnoptSolver, SolverOptions
 
 from shunjun_drake.kinematics import forward_kinematics
+from shunjun_drake.planning.ik_problem import IkOptions, aimed_distance_m, solve_once
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.techniques import TechniqueSpec, technique_spec
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class IkOptions:
-    """Tuning of the strike-posture IK (SI units)."""
-    # Aim this far into the target's surface, so the simulated contact registers [m].
-    depth_m: float = 0.003
-    # Allowed error of the aimed contact distance [m].
-    depth_tolerance_m: float = 0.001
-    # Keep the contact's foot this far from the tip [m] ...
-    tip_margin_m: float = 0.012
-    # ... and this far from where the valid part begins (the target's curvature
-    # must not reach the shaft) [m].
-    root_margin_m: float = 0.03
-    # How far off the swing plane the target's centre may sit, as a fraction of
-    # the contact distance (0.3 = 17 degrees).
-    lateral_fraction: float = 0.3
-    # Tsuki: the tip within this of the thrust line through the men's centre [m].
-    tsuki_lateral_m: float = 0.004
-    # Minimum distance to every obstacle (and between the arm's own links) [m].
-    clearance_m: float = 0.004
-    # Distance beyond the bound at which obstacles start to count [m].
-    influence_m: float = 0.02
-    # Weight of the seed's wrist term [1/m^2].
-    wrist_weight: float = 100.0
-    # Weight of the pull toward the start posture [1/rad^2].
-    posture_weight: float = 0.01
-    # Tsuki: weight of the pull of the twists (upper arm, forearm) toward 0, so the
-    # strike posture is a thrust in the arm's pitch plane, not a twisted reach
-    # round the side of the men [1/rad^2].
-    tsuki_twist_weight: float = 1.0
-    # Solve from at most this many starts.
-    max_starts: int = 6
-    # When no start converges clear, retry this many of them from their solution
-    # without the clearance constraint.
-    max_relaxed_starts: int = 6
-    # Rounds of the active-set clearance (each adds the pairs found too close).
-    active_set_rounds: int = 3
-    # ... each constraining the pairs nearer than the clearance plus this [m].
-    active_set_margin_m: float = 0.002
-    # SNOPT's major iteration limit per start (a good start converges in < 30).
-    major_iterations: int = 60
-    # Keep the strike posture this far inside the joint limits [rad].
-    limit_margin_rad: float = 0.02
-    # SNOPT's major optimality tolerance (the cost need not be polished).
-    optimality_tolerance: float = 1e-3
-    # Accept a solution whose constraint residuals re-check within this [m].
-    verify_tolerance_m: float = 0.002
 
 
 @dataclass
@@ -127,112 +61,26 @@ class IkFailure:
     solve_time_s: float = 0.0
 
 
-def aimed_distance_m(model: PlanningModel, spec: TechniqueSpec, options: IkOptions) -> float:
-    """Target centre to shinai axis (or tip) at the aimed contact [m]."""
-    R = model.shapes[spec.target].radius_m
-    if spec.contact == "tip":
-        return R - options.depth_m
-    return R + model.robot.shinai_radius_m - options.depth_m
-
-
-class _WristCost:
-    """The seed's w (|wrist - C| - l*)^2 with its analytic gradient (true angles).
-
-    The wrist depends on the first three joints only: with c_i, s_i of
-    theta_i, wrist = L01 (0, -s0, c0) + L23 Rx(theta0) (s1 s2, -c1 s2, c2).
-    Closed form in scalars, because SNOPT calls it at every iteration.
-    """
-
-    def __init__(self, model: PlanningModel, target_A, length_m: float, weight: float):
-        self._l01 = float(model.robot.upper_arm_m)
-        self._l23 = float(model.robot.lower_arm_m)
-        self._C = [float(v) for v in target_A]
-        self._l = float(length_m)
-        self._w = float(weight)
-
-    def wrist_and_jacobian(self, q):
-        c0, s0 = math.cos(q[0]), math.sin(q[0])
-        c1, s1 = math.cos(q[1]), math.sin(q[1])
-        c2, s2 = math.cos(q[2]), math.sin(q[2])
-        a, l = self._l01, self._l23
-        u0, u1, u2 = s1 * s2, -c1 * s2, c2
-        w = (l * u0, -a * s0 + l * (c0 * u1 - s0 * u2), a * c0 + l * (s0 * u1 + c0 * u2))
-        # d/dtheta0: rotate about x
-        d0 = (0.0, -a * c0 + l * (-s0 * u1 - c0 * u2), -a * s0 + l * (c0 * u1 - s0 * u2))
-        du1 = (c1 * s2, s1 * s2, 0.0)
-        d1 = (l * du1[0], l * (c0 * du1[1] - s0 * du1[2]), l * (s0 * du1[1] + c0 * du1[2]))
-        du2 = (s1 * c2, -c1 * c2, -s2)
-        d2 = (l * du2[0], l * (c0 * du2[1] - s0 * du2[2]), l * (s0 * du2[1] + c0 * du2[2]))
-        return w, (d0, d1, d2)
-
-    def value_and_gradient(self, q):
-        w, (d0, d1, d2) = self.wrist_and_jacobian(q)
-        r = (w[0] - self._C[0], w[1] - self._C[1], w[2] - self._C[2])
-        dist = max(math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2]), 1e-9)
-        e = dist - self._l
-        k = 2 * self._w * e / dist
-        g = np.array([k * (r[0] * d[0] + r[1] * d[1] + r[2] * d[2]) for d in (d0, d1, d2)]
-                     + [0.0, 0.0])
-        return self._w * e * e, g
-
-    def __call__(self, q):
-        if q.dtype == object:
-            f, g = self.value_and_gradient(ExtractValue(q).ravel())
-            return AutoDiffXd(f, g @ ExtractGradient(q))
-        return self.value_and_gradient(np.asarray(q, float))[0]
-
-
-def _add_constraints(ik: InverseKinematics, model: PlanningModel, spec: TechniqueSpec,
-                     target_A: np.ndarray, options: IkOptions, *, orientation: bool = True,
-                     collision: bool = True) -> None:
-    A, S = model.arm_base_frame, model.shinai_frame
-    robot = model.robot
-    L4, v = robot.wrist_to_tip_m, robot.valid_part_m
-    d = aimed_distance_m(model, spec, options)
-    tol = options.depth_tolerance_m
-    tag = f"{spec.technique}/{spec.side}"
-    if spec.contact == "tip":
-        lat = options.tsuki_lateral_m
-        b = ik.AddPositionConstraint(A, target_A, S, [-lat, -lat, L4 + d - tol],
-                                     [lat, lat, L4 + d + tol])
-        b.evaluator().set_description(f"{tag}: tip {d * 1e3:.1f} mm short of the men centre, "
-                                      f"on the thrust line")
-    else:
-        b = ik.AddPointToLineDistanceConstraint(A, target_A, S, [0, 0, L4], [0, 0, 1],
-                                                d - tol, d + tol)
-        b.evaluator().set_description(f"{tag}: shinai axis {d * 1e3:.1f} mm from the "
-                                      f"{spec.target} centre")
-        lat = options.lateral_fraction * d
-        z_lo = L4 - v + options.root_margin_m
-        z_hi = L4 - options.tip_margin_m
-        b = ik.AddPositionConstraint(A, target_A, S, [-lat, 0.5 * d, z_lo], [lat, d + tol, z_hi])
-        b.evaluator().set_description(f"{tag}: {spec.target} under the valid part, on the "
-                                      f"swing side")
-    if orientation:
-        b = ik.AddAngleBetweenVectorsConstraint(S, [0, 0, 1], A, list(spec.axis_A), 0.0,
-                                                math.radians(spec.axis_cone_deg))
-        b.evaluator().set_description(f"{tag}: shinai direction within {spec.axis_cone_deg} deg")
-        if spec.contact != "tip":
-            b = ik.AddAngleBetweenVectorsConstraint(S, [0, -1, 0], A, list(spec.normal_A), 0.0,
-                                                    math.radians(spec.normal_cone_deg))
-            b.evaluator().set_description(f"{tag}: strike side within {spec.normal_cone_deg} deg")
-            axis = model.target_axis_A(spec.target)
-            if axis is not None:
-                t = math.radians(spec.perpendicular_tolerance_deg)
-                b = ik.AddAngleBetweenVectorsConstraint(S, [0, -1, 0], A, list(axis),
-                                                        math.pi / 2 - t, math.pi / 2 + t)
-                b.evaluator().set_description(f"{tag}: lands on the side of the "
-                                              f"{spec.target} cylinder")
-    if collision:
-        b = ik.AddMinimumDistanceLowerBoundConstraint(options.clearance_m, options.influence_m)
-        b.evaluator().set_description(f"{tag}: clearance {options.clearance_m * 1e3:.0f} mm "
-                                      f"from obstacles and the arm itself")
-
-
 #: A solution SNOPT did not certify is still re-checked when every constraint holds
 #: to this (constraint units: m for distances, cosines for cones; 1e-3 ~ 2.6 deg at
 #: a 35 deg cone edge, less than the cones' own slack).
-_ACCEPT_TOLERANCE = 1e-3
+ACCEPT_TOLERANCE = 1e-3
+#: The re-check lets the joint angles pass their limits by this (solver rounding) [rad].
+LIMIT_TOLERANCE_RAD = 1e-7
+#: ... the contact distance be off by the constraint's own tolerance plus this [m] ...
+CONTACT_EDGE_SLACK_M = 5e-4
+#: ... the contact lie this far past either end of the valid part [m] ...
+VALID_PART_SLACK_M = 1e-3
+#: ... and the nearest pair come this much inside the clearance (the minimum-distance
+#: constraint's smoothing lets it) [m].
+CLEARANCE_SLACK_M = 1e-3
+#: The re-check lists every pair within this of each other (the active-set clearance
+#: reuses the list); none listed counts as this far [m].
+NEAR_PAIRS_M = 0.05
+#: A failure names the constraints violated by more than this (constraint units).
+DIAGNOSE_TOLERANCE = 1e-4
+#: A failure's relaxed problems are solved from this many of the starts.
+DIAGNOSE_STARTS = 3
 
 
 def _verify(model: PlanningModel, spec: TechniqueSpec, target_A, q_true, options: IkOptions):
@@ -257,63 +105,23 @@ def _verify(model: PlanningModel, spec: TechniqueSpec, target_A, q_true, options
     figures = dict(contact_point_A=contact, contact_from_tip_m=from_tip, contact_error_m=err,
                    axis_angle_deg=float(np.degrees(np.arccos(np.clip(
                        axis @ np.asarray(spec.axis_A), -1, 1)))))
-    if not (np.all(q_true >= model.lower_true - 1e-7) and np.all(q_true <= model.upper_true + 1e-7)):
+    tol = LIMIT_TOLERANCE_RAD
+    if not (np.all(q_true >= model.lower_true - tol) and np.all(q_true <= model.upper_true + tol)):
         return False, figures, "joint limits"
     # The constraint allows depth_tolerance_m; a solution on its edge is not a failure.
-    if err > max(options.verify_tolerance_m, options.depth_tolerance_m + 5e-4):
+    if err > max(options.verify_tolerance_m, options.depth_tolerance_m + CONTACT_EDGE_SLACK_M):
         return False, figures, f"contact distance off by {err * 1e3:.2f} mm"
-    if spec.contact != "tip" and not (robot.valid_part_m - 1e-3 >= from_tip >= -1e-3):
+    slack = VALID_PART_SLACK_M
+    if spec.contact != "tip" and not (robot.valid_part_m - slack >= from_tip >= -slack):
         return False, figures, f"contact {from_tip * 1e3:.0f} mm from the tip, off the valid part"
-    near = [(float(d), ids) for d, _, ids in model.close_pairs(q_true, spec.target, 0.05)]
-    dmin, ids = min(near, key=lambda p: p[0]) if near else (0.05, None)
+    near = [(float(d), ids) for d, _, ids in model.close_pairs(q_true, spec.target, NEAR_PAIRS_M)]
+    dmin, ids = min(near, key=lambda p: p[0]) if near else (NEAR_PAIRS_M, None)
     pair = model.pair_names(ids) if ids is not None else None
-    # near_pairs: every pair within 5 cm, for the active-set clearance to reuse.
+    # near_pairs: every pair within NEAR_PAIRS_M, for the active-set clearance to reuse.
     figures.update(min_clearance_m=dmin, clearance_pair=pair, near_pairs=near)
-    if dmin < options.clearance_m - 1e-3:
+    if dmin < options.clearance_m - CLEARANCE_SLACK_M:
         return False, figures, f"{pair} only {dmin * 1e3:.1f} mm apart"
     return True, figures, ""
-
-
-def _solve_once(model, spec, target_A, q0, options, *, orientation=True, collision=True,
-                cost=True, pairs=None, guess=None):
-    """One SNOPT solve (from `guess`, default q0; the posture term pulls toward q0).
-    collision: the minimum-distance constraint over every pair; or, with `pairs`
-    [(id a, id b)], one distance constraint per listed pair."""
-    ctx = model.plant_context(spec.target if (collision or pairs) else None)
-    ik = InverseKinematics(model.plant, ctx, with_joint_limits=False)
-    m = options.limit_margin_rad
-    ik.get_mutable_prog().AddBoundingBoxConstraint(
-        model.lower_true + m, model.upper_true - m, ik.q()).evaluator().set_description(
-        f"joint limits less {m} rad")
-    _add_constraints(ik, model, spec, target_A, options, orientation=orientation,
-                     collision=collision and pairs is None)
-    for ids in pairs or ():
-        a, b = model.pair_names(ids)
-        ik.AddDistanceConstraint(ids, options.clearance_m, np.inf).evaluator().set_description(
-            f"{spec.technique}/{spec.side}: {a} clear of {b} by "
-            f"{options.clearance_m * 1e3:.0f} mm")
-    prog = ik.get_mutable_prog()
-    q = ik.q()
-    if cost:
-        L4, v = model.robot.wrist_to_tip_m, model.robot.valid_part_m
-        d = aimed_distance_m(model, spec, options)
-        ell = L4 + d if spec.contact == "tip" else math.hypot(L4 - v / 2, d)
-        prog.AddCost(_WristCost(model, target_A, ell, options.wrist_weight), q).evaluator(
-        ).set_description("seed wrist term")
-        prog.AddQuadraticErrorCost(options.posture_weight * np.eye(len(q)), q0, q)
-        if spec.contact == "tip" and options.tsuki_twist_weight > 0:
-            W = np.zeros((len(q), len(q)))
-            W[1, 1] = W[3, 3] = options.tsuki_twist_weight
-            prog.AddQuadraticErrorCost(W, np.zeros(len(q)), q).evaluator().set_description(
-                "tsuki: twists toward 0")
-    guess = q0 if guess is None else guess
-    prog.SetInitialGuess(q, guess)
-    solver = SnoptSolver()
-    opts = SolverOptions()
-    opts.SetOption(solver.solver_id(), "Major iterations limit", options.major_iterations)
-    opts.SetOption(solver.solver_id(), "Major optimality tolerance", options.optimality_tolerance)
-    result = solver.Solve(prog, guess, opts)
-    return prog, result, result.GetSolution(q)
 
 
 def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side: str,
@@ -342,14 +150,14 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
             # The same problem without clearance first (~3 ms): its solution has the
             # shinai on the target, often folded into the arm or the stand, and the
             # clearance problem started there only has to back out of that.
-            _, relaxed, q_relaxed = _solve_once(model, spec, target_A, q0, options,
+            _, relaxed, q_relaxed = solve_once(model, spec, target_A, q0, options,
                                                 collision=False)
             if not relaxed.is_success():
                 attempts.append(dict(start=name, collision_constraint=False, success=False,
                                      why=str(relaxed.get_solution_result()), cost=math.nan))
                 return
             q0, name = q_relaxed, f"{name}+relaxed"
-        prog, result, q = _solve_once(model, spec, target_A, q0, options,
+        prog, result, q = solve_once(model, spec, target_A, q0, options,
                                       collision=collision)
         accept_if_ok(name, prog, result, q, collision)
 
@@ -359,7 +167,7 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
             last_prog, last_result = prog, result
         ok, figures = result.is_success(), {}
         why = str(result.get_solution_result())
-        if not ok and not result.GetInfeasibleConstraintNames(prog, _ACCEPT_TOLERANCE):
+        if not ok and not result.GetInfeasibleConstraintNames(prog, ACCEPT_TOLERANCE):
             ok = True          # met within the tolerance: the re-check decides
         if ok:
             ok, figures, why = _verify(model, spec, target_A, q, options)
@@ -388,7 +196,7 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
         pairs = near(q0, {})
         guess = q0
         if not pairs:
-            prog, relaxed, q_r = _solve_once(model, spec, target_A, q0, options,
+            prog, relaxed, q_r = solve_once(model, spec, target_A, q0, options,
                                              collision=False)
             ok, figures = accept_if_ok(f"{name} (clear unconstrained)", prog, relaxed, q_r,
                                        False)
@@ -397,7 +205,7 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
             pairs = near(q_r, figures)
             guess = q_r
         for _ in range(options.active_set_rounds):
-            prog, result, q = _solve_once(model, spec, target_A, q0, options, collision=True,
+            prog, result, q = solve_once(model, spec, target_A, q0, options, collision=True,
                                           pairs=sorted(pairs, key=lambda p: (p[0].get_value(),
                                                                              p[1].get_value())),
                                           guess=guess)
@@ -445,15 +253,14 @@ def _diagnose(model, spec, target_A, starts, options, prog, result, attempts, t0
     names = []
     if prog is not None and result is not None:
         try:
-            names = list(result.GetInfeasibleConstraintNames(prog, 1e-4))
+            names = list(result.GetInfeasibleConstraintNames(prog, DIAGNOSE_TOLERANCE))
         except RuntimeError:
             names = []
-    q0 = np.asarray(starts[0][1], float)
-    reason, message = "collision", ""
+    reason = "collision"
     for relaxed, label in (((False, False), "out_of_reach"), ((True, False), "orientation")):
         ok = False
-        for _, q_start in starts[:3]:
-            _, res, _ = _solve_once(model, spec, target_A, np.asarray(q_start, float), options,
+        for _, q_start in starts[:DIAGNOSE_STARTS]:
+            _, res, _ = solve_once(model, spec, target_A, np.asarray(q_start, float), options,
                                     orientation=relaxed[0], collision=relaxed[1], cost=False)
             if res.is_success():
                 ok = True
@@ -476,6 +283,5 @@ def _diagnose(model, spec, target_A, starts, options, prog, result, attempts, t0
                       f"struck only by touching an obstacle (clearance "
                       f"{options.clearance_m * 1e3:.0f} mm) from side {spec.side!r}"),
     }[reason]
-    del q0
     return IkFailure(spec.technique, spec.side, reason, message, names, attempts,
                      time.perf_counter() - t0)

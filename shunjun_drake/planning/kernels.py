@@ -1,4 +1,4 @@
-"""Compiled (numba) loops of the path collision check (timing.check_collisions).
+"""Compiled (numba) loops of the path collision check (collision.check_collisions).
 
 `corner_steps` bounds how far each arm geometry moves between dense samples;
 `pair_lower_bounds` bounds each watched pair's distance at one sample from

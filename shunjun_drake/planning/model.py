@@ -16,12 +16,15 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.geometry import CollisionFilterDeclaration, GeometrySet, Role
+from pydrake.geometry import Box, CollisionFilterDeclaration, Cylinder, GeometrySet, Role, Sphere
+from pydrake.math import RollPitchYaw
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.framework import DiagramBuilder
 
 from shunjun_drake import scene
-from shunjun_drake.robot import JOINT_NAMES, NUM_JOINTS, RobotParams
+from shunjun_drake.kinematics import forward_kinematics
+from shunjun_drake.planning.broad_phase import box_half_extents, path_pairs
+from shunjun_drake.robot import NUM_JOINTS, RobotParams
 from shunjun_drake.rules import TARGET_KINDS
 from shunjun_drake.scene.placement import CameraPose, add_scene
 
@@ -29,6 +32,23 @@ log = logging.getLogger(__name__)
 
 #: The targets a context can be filtered for; None is "touch nothing".
 TARGET_NAMES = TARGET_KINDS
+
+#: Added to every arm geometry's bounding sphere radius and box half extents, so the
+#: bounds hold through rounding [m].
+BOUND_PADDING_M = 1e-4
+#: The geometry centres must agree with the forward kinematics to this [m].
+CENTRE_AGREEMENT_M = 1e-9
+#: The centres are re-checked at the posture this fraction of the way from the lower
+#: to the upper joint limits (they are found at the middle).
+RECHECK_FRACTION = 0.3
+#: Pairs proven never nearer than this over the joint limits are not watched [m] ...
+NEVER_NEAR_M = 0.01
+#: ... within this many distance queries per pair (else the pair is watched).
+NEVER_NEAR_MAX_QUERIES = 100
+#: Random postures sampled to find the candidate pairs ...
+NEVER_NEAR_SAMPLES = 64
+#: ... those within this distance [m] in at least half of them.
+NEVER_NEAR_CANDIDATE_M = 0.05
 
 
 @dataclass(frozen=True)
@@ -49,7 +69,6 @@ def target_shapes() -> dict[str, TargetShape]:
         if part.kind == "sphere":
             out[part.name] = TargetShape("sphere", part.size[0])
         else:
-            from pydrake.math import RollPitchYaw
             axis = RollPitchYaw(part.rpy).ToRotationMatrix().matrix()[:, 2]
             out[part.name] = TargetShape("cylinder", part.size[0], part.size[1], tuple(axis))
     return out
@@ -118,7 +137,6 @@ class PlanningModel:
             self.geometry_spheres()
             self.arm_self_entries()
             self.geometry_corners()
-            from shunjun_drake.planning.timing import path_pairs
             for target in self._contexts:
                 path_pairs(self, target, self.arm_self_entries())
         except RuntimeError:
@@ -209,32 +227,6 @@ class PlanningModel:
             out.append((pair.distance, key, (pair.id_A, pair.id_B)))
         return out
 
-    def body_radii(self) -> np.ndarray:
-        """rho[k]: bound on the distance of any collision geometry of arm body k from the
-        body's origin (its joint) [m]. Every arm geometry sits on its body's z axis."""
-        if getattr(self, "_body_radii", None) is None:
-            from pydrake.geometry import Box, Cylinder, Sphere
-            inspector = self.scene_graph.model_inspector()
-            rho = np.zeros(NUM_JOINTS)
-            for gid in self.arm_geometries:
-                shape = inspector.GetShape(gid)
-                x = inspector.GetPoseInFrame(gid).translation()
-                if isinstance(shape, Cylinder):
-                    ext = np.hypot(abs(x[2]) + shape.length() / 2, shape.radius())
-                elif isinstance(shape, Box):
-                    ext = np.linalg.norm(np.abs(x) + 0.5 * np.array(
-                        [shape.width(), shape.depth(), shape.height()]))
-                elif isinstance(shape, Sphere):
-                    ext = np.linalg.norm(x) + shape.radius()
-                else:
-                    raise TypeError(f"arm geometry {self.geometry_names[gid]} has an "
-                                    f"unsupported shape {shape}")
-                ext += np.hypot(x[0], x[1])
-                k = self._arm_body[gid]
-                rho[k] = max(rho[k], ext + 1e-3)
-            self._body_radii = rho
-        return self._body_radii
-
     def geometry_spheres(self):
         """(index of each arm geometry id, body of each, centre in its body's frame as the
         package's forward kinematics orients it, bounding radius about that centre [m]).
@@ -243,9 +235,6 @@ class PlanningModel:
         (to 1e-9 m), so they agree with the plant whatever the URDF's frame conventions.
         """
         if getattr(self, "_geometry_spheres", None) is None:
-            from pydrake.geometry import Box, Cylinder, Sphere
-
-            from shunjun_drake.kinematics import forward_kinematics
             inspector = self.scene_graph.model_inspector()
             gids = sorted(self.arm_geometries, key=lambda g: g.get_value())
             body = np.array([self._arm_body[g] for g in gids])
@@ -262,7 +251,7 @@ class PlanningModel:
                 else:
                     raise TypeError(f"arm geometry {self.geometry_names[gid]} has an "
                                     f"unsupported shape {shape}")
-            radius += 1e-4
+            radius += BOUND_PADDING_M
 
             def centres_A(q):
                 ctx = self.plant_context(None)
@@ -278,10 +267,10 @@ class PlanningModel:
             qa = 0.5 * (self.lower_true + self.upper_true)
             pk, Rk = fk(qa)
             centre = np.einsum("nji,nj->ni", Rk, centres_A(qa) - pk)
-            qb = self.lower_true + 0.3 * (self.upper_true - self.lower_true)
+            qb = self.lower_true + RECHECK_FRACTION * (self.upper_true - self.lower_true)
             pk, Rk = fk(qb)
             err = np.abs(pk + np.einsum("nij,nj->ni", Rk, centre) - centres_A(qb)).max()
-            if err > 1e-9:
+            if err > CENTRE_AGREEMENT_M:
                 raise RuntimeError(f"arm geometry centres disagree with the forward kinematics "
                                    f"by {err:.2e} m; the FK-based path check cannot be used")
             self._geometry_spheres = ({g: n for n, g in enumerate(gids)}, body, centre, radius)
@@ -293,7 +282,6 @@ class PlanningModel:
         body's frame as the package's forward kinematics orients it [m], in the order
         of geometry_spheres()."""
         if getattr(self, "_geometry_boxes", None) is None:
-            from shunjun_drake.kinematics import forward_kinematics
             index, body, centre, _ = self.geometry_spheres()
             inspector = self.scene_graph.model_inspector()
             gids = sorted(index, key=index.get)
@@ -310,7 +298,7 @@ class PlanningModel:
                     raise TypeError(f"arm geometry {self.geometry_names[gid]} has an "
                                     f"unsupported shape {inspector.GetShape(gid)}")
                 rot[n] = R[body[n] + 1].T @ R_AW @ query.GetPoseInWorld(gid).rotation().matrix()
-                halves[n] = half + 1e-4
+                halves[n] = half + BOUND_PADDING_M
             self._geometry_boxes = (np.asarray(centre, float), rot, halves)
         return self._geometry_boxes
 
@@ -326,7 +314,8 @@ class PlanningModel:
                 "gij,gcj->gci", rot, signs[None] * half[:, None])
         return self._geometry_corners
 
-    def never_near_pairs(self, min_distance_m: float = 0.01, max_queries: int = 100) -> set:
+    def never_near_pairs(self, min_distance_m: float = NEVER_NEAR_M,
+                         max_queries: int = NEVER_NEAR_MAX_QUERIES) -> set:
         """Pairs (id a, id b) that stay at least min_distance_m apart anywhere in the joint
         limits, so the path check need not watch them: an arm geometry and a static
         obstacle moved relative to each other by at most two joints (the shoulder and
@@ -361,10 +350,11 @@ class PlanningModel:
                     np.linalg.norm(corners[index[g]], axis=1).max())
 
             seen = {}
-            samples = 64
+            samples = NEVER_NEAR_SAMPLES
             for q in rng.uniform(lo, hi, size=(samples, NUM_JOINTS)):
                 self.plant.SetPositions(ctx, q)
-                for pair in port.Eval(ctx).ComputeSignedDistancePairwiseClosestPoints(0.05):
+                for pair in port.Eval(ctx).ComputeSignedDistancePairwiseClosestPoints(
+                        NEVER_NEAR_CANDIDATE_M):
                     ids = (pair.id_A, pair.id_B)
                     if len(moving(ids)[0]) <= 2:
                         seen[ids] = seen.get(ids, 0) + 1
@@ -446,20 +436,3 @@ class PlanningModel:
         axis = X_AS.rotation().matrix()[:, 2]
         L4 = self.robot.wrist_to_tip_m
         return X_AS.translation() + L4 * axis, axis, X_AS.translation()
-
-
-def box_half_extents(shape) -> np.ndarray | None:
-    """Half extents of a Box, or of the box enclosing a Cylinder or Sphere, in the
-    shape's frame [m]; None for other shapes."""
-    from pydrake.geometry import Box, Cylinder, Sphere
-    if isinstance(shape, Box):
-        return 0.5 * np.array([shape.width(), shape.depth(), shape.height()])
-    if isinstance(shape, Cylinder):
-        return np.array([shape.radius(), shape.radius(), 0.5 * shape.length()])
-    if isinstance(shape, Sphere):
-        return np.full(3, shape.radius())
-    return None
-
-
-def joint_names() -> list[str]:
-    return list(JOINT_NAMES)

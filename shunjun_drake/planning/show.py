@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+from matplotlib.figure import Figure
+from pydrake.geometry import Rgba, Sphere
+from pydrake.math import RigidTransform
 
 from shunjun_drake.kinematics import forward_kinematics
 from shunjun_drake.robot import JOINT_NAMES
@@ -10,16 +13,15 @@ from shunjun_drake.robot import JOINT_NAMES
 
 def plot_plan(plan, robot, path) -> None:
     """Write a PNG of each joint's q, qdot and qddot over the plan, with its limits."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     traj = plan.trajectory
     t = np.linspace(0.0, traj.end_time(), 800)
     rows = [traj.vector_values(t), traj.derivative(1).vector_values(t),
             traj.derivative(2).vector_values(t)]
     lims = [(robot.lower, robot.upper), (-robot.velocity_limit, robot.velocity_limit),
             (-robot.acceleration_limit, robot.acceleration_limit)]
-    fig, axes = plt.subplots(3, 5, figsize=(16, 8), sharex=True)
+    # A Figure of its own (no pyplot): no backend to choose, nothing global to close.
+    fig = Figure(figsize=(16, 8))
+    axes = fig.subplots(3, 5, sharex=True)
     for r, (vals, (lo, hi), unit) in enumerate(zip(rows, lims, ("rad", "rad/s", "rad/s^2"))):
         for j in range(5):
             ax = axes[r, j]
@@ -34,12 +36,10 @@ def plot_plan(plan, robot, path) -> None:
     fig.suptitle(f"{plan.request.technique} from {plan.side}: contact at "
                  f"{plan.contact_time_s:.3f} s (green), limits red")
     fig.savefig(path, dpi=90)
-    plt.close(fig)
 
 
 def show_plan(meshcat, model, plan, *, prefix: str = "planner") -> None:
     """Draw the planned tip path (A frame mapped to W) and a marker at the strike posture."""
-    from pydrake.geometry import Rgba, Sphere
     robot = model.robot
     t = np.linspace(0.0, plan.strike_time_s, 200)
     q = plan.trajectory.vector_values(t).T
@@ -50,7 +50,6 @@ def show_plan(meshcat, model, plan, *, prefix: str = "planner") -> None:
     ps, _ = forward_kinematics(plan.postures_servo[2], robot.lengths3_m, robot.offsets)
     for k, pt in enumerate(ps):
         meshcat.SetObject(f"{prefix}/strike/joint{k}", Sphere(0.008), Rgba(1, 0.5, 0, 1))
-        from pydrake.math import RigidTransform
         meshcat.SetTransform(f"{prefix}/strike/joint{k}", RigidTransform(X_WA @ pt))
     meshcat.SetLine(f"{prefix}/strike/arm", np.array([X_WA @ pt for pt in ps]).T, 4.0,
                     Rgba(1, 0.5, 0, 1))

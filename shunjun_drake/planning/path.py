@@ -1,0 +1,166 @@
+"""The swing's joint-space path through its postures, and the bang-bang bounds on its time.
+
+* `bangbang_time`, `rest_to_rest_bound` -- the rest-to-rest per-joint lower bound.
+* `make_path` -- a smooth geometric path through postures (shape-preserving
+  cubic in a path parameter s, so a joint that reverses at a waypoint stops
+  there while the others pass through it without stopping, and no joint
+  overshoots a waypoint).
+* `swing_trajectory` -- the exact reference timing: each segment between postures
+  takes exactly the slowest joint's rest-to-rest bang-bang time, and every
+  joint runs a trapezoidal (bang-coast-bang) profile at full acceleration
+  that arrives at the same instant. Piecewise quadratic and exact, so the
+  dense check never has to stretch it, and the time to the strike posture
+  equals the rest-to-rest bound by construction.
+* `swing_path` -- the geometry the planner hands the time parametriser: "through"
+  (the cubic above) or "synchronized" (`swing_trajectory` read as a path q(s)).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.trajectories import PiecewisePolynomial
+
+#: Shortest knot spacing of `make_path`: a segment whose postures (nearly) coincide
+#: still gets this much bang-bang time, so the knots stay distinct [s].
+MIN_SEGMENT_TIME_S = 1e-3
+#: A joint displacement below this counts as none (no trapezoid to run) [rad].
+ZERO_DISPLACEMENT_RAD = 1e-12
+#: `swing_trajectory` skips a segment whose largest joint move is below this [rad].
+MIN_SEGMENT_MOVE_RAD = 1e-9
+#: Switch times of one segment closer than this are merged into one knot [s].
+MIN_KNOT_SPACING_S = 1e-6
+#: Length of the hold `swing_trajectory` returns when no posture moves [s].
+EMPTY_SWING_S = 1e-3
+
+
+def bangbang_time(dq, v, a) -> np.ndarray:
+    """Per-joint minimum rest-to-rest time for displacements dq under |qd|<=v, |qdd|<=a [s]."""
+    dq, v, a = np.abs(np.asarray(dq, float)), np.asarray(v, float), np.asarray(a, float)
+    tri = dq < v * v / a
+    return np.where(tri, 2 * np.sqrt(dq / a), dq / v + v / a)
+
+
+def rest_to_rest_bound(postures, v, a) -> float:
+    """Sum over segments of the slowest joint's bang-bang time, stopping at each posture [s]."""
+    postures = np.asarray(postures, float)
+    return float(sum(bangbang_time(q1 - q0, v, a).max()
+                     for q0, q1 in zip(postures[:-1], postures[1:])))
+
+
+def make_path(postures, v, a) -> PiecewisePolynomial:
+    """A shape-preserving cubic through postures (rows), parametrised by s in [0, 1].
+
+    Knots are spaced by each segment's bang-bang time, so the path's speed
+    in s is about even in time.
+    """
+    postures = np.asarray(postures, float)
+    if len(postures) < 2:
+        raise ValueError("a path needs at least two postures")
+    seg = np.array([max(bangbang_time(q1 - q0, v, a).max(), MIN_SEGMENT_TIME_S)
+                    for q0, q1 in zip(postures[:-1], postures[1:])])
+    s = np.concatenate([[0.0], np.cumsum(seg)]) / seg.sum()
+    if len(postures) == 2:
+        return PiecewisePolynomial.FirstOrderHold(s, postures.T)
+    return PiecewisePolynomial.CubicShapePreserving(s, postures.T, zero_end_point_derivatives=False)
+
+
+def _trapezoid(dq: float, T: float, v: float, a: float):
+    """Cruise speed and ramp time of a full-acceleration trapezoid covering dq in T [s]."""
+    dq = abs(dq)
+    if dq <= ZERO_DISPLACEMENT_RAD or T <= 0.0:
+        return 0.0, 0.0
+    disc = max(a * a * T * T - 4.0 * a * dq, 0.0)
+    vc = min((a * T - math.sqrt(disc)) / 2.0, v)
+    return vc, vc / a
+
+
+def _trapezoid_state(t, dq, T, vc, ta, a):
+    """(q, qd) of the trapezoid at t in [0, T], starting at 0 (sign from dq)."""
+    sgn = 1.0 if dq >= 0 else -1.0
+    if vc == 0.0:
+        return 0.0, 0.0
+    if t <= ta:
+        return sgn * 0.5 * a * t * t, sgn * a * t
+    if t >= T - ta:
+        r = max(T - t, 0.0)
+        return dq - sgn * 0.5 * a * r * r, sgn * a * r
+    return sgn * (0.5 * a * ta * ta + vc * (t - ta)), sgn * vc
+
+
+def swing_trajectory(postures, v, a, *, straight_last: bool = True) -> PiecewisePolynomial:
+    """Rest-to-rest through each posture (rows), each segment near its bang-bang time.
+
+    In a free segment every joint accelerates at its limit, coasts at the speed
+    that makes it arrive with the slowest joint, and brakes at its limit: the
+    segment takes exactly max_j bangbang_time(dq_j). The last segment (onto
+    the target) is, with `straight_last`, a straight line in joint space under
+    one common trapezoid (the fastest the line allows), so the shinai comes in
+    along the strike's own direction rather than sweeping through the target.
+    Returns the exact piecewise quadratic as a PiecewisePolynomial (cubic
+    Hermite on every switch time).
+    """
+    postures = np.asarray(postures, float)
+    v, a = np.asarray(v, float), np.asarray(a, float)
+    n = len(v)
+    if len(postures) < 2:
+        raise ValueError("a swing needs at least two postures")
+    segments = [(q0, q1) for q0, q1 in zip(postures[:-1], postures[1:])
+                if float(np.abs(q1 - q0).max()) > MIN_SEGMENT_MOVE_RAD]
+    times, qs, qds = [0.0], [postures[0]], [np.zeros(n)]
+    t0 = 0.0
+    for k, (q0, q1) in enumerate(segments):
+        dq = q1 - q0
+        if straight_last and k == len(segments) - 1:
+            moving = np.abs(dq) > ZERO_DISPLACEMENT_RAD
+            vs = float((v[moving] / np.abs(dq[moving])).min())
+            as_ = float((a[moving] / np.abs(dq[moving])).min())
+            T = float(bangbang_time(1.0, vs, as_))
+            vc, ta = _trapezoid(1.0, T, vs, as_)
+            prof = [(vc * abs(dq[j]), ta) for j in range(n)]
+            acc = [as_ * abs(dq[j]) for j in range(n)]
+        else:
+            T = float(bangbang_time(dq, v, a).max())
+            prof = [_trapezoid(dq[j], T, v[j], a[j]) for j in range(n)]
+            acc = list(a)
+        cuts = sorted({x for vc, ta in prof if vc > 0 for x in (ta, T - ta)} | {T})
+        kept = []
+        for c in cuts:
+            if c > MIN_KNOT_SPACING_S and (not kept or c - kept[-1] > MIN_KNOT_SPACING_S):
+                kept.append(c)
+        if T - kept[-1] > MIN_KNOT_SPACING_S:
+            kept.append(T)
+        kept[-1] = T
+        for c in kept:
+            st = [_trapezoid_state(c, dq[j], T, prof[j][0], prof[j][1], acc[j])
+                  for j in range(n)]
+            q = q0 + np.array([x[0] for x in st])
+            qd = np.array([x[1] for x in st])
+            if c == T:
+                q, qd = q1.copy(), np.zeros(n)
+            times.append(t0 + c)
+            qs.append(q)
+            qds.append(qd)
+        t0 += T
+    if len(times) < 2:
+        times.append(EMPTY_SWING_S)
+        qs.append(postures[-1])
+        qds.append(np.zeros(n))
+    return PiecewisePolynomial.CubicHermite(np.array(times), np.array(qs).T, np.array(qds).T)
+
+
+def swing_path(postures, v, a, *, geometry: str = "synchronized") -> PiecewisePolynomial:
+    """The geometric path of a swing through postures (rows), to be time-parametrised.
+
+    "synchronized": the exact per-segment bang-bang swing (`swing_trajectory`, the
+    last segment straight) read as a path q(s), s in seconds, stopping at each
+    posture: timed by toppra it reaches the rest-to-rest bound. "through": the
+    shape-preserving cubic (`make_path`), on which joints that keep their direction
+    pass the wind-up without stopping (and may beat the bound).
+    """
+    if geometry == "synchronized":
+        return swing_trajectory(postures, v, a)
+    if geometry == "through":
+        return make_path(postures, v, a)
+    raise ValueError(f"unknown path geometry {geometry!r}; valid: ['synchronized', 'through']")

@@ -1,0 +1,162 @@
+"""The timed swing as a piecewise cubic Hermite spline evaluated in numpy, and its samples.
+
+TOPP-RA's output, the bang-bang swing and the time scalings and offsets of them
+are all exactly such a spline; `HermiteSpline` holds it as knot arrays, finds its
+exact extremes per piece for the limit check, and stands in for a Drake
+PiecewisePolynomial where the planner reads one. `sample_times` is the dense
+sampling the limit and collision checks share.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.trajectories import PiecewisePolynomial
+
+#: A polynomial coefficient below this counts as zero (guards the divisions that
+#: find a piece's stationary points).
+ZERO_COEFFICIENT = 1e-300
+#: A stationary-point equation is solved as linear where its quadratic coefficient is
+#: below this fraction of the others.
+LINEAR_RELATIVE = 1e-12
+#: `sample_times(with_breaks=True)` samples this far either side of every break [s].
+BREAK_SIDE_S = 1e-9
+
+
+class HermiteSpline:
+    """A piecewise cubic Hermite q(t) held as knot arrays, evaluated in numpy.
+
+    The timed swing is exactly this (TOPP-RA's output, the bang-bang swing, time
+    scalings and offsets of them), and its limits are checked exactly per piece,
+    so the planner builds a Drake PiecewisePolynomial only once, for the output.
+    Quacks like a PiecewisePolynomial where the planner needs it (value,
+    vector_values, derivative(n).value, start/end_time, get_segment_times).
+    """
+
+    def __init__(self, breaks, q, qd):
+        self.t = np.asarray(breaks, float)            # (N,)
+        self.q = np.asarray(q, float)                 # (N, n)
+        self.qd = np.asarray(qd, float)               # (N, n)
+        h = np.diff(self.t)[:, None]
+        p0, p1, m0, m1 = self.q[:-1], self.q[1:], self.qd[:-1], self.qd[1:]
+        # q = c0 + c1 tau + c2 tau^2 + c3 tau^3 on each piece, tau = t - t_i.
+        self._c = (p0, m0, (3 * (p1 - p0) / h - 2 * m0 - m1) / h,
+                   (2 * (p0 - p1) / h + m0 + m1) / (h * h))
+        self._h = h
+
+    @classmethod
+    def from_trajectory(cls, traj) -> "HermiteSpline":
+        """A (C1, piecewise cubic) PiecewisePolynomial as knots; exact for such curves."""
+        if isinstance(traj, cls):
+            return traj
+        b = np.asarray(traj.get_segment_times(), float)
+        return cls(b, traj.vector_values(b).T, traj.derivative(1).vector_values(b).T)
+
+    def to_piecewise_polynomial(self) -> PiecewisePolynomial:
+        return PiecewisePolynomial.CubicHermite(self.t, self.q.T, self.qd.T)
+
+    # --- PiecewisePolynomial-like access ------------------------------------
+    def start_time(self) -> float:
+        return float(self.t[0])
+
+    def end_time(self) -> float:
+        return float(self.t[-1])
+
+    def get_segment_times(self):
+        return list(self.t)
+
+    def rows(self) -> int:
+        return self.q.shape[1]
+
+    def eval(self, ts, order: int = 0) -> np.ndarray:
+        """(len(ts), n) values of the order-th derivative (0, 1, 2) at times ts."""
+        if order not in (0, 1, 2):
+            raise ValueError(f"derivative order {order} of a cubic; valid orders are 0, 1, 2")
+        return self.eval_all(ts, orders=(order,))[0]
+
+    def eval_all(self, ts, orders=(0, 1, 2)) -> list[np.ndarray]:
+        """[(len(ts), n) values of each derivative in orders] at times ts, one lookup."""
+        ts = np.clip(np.atleast_1d(np.asarray(ts, float)), self.t[0], self.t[-1])
+        i = np.clip(np.searchsorted(self.t, ts, side="right") - 1, 0, len(self.t) - 2)
+        tau = (ts - self.t[i])[:, None]
+        c1, c2, c3 = (c[i] for c in self._c[1:])
+        out = []
+        for order in orders:
+            if order == 0:
+                out.append(self._c[0][i] + tau * (c1 + tau * (c2 + tau * c3)))
+            elif order == 1:
+                out.append(c1 + tau * (2 * c2 + 3 * tau * c3))
+            else:
+                out.append(2 * c2 + 6 * tau * c3)
+        return out
+
+    def vector_values(self, ts) -> np.ndarray:
+        return self.eval(ts).T
+
+    def value(self, t) -> np.ndarray:
+        return self.eval([t]).T
+
+    def derivative(self, order: int = 1) -> "_HermiteDerivative":
+        return _HermiteDerivative(self, order)
+
+    # --- transformations ------------------------------------------------------
+    def offset(self, offsets) -> "HermiteSpline":
+        return HermiteSpline(self.t, self.q + np.asarray(offsets, float), self.qd)
+
+    def time_scaled(self, k: float) -> "HermiteSpline":
+        return HermiteSpline(self.t[0] + (self.t - self.t[0]) * k, self.q, self.qd / k)
+
+    # --- exact extremes -----------------------------------------------------------
+    def extremes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Exact per-joint (min q, max q, max |qd|, max |qdd|) over the whole curve."""
+        c0, c1, c2, c3 = self._c
+        h = self._h
+        acc = np.maximum(np.abs(2 * c2), np.abs(2 * c2 + 6 * c3 * h)).max(axis=0)
+        vel = np.abs(self.qd).max(axis=0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tv = np.where(np.abs(c3) > ZERO_COEFFICIENT, -c2 / (3 * c3), -1.0)     # qdd = 0
+        inside = (tv > 0) & (tv < h)
+        vv = np.where(inside, np.abs(c1 + tv * (2 * c2 + 3 * tv * c3)), 0.0)
+        vel = np.maximum(vel, vv.max(axis=0))
+        qmin, qmax = self.q.min(axis=0), self.q.max(axis=0)
+        # Interior stationary points: roots of c1 + 2 c2 tau + 3 c3 tau^2.
+        A, B, C = 3 * c3, 2 * c2, c1
+        with np.errstate(divide="ignore", invalid="ignore"):
+            disc = np.sqrt(np.maximum(B * B - 4 * A * C, 0.0))
+            lin = np.where(np.abs(B) > ZERO_COEFFICIENT, -C / B, -1.0)
+            quad = np.abs(A) > LINEAR_RELATIVE * (np.abs(B) + np.abs(C) + ZERO_COEFFICIENT)
+            roots = [np.where(quad, (-B + disc) / (2 * A), lin),
+                     np.where(quad, (-B - disc) / (2 * A), lin)]
+        for r in roots:
+            ok = (r > 0) & (r < h) & np.isfinite(r)
+            r = np.where(ok, r, 0.0)
+            val = c0 + r * (c1 + r * (c2 + r * c3))
+            qmin = np.minimum(qmin, np.where(ok, val, np.inf).min(axis=0))
+            qmax = np.maximum(qmax, np.where(ok, val, -np.inf).max(axis=0))
+        return qmin, qmax, vel, acc
+
+
+class _HermiteDerivative:
+    def __init__(self, spline: HermiteSpline, order: int):
+        self._s, self._k = spline, order
+
+    def value(self, t) -> np.ndarray:
+        return self._s.eval([t], self._k).T
+
+    def vector_values(self, ts) -> np.ndarray:
+        return self._s.eval(ts, self._k).T
+
+
+def sample_times(traj, dt_s: float, with_breaks: bool = False) -> np.ndarray:
+    """Times every dt_s (at most) over traj, ends included; with_breaks, also every break
+    and both sides of it [s]."""
+    n = max(2, int(math.ceil((traj.end_time() - traj.start_time()) / dt_s)) + 1)
+    t = np.linspace(traj.start_time(), traj.end_time(), n)
+    if with_breaks:
+        # A piecewise cubic's acceleration is linear in each piece: its extremes
+        # sit at the breaks, approached from either side.
+        b = np.asarray(traj.get_segment_times())
+        t = np.unique(np.concatenate([t, b, np.clip(b - BREAK_SIDE_S, b[0], b[-1]),
+                                      np.clip(b + BREAK_SIDE_S, b[0], b[-1])]))
+    return t

@@ -1,0 +1,113 @@
+"""What goes into the strike planner and what comes out: the request, the options, the
+plan or the typed reason there is none, and the planner's errors.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.trajectories import PiecewisePolynomial
+
+from shunjun_drake.errors import ConfigError, UnreachableTargetError
+from shunjun_drake.planning.ik import StrikePosture
+from shunjun_drake.planning.ik_problem import IkOptions
+from shunjun_drake.planning.techniques import check_technique
+from shunjun_drake.robot import RobotParams
+
+
+class InvalidTargetError(ConfigError):
+    """A strike request's target is NaN, behind the robot or inside it."""
+
+
+@dataclass
+class StrikeRequest:
+    """Strike `technique` at target_A (arm frame A, m); a new `request_id` starts a plan."""
+    technique: str = "men"
+    # The default opponent's men centre [m].
+    target_A: list[float] = field(default_factory=lambda: [0.0, -0.08, 0.405])
+    # "front" | "right" | "left", or "" for the technique's preferred sides in order.
+    side: str = ""
+    request_id: int = 0
+
+
+@dataclass
+class PlannerOptions:
+    """How plans are made (SI units)."""
+    ik: IkOptions = field(default_factory=IkOptions)
+    # Plan to this fraction of each joint's limits (the dense check is at 1.0).
+    limit_fraction: float = 0.999
+    # Sample spacing of the dense limit check (plus every break, both sides) [s].
+    check_dt_s: float = 2e-3
+    # Hold the strike posture this long on the target [s] (the hit monitor samples every 4 ms).
+    dwell_s: float = 0.03
+    # Path geometries timed in turn: "through" (shape-preserving cubic through the
+    # postures: joints that do not reverse at the wind-up pass it without stopping) and
+    # "synchronized" (every joint's rest-to-rest bang-bang profile, synchronised per
+    # segment, the last segment straight: toppra on it reaches the bound).
+    geometries: tuple = ("through", "synchronized")
+    # Accept a timing whose time to contact is within this of the rest-to-rest bound.
+    max_contact_ratio: float = 1.05
+    # Clearance kept along the swing from everything but the struck target [m].
+    path_clearance_m: float = 0.001
+    # Nearest a target may be to the shoulder [m] (inside that is the robot itself).
+    min_target_distance_m: float = 0.12
+    # Refuse a swing whose valid part goes deeper into the target than the aimed
+    # depth (IkOptions.depth_m) plus this [m]: the strike lands, it does not pass
+    # through the target on the way (the simulated contact would stop it short).
+    max_overshoot_m: float = 0.004
+
+
+@dataclass
+class StrikePlan:
+    """A checked strike: servo angles over time, starting at t = 0 at home."""
+    request: StrikeRequest
+    side: str
+    trajectory: PiecewisePolynomial       # servo angles [rad] (5 x 1) over [0, duration]
+    contact_time_s: float                 # first touch of the target in the model [s]
+    strike_time_s: float                  # arrival at the strike posture [s]
+    duration_s: float
+    postures_servo: np.ndarray            # home, wind-up, strike (rows) [rad]
+    posture: StrikePosture
+    figures: dict = field(default_factory=dict)
+
+
+@dataclass
+class Unreachable:
+    """No plan: why, in words and as a reason code (out_of_reach | orientation |
+    collision | limits), with the solver's infeasible constraints."""
+    request: StrikeRequest
+    reason: str
+    message: str
+    infeasible_constraints: list[str] = field(default_factory=list)
+    failures: list = field(default_factory=list)
+
+    def error(self) -> "StrikeUnreachableError":
+        return StrikeUnreachableError(self)
+
+
+class StrikeUnreachableError(UnreachableTargetError):
+    """plan_strike's error; `.unreachable` holds the typed result."""
+
+    def __init__(self, unreachable: Unreachable):
+        names = unreachable.infeasible_constraints
+        super().__init__(unreachable.message + (f"; infeasible constraints: {names}" if names
+                                                else ""))
+        self.unreachable = unreachable
+
+
+def validate_request(request: StrikeRequest, robot: RobotParams, options: PlannerOptions) -> np.ndarray:
+    """Raise a typed error for a bad technique, side or target; return target_A."""
+    check_technique(request.technique)
+    p = np.asarray(request.target_A, float).ravel()
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise InvalidTargetError(f"target_A = {request.target_A!r} must be 3 finite coordinates "
+                                 f"[x right, y down, z forward] in metres in the arm frame A")
+    if p[2] <= 0.0:
+        raise InvalidTargetError(f"target_A = {np.round(p, 3).tolist()} m is behind the robot "
+                                 f"(z = {p[2]:.3f} m); targets must be in front, z > 0")
+    if np.linalg.norm(p) < options.min_target_distance_m:
+        raise InvalidTargetError(f"target_A = {np.round(p, 3).tolist()} m is inside the robot "
+                                 f"({np.linalg.norm(p):.3f} m from the shoulder); targets must be "
+                                 f"at least {options.min_target_distance_m} m away")
+    return p
