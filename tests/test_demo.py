@@ -2,9 +2,10 @@
 import json
 
 import pytest
+from reference_strike import hand_planned_men, simulate_trajectory
 
-from shunjun_drake.app.demo import hand_planned_men, simulate_trajectory
 from shunjun_drake.cli import main
+from shunjun_drake.hits import classify_strike, contacts_between
 from shunjun_drake.robot import resolve_robot
 from shunjun_drake.station.scenario import Scenario
 
@@ -50,7 +51,6 @@ def test_demo_calibrates_detects_and_strikes_every_target(capsys, tmp_path):
 
 
 def test_two_strikes_in_one_run_are_two_contact_episodes():
-    from shunjun_drake.hits import contacts_between
     scenario = Scenario()
     robot = resolve_robot(scenario.true_robot)
     first, _, t1 = hand_planned_men(scenario, robot)
@@ -64,5 +64,4 @@ def test_two_strikes_in_one_run_are_two_contact_episodes():
     assert len(men) == 2
     assert abs(men[1].time_s - men[0].time_s - gap) < 0.05
     for t0, t1_ in ((0.0, gap), (gap, both.end_time() + 1)):
-        from shunjun_drake.hits import classify_strike
         assert classify_strike(contacts_between(run.outcome.contacts, t0, t1_), "men").valid
