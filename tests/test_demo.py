@@ -2,12 +2,12 @@
 import json
 
 import pytest
-from reference_strike import hand_planned_men, simulate_trajectory
 
 from shunjun_drake.cli import main
 from shunjun_drake.hits import classify_strike, contacts_between
 from shunjun_drake.robot import resolve_robot
 from shunjun_drake.station.scenario import Scenario
+from tests.reference_strike import hand_planned_men, simulate_trajectory
 
 
 @pytest.mark.parametrize("aim, expected", [
