@@ -15,9 +15,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pydrake.systems.analysis import Simulator  # noqa: E402
 
-from shunjun_drake.app.demo import station_playing  # noqa: E402
 from shunjun_drake.hits import classify_strike  # noqa: E402
 from shunjun_drake.robot import resolve_robot  # noqa: E402
+from shunjun_drake.station.playback import station_playing  # noqa: E402
 from shunjun_drake.station.scenario import load_scenario  # noqa: E402
 from tests.reference_strike import hand_planned_men  # noqa: E402
 

@@ -15,11 +15,12 @@ from pydrake.systems.analysis import Simulator
 from pydrake.trajectories import PiecewisePolynomial
 from scipy.optimize import least_squares
 
-from shunjun_drake.app.demo import station_playing, target_centre_A
 from shunjun_drake.errors import UnreachableTargetError
 from shunjun_drake.hits import StrikeOutcome, classify_strike
 from shunjun_drake.kinematics import forward_kinematics
 from shunjun_drake.robot import CHUDAN_RAD, RobotParams
+from shunjun_drake.scene.placement import target_centre_A
+from shunjun_drake.station.playback import station_playing
 from shunjun_drake.station.scenario import Scenario
 
 #: Front wind-up (servo angles, rad): upper arm raised, shinai up and back.

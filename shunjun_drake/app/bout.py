@@ -30,9 +30,12 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
+from shunjun_drake.calibration import CameraToArm
 from shunjun_drake.camera.config import NoCamera
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.hits import StrikeOutcome, classify_strike, contacts_between
+from shunjun_drake.perception import TargetDetector
+from shunjun_drake.planning.system import StrikePlanner
 from shunjun_drake.rules import MatchRules
 from shunjun_drake.station.builder import make_station
 from shunjun_drake.station.scenario import Scenario
@@ -105,9 +108,6 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
         robot: the controller's (calibrated) RobotParams.
         model: the PlanningModel, with the opponent's placement (from the look).
     """
-    from shunjun_drake.calibration import CameraToArm
-    from shunjun_drake.perception import TargetDetector
-    from shunjun_drake.planning.system import StrikePlanner
     options = options or BoutOptions()
     if isinstance(scenario.camera, NoCamera):
         raise ConfigError("a bout decides from what the camera sees; the scenario has "

@@ -36,12 +36,30 @@ from pydrake.trajectories import PiecewisePolynomial
 from scipy.optimize import least_squares
 
 from shunjun_drake import scene
+from shunjun_drake.app.bout import BoutOptions, make_bout, play_bout
+from shunjun_drake.app.collect import collect_samples
+from shunjun_drake.calibration import (
+    ModelParameters,
+    SolveOptions,
+    calibration_from_result,
+    samples_to_arrays,
+    save_calibration,
+    solve_calibration,
+    target_to_arm,
+)
+from shunjun_drake.calibration.io import apply_calibration
+from shunjun_drake.calibration.model import predict
 from shunjun_drake.camera.config import NoCamera, SimCamera
 from shunjun_drake.hits import StrikeOutcome, classify_strike, contacts_between
+from shunjun_drake.perception import DetectorConfig, detect_targets
+from shunjun_drake.planning.model import PlanningModel
+from shunjun_drake.planning.planner import try_plan_strike, warm_up
+from shunjun_drake.planning.strike import PlannerOptions, StrikeRequest, Unreachable
 from shunjun_drake.robot import CHUDAN_RAD, RobotParams, resolve_robot
 from shunjun_drake.rules import TARGET_KINDS, TECHNIQUE_TARGET, Attack, MatchRules, allowed_techniques
-from shunjun_drake.scene.placement import CameraPose
+from shunjun_drake.scene.placement import CameraPose, target_centre_A
 from shunjun_drake.station.builder import make_station
+from shunjun_drake.station.playback import station_playing
 from shunjun_drake.station.scenario import Scenario, controller_robot
 
 log = logging.getLogger(__name__)
@@ -68,17 +86,6 @@ class CalibrationStep:
 def calibrate_in_sim(scenario: Scenario, workdir: Path, *, poses: int = 50,
                      progress=None) -> CalibrationStep:
     """Collect `poses` marker samples on the simulated station and solve the calibration."""
-    from shunjun_drake.app.collect import collect_samples
-    from shunjun_drake.calibration import (
-        ModelParameters,
-        SolveOptions,
-        calibration_from_result,
-        samples_to_arrays,
-        save_calibration,
-        solve_calibration,
-    )
-    from shunjun_drake.calibration.io import apply_calibration
-    from shunjun_drake.calibration.model import predict
     t0 = time.perf_counter()
     robot = controller_robot(scenario)
     samples_path = workdir / "calibration_samples.jsonl"
@@ -118,8 +125,6 @@ class LookStep:
 
 def look(scenario: Scenario, cal: CalibrationStep) -> LookStep:
     """One camera frame with the arm raised; targets in A through the calibration."""
-    from shunjun_drake.calibration import target_to_arm
-    from shunjun_drake.perception import DetectorConfig, detect_targets
     s = dataclasses.replace(scenario, initial_position_rad=list(LOOK_RAD),
                             calibration_marker=False)
     station = make_station(s)
@@ -142,7 +147,6 @@ def look(scenario: Scenario, cal: CalibrationStep) -> LookStep:
         if t.kind in TARGET_KINDS and (t.kind not in targets or
                                              t.point_count > targets[t.kind].point_count):
             targets[t.kind] = target_to_arm(t, T)
-    from shunjun_drake.app.demo import target_centre_A
     errors = {k: float(np.linalg.norm(v.position_A - target_centre_A(k, scenario.opponent)))
               * 1e3 for k, v in targets.items()}
     missed = [k for k in TARGET_KINDS if k not in targets]
@@ -209,7 +213,6 @@ def sensing_margins(margin_m: float, dwell_s: float = 0.08) -> "PlannerOptions":
     the time-optimal swing by a few mm at the reversal, and a longer press
     lets them arrive.
     """
-    from shunjun_drake.planning.strike import PlannerOptions
     base = PlannerOptions()
     return dataclasses.replace(
         base, path_clearance_m=max(base.path_clearance_m, margin_m),
@@ -224,8 +227,6 @@ def plan_match(model, targets_A: dict, techniques, rules: MatchRules, *,
 
     Returns (rows, the whole match as one servo-angle trajectory from chudan).
     """
-    from shunjun_drake.planning.planner import try_plan_strike
-    from shunjun_drake.planning.strike import StrikeRequest, Unreachable
     rng = rng or np.random.default_rng(0)
     home = np.array(CHUDAN_RAD)
     pieces = [PiecewisePolynomial.ZeroOrderHold([0.0, rest_s], np.array([home, home]).T)]
@@ -271,7 +272,6 @@ def plan_match(model, targets_A: dict, techniques, rules: MatchRules, *,
 def play_match(scenario: Scenario, rows: list, trajectory: PiecewisePolynomial, *,
                meshcat=None) -> MatchResult:
     """Play the match on the simulated servos (true robot) and judge every strike."""
-    from shunjun_drake.app.demo import station_playing
     s = dataclasses.replace(scenario, camera=NoCamera(), calibration_marker=False)
     diagram, station = station_playing(s, trajectory, meshcat=meshcat)
     simulator = Simulator(diagram)
@@ -300,7 +300,6 @@ def play_match(scenario: Scenario, rows: list, trajectory: PiecewisePolynomial, 
 def play_closed_loop(scenario: Scenario, cal: CalibrationStep, model, rules: MatchRules, *,
                      seed: int = 0, planner_options=None, meshcat=None) -> MatchResult:
     """Fight the bout closed loop (bout.py) until every technique was struck once."""
-    from shunjun_drake.app.bout import BoutOptions, make_bout, play_bout
     options = BoutOptions(seed=seed, duration_s=6.0 * len(rules.techniques) + 3.0)
     bout = make_bout(scenario, cal.calibration, cal.robot, model, rules=rules, options=options,
                      planner_options=planner_options, meshcat=meshcat)
@@ -331,7 +330,6 @@ class DemoOptions:
 def run_match_demo(scenario: Scenario, *, options: DemoOptions | None = None, meshcat=None,
                    workdir: Path | None = None, progress=None) -> dict:
     """Calibrate, look, locate, strike; return the figures."""
-    from shunjun_drake.planning.model import PlanningModel
     options = options or DemoOptions()
     if isinstance(scenario.camera, NoCamera):
         scenario = dataclasses.replace(scenario, camera=SimCamera())
@@ -363,7 +361,6 @@ def run_match_demo(scenario: Scenario, *, options: DemoOptions | None = None, me
         f"{truth.lateral_m * 100:+.1f} cm, {truth.yaw_deg:+.1f} deg)")
     model = PlanningModel(cal.robot, opponent=placement,
                           camera_pose=camera_pose_from(cal.calibration))
-    from shunjun_drake.planning.planner import warm_up
     say(f"    planner ready (first plan's kernels and caches: "
         f"{warm_up(model, options=sensing_margins(options.margin_m)) * 1e3:.0f} ms)")
 

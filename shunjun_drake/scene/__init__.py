@@ -58,4 +58,5 @@ from shunjun_drake.scene.placement import (  # noqa: F401
     arm_joint_indices,
     factor_scaled_rotation,
     seed_X_AC,
+    target_centre_A,
 )

@@ -19,7 +19,7 @@ from shunjun_drake.resources import models_dir
 from shunjun_drake.robot import JOINT_NAMES, RobotParams
 from shunjun_drake.scene.arm import arm_sdf
 from shunjun_drake.scene.models import model_file, opponent_file
-from shunjun_drake.scene.opponent import OpponentPlacement
+from shunjun_drake.scene.opponent import OpponentPlacement, opponent_target_centres_O
 
 #: Shoulder-pitch axis in W [m].
 P_W_SHOULDER = np.array([0.06, 0.0, 0.30])
@@ -105,3 +105,9 @@ def add_scene(plant: MultibodyPlant, *, robot: RobotParams, camera_pose: CameraP
 
 def arm_joint_indices(plant: MultibodyPlant, arm) -> list:
     return [plant.GetJointByName(n, arm).index() for n in JOINT_NAMES]
+
+
+def target_centre_A(kind: str, placement: OpponentPlacement) -> np.ndarray:
+    """True centre of one of the opponent's targets in the arm frame A [m]."""
+    p_O = opponent_target_centres_O()[kind]
+    return (X_WA.inverse() @ placement.X_WO()) @ p_O

@@ -2,6 +2,7 @@
 
 from shunjun_drake.station.builder import ServoToTrueState, Station, make_station  # noqa: F401
 from shunjun_drake.station.camera import add_camera_source, make_camera_scene  # noqa: F401
+from shunjun_drake.station.playback import station_playing
 from shunjun_drake.station.scenario import (  # noqa: F401
     Scenario,
     SimServos,
