@@ -8,11 +8,13 @@ planning never imports the camera or the bus. The cycle check walks every
 import, those inside functions too (grimp reads them all).
 """
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import grimp
 import pytest
-from importlinter.cli import lint_imports
 
 import shunjun_drake
 
@@ -32,9 +34,17 @@ def test_the_graph_is_this_checkout(graph):
     assert "shunjun_drake.station.builder" in graph.modules
 
 
-def test_import_contracts_hold(capsys):
-    code = lint_imports(config_filename=str(PYPROJECT), no_cache=True, no_logo=True)
-    report = capsys.readouterr().out
+def test_import_contracts_hold():
+    # In a child process: import-linter's CLI reconfigures logging (dictConfig disables
+    # every logger that exists), which would silence the package's loggers for later tests.
+    package_root = str(Path(shunjun_drake.__file__).resolve().parent.parent)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [package_root, *filter(None, [os.environ.get("PYTHONPATH")])]))
+    run = subprocess.run(
+        [sys.executable, "-c", "import sys; from importlinter.cli import lint_imports; "
+         f"sys.exit(lint_imports(config_filename={str(PYPROJECT)!r}, no_cache=True, "
+         "no_logo=True))"], capture_output=True, text=True, env=env, timeout=300)
+    code, report = run.returncode, run.stdout + run.stderr
     assert code == 0, report
     assert "0 broken" in report and "4 kept" in report, report
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from shunjun_drake import scene, visualization
+from shunjun_drake import scene
 from shunjun_drake.cli import main
 
 CHROMIUM = shutil.which("chromium")
@@ -129,7 +129,7 @@ def test_page_opens_framed_on_the_scene(name, tmp_path):
 
 def test_unframed_page_fails(tmp_path, monkeypatch):
     """The check tells: the plan page from Meshcat's default camera does not pass."""
-    monkeypatch.setattr(visualization, "frame_scene", lambda meshcat, **_: None)
+    monkeypatch.setattr("shunjun_drake.cli.plan.frame_scene", lambda meshcat, **_: None)
     make, colours, min_px = PAGES["plan"]
     rgb = screenshot(make(tmp_path), tmp_path / "profile")
     assert len(shortfalls(rgb, colours, min_px)) == len(colours)  # every colour falls short
