@@ -100,7 +100,6 @@ class PlanningModel:
             raise RuntimeError(f"planning plant has {plant.num_positions()} positions, "
                                f"expected {NUM_JOINTS}")
         self.shinai_frame = plant.GetFrameByName("shinai", self.models.arm)
-        self.wrist_frame = self.shinai_frame
         self.arm_base_frame = plant.GetFrameByName("arm_base", self.models.arm)
         self.world_frame = plant.world_frame()
         self.X_WA = self.models.X_WA
@@ -192,17 +191,6 @@ class PlanningModel:
         X_WO = (self.opponent or scene.OpponentPlacement()).X_WO()
         R_AO = self.X_WA.rotation().inverse() @ X_WO.rotation()
         return R_AO.multiply(np.asarray(shape.axis_O))
-
-    def signed_distances(self, q_true, target: str | None, max_distance_m: float = 0.01):
-        """[(distance, name_a, name_b)] of pairs closer than max_distance_m at q_true."""
-        ctx = self.plant_context(target)
-        self.plant.SetPositions(ctx, np.asarray(q_true, float))
-        query = self.plant.get_geometry_query_input_port().Eval(ctx)
-        out = []
-        for pair in query.ComputeSignedDistancePairwiseClosestPoints(max_distance_m):
-            a, b = self.geometry_names[pair.id_A], self.geometry_names[pair.id_B]
-            out.append((float(pair.distance), "::".join(a), "::".join(b)))
-        return sorted(out)
 
     def close_pairs(self, q_true, target: str | None, max_distance_m: float):
         """[(distance, (arm body a | None, arm body b), (id a, id b))] closer than max.
@@ -427,12 +415,3 @@ class PlanningModel:
             return max_distance_m, None
         d, _, ids = min(pairs, key=lambda p: p[0])
         return float(d), self.pair_names(ids)
-
-    def tip_and_axis_A(self, q_true) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(tip position, shinai axis unit vector, wrist position) in A for true angles."""
-        ctx = self.plant_context(None)
-        self.plant.SetPositions(ctx, np.asarray(q_true, float))
-        X_AS = self.plant.CalcRelativeTransform(ctx, self.arm_base_frame, self.shinai_frame)
-        axis = X_AS.rotation().matrix()[:, 2]
-        L4 = self.robot.wrist_to_tip_m
-        return X_AS.translation() + L4 * axis, axis, X_AS.translation()

@@ -49,7 +49,7 @@ def find_seeds(robot: RobotParams | None = None, *, starts: int = 40, seed: int 
                     continue
                 plan = try_plan_strike(StrikeRequest(tech, list(C), side, 1), model=model,
                                        waypoints=wp, previous={(tech, side): res.q_servo})
-                if not hasattr(plan, "strike_time_s") or plan.figures["ik_start"] != "previous":
+                if not hasattr(plan, "strike_time_s") or not plan.figures["ik_start"].startswith("previous"):
                     continue
                 score = plan.strike_time_s + PLAN_MS_WEIGHT_S * plan.figures["plan_ms"]
                 if best is None or score < best[0]:
