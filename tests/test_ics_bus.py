@@ -107,7 +107,7 @@ def test_parameters_and_capture_and_hold(emu, bus):
     bus.write_parameter(4, "stretch", 80)
     assert bus.read_parameter(4, "stretch") == 80
     assert bus.read_parameter(4, "speed") == 127
-    with pytest.raises(ServoValueError, match="current value 64"):
+    with pytest.raises(ServoValueError, match="current limit 64 is outside 1..63"):
         bus.write_parameter(4, "current", 64)
     s = emu.servos[4]
     s.position_ics, s.free = 8123.0, True

@@ -192,7 +192,7 @@ def _cmd_set_id(args) -> int:
 
 
 def _cmd_get(args) -> int:
-    sid = args.id
+    sid = P.check_id(args.id)
     with _bus(args) as bus:
         if args.param == "limits":
             img = bus.read_eeprom(sid)
@@ -218,7 +218,7 @@ def _cmd_get(args) -> int:
 
 
 def _cmd_set(args) -> int:
-    sid = args.id
+    sid = P.check_id(args.id)
     vals = args.values
     with _bus(args) as bus:
         if args.param == "limits":
@@ -246,13 +246,23 @@ def _cmd_set(args) -> int:
 
 
 def _cmd_move(args) -> int:
+    """Move to a position; the servo clamps it to its EEPROM limits, so say what it took."""
+    sid, want = P.check_id(args.id), P.check_position(args.position, args.id)
     with _bus(args) as bus:
-        m = bus.set_position(args.id, args.position)
-    print(f"servo {args.id}: target {args.position}, was at {m} counts")
+        img = bus.read_eeprom(sid)
+        lo, hi = img.lower_limit_ics, img.upper_limit_ics
+        took = min(max(want, lo), hi)
+        m = bus.set_position(sid, took)
+    if took != want:
+        print(f"servo {sid}: target {took} (asked {want}, clamped to its EEPROM limits "
+              f"{lo}..{hi}), was at {m} counts")
+    else:
+        print(f"servo {sid}: target {took}, was at {m} counts")
     return 0
 
 
 def _cmd_free(args) -> int:
+    P.check_id(args.id)
     with _bus(args) as bus:
         m = bus.free(args.id)
     print(f"servo {args.id}: free at {m} counts")
@@ -260,7 +270,7 @@ def _cmd_free(args) -> int:
 
 
 def _cmd_eeprom(args) -> int:
-    sid = args.id
+    sid = P.check_id(args.id)
     with _bus(args) as bus:
         if args.load:
             image = load_eeprom(args.load)

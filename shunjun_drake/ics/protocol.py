@@ -50,6 +50,9 @@ PARAMETERS = {"stretch": SC_STRETCH, "speed": SC_SPEED,
 #: Allowed write ranges per SC (reference section 6).
 WRITE_RANGES = {SC_STRETCH: (1, 127), SC_SPEED: (1, 127),
                 SC_CURRENT: (1, 63), SC_TEMPERATURE: (1, 127)}
+#: What a write sets per SC: SC 3 and 4 read a measurement but write its limit.
+WRITE_NAMES = {SC_STRETCH: "stretch", SC_SPEED: "speed", SC_CURRENT: "current limit",
+               SC_TEMPERATURE: "temperature limit"}
 
 EEPROM_NIBBLES = 64
 EEPROM_HEADER = 0x5A
@@ -74,8 +77,13 @@ def wire_time_s(n_bytes: int, baudrate: int) -> float:
 # argument checks
 
 def check_id(servo_id: int) -> int:
+    """servo_id if it is an ICS ID (an integer 0..31); else ServoValueError naming it.
+
+    Every encoder calls it, so no frame for an ID outside the bus's 5 bits can
+    be built (0x80 | 40 would be a read header for servo 8).
+    """
     if isinstance(servo_id, bool) or not isinstance(servo_id, int) or not 0 <= servo_id <= 31:
-        raise ServoValueError(f"servo ID {servo_id!r} is invalid: ICS IDs are integers 0..31")
+        raise ServoValueError(f"servo ID {servo_id!r} is outside the ICS range 0..31")
     return servo_id
 
 
@@ -183,8 +191,8 @@ def encode_write(servo_id: int, parameter, value: int) -> bytes:
     sc = _sc_of(parameter)
     lo, hi = WRITE_RANGES[sc]
     if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        name = {v: k for k, v in PARAMETERS.items()}[sc]
-        raise ServoValueError(f"servo {servo_id}: {name} value {value!r} is outside {lo}..{hi}")
+        raise ServoValueError(f"servo {servo_id}: {WRITE_NAMES[sc]} {value!r} is outside "
+                              f"{lo}..{hi}")
     return bytes((CMD_WRITE | servo_id, sc, value))
 
 
