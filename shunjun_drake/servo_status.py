@@ -14,12 +14,26 @@ from shunjun_drake.robot import NUM_JOINTS
 
 @dataclass
 class ServoHealth:
-    """Counters for one servo (one joint)."""
+    """Counters for one servo (one joint).
+
+    ``transactions`` counts commands, ``retries`` the extra attempts, and
+    ``failures`` the commands that failed after every attempt. Each failed
+    attempt is counted once by its cause (``timeouts``, ``bad_replies``: a
+    wrong echo or reply, ``port_errors``: the port itself failed), so
+    ``timeouts + bad_replies + port_errors == retries + failures``.
+    """
     transactions: int = 0
     retries: int = 0
     failures: int = 0
     consecutive_failures: int = 0
+    timeouts: int = 0
+    bad_replies: int = 0
+    port_errors: int = 0
     last_latency_s: float = math.nan
+    # time.perf_counter() at the last good reply [s] (nan: none yet).
+    last_good_s: float = math.nan
+    # Fraction of the fault policy's recent updates in which this servo failed.
+    recent_miss_fraction: float = 0.0
 
 
 @dataclass
@@ -37,7 +51,25 @@ class ServoStatus:
     # Per joint, in joint order.
     health: list[ServoHealth] = field(
         default_factory=lambda: [ServoHealth() for _ in range(NUM_JOINTS)])
+    # Per joint, the (simulation) time of the update whose reply `position_measured`
+    # holds [s] (-inf: no reply yet); None when every reading is fresh (the simulation).
+    measured_time_s: list[float] | None = None
+    # The (simulation) time of the update this status comes from [s].
+    time_s: float = math.nan
+    # Periodic updates done so far.
+    updates: int = 0
+    # Mean wall-clock time of the recent updates [s] (nan: none yet); the loop
+    # cannot run faster than 1 / update_duration_s.
+    update_duration_s: float = math.nan
+    # The (simulation) time the safe stop latched [s] (nan: none).
+    safe_stop_time_s: float = math.nan
+    # Wall-clock time from the newest good reply of any servo to the latched stop [s].
+    safe_stop_latency_s: float = math.nan
 
     @property
     def ok(self) -> bool:
         return self.mode in ("starting", "running")
+
+    @property
+    def safe_stop(self) -> bool:
+        return self.mode.startswith("safe_stop")

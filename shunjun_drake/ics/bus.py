@@ -5,11 +5,17 @@ One transaction is one ``write`` of the whole command and one read of
 (11 bits per byte) plus a turnaround margin. The echo is compared in full;
 the reply is validated by :mod:`.protocol`. Timeouts and bad replies are
 retried a bounded number of times and counted per servo
-(:class:`~shunjun_drake.servo_status.ServoHealth`). Every method is
-thread-safe (one lock per bus).
+(:class:`~shunjun_drake.servo_status.ServoHealth`), every failed attempt
+by its cause. Every method is thread-safe (one lock per bus).
+
+A port that fails (unplugged adapter, emulator gone, closed) is not retried:
+the bus is *lost* (:attr:`IcsBus.lost`) and every later command raises
+ServoPortError at once, without touching the file descriptor again.
 
 The port is configured by pyserial (8E1, raw mode: c_iflag = 0, so 0x0D
-arrives as 0x0D; the kondo-ics ICRNL mistake is not repeated here).
+arrives as 0x0D; the kondo-ics ICRNL mistake is not repeated here) and
+opened exclusively (an flock, POSIX), so a second host on the same bus is
+refused with the name of the program that holds it.
 
 Errors (all subclass builtins): :class:`ServoTimeoutError` (TimeoutError),
 :class:`ServoEchoError` / :class:`ServoProtocolError` (OSError),
@@ -57,9 +63,53 @@ def find_adapter_ports() -> list[str]:
             if p.vid == ADAPTER_VID and p.pid == ADAPTER_PID]
 
 
+def _lock_holder(path: str) -> str:
+    """'pid N (its command line)' of the process holding an flock on path; '' if unknown.
+
+    Best effort from /proc/locks (Linux); nothing is opened but that file.
+    """
+    try:
+        st = os.stat(path)
+        with open("/proc/locks") as f:
+            lines = f.read().splitlines()
+    except OSError:
+        return ""
+    for line in lines:
+        parts = line.split()  # 1: FLOCK  ADVISORY  WRITE 4242 00:18:3 0 EOF
+        if len(parts) < 6 or parts[1] != "FLOCK":
+            continue
+        try:
+            major, minor, ino = parts[5].split(":")
+            pid = int(parts[4])
+            if int(ino) != st.st_ino or os.makedev(int(major, 16), int(minor, 16)) != st.st_dev:
+                continue
+        except ValueError:
+            continue
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                cmd = f.read().replace(b"\0", b" ").decode(errors="replace").strip()
+        except OSError:
+            cmd = ""
+        return f"pid {pid}" + (f" ({cmd[:160]})" if cmd else "")
+    return ""
+
+
+def _hung_up(fd: int) -> bool:
+    """Does the descriptor report a hang-up or an error (POLLHUP, POLLERR, POLLNVAL)?"""
+    p = select.poll()
+    p.register(fd, select.POLLIN)
+    return any(ev & (select.POLLHUP | select.POLLERR | select.POLLNVAL) for _, ev in p.poll(0))
+
+
 def _port_error(url: str, e: Exception) -> ServoPortError:
     err = getattr(e, "errno", None)
     text = str(e)
+    if err in (errno.EAGAIN, errno.EWOULDBLOCK, errno.EBUSY) or "exclusively lock" in text:
+        holder = _lock_holder(url)
+        return ServoPortError(
+            f"another program holds {url}: {holder + ' has it locked' if holder else text}; "
+            f"stop it or pass another --port (two hosts on one bus garble each other's "
+            f"replies)")
     if err == errno.EACCES or "Permission denied" in text:
         return ServoPortError(
             f"permission denied opening servo port {url}: add your user to the `dialout` group "
@@ -108,6 +158,7 @@ class IcsBus:
             self.set_limits(sid, lo, hi)
         self._health: dict[int, ServoHealth] = {}
         self._lock = threading.RLock()
+        self._lost: ServoPortError | None = None
         self._byte_s = P.BITS_PER_BYTE / baudrate
         if isinstance(port, serial.SerialBase):
             self._ser = port
@@ -133,7 +184,7 @@ class IcsBus:
             ser = serial.serial_for_url(url, baudrate=baudrate, bytesize=serial.EIGHTBITS,
                                         parity=serial.PARITY_EVEN,
                                         stopbits=serial.STOPBITS_ONE, timeout=0,
-                                        write_timeout=1.0, do_not_open=True)
+                                        write_timeout=1.0, exclusive=True, do_not_open=True)
         except (ValueError, serial.SerialException) as e:
             raise _port_error(url, e) from e
         try:
@@ -184,11 +235,20 @@ class IcsBus:
             self._byte_s = P.BITS_PER_BYTE / baudrate
 
     def close(self) -> None:
+        """Close the port (and release its lock); later commands raise ServoPortError."""
         with self._lock:
+            self._fd = None  # the number may be reused by another file at once
+            if self._lost is None:
+                self._lost = ServoPortError(f"{self.url}: the port was closed by this program")
             try:
                 self._ser.close()
             except (OSError, serial.SerialException):
                 pass
+
+    @property
+    def lost(self) -> ServoPortError | None:
+        """The error that lost the port (failed or closed), None while it works."""
+        return self._lost
 
     def __enter__(self) -> "IcsBus":
         return self
@@ -237,8 +297,10 @@ class IcsBus:
                     r, _, _ = select.select((fd,), (), (), max(0.0, deadline - _perf()))
                     if r:
                         chunk = os.read(fd, n - len(buf))
-                        if not chunk:  # hang-up: the other end of a pty went away
-                            raise ServoPortError(f"{self.url}: the port was closed (device "
+                        # b"" is a hang-up (the pty's other end went away) or, with VMIN 0,
+                        # bytes another reader of the port took first
+                        if not chunk and _hung_up(fd):
+                            raise ServoPortError(f"{self.url}: the line hung up (adapter "
                                                  f"unplugged or emulator stopped)")
                         buf += chunk
                         if len(buf) >= n:
@@ -250,8 +312,11 @@ class IcsBus:
             except (OSError, termios.error) as e:
                 if isinstance(e, ServoPortError):
                     raise
-                raise ServoPortError(f"{self.url}: I/O error on the servo port: {e}; check the "
-                                     f"cable and that the adapter is still attached") from e
+                err = e.errno if isinstance(e, OSError) else (e.args or [None])[0]
+                what = ("the line hung up (adapter unplugged or emulator stopped)"
+                        if err == errno.EIO else "I/O error on the servo port")
+                raise ServoPortError(f"{self.url}: {what}: {e}; check the cable and that the "
+                                     f"adapter is still attached") from e
         ser = self._ser
         try:
             ser.reset_input_buffer()
@@ -272,7 +337,15 @@ class IcsBus:
 
     def transact(self, servo_id, tx: bytes, n_reply: int, decode: Callable[[bytes], object],
                  what: str, margin_s: float | None = None, retries: int | None = None):
-        """One command with retries: returns decode(reply). Raises the last typed error."""
+        """One command with retries: returns decode(reply).
+
+        Each failed attempt is counted by its cause; when every attempt fails
+        the last attempt's typed error is raised, its message naming each
+        attempt's cause. A port error ends the command at once and loses the
+        bus (see :attr:`lost`).
+        """
+        if isinstance(servo_id, int):
+            P.check_id(servo_id)
         margin = self.timeout_s if margin_s is None else margin_s
         attempts = 1 + (self.retries if retries is None else retries)
         n_tx = len(tx)
@@ -280,45 +353,74 @@ class IcsBus:
             h = self._h(servo_id) if isinstance(servo_id, int) else ServoHealth()
             h.transactions += 1
             err = None
+            causes = []
             for attempt in range(attempts):
                 if attempt:
                     h.retries += 1
                 t0 = _perf()
-                rx = self._exchange(tx, n_reply, margin)
+                if self._lost is not None:
+                    err = ServoPortError(f"servo {servo_id}: {what}: the port is lost: "
+                                         f"{self._lost}")
+                    h.port_errors += 1
+                    causes.append("port lost")
+                    break
+                try:
+                    rx = self._exchange(tx, n_reply, margin)
+                except ServoPortError as e:
+                    self._lost = err = e
+                    h.port_errors += 1
+                    causes.append("port error")
+                    break
                 if len(rx) == n_tx + n_reply and rx[:n_tx] == tx:
                     try:
                         value = decode(bytes(rx[n_tx:]))
                     except ServoProtocolError as e:
                         err = e
+                        h.bad_replies += 1
+                        causes.append(f"bad reply {bytes(rx[n_tx:]).hex(' ')}")
                         continue
-                    h.last_latency_s = _perf() - t0
+                    now = _perf()
+                    h.last_latency_s = now - t0
+                    h.last_good_s = now
                     h.consecutive_failures = 0
                     return value
-                err = self._classify(servo_id, tx, rx, n_reply, what)
+                err, cause = self._classify(servo_id, tx, rx, n_reply, what)
+                if isinstance(err, ServoTimeoutError):
+                    h.timeouts += 1
+                else:
+                    h.bad_replies += 1
+                causes.append(cause)
             h.failures += 1
             h.consecutive_failures += 1
+            if len(causes) > 1:
+                each = "; ".join(f"{k}) {c}" for k, c in enumerate(causes, 1))
+                err = type(err)(f"{err} (attempts: {each})")
             logger.debug("%s", err)
             raise err
 
-    def _classify(self, servo_id, tx, rx, n_reply, what):
+    def _classify(self, servo_id, tx, rx, n_reply, what) -> tuple[Exception, str]:
+        """The typed error of a failed attempt and its cause in a few words."""
         n_tx = len(tx)
         got = bytes(rx).hex(" ")
         if len(rx) >= n_tx and rx[:n_tx] != tx or 0 < len(rx) < n_tx and rx != tx[:len(rx)]:
+            echo = bytes(rx[:n_tx]).hex(" ")
             return ServoEchoError(
-                f"servo {servo_id}: {what}: echo {bytes(rx[:n_tx]).hex(' ')} differs from the "
+                f"servo {servo_id}: {what}: echo {echo} differs from the "
                 f"command {tx.hex(' ')} (collision, line noise or a late reply); retry, check "
-                f"the cable and that only one host drives the bus")
+                f"the cable and that only one host drives the bus"), f"echo {echo} differs"
         if len(rx) == 0:
             return ServoTimeoutError(
                 f"servo {servo_id}: {what}: nothing came back, not even the echo of "
-                f"{tx.hex(' ')}; check the port, that the adapter is in ICS mode and powered")
+                f"{tx.hex(' ')}; check the port, that the adapter is in ICS mode and powered"
+            ), "nothing came back"
         if len(rx) <= n_tx:
             return ServoTimeoutError(
                 f"servo {servo_id}: {what}: no reply after the echo at {self.baudrate} baud; "
-                f"check the servo's ID, power and baud rate (`shunjun servo probe`)")
+                f"check the servo's ID, power and baud rate (`shunjun servo probe`)"
+            ), "no reply after the echo"
         return ServoTimeoutError(
             f"servo {servo_id}: {what}: short reply ({len(rx) - n_tx} of {n_reply} bytes: "
-            f"{got}); check power and cabling")
+            f"{got}); check power and cabling"), f"short reply ({len(rx) - n_tx} of {n_reply} bytes)"
 
     # ------------------------------------------------------------- commands
     def set_position(self, servo_id: int, position_ics: int) -> int:
@@ -326,12 +428,13 @@ class IcsBus:
 
         Raises JointLimitError (nothing is sent) outside this servo's limits.
         """
+        P.check_id(servo_id)
         lo, hi = self._limits.get(servo_id, (P.POSITION_MIN_ICS, P.POSITION_MAX_ICS))
         if not (type(position_ics) is int and lo <= position_ics <= hi):
             raise JointLimitError(
                 f"servo {servo_id}: position {position_ics!r} counts is outside its limits "
                 f"[{lo}, {hi}]; refused, nothing sent")
-        tx = bytes((0x80 | servo_id, position_ics >> 7, position_ics & 0x7F))
+        tx = P.encode_position(servo_id, position_ics)
         baud = self.baudrate
         return self.transact(servo_id, tx, 3,
                              lambda r: P.decode_position_reply(servo_id, r, baud), "position")
