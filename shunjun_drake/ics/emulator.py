@@ -16,10 +16,19 @@ Faults (:data:`FAULTS`) are injected on demand (:meth:`IcsEmulator.inject`)
 or at random with ``fault_rate`` drawn from a seeded ``np.random.Generator``;
 :attr:`IcsEmulator.faults` counts them by kind.
 
-The pty baud-rate quirk (ics-protocol.md section 12): the emulator sets the
-slave to B38400 at start and :meth:`IcsEmulator.reset_line` does so again,
-so a client can (re)open it at any ICS rate; :class:`~.bus.IcsBus` also
-tolerates it by itself.
+A client may close and reopen the pty at any rate, parity and timeout, as
+often as it likes. The pty quirk behind that promise (ics-protocol.md
+section 12): a Linux pty drops PARENB, and glibc's ``tcsetattr`` then fails
+with EINVAL when nothing else it asked for changed -- so a client asking
+for the settings the pty already holds (a second open at the same rate, a
+new timeout) is refused. The emulator therefore *parks* the line: whenever
+it finds the slave at a client's settings it moves the slave's speed to 50
+baud (:meth:`IcsEmulator.reset_line`), which no client asks for and which
+means nothing on a pty. It looks before it answers any command (so after a
+transaction the line is parked before the client sees the reply) and every
+``line_check_s`` while idle; a client that reconfigures twice with no
+command between and within that time may still meet the quirk.
+:class:`~.bus.IcsBus` also tolerates it by itself.
 """
 
 from __future__ import annotations
@@ -44,6 +53,9 @@ from shunjun_drake.ics import protocol as P
 logger = logging.getLogger(__name__)
 
 FAULTS = ("drop_byte", "corrupt_byte", "late", "no_reply", "wrong_id", "reset_free")
+
+#: Slave speeds of a parked line (see reset_line): rates no ICS client asks for.
+_PARKED = (termios.B50, termios.B75)
 
 #: servos.md section 2: no-load speed per joint at speed 127 [rad/s].
 RATED_SPEED_RAD_S = (4.76, 6.16, 6.16, 6.54, 6.54)
@@ -87,6 +99,7 @@ class EmulatedServo:
     _t: float = field(default=math.nan, repr=False)
 
     def __post_init__(self):
+        P.check_id(self.id)
         if not self.eeprom:
             self.eeprom = default_eeprom(self.id, self.stretch, self.speed)
         img = P.EepromImage.from_nibbles(self.eeprom)
@@ -137,12 +150,15 @@ class IcsEmulator:
         wire_baudrate: when set, each reply waits for the wire time of the
             command's echo and the reply at this rate (11 bits per byte), as
             on the real line; None answers at once (fastest).
+        line_check_s: how often the idle emulator parks the line after a
+            client configured it [s].
     """
 
     def __init__(self, servos: list[EmulatedServo] | None = None, *, fault_rate: float = 0.0,
                  fault_kinds=FAULTS, seed: int = 0, late_s: float = 0.05,
                  reply_delay_s: float = 0.0, eeprom_write_s: float = 0.5,
-                 id0_header_0x80: bool = False, wire_baudrate: int | None = None):
+                 id0_header_0x80: bool = False, wire_baudrate: int | None = None,
+                 line_check_s: float = 0.05):
         self.servos: dict[int, EmulatedServo] = {}
         for s in (servos if servos is not None else default_servos()):
             self.servos[s.id] = s
@@ -157,6 +173,7 @@ class IcsEmulator:
         self.eeprom_write_s = eeprom_write_s
         self.id0_header_0x80 = id0_header_0x80
         self.wire_baudrate = wire_baudrate
+        self.line_check_s = float(line_check_s)
         self.faults: collections.Counter = collections.Counter()
         self.commands = 0
         self._pending: collections.deque = collections.deque()  # (kind, servo_id or None)
@@ -204,17 +221,22 @@ class IcsEmulator:
         self.stop()
 
     def reset_line(self) -> None:
-        """Put the slave at 38400 baud so a client can open it at any ICS rate.
+        """Park the line: the slave's speed to 50 baud (75 if a client asked for 50).
 
-        On Linux a pty refuses pyserial's 8E1 tcsetattr unless it changes the
-        speed too (so a client cannot re-open at the rate the pty is already
-        at, nor change ``.timeout`` after opening); 38400 is a rate no ICS
-        client asks for.
+        Only the speed changes (it has no effect on a pty), so a client that has
+        the port open keeps working; any client settings differ from the parked
+        ones, so the client's next ``tcsetattr`` changes something and succeeds.
         """
         try:
-            a = termios.tcgetattr(self._slave)
-            a[4] = a[5] = termios.B38400
-            termios.tcsetattr(self._slave, termios.TCSANOW, a)
+            a = termios.tcgetattr(self._master)  # a pty master's termios are the slave's
+        except termios.error as e:
+            logger.debug("reset_line: %s", e)
+            return
+        if a[4] in _PARKED and a[5] == a[4]:
+            return
+        a[4] = a[5] = termios.B75 if a[4] == termios.B50 else termios.B50
+        try:
+            termios.tcsetattr(self._master, termios.TCSANOW, a)
         except termios.error as e:
             logger.debug("reset_line: %s", e)
 
@@ -252,13 +274,14 @@ class IcsEmulator:
         master, wake = self._master, self._wake_r
         rlist = (master, wake)
         while self._running:
-            timeout = 0.5
+            timeout = self.line_check_s
             if self._later:
-                timeout = max(0.0, self._later[0][0] - time.perf_counter())
+                timeout = min(timeout, max(0.0, self._later[0][0] - time.perf_counter()))
             try:
                 r, _, _ = select.select(rlist, (), (), timeout)
             except (OSError, ValueError):
                 break
+            self.reset_line()
             if master in r:
                 try:
                     data = os.read(master, 4096)
