@@ -29,10 +29,16 @@ servos: !IcsServos
   # Written to RAM at start; [] leaves the servos' own values.
   stretch: []
   speed: []
-  # Fault policy: retry, hold the last good command, then after this many
-  # failed updates of one servo a safe stop ("hold" or "free").
+  # Fault policy: retry, hold the last good command; a safe stop ("hold" or "free")
+  # latches when the port fails, after this many consecutive failed updates of one servo,
   max_consecutive_failures: 10
+  # or when more than max_miss_fraction of the last miss_window_updates updates
+  # [count] of one servo failed (a sustained miss rate).
+  miss_window_updates: 50
+  max_miss_fraction: 0.2
   safe_stop: hold
+  # Warn when the updates take so long that the loop runs below this fraction of 1/period_s.
+  min_rate_fraction: 0.8
   soft_start_ramp_s: 1.0
   velocity_filter_s: 0.02
 camera: !NoCamera {}

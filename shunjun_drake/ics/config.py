@@ -46,10 +46,19 @@ class IcsServos:
     # Stretch (1..127) and speed (1..127) written to RAM at start; empty = leave as is.
     stretch: list[int] = field(default_factory=list)
     speed: list[int] = field(default_factory=list)
-    # Consecutive failed updates of any one servo before a safe stop.
+    # Fault policy. A failed update of a servo holds every joint at its last good command;
+    # a safe stop latches after this many consecutive failed updates of any one servo,
     max_consecutive_failures: int = 10
+    # or when more than max_miss_fraction (0..1] of the last miss_window_updates updates
+    # [count] of any one servo failed (a sustained miss rate, e.g. a noisy bus),
+    miss_window_updates: int = 50
+    max_miss_fraction: float = 0.2
+    # or at once when the port itself fails (adapter unplugged, emulator gone).
     # What a safe stop does: "hold" (keep commanding the last good positions) or "free".
     safe_stop: str = "hold"
+    # Warn when the loop's achievable rate (1 / its mean update time over the window) falls
+    # below this fraction of 1 / period_s (0 = never warn).
+    min_rate_fraction: float = 0.8
     # Soft start: after capturing the servos' positions, ramp to the input over this time [s].
     soft_start_ramp_s: float = 1.0
     # Time constant of the velocity estimate's low-pass filter [s] (0 = raw difference).
@@ -95,9 +104,15 @@ class IcsServos:
                 bad(name, v, "expected a time in seconds within (0, 10]")
         if not isinstance(self.retries, int) or not 0 <= self.retries <= 10:
             bad("retries", self.retries, "expected an integer 0..10")
-        if not isinstance(self.max_consecutive_failures, int) or self.max_consecutive_failures < 1:
-            bad("max_consecutive_failures", self.max_consecutive_failures,
-                "expected an integer >= 1")
+        for name in ("max_consecutive_failures", "miss_window_updates"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 100000:
+                bad(name, v, "expected an integer count 1..100000")
+        for name, lo_open in (("max_miss_fraction", True), ("min_rate_fraction", False)):
+            v = getattr(self, name)
+            if (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+                    or not (0 < v if lo_open else 0 <= v) or v > 1):
+                bad(name, v, f"expected a fraction in {'(0' if lo_open else '[0'}, 1]")
         if self.safe_stop not in ("hold", "free"):
             bad("safe_stop", self.safe_stop, "expected \"hold\" or \"free\"")
         if not 0 <= self.soft_start_ramp_s <= 60:

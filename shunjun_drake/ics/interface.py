@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import copy
 import logging
+import math
+import time
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -23,6 +26,28 @@ from shunjun_drake.servo_status import ServoHealth, ServoStatus
 logger = logging.getLogger(__name__)
 
 _BUS_ERRORS = (ServoTimeoutError, ServoProtocolError, ServoPortError)
+_perf = time.perf_counter
+
+
+@dataclass
+class _Window:
+    """The fault policy's memory of the recent updates (a ring of miss_window_updates)."""
+    misses: np.ndarray              # (W, 5) bool: servo j failed in that update
+    durations_s: np.ndarray         # (W,) wall-clock time each update took [s]
+    n: int = 0                      # updates recorded
+    warned_at_s: float = -math.inf  # perf_counter of the last rate warning
+
+    def record(self, miss: np.ndarray, duration_s: float) -> None:
+        k = self.n % len(self.durations_s)
+        self.misses[k] = miss
+        self.durations_s[k] = duration_s
+        self.n += 1
+
+    def recent(self) -> tuple[np.ndarray, np.ndarray]:
+        m = min(self.n, len(self.durations_s))
+        if self.n <= len(self.durations_s):
+            return self.misses[:m], self.durations_s[:m]
+        return self.misses, self.durations_s
 
 
 class IcsServoInterface(LeafSystem):
@@ -43,7 +68,10 @@ class IcsServoInterface(LeafSystem):
     the last command actually sent [rad]. ``position_measured`` (5): the
     servos' replies [rad]. ``state_estimated`` (10): measured q, then v from a
     low-pass-filtered finite difference [rad/s]. ``status``:
-    :class:`ServoStatus` (backend "ics") with per-servo health counters.
+    :class:`ServoStatus` (backend "ics") with per-servo health counters, the
+    time of each joint's reading (``measured_time_s``: a reading older than the
+    status's ``time_s`` is stale, its servo did not answer the newest update)
+    and the loop's update time.
 
     Every output is computed from state, so nothing feeds through from
     ``position``. A periodic unrestricted update (``config.period_s``) sends
@@ -52,11 +80,19 @@ class IcsServoInterface(LeafSystem):
     Safety: a NaN or out-of-limit input is never sent: the last good command
     is held, ``status.rejected_commands`` counts it and ``status.last_error``
     names the joint, value and limits. A failed transaction (after the bus's
-    retries) holds every joint at its last good command ("holding"); after
-    ``config.max_consecutive_failures`` failed updates of one servo the
+    retries) holds every joint at its last good command ("holding"). The
     interface latches a safe stop (``config.safe_stop``: "hold" keeps
-    commanding the last good positions, "free" turns the torque off). No bus
-    or input error escapes the update.
+    commanding the last good positions, "free" turns the torque off at once)
+    when the port fails (then no command can be sent: the servos keep their
+    last one), after ``config.max_consecutive_failures`` failed updates of one
+    servo, or when more than ``config.max_miss_fraction`` of the last
+    ``config.miss_window_updates`` updates of one servo failed. The latch
+    records its simulation time and the wall-clock time since the newest good
+    reply. No bus or input error escapes the update.
+
+    When the updates take longer than the period allows (retries and
+    timeouts on a bad bus) the loop cannot keep its rate: a warning names the
+    rate it can reach (at most every 5 s while it lasts).
 
     Soft start: at initialization each servo is captured (free, read, hold at
     the read position); the command then ramps from there to the input over
@@ -69,6 +105,9 @@ class IcsServoInterface(LeafSystem):
         bus: an open IcsBus; when None one is opened from config at
             initialization (and closed by :meth:`close`).
     """
+
+    #: Seconds between two warnings that the loop cannot keep its rate.
+    RATE_WARNING_INTERVAL_S = 5.0
 
     def __init__(self, config: IcsServos, robot: RobotParams, bus: IcsBus | None = None):
         super().__init__()
@@ -85,6 +124,7 @@ class IcsServoInterface(LeafSystem):
         self._alpha = self._dt / (tau + self._dt)
 
         n = NUM_JOINTS
+        w = self._config.miss_window_updates
         q0 = np.clip(np.asarray(self._config.neutral_angle_rad), self._robot.lower,
                      self._robot.upper)
         self._cmd = self.DeclareDiscreteState(q0)                  # last good command sent
@@ -92,8 +132,10 @@ class IcsServoInterface(LeafSystem):
         self._x = self.DeclareDiscreteState(np.concatenate([q0, np.zeros(n)]))
         # per joint: ramp start time, ramp start angle, captured (0/1)
         self._ramp = self.DeclareDiscreteState(np.concatenate([np.zeros(n), q0, np.zeros(n)]))
-        self._status = self.DeclareAbstractState(
-            AbstractValue.Make(ServoStatus(backend="ics", mode="starting")))
+        self._status = self.DeclareAbstractState(AbstractValue.Make(ServoStatus(
+            backend="ics", mode="starting", measured_time_s=[-math.inf] * n)))
+        self._window = self.DeclareAbstractState(AbstractValue.Make(
+            _Window(np.zeros((w, n), dtype=bool), np.zeros(w))))
         self.DeclareVectorInputPort("position", n)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._update)
@@ -140,21 +182,55 @@ class IcsServoInterface(LeafSystem):
             return None
         return self._maps[j].to_rad(counts)
 
-    def _fill_health(self, status: ServoStatus) -> None:
+    def _fill_health(self, status: ServoStatus, window: _Window | None = None) -> None:
         for j, sid in enumerate(self._ids):
             status.health[j] = self._bus.health(sid) if self._bus is not None else ServoHealth()
+        if window is not None and window.n:
+            misses, durations = window.recent()
+            for j, f in enumerate(misses.mean(axis=0)):
+                status.health[j].recent_miss_fraction = float(f)
+            status.update_duration_s = float(durations.mean())
+
+    def _latch(self, status: ServoStatus, t: float, reason: str) -> None:
+        """Latch the configured safe stop now; record when, and how long after a good reply."""
+        c = self._config
+        status.mode = f"safe_stop_{c.safe_stop}"
+        status.safe_stop_time_s = t
+        good = [h.last_good_s for h in status.health if not math.isnan(h.last_good_s)]
+        status.safe_stop_latency_s = _perf() - max(good) if good else math.nan
+        status.last_error = f"safe stop ({c.safe_stop}) {reason}"
+        logger.error("%s", status.last_error)
+
+    def _check_rate(self, window: _Window, status: ServoStatus) -> None:
+        """Warn (at most every RATE_WARNING_INTERVAL_S) while updates outlast the period."""
+        frac = self._config.min_rate_fraction
+        _, durations = window.recent()
+        if frac <= 0 or len(durations) < min(10, len(window.durations_s)):
+            return
+        mean = float(durations.mean())
+        now = _perf()
+        if mean * frac > self._dt and now - window.warned_at_s >= self.RATE_WARNING_INTERVAL_S:
+            window.warned_at_s = now
+            misses, _ = window.recent()
+            logger.warning(
+                "the servo loop cannot keep its rate: its last %d updates took %.1f ms each "
+                "(%d failed servo transactions), so it runs at %.1f Hz or less, not %.0f Hz "
+                "(period_s %g); mode %s", len(durations), mean * 1e3, int(misses.sum()),
+                1.0 / mean, 1.0 / self._dt, self._dt, status.mode)
 
     # -------------------------------------------------------------- events
     def _initialize(self, context, state):
-        status = ServoStatus(backend="ics", mode="starting")
-        self._ensure_bus()  # a port that cannot be opened is a clear error at start
         t = context.get_time()
+        status = ServoStatus(backend="ics", mode="starting", time_s=t,
+                             measured_time_s=[-math.inf] * NUM_JOINTS)
+        self._ensure_bus()  # a port that cannot be opened is a clear error at start
         ramp = np.array(context.get_discrete_state(self._ramp).value())
         q = np.array(context.get_discrete_state(self._q).value())
         for j in range(NUM_JOINTS):
             qj = self._capture(j, status)
             if qj is not None:
                 q[j] = qj
+                status.measured_time_s[j] = t
                 ramp[j], ramp[NUM_JOINTS + j], ramp[2 * NUM_JOINTS + j] = t, qj, 1.0
         cmd = np.clip(q, self._robot.lower, self._robot.upper)
         if ramp[2 * NUM_JOINTS:].all():
@@ -174,30 +250,36 @@ class IcsServoInterface(LeafSystem):
             logger.exception("IcsServoInterface update failed")
             status = copy.deepcopy(context.get_abstract_state(self._status).get_value())
             status.last_error = f"unexpected error in the servo update: {e!r}"
-            status.mode = status.mode if status.mode.startswith("safe_stop") else "holding"
+            status.mode = status.mode if status.safe_stop else "holding"
             state.get_mutable_abstract_state(self._status).set_value(status)
         return EventStatus.Succeeded()
 
     def _do_update(self, context, state):
+        t_start = _perf()
         n = NUM_JOINTS
         c = self._config
         status: ServoStatus = copy.deepcopy(context.get_abstract_state(self._status).get_value())
+        window: _Window = copy.deepcopy(context.get_abstract_state(self._window).get_value())
         cmd_prev = np.array(context.get_discrete_state(self._cmd).value())
         q_prev = np.array(context.get_discrete_state(self._q).value())
         x_prev = np.array(context.get_discrete_state(self._x).value())
         ramp = np.array(context.get_discrete_state(self._ramp).value())
         t = context.get_time()
         bus = self._ensure_bus()
+        safe = status.safe_stop
+        lost = bus.lost
+        attempted = np.zeros(n, dtype=bool)
 
         # 1. what to send
         for j in range(n):  # servos that missed the soft start
-            if not ramp[2 * n + j]:
+            if not ramp[2 * n + j] and not safe and lost is None:
+                attempted[j] = True
                 qj = self._capture(j, status)
                 if qj is not None:
                     ramp[j], ramp[n + j], ramp[2 * n + j] = t, qj, 1.0
                     cmd_prev[j] = min(max(qj, self._robot.lower[j]), self._robot.upper[j])
+                lost = bus.lost
         captured = ramp[2 * n:].astype(bool)
-        safe = status.mode.startswith("safe_stop")
         target = cmd_prev.copy()
         if not safe and status.mode != "holding":
             q_in = None
@@ -216,15 +298,16 @@ class IcsServoInterface(LeafSystem):
                     a = 1.0 if r <= 0 else min(1.0, max(0.0, (t - ramp[j]) / r))
                     target[j] = ramp[n + j] + a * (q_in[j] - ramp[n + j])
 
-        # 2. send it, read the replies
+        # 2. send it, read the replies (nothing once the port is lost)
         q = q_prev.copy()
         fresh = np.zeros(n, dtype=bool)
         cmd = cmd_prev.copy()
         free = status.mode == "safe_stop_free"
         for j in range(n):
-            if not captured[j]:
+            if not (captured[j] or free) or lost is not None:
                 continue
             sid, m = self._ids[j], self._maps[j]
+            attempted[j] = True
             try:
                 if free:
                     counts = bus.free(sid)
@@ -238,23 +321,49 @@ class IcsServoInterface(LeafSystem):
             except _BUS_ERRORS as e:
                 status.last_error = (f"safe stop ({c.safe_stop}); " if safe else "") + \
                     f"joint `{JOINT_NAMES[j]}` (servo {sid}): {e}"
+                lost = bus.lost
                 continue
             q[j] = m.to_rad(counts)
             fresh[j] = True
+            status.measured_time_s[j] = t
 
         # 3. fault policy
         self._fill_health(status)
+        window.record(attempted & ~fresh, _perf() - t_start)
+        misses, _ = window.recent()
+        missed = misses.sum(axis=0)
+        allowed = int(math.floor(c.max_miss_fraction * c.miss_window_updates + 1e-9))
         worst = max(h.consecutive_failures for h in status.health)
-        if not status.mode.startswith("safe_stop"):
-            if worst >= c.max_consecutive_failures:
-                status.mode = f"safe_stop_{c.safe_stop}"
-                status.last_error = (f"safe stop ({c.safe_stop}) after {worst} consecutive "
-                                     f"failures: {status.last_error}")
-                logger.error("%s", status.last_error)
+        if not status.safe_stop:
+            if lost is not None:
+                self._latch(status, t, f"at once: the servo port failed ({lost}); no command "
+                                       f"can be sent, the servos keep their last one")
+            elif worst >= c.max_consecutive_failures:
+                self._latch(status, t, f"after {worst} consecutive failures: "
+                                       f"{status.last_error}")
+            elif missed.max() > allowed:
+                j = int(np.argmax(missed))
+                self._latch(status, t, (
+                    f"after {missed[j]} of the last {len(misses)} updates of joint "
+                    f"`{JOINT_NAMES[j]}` (servo {self._ids[j]}) failed (more than "
+                    f"max_miss_fraction {c.max_miss_fraction:g} of {c.miss_window_updates}): "
+                    f"{status.last_error}"))
             elif not fresh[captured].all() or not captured.all():
                 status.mode = "holding" if captured.all() else "starting"
             else:
                 status.mode = "running"
+            if status.mode == "safe_stop_free" and lost is None:  # torque off now, all
+                for j in range(n):
+                    try:
+                        q[j] = self._maps[j].to_rad(bus.free(self._ids[j]))
+                        fresh[j] = True
+                        status.measured_time_s[j] = t
+                    except _BUS_ERRORS as e:
+                        status.last_error += f"; freeing joint `{JOINT_NAMES[j]}`: {e}"
+        status.updates += 1
+        status.time_s = t
+        self._fill_health(status, window)
+        self._check_rate(window, status)
 
         # 4. state estimate
         v = x_prev[n:].copy()
@@ -265,6 +374,7 @@ class IcsServoInterface(LeafSystem):
         state.get_mutable_discrete_state(self._x).set_value(np.concatenate([q, v]))
         state.get_mutable_discrete_state(self._ramp).set_value(ramp)
         state.get_mutable_abstract_state(self._status).set_value(status)
+        state.get_mutable_abstract_state(self._window).set_value(window)
 
 
 def add_ics_servo_interface(builder: DiagramBuilder, config: IcsServos,
