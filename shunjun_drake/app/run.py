@@ -7,7 +7,9 @@ guard; `men`, `kote`, `do` or `tsuki` plays that strike as the StrikePlanner
 plans it (constrained IK, wind-up, toppra, every limit and the swing's
 clearance checked) in the controller's (calibrated) model, at the scenario's
 opponent placement. The run ends with one JSON line: the plan's figures,
-tracking error, transactions, retries and failures per servo.
+the final mode, tracking error (fresh readings only), the loop's rate,
+transactions, retries and failures per servo (by cause), and when a safe
+stop latched, its time and its latency after the newest good reply.
 """
 
 import logging
@@ -16,8 +18,8 @@ import time
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import TrajectorySource, VectorLogSink
+from pydrake.systems.framework import DiagramBuilder, EventStatus
+from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from shunjun_drake.errors import ConfigError
@@ -77,9 +79,22 @@ def motion_trajectory(scenario: Scenario, motion: str, *, preroll_s: float,
     raise ConfigError(f"unknown motion {motion!r}; valid motions: {list(MOTIONS)}")
 
 
+def _deg(x) -> float | None:
+    """Radians -> degrees, rounded; None when there is nothing to measure (NaN)."""
+    x = float(x)
+    return None if math.isnan(x) else round(math.degrees(x), 3)
+
+
 def run(scenario: Scenario, *, motion: str = "home", hold_s: float = 1.0,
         realtime: bool = True) -> dict:
-    """Build the station for `scenario`, play `motion`, return the run's figures."""
+    """Build the station for `scenario`, play `motion`, return the run's figures.
+
+    The run ends early when the servo interface latches a safe stop. Tracking
+    figures use fresh readings only: a joint's reading is stale (and left out)
+    when its servo did not answer the newest update, i.e. the status's
+    ``measured_time_s`` for that joint is older than the update's ``time_s``;
+    the figures are None when no fresh reading is left.
+    """
     station = make_station(scenario)
     ramp = getattr(scenario.servos, "soft_start_ramp_s", 0.0)
     traj, t_motion, plan_figures = motion_trajectory(scenario, motion, preroll_s=ramp + 0.3,
@@ -89,13 +104,31 @@ def run(scenario: Scenario, *, motion: str = "home", hold_s: float = 1.0,
     source = builder.AddSystem(TrajectorySource(traj))
     builder.Connect(source.get_output_port(), station.GetInputPort("position"))
     period = getattr(scenario.servos, "period_s", 0.01)
-    meas = builder.AddSystem(VectorLogSink(5, publish_period=period))
-    builder.Connect(station.GetOutputPort("position_measured"), meas.get_input_port())
     diagram = builder.Build()
     simulator = Simulator(diagram)
     if realtime:
         simulator.set_target_realtime_rate(1.0)
     context = simulator.get_mutable_context()
+    station_context = station.GetMyContextFromRoot(context)
+    measured_port = station.GetOutputPort("position_measured")
+    status_port = station.GetOutputPort("status")
+    times, readings, fresh = [], [], []
+
+    def monitor(root_context):
+        """Record each new reading with its freshness; end the run at a safe stop."""
+        t = root_context.get_time()
+        status = status_port.Eval(station_context)
+        if not times or t > times[-1]:
+            times.append(t)
+            readings.append(np.array(measured_port.Eval(station_context)))
+            mt = status.measured_time_s
+            fresh.append(np.ones(5, bool) if mt is None else
+                         np.asarray(mt) >= status.time_s - 1e-9)
+        if status.safe_stop:
+            return EventStatus.ReachedTermination(None, status.last_error)
+        return EventStatus.DidNothing()
+
+    simulator.set_monitor(monitor)
     t_end = traj.end_time() + 0.5
     wall = time.perf_counter()
     try:
@@ -104,48 +137,76 @@ def run(scenario: Scenario, *, motion: str = "home", hold_s: float = 1.0,
     finally:
         interface = diagram.GetSubsystemByName(station.get_name()).GetSubsystemByName(
             "servo_interface")
-        status = station.GetOutputPort("status").Eval(station.GetMyContextFromRoot(context))
+        status = status_port.Eval(station_context)
         if hasattr(interface, "close"):
             interface.close()
     wall = time.perf_counter() - wall
-    data = meas.FindLog(context)
-    t, q = data.sample_times(), data.data()
-    after = t >= t_motion
-    q_des = np.array([traj.value(x).ravel() for x in t[after]]).T
-    err = np.abs(q[:, after] - q_des) if after.any() else np.zeros((5, 1))
+    t_reached = context.get_time()
+    t, q, ok = np.array(times), np.array(readings).T, np.array(fresh).T
+    use = ok & (t >= t_motion)[None, :]      # (5, samples): fresh readings of the motion
+    tx = t[use.any(axis=0)]
+
+    def errors(delay: float = 0.0) -> np.ndarray:
+        """|reading - command `delay` earlier| per (joint, sample); -inf where not used."""
+        want = np.array([traj.value(max(x - delay, 0.0)).ravel() for x in t]).T
+        return np.where(use, np.abs(q - want), -np.inf)
+
+    def worst(e) -> float:
+        m = float(e.max()) if e.size else -math.inf
+        return m if m > -math.inf else math.nan
+
+    err = errors()
     # The same against the command two periods earlier: the bus answers with the
     # position from before the command, and the command is sent once a period.
     lag = 2 * period
-    q_lag = np.array([traj.value(max(x - lag, 0.0)).ravel() for x in t[after]]).T
-    err_lag = np.abs(q[:, after] - q_lag) if after.any() else np.zeros((5, 1))
+    err_lag = errors(lag)
     # How close each reading is to the command at some moment in the last
     # `max_delay` (the bus lag plus the real-time loop's jitter on a busy PC).
     max_delay = 3 * period
-    delays = np.arange(0.0, max_delay + 1e-9, 0.002)
-    if after.any():
-        cand = np.stack([np.array([traj.value(max(x - dly, 0.0)).ravel() for x in t[after]]).T
-                         for dly in delays])
-        err_within = np.min(np.max(np.abs(cand - q[None, :, after]), axis=1), axis=0)
-    else:
-        err_within = np.zeros(1)
+    within = np.min([errors(d).max(axis=0) for d in np.arange(0.0, max_delay + 1e-9, 0.002)],
+                    axis=0)
+    final = math.nan
+    if t_reached >= t_end - 1e-9 and ok.size and ok[:, -1].all():
+        final = float(np.max(np.abs(q[:, -1] - traj.value(traj.end_time()).ravel())))
+    loop_rate = t_reached / period / wall if wall > 0 else math.nan
+    target_rate = 1.0 / period
+    min_frac = getattr(scenario.servos, "min_rate_fraction", 0.0)
+    if realtime and min_frac > 0 and loop_rate < min_frac * target_rate:
+        log.warning("the servo loop ran at %.1f Hz, below its %.0f Hz target: %.2f s of "
+                    "motion took %.2f s", loop_rate, target_rate, t_reached, wall)
+    n_used = int(use.sum())
+    n_motion = int((t >= t_motion).sum()) * 5
     return {
         "motion": motion,
         **plan_figures,
         "backend": status.backend,
         "mode": status.mode,
+        "completed": bool(t_reached >= t_end - 1e-9),
         "duration_s": round(t_end, 3),
+        "ended_at_s": round(t_reached, 3),
         "wall_s": round(wall, 3),
-        "max_tracking_error_deg": round(math.degrees(float(err.max())), 3),
-        "median_tracking_error_deg": round(math.degrees(float(np.median(err))), 3),
-        "max_error_after_lag_deg": round(math.degrees(float(err_lag.max())), 3),
+        "loop_rate_hz": round(loop_rate, 1),
+        "max_tracking_error_deg": _deg(worst(err)),
+        "median_tracking_error_deg": _deg(np.median(err[use]) if use.any() else math.nan),
+        "max_error_after_lag_deg": _deg(worst(err_lag)),
         "lag_s": lag,
-        "max_error_within_delay_deg": round(math.degrees(float(err_within.max())), 3),
+        "max_error_within_delay_deg": _deg(worst(within)),
         "max_delay_s": max_delay,
-        "final_error_deg": round(math.degrees(float(np.max(np.abs(q[:, -1] - traj.value(
-            traj.end_time()).ravel())))), 3),
+        "final_error_deg": _deg(final),
+        "fresh_readings": n_used,
+        "stale_readings_excluded": n_motion - n_used,
+        "readings_until_s": round(float(tx[-1]), 3) if tx.size else None,
         "rejected_commands": status.rejected_commands,
         "transactions": [h.transactions for h in status.health],
         "retries": [h.retries for h in status.health],
         "failures": [h.failures for h in status.health],
+        "timeouts": [h.timeouts for h in status.health],
+        "bad_replies": [h.bad_replies for h in status.health],
+        "port_errors": [h.port_errors for h in status.health],
+        "recent_miss_fraction": [round(h.recent_miss_fraction, 3) for h in status.health],
+        "safe_stop_time_s": None if math.isnan(status.safe_stop_time_s)
+        else round(status.safe_stop_time_s, 3),
+        "safe_stop_latency_ms": None if math.isnan(status.safe_stop_latency_s)
+        else round(status.safe_stop_latency_s * 1e3, 2),
         "last_error": status.last_error,
     }

@@ -3,6 +3,7 @@
 import argparse
 import dataclasses
 import json
+import sys
 
 from shunjun_drake.app.run import MOTIONS, run
 from shunjun_drake.errors import ConfigError
@@ -14,7 +15,9 @@ def add_subparser(subparsers, name: str, help: str) -> None:
     p = subparsers.add_parser(name, help=help, description=(
         "Run the robot from a scenario: the real KONDO servos (diagrams/real.yaml) or the "
         "ICS emulator (`shunjun servo emulate`, then --port PTY). Soft-starts into chudan, "
-        "plays the motion in real time, ends with one JSON line."))
+        "plays the motion in real time, ends with one JSON line. Exits 1 when the servos' fault "
+        "policy latched a safe stop (the run ends there) or a servo was not answering at the "
+        "end."))
     p.add_argument("--scenario", default="real",
                    help="scenario: a YAML path or a shipped name (default: real)")
     p.add_argument("--port", default=None, help="serial device or pyserial URL (overrides YAML)")
@@ -40,4 +43,10 @@ def _cli(args: argparse.Namespace) -> int:
         validate_scenario(scenario, args.scenario)
     figures = run(scenario, motion=args.motion, hold_s=args.hold)
     print(json.dumps(figures))
-    return 0 if figures["mode"] in ("running", "starting") else 1
+    # The servo interface's fault policy judges the whole run (a safe stop is
+    # latched): success is a run that played to its end with every servo answering.
+    if figures["completed"] and figures["mode"] == "running":
+        return 0
+    print(f"shunjun run: the run ended {figures['mode']} at {figures['ended_at_s']} s: "
+          f"{figures['last_error'] or 'a servo never answered'}", file=sys.stderr)
+    return 1
