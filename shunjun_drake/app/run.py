@@ -17,13 +17,15 @@ import math
 import time
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder, EventStatus
-from pydrake.systems.primitives import TrajectorySource
+from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
+from pydrake.systems.primitives import TrajectorySource, VectorLogSink
 from pydrake.trajectories import PiecewisePolynomial
 
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.robot import CHUDAN_RAD
+from shunjun_drake.servo_status import ServoStatus
 from shunjun_drake.station.builder import make_station
 from shunjun_drake.station.scenario import Scenario, controller_robot
 
@@ -79,6 +81,34 @@ def motion_trajectory(scenario: Scenario, motion: str, *, preroll_s: float,
     raise ConfigError(f"unknown motion {motion!r}; valid motions: {list(MOTIONS)}")
 
 
+class Freshness(LeafSystem):
+    """Which joints' readings are fresh: 1 where the servo answered the newest update.
+
+    .. pydrake_system::
+
+        name: Freshness
+        input_ports:
+        - status
+        output_ports:
+        - fresh
+
+    ``status``: a ServoStatus; ``fresh`` (5): 1.0 where ``measured_time_s`` is
+    the status's ``time_s``, else 0.0; all 1.0 when the status has no reading
+    times (the simulation).
+    """
+
+    def __init__(self):
+        super().__init__()
+        self.DeclareAbstractInputPort("status", AbstractValue.Make(ServoStatus()))
+        self.DeclareVectorOutputPort("fresh", 5, self._calc)
+
+    def _calc(self, context, output):
+        status = self.get_input_port().Eval(context)
+        mt = status.measured_time_s
+        output.SetFromVector(np.ones(5) if mt is None else
+                             (np.asarray(mt) >= status.time_s - 1e-9).astype(float))
+
+
 def _deg(x) -> float | None:
     """Radians -> degrees, rounded; None when there is nothing to measure (NaN)."""
     x = float(x)
@@ -104,26 +134,23 @@ def run(scenario: Scenario, *, motion: str = "home", hold_s: float = 1.0,
     source = builder.AddSystem(TrajectorySource(traj))
     builder.Connect(source.get_output_port(), station.GetInputPort("position"))
     period = getattr(scenario.servos, "period_s", 0.01)
+    meas = builder.AddSystem(VectorLogSink(5, publish_period=period))
+    builder.Connect(station.GetOutputPort("position_measured"), meas.get_input_port())
+    freshness = builder.AddSystem(Freshness())
+    builder.Connect(station.GetOutputPort("status"), freshness.get_input_port())
+    fresh_log = builder.AddSystem(VectorLogSink(5, publish_period=period))
+    builder.Connect(freshness.get_output_port(), fresh_log.get_input_port())
     diagram = builder.Build()
     simulator = Simulator(diagram)
     if realtime:
         simulator.set_target_realtime_rate(1.0)
     context = simulator.get_mutable_context()
     station_context = station.GetMyContextFromRoot(context)
-    measured_port = station.GetOutputPort("position_measured")
     status_port = station.GetOutputPort("status")
-    times, readings, fresh = [], [], []
 
     def monitor(root_context):
-        """Record each new reading with its freshness; end the run at a safe stop."""
-        t = root_context.get_time()
+        """End the run at a safe stop."""
         status = status_port.Eval(station_context)
-        if not times or t > times[-1]:
-            times.append(t)
-            readings.append(np.array(measured_port.Eval(station_context)))
-            mt = status.measured_time_s
-            fresh.append(np.ones(5, bool) if mt is None else
-                         np.asarray(mt) >= status.time_s - 1e-9)
         if status.safe_stop:
             return EventStatus.ReachedTermination(None, status.last_error)
         return EventStatus.DidNothing()
@@ -142,7 +169,9 @@ def run(scenario: Scenario, *, motion: str = "home", hold_s: float = 1.0,
             interface.close()
     wall = time.perf_counter() - wall
     t_reached = context.get_time()
-    t, q, ok = np.array(times), np.array(readings).T, np.array(fresh).T
+    data = meas.FindLog(context)
+    t, q = data.sample_times(), data.data()
+    ok = fresh_log.FindLog(context).data() > 0.5
     use = ok & (t >= t_motion)[None, :]      # (5, samples): fresh readings of the motion
     tx = t[use.any(axis=0)]
 
