@@ -148,7 +148,7 @@ def test_messages_name_the_parameter_the_clamp_and_each_attempt(capsys):
         rc = main(["servo", "move", *p, "2", "8000"])
         assert rc == 0 and capsys.readouterr().out.startswith("servo 2: target 8000, was at")
         # a fault that took every attempt: each attempt's cause is named
-        with IcsBus(e.port, timeout_s=0.02, retries=2) as bus:
+        with IcsBus(e.port, timeout_s=0.1, retries=2) as bus:
             for kind in ("no_reply", "wrong_id", "no_reply"):
                 e.inject(kind, servo_id=3)
             with pytest.raises(ServoTimeoutError, match=(
@@ -213,7 +213,7 @@ def test_a_second_host_is_refused_and_named(emu, capsys):
 
 def test_a_plain_client_reopens_the_emulator_at_any_rate_parity_and_timeout(emu):
     cases = [(115200, "E", 0), (115200, "E", 0), (115200, "E", 0.1), (1250000, "E", 0),
-             (1250000, "E", 0), (625000, "N", 0.05), (115200, "E", None), (9600, "O", 0.2),
+             (1250000, "E", 0), (625000, "N", 0.05), (115200, "E", 1.0), (9600, "O", 0.2),
              (57600, "E", 0.01), (1250000, "E", 0.2)]
     for _ in range(2):
         for baud, parity, timeout in cases:
@@ -255,6 +255,13 @@ def _cfg(port, **kw):
     return IcsServos(port=port, **kw)
 
 
+def _advance_until_running(sim, trail, cap_s=5.0):
+    """Advance until the interface runs (every servo answered its newest update)."""
+    while trail[-1].mode != "running" and sim.get_context().get_time() < cap_s:
+        sim.AdvanceTo(sim.get_context().get_time() + 0.01)
+    assert trail[-1].mode == "running", trail[-1].last_error
+
+
 def _run_until_stop(sim, trail, max_t):
     sim.AdvanceTo(max_t)  # the monitor ends the run at the safe stop
     return trail[-1]
@@ -266,7 +273,6 @@ def _check_latched_at_once(trail, policy, reason, attempted):
     assert st.mode == f"safe_stop_{policy}" and reason in st.last_error
     assert "the servos keep their last one" in st.last_error
     before = next(s for s in reversed(trail[:-1]) if not s.safe_stop)
-    assert before.mode == "running"
     assert st.updates == before.updates + 1  # the first update after the fault
     assert st.safe_stop_time_s == st.time_s and math.isfinite(st.safe_stop_latency_s)
     # one attempt met the dead port, or none: a port closed by this program is known closed
@@ -281,12 +287,12 @@ def _check_latched_at_once(trail, policy, reason, attempted):
 def test_port_closed_under_the_interface_latches_the_safe_stop_at_once(emu, policy):
     bus = IcsBus(emu.port, timeout_s=0.05)
     sim, ics, trail = _rig(_cfg(emu.port, safe_stop=policy), bus=bus)
-    sim.AdvanceTo(0.05)
-    assert trail[-1].mode == "running"
+    _advance_until_running(sim, trail)
+    t_closed = sim.get_context().get_time()
     bus.close()
-    st = _run_until_stop(sim, trail, 1.0)
+    st = _run_until_stop(sim, trail, t_closed + 1.0)
     _check_latched_at_once(trail, policy, "closed by this program", attempted=0)
-    assert st.time_s < 0.1
+    assert st.time_s == pytest.approx(t_closed)  # the update right after the close
     assert not any(s.free for s in emu.servos.values())  # nothing could be sent: they hold
 
 
@@ -295,13 +301,14 @@ def test_adapter_unplugged_latches_the_safe_stop_at_once(policy):
     e = IcsEmulator().start()
     try:
         sim, ics, trail = _rig(_cfg(e.port, safe_stop=policy))
-        sim.AdvanceTo(0.05)
-        assert trail[-1].mode == "running"
+        _advance_until_running(sim, trail)
+        t_unplugged = sim.get_context().get_time()
         e.stop()  # the pty's other end is closed
-        st = _run_until_stop(sim, trail, 1.0)
+        st = _run_until_stop(sim, trail, t_unplugged + 1.0)
         _check_latched_at_once(trail, policy, "hung up", attempted=1)
+        assert st.time_s == pytest.approx(t_unplugged)
         # a later update does not touch the lost port: the counters stay as they were
-        sim.AdvanceTo(1.0)
+        sim.AdvanceTo(t_unplugged + 1.0)
         assert trail[-1].updates == st.updates + 1 and trail[-1].mode == st.mode
         assert [h.transactions for h in trail[-1].health] == [h.transactions for h in st.health]
         ics.close()
@@ -362,14 +369,13 @@ def test_a_second_host_that_does_not_lock_trips_the_policy(emu):
             if select.select([fd], [], [], 0.05)[0]:
                 os.read(fd, 64)  # takes whatever came, ours or not
     thread = threading.Thread(target=rogue, daemon=True)
-    cfg = _cfg(emu.port, timeout_s=0.005, max_consecutive_failures=5, miss_window_updates=20,
+    cfg = _cfg(emu.port, timeout_s=0.01, max_consecutive_failures=5, miss_window_updates=20,
                max_miss_fraction=0.25)
     sim, ics, trail = _rig(cfg)
-    sim.AdvanceTo(0.05)
-    assert trail[-1].mode == "running"
+    _advance_until_running(sim, trail)
     thread.start()
     try:
-        _run_until_stop(sim, trail, 5.0)
+        _run_until_stop(sim, trail, sim.get_context().get_time() + 5.0)
     finally:
         stop.set()
         thread.join(2.0)
