@@ -12,7 +12,10 @@ status:
 
 Sustained faults: an in-process emulator drops a byte of 50 % of the replies;
 the default fault policy (max_miss_fraction 0.2 of 50 updates) must latch the
-stop: updates and wall time until it does.
+stop: updates and wall time until it does. A silent bus (the adapter echoes,
+no servo answers) is the consecutive-failures rule's case: every transaction
+waits its reply margin, so its stop takes max_consecutive_failures updates of
+5 x (1 + retries) margins.
 
 Prints a table, then ONE JSON line last.
 
@@ -109,6 +112,15 @@ def _faults_trial(seed: int) -> dict:
                 update_ms=st.update_duration_s * 1e3)
 
 
+def _silent_trial() -> dict:
+    with IcsEmulator() as e:
+        def silence():
+            e.servos.clear()  # the servos lose power; the adapter still echoes
+        r = _drive(e.port, "hold", True, 10.0, on_start=silence)
+    st = r["status"]
+    return dict(stopped=st.safe_stop, updates=st.updates, wall_s=r["wall_s"])
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--trials", type=int, default=10, help="emulator kills")
@@ -117,6 +129,7 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(0)
     kills = [_kill_trial(k, rng) for k in range(args.trials)]
     faults = [_faults_trial(s) for s in range(args.fault_trials)]
+    silent = _silent_trial()
     lat = np.array([k["latency_ms"] for k in kills])
     k2s = np.array([k["kill_to_stop_ms"] for k in kills])
     res = {
@@ -132,6 +145,9 @@ def main(argv=None) -> int:
         "faults50_update_ms_median": round(float(np.median([f["update_ms"] for f in faults])),
                                            1),
         "n_fault_runs": len(faults),
+        "silent_bus_stopped": silent["stopped"],
+        "silent_bus_updates_to_stop": silent["updates"],
+        "silent_bus_wall_to_stop_s": round(silent["wall_s"], 2),
     }
     print(f"{'trial':6s} {'signal':8s} {'mode':16s} {'latency_ms':>10s} {'kill_to_stop_ms':>15s}")
     for i, k in enumerate(kills):
