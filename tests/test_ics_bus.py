@@ -15,8 +15,9 @@ from shunjun_drake.errors import (
     ServoValueError,
 )
 from shunjun_drake.ics import protocol as P
-from shunjun_drake.ics.bus import IcsBus, find_adapter_ports, probe_baudrate
+from shunjun_drake.ics.bus import IcsBus, probe_baudrate
 from shunjun_drake.ics.emulator import FAULTS, EmulatedServo, IcsEmulator
+from shunjun_drake.ics.port import find_adapter_ports
 
 
 @pytest.fixture
@@ -178,10 +179,10 @@ def test_permission_error_names_dialout_and_port():
 
     import serial
 
-    from shunjun_drake.ics.bus import _port_error
+    from shunjun_drake.ics.port import port_error
     e = serial.SerialException(errno.EACCES, "could not open port /dev/ttyUSB0: [Errno 13] "
                                              "Permission denied: '/dev/ttyUSB0'")
-    msg = str(_port_error("/dev/ttyUSB0", e))
+    msg = str(port_error("/dev/ttyUSB0", e))
     assert "dialout" in msg and "--port" in msg and "/dev/ttyUSB0" in msg
 
 

@@ -28,10 +28,11 @@ from pydrake.systems.primitives import ConstantVectorSource
 from shunjun_drake.cli import main
 from shunjun_drake.errors import ConfigError, ServoPortError, ServoTimeoutError, ServoValueError
 from shunjun_drake.ics import protocol as P
-from shunjun_drake.ics.bus import IcsBus, _lock_holder
+from shunjun_drake.ics.bus import IcsBus
 from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.ics.emulator import EmulatedServo, IcsEmulator, default_eeprom, default_servos
 from shunjun_drake.ics.interface import IcsServoInterface
+from shunjun_drake.ics.port import lock_holder
 from shunjun_drake.robot import nominal
 
 Q0 = np.array([0.5, 0.1, 0.2, 0.0, 0.0])
@@ -199,7 +200,7 @@ def test_a_second_host_is_refused_and_named(emu, capsys):
         with pytest.raises(ServoPortError, match=rf"another program holds {emu.port}: "
                                                  rf"pid {os.getpid()} "):
             IcsBus(emu.port)
-        assert _lock_holder(emu.port).startswith(f"pid {os.getpid()}")
+        assert lock_holder(emu.port).startswith(f"pid {os.getpid()}")
         rc = main(["run", "--port", emu.port, "--hold", "0.1"])
         assert rc == 1
         assert f"another program holds {emu.port}" in _one_line(capsys.readouterr().err)
@@ -420,7 +421,7 @@ def test_run_reaches_the_safe_stop_when_the_emulator_is_killed(capsys):
     port = proc.stdout.readline().strip()
 
     def kill_once_the_run_holds_the_port():
-        if _wait(lambda: _lock_holder(port), cap_s=60.0):
+        if _wait(lambda: lock_holder(port), cap_s=60.0):
             time.sleep(2.0)  # any moment after the open does; after the preroll (1.3 s)
             # the motion has fresh readings to judge
         proc.send_signal(signal.SIGKILL)

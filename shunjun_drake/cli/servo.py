@@ -38,8 +38,9 @@ from shunjun_drake.errors import (
     ServoValueError,
 )
 from shunjun_drake.ics import protocol as P
-from shunjun_drake.ics.bus import IcsBus, find_adapter_ports, probe_baudrate
+from shunjun_drake.ics.bus import IcsBus, probe_baudrate
 from shunjun_drake.ics.emulator import IcsEmulator, default_servos
+from shunjun_drake.ics.port import find_adapter_ports
 
 logger = logging.getLogger(__name__)
 

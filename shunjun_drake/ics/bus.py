@@ -12,10 +12,8 @@ A port that fails (unplugged adapter, emulator gone, closed) is not retried:
 the bus is *lost* (:attr:`IcsBus.lost`) and every later command raises
 ServoPortError at once, without touching the file descriptor again.
 
-The port is configured by pyserial (8E1, raw mode: c_iflag = 0, so 0x0D
-arrives as 0x0D; the kondo-ics ICRNL mistake is not repeated here) and
-opened exclusively (an flock, POSIX), so a second host on the same bus is
-refused with the name of the program that holds it.
+The port is opened by :mod:`.port` (8E1, raw, exclusive: a second host on
+the same bus is refused with the name of the program that holds it).
 
 Errors (all subclass builtins): :class:`ServoTimeoutError` (TimeoutError),
 :class:`ServoEchoError` / :class:`ServoProtocolError` (OSError),
@@ -35,7 +33,6 @@ import time
 from typing import Callable, Iterable
 
 import serial
-import serial.tools.list_ports
 
 from shunjun_drake.errors import (
     JointLimitError,
@@ -46,82 +43,12 @@ from shunjun_drake.errors import (
     ServoValueError,
 )
 from shunjun_drake.ics import protocol as P
+from shunjun_drake.ics.port import hung_up, open_port, set_baudrate
 from shunjun_drake.servo_status import ServoHealth
 
 logger = logging.getLogger(__name__)
 
-#: KONDO Dual USB Adapter (HS), USB VID:PID.
-ADAPTER_VID = 0x165C
-ADAPTER_PID = 0x0008
-
 _perf = time.perf_counter
-
-
-def find_adapter_ports() -> list[str]:
-    """Device paths of the attached KONDO Dual USB adapters (USB id 165C:0008)."""
-    return [p.device for p in serial.tools.list_ports.comports()
-            if p.vid == ADAPTER_VID and p.pid == ADAPTER_PID]
-
-
-def _lock_holder(path: str) -> str:
-    """'pid N (its command line)' of the process holding an flock on path; '' if unknown.
-
-    Best effort from /proc/locks (Linux); nothing is opened but that file.
-    """
-    try:
-        st = os.stat(path)
-        with open("/proc/locks") as f:
-            lines = f.read().splitlines()
-    except OSError:
-        return ""
-    for line in lines:
-        parts = line.split()  # 1: FLOCK  ADVISORY  WRITE 4242 00:18:3 0 EOF
-        if len(parts) < 6 or parts[1] != "FLOCK":
-            continue
-        try:
-            major, minor, ino = parts[5].split(":")
-            pid = int(parts[4])
-            if int(ino) != st.st_ino or os.makedev(int(major, 16), int(minor, 16)) != st.st_dev:
-                continue
-        except ValueError:
-            continue
-        try:
-            with open(f"/proc/{pid}/cmdline", "rb") as f:
-                cmd = f.read().replace(b"\0", b" ").decode(errors="replace").strip()
-        except OSError:
-            cmd = ""
-        return f"pid {pid}" + (f" ({cmd[:160]})" if cmd else "")
-    return ""
-
-
-def _hung_up(fd: int) -> bool:
-    """Does the descriptor report a hang-up or an error (POLLHUP, POLLERR, POLLNVAL)?"""
-    p = select.poll()
-    p.register(fd, select.POLLIN)
-    return any(ev & (select.POLLHUP | select.POLLERR | select.POLLNVAL) for _, ev in p.poll(0))
-
-
-def _port_error(url: str, e: Exception) -> ServoPortError:
-    err = getattr(e, "errno", None)
-    text = str(e)
-    if err in (errno.EAGAIN, errno.EWOULDBLOCK, errno.EBUSY) or "exclusively lock" in text:
-        holder = _lock_holder(url)
-        return ServoPortError(
-            f"another program holds {url}: {holder + ' has it locked' if holder else text}; "
-            f"stop it or pass another --port (two hosts on one bus garble each other's "
-            f"replies)")
-    if err == errno.EACCES or "Permission denied" in text:
-        return ServoPortError(
-            f"permission denied opening servo port {url}: add your user to the `dialout` group "
-            f"(sudo usermod -aG dialout $USER, then log in again) or pass another --port")
-    if err in (errno.ENOENT, errno.ENODEV, errno.ENXIO) or "No such file" in text \
-            or "could not open port" in text:
-        found = find_adapter_ports()
-        hint = (f"KONDO adapters found: {found}" if found else
-                "no KONDO Dual USB adapter (165C:0008) is attached; plug it in, bind ftdi_sio "
-                "(see docs), or start `shunjun servo emulate`")
-        return ServoPortError(f"cannot open servo port {url}: {text}. {hint}; pass it with --port")
-    return ServoPortError(f"servo port {url}: {text}")
 
 
 class IcsBus:
@@ -163,10 +90,10 @@ class IcsBus:
         if isinstance(port, serial.SerialBase):
             self._ser = port
             self.url = getattr(port, "portstr", None) or str(port.port)
-            self._set_baud(baudrate)
+            set_baudrate(self._ser, baudrate, self.url)
         else:
             self.url = str(port)
-            self._ser = self._open(self.url, baudrate)
+            self._ser = open_port(self.url, baudrate)
         if low_latency and hasattr(self._ser, "set_low_latency_mode"):
             try:
                 self._ser.set_low_latency_mode(True)
@@ -178,59 +105,12 @@ class IcsBus:
             self._fd = None  # loop://, socket:// ...: use the pyserial API
 
     # ------------------------------------------------------------------ port
-    @staticmethod
-    def _open(url: str, baudrate: int):
-        try:
-            ser = serial.serial_for_url(url, baudrate=baudrate, bytesize=serial.EIGHTBITS,
-                                        parity=serial.PARITY_EVEN,
-                                        stopbits=serial.STOPBITS_ONE, timeout=0,
-                                        write_timeout=1.0, exclusive=True, do_not_open=True)
-        except (ValueError, serial.SerialException) as e:
-            raise _port_error(url, e) from e
-        try:
-            ser.open()
-            return ser
-        except (serial.SerialException, termios.error, OSError) as e:
-            if not ("Invalid argument" in str(e) or getattr(e, "errno", None) == errno.EINVAL
-                    or (isinstance(e, termios.error) and e.args and e.args[0] == errno.EINVAL)):
-                raise _port_error(url, e) from e
-        # A Linux pty refuses tcsetattr with PARENB unless the speed changes
-        # at the same time (ics-protocol.md 12 saw it for non-standard rates;
-        # on this kernel it holds for any rate): open at another rate, then
-        # step to the wanted one.
-        last = None
-        for alt in (38400, 57600):
-            try:
-                ser.baudrate = alt
-                ser.open()
-                ser.baudrate = baudrate
-                return ser
-            except (serial.SerialException, termios.error, OSError, ValueError) as e:
-                last = e
-                try:
-                    ser.close()
-                except (OSError, serial.SerialException):
-                    pass
-        raise _port_error(url, last) from last
-
-    def _set_baud(self, baudrate: int) -> None:
-        if self._ser.baudrate == baudrate:
-            return  # re-applying the same settings is refused by a pty
-        try:
-            self._ser.baudrate = baudrate
-        except (serial.SerialException, termios.error, OSError, ValueError):
-            try:  # the pty quirk again: change the speed in two steps
-                self._ser.baudrate = 38400
-                self._ser.baudrate = baudrate
-            except (serial.SerialException, termios.error, OSError, ValueError) as e:
-                raise ServoPortError(f"{self.url}: cannot set {baudrate} baud: {e}") from e
-
     def set_baudrate(self, baudrate: int) -> None:
         """Switch the host side to another ICS baud rate."""
         if baudrate not in P.BAUDRATES:
             raise ServoValueError(f"baud rate {baudrate!r} is not one of {list(P.BAUDRATES)}")
         with self._lock:
-            self._set_baud(baudrate)
+            set_baudrate(self._ser, baudrate, self.url)
             self.baudrate = baudrate
             self._byte_s = P.BITS_PER_BYTE / baudrate
 
@@ -299,7 +179,7 @@ class IcsBus:
                         chunk = os.read(fd, n - len(buf))
                         # b"" is a hang-up (the pty's other end went away) or, with VMIN 0,
                         # bytes another reader of the port took first
-                        if not chunk and _hung_up(fd):
+                        if not chunk and hung_up(fd):
                             raise ServoPortError(f"{self.url}: the line hung up (adapter "
                                                  f"unplugged or emulator stopped)")
                         buf += chunk
