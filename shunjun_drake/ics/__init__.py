@@ -1,1 +1,1 @@
-"""KONDO ICS 3.5 servo bus: protocol (pure bytes), pyserial bus, pty emulator, ServoInterface."""
+"""KONDO ICS 3.5 servo bus: protocol (pure bytes), serial port, pyserial bus, pty emulator, ServoInterface."""
