@@ -5,11 +5,15 @@ One transaction is one ``write`` of the whole command and one read of
 (11 bits per byte) plus a turnaround margin. The echo is compared in full;
 the reply is validated by :mod:`.protocol`. Timeouts and bad replies are
 retried a bounded number of times and counted per servo
-(:class:`~shunjun_drake.servo_status.ServoHealth`). Every method is
-thread-safe (one lock per bus).
+(:class:`~shunjun_drake.servo_status.ServoHealth`), every failed attempt
+by its cause. Every method is thread-safe (one lock per bus).
 
-The port is configured by pyserial (8E1, raw mode: c_iflag = 0, so 0x0D
-arrives as 0x0D; the kondo-ics ICRNL mistake is not repeated here).
+A port that fails (unplugged adapter, emulator gone, closed) is not retried:
+the bus is *lost* (:attr:`IcsBus.lost`) and every later command raises
+ServoPortError at once, without touching the file descriptor again.
+
+The port is opened by :mod:`.port` (8E1, raw, exclusive: a second host on
+the same bus is refused with the name of the program that holds it).
 
 Errors (all subclass builtins): :class:`ServoTimeoutError` (TimeoutError),
 :class:`ServoEchoError` / :class:`ServoProtocolError` (OSError),
@@ -29,7 +33,6 @@ import time
 from typing import Callable, Iterable
 
 import serial
-import serial.tools.list_ports
 
 from shunjun_drake.errors import (
     JointLimitError,
@@ -40,38 +43,12 @@ from shunjun_drake.errors import (
     ServoValueError,
 )
 from shunjun_drake.ics import protocol as P
+from shunjun_drake.ics.port import hung_up, open_port, set_baudrate
 from shunjun_drake.servo_status import ServoHealth
 
 logger = logging.getLogger(__name__)
 
-#: KONDO Dual USB Adapter (HS), USB VID:PID.
-ADAPTER_VID = 0x165C
-ADAPTER_PID = 0x0008
-
 _perf = time.perf_counter
-
-
-def find_adapter_ports() -> list[str]:
-    """Device paths of the attached KONDO Dual USB adapters (USB id 165C:0008)."""
-    return [p.device for p in serial.tools.list_ports.comports()
-            if p.vid == ADAPTER_VID and p.pid == ADAPTER_PID]
-
-
-def _port_error(url: str, e: Exception) -> ServoPortError:
-    err = getattr(e, "errno", None)
-    text = str(e)
-    if err == errno.EACCES or "Permission denied" in text:
-        return ServoPortError(
-            f"permission denied opening servo port {url}: add your user to the `dialout` group "
-            f"(sudo usermod -aG dialout $USER, then log in again) or pass another --port")
-    if err in (errno.ENOENT, errno.ENODEV, errno.ENXIO) or "No such file" in text \
-            or "could not open port" in text:
-        found = find_adapter_ports()
-        hint = (f"KONDO adapters found: {found}" if found else
-                "no KONDO Dual USB adapter (165C:0008) is attached; plug it in, bind ftdi_sio "
-                "(see docs), or start `shunjun servo emulate`")
-        return ServoPortError(f"cannot open servo port {url}: {text}. {hint}; pass it with --port")
-    return ServoPortError(f"servo port {url}: {text}")
 
 
 class IcsBus:
@@ -108,14 +85,15 @@ class IcsBus:
             self.set_limits(sid, lo, hi)
         self._health: dict[int, ServoHealth] = {}
         self._lock = threading.RLock()
+        self._lost: ServoPortError | None = None
         self._byte_s = P.BITS_PER_BYTE / baudrate
         if isinstance(port, serial.SerialBase):
             self._ser = port
             self.url = getattr(port, "portstr", None) or str(port.port)
-            self._set_baud(baudrate)
+            set_baudrate(self._ser, baudrate, self.url)
         else:
             self.url = str(port)
-            self._ser = self._open(self.url, baudrate)
+            self._ser = open_port(self.url, baudrate)
         if low_latency and hasattr(self._ser, "set_low_latency_mode"):
             try:
                 self._ser.set_low_latency_mode(True)
@@ -127,68 +105,30 @@ class IcsBus:
             self._fd = None  # loop://, socket:// ...: use the pyserial API
 
     # ------------------------------------------------------------------ port
-    @staticmethod
-    def _open(url: str, baudrate: int):
-        try:
-            ser = serial.serial_for_url(url, baudrate=baudrate, bytesize=serial.EIGHTBITS,
-                                        parity=serial.PARITY_EVEN,
-                                        stopbits=serial.STOPBITS_ONE, timeout=0,
-                                        write_timeout=1.0, do_not_open=True)
-        except (ValueError, serial.SerialException) as e:
-            raise _port_error(url, e) from e
-        try:
-            ser.open()
-            return ser
-        except (serial.SerialException, termios.error, OSError) as e:
-            if not ("Invalid argument" in str(e) or getattr(e, "errno", None) == errno.EINVAL
-                    or (isinstance(e, termios.error) and e.args and e.args[0] == errno.EINVAL)):
-                raise _port_error(url, e) from e
-        # A Linux pty refuses tcsetattr with PARENB unless the speed changes
-        # at the same time (ics-protocol.md 12 saw it for non-standard rates;
-        # on this kernel it holds for any rate): open at another rate, then
-        # step to the wanted one.
-        last = None
-        for alt in (38400, 57600):
-            try:
-                ser.baudrate = alt
-                ser.open()
-                ser.baudrate = baudrate
-                return ser
-            except (serial.SerialException, termios.error, OSError, ValueError) as e:
-                last = e
-                try:
-                    ser.close()
-                except (OSError, serial.SerialException):
-                    pass
-        raise _port_error(url, last) from last
-
-    def _set_baud(self, baudrate: int) -> None:
-        if self._ser.baudrate == baudrate:
-            return  # re-applying the same settings is refused by a pty
-        try:
-            self._ser.baudrate = baudrate
-        except (serial.SerialException, termios.error, OSError, ValueError):
-            try:  # the pty quirk again: change the speed in two steps
-                self._ser.baudrate = 38400
-                self._ser.baudrate = baudrate
-            except (serial.SerialException, termios.error, OSError, ValueError) as e:
-                raise ServoPortError(f"{self.url}: cannot set {baudrate} baud: {e}") from e
-
     def set_baudrate(self, baudrate: int) -> None:
         """Switch the host side to another ICS baud rate."""
         if baudrate not in P.BAUDRATES:
             raise ServoValueError(f"baud rate {baudrate!r} is not one of {list(P.BAUDRATES)}")
         with self._lock:
-            self._set_baud(baudrate)
+            set_baudrate(self._ser, baudrate, self.url)
             self.baudrate = baudrate
             self._byte_s = P.BITS_PER_BYTE / baudrate
 
     def close(self) -> None:
+        """Close the port (and release its lock); later commands raise ServoPortError."""
         with self._lock:
+            self._fd = None  # the number may be reused by another file at once
+            if self._lost is None:
+                self._lost = ServoPortError(f"{self.url}: the port was closed by this program")
             try:
                 self._ser.close()
             except (OSError, serial.SerialException):
                 pass
+
+    @property
+    def lost(self) -> ServoPortError | None:
+        """The error that lost the port (failed or closed), None while it works."""
+        return self._lost
 
     def __enter__(self) -> "IcsBus":
         return self
@@ -237,8 +177,10 @@ class IcsBus:
                     r, _, _ = select.select((fd,), (), (), max(0.0, deadline - _perf()))
                     if r:
                         chunk = os.read(fd, n - len(buf))
-                        if not chunk:  # hang-up: the other end of a pty went away
-                            raise ServoPortError(f"{self.url}: the port was closed (device "
+                        # b"" is a hang-up (the pty's other end went away) or, with VMIN 0,
+                        # bytes another reader of the port took first
+                        if not chunk and hung_up(fd):
+                            raise ServoPortError(f"{self.url}: the line hung up (adapter "
                                                  f"unplugged or emulator stopped)")
                         buf += chunk
                         if len(buf) >= n:
@@ -250,8 +192,11 @@ class IcsBus:
             except (OSError, termios.error) as e:
                 if isinstance(e, ServoPortError):
                     raise
-                raise ServoPortError(f"{self.url}: I/O error on the servo port: {e}; check the "
-                                     f"cable and that the adapter is still attached") from e
+                err = e.errno if isinstance(e, OSError) else (e.args or [None])[0]
+                what = ("the line hung up (adapter unplugged or emulator stopped)"
+                        if err == errno.EIO else "I/O error on the servo port")
+                raise ServoPortError(f"{self.url}: {what}: {e}; check the cable and that the "
+                                     f"adapter is still attached") from e
         ser = self._ser
         try:
             ser.reset_input_buffer()
@@ -272,7 +217,15 @@ class IcsBus:
 
     def transact(self, servo_id, tx: bytes, n_reply: int, decode: Callable[[bytes], object],
                  what: str, margin_s: float | None = None, retries: int | None = None):
-        """One command with retries: returns decode(reply). Raises the last typed error."""
+        """One command with retries: returns decode(reply).
+
+        Each failed attempt is counted by its cause; when every attempt fails
+        the last attempt's typed error is raised, its message naming each
+        attempt's cause. A port error ends the command at once and loses the
+        bus (see :attr:`lost`).
+        """
+        if isinstance(servo_id, int):
+            P.check_id(servo_id)
         margin = self.timeout_s if margin_s is None else margin_s
         attempts = 1 + (self.retries if retries is None else retries)
         n_tx = len(tx)
@@ -280,45 +233,74 @@ class IcsBus:
             h = self._h(servo_id) if isinstance(servo_id, int) else ServoHealth()
             h.transactions += 1
             err = None
+            causes = []
             for attempt in range(attempts):
                 if attempt:
                     h.retries += 1
                 t0 = _perf()
-                rx = self._exchange(tx, n_reply, margin)
+                if self._lost is not None:
+                    err = ServoPortError(f"servo {servo_id}: {what}: the port is lost: "
+                                         f"{self._lost}")
+                    h.port_errors += 1
+                    causes.append("port lost")
+                    break
+                try:
+                    rx = self._exchange(tx, n_reply, margin)
+                except ServoPortError as e:
+                    self._lost = err = e
+                    h.port_errors += 1
+                    causes.append("port error")
+                    break
                 if len(rx) == n_tx + n_reply and rx[:n_tx] == tx:
                     try:
                         value = decode(bytes(rx[n_tx:]))
                     except ServoProtocolError as e:
                         err = e
+                        h.bad_replies += 1
+                        causes.append(f"bad reply {bytes(rx[n_tx:]).hex(' ')}")
                         continue
-                    h.last_latency_s = _perf() - t0
+                    now = _perf()
+                    h.last_latency_s = now - t0
+                    h.last_good_s = now
                     h.consecutive_failures = 0
                     return value
-                err = self._classify(servo_id, tx, rx, n_reply, what)
+                err, cause = self._classify(servo_id, tx, rx, n_reply, what)
+                if isinstance(err, ServoTimeoutError):
+                    h.timeouts += 1
+                else:
+                    h.bad_replies += 1
+                causes.append(cause)
             h.failures += 1
             h.consecutive_failures += 1
+            if len(causes) > 1:
+                each = "; ".join(f"{k}) {c}" for k, c in enumerate(causes, 1))
+                err = type(err)(f"{err} (attempts: {each})")
             logger.debug("%s", err)
             raise err
 
-    def _classify(self, servo_id, tx, rx, n_reply, what):
+    def _classify(self, servo_id, tx, rx, n_reply, what) -> tuple[Exception, str]:
+        """The typed error of a failed attempt and its cause in a few words."""
         n_tx = len(tx)
         got = bytes(rx).hex(" ")
         if len(rx) >= n_tx and rx[:n_tx] != tx or 0 < len(rx) < n_tx and rx != tx[:len(rx)]:
+            echo = bytes(rx[:n_tx]).hex(" ")
             return ServoEchoError(
-                f"servo {servo_id}: {what}: echo {bytes(rx[:n_tx]).hex(' ')} differs from the "
+                f"servo {servo_id}: {what}: echo {echo} differs from the "
                 f"command {tx.hex(' ')} (collision, line noise or a late reply); retry, check "
-                f"the cable and that only one host drives the bus")
+                f"the cable and that only one host drives the bus"), f"echo {echo} differs"
         if len(rx) == 0:
             return ServoTimeoutError(
                 f"servo {servo_id}: {what}: nothing came back, not even the echo of "
-                f"{tx.hex(' ')}; check the port, that the adapter is in ICS mode and powered")
+                f"{tx.hex(' ')}; check the port, that the adapter is in ICS mode and powered"
+            ), "nothing came back"
         if len(rx) <= n_tx:
             return ServoTimeoutError(
                 f"servo {servo_id}: {what}: no reply after the echo at {self.baudrate} baud; "
-                f"check the servo's ID, power and baud rate (`shunjun servo probe`)")
+                f"check the servo's ID, power and baud rate (`shunjun servo probe`)"
+            ), "no reply after the echo"
         return ServoTimeoutError(
             f"servo {servo_id}: {what}: short reply ({len(rx) - n_tx} of {n_reply} bytes: "
-            f"{got}); check power and cabling")
+            f"{got}); check power and cabling"), f"short reply ({len(rx) - n_tx} of {n_reply} bytes)"
 
     # ------------------------------------------------------------- commands
     def set_position(self, servo_id: int, position_ics: int) -> int:
@@ -326,12 +308,13 @@ class IcsBus:
 
         Raises JointLimitError (nothing is sent) outside this servo's limits.
         """
+        P.check_id(servo_id)
         lo, hi = self._limits.get(servo_id, (P.POSITION_MIN_ICS, P.POSITION_MAX_ICS))
         if not (type(position_ics) is int and lo <= position_ics <= hi):
             raise JointLimitError(
                 f"servo {servo_id}: position {position_ics!r} counts is outside its limits "
                 f"[{lo}, {hi}]; refused, nothing sent")
-        tx = bytes((0x80 | servo_id, position_ics >> 7, position_ics & 0x7F))
+        tx = P.encode_position(servo_id, position_ics)
         baud = self.baudrate
         return self.transact(servo_id, tx, 3,
                              lambda r: P.decode_position_reply(servo_id, r, baud), "position")
