@@ -152,8 +152,15 @@ def run(scenario: Scenario, *, motion: str = "home", hold_s: float = 1.0,
     station_context = station.GetMyContextFromRoot(context)
     status_port = station.GetOutputPort("status")
 
+    previous_monitor = simulator.get_monitor()  # kept: a caller's own monitor still runs
+
     def monitor(root_context):
         """End the run at a safe stop."""
+        if previous_monitor is not None:
+            previous = previous_monitor(root_context)
+            if previous.severity() != EventStatus.Severity.kDidNothing and \
+                    previous.severity() != EventStatus.Severity.kSucceeded:
+                return previous
         status = status_port.Eval(station_context)
         if status.safe_stop:
             return EventStatus.ReachedTermination(None, status.last_error)
