@@ -32,6 +32,7 @@ import copy
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
@@ -198,15 +199,21 @@ def initial_model(robot: RobotParams, scenario) -> ModelParameters:
 def collect_samples(scenario_path: str, output: str, *, n: int = 50, resume: bool = False,
                     seed: int = 0, options: CollectOptions | None = None,
                     progress: Callable[[int, int, str], None] | None = None,
-                    scenario=None) -> list[CalibrationSample]:
+                    scenario=None, overwrite: bool = False) -> list[CalibrationSample]:
     """Drive the station through n generated poses and record samples to `output`.
 
-    Returns every sample in the file (including resumed ones).
+    Each sample records its pose's index, so `resume` continues after the last pose
+    tried (skipped poses are not tried again) with the poses of the same `n` and
+    `seed`. An existing `output` is continued with `resume`, replaced with
+    `overwrite`, else refused. Returns every sample in the file (including resumed ones).
 
     Raises:
         CalibrationError: when the arm does not settle or the marker is not
-            seen on too many poses.
+            seen on too many poses, or the file to resume holds other poses.
+        ConfigError: n < 1, or `output` exists without `resume` or `overwrite`.
     """
+    if n < 1:
+        raise ConfigError(f"n = {n}: collect at least one pose")
     opts = options or CollectOptions()
     scenario = copy.deepcopy(scenario) if scenario is not None else load_scenario(scenario_path)
     scenario.calibration_marker = True
@@ -224,11 +231,13 @@ def collect_samples(scenario_path: str, output: str, *, n: int = 50, resume: boo
     report = progress or (lambda i, k, msg: log.info("[%d/%d] %s", i, k, msg))
     x_model = model.to_vector()
     gate = opts.initial_gate_m
-    rejected = 0
+    if overwrite and not resume:
+        Path(output).unlink(missing_ok=True)
     with SamplesWriter(output, header, resume=resume) as writer:
-        start = len(writer.existing)
-        if start:
-            report(start, n, f"resuming after {start} samples")
+        start = resume_index(writer.existing, poses, output)
+        rejected = start - len(writer.existing)  # poses tried before and skipped
+        if writer.existing:
+            report(start, n, f"resuming at pose {start} after {len(writer.existing)} samples")
             x_model, gate = _refine(writer.existing, robot, x_model, gate, opts)
         try:
             if start < n:
@@ -259,7 +268,8 @@ def collect_samples(scenario_path: str, output: str, *, n: int = 50, resume: boo
                     continue
                 writer.append(CalibrationSample(q_commanded=q.tolist(), q_measured=q_meas.tolist(),
                                                 marker_C=marker.tolist(), confidence=1.0,
-                                                time_s=float(rig.context.get_time())))
+                                                time_s=float(rig.context.get_time()),
+                                                pose_index=i))
                 k = len(writer.existing)
                 report(i + 1, n, f"sample {k}: marker {np.round(marker, 4).tolist()} m, "
                        f"{err * 1e3:.1f} mm from the model")
@@ -273,6 +283,33 @@ def collect_samples(scenario_path: str, output: str, *, n: int = 50, resume: boo
                                f"camera sees the marker (scenario calibration_marker) and the "
                                f"servos settle")
     return samples
+
+
+def resume_index(samples: list[CalibrationSample], poses: np.ndarray, path) -> int:
+    """The pose to continue at: one after the last pose the samples were taken at.
+
+    A sample written before samples carried their pose index is found by its
+    commanded angles among `poses`.
+
+    Raises:
+        CalibrationError: a sample was not taken at these poses (another n, seed,
+            robot or scenario), or out of order.
+    """
+    last = -1
+    for k, s in enumerate(samples):
+        i = s.pose_index
+        if i is None:
+            found = np.flatnonzero(np.abs(poses - np.asarray(s.q_commanded, float)).max(axis=1)
+                                   < 1e-9)
+            i = int(found[0]) if len(found) else None
+        if (i is None or not last < i < len(poses)
+                or np.abs(poses[i] - np.asarray(s.q_commanded, float)).max() >= 1e-9):
+            raise CalibrationError(
+                f"{path}: sample {k + 1} was not taken at one of these {len(poses)} poses "
+                f"(pose index {s.pose_index}); resume with the scenario, -n and --seed it was "
+                f"collected with, or start a new file")
+        last = i
+    return last + 1
 
 
 def _refine(samples, robot, x_model, gate, opts):

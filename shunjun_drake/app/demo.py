@@ -18,13 +18,14 @@ log = logging.getLogger(__name__)
 
 def run_demo(scenario: Scenario, *, html: str | None = None, poses: int = 50,
              techniques=None, seed: int = 0, workdir=None, progress=None,
-             closed_loop: bool = False) -> dict:
+             closed_loop: bool = False, overwrite: bool = False) -> dict:
     """The demo: calibrate, look, locate the opponent, strike every seen target under the
-    rules (see match.py); returns the figures. `html` saves the Meshcat recording."""
+    rules (see match.py); returns the figures. `html` saves the Meshcat recording;
+    `overwrite` replaces the files an earlier run left in `workdir`."""
     meshcat = None
     if html:
         meshcat = StartMeshcat()
-    options = DemoOptions(poses=poses, seed=seed, closed_loop=closed_loop)
+    options = DemoOptions(poses=poses, seed=seed, closed_loop=closed_loop, overwrite=overwrite)
     if techniques:
         options.techniques = list(techniques)
     figures = run_match_demo(scenario, options=options, meshcat=meshcat,

@@ -49,7 +49,9 @@ from shunjun_drake.calibration import (
 )
 from shunjun_drake.calibration.io import apply_calibration
 from shunjun_drake.calibration.model import predict
+from shunjun_drake.calibration.solver import MIN_SAMPLES
 from shunjun_drake.camera.config import NoCamera, SimCamera
+from shunjun_drake.errors import CalibrationError, ConfigError
 from shunjun_drake.hits import StrikeOutcome, classify_strike, contacts_between
 from shunjun_drake.perception import DetectorConfig, detect_targets
 from shunjun_drake.planning.model import PlanningModel
@@ -83,17 +85,38 @@ class CalibrationStep:
     path: Path
 
 
+#: What the calibration step leaves in its folder.
+CALIBRATION_FILES = ("calibration_samples.jsonl", "calibration.yaml")
+
+
 def calibrate_in_sim(scenario: Scenario, workdir: Path, *, poses: int = 50,
-                     progress=None) -> CalibrationStep:
-    """Collect `poses` marker samples on the simulated station and solve the calibration."""
+                     progress=None, overwrite: bool = False) -> CalibrationStep:
+    """Collect `poses` marker samples on the simulated station and solve the calibration.
+
+    Files an earlier run left in `workdir` (CALIBRATION_FILES) are replaced only
+    with `overwrite`.
+
+    Raises:
+        ConfigError: `workdir` holds an earlier run's files and not `overwrite`.
+        CalibrationError: fewer than the solve's MIN_SAMPLES samples (a pose that does
+            not settle, or whose marker is not seen, is skipped).
+    """
     t0 = time.perf_counter()
     robot = controller_robot(scenario)
-    samples_path = workdir / "calibration_samples.jsonl"
+    samples_path, calibration_path = (workdir / name for name in CALIBRATION_FILES)
+    earlier = [p.name for p in (samples_path, calibration_path) if p.exists()]
+    if earlier and not overwrite:
+        raise ConfigError(f"{workdir} holds {' and '.join(earlier)} from an earlier run; "
+                          f"choose another folder or replace them (`shunjun demo --force`)")
     samples = collect_samples("demo", str(samples_path), n=poses, scenario=scenario,
-                              progress=progress)
+                              progress=progress, overwrite=overwrite)
+    if len(samples) < MIN_SAMPLES:
+        raise CalibrationError(f"{poses} poses gave {len(samples)} samples (a pose that does "
+                               f"not settle or whose marker is not seen is skipped); the "
+                               f"calibration needs at least {MIN_SAMPLES}: use more poses")
     result = solve_calibration(samples, robot=robot, options=SolveOptions(robust="cauchy"))
     calib = calibration_from_result(result, robot, samples_file=samples_path)
-    path = save_calibration(calib, workdir / "calibration.yaml")
+    path = save_calibration(calib, calibration_path)
     q, m = samples_to_arrays(samples)
     seed_start = ModelParameters.from_robot(robot).to_vector()
     initial = float(np.linalg.norm(predict(seed_start, q) - m, axis=1).mean())
@@ -325,6 +348,8 @@ class DemoOptions:
     # what the camera sees then and planned then), each technique once; else plan the
     # match from the look and play it open loop.
     closed_loop: bool = False
+    # Replace the samples and calibration an earlier run left in the work folder.
+    overwrite: bool = False
 
 
 def run_match_demo(scenario: Scenario, *, options: DemoOptions | None = None, meshcat=None,
@@ -342,7 +367,7 @@ def run_match_demo(scenario: Scenario, *, options: DemoOptions | None = None, me
     workdir.mkdir(parents=True, exist_ok=True)
 
     say(f"1/4 calibrating: {options.poses} poses with the marker on the shinai tip")
-    cal = calibrate_in_sim(scenario, workdir, poses=options.poses,
+    cal = calibrate_in_sim(scenario, workdir, poses=options.poses, overwrite=options.overwrite,
                            progress=lambda i, n, msg: say(f"    [{i}/{n}] {msg}")
                            if i % 10 == 0 or i == n else None)
     say(f"    mean residual {cal.initial_mean_mm:.0f} mm -> {cal.mean_mm:.2f} mm "

@@ -133,9 +133,11 @@ def generate_poses(n: int = 50, *, robot: RobotParams | None = None,
         rng: a seeded numpy Generator.
 
     Raises:
-        CalibrationError: if too few feasible poses exist (camera not looking
-            at the arm's workspace, or the workspace too tight).
+        CalibrationError: n < 1, or too few feasible poses exist (camera not
+            looking at the arm's workspace, or the workspace too tight).
     """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise CalibrationError(f"n = {n!r} poses: ask for at least one")
     robot = robot or nominal()
     rng = rng or np.random.default_rng(0)
     if params is None:

@@ -34,12 +34,18 @@ class CalibrationSample:
     marker_C: list[float]        # (3,) marker centre in the camera frame [m]
     confidence: float = 1.0      # detector confidence in [0, 1]
     time_s: float = 0.0          # when it was taken (simulation or wall time) [s]
+    # Index of the pose in the collection's generated poses, so a resume continues after
+    # the last pose tried; None in files written before it was recorded.
+    pose_index: int | None = None
 
     def validate(self, where: str = "sample") -> "CalibrationSample":
         for name, n in (("q_commanded", NUM_JOINTS), ("q_measured", NUM_JOINTS), ("marker_C", 3)):
             v = getattr(self, name)
             if len(v) != n:
                 raise CalibrationError(f"{where}: `{name}` has {len(v)} entries, expected {n}")
+        if self.pose_index is not None and (type(self.pose_index) is not int or self.pose_index < 0):
+            raise CalibrationError(f"{where}: `pose_index` = {self.pose_index!r} must be an "
+                                   f"integer >= 0")
         return self
 
 
@@ -129,13 +135,17 @@ def _drop_partial_line(path: Path) -> None:
 
 def write_samples(path: str | os.PathLike, header: SamplesHeader,
                   samples: list[CalibrationSample]) -> None:
-    """Write a whole samples file (overwriting)."""
+    """Write a whole samples file, replacing `path` at once (a temporary file, then os.replace)."""
     p = Path(path)
-    if p.exists():
-        p.unlink()
-    with SamplesWriter(p, header) as w:
-        for s in samples:
-            w.append(s)
+    tmp = p.with_name(f".{p.name}.tmp")
+    tmp.unlink(missing_ok=True)
+    try:
+        with SamplesWriter(tmp, header) as w:
+            for s in samples:
+                w.append(s)
+        os.replace(tmp, p)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def read_samples(path: str | os.PathLike, *, robot: str | None = None

@@ -13,6 +13,7 @@ import numpy as np
 
 from shunjun_drake.calibration.model import ModelParameters, predict
 from shunjun_drake.calibration.samples import CalibrationSample
+from shunjun_drake.errors import ConfigError
 from shunjun_drake.robot import RobotParams, seed_measured
 from shunjun_drake.scene import SEED_SR, SEED_T_C
 
@@ -46,7 +47,8 @@ class SyntheticData:
 
     def samples(self) -> list[CalibrationSample]:
         return [CalibrationSample(q_commanded=q.tolist(), q_measured=q.tolist(),
-                                  marker_C=m.tolist(), confidence=1.0, time_s=float(i))
+                                  marker_C=m.tolist(), confidence=1.0, time_s=float(i),
+                                  pose_index=i)
                 for i, (q, m) in enumerate(zip(self.q, self.marker_C))]
 
 
@@ -57,7 +59,13 @@ def make_synthetic(q: np.ndarray, rng: np.random.Generator, *, noise_m: float = 
 
     Gross outliers are displaced by a random direction times a distance drawn
     from ``outlier_range_m`` (a misdetection: the opponent's men, a reflection).
+
+    Raises:
+        ConfigError: a negative or non-finite noise, or a fraction outside [0, 1].
     """
+    if not (np.isfinite(noise_m) and noise_m >= 0 and 0 <= outlier_fraction <= 1):
+        raise ConfigError(f"noise_m = {noise_m} must be finite and >= 0 [m], outlier_fraction "
+                          f"= {outlier_fraction} in [0, 1]")
     truth = truth or true_parameters()
     q = np.asarray(q, float)
     m = predict(truth.to_vector(), q) + rng.normal(scale=noise_m, size=(len(q), 3))
