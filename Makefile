@@ -34,7 +34,7 @@ bench: $(STAMP)
 	@for b in benchmarks/*.py; do echo "== $$b"; $(BIN)/python $$b | tail -1; done
 
 diagram: $(STAMP)
-	$(BIN)/shunjun diagram --scenario diagrams/sim.yaml
+	$(BIN)/shunjun diagram --scenario diagrams/sim.yaml --force
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -71,7 +71,7 @@ def test_collect_on_hardware_without_a_camera_refuses_before_moving(emu, tmp_pat
     scenario_file = tmp_path / "real_no_camera.yaml"
     scenario_file.write_text(f"servos: !IcsServos {{port: {emu.port}}}\ncamera: !NoCamera {{}}\n")
     assert main(["calibrate", "collect", "--scenario", str(scenario_file), "-o", str(out),
-                 "-n", "3"]) == 1
+                 "-n", "8"]) == 1
     err = capsys.readouterr().err
     assert "camera" in err and "only in simulation" in err
     assert emu.commands == 0 and not out.exists()

@@ -26,7 +26,10 @@ def emu():
 
 
 def run(capsys, *argv):
-    rc = main(["servo", *argv])
+    try:
+        rc = main(["servo", *argv])
+    except SystemExit as e:  # argparse refused a value (exit 2), before the bus is opened
+        rc = e.code
     out, err = capsys.readouterr()
     return rc, out, err
 
@@ -44,8 +47,10 @@ def test_scan_get_set_move_free(emu, capsys):
     assert rc == 0 and emu.servos[1].target_ics == 8000 and not emu.servos[1].free
     rc, out, _ = run(capsys, "free", *p, "1")
     assert rc == 0 and emu.servos[1].free
+    commands = emu.commands
     rc, out, err = run(capsys, "move", *p, "1", "12000")
-    assert rc == 1 and "servo 1: position 12000" in err
+    assert rc == 2 and "argument position: 12000 is outside" in err and "11500" in err
+    assert emu.commands == commands  # refused before a byte was sent
 
 
 def test_limits_need_the_eeprom_flag_and_back_up(emu, capsys, tmp_path):

@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from shunjun_drake.cli import main
 
@@ -39,7 +40,11 @@ def test_snapshot_html(tmp_path):
 
 
 def test_missing_replay_folder_is_a_clear_error(tmp_path, capsys):
-    assert main(["perceive", "snapshot", "--scenario", "diagrams/replay.yaml", "--folder",
-                 str(tmp_path / "nope"), "-o", str(tmp_path / "x.png")]) == 1
-    err = capsys.readouterr().err
-    assert "replay folder" in err and "does not exist" in err and "perceive record" in err
+    with pytest.raises(SystemExit) as exit_:  # argparse refuses it, before any work
+        main(["perceive", "snapshot", "--scenario", "diagrams/replay.yaml", "--folder",
+              str(tmp_path / "nope"), "-o", str(tmp_path / "x.png")])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "--folder" in err and "replay folder" in err and "does not exist" in err
+    assert "perceive record" in err
+    assert list(tmp_path.iterdir()) == []

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,9 @@ from shunjun_drake.calibration.model import PARAMETER_NAMES, predict
 from shunjun_drake.calibration.solver import CalibrationResult
 
 log = logging.getLogger(__name__)
+
+#: The files `write_report` writes into its folder.
+REPORT_FILES = ("residuals.png", "report.txt", "report.json")
 
 
 def plot_residuals(result: CalibrationResult, path: str | Path) -> Path:
@@ -81,14 +85,20 @@ def text_report(result: CalibrationResult) -> str:
 
 
 def write_report(result: CalibrationResult, folder: str | Path) -> list[Path]:
-    """residuals.png, report.txt and report.json in `folder`."""
+    """residuals.png, report.txt and report.json (REPORT_FILES) in `folder`, each written
+    whole (a temporary file, then os.replace)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    paths = [plot_residuals(result, folder / "residuals.png")]
-    (folder / "report.txt").write_text(text_report(result) + "\n")
-    (folder / "report.json").write_text(json.dumps(summary(result), indent=1))
-    paths += [folder / "report.txt", folder / "report.json"]
-    return paths
+    png, txt, js = (folder / name for name in REPORT_FILES)
+    tmp = png.with_name(f".{png.name}.tmp.png")
+    plot_residuals(result, tmp)
+    os.replace(tmp, png)
+    for path, text in ((txt, text_report(result) + "\n"),
+                       (js, json.dumps(summary(result), indent=1))):
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    return [png, txt, js]
 
 
 def show_in_meshcat(meshcat, result: CalibrationResult, q: np.ndarray, marker_C: np.ndarray,

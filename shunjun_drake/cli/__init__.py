@@ -2,8 +2,9 @@
 
 Subcommands live next to what they drive; each module offers
 ``add_subparser(subparsers)`` that registers its parser and sets
-``func(args) -> int`` as the default. This file only collects them and is the
-only place logging is configured.
+``func(args) -> int`` as the default, and types every value option with
+``cli/options.py``. This file only collects them, checks the outputs (before
+the command runs) and is the only place logging is configured.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import importlib
 import logging
 import sys
 
+from shunjun_drake.cli.options import check_outputs, mark_parsers
 from shunjun_drake.errors import ShunjunError
 
 # (subcommand, module, help). A module that is not present yet is skipped.
@@ -44,12 +46,14 @@ def build_parser() -> argparse.ArgumentParser:
             raise
         if hasattr(mod, "add_subparser"):
             mod.add_subparser(sub, name=name, help=help_text)
+    mark_parsers(parser)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    check_outputs(args)  # a user's files are replaced only with --force
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     # Our own progress at INFO; other libraries (toppra's solver choice...) only when -v.

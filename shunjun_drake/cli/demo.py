@@ -4,6 +4,10 @@ import argparse
 import json
 
 from shunjun_drake.app.demo import run_demo
+from shunjun_drake.app.match import CALIBRATION_FILES
+from shunjun_drake.calibration.solver import MIN_SAMPLES
+from shunjun_drake.cli.options import POSES, SCENARIO, SEED, CommaList, OutputFile, OutputFolder, add_force
+from shunjun_drake.rules import TECHNIQUES
 from shunjun_drake.station.scenario import load_scenario
 
 
@@ -37,28 +41,32 @@ def add_subparser(subparsers, name: str, help: str) -> None:
         "marker (the seed's 15 parameters), detect the targets, locate the opponent, and "
         "strike each seen target under the ROBO-ken rules with planned strikes played on "
         "the simulated servos. Prints a table and ends with one JSON line."))
-    p.add_argument("--scenario", default="sim_camera",
+    p.add_argument("--scenario", type=SCENARIO, default="sim_camera",
                    help="scenario: a YAML path or a shipped name (default: sim_camera)")
-    p.add_argument("--poses", type=int, default=50, help="calibration poses (default 50)")
-    p.add_argument("--techniques", default="men,kote,do,tsuki",
+    p.add_argument("--poses", type=POSES, default=50,
+                   help=f"calibration poses (default 50; at least {MIN_SAMPLES}, the solve's "
+                        f"minimum, and a pose that does not settle is skipped)")
+    p.add_argument("--techniques", type=CommaList(TECHNIQUES, what="technique"),
+                   default="men,kote,do,tsuki",
                    help="comma-separated techniques to strike (default men,kote,do,tsuki)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the strategy's choices")
-    p.add_argument("--out", default=None,
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the strategy's choices")
+    p.add_argument("--out", default=None, type=OutputFolder(CALIBRATION_FILES),
                    help="folder to keep the calibration samples and YAML (default: temporary)")
-    p.add_argument("--html", default=None, help="save the Meshcat recording as a standalone page")
+    p.add_argument("--html", default=None, type=OutputFile(),
+                   help="save the Meshcat recording as a standalone page")
     p.add_argument("--closed-loop", action="store_true",
                    help="fight with the whole robot in one diagram: each strike chosen from what "
                         "the camera sees then and planned then (default: plan the match from "
                         "the look, play it open loop)")
+    add_force(p, "the page and the files an earlier demo left in --out")
     p.set_defaults(func=_cli)
 
 
 def _cli(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
-    techniques = [t.strip() for t in args.techniques.split(",") if t.strip()]
-    figures = run_demo(scenario, html=args.html, poses=args.poses, techniques=techniques,
+    figures = run_demo(scenario, html=args.html, poses=args.poses, techniques=args.techniques,
                        seed=args.seed, workdir=args.out, progress=print,
-                       closed_loop=args.closed_loop)
+                       closed_loop=args.closed_loop, overwrite=args.force)
     _print_table(figures)
     print(json.dumps(figures))
     return 0

@@ -3,6 +3,7 @@
 import argparse
 from pathlib import Path
 
+from shunjun_drake.cli.options import SCENARIO, Number, OutputFile, add_force
 from shunjun_drake.resources import scenario_path
 from shunjun_drake.station.diagram import render_diagram_svg
 from shunjun_drake.station.scenario import load_scenario
@@ -13,11 +14,16 @@ def add_subparser(subparsers, name: str, help: str) -> None:
         "Render the station's system diagram as SVG (and its .dot source): beside a "
         "scenario file given by path (`diagrams/sim.yaml` in a checkout regenerates "
         "diagrams/sim.svg), in the working directory for a shipped name."))
-    p.add_argument("--scenario", default="sim",
+    p.add_argument("--scenario", type=SCENARIO, default="sim",
                    help="scenario: a YAML path or a shipped name (default: sim)")
     p.add_argument("-o", "--output", default=None,
-                   help="SVG path (default: beside the scenario file, or ./NAME.svg)")
-    p.add_argument("--max-depth", type=int, default=1)
+                   type=OutputFile(siblings=(".dot",),
+                                   default=lambda args: str(default_output(args.scenario))),
+                   help="SVG path, its .dot source beside it (default: beside the scenario "
+                        "file, or ./NAME.svg)")
+    p.add_argument("--max-depth", type=Number(int, 0), default=1,
+                   help="levels of nested diagrams drawn (0: the station as one box)")
+    add_force(p, "the SVG and .dot files")
     p.set_defaults(func=_cli)
 
 
@@ -32,6 +38,5 @@ def default_output(scenario: str) -> Path:
 
 def _cli(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
-    print(render_diagram_svg(scenario, args.output or default_output(args.scenario),
-                             args.max_depth))
+    print(render_diagram_svg(scenario, args.output, args.max_depth))
     return 0

@@ -11,7 +11,6 @@ robot model at the scenario's initial posture and the configured camera pose.
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import os
@@ -29,7 +28,16 @@ from pydrake.systems.framework import DiagramBuilder
 from shunjun_drake.camera.config import NoCamera, ReplayCamera, SimCamera
 from shunjun_drake.camera.frames import color_intrinsics
 from shunjun_drake.camera.recording import FrameRecorder, RecordingWriter, load_recording
-from shunjun_drake.errors import ConfigError
+from shunjun_drake.cli.options import (
+    SCENARIO,
+    CommaList,
+    InputFile,
+    InputFolder,
+    Number,
+    OutputFile,
+    OutputFolder,
+    add_force,
+)
 from shunjun_drake.perception import DetectorConfig, detect_targets, load_detector_config
 from shunjun_drake.scene.arm import MARKER_RADIUS_M
 from shunjun_drake.scene.opponent import DO_RADIUS_M, KOTE_RADIUS_M, MEN_RADIUS_M
@@ -46,6 +54,7 @@ KIND_RGB = {"men": (1.0, 0.2, 0.2), "kote": (1.0, 0.9, 0.1), "do": (0.2, 0.4, 1.
 KIND_RADIUS_M = {"men": MEN_RADIUS_M, "kote": KOTE_RADIUS_M, "do": DO_RADIUS_M,
                  "marker": MARKER_RADIUS_M}
 OTHER_RADIUS_M = 0.03
+REPLAY_FOLDER = InputFolder("replay folder", "record one with `shunjun perceive record -o FOLDER`")
 
 
 def add_subparser(subparsers, name: str = "perceive", help: str = "") -> None:
@@ -53,24 +62,30 @@ def add_subparser(subparsers, name: str = "perceive", help: str = "") -> None:
     sub = p.add_subparsers(dest="perceive_command", metavar="ACTION")
 
     def common(s):
-        s.add_argument("--scenario", default="sim",
+        s.add_argument("--scenario", type=SCENARIO, default="sim",
                        help="scenario: a YAML path or a shipped name (default: sim)")
-        s.add_argument("--folder", help="replay folder (overrides the scenario's camera)")
-        s.add_argument("--detector", help="DetectorConfig YAML")
-        s.add_argument("--kinds", help="comma-separated kinds to detect (e.g. marker)")
+        s.add_argument("--folder", type=REPLAY_FOLDER,
+                       help="replay folder (overrides the scenario's camera)")
 
     s = sub.add_parser("snapshot", help="one frame with the detections drawn on it")
     common(s)
-    s.add_argument("-o", "--output", default="snapshot.png", help="PNG to write")
-    s.add_argument("--html", metavar="PATH", help="save a Meshcat page (cloud + targets)")
+    s.add_argument("--detector", type=InputFile("detector config"), help="DetectorConfig YAML")
+    s.add_argument("--kinds", type=CommaList(what="kind"),
+                   help="comma-separated kinds to detect (e.g. marker)")
+    s.add_argument("-o", "--output", default="snapshot.png", type=OutputFile(),
+                   help="PNG to write")
+    s.add_argument("--html", metavar="PATH", type=OutputFile(),
+                   help="save a Meshcat page (cloud + targets)")
     s.add_argument("--meshcat", action="store_true", help="show the cloud in a live Meshcat")
     s.add_argument("--json", action="store_true", help="print the targets as one JSON line")
+    add_force(s)
     s.set_defaults(func=_snapshot)
 
     r = sub.add_parser("record", help="save camera frames to a replay folder")
     common(r)
-    r.add_argument("-o", "--output", required=True, help="folder to write (created)")
-    r.add_argument("-n", type=int, default=30, help="number of frames")
+    r.add_argument("-o", "--output", required=True, type=OutputFolder(("frame_*.npz",), replace=False),
+                   help="folder to write (created; it must not hold frames)")
+    r.add_argument("-n", type=Number(int, 1), default=30, help="number of frames")
     r.set_defaults(func=_record)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -89,7 +104,7 @@ def load_camera_scenario(path: str, folder: str | None = None):
 def _detector_config(args):
     cfg = load_detector_config(args.detector) if args.detector else DetectorConfig()
     if args.kinds:
-        cfg.kinds = [k.strip() for k in args.kinds.split(",") if k.strip()]
+        cfg.kinds = args.kinds
         cfg.validate("--kinds")
     return cfg
 
@@ -201,16 +216,8 @@ def record_frames(scenario, folder, n: int) -> int:
 
 
 def _record(args) -> int:
-    if args.n < 1:
-        raise ConfigError(f"-n {args.n}: record at least 1 frame")
     scenario = load_camera_scenario(args.scenario, args.folder)
     count = record_frames(scenario, args.output, args.n)
     print(f"wrote {count} frames to {args.output}")
     return 0
 
-
-def main(argv=None) -> int:  # pragma: no cover - convenience
-    parser = argparse.ArgumentParser(prog="perceive")
-    add_subparser(parser.add_subparsers(), "perceive")
-    args = parser.parse_args(argv)
-    return args.func(args)

@@ -11,6 +11,8 @@ from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.framework import DiagramBuilder
 
 from shunjun_drake import scene
+from shunjun_drake.cli.options import ROBOT, Number, OutputFile, add_force
+from shunjun_drake.planning.techniques import SIDES
 from shunjun_drake.robot import resolve_robot
 from shunjun_drake.rules import TECHNIQUE_TARGET, TECHNIQUES
 from shunjun_drake.scene.placement import add_scene
@@ -23,12 +25,16 @@ def add_subparser(subparsers, name: str, help: str) -> None:
     p = subparsers.add_parser(name, help=help, description=(
         "Plan a strike at the default opponent's target (IK, wind-up, toppra timing, checks)."))
     p.add_argument("--technique", default="men", choices=list(TECHNIQUES))
-    p.add_argument("--side", default="", help="front | right | left (default: preferred)")
-    p.add_argument("--robot", default="seed_measured", help="robot name or YAML")
-    p.add_argument("--target", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+    p.add_argument("--side", default="", choices=("",) + SIDES,
+                   help="front | right | left (default: the technique's preferred)")
+    p.add_argument("--robot", type=ROBOT, default="seed_measured", help="robot name or YAML")
+    p.add_argument("--target", type=Number(float), nargs=3, default=None, metavar=("X", "Y", "Z"),
                    help="target in the arm frame A [m] (default: the opponent's)")
-    p.add_argument("--html", default=None, help="save a Meshcat page of the plan")
-    p.add_argument("--plot", default=None, help="save a PNG of q, qdot, qddot vs limits")
+    p.add_argument("--html", default=None, type=OutputFile(),
+                   help="save a Meshcat page of the plan")
+    p.add_argument("--plot", default=None, type=OutputFile(),
+                   help="save a PNG of q, qdot, qddot vs limits")
+    add_force(p)
     p.set_defaults(func=_cli)
 
 

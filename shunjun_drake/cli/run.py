@@ -5,9 +5,14 @@ import dataclasses
 import json
 
 from shunjun_drake.app.run import MOTIONS, run
+from shunjun_drake.cli.options import PORT, SCENARIO, BaudRate, Number
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.ics.config import IcsServos
+from shunjun_drake.ics.protocol import BAUDRATES
 from shunjun_drake.station.scenario import load_scenario, validate_scenario
+
+#: The longest `--hold` [s]: an hour of holding the guard is a soak test, longer is a typo.
+MAX_HOLD_S = 3600.0
 
 
 def add_subparser(subparsers, name: str, help: str) -> None:
@@ -15,14 +20,17 @@ def add_subparser(subparsers, name: str, help: str) -> None:
         "Run the robot from a scenario: the real KONDO servos (the shipped `real`) or the "
         "ICS emulator (`shunjun servo emulate`, then --port PTY). Soft-starts into chudan, "
         "plays the motion in real time, ends with one JSON line."))
-    p.add_argument("--scenario", default="real",
+    p.add_argument("--scenario", type=SCENARIO, default="real",
                    help="scenario: a YAML path or a shipped name (default: real)")
-    p.add_argument("--port", default=None, help="serial device or pyserial URL (overrides YAML)")
-    p.add_argument("--baud", type=int, default=None, help="115200, 625000 or 1250000")
+    p.add_argument("--port", type=PORT, default=None,
+                   help="serial device or pyserial URL (overrides YAML)")
+    p.add_argument("--baud", type=BaudRate(BAUDRATES), default=None,
+                   help=", ".join(map(str, BAUDRATES)) + " (overrides YAML)")
     p.add_argument("--motion", choices=MOTIONS, default="home",
                    help="home: hold the guard; men, kote, do, tsuki: that strike as the "
                         "planner plans it at the scenario's opponent placement")
-    p.add_argument("--hold", type=float, default=1.0, help="seconds to hold for `home`")
+    p.add_argument("--hold", type=Number(float, 0.0, MAX_HOLD_S), default=1.0,
+                   help=f"seconds to hold for `home` (at most {MAX_HOLD_S:g})")
     p.set_defaults(func=_cli)
 
 

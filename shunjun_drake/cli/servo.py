@@ -30,6 +30,18 @@ import tempfile
 import time
 from pathlib import Path
 
+from shunjun_drake.cli.options import (
+    PORT,
+    PROBABILITY,
+    SEED,
+    SERVO_ID,
+    SERVO_IDS,
+    BaudRate,
+    InputFile,
+    Number,
+    OutputFile,
+    add_force,
+)
 from shunjun_drake.errors import (
     ConfigError,
     ServoPortError,
@@ -44,6 +56,8 @@ from shunjun_drake.ics.emulator import IcsEmulator, default_servos
 logger = logging.getLogger(__name__)
 
 EEPROM_FORMAT = "shunjun-ics-eeprom/1"
+#: The longest reply margin [s]: a servo answers within a few ms; longer is a typo.
+MAX_TIMEOUT_S = 1.0
 
 
 # --------------------------------------------------------------------------- files
@@ -125,22 +139,6 @@ def _write_eeprom(bus: IcsBus, sid: int, image: P.EepromImage, args) -> P.Eeprom
     return back
 
 
-def _ids(text: str) -> list[int]:
-    out = []
-    try:
-        for part in text.split(","):
-            if "-" in part:
-                a, b = part.split("-")
-                out += list(range(int(a), int(b) + 1))
-            elif part.strip():
-                out.append(int(part))
-    except ValueError:
-        raise ConfigError(f"--ids {text!r}: expected e.g. 0-31 or 0,1,2") from None
-    for i in out:
-        P.check_id(i)
-    return out
-
-
 # --------------------------------------------------------------------------- commands
 
 def _cmd_ports(args) -> int:
@@ -156,14 +154,14 @@ def _cmd_ports(args) -> int:
 
 
 def _cmd_probe(args) -> int:
-    baud, ids = probe_baudrate(_port(args), _ids(args.ids), timeout_s=args.timeout)
+    baud, ids = probe_baudrate(_port(args), args.ids, timeout_s=args.timeout)
     print(f"servos {ids} answer at {baud} baud")
     return 0
 
 
 def _cmd_scan(args) -> int:
     with _bus(args) as bus:
-        found = bus.scan(_ids(args.ids), args.timeout)
+        found = bus.scan(args.ids, args.timeout)
     if not found:
         raise ServoTimeoutError(f"no servo answered at {args.baud} baud on {bus.url}; check "
                                 f"power and the adapter's ICS mode, or find the rate with "
@@ -285,10 +283,12 @@ def _cmd_eeprom(args) -> int:
 # --------------------------------------------------------------------------- parser
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--port", default=None,
+    p.add_argument("--port", type=PORT, default=None,
                    help="device or pyserial URL (default: the attached KONDO adapter)")
-    p.add_argument("--baud", type=int, default=1250000, choices=P.BAUDRATES)
-    p.add_argument("--timeout", type=float, default=0.02, help="reply margin [s]")
+    p.add_argument("--baud", type=BaudRate(P.BAUDRATES), default=1250000,
+                   help=", ".join(map(str, P.BAUDRATES)) + " (default 1250000)")
+    p.add_argument("--timeout", type=Number(float, 0.0, MAX_TIMEOUT_S, lo_open=True),
+                   default=0.02, help=f"reply margin [s] (at most {MAX_TIMEOUT_S:g})")
 
 
 def add_subparser(subparsers, name: str = "servo", help: str = "KONDO ICS servo tool") -> None:
@@ -304,18 +304,19 @@ def add_subparser(subparsers, name: str = "servo", help: str = "KONDO ICS servo 
                          ("scan", _cmd_scan, "list the IDs that answer")):
         p = sub.add_parser(cmd, help=hlp)
         _common(p)
-        p.add_argument("--ids", default="0-31", help="IDs to try, e.g. 0-31 or 0,1,2")
+        p.add_argument("--ids", type=SERVO_IDS, default="0-31",
+                       help="IDs to try, e.g. 0-31 or 0,1,2")
         p.set_defaults(func=fn)
     sub.choices["probe"].set_defaults(timeout=0.01)
 
     p = sub.add_parser("set-id", help="renumber the single servo on the bus")
     _common(p)
-    p.add_argument("new_id", type=int)
+    p.add_argument("new_id", type=SERVO_ID)
     p.set_defaults(func=_cmd_set_id)
 
     p = sub.add_parser("get", help="read stretch/speed/current/temperature/limits/position")
     _common(p)
-    p.add_argument("id", type=int)
+    p.add_argument("id", type=SERVO_ID)
     p.add_argument("param", choices=("stretch", "speed", "current", "temperature", "limits",
                                      "position"))
     p.set_defaults(func=_cmd_get)
@@ -323,32 +324,41 @@ def add_subparser(subparsers, name: str = "servo", help: str = "KONDO ICS servo 
     p = sub.add_parser("set", help="write stretch/speed/current-limit/temperature-limit (RAM) "
                                    "or limits LOWER UPPER (EEPROM, with --write-eeprom)")
     _common(p)
-    p.add_argument("id", type=int)
+    p.add_argument("id", type=SERVO_ID)
     p.add_argument("param", choices=("stretch", "speed", "current-limit", "temperature-limit",
                                      "limits"))
-    p.add_argument("values", type=int, nargs="+")
+    p.add_argument("values", type=Number(int, 1, P.POSITION_MAX_ICS), nargs="+",
+                   help="one value (RAM parameters: 1..127, current-limit 1..63) or the "
+                        "limits LOWER UPPER in counts")
     p.add_argument("--write-eeprom", action="store_true", help="allow the EEPROM write")
-    p.add_argument("--backup", default=None, help="backup file (default eeprom-servoN-TIME.json)")
+    p.add_argument("--backup", default=None, type=OutputFile(),
+                   help="backup file (default eeprom-servoN-TIME.json)")
+    add_force(p, "the backup file")
     p.set_defaults(func=_cmd_set)
 
     p = sub.add_parser("move", help="move one servo to a position (counts 3500..11500)")
     _common(p)
-    p.add_argument("id", type=int)
-    p.add_argument("position", type=int)
+    p.add_argument("id", type=SERVO_ID)
+    p.add_argument("position", type=Number(int, P.POSITION_MIN_ICS, P.POSITION_MAX_ICS),
+                   help=f"counts {P.POSITION_MIN_ICS}..{P.POSITION_MAX_ICS}")
     p.set_defaults(func=_cmd_move)
 
     p = sub.add_parser("free", help="turn one servo's torque off; prints its position")
     _common(p)
-    p.add_argument("id", type=int)
+    p.add_argument("id", type=SERVO_ID)
     p.set_defaults(func=_cmd_free)
 
     p = sub.add_parser("eeprom", help="read (and --save) or --load --write-eeprom the EEPROM")
     _common(p)
-    p.add_argument("id", type=int)
-    p.add_argument("--save", default=None, help="save the image to this JSON file (atomic)")
-    p.add_argument("--load", default=None, help="an EEPROM JSON file to write")
+    p.add_argument("id", type=SERVO_ID)
+    p.add_argument("--save", default=None, type=OutputFile(),
+                   help="save the image to this JSON file (atomic)")
+    p.add_argument("--load", default=None, type=InputFile("EEPROM file"),
+                   help="an EEPROM JSON file to write")
     p.add_argument("--write-eeprom", action="store_true", help="allow the EEPROM write")
-    p.add_argument("--backup", default=None, help="backup file (default eeprom-servoN-TIME.json)")
+    p.add_argument("--backup", default=None, type=OutputFile(),
+                   help="backup file (default eeprom-servoN-TIME.json)")
+    add_force(p, "the --save and --backup files")
     p.set_defaults(func=_cmd_eeprom)
 
     add_subparser_emulate(sub)
@@ -357,21 +367,21 @@ def add_subparser(subparsers, name: str = "servo", help: str = "KONDO ICS servo 
 def add_subparser_emulate(sub, name="emulate"):
     """`shunjun servo emulate` ."""
     p = sub.add_parser(name, help="run the ICS bus emulator on a pty; prints the port path")
-    p.add_argument("--ids", default="0,1,2,3,4", help="servo IDs, comma separated")
-    p.add_argument("--fault-rate", type=float, default=0.0, help="random fault probability")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--ids", type=SERVO_IDS, default="0,1,2,3,4",
+                   help="servo IDs, e.g. 0,1,2,3,4 or 0-4")
+    p.add_argument("--fault-rate", type=PROBABILITY, default=0.0,
+                   help="random fault probability per answered command, 0..1")
+    p.add_argument("--seed", type=SEED, default=0)
     p.add_argument("--ics", choices=("3.5", "3.6"), default="3.5", help="emulated ICS version")
-    p.add_argument("--duration", type=float, default=0.0, help="stop after this many s (0: never)")
+    p.add_argument("--duration", type=Number(float, 0.0), default=0.0,
+                   help="stop after this many s (0: never)")
     p.set_defaults(func=_run_emulate)
     return p
 
 
 def _run_emulate(args) -> int:
-    try:
-        ids = [int(x) for x in args.ids.split(",") if x.strip()]
-        servos = default_servos(ids)
-    except ValueError:
-        raise ConfigError(f"--ids {args.ids!r}: expected comma-separated IDs 0..31") from None
+    ids = args.ids
+    servos = default_servos(ids)
     for s in servos:
         s.ics_version = args.ics
     emu = IcsEmulator(servos, fault_rate=args.fault_rate, seed=args.seed)

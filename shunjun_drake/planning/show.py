@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
 from matplotlib.figure import Figure
 from pydrake.geometry import Rgba, Sphere
@@ -35,7 +38,10 @@ def plot_plan(plan, robot, path) -> None:
                 ax.set_ylabel(unit)
     fig.suptitle(f"{plan.request.technique} from {plan.side}: contact at "
                  f"{plan.contact_time_s:.3f} s (green), limits red")
-    fig.savefig(path, dpi=90)
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")  # written whole, then renamed
+    fig.savefig(tmp, dpi=90, format=path.suffix[1:] or "png")
+    os.replace(tmp, path)
 
 
 def show_plan(meshcat, model, plan, *, prefix: str = "planner") -> None:

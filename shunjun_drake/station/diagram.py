@@ -23,7 +23,10 @@ def render_diagram_svg(scenario: Scenario, path: str | os.PathLike, max_depth: i
                              "`apt-get install graphviz`) to render the diagram") from None
     tmp.write_bytes(svg)
     os.replace(tmp, path)
-    path.with_suffix(".dot").write_text(dot)
+    dot_path = path.with_suffix(".dot")
+    tmp = dot_path.with_name(dot_path.name + ".tmp")
+    tmp.write_text(dot)
+    os.replace(tmp, dot_path)
     return path
 
 
