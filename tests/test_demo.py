@@ -3,7 +3,9 @@ import json
 
 import pytest
 
+from shunjun_drake.app.match import calibrate_in_sim
 from shunjun_drake.cli import main
+from shunjun_drake.errors import ConfigError
 from shunjun_drake.hits import classify_strike, contacts_between
 from shunjun_drake.robot import resolve_robot
 from shunjun_drake.station.scenario import Scenario
@@ -65,3 +67,18 @@ def test_two_strikes_in_one_run_are_two_contact_episodes():
     assert abs(men[1].time_s - men[0].time_s - gap) < 0.05
     for t0, t1_ in ((0.0, gap), (gap, both.end_time() + 1)):
         assert classify_strike(contacts_between(run.outcome.contacts, t0, t1_), "men").valid
+
+
+def test_demo_refuses_an_earlier_runs_folder_before_any_work(tmp_path, capsys):
+    """`demo --out DIR` run twice: refused at once, and told the option that helps."""
+    earlier = tmp_path / "calibration_samples.jsonl"
+    earlier.write_text("an earlier run's samples\n")
+    assert main(["demo", "--out", str(tmp_path), "--poses", "9"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "--out" in err and "calibration_samples.jsonl" in err
+    assert "--force" in err and "--resume" not in err
+    assert earlier.read_text() == "an earlier run's samples\n"
+    # Called directly, the calibration step says the same before it collects anything.
+    with pytest.raises(ConfigError, match="--force"):
+        calibrate_in_sim(Scenario(), tmp_path)
+    assert [p.name for p in tmp_path.iterdir()] == ["calibration_samples.jsonl"]

@@ -26,10 +26,7 @@ def emu():
 
 
 def run(capsys, *argv):
-    try:
-        rc = main(["servo", *argv])
-    except SystemExit as e:  # argparse refused a value (exit 2), before the bus is opened
-        rc = e.code
+    rc = main(["servo", *argv])
     out, err = capsys.readouterr()
     return rc, out, err
 

@@ -3,7 +3,6 @@
 import json
 
 import numpy as np
-import pytest
 
 from shunjun_drake.cli import main
 
@@ -40,10 +39,9 @@ def test_snapshot_html(tmp_path):
 
 
 def test_missing_replay_folder_is_a_clear_error(tmp_path, capsys):
-    with pytest.raises(SystemExit) as exit_:  # argparse refuses it, before any work
-        main(["perceive", "snapshot", "--scenario", "diagrams/replay.yaml", "--folder",
-              str(tmp_path / "nope"), "-o", str(tmp_path / "x.png")])
-    assert exit_.value.code == 2
+    # argparse refuses it (exit 2), before any work
+    assert main(["perceive", "snapshot", "--scenario", "diagrams/replay.yaml", "--folder",
+                 str(tmp_path / "nope"), "-o", str(tmp_path / "x.png")]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert "--folder" in err and "replay folder" in err and "does not exist" in err
     assert "perceive record" in err

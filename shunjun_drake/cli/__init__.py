@@ -51,9 +51,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; returns its exit code (2: argparse refused the command line,
+    1: a ShunjunError, which is printed as one line)."""
     parser = build_parser()
-    args = parser.parse_args(argv)
-    check_outputs(args)  # a user's files are replaced only with --force
+    try:
+        args = parser.parse_args(argv)
+        check_outputs(args)  # a user's files are replaced only with --force
+    except SystemExit as e:  # argparse's error (or --help) has been printed
+        return e.code if isinstance(e.code, int) else 0 if e.code is None else 2
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     # Our own progress at INFO; other libraries (toppra's solver choice...) only when -v.

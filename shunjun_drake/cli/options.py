@@ -24,7 +24,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from shunjun_drake.calibration.solver import MIN_SAMPLES
-from shunjun_drake.errors import ShunjunError
+from shunjun_drake.errors import ServoValueError, ShunjunError
+from shunjun_drake.ics.protocol import BAUDRATES, check_id
 from shunjun_drake.resources import scenario_path, shipped_scenarios
 from shunjun_drake.robot import NAMED_ROBOTS
 
@@ -80,9 +81,23 @@ class Number:
         return v
 
 
+class ServoId(Number):
+    """An ICS servo ID, checked (and explained) by ics.protocol.check_id."""
+
+    def __init__(self):
+        super().__init__(int, 0, 31)
+
+    def __call__(self, text: str) -> int:
+        try:
+            return check_id(int(text))
+        except ValueError as e:  # not an integer, or check_id's ServoValueError
+            raise argparse.ArgumentTypeError(
+                str(e) if isinstance(e, ServoValueError) else
+                f"{text!r} is not a servo ID: ICS IDs are integers 0..31") from None
+
+
 class BaudRate:
     """One of the baud rates an ICS servo can be set to (ics.protocol.BAUDRATES)."""
-
 
     def __init__(self, rates: Sequence[int]):
         self.rates = tuple(rates)
@@ -102,7 +117,6 @@ class BaudRate:
 class CommaList:
     """A non-empty comma-separated list without repeats; each item one of `choices`
     (when given) and converted by `item` (when given, e.g. a Number)."""
-
 
     def __init__(self, choices: Sequence[str] | None = None, *, item: Callable | None = None,
                  ranges: bool = False, what: str = "item"):
@@ -130,10 +144,7 @@ class CommaList:
             raise argparse.ArgumentTypeError(
                 f"{part!r} is not a {self.what}; choose from {', '.join(self.choices)}")
         if self.item is not None:
-            try:
-                return self.item(part)
-            except argparse.ArgumentTypeError as e:
-                raise argparse.ArgumentTypeError(f"{self.what} {e}") from None
+            return self.item(part)
         return part
 
     def example(self) -> str:
@@ -151,7 +162,6 @@ class CommaList:
 
 class Text:
     """Free text that must not be empty (a serial device or URL)."""
-
 
     def __init__(self, what: str):
         self.what = what
@@ -182,7 +192,6 @@ def _parent_problem(path: Path) -> str | None:
 class InputFile:
     """An existing file (not a folder); `hint` says how to make one."""
 
-
     def __init__(self, what: str = "file", hint: str = ""):
         self.what, self.hint = what, hint
 
@@ -199,7 +208,6 @@ class InputFile:
 class InputFolder(InputFile):
     """An existing folder (not a file)."""
 
-
     def __call__(self, text: str) -> str:
         p = _path(text)
         if p.is_file():
@@ -215,10 +223,9 @@ class NameOrFile:
 
     Args:
         names: the shipped names.
-        resolve: maps a value to its file and raises ShunjunError when there is none
-            (None: a value is a path when it has a suffix or a folder in it).
+        resolve: maps a value to its file and raises ShunjunError when there is
+            none (None: a value is one of `names` or an existing file).
     """
-
 
     def __init__(self, what: str, names: Callable[[], Sequence[str]],
                  resolve: Callable[[str], Path] | None = None):
@@ -255,7 +262,6 @@ class OutputFile:
     options when the option is not given.
     """
 
-
     def __init__(self, *, siblings: Sequence[str] = (), resumable: bool = False,
                  default: Callable[[argparse.Namespace], str] | None = None):
         self.siblings, self.resumable, self.default = tuple(siblings), resumable, default
@@ -282,7 +288,6 @@ class OutputFolder:
     holding one needs ``--force`` when `replace` (else it is refused).
     """
 
-
     def __init__(self, writes: Sequence[str], *, replace: bool = True):
         self.writes, self.replace = tuple(writes), replace
 
@@ -303,13 +308,15 @@ class OutputFolder:
 # ------------------------------------------------------------------ the commands' values
 
 #: A seed of numpy's random generator.
-SEED = Number(int, 0, 2**32 - 1, why="a numpy seed")
+SEED = Number(int, 0, 2**32 - 1, why="numpy's classic seed range")
 #: Poses (and samples) of a calibration: the solve needs MIN_SAMPLES for its 15 parameters.
 POSES = Number(int, MIN_SAMPLES, why="the calibration's minimum for its 15 parameters")
 #: A probability or a fraction.
 PROBABILITY = Number(float, 0.0, 1.0)
-#: An ICS servo ID (ics.protocol.check_id).
-SERVO_ID = Number(int, 0, 31, why="ICS servo IDs are 0..31")
+#: An ICS servo ID.
+SERVO_ID = ServoId()
+#: An ICS baud rate.
+BAUD = BaudRate(BAUDRATES)
 #: Comma-separated servo IDs and ranges, e.g. 0-31 or 0,1,2.
 SERVO_IDS = CommaList(item=SERVO_ID, ranges=True, what="servo ID")
 #: A serial device or pyserial URL.
@@ -380,4 +387,5 @@ def check_outputs(args: argparse.Namespace) -> None:
 
 
 def add_force(parser: argparse.ArgumentParser, what: str = "the output files") -> None:
+    """The ``--force`` that lets :func:`check_outputs` replace existing outputs."""
     parser.add_argument("--force", action="store_true", help=f"replace {what} when present")

@@ -5,7 +5,7 @@ import dataclasses
 import json
 
 from shunjun_drake.app.run import MOTIONS, run
-from shunjun_drake.cli.options import PORT, SCENARIO, BaudRate, Number
+from shunjun_drake.cli.options import BAUD, PORT, SCENARIO, Number
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.ics.protocol import BAUDRATES
@@ -24,7 +24,7 @@ def add_subparser(subparsers, name: str, help: str) -> None:
                    help="scenario: a YAML path or a shipped name (default: real)")
     p.add_argument("--port", type=PORT, default=None,
                    help="serial device or pyserial URL (overrides YAML)")
-    p.add_argument("--baud", type=BaudRate(BAUDRATES), default=None,
+    p.add_argument("--baud", type=BAUD, default=None,
                    help=", ".join(map(str, BAUDRATES)) + " (overrides YAML)")
     p.add_argument("--motion", choices=MOTIONS, default="home",
                    help="home: hold the guard; men, kote, do, tsuki: that strike as the "

@@ -31,12 +31,12 @@ import time
 from pathlib import Path
 
 from shunjun_drake.cli.options import (
+    BAUD,
     PORT,
     PROBABILITY,
     SEED,
     SERVO_ID,
     SERVO_IDS,
-    BaudRate,
     InputFile,
     Number,
     OutputFile,
@@ -285,7 +285,7 @@ def _cmd_eeprom(args) -> int:
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port", type=PORT, default=None,
                    help="device or pyserial URL (default: the attached KONDO adapter)")
-    p.add_argument("--baud", type=BaudRate(P.BAUDRATES), default=1250000,
+    p.add_argument("--baud", type=BAUD, default=1250000,
                    help=", ".join(map(str, P.BAUDRATES)) + " (default 1250000)")
     p.add_argument("--timeout", type=Number(float, 0.0, MAX_TIMEOUT_S, lo_open=True),
                    default=0.02, help=f"reply margin [s] (at most {MAX_TIMEOUT_S:g})")
