@@ -9,7 +9,7 @@ is covered (or noticed) without editing this file.
 
 A value the type accepts is only parsed. A value it refuses is run through
 ``cli.main`` in-process with every command's function replaced by a tripwire: the
-answer must be exit 1 or 2 with one error line naming the option, no file written,
+answer must be exit 1 or 2 and one line on stderr naming the option, no file written,
 no serial port opened, well under a second.
 """
 
@@ -292,16 +292,16 @@ def _files(tmp: Path) -> set:
     return {p.relative_to(tmp) for p in tmp.rglob("*")}
 
 
-def run_case(case: Case, parser, tmp: Path, capsys) -> tuple[str, str | None]:
-    """(how it ended, what was wrong or None)."""
+def run_case(case: Case, parser, tmp: Path, capsys) -> tuple[str, str | None, float]:
+    """(how it ended, what was wrong or None, how long a refusal took [s])."""
     capsys.readouterr()
     if not case.refused:
         try:
             args = parser.parse_args(case.argv)
             O.check_outputs(args)
         except SystemExit:
-            return "refused a good value", capsys.readouterr().err.strip().splitlines()[-1]
-        return "accepted", None
+            return "refused a good value", capsys.readouterr().err.strip(), 0.0
+        return "accepted", None, 0.0
     before = _files(tmp)
     t0 = time.perf_counter()
     try:
@@ -309,21 +309,21 @@ def run_case(case: Case, parser, tmp: Path, capsys) -> tuple[str, str | None]:
     except SystemExit as e:
         code = e.code
     except WorkStarted as e:
-        return "work started", f"the command ran ({e})"
+        return "work started", f"the command ran ({e})", 0.0
     elapsed = time.perf_counter() - t0
     err = capsys.readouterr().err
-    errors = [line for line in err.splitlines() if "error:" in line]
+    lines = err.strip().splitlines()
     options = case.action.option_strings or [case.action.dest, case.action.metavar or ""]
     ended = f"exit {code}"
     if code not in (1, 2):
-        return ended, f"exit code {code}"
-    if len(errors) != 1 or not any(o and o in errors[0] for o in options):
-        return ended, f"not one error line naming {case.option}: {err!r}"
+        return ended, f"exit code {code}", elapsed
+    if len(lines) != 1 or "error:" not in lines[0] or not any(o and o in lines[0] for o in options):
+        return ended, f"not one error line naming {case.option}: {err!r}", elapsed
     if _files(tmp) != before:
-        return ended, f"wrote {sorted(map(str, _files(tmp) - before))}"
+        return ended, f"wrote {sorted(map(str, _files(tmp) - before))}", elapsed
     if elapsed > MAX_REFUSAL_S:
-        return ended, f"took {elapsed:.2f} s"
-    return ended, None
+        return ended, f"took {elapsed:.2f} s", elapsed
+    return ended, None, elapsed
 
 
 def test_every_option_refuses_bad_values_before_any_work(guarded_parser, tmp_path, capsys,
@@ -333,9 +333,10 @@ def test_every_option_refuses_bad_values_before_any_work(guarded_parser, tmp_pat
     assert unchecked == [], "options without a check in cli/options.py:\n" + "\n".join(unchecked)
     ended = collections.Counter()
     by_kind = collections.Counter()
-    failures = []
+    failures, slowest = [], 0.0
     for case in cases:
-        how, problem = run_case(case, guarded_parser, tmp_path, capsys)
+        how, problem, elapsed = run_case(case, guarded_parser, tmp_path, capsys)
+        slowest = max(slowest, elapsed)
         ended[how] += 1
         by_kind[type(case.action.type).__name__ if case.action.type else "choices"] += 1
         if problem:
@@ -344,7 +345,8 @@ def test_every_option_refuses_bad_values_before_any_work(guarded_parser, tmp_pat
     options = {(c.command, c.option) for c in cases}
     with capsys.disabled():
         print(f"\n  CLI cases: {len(cases)} over {len(options)} options of {len(commands)} "
-              f"commands; ended: {dict(ended)}; by check: {dict(by_kind)}")
+              f"commands; ended: {dict(ended)}; slowest refusal {slowest * 1e3:.1f} ms; "
+              f"by check: {dict(by_kind)}")
     assert failures == [], f"{len(failures)} of {len(cases)} cases:\n" + "\n".join(failures)
     # Every command that takes a value is in the table (servo ports takes none).
     every = {path for path, leaf in leaves(cli.build_parser()) if value_actions(leaf)}

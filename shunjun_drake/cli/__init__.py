@@ -14,7 +14,7 @@ import importlib
 import logging
 import sys
 
-from shunjun_drake.cli.options import check_outputs, mark_parsers
+from shunjun_drake.cli.options import Parser, check_outputs, mark_parsers
 from shunjun_drake.errors import ShunjunError
 
 # (subcommand, module, help). A module that is not present yet is skipped.
@@ -30,7 +30,7 @@ SUBCOMMANDS = [
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="shunjun",
         description="Shunjun: an autonomous robot-kendo arm on Drake.")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")

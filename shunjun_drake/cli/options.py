@@ -30,6 +30,14 @@ from shunjun_drake.resources import scenario_path, shipped_scenarios
 from shunjun_drake.robot import NAMED_ROBOTS
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse's parser, whose error is one line (exit 2): the command, the option and
+    what is wrong with its value, and where the usage is."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (usage: `{self.prog} --help`)\n")
+
+
 class Number:
     """An int or a finite float in [lo, hi]; either end may be open (excluded) or absent.
 
