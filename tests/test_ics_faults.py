@@ -117,7 +117,7 @@ def test_servo_cli_refuses_ids_in_one_line_before_any_io(emu, capsys, argv):
     for port in (["--port", emu.port], []):  # with no port either: the ID is checked first
         rc = main(["servo", argv[0], *port, *argv[1:]])
         out, err = capsys.readouterr()
-        assert rc == 1 and out == ""
+        assert rc == 2 and out == ""  # argparse refuses the ID
         assert f"servo ID {bad} is outside the ICS range 0..31" in _one_line(err)
     assert emu.commands == 0
 
@@ -127,7 +127,7 @@ def test_an_emulated_servo_has_an_ics_id(capsys):
         EmulatedServo(id=40)
     rc = main(["servo", "emulate", "--ids", "1,99", "--duration", "0.01"])
     line = _one_line(capsys.readouterr().err)
-    assert rc == 1 and "99" in line and "0..31" in line
+    assert rc == 2 and "99" in line and "0..31" in line
 
 
 # ---------------------------------------------------------------- messages

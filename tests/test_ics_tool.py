@@ -44,8 +44,10 @@ def test_scan_get_set_move_free(emu, capsys):
     assert rc == 0 and emu.servos[1].target_ics == 8000 and not emu.servos[1].free
     rc, out, _ = run(capsys, "free", *p, "1")
     assert rc == 0 and emu.servos[1].free
+    commands = emu.commands
     rc, out, err = run(capsys, "move", *p, "1", "12000")
-    assert rc == 1 and "servo 1: position 12000" in err
+    assert rc == 2 and "argument position: 12000 is outside" in err and "11500" in err
+    assert emu.commands == commands  # refused before a byte was sent
 
 
 def test_limits_need_the_eeprom_flag_and_back_up(emu, capsys, tmp_path):
