@@ -22,8 +22,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
+from pydrake.common.yaml import yaml_dump_typed
 
+from shunjun_drake.config import YamlText, check, load_yaml, spec, yaml_file
 from shunjun_drake.errors import ConfigError, JointLimitError, ModelFileError
 
 NUM_JOINTS = 5
@@ -43,6 +44,7 @@ JOINT_AXES = ("x", "z", "x", "z", "x")
 SERVO_MODELS = ("KRS-6003RHV", "KRS-4034HV", "KRS-4033HV", "KRS-3304", "KRS-3304")
 
 _DEG = math.pi / 180.0
+_PI = math.pi + 1e-9   # servo angles within +-pi (a rounding's margin)
 
 
 def _default_lower() -> list[float]:
@@ -56,41 +58,66 @@ def _default_upper() -> list[float]:
     return [180 * _DEG, 135 * _DEG, 158 * _DEG, 135 * _DEG, 135 * _DEG]
 
 
+#: The spec keywords of a per-joint list: five values, a bad one named with its joint.
+PER_JOINT = dict(n=NUM_JOINTS, labels=JOINT_NAMES, note="one per joint")
+
+
 @dataclass
 class RobotParams:
-    """Geometry and limits of the 5-DOF arm (SI units throughout)."""
+    """Geometry and limits of the 5-DOF arm (SI units throughout).
+
+    The ranges (``spec``) bound a plausible arm of this design: links from 3 to
+    50 cm (the wrist-to-tip, the shinai, up to 1 m), servo angles within +-pi.
+    """
 
     # A label carried into files made from this robot (calibrations, samples).
-    name: str = "nominal"
+    name: str = field(default="nominal", metadata=spec(nonempty=True))
     # Shoulder-pitch axis to elbow-pitch axis, L0 + L1 [m].
-    upper_arm_m: float = 0.117
+    upper_arm_m: float = field(default=0.117, metadata=spec(0.03, 0.5, "m"))
     # Elbow-pitch axis to wrist-pitch axis, L2 + L3 [m].
-    lower_arm_m: float = 0.121
+    lower_arm_m: float = field(default=0.121, metadata=spec(0.03, 0.5, "m"))
     # Wrist-pitch axis to the shinai tip, L4 [m].
-    wrist_to_tip_m: float = 0.337
+    wrist_to_tip_m: float = field(default=0.337, metadata=spec(0.05, 1.0, "m"))
     # Where the upper-arm twist sits, as the fraction L0 / (L0 + L1). Does not
     # change the kinematics (only sums matter), only the mass placement.
-    upper_twist_fraction: float = 0.32
+    upper_twist_fraction: float = field(default=0.32, metadata=spec(0.05, 0.95))
     # Where the forearm twist sits, L2 / (L2 + L3).
-    lower_twist_fraction: float = 0.40
-    # Length of the shinai's valid striking part, measured from the tip [m].
-    valid_part_m: float = 0.10
+    lower_twist_fraction: float = field(default=0.40, metadata=spec(0.05, 0.95))
+    # Length of the shinai's valid striking part, measured from the tip [m]
+    # (at most wrist_to_tip_m, a cross check).
+    valid_part_m: float = field(default=0.10, metadata=spec(0.01, 1.0, "m"))
     # Shinai shaft radius [m].
-    shinai_radius_m: float = 0.011
-    # True joint angle = servo angle + offset [rad]; the seed's "trim".
-    joint_offsets_rad: list[float] = field(default_factory=lambda: [0.0] * 5)
+    shinai_radius_m: float = field(default=0.011, metadata=spec(0.002, 0.05, "m"))
+    # True joint angle = servo angle + offset [rad]; the seed's "trim" (a trim beyond
+    # half a radian is a mis-mounted horn, not a trim).
+    joint_offsets_rad: list[float] = field(default_factory=lambda: [0.0] * 5,
+                                           metadata=spec(-0.5, 0.5, "rad", **PER_JOINT))
     # Joint position limits in the servo's own angle [rad].
-    position_lower_rad: list[float] = field(default_factory=_default_lower)
-    position_upper_rad: list[float] = field(default_factory=_default_upper)
+    position_lower_rad: list[float] = field(
+        default_factory=_default_lower, metadata=spec(-_PI, _PI, "rad", **PER_JOINT))
+    position_upper_rad: list[float] = field(
+        default_factory=_default_upper, metadata=spec(-_PI, _PI, "rad", **PER_JOINT))
     # Planner velocity limits, 0.8 x the no-load speed [rad/s] (servos.md 2).
     velocity_limit_rad_s: list[float] = field(
-        default_factory=lambda: [3.81, 4.93, 4.93, 5.24, 5.24])
+        default_factory=lambda: [3.81, 4.93, 4.93, 5.24, 5.24],
+        metadata=spec(1e-3, 20.0, "rad/s", **PER_JOINT))
     # Planner acceleration limits [rad/s^2] (servos.md 3, an estimate).
     acceleration_limit_rad_s2: list[float] = field(
-        default_factory=lambda: [40.0, 80.0, 40.0, 100.0, 100.0])
+        default_factory=lambda: [40.0, 80.0, 40.0, 100.0, 100.0],
+        metadata=spec(1e-2, 2000.0, "rad/s^2", **PER_JOINT))
     # Effort limits, 0.8 x stall torque [N m] (servos.md 5).
     effort_limit_nm: list[float] = field(
-        default_factory=lambda: [5.26, 3.27, 1.96, 1.09, 1.09])
+        default_factory=lambda: [5.26, 3.27, 1.96, 1.09, 1.09],
+        metadata=spec(1e-3, 50.0, "N m", **PER_JOINT))
+
+    def cross_checks(self):
+        """Rules between fields, as (field, problem) pairs (config.check applies them)."""
+        if self.valid_part_m > self.wrist_to_tip_m:
+            yield "valid_part_m", f"expected at most wrist_to_tip_m = {self.wrist_to_tip_m} m"
+        for i in range(NUM_JOINTS):
+            if self.position_lower_rad[i] >= self.position_upper_rad[i]:
+                yield (f"position_lower_rad[{i}]", f"must be below position_upper_rad[{i}] = "
+                       f"{self.position_upper_rad[i]} ({JOINT_NAMES[i]})")
 
     # --- derived views -----------------------------------------------------
     @property
@@ -143,48 +170,7 @@ class RobotParams:
     # --- checks ------------------------------------------------------------
     def validate(self, source: str = "RobotParams") -> "RobotParams":
         """Raise ConfigError naming the first bad field; return self."""
-        def bad(field_name, value, want):
-            raise ConfigError(
-                f"{source}: field `{field_name}` = {value!r} is invalid: {want}. "
-                f"Fix the value in the robot YAML.")
-
-        for name, lo, hi in (("upper_arm_m", 0.03, 0.5), ("lower_arm_m", 0.03, 0.5),
-                             ("wrist_to_tip_m", 0.05, 1.0)):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
-                bad(name, v, f"expected a length in metres within [{lo}, {hi}]")
-        for name in ("upper_twist_fraction", "lower_twist_fraction"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and 0.05 <= v <= 0.95):
-                bad(name, v, "expected a fraction within [0.05, 0.95]")
-        if not (0.01 <= self.valid_part_m <= self.wrist_to_tip_m):
-            bad("valid_part_m", self.valid_part_m,
-                f"expected within [0.01, wrist_to_tip_m={self.wrist_to_tip_m}] m")
-        if not (0.002 <= self.shinai_radius_m <= 0.05):
-            bad("shinai_radius_m", self.shinai_radius_m, "expected within [0.002, 0.05] m")
-        vectors = {
-            "joint_offsets_rad": (-0.5, 0.5),
-            "position_lower_rad": (-math.pi - 1e-9, math.pi + 1e-9),
-            "position_upper_rad": (-math.pi - 1e-9, math.pi + 1e-9),
-            "velocity_limit_rad_s": (1e-3, 20.0),
-            "acceleration_limit_rad_s2": (1e-2, 2000.0),
-            "effort_limit_nm": (1e-3, 50.0),
-        }
-        for name, (lo, hi) in vectors.items():
-            v = getattr(self, name)
-            if not isinstance(v, (list, tuple, np.ndarray)) or len(v) != NUM_JOINTS:
-                bad(name, v, f"expected a list of {NUM_JOINTS} numbers, one per joint "
-                    f"{list(JOINT_NAMES)}")
-            for i, x in enumerate(v):
-                if not (isinstance(x, (int, float, np.floating)) and math.isfinite(x)
-                        and lo <= x <= hi):
-                    bad(f"{name}[{i}] ({JOINT_NAMES[i]})", x,
-                        f"expected a finite number within [{lo:g}, {hi:g}]")
-        for i in range(NUM_JOINTS):
-            if self.position_lower_rad[i] >= self.position_upper_rad[i]:
-                bad(f"position_lower_rad[{i}] ({JOINT_NAMES[i]})", self.position_lower_rad[i],
-                    f"must be below position_upper_rad[{i}] = {self.position_upper_rad[i]}")
-        return self
+        return check(self, source, fix="Fix the value in the robot YAML.")
 
     def check_command(self, q: np.ndarray, source: str = "command") -> None:
         """Raise JointLimitError if q (servo angles, rad) is NaN or out of limits."""
@@ -235,68 +221,11 @@ def named_robot(name: str) -> RobotParams:
 def load_robot_params(filename: str | os.PathLike | None = None, *,
                       data: str | None = None) -> RobotParams:
     """Load RobotParams from a YAML file (or a YAML string) and range-check it."""
-    source = str(filename) if filename is not None else "<yaml string>"
     if filename is not None and not Path(filename).is_file():
         raise ModelFileError(f"robot file {filename} does not exist; pass a path to a robot "
                              f"YAML file or one of {sorted(NAMED_ROBOTS)}")
-    try:
-        if filename is not None:
-            params = yaml_load_typed(schema=RobotParams, filename=str(filename))
-        else:
-            params = yaml_load_typed(schema=RobotParams, data=data)
-    except (RuntimeError, ValueError, TypeError) as e:
-        raise yaml_error(RobotParams, source, e, filename=filename, data=data) from e
-    return params.validate(source)
-
-
-def yaml_error(schema, source: str, error: Exception, *, filename=None, data=None) -> ConfigError:
-    """A ConfigError for a YAML load failure that names the offending top-level field.
-
-    pydrake's loader reports a bad scalar ("could not convert string to float")
-    without saying where; re-loading each top-level key alone finds it.
-    """
-    import yaml  # pyyaml ships with drake's dependencies
-    try:
-        text = Path(filename).read_text() if filename is not None else data
-        doc = yaml.load(text, Loader=_TagTolerantLoader) or {}
-    except Exception:  # noqa: BLE001 - fall back to the loader's own message
-        doc = {}
-    if isinstance(doc, dict):
-        lines = (text or "").splitlines()
-        for key in doc:
-            snippet = [ln for ln in _top_level_block(lines, key)]
-            try:
-                yaml_load_typed(schema=schema, data="\n".join(snippet))
-            except Exception as e2:  # noqa: BLE001
-                return ConfigError(f"{source}: field `{key}`: {e2}. Fix that value in the YAML.")
-    return ConfigError(f"{source}: {error}")
-
-
-class _TagTolerantLoader(__import__("yaml").SafeLoader):
-    """SafeLoader that accepts pydrake's `!Tag` union markers."""
-
-
-def _any_tag(loader, suffix, node):
-    if isinstance(node, __import__("yaml").MappingNode):
-        return loader.construct_mapping(node)
-    if isinstance(node, __import__("yaml").SequenceNode):
-        return loader.construct_sequence(node)
-    return loader.construct_scalar(node)
-
-
-_TagTolerantLoader.add_multi_constructor("!", _any_tag)
-
-
-def _top_level_block(lines: list[str], key: str) -> list[str]:
-    """The lines of `key`'s top-level entry in a block-style YAML document."""
-    out, inside = [], False
-    for ln in lines:
-        top = ln and not ln[0].isspace() and not ln.startswith("#")
-        if top:
-            inside = ln.split(":", 1)[0].strip() == key
-        if inside:
-            out.append(ln)
-    return out
+    doc = yaml_file(filename, "robot") if filename is not None else YamlText(data or "")
+    return load_yaml(RobotParams, doc, fix="Fix the value in the robot YAML.")
 
 
 def save_robot_params(params: RobotParams, filename: str | os.PathLike) -> None:

@@ -159,7 +159,7 @@ def test_distractor_is_rendered():
 def test_bad_sim_camera_config():
     with pytest.raises(ConfigError, match="max_depth_m"):
         SimCamera(min_depth_m=2.0, max_depth_m=1.0).validate()
-    with pytest.raises(ConfigError, match="kind `cone`"):
+    with pytest.raises(ConfigError, match=r"distractors\[0\]\.kind` = 'cone'.*'box', 'sphere'"):
         SimCamera(distractors=[Distractor(kind="cone")]).validate()
 
 

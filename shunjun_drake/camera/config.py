@@ -10,15 +10,18 @@ Every backend exports the same ports (camera/sources.py documents them).
 """
 
 
-import math
 from dataclasses import dataclass, field
 
-from shunjun_drake.errors import ConfigError
+from shunjun_drake.config import check, spec
 
 
 @dataclass
 class NoCamera:
     """No camera in the diagram (fast simulations, the real robot without perception)."""
+
+
+#: Sizes of a distractor by kind: box (x, y, z), sphere (r,), cylinder (r, length) [m].
+DISTRACTOR_SIZES = {"box": 3, "sphere": 1, "cylinder": 2}
 
 
 @dataclass
@@ -29,18 +32,27 @@ class Distractor:
     added after the plant is finalized.
     """
     # Name of the geometry (unique in the scene).
-    name: str = "distractor"
+    name: str = field(default="distractor", metadata=spec(nonempty=True))
     # box | sphere | cylinder.
-    kind: str = "box"
+    kind: str = field(default="box", metadata=spec(choices=tuple(DISTRACTOR_SIZES)))
     # box: (x, y, z) [m]; sphere: (r,) [m]; cylinder: (r, length along its z) [m].
-    size: list[float] = field(default_factory=lambda: [0.06, 0.06, 0.06])
+    size: list[float] = field(default_factory=lambda: [0.06, 0.06, 0.06],
+                              metadata=spec(0, 2, "m", lo_open=True, n=(1, 2, 3)))
     # Frame its pose is given in: "O" (the opponent's frame) or "W" (world).
-    frame: str = "O"
-    # Position [m] and roll-pitch-yaw [deg] in that frame.
-    xyz_m: list[float] = field(default_factory=lambda: [0.05, 0.16, 0.30])
-    rpy_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    frame: str = field(default="O", metadata=spec(choices=("O", "W")))
+    # Position [m] and roll-pitch-yaw [deg] in that frame (within the 5 m of a kendo court).
+    xyz_m: list[float] = field(default_factory=lambda: [0.05, 0.16, 0.30],
+                               metadata=spec(-5, 5, "m", n=3))
+    rpy_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0],
+                                 metadata=spec(-360, 360, "deg", n=3))
     # Colour, red/green/blue/alpha in [0, 1].
-    rgba: list[float] = field(default_factory=lambda: [0.85, 0.08, 0.08, 1.0])
+    rgba: list[float] = field(default_factory=lambda: [0.85, 0.08, 0.08, 1.0],
+                              metadata=spec(0, 1, n=4))
+
+    def cross_checks(self):
+        if len(self.size) != DISTRACTOR_SIZES[self.kind]:
+            yield "size", (f"a {self.kind} needs {DISTRACTOR_SIZES[self.kind]} sizes [m] "
+                           f"(box: x, y, z; sphere: r; cylinder: r, length)")
 
 
 @dataclass
@@ -53,82 +65,54 @@ class SimCamera:
     real DS325's 2.5 cm colour-depth baseline is not modelled).
     """
     # Frame rate [Hz].
-    rate_hz: float = 30.0
+    rate_hz: float = field(default=30.0, metadata=spec(0.1, 1000, "Hz"))
     # Depth image size [px].
-    depth_width: int = 320
-    depth_height: int = 240
+    depth_width: int = field(default=320, metadata=spec(8, 4096, "px"))
+    depth_height: int = field(default=240, metadata=spec(8, 4096, "px"))
     # Colour image size [px].
-    color_width: int = 640
-    color_height: int = 480
+    color_width: int = field(default=640, metadata=spec(8, 8192, "px"))
+    color_height: int = field(default=480, metadata=spec(8, 8192, "px"))
     # Horizontal field of view of the depth camera [deg] (DS325: about 74).
-    depth_fov_x_deg: float = 74.0
+    depth_fov_x_deg: float = field(default=74.0, metadata=spec(1, 170, "deg"))
     # Horizontal field of view of the colour camera [deg] (DS325: about 63.2).
-    color_fov_x_deg: float = 63.2
+    color_fov_x_deg: float = field(default=63.2, metadata=spec(1, 170, "deg"))
     # Range in which the sensor returns depth [m] (DS325 close range: 0.15 to 1.0;
-    # beyond max_depth_m there is no return).
-    min_depth_m: float = 0.15
-    max_depth_m: float = 1.5
+    # beyond max_depth_m there is no return); min below max, a cross check.
+    min_depth_m: float = field(default=0.15, metadata=spec(0.01, 20, "m"))
+    max_depth_m: float = field(default=1.5, metadata=spec(0.01, 20, "m"))
     # Depth noise standard deviation: floor + quadratic term * z^2 [m], for a
-    # bright surface facing the camera; it grows as 1/sqrt(confidence).
-    noise_floor_m: float = 0.001
-    noise_quadratic_m_per_m2: float = 0.003
+    # bright surface facing the camera; it grows as 1/sqrt(confidence). The
+    # bounds are far beyond any ToF camera (10 cm floor).
+    noise_floor_m: float = field(default=0.001, metadata=spec(0, 0.1, "m"))
+    noise_quadratic_m_per_m2: float = field(default=0.003, metadata=spec(0, 0.1, "m/m^2"))
     # Depth discontinuity (second difference across a pixel) that makes it an edge pixel [m].
-    edge_threshold_m: float = 0.02
+    edge_threshold_m: float = field(default=0.02, metadata=spec(0, 1, "m"))
     # Probability that an edge pixel is a flying pixel (a depth between the
     # foreground and the background).
-    flying_pixel_probability: float = 0.5
+    flying_pixel_probability: float = field(default=0.5, metadata=spec(0, 1))
     # Returned amplitude of a white surface facing the camera at 1 m, relative
     # to the amplitude that gives full confidence.
-    amplitude_at_1m: float = 1.2
+    amplitude_at_1m: float = field(default=1.2, metadata=spec(0, 100))
     # Confidence below which there is no return (depth NaN) [0, 1].
-    no_return_confidence: float = 0.03
+    no_return_confidence: float = field(default=0.03, metadata=spec(0, 1))
     # Confidence below which the point cloud marks a point invalid (NaN) [0, 1].
-    min_confidence: float = 0.15
+    min_confidence: float = field(default=0.15, metadata=spec(0, 1))
     # Colour noise standard deviation [0-255 units].
-    color_noise_std: float = 2.0
-    # Extra visual-only shapes in the rendered scene (tests, benchmarks).
+    color_noise_std: float = field(default=2.0, metadata=spec(0, 255))
+    # Extra visual-only shapes in the rendered scene (tests, benchmarks), names unique.
     distractors: list[Distractor] = field(default_factory=list)
 
-    def validate(self, source: str = "camera") -> None:
+    def cross_checks(self):
+        if self.min_depth_m >= self.max_depth_m:
+            yield "max_depth_m", f"expected above min_depth_m = {self.min_depth_m} m"
+        names = [d.name for d in self.distractors]
+        for i, name in enumerate(names):
+            if name in names[:i]:
+                yield f"distractors[{i}].name", "expected a name no other distractor has"
+
+    def validate(self, source: str = "camera") -> "SimCamera":
         """Range checks beyond the YAML types; raises ConfigError naming the field."""
-        checks = [
-            ("rate_hz", 0.1 <= self.rate_hz <= 1000, "[0.1, 1000] Hz"),
-            ("depth_width", 8 <= self.depth_width <= 4096, "[8, 4096] px"),
-            ("depth_height", 8 <= self.depth_height <= 4096, "[8, 4096] px"),
-            ("color_width", 8 <= self.color_width <= 8192, "[8, 8192] px"),
-            ("color_height", 8 <= self.color_height <= 8192, "[8, 8192] px"),
-            ("depth_fov_x_deg", 1 <= self.depth_fov_x_deg <= 170, "[1, 170] deg"),
-            ("color_fov_x_deg", 1 <= self.color_fov_x_deg <= 170, "[1, 170] deg"),
-            ("min_depth_m", 0.01 <= self.min_depth_m < self.max_depth_m,
-             "[0.01 m, max_depth_m)"),
-            ("max_depth_m", self.max_depth_m <= 20, "(min_depth_m, 20] m"),
-            ("flying_pixel_probability", 0 <= self.flying_pixel_probability <= 1, "[0, 1]"),
-            ("min_confidence", 0 <= self.min_confidence <= 1, "[0, 1]"),
-            ("no_return_confidence", 0 <= self.no_return_confidence <= 1, "[0, 1]"),
-        ]
-        for name, ok, valid in checks:
-            value = getattr(self, name)
-            if not ok or (isinstance(value, float) and not math.isfinite(value)):
-                raise ConfigError(f"{source}: `{name}` = {value} is out of range {valid}")
-        for name in ("noise_floor_m", "noise_quadratic_m_per_m2", "edge_threshold_m",
-                     "amplitude_at_1m", "color_noise_std"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ConfigError(f"{source}: `{name}` = {value} must be a finite number >= 0")
-        for d in self.distractors:
-            sizes = {"box": 3, "sphere": 1, "cylinder": 2}
-            if d.kind not in sizes:
-                raise ConfigError(f"{source}: distractor `{d.name}` kind `{d.kind}` is not one "
-                                  f"of {sorted(sizes)}")
-            if len(d.size) != sizes[d.kind] or not all(v > 0 for v in d.size):
-                raise ConfigError(f"{source}: distractor `{d.name}` ({d.kind}) needs "
-                                  f"{sizes[d.kind]} positive sizes [m], got {d.size}")
-            if d.frame not in ("O", "W"):
-                raise ConfigError(f"{source}: distractor `{d.name}` frame `{d.frame}` must be "
-                                  f"\"O\" (opponent) or \"W\" (world)")
-            if len(d.xyz_m) != 3 or len(d.rpy_deg) != 3 or len(d.rgba) != 4:
-                raise ConfigError(f"{source}: distractor `{d.name}` needs 3 xyz_m, 3 rpy_deg "
-                                  f"and 4 rgba values")
+        return check(self, source, fix="Fix it in the scenario's `camera: !SimCamera` block.")
 
 
 @dataclass

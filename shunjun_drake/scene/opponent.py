@@ -5,27 +5,34 @@ stands `distance_m` (the rules' 50 cm) from our stand's centre, facing us.
 """
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
+from shunjun_drake.config import spec
 from shunjun_drake.rules import TARGET_KINDS
 from shunjun_drake.scene.parts import GREY, SHINAI_WHITE, Part
 
 
 @dataclass
 class OpponentPlacement:
-    """Where the opponent stands, relative to our stand's centre."""
+    """Where the opponent stands, relative to our stand's centre.
+
+    The ranges keep the opponent where the arm (about 0.58 m of reach) can face
+    it: 0.1 to 2 m away, within +-0.5 m to a side and in height, turned at most
+    90 deg (beyond that it shows us its back).
+    """
     # Distance from our stand's centre to the opponent's centre along x [m]
     # (the rules: 50 cm between the robots).
-    distance_m: float = 0.50
+    distance_m: float = field(default=0.50, metadata=spec(
+        0.1, 2.0, "m", note="the rules put the robots 0.5 m apart"))
     # Sideways offset, + to our left [m].
-    lateral_m: float = 0.0
+    lateral_m: float = field(default=0.0, metadata=spec(-0.5, 0.5, "m"))
     # Height offset of the whole opponent [m].
-    height_m: float = 0.0
+    height_m: float = field(default=0.0, metadata=spec(-0.5, 0.5, "m"))
     # Turn about the vertical, 0 = facing us [deg].
-    yaw_deg: float = 0.0
+    yaw_deg: float = field(default=0.0, metadata=spec(-90, 90, "deg"))
 
     def X_WO(self) -> RigidTransform:
         """Opponent frame O (x toward us, z up) in W."""

@@ -15,6 +15,7 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 
+from shunjun_drake.config import spec
 from shunjun_drake.resources import models_dir
 from shunjun_drake.robot import JOINT_NAMES, RobotParams
 from shunjun_drake.scene.arm import arm_sdf
@@ -52,15 +53,22 @@ def seed_X_AC() -> RigidTransform:
 
 @dataclass
 class CameraPose:
-    """The camera's optical frame C in the arm frame A (x right, y down, z forward)."""
+    """The camera's optical frame C in the arm frame A (x right, y down, z forward).
+
+    Ranges: mounted within 1 m of the shoulder, angles within one turn, and the
+    per-axis scale within (0.5, 2) as a calibration's.
+    """
     # Position of C's origin in A [m].
     xyz_m: list[float] = field(
-        default_factory=lambda: [float(v) for v in seed_X_AC().translation()])
+        default_factory=lambda: [float(v) for v in seed_X_AC().translation()],
+        metadata=spec(-1, 1, "m", n=3))
     # Orientation of C in A as roll, pitch, yaw [deg].
     rpy_deg: list[float] = field(default_factory=lambda: [
-        float(v) for v in np.degrees(RollPitchYaw(seed_X_AC().rotation()).vector())])
+        float(v) for v in np.degrees(RollPitchYaw(seed_X_AC().rotation()).vector())],
+        metadata=spec(-360, 360, "deg", n=3))
     # The camera's per-axis scale error on (x, y, z) of measured points (DESIGN.md's S).
-    scale: list[float] = field(default_factory=lambda: [float(v) for v in SEED_SCALE])
+    scale: list[float] = field(default_factory=lambda: [float(v) for v in SEED_SCALE],
+                               metadata=spec(0.5, 2, n=3, lo_open=True, hi_open=True))
 
     def X_AC(self) -> RigidTransform:
         return RigidTransform(RollPitchYaw(np.radians(self.rpy_deg)), self.xyz_m)
