@@ -9,9 +9,8 @@ detector fits the shapes the scene draws.
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.common.yaml import yaml_load_typed
 
-from shunjun_drake.errors import ConfigError
+from shunjun_drake.config import YamlText, check, load_yaml, spec, yaml_file
 from shunjun_drake.scene import (
     DO_LENGTH_M,
     DO_RADIUS_M,
@@ -25,44 +24,55 @@ from shunjun_drake.scene import (
 UP_A = np.array([0.0, -1.0, 0.0])
 
 
+#: The largest colour distance in 0-255 RGB units (black to white), bound of the colour gates.
+_RGB_MAX = 442.0
+
+
 @dataclass
 class KindConfig:
-    """Colour range and shape of one target kind."""
+    """Colour range and shape of one target kind.
+
+    Bounds: sizes within a metre (targets are a few cm), RMS gates within 10 cm.
+    """
     # HSV hue range [deg]; hue_min_deg > hue_max_deg wraps through 0 (red).
-    hue_min_deg: float = 0.0
-    hue_max_deg: float = 360.0
+    hue_min_deg: float = field(default=0.0, metadata=spec(0, 360, "deg"))
+    hue_max_deg: float = field(default=360.0, metadata=spec(0, 360, "deg"))
     # Minimum saturation and value, in [0, 1].
-    saturation_min: float = 0.45
-    value_min: float = 0.12
+    saturation_min: float = field(default=0.45, metadata=spec(0, 1))
+    value_min: float = field(default=0.12, metadata=spec(0, 1))
     # Shape to fit: "sphere" or "cylinder".
-    shape: str = "sphere"
+    shape: str = field(default="sphere", metadata=spec(choices=("sphere", "cylinder")))
     # Known radius [m] (sphere or cylinder; default the men's); length along the
-    # axis [m] (cylinder).
-    radius_m: float = MEN_RADIUS_M
-    length_m: float = 0.0
+    # axis [m] (cylinder, > 0 there: a cross check).
+    radius_m: float = field(default=MEN_RADIUS_M, metadata=spec(0, 1, "m", lo_open=True))
+    length_m: float = field(default=0.0, metadata=spec(0, 1, "m"))
     # Cylinder axis prior: "up" (the world vertical), "horizontal" or "free".
-    axis: str = "up"
+    axis: str = field(default="up", metadata=spec(choices=("up", "horizontal", "free")))
     # Largest angle between the fitted and the prior axis [deg]: from the
     # vertical ("up"), or from the viewing direction ("horizontal").
-    max_axis_angle_deg: float = 30.0
+    max_axis_angle_deg: float = field(default=30.0, metadata=spec(0, 180, "deg"))
     # Largest trimmed RMS distance of points from the fitted shape [m].
-    max_fit_rms_m: float = 0.004
+    max_fit_rms_m: float = field(default=0.004, metadata=spec(0, 0.1, "m", lo_open=True))
     # Sphere: the free-radius fit must lie within this fraction of radius_m.
-    radius_tolerance: float = 0.35
+    radius_tolerance: float = field(default=0.35, metadata=spec(0, 10))
     # Cylinder: smallest visible extent along the axis / across it ("do is long";
     # occlusion by the opponent's own shinai can cut it to about 1).
-    min_elongation: float = 0.0
+    min_elongation: float = field(default=0.0, metadata=spec(0, 100))
     # Cylinder: reject a region that a free sphere fits better than this
     # factor times the cylinder's RMS (a ball is round, a cylinder straight
     # along its axis); 0 = off.
-    round_ratio: float = 0.0
+    round_ratio: float = field(default=0.0, metadata=spec(0, 100))
     # Sphere: largest trimmed RMS of the free-radius sphere fit [m] (a box's
     # faces and edges do not lie on a sphere).
-    max_free_rms_m: float = 0.005
+    max_free_rms_m: float = field(default=0.005, metadata=spec(0, 0.1, "m", lo_open=True))
     # Largest visible extent of the region [m] (rejects big look-alikes).
-    max_extent_m: float = 0.2
+    max_extent_m: float = field(default=0.2, metadata=spec(0, 10, "m", lo_open=True))
     # Fewest points the region needs to count as this kind.
-    min_points: int = 25
+    min_points: int = field(default=25, metadata=spec(1, 10**7))
+
+    def cross_checks(self):
+        if self.shape == "cylinder" and not self.length_m > 0:
+            yield "length_m", "a cylinder needs length_m > 0"
 
 
 def _default_kinds() -> dict[str, KindConfig]:
@@ -99,85 +109,71 @@ def _seed_up_C() -> list[float]:
 
 @dataclass
 class DetectorConfig:
-    """Parameters of detect_targets (SI units; colours in 0-255 RGB units)."""
-    # Keep points whose distance from the camera is in [min, max] [m].
-    min_distance_m: float = 0.15
-    max_distance_m: float = 1.2
-    # Optional workspace box in C, [x, y, z] min and max [m] (empty: none).
-    workspace_min_C: list[float] = field(default_factory=list)
-    workspace_max_C: list[float] = field(default_factory=list)
+    """Parameters of detect_targets (SI units; colours in 0-255 RGB units).
+
+    Bounds: distances within 20 m (the camera sees a few metres), neighbour
+    gaps within 1 m, colour gates within the largest RGB distance.
+    """
+    # Keep points whose distance from the camera is in [min, max] [m] (min < max).
+    min_distance_m: float = field(default=0.15, metadata=spec(0, 20, "m"))
+    max_distance_m: float = field(default=1.2, metadata=spec(0, 20, "m"))
+    # Optional workspace box in C, [x, y, z] min and max [m] (empty: none; both or neither).
+    workspace_min_C: list[float] = field(default_factory=list,
+                                         metadata=spec(-20, 20, "m", n=(0, 3)))
+    workspace_max_C: list[float] = field(default_factory=list,
+                                         metadata=spec(-20, 20, "m", n=(0, 3)))
     # Self-removal: capsule radii around the arm's links and the shinai, plus
     # a margin for the model's error [m]. Used when joint angles and X_AC are given.
-    arm_radius_m: float = 0.035
-    shinai_radius_m: float = 0.045
-    self_margin_m: float = 0.01
+    arm_radius_m: float = field(default=0.035, metadata=spec(0, 1, "m"))
+    shinai_radius_m: float = field(default=0.045, metadata=spec(0, 1, "m"))
+    self_margin_m: float = field(default=0.01, metadata=spec(0, 1, "m"))
     # Region growing: neighbour point distance [m], point colour distance
     # [RGB units], region mean colour distance for merging [RGB units].
-    distance_threshold_m: float = 0.012
-    point_color_threshold: float = 30.0
-    region_color_threshold: float = 25.0
-    # Region size limits [points].
-    min_cluster_size: int = 8
-    max_cluster_size: int = 30000
+    distance_threshold_m: float = field(default=0.012, metadata=spec(0, 1, "m", lo_open=True))
+    point_color_threshold: float = field(default=30.0,
+                                         metadata=spec(0, _RGB_MAX, lo_open=True))
+    region_color_threshold: float = field(default=25.0,
+                                          metadata=spec(0, _RGB_MAX, lo_open=True))
+    # Region size limits [points] (min at most max).
+    min_cluster_size: int = field(default=8, metadata=spec(1, 10**7))
+    max_cluster_size: int = field(default=30000, metadata=spec(1, 10**7))
     # Join neighbours (and merge regions) only within one HSV colour class.
     join_same_hsv_class: bool = True
     # The seed's rule: fraction of a region's points in the kind's HSV range.
-    min_color_fraction: float = 0.6
-    # Most points a shape fit uses (evenly subsampled beyond).
-    max_fit_points: int = 150
-    # Kinds to report, and the colour and shape of every kind.
+    min_color_fraction: float = field(default=0.6, metadata=spec(0, 1, lo_open=True))
+    # Most points a shape fit uses (evenly subsampled beyond; a sphere needs 4).
+    max_fit_points: int = field(default=150, metadata=spec(4, 10**6))
+    # Kinds to report (each with an entry in kind_config), and the colour and shape of every kind.
     kinds: list[str] = field(default_factory=lambda: ["men", "kote", "do"])
     kind_config: dict[str, KindConfig] = field(default_factory=_default_kinds)
-    # World up in C when no X_AC estimate is given (default: the seed camera's).
-    up_C: list[float] = field(default_factory=_seed_up_C)
+    # World up in C when no X_AC estimate is given (default: the seed camera's); not zero.
+    up_C: list[float] = field(default_factory=_seed_up_C, metadata=spec(-1e3, 1e3, n=3))
+
+    def cross_checks(self):
+        if self.min_distance_m >= self.max_distance_m:
+            yield "min_distance_m", f"need min_distance_m < max_distance_m ({self.max_distance_m}) [m]"
+        if len(self.workspace_min_C) != len(self.workspace_max_C):
+            yield "workspace_max_C", (f"workspace_min_C and workspace_max_C must both be empty "
+                                      f"or 3 numbers [m], got {self.workspace_min_C}")
+        if self.min_cluster_size > self.max_cluster_size:
+            yield "min_cluster_size", f"need at most max_cluster_size ({self.max_cluster_size})"
+        for i, k in enumerate(self.kinds):
+            if k not in self.kind_config:
+                yield f"kinds[{i}]", (f"kind `{k}` has no entry in kind_config; known kinds are "
+                                      f"{sorted(self.kind_config)}")
+        if not np.linalg.norm(self.up_C) > 0:
+            yield "up_C", "must be a non-zero 3-vector"
 
     def validate(self, source: str = "DetectorConfig") -> "DetectorConfig":
         """Self, or ConfigError naming ``source`` and the first bad field."""
-        if not 0 <= self.min_distance_m < self.max_distance_m:
-            raise ConfigError(f"{source}: need 0 <= min_distance_m ({self.min_distance_m}) < "
-                              f"max_distance_m ({self.max_distance_m}) [m]")
-        if bool(self.workspace_min_C) != bool(self.workspace_max_C) or (
-                self.workspace_min_C and (len(self.workspace_min_C) != 3
-                                          or len(self.workspace_max_C) != 3)):
-            raise ConfigError(f"{source}: workspace_min_C and workspace_max_C must both be "
-                              f"empty or 3 numbers [m], got {self.workspace_min_C} and "
-                              f"{self.workspace_max_C}")
-        for name in ("distance_threshold_m", "point_color_threshold", "region_color_threshold"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"{source}: `{name}` = {getattr(self, name)} must be > 0")
-        if not 1 <= self.min_cluster_size <= self.max_cluster_size:
-            raise ConfigError(f"{source}: need 1 <= min_cluster_size ({self.min_cluster_size})"
-                              f" <= max_cluster_size ({self.max_cluster_size})")
-        if not 0 < self.min_color_fraction <= 1:
-            raise ConfigError(f"{source}: `min_color_fraction` = {self.min_color_fraction} "
-                              f"must be in (0, 1]")
-        for k in self.kinds:
-            if k not in self.kind_config:
-                raise ConfigError(f"{source}: kind `{k}` has no entry in kind_config; known "
-                                  f"kinds are {sorted(self.kind_config)}")
-        for k, kc in self.kind_config.items():
-            if kc.shape not in ("sphere", "cylinder"):
-                raise ConfigError(f"{source}: kind `{k}` shape `{kc.shape}` must be \"sphere\""
-                                  f" or \"cylinder\"")
-            if kc.axis not in ("up", "horizontal", "free"):
-                raise ConfigError(f"{source}: kind `{k}` axis `{kc.axis}` must be \"up\", "
-                                  f"\"horizontal\" or \"free\"")
-            if not kc.radius_m > 0 or (kc.shape == "cylinder" and not kc.length_m > 0):
-                raise ConfigError(f"{source}: kind `{k}` needs radius_m > 0 (and length_m > 0 "
-                                  f"for a cylinder), got {kc.radius_m}, {kc.length_m}")
-        if len(self.up_C) != 3 or not np.linalg.norm(self.up_C) > 0:
-            raise ConfigError(f"{source}: `up_C` must be a non-zero 3-vector, got {self.up_C}")
-        return self
+        return check(self, source, fix="Fix that value in the detector config.")
 
 
 def load_detector_config(filename=None, *, data: str | None = None) -> DetectorConfig:
-    """DetectorConfig from YAML (file or string), checked."""
-    try:
-        if filename is not None:
-            cfg = yaml_load_typed(schema=DetectorConfig, filename=str(filename),
-                                  defaults=DetectorConfig())
-        else:
-            cfg = yaml_load_typed(schema=DetectorConfig, data=data, defaults=DetectorConfig())
-    except (RuntimeError, ValueError, TypeError) as e:
-        raise ConfigError(f"detector config {filename or '<yaml>'}: {e}") from e
-    return cfg.validate(str(filename or "<yaml>"))
+    """DetectorConfig from YAML (file or string), checked by config.load_yaml."""
+    if filename is not None:
+        doc = yaml_file(filename, "detector config")
+    else:
+        doc = YamlText(data or "")
+    return load_yaml(DetectorConfig, doc, defaults=DetectorConfig(),
+                     fix="Fix that value in the detector config.")

@@ -13,11 +13,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pydrake.common.yaml import yaml_load_typed
 
+from shunjun_drake.config import check, load_yaml, spec, yaml_file
 from shunjun_drake.errors import ConfigError
-from shunjun_drake.planning.techniques import check_technique, sides_of
-from shunjun_drake.robot import JOINT_NAMES, NUM_JOINTS, RobotParams
+from shunjun_drake.planning.techniques import SIDES, check_technique, sides_of
+from shunjun_drake.robot import JOINT_NAMES, PER_JOINT, RobotParams
+from shunjun_drake.rules import TECHNIQUES
 
 WAYPOINTS_FILE = Path(__file__).resolve().parent / "waypoints.yaml"
 
@@ -26,21 +27,26 @@ WAYPOINTS_FILE = Path(__file__).resolve().parent / "waypoints.yaml"
 _PARSED: dict = {}
 
 
+#: A posture: five servo angles within +-pi [rad], each named by its joint when bad.
+_POSTURE = spec(-math.pi, math.pi, "rad", **PER_JOINT)
+
+
 @dataclass
 class TechniqueWaypoints:
     """The sides a technique may strike from and the wind-up of each."""
     # Sides in order of preference; the first is the default.
-    sides: list[str] = field(default_factory=list)
+    sides: list[str] = field(default_factory=list, metadata=spec(choices=SIDES))
     # side -> names of the wind-up postures to try, in order.
     windup: dict[str, list[str]] = field(default_factory=dict)
     # Wind-ups made from the strike posture itself, tried before the named ones:
     # the wrist pitch backed off by each of these angles [rad] toward the side the
     # blow comes from, so the last part of the swing is a wrist snap in the
     # strike's own plane (the seed's do: wound up to the side, struck sideways).
-    backoff_rad: list[float] = field(default_factory=list)
+    backoff_rad: list[float] = field(default_factory=list, metadata=spec(0, math.pi, "rad"))
     # Tsuki: a wind-up made by drawing the strike posture back along the shinai by
-    # this much [m], direction kept, so the thrust comes in along its own axis (0: none).
-    retract_m: float = 0.0
+    # this much [m], direction kept, so the thrust comes in along its own axis (0: none;
+    # at most 0.3 m, half the arm's reach).
+    retract_m: float = field(default=0.0, metadata=spec(0, 0.3, "m"))
 
 
 @dataclass
@@ -49,14 +55,41 @@ class WaypointSet:
     # Name of the home (guard) posture.
     home: str = "chudan"
     # name -> servo angles [rad] (5).
-    postures: dict[str, list[float]] = field(default_factory=dict)
+    postures: dict[str, list[float]] = field(default_factory=dict, metadata=_POSTURE)
     # technique -> its sides and wind-ups.
     techniques: dict[str, TechniqueWaypoints] = field(default_factory=dict)
     # Names of the postures the IK starts from (after the previous solution).
     ik_starts: list[str] = field(default_factory=list)
     # "technique/side" -> a strike posture [servo rad] solved at the default
     # opponent placement: the IK's first start when there is no previous solution.
-    ik_seeds: dict[str, list[float]] = field(default_factory=dict)
+    ik_seeds: dict[str, list[float]] = field(default_factory=dict, metadata=_POSTURE)
+
+    def cross_checks(self):
+        """Every name resolves: techniques, sides, wind-ups, IK starts and seeds."""
+        known = f"defined postures are {sorted(self.postures)}"
+        if self.home not in self.postures:
+            yield "home", f"no posture of that name; {known}"
+        for tech, tw in self.techniques.items():
+            if tech not in TECHNIQUES:
+                yield f"techniques.{tech}", f"unknown technique; valid ones are {list(TECHNIQUES)}"
+                continue
+            for i, side in enumerate(tw.sides):
+                if side not in sides_of(tech):
+                    yield f"techniques.{tech}.sides[{i}]", f"{tech} has the sides {sides_of(tech)}"
+                elif side not in tw.windup:
+                    yield (f"techniques.{tech}.sides[{i}]", f"side {side!r} has no wind-up; add "
+                           f"it under techniques.{tech}.windup")
+            for side, names in tw.windup.items():
+                for i, name in enumerate(names):
+                    if name not in self.postures:
+                        yield f"techniques.{tech}.windup.{side}[{i}]", f"not a posture; {known}"
+        for i, name in enumerate(self.ik_starts):
+            if name not in self.postures:
+                yield f"ik_starts[{i}]", f"not a posture; {known}"
+        for key in self.ik_seeds:
+            tech, _, side = key.partition("/")
+            if tech not in TECHNIQUES or side not in sides_of(tech):
+                yield f"ik_seeds.{key}", "expected the key TECHNIQUE/SIDE of a technique's side"
 
     def seed(self, technique: str, side: str) -> np.ndarray | None:
         q = self.ik_seeds.get(f"{technique}/{side}")
@@ -88,40 +121,15 @@ class WaypointSet:
         return [(n, self.posture(n)) for n in self.techniques[technique].windup[side]]
 
     def validate(self, robot: RobotParams, source: str = "waypoints") -> "WaypointSet":
-        """Every posture is 5 finite angles within robot's limits; every name resolves."""
+        """Every field checked (config.check), every posture within robot's limits."""
+        check(self, source, fix="Fix it in the waypoint file.")
+        lo, hi = robot.lower, robot.upper
         for name, q in self.postures.items():
-            if len(q) != NUM_JOINTS or not all(math.isfinite(v) for v in q):
-                raise ConfigError(f"{source}: posture {name!r} = {q} must be {NUM_JOINTS} "
-                                  f"finite angles {list(JOINT_NAMES)} [rad]")
-            lo, hi = robot.lower, robot.upper
             for i, v in enumerate(q):
                 if not lo[i] <= v <= hi[i]:
                     raise ConfigError(f"{source}: posture {name!r} joint {JOINT_NAMES[i]} = "
                                       f"{v} rad is outside [{lo[i]:.3f}, {hi[i]:.3f}] rad of "
                                       f"robot `{robot.name}`")
-        self.posture(self.home)
-        for tech, tw in self.techniques.items():
-            check_technique(tech)
-            for side in tw.sides:
-                if side not in sides_of(tech):
-                    raise ConfigError(f"{source}: technique {tech!r} side {side!r} is not one "
-                                      f"of {sides_of(tech)}")
-                if side not in tw.windup:
-                    raise ConfigError(f"{source}: technique {tech!r} side {side!r} has no "
-                                      f"wind-up; add it under techniques.{tech}.windup")
-                for name in tw.windup[side]:
-                    self.posture(name)
-        for name in self.ik_starts:
-            self.posture(name)
-        for key, q in self.ik_seeds.items():
-            tech, _, side = key.partition("/")
-            check_technique(tech)
-            if side not in sides_of(tech):
-                raise ConfigError(f"{source}: ik_seeds key {key!r}: side {side!r} is not one of "
-                                  f"{sides_of(tech)}")
-            if len(q) != NUM_JOINTS or not all(math.isfinite(v) for v in q):
-                raise ConfigError(f"{source}: ik_seeds {key!r} = {q} must be {NUM_JOINTS} "
-                                  f"finite angles [rad]")
         return self
 
 
@@ -134,10 +142,8 @@ def load_waypoints(filename: str | os.PathLike | None = None, *,
                           f"{WAYPOINTS_FILE}")
     key = (str(path), path.stat().st_mtime_ns)
     if key not in _PARSED:
-        try:
-            _PARSED[key] = yaml_load_typed(schema=WaypointSet, filename=str(path))
-        except (RuntimeError, ValueError, TypeError) as e:
-            raise ConfigError(f"waypoint file {path}: {e}") from e
+        _PARSED[key] = load_yaml(WaypointSet, yaml_file(path, "waypoint"),
+                                 fix="Fix it in the waypoint file.")
     wp = copy.deepcopy(_PARSED[key])
     if robot is not None:
         wp.validate(robot, str(path))
