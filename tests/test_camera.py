@@ -245,9 +245,9 @@ def test_recorder_refuses_a_used_folder(tmp_path):
 @pytest.mark.parametrize("damage, message", [
     ("nofolder", "does not exist"),
     ("nometa", "has no meta.json"),
-    ("badjson", "meta.json is not valid JSON"),
+    ("badjson", "meta.json:1:2: not JSON"),
     ("badformat", "`format` must be"),
-    ("badintrinsics", "`depth_intrinsics` needs the keys"),
+    ("badintrinsics", "field `depth_intrinsics` lacks the fields \\['height'"),
     ("noframes", "no frame_\\*.npz"),
     ("badshape", "frame_000000.npz: `depth_m` has shape"),
     ("missingarray", "frame_000000.npz lacks the arrays \\['confidence'\\]"),

@@ -10,14 +10,16 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from shunjun_drake.config import check, from_plain, parse_json, read_text, spec
 from shunjun_drake.errors import CalibrationError, ConfigError, ModelFileError
-from shunjun_drake.robot import NUM_JOINTS
+from shunjun_drake.robot import NUM_JOINTS, PER_JOINT
 
 log = logging.getLogger(__name__)
 
@@ -25,34 +27,49 @@ SAMPLES_FORMAT = "shunjun-calibration-samples"
 SAMPLES_VERSION = 1
 
 
+#: Bounds of a sample: servo angles within +-pi, the marker within 10 m of the
+#: camera; NaN is allowed (a missed detection; the solver refuses it by index).
+_ANGLES = spec(-math.pi - 1e-9, math.pi + 1e-9, "rad", nan=True, **PER_JOINT)
+
+
 @dataclass
 class CalibrationSample:
     """One pose: what was commanded, what the servos read, where the marker was seen."""
 
-    q_commanded: list[float]     # (5,) servo angles sent [rad]
-    q_measured: list[float]      # (5,) servo angles read back [rad]
-    marker_C: list[float]        # (3,) marker centre in the camera frame [m]
-    confidence: float = 1.0      # detector confidence in [0, 1]
-    time_s: float = 0.0          # when it was taken (simulation or wall time) [s]
+    q_commanded: list[float] = field(metadata=_ANGLES)   # (5,) servo angles sent [rad]
+    q_measured: list[float] = field(metadata=_ANGLES)    # (5,) servo angles read back [rad]
+    # (3,) marker centre in the camera frame [m]
+    marker_C: list[float] = field(metadata=spec(-10, 10, "m", n=3, nan=True))
+    confidence: float = field(default=1.0, metadata=spec(0, 1))    # detector confidence
+    # When it was taken (simulation or wall time) [s].
+    time_s: float = field(default=0.0, metadata=spec(0))
 
     def validate(self, where: str = "sample") -> "CalibrationSample":
-        for name, n in (("q_commanded", NUM_JOINTS), ("q_measured", NUM_JOINTS), ("marker_C", 3)):
-            v = getattr(self, name)
-            if len(v) != n:
-                raise CalibrationError(f"{where}: `{name}` has {len(v)} entries, expected {n}")
-        return self
+        return check(self, where, error=CalibrationError, fix=_FIX)
 
 
 @dataclass
 class SamplesHeader:
     """First line of a samples file."""
 
-    robot: str                   # RobotParams.name the samples were taken with
+    # RobotParams.name the samples were taken with
+    robot: str = field(metadata=spec(nonempty=True))
     camera: str = "camera"       # camera name / serial
     format: str = SAMPLES_FORMAT
     version: int = SAMPLES_VERSION
     num_joints: int = NUM_JOINTS
     note: str = ""
+
+    def cross_checks(self):
+        if self.format != SAMPLES_FORMAT or self.version != SAMPLES_VERSION:
+            yield "format", (f"format {self.format!r} version {self.version} is not "
+                             f"{SAMPLES_FORMAT!r} version {SAMPLES_VERSION}")
+        if self.num_joints != NUM_JOINTS:
+            yield "num_joints", (f"samples are for a {self.num_joints}-joint arm; this arm has "
+                                 f"{NUM_JOINTS}")
+
+
+_FIX = "Fix or delete that line, or collect the samples again."
 
 
 def samples_to_arrays(samples: list[CalibrationSample]) -> tuple[np.ndarray, np.ndarray]:
@@ -96,6 +113,7 @@ class SamplesWriter:
             self._file = open(self.path, "a", encoding="utf-8")
         else:
             self.path.parent.mkdir(parents=True, exist_ok=True)
+            check(header, str(self.path), error=CalibrationError, fix=_FIX)
             self._file = open(self.path, "w", encoding="utf-8")
             self._write(asdict(header))
 
@@ -149,21 +167,14 @@ def read_samples(path: str | os.PathLike, *, robot: str | None = None
     if not p.is_file():
         raise ModelFileError(f"samples file {p} does not exist; record one with "
                              f"`shunjun calibrate collect -o {p}`")
-    lines = p.read_text(encoding="utf-8").splitlines()
+    lines = read_text(p, "samples").splitlines()
     if not lines:
         raise CalibrationError(f"samples file {p} is empty")
-    try:
-        head = json.loads(lines[0])
-        header = SamplesHeader(**head)
-    except (json.JSONDecodeError, TypeError) as e:
-        raise CalibrationError(f"{p}: the first line is not a samples header ({e}); expected "
-                               f'{{"format": "{SAMPLES_FORMAT}", "robot": ...}}') from e
-    if header.format != SAMPLES_FORMAT or header.version != SAMPLES_VERSION:
-        raise CalibrationError(f"{p}: format {header.format!r} version {header.version} is not "
-                               f"{SAMPLES_FORMAT!r} version {SAMPLES_VERSION}")
-    if header.num_joints != NUM_JOINTS:
-        raise CalibrationError(f"{p}: samples are for a {header.num_joints}-joint arm; this "
-                               f"arm has {NUM_JOINTS}")
+    head = parse_json(lines[0], str(p), error=CalibrationError)
+    if not isinstance(head, dict):
+        raise CalibrationError(f"{p}:1: the first line is not a samples header; expected "
+                               f'{{"format": "{SAMPLES_FORMAT}", "robot": ...}}')
+    header = from_plain(SamplesHeader, head, f"{p}:1", error=CalibrationError, fix=_FIX)
     if robot is not None and header.robot != robot:
         raise CalibrationError(f"{p}: samples were taken with robot {header.robot!r}, not "
                                f"{robot!r}; use that robot's model or collect new samples")
@@ -172,12 +183,12 @@ def read_samples(path: str | os.PathLike, *, robot: str | None = None
         if not line.strip():
             continue
         try:
-            samples.append(CalibrationSample(**json.loads(line)).validate(f"{p}:{i}"))
-        except json.JSONDecodeError as e:
-            if i == len(lines):
-                log.warning("%s: dropped a truncated last line (%s)", p, e)
+            value = parse_json(line, str(p), error=CalibrationError, line=i)
+        except CalibrationError:
+            if i == len(lines) and not line.endswith("}"):
+                log.warning("%s: dropped a truncated last line", p)
                 continue
-            raise CalibrationError(f"{p}:{i}: not a JSON sample ({e})") from e
-        except TypeError as e:
-            raise CalibrationError(f"{p}:{i}: not a calibration sample ({e})") from e
+            raise
+        samples.append(from_plain(CalibrationSample, value, f"{p}:{i}", error=CalibrationError,
+                                  fix=_FIX))
     return header, samples

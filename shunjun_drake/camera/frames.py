@@ -15,24 +15,28 @@ DS325-like ToF camera) and the colour grid (Hc, Wc) (480 x 640):
 """
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.systems.sensors import CameraInfo
 
 from shunjun_drake.camera.config import SimCamera
-from shunjun_drake.errors import PerceptionError
+from shunjun_drake.config import spec
 
 
 @dataclass(frozen=True)
 class Intrinsics:
-    """Pinhole intrinsics [px]: u = fx x / z + cx, v = fy y / z + cy (pixel centres at integers)."""
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
+    """Pinhole intrinsics [px]: u = fx x / z + cx, v = fy y / z + cy (pixel centres at integers).
+
+    Bounds (a replay folder's meta.json is checked against them): images up to
+    8192 px, focal lengths up to 1e6 px, the principal point within 1e6 px.
+    """
+    width: int = field(metadata=spec(1, 8192, "px"))
+    height: int = field(metadata=spec(1, 8192, "px"))
+    fx: float = field(metadata=spec(0, 1e6, "px", lo_open=True))
+    fy: float = field(metadata=spec(0, 1e6, "px", lo_open=True))
+    cx: float = field(metadata=spec(-1e6, 1e6, "px"))
+    cy: float = field(metadata=spec(-1e6, 1e6, "px"))
 
     @staticmethod
     def from_fov_x(width: int, height: int, fov_x_deg: float) -> "Intrinsics":
@@ -47,20 +51,6 @@ class Intrinsics:
     def to_dict(self) -> dict:
         return {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy,
                 "cx": self.cx, "cy": self.cy}
-
-    @staticmethod
-    def from_dict(d: dict, where: str) -> "Intrinsics":
-        keys = ("width", "height", "fx", "fy", "cx", "cy")
-        if not isinstance(d, dict) or any(k not in d for k in keys):
-            raise PerceptionError(f"{where} needs the keys {list(keys)}, got {d!r}")
-        try:
-            out = Intrinsics(int(d["width"]), int(d["height"]), float(d["fx"]),
-                             float(d["fy"]), float(d["cx"]), float(d["cy"]))
-        except (TypeError, ValueError) as e:
-            raise PerceptionError(f"{where}: intrinsics must be numbers ({e})") from e
-        if out.width <= 0 or out.height <= 0 or not (out.fx > 0 and out.fy > 0):
-            raise PerceptionError(f"{where}: sizes and focal lengths must be positive, got {d!r}")
-        return out
 
     def rays(self) -> np.ndarray:
         """(H, W, 2) of (x/z, y/z) for every pixel centre."""

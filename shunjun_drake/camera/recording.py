@@ -26,7 +26,7 @@ import json
 import logging
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +34,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 from shunjun_drake.camera.frames import CameraFrame, Intrinsics, organized_cloud
-from shunjun_drake.errors import PerceptionError
+from shunjun_drake.config import from_plain, parse_json, read_text, spec
+from shunjun_drake.errors import ConfigError, PerceptionError
 
 log = logging.getLogger(__name__)
 
@@ -133,6 +134,22 @@ class FrameRecorder(LeafSystem):
 
 
 @dataclass
+class RecordingMeta:
+    """A replay folder's meta.json (read with config.from_plain: every field checked)."""
+    format: str = field(metadata=spec(choices=(FORMAT_NAME,)))
+    version: int = field(metadata=spec(choices=(FORMAT_VERSION,)))
+    # Frame rate [Hz].
+    rate_hz: float = field(metadata=spec(0, 1000, "Hz", lo_open=True))
+    depth_intrinsics: Intrinsics
+    color_intrinsics: Intrinsics
+    # The camera's per-axis scale error (x, y, z), within (0.5, 2) as a calibration's.
+    scale: list[float] = field(default_factory=lambda: [1.0, 1.0, 1.0],
+                               metadata=spec(0.5, 2, n=3, lo_open=True, hi_open=True))
+    # Where the frames came from (free text).
+    source: str = ""
+
+
+@dataclass
 class Recording:
     """A recording folder read into memory and checked (load_recording)."""
     folder: Path
@@ -165,17 +182,29 @@ def _load_frame(path: Path, depth: Intrinsics, color: Intrinsics, scale) -> Came
             raise PerceptionError(f"replay frame {path}: `{k}` has shape {a.shape} dtype "
                                   f"{a.dtype}, meta.json's intrinsics need {shape} "
                                   f"{dtype.__name__}")
-    if data["time_s"].shape != () or not np.isfinite(data["time_s"]):
+    t = data["time_s"]
+    if t.shape != () or t.dtype.kind not in "fiu" or not np.isfinite(t):
         raise PerceptionError(f"replay frame {path}: `time_s` must be one finite number, got "
-                              f"{data['time_s']!r}")
+                              f"{t!r}")
     depth_m = data["depth_m"].astype(np.float32)
     conf = data["confidence"].astype(np.float32)
+    with np.errstate(invalid="ignore"):
+        if np.isinf(depth_m).any() or (depth_m < 0).any():
+            raise PerceptionError(f"replay frame {path}: `depth_m` holds values that are not "
+                                  f"a depth (>= 0 m, NaN for no return); re-record it")
+        if np.isinf(conf).any() or (conf < 0).any() or (conf > 1).any():
+            raise PerceptionError(f"replay frame {path}: `confidence` holds values outside "
+                                  f"[0, 1]; re-record it")
     if "point_cloud_C" in data:
         cloud = data["point_cloud_C"]
-        if cloud.shape != (h, w, 6):
+        if cloud.shape != (h, w, 6) or not np.issubdtype(cloud.dtype, np.floating):
             raise PerceptionError(f"replay frame {path}: `point_cloud_C` has shape "
-                                  f"{cloud.shape}, expected {(h, w, 6)}")
+                                  f"{cloud.shape} dtype {cloud.dtype}, expected {(h, w, 6)} "
+                                  f"floating")
         cloud = cloud.astype(np.float32)
+        if np.isinf(cloud).any():
+            raise PerceptionError(f"replay frame {path}: `point_cloud_C` holds infinite "
+                                  f"values (NaN marks an invalid point); re-record it")
     else:
         z_true = depth_m / np.float32(scale[2])
         cloud = organized_cloud(z_true, data["color_registered"], np.isfinite(depth_m), depth,
@@ -186,6 +215,10 @@ def _load_frame(path: Path, depth: Intrinsics, color: Intrinsics, scale) -> Came
 
 def load_recording(folder: str | os.PathLike) -> Recording:
     """Read and check a recording folder; PerceptionError names the file and the problem.
+
+    meta.json is read into RecordingMeta (config.from_plain), so every field is
+    checked against its bounds; each frame's arrays are checked for shape,
+    dtype and values.
 
     A relative ``folder`` is relative to the working directory.
     """
@@ -201,25 +234,19 @@ def load_recording(folder: str | os.PathLike) -> Recording:
         raise PerceptionError(f"replay folder {folder} has no meta.json; it is not a recording "
                               f"(record one with `shunjun perceive record`)")
     try:
-        meta = json.loads(meta_path.read_text())
-    except (OSError, ValueError) as e:
-        raise PerceptionError(f"{meta_path} is not valid JSON ({e})") from e
+        meta = parse_json(read_text(meta_path, "meta.json"), str(meta_path), error=PerceptionError)
+    except ConfigError as e:        # a byte that is not UTF-8
+        raise PerceptionError(str(e)) from e
     if not isinstance(meta, dict) or meta.get("format") != FORMAT_NAME:
         raise PerceptionError(f"{meta_path}: `format` must be \"{FORMAT_NAME}\", got "
                               f"{meta.get('format') if isinstance(meta, dict) else meta!r}")
     if meta.get("version") != FORMAT_VERSION:
         raise PerceptionError(f"{meta_path}: `version` {meta.get('version')!r} is not supported "
                               f"(this build reads version {FORMAT_VERSION})")
-    depth = Intrinsics.from_dict(meta.get("depth_intrinsics"), f"{meta_path} `depth_intrinsics`")
-    color = Intrinsics.from_dict(meta.get("color_intrinsics"), f"{meta_path} `color_intrinsics`")
-    try:
-        rate = float(meta.get("rate_hz"))
-        scale = np.asarray(meta.get("scale", [1, 1, 1]), float).reshape(3)
-    except (TypeError, ValueError) as e:
-        raise PerceptionError(f"{meta_path}: `rate_hz` must be a number and `scale` 3 numbers "
-                              f"({e})") from e
-    if not (math.isfinite(rate) and rate > 0):
-        raise PerceptionError(f"{meta_path}: `rate_hz` = {rate} must be > 0")
+    m = from_plain(RecordingMeta, meta, str(meta_path), error=PerceptionError,
+                   fix="Fix meta.json or record the folder again.")
+    depth, color, rate = m.depth_intrinsics, m.color_intrinsics, m.rate_hz
+    scale = np.asarray(m.scale, float)
     paths = sorted(folder.glob("frame_*.npz"))
     if not paths:
         raise PerceptionError(f"replay folder {folder} has meta.json but no frame_*.npz files")
