@@ -1,5 +1,6 @@
 """Calibration: the model, the solver against the known truth, the files, the system."""
 
+import hashlib
 import json
 
 import numpy as np
@@ -22,6 +23,8 @@ from shunjun_drake.calibration import (
     solve_calibration,
     write_samples,
 )
+from shunjun_drake.calibration.__main__ import main as calibration_main
+from shunjun_drake.calibration.io import sign_calibration
 from shunjun_drake.calibration.model import PARAMETER_NAMES, ModelParameters, factor_scale_rotation, predict
 from shunjun_drake.calibration.synthetic import (
     SEED_SR,
@@ -255,16 +258,93 @@ def test_calibration_yaml_round_trip_apply_and_refusals(tmp_path, poses):
     assert np.sqrt(np.mean(np.sum((tips_C - data.marker_C) ** 2, 1))) < 1.1 * noise_floor_m(data)
     with pytest.raises(CalibrationError, match="for robot 'nominal', not 'seed_measured'"):
         apply_calibration(seed_measured(), dut)
+    # A signed file whose content is out of schema is refused (signed again by the
+    # documented rule: the SHA-256 of the text without the checksum line).
     text = path.read_text()
-    (tmp_path / "v2.yaml").write_text(text.replace("schema_version: 1", "schema_version: 2"))
-    with pytest.raises(CalibrationError, match="schema_version 2"):
-        load_calibration(tmp_path / "v2.yaml")
-    (tmp_path / "j6.yaml").write_text(text.replace("num_joints: 5", "num_joints: 6"))
+    (tmp_path / "v3.yaml").write_text(_resigned(text.replace("schema_version: 2",
+                                                              "schema_version: 3")))
+    with pytest.raises(CalibrationError, match="schema_version 3"):
+        load_calibration(tmp_path / "v3.yaml")
+    (tmp_path / "j6.yaml").write_text(_resigned(text.replace("num_joints: 5", "num_joints: 6")))
     with pytest.raises(CalibrationError, match="6-joint arm"):
         load_calibration(tmp_path / "j6.yaml")
-    (tmp_path / "typo.yaml").write_text(text.replace("scale_y:", "scale_yy:"))
+    (tmp_path / "typo.yaml").write_text(_resigned(text.replace("scale_y:", "scale_yy:")))
     with pytest.raises(ConfigError, match="scale_yy"):
         load_calibration(tmp_path / "typo.yaml")
+
+
+def _resigned(text: str) -> str:
+    """text with its checksum line replaced by the SHA-256 of the rest (calibration/io.py's rule)."""
+    body = "".join(ln for ln in text.splitlines(keepends=True)
+                   if not ln.startswith("content_sha256:"))
+    return body + f"content_sha256: {hashlib.sha256(body.encode()).hexdigest()}\n"
+
+
+@pytest.fixture(scope="module")
+def calibration_text(tmp_path_factory, poses):
+    data = make_synthetic(poses, np.random.default_rng(17))
+    result = solve_calibration(data.samples(), robot=nominal())
+    path = tmp_path_factory.mktemp("calib") / "calib.yaml"
+    save_calibration(calibration_from_result(result, nominal()), path)
+    return path.read_text()
+
+
+def test_a_calibration_is_complete_and_signed_or_refused(tmp_path, calibration_text):
+    text = calibration_text
+    lines = text.splitlines(keepends=True)
+    assert lines[-1].startswith("content_sha256: ") and _resigned(text) == text
+    # Cut short anywhere (the defect: its first 11 lines loaded with zero offsets).
+    for n in (11, len(lines) - 1):
+        (tmp_path / "cut.yaml").write_text("".join(lines[:n]))
+        with pytest.raises(CalibrationError, match="no `content_sha256:` line.*incomplete"):
+            load_calibration(tmp_path / "cut.yaml")
+    # Signed but incomplete: each missing field is named.
+    for key in ("joint_offsets_rad", "std", "provenance", "robot_name", "schema_version"):
+        (tmp_path / "part.yaml").write_text(_resigned(_without(lines, key)))
+        with pytest.raises((ConfigError, CalibrationError), match=key):
+            load_calibration(tmp_path / "part.yaml")
+    # A sigma missing from `std`.
+    (tmp_path / "std.yaml").write_text(_resigned(
+        "".join(ln for ln in lines if not ln.startswith("  offset_3:"))))
+    with pytest.raises(ConfigError, match=r"field `std`.*missing \['offset_3'\]"):
+        load_calibration(tmp_path / "std.yaml")
+    # Edited by hand: refused until re-signed; signing checks the content as a load does.
+    edited = tmp_path / "edited.yaml"
+    edited.write_text(text.replace("scale_y: ", "scale_y: 1.0"))   # 1.01... -> 1.01.01...
+    with pytest.raises(CalibrationError, match="does not match the content.*sign"):
+        load_calibration(edited)
+    with pytest.raises(ConfigError, match="scale_y"):
+        sign_calibration(edited)
+    scale_y = _value_in(text, "scale_y")
+    edited.write_text(text.replace(f"scale_y: {scale_y}", "scale_y: 1.05"))
+    sign_calibration(edited)
+    assert load_calibration(edited).scale_y == 1.05
+    # A version-1 file (no checksum) is refused, and `sign` upgrades it when whole.
+    v1 = tmp_path / "v1.yaml"
+    v1.write_text("".join(lines[:-1]).replace("schema_version: 2", "schema_version: 1"))
+    with pytest.raises(CalibrationError, match="schema_version 1.*python -m shunjun_drake.calibration sign"):
+        load_calibration(v1)
+    assert calibration_main(["sign", str(v1)]) == 0
+    assert load_calibration(v1).schema_version == 2
+    # CRLF line ends (a Windows checkout) do not break the signature.
+    crlf = tmp_path / "crlf.yaml"
+    crlf.write_bytes(text.replace("\n", "\r\n").encode())
+    assert load_calibration(crlf).scale_y == _value_in(text, "scale_y")
+
+
+def _without(lines: list[str], key: str) -> str:
+    """The YAML lines without top-level `key`'s entry (its line and the indented ones after)."""
+    out, inside = [], False
+    for ln in lines:
+        if not ln[0].isspace():
+            inside = ln.startswith(key + ":")
+        if not inside:
+            out.append(ln)
+    return "".join(out)
+
+
+def _value_in(text: str, key: str) -> float:
+    return float(next(ln.split(":", 1)[1] for ln in text.splitlines() if ln.startswith(key + ":")))
 
 
 def test_camera_arm_transform_round_trip():

@@ -1,48 +1,84 @@
-"""The calibration file: a versioned YAML of the solved map and robot, with provenance.
+"""The calibration file: a versioned, signed YAML of the solved map and robot, with provenance.
 
 ``load_calibration(path) -> Calibration`` is a pure function (no side
 effects, no global state): the station calls it and then
 ``apply_calibration(robot, calib)`` to get the controller's calibrated
 RobotParams; ``calib.transform()`` gives the camera<->arm map.
+
+A calibration is complete or refused. The file (``schema_version: 2``) holds
+every field (the version, the robot, all 15 parameters, their standard
+deviations and the provenance) and ends in the line
+``content_sha256: <hex>``: the SHA-256 of the file's UTF-8 text without that
+line (line ends read as ``\n``). A file cut short, damaged or edited by hand
+fails the check and is refused; after a deliberate edit,
+``python -m shunjun_drake.calibration sign FILE`` (``sign_calibration``)
+checks the content as a load does and writes it back signed. Version-1 files
+(no checksum, so a cut-short one cannot be told from a whole one) are refused;
+``sign`` upgrades one that is complete, on its owner's word.
 """
 
 
+import dataclasses
 import datetime
 import hashlib
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pydrake.common.yaml import yaml_dump_typed, yaml_load_file, yaml_load_typed
+from pydrake.common.yaml import yaml_dump_typed
 
 from shunjun_drake import __version__
 from shunjun_drake.calibration.model import PARAMETER_NAMES, ModelParameters
+from shunjun_drake.calibration.solver import ROBUST_LOSSES, SOLVERS
+from shunjun_drake.config import YamlText, check, load_yaml, parse_yaml, read_text, spec
 from shunjun_drake.errors import CalibrationError, ConfigError, ModelFileError
-from shunjun_drake.robot import NUM_JOINTS, RobotParams
+from shunjun_drake.robot import NUM_JOINTS, PER_JOINT, RobotParams
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+#: The key of the file's last line, the SHA-256 of the rest of the file.
+CHECKSUM_KEY = "content_sha256"
+_CHECKSUM_LINE = re.compile(rf"^{CHECKSUM_KEY}:.*(?:\n|$)", re.MULTILINE)
+_HEADER = ("# shunjun_drake calibration (SI units; p_C = S R p_A + t)\n"
+           "# The last line signs the rest: after an edit, re-sign it with\n"
+           "# `python -m shunjun_drake.calibration sign FILE` (or solve it again).\n")
+_FIX = "A calibration is written by `shunjun calibrate solve`; solve it again."
+_SHA256 = re.compile(r"[0-9a-f]{64}")
+
+#: The bounds of a calibrated arm's lengths: those of RobotParams (robot.py).
+_LENGTH_SPEC = {f.name: f.metadata for f in dataclasses.fields(RobotParams)}
 
 
 @dataclass
 class CalibrationProvenance:
-    """Where a calibration came from and how well it fits (residuals in metres)."""
+    """Where a calibration came from and how well it fits (residuals in metres, at most 10 m)."""
 
     samples_file: str = ""
-    samples_sha256: str = ""
+    samples_sha256: str = ""            # "" or 64 hex digits
     date: str = ""                      # ISO 8601, UTC
     software_version: str = __version__
-    num_samples: int = 0
-    solver: str = ""
-    robust_loss: str = ""               # "" for least squares
-    outliers: list[int] = field(default_factory=list)
-    initial_mean_residual_m: float = 0.0
-    mean_residual_m: float = 0.0
-    rms_residual_m: float = 0.0
-    max_residual_m: float = 0.0
-    holdout_rms_m: float = -1.0         # -1 when no hold-out was run
-    condition_number: float = 0.0
+    num_samples: int = field(default=0, metadata=spec(0, 10**7))
+    solver: str = field(default="", metadata=spec(choices=("", *SOLVERS)))
+    robust_loss: str = field(default="", metadata=spec(choices=("", *ROBUST_LOSSES)))  # "": least squares
+    outliers: list[int] = field(default_factory=list, metadata=spec(0, 10**7))  # sample indices
+    initial_mean_residual_m: float = field(default=0.0, metadata=spec(0, 10, "m"))
+    mean_residual_m: float = field(default=0.0, metadata=spec(0, 10, "m"))
+    rms_residual_m: float = field(default=0.0, metadata=spec(0, 10, "m"))
+    max_residual_m: float = field(default=0.0, metadata=spec(0, 10, "m"))
+    holdout_rms_m: float = field(default=-1.0, metadata=spec(-1, 10, "m"))  # -1: no hold-out
+    # Infinite when the poses left a parameter undetermined (--allow-unobservable).
+    condition_number: float = field(default=0.0, metadata=spec(0, finite=False))
     warnings: list[str] = field(default_factory=list)
+
+    def cross_checks(self):
+        if self.samples_sha256 and not _SHA256.fullmatch(self.samples_sha256):
+            yield "samples_sha256", "expected \"\" or 64 lowercase hex digits"
+        if -1 < self.holdout_rms_m < 0:
+            yield "holdout_rms_m", "expected -1 (no hold-out) or a residual >= 0 m"
+        for i, k in enumerate(self.outliers):
+            if k >= self.num_samples:
+                yield f"outliers[{i}]", f"expected a sample index below num_samples = {self.num_samples}"
 
 
 @dataclass
@@ -50,22 +86,27 @@ class Calibration:
     """A solved camera-to-arm map and arm geometry (SI units).
 
     The camera sees an arm point p_A at p_C = S R p_A + t, S = diag(1, s_y, s_z).
+    Bounds: the camera within 2 m of the arm, scales within (0.5, 2), lengths
+    and offsets within RobotParams' bounds.
     """
 
     schema_version: int = SCHEMA_VERSION
-    robot_name: str = ""                # RobotParams.name this calibrates
+    robot_name: str = field(default="", metadata=spec(nonempty=True))  # RobotParams.name it calibrates
     num_joints: int = NUM_JOINTS
-    rotation_vector_rad: list[float] = field(default_factory=lambda: [0.0] * 3)
-    translation_m: list[float] = field(default_factory=lambda: [0.0] * 3)
-    scale_y: float = 1.0
-    scale_z: float = 1.0
-    upper_arm_m: float = 0.0
-    lower_arm_m: float = 0.0
-    wrist_to_tip_m: float = 0.0
+    rotation_vector_rad: list[float] = field(default_factory=lambda: [0.0] * 3,
+                                             metadata=spec(-2 * np.pi, 2 * np.pi, "rad", n=3))
+    translation_m: list[float] = field(default_factory=lambda: [0.0] * 3,
+                                       metadata=spec(-2, 2, "m", n=3))
+    scale_y: float = field(default=1.0, metadata=spec(0.5, 2, lo_open=True, hi_open=True))
+    scale_z: float = field(default=1.0, metadata=spec(0.5, 2, lo_open=True, hi_open=True))
+    upper_arm_m: float = field(default=0.0, metadata=_LENGTH_SPEC["upper_arm_m"])
+    lower_arm_m: float = field(default=0.0, metadata=_LENGTH_SPEC["lower_arm_m"])
+    wrist_to_tip_m: float = field(default=0.0, metadata=_LENGTH_SPEC["wrist_to_tip_m"])
     # Zero offsets of all joints; joint 0's is 0 (absorbed by the rotation) [rad].
-    joint_offsets_rad: list[float] = field(default_factory=lambda: [0.0] * NUM_JOINTS)
+    joint_offsets_rad: list[float] = field(default_factory=lambda: [0.0] * NUM_JOINTS,
+                                           metadata=spec(-0.5, 0.5, "rad", **PER_JOINT))
     # One standard deviation of each of the 15 parameters, by name (SI units).
-    std: dict[str, float] = field(default_factory=dict)
+    std: dict[str, float] = field(default_factory=dict, metadata=spec(0))
     provenance: CalibrationProvenance = field(default_factory=CalibrationProvenance)
 
     @property
@@ -79,26 +120,26 @@ class Calibration:
         p = self.params
         return CameraArmTransform(p.rotation, np.array(self.translation_m), p.scale)
 
-    def validate(self, source: str = "calibration") -> "Calibration":
+    def cross_checks(self):
         if self.schema_version != SCHEMA_VERSION:
-            raise CalibrationError(f"{source}: schema_version {self.schema_version} is not "
-                                   f"{SCHEMA_VERSION}; re-run `shunjun calibrate solve`")
+            yield "schema_version", CalibrationError(
+                f"schema_version {self.schema_version} is not {SCHEMA_VERSION}; re-run "
+                f"`shunjun calibrate solve`")
         if self.num_joints != NUM_JOINTS or len(self.joint_offsets_rad) != NUM_JOINTS:
-            raise CalibrationError(f"{source}: calibration is for a {self.num_joints}-joint arm "
-                                   f"({len(self.joint_offsets_rad)} offsets); this arm has "
-                                   f"{NUM_JOINTS}")
-        for name, n in (("rotation_vector_rad", 3), ("translation_m", 3)):
-            if len(getattr(self, name)) != n:
-                raise ConfigError(f"{source}: `{name}` needs {n} numbers, got "
-                                  f"{getattr(self, name)}")
-        values = [*self.rotation_vector_rad, *self.translation_m, self.scale_y, self.scale_z,
-                  self.upper_arm_m, self.lower_arm_m, self.wrist_to_tip_m, *self.joint_offsets_rad]
-        if not np.all(np.isfinite(values)):
-            raise ConfigError(f"{source}: non-finite values in the calibration: {values}")
-        if not (0.5 < self.scale_y < 2 and 0.5 < self.scale_z < 2):
-            raise ConfigError(f"{source}: scales s_y={self.scale_y}, s_z={self.scale_z} must be "
-                              f"within (0.5, 2)")
-        return self
+            yield "num_joints", CalibrationError(
+                f"calibration is for a {self.num_joints}-joint arm "
+                f"({len(self.joint_offsets_rad)} offsets); this arm has {NUM_JOINTS}")
+        if self.joint_offsets_rad[0] != 0:
+            yield "joint_offsets_rad[0]", "expected 0 (the rotation absorbs joint 0's offset)"
+        if set(self.std) != set(PARAMETER_NAMES):
+            missing = [n for n in PARAMETER_NAMES if n not in self.std]
+            extra = sorted(set(self.std) - set(PARAMETER_NAMES))
+            yield "std", (f"expected the standard deviation of each of the {len(PARAMETER_NAMES)} "
+                          f"parameters {list(PARAMETER_NAMES)}; missing {missing}, unknown {extra}")
+
+    def validate(self, source: str = "calibration") -> "Calibration":
+        """Self, or the error naming the first bad field (config.check)."""
+        return check(self, source, fix=_FIX)
 
 
 @dataclass
@@ -167,13 +208,19 @@ def calibration_from_result(result, robot: RobotParams, *, samples_file: str | o
         std={n: float(s) for n, s in zip(PARAMETER_NAMES, result.std)}, provenance=prov)
 
 
+def _signed(body: str) -> str:
+    """body followed by its checksum line."""
+    digest = hashlib.sha256(body.encode("utf-8")).hexdigest()
+    return f"{body}{CHECKSUM_KEY}: {digest}\n"
+
+
 def save_calibration(calib: Calibration, path: str | os.PathLike) -> Path:
-    """Write the calibration YAML atomically (temp file, fsync, rename)."""
+    """Write the calibration YAML, signed, atomically (temp file, fsync, rename)."""
     calib.validate()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
-    text = "# shunjun_drake calibration (SI units; p_C = S R p_A + t)\n" + yaml_dump_typed(calib)
+    text = _signed(_HEADER + yaml_dump_typed(calib))
     with open(tmp, "w", encoding="utf-8") as f:
         f.write(text)
         f.flush()
@@ -182,33 +229,87 @@ def save_calibration(calib: Calibration, path: str | os.PathLike) -> Path:
     return path
 
 
+def _read(path: Path) -> tuple[str, str, str | None]:
+    """(text, text without the checksum line, the checksum or None) of a calibration file."""
+    if not path.is_file():
+        raise ModelFileError(f"calibration file {path} does not exist; make one with "
+                             f"`shunjun calibrate solve SAMPLES -o {path}`")
+    text = read_text(path, "calibration").replace("\r\n", "\n")
+    lines = _CHECKSUM_LINE.findall(text)
+    if len(lines) > 1:
+        raise CalibrationError(f"{path}: {len(lines)} `{CHECKSUM_KEY}:` lines; a calibration has "
+                               f"one, its last. {_FIX}")
+    body = _CHECKSUM_LINE.sub("", text)
+    digest = lines[0].partition(":")[2].strip() if lines else None
+    return text, body, digest
+
+
+def _version(text: str, path: Path):
+    """The `schema_version` the text declares, or None."""
+    try:
+        plain, _ = parse_yaml(YamlText(text, str(path)))
+    except ConfigError:
+        return None
+    return plain.get("schema_version") if isinstance(plain, dict) else None
+
+
+def _load_checked(text: str, path: Path) -> Calibration:
+    """The complete Calibration in text (its checksum line blanked), every field checked."""
+    doc = YamlText(_CHECKSUM_LINE.sub("\n", text), str(path))
+    plain, _ = parse_yaml(doc)
+    version = plain.get("schema_version") if isinstance(plain, dict) else None
+    if version != SCHEMA_VERSION:
+        said = "no schema_version" if version is None else f"schema_version {version!r}"
+        raise CalibrationError(f"{path}: {said}, not {SCHEMA_VERSION}, which this version "
+                               f"reads; re-run `shunjun calibrate solve`")
+    return load_yaml(Calibration, doc, complete=True, fix=_FIX)
+
+
 def load_calibration(path: str | os.PathLike) -> Calibration:
     """Read and check a calibration YAML (a pure function: no side effects).
 
     Raises:
         ModelFileError: the file does not exist.
-        ConfigError: malformed YAML, unknown keys or non-finite values.
-        CalibrationError: an unsupported schema version or joint count.
+        ConfigError: malformed YAML, unknown or missing keys, values out of range
+            (file:line:column and the field named).
+        CalibrationError: no checksum or a wrong one (cut short, damaged or edited),
+            an unsupported schema version or joint count.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ModelFileError(f"calibration file {path} does not exist; make one with "
-                             f"`shunjun calibrate solve SAMPLES -o {path}`")
-    try:
-        raw = yaml_load_file(str(path))
-    except RuntimeError as e:
-        raise ConfigError(f"{path}: not a YAML file: {e}") from e
-    if not isinstance(raw, dict) or "schema_version" not in raw:
-        raise CalibrationError(f"{path}: not a calibration file (no `schema_version`)")
-    if raw["schema_version"] != SCHEMA_VERSION:
-        raise CalibrationError(f"{path}: schema_version {raw['schema_version']!r} is not "
-                               f"{SCHEMA_VERSION}, which this version reads; re-run "
-                               f"`shunjun calibrate solve`")
-    try:
-        calib = yaml_load_typed(schema=Calibration, filename=str(path))
-    except RuntimeError as e:
-        raise ConfigError(f"{path}: not a calibration file: {e}") from e
-    return calib.validate(str(path))
+    text, body, digest = _read(path)
+    if digest is None:
+        if _version(text, path) == 1:
+            raise CalibrationError(
+                f"{path}: a schema_version 1 calibration, without the checksum that tells a "
+                f"whole file from one cut short; solve it again (`shunjun calibrate solve "
+                f"SAMPLES -o {path}`) or, if you know it is whole, upgrade it with "
+                f"`python -m shunjun_drake.calibration sign {path}`")
+        raise CalibrationError(
+            f"{path}: no `{CHECKSUM_KEY}:` line, so the file is incomplete (cut short?) or was "
+            f"not written by `shunjun calibrate solve`; solve it again (`shunjun calibrate "
+            f"solve SAMPLES -o {path}`)")
+    if digest != hashlib.sha256(body.encode("utf-8")).hexdigest():
+        raise CalibrationError(
+            f"{path}: `{CHECKSUM_KEY}` does not match the content, so the file was edited or "
+            f"damaged after it was written; solve it again (`shunjun calibrate solve SAMPLES "
+            f"-o {path}`) or, if the edit was deliberate, re-sign it with "
+            f"`python -m shunjun_drake.calibration sign {path}`")
+    return _load_checked(text, path)
+
+
+def sign_calibration(path: str | os.PathLike) -> Path:
+    """Check a hand-edited (or version-1) calibration as a load does and write it back signed.
+
+    The checksum is not compared: signing is the owner's word that the
+    content is meant. Everything else is checked, and the file is rewritten
+    in the canonical form (version 2, every field, a new checksum line).
+    """
+    path = Path(path)
+    text, _, _ = _read(path)
+    if _version(text, path) == 1:
+        text = re.sub(r"^schema_version:\s*1\s*$", f"schema_version: {SCHEMA_VERSION}", text,
+                      count=1, flags=re.MULTILINE)
+    return save_calibration(_load_checked(text, path), path)
 
 
 def apply_calibration(robot: RobotParams, calib: Calibration) -> RobotParams:
