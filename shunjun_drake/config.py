@@ -79,13 +79,17 @@ def _join(path: str, name) -> str:
     return f"{path}.{name}" if path else str(name)
 
 
+def _num(x) -> str:
+    return str(x) if isinstance(x, int) else f"{x:g}"
+
+
 def _bounds(s: Spec) -> str:
     if s.lo is not None and s.hi is not None:
-        text = f"{'(' if s.lo_open else '['}{s.lo:g}, {s.hi:g}{')' if s.hi_open else ']'}"
+        text = f"{'(' if s.lo_open else '['}{_num(s.lo)}, {_num(s.hi)}{')' if s.hi_open else ']'}"
         return f"within {text}"
     if s.lo is not None:
-        return f"{'>' if s.lo_open else '>='} {s.lo:g}"
-    return f"{'<' if s.hi_open else '<='} {s.hi:g}"
+        return f"{'>' if s.lo_open else '>='} {_num(s.lo)}"
+    return f"{'<' if s.hi_open else '<='} {_num(s.hi)}"
 
 
 class _Place:
@@ -308,8 +312,9 @@ def _line_col(text: str, index: int) -> tuple[int, int]:
 
 def parse_yaml(doc: YamlText, *, error: type = ConfigError):
     """(plain data, {path: (line, col)}) of one YAML document; a syntax error names line:col."""
-    loader = _Loader(doc.text)
+    loader = None
     try:
+        loader = _Loader(doc.text)      # it checks the characters at once
         node = loader.get_single_node()
         plain = loader.construct_document(node) if node is not None else None
     except yaml.MarkedYAMLError as e:
@@ -324,28 +329,37 @@ def parse_yaml(doc: YamlText, *, error: type = ConfigError):
     except (RecursionError, MemoryError):
         raise error(f"{doc.name}: the YAML is nested too deeply") from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
     marks: dict[str, tuple[int, int]] = {}
     budget = [MAX_NODES]
 
-    def walk(n, path):
+    def walk(n, path, inside):
         budget[0] -= 1
         if budget[0] < 0:
             raise error(f"{doc.name}: the YAML has more than {MAX_NODES} nodes (aliases that "
                         f"repeat themselves?); refused")
+        if id(n) in inside:
+            line, col = marks.get(path, (0, 0))
+            raise error(f"{doc.name}:{line + 1}:{col + 1}: an alias refers to the node that "
+                        f"holds it; refused")
+        inside = inside | {id(n)}
         if isinstance(n, yaml.MappingNode):
             for k, v in n.value:
                 if isinstance(k, yaml.ScalarNode):
                     child = _join(path, k.value)
                     marks[child] = (v.start_mark.line, v.start_mark.column)
-                    walk(v, child)
+                    walk(v, child, inside)
         elif isinstance(n, yaml.SequenceNode):
             for i, v in enumerate(n.value):
                 marks[_join(path, i)] = (v.start_mark.line, v.start_mark.column)
-                walk(v, _join(path, i))
+                walk(v, _join(path, i), inside)
 
     if node is not None:
-        walk(node, "")
+        try:
+            walk(node, "", frozenset())
+        except RecursionError:
+            raise error(f"{doc.name}: the YAML is nested too deeply") from None
     return plain, marks
 
 
@@ -369,7 +383,7 @@ def load_yaml(schema, *docs: YamlText, defaults=None, complete: bool = False,
                          f"{schema.__name__}")
         if isinstance(plain, dict):
             plain = {k: v for k, v in plain.items() if not str(k).startswith("_")}
-        _check_plain(plain, schema, "", fail, complete, [MAX_NODES])
+        _check_plain_document(plain, schema, fail, complete)
         try:
             obj = yaml_load_typed(schema=schema, data=doc.text, defaults=obj,
                                   allow_schema_with_no_yaml=not complete)
@@ -394,7 +408,7 @@ def from_plain(schema, value, source: str, *, complete: bool = False,
                error: type = ConfigError, fix: str = "Fix that value."):
     """A checked ``schema`` instance from JSON-like data, by the same rules as ``load_yaml``."""
     fail = _Fail(_Place(source), error, fix)
-    _check_plain(value, schema, "", fail, complete, [MAX_NODES])
+    _check_plain_document(value, schema, fail, complete)
     return check(_build(schema, value), source, error=error, fix=fix)
 
 
@@ -425,6 +439,13 @@ def _describe(v) -> str:
     return kind or f"{type(v).__name__} {_show(v)}"
 
 
+def _check_plain_document(value, schema, fail: _Fail, complete: bool) -> None:
+    try:
+        _check_plain(value, schema, "", fail, complete, [MAX_NODES])
+    except RecursionError:
+        fail.raw("", "the document is nested too deeply")
+
+
 def _check_plain(v, typ, path: str, fail: _Fail, complete: bool, budget: list) -> None:
     budget[0] -= 1
     if budget[0] < 0:
@@ -432,8 +453,9 @@ def _check_plain(v, typ, path: str, fail: _Fail, complete: bool, budget: list) -
     origin, args = typing.get_origin(typ), typing.get_args(typ)
     if typ in (bool, int, float, str):
         if _plain_scalar(v, typ) is None:
-            fail.raw(path, f"field `{path}`: expected {_type_name(typ)}, got {_describe(v)}. "
-                     f"{fail.fix}")
+            size = " within a float's range" if type(v) is int and typ is float else ""
+            fail.raw(path, f"field `{path}`: expected {_type_name(typ)}{size}, got "
+                     f"{_describe(v)}. {fail.fix}")
     elif origin is list:
         if not isinstance(v, list):
             fail.raw(path, f"field `{path}`: expected a list, got {_describe(v)}. {fail.fix}")

@@ -105,7 +105,8 @@ class Calibration:
     # Zero offsets of all joints; joint 0's is 0 (absorbed by the rotation) [rad].
     joint_offsets_rad: list[float] = field(default_factory=lambda: [0.0] * NUM_JOINTS,
                                            metadata=spec(-0.5, 0.5, "rad", **PER_JOINT))
-    # One standard deviation of each of the 15 parameters, by name (SI units).
+    # One standard deviation of each of the 15 parameters, by name (SI units); no upper
+    # bound: a direction the poses leave undetermined (--allow-unobservable) has a huge one.
     std: dict[str, float] = field(default_factory=dict, metadata=spec(0))
     provenance: CalibrationProvenance = field(default_factory=CalibrationProvenance)
 

@@ -41,8 +41,8 @@ class CalibrationSample:
     # (3,) marker centre in the camera frame [m]
     marker_C: list[float] = field(metadata=spec(-10, 10, "m", n=3, nan=True))
     confidence: float = field(default=1.0, metadata=spec(0, 1))    # detector confidence
-    # When it was taken (simulation or wall time) [s].
-    time_s: float = field(default=0.0, metadata=spec(0))
+    # When it was taken (simulation or wall time, before the year 2286) [s].
+    time_s: float = field(default=0.0, metadata=spec(0, 1e10, "s"))
 
     def validate(self, where: str = "sample") -> "CalibrationSample":
         return check(self, where, error=CalibrationError, fix=_FIX)

@@ -34,8 +34,8 @@ _POSTURE = spec(-math.pi, math.pi, "rad", **PER_JOINT)
 @dataclass
 class TechniqueWaypoints:
     """The sides a technique may strike from and the wind-up of each."""
-    # Sides in order of preference; the first is the default.
-    sides: list[str] = field(default_factory=list, metadata=spec(choices=SIDES))
+    # Sides in order of preference (at least one); the first is the default.
+    sides: list[str] = field(default_factory=list, metadata=spec(choices=SIDES, n=(1, 2, 3)))
     # side -> names of the wind-up postures to try, in order.
     windup: dict[str, list[str]] = field(default_factory=dict)
     # Wind-ups made from the strike posture itself, tried before the named ones:
