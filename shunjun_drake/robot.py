@@ -1,8 +1,9 @@
 """RobotParams: the arm's link lengths, joint zero offsets and joint limits.
 
-All values are SI (m, rad, s). The YAML form mirrors the dataclass, loaded
-with ``pydrake.common.yaml`` so unknown keys and wrong types are rejected, and
-then range-checked here so a bad value is named with its field.
+All values are SI (m, rad, s). The YAML form mirrors the dataclass, read by
+``config.load_yaml`` (pydrake's ``yaml_load_typed`` behind it), so unknown keys
+and wrong types are rejected and every value is checked against the bounds
+its field declares, a bad one named with its field and file:line:column.
 
 Two named instances ship with the package:
 

@@ -1,4 +1,4 @@
-"""config.py, the one loader and checker behind every file format: places, types, bounds.
+"""shunjun_drake.config, the one loader and checker behind every file format: places, types, bounds.
 
 The loaders' own tests check their messages; these check the mechanism: a
 syntax error or a byte that is not UTF-8 names file:line:column, a bad value
