@@ -5,7 +5,7 @@ import pytest
 
 from shunjun_drake.app.bout import BoutOptions, make_bout, play_bout
 from shunjun_drake.app.match import CalibrationStep, camera_pose_from, fit_opponent, look
-from shunjun_drake.calibration import Calibration, apply_calibration
+from shunjun_drake.calibration import PARAMETER_NAMES, Calibration, apply_calibration
 from shunjun_drake.calibration.synthetic import true_parameters
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.planning.model import PlanningModel
@@ -21,7 +21,8 @@ def true_calibration(robot_name: str) -> Calibration:
                        translation_m=p.translation_m.tolist(), scale_y=p.scale_y,
                        scale_z=p.scale_z, upper_arm_m=float(p.lengths3_m[0]),
                        lower_arm_m=float(p.lengths3_m[1]), wrist_to_tip_m=float(p.lengths3_m[2]),
-                       joint_offsets_rad=p.offsets5_rad.tolist())
+                       joint_offsets_rad=p.offsets5_rad.tolist(),
+                       std={name: 0.0 for name in PARAMETER_NAMES})   # the truth is exact
 
 
 def fight(techniques, seed=0):
