@@ -262,8 +262,8 @@ def _outcome(case: Case, tmp: Path, data: bytes | dict) -> str:
         outcome = "loads"
     except ShunjunError as e:
         text = str(e)
-        if re.search(r":\d+:\d+:", text):
-            outcome = "errors at line:col"
+        if re.search(r":\d+(:\d+)?: ", text):
+            outcome = "errors at file:line[:col]"
         elif re.search(r"`[^`]+`", text):
             outcome = "errors naming a field"
         else:
@@ -325,7 +325,8 @@ _DROP = object()
 def _change(draw, doc, corruption: str, subtree: tuple):
     """doc with one value (under subtree) replaced as `corruption` says."""
     doc = copy.deepcopy(doc)
-    places = [(p, v) for p, v in _places(doc) if p and p[:len(subtree)] == subtree]
+    places = [(p, v) for p, v in _places(doc) if p and p[:len(subtree)] == subtree
+              and p[0] != "content_sha256"]         # a calibration's signature: signed anew
     if corruption == "wrong type":
         path, _ = draw(st.sampled_from(places))
         value = draw(st.sampled_from(WRONG_TYPES))
