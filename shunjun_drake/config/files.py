@@ -77,7 +77,7 @@ def parse_yaml(doc: YamlText, *, error: type = ConfigError):
         line, col = _line_col(doc.text, e.position)
         raise error(f"{doc.name}:{line + 1}:{col + 1}: character {e.character!r} is not "
                     f"allowed in YAML; remove it") from None
-    except (RecursionError, MemoryError):
+    except RecursionError:
         raise error(f"{doc.name}: the YAML is nested too deeply") from None
     finally:
         if loader is not None:
@@ -138,7 +138,7 @@ def load_yaml(schema, *docs: YamlText, defaults=None, complete: bool = False,
         try:
             obj = yaml_load_typed(schema=schema, data=doc.text, defaults=obj,
                                   allow_schema_with_no_yaml=not complete)
-        except Exception as e:  # noqa: BLE001 - _check_plain should have caught it; say so
+        except Exception as e:  # check_plain_document refuses what it knows; name the rest
             raise error(f"{doc.name}: cannot read it as a {schema.__name__}: {e}") from e
     return check(obj, source or (docs[-1].name if docs else schema.__name__), error=error,
                  fix=fix, marks=all_marks)
