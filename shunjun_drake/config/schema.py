@@ -41,6 +41,14 @@ def _describe(v) -> str:
     return kind or f"{type(v).__name__} {show(v)}"
 
 
+def _optional(typ):
+    """X for the type `X | None` (Optional[X]), else None."""
+    args = union_args(typ)
+    if args is None or type(None) not in args or len(args) != 2:
+        return None
+    return next(a for a in args if a is not type(None))
+
+
 def check_plain_document(value, schema, fail: Fail, complete: bool) -> None:
     try:
         _check_plain(value, schema, "", fail, complete, [MAX_NODES])
@@ -71,6 +79,9 @@ def _check_plain(v, typ, path: str, fail: Fail, complete: bool, budget: list) ->
             if not isinstance(k, str):
                 fail.raw(path, f"field `{path}`: key {k!r} is not text. {fail.fix}")
             _check_plain(item, args[1], join(path, k), fail, complete, budget)
+    elif _optional(typ) is not None:       # `X | None`: null, or an X (no tag)
+        if v is not None:
+            _check_plain(v, _optional(typ), path, fail, complete, budget)
     elif union_args(typ) is not None:
         options = union_args(typ)
         tags = [f"!{a.__name__}" for a in options]
@@ -118,6 +129,8 @@ def build(typ, v):
         return [build(args[0], x) for x in v]
     if origin is dict:
         return {k: build(args[1], x) for k, x in v.items()}
+    if _optional(typ) is not None:
+        return None if v is None else build(_optional(typ), v)
     if union_args(typ) is not None:
         options = union_args(typ)
         tag = v.get("_tag")
