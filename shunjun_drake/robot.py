@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.yaml import yaml_dump_typed
 
+from shunjun_drake.atomic import write_text
 from shunjun_drake.config import YamlText, check, load_yaml, spec, yaml_file
 from shunjun_drake.errors import ConfigError, JointLimitError, ModelFileError
 
@@ -232,10 +233,7 @@ def load_robot_params(filename: str | os.PathLike | None = None, *,
 def save_robot_params(params: RobotParams, filename: str | os.PathLike) -> None:
     """Write params as YAML atomically (temp file then rename)."""
     params.validate()
-    path = Path(filename)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(yaml_dump_typed(params))
-    os.replace(tmp, path)
+    write_text(filename, yaml_dump_typed(params))
 
 
 def resolve_robot(spec: str) -> RobotParams:

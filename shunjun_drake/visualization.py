@@ -9,11 +9,11 @@ tree, so it is in `Meshcat.StaticHtml()` and every saved page opens framed.
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 
+from shunjun_drake.atomic import write_text
 from shunjun_drake.scene import MEN_RADIUS_M, OpponentPlacement, opponent_target_centres_O
 from shunjun_drake.scene import X_WA as SCENE_X_WA
 
@@ -70,9 +70,5 @@ def frame_scene(meshcat, *, X_WA=SCENE_X_WA, opponent: OpponentPlacement | None 
 
 
 def save_page(meshcat, path) -> Path:
-    """Write `meshcat.StaticHtml()` to `path` whole (a temporary file, then os.replace)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(meshcat.StaticHtml())
-    os.replace(tmp, path)
-    return path
+    """Write `meshcat.StaticHtml()` to `path` whole."""
+    return write_text(path, meshcat.StaticHtml())

@@ -30,6 +30,7 @@ import numpy as np
 from pydrake.common.yaml import yaml_dump_typed
 
 from shunjun_drake import __version__
+from shunjun_drake.atomic import write_text
 from shunjun_drake.calibration.model import PARAMETER_NAMES, ModelParameters
 from shunjun_drake.calibration.solver import ROBUST_LOSSES, SOLVERS
 from shunjun_drake.config import YamlText, check, load_yaml, parse_yaml, read_text, spec
@@ -220,14 +221,7 @@ def save_calibration(calib: Calibration, path: str | os.PathLike) -> Path:
     calib.validate()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    text = _signed(_HEADER + yaml_dump_typed(calib))
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    return path
+    return write_text(path, _signed(_HEADER + yaml_dump_typed(calib)))
 
 
 def _read(path: Path) -> tuple[str, str, str | None]:

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 from pathlib import Path
 
 import numpy as np
 
+from shunjun_drake.atomic import atomic_path, write_text
 from shunjun_drake.calibration.model import PARAMETER_NAMES, predict
 from shunjun_drake.calibration.solver import CalibrationResult
 
@@ -86,18 +86,14 @@ def text_report(result: CalibrationResult) -> str:
 
 def write_report(result: CalibrationResult, folder: str | Path) -> list[Path]:
     """residuals.png, report.txt and report.json (REPORT_FILES) in `folder`, each written
-    whole (a temporary file, then os.replace)."""
+    whole."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     png, txt, js = (folder / name for name in REPORT_FILES)
-    tmp = png.with_name(f".{png.name}.tmp.png")
-    plot_residuals(result, tmp)
-    os.replace(tmp, png)
-    for path, text in ((txt, text_report(result) + "\n"),
-                       (js, json.dumps(summary(result), indent=1))):
-        tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+    with atomic_path(png) as tmp:
+        plot_residuals(result, tmp)
+    write_text(txt, text_report(result) + "\n")
+    write_text(js, json.dumps(summary(result), indent=1))
     return [png, txt, js]
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from shunjun_drake.atomic import atomic_path
 from shunjun_drake.config import check, from_plain, parse_json, read_text, spec
 from shunjun_drake.errors import CalibrationError, ConfigError, ModelFileError
 from shunjun_drake.robot import NUM_JOINTS, PER_JOINT
@@ -150,17 +151,10 @@ def _drop_partial_line(path: Path) -> None:
 
 def write_samples(path: str | os.PathLike, header: SamplesHeader,
                   samples: list[CalibrationSample]) -> None:
-    """Write a whole samples file, replacing `path` at once (a temporary file, then os.replace)."""
-    p = Path(path)
-    tmp = p.with_name(f".{p.name}.tmp")
-    tmp.unlink(missing_ok=True)
-    try:
-        with SamplesWriter(tmp, header) as w:
-            for s in samples:
-                w.append(s)
-        os.replace(tmp, p)
-    finally:
-        tmp.unlink(missing_ok=True)
+    """Write a whole samples file, replacing `path` at once."""
+    with atomic_path(path) as tmp, SamplesWriter(tmp, header) as w:
+        for s in samples:
+            w.append(s)
 
 
 def read_samples(path: str | os.PathLike, *, robot: str | None = None

@@ -33,6 +33,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
+from shunjun_drake.atomic import atomic_path
 from shunjun_drake.camera.frames import CameraFrame, Intrinsics, organized_cloud
 from shunjun_drake.config import from_plain, parse_json, read_text, spec
 from shunjun_drake.errors import ConfigError, PerceptionError
@@ -44,12 +45,8 @@ FORMAT_VERSION = 1
 
 
 def _atomic_write(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as fh:
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         write(fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 class RecordingWriter:

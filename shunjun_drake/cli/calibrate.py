@@ -13,14 +13,13 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import sys
-from pathlib import Path
 
 import numpy as np
 from pydrake.geometry import StartMeshcat
 
 from shunjun_drake.app.collect import collect_samples
+from shunjun_drake.atomic import write_text
 from shunjun_drake.calibration.io import calibration_from_result, save_calibration
 from shunjun_drake.calibration.poses import generate_poses
 from shunjun_drake.calibration.report import REPORT_FILES, show_in_meshcat, text_report, write_report
@@ -146,10 +145,8 @@ def _solve(args: argparse.Namespace) -> int:
 
 def _poses(args: argparse.Namespace) -> int:
     ps = generate_poses(args.n, robot=resolve_robot(args.robot), rng=np.random.default_rng(args.seed))
-    out = Path(args.output)
-    tmp = out.with_name(f".{out.name}.tmp")
-    tmp.write_text(json.dumps({"q_rad": ps.q.tolist(), "condition_number": ps.condition_number}))
-    os.replace(tmp, out)
+    write_text(args.output, json.dumps({"q_rad": ps.q.tolist(),
+                                        "condition_number": ps.condition_number}))
     print(f"{args.n} poses from {ps.candidates} feasible candidates; condition number "
           f"{ps.condition_number:.1f}; wrote {args.output}")
     return 0

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +24,7 @@ from pydrake.perception import BaseField, Fields, PointCloud
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
+from shunjun_drake.atomic import atomic_path
 from shunjun_drake.camera.config import NoCamera, ReplayCamera, SimCamera
 from shunjun_drake.camera.frames import color_intrinsics
 from shunjun_drake.camera.recording import FrameRecorder, RecordingWriter, load_recording
@@ -145,9 +145,8 @@ def draw_snapshot(frame, targets, path, *, color_intrinsics, title: str = "") ->
         a.set_axis_off()
     fig.tight_layout()
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=80)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=80, format="png")
     return path
 
 

@@ -24,12 +24,11 @@ import argparse
 import json
 import logging
 import math
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
+from shunjun_drake.atomic import write_text
 from shunjun_drake.cli.options import (
     BAUD,
     PORT,
@@ -73,22 +72,10 @@ def eeprom_to_json(image: P.EepromImage, servo_id: int, baudrate: int | None = N
 
 
 def save_eeprom(path, image: P.EepromImage, servo_id: int, baudrate: int | None = None) -> Path:
-    """Write the image as JSON atomically (temp file in the same folder, then rename)."""
+    """Write the image as JSON atomically."""
     path = Path(path)
     text = json.dumps(eeprom_to_json(image, servo_id, baudrate), indent=1)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    write_text(path, text + "\n")
     return path
 
 

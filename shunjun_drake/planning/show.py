@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +9,7 @@ from matplotlib.figure import Figure
 from pydrake.geometry import Rgba, Sphere
 from pydrake.math import RigidTransform
 
+from shunjun_drake.atomic import atomic_path
 from shunjun_drake.kinematics import forward_kinematics
 from shunjun_drake.robot import JOINT_NAMES
 
@@ -39,9 +39,8 @@ def plot_plan(plan, robot, path) -> None:
     fig.suptitle(f"{plan.request.technique} from {plan.side}: contact at "
                  f"{plan.contact_time_s:.3f} s (green), limits red")
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")  # written whole, then renamed
-    fig.savefig(tmp, dpi=90, format=path.suffix[1:] or "png")
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=90, format=path.suffix[1:] or "png")
 
 
 def show_plan(meshcat, model, plan, *, prefix: str = "planner") -> None:

@@ -4,6 +4,7 @@ import os
 import subprocess
 from pathlib import Path
 
+from shunjun_drake.atomic import write_bytes, write_text
 from shunjun_drake.errors import ModelFileError
 from shunjun_drake.station.builder import make_station
 from shunjun_drake.station.scenario import Scenario
@@ -14,19 +15,14 @@ def render_diagram_svg(scenario: Scenario, path: str | os.PathLike, max_depth: i
     diagram = make_station(scenario)
     dot = diagram.GetGraphvizString(max_depth=max_depth)
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
     try:
         svg = subprocess.run(["dot", "-Tsvg"], input=dot.encode(), capture_output=True,
                              check=True).stdout
     except FileNotFoundError:
         raise ModelFileError("Graphviz `dot` is not installed; install it (Debian: "
                              "`apt-get install graphviz`) to render the diagram") from None
-    tmp.write_bytes(svg)
-    os.replace(tmp, path)
-    dot_path = path.with_suffix(".dot")
-    tmp = dot_path.with_name(dot_path.name + ".tmp")
-    tmp.write_text(dot)
-    os.replace(tmp, dot_path)
+    write_bytes(path, svg)
+    write_text(path.with_suffix(".dot"), dot)
     return path
 
 
