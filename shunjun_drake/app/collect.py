@@ -47,12 +47,13 @@ from shunjun_drake.errors import CalibrationError, ConfigError
 from shunjun_drake.perception import DetectorConfig, detect_targets
 from shunjun_drake.robot import NUM_JOINTS, RobotParams
 from shunjun_drake.scene.arm import MARKER_RADIUS_M
+from shunjun_drake.scene.parts import MARKER_GREEN
 from shunjun_drake.station.builder import Station, make_station
 from shunjun_drake.station.scenario import load_scenario
 
 log = logging.getLogger(__name__)
 
-MARKER_RGB = np.array([0.1, 0.8, 0.25])
+MARKER_RGB = np.array(MARKER_GREEN[:3])  # the marker sphere's colour (scene.parts)
 
 
 @dataclass
