@@ -1,9 +1,12 @@
 """SimServoInterface: KONDO-style position servos standing in for the real ones.
 
-A KONDO servo takes a target angle and runs toward it at its own speed limit,
-holding it with a stiff position loop. Here each servo is a rate-limited
-setpoint (at most the joint's velocity limit) tracked by the plant's PD
-actuators (effort-limited, evaluated implicitly inside the discrete plant).
+A KONDO servo takes a target angle, acts on it after a response delay, and
+runs toward it at its own speed limit, holding it with a stiff position loop.
+Here each servo is a rate-limited setpoint (at most the joint's velocity limit,
+accelerating at most at its own acceleration) that follows the command a
+number of periods late (the delay, rounded to whole periods), tracked by the
+plant's PD actuators (effort-limited, evaluated implicitly inside the discrete
+plant).
 The servo works in its *own* angle: the true robot's zero offsets sit inside
 it (true = servo + offset), so the commanded angle is not the true angle until
 the controller is calibrated -- as on the real robot.
@@ -79,7 +82,7 @@ class SimServoInterface(LeafSystem):
 
     def __init__(self, true_robot: RobotParams, controller_limits: RobotParams | None = None, *,
                  period_s: float = 1e-3, initial_position_rad=None, quantize: bool = True,
-                 acceleration_rad_s2=None, inertia_kgm2=None):
+                 acceleration_rad_s2=None, inertia_kgm2=None, delay_s=None):
         super().__init__()
         self._true = true_robot
         # Limits that the command is checked against: the controller's robot
@@ -97,14 +100,20 @@ class SimServoInterface(LeafSystem):
         self._lo_list, self._hi_list = self._lo.tolist(), self._hi.tolist()
         self._vmax_list, self._amax_list = self._vmax.tolist(), self._amax.tolist()
         self._dt = period_s
+        # Response delay per joint in whole periods; the state keeps the last max of them.
+        self._lag = ([0] * NUM_JOINTS if delay_s is None else
+                     [int(round(d / period_s)) for d in np.asarray(delay_s, float)])
+        self._history = max(self._lag)
         self._quantize = quantize
         q0 = np.zeros(NUM_JOINTS) if initial_position_rad is None else np.asarray(
             initial_position_rad, float)
         self._limits.check_command(q0, "initial_position_rad")
         # Discrete state: [command (5), setpoint (5), setpoint rate (5), rejected count,
-        # the last refused command (5), setpoint acceleration (5)] -- the status words
-        # a refusal from the stored command.
-        x0 = np.concatenate([q0, q0, np.zeros(NUM_JOINTS), [0.0], np.zeros(2 * NUM_JOINTS)])
+        # the last refused command (5), setpoint acceleration (5), the commands of the
+        # last self._history periods, newest first (5 each)] -- the status words a
+        # refusal from the stored command.
+        x0 = np.concatenate([q0, q0, np.zeros(NUM_JOINTS), [0.0], np.zeros(2 * NUM_JOINTS),
+                             np.tile(q0, self._history)])
         self._state = self.DeclareDiscreteState(x0)
         self._position = self.DeclareVectorInputPort("position", NUM_JOINTS)
         self._plant_state = self.DeclareVectorInputPort("plant_state", 2 * NUM_JOINTS)
@@ -133,6 +142,7 @@ class SimServoInterface(LeafSystem):
         x[:NUM_JOINTS] = q
         x[NUM_JOINTS:2 * NUM_JOINTS] = q
         x[2 * NUM_JOINTS:3 * NUM_JOINTS] = 0.0
+        x[5 * NUM_JOINTS + 1:] = np.tile(q, self._history)
 
     def true_position(self, q_servo) -> np.ndarray:
         """The true joint angles a servo angle corresponds to."""
@@ -153,11 +163,18 @@ class SimServoInterface(LeafSystem):
             else:
                 x[3 * n] += 1
                 x[3 * n + 1:4 * n + 1] = q_in
-        sp, v = servo_setpoint_step(cmd, x[n:2 * n], x[2 * n:3 * n], self._vmax_list,
+        target = cmd
+        history = []
+        if self._history:
+            history = x[:n] + x[5 * n + 1:5 * n + 1 + n * (self._history - 1)]
+            target = [cmd[j] if k == 0 else history[(k - 1) * n + j]
+                      for j, k in enumerate(self._lag)]
+        sp, v = servo_setpoint_step(target, x[n:2 * n], x[2 * n:3 * n], self._vmax_list,
                                     self._amax_list, self._dt)
         dt = self._dt
         acc = [(vn - vo) / dt for vn, vo in zip(v, x[2 * n:3 * n])]
-        discrete_state.set_value(int(self._state), cmd + sp + v + x[3 * n:4 * n + 1] + acc)
+        discrete_state.set_value(int(self._state),
+                                 cmd + sp + v + x[3 * n:4 * n + 1] + acc + history)
         return EventStatus.Succeeded()
 
     def _calc_desired(self, context, output: BasicVector):
@@ -167,7 +184,7 @@ class SimServoInterface(LeafSystem):
 
     def _calc_feedforward(self, context, output: BasicVector):
         x = context.get_discrete_state(self._state).value()
-        output.SetFromVector(self._inertia * x[4 * NUM_JOINTS + 1:])
+        output.SetFromVector(self._inertia * x[4 * NUM_JOINTS + 1:5 * NUM_JOINTS + 1])
 
     def _calc_commanded(self, context, output: BasicVector):
         output.SetFromVector(context.get_discrete_state(self._state).value()[:NUM_JOINTS])

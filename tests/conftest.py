@@ -1,30 +1,12 @@
 import numpy as np
 import pytest
-from pydrake.systems.framework import EventStatus
+
+from shunjun_drake.ics.emulator import SteppedClock
 
 
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)
-
-
-class SteppedClock:
-    """A clock for ``IcsEmulator(clock=...)`` that moves only when told: set ``t`` [s], or
-    :meth:`follow` a Simulator so that the emulated servos move in simulation time, and
-    what they report does not depend on how fast a busy machine runs the loop."""
-
-    def __init__(self, t: float = 0.0):
-        self.t = t
-
-    def __call__(self) -> float:
-        return self.t
-
-    def follow(self, simulator) -> None:
-        """Set ``t`` to the simulator's time after every step (before the next update)."""
-        def monitor(context):
-            self.t = context.get_time()
-            return EventStatus.Succeeded()
-        simulator.set_monitor(monitor)
 
 
 @pytest.fixture

@@ -196,3 +196,35 @@ def test_random_faults_are_seeded():
             assert e.commands == 100
         counts.append(dict(e.faults))
     assert counts[0] == counts[1] and 10 <= sum(counts[0].values()) <= 35
+
+
+def test_motion_waits_for_the_delay_then_accelerates(stepped_clock):
+    """A command is acted on delay_s after it came, then the speed grows at the acceleration
+    limit up to the speed limit, and the servo brakes so as to stop on the target."""
+    servo = EmulatedServo(id=0, max_speed_rad_s=4.0, acceleration_rad_s2=80.0, delay_s=0.015)
+    with IcsEmulator([servo], clock=stepped_clock) as e, \
+            serial.Serial(e.port, 115200, parity="E", timeout=0) as p:
+        def at(t, target=11000):
+            stepped_clock.t = t
+            rx = _xfer(p, P.encode_position(0, target), 6)
+            return (P.decode_position_reply(0, rx[3:]) - 7500) / P.COUNTS_PER_RAD
+
+        assert at(0.0, 7500) == 0.0
+        assert at(0.0) == 0.0                  # the command comes at t = 0 ...
+        assert at(0.014) == 0.0                # ... and nothing moves for 15 ms
+        # 25 ms after acting on it: 0.5 * 80 * 0.025^2 = 0.025 rad (full acceleration)
+        assert at(0.040) == pytest.approx(0.025, abs=1e-3)
+        # at 4 rad/s after 50 ms of acceleration, 0.1 rad covered by then
+        assert at(0.115) == pytest.approx(0.1 + 4.0 * 0.05, abs=1e-3)
+        assert abs(servo.velocity_ics_s / P.COUNTS_PER_RAD) == pytest.approx(4.0)
+        assert at(2.0) == pytest.approx(3500 / P.COUNTS_PER_RAD, abs=1e-3)   # at rest on it
+        assert servo.velocity_ics_s == 0.0
+        # freeing it is not delayed: it stops at once where it is (35 ms into the way back)
+        at(2.0, 7500)
+        stepped_clock.t = 2.05
+        _xfer(p, P.encode_free(0), 6)
+        back = 0.5 * 80.0 * 0.035 ** 2 * P.COUNTS_PER_RAD
+        assert servo.free and servo.position_ics == pytest.approx(11000 - back, abs=0.5)
+        stepped_clock.t = 3.0
+        _xfer(p, P.encode_free(0), 6)
+        assert servo.position_ics == pytest.approx(11000 - back, abs=0.5)

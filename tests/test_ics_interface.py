@@ -15,9 +15,10 @@ from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource, V
 from pydrake.trajectories import PiecewisePolynomial
 
 from shunjun_drake.ics.config import IcsServos
-from shunjun_drake.ics.emulator import RATED_SPEED_RAD_S, IcsEmulator
+from shunjun_drake.ics.emulator import IcsEmulator
 from shunjun_drake.ics.interface import IcsServoInterface, add_ics_servo_interface
 from shunjun_drake.robot import nominal
+from shunjun_drake.servo_model import RATED_SPEED_RAD_S
 from shunjun_drake.servo_status import ServoStatus
 
 #: reply margin [s]: long enough for a loaded machine to answer in (every injected

@@ -9,7 +9,7 @@ from pydrake.systems.primitives import VectorLogSink
 
 from shunjun_drake.robot import CHUDAN_RAD, JOINT_NAMES, resolve_robot
 from shunjun_drake.station.builder import make_station
-from shunjun_drake.station.scenario import Scenario
+from shunjun_drake.station.scenario import Scenario, SimServos
 
 #: A posture with free space around it for the step tests (the front wind-up).
 START_RAD = [0.8, 0.0, 1.2, 0.0, 0.3]
@@ -84,3 +84,19 @@ def test_nan_and_out_of_limit_commands_never_reach_the_servos(bad, why):
     np.testing.assert_allclose(station.GetOutputPort("position_commanded").Eval(sctx), CHUDAN_RAD)
     assert np.all(np.isfinite(x))
     np.testing.assert_allclose(q_meas[:, -1], CHUDAN_RAD, atol=math.radians(0.5))
+
+
+def test_the_servo_acts_on_a_command_after_its_delay():
+    """servo_delay_s holds each joint's setpoint back by its delay: the response starts that
+    much later and is otherwise the same."""
+    q_cmd = np.array(START_RAD)
+    q_cmd[2] += 0.3
+    onset = []
+    for delay in (0.0, 0.02):
+        scenario = Scenario(initial_position_rad=list(START_RAD),
+                            servos=SimServos(servo_delay_s=[0.0, 0.0, delay, 0.0, 0.0]))
+        _, _, t, q_meas, _ = _step_response(scenario, q_cmd, 0.3)
+        moved = np.abs(q_meas[2] - START_RAD[2]) > math.radians(0.2)
+        onset.append(t[np.argmax(moved)])
+        np.testing.assert_allclose(q_meas[:, -1], q_cmd, atol=math.radians(0.5))
+    assert onset[1] - onset[0] == pytest.approx(0.02, abs=0.0021)

@@ -7,12 +7,18 @@ addressed servo would, or stays silent where a real one would (unknown IDs,
 SC 5 on an ICS 3.5 servo, a malformed EEPROM image). Clients open
 :attr:`IcsEmulator.port` with pyserial like a real ``/dev/ttyUSB0``.
 
-Each :class:`EmulatedServo` moves toward its target no faster than its rated
-no-load speed (servos.md section 2) scaled by its speed parameter / 127, and
-does not move while free, so position replies track a trajectory the way the
-hardware does. Motion follows the wall clock by default; ``clock`` can make it
-follow a simulation's time instead, so that tracking does not depend on how
-fast the host runs (reply delays stay wall-clock: they are what the bus waits for).
+Each :class:`EmulatedServo` acts on a position command after its response
+delay, then runs toward the target no faster than its speed (by default the
+rated no-load speed of servos.md section 2) scaled by its speed parameter / 127,
+speeding up and braking at its acceleration limit (servo_model.advance; by
+default at once), and does not move while free, so position replies track a
+trajectory the way the hardware does. :func:`default_servos` takes the
+per-joint values from a :class:`~shunjun_drake.servo_model.ServoDynamics`
+(`shunjun servo emulate --dynamics FILE`), so that identification can be
+tested against known values. Motion follows the wall clock by default;
+``clock`` can make it follow a simulation's time instead (a
+:class:`SteppedClock`), so that tracking does not depend on how fast the host
+runs (reply delays stay wall-clock: they are what the bus waits for).
 
 Faults (:data:`FAULTS`) are injected on demand (:meth:`IcsEmulator.inject`)
 or at random with ``fault_rate`` drawn from a seeded ``np.random.Generator``;
@@ -50,8 +56,10 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
+from pydrake.systems.framework import EventStatus
 
 from shunjun_drake.ics import protocol as P
+from shunjun_drake.servo_model import ServoDynamics, advance
 
 logger = logging.getLogger(__name__)
 
@@ -59,9 +67,6 @@ FAULTS = ("drop_byte", "corrupt_byte", "late", "no_reply", "wrong_id", "reset_fr
 
 #: Slave speeds of a parked line (see reset_line): rates no ICS client asks for.
 _PARKED = (termios.B50, termios.B75)
-
-#: servos.md section 2: no-load speed per joint at speed 127 [rad/s].
-RATED_SPEED_RAD_S = (4.76, 6.16, 6.16, 6.54, 6.54)
 
 
 def default_eeprom(servo_id: int, stretch: int = 60, speed: int = 127,
@@ -87,7 +92,12 @@ class EmulatedServo:
     id: int
     # No-load speed at speed parameter 127 [rad/s].
     max_speed_rad_s: float = 6.16
+    # Acceleration limit [rad/s^2] (inf: full speed at once).
+    acceleration_rad_s2: float = math.inf
+    # Dead time from a position command to the servo acting on it [s].
+    delay_s: float = 0.0
     position_ics: float = float(P.POSITION_NEUTRAL_ICS)
+    velocity_ics_s: float = 0.0
     target_ics: int = P.POSITION_NEUTRAL_ICS
     # A servo powers up limp; a position command turns the torque on.
     free: bool = True
@@ -100,6 +110,8 @@ class EmulatedServo:
     # "3.5" (silent on SC 5) or "3.6".
     ics_version: str = "3.5"
     _t: float = field(default=math.nan, repr=False)
+    # Targets not yet acted on: (time due [s], counts), in order.
+    _pending: collections.deque = field(default_factory=collections.deque, repr=False)
 
     def __post_init__(self):
         P.check_id(self.id)
@@ -109,15 +121,43 @@ class EmulatedServo:
         self.lower_ics, self.upper_ics = img.lower_limit_ics, img.upper_limit_ics
 
     def advance(self, now: float) -> None:
-        """Move toward the target for the time since the last call."""
-        dt = 0.0 if math.isnan(self._t) else now - self._t
-        self._t = now
-        if self.free or dt <= 0.0:
+        """Move for the time since the last call, acting on each command when it is due."""
+        if math.isnan(self._t) or now <= self._t:
+            self._t = now if math.isnan(self._t) else self._t
             return
-        step = self.max_speed_rad_s * (self.speed / 127.0) * P.COUNTS_PER_RAD * dt
-        err = self.target_ics - self.position_ics
-        self.position_ics = self.target_ics if abs(err) <= step else \
-            self.position_ics + math.copysign(step, err)
+        if self.free:
+            self._t = now
+            return
+        while self._pending and self._pending[0][0] <= now:
+            due, target = self._pending.popleft()
+            self._run(due)
+            self.target_ics = target
+        self._run(now)
+
+    def _run(self, t: float) -> None:
+        if t > self._t:
+            vmax = self.max_speed_rad_s * (self.speed / 127.0) * P.COUNTS_PER_RAD
+            self.position_ics, self.velocity_ics_s = advance(
+                self.position_ics, self.velocity_ics_s, self.target_ics, vmax,
+                self.acceleration_rad_s2 * P.COUNTS_PER_RAD, t - self._t)
+            self._t = t
+
+    def command(self, now: float, target_ics: int) -> None:
+        """A position command answered at `now` (after advance(now)): acted on after delay_s.
+        A free servo holds where it is until then."""
+        if self.free:
+            self.free = False
+            self.target_ics, self.velocity_ics_s = self.measured_ics, 0.0
+        if self.delay_s > 0.0:
+            self._pending.append((now + self.delay_s, target_ics))
+        else:
+            self.target_ics = target_ics
+
+    def go_free(self) -> None:
+        """Torque off at once: the servo stops where it is and forgets what was pending."""
+        self.free = True
+        self.velocity_ics_s = 0.0
+        self._pending.clear()
 
     @property
     def measured_ics(self) -> int:
@@ -126,15 +166,38 @@ class EmulatedServo:
     def power_reset(self) -> None:
         """A brown-out: the servo restarts limp with its EEPROM's RAM values."""
         img = P.EepromImage.from_nibbles(self.eeprom)
-        self.free = True
+        self.go_free()
         self.stretch, self.speed = img.stretch, img.speed
         self.current_limit, self.temperature_limit = img.current_limit, img.temperature_limit
 
 
-def default_servos(ids=(0, 1, 2, 3, 4)) -> list[EmulatedServo]:
-    """The Shunjun arm's five servos, rated speeds per joint."""
-    return [EmulatedServo(id=i, max_speed_rad_s=RATED_SPEED_RAD_S[j % 5])
-            for j, i in enumerate(ids)]
+def default_servos(ids=(0, 1, 2, 3, 4), dynamics: ServoDynamics | None = None
+                   ) -> list[EmulatedServo]:
+    """The Shunjun arm's five servos: joint j % 5's speed, acceleration and delay from
+    `dynamics` (default: rated speeds, instant acceleration, no delay)."""
+    d = (dynamics or ServoDynamics()).validate()
+    return [EmulatedServo(id=i, max_speed_rad_s=d.speed_rad_s[j % 5],
+                          acceleration_rad_s2=d.acceleration_rad_s2[j % 5],
+                          delay_s=d.delay_s[j % 5]) for j, i in enumerate(ids)]
+
+
+class SteppedClock:
+    """A clock for ``IcsEmulator(clock=...)`` that moves only when told: set ``t`` [s], or
+    :meth:`follow` a Simulator so that the emulated servos move in simulation time, and
+    what they report does not depend on how fast a busy machine runs the loop."""
+
+    def __init__(self, t: float = 0.0):
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+    def follow(self, simulator) -> None:
+        """Set ``t`` to the simulator's time after every step (before the next update)."""
+        def monitor(context):
+            self.t = context.get_time()
+            return EventStatus.Succeeded()
+        simulator.set_monitor(monitor)
 
 
 class IcsEmulator:
@@ -345,7 +408,8 @@ class IcsEmulator:
         s = self.servos.get(sid)
         if s is None:
             return  # unknown ID: silence
-        s.advance(self.clock())
+        now = self.clock()
+        s.advance(now)
         delay = self.reply_delay_s
         if kind == P.CMD_POSITION:
             pos = (c[1] << 7) | c[2]
@@ -355,10 +419,9 @@ class IcsEmulator:
             if fault == "reset_free":
                 return
             if pos == P.POSITION_FREE_ICS:
-                s.free = True
+                s.go_free()
             else:
-                s.free = False
-                s.target_ics = min(max(pos, s.lower_ics), s.upper_ics)
+                s.command(now, min(max(pos, s.lower_ics), s.upper_ics))
             m = s.measured_ics
             head = 0x80 if (sid == 0 and self.id0_header_0x80) else sid
             reply = bytes((head, (m >> 7) & 0x7F, m & 0x7F))

@@ -103,7 +103,7 @@ def _add_sim_servos(builder, plant, models, scenario, true_robot, ctrl_robot):
         true_robot, ctrl_robot, period_s=cfg.time_step_s,
         initial_position_rad=scenario.initial_position_rad,
         quantize=cfg.quantize_measured, acceleration_rad_s2=cfg.servo_acceleration_rad_s2,
-        inertia_kgm2=cfg.feedforward_inertia_kgm2))
+        inertia_kgm2=cfg.feedforward_inertia_kgm2, delay_s=cfg.servo_delay_s))
     servo.set_name("servo_interface")
     builder.Connect(plant.get_state_output_port(models.arm), servo.GetInputPort("plant_state"))
     builder.Connect(servo.GetOutputPort("desired_state"),

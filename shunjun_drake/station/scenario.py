@@ -49,6 +49,10 @@ class SimServos:
     servo_acceleration_rad_s2: list[float] = field(
         default_factory=lambda: [60.0, 100.0, 60.0, 120.0, 120.0],
         metadata=spec(0, 1e4, "rad/s^2", lo_open=True, **PER_JOINT))
+    # The servos' response delay [s]: from a command to the servo acting on it (the bus
+    # transaction and the servo's control period), rounded to whole time steps.
+    servo_delay_s: list[float] = field(default_factory=lambda: [0.0] * 5,
+                                       metadata=spec(0, 0.2, "s", **PER_JOINT))
     # Inertia each servo assumes for its acceleration feed-forward [kg m^2]: the
     # rotor inertia plus half the worst-case arm inertia of servos.md section 3.
     feedforward_inertia_kgm2: list[float] = field(
