@@ -12,6 +12,10 @@ Two named instances ship with the package:
 * ``seed_measured`` -- the seed robot as its calibration found it (124.35,
   123.45, 311.703 mm and the seed's trims): the simulation's default *true*
   robot.
+
+`shunjun servo identify` measures the servos' speed, acceleration and delay and
+writes them here (the planner's limits), with where they came from
+(:class:`ServoIdentification`).
 """
 
 
@@ -65,6 +69,40 @@ PER_JOINT = dict(n=NUM_JOINTS, labels=JOINT_NAMES, note="one per joint")
 
 
 @dataclass
+class JointServoFit:
+    """What the identification found for one joint's servo, and how well the model fits."""
+    joint: str = field(default="shoulder_pitch", metadata=spec(choices=JOINT_NAMES))
+    # The servo's ICS ID (-1: a simulated servo).
+    servo_id: int = field(default=-1, metadata=spec(-1, 31, note="-1: a simulated servo"))
+    speed_rad_s: float = field(default=0.0, metadata=spec(0.0, 100.0, "rad/s"))
+    acceleration_rad_s2: float = field(default=0.0, metadata=spec(0.0, 1e5, "rad/s^2"))
+    delay_s: float = field(default=0.0, metadata=spec(0.0, 0.2, "s"))
+    # Root-mean-square and largest difference of the fitted model from the readings [rad].
+    rms_residual_rad: float = field(default=0.0, metadata=spec(0.0, 10.0, "rad"))
+    max_residual_rad: float = field(default=0.0, metadata=spec(0.0, 10.0, "rad"))
+    # Readings the fit used.
+    samples: int = field(default=0, metadata=spec(0, 10**8))
+
+
+@dataclass
+class ServoIdentification:
+    """Where a robot's speed, acceleration and delay came from (`shunjun servo identify`)."""
+    # When, as ISO 8601 UTC.
+    date: str = field(default="", metadata=spec(nonempty=True))
+    # "ics" (servos on a bus, real or emulated) or "sim" (the simulated servos).
+    backend: str = field(default="ics", metadata=spec(choices=("ics", "sim")))
+    # The serial port ("" in simulation) and the scenario the servos were driven from.
+    port: str = ""
+    scenario: str = ""
+    # How: the moves and the model fitted.
+    method: str = ""
+    # Amplitude of the moves about the home posture [rad].
+    amplitude_rad: float = field(default=0.0, metadata=spec(0.0, _PI, "rad"))
+    # One per identified joint.
+    joints: list[JointServoFit] = field(default_factory=list)
+
+
+@dataclass
 class RobotParams:
     """Geometry and limits of the 5-DOF arm (SI units throughout).
 
@@ -111,6 +149,12 @@ class RobotParams:
     effort_limit_nm: list[float] = field(
         default_factory=lambda: [5.26, 3.27, 1.96, 1.09, 1.09],
         metadata=spec(1e-3, 50.0, "N m", **PER_JOINT))
+    # The servos' response delay, command to motion [s] (bus transaction and servo
+    # control period; `shunjun servo identify` measures it).
+    servo_delay_s: list[float] = field(default_factory=lambda: [0.0] * 5,
+                                       metadata=spec(0.0, 0.2, "s", **PER_JOINT))
+    # Where the speed, acceleration and delay came from, when they were identified.
+    servo_identification: ServoIdentification | None = None
 
     def cross_checks(self):
         """Rules between fields, as (field, problem) pairs (config.check applies them)."""

@@ -11,8 +11,6 @@ values. :class:`ServoDynamics` holds the per-joint values (range-checked like ev
 config).
 """
 
-from __future__ import annotations
-
 import math
 from dataclasses import dataclass, field
 

@@ -22,6 +22,7 @@ from shunjun_drake.perception import DetectorConfig, load_detector_config
 from shunjun_drake.planning.waypoints import WaypointSet, load_waypoints
 from shunjun_drake.robot import RobotParams, load_robot_params
 from shunjun_drake.scene.opponent import OpponentPlacement
+from shunjun_drake.servo_model import ServoDynamics
 from shunjun_drake.station.scenario import Scenario, load_scenario, validate_scenario
 
 
@@ -142,7 +143,7 @@ def test_json_data_follows_the_yaml_rules():
 # --- every number declares its bounds ------------------------------------------------------
 #: The schemas read from files, and the numbers whose rule is a cross check of their own.
 LOADED = (Scenario, RobotParams, Calibration, CalibrationSample, SamplesHeader, DetectorConfig,
-          RecordingMeta, WaypointSet)
+          RecordingMeta, WaypointSet, ServoDynamics)
 CROSS_CHECKED = {("Calibration", "schema_version"), ("Calibration", "num_joints"),
                  ("SamplesHeader", "version"), ("SamplesHeader", "num_joints")}
 

@@ -1,6 +1,7 @@
 """`shunjun servo ...`: a KONDO ICS servo tool (like the seed author's kondo-ics tools).
 
-Subcommands: ports, probe, scan, set-id, get, set, move, free, eeprom, emulate.
+Subcommands: ports, probe, scan, set-id, get, set, move, free, eeprom, emulate,
+identify (cli/identify.py).
 Every one that talks to servos takes ``--port`` (a device or pyserial URL;
 default: the one attached KONDO Dual USB adapter, USB id 165C:0008) and
 ``--baud``.
@@ -29,6 +30,7 @@ import time
 from pathlib import Path
 
 from shunjun_drake.atomic import write_text
+from shunjun_drake.cli.identify import add_subparser_identify
 from shunjun_drake.cli.options import (
     BAUD,
     PORT,
@@ -41,6 +43,7 @@ from shunjun_drake.cli.options import (
     OutputFile,
     add_force,
 )
+from shunjun_drake.config import load_yaml, yaml_file
 from shunjun_drake.errors import (
     ConfigError,
     ServoPortError,
@@ -52,6 +55,7 @@ from shunjun_drake.ics import protocol as P
 from shunjun_drake.ics.bus import IcsBus, probe_baudrate
 from shunjun_drake.ics.emulator import IcsEmulator, default_servos
 from shunjun_drake.ics.port import find_adapter_ports
+from shunjun_drake.servo_model import ServoDynamics
 
 logger = logging.getLogger(__name__)
 
@@ -360,6 +364,7 @@ def add_subparser(subparsers, name: str = "servo", help: str = "KONDO ICS servo 
     p.set_defaults(func=_cmd_eeprom)
 
     add_subparser_emulate(sub)
+    add_subparser_identify(sub)
 
 
 def add_subparser_emulate(sub, name="emulate"):
@@ -373,13 +378,20 @@ def add_subparser_emulate(sub, name="emulate"):
     p.add_argument("--ics", choices=("3.5", "3.6"), default="3.5", help="emulated ICS version")
     p.add_argument("--duration", type=Number(float, 0.0), default=0.0,
                    help="stop after this many s (0: never)")
+    p.add_argument("--dynamics", type=InputFile("servo dynamics YAML"), default=None,
+                   help="per-joint speed_rad_s, acceleration_rad_s2, delay_s (YAML; default: "
+                        "rated speeds, instant acceleration, no delay)")
     p.set_defaults(func=_run_emulate)
     return p
 
 
 def _run_emulate(args) -> int:
     ids = args.ids
-    servos = default_servos(ids)
+    dynamics = None
+    if args.dynamics:
+        dynamics = load_yaml(ServoDynamics, yaml_file(args.dynamics, "servo dynamics"),
+                             fix="Fix it in the servo dynamics YAML.")
+    servos = default_servos(ids, dynamics)
     for s in servos:
         s.ics_version = args.ics
     emu = IcsEmulator(servos, fault_rate=args.fault_rate, seed=args.seed)
