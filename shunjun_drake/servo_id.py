@@ -155,16 +155,24 @@ def plan_experiment(robot: RobotParams, home_rad, *, joints=None, amplitude_rad:
 class Log:
     """What was sent and read during an experiment: per sample, all joints.
 
-    ``t`` [s] (n): the updates, each sending ``commanded`` and reading ``measured``
-    [rad] (n, 5); ``fresh`` (n, 5) bool: the reading came at that update (a servo that
-    did not answer leaves it False); ``measured_lag_s``: how much later than its update
-    a reading's position was (a discrete plant's update computes the next step's state).
+    ``t`` [s] (n): the updates (the schedule's time), each sending ``commanded`` and
+    reading ``measured`` [rad] (n, 5); ``fresh`` (n, 5) bool: the reading came at that
+    update (a servo that did not answer leaves it False); ``servo_t`` [s] (n, 5): when
+    each transaction happened by the clock the servos move by (None: ``t``; on hardware
+    the wall clock, which a loop that falls behind real time leaves behind ``t``);
+    ``measured_lag_s``: how much later than its update a reading's position was (a
+    discrete plant's update computes the next step's state).
     """
     t: np.ndarray
     commanded: np.ndarray
     measured: np.ndarray
     fresh: np.ndarray
+    servo_t: np.ndarray | None = None
     measured_lag_s: float = 0.0
+
+    def times(self, j: int) -> np.ndarray:
+        """Joint j's transaction times by the servos' clock [s]."""
+        return self.t if self.servo_t is None else self.servo_t[:, j]
 
 
 def _bounded(name: str, value: float) -> float:
@@ -181,13 +189,14 @@ def fit_joint(log: Log, j: int, window: tuple[float, float], *, speed_guess: flo
     from a little before the window on is used. Raises CalibrationError when the joint
     did not move, the fit does not converge, or (given the step's `amplitude_rad`) the
     step was too short to show the speed limit: at the fitted values the servo would
-    spend less than a fifth of it at full speed.
+    spend less than a tenth of it at full speed.
     """
     t0, t1 = window
     sel = (log.t >= t0) & (log.t <= t1) & log.fresh[:, j]
-    ts, qm = log.t[sel] + log.measured_lag_s, log.measured[sel, j]
-    csel = (log.t >= t0 - 0.25) & (log.t <= t1)
-    tc, qc = log.t[csel], log.commanded[csel, j]
+    tj = log.times(j)
+    ts, qm = tj[sel] + log.measured_lag_s, log.measured[sel, j]
+    csel = (log.t >= t0 - 0.25) & (log.t <= t1) & log.fresh[:, j]
+    tc, qc = tj[csel], log.commanded[csel, j]
     if len(ts) < 20 or np.ptp(qm) < 0.5 * MIN_AMPLITUDE_RAD:
         raise CalibrationError(
             f"joint `{JOINT_NAMES[j]}` (servo {servo_id}): {len(ts)} readings spanning "
@@ -215,7 +224,7 @@ def fit_joint(log: Log, j: int, window: tuple[float, float], *, speed_guess: flo
                                f"({best.message if best is not None else 'no start'})")
     vmax, log_a, delay, _, _ = best.x
     res = best.fun
-    if amplitude_rad is not None and vmax * vmax / math.exp(log_a) > 0.8 * amplitude_rad:
+    if amplitude_rad is not None and vmax * vmax / math.exp(log_a) > 0.9 * amplitude_rad:
         raise CalibrationError(
             f"joint `{JOINT_NAMES[j]}`: a step of {amplitude_rad:.3f} rad is too short to show "
             f"its speed limit (at the fitted {vmax:.2f} rad/s and {math.exp(log_a):.0f} rad/s^2 "

@@ -11,9 +11,12 @@ fresh readings only: the status's ``measured_time_s``) is logged and fitted;
 :func:`write_identified_robot` writes the robot YAML with the values and
 their provenance.
 
-On hardware the loop runs in real time; a ``clock`` with ``follow(simulator)``
-(an emulator's SteppedClock) instead makes emulated servos move in simulation
-time, so that what they report does not depend on how busy the machine is.
+On hardware the loop runs in real time and each reading is timed by the wall
+clock (when its reply came), so a loop that falls behind real time on a busy
+PC stretches the moves but does not bend the fit; a ``clock`` with
+``follow(simulator)`` (an emulator's SteppedClock) instead makes emulated
+servos move in simulation time, so that what they report does not depend on
+how busy the machine is.
 """
 
 from __future__ import annotations
@@ -114,6 +117,10 @@ def run_identification(scenario: Scenario, *, joints=None, amplitude_rad: float 
     n = int(math.ceil(exp.duration_s / period)) + 1
     t = np.arange(n) * period
     cmd, meas, fresh = np.zeros((n, 5)), np.zeros((n, 5)), np.ones((n, 5), dtype=bool)
+    # Servos on the wall clock (the real ones, an emulator in another process): each
+    # transaction's time is its good reply's (ServoHealth.last_good_s, perf_counter).
+    wall_clock = hardware and clock is None
+    servo_t = np.zeros((n, 5)) if wall_clock else None
     wall = time.perf_counter()
     try:
         simulator.Initialize()
@@ -125,11 +132,14 @@ def run_identification(scenario: Scenario, *, joints=None, amplitude_rad: float 
                 raise ServoTimeoutError(f"identification stopped at {t[k]:.2f} s: {status.last_error}")
             if status.measured_time_s is not None:
                 fresh[k] = np.asarray(status.measured_time_s) >= t[k] - 1e-9
+            if wall_clock:
+                servo_t[k] = [h.last_good_s - wall for h in status.health]
     finally:
         station.close()
     run_s = time.perf_counter() - wall
     # A discrete plant's state after its update at t[k] is the arm at t[k] + period.
-    data = Log(t, cmd, meas, fresh, measured_lag_s=0.0 if hardware else period)
+    data = Log(t, cmd, meas, fresh, servo_t=servo_t,
+               measured_lag_s=0.0 if hardware else period)
     ids = list(scenario.servos.ids) if hardware else None
     wall = time.perf_counter()
     fits = fit_experiment(exp, data, robot, ids)
