@@ -123,7 +123,10 @@ class EmulatedServo:
     def advance(self, now: float) -> None:
         """Move for the time since the last call, acting on each command when it is due."""
         if math.isnan(self._t) or now <= self._t:
-            self._t = now if math.isnan(self._t) else self._t
+            # the first call, or a clock started again (a new simulation): carry on from now
+            back = 0.0 if math.isnan(self._t) else now - self._t
+            self._pending = collections.deque((due + back, q) for due, q in self._pending)
+            self._t = now
             return
         if self.free:
             self._t = now
