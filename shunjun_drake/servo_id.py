@@ -18,6 +18,7 @@ are refused by :func:`plan_experiment`, before anything moves.
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass, field
 
@@ -34,6 +35,8 @@ from shunjun_drake.robot import (
     ServoIdentification,
 )
 from shunjun_drake.servo_model import response
+
+log = logging.getLogger(__name__)
 
 #: Distance kept from each joint limit [rad].
 LIMIT_MARGIN_RAD = 0.05
@@ -261,6 +264,11 @@ def identified_robot(robot: RobotParams, fits: list[JointServoFit],
         j = JOINT_NAMES.index(f.joint)
         v[j] = min(max(f.speed_rad_s, spec_v.lo), spec_v.hi)
         a[j] = min(max(f.acceleration_rad_s2, spec_a.lo), spec_a.hi)
+        if a[j] != f.acceleration_rad_s2 or v[j] != f.speed_rad_s:
+            log.warning("joint `%s`: the identified %.3g rad/s and %.3g rad/s^2 are kept within "
+                        "the robot's bounds as %.3g rad/s and %.3g rad/s^2 (the provenance "
+                        "keeps what was found)", f.joint, f.speed_rad_s,
+                        f.acceleration_rad_s2, v[j], a[j])
         d[j] = f.delay_s
     provenance.joints = list(fits)
     return robot.replace(velocity_limit_rad_s=v, acceleration_limit_rad_s2=a, servo_delay_s=d,

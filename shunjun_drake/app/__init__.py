@@ -1,1 +1,2 @@
-"""Whole-robot programs: the demo match, the closed-loop bout, the real-robot run, calibration collection, servo identification."""
+"""Whole-robot programs: the demo match, the closed-loop bout, the real-robot run, calibration
+collection, servo identification."""
