@@ -1,7 +1,8 @@
 # The real Shunjun: five KONDO ICS servos on the Dual USB adapter (HS).
 # The shipped scenario `real`, the default of `shunjun run` (or --port / --baud);
-# the same file runs against the emulator: start `shunjun servo emulate` and
-# pass the pty it prints with --port. Load with shunjun_drake.station.load_scenario("real").
+# the same servos run against the emulator: start `shunjun servo emulate` and
+# pass the pty it prints with --port (with a RealSense connected, or the camera's
+# `playback` set to a recording). Load with shunjun_drake.station.load_scenario("real").
 random_seed: 0
 robot: nominal
 calibration: ""
@@ -41,7 +42,16 @@ servos: !IcsServos
   min_rate_fraction: 0.8
   soft_start_ramp_s: 1.0
   velocity_filter_s: 0.02
-camera: !NoCamera {}
+# An Intel RealSense (the `realsense` extra): serial "" is the first one connected
+# (`rs-enumerate-devices` lists them). D4xx modes: depth and colour 424x240 at 30 Hz.
+# `playback: FILE.db3` plays a recording through the same code instead (make one with
+# `shunjun perceive record-realsense`); `camera: !NoCamera {}` runs without a camera.
+camera: !RealSenseCamera
+  serial: ""
+  width: 424
+  height: 240
+  fps: 30
+  playback: ""
 opponent:
   distance_m: 0.50
   lateral_m: 0.0

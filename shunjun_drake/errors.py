@@ -52,3 +52,11 @@ class ServoPortError(ShunjunError, OSError):
 
 class ServoValueError(ShunjunError, ValueError):
     """A servo ID, parameter, position or EEPROM value is outside what the ICS protocol allows."""
+
+
+class CameraDeviceError(ShunjunError, OSError):
+    """An RGB-D camera (or its recording) cannot be found, opened or read."""
+
+
+class MissingExtraError(ShunjunError, ImportError):
+    """An optional extra (a hardware SDK) that the configuration needs is not installed."""

@@ -226,7 +226,8 @@ def test_station_real_matches_sim_ports(emu):
     import pathlib
     real_yaml = pathlib.Path(__file__).resolve().parent.parent / "diagrams" / "real.yaml"
     real = station.load_scenario(real_yaml, overrides=f"servos: !IcsServos {{port: {emu.port}, "
-                                                      f"timeout_s: {MARGIN_S}}}")
+                                                      f"timeout_s: {MARGIN_S}}}\n"
+                                                      f"camera: !NoCamera {{}}")
     assert isinstance(real.servos, IcsServos) and real.servos.port == emu.port
     sim_scn = station.load_scenario(real_yaml.parent / "sim.yaml")
     d_real = station.make_station(real)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
+from shunjun_drake.camera.config import NoCamera
 from shunjun_drake.errors import ConfigError, ModelFileError
 from shunjun_drake.ics.emulator import IcsEmulator
 from shunjun_drake.resources import diagrams_dir
@@ -130,6 +131,7 @@ def test_station_hands_out_its_plant_models_and_robots():
 def test_hardware_plant_context_mirrors_the_measured_positions():
     with IcsEmulator() as emu:
         scenario = load_scenario("real")
+        scenario.camera = NoCamera()  # no RealSense connected here
         scenario.servos = dataclasses.replace(scenario.servos, port=emu.port,
                                               soft_start_ramp_s=0.0)
         station = make_station(scenario)

@@ -228,6 +228,7 @@ def collect_samples(scenario_path: str, output: str, *, n: int = 50, resume: boo
     poses = generate_poses(n, robot=robot, params=model, rng=np.random.default_rng(seed),
                            workspace=Workspace(max_forward_m=front_A)).q
     header = SamplesHeader(robot=robot.name, camera=type(scenario.camera).__name__,
+                           camera_serial=rig.station.camera_serial(),
                            note=f"scenario {scenario_path}; seed {seed}")
     report = progress or (lambda i, k, msg: log.info("[%d/%d] %s", i, k, msg))
     x_model = model.to_vector()

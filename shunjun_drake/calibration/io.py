@@ -15,12 +15,18 @@ fails the check and is refused; after a deliberate edit,
 checks the content as a load does and writes it back signed. Version-1 files
 (no checksum, so a cut-short one cannot be told from a whole one) are refused;
 ``sign`` upgrades one that is complete, on its owner's word.
+
+A calibration holds for one camera: ``camera_serial`` records the camera the
+samples were measured with (its serial; ``"sim"`` for the simulated camera),
+and :func:`check_camera` refuses it for another. A file written before it was
+recorded loads with ``camera_serial: ""`` (unknown), accepted with a warning.
 """
 
 
 import dataclasses
 import datetime
 import hashlib
+import logging
 import os
 import re
 from dataclasses import dataclass, field
@@ -32,10 +38,13 @@ from pydrake.common.yaml import yaml_dump_typed
 from shunjun_drake import __version__
 from shunjun_drake.atomic import write_text
 from shunjun_drake.calibration.model import PARAMETER_NAMES, ModelParameters
+from shunjun_drake.calibration.samples import read_samples
 from shunjun_drake.calibration.solver import ROBUST_LOSSES, SOLVERS
 from shunjun_drake.config import YamlText, check, load_yaml, parse_yaml, read_text, spec
 from shunjun_drake.errors import CalibrationError, ConfigError, ModelFileError
 from shunjun_drake.robot import NUM_JOINTS, PER_JOINT, RobotParams
+
+log = logging.getLogger(__name__)
 
 SCHEMA_VERSION = 2
 #: The key of the file's last line, the SHA-256 of the rest of the file.
@@ -93,6 +102,8 @@ class Calibration:
 
     schema_version: int = SCHEMA_VERSION
     robot_name: str = field(default="", metadata=spec(nonempty=True))  # RobotParams.name it calibrates
+    # The camera it holds for: its serial ("sim" for the simulated camera; "" unknown).
+    camera_serial: str = ""
     num_joints: int = NUM_JOINTS
     rotation_vector_rad: list[float] = field(default_factory=lambda: [0.0] * 3,
                                              metadata=spec(-2 * np.pi, 2 * np.pi, "rad", n=3))
@@ -188,8 +199,12 @@ def file_sha256(path: str | os.PathLike) -> str:
 
 
 def calibration_from_result(result, robot: RobotParams, *, samples_file: str | os.PathLike = "",
-                            date: str | None = None) -> Calibration:
-    """A Calibration (with provenance) from a CalibrationResult for `robot`."""
+                            date: str | None = None,
+                            camera_serial: str | None = None) -> Calibration:
+    """A Calibration (with provenance) from a CalibrationResult for `robot`; the camera
+    is `camera_serial`, by default the samples file's."""
+    if camera_serial is None:
+        camera_serial = read_samples(samples_file)[0].camera_serial if samples_file else ""
     p = result.params
     prov = CalibrationProvenance(
         samples_file=str(samples_file),
@@ -203,7 +218,7 @@ def calibration_from_result(result, robot: RobotParams, *, samples_file: str | o
         holdout_rms_m=-1.0 if result.holdout_rms_m is None else result.holdout_rms_m,
         condition_number=float(result.condition_number), warnings=list(result.warnings))
     return Calibration(
-        robot_name=robot.name, rotation_vector_rad=p.rotation_vector.tolist(),
+        robot_name=robot.name, camera_serial=camera_serial, rotation_vector_rad=p.rotation_vector.tolist(),
         translation_m=p.translation_m.tolist(), scale_y=p.scale_y, scale_z=p.scale_z,
         upper_arm_m=float(p.lengths3_m[0]), lower_arm_m=float(p.lengths3_m[1]),
         wrist_to_tip_m=float(p.lengths3_m[2]), joint_offsets_rad=p.offsets5_rad.tolist(),
@@ -257,6 +272,8 @@ def _load_checked(text: str, path: Path) -> Calibration:
         said = "no schema_version" if version is None else f"schema_version {version!r}"
         raise CalibrationError(f"{path}: {said}, not {SCHEMA_VERSION}, which this version "
                                f"reads; re-run `shunjun calibrate solve`")
+    if isinstance(plain, dict) and "camera_serial" not in plain:  # written before it was kept
+        doc = YamlText(doc.text.rstrip("\n") + '\ncamera_serial: ""\n', doc.name)
     return load_yaml(Calibration, doc, complete=True, fix=_FIX)
 
 
@@ -329,3 +346,23 @@ def apply_calibration(robot: RobotParams, calib: Calibration) -> RobotParams:
     except ConfigError as e:
         raise CalibrationError(f"the calibrated robot is out of range ({e}); the calibration "
                                f"is not plausible for {robot.name!r}") from e
+
+
+def check_camera(calib: Calibration, serial: str, source: str = "calibration") -> None:
+    """Refuse a calibration made with another camera than `serial` ("" = unknown camera).
+
+    Raises:
+        CalibrationError: both cameras are known and they differ.
+    """
+    if not serial:
+        return
+    if not calib.camera_serial:
+        log.warning("%s records no camera (written before calibrations did); accepting it for "
+                    "camera %r; solve it again to record the camera", source, serial)
+        return
+    if calib.camera_serial != serial:
+        raise CalibrationError(
+            f"{source} was made with camera {calib.camera_serial!r}, and this station's camera "
+            f"is {serial!r}: a calibration holds for the camera it was measured with; "
+            f"calibrate this camera (`shunjun calibrate collect` then `solve`) or use its "
+            f"calibration")

@@ -58,7 +58,9 @@ class SamplesHeader:
 
     # RobotParams.name the samples were taken with
     robot: str = field(metadata=spec(nonempty=True))
-    camera: str = "camera"       # camera name / serial
+    camera: str = "camera"       # camera backend's name
+    # The camera's identity (its serial; "sim" for the simulated camera; "" unknown).
+    camera_serial: str = ""
     format: str = SAMPLES_FORMAT
     version: int = SAMPLES_VERSION
     num_joints: int = NUM_JOINTS
@@ -112,7 +114,11 @@ class SamplesWriter:
             if not resume:
                 raise ConfigError(f"samples file {self.path} exists; pass --resume to continue "
                                   f"it or choose another path")
-            _, self.existing = read_samples(self.path, robot=header.robot)
+            old, self.existing = read_samples(self.path, robot=header.robot)
+            if old.camera_serial and header.camera_serial != old.camera_serial:
+                raise CalibrationError(
+                    f"samples file {self.path} was taken with camera {old.camera_serial!r}, "
+                    f"not {header.camera_serial!r}; collect into a new file for this camera")
             _drop_partial_line(self.path)
             self._file = open(self.path, "a", encoding="utf-8")
         else:

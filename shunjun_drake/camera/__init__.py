@@ -1,10 +1,21 @@
-"""CameraSource: the ToF RGB-D camera, simulated with Drake's renderer or replayed from recordings."""
+"""CameraSource: the RGB-D camera, simulated with Drake's renderer, replayed from recordings,
+or a device (RealSense)."""
 
 from shunjun_drake.camera.config import (  # noqa: F401
+    SIM_SERIAL,
     Distractor,
     NoCamera,
+    RealSenseCamera,
     ReplayCamera,
     SimCamera,
+)
+from shunjun_drake.camera.device import (  # noqa: F401
+    CAMERA_STATES,
+    CameraLost,
+    CameraStatus,
+    DeviceCamera,
+    DeviceFrame,
+    DeviceInfo,
 )
 from shunjun_drake.camera.distractors import add_distractors  # noqa: F401
 from shunjun_drake.camera.frames import (  # noqa: F401
@@ -16,6 +27,8 @@ from shunjun_drake.camera.frames import (  # noqa: F401
     empty_frame,
     organized_cloud,
 )
+from shunjun_drake.camera.framesource import CAMERA_PORTS, FrameSource  # noqa: F401
+from shunjun_drake.camera.realsense import RealSenseBackend  # noqa: F401
 from shunjun_drake.camera.recording import (  # noqa: F401
     FORMAT_NAME,
     FORMAT_VERSION,
@@ -25,7 +38,6 @@ from shunjun_drake.camera.recording import (  # noqa: F401
     load_recording,
 )
 from shunjun_drake.camera.sources import (  # noqa: F401
-    CAMERA_PORTS,
     RENDERER_NAME,
     CameraSource,
     ReplayFrames,

@@ -5,6 +5,8 @@ Pick one in a scenario file::
     camera: !NoCamera {}
     camera: !SimCamera {rate_hz: 30.0}
     camera: !ReplayCamera {folder: recordings/sim_3frames}
+    camera: !RealSenseCamera {serial: "", width: 424, height: 240, fps: 30}
+    camera: !RealSenseCamera {playback: recording.db3}
 
 Every backend exports the same ports (camera/sources.py documents them).
 """
@@ -13,6 +15,9 @@ Every backend exports the same ports (camera/sources.py documents them).
 from dataclasses import dataclass, field
 
 from shunjun_drake.config import check, spec
+
+#: The identity (serial) of the simulated camera, which calibrations record.
+SIM_SERIAL = "sim"
 
 
 @dataclass
@@ -122,3 +127,50 @@ class ReplayCamera:
     folder: str = ""
     # Loop at the end of the recording (else the last frame is held).
     loop: bool = True
+
+
+@dataclass
+class RealSenseCamera:
+    """An Intel RealSense RGB-D camera through pyrealsense2 (the `realsense` extra).
+
+    The depth stream (z16) and the colour stream (rgb8) are opened at the sizes
+    and rate asked for; the colour is registered to the depth grid
+    (``rs.align``), and the intrinsics are the device's own, read from the
+    stream profiles (camera/realsense.py). ``playback`` plays a recording
+    (``.db3``, or a ``.bag`` of older SDKs) through the same pipeline instead,
+    as fast as the diagram reads it (one frame per camera period of diagram
+    time): the recording's own streams are used, and ``serial``, when set,
+    must be the recorded camera's.
+
+    The D4xx family streams depth at 424x240 (its smallest 16:9 mode) and
+    colour at 424x240 too; 320x240 is a recording of the simulated camera.
+    """
+    # Serial number of the camera ("" = the first one found; `rs-enumerate-devices` lists them).
+    serial: str = ""
+    # Depth image size [px] and frame rate [Hz] (one of the camera's modes).
+    width: int = field(default=424, metadata=spec(8, 4096, "px"))
+    height: int = field(default=240, metadata=spec(8, 4096, "px"))
+    fps: int = field(default=30, metadata=spec(1, 300, "Hz"))
+    # Colour image size [px] (0 = the depth size).
+    color_width: int = field(default=0, metadata=spec(0, 8192, "px"))
+    color_height: int = field(default=0, metadata=spec(0, 8192, "px"))
+    # A recording to play instead of a live camera ("" = live).
+    playback: str = ""
+    # Play the recording again from its start when it ends (else the camera is lost there).
+    loop: bool = False
+    # No new frame for this long makes the camera stale (the robot holds) [s] ...
+    stale_after_s: float = field(default=0.2, metadata=spec(0.001, 60, "s"))
+    # ... and for this long lost [s] (also at once when the recording ends or the SDK fails).
+    lost_after_s: float = field(default=1.0, metadata=spec(0.001, 600, "s"))
+    # Wait for the first frame when opening [s] (a RealSense needs about a second).
+    start_timeout_s: float = field(default=5.0, metadata=spec(0.01, 60, "s"))
+
+    def cross_checks(self):
+        if self.stale_after_s > self.lost_after_s:
+            yield "lost_after_s", f"expected at least stale_after_s = {self.stale_after_s} s"
+        if (self.color_width == 0) != (self.color_height == 0):
+            yield "color_height", "expected both colour sizes 0 (the depth size) or both set"
+
+    def validate(self, source: str = "camera") -> "RealSenseCamera":
+        """Range checks beyond the YAML types; raises ConfigError naming the field."""
+        return check(self, source, fix="Fix it in the scenario's `camera: !RealSenseCamera` block.")

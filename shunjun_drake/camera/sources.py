@@ -1,4 +1,4 @@
-"""CameraSource: a DS325-like ToF RGB-D camera, simulated (Drake's renderer) or replayed.
+"""CameraSource: the RGB-D camera, simulated (Drake's renderer), replayed, or a device.
 
 Backends (``scenario.camera``, camera/config.py):
 
@@ -10,6 +10,9 @@ Backends (``scenario.camera``, camera/config.py):
   ``FrameRecorder`` / ``RecordingWriter`` (camera/recording.py has the folder
   format), from any backend, including a real camera whose driver writes the
   same files.
+* ``!RealSenseCamera {...}`` reads an Intel RealSense camera, or plays a
+  RealSense recording through the same code (camera/device.py,
+  camera/realsense.py); it adds the ``camera_status`` port (CameraStatus).
 
 Ports (the same for every backend; all sampled at the camera rate, held in
 state, so no output depends directly on an input):
@@ -41,17 +44,14 @@ from pydrake.geometry import (
     RenderEngineVtkParams,
 )
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus, LeafSystem
-from pydrake.systems.sensors import ImageDepth32F, ImageGrey8U, ImageRgba8U, RgbdSensor
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U, RgbdSensor
 
-from shunjun_drake.camera.config import ReplayCamera, SimCamera
-from shunjun_drake.camera.frames import (
-    CameraFrame,
-    Intrinsics,
-    color_intrinsics,
-    depth_intrinsics,
-    empty_frame,
-)
+from shunjun_drake.camera.config import SIM_SERIAL, RealSenseCamera, ReplayCamera, SimCamera
+from shunjun_drake.camera.device import DeviceCamera
+from shunjun_drake.camera.frames import CameraFrame, color_intrinsics, depth_intrinsics
+from shunjun_drake.camera.framesource import CAMERA_PORTS, FrameSource
+from shunjun_drake.camera.realsense import RealSenseBackend
 from shunjun_drake.camera.recording import Recording, load_recording
 from shunjun_drake.camera.tof import tof_measurement
 from shunjun_drake.errors import ConfigError
@@ -59,82 +59,9 @@ from shunjun_drake.errors import ConfigError
 log = logging.getLogger(__name__)
 
 RENDERER_NAME = "shunjun_vtk"
-#: The output ports of every frame source and of CameraSource.
-CAMERA_PORTS = ("color_image", "depth_image", "confidence_image", "point_cloud_C", "camera_frame")
 
 
-class _FrameSource(LeafSystem):
-    """Base: holds a CameraFrame in abstract state, updated at the camera rate.
-
-    Subclasses implement ``_make_frame(context) -> CameraFrame``.
-    """
-
-    def __init__(self, *, depth: Intrinsics, color: Intrinsics, rate_hz: float):
-        super().__init__()
-        self._depth, self._color = depth, color
-        self._frame_index = self.DeclareAbstractState(
-            AbstractValue.Make(empty_frame(depth, color)))
-        period = 1.0 / rate_hz
-        self.DeclareInitializationUnrestrictedUpdateEvent(self._update)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
-        state = {self.abstract_state_ticket(self._frame_index)}
-        self.DeclareAbstractOutputPort(
-            "color_image", lambda: AbstractValue.Make(ImageRgba8U(color.width, color.height)),
-            self._calc_color, prerequisites_of_calc=state)
-        self.DeclareAbstractOutputPort(
-            "depth_image", lambda: AbstractValue.Make(ImageDepth32F(depth.width, depth.height)),
-            self._calc_depth, prerequisites_of_calc=state)
-        self.DeclareAbstractOutputPort(
-            "confidence_image",
-            lambda: AbstractValue.Make(ImageGrey8U(depth.width, depth.height)),
-            self._calc_confidence, prerequisites_of_calc=state)
-        self.DeclareAbstractOutputPort(
-            "point_cloud_C",
-            lambda: AbstractValue.Make(np.zeros((depth.height, depth.width, 6), np.float32)),
-            self._calc_cloud, prerequisites_of_calc=state)
-        self.DeclareStateOutputPort("camera_frame", self._frame_index)
-
-    @property
-    def depth_intrinsics(self) -> Intrinsics:
-        return self._depth
-
-    @property
-    def color_intrinsics(self) -> Intrinsics:
-        return self._color
-
-    def _frame(self, context) -> CameraFrame:
-        return context.get_abstract_state(self._frame_index).get_value()
-
-    def _update(self, context, state):
-        try:
-            frame = self._make_frame(context)
-        except Exception as e:  # never let a bad frame stop the diagram
-            log.error("camera frame at t=%.3f s failed, keeping the last one: %s",
-                      context.get_time(), e)
-            return EventStatus.DidNothing()
-        state.get_mutable_abstract_state(self._frame_index).set_value(frame)
-        return EventStatus.Succeeded()
-
-    def _calc_color(self, context, output):
-        f = self._frame(context)
-        img = output.get_mutable_value()
-        a = img.mutable_data
-        a[..., :3] = f.color
-        a[..., 3] = 255
-
-    def _calc_depth(self, context, output):
-        output.get_mutable_value().mutable_data[..., 0] = self._frame(context).depth_m
-
-    def _calc_confidence(self, context, output):
-        c = self._frame(context).confidence
-        output.get_mutable_value().mutable_data[..., 0] = np.clip(
-            np.rint(c * 255), 0, 255).astype(np.uint8)
-
-    def _calc_cloud(self, context, output):
-        output.set_value(self._frame(context).point_cloud_C)
-
-
-class SimToFCamera(_FrameSource):
+class SimToFCamera(FrameSource):
     """The ToF noise model on rendered images, sampled at the camera rate.
 
     .. pydrake_system::
@@ -185,7 +112,7 @@ class SimToFCamera(_FrameSource):
         return CameraFrame(t, np.array(color, np.uint8), creg_noisy, depth_m, conf, cloud)
 
 
-class ReplayFrames(_FrameSource):
+class ReplayFrames(FrameSource):
     """Frames from a recording folder, by time stamp (camera/recording.py: the format).
 
     .. pydrake_system::
@@ -243,7 +170,7 @@ def ensure_renderer(scene_graph) -> None:
 
 
 class CameraSource(Diagram):
-    """The scenario's camera: a SimCamera (rendered + ToF model) or a ReplayCamera.
+    """The scenario's camera: a SimCamera (rendered + ToF model), a ReplayCamera or a device.
 
     .. pydrake_system::
 
@@ -256,16 +183,17 @@ class CameraSource(Diagram):
         - confidence_image
         - point_cloud_C
         - camera_frame
+        - camera_status (devices only)
 
     Args:
-        config: SimCamera or ReplayCamera.
+        config: SimCamera, ReplayCamera or RealSenseCamera.
         scene_graph: the SceneGraph to render (SimCamera; gets a VTK renderer).
         X_WC: the camera's optical frame in the world (SimCamera).
         scale: the per-axis scale error of measured points (SimCamera).
         random_seed: seed of the noise (SimCamera).
     """
 
-    def __init__(self, config: SimCamera | ReplayCamera, *, scene_graph=None,
+    def __init__(self, config: SimCamera | ReplayCamera | RealSenseCamera, *, scene_graph=None,
                  X_WC: RigidTransform | None = None, scale=(1.0, 1.0, 1.0),
                  random_seed: int = 0):
         super().__init__()
@@ -293,17 +221,36 @@ class CameraSource(Diagram):
             source = tof
         elif isinstance(config, ReplayCamera):
             source = builder.AddNamedSystem("replay", ReplayFrames(config))
+        elif isinstance(config, RealSenseCamera):
+            config.validate()
+            source = builder.AddNamedSystem("device", DeviceCamera(
+                RealSenseBackend(config), stale_after_s=config.stale_after_s,
+                lost_after_s=config.lost_after_s,
+                poll_rate_hz=None if config.playback else 2.0 * config.fps))
         else:
             raise ConfigError(f"camera backend {type(config).__name__} has no CameraSource; "
-                              f"use !SimCamera or !ReplayCamera")
+                              f"use !SimCamera, !ReplayCamera or !RealSenseCamera")
         for name in CAMERA_PORTS:
             builder.ExportOutput(source.GetOutputPort(name), name)
+        self._device = source if isinstance(source, DeviceCamera) else None
+        if self._device is not None:
+            builder.ExportOutput(source.GetOutputPort("camera_status"), "camera_status")
+        #: The camera's identity, which a calibration records: SIM_SERIAL for the
+        #: simulation, the device's serial, "" when unknown (a replay folder).
+        self.serial = (SIM_SERIAL if isinstance(config, SimCamera) else
+                       self._device.serial if self._device is not None else "")
         self.depth_intrinsics = source.depth_intrinsics
         self.color_intrinsics = source.color_intrinsics
         self.scale = np.asarray(getattr(source, "scale", scale), float)
-        self.rate_hz = float(config.rate_hz) if isinstance(config, SimCamera) else (
-            source.recording.rate_hz)
+        self.rate_hz = (float(config.rate_hz) if isinstance(config, SimCamera) else
+                        source.recording.rate_hz if isinstance(config, ReplayCamera) else
+                        source.rate_hz)
         builder.BuildInto(self)
+
+    def close(self) -> None:
+        """Stop a device camera (nothing to do for the others)."""
+        if self._device is not None:
+            self._device.close()
 
 
 def ideal_depth(diagram: Diagram, camera: CameraSource, context) -> np.ndarray | None:

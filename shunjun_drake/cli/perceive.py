@@ -2,7 +2,9 @@
 
     shunjun perceive snapshot [--scenario sim] -o out.png [--html PATH] [--meshcat]
     shunjun perceive record [--scenario sim] -o FOLDER [-n 30]
+    shunjun perceive record-realsense [--scenario sim_camera] OUT.db3 [--frames 30] [--force]
     shunjun perceive snapshot --scenario replay --folder FOLDER -o out.png
+    shunjun perceive snapshot --scenario real --playback OUT.db3 -o out.png
 
 A scenario with ``camera: !NoCamera {}`` (the shipped `sim`) gets the default
 ``!SimCamera {}``. The detector removes our own arm with the controller's
@@ -11,6 +13,7 @@ robot model at the scenario's initial posture and the configured camera pose.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 from pathlib import Path
@@ -25,9 +28,9 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from shunjun_drake.atomic import atomic_path
-from shunjun_drake.camera.config import NoCamera, ReplayCamera, SimCamera
-from shunjun_drake.camera.frames import color_intrinsics
-from shunjun_drake.camera.recording import FrameRecorder, RecordingWriter, load_recording
+from shunjun_drake.camera.config import SIM_SERIAL, NoCamera, RealSenseCamera, ReplayCamera, SimCamera
+from shunjun_drake.camera.recording import FrameRecorder, RecordingWriter
+from shunjun_drake.camera.rs_record import RealSenseRecorder
 from shunjun_drake.cli.options import (
     SCENARIO,
     CommaList,
@@ -55,6 +58,7 @@ KIND_RADIUS_M = {"men": MEN_RADIUS_M, "kote": KOTE_RADIUS_M, "do": DO_RADIUS_M,
                  "marker": MARKER_RADIUS_M}
 OTHER_RADIUS_M = 0.03
 REPLAY_FOLDER = InputFolder("replay folder", "record one with `shunjun perceive record -o FOLDER`")
+PLAYBACK = InputFile("RealSense recording", "record one with `shunjun perceive record-realsense FILE`")
 
 
 def add_subparser(subparsers, name: str = "perceive", help: str = "") -> None:
@@ -64,8 +68,12 @@ def add_subparser(subparsers, name: str = "perceive", help: str = "") -> None:
     def common(s):
         s.add_argument("--scenario", type=SCENARIO, default="sim",
                        help="scenario: a YAML path or a shipped name (default: sim)")
-        s.add_argument("--folder", type=REPLAY_FOLDER,
-                       help="replay folder (overrides the scenario's camera)")
+        camera = s.add_mutually_exclusive_group()
+        camera.add_argument("--folder", type=REPLAY_FOLDER,
+                            help="replay folder (overrides the scenario's camera)")
+        camera.add_argument("--playback", type=PLAYBACK,
+                            help="RealSense recording (.db3) played by the device camera "
+                                 "(overrides the scenario's camera)")
 
     s = sub.add_parser("snapshot", help="one frame with the detections drawn on it")
     common(s)
@@ -87,15 +95,28 @@ def add_subparser(subparsers, name: str = "perceive", help: str = "") -> None:
                    help="folder to write (created; it must not hold frames)")
     r.add_argument("-n", type=Number(int, 1), default=30, help="number of frames")
     r.set_defaults(func=_record)
+
+    rr = sub.add_parser("record-realsense",
+                        help="save camera frames as a RealSense recording (.db3, pyrealsense2)")
+    common(rr)
+    rr.add_argument("output", type=OutputFile(), help="recording to write (must end in .db3)")
+    rr.add_argument("--frames", "-n", type=Number(int, 1), default=30, help="number of frames")
+    add_force(rr, "the recording")
+    rr.set_defaults(func=_record_realsense)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
 # --------------------------------------------------------------------------
-def load_camera_scenario(path: str, folder: str | None = None):
-    """The scenario with a camera: SimCamera when it has none; ReplayCamera(folder) if given."""
+def load_camera_scenario(path: str, folder: str | None = None, playback: str | None = None):
+    """The scenario with a camera: SimCamera when it has none; ReplayCamera(folder) or the
+    RealSense camera playing `playback` if given."""
     scenario = load_scenario(path)
     if folder:
         scenario.camera = ReplayCamera(folder=str(folder))
+    elif playback:
+        base = scenario.camera if isinstance(scenario.camera, RealSenseCamera) else (
+            RealSenseCamera())
+        scenario.camera = dataclasses.replace(base, playback=str(playback))
     elif isinstance(scenario.camera, NoCamera):
         scenario.camera = SimCamera()
     return scenario
@@ -110,15 +131,19 @@ def _detector_config(args):
 
 
 def take_snapshot(scenario, config=None):
-    """(frame, targets, X_WC) of the scenario's camera at t = 0 (or the first replay frame)."""
-    diagram, _ = make_camera_scene(scenario)
-    context = diagram.CreateDefaultContext()
-    Simulator(diagram, context).Initialize()
-    frame = diagram.GetOutputPort("camera_frame").Eval(context)
-    X_WC = diagram.GetOutputPort("X_WC").Eval(context)
+    """(frame, targets, X_WC, colour intrinsics) of the scenario's camera at t = 0 (the
+    first replayed or device frame)."""
+    diagram, camera = make_camera_scene(scenario)
+    try:
+        context = diagram.CreateDefaultContext()
+        Simulator(diagram, context).Initialize()
+        frame = diagram.GetOutputPort("camera_frame").Eval(context)
+        X_WC = diagram.GetOutputPort("X_WC").Eval(context)
+    finally:
+        camera.close()
     targets = detect_targets(frame.point_cloud_C, config, robot=controller_robot(scenario),
                              q=scenario.initial_position_rad, X_AC=scenario.camera_pose.X_AC())
-    return frame, targets, X_WC
+    return frame, targets, X_WC, camera.color_intrinsics
 
 
 def draw_snapshot(frame, targets, path, *, color_intrinsics, title: str = "") -> Path:
@@ -166,13 +191,9 @@ def show_in_meshcat(meshcat, frame, targets, X_WC, *, prefix: str = "perception"
 
 
 def _snapshot(args) -> int:
-    scenario = load_camera_scenario(args.scenario, args.folder)
+    scenario = load_camera_scenario(args.scenario, args.folder, args.playback)
     cfg = _detector_config(args)
-    frame, targets, X_WC = take_snapshot(scenario, cfg)
-    if isinstance(scenario.camera, ReplayCamera):
-        K = load_recording(scenario.camera.folder).color_intrinsics
-    else:
-        K = color_intrinsics(scenario.camera)
+    frame, targets, X_WC, K = take_snapshot(scenario, cfg)
     out = draw_snapshot(frame, targets, args.output, color_intrinsics=K,
                         title=f"{args.scenario}: " + ", ".join(t.kind for t in targets))
     for t in targets:
@@ -215,8 +236,41 @@ def record_frames(scenario, folder, n: int) -> int:
 
 
 def _record(args) -> int:
-    scenario = load_camera_scenario(args.scenario, args.folder)
+    scenario = load_camera_scenario(args.scenario, args.folder, args.playback)
     count = record_frames(scenario, args.output, args.n)
+    print(f"wrote {count} frames to {args.output}")
+    return 0
+
+
+def record_realsense(scenario, path, n: int, *, skip=()) -> int:
+    """The scenario's camera for n frames, written as a RealSense recording (camera/rs_record.py).
+
+    Frame k is the camera's frame at k / rate; the frame numbers of the frames
+    whose index is in `skip` are left out before them (as frames a camera
+    dropped). Returns the frames written.
+    """
+    scene, camera = make_camera_scene(scenario)
+    try:
+        context = scene.CreateDefaultContext()
+        sim = Simulator(scene, context)
+        sim.Initialize()
+        port = scene.GetOutputPort("camera_frame")
+        with RealSenseRecorder(path, depth=camera.depth_intrinsics, color=camera.color_intrinsics,
+                               fps=max(1, round(camera.rate_hz)), scale=camera.scale,
+                               serial=camera.serial or SIM_SERIAL) as rec:
+            for k in range(n):
+                # Half a period after the update at k / rate (Drake runs an update due at
+                # the end of an advance at the start of the next one).
+                sim.AdvanceTo((k + 0.5) / camera.rate_hz)
+                rec.write(port.Eval(context), skip=int(k in skip))
+            return rec.count
+    finally:
+        camera.close()
+
+
+def _record_realsense(args) -> int:
+    scenario = load_camera_scenario(args.scenario, args.folder, args.playback)
+    count = record_realsense(scenario, args.output, args.frames)
     print(f"wrote {count} frames to {args.output}")
     return 0
 

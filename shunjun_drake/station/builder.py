@@ -11,7 +11,12 @@ ServoInterface contract:
 * plus ``query_object``, ``body_poses`` and ``plant_state`` of the plant (in
   the real station the plant mirrors the measured positions), ``contacts``
   (HitMonitor events, simulation only) and the camera's ports when a camera is
-  configured.
+  configured (a device camera adds ``camera_status``: whoever drives the arm
+  from the camera holds while it is not ok).
+
+The scenario's calibration must be one of the station's camera
+(calibration/io.py's check_camera): it is refused, before anything moves, on a
+station whose camera has another serial.
 """
 
 import copy
@@ -24,7 +29,8 @@ from pydrake.multibody.tree import PdControllerGains
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
-from shunjun_drake.camera.config import NoCamera
+from shunjun_drake.calibration.io import check_camera, load_calibration
+from shunjun_drake.camera.config import SIM_SERIAL, NoCamera
 from shunjun_drake.hits import HitMonitor
 from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.ics.interface import add_ics_servo_interface
@@ -91,10 +97,21 @@ class Station(Diagram):
         self._plant.SetPositionsAndVelocities(context, self.models.arm, x)
         return context
 
+    def camera_serial(self) -> str:
+        """The identity of the camera the station measures with: the camera's serial
+        (SIM_SERIAL for the simulated one, "" for a replay folder); without a camera,
+        SIM_SERIAL in simulation (the marker's truth through the simulated camera's
+        pose) and "" on hardware."""
+        if self.has_camera():
+            return self.GetSubsystemByName("camera").serial
+        return "" if self.hardware else SIM_SERIAL
+
     def close(self) -> None:
-        """Close the servo bus the station opened (hardware); nothing to do in simulation."""
+        """Close the servo bus (hardware) and stop a device camera the station opened."""
         if self.hardware:
             self.GetSubsystemByName("servo_interface").close()
+        if self.has_camera():
+            self.GetSubsystemByName("camera").close()
 
 
 def _add_sim_servos(builder, plant, models, scenario, true_robot, ctrl_robot):
@@ -192,6 +209,13 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None) -> "Station
                       scenario=scenario, controller_robot=ctrl_robot, plant_robot=plant_robot,
                       hardware=hardware)
     station.set_name("shunjun_station")
+    if scenario.calibration:
+        try:
+            check_camera(load_calibration(scenario.calibration), station.camera_serial(),
+                         f"calibration {scenario.calibration}")
+        except Exception:
+            station.close()
+            raise
     return station
 
 

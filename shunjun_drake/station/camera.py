@@ -26,7 +26,8 @@ def add_camera_source(builder: DiagramBuilder, *, scenario: Scenario, scene_grap
 
     Exports ``color_image``, ``depth_image``, ``confidence_image``,
     ``point_cloud_C``, ``camera_frame`` and ``X_WC`` (AbstractValue
-    RigidTransform: the simulated camera's true pose, ground truth).
+    RigidTransform: the simulated camera's true pose, ground truth); a device
+    camera also ``camera_status`` (camera/device.py's CameraStatus).
     """
     cfg = scenario.camera
     if isinstance(cfg, NoCamera):
@@ -39,7 +40,8 @@ def add_camera_source(builder: DiagramBuilder, *, scenario: Scenario, scene_grap
         random_seed=scenario.random_seed))
     if isinstance(cfg, SimCamera):
         builder.Connect(scene_graph.get_query_output_port(), camera.GetInputPort("query_object"))
-    for name in CAMERA_PORTS:
+    for name in CAMERA_PORTS + (("camera_status",) if camera.HasOutputPort("camera_status")
+                                else ()):
         builder.ExportOutput(camera.GetOutputPort(name), name)
     x_wc = builder.AddNamedSystem("camera_X_WC", ConstantValueSource(
         AbstractValue.Make(RigidTransform(models.X_WC))))

@@ -5,7 +5,8 @@ config.load_yaml, which wraps yaml_load_typed) decides the servo backend (`!SimS
 `!IcsServos {...}`), the camera backend and where the opponent stands. Unknown
 keys, wrong types and out-of-range values (each field's `spec`) are refused
 with the field, the file, line and column named.
-The files a scenario names (robot and calibration YAML, a replay folder) are
+The files a scenario names (robot and calibration YAML, a replay folder, a RealSense
+recording) are
 resolved against the working directory.
 """
 
@@ -14,7 +15,7 @@ import os
 from dataclasses import dataclass, field
 
 from shunjun_drake.calibration.io import apply_calibration, load_calibration
-from shunjun_drake.camera.config import NoCamera, ReplayCamera, SimCamera
+from shunjun_drake.camera.config import NoCamera, RealSenseCamera, ReplayCamera, SimCamera
 from shunjun_drake.config import YamlText, check, load_yaml, spec, yaml_file
 from shunjun_drake.errors import ShunjunError
 from shunjun_drake.ics.config import IcsServos
@@ -71,8 +72,9 @@ class Scenario:
     calibration: str = ""
     # Servo backend: !SimServos {} or !IcsServos {port: ..., baudrate: ...}.
     servos: SimServos | IcsServos = field(default_factory=SimServos)
-    # Camera backend: !NoCamera {}, !SimCamera {...} or !ReplayCamera {folder: ...}.
-    camera: NoCamera | SimCamera | ReplayCamera = field(default_factory=NoCamera)
+    # Camera backend: !NoCamera {}, !SimCamera {...}, !ReplayCamera {folder: ...} or
+    # !RealSenseCamera {serial: ..., playback: ...}.
+    camera: NoCamera | SimCamera | ReplayCamera | RealSenseCamera = field(default_factory=NoCamera)
     # Where the camera is mounted (the simulated camera's true pose).
     camera_pose: CameraPose = field(default_factory=CameraPose)
     # Where the opponent stands.
