@@ -24,6 +24,9 @@ Marker measurement, in order of preference:
   noise -- so collection and calibration can run before perception exists.
   The real station has no such truth: without a camera it refuses
   (ConfigError) before the servos are touched.
+
+A device camera that is stale when the marker is measured skips the pose; one
+that is lost ends the collection (CalibrationError; the samples are kept).
 """
 
 from __future__ import annotations
@@ -137,6 +140,8 @@ class _StationRig:
         self.status = station.GetOutputPort("status")
         self.frame_period_s = (1.0 / station.GetSubsystemByName("camera").rate_hz
                                if self.cloud is not None else 0.0)
+        self.camera_status = (station.GetOutputPort("camera_status")
+                              if station.HasOutputPort("camera_status") else None)
         self.scale_C = np.asarray(scenario.camera_pose.scale, float)
         self.rng = np.random.default_rng(scenario.random_seed)
 
@@ -173,6 +178,13 @@ class _StationRig:
         if self.cloud is not None:
             # A frame taken after the arm settled: wait for the next camera update.
             self._advance(self.frame_period_s + 1e-3)
+            if self.camera_status is not None:  # a device camera: no old picture
+                status = self.camera_status.Eval(self.context)
+                if status.state == "lost":
+                    raise CalibrationError(f"{status.describe()}; the samples so far are kept "
+                                           f"(`--resume` once it is back)")
+                if not status.ok:
+                    return None
             cloud = self.cloud.Eval(self.context)
             if isinstance(cloud, np.ndarray):  # perception's organized (H, W, 6) cloud in C
                 return marker_from_detector(cloud)

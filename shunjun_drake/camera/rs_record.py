@@ -1,12 +1,17 @@
 """RealSenseRecorder: camera frames written as a RealSense recording by the vendor's SDK.
 
 pyrealsense2's ``software_device`` stands in for the camera (a depth sensor
-streaming z16 at 1 mm depth units, a colour sensor streaming rgb8, identity
-extrinsics between them) and its ``recorder`` writes what it streams to a
+streaming z16 at 1 mm depth units, a colour sensor streaming rgb8 on the same
+grid, identity extrinsics between them) and its ``recorder`` writes what it
+streams to a
 ``.db3`` file (the SDK insists on that extension), which
 ``!RealSenseCamera {playback: FILE}`` plays through a normal pipeline. So
 frames rendered by Drake's camera can be fed to the code that reads a real
-camera. Depth is rounded to the depth unit (1 mm) and NaN (no return) becomes
+camera. The colour stream is the frame's colour registered to the depth grid
+(the simulated camera's: its 640x480 colour camera sees a narrower field than
+the depth camera, so registering it would leave the depth image's edges
+uncoloured), so the device camera's ``rs.align`` maps it pixel for pixel.
+Depth is rounded to the depth unit (1 mm) and NaN (no return) becomes
 0, as a RealSense reports it, and so does a pixel the frame's cloud marks
 invalid (the simulated camera's low-confidence pixels: a RealSense drops its
 own); colour is written as it is (lossless).
@@ -33,6 +38,15 @@ DEPTH_UNIT_M = 0.001
 SUFFIX = ".db3"
 
 
+def check_recording_path(path: str | os.PathLike) -> Path:
+    """The path, or ConfigError when it does not end in .db3 (the SDK's recorder needs it)."""
+    path = Path(path)
+    if path.suffix != SUFFIX:
+        raise ConfigError(f"{path}: a RealSense recording must end in {SUFFIX} "
+                          f"(pyrealsense2's recorder insists on it)")
+    return path
+
+
 def scaled_intrinsics(intr: Intrinsics, scale) -> Intrinsics:
     """The intrinsics under which the back-projection of measured depth is the measured cloud."""
     sx, sy, sz = (float(s) for s in scale)
@@ -53,7 +67,7 @@ class RealSenseRecorder:
     Args:
         path: the ``.db3`` file to write (replaced if it exists, once the recording is
             closed without an error: it is written beside it and renamed then).
-        depth, color: the intrinsics of the depth grid and of the colour camera.
+        depth: the intrinsics of the depth grid (and of the registered colour).
         fps: frame rate written into the stream profiles [Hz].
         scale: the camera's per-axis scale error, folded into the intrinsics.
         serial, name: the identity the recording reports.
@@ -63,16 +77,12 @@ class RealSenseRecorder:
         ConfigError: the path does not end in ``.db3``.
     """
 
-    def __init__(self, path: str | os.PathLike, *, depth: Intrinsics, color: Intrinsics,
-                 fps: int, scale=(1.0, 1.0, 1.0), serial: str = SIM_SERIAL,
+    def __init__(self, path: str | os.PathLike, *, depth: Intrinsics, fps: int,
+                 scale=(1.0, 1.0, 1.0), serial: str = SIM_SERIAL,
                  name: str = "shunjun_drake simulated camera"):
         rs = require_pyrealsense2("writing a RealSense recording")
-        self.path = Path(path)
-        if self.path.suffix != SUFFIX:
-            raise ConfigError(f"{self.path}: a RealSense recording must end in {SUFFIX} "
-                              f"(pyrealsense2's recorder insists on it)")
+        self.path = check_recording_path(path)
         self.depth = scaled_intrinsics(depth, scale)
-        self.color = scaled_intrinsics(color, scale)
         self._rs, self._fps = rs, int(fps)
         self._device = rs.software_device()
         self._device.register_info(rs.camera_info.serial_number, serial)
@@ -82,7 +92,7 @@ class RealSenseRecorder:
         self._depth_profile = self._depth_sensor.add_video_stream(
             self._stream(rs.stream.depth, 0, self.depth, rs.format.z16, 2), True)
         self._color_profile = self._color_sensor.add_video_stream(
-            self._stream(rs.stream.color, 1, self.color, rs.format.rgb8, 3), True)
+            self._stream(rs.stream.color, 1, self.depth, rs.format.rgb8, 3), True)
         self._depth_sensor.add_read_only_option(rs.option.depth_units, DEPTH_UNIT_M)
         identity = rs.extrinsics()
         identity.rotation = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
@@ -121,18 +131,18 @@ class RealSenseRecorder:
     def write(self, frame: CameraFrame, *, skip: int = 0) -> int:
         """Record one frame; `skip` frame numbers are left out before it (frames the
         camera dropped). Returns the frame's number (the first is 1)."""
-        d, c = self.depth, self.color
-        if frame.depth_m.shape != (d.height, d.width) or frame.color.shape != (
-                c.height, c.width, 3):
-            raise ConfigError(f"frame of depth {frame.depth_m.shape} and colour "
-                              f"{frame.color.shape} does not fit the recording's "
-                              f"{d.width}x{d.height} depth and {c.width}x{c.height} colour")
+        d = self.depth
+        if frame.depth_m.shape != (d.height, d.width) or frame.color_registered.shape != (
+                d.height, d.width, 3):
+            raise ConfigError(f"frame of depth {frame.depth_m.shape} and registered colour "
+                              f"{frame.color_registered.shape} does not fit the recording's "
+                              f"{d.width}x{d.height} grid")
         self._number += 1 + int(skip)
         time_ms = 1e3 * float(frame.time_s)
         depth_m = np.where(np.isfinite(frame.point_cloud_C[..., 2]), frame.depth_m, np.nan)
         self._depth_sensor.on_video_frame(self._frame(depth_to_z16(depth_m), 2,
                                                       self._depth_profile, time_ms, self._number))
-        self._color_sensor.on_video_frame(self._frame(np.asarray(frame.color, np.uint8), 3,
+        self._color_sensor.on_video_frame(self._frame(np.asarray(frame.color_registered, np.uint8), 3,
                                                       self._color_profile, time_ms, self._number))
         self.count += 1
         return self._number

@@ -30,7 +30,7 @@ from pydrake.systems.framework import DiagramBuilder
 from shunjun_drake.atomic import atomic_path
 from shunjun_drake.camera.config import SIM_SERIAL, NoCamera, RealSenseCamera, ReplayCamera, SimCamera
 from shunjun_drake.camera.recording import FrameRecorder, RecordingWriter
-from shunjun_drake.camera.rs_record import RealSenseRecorder
+from shunjun_drake.camera.rs_record import RealSenseRecorder, check_recording_path
 from shunjun_drake.cli.options import (
     SCENARIO,
     CommaList,
@@ -249,13 +249,14 @@ def record_realsense(scenario, path, n: int, *, skip=()) -> int:
     whose index is in `skip` are left out before them (as frames a camera
     dropped). Returns the frames written.
     """
+    check_recording_path(path)
     scene, camera = make_camera_scene(scenario)
     try:
         context = scene.CreateDefaultContext()
         sim = Simulator(scene, context)
         sim.Initialize()
         port = scene.GetOutputPort("camera_frame")
-        with RealSenseRecorder(path, depth=camera.depth_intrinsics, color=camera.color_intrinsics,
+        with RealSenseRecorder(path, depth=camera.depth_intrinsics,
                                fps=max(1, round(camera.rate_hz)), scale=camera.scale,
                                serial=camera.serial or SIM_SERIAL) as rec:
             for k in range(n):
