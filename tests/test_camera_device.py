@@ -3,9 +3,11 @@ rendered by Drake's camera are written as a RealSense recording (pyrealsense2's
 software_device + recorder) and played back by the device camera through a normal
 pipeline, so the code that reads a real camera is the code under test."""
 import dataclasses
+import json
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,6 +24,7 @@ from shunjun_drake.perception import detect_targets
 from shunjun_drake.station.camera import make_camera_scene
 from shunjun_drake.station.scenario import load_scenario
 
+REPO = Path(__file__).resolve().parent.parent
 N_FRAMES = 4
 SKIPPED = 2  # the frame recorded after a gap of one frame number
 
@@ -217,3 +220,16 @@ def test_record_realsense_command_writes_a_recording_and_keeps_it(tmp_path, caps
         assert scene.GetOutputPort("camera_status").Eval(context).frames == 2
     finally:
         camera.close()
+
+
+def test_the_benchmark_prints_its_figures_last():
+    out = subprocess.run([sys.executable, str(REPO / "benchmarks" / "camera_device.py"),
+                          "--frames", "6", "--rendered", "2", "--runs", "1"],
+                         capture_output=True, text=True, check=True, cwd=REPO,
+                         timeout=120).stdout
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["frames_read"] == result["peer_frames_read"] == 6
+    assert (result["width"], result["height"]) == (320, 240)
+    for key in ("device_camera_fps", "peer_pyrealsense2_fps", "ratio_vs_peer",
+                "recording_mb_per_minute"):
+        assert result[key] > 0, key

@@ -39,7 +39,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus
 
-from shunjun_drake.camera.frames import CameraFrame, Intrinsics, organized_cloud
+from shunjun_drake.camera.frames import CameraFrame, Intrinsics
 from shunjun_drake.camera.framesource import FrameSource
 
 log = logging.getLogger(__name__)
@@ -154,6 +154,7 @@ class DeviceCamera(FrameSource):
         #: A device's scale error is unknown (the calibration's S takes it up).
         self.scale = np.ones(3)
         self._stale, self._lost = float(stale_after_s), float(lost_after_s)
+        self._rays = info.depth.rays()
         self._track_index = self.DeclareAbstractState(AbstractValue.Make(_Track()))
         self.DeclareAbstractOutputPort(
             "camera_status", lambda: AbstractValue.Make(CameraStatus()), self._calc_status,
@@ -191,11 +192,16 @@ class DeviceCamera(FrameSource):
         return EventStatus.Succeeded()
 
     def _camera_frame(self, f: DeviceFrame, t: float) -> CameraFrame:
-        valid = np.isfinite(f.depth_m)
-        cloud = organized_cloud(np.where(valid, f.depth_m, 0).astype(np.float32),
-                                f.color_registered, valid, self._depth)
-        return CameraFrame(t, f.color, f.color_registered, f.depth_m,
-                           valid.astype(np.float32), cloud)
+        """The frame with its cloud: organized_cloud's (camera/frames.py), written in place
+        with the rays computed once (a third of the time, at 320x240)."""
+        z = np.asarray(f.depth_m, np.float32)
+        cloud = np.empty(z.shape + (6,), np.float32)
+        np.multiply(self._rays[..., 0], z, out=cloud[..., 0])  # NaN depth: NaN point
+        np.multiply(self._rays[..., 1], z, out=cloud[..., 1])
+        cloud[..., 2] = z
+        cloud[..., 3:] = f.color_registered
+        return CameraFrame(t, f.color, f.color_registered, z,
+                           np.isfinite(z).astype(np.float32), cloud)
 
     def _calc_status(self, context, output):
         track = context.get_abstract_state(self._track_index).get_value()

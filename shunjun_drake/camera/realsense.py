@@ -6,7 +6,9 @@ or the first) or plays a recording (``cfg.playback``) through the same
 grid by ``rs.align(rs.stream.depth)``, depth scaled by the device's depth
 units, the intrinsics read from the stream profiles. A recording plays with
 real time off, so the playback waits for the diagram and no frame is lost to
-a slow reader; its end (without ``loop``) is reported as :class:`CameraLost`.
+a slow reader (and paused until the pipeline has started both streams, so the
+first frame pair is not lost either); its end (without ``loop``) is reported
+as :class:`CameraLost`.
 
 The package imports without pyrealsense2; choosing the camera without it
 raises MissingExtraError.
@@ -31,8 +33,10 @@ log = logging.getLogger(__name__)
 
 INSTALL_HINT = "install it with `pip install shunjun_drake[realsense]` (pyrealsense2)"
 #: How long a read waits for the next frame of a recording [ms] (it is ready at once
-#: unless the file ended).
+#: unless the file ended), and after the playback has reached the file's end (its last
+#: frames may still be on their way through the pipeline).
 _PLAYBACK_WAIT_MS = 2000
+_PLAYBACK_END_WAIT_MS = 300
 
 
 def require_pyrealsense2(what: str = "the RealSense camera"):
@@ -120,7 +124,11 @@ class RealSenseBackend:
         device = resolved.get_device()
         self._playback = device.as_playback() if self._playback_path is not None else None
         if self._playback is not None:
+            # Real time off: the playback waits for the reader. Paused until both
+            # streams have started: else the pipeline's syncer can drop the first frame
+            # pair (1 in 40 plays here; most plays when colour comes first).
             self._playback.set_real_time(False)
+            self._playback.pause()
         serial = (device.get_info(rs.camera_info.serial_number)
                   if device.supports(rs.camera_info.serial_number) else "")
         if cfg.serial and serial != cfg.serial:
@@ -128,6 +136,8 @@ class RealSenseBackend:
                                     f"{cfg.serial!r} the scenario asks for; fix `serial`")
         profile = self._pipe.start(rc)
         try:
+            if self._playback is not None:
+                self._playback.resume()
             self._depth_scale = profile.get_device().first_depth_sensor().get_depth_scale()
             depth = profile.get_stream(rs.stream.depth)
             color = profile.get_stream(rs.stream.color)
@@ -161,11 +171,11 @@ class RealSenseBackend:
         if frames is None:
             frames = self._pipe.poll_for_frames()
         if not frames and self._playback is not None:
-            if self._playback.current_status() == rs.playback_status.stopped:
-                raise CameraLost(f"the recording {self._playback_path} ended")
-            ok, frames = self._pipe.try_wait_for_frames(_PLAYBACK_WAIT_MS)
+            ended = self._playback.current_status() == rs.playback_status.stopped
+            ok, frames = self._pipe.try_wait_for_frames(
+                _PLAYBACK_END_WAIT_MS if ended else _PLAYBACK_WAIT_MS)
             if not ok:
-                if self._playback.current_status() == rs.playback_status.stopped:
+                if ended or self._playback.current_status() == rs.playback_status.stopped:
                     raise CameraLost(f"the recording {self._playback_path} ended")
                 return None
         if not frames:
