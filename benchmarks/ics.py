@@ -33,7 +33,6 @@ import numpy as np
 import serial
 
 from shunjun_drake.app.run import run
-from shunjun_drake.camera.config import NoCamera
 from shunjun_drake.errors import ServoTimeoutError
 from shunjun_drake.ics import protocol as P
 from shunjun_drake.ics.bus import IcsBus
@@ -96,7 +95,7 @@ def _overshoot(port: str, n: int, margin_s: float = 0.005) -> np.ndarray:
 def _realtime_run(port: str, motion: str) -> dict:
     """`shunjun run` figures for `motion` in real time on the emulator at `port`."""
     scenario = load_scenario("real")
-    scenario = dataclasses.replace(scenario, camera=NoCamera(), servos=dataclasses.replace(scenario.servos,
+    scenario = dataclasses.replace(scenario, servos=dataclasses.replace(scenario.servos,
                                                                          port=port))
     f = run(scenario, motion=motion)
     return {"run_motion": motion, "run_mode": f["mode"], "run_duration_s": f["duration_s"],

@@ -13,7 +13,6 @@ from pydrake.common.yaml import yaml_dump_typed
 from pydrake.systems.analysis import Simulator
 
 from shunjun_drake.app import run as app_run
-from shunjun_drake.camera.config import NoCamera
 from shunjun_drake.cli import main
 from shunjun_drake.ics.emulator import IcsEmulator
 from shunjun_drake.station.scenario import Scenario, load_scenario
@@ -32,10 +31,9 @@ def emu(stepped_clock, monkeypatch):
 
 @pytest.fixture
 def real_yaml(tmp_path):
-    """diagrams/real.yaml with a 0.1 s reply margin (not the adapter's 0.02 s), without its
-    RealSense camera (none is connected here)."""
+    """diagrams/real.yaml with a 0.1 s reply margin (not the adapter's 0.02 s)."""
     scenario = load_scenario("real")
-    scenario = dataclasses.replace(scenario, camera=NoCamera(),
+    scenario = dataclasses.replace(scenario,
                                    servos=dataclasses.replace(scenario.servos, timeout_s=0.1))
     path = tmp_path / "real.yaml"
     path.write_text(yaml_dump_typed(scenario, schema=Scenario))

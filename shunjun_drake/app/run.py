@@ -12,6 +12,7 @@ transactions, retries and failures per servo (by cause), and when a safe
 stop latched, its time and its latency after the newest good reply.
 """
 
+import dataclasses
 import logging
 import math
 import time
@@ -23,6 +24,7 @@ from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.primitives import TrajectorySource, VectorLogSink
 from pydrake.trajectories import PiecewisePolynomial
 
+from shunjun_drake.camera.config import NoCamera
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.robot import CHUDAN_RAD
 from shunjun_drake.servo_status import ServoStatus
@@ -128,8 +130,11 @@ def run(scenario: Scenario, *, motion: str = "home", hold_s: float = 1.0,
     when its servo did not answer the newest update, i.e. the status's
     ``measured_time_s`` for that joint is older than the update's ``time_s``;
     the figures are None when no fresh reading is left.
+
+    The motions play open loop: the station is built without the scenario's camera
+    (the shipped `real` names a RealSense, which need not be connected for them).
     """
-    station = make_station(scenario)
+    station = make_station(dataclasses.replace(scenario, camera=NoCamera()))
     ramp = getattr(scenario.servos, "soft_start_ramp_s", 0.0)
     traj, t_motion, plan_figures = motion_trajectory(station, motion, preroll_s=ramp + 0.3,
                                                      hold_s=hold_s)
