@@ -24,6 +24,8 @@ from shunjun_drake.perception import detect_targets
 from shunjun_drake.station.camera import make_camera_scene
 from shunjun_drake.station.scenario import load_scenario
 
+pytest.importorskip("pyrealsense2", reason="the RealSense tests need the realsense extra")
+
 REPO = Path(__file__).resolve().parent.parent
 N_FRAMES = 4
 SKIPPED = 2  # the frame recorded after a gap of one frame number

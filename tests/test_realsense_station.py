@@ -30,6 +30,8 @@ from shunjun_drake.station.builder import make_station
 from shunjun_drake.station.camera import make_camera_scene
 from shunjun_drake.station.scenario import load_scenario
 
+pytest.importorskip("pyrealsense2", reason="the RealSense tests need the realsense extra")
+
 
 @pytest.fixture
 def emu():

@@ -222,7 +222,6 @@ class CameraSource(Diagram):
         elif isinstance(config, ReplayCamera):
             source = builder.AddNamedSystem("replay", ReplayFrames(config))
         elif isinstance(config, RealSenseCamera):
-            config.validate()
             source = builder.AddNamedSystem("device", DeviceCamera(
                 RealSenseBackend(config), stale_after_s=config.stale_after_s,
                 lost_after_s=config.lost_after_s,
