@@ -161,6 +161,10 @@ def test_status_goes_stale_then_lost_as_the_newest_frame_ages():
 def test_typed_errors_before_any_frame(recording, tmp_path, monkeypatch):
     with pytest.raises(CameraDeviceError, match="does not exist"):
         CameraSource(RealSenseCamera(playback=str(tmp_path / "none.db3")))
+    junk = tmp_path / "junk.db3"
+    junk.write_bytes(b"not a recording" * 100)
+    with pytest.raises(CameraDeviceError, match="cannot open the RealSense recording .*junk.db3"):
+        CameraSource(RealSenseCamera(playback=str(junk)))
     with pytest.raises(CameraDeviceError, match="serial 'sim', not the '123456789012'"):
         CameraSource(RealSenseCamera(playback=str(recording), serial="123456789012"))
     if not realsense.connected_serials():  # no camera on this machine

@@ -99,6 +99,7 @@ class RealSenseBackend:
             rc.enable_stream(rs.stream.depth)
             rc.enable_stream(rs.stream.color)
             where = f"recording {p}"
+            asked = "its recorded depth and colour streams"
         else:
             serials = connected_serials()
             if not serials:
@@ -114,13 +115,12 @@ class RealSenseBackend:
             rc.enable_stream(rs.stream.color, cfg.color_width or cfg.width,
                              cfg.color_height or cfg.height, rs.format.rgb8, cfg.fps)
             where = f"camera {cfg.serial or serials[0]}"
+            asked = (f"depth {cfg.width}x{cfg.height} z16 and colour rgb8 at {cfg.fps} Hz "
+                     f"(choose a mode the camera has: `rs-enumerate-devices`)")
         try:
             resolved = rc.resolve(rs.pipeline_wrapper(self._pipe))
         except RuntimeError as e:
-            raise CameraDeviceError(
-                f"cannot open the RealSense {where} with depth {cfg.width}x{cfg.height} z16 and "
-                f"colour rgb8 at {cfg.fps} Hz: {e}; choose a mode the camera has "
-                f"(`rs-enumerate-devices`)") from e
+            raise CameraDeviceError(f"cannot open the RealSense {where} with {asked}: {e}") from e
         device = resolved.get_device()
         self._playback = device.as_playback() if self._playback_path is not None else None
         if self._playback is not None:
@@ -134,7 +134,10 @@ class RealSenseBackend:
         if cfg.serial and serial != cfg.serial:
             raise CameraDeviceError(f"the RealSense {where} is serial {serial!r}, not the "
                                     f"{cfg.serial!r} the scenario asks for; fix `serial`")
-        profile = self._pipe.start(rc)
+        try:
+            profile = self._pipe.start(rc)
+        except RuntimeError as e:
+            raise CameraDeviceError(f"cannot start the RealSense {where} with {asked}: {e}") from e
         try:
             if self._playback is not None:
                 self._playback.resume()
