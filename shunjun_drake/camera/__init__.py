@@ -38,6 +38,7 @@ from shunjun_drake.camera.recording import (  # noqa: F401
     load_recording,
 )
 from shunjun_drake.camera.sources import (  # noqa: F401
+    DEVICE_BACKENDS,
     RENDERER_NAME,
     CameraSource,
     ReplayFrames,

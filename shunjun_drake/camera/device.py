@@ -24,10 +24,13 @@ The robot must not act on an old picture: whoever drives the arm from the
 camera holds (commands the measured posture and plans nothing) while
 ``camera_status.ok`` is false, and says so (``CameraStatus.describe()``).
 
-Adding a backend (another SDK) is one module with a class that has
-``info: DeviceInfo``, ``read() -> DeviceFrame | None`` (None: nothing new
-yet; raise :class:`CameraLost` when the device or the recording is gone) and
-``close()``, and a branch in CameraSource (camera/sources.py).
+Adding a backend (another SDK) is one module (camera/realsense.py is the
+example) with a class opened from its config that has ``info: DeviceInfo``,
+``read() -> DeviceFrame | None`` (None: nothing new yet; raise
+:class:`CameraLost` when the device or the recording is gone) and
+``close()``; its config dataclass (camera/config.py, with ``stale_after_s``
+and ``lost_after_s``) is named in ``Scenario.camera`` and in
+``DEVICE_BACKENDS`` (camera/sources.py).
 """
 
 import logging
@@ -44,6 +47,8 @@ from shunjun_drake.camera.framesource import FrameSource
 
 log = logging.getLogger(__name__)
 
+#: DeviceInfo.source of a live device.
+LIVE = "live"
 #: CameraStatus.state values, from good to bad.
 CAMERA_STATES = ("ok", "stale", "lost")
 
@@ -60,8 +65,8 @@ class DeviceInfo:
     depth: Intrinsics
     color: Intrinsics
     fps: float
-    # Where the frames come from (a live device, or the recording's path).
-    source: str = "live"
+    # Where the frames come from: LIVE, or the recording's path.
+    source: str = LIVE
 
 
 @dataclass
@@ -136,18 +141,19 @@ class DeviceCamera(FrameSource):
     depth intrinsics (no scale error is known for a device; the calibration's
     S takes it up) and coloured with the registered colour.
 
+    A live device is asked for its newest frame at twice its frame rate (so
+    that a frame is not missed between two updates); a recording gives one
+    frame per period of its frame rate.
+
     Args:
         backend: an opened backend (DeviceBackend); the system closes it in close().
         stale_after_s, lost_after_s: the status thresholds [s].
-        poll_rate_hz: how often the backend is asked for a new frame (default
-            the device's frame rate).
     """
 
-    def __init__(self, backend: DeviceBackend, *, stale_after_s: float, lost_after_s: float,
-                 poll_rate_hz: float | None = None):
+    def __init__(self, backend: DeviceBackend, *, stale_after_s: float, lost_after_s: float):
         info = backend.info
         super().__init__(depth=info.depth, color=info.color,
-                         rate_hz=poll_rate_hz or info.fps)
+                         rate_hz=info.fps * (2.0 if info.source == LIVE else 1.0))
         self._backend, self.info = backend, info
         self.rate_hz = float(info.fps)
         self.serial = info.serial

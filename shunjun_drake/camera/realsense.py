@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from shunjun_drake.camera.config import RealSenseCamera
-from shunjun_drake.camera.device import CameraLost, DeviceFrame, DeviceInfo
+from shunjun_drake.camera.device import LIVE, CameraLost, DeviceFrame, DeviceInfo
 from shunjun_drake.camera.frames import Intrinsics
 from shunjun_drake.errors import CameraDeviceError, MissingExtraError
 
@@ -152,7 +152,7 @@ class RealSenseBackend:
                     if device.supports(rs.camera_info.name) else "RealSense")
             self.info = DeviceInfo(serial=serial, name=name, depth=intrinsics_of(depth),
                                    color=intrinsics_of(color), fps=float(depth.fps()),
-                                   source=str(self._playback_path or "live"))
+                                   source=str(self._playback_path or LIVE))
             self._align = rs.align(rs.stream.depth)
             ok, first = self._pipe.try_wait_for_frames(int(1000 * cfg.start_timeout_s))
             if not ok:

@@ -59,6 +59,8 @@ from shunjun_drake.errors import ConfigError
 log = logging.getLogger(__name__)
 
 RENDERER_NAME = "shunjun_vtk"
+#: The device cameras' configs and the backends that open them (camera/device.py).
+DEVICE_BACKENDS = {RealSenseCamera: RealSenseBackend}
 
 
 class SimToFCamera(FrameSource):
@@ -221,11 +223,10 @@ class CameraSource(Diagram):
             source = tof
         elif isinstance(config, ReplayCamera):
             source = builder.AddNamedSystem("replay", ReplayFrames(config))
-        elif isinstance(config, RealSenseCamera):
+        elif type(config) in DEVICE_BACKENDS:
             source = builder.AddNamedSystem("device", DeviceCamera(
-                RealSenseBackend(config), stale_after_s=config.stale_after_s,
-                lost_after_s=config.lost_after_s,
-                poll_rate_hz=None if config.playback else 2.0 * config.fps))
+                DEVICE_BACKENDS[type(config)](config), stale_after_s=config.stale_after_s,
+                lost_after_s=config.lost_after_s))
         else:
             raise ConfigError(f"camera backend {type(config).__name__} has no CameraSource; "
                               f"use !SimCamera, !ReplayCamera or !RealSenseCamera")
