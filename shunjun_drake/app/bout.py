@@ -37,6 +37,7 @@ from shunjun_drake.hits import StrikeOutcome, classify_strike, contacts_between
 from shunjun_drake.perception import TargetDetector
 from shunjun_drake.planning.system import StrikePlanner
 from shunjun_drake.rules import MatchRules
+from shunjun_drake.runlog.record import log_bout, log_strikes
 from shunjun_drake.station.builder import make_station
 from shunjun_drake.station.scenario import Scenario
 from shunjun_drake.strategy import StrikeSelector
@@ -132,6 +133,8 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
     builder.Connect(planner.GetOutputPort("busy"), selector.GetInputPort("busy"))
     builder.Connect(selector.GetOutputPort("request"), planner.GetInputPort("request"))
     builder.Connect(planner.GetOutputPort("position"), station.GetInputPort("position"))
+    log_bout(builder, station=station, detector=detector, to_arm=to_arm, selector=selector,
+             planner=planner, calibration=calibration, robot=robot, options=options)
     return Bout(builder.Build(), station, selector, planner, detector)
 
 
@@ -194,4 +197,5 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
             s.outcome = classify_strike(contacts_between(contacts, t0, t1), s.technique)
         if progress:
             progress(s)
+    log_strikes(ordered)
     return BoutResult(ordered, t, wall)

@@ -354,6 +354,10 @@ class TargetDetector(LeafSystem):
         self.DeclareAbstractOutputPort("targets_C", lambda: AbstractValue.Make([]),
                                        self._calc_targets)
 
+    @property
+    def config(self) -> DetectorConfig:
+        return self._cfg
+
     @staticmethod
     def AddToBuilder(builder, station, *, config: DetectorConfig | None = None, robot=None,
                      X_AC: RigidTransform | None = None, name: str = "target_detector"

@@ -1,0 +1,16 @@
+"""Run logs: one MCAP file per run (frames, detections, decisions, plans, servo traffic, errors).
+
+Write with :func:`open_run_log` and ``write(topic, t, obj)``; the bout's
+diagram logs itself through :class:`RunLogger`; read with :func:`read_log`.
+"""
+
+from shunjun_drake.runlog.reader import LogEnd, LogMessage, RunLogData, read_log
+from shunjun_drake.runlog.record import (
+    log_bout,
+    log_calibration,
+    log_frame_detections,
+    log_strikes,
+)
+from shunjun_drake.runlog.system import LOGGER_INPUTS, RunLogger, add_run_logger
+from shunjun_drake.runlog.topics import SCHEMAS, to_plain
+from shunjun_drake.runlog.writer import RunLog, active_log, open_run_log, write

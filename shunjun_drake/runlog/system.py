@@ -1,0 +1,170 @@
+"""RunLogger: the Drake system that writes a diagram's ports into a RunLog as it runs.
+
+``add_run_logger(builder, runlog, ports, ...)`` connects the named output
+ports it is given (any subset of :data:`LOGGER_INPUTS`) and returns the
+system. It samples them with periodic events:
+
+* every ``look_period_s`` (the strike selector's period, same offset): a new
+  camera frame (by its time stamp) is logged; the planner's busy flag when it
+  changes; while the arm is idle the detections in C and A with the servo
+  angles they used; a new strike request as a decision (allowed techniques,
+  seen targets, chosen, why); a new or changed planner status as a plan.
+* every ``servo_period_s``: servo commands and readings, and the servo status
+  when its mode or counters change (at least once a second).
+
+The look events are *unrestricted updates that change nothing*: Drake
+evaluates every update of one time step on the state before it, so the
+logger sees exactly the frame, detections and busy flag the selector saw in
+its own update at that time -- which is what lets ``shunjun replay`` check a
+decision against the log. The other events publish.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import EventStatus, LeafSystem
+
+from shunjun_drake.rules import MatchRules, allowed_techniques
+from shunjun_drake.runlog import topics
+from shunjun_drake.runlog.writer import RunLog
+
+#: Inputs of the RunLogger: name -> (kind, size) with kind "abstract" or "vector".
+LOGGER_INPUTS = {
+    "camera_frame": ("abstract", 0),
+    "targets_C": ("abstract", 0),
+    "targets_A": ("abstract", 0),
+    "busy": ("vector", 1),
+    "request": ("abstract", 0),
+    "history": ("abstract", 0),
+    "plan_figures": ("abstract", 0),
+    "position_commanded": ("vector", 5),
+    "position_measured": ("vector", 5),
+    "status": ("abstract", 0),
+}
+
+
+class RunLogger(LeafSystem):
+    """Writes the ports worth keeping into a RunLog (see the module docstring).
+
+    .. pydrake_system::
+
+        name: RunLogger
+        input_ports:
+        - camera_frame (optional)
+        - targets_C (optional)
+        - targets_A (optional)
+        - busy (optional)
+        - request (optional)
+        - history (optional)
+        - plan_figures (optional)
+        - position_commanded (optional)
+        - position_measured (optional)
+        - status (optional)
+
+    Args:
+        runlog: where to write.
+        rules: the selector's MatchRules (to log which techniques were allowed).
+        look_period_s: the selector's period [s].
+        servo_period_s: how often servo traffic is logged [s] (0: never).
+        frames: log camera frames (replay logs only the decisions, not the frames again).
+    """
+
+    def __init__(self, runlog: RunLog, *, rules: MatchRules | None = None,
+                 look_period_s: float = 0.1, servo_period_s: float = 0.02, frames: bool = True):
+        super().__init__()
+        self._log = runlog
+        self._rules = rules or MatchRules()
+        self._frames = frames
+        self._ports = {}
+        for name, (kind, size) in LOGGER_INPUTS.items():
+            self._ports[name] = (self.DeclareVectorInputPort(name, size) if kind == "vector"
+                                 else self.DeclareAbstractInputPort(name, AbstractValue.Make(0)))
+        self._last_frame_s = -math.inf
+        self._last_busy = None
+        self._last_request = 0
+        self._last_plan = None
+        self._last_status = None
+        self._status_s = -math.inf
+        self._seen: dict[float, set] = {}
+        self.DeclarePeriodicUnrestrictedUpdateEvent(look_period_s, 0.0, self._look)
+        if servo_period_s > 0:
+            self.DeclarePeriodicPublishEvent(servo_period_s, 0.0, self._servos)
+
+    def _value(self, context, name):
+        port = self._ports[name]
+        return port.Eval(context) if port.HasValue(context) else None
+
+    def _look(self, context, state):
+        t = context.get_time()
+        frame = self._value(context, "camera_frame")
+        if self._frames and frame is not None and frame.time_s > self._last_frame_s:
+            self._last_frame_s = frame.time_s
+            for topic, msg in topics.frame_messages(frame):
+                self._log.write(topic, frame.time_s, msg)
+        busy_v = self._value(context, "busy")
+        busy = bool(busy_v is not None and busy_v[0] > 0.5)
+        if busy != self._last_busy:
+            self._log.write("/strategy/busy", t, {"busy": busy})
+            self._last_busy = busy
+        if not busy:
+            targets_C = self._value(context, "targets_C")
+            targets_A = self._value(context, "targets_A")
+            if targets_C is not None or targets_A is not None:
+                q = self._value(context, "position_measured")
+                targets_A = targets_A or []
+                self._log.write("/perception/detections", t, topics.detections(
+                    targets_C or [], targets_A, source="diagram",
+                    frame_time_s=frame.time_s if frame is not None else None, q=q, busy=busy))
+                self._log.write("/perception/scene", t, topics.scene_update(t, targets_A))
+                self._seen = {t: {a.kind for a in targets_A}}
+        self._decision(context)
+        status = self._value(context, "plan_figures")
+        if status is not None and status.request_id > 0:
+            key = (status.request_id, status.ok, status.message)
+            if key != self._last_plan:
+                self._last_plan = key
+                self._log.write("/planning/plan", t, topics.plan(status))
+        return EventStatus.DidNothing()
+
+    def _decision(self, context):
+        request = self._value(context, "request")
+        if request is None or request.request_id <= self._last_request:
+            return
+        self._last_request = request.request_id
+        history = self._value(context, "history") or []
+        chosen_s = history[-1].time_s if history else context.get_time()
+        before = history[:-1]
+        seen = self._seen.get(chosen_s, set())
+        self._log.write("/strategy/decision", chosen_s, topics.decision(
+            request, before, seen, allowed_techniques(before, chosen_s, self._rules),
+            time_s=chosen_s))
+
+    def _servos(self, context):
+        t = context.get_time()
+        cmd = self._value(context, "position_commanded")
+        meas = self._value(context, "position_measured")
+        if cmd is not None or meas is not None:
+            self._log.write("/servo/state", t, {
+                "commanded_rad": None if cmd is None else np.asarray(cmd),
+                "measured_rad": None if meas is None else np.asarray(meas)})
+        status = self._value(context, "status")
+        if status is not None:
+            plain = topics.servo_status(status)
+            key = {k: v for k, v in plain.items() if k not in ("health", "update_duration_s",
+                                                               "updates")}
+            if key != self._last_status or t - self._status_s >= 1.0:
+                self._last_status, self._status_s = key, t
+                self._log.write("/servo/status", t, plain)
+        return EventStatus.DidNothing()
+
+
+def add_run_logger(builder, runlog: RunLog, ports: dict, *, name: str = "run_logger",
+                   **kw) -> RunLogger:
+    """Add a RunLogger and connect ``ports`` (input name -> an OutputPort) to it."""
+    logger = builder.AddNamedSystem(name, RunLogger(runlog, **kw))
+    for input_name, port in ports.items():
+        builder.Connect(port, logger.GetInputPort(input_name))
+    return logger
