@@ -31,3 +31,9 @@ class SteppedClock:
 def stepped_clock():
     return SteppedClock()
 
+
+
+@pytest.fixture(autouse=True)
+def _run_logs_in_a_temporary_folder(tmp_path_factory, monkeypatch):
+    """Commands that drive the robot write a run log (cli/log.py); the tests' go here."""
+    monkeypatch.setenv("SHUNJUN_LOG_DIR", str(tmp_path_factory.mktemp("run_logs")))

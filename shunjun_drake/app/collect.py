@@ -46,6 +46,7 @@ from shunjun_drake.camera.config import SimCamera
 from shunjun_drake.errors import CalibrationError, ConfigError
 from shunjun_drake.perception import DetectorConfig, detect_targets
 from shunjun_drake.robot import NUM_JOINTS, RobotParams
+from shunjun_drake.runlog.record import log_station_frame
 from shunjun_drake.scene.arm import MARKER_RADIUS_M
 from shunjun_drake.scene.parts import MARKER_GREEN
 from shunjun_drake.station.builder import Station, make_station
@@ -174,6 +175,8 @@ class _StationRig:
             # A frame taken after the arm settled: wait for the next camera update.
             self._advance(self.frame_period_s + 1e-3)
             cloud = self.cloud.Eval(self.context)
+            log_station_frame(self.station, self.context, source="collect",
+                              config=DetectorConfig(kinds=["marker"]))
             if isinstance(cloud, np.ndarray):  # perception's organized (H, W, 6) cloud in C
                 return marker_from_detector(cloud)
             return marker_from_cloud(cloud)

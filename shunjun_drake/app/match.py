@@ -59,6 +59,7 @@ from shunjun_drake.planning.planner import try_plan_strike, warm_up
 from shunjun_drake.planning.strike import PlannerOptions, StrikeRequest, Unreachable
 from shunjun_drake.robot import CHUDAN_RAD, RobotParams, resolve_robot
 from shunjun_drake.rules import TARGET_KINDS, TECHNIQUE_TARGET, Attack, MatchRules, allowed_techniques
+from shunjun_drake.runlog.record import log_station_frame, log_strikes
 from shunjun_drake.scene.placement import CameraPose, target_centre_A
 from shunjun_drake.station.builder import make_station
 from shunjun_drake.station.playback import station_playing
@@ -162,6 +163,8 @@ def look(scenario: Scenario, cal: CalibrationStep) -> LookStep:
     X_AC = RigidTransform(RotationMatrix(T.R.T), T.camera_position_A())
     config = DetectorConfig()
     found = detect_targets(cloud, config, robot=cal.robot, q=q, X_AC=X_AC)
+    log_station_frame(station, context, source="look", config=config, robot=cal.robot,
+                      calibration=cal.calibration)
     t0 = time.perf_counter()  # timed on a second pass: the first includes one-off set-up
     found = detect_targets(cloud, config, robot=cal.robot, q=q, X_AC=X_AC)
     detect_ms = (time.perf_counter() - t0) * 1e3
@@ -317,6 +320,7 @@ def play_match(scenario: Scenario, rows: list, trajectory: PiecewisePolynomial, 
         window = contacts_between(list(contacts), starts[k], starts[k + 1])
         r.outcome = classify_strike(window, r.technique)
         k += 1
+    log_strikes(rows, segment="match")
     return MatchResult(rows, trajectory.end_time(), wall)
 
 

@@ -40,7 +40,7 @@ from shunjun_drake.perception import DetectorConfig, TargetDetector, detect_targ
 from shunjun_drake.robot import RobotParams
 from shunjun_drake.rules import MatchRules
 from shunjun_drake.runlog.playback import TIME_TOLERANCE_S, LoggedFrames, LoggedSignal
-from shunjun_drake.runlog.reader import RunLogData, read_log
+from shunjun_drake.runlog.reader import Segment, read_log
 from shunjun_drake.runlog.system import add_run_logger
 from shunjun_drake.runlog.writer import RunLog
 from shunjun_drake.strategy import StrikeSelector
@@ -86,23 +86,26 @@ def replay(path, *, detector_config: DetectorConfig | None = None, out=None,
     """Replay the log at `path` (see the module docstring); `detector_config` replaces the
     logged one (to see what a change would have done)."""
     data = read_log(path)
-    setup = data.first("/run/setup")
-    if setup is None:
-        raise ConfigError(f"{path}: no /run/setup message, so there is nothing to replay "
-                          f"with (the log {data.end.describe()})")
+    segments = [s for s in data.segments() if s.setup.get("camera")]
+    if not segments:
+        raise ConfigError(f"{path}: no segment with camera frames (/run/setup with a camera), "
+                          f"so there is nothing to replay (the log {data.end.describe()})")
     result = ReplayResult(log_end=data.end.describe(), log_complete=data.end.complete)
-    frames = data.frames()
-    if setup.get("kind") == "bout":
-        _replay_bout(data, setup, frames, result, detector_config, out, tolerance_m)
-    else:
-        _replay_steps(data, frames, result, detector_config, tolerance_m)
+    bouts = 0
+    for segment in segments:
+        if segment.setup.get("kind") == "bout":
+            replay_out = out if out and not bouts else (
+                None if not out else Path(out).with_suffix(f".{bouts}.mcap"))
+            _replay_bout(segment, result, detector_config, replay_out, tolerance_m)
+            bouts += 1
+        elif segment.setup.get("kind") == "steps":
+            _replay_steps(segment, result, detector_config, tolerance_m)
     return result
 
 
 # --------------------------------------------------------------------------
-def _replay_bout(data: RunLogData, setup: dict, frames, result: ReplayResult,
-                 detector_config, out, tolerance_m):
-    path = data.path
+def _replay_bout(data: Segment, result: ReplayResult, detector_config, out, tolerance_m):
+    path, setup, frames = data.log.path, data.setup, data.frames()
     robot = _load(RobotParams, setup.get("robot"), "robot", path)
     calibration = _load(Calibration, setup.get("calibration"), "calibration", path)
     config = detector_config or _load(DetectorConfig, setup.get("detector"), "detector", path)
@@ -156,36 +159,38 @@ def _replay_bout(data: RunLogData, setup: dict, frames, result: ReplayResult,
             simulator.Initialize()
             simulator.AdvanceTo(end + sel["period_s"] + TIME_TOLERANCE_S)
         replayed = read_log(out_path)
-    result.replayed_to_s = end
+    result.replayed_to_s = end + data.offset_s
     _compare_detections(detections, replayed.topic("/perception/detections"), result,
                         tolerance_m)
     # A decision is logged one selector period after it is made: the replay's own that the
     # log could not have held yet (it was cut short) are not counted.
     _compare_decisions(data.topic("/strategy/decision"), replayed.topic("/strategy/decision"),
-                       result, tolerance_m, until_s=data.end.last_time_s - sel["period_s"])
+                       result, tolerance_m,
+                       until_s=min(data.log.end.last_time_s, data.end_s) - data.offset_s
+                       - sel["period_s"])
 
 
-def _replay_steps(data: RunLogData, frames, result: ReplayResult, detector_config,
-                  tolerance_m):
-    by_time = {f.time_s: f for f in frames}
+def _replay_steps(data: Segment, result: ReplayResult, detector_config, tolerance_m):
+    frames = data.frames()
+    times = np.array([f.time_s for f in frames])
     logged, again = [], []
     for m in data.topic("/perception/detections"):
         d = m.data
-        frame = by_time.get(d.get("frame_time_s"))
-        if frame is None:
+        i = int(np.argmin(np.abs(times - d.get("frame_time_s", math.nan)))) if len(times) else 0
+        if not len(times) or not abs(times[i] - d.get("frame_time_s", math.nan)) < 1e-6:
             continue
+        frame = frames[i]
         config = detector_config or (from_plain(DetectorConfig, d["config"], "log detections")
                                      if d.get("config") else None)
         robot = from_plain(RobotParams, d["robot"], "log detections") if d.get("robot") else None
         calibration = (from_plain(Calibration, d["calibration"], "log detections")
                        if d.get("calibration") else None)
         X_AC = None
-        if calibration is not None and robot is not None:
+        if d.get("self_removal") and calibration is not None and robot is not None:
             T = calibration.transform()
             X_AC = RigidTransform(RotationMatrix(T.R.T), T.camera_position_A())
         found = detect_targets(frame.point_cloud_C, config, robot=robot,
-                               q=None if d.get("q_rad") is None else np.array(d["q_rad"]),
-                               X_AC=X_AC)
+                               q=None if X_AC is None else np.array(d["q_rad"]), X_AC=X_AC)
         found_A = ([target_to_arm(x, calibration.transform()) for x in found]
                    if calibration is not None else [])
         logged.append(m)
@@ -193,7 +198,7 @@ def _replay_steps(data: RunLogData, frames, result: ReplayResult, detector_confi
                                               for x in found],
                                 "targets_A": [{"kind": x.kind, "position_A": list(x.position_A)}
                                               for x in found_A]}))
-        result.replayed_to_s = m.t
+        result.replayed_to_s = m.t + data.offset_s
     _compare_detections(logged, again, result, tolerance_m)
 
 

@@ -25,6 +25,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.robot import CHUDAN_RAD
+from shunjun_drake.runlog.record import log_station
 from shunjun_drake.servo_status import ServoStatus
 from shunjun_drake.station.builder import Station, make_station
 from shunjun_drake.station.scenario import Scenario
@@ -138,6 +139,7 @@ def run(scenario: Scenario, *, motion: str = "home", hold_s: float = 1.0,
     source = builder.AddSystem(TrajectorySource(traj))
     builder.Connect(source.get_output_port(), station.GetInputPort("position"))
     period = getattr(scenario.servos, "period_s", 0.01)
+    log_station(builder, station, servo_period_s=period, motion=motion, plan=plan_figures)
     meas = builder.AddSystem(VectorLogSink(5, publish_period=period))
     builder.Connect(station.GetOutputPort("position_measured"), meas.get_input_port())
     freshness = builder.AddSystem(Freshness())

@@ -26,6 +26,8 @@ SUBCOMMANDS = [
     ("perceive", "shunjun_drake.cli.perceive", "detect targets in camera frames; record and view"),
     ("plan", "shunjun_drake.cli.plan", "plan a strike and show it"),
     ("diagram", "shunjun_drake.cli.diagram", "render the station's system diagram (SVG)"),
+    ("replay", "shunjun_drake.cli.replay", "play a run log back through the diagram; is it reproduced?"),
+    ("log", "shunjun_drake.cli.log", "run logs (MCAP): summary"),
 ]
 
 

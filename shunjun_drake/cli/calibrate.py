@@ -26,6 +26,7 @@ from shunjun_drake.calibration.report import REPORT_FILES, show_in_meshcat, text
 from shunjun_drake.calibration.samples import SamplesHeader, read_samples, samples_to_arrays, write_samples
 from shunjun_drake.calibration.solver import MIN_SAMPLES, SolveOptions, solve_calibration
 from shunjun_drake.calibration.synthetic import make_synthetic
+from shunjun_drake.cli.log import add_log_options, run_log
 from shunjun_drake.cli.options import (
     POSES,
     PROBABILITY,
@@ -110,6 +111,7 @@ def add_subparser(subparsers, name: str = "calibrate", help: str = "") -> None:
     existing.add_argument("--resume", action="store_true",
                           help="continue an existing samples file (same -n and --seed)")
     add_force(existing, "the samples file")
+    add_log_options(c)
     c.set_defaults(func=_collect)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -165,8 +167,9 @@ def _synth(args: argparse.Namespace) -> int:
 
 
 def _collect(args: argparse.Namespace) -> int:
-    collect_samples(args.scenario, args.output, n=args.n, resume=args.resume, seed=args.seed,
-                    overwrite=args.force,
-                    progress=lambda i, n, msg: print(f"[{i}/{n}] {msg}", file=sys.stderr,
-                                                     flush=True))
+    with run_log(args, "calibrate collect"):
+        collect_samples(args.scenario, args.output, n=args.n, resume=args.resume,
+                        seed=args.seed, overwrite=args.force,
+                        progress=lambda i, n, msg: print(f"[{i}/{n}] {msg}", file=sys.stderr,
+                                                         flush=True))
     return 0

@@ -6,6 +6,7 @@ import json
 from shunjun_drake.app.demo import run_demo
 from shunjun_drake.app.match import CALIBRATION_FILES
 from shunjun_drake.calibration.solver import MIN_SAMPLES
+from shunjun_drake.cli.log import add_log_options, run_log
 from shunjun_drake.cli.options import POSES, SCENARIO, SEED, CommaList, OutputFile, OutputFolder, add_force
 from shunjun_drake.rules import TECHNIQUES
 from shunjun_drake.station.scenario import load_scenario
@@ -58,15 +59,17 @@ def add_subparser(subparsers, name: str, help: str) -> None:
                    help="fight with the whole robot in one diagram: each strike chosen from what "
                         "the camera sees then and planned then (default: plan the match from "
                         "the look, play it open loop)")
-    add_force(p, "the page and the files an earlier demo left in --out")
+    add_force(p, "the page, the run log and the files an earlier demo left in --out")
+    add_log_options(p)
     p.set_defaults(func=_cli)
 
 
 def _cli(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
-    figures = run_demo(scenario, html=args.html, poses=args.poses, techniques=args.techniques,
-                       seed=args.seed, workdir=args.out, progress=print,
-                       closed_loop=args.closed_loop, overwrite=args.force)
+    with run_log(args, "demo"):
+        figures = run_demo(scenario, html=args.html, poses=args.poses,
+                           techniques=args.techniques, seed=args.seed, workdir=args.out,
+                           progress=print, closed_loop=args.closed_loop, overwrite=args.force)
     _print_table(figures)
     print(json.dumps(figures))
     return 0

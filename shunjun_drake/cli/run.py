@@ -6,6 +6,7 @@ import json
 import sys
 
 from shunjun_drake.app.run import MOTIONS, run
+from shunjun_drake.cli.log import add_log_options, run_log
 from shunjun_drake.cli.options import BAUD, PORT, SCENARIO, Number
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.ics.config import IcsServos
@@ -34,6 +35,7 @@ def add_subparser(subparsers, name: str, help: str) -> None:
                         "planner plans it at the scenario's opponent placement")
     p.add_argument("--hold", type=Number(float, 0.0, MAX_HOLD_S), default=1.0,
                    help=f"seconds to hold for `home` (at most {MAX_HOLD_S:g})")
+    add_log_options(p)
     p.set_defaults(func=_cli)
 
 
@@ -49,7 +51,8 @@ def _cli(args: argparse.Namespace) -> int:
         scenario = dataclasses.replace(scenario,
                                        servos=dataclasses.replace(scenario.servos, **changes))
         validate_scenario(scenario, args.scenario)
-    figures = run(scenario, motion=args.motion, hold_s=args.hold)
+    with run_log(args, "run"):
+        figures = run(scenario, motion=args.motion, hold_s=args.hold)
     print(json.dumps(figures))
     # The servo interface's fault policy judges the whole run (a safe stop is
     # latched): success is a run that played to its end with every servo answering.

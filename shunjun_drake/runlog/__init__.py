@@ -8,7 +8,8 @@ from shunjun_drake.runlog.reader import LogEnd, LogMessage, RunLogData, read_log
 from shunjun_drake.runlog.record import (
     log_bout,
     log_calibration,
-    log_frame_detections,
+    log_station,
+    log_station_frame,
     log_strikes,
 )
 from shunjun_drake.runlog.system import LOGGER_INPUTS, RunLogger, add_run_logger

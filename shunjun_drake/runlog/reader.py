@@ -72,21 +72,49 @@ class RunLogData:
         msgs = self.topic(name)
         return msgs[0].data if msgs else None
 
+    def segments(self, kind: str | None = None) -> list["Segment"]:
+        """The log's segments (one per /run/setup), of `kind` when given, in time order."""
+        setups = self.topic("/run/setup")
+        out = []
+        for i, m in enumerate(setups):
+            end = setups[i + 1].t if i + 1 < len(setups) else math.inf
+            if kind is None or m.data.get("kind") == kind:
+                out.append(Segment(self, m.data, m.t, end))
+        return out
+
+
+@dataclass
+class Segment:
+    """One step of a run, with its own clock: messages in [start_s, end_s) of log time,
+    their times made the step's own again (log time - the segment's offset)."""
+    log: RunLogData
+    setup: dict
+    start_s: float
+    end_s: float
+
+    @property
+    def offset_s(self) -> float:
+        return float(self.setup.get("time_offset_s", 0.0))
+
+    def topic(self, name: str) -> list[LogMessage]:
+        return [LogMessage(m.topic, m.t - self.offset_s, m.data) for m in self.log.topic(name)
+                if self.start_s - 1e-9 <= m.t < self.end_s - 1e-9]
+
     def camera(self) -> tuple[Intrinsics, Intrinsics, list]:
-        """(depth intrinsics, colour intrinsics, scale) from /run/setup's camera."""
-        cam = (self.first("/run/setup") or {}).get("camera")
+        """(depth intrinsics, colour intrinsics, scale) from the setup's camera."""
+        cam = self.setup.get("camera")
         if not cam:
-            raise ConfigError(f"{self.path}: no /run/setup camera entry, so its frames cannot "
-                              f"be decoded (was it written by shunjun's RunLogger?)")
+            raise ConfigError(f"{self.log.path}: the {self.setup.get('kind')!r} segment's "
+                              f"/run/setup has no camera, so its frames cannot be decoded")
         return Intrinsics(**cam["depth"]), Intrinsics(**cam["color"]), cam["scale"]
 
     def frames(self) -> list:
-        """Every whole logged camera frame, as CameraFrame, in time order."""
+        """Every whole camera frame of the segment, as CameraFrame, in time order."""
         depth, color, scale = self.camera()
         groups: dict[float, dict] = {}
-        for m in self.messages:
-            if m.topic in FRAME_TOPICS:
-                groups.setdefault(m.t, {})[m.topic] = m.data
+        for name in FRAME_TOPICS:
+            for m in self.topic(name):
+                groups.setdefault(m.t, {})[name] = m.data
         return [decode_frame(t, g, depth, color, scale) for t, g in sorted(groups.items())
                 if "/camera/depth" in g and "/camera/color_registered" in g]
 

@@ -1,11 +1,14 @@
 """What the apps call to log a run: one call per hook, a no-op when no log is open.
 
-* :func:`log_bout` -- in ``make_bout``: the run's setup (robot, calibration,
-  detector config, rules, selector timing, camera) and a RunLogger on the
-  bout diagram's ports.
-* :func:`log_strikes` -- in ``play_bout``: each strike's judgement.
-* :func:`log_frame_detections` -- step-by-step tools (the demo's look,
-  calibration collection): one frame, its detections and the q they used.
+* :func:`log_bout` -- in ``make_bout``: a segment with the run's setup (robot,
+  calibration, detector config, rules, selector timing, camera) and a
+  RunLogger on the bout diagram's ports.
+* :func:`log_station` -- a diagram that drives the station without the bout
+  (``shunjun run``): servo traffic and the camera's frames.
+* :func:`log_station_frame` -- step-by-step tools (the demo's look,
+  calibration collection): the station's frame now, what ``detect_targets``
+  finds in it and everything it was given, so replay can run it again.
+* :func:`log_strikes` -- each strike's judgement.
 * :func:`log_calibration` -- the calibration in use, and the camera's pose in /tf.
 
 Everything is written to :func:`shunjun_drake.runlog.writer.active_log`.
@@ -15,10 +18,14 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix
+
 from shunjun_drake.calibration.system import target_to_arm
+from shunjun_drake.perception.detector import detect_targets
 from shunjun_drake.runlog import topics
 from shunjun_drake.runlog.system import add_run_logger
-from shunjun_drake.runlog.writer import active_log
+from shunjun_drake.runlog.writer import RunLog, active_log
 
 
 def camera_setup(camera) -> dict:
@@ -27,13 +34,29 @@ def camera_setup(camera) -> dict:
             "scale": [float(s) for s in camera.scale], "rate_hz": float(camera.rate_hz)}
 
 
+def _camera(station):
+    has = getattr(station, "has_camera", None)
+    return station.GetSubsystemByName("camera") if has and has() else None
+
+
+def _setup(runlog: RunLog, kind: str, camera=None, *, segment: str = "", **fields) -> None:
+    """Start a segment (named `segment`, default `kind`) with its /run/setup (and the
+    camera's calibration)."""
+    offset = runlog.new_segment(segment or kind)
+    runlog.write("/run/setup", 0.0, {"kind": kind, "time_offset_s": offset, **fields,
+                                     "camera": camera_setup(camera) if camera else None})
+    if camera is not None:
+        runlog.write("/camera/calibration", 0.0,
+                     topics.camera_calibration(offset, camera.depth_intrinsics))
+
+
 def log_calibration(t: float, calibration) -> None:
     """The Calibration in use on /calibration and the camera's pose on /tf."""
     runlog = active_log()
     if runlog is None or calibration is None:
         return
     runlog.write("/calibration", t, calibration)
-    runlog.write("/tf", t, topics.camera_transform(t, calibration.transform()))
+    runlog.write("/tf", t, topics.camera_transform(t + runlog.offset_s, calibration.transform()))
 
 
 def log_bout(builder, *, station, detector, to_arm, selector, planner, calibration, robot,
@@ -42,15 +65,11 @@ def log_bout(builder, *, station, detector, to_arm, selector, planner, calibrati
     runlog = active_log()
     if runlog is None:
         return
-    runlog.write("/run/setup", 0.0, {
-        "kind": "bout", "robot": robot, "calibration": calibration,
-        "detector": detector.config, "rules": selector.rules,
-        "selector": {"seed": options.seed, "period_s": options.selector_period_s,
+    _setup(runlog, "bout", _camera(station), robot=robot, calibration=calibration,
+           detector=detector.config, rules=selector.rules,
+           selector={"seed": options.seed, "period_s": options.selector_period_s,
                      "rest_s": options.rest_s, "start_s": options.start_s},
-        "bout": dataclasses.asdict(options),
-        "camera": camera_setup(station.GetSubsystemByName("camera"))})
-    runlog.write("/camera/calibration", 0.0, topics.camera_calibration(
-        0.0, station.GetSubsystemByName("camera").depth_intrinsics))
+           bout=dataclasses.asdict(options))
     log_calibration(0.0, calibration)
     ports = {"camera_frame": station.GetOutputPort("camera_frame"),
              "targets_C": detector.GetOutputPort("targets_C"),
@@ -65,44 +84,70 @@ def log_bout(builder, *, station, detector, to_arm, selector, planner, calibrati
                    look_period_s=options.selector_period_s)
 
 
-def log_strikes(strikes) -> None:
-    """Each BoutStrike's judgement on /match/judgement at its start time."""
+def log_station(builder, station, *, servo_period_s: float = 0.02, **setup) -> None:
+    """A segment "station" logging the station's servo traffic (and camera frames, when it
+    has a camera) in `builder`; `setup` goes into its /run/setup."""
     runlog = active_log()
     if runlog is None:
         return
-    for s in strikes:
-        runlog.write("/match/judgement", s.start_s,
-                     topics.judgement(s.technique, s.outcome if s.planned else None,
-                                      start_s=s.start_s))
-    runlog.flush()
+    camera = _camera(station)
+    _setup(runlog, "station", camera, **setup)
+    ports = {name: station.GetOutputPort(name)
+             for name in ("position_commanded", "position_measured", "status")}
+    if camera is not None:
+        ports["camera_frame"] = station.GetOutputPort("camera_frame")
+    add_run_logger(builder, runlog, ports, servo_period_s=servo_period_s,
+                   look_period_s=1.0 / camera.rate_hz if camera is not None else 1.0)
 
 
-def log_frame_detections(t: float, frame, targets_C, *, source: str, camera=None,
-                         calibration=None, q=None, config=None, robot=None) -> None:
-    """One frame and what was found in it, from a tool that runs step by step.
-
-    `camera` (a CameraSource) describes the frames once per log (/run/setup
-    when none was written yet, and /camera/calibration); `calibration` maps the
-    targets into A; `config`, `robot` and `q` are what ``detect_targets`` was
-    given, so replay can run it again.
-    """
+def log_station_frame(station, context, *, source: str, config=None, robot=None,
+                      calibration=None) -> None:
+    """The station's camera frame in `context`, the servo angles, and the targets
+    ``detect_targets`` finds with `config` (and, given `robot` and `calibration`, with our
+    arm removed, as the look does), in a segment named `source`."""
     runlog = active_log()
     if runlog is None:
         return
-    if camera is not None and not runlog.counts.get("/run/setup"):
-        runlog.write("/run/setup", 0.0, {"kind": "steps", "camera": camera_setup(camera)})
-        runlog.write("/camera/calibration", t,
-                     topics.camera_calibration(t, camera.depth_intrinsics))
-    if frame is not None:
-        for topic, msg in topics.frame_messages(frame):
-            runlog.write(topic, frame.time_s, msg)
-    targets_A = ([target_to_arm(x, calibration.transform()) for x in targets_C]
+    camera = _camera(station)
+    if camera is None:
+        return
+    if runlog.segment != source:
+        _setup(runlog, "steps", camera, segment=source, source=source)
+        log_calibration(0.0, calibration)
+    frame = station.GetOutputPort("camera_frame").Eval(station.GetMyContextFromRoot(context))
+    q = np.array(station.GetOutputPort("position_measured").Eval(
+        station.GetMyContextFromRoot(context)))
+    X_AC = None
+    if robot is not None and calibration is not None:
+        T = calibration.transform()
+        X_AC = RigidTransform(RotationMatrix(T.R.T), T.camera_position_A())
+    found = detect_targets(frame.point_cloud_C, config, robot=robot,
+                           q=q if X_AC is not None else None, X_AC=X_AC)
+    t = context.get_time()
+    for topic, msg in topics.frame_messages(frame, stamp_s=frame.time_s + runlog.offset_s):
+        runlog.write(topic, frame.time_s, msg)
+    targets_A = ([target_to_arm(x, calibration.transform()) for x in found]
                  if calibration is not None else [])
-    message = topics.detections(targets_C, targets_A, source=source,
-                                frame_time_s=None if frame is None else frame.time_s, q=q)
-    message["config"] = config
-    message["robot"] = robot
-    message["calibration"] = calibration
+    message = topics.detections(found, targets_A, source=source, frame_time_s=frame.time_s,
+                                q=q)
+    message.update(time_offset_s=runlog.offset_s, config=config, robot=robot,
+                   calibration=calibration, self_removal=X_AC is not None)
     runlog.write("/perception/detections", t, message)
     if targets_A:
-        runlog.write("/perception/scene", t, topics.scene_update(t, targets_A))
+        runlog.write("/perception/scene", t, topics.scene_update(t + runlog.offset_s, targets_A))
+
+
+def log_strikes(strikes, *, segment: str | None = None) -> None:
+    """Each strike's judgement on /match/judgement at its start time: BoutStrike or any
+    row with ``technique``, ``start_s`` and ``outcome`` (None: not struck). `segment`
+    starts a new one (a step with its own clock)."""
+    runlog = active_log()
+    if runlog is None:
+        return
+    if segment is not None:
+        runlog.new_segment(segment)
+    for s in strikes:
+        outcome = s.outcome if getattr(s, "planned", True) else None
+        runlog.write("/match/judgement", s.start_s,
+                     topics.judgement(s.technique, outcome, start_s=s.start_s))
+    runlog.flush()

@@ -102,11 +102,12 @@ class RunLogger(LeafSystem):
         frame = self._value(context, "camera_frame")
         if self._frames and frame is not None and frame.time_s > self._last_frame_s:
             self._last_frame_s = frame.time_s
-            for topic, msg in topics.frame_messages(frame):
+            for topic, msg in topics.frame_messages(frame,
+                                                    stamp_s=frame.time_s + self._log.offset_s):
                 self._log.write(topic, frame.time_s, msg)
         busy_v = self._value(context, "busy")
         busy = bool(busy_v is not None and busy_v[0] > 0.5)
-        if busy != self._last_busy:
+        if busy_v is not None and busy != self._last_busy:
             self._log.write("/strategy/busy", t, {"busy": busy})
             self._last_busy = busy
         if not busy:
@@ -118,7 +119,8 @@ class RunLogger(LeafSystem):
                 self._log.write("/perception/detections", t, topics.detections(
                     targets_C or [], targets_A, source="diagram",
                     frame_time_s=frame.time_s if frame is not None else None, q=q, busy=busy))
-                self._log.write("/perception/scene", t, topics.scene_update(t, targets_A))
+                self._log.write("/perception/scene", t,
+                                topics.scene_update(t + self._log.offset_s, targets_A))
                 self._seen = {t: {a.kind for a in targets_A}}
         self._decision(context)
         status = self._value(context, "plan_figures")

@@ -38,6 +38,7 @@ holds the cloud's z bit for bit, and x, y follow from the intrinsics
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import json
 import math
 
@@ -160,9 +161,11 @@ def _stamp(t: float) -> Timestamp:
 
 # --------------------------------------------------------------------------
 # Camera frames
-def frame_messages(frame, *, jpeg_quality: int = 85) -> list[tuple[str, object]]:
-    """The four image messages of a CameraFrame (see the module docstring)."""
-    ts = _stamp(frame.time_s)
+def frame_messages(frame, *, stamp_s: float | None = None,
+                   jpeg_quality: int = 85) -> list[tuple[str, object]]:
+    """The four image messages of a CameraFrame (see the module docstring), stamped
+    `stamp_s` (the log time; default the frame's time)."""
+    ts = _stamp(frame.time_s if stamp_s is None else stamp_s)
     z = np.ascontiguousarray(frame.point_cloud_C[..., 2], dtype="<f4")
     h, w = z.shape
     creg = np.ascontiguousarray(frame.color_registered, np.uint8)
@@ -310,3 +313,8 @@ def log_message(record, t: float) -> Log:
     return Log(timestamp=_stamp(t), level=_LEVELS.get(record.levelname, 0),
                message=record.getMessage(), name=record.name, file=record.pathname or "",
                line=record.lineno or 0)
+
+
+def foxglove_layout():
+    """The Foxglove layout shipped for these topics (a Traversable path in the package)."""
+    return importlib.resources.files("shunjun_drake.runlog") / "foxglove_layout.json"

@@ -12,8 +12,12 @@ well-known schemas, ``foxglove_schemas_protobuf``) gets its own schema, a
 dict or dataclass a JSON channel whose JSON schema comes from
 :data:`shunjun_drake.runlog.topics.SCHEMAS` (or ``{"type": "object"}``;
 :meth:`RunLog.add_topic` declares one). ``t`` is the run's time [s]
-(simulation or station time): the MCAP log time, so Foxglove's timeline and
-``shunjun replay`` line up with the diagram's clock.
+(simulation or station time). A run of several steps, each with its own
+clock from 0 (the demo: collection, the look, the bout), puts each in a
+*segment* (:meth:`RunLog.new_segment`): its messages are logged at ``t +
+offset_s``, the offset a whole second past the previous segment's end, so
+Foxglove's timeline shows the steps one after another; the payloads keep
+the step's own times and ``/run/setup`` each segment's offset.
 
 Crash safety: messages collect in a zstd chunk of at most ``chunk_bytes``;
 a chunk is written and the file flushed (and fsynced) when it is full or
@@ -27,6 +31,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
 import os
 import threading
 import time
@@ -75,8 +80,11 @@ class RunLog:
         self._flush_period_s = flush_period_s
         self._last_flush = time.monotonic()
         self._closed = False
-        #: The newest time written [s] (error messages from Python logging take it).
+        #: The newest log time written [s] (error messages from Python logging take it).
         self.time_s = 0.0
+        #: The current segment's name and the offset added to its times [s].
+        self.segment = ""
+        self.offset_s = 0.0
         self.counts: dict[str, int] = {}
         self.write("/run/info", 0.0, {"command": command, "format_version": LOG_FORMAT_VERSION,
                                       "wall_time_unix_s": time.time(), **(info or {})})
@@ -89,9 +97,18 @@ class RunLog:
             if topic not in self._channels:
                 self._json_channel(topic, schema or SCHEMAS.get(topic))
 
+    def new_segment(self, name: str) -> float:
+        """Start a segment (see the module docstring); returns its time offset [s]."""
+        with self._lock:
+            if sum(self.counts.values()) > 1:          # more than /run/info
+                self.offset_s = float(math.ceil(self.time_s + 1.0))
+            self.segment = name
+            return self.offset_s
+
     def write(self, topic: str, t: float, obj) -> None:
-        """Log ``obj`` on ``topic`` at run time ``t`` [s]: a protobuf message, or anything
-        :func:`shunjun_drake.runlog.topics.to_plain` turns into JSON (dict, dataclass, ...)."""
+        """Log ``obj`` on ``topic`` at run time ``t`` [s] of the current segment: a protobuf
+        message, or anything :func:`shunjun_drake.runlog.topics.to_plain` turns into JSON
+        (dict, dataclass, ...)."""
         if self._closed:
             return
         with self._lock:
@@ -105,13 +122,14 @@ class RunLog:
                 if channel is None:
                     channel = self._json_channel(topic, SCHEMAS.get(topic))
                 data = to_json_bytes(obj)
+            t = float(t) + self.offset_s
             ns = max(0, int(round(t * 1e9)))
             seq = self._sequence.get(topic, 0)
             self._sequence[topic] = seq + 1
             self._writer.add_message(channel, log_time=ns, publish_time=ns, data=data,
                                      sequence=seq)
             self.counts[topic] = seq + 1
-            self.time_s = max(self.time_s, float(t))
+            self.time_s = max(self.time_s, t)
             if time.monotonic() - self._last_flush >= self._flush_period_s:
                 self.flush()
 
@@ -188,8 +206,8 @@ class _ErrorsToLog(logging.Handler):
 
     def emit(self, record):
         try:
-            self._runlog.write("/log", self._runlog.time_s,
-                               log_message(record, self._runlog.time_s))
+            t = self._runlog.time_s
+            self._runlog.write("/log", t - self._runlog.offset_s, log_message(record, t))
         except Exception:  # a log record must never break the run
             self.handleError(record)
 
@@ -207,7 +225,8 @@ def open_run_log(path, *, command: str = "", overwrite: bool = False, info: dict
     try:
         yield runlog
     except BaseException as e:
-        runlog.write("/run/error", runlog.time_s, {"error": type(e).__name__, "message": str(e)})
+        runlog.write("/run/error", runlog.time_s - runlog.offset_s,
+                     {"error": type(e).__name__, "message": str(e)})
         raise
     finally:
         _active.remove(runlog)
