@@ -162,12 +162,11 @@ def _replay_bout(data: Segment, result: ReplayResult, detector_config, out, tole
     result.replayed_to_s = end + data.offset_s
     _compare_detections(detections, replayed.topic("/perception/detections"), result,
                         tolerance_m)
-    # A decision is logged one selector period after it is made: the replay's own that the
-    # log could not have held yet (it was cut short) are not counted.
+    # A decision is logged at the look after it is made: the replay's own that the log
+    # could not hold (the run ended or was cut short before that look) are not counted.
+    last_look = max((m.t for m in busy), default=-math.inf)
     _compare_decisions(data.topic("/strategy/decision"), replayed.topic("/strategy/decision"),
-                       result, tolerance_m,
-                       until_s=min(data.log.end.last_time_s, data.end_s) - data.offset_s
-                       - sel["period_s"])
+                       result, tolerance_m, until_s=last_look - sel["period_s"])
 
 
 def _replay_steps(data: Segment, result: ReplayResult, detector_config, tolerance_m):

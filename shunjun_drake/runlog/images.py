@@ -1,9 +1,7 @@
 """Image codecs of the run log (Pillow): PNG (lossless, 8-bit grey or RGB) and JPEG.
 
-And the inverse of topics.frame_messages: a CameraFrame from its logged images
-(:func:`decode_frame`), its cloud rebuilt from the logged z by pinhole
-back-projection with the camera's per-axis scale, exactly as the camera
-sources build it.
+And the depth that rebuilds a camera's cloud bit for bit (:func:`measured_z`),
+and the inverse of topics.frame_messages (:func:`decode_frame`).
 """
 
 from __future__ import annotations
@@ -13,7 +11,7 @@ import io
 import numpy as np
 from PIL import Image
 
-from shunjun_drake.camera.frames import CameraFrame, Intrinsics
+from shunjun_drake.camera.frames import CameraFrame, Intrinsics, organized_cloud
 from shunjun_drake.errors import ConfigError
 
 
@@ -43,33 +41,56 @@ def decode_depth(msg) -> np.ndarray:
     return np.frombuffer(msg.data, dtype="<f4").reshape(msg.height, msg.width).copy()
 
 
-def rebuild_cloud(z: np.ndarray, color_registered: np.ndarray, intr: Intrinsics,
-                  scale) -> np.ndarray:
-    """(H, W, 6) float32 organized cloud from the logged z (NaN = invalid) and colour.
+def measured_z(cloud: np.ndarray, intr: Intrinsics, scale) -> np.ndarray | None:
+    """The (H, W) float32 z from which ``organized_cloud`` rebuilds `cloud`'s x, y, z bit
+    for bit (NaN where invalid), or None when no such z exists (a cloud not made by
+    pinhole back-projection with these intrinsics and scale).
 
-    The camera sources compute x = (ray_x z_true) s_x and z = z_true s_z in
-    float32; this undoes s_z and repeats those products.
+    The camera sources compute x = (ray_x z) s_x, y = (ray_y z) s_y and z s_z in float32
+    from the measured z; z_cloud / s_z is that z but for the last bit of a few pixels in a
+    thousand, which the neighbours one and two steps away fix.
     """
     s = np.asarray(scale, np.float32)
-    z_true = z.astype(np.float32) / s[2]
+    xyz = cloud[..., :3]
+    valid = np.isfinite(xyz).all(axis=-1)
+    z = np.where(valid, xyz[..., 2] / s[2], np.nan).astype(np.float32)
     rays = intr.rays()
-    xyz = np.stack([rays[..., 0] * z_true, rays[..., 1] * z_true, z_true], axis=-1) * s
-    xyz[..., 2] = z                      # the logged z itself, bit for bit
-    return np.concatenate([xyz, color_registered.astype(np.float32)], axis=-1)
+
+    def exact(zc):
+        got = np.stack([rays[..., 0] * zc, rays[..., 1] * zc, zc], axis=-1) * s
+        return np.all(got == xyz, axis=-1)
+    ok = exact(z) | ~valid
+    for steps in (1, -1, 2, -2):
+        if ok.all():
+            break
+        cand = z
+        for _ in range(abs(steps)):
+            cand = np.nextafter(cand, np.float32(np.inf if steps > 0 else -np.inf))
+        fixed = ~ok & exact(cand)
+        z[fixed] = cand[fixed]
+        ok |= fixed
+    return z if ok.all() else None
 
 
 def decode_frame(time_s: float, images: dict, intr: Intrinsics, color_intr: Intrinsics,
                  scale) -> CameraFrame:
     """A CameraFrame from one frame's messages by topic (topics.FRAME_TOPICS).
 
-    The depth_m of the frame is the cloud's z (returns the confidence gate
+    The cloud is ``organized_cloud`` of the logged measured z (the same float32
+    operations as the camera's, so the same bits), or the logged /camera/cloud when the
+    frame had to be logged whole. depth_m is the cloud's z (points the confidence gate
     dropped are NaN); the colour camera's image is the logged JPEG.
     """
     z = decode_depth(images["/camera/depth"])
     creg = decode_image(images["/camera/color_registered"].data)
+    if "/camera/cloud" in images:
+        m = images["/camera/cloud"]
+        xyz = np.frombuffer(m.data, dtype="<f4").reshape(m.height, m.width, 3)
+        cloud = np.concatenate([xyz, creg.astype(np.float32)], axis=-1)
+    else:
+        cloud = organized_cloud(z, creg, np.isfinite(z), intr, scale)
     conf = (decode_image(images["/camera/confidence"].data).astype(np.float32) / 255.0
             if "/camera/confidence" in images else np.isfinite(z).astype(np.float32))
     color = (decode_image(images["/camera/color"].data) if "/camera/color" in images
              else np.zeros((color_intr.height, color_intr.width, 3), np.uint8))
-    return CameraFrame(time_s, color, creg, z.copy(), conf,
-                       rebuild_cloud(z, creg, intr, scale))
+    return CameraFrame(time_s, color, creg, cloud[..., 2].copy(), conf, cloud)

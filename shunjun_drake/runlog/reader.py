@@ -158,6 +158,8 @@ def read_log(path) -> RunLogData:
             if good <= 8:
                 raise ConfigError(f"{path} is not an MCAP run log: {e}") from None
             reason = f"a damaged record ({type(e).__name__}: {e})"
+        if complete:
+            good = f.tell()                 # and the closing magic
     if good == 0 and not messages:
         raise ConfigError(f"{path} is not an MCAP run log (no MCAP header)")
     messages.sort(key=lambda m: m.t)

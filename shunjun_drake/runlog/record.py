@@ -81,7 +81,7 @@ def log_bout(builder, *, station, detector, to_arm, selector, planner, calibrati
     for name in ("position_commanded", "position_measured", "status"):
         ports[name] = station.GetOutputPort(name)
     add_run_logger(builder, runlog, ports, rules=selector.rules,
-                   look_period_s=options.selector_period_s)
+                   look_period_s=options.selector_period_s, camera=_camera(station))
 
 
 def log_station(builder, station, *, servo_period_s: float = 0.02, **setup) -> None:
@@ -96,7 +96,7 @@ def log_station(builder, station, *, servo_period_s: float = 0.02, **setup) -> N
              for name in ("position_commanded", "position_measured", "status")}
     if camera is not None:
         ports["camera_frame"] = station.GetOutputPort("camera_frame")
-    add_run_logger(builder, runlog, ports, servo_period_s=servo_period_s,
+    add_run_logger(builder, runlog, ports, servo_period_s=servo_period_s, camera=camera,
                    look_period_s=1.0 / camera.rate_hz if camera is not None else 1.0)
 
 
@@ -124,7 +124,9 @@ def log_station_frame(station, context, *, source: str, config=None, robot=None,
     found = detect_targets(frame.point_cloud_C, config, robot=robot,
                            q=q if X_AC is not None else None, X_AC=X_AC)
     t = context.get_time()
-    for topic, msg in topics.frame_messages(frame, stamp_s=frame.time_s + runlog.offset_s):
+    for topic, msg in topics.frame_messages(frame, depth=camera.depth_intrinsics,
+                                            scale=camera.scale,
+                                            stamp_s=frame.time_s + runlog.offset_s):
         runlog.write(topic, frame.time_s, msg)
     targets_A = ([target_to_arm(x, calibration.transform()) for x in found]
                  if calibration is not None else [])

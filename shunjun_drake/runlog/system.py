@@ -5,10 +5,10 @@ ports it is given (any subset of :data:`LOGGER_INPUTS`) and returns the
 system. It samples them with periodic events:
 
 * every ``look_period_s`` (the strike selector's period, same offset): a new
-  camera frame (by its time stamp) is logged; the planner's busy flag when it
-  changes; while the arm is idle the detections in C and A with the servo
-  angles they used; a new strike request as a decision (allowed techniques,
-  seen targets, chosen, why); a new or changed planner status as a plan.
+  camera frame (by its time stamp) is logged; the planner's busy flag; while
+  the arm is idle the detections in C and A with the servo angles they used; a
+  new strike request as a decision (allowed techniques, seen targets, chosen,
+  why); a new or changed planner status as a plan.
 * every ``servo_period_s``: servo commands and readings, and the servo status
   when its mode or counters change (at least once a second).
 
@@ -70,20 +70,24 @@ class RunLogger(LeafSystem):
         look_period_s: the selector's period [s].
         servo_period_s: how often servo traffic is logged [s] (0: never).
         frames: log camera frames (replay logs only the decisions, not the frames again).
+        camera: the camera source (its ``depth_intrinsics`` and ``scale``), so a frame's
+            cloud is logged as the depth that rebuilds it (topics.frame_messages).
     """
 
     def __init__(self, runlog: RunLog, *, rules: MatchRules | None = None,
-                 look_period_s: float = 0.1, servo_period_s: float = 0.02, frames: bool = True):
+                 look_period_s: float = 0.1, servo_period_s: float = 0.02, frames: bool = True,
+                 camera=None):
         super().__init__()
         self._log = runlog
         self._rules = rules or MatchRules()
         self._frames = frames
+        self._depth = getattr(camera, "depth_intrinsics", None)
+        self._scale = getattr(camera, "scale", None)
         self._ports = {}
         for name, (kind, size) in LOGGER_INPUTS.items():
             self._ports[name] = (self.DeclareVectorInputPort(name, size) if kind == "vector"
                                  else self.DeclareAbstractInputPort(name, AbstractValue.Make(0)))
         self._last_frame_s = -math.inf
-        self._last_busy = None
         self._last_request = 0
         self._last_plan = None
         self._last_status = None
@@ -102,14 +106,14 @@ class RunLogger(LeafSystem):
         frame = self._value(context, "camera_frame")
         if self._frames and frame is not None and frame.time_s > self._last_frame_s:
             self._last_frame_s = frame.time_s
-            for topic, msg in topics.frame_messages(frame,
-                                                    stamp_s=frame.time_s + self._log.offset_s):
+            for topic, msg in topics.frame_messages(
+                    frame, depth=self._depth, scale=self._scale,
+                    stamp_s=frame.time_s + self._log.offset_s):
                 self._log.write(topic, frame.time_s, msg)
         busy_v = self._value(context, "busy")
         busy = bool(busy_v is not None and busy_v[0] > 0.5)
-        if busy_v is not None and busy != self._last_busy:
+        if busy_v is not None:      # every look: replay also learns which looks were made
             self._log.write("/strategy/busy", t, {"busy": busy})
-            self._last_busy = busy
         if not busy:
             targets_C = self._value(context, "targets_C")
             targets_A = self._value(context, "targets_A")

@@ -10,14 +10,16 @@ Topics (log time = run time [s]; JSON unless a Foxglove schema is named):
 ``/log``                       foxglove.Log: Python warnings and errors of shunjun_drake
 ``/tf``                        foxglove.FrameTransforms: camera in the arm frame (calibration)
 ``/calibration``               the Calibration in use (15 parameters, std, provenance)
-``/camera/depth``              foxglove.RawImage 32FC1 [m]: the cloud's z, NaN where invalid
+``/camera/depth``              foxglove.RawImage 32FC1 [m]: measured z, NaN where invalid
+``/camera/cloud``              foxglove.RawImage 32FC3: x, y, z, only for a camera whose
+                               cloud the depth does not rebuild exactly
 ``/camera/color_registered``   foxglove.CompressedImage png: colour on the depth grid
 ``/camera/confidence``         foxglove.CompressedImage png (mono8, 255 = 1)
 ``/camera/color``              foxglove.CompressedImage jpeg: the colour camera (viewing only)
 ``/camera/calibration``        foxglove.CameraCalibration of the depth grid
 ``/perception/detections``     targets in C and A with covariances, the q and frame used
 ``/perception/scene``          foxglove.SceneUpdate: the targets in A as spheres
-``/strategy/busy``             the planner's busy flag when it changes
+``/strategy/busy``             the planner's busy flag at each look of the selector
 ``/strategy/decision``         allowed techniques, seen targets, options, chosen, why
 ``/planning/plan``             each plan: trajectory samples, contact time, figures
 ``/servo/state``               commanded and measured servo angles [rad]
@@ -28,11 +30,15 @@ Topics (log time = run time [s]; JSON unless a Foxglove schema is named):
 Other parts add topics by writing to them (``runlog.write("/match/call", t, {...})``).
 
 Why depth as float32 and not a 16-bit PNG: replay must give the detections
-again within 0.1 mm, so the log keeps exactly what the detector saw. A 16-bit
-PNG in millimetres moves points by up to 0.5 mm and flips region-growing and
-subsampling decisions; the float32 image (zstd-compressed in its chunk)
-holds the cloud's z bit for bit, and x, y follow from the intrinsics
-(pinhole back-projection, as every camera source here makes the cloud).
+again within 0.1 mm, so the log keeps exactly what the detector saw, to the
+bit. The detector's fits are not smooth in their input: a 16-bit PNG in
+millimetres moves points by up to 0.5 mm, and even a last-bit change of a
+few points (the cloud's z divided by the scale error and multiplied back)
+moved a ``do`` by 11 mm by flipping a region-growing or subsampling choice.
+So /camera/depth holds the camera's measured z (before the per-axis scale),
+found per pixel so that ``organized_cloud`` rebuilds x, y and z bit for bit
+(images.measured_z); zstd compresses it in its chunk. A camera whose cloud
+is not pinhole back-projection gets the cloud itself (/camera/cloud).
 """
 
 from __future__ import annotations
@@ -60,14 +66,15 @@ from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 from pydrake.math import RotationMatrix
 
+from shunjun_drake.camera.frames import Intrinsics
 from shunjun_drake.rules import TECHNIQUE_TARGET
-from shunjun_drake.runlog.images import encode_jpeg, encode_png
+from shunjun_drake.runlog.images import encode_jpeg, encode_png, measured_z
 
 ARM_FRAME = "arm"          # A
 CAMERA_FRAME = "camera"    # C (optical: x right, y down, z forward)
 
 FRAME_TOPICS = ("/camera/depth", "/camera/color_registered", "/camera/confidence",
-                "/camera/color")
+                "/camera/color", "/camera/cloud")
 KIND_RGBA = {"men": (0.9, 0.1, 0.1, 0.8), "kote": (0.95, 0.85, 0.1, 0.8),
              "do": (0.1, 0.3, 0.95, 0.8), "marker": (0.1, 0.8, 0.2, 0.8)}
 
@@ -161,16 +168,31 @@ def _stamp(t: float) -> Timestamp:
 
 # --------------------------------------------------------------------------
 # Camera frames
-def frame_messages(frame, *, stamp_s: float | None = None,
-                   jpeg_quality: int = 85) -> list[tuple[str, object]]:
-    """The four image messages of a CameraFrame (see the module docstring), stamped
-    `stamp_s` (the log time; default the frame's time)."""
+def frame_messages(frame, *, depth: Intrinsics | None = None, scale=None,
+                   stamp_s: float | None = None, jpeg_quality: int = 85
+                   ) -> list[tuple[str, object]]:
+    """The image messages of a CameraFrame (see the module docstring), stamped `stamp_s`
+    (the log time; default the frame's time).
+
+    /camera/depth holds the measured z that rebuilds the cloud exactly with the depth
+    intrinsics `depth` and `scale`; when there is none (or no intrinsics), it holds the
+    cloud's z and /camera/cloud the cloud's x, y, z (32FC3), exact but three times as big.
+    """
     ts = _stamp(frame.time_s if stamp_s is None else stamp_s)
-    z = np.ascontiguousarray(frame.point_cloud_C[..., 2], dtype="<f4")
-    h, w = z.shape
+    cloud = np.asarray(frame.point_cloud_C, np.float32)
+    h, w = cloud.shape[:2]
+    z = measured_z(cloud, depth, scale) if depth is not None and scale is not None else None
+    out = []
+    if z is None:
+        z = cloud[..., 2]
+        xyz = np.ascontiguousarray(cloud[..., :3], dtype="<f4")
+        out.append(("/camera/cloud", RawImage(timestamp=ts, frame_id=CAMERA_FRAME, width=w,
+                                              height=h, encoding="32FC3", step=12 * w,
+                                              data=xyz.tobytes())))
+    z = np.ascontiguousarray(z, dtype="<f4")
     creg = np.ascontiguousarray(frame.color_registered, np.uint8)
     conf = np.clip(np.rint(np.asarray(frame.confidence) * 255), 0, 255).astype(np.uint8)
-    return [
+    return out + [
         ("/camera/depth", RawImage(timestamp=ts, frame_id=CAMERA_FRAME, width=w, height=h,
                                    encoding="32FC1", step=4 * w, data=z.tobytes())),
         ("/camera/color_registered", CompressedImage(timestamp=ts, frame_id=CAMERA_FRAME,
