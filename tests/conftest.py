@@ -33,7 +33,10 @@ def stepped_clock():
 
 
 
-@pytest.fixture(autouse=True)
-def _run_logs_in_a_temporary_folder(tmp_path_factory, monkeypatch):
-    """Commands that drive the robot write a run log (cli/log.py); the tests' go here."""
-    monkeypatch.setenv("SHUNJUN_LOG_DIR", str(tmp_path_factory.mktemp("run_logs")))
+@pytest.fixture(autouse=True, scope="session")
+def _run_logs_in_a_temporary_folder(tmp_path_factory):
+    """Commands that drive the robot write a run log (cli/log.py); the tests' go here (for
+    the whole session: module fixtures run commands too)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("SHUNJUN_LOG_DIR", str(tmp_path_factory.mktemp("run_logs")))
+        yield

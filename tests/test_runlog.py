@@ -12,18 +12,23 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pydrake.systems.analysis import Simulator
 
+from shunjun_drake.app import run as app_run
 from shunjun_drake.app.bout import BoutOptions
+from shunjun_drake.app.collect import collect_samples
 from shunjun_drake.app.replay import replay
 from shunjun_drake.camera.frames import CameraFrame, Intrinsics, organized_cloud
 from shunjun_drake.cli import main
 from shunjun_drake.errors import ConfigError
+from shunjun_drake.ics.emulator import IcsEmulator
 from shunjun_drake.perception import DetectorConfig
 from shunjun_drake.rules import TECHNIQUE_TARGET
 from shunjun_drake.runlog import RunLog, open_run_log, read_log, write
 from shunjun_drake.runlog.images import decode_frame, measured_z
 from shunjun_drake.runlog.summary import summarize
 from shunjun_drake.runlog.topics import FRAME_TOPICS, SCHEMAS, foxglove_layout, frame_messages
+from shunjun_drake.station.scenario import load_scenario
 from tests.test_bout import fight
 
 REPO = Path(__file__).resolve().parents[1]
@@ -314,3 +319,62 @@ def test_bout_options_are_in_the_setup(bout_log):
     assert setup["kind"] == "bout"
     assert setup["selector"]["period_s"] == BoutOptions().selector_period_s
     assert setup["camera"]["depth"]["width"] == 320 and setup["camera"]["rate_hz"] == 5.0
+
+
+@pytest.fixture
+def emulator(stepped_clock, monkeypatch):
+    """The ICS emulator, its servos moving in the run's simulation time (as in test_run)."""
+    def simulator(diagram):
+        sim = Simulator(diagram)
+        stepped_clock.follow(sim)
+        return sim
+    monkeypatch.setattr(app_run, "Simulator", simulator)
+    with IcsEmulator(clock=stepped_clock) as e:
+        yield e
+
+
+def test_shunjun_run_logs_servo_traffic_and_bus_health(emulator, tmp_path, capsys):
+    path = tmp_path / "run.mcap"
+    assert main(["run", "--port", emulator.port, "--hold", "0.2", "--log", str(path)]) == 0
+    figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    data = read_log(path)
+    assert data.end.complete and data.first("/run/info")["command"] == "run"
+    (segment,) = data.segments("station")
+    assert segment.setup["motion"] == "home"
+    states = data.topic("/servo/state")
+    assert len(states) >= 0.8 * figures["duration_s"] / 0.02       # the servo period (ICS)
+    last = data.topic("/servo/status")[-1].data
+    assert last["backend"] == "ics" and last["mode"] == "running"
+    assert last["transactions"] > 0 and last["failures"] == 0
+    assert [h["transactions"] for h in last["health"]] == pytest.approx(
+        figures["transactions"], rel=0.2)
+    assert main(["run", "--port", emulator.port, "--hold", "0.2", "--log", str(path)]) == 2
+    assert "--force" in capsys.readouterr().err           # a log is not replaced silently
+
+
+def test_collection_logs_each_marker_frame_and_replays_it(tmp_path):
+    """Step by step (calibration collection): each pose's frame and its marker detection,
+    replayed through detect_targets with what the log recorded."""
+    scenario = load_scenario("diagrams/sim_camera.yaml")
+    path = tmp_path / "collect.mcap"
+    with open_run_log(path, command="calibrate collect"):
+        samples = collect_samples("sim_camera", str(tmp_path / "s.jsonl"), n=2,
+                                  scenario=scenario)
+    data = read_log(path)
+    (segment,) = data.segments()
+    assert segment.setup["source"] == "collect"
+    detections = segment.topic("/perception/detections")
+    assert len(detections) == 2 and len(segment.frames()) == 2
+    for d, s in zip(detections, samples):
+        (marker,) = [t for t in d.data["targets_C"] if t["kind"] == "marker"]
+        assert marker["position_C"] == pytest.approx(s.marker_C, abs=1e-12)
+    result = replay(path)
+    assert result.rate == 1.0 and result.detections == 2 and result.decisions == 0
+    fewer = _config(tmp_path, "kinds: [men]\n")              # no marker any more
+    assert main(["replay", str(path), "--detector", str(fewer)]) == 1
+
+
+def _config(tmp_path, text):
+    path = tmp_path / "detector.yaml"
+    path.write_text(text)
+    return path

@@ -2,8 +2,9 @@
 
 Every run that drives the robot (`demo`, `run`, `calibrate collect`) writes one
 MCAP run log (shunjun_drake.runlog): `--log PATH`, or by default
-``$SHUNJUN_LOG_DIR/<command>-<UTC time>.mcap`` (``SHUNJUN_LOG_DIR`` defaults to
-``./logs``); `--no-log` writes none.
+``<log folder>/<command>-<UTC time>.mcap`` in ``$SHUNJUN_LOG_DIR``, else
+``$XDG_STATE_HOME/shunjun/logs`` (``~/.local/state/shunjun/logs``) -- not the
+working folder, which a command leaves as it was; `--no-log` writes none.
 """
 
 from __future__ import annotations
@@ -23,22 +24,33 @@ from shunjun_drake.runlog.summary import summarize, summary_table
 from shunjun_drake.runlog.topics import foxglove_layout
 from shunjun_drake.runlog.writer import open_run_log
 
-#: Where run logs go when --log is not given (a relative path is against the working folder).
+#: Where run logs go when --log is not given (see the module docstring).
 LOG_DIR_VARIABLE = "SHUNJUN_LOG_DIR"
 LOG_FILE = InputFile("run log", "runs that drive the robot write one (--log PATH)")
 
 
 def add_log_options(parser: argparse.ArgumentParser) -> None:
-    """`--log PATH` and `--no-log` (replacing an existing PATH needs the command's --force)."""
+    """`--log PATH` and `--no-log` (replacing an existing PATH needs --force, added here when
+    the command has none)."""
+    if not any("--force" in a.option_strings for a in parser._actions):
+        add_force(parser, "the run log")
     g = parser.add_mutually_exclusive_group()
     g.add_argument("--log", type=OutputFile(), default=None, metavar="PATH.mcap",
-                   help=f"the run's MCAP log (default ${LOG_DIR_VARIABLE}/<command>-<UTC "
-                        f"time>.mcap, ${LOG_DIR_VARIABLE} defaulting to ./logs)")
+                   help=f"the run's MCAP log (default <command>-<UTC time>.mcap in "
+                        f"${LOG_DIR_VARIABLE}, else ~/.local/state/shunjun/logs)")
     g.add_argument("--no-log", action="store_true", help="write no run log")
 
 
+def log_folder() -> Path:
+    """Where run logs go by default (see the module docstring)."""
+    if os.environ.get(LOG_DIR_VARIABLE):
+        return Path(os.environ[LOG_DIR_VARIABLE])
+    state = os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state"
+    return Path(state) / "shunjun" / "logs"
+
+
 def default_log_path(command: str) -> Path:
-    folder = Path(os.environ.get(LOG_DIR_VARIABLE) or "logs")
+    folder = log_folder()
     stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
     name = f"{command.replace(' ', '-')}-{stamp}"
     path = folder / f"{name}.mcap"
