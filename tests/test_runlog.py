@@ -378,3 +378,25 @@ def _config(tmp_path, text):
     path = tmp_path / "detector.yaml"
     path.write_text(text)
     return path
+
+
+@pytest.mark.slow
+def test_the_demo_logs_every_step_and_replays(tmp_path, capsys):
+    """`shunjun demo` (open loop): collection, the look, the planned match and its play,
+    each a segment of the one log; the frames' detections replay exactly."""
+    path = tmp_path / "demo.mcap"
+    assert main(["demo", "--poses", "12", "--techniques", "men", "--out", str(tmp_path / "w"),
+                 "--log", str(path)]) == 0
+    figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    data = read_log(path)
+    assert [s.setup.get("source", s.setup["kind"]) for s in data.segments()] == [
+        "collect", "look", "match"]
+    summary = summarize(data)
+    assert summary["frames"] >= figures["calibration_samples"] + 1   # + poses gated out
+    assert summary["decisions_per_technique"] == {"men": 1} and summary["plans_ok"] == 1
+    assert summary["outcomes"] == {"valid_hit": 1}
+    match = data.segments("match")[0]
+    assert len(match.topic("/servo/state")) > 50             # the match played on the servos
+    assert data.first("/calibration")["robot_name"]
+    result = replay(path)
+    assert result.rate == 1.0 and result.detections == summary["detection_messages"]

@@ -59,7 +59,7 @@ from shunjun_drake.planning.planner import try_plan_strike, warm_up
 from shunjun_drake.planning.strike import PlannerOptions, StrikeRequest, Unreachable
 from shunjun_drake.robot import CHUDAN_RAD, RobotParams, resolve_robot
 from shunjun_drake.rules import TARGET_KINDS, TECHNIQUE_TARGET, Attack, MatchRules, allowed_techniques
-from shunjun_drake.runlog.record import log_station_frame, log_strikes
+from shunjun_drake.runlog.record import log_planned_strike, log_station_frame, log_strikes
 from shunjun_drake.scene.placement import CameraPose, target_centre_A
 from shunjun_drake.station.builder import make_station
 from shunjun_drake.station.playback import station_playing
@@ -276,6 +276,7 @@ def plan_match(model, targets_A: dict, techniques, rules: MatchRules, *,
         t0 = time.perf_counter()
         out = try_plan_strike(request, model=model, previous=previous, options=options)
         plan_ms = (time.perf_counter() - t0) * 1e3
+        log_planned_strike(t, request, out, history=history, allowed=allowed, seen=targets_A)
         if isinstance(out, Unreachable):
             rows.append(StrikeRow(technique, t, plan_ms, math.nan, unreachable=out.message))
             continue
@@ -299,7 +300,7 @@ def play_match(scenario: Scenario, rows: list, trajectory: PiecewisePolynomial, 
                meshcat=None) -> MatchResult:
     """Play the match on the simulated servos (true robot) and judge every strike."""
     s = dataclasses.replace(scenario, camera=NoCamera(), calibration_marker=False)
-    diagram, station = station_playing(s, trajectory, meshcat=meshcat)
+    diagram, station = station_playing(s, trajectory, meshcat=meshcat, log_segment="match")
     simulator = Simulator(diagram)
     if meshcat is not None:
         meshcat.StartRecording()

@@ -8,6 +8,7 @@ from shunjun_drake.runlog.reader import LogEnd, LogMessage, RunLogData, read_log
 from shunjun_drake.runlog.record import (
     log_bout,
     log_calibration,
+    log_planned_strike,
     log_station,
     log_station_frame,
     log_strikes,

@@ -8,6 +8,7 @@
 * :func:`log_station_frame` -- step-by-step tools (the demo's look,
   calibration collection): the station's frame now, what ``detect_targets``
   finds in it and everything it was given, so replay can run it again.
+* :func:`log_planned_strike` -- a decision and its plan made step by step.
 * :func:`log_strikes` -- each strike's judgement.
 * :func:`log_calibration` -- the calibration in use, and the camera's pose in /tf.
 
@@ -17,6 +18,7 @@ Everything is written to :func:`shunjun_drake.runlog.writer.active_log`.
 from __future__ import annotations
 
 import dataclasses
+from types import SimpleNamespace
 
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
@@ -84,14 +86,17 @@ def log_bout(builder, *, station, detector, to_arm, selector, planner, calibrati
                    look_period_s=options.selector_period_s, camera=_camera(station))
 
 
-def log_station(builder, station, *, servo_period_s: float = 0.02, **setup) -> None:
-    """A segment "station" logging the station's servo traffic (and camera frames, when it
-    has a camera) in `builder`; `setup` goes into its /run/setup."""
+def log_station(builder, station, *, servo_period_s: float = 0.02, segment: str = "station",
+                **setup) -> None:
+    """Log the station's servo traffic (and camera frames, when it has a camera) in
+    `builder`, in the segment `segment`: a new one (`setup` in its /run/setup) unless the
+    run is in it already (a match played on the clock it was planned on)."""
     runlog = active_log()
     if runlog is None:
         return
     camera = _camera(station)
-    _setup(runlog, "station", camera, **setup)
+    if runlog.segment != segment:
+        _setup(runlog, "station", camera, segment=segment, **setup)
     ports = {name: station.GetOutputPort(name)
              for name in ("position_commanded", "position_measured", "status")}
     if camera is not None:
@@ -139,14 +144,32 @@ def log_station_frame(station, context, *, source: str, config=None, robot=None,
         runlog.write("/perception/scene", t, topics.scene_update(t + runlog.offset_s, targets_A))
 
 
-def log_strikes(strikes, *, segment: str | None = None) -> None:
-    """Each strike's judgement on /match/judgement at its start time: BoutStrike or any
-    row with ``technique``, ``start_s`` and ``outcome`` (None: not struck). `segment`
-    starts a new one (a step with its own clock)."""
+def log_planned_strike(t: float, request, outcome, *, history, allowed, seen,
+                       segment: str = "match") -> None:
+    """A strike planned step by step (the open-loop match): the decision and the plan (a
+    StrikePlan, or an Unreachable) at match time `t`, in the segment `segment`."""
     runlog = active_log()
     if runlog is None:
         return
-    if segment is not None:
+    if runlog.segment != segment:
+        _setup(runlog, segment)
+    runlog.write("/strategy/decision", t, topics.decision(request, history, set(seen), allowed,
+                                                           time_s=t))
+    ok = hasattr(outcome, "trajectory")
+    status = SimpleNamespace(request_id=request.request_id, ok=ok,
+                             message="planned" if ok else outcome.message, start_time_s=t,
+                             plan=outcome if ok else None, unreachable=None if ok else outcome)
+    runlog.write("/planning/plan", t, topics.plan(status))
+
+
+def log_strikes(strikes, *, segment: str | None = None) -> None:
+    """Each strike's judgement on /match/judgement at its start time: BoutStrike or any
+    row with ``technique``, ``start_s`` and ``outcome`` (None: not struck), in the
+    segment `segment` (a step with its own clock; default the current one)."""
+    runlog = active_log()
+    if runlog is None:
+        return
+    if segment is not None and runlog.segment != segment:
         runlog.new_segment(segment)
     for s in strikes:
         outcome = s.outcome if getattr(s, "planned", True) else None
