@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import logging
 import os
 import sys
 import time
@@ -23,6 +24,8 @@ from shunjun_drake.runlog.reader import read_log
 from shunjun_drake.runlog.summary import summarize, summary_table
 from shunjun_drake.runlog.topics import foxglove_layout
 from shunjun_drake.runlog.writer import open_run_log
+
+log = logging.getLogger(__name__)
 
 #: Where run logs go when --log is not given (see the module docstring).
 LOG_DIR_VARIABLE = "SHUNJUN_LOG_DIR"
@@ -63,19 +66,15 @@ def default_log_path(command: str) -> Path:
 @contextlib.contextmanager
 def run_log(args: argparse.Namespace, command: str):
     """The run's log, open and active for the command's work (None with --no-log); says
-    where it is on stderr when it closes."""
+    where it is (INFO) when the command ends well (an error stays the one line it is)."""
     if getattr(args, "no_log", False):
         yield None
         return
     path = Path(args.log) if getattr(args, "log", None) else default_log_path(command)
-    info = {"argv": sys.argv[1:]}
-    try:
-        with open_run_log(path, command=command, overwrite=getattr(args, "force", False),
-                          info=info) as runlog:
-            yield runlog
-    finally:
-        if path.exists():
-            print(f"shunjun {command}: run log {path}", file=sys.stderr)
+    with open_run_log(path, command=command, overwrite=getattr(args, "force", False),
+                      info={"argv": sys.argv[1:]}) as runlog:
+        yield runlog
+    log.info("run log: %s", path)
 
 
 def add_subparser(subparsers, name: str, help: str) -> None:
