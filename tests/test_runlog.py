@@ -12,7 +12,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
 
 from shunjun_drake.app import run as app_run
 from shunjun_drake.app.bout import BoutOptions
@@ -24,7 +28,7 @@ from shunjun_drake.errors import ConfigError
 from shunjun_drake.ics.emulator import IcsEmulator
 from shunjun_drake.perception import DetectorConfig
 from shunjun_drake.rules import TECHNIQUE_TARGET
-from shunjun_drake.runlog import RunLog, open_run_log, read_log, write
+from shunjun_drake.runlog import RunLog, log_port, open_run_log, read_log, write
 from shunjun_drake.runlog.images import decode_frame, measured_z
 from shunjun_drake.runlog.summary import summarize
 from shunjun_drake.runlog.topics import FRAME_TOPICS, SCHEMAS, foxglove_layout, frame_messages
@@ -400,3 +404,23 @@ def test_the_demo_logs_every_step_and_replays(tmp_path, capsys):
     assert data.first("/calibration")["robot_name"]
     result = replay(path)
     assert result.rate == 1.0 and result.detections == summary["detection_messages"]
+
+
+def test_any_port_is_logged_with_one_call(tmp_path):
+    """log_port: a vector port every period, an abstract one when it changes."""
+    builder = DiagramBuilder()
+    clock = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold(
+        [0.0, 1.0], np.array([[0.0, 1.0], [0.0, 2.0]]))))          # (t, 2 t)
+    status = builder.AddSystem(ConstantValueSource(AbstractValue.Make({"camera": "streaming"})))
+    assert log_port(builder, clock.get_output_port(), "/test/clock") is None    # no log open
+    path = tmp_path / "ports.mcap"
+    with open_run_log(path, command="test"):
+        log_port(builder, clock.get_output_port(), "/test/clock", period_s=0.1, on_change=False)
+        log_port(builder, status.get_output_port(), "/camera/status", period_s=0.1)
+        simulator = Simulator(builder.Build())
+        simulator.AdvanceTo(0.45)
+    data = read_log(path)
+    ticks = data.topic("/test/clock")
+    assert [round(m.t, 6) for m in ticks] == [0.0, 0.1, 0.2, 0.3, 0.4]
+    assert ticks[2].data == pytest.approx([0.2, 0.4])
+    assert [m.data for m in data.topic("/camera/status")] == [{"camera": "streaming"}]

@@ -13,6 +13,12 @@ from shunjun_drake.runlog.record import (
     log_station_frame,
     log_strikes,
 )
-from shunjun_drake.runlog.system import LOGGER_INPUTS, RunLogger, add_run_logger
+from shunjun_drake.runlog.system import (
+    LOGGER_INPUTS,
+    PortLogger,
+    RunLogger,
+    add_run_logger,
+    log_port,
+)
 from shunjun_drake.runlog.topics import SCHEMAS, to_plain
 from shunjun_drake.runlog.writer import RunLog, active_log, open_run_log, write

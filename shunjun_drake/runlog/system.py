@@ -25,11 +25,11 @@ import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import EventStatus, LeafSystem
+from pydrake.systems.framework import EventStatus, LeafSystem, PortDataType
 
 from shunjun_drake.rules import MatchRules, allowed_techniques
 from shunjun_drake.runlog import topics
-from shunjun_drake.runlog.writer import RunLog
+from shunjun_drake.runlog.writer import RunLog, active_log
 
 #: Inputs of the RunLogger: name -> (kind, size) with kind "abstract" or "vector".
 LOGGER_INPUTS = {
@@ -165,6 +165,60 @@ class RunLogger(LeafSystem):
                 self._last_status, self._status_s = key, t
                 self._log.write("/servo/status", t, plain)
         return EventStatus.DidNothing()
+
+
+class PortLogger(LeafSystem):
+    """Writes one port to one topic: every `period_s`, or only when its value changed.
+
+    .. pydrake_system::
+
+        name: PortLogger
+        input_ports:
+        - u
+
+    The value goes through `encode` (default: as it is, for a protobuf message or
+    anything :func:`shunjun_drake.runlog.topics.to_plain` takes) and is written at the
+    event's time. Made by :func:`log_port`.
+    """
+
+    def __init__(self, runlog: RunLog, topic: str, model, *, period_s: float = 0.1,
+                 encode=None, on_change: bool = True):
+        super().__init__()
+        self._log, self._topic, self._on_change = runlog, topic, on_change
+        self._encode = encode or (lambda v: v)
+        self._last = None
+        if isinstance(model, int):
+            self._u = self.DeclareVectorInputPort("u", model)
+        else:
+            self._u = self.DeclareAbstractInputPort("u", model)
+        self.DeclarePeriodicPublishEvent(period_s, 0.0, self._publish)
+
+    def _publish(self, context):
+        if not self._u.HasValue(context):
+            return EventStatus.DidNothing()
+        value = self._u.Eval(context)
+        msg = self._encode(np.array(value) if isinstance(value, np.ndarray) else value)
+        plain = msg if hasattr(msg, "SerializeToString") else topics.to_plain(msg)
+        if self._on_change and plain == self._last:
+            return EventStatus.DidNothing()
+        self._last = plain
+        self._log.write(self._topic, context.get_time(), msg)
+        return EventStatus.Succeeded()
+
+
+def log_port(builder, port, topic: str, *, period_s: float = 0.1, encode=None,
+             on_change: bool = True, name: str | None = None) -> PortLogger | None:
+    """One call to log any output port of a diagram being built on `topic` (in the active
+    log; nothing, and None, when no log is open). See :class:`PortLogger`."""
+    runlog = active_log()
+    if runlog is None:
+        return None
+    model = port.size() if port.get_data_type() == PortDataType.kVectorValued else (
+        port.Allocate())
+    logger = builder.AddNamedSystem(name or "log" + topic.replace("/", "_"), PortLogger(
+        runlog, topic, model, period_s=period_s, encode=encode, on_change=on_change))
+    builder.Connect(port, logger.get_input_port())
+    return logger
 
 
 def add_run_logger(builder, runlog: RunLog, ports: dict, *, name: str = "run_logger",
