@@ -207,8 +207,11 @@ def test_frames_are_logged_so_their_cloud_comes_back_bit_for_bit(rng):
         msgs = dict(frame_messages(frame, depth=intr, scale=scale))
         assert ("/camera/cloud" in msgs) == whole
         back = decode_frame(0.4, msgs, intr, Intrinsics.from_fov_x(640, 480, 74.0), scale)
-        assert np.array_equal(back.point_cloud_C, c, equal_nan=True)
-        assert np.array_equal(back.color_registered, creg)
+        has = np.isfinite(c[..., 2])             # the colour of the points there are
+        assert np.array_equal(back.point_cloud_C[..., :3], c[..., :3], equal_nan=True)
+        assert np.array_equal(back.point_cloud_C[has], c[has])
+        assert np.array_equal(back.color_registered[has], creg[has])
+        assert not back.color_registered[~has].any()
 
 
 def test_the_foxglove_layout_shows_logged_topics():

@@ -1,4 +1,4 @@
-"""Image codecs of the run log (Pillow): PNG (lossless, 8-bit grey or RGB) and JPEG.
+"""Images of the run log: JPEG (Pillow) for the colour camera, raw 8-bit images, float depth.
 
 And the depth that rebuilds a camera's cloud bit for bit (:func:`measured_z`),
 and the inverse of topics.frame_messages (:func:`decode_frame`).
@@ -15,13 +15,6 @@ from shunjun_drake.camera.frames import CameraFrame, Intrinsics, organized_cloud
 from shunjun_drake.errors import ConfigError
 
 
-def encode_png(a: np.ndarray) -> bytes:
-    """(H, W) or (H, W, 3) uint8 -> PNG bytes (fast zlib level: the chunk is zstd'd anyway)."""
-    buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(a, np.uint8)).save(buf, format="PNG", compress_level=1)
-    return buf.getvalue()
-
-
 def encode_jpeg(a: np.ndarray, quality: int = 85) -> bytes:
     buf = io.BytesIO()
     Image.fromarray(np.ascontiguousarray(a, np.uint8)).save(buf, format="JPEG", quality=quality)
@@ -32,6 +25,18 @@ def decode_image(data: bytes) -> np.ndarray:
     """PNG or JPEG bytes -> uint8 array (H, W) or (H, W, 3)."""
     with Image.open(io.BytesIO(data)) as img:
         return np.array(img)
+
+
+def decode_raw(msg) -> np.ndarray:
+    """A foxglove.RawImage rgb8 or mono8 -> uint8 (H, W, 3) or (H, W); a CompressedImage
+    (PNG, JPEG) too."""
+    if hasattr(msg, "format"):
+        return decode_image(msg.data)
+    channels = {"rgb8": 3, "mono8": 1}.get(msg.encoding)
+    if channels is None:
+        raise ConfigError(f"logged image has encoding {msg.encoding!r}, not rgb8 or mono8")
+    a = np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.width, channels)
+    return a[..., 0].copy() if channels == 1 else a.copy()
 
 
 def decode_depth(msg) -> np.ndarray:
@@ -56,19 +61,22 @@ def measured_z(cloud: np.ndarray, intr: Intrinsics, scale) -> np.ndarray | None:
     z = np.where(valid, xyz[..., 2] / s[2], np.nan).astype(np.float32)
     rays = intr.rays()
 
-    def exact(zc):
-        got = np.stack([rays[..., 0] * zc, rays[..., 1] * zc, zc], axis=-1) * s
-        return np.all(got == xyz, axis=-1)
-    ok = exact(z) | ~valid
+    def exact(zc, at):
+        got = np.stack([rays[..., 0][at] * zc, rays[..., 1][at] * zc, zc], axis=-1) * s
+        return np.all(got == xyz[at], axis=-1)
+    ok = ~valid
+    ok[valid] = exact(z[valid], valid)
     for steps in (1, -1, 2, -2):
-        if ok.all():
+        wrong = ~ok
+        if not wrong.any():
             break
-        cand = z
+        cand = z[wrong]
         for _ in range(abs(steps)):
             cand = np.nextafter(cand, np.float32(np.inf if steps > 0 else -np.inf))
-        fixed = ~ok & exact(cand)
-        z[fixed] = cand[fixed]
-        ok |= fixed
+        good = exact(cand, wrong)
+        rows, cols = np.nonzero(wrong)
+        z[rows[good], cols[good]] = cand[good]
+        ok[rows[good], cols[good]] = True
     return z if ok.all() else None
 
 
@@ -82,14 +90,14 @@ def decode_frame(time_s: float, images: dict, intr: Intrinsics, color_intr: Intr
     dropped are NaN); the colour camera's image is the logged JPEG.
     """
     z = decode_depth(images["/camera/depth"])
-    creg = decode_image(images["/camera/color_registered"].data)
+    creg = decode_raw(images["/camera/color_registered"])
     if "/camera/cloud" in images:
         m = images["/camera/cloud"]
         xyz = np.frombuffer(m.data, dtype="<f4").reshape(m.height, m.width, 3)
         cloud = np.concatenate([xyz, creg.astype(np.float32)], axis=-1)
     else:
         cloud = organized_cloud(z, creg, np.isfinite(z), intr, scale)
-    conf = (decode_image(images["/camera/confidence"].data).astype(np.float32) / 255.0
+    conf = (decode_raw(images["/camera/confidence"]).astype(np.float32) / 255.0
             if "/camera/confidence" in images else np.isfinite(z).astype(np.float32))
     color = (decode_image(images["/camera/color"].data) if "/camera/color" in images
              else np.zeros((color_intr.height, color_intr.width, 3), np.uint8))

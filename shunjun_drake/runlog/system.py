@@ -10,7 +10,7 @@ system. It samples them with periodic events:
   new strike request as a decision (allowed techniques, seen targets, chosen,
   why); a new or changed planner status as a plan.
 * every ``servo_period_s``: servo commands and readings, and the servo status
-  when its mode or counters change (at least once a second).
+  when its mode, errors, retries or failures change (and once a second).
 
 The look events are *unrestricted updates that change nothing*: Drake
 evaluates every update of one time step on the state before it, so the
@@ -158,12 +158,11 @@ class RunLogger(LeafSystem):
                 "measured_rad": None if meas is None else np.asarray(meas)})
         status = self._value(context, "status")
         if status is not None:
-            plain = topics.servo_status(status)
-            key = {k: v for k, v in plain.items() if k not in ("health", "update_duration_s",
-                                                               "updates")}
+            key = (status.mode, status.rejected_commands, status.last_error,
+                   tuple((h.retries, h.failures) for h in status.health))
             if key != self._last_status or t - self._status_s >= 1.0:
                 self._last_status, self._status_s = key, t
-                self._log.write("/servo/status", t, plain)
+                self._log.write("/servo/status", t, topics.servo_status(status))
         return EventStatus.DidNothing()
 
 

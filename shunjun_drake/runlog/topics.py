@@ -13,8 +13,9 @@ Topics (log time = run time [s]; JSON unless a Foxglove schema is named):
 ``/camera/depth``              foxglove.RawImage 32FC1 [m]: measured z, NaN where invalid
 ``/camera/cloud``              foxglove.RawImage 32FC3: x, y, z, only for a camera whose
                                cloud the depth does not rebuild exactly
-``/camera/color_registered``   foxglove.CompressedImage png: colour on the depth grid
-``/camera/confidence``         foxglove.CompressedImage png (mono8, 255 = 1)
+``/camera/color_registered``   foxglove.RawImage rgb8: colour on the depth grid (0 where the
+                               cloud has no point: the detector never sees those)
+``/camera/confidence``         foxglove.RawImage mono8 (255 = 1)
 ``/camera/color``              foxglove.CompressedImage jpeg: the colour camera (viewing only)
 ``/camera/calibration``        foxglove.CameraCalibration of the depth grid
 ``/perception/detections``     targets in C and A with covariances, the q and frame used
@@ -37,8 +38,11 @@ few points (the cloud's z divided by the scale error and multiplied back)
 moved a ``do`` by 11 mm by flipping a region-growing or subsampling choice.
 So /camera/depth holds the camera's measured z (before the per-axis scale),
 found per pixel so that ``organized_cloud`` rebuilds x, y and z bit for bit
-(images.measured_z); zstd compresses it in its chunk. A camera whose cloud
-is not pinhole back-projection gets the cloud itself (/camera/cloud).
+(images.measured_z). A camera whose cloud is not pinhole back-projection gets
+the cloud itself (/camera/cloud). The images on the depth grid are raw: the
+chunk's zstd compresses them as well as PNG does (the colour noise is what
+takes the room) in a tenth of the time; the colour camera's image, for
+viewing only, is a JPEG.
 """
 
 from __future__ import annotations
@@ -68,7 +72,7 @@ from pydrake.math import RotationMatrix
 
 from shunjun_drake.camera.frames import Intrinsics
 from shunjun_drake.rules import TECHNIQUE_TARGET
-from shunjun_drake.runlog.images import encode_jpeg, encode_png, measured_z
+from shunjun_drake.runlog.images import encode_jpeg, measured_z
 
 ARM_FRAME = "arm"          # A
 CAMERA_FRAME = "camera"    # C (optical: x right, y down, z forward)
@@ -190,15 +194,18 @@ def frame_messages(frame, *, depth: Intrinsics | None = None, scale=None,
                                               height=h, encoding="32FC3", step=12 * w,
                                               data=xyz.tobytes())))
     z = np.ascontiguousarray(z, dtype="<f4")
-    creg = np.ascontiguousarray(frame.color_registered, np.uint8)
+    # The colour of points the cloud has; the others never reach the detector.
+    creg = np.where(np.isfinite(cloud[..., 2:3]), frame.color_registered, 0).astype(np.uint8)
     conf = np.clip(np.rint(np.asarray(frame.confidence) * 255), 0, 255).astype(np.uint8)
     return out + [
         ("/camera/depth", RawImage(timestamp=ts, frame_id=CAMERA_FRAME, width=w, height=h,
                                    encoding="32FC1", step=4 * w, data=z.tobytes())),
-        ("/camera/color_registered", CompressedImage(timestamp=ts, frame_id=CAMERA_FRAME,
-                                                     format="png", data=encode_png(creg))),
-        ("/camera/confidence", CompressedImage(timestamp=ts, frame_id=CAMERA_FRAME,
-                                               format="png", data=encode_png(conf))),
+        ("/camera/color_registered", RawImage(timestamp=ts, frame_id=CAMERA_FRAME, width=w,
+                                              height=h, encoding="rgb8", step=3 * w,
+                                              data=creg.tobytes())),
+        ("/camera/confidence", RawImage(timestamp=ts, frame_id=CAMERA_FRAME, width=w,
+                                        height=h, encoding="mono8", step=w,
+                                        data=conf.tobytes())),
         ("/camera/color", CompressedImage(timestamp=ts, frame_id=CAMERA_FRAME, format="jpeg",
                                           data=encode_jpeg(frame.color, jpeg_quality))),
     ]
