@@ -19,6 +19,7 @@ from pathlib import Path
 from mcap.exceptions import EndOfFile
 from mcap.records import Channel, Footer, Message, Schema
 from mcap.stream_reader import StreamReader
+from mcap.writer import MCAP0_MAGIC as MCAP_MAGIC
 from mcap_protobuf.decoder import DecoderFactory
 
 from shunjun_drake.camera.frames import Intrinsics
@@ -136,6 +137,10 @@ def read_log(path) -> RunLogData:
     messages: list[LogMessage] = []
     complete, reason, good = False, "", 0
     with open(path, "rb") as f:
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise ConfigError(f"{path} is not an MCAP run log (it does not start with MCAP's "
+                              f"magic bytes)")
+        f.seek(0)
         reader = StreamReader(f, validate_crcs=True)
         records = reader.records
         try:
