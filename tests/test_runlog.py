@@ -353,8 +353,9 @@ def test_shunjun_run_logs_servo_traffic_and_bus_health(emulator, tmp_path, capsy
     last = data.topic("/servo/status")[-1].data
     assert last["backend"] == "ics" and last["mode"] == "running"
     assert last["transactions"] > 0 and last["failures"] == 0
-    assert [h["transactions"] for h in last["health"]] == pytest.approx(
-        figures["transactions"], rel=0.2)
+    # Logged when it changes and once a second: at most the run's final counts.
+    assert 0 < min(h["transactions"] for h in last["health"])
+    assert all(h["transactions"] <= n for h, n in zip(last["health"], figures["transactions"]))
     assert main(["run", "--port", emulator.port, "--hold", "0.2", "--log", str(path)]) == 2
     assert "--force" in capsys.readouterr().err           # a log is not replaced silently
 
