@@ -21,6 +21,7 @@ how busy the machine is.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -32,6 +33,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 
+from shunjun_drake.camera.config import NoCamera
 from shunjun_drake.errors import ServoTimeoutError
 from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.robot import (
@@ -98,7 +100,9 @@ def run_identification(scenario: Scenario, *, joints=None, amplitude_rad: float 
     robot = controller_robot(scenario)
     exp = plan_experiment(robot, scenario.initial_position_rad, joints=joints,
                           amplitude_rad=amplitude_rad, start_s=_settle_s(scenario))
-    station = make_station(scenario)
+    # The moves need no camera: a station without one, so a scenario's camera (absent,
+    # or a device not plugged in) never stops identification.
+    station = make_station(dataclasses.replace(scenario, camera=NoCamera()))
     builder = DiagramBuilder()
     builder.AddSystem(station)
     source = builder.AddSystem(ScheduleSource(exp))
