@@ -61,6 +61,11 @@ class BoutOptions:
     seed: int = 0
     # Stop once every technique has been struck this many times (0: fight to the end).
     each_technique: int = 1
+    # Plan each swing clear of the obstacles the camera sees now (detector obstacles_C ->
+    # CameraToArm -> planner obstacles_A) instead of the fitted opponent model's parts.
+    # Off by default: the model's kote and do swings pass within 1 mm of our own
+    # opponent's tsuba and body, nearer than the camera's boxes' margins allow.
+    seen_obstacles: bool = False
 
 
 @dataclass
@@ -121,8 +126,9 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
     T = calibration.transform()
     X_AC = RigidTransform(RotationMatrix(T.R.T), T.camera_position_A())
     detector = TargetDetector.AddToBuilder(builder, station, robot=robot, X_AC=X_AC)
-    to_arm = CameraToArm.AddToBuilder(builder, calibration,
-                                      targets_C_port=detector.GetOutputPort("targets_C"))
+    to_arm = CameraToArm.AddToBuilder(
+        builder, calibration, targets_C_port=detector.GetOutputPort("targets_C"),
+        obstacles_C_port=detector.GetOutputPort("obstacles_C") if options.seen_obstacles else None)
     selector = builder.AddNamedSystem("strike_selector", StrikeSelector(
         rules, seed=options.seed, period_s=options.selector_period_s, rest_s=options.rest_s,
         start_s=options.start_s))
@@ -131,6 +137,8 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
     builder.Connect(to_arm.GetOutputPort("targets_A"), selector.GetInputPort("targets_A"))
     builder.Connect(planner.GetOutputPort("busy"), selector.GetInputPort("busy"))
     builder.Connect(selector.GetOutputPort("request"), planner.GetInputPort("request"))
+    if options.seen_obstacles:
+        builder.Connect(to_arm.GetOutputPort("obstacles_A"), planner.GetInputPort("obstacles_A"))
     builder.Connect(planner.GetOutputPort("position"), station.GetInputPort("position"))
     return Bout(builder.Build(), station, selector, planner, detector)
 

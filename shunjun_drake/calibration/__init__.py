@@ -6,7 +6,7 @@ Public entry points:
 * ``calibration_from_result``, ``save_calibration``, ``load_calibration(path)`` (pure)
 * ``apply_calibration(robot, calib)`` -> the calibrated RobotParams
 * ``CameraArmTransform`` (``calib.transform()``): to_arm / to_camera
-* ``CameraToArm``: LeafSystem, ``targets_C`` -> ``targets_A``
+* ``CameraToArm``: LeafSystem, ``targets_C`` -> ``targets_A``, ``obstacles_C`` -> ``obstacles_A``
 * ``CalibrationSample``, ``SamplesWriter``, ``read_samples``: the samples file
 * ``generate_poses``: D-optimal, visible, collision-free calibration poses
 """
@@ -40,6 +40,11 @@ from shunjun_drake.calibration.samples import (
                  write_samples,
 )
 from shunjun_drake.calibration.solver import CalibrationResult, SolveOptions, solve_calibration
-from shunjun_drake.calibration.system import ArmTarget, CameraToArm, target_to_arm
+from shunjun_drake.calibration.system import (
+    ArmTarget,
+    CameraToArm,
+    obstacles_to_arm,
+    target_to_arm,
+)
 
 __all__ = [n for n in dir() if not n.startswith("_")]

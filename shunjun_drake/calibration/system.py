@@ -9,6 +9,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 from shunjun_drake.calibration.io import Calibration, CameraArmTransform
+from shunjun_drake.geometry import ObstacleSet
 
 
 @dataclass
@@ -40,6 +41,13 @@ def target_to_arm(target, transform: CameraArmTransform) -> ArmTarget:
                      colour_fraction=float(getattr(target, "colour_fraction", 0.0)))
 
 
+def obstacles_to_arm(obstacles: ObstacleSet, transform: CameraArmTransform) -> ObstacleSet:
+    """The camera's ObstacleSet (frame C) with every box mapped into A."""
+    if obstacles.frame != "C":
+        raise ValueError(f"obstacles are in frame {obstacles.frame!r}, expected the camera's C")
+    return obstacles.mapped(transform.M_AC, -transform.M_AC @ transform.t, "A")
+
+
 class CameraToArm(LeafSystem):
     """Map targets seen by the camera into the arm frame with a calibration.
 
@@ -48,12 +56,17 @@ class CameraToArm(LeafSystem):
         name: CameraToArm
         input_ports:
         - targets_C
+        - obstacles_C (optional)
         output_ports:
         - targets_A
+        - obstacles_A
 
     ``targets_C`` is an AbstractValue holding a list of targets (perception's
     Target: ``kind``, ``position_C`` (3,), ``covariance`` (3, 3), ...);
     ``targets_A`` a list of ArmTarget. The map is p_A = R^T S^-1 (p_C - t).
+    ``obstacles_C``: the detector's ObstacleSet (shunjun_drake.geometry) in C;
+    ``obstacles_A`` each box mapped into A (enclosing its image under the map; an
+    unmeasured set while the input is unconnected).
     """
 
     def __init__(self, calibration: Calibration | CameraArmTransform):
@@ -63,6 +76,10 @@ class CameraToArm(LeafSystem):
         self._targets_C = self.DeclareAbstractInputPort("targets_C", AbstractValue.Make([]))
         self.DeclareAbstractOutputPort("targets_A", lambda: AbstractValue.Make([]),
                                        self._calc_targets_A)
+        self._obstacles_C = self.DeclareAbstractInputPort("obstacles_C",
+                                                          AbstractValue.Make(ObstacleSet()))
+        self.DeclareAbstractOutputPort("obstacles_A", lambda: AbstractValue.Make(ObstacleSet()),
+                                       self._calc_obstacles_A)
 
     @property
     def transform(self) -> CameraArmTransform:
@@ -72,11 +89,21 @@ class CameraToArm(LeafSystem):
         targets = self._targets_C.Eval(context) if self._targets_C.HasValue(context) else []
         output.set_value([target_to_arm(t, self._transform) for t in targets])
 
+    def _calc_obstacles_A(self, context, output) -> None:
+        if not self._obstacles_C.HasValue(context):
+            output.set_value(ObstacleSet(frame="A"))
+            return
+        output.set_value(obstacles_to_arm(self._obstacles_C.Eval(context), self._transform))
+
     @staticmethod
-    def AddToBuilder(builder, calibration, *, targets_C_port=None) -> "CameraToArm":
-        """Add the system, connect ``targets_C_port`` when given, and return it."""
+    def AddToBuilder(builder, calibration, *, targets_C_port=None,
+                     obstacles_C_port=None) -> "CameraToArm":
+        """Add the system, connect ``targets_C_port`` and ``obstacles_C_port`` when given,
+        and return it."""
         system = builder.AddSystem(CameraToArm(calibration))
         system.set_name("camera_to_arm")
         if targets_C_port is not None:
-            builder.Connect(targets_C_port, system.get_input_port(0))
+            builder.Connect(targets_C_port, system.GetInputPort("targets_C"))
+        if obstacles_C_port is not None:
+            builder.Connect(obstacles_C_port, system.GetInputPort("obstacles_C"))
         return system

@@ -2,8 +2,8 @@
 
 config (DetectorConfig, KindConfig), segmentation (crop, colour classes,
 self-removal, region growing), fits (sphere and capped-cylinder fits),
-detector (Target, detect_targets, the TargetDetector system), kernels (the
-numba loops).
+detector (Target, detect_targets, the TargetDetector system), obstacles (the
+non-target clusters as boxes: find_obstacles), kernels (the numba loops).
 """
 
 from shunjun_drake.perception.config import (  # noqa: F401
@@ -19,6 +19,7 @@ from shunjun_drake.perception.fits import (  # noqa: F401
     free_sphere_rms,
     refine_capped_cylinder,
 )
+from shunjun_drake.perception.obstacles import ObstacleConfig, find_obstacles  # noqa: F401
 from shunjun_drake.perception.segmentation import (  # noqa: F401
     check_cloud,
     crop_classify,

@@ -72,6 +72,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.primitives import ConstantValueSource
 
+from shunjun_drake.geometry import ObstacleSet
 from shunjun_drake.perception import kernels as _kernels
 from shunjun_drake.perception.config import UP_A, DetectorConfig, KindConfig
 from shunjun_drake.perception.fits import (
@@ -82,6 +83,7 @@ from shunjun_drake.perception.fits import (
     refine_capped_cylinder,
     robust_range,
 )
+from shunjun_drake.perception.obstacles import ObstacleConfig, find_obstacles
 from shunjun_drake.perception.segmentation import (
     check_cloud,
     crop_classify,
@@ -335,24 +337,32 @@ class TargetDetector(LeafSystem):
         - X_AC (optional)
         output_ports:
         - targets_C
+        - obstacles_C
 
     ``point_cloud_C``: AbstractValue ndarray (H, W, 6) (shunjun_drake.camera).
     ``position_measured``: servo angles [rad] (5); with ``X_AC`` (AbstractValue
     RigidTransform, the controller's camera pose estimate in A) it enables
     self-removal of our arm. ``targets_C``: AbstractValue list[Target].
-    A malformed cloud gives an empty list and a logged error, never an exception.
+    ``obstacles_C``: AbstractValue ObstacleSet (shunjun_drake.geometry) of the
+    frame's non-target clusters as boxes in C (obstacles.py, after the targets).
+    A malformed cloud gives an empty list (and an unmeasured ObstacleSet) and a
+    logged error, never an exception.
     """
 
-    def __init__(self, config: DetectorConfig | None = None, *, robot=None):
+    def __init__(self, config: DetectorConfig | None = None, *, robot=None,
+                 obstacle_config: ObstacleConfig | None = None):
         super().__init__()
         self._cfg = (config or DetectorConfig()).validate()
+        self._obstacle_cfg = (obstacle_config or ObstacleConfig()).validate()
         self._robot = robot
         self._cloud = self.DeclareAbstractInputPort(
             "point_cloud_C", AbstractValue.Make(np.zeros((1, 1, 6), np.float32)))
         self._q = self.DeclareVectorInputPort("position_measured", 5)
         self._X_AC = self.DeclareAbstractInputPort("X_AC", AbstractValue.Make(RigidTransform()))
-        self.DeclareAbstractOutputPort("targets_C", lambda: AbstractValue.Make([]),
-                                       self._calc_targets)
+        self._targets = self.DeclareAbstractOutputPort("targets_C", lambda: AbstractValue.Make([]),
+                                                       self._calc_targets)
+        self.DeclareAbstractOutputPort("obstacles_C", lambda: AbstractValue.Make(ObstacleSet()),
+                                       self._calc_obstacles)
 
     @staticmethod
     def AddToBuilder(builder, station, *, config: DetectorConfig | None = None, robot=None,
@@ -385,3 +395,16 @@ class TargetDetector(LeafSystem):
             log.error("target detection at t=%.3f s failed: %s", context.get_time(), e)
             targets = []
         output.set_value(targets)
+
+    def _calc_obstacles(self, context, output):
+        try:
+            q = self._q.Eval(context) if self._q.HasValue(context) else None
+            X_AC = self._X_AC.Eval(context) if self._X_AC.HasValue(context) else None
+            cloud = self._cloud.Eval(context)
+            obstacles = find_obstacles(cloud, self._targets.Eval(context), self._cfg,
+                                       self._obstacle_cfg, robot=self._robot, q=q, X_AC=X_AC,
+                                       time_s=context.get_time())
+        except Exception as e:  # keep the diagram running
+            log.error("obstacle detection at t=%.3f s failed: %s", context.get_time(), e)
+            obstacles = ObstacleSet(time_s=context.get_time())
+        output.set_value(obstacles)

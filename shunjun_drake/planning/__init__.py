@@ -3,7 +3,7 @@ servos' limits, its certification and collision check, and the StrikePlanner sys
 
 Modules, from the bottom up: techniques, waypoints (data); kernels, broad_phase,
 model (the planning world); ik_problem, ik (the strike posture); path, spline, timing,
-certify, collision (the swing); windups, strike, planner (a plan); system (the
+certify, collision, seen (the swing); windups, strike, planner (a plan); system (the
 StrikePlanner); show (plots and Meshcat); seeds (the stored IK seeds).
 """
 
@@ -14,6 +14,7 @@ from shunjun_drake.planning.ik_problem import IkOptions
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.path import bangbang_time, make_path, rest_to_rest_bound, swing_path
 from shunjun_drake.planning.planner import plan_strike, try_plan_strike, warm_up
+from shunjun_drake.planning.seen import check_seen_obstacles
 from shunjun_drake.planning.spline import HermiteSpline
 from shunjun_drake.planning.strike import (
     InvalidTargetError,
@@ -37,7 +38,8 @@ __all__ = [
     "InvalidTargetError", "LimitReport", "PathCollisionError", "PlannerOptions", "PlannerStatus",
     "PlanningModel", "StrikePlan", "StrikePlanner", "StrikePosture", "StrikeRequest",
     "StrikeUnreachableError", "TimeParametrizer", "ToppraParametrizer", "Unreachable",
-    "WaypointSet", "bangbang_time", "certify", "check_collisions", "deepest_penetration",
+    "WaypointSet", "bangbang_time", "certify", "check_collisions", "check_seen_obstacles",
+    "deepest_penetration",
     "limit_report", "load_waypoints", "make_path", "plan_strike", "rest_to_rest_bound",
     "solve_strike_posture", "swing_path", "try_plan_strike", "warm_up",
 ]

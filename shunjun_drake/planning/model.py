@@ -32,6 +32,8 @@ log = logging.getLogger(__name__)
 
 #: The targets a context can be filtered for; None is "touch nothing".
 TARGET_NAMES = TARGET_KINDS
+#: Second part of the key of a context without the opponent model's obstacles (`seen_key`).
+SEEN = "seen"
 
 #: Added to every arm geometry's bounding sphere radius and box half extents, so the
 #: bounds hold through rounding [m].
@@ -148,13 +150,38 @@ class PlanningModel:
                 return gid
         raise KeyError(f"no collision geometry {model}::{part} in the planning plant")
 
-    def root_context(self, target: str | None):
-        """The diagram context whose collision filter allows `target` (None: nothing)."""
+    def root_context(self, target):
+        """The diagram context whose collision filter allows `target` (None: nothing);
+        ``(target, SEEN)`` (`seen_key`): the same with the opponent's non-target parts
+        filtered off too, for a swing checked against the obstacles the camera saw."""
+        if isinstance(target, tuple) and target not in self._contexts:
+            self._contexts[target] = self._seen_context(target[0])
         if target is not None and target not in self._contexts:
             if self.opponent is None:
                 return self._contexts[None]
             raise KeyError(f"unknown target {target!r}; valid: {list(TARGET_NAMES)}")
         return self._contexts[target]
+
+    def seen_key(self, target: str | None):
+        """The context key of `target` with the opponent model's obstacles left out
+        (they fall back to the camera's), or `target` itself without an opponent."""
+        return target if self.opponent is None else (target, SEEN)
+
+    def _seen_context(self, target: str | None):
+        """A context like target's whose filter also lets the arm through the opponent
+        model's non-target parts."""
+        ctx = self.diagram.CreateDefaultContext()
+        sg_ctx = self.scene_graph.GetMyMutableContextFromRoot(ctx)
+        manager = self.scene_graph.collision_filter_manager(sg_ctx)
+        arm = GeometrySet(list(self.arm_geometries))
+        if target is not None:
+            manager.Apply(CollisionFilterDeclaration().ExcludeBetween(
+                GeometrySet(self._shinai_valid),
+                GeometrySet(self._geometry(scene.OPPONENT_MODEL_NAME, target))))
+        manager.Apply(CollisionFilterDeclaration().ExcludeBetween(arm, GeometrySet(
+            [self._geometry(scene.OPPONENT_MODEL_NAME, part)
+             for part in scene.OPPONENT_OBSTACLES])))
+        return ctx
 
     def plant_context(self, target: str | None):
         return self.plant.GetMyMutableContextFromRoot(self.root_context(target))

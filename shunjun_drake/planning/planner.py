@@ -18,6 +18,7 @@ import numpy as np
 from pydrake.trajectories import PiecewisePolynomial
 
 from shunjun_drake.errors import ConfigError, JointLimitError
+from shunjun_drake.geometry import ObstacleSet
 from shunjun_drake.kinematics import forward_kinematics
 from shunjun_drake.planning.certify import (
     certify,
@@ -30,6 +31,7 @@ from shunjun_drake.planning.collision import PathCollisionError, check_collision
 from shunjun_drake.planning.ik import IkFailure, solve_strike_posture
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.path import rest_to_rest_bound, swing_path
+from shunjun_drake.planning.seen import check_seen_obstacles
 from shunjun_drake.planning.spline import HermiteSpline
 from shunjun_drake.planning.strike import (
     PlannerOptions,
@@ -76,8 +78,17 @@ def _starts(model: PlanningModel, waypoints: WaypointSet, previous, technique: s
 def try_plan_strike(request: StrikeRequest, *, model: PlanningModel,
                     waypoints: WaypointSet | None = None, previous=None,
                     parametrizer=None, options: PlannerOptions | None = None,
-                    check_path: bool = True) -> StrikePlan | Unreachable:
-    """Plan a strike, or say why it cannot be done. Bad input raises (see plan_strike)."""
+                    check_path: bool = True,
+                    obstacles: ObstacleSet | None = None) -> StrikePlan | Unreachable:
+    """Plan a strike, or say why it cannot be done. Bad input raises (see plan_strike).
+
+    ``obstacles``: what the camera saw of the opponent besides its targets, in A
+    (CameraToArm's ``obstacles_A``); when given and measured, the swing keeps clear
+    of those boxes instead of the model's opponent parts (seen.py), which stay the
+    fallback for a frame without them.
+    """
+    if obstacles is not None and not obstacles.measured:
+        obstacles = None
     options = options or PlannerOptions()
     robot = model.robot
     waypoints = waypoints or load_waypoints(robot=robot)
@@ -124,7 +135,7 @@ def try_plan_strike(request: StrikeRequest, *, model: PlanningModel,
                 postures = np.array([home, *via, res.q_servo])
                 try:
                     plan = _time_plan(model, request, side, postures, res, parametrizer, options,
-                                      check_path)
+                                      check_path, obstacles)
                 except (InfeasibleTimingError, PathCollisionError, JointLimitError) as e:
                     failures.append(IkFailure(request.technique, side,
                                               "collision" if isinstance(e, PathCollisionError)
@@ -175,7 +186,7 @@ def _geometries(technique: str, options: PlannerOptions) -> tuple[str, ...]:
 
 
 def _time_plan(model, request, side, postures_servo, posture, parametrizer, options,
-               check_path) -> StrikePlan:
+               check_path, obstacles=None) -> StrikePlan:
     """Time the swing with the parametriser on each candidate geometry in turn; the first
     whose time to contact is within `max_contact_ratio` of the rest-to-rest bang-bang
     bound and whose path is clear is the plan."""
@@ -240,15 +251,21 @@ def _time_plan(model, request, side, postures_servo, posture, parametrizer, opti
         figures = dict(limits=report.__dict__)
         if check_path:
             true_traj = _offset(approach, robot.offsets)
+            target = TECHNIQUE_TARGET[request.technique]
             try:
                 queries, closest, pair = check_collisions(
-                    model, true_traj, TECHNIQUE_TARGET[request.technique],
+                    model, true_traj, target if obstacles is None else model.seen_key(target),
                     clearance_m=options.path_clearance_m)
+                seen = (None if obstacles is None else check_seen_obstacles(
+                    model, true_traj, obstacles, clearance_m=options.path_clearance_m))
             except PathCollisionError as e:
                 errors.append(e)
                 continue
             figures.update(collision_queries=queries, path_clearance_m=closest,
-                           path_closest=pair)
+                           path_closest=pair,
+                           obstacles="model" if obstacles is None else "seen",
+                           seen_obstacles=None if obstacles is None else len(obstacles.boxes),
+                           seen_clearance_m=seen)
         T = approach.end_time()
         final = _strike_and_back(approach, options.dwell_s)
         figures.update(bangbang_s=bound, deepest_penetration_m=depth, contact_vs_bangbang=contact / bound,
@@ -282,14 +299,15 @@ def _strike_and_back(approach, dwell_s: float) -> PiecewisePolynomial:
 
 def plan_strike(request: StrikeRequest, *, model: PlanningModel, previous=None,
                 waypoints: WaypointSet | None = None, parametrizer=None,
-                options: PlannerOptions | None = None) -> StrikePlan:
+                options: PlannerOptions | None = None,
+                obstacles: ObstacleSet | None = None) -> StrikePlan:
     """Plan a strike; raise StrikeUnreachableError (with `.unreachable`) when it cannot be done.
 
     Bad input raises ConfigError (unknown technique or side) or InvalidTargetError
     (NaN target, behind or inside the robot).
     """
     out = try_plan_strike(request, model=model, previous=previous, waypoints=waypoints,
-                          parametrizer=parametrizer, options=options)
+                          parametrizer=parametrizer, options=options, obstacles=obstacles)
     if isinstance(out, Unreachable):
         raise out.error()
     return out

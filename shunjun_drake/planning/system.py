@@ -11,6 +11,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from shunjun_drake.errors import ConfigError, UnreachableTargetError
+from shunjun_drake.geometry import ObstacleSet
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.planner import try_plan_strike, warm_up
 from shunjun_drake.planning.strike import PlannerOptions, StrikePlan, StrikeRequest, Unreachable
@@ -51,6 +52,7 @@ class StrikePlanner(LeafSystem):
         name: StrikePlanner
         input_ports:
         - request
+        - obstacles_A (optional)
         output_ports:
         - position
         - busy
@@ -61,6 +63,9 @@ class StrikePlanner(LeafSystem):
     StrikeSelector's "nothing yet") or a repeated ``request_id`` does nothing). A
     new id while idle is planned at the next update; while busy it is ignored (and
     reported in ``plan_figures``).
+    ``obstacles_A``: the newest ObstacleSet the camera gave, in A (CameraToArm's
+    ``obstacles_A``); a plan keeps its swing clear of those boxes, and falls back to
+    the model's opponent when the port is unconnected or the set is not measured.
     ``position``: desired servo angles [rad] (5); home when idle.
     ``busy``: 1 while a plan runs. ``contact_time``: the running (or last)
     plan's contact time in diagram time [s], NaN if none. ``plan_figures``:
@@ -80,6 +85,8 @@ class StrikePlanner(LeafSystem):
         self._parametrizer = parametrizer
         self._home = self._waypoints.home_posture
         self._request = self.DeclareAbstractInputPort("request", AbstractValue.Make(StrikeRequest()))
+        self._obstacles = self.DeclareAbstractInputPort("obstacles_A",
+                                                        AbstractValue.Make(ObstacleSet()))
         self._status = self.DeclareAbstractState(AbstractValue.Make(PlannerStatus()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
         deps = {self.all_state_ticket(), self.time_ticket()}
@@ -106,10 +113,12 @@ class StrikePlanner(LeafSystem):
         if self._running(status, t):
             return EventStatus.DidNothing()
         previous = dict(status.previous)
+        obstacles = (self._obstacles.Eval(context) if self._obstacles.HasValue(context)
+                     else None)
         try:
             out = try_plan_strike(request, model=self._model, waypoints=self._waypoints,
                                   previous=previous, parametrizer=self._parametrizer,
-                                  options=self._options)
+                                  options=self._options, obstacles=obstacles)
         except (ConfigError, UnreachableTargetError) as e:
             new = PlannerStatus(request.request_id, False, str(e), None, None, math.nan)
         else:
