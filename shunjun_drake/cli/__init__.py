@@ -26,6 +26,7 @@ SUBCOMMANDS = [
     ("perceive", "shunjun_drake.cli.perceive", "detect targets in camera frames; record and view"),
     ("plan", "shunjun_drake.cli.plan", "plan a strike and show it"),
     ("diagram", "shunjun_drake.cli.diagram", "render the station's system diagram (SVG)"),
+    ("sweep", "shunjun_drake.cli.sweep", "Monte-Carlo bouts over opponents, placements and seeds"),
 ]
 
 
