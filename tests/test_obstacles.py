@@ -9,6 +9,7 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.systems.analysis import Simulator
 
 from shunjun_drake import scene
+from shunjun_drake.app.bout import BoutOptions, make_bout, play_bout
 from shunjun_drake.app.match import LOOK_RAD, CalibrationStep, camera_pose_from, fit_opponent, look
 from shunjun_drake.calibration import CameraToArm, apply_calibration, obstacles_to_arm
 from shunjun_drake.camera.config import Distractor, SimCamera
@@ -18,7 +19,9 @@ from shunjun_drake.perception import ObstacleConfig, detect_targets, find_obstac
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.planner import try_plan_strike
 from shunjun_drake.planning.strike import StrikeRequest, Unreachable
+from shunjun_drake.planning.system import StrikePlanner
 from shunjun_drake.robot import resolve_robot
+from shunjun_drake.rules import MatchRules
 from shunjun_drake.scene.opponent import OpponentPlacement, opponent_parts
 from shunjun_drake.station.camera import make_camera_scene
 from shunjun_drake.station.scenario import Scenario, load_scenario
@@ -173,6 +176,36 @@ def test_a_swing_through_a_seen_bar_is_refused_that_the_model_alone_accepts():
     ok = try_plan_strike(request, model=model, obstacles=plain)
     assert not isinstance(ok, Unreachable), ok.message
     assert ok.figures["obstacles"] == "seen" and ok.figures["seen_clearance_m"] > 0.001
+    # The StrikePlanner plans each request with the newest set on its obstacles_A port.
+    planner = StrikePlanner(model, warm=False)
+    simulator = Simulator(planner)
+    ctx = simulator.get_mutable_context()
+    for seen_now, planned in ((obstacles, False), (plain, True)):
+        planner.GetInputPort("request").FixValue(ctx, request)
+        planner.GetInputPort("obstacles_A").FixValue(ctx, seen_now)
+        simulator.AdvanceTo(ctx.get_time() + 0.015)
+        status = planner.GetOutputPort("plan_figures").Eval(ctx)
+        assert status.request_id == request.request_id and status.ok is planned, status.message
+        assert ("seen obstacle" in status.message) is not planned
+        request = dataclasses.replace(request, request_id=request.request_id + 1)
+
+
+@pytest.mark.slow
+def test_a_bout_plans_against_what_its_camera_sees():
+    """BoutOptions.seen_obstacles wires detector -> CameraToArm -> planner: the men and
+    the tsuki still land (their swings keep clear of the body, neck and tsuba seen)."""
+    scenario = load_scenario("diagrams/sim_camera.yaml")
+    cal = true_calibration(scenario.robot)
+    robot = apply_calibration(resolve_robot(scenario.robot), cal)
+    seen = look(scenario, CalibrationStep(cal, robot, 0, 0, 0, 0, 0, 0, None))
+    model = PlanningModel(robot, opponent=fit_opponent(seen.targets_A),
+                          camera_pose=camera_pose_from(cal))
+    options = BoutOptions(seed=1, duration_s=15.0, seen_obstacles=True)
+    bout = make_bout(scenario, cal, robot, model, rules=MatchRules(techniques=["men", "tsuki"]),
+                     options=options)
+    result = play_bout(bout, options)
+    assert sorted(s.technique for s in result.strikes) == ["men", "tsuki"]
+    assert result.valid_hits == 2, [(s.technique, s.message) for s in result.strikes]
 
 
 def test_obstacle_config_is_checked():
