@@ -181,7 +181,9 @@ def tries(action, parser, paths: Paths):
             yield "list of every choice", ",".join(t.choices), False, []
         if t.item is not None:
             for v in ("99", "-1", "nan", "32", "x", "1.5"):
-                yield f"list item {v}", f"0,{v}", True, []
+                # Refused unless the item's own declared range holds it (a seed may be 99).
+                bad = not (isinstance(t.item, O.Number) and number_accepts(t.item, v))
+                yield f"list item {v}", f"0,{v}", bad, []
             if t.ranges:
                 yield "empty range", "5-2", True, []
                 yield "range", "0-31", False, []
