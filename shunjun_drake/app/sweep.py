@@ -277,7 +277,8 @@ def run_sweep(scenario: Scenario, options: SweepOptions, out: Path, *, workers: 
             (default local_results; sweep_ray.ray_runner(address) runs them on Ray).
         calibration_file: a calibration YAML to use; else self-calibrate with `poses`
             poses (saved beside `out` as ``<out>.calibration.yaml`` and reused on resume).
-        progress: called with (bouts done, bouts in all) after each bout.
+        progress: called with (bouts done, bouts in all) as the bouts start and after
+            each one.
 
     Raises:
         ConfigError: bad options, or `resume` of a file with another sweep's header.
@@ -307,6 +308,8 @@ def run_sweep(scenario: Scenario, options: SweepOptions, out: Path, *, workers: 
     t0 = time.perf_counter()
     writer = ResultsWriter(out, header, resume=resume)
     results = dict(done)
+    if progress:
+        progress(skipped, len(jobs))
     try:
         for n, line in enumerate((runner or local_results)(todo, workers), 1):
             writer.write(line)

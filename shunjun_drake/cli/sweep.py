@@ -103,9 +103,9 @@ def _cli(args: argparse.Namespace) -> int:
     bar = tqdm(total=None, unit="bout", file=sys.stderr, desc="sweep")
 
     def progress(done: int, total: int) -> None:
-        bar.total = total
-        bar.n = done
-        bar.refresh()
+        if bar.total is None:     # the bouts start: the clock starts after calibrating
+            bar.reset(total=total)
+        bar.update(done - bar.n)
 
     try:
         run = run_sweep(load_scenario(args.scenario), options, out, workers=args.workers,

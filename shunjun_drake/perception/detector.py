@@ -7,7 +7,9 @@ wires it to a station). ``Target``: ``kind`` (men | kote | do | marker), ``posit
 [m^2], ``point_count``, ``color_fraction``, plus ``centroid_C``, ``fit_rms_m``,
 ``radius_m`` (free-radius estimate, spheres) and ``axis_C`` (cylinders).
 ``DetectorConfig(kinds=["marker"])`` finds the calibration marker (the green
-15 mm sphere on the shinai tip) with the same pipeline.
+15 mm sphere on the shinai tip) with the same pipeline. The system's second
+output, ``obstacles_C``, is everything else the frame shows of the opponent, as
+boxes (obstacles.py: ``find_obstacles``).
 
 The pipeline (steps 1-4 in segmentation.py, the fits of step 6 in fits.py,
 the parameters in config.py):
