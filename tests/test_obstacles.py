@@ -13,12 +13,14 @@ from shunjun_drake.app.bout import BoutOptions, make_bout, play_bout
 from shunjun_drake.app.match import LOOK_RAD, CalibrationStep, camera_pose_from, fit_opponent, look
 from shunjun_drake.calibration import CameraToArm, apply_calibration, obstacles_to_arm
 from shunjun_drake.camera.config import Distractor, SimCamera
+from shunjun_drake.errors import ConfigError
 from shunjun_drake.geometry import ObstacleBox, ObstacleSet
 from shunjun_drake.kinematics import forward_kinematics
 from shunjun_drake.perception import ObstacleConfig, detect_targets, find_obstacles
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.planner import try_plan_strike
-from shunjun_drake.planning.strike import StrikeRequest, Unreachable
+from shunjun_drake.planning.seen import unexplained_boxes
+from shunjun_drake.planning.strike import PlannerOptions, StrikeRequest, Unreachable
 from shunjun_drake.planning.system import StrikePlanner
 from shunjun_drake.robot import resolve_robot
 from shunjun_drake.rules import MatchRules
@@ -137,7 +139,8 @@ def shinai_gap_to_bar(plan, robot, X_OA) -> float:
 def test_a_swing_through_a_seen_bar_is_refused_that_the_model_alone_accepts():
     """A grey bar the shipped opponent model does not have, across the men strike's way
     down: planned in the model alone the men strike goes through it; with the
-    obstacles the camera saw (through the calibration) it is refused."""
+    obstacles the camera saw (through the calibration) it is refused, whether the
+    boxes are added to the model or replace its opponent parts."""
     scenario = load_scenario("diagrams/sim_camera.yaml")
     cal = true_calibration(scenario.robot)
     robot = apply_calibration(resolve_robot(scenario.robot), cal)
@@ -160,22 +163,29 @@ def test_a_swing_through_a_seen_bar_is_refused_that_the_model_alone_accepts():
     targets = detect_targets(cloud, robot=robot, q=LOOK_RAD, X_AC=X_AC)
     obstacles = obstacles_to_arm(find_obstacles(cloud, targets, robot=robot, q=LOOK_RAD,
                                                 X_AC=X_AC), T)
-    out = try_plan_strike(request, model=model, obstacles=obstacles)
-    if isinstance(out, Unreachable):
-        assert out.reason == "collision" and "seen obstacle" in out.message, out.message
-    else:                                    # re-planned around it
-        assert shinai_gap_to_bar(out, robot, X_OA) > 0.0
-        assert out.figures["obstacles"] == "seen"
+    # The bar is the one box the fitted model does not explain ("add": checked besides
+    # the model); "replace" checks every box instead of the model's opponent parts.
+    assert len(unexplained_boxes(model, obstacles)) == 1
+    for policy in ("add", "replace"):
+        options = PlannerOptions(seen_obstacles=policy)
+        out = try_plan_strike(request, model=model, obstacles=obstacles, options=options)
+        if isinstance(out, Unreachable):
+            assert out.reason == "collision" and "seen obstacle" in out.message, out.message
+        else:                                    # re-planned around it
+            assert shinai_gap_to_bar(out, robot, X_OA) > 0.0
+            assert out.figures["obstacles"] == policy
     # Without the bar the same camera lets the men strike through (the body, neck and
-    # tsuba it sees are clear of it): the refusal is the bar's.
+    # tsuba it sees are the model's, and clear of it): the refusal is the bar's.
     cloud, _ = render_cloud(scenario, LOOK_RAD)
     targets = detect_targets(cloud, robot=robot, q=LOOK_RAD, X_AC=X_AC)
     plain = obstacles_to_arm(find_obstacles(cloud, targets, robot=robot, q=LOOK_RAD, X_AC=X_AC),
                              T)
-    assert len(plain.boxes) == len(obstacles.boxes) - 1
-    ok = try_plan_strike(request, model=model, obstacles=plain)
-    assert not isinstance(ok, Unreachable), ok.message
-    assert ok.figures["obstacles"] == "seen" and ok.figures["seen_clearance_m"] > 0.001
+    assert len(plain.boxes) == len(obstacles.boxes) - 1 and not unexplained_boxes(model, plain)
+    for policy in ("add", "replace"):
+        ok = try_plan_strike(request, model=model, obstacles=plain,
+                             options=PlannerOptions(seen_obstacles=policy))
+        assert not isinstance(ok, Unreachable), ok.message
+        assert ok.figures["obstacles"] == policy and ok.figures["seen_clearance_m"] > 0.001
     # The StrikePlanner plans each request with the newest set on its obstacles_A port.
     planner = StrikePlanner(model, warm=False)
     simulator = Simulator(planner)
@@ -191,24 +201,33 @@ def test_a_swing_through_a_seen_bar_is_refused_that_the_model_alone_accepts():
 
 
 @pytest.mark.slow
-def test_a_bout_plans_against_what_its_camera_sees():
-    """BoutOptions.seen_obstacles wires detector -> CameraToArm -> planner: the men and
-    the tsuki still land (their swings keep clear of the body, neck and tsuba seen)."""
+def test_a_bout_refuses_the_men_through_a_bar_its_camera_sees():
+    """The whole robot (make_bout: detector obstacles_C -> CameraToArm -> planner) facing
+    the bar: each frame's obstacles reach the planner, which refuses every men strike
+    through it; with the model alone (seen_obstacles=False) the men is planned (the bar
+    is drawn, not solid: the strike lands)."""
     scenario = load_scenario("diagrams/sim_camera.yaml")
     cal = true_calibration(scenario.robot)
     robot = apply_calibration(resolve_robot(scenario.robot), cal)
     seen = look(scenario, CalibrationStep(cal, robot, 0, 0, 0, 0, 0, 0, None))
     model = PlanningModel(robot, opponent=fit_opponent(seen.targets_A),
                           camera_pose=camera_pose_from(cal))
-    options = BoutOptions(seed=1, duration_s=15.0, seen_obstacles=True)
-    bout = make_bout(scenario, cal, robot, model, rules=MatchRules(techniques=["men", "tsuki"]),
-                     options=options)
-    result = play_bout(bout, options)
-    assert sorted(s.technique for s in result.strikes) == ["men", "tsuki"]
-    assert result.valid_hits == 2, [(s.technique, s.message) for s in result.strikes]
+    with_bar = dataclasses.replace(scenario, camera=dataclasses.replace(scenario.camera,
+                                                                        distractors=[BAR]))
+    results = {}
+    for seen_obstacles in (True, False):
+        options = BoutOptions(duration_s=4.0, seen_obstacles=seen_obstacles)
+        bout = make_bout(with_bar, cal, robot, model, rules=MatchRules(techniques=["men"]),
+                         options=options)
+        results[seen_obstacles] = play_bout(bout, options).strikes
+    refused = results[True]
+    assert refused and all(not s.planned and "seen obstacle" in s.message for s in refused)
+    assert [s.planned for s in results[False]] == [True]
+    assert results[False][0].outcome.result == "valid_hit"
 
 
 def test_obstacle_config_is_checked():
-    from shunjun_drake.errors import ConfigError
     with pytest.raises(ConfigError, match="margin_m"):
         ObstacleConfig(margin_m=-1.0).validate()
+    with pytest.raises(ConfigError, match="seen_obstacles"):
+        try_plan_strike(StrikeRequest(), model=None, options=PlannerOptions(seen_obstacles="x"))

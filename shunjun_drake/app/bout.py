@@ -4,6 +4,7 @@
 
     station.point_cloud_C -> TargetDetector -> CameraToArm -> StrikeSelector
         -> StrikePlanner -> station.position         (planner.busy -> selector.busy)
+    TargetDetector.obstacles_C -> CameraToArm -> StrikePlanner.obstacles_A
 
 The camera renders at its own rate; whenever the arm has been back in chudan
 for the selector's rest, the selector picks a technique the ROBO-剣 rules allow
@@ -61,11 +62,10 @@ class BoutOptions:
     seed: int = 0
     # Stop once every technique has been struck this many times (0: fight to the end).
     each_technique: int = 1
-    # Plan each swing clear of the obstacles the camera sees now (detector obstacles_C ->
-    # CameraToArm -> planner obstacles_A) instead of the fitted opponent model's parts.
-    # Off by default: the model's kote and do swings pass within 1 mm of our own
-    # opponent's tsuba and body, nearer than the camera's boxes' margins allow.
-    seen_obstacles: bool = False
+    # Plan each swing clear of the obstacles the camera sees now too (detector
+    # obstacles_C -> CameraToArm -> planner obstacles_A; how they meet the fitted
+    # opponent model: PlannerOptions.seen_obstacles); False: the model alone.
+    seen_obstacles: bool = True
 
 
 @dataclass

@@ -56,6 +56,8 @@ from shunjun_drake.station.scenario import Scenario, controller_robot
 
 #: Version of the results file's layout.
 SWEEP_SCHEMA = 1
+#: What the plans keep clear of (SweepOptions.obstacles).
+OBSTACLES = ("model", "add", "replace")
 
 
 def available_opponents() -> list[int]:
@@ -92,8 +94,10 @@ class SweepOptions:
     each_technique: int = field(default=1, metadata=spec(1, 10))
     # Sensing and calibration error the strikes allow for [m] (demo's --margin).
     margin_m: float = field(default=0.0, metadata=spec(0, 0.05, "m"))
-    # Plan clear of the obstacles the camera sees (BoutOptions.seen_obstacles).
-    seen_obstacles: bool = False
+    # The obstacles each plan keeps clear of: "model" (the fitted opponent model alone),
+    # "add" (besides it, the camera's boxes it does not explain) or "replace" (the
+    # camera's boxes instead of its opponent parts); planning/seen.py.
+    obstacles: str = field(default="add", metadata=spec(choices=OBSTACLES))
 
     def cross_checks(self):
         for i, k in enumerate(self.opponents):
@@ -128,7 +132,7 @@ class BoutJob:
     techniques: tuple
     each_technique: int
     margin_m: float
-    seen_obstacles: bool
+    obstacles: str
 
 
 def draw_placements(options: SweepOptions) -> list[OpponentPlacement]:
@@ -149,7 +153,7 @@ def make_jobs(options: SweepOptions, scenario: Scenario, calibration: Calibratio
     stances = draw_placements(options)
     return [BoutJob(f"o{o}-p{p}-s{s}", o, p, s, dataclasses.asdict(stance), scenario,
                     calibration, tuple(options.techniques), options.each_technique,
-                    options.margin_m, options.seen_obstacles)
+                    options.margin_m, options.obstacles)
             for o in options.opponents for p, stance in enumerate(stances) for s in options.seeds]
 
 
@@ -170,10 +174,13 @@ def run_bout(job: BoutJob) -> dict:
                               camera_pose=camera_pose_from(job.calibration))
         options = BoutOptions(seed=job.seed, duration_s=6.0 * len(job.techniques) + 3.0,
                               each_technique=job.each_technique,
-                              seen_obstacles=job.seen_obstacles)
+                              seen_obstacles=job.obstacles != "model")
+        planner_options = sensing_margins(job.margin_m)
+        if job.obstacles != "model":
+            planner_options = dataclasses.replace(planner_options, seen_obstacles=job.obstacles)
         bout = make_bout(scenario, job.calibration, robot, model,
                          rules=MatchRules(techniques=list(job.techniques)), options=options,
-                         planner_options=sensing_margins(job.margin_m))
+                         planner_options=planner_options)
         result = play_bout(bout, options)
     except Exception as e:  # one bad bout is a result, not the end of the sweep
         line.update(error=f"{type(e).__name__}: {e}", strikes=[], wall_s=time.perf_counter() - t0)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from shunjun_drake.app.sweep import SweepOptions, available_opponents, run_sweep
+from shunjun_drake.app.sweep import OBSTACLES, SweepOptions, available_opponents, run_sweep
 from shunjun_drake.app.sweep_report import plot_hit_rates, summarize, table
 from shunjun_drake.cli.options import (
     POSES,
@@ -59,8 +59,10 @@ def add_subparser(subparsers, name: str, help: str) -> None:
                    help="techniques of each bout, each struck once (default men,kote,do,tsuki)")
     p.add_argument("--margin-mm", type=Number(float, 0, 50), default=0.0,
                    help="sensing error the strikes allow for [mm] (default 0)")
-    p.add_argument("--seen-obstacles", action="store_true",
-                   help="plan clear of the obstacles the camera sees, not the opponent model's")
+    p.add_argument("--obstacles", choices=OBSTACLES, default="add",
+                   help="what each plan keeps clear of: the fitted opponent model alone "
+                        "(model), besides it the camera's boxes it does not explain (add, the "
+                        "default), or the camera's boxes instead of its opponent parts (replace)")
     p.add_argument("--workers", type=Number(int, 0, 512), default=1,
                    help="processes of the local pool (default 1; 0: in this process)")
     p.add_argument("--ray", type=Text("Ray address"), default=None, metavar="ADDRESS",
@@ -90,7 +92,7 @@ def _cli(args: argparse.Namespace) -> int:
                            placements=args.placements, placement_seed=args.placement_seed,
                            spread_m=args.spread_cm / 100, spread_deg=args.spread_deg,
                            seeds=args.seeds, techniques=args.techniques,
-                           margin_m=args.margin_mm / 1000, seen_obstacles=args.seen_obstacles)
+                           margin_m=args.margin_mm / 1000, obstacles=args.obstacles)
     runner = None
     if args.ray:
         # Deferred: Ray is an optional extra (and a second to import); only --ray needs it.

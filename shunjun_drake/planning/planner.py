@@ -31,7 +31,7 @@ from shunjun_drake.planning.collision import PathCollisionError, check_collision
 from shunjun_drake.planning.ik import IkFailure, solve_strike_posture
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.path import rest_to_rest_bound, swing_path
-from shunjun_drake.planning.seen import check_seen_obstacles
+from shunjun_drake.planning.seen import check_seen_obstacles, unexplained_boxes
 from shunjun_drake.planning.spline import HermiteSpline
 from shunjun_drake.planning.strike import (
     PlannerOptions,
@@ -84,12 +84,18 @@ def try_plan_strike(request: StrikeRequest, *, model: PlanningModel,
 
     ``obstacles``: what the camera saw of the opponent besides its targets, in A
     (CameraToArm's ``obstacles_A``); when given and measured, the swing keeps clear
-    of those boxes instead of the model's opponent parts (seen.py), which stay the
-    fallback for a frame without them.
+    of those boxes too, the ones the fitted model does not explain or, with
+    ``options.seen_obstacles = "replace"``, all of them instead of the model's
+    opponent parts (seen.py). Without a set the model's opponent stands alone.
     """
+    options = options or PlannerOptions()
     if obstacles is not None and not obstacles.measured:
         obstacles = None
-    options = options or PlannerOptions()
+    if options.seen_obstacles not in ("add", "replace"):
+        raise ConfigError(f"PlannerOptions.seen_obstacles is {options.seen_obstacles!r}; "
+                          f"use 'add' or 'replace'")
+    if obstacles is not None and options.seen_obstacles == "add":
+        obstacles = dataclasses.replace(obstacles, boxes=unexplained_boxes(model, obstacles))
     robot = model.robot
     waypoints = waypoints or load_waypoints(robot=robot)
     target_A = validate_request(request, robot, options)
@@ -252,9 +258,10 @@ def _time_plan(model, request, side, postures_servo, posture, parametrizer, opti
         if check_path:
             true_traj = _offset(approach, robot.offsets)
             target = TECHNIQUE_TARGET[request.technique]
+            replace = obstacles is not None and options.seen_obstacles == "replace"
             try:
                 queries, closest, pair = check_collisions(
-                    model, true_traj, target if obstacles is None else model.seen_key(target),
+                    model, true_traj, model.seen_key(target) if replace else target,
                     clearance_m=options.path_clearance_m)
                 seen = (None if obstacles is None else check_seen_obstacles(
                     model, true_traj, obstacles, clearance_m=options.path_clearance_m))
@@ -263,7 +270,8 @@ def _time_plan(model, request, side, postures_servo, posture, parametrizer, opti
                 continue
             figures.update(collision_queries=queries, path_clearance_m=closest,
                            path_closest=pair,
-                           obstacles="model" if obstacles is None else "seen",
+                           obstacles=("model" if obstacles is None else
+                                      options.seen_obstacles),
                            seen_obstacles=None if obstacles is None else len(obstacles.boxes),
                            seen_clearance_m=seen)
         T = approach.end_time()

@@ -4,8 +4,18 @@ The SceneGraph check (collision.py) keeps the swing clear of the planning model'
 geometry; the opponent's non-target parts in it are the shipped opponent model,
 placed by fitting its targets to the detected ones: right for our own opponent,
 wrong for another team's. When the detector's ``ObstacleSet`` is at hand the
-planner checks the swing against it instead (the model's opponent parts become a
-fallback for frames without one), with `check_seen_obstacles`.
+planner also checks the swing against it (`check_seen_obstacles`), one of two ways
+(PlannerOptions.seen_obstacles):
+
+* "add": the boxes the fitted model explains (`unexplained_boxes`) are left to the
+  model's own, exact geometry; the others -- a part our model lacks, an extra pole
+  -- are checked as boxes. Safe whatever the camera misses (a part hidden behind a
+  target stays in the model), and as tight as the model where the model is right.
+* "replace": every box is checked and the model's opponent parts are not (they are
+  the fallback for frames without a set): for an opponent unlike ours, whose parts
+  are not where our model puts them. Boxes carry the camera's margins, so swings
+  that pass within a millimetre of our own opponent's parts (its kote and do
+  strikes) are refused.
 
 Every arm geometry is enclosed in a capsule (a cylinder's own axis and radius; a
 box's long axis and the radius of its cross-section's corners), sampled every
@@ -18,9 +28,12 @@ sphere test per box and capsule leaves the far pairs out first.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from pydrake.geometry import Cylinder
 
+from shunjun_drake import scene
 from shunjun_drake.geometry import ObstacleSet
 from shunjun_drake.kinematics import forward_kinematics
 from shunjun_drake.planning.collision import PathCollisionError
@@ -31,6 +44,8 @@ from shunjun_drake.planning.spline import sample_times
 CHECK_DT_S = 5e-4
 #: Spacing of the points along each arm capsule's axis [m].
 POINT_SPACING_M = 0.004
+#: A seen box is the model's when its corners are within this of the model's opponent [m].
+EXPLAINED_M = 0.025
 #: Distances beyond this are not looked at (the closest reported is at most this) [m].
 REPORT_CAP_M = 0.05
 
@@ -63,6 +78,34 @@ def arm_capsules(model):
         geometry.append(np.full(n, g))
     model._seen_capsules = tuple(np.concatenate(a) for a in (pts, bodies, radii, geometry))
     return model._seen_capsules
+
+
+def unexplained_boxes(model, obstacles: ObstacleSet) -> tuple:
+    """The seen boxes the planning model's fitted opponent does not explain.
+
+    A box is explained when every corner of it, less its margin, lies within
+    ``EXPLAINED_M`` of the model's opponent (its parts and targets): the camera saw
+    a part the model has, and the model's own geometry, exact where the fit is,
+    stands for it. The rest (an extra pole, a part our model lacks) the swing must
+    keep clear of as boxes. Without an opponent in the model every box is unexplained.
+    """
+    if model.opponent is None or not obstacles.boxes:
+        return tuple(obstacles.boxes)
+    opponent = {gid for gid, (name, _) in model.geometry_names.items()
+                if name == scene.OPPONENT_MODEL_NAME}
+    ctx = model.plant_context(None)
+    model.plant.SetPositions(ctx, 0.5 * (model.lower_true + model.upper_true))
+    query = model.plant.get_geometry_query_input_port().Eval(ctx)
+    out = []
+    for box in obstacles.boxes:
+        core = dataclasses.replace(box, half_extents=np.maximum(box.half_extents - box.margin_m,
+                                                                0.0))
+        corners_W = core.corners() @ model.X_WA.rotation().matrix().T + model.X_WA.translation()
+        near = [any(d.id_G in opponent for d in query.ComputeSignedDistanceToPoint(
+            p, EXPLAINED_M)) for p in corners_W]
+        if not all(near):
+            out.append(box)
+    return tuple(out)
 
 
 def check_seen_obstacles(model, traj, obstacles: ObstacleSet, *,

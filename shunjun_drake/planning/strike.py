@@ -56,6 +56,10 @@ class PlannerOptions:
     # depth (IkOptions.depth_m) plus this [m]: the strike lands, it does not pass
     # through the target on the way (the simulated contact would stop it short).
     max_overshoot_m: float = 0.004
+    # How the obstacles the camera saw (when given) meet the model's opponent parts:
+    # "add" (the boxes the fitted model does not explain are checked besides the model)
+    # or "replace" (every box is checked, the model's opponent parts are not); seen.py.
+    seen_obstacles: str = "add"
 
 
 @dataclass
