@@ -47,7 +47,8 @@ def fake_runner(calls):
             calls.append(job.key)
             yield {"key": job.key, "opponent": job.opponent, "placement": job.placement,
                    "seed": job.seed, "stance": job.stance, "error": None,
-                   "targets_seen": ["men"], "targets_missed": [], "never_struck": [],
+                   "targets_seen": ["men"], "targets_missed": [],
+                   "never_hit": [] if job.placement == 0 else ["men"],
                    "strikes": [{"technique": "men", "planned": True,
                                 "result": "valid_hit" if job.placement == 0 else "miss",
                                 "start_s": 0.3, "detail": ""}], "wall_s": 1.0}
@@ -75,7 +76,7 @@ def test_results_are_written_as_they_come_and_resume_skips_the_done(tmp_path, ca
     assert len(lines_of(out)) == 5 and len(run.lines) == 4        # header + 4 bouts, no tear
     figures = summarize(run.lines, ["men"], wall_s=60.0, ran=run.ran, workers=0)
     assert figures["hit_rate"] == 0.5 and figures["by_placement"] == {"0": 1.0, "1": 0.0}
-    assert figures["bouts_per_minute"] == 2.0
+    assert figures["bouts_per_minute"] == 2.0 and figures["bouts_every_technique_hit"] == 2
     assert "men" in table(run.lines, ["men"])
     png = plot_hit_rates(run.lines, ["men"], tmp_path / "s.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

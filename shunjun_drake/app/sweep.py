@@ -192,8 +192,9 @@ def run_bout(job: BoutJob) -> dict:
                   "start_s": round(s.start_s, 3),
                   "detail": (s.outcome.message if s.outcome else s.message)[:300]}
                  for s in result.strikes],
-        never_struck=[k for k in job.techniques
-                      if not any(s.technique == k and s.planned for s in result.strikes)],
+        never_hit=[k for k in job.techniques
+                   if not any(s.technique == k and s.outcome is not None and s.outcome.valid
+                              for s in result.strikes)],
         sim_s=round(result.sim_s, 3), wall_s=round(time.perf_counter() - t0, 3))
     return line
 

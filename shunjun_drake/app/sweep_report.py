@@ -46,7 +46,8 @@ def summarize(lines: list[dict], techniques, *, wall_s: float, ran: int, workers
         **{k: counts[k] for k in RESULTS},
         "valid_hit_rate": _rate(counts["valid_hit"], counts["made"]),
         "hit_rate": _rate(counts["valid_hit"], counts["asked"]),
-        "bouts_every_technique_struck": sum(1 for line in bouts if not line["never_struck"]),
+        # Bouts in which every technique landed a valid hit at least once.
+        "bouts_every_technique_hit": sum(1 for line in bouts if not line["never_hit"]),
         "targets_missed": sum(len(line["targets_missed"]) for line in bouts),
         "by_technique": {k: {"asked": c["asked"], "valid_hit": c["valid_hit"],
                              "hit_rate": _rate(c["valid_hit"], c["asked"])}
