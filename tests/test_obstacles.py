@@ -16,13 +16,18 @@ from shunjun_drake.camera.config import Distractor, SimCamera
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.geometry import ObstacleBox, ObstacleSet
 from shunjun_drake.kinematics import forward_kinematics
-from shunjun_drake.perception import ObstacleConfig, detect_targets, find_obstacles
+from shunjun_drake.perception import (
+    DetectorConfig,
+    ObstacleConfig,
+    detect_targets,
+    find_obstacles,
+)
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.planner import try_plan_strike
 from shunjun_drake.planning.seen import unexplained_boxes
 from shunjun_drake.planning.strike import PlannerOptions, StrikeRequest, Unreachable
 from shunjun_drake.planning.system import StrikePlanner
-from shunjun_drake.robot import resolve_robot
+from shunjun_drake.robot import CHUDAN_RAD, resolve_robot
 from shunjun_drake.rules import MatchRules
 from shunjun_drake.scene.opponent import OpponentPlacement, opponent_parts
 from shunjun_drake.station.camera import make_camera_scene
@@ -86,6 +91,32 @@ def test_the_opponents_parts_are_found_as_boxes_where_they_are():
         assert on[nearest] < 0.02, (nearest, on[nearest])
         assert np.all(b.half_extents < 0.15)                 # no box swallows the opponent
         assert 0.003 < b.margin_m < 0.02
+
+
+def test_what_self_removal_leaves_of_our_arm_is_no_obstacle():
+    """In chudan our arm is in view. Self-removal capsules too thin for it (1.5 cm links,
+    no margin) leave its edges behind: those clusters hug the capsules and are dropped,
+    so the boxes are the opponent's alone, as with the default capsules."""
+    scenario = load_scenario("diagrams/sim_camera.yaml")
+    cal = true_calibration(scenario.robot)
+    robot = apply_calibration(resolve_robot(scenario.robot), cal)
+    T = cal.transform()
+    X_AC = RigidTransform(RotationMatrix(T.R.T), T.camera_position_A())
+    cloud, _ = render_cloud(scenario, CHUDAN_RAD)
+
+    def boxes(detector, obstacle_config=None):
+        targets = detect_targets(cloud, detector, robot=robot, q=CHUDAN_RAD, X_AC=X_AC)
+        return find_obstacles(cloud, targets, detector, obstacle_config, robot=robot,
+                              q=CHUDAN_RAD, X_AC=X_AC)
+
+    thin = DetectorConfig(arm_radius_m=0.015, shinai_radius_m=0.008, self_margin_m=0.0)
+    reference = boxes(DetectorConfig())
+    kept = boxes(thin)
+    assert kept.figures["own_arm_clusters"] >= 1
+    assert sorted(b.point_count for b in kept.boxes) == sorted(
+        b.point_count for b in reference.boxes)
+    leftovers = boxes(thin, ObstacleConfig(self_adjacent_m=0.0))
+    assert len(leftovers.boxes) > len(reference.boxes)
 
 
 def test_a_box_maps_into_a_box_enclosing_its_image():

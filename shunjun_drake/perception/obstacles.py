@@ -10,7 +10,9 @@ The steps:
 1. **Candidates**: the crop of detect_targets (distance range, workspace box), less
    the pixels of a target colour, less our own arm (the self-removal capsules,
    when ``robot``, ``q`` and ``X_AC`` are given), less the points within
-   ``target_pad_m`` of a detected target's fitted shape (its shaded rim).
+   ``target_pad_m`` of a detected target's fitted shape (its shaded rim). A
+   cluster (step 2) mostly within ``self_adjacent_m`` of the capsules is what they
+   left of our arm, and dropped.
 2. **Clusters**: region growing over the pixel grid on distance alone (neighbours
    closer than the detector's ``distance_threshold_m``; colour does not part
    the opponent's grey body from its black tsuba: one body is one obstacle).
@@ -72,6 +74,9 @@ class ObstacleConfig:
     behind_m: float = field(default=0.01, metadata=spec(0, 1, "m"))
     # Points within this of a detected target's fitted shape belong to it [m].
     target_pad_m: float = field(default=0.01, metadata=spec(0, 0.5, "m"))
+    # A cluster mostly within this of the self-removal capsules is what they left of our
+    # own arm (cables, a servo horn), not an obstacle [m].
+    self_adjacent_m: float = field(default=0.02, metadata=spec(0, 0.5, "m"))
     # Fraction of the points left out at each end of each axis (flying pixels).
     trim_fraction: float = field(default=0.01, metadata=spec(0, 0.2))
     # Split a box at most this many times deep, while a split saves this fraction
@@ -103,11 +108,13 @@ def find_obstacles(cloud, targets=(), config: DetectorConfig | None = None,
     pts = cloud.reshape(-1, 6)[idx]
     xyz = pts[:, :3].astype(float)
     drop = np.zeros(len(idx), bool)
+    seg = None
     if robot is not None and q is not None and X_AC is not None and len(idx):
         q = np.asarray(q, float)
         if q.shape == (5,) and np.all(np.isfinite(q)):
             seg, radii = robot_capsules_C(q, robot, X_AC, cfg)
-            drop |= self_mask(pts[:, :3], seg.astype(np.float32), radii)
+            seg = seg.astype(np.float32)
+            drop |= self_mask(pts[:, :3], seg, radii)
     for t in targets:
         drop |= _near_target(xyz, t, cfg, ocfg.target_pad_m)
     idx, pts, xyz = idx[~drop], pts[~drop], xyz[~drop]
@@ -115,12 +122,19 @@ def find_obstacles(cloud, targets=(), config: DetectorConfig | None = None,
                                     region_color_threshold=_ANY_COLOUR,
                                     min_cluster_size=ocfg.min_points)
     labels, n = grow_regions(idx, pts, None, W, geometric)
-    boxes = []
+    # Points just outside the self-removal capsules: what is left of our own arm.
+    ours = (self_mask(pts[:, :3], seg, radii + ocfg.self_adjacent_m) if seg is not None
+            else np.zeros(len(idx), bool))
+    boxes, own = [], 0
     for r in range(n):
-        P = xyz[labels == r]
-        boxes.extend(_fit_boxes(P, ocfg, ocfg.max_splits))
+        member = labels == r
+        if ours[member].mean() > 0.5:
+            own += 1
+            continue
+        boxes.extend(_fit_boxes(xyz[member], ocfg, ocfg.max_splits))
     return ObstacleSet(tuple(boxes), "C", time_s, True,
-                       {"candidate_points": int(len(idx)), "clusters": int(n)})
+                       {"candidate_points": int(len(idx)), "clusters": int(n),
+                        "own_arm_clusters": own})
 
 
 def _near_target(P: np.ndarray, target, cfg: DetectorConfig, pad: float) -> np.ndarray:
