@@ -4,6 +4,7 @@
 
     station.point_cloud_C -> TargetDetector -> CameraToArm -> StrikeSelector
         -> StrikePlanner -> station.position         (planner.busy -> selector.busy)
+    TargetDetector.obstacles_C -> CameraToArm -> StrikePlanner.obstacles_A
 
 The camera renders at its own rate; whenever the arm has been back in chudan
 for the selector's rest, the selector picks a technique the ROBO-剣 rules allow
@@ -62,6 +63,10 @@ class BoutOptions:
     seed: int = 0
     # Stop once every technique has been struck this many times (0: fight to the end).
     each_technique: int = 1
+    # Plan each swing clear of the obstacles the camera sees now too (detector
+    # obstacles_C -> CameraToArm -> planner obstacles_A; how they meet the fitted
+    # opponent model: PlannerOptions.seen_obstacles); False: the model alone.
+    seen_obstacles: bool = True
 
 
 @dataclass
@@ -122,8 +127,9 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
     T = calibration.transform()
     X_AC = RigidTransform(RotationMatrix(T.R.T), T.camera_position_A())
     detector = TargetDetector.AddToBuilder(builder, station, robot=robot, X_AC=X_AC)
-    to_arm = CameraToArm.AddToBuilder(builder, calibration,
-                                      targets_C_port=detector.GetOutputPort("targets_C"))
+    to_arm = CameraToArm.AddToBuilder(
+        builder, calibration, targets_C_port=detector.GetOutputPort("targets_C"),
+        obstacles_C_port=detector.GetOutputPort("obstacles_C") if options.seen_obstacles else None)
     selector = builder.AddNamedSystem("strike_selector", StrikeSelector(
         rules, seed=options.seed, period_s=options.selector_period_s, rest_s=options.rest_s,
         start_s=options.start_s))
@@ -132,6 +138,8 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
     builder.Connect(to_arm.GetOutputPort("targets_A"), selector.GetInputPort("targets_A"))
     builder.Connect(planner.GetOutputPort("busy"), selector.GetInputPort("busy"))
     builder.Connect(selector.GetOutputPort("request"), planner.GetInputPort("request"))
+    if options.seen_obstacles:
+        builder.Connect(to_arm.GetOutputPort("obstacles_A"), planner.GetInputPort("obstacles_A"))
     builder.Connect(planner.GetOutputPort("position"), station.GetInputPort("position"))
     log_bout(builder, station=station, detector=detector, to_arm=to_arm, selector=selector,
              planner=planner, calibration=calibration, robot=robot, options=options)

@@ -28,6 +28,7 @@ SUBCOMMANDS = [
     ("diagram", "shunjun_drake.cli.diagram", "render the station's system diagram (SVG)"),
     ("replay", "shunjun_drake.cli.replay", "play a run log back through the diagram; is it reproduced?"),
     ("log", "shunjun_drake.cli.log", "run logs (MCAP): summary"),
+    ("sweep", "shunjun_drake.cli.sweep", "Monte-Carlo bouts over opponents, placements and seeds"),
 ]
 
 
