@@ -103,9 +103,13 @@ class RobotParams:
     velocity_limit_rad_s: list[float] = field(
         default_factory=lambda: [3.81, 4.93, 4.93, 5.24, 5.24],
         metadata=spec(1e-3, 20.0, "rad/s", **PER_JOINT))
-    # Planner acceleration limits [rad/s^2] (servos.md 3, an estimate).
+    # Planner acceleration limits [rad/s^2]: what the simulated servos achieve, measured
+    # from their step responses (station/steps.py, benchmarks/servo_steps.py: 0.8 rad steps
+    # each way from two postures clear of contact, the smallest slope of the speed
+    # between 20 and 80 % of its peak: 55.9, 100.6, 61.0, 117.9, 115.3 rad/s^2), rounded
+    # down. servos.md 3 estimated 40, 80, 40, 100, 100 (a third of its upper bounds).
     acceleration_limit_rad_s2: list[float] = field(
-        default_factory=lambda: [40.0, 80.0, 40.0, 100.0, 100.0],
+        default_factory=lambda: [55.0, 100.0, 60.0, 115.0, 115.0],
         metadata=spec(1e-2, 2000.0, "rad/s^2", **PER_JOINT))
     # Effort limits, 0.8 x stall torque [N m] (servos.md 5).
     effort_limit_nm: list[float] = field(
