@@ -116,7 +116,7 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
             r_strike.append(out.figures["strike_vs_bangbang"])
             steps = servo_steps_time(P, robot.velocity_limit, servo_cfg.servo_acceleration_rad_s2,
                                      servo_cfg.time_step_s)
-            r_servo.append(out.strike_time_s / steps)
+            r_servo.append(out.contact_time_s / steps)
             path = make_path(P, robot.velocity_limit, robot.acceleration_limit)
             a = ToppraParametrizer().parametrize(path, robot.velocity_limit,
                                                  robot.acceleration_limit)

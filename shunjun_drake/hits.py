@@ -5,8 +5,10 @@ each new contact episode between an arm part and anything else (time, the
 arm's part, the other part, penetration, point). `classify_strike`
 then tells a valid hit (the shinai's valid part on the intended target and
 nothing else touched) from a hit with the wrong part, a foul (the arm touched
-a non-target: the opponent's body, shinai, tsuba, our stand, camera or floor)
-and a miss.
+a non-target: the opponent's body, shinai, tsuba, our stand, camera or floor;
+or any contact harder than the servos and the shinai take, `MAX_CONTACT_FORCE_N`:
+a breakage) and a miss. Each episode also carries the impact: its peak contact
+force, its impulse and the shinai tip's speed when it began.
 """
 
 from __future__ import annotations
@@ -17,11 +19,20 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import Role
 from pydrake.math import RigidTransform
+from pydrake.multibody.math import SpatialVelocity
 from pydrake.multibody.plant import ContactResults
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from shunjun_drake import scene
 from shunjun_drake.rules import TARGET_KINDS, TECHNIQUE_TARGET, TSUKI_TIP_TOLERANCE_M
+
+#: The hardest contact the arm may make [N]: a harder one is a breakage, a foul. An
+#: estimate (check it on the robot): a shinai takes far more (a kendoka's men lands at
+#: several hundred N); the weak link is the servos' gear trains, which take the
+#: blow's moment for the few ms of the impact (on the valid part, ~0.25 m from the
+#: wrist, 100 N is 25 N m). The simulated strikes at 1.5 m/s peak at 23-30 N (men,
+#: kote, do) and 69 N (tsuki, along the shinai); touches at rest at 18-44 N.
+MAX_CONTACT_FORCE_N = 100.0
 
 
 @dataclass
@@ -34,6 +45,15 @@ class Contact:
     distance_m: float        # signed distance when first seen (<= 0 is penetration)
     point_W: np.ndarray = field(default_factory=lambda: np.zeros(3))  # on the arm part
     tip_distance_m: float = float("nan")  # from the shinai tip along the shinai, if on it
+    peak_force_n: float = 0.0             # the largest contact force of the episode [N]
+    impulse_n_s: float = 0.0              # the contact force integrated over it [N s]
+    tip_speed_m_s: float = float("nan")   # the shinai tip's speed when it began, if on it
+    # The hardest contact the arm may make (the monitor's); harder is a breakage [N].
+    force_limit_n: float = MAX_CONTACT_FORCE_N
+
+    @property
+    def broke(self) -> bool:
+        return self.peak_force_n > self.force_limit_n
 
     @property
     def on_target(self) -> bool:
@@ -60,7 +80,7 @@ def classify_strike(contacts: list[Contact], technique: str) -> StrikeOutcome:
     if technique not in TECHNIQUE_TARGET:
         raise ValueError(f"unknown technique {technique!r}; valid: {sorted(TECHNIQUE_TARGET)}")
     target = TECHNIQUE_TARGET[technique]
-    fouls = [c for c in contacts if not c.on_target]
+    fouls = [c for c in contacts if not c.on_target or c.broke]
     on_target = [c for c in contacts if c.on_target and c.other_part == target]
     other_targets = [c for c in contacts if c.on_target and c.other_part != target]
 
@@ -72,6 +92,11 @@ def classify_strike(contacts: list[Contact], technique: str) -> StrikeOutcome:
     good = [c for c in on_target if valid_part(c)]
     if fouls:
         c = fouls[0]
+        if c.on_target:
+            return StrikeOutcome("foul", technique, target, contacts=contacts,
+                                 message=f"{c.arm_part} struck {c.other_part} with "
+                                         f"{c.peak_force_n:.0f} N at t={c.time_s:.3f} s: more "
+                                         f"than the {c.force_limit_n:.0f} N it takes (a breakage)")
         return StrikeOutcome("foul", technique, target, contacts=contacts,
                              message=f"{c.arm_part} touched {c.other_model}::{c.other_part} "
                                      f"at t={c.time_s:.3f} s")
@@ -100,6 +125,7 @@ class HitMonitor(LeafSystem):
         input_ports:
         - contact_results
         - body_poses
+        - body_spatial_velocities
         output_ports:
         - contacts
 
@@ -108,12 +134,19 @@ class HitMonitor(LeafSystem):
     first `max_episodes` of each pair), so one run can hold several strikes
     (see `contacts_between`). Reading the plant's own (sampled) contact
     results costs almost nothing; a contact is a
-    penetration the contact solver resolved.
+    penetration the contact solver resolved. Each episode's peak force and
+    impulse are of the contact force summed over the pair's contact points at
+    each sample (with `period_s` the plant's step, every step's force, the
+    impulse of the step over its length); ``body_spatial_velocities`` gives the
+    tip's speed when it began (at the sample before it was seen; unconnected: NaN). A contact of more than
+    `max_force_n` is a breakage (`Contact.broke`).
     """
 
     def __init__(self, scene_graph, plant, *, period_s: float = 0.004, max_episodes: int = 8,
-                 rejoin_s: float = 0.05):
+                 rejoin_s: float = 0.05, max_force_n: float = MAX_CONTACT_FORCE_N):
         super().__init__()
+        self._period = period_s
+        self._max_force = max_force_n
         inspector = scene_graph.model_inspector()
         self._names = {}
         self._arm = set()
@@ -134,11 +167,14 @@ class HitMonitor(LeafSystem):
             "contact_results", AbstractValue.Make(ContactResults()))
         self._body_poses = self.DeclareAbstractInputPort(
             "body_poses", AbstractValue.Make([RigidTransform()]))
+        self._body_velocities = self.DeclareAbstractInputPort(
+            "body_spatial_velocities", AbstractValue.Make([SpatialVelocity()]))
         # A fixed table, one row per (arm part, other part) pair and up to
         # `max_episodes` contact episodes each (an episode starts when the pair
         # touches after `rejoin_s` without touching, so a shinai that bounces
         # on a target is one strike): start time (NaN = none), penetration,
-        # point (3), tip distance; then the time the pair last touched.
+        # point (3), tip distance, peak force, impulse, tip speed; then the time the
+        # pair last touched.
         # Discrete state keeps the per-step cost tiny (unrestricted updates
         # copy the whole diagram state).
         self._arm_ids = sorted(self._arm, key=lambda g: g.get_value())
@@ -158,19 +194,32 @@ class HitMonitor(LeafSystem):
         table = np.full((len(self._row), self._cols), np.nan)
         table[:, -1] = -np.inf
         self._table = self.DeclareDiscreteState(table.ravel())
+        # The shinai tip's speed at the last sample: a contact is first seen in the
+        # sample after the step that resolved it, at the speed that step left.
+        self._tip_speed = self.DeclareDiscreteState(np.full(1, np.nan))
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
         self.DeclareAbstractOutputPort("contacts", lambda: AbstractValue.Make([]),
                                        self._calc_contacts,
                                        prerequisites_of_calc={self.all_state_ticket()})
 
+    def _shinai_tip_speed(self, context) -> float:
+        if not self._body_velocities.HasValue(context) or self._shinai_index is None:
+            return np.nan
+        X_WS = self._body_poses.Eval(context)[self._shinai_index]
+        V = self._body_velocities.Eval(context)[self._shinai_index]
+        r = X_WS.rotation() @ np.array([0.0, 0.0, self._tip_length])
+        return float(np.linalg.norm(V.translational() + np.cross(V.rotational(), r)))
+
     def _update(self, context, discrete_state):
+        before = context.get_discrete_state(self._tip_speed).get_value()[0]
+        discrete_state.set_value(int(self._tip_speed), [self._shinai_tip_speed(context)])
         results = self._contact_results.Eval(context)
         n = results.num_point_pair_contacts()
         if n == 0:
-            return EventStatus.DidNothing()
+            return EventStatus.Succeeded()
         now = context.get_time()
         table = np.array(context.get_discrete_state(self._table).value()).reshape(-1, self._cols)
-        touching = set()
+        force = {}          # row -> the pair's contact force this sample (W) [N]
         for i in range(n):
             info = results.point_pair_contact_info(i)
             pair = info.point_pair()
@@ -180,25 +229,37 @@ class HitMonitor(LeafSystem):
             if b in self._arm and (a not in self._arm or b.get_value() < a.get_value()):
                 a, b = b, a
             row = self._row[(a, b)]
-            if row in touching:
+            if row in force:
+                force[row] = force[row] + np.asarray(info.contact_force())
                 continue
-            touching.add(row)
-            last = table[row, -1]
-            table[row, -1] = now
-            if now - last <= self._rejoin_s:
+            force[row] = np.asarray(info.contact_force())
+            if now - table[row, -1] <= self._rejoin_s:
+                table[row, -1] = now
                 continue  # the same episode goes on
             free = np.flatnonzero(np.isnan(table[row, 0:-1:_EPISODE]))
             if free.size == 0:
                 continue  # episodes full: the first max_episodes are kept
+            table[row, -1] = now
             p_W = np.array(info.contact_point())
-            tip = np.nan
+            tip, speed = np.nan, np.nan
             if self._names[a][1] in (scene.SHINAI_VALID,) + scene.SHINAI_OTHER:
                 X_WS = self._body_poses.Eval(context)[self._shinai_index]
                 tip = self._tip_length - (X_WS.inverse() @ p_W)[2]
+                speed = before
             k = free[0] * _EPISODE
-            table[row, k:k + _EPISODE] = [now, -pair.depth, *p_W, tip]
-        if not touching:
-            return EventStatus.DidNothing()
+            table[row, k:k + _EPISODE] = [now, -pair.depth, *p_W, tip, 0.0, 0.0, speed]
+        if not force:
+            return EventStatus.Succeeded()
+        for row, f in force.items():
+            # The episode going on is the last one begun (a pair whose episodes are
+            # full was not marked as touching now).
+            begun = np.flatnonzero(~np.isnan(table[row, 0:-1:_EPISODE]))
+            if begun.size == 0 or table[row, -1] != now:
+                continue
+            k = begun[-1] * _EPISODE
+            magnitude = float(np.linalg.norm(f))
+            table[row, k + _PEAK] = max(table[row, k + _PEAK], magnitude)
+            table[row, k + _PEAK + 1] += magnitude * self._period
         discrete_state.set_value(int(self._table), table.ravel())
         return EventStatus.Succeeded()
 
@@ -212,13 +273,16 @@ class HitMonitor(LeafSystem):
                 if np.isnan(r[0]):
                     break
                 out.append(Contact(float(r[0]), self._names[a][1], other_model, other_part,
-                                   float(r[1]), np.array(r[2:5]), float(r[5])))
+                                   float(r[1]), np.array(r[2:5]), float(r[5]), float(r[6]),
+                                   float(r[7]), float(r[8]), self._max_force))
         out.sort(key=lambda c: c.time_s)
         output.set_value(out)
 
 
-#: Columns of one contact episode in the HitMonitor's table.
-_EPISODE = 6
+#: Columns of one contact episode in the HitMonitor's table, and where its peak force
+#: (then its impulse) sits.
+_EPISODE = 9
+_PEAK = 6
 
 
 def contacts_between(contacts: list[Contact], t0_s: float, t1_s: float) -> list[Contact]:

@@ -373,6 +373,13 @@ def test_swing_is_exactly_bangbang_and_within_limits():
     np.testing.assert_allclose(traj.value(traj.end_time()).ravel(), P[-1], atol=1e-12)
 
 
+def until(spline: HermiteSpline, t_end: float) -> HermiteSpline:
+    """The part of spline up to its knot at t_end."""
+    k = int(np.argmin(np.abs(spline.t - t_end)))
+    assert abs(spline.t[k] - t_end) < 1e-9
+    return HermiteSpline(spline.t[:k + 1], spline.q[:k + 1], spline.qd[:k + 1])
+
+
 @pytest.mark.parametrize("technique", ["men", "kote", "do", "tsuki"])
 def test_path_check_agrees_with_dense_scene_graph_queries(model, technique):
     """The FK-bounded coarse/fine path check passes only paths that a SceneGraph query at
@@ -381,8 +388,10 @@ def test_path_check_agrees_with_dense_scene_graph_queries(model, technique):
     plan = plan_strike(StrikeRequest(technique, list(target(model, technique)), request_id=1),
                        model=model)
     name = TECHNIQUE_TARGET[technique]
-    true = HermiteSpline.from_trajectory(plan.trajectory).offset(model.robot.offsets)
-    t = np.arange(0.0, plan.strike_time_s, 1e-3)
+    # The swing up to the strike posture (past it, the follow-through presses the target).
+    true = until(HermiteSpline.from_trajectory(plan.trajectory), plan.strike_time_s).offset(
+        model.robot.offsets)
+    t = np.append(np.arange(0.0, plan.strike_time_s, 1e-3), plan.strike_time_s)
     dense = min(model.min_distance(q, name, 0.05)[0] for q in true.vector_values(t).T)
     assert dense >= 0.001 - 1e-6
     queries, closest, _ = check_collisions(model, true, name, clearance_m=0.001)

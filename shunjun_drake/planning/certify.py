@@ -4,8 +4,10 @@
   and on a dense resampling (`limit_report`); time is stretched (never the path)
   until the swing passes, and what cannot be fixed is refused.
 * how the approach meets the target, in the package's forward kinematics:
-  `contact_time` (its first touch), `penetration_profile` and
-  `deepest_penetration` (how deep the valid part goes in), and
+  `contact_time` (its first touch; `contact_gap` at given postures),
+  `penetration_profile` and
+  `deepest_penetration` (how deep the valid part goes in, `valid_part_depth` at
+  given postures), and
   `tsuki_first_touch_from_tip` (where along the shinai a thrust first touches).
 """
 
@@ -109,22 +111,25 @@ def certify(traj, lower, upper, v, a, *, dt_s: float = CHECK_DT_S,
 
 def contact_time(model, approach, posture: StrikePosture) -> float:
     """First time the aimed contact's distance reaches the touching distance."""
-    robot = model.robot
     T = approach.end_time()
     t = np.linspace(max(0.0, T - CONTACT_WINDOW_S), T, CONTACT_SAMPLES)
-    q = approach.vector_values(t).T
-    p, R = forward_kinematics(q, robot.lengths3_m, robot.offsets)
+    hit = np.nonzero(contact_gap(model, approach.vector_values(t).T, posture) <= 0)[0]
+    return float(t[hit[0]]) if len(hit) else T
+
+
+def contact_gap(model, q, posture: StrikePosture) -> np.ndarray:
+    """The aimed contact's gap at each posture q (rows, servo angles) [m]: the tip's
+    from the men for a thrust, else the shinai's from the target (<= 0: touching)."""
+    robot = model.robot
+    p, R = forward_kinematics(np.atleast_2d(q), robot.lengths3_m, robot.offsets)
     C = posture.target_A
     if posture.technique == "tsuki":
-        gap = np.linalg.norm(p[:, 5] - C, axis=1) - model.shapes["men"].radius_m
-    else:
-        w, ax = p[:, 4], R[:, 5, :, 2]
-        s = np.clip(np.einsum("ij,ij->i", C - w, ax), 0, robot.wrist_to_tip_m)
-        foot = w + s[:, None] * ax
-        radius = model.shapes[posture_target_name(posture)].radius_m
-        gap = np.linalg.norm(C - foot, axis=1) - radius - robot.shinai_radius_m
-    hit = np.nonzero(gap <= 0)[0]
-    return float(t[hit[0]]) if len(hit) else T
+        return np.linalg.norm(p[:, 5] - C, axis=1) - model.shapes["men"].radius_m
+    w, ax = p[:, 4], R[:, 5, :, 2]
+    s = np.clip(np.einsum("ij,ij->i", C - w, ax), 0, robot.wrist_to_tip_m)
+    foot = w + s[:, None] * ax
+    radius = model.shapes[posture_target_name(posture)].radius_m
+    return np.linalg.norm(C - foot, axis=1) - radius - robot.shinai_radius_m
 
 
 def tsuki_first_touch_from_tip(model, approach, posture: StrikePosture) -> float:
@@ -164,12 +169,18 @@ def penetration_profile(model, approach, posture: StrikePosture,
                         dt_s: float = PENETRATION_DT_S):
     """Sample times, the valid part's depth into the target (negative: the gap) and
     the joint angles along the approach (see deepest_penetration)."""
-    robot = model.robot
     T = approach.end_time()
     t = np.arange(0.0, T, dt_s)
     t = np.append(t, T)
     q = approach.vector_values(t).T
-    p, R = forward_kinematics(q, robot.lengths3_m, robot.offsets)
+    return t, valid_part_depth(model, q, posture), q
+
+
+def valid_part_depth(model, q, posture: StrikePosture) -> np.ndarray:
+    """How deep the valid part goes into the target at each posture q (rows, servo
+    angles) [m] (negative: the gap; see deepest_penetration)."""
+    robot = model.robot
+    p, R = forward_kinematics(np.atleast_2d(q), robot.lengths3_m, robot.offsets)
     tip, ax = p[:, 5], R[:, 5, :, 2]
     r = posture.target_A - tip
     s = np.einsum("ij,ij->i", r, ax)                       # beyond the tip along the axis
@@ -180,8 +191,7 @@ def penetration_profile(model, approach, posture: StrikePosture,
     dist = np.hypot(s_out, rho_out)
     inside = (s_out == 0) & (rho_out == 0)
     dist = np.where(inside, -np.minimum(rs - rho, np.minimum(-s, v + s)), dist)
-    depth = model.shapes[posture_target_name(posture)].radius_m - dist
-    return t, depth, q
+    return model.shapes[posture_target_name(posture)].radius_m - dist
 
 
 def posture_target_name(posture: StrikePosture) -> str:

@@ -51,6 +51,11 @@ NEVER_NEAR_SAMPLES = 64
 NEVER_NEAR_CANDIDATE_M = 0.05
 
 
+def follow_through_context(target: str) -> tuple:
+    """The key of target's follow-through context (PlanningModel.plant_context)."""
+    return ("follow_through", target)
+
+
 @dataclass(frozen=True)
 class TargetShape:
     """A target's contact geometry: a sphere, or a cylinder along `axis_O` (in O)."""
@@ -117,17 +122,27 @@ class PlanningModel:
             self._arm_body[gid] = scene.ARM_BODIES.index(body.name())
         self._shinai_valid = self._geometry(scene.ARM_MODEL_NAME, scene.SHINAI_VALID)
         self.shapes = target_shapes()
-        # One context per target (plus None), each with its own collision filter.
+        # One context per target (plus None), each with its own collision filter; and
+        # per target one for the follow-through past the strike posture
+        # (`follow_through_context`), where the whole shinai may meet the opponent
+        # (the target stops it at its surface) and the rest of the arm may not.
         self._contexts = {}
+        shinai = GeometrySet([g for g in self.arm_geometries
+                              if plant.GetBodyFromFrameId(inspector.GetFrameId(g)).name()
+                              == scene.ARM_BODIES[-1]])
+        opponent_set = GeometrySet([g for g, (m, _) in self.geometry_names.items()
+                                    if m == scene.OPPONENT_MODEL_NAME])
         for target in (None,) + (TARGET_NAMES if opponent is not None else ()):
-            ctx = self.diagram.CreateDefaultContext()
-            if target is not None:
-                sg_ctx = scene_graph.GetMyMutableContextFromRoot(ctx)
-                manager = scene_graph.collision_filter_manager(sg_ctx)
-                manager.Apply(CollisionFilterDeclaration().ExcludeBetween(
-                    GeometrySet(self._shinai_valid),
-                    GeometrySet(self._geometry(scene.OPPONENT_MODEL_NAME, target))))
-            self._contexts[target] = ctx
+            for through in ((False, True) if target is not None else (False,)):
+                ctx = self.diagram.CreateDefaultContext()
+                if target is not None:
+                    sg_ctx = scene_graph.GetMyMutableContextFromRoot(ctx)
+                    manager = scene_graph.collision_filter_manager(sg_ctx)
+                    manager.Apply(CollisionFilterDeclaration().ExcludeBetween(
+                        shinai if through else GeometrySet(self._shinai_valid),
+                        opponent_set if through else
+                        GeometrySet(self._geometry(scene.OPPONENT_MODEL_NAME, target))))
+                self._contexts[follow_through_context(target) if through else target] = ctx
         self._path_pairs = {}       # the path check's watched pairs, per (target, entries)
         # The path check's per-geometry bounding spheres (~2 ms of SceneGraph queries):
         # built with the model, not in its first plan. Should they disagree with the
@@ -148,8 +163,9 @@ class PlanningModel:
                 return gid
         raise KeyError(f"no collision geometry {model}::{part} in the planning plant")
 
-    def root_context(self, target: str | None):
-        """The diagram context whose collision filter allows `target` (None: nothing)."""
+    def root_context(self, target):
+        """The diagram context whose collision filter allows `target` (None: nothing; or
+        `follow_through_context(target)`)."""
         if target is not None and target not in self._contexts:
             if self.opponent is None:
                 return self._contexts[None]

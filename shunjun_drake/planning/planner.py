@@ -1,9 +1,10 @@
 """Plan a strike: `try_plan_strike` (a StrikePlan or an Unreachable), `plan_strike` (the
 same, raising), and `warm_up`.
 
-A plan is home -> wind-up -> strike posture, a short dwell on the target,
-and the same swing back (time-reversed, so it is as fast and as clear), in
-the controller's servo angles. Nothing leaves `plan_strike` that has not been
+A plan is home -> wind-up -> strike posture, met at the set contact speed and
+followed through beyond it (through.py; or, at contact speed 0, reached at
+rest), a short dwell there, and the same swing back (time-reversed, so it is as
+fast and as clear), in the controller's servo angles. Nothing leaves `plan_strike` that has not been
 checked densely against every joint limit and for collisions along the whole
 swing (the valid part touching the declared target being the one contact
 allowed). The StrikePlanner system (system.py) runs plans in a diagram.
@@ -18,7 +19,7 @@ import numpy as np
 from pydrake.trajectories import PiecewisePolynomial
 
 from shunjun_drake.errors import ConfigError, JointLimitError
-from shunjun_drake.kinematics import forward_kinematics
+from shunjun_drake.kinematics import forward_kinematics, tip_jacobian
 from shunjun_drake.planning.certify import (
     certify,
     contact_time,
@@ -28,7 +29,7 @@ from shunjun_drake.planning.certify import (
 )
 from shunjun_drake.planning.collision import PathCollisionError, check_collisions
 from shunjun_drake.planning.ik import IkFailure, solve_strike_posture
-from shunjun_drake.planning.model import PlanningModel
+from shunjun_drake.planning.model import PlanningModel, follow_through_context
 from shunjun_drake.planning.path import rest_to_rest_bound, swing_path
 from shunjun_drake.planning.spline import HermiteSpline
 from shunjun_drake.planning.strike import (
@@ -39,6 +40,14 @@ from shunjun_drake.planning.strike import (
     validate_request,
 )
 from shunjun_drake.planning.techniques import technique_spec
+from shunjun_drake.planning.through import (
+    cruise_cap,
+    first_touch,
+    follow_through,
+    strike_direction,
+    through_path,
+    tip_velocity,
+)
 from shunjun_drake.planning.timing import (
     DrakeToppraParametrizer,
     InfeasibleTimingError,
@@ -53,6 +62,9 @@ from shunjun_drake.rules import TECHNIQUE_TARGET
 TSUKI_FIRST_TOUCH_FROM_TIP_M = 0.012
 #: Until a tsuki's swing reaches the pull-back, the shinai keeps this far from the men [m].
 TSUKI_CLEAR_BEFORE_THRUST_M = 0.015
+#: A follow-through that would bring the arm into something is tried again at these
+#: fractions of its length (0: none, the rest-to-rest touch).
+FOLLOW_THROUGH_SCALES = (1.0, 0.5, 0.0)
 
 
 def _starts(model: PlanningModel, waypoints: WaypointSet, previous, technique: str, side: str,
@@ -174,95 +186,181 @@ def _geometries(technique: str, options: PlannerOptions) -> tuple[str, ...]:
     return ("synchronized",) if technique == "tsuki" else options.geometries
 
 
+class FollowThroughCollisionError(PathCollisionError):
+    """The follow-through past the strike posture would bring the arm into something."""
+
+
 def _time_plan(model, request, side, postures_servo, posture, parametrizer, options,
                check_path) -> StrikePlan:
     """Time the swing with the parametriser on each candidate geometry in turn; the first
     whose time to contact is within `max_contact_ratio` of the rest-to-rest bang-bang
-    bound and whose path is clear is the plan."""
+    bound and whose path is clear is the plan. A follow-through that is not clear is
+    shortened (FOLLOW_THROUGH_SCALES), down to none: the rest-to-rest touch."""
+    parametrizer = parametrizer or ToppraParametrizer()
+    bound = rest_to_rest_bound(postures_servo, model.robot.velocity_limit,
+                               model.robot.acceleration_limit)
+    scales = FOLLOW_THROUGH_SCALES if options.contact_speed_m_s > 0 else (0.0,)
+    errors = []
+    for geometry in _geometries(request.technique, options):
+        for scale in scales:
+            try:
+                return _candidate(model, request, side, postures_servo, posture, geometry, scale,
+                                  parametrizer, options, check_path, bound)
+            except FollowThroughCollisionError as e:
+                errors.append(e)
+            except (InfeasibleTimingError, PathCollisionError) as e:
+                errors.append(e)
+                break
+    collisions = [e for e in errors if isinstance(e, PathCollisionError)]
+    raise (collisions[0] if collisions else errors[0])
+
+
+def _candidate(model, request, side, postures_servo, posture, geometry, scale, parametrizer,
+               options, check_path, bound) -> StrikePlan:
+    """The plan on one path geometry with the follow-through at `scale` of its length
+    (0: none), or the InfeasibleTimingError or PathCollisionError that refuses it."""
+    robot = model.robot
+    approach, k_strike, through = _timed_swing(model, postures_servo, posture, geometry,
+                                               parametrizer, options, scale)
+    approach, report = approach
+    # The swing up to the strike posture; past it (the follow-through) the target
+    # stops the shinai, so only its depth is bounded (`max_penetration_m`).
+    to_strike = HermiteSpline(approach.t[:k_strike + 1], approach.q[:k_strike + 1],
+                              approach.qd[:k_strike + 1])
+    contact = contact_time(model, to_strike, posture)
+    if request.technique == "tsuki":
+        from_tip = tsuki_first_touch_from_tip(model, to_strike, posture)
+        if from_tip > TSUKI_FIRST_TOUCH_FROM_TIP_M:
+            raise InfeasibleTimingError(
+                f"{geometry} path: the shinai would first touch the men "
+                f"{from_tip * 1e3:.0f} mm from its tip (a tsuki lands with the tip)")
+    t_s, depths, q_s = penetration_profile(model, to_strike, posture)
+    k = int(np.argmax(depths))
+    depth, t_deep = float(depths[k]), float(t_s[k])
+    if request.technique == "tsuki" and len(postures_servo) > 2:
+        # The thrust starts at the pull-back: until the swing gets there the
+        # shinai keeps clear of the men (the servos lag the plan; a swing that
+        # grazes the men on the way touches it in the simulation).
+        k_pull = int(np.argmin(np.abs(q_s - postures_servo[-2]).max(axis=1)))
+        gap = -float(depths[:k_pull + 1].max())
+        if gap < TSUKI_CLEAR_BEFORE_THRUST_M:
+            raise InfeasibleTimingError(
+                f"{geometry} path: the shinai passes {gap * 1e3:.0f} mm from the men "
+                f"before the thrust (keeps {TSUKI_CLEAR_BEFORE_THRUST_M * 1e3:.0f} mm)")
+    if depth > options.ik.depth_m + options.max_overshoot_m:
+        raise InfeasibleTimingError(
+            f"{geometry} path: the shinai would go {depth * 1e3:.1f} mm into the "
+            f"{posture_target_name(posture)} at t = {t_deep:.3f} s (aimed "
+            f"{options.ik.depth_m * 1e3:.0f} mm, allowed "
+            f"{options.max_overshoot_m * 1e3:.0f} mm more)")
+    if contact > options.max_contact_ratio * bound:
+        raise InfeasibleTimingError(
+            f"{geometry} path: contact at {contact:.3f} s is {contact / bound:.3f}x the "
+            f"rest-to-rest bound {bound:.3f} s")
+    figures = dict(limits=report.__dict__)
+    if check_path:
+        queries, closest, pair = check_collisions(
+            model, _offset(to_strike, robot.offsets), TECHNIQUE_TARGET[request.technique],
+            clearance_m=options.path_clearance_m)
+        figures.update(collision_queries=queries, path_clearance_m=closest,
+                       path_closest=pair)
+        if k_strike < len(approach.t) - 1:
+            # The follow-through: the shinai may meet the opponent (the target stops
+            # it), the rest of the arm keeps clear of everything.
+            past = HermiteSpline(approach.t[k_strike:], approach.q[k_strike:],
+                                 approach.qd[k_strike:])
+            try:
+                queries, closest, pair = check_collisions(
+                    model, _offset(past, robot.offsets),
+                    follow_through_context(TECHNIQUE_TARGET[request.technique]),
+                    clearance_m=options.path_clearance_m)
+            except PathCollisionError as e:
+                raise FollowThroughCollisionError(
+                    f"{geometry} path, the follow-through at {scale:g} of its length: {e}"
+                ) from e
+            figures.update(follow_through_clearance_m=closest, follow_through_closest=pair)
+    T = to_strike.end_time()
+    final = _strike_and_back(approach, options.dwell_s)
+    figures.update(bangbang_s=bound, deepest_penetration_m=depth, contact_vs_bangbang=contact / bound,
+                   strike_vs_bangbang=T / bound, contact_error_m=posture.contact_error_m,
+                   contact_from_tip_m=posture.contact_from_tip_m,
+                   timing=getattr(parametrizer, "name", type(parametrizer).__name__),
+                   geometry=geometry, **_contact_figures(model, approach, posture, contact),
+                   **through)
+    # The plan's postures are home, the (last) wind-up and the strike posture; a
+    # thrust's full list (home, wind-up, pull-back, strike) is in the figures.
+    figures.update(postures_servo=np.asarray(postures_servo).tolist())
+    return StrikePlan(request, side, final, contact, T, final.end_time(),
+                      np.asarray(postures_servo)[[0, -2, -1]], posture, figures)
+
+
+def _timed_swing(model, postures_servo, posture, geometry, parametrizer, options,
+                 scale: float = 1.0):
+    """((the certified approach, its LimitReport), the index of the strike posture among
+    its knots, figures of the follow-through) on one path geometry.
+
+    With a contact speed (and a parametriser that can pass a point at speed) the path
+    goes on through the strike posture to the follow-through (through.py), at `scale`
+    of its length; else, or when there is no room for one (or scale is 0), it stops
+    at the strike posture."""
     robot = model.robot
     v, a = robot.velocity_limit, robot.acceleration_limit
     frac = options.limit_fraction
-    parametrizer = parametrizer or ToppraParametrizer()
-    bound = rest_to_rest_bound(postures_servo, v, a)
-    errors = []
-    for geometry in _geometries(request.technique, options):
-        # The plan is timed in servo angles (the same limits apply to the true angles).
-        path = swing_path(postures_servo, v, a, geometry=geometry)
+    q_follow = None
+    if (options.contact_speed_m_s > 0 and scale > 0
+            and hasattr(parametrizer, "parametrize_through")):
+        q_follow = follow_through(model, posture, postures_servo[-2], options.contact_speed_m_s,
+                                  v * frac, a * frac, options.max_penetration_m, scale=scale)
+    if q_follow is not None:
+        q_follow, ft_depth = q_follow
+        path, s_strike = through_path(postures_servo, q_follow, v, a, geometry=geometry)
+        # The contact speed is set where the path first touches the target.
+        s_touch = first_touch(model, path, s_strike, postures_servo[-2], posture)
+        q_touch = path.value(s_touch).ravel()
+        dq = path.derivative(1).value(s_touch).ravel()
+        gain = float(np.linalg.norm(tip_jacobian(q_touch, robot.lengths3_m, robot.offsets) @ dq))
+        sd_touch = options.contact_speed_m_s / max(gain, 1e-12)
         try:
-            approach = parametrizer.parametrize(path, v * frac, a * frac)
+            approach, _, k_touch = parametrizer.parametrize_through(
+                path, v * frac, a * frac, s_touch, sd_touch,
+                speed_cap=cruise_cap(model, path, s_touch, sd_touch, options.contact_speed_m_s))
         except InfeasibleTimingError as e:
-            # toppra can fail numerically on one geometry; Drake's Toppra stands in
-            # (the interface exists for that), then the next geometry.
-            try:
-                approach = DrakeToppraParametrizer(model.plant).parametrize(path, v * frac,
-                                                                        a * frac)
-            except InfeasibleTimingError as e2:
-                errors.append(InfeasibleTimingError(f"{geometry} path: {e}; Drake Toppra: {e2}"))
-                continue
-        # Dense check of every limit (stretching time, never the path, if needed). The
-        # way back is the approach reversed and the dwell a hold, so this covers the plan.
-        approach, report = certify(approach, robot.lower, robot.upper, v, a,
-                                   dt_s=options.check_dt_s)
-        contact = contact_time(model, approach, posture)
-        if request.technique == "tsuki":
-            from_tip = tsuki_first_touch_from_tip(model, approach, posture)
-            if from_tip > TSUKI_FIRST_TOUCH_FROM_TIP_M:
-                errors.append(InfeasibleTimingError(
-                    f"{geometry} path: the shinai would first touch the men "
-                    f"{from_tip * 1e3:.0f} mm from its tip (a tsuki lands with the tip)"))
-                continue
-        t_s, depths, q_s = penetration_profile(model, approach, posture)
-        k = int(np.argmax(depths))
-        depth, t_deep = float(depths[k]), float(t_s[k])
-        if request.technique == "tsuki" and len(postures_servo) > 2:
-            # The thrust starts at the pull-back: until the swing gets there the
-            # shinai keeps clear of the men (the servos lag the plan; a swing that
-            # grazes the men on the way touches it in the simulation).
-            k_pull = int(np.argmin(np.abs(q_s - postures_servo[-2]).max(axis=1)))
-            gap = -float(depths[:k_pull + 1].max())
-            if gap < TSUKI_CLEAR_BEFORE_THRUST_M:
-                errors.append(InfeasibleTimingError(
-                    f"{geometry} path: the shinai passes {gap * 1e3:.0f} mm from the men "
-                    f"before the thrust (keeps {TSUKI_CLEAR_BEFORE_THRUST_M * 1e3:.0f} mm)"))
-                continue
-        if depth > options.ik.depth_m + options.max_overshoot_m:
-            errors.append(InfeasibleTimingError(
-                f"{geometry} path: the shinai would go {depth * 1e3:.1f} mm into the "
-                f"{posture_target_name(posture)} at t = {t_deep:.3f} s (aimed "
-                f"{options.ik.depth_m * 1e3:.0f} mm, allowed "
-                f"{options.max_overshoot_m * 1e3:.0f} mm more)"))
-            continue
-        if contact > options.max_contact_ratio * bound:
-            errors.append(InfeasibleTimingError(
-                f"{geometry} path: contact at {contact:.3f} s is {contact / bound:.3f}x the "
-                f"rest-to-rest bound {bound:.3f} s"))
-            continue
-        figures = dict(limits=report.__dict__)
-        if check_path:
-            true_traj = _offset(approach, robot.offsets)
-            try:
-                queries, closest, pair = check_collisions(
-                    model, true_traj, TECHNIQUE_TARGET[request.technique],
-                    clearance_m=options.path_clearance_m)
-            except PathCollisionError as e:
-                errors.append(e)
-                continue
-            figures.update(collision_queries=queries, path_clearance_m=closest,
-                           path_closest=pair)
-        T = approach.end_time()
-        final = _strike_and_back(approach, options.dwell_s)
-        figures.update(bangbang_s=bound, deepest_penetration_m=depth, contact_vs_bangbang=contact / bound,
-                       strike_vs_bangbang=T / bound, contact_error_m=posture.contact_error_m,
-                       contact_from_tip_m=posture.contact_from_tip_m,
-                       timing=getattr(parametrizer, "name", type(parametrizer).__name__),
-                       geometry=geometry)
-        # The plan's postures are home, the (last) wind-up and the strike posture; a
-        # thrust's full list (home, wind-up, pull-back, strike) is in the figures.
-        figures.update(postures_servo=np.asarray(postures_servo).tolist())
-        return StrikePlan(request, side, final, contact, T, final.end_time(),
-                          np.asarray(postures_servo)[[0, -2, -1]], posture, figures)
-    collisions = [e for e in errors if isinstance(e, PathCollisionError)]
-    raise (collisions[0] if collisions else errors[0])
+            raise InfeasibleTimingError(f"{geometry} path: {e}") from e
+        certified = certify(approach, robot.lower, robot.upper, v, a, dt_s=options.check_dt_s)
+        # The strike posture's knot: the first at or past it along the follow-through.
+        t = certified[0].t[k_touch:]
+        q = certified[0].q[k_touch:]
+        d = (q - posture.q_servo) @ (q_follow - posture.q_servo)
+        k_strike = k_touch + int(np.argmax(d >= 0))
+        return certified, k_strike, dict(follow_through_depth_m=ft_depth,
+                                         follow_through_servo=q_follow.tolist(),
+                                         strike_posture_s=float(t[k_strike - k_touch]))
+    # The plan is timed in servo angles (the same limits apply to the true angles).
+    path = swing_path(postures_servo, v, a, geometry=geometry)
+    try:
+        approach = parametrizer.parametrize(path, v * frac, a * frac)
+    except InfeasibleTimingError as e:
+        # toppra can fail numerically on one geometry; Drake's Toppra stands in
+        # (the interface exists for that), then the next geometry.
+        try:
+            approach = DrakeToppraParametrizer(model.plant).parametrize(path, v * frac, a * frac)
+        except InfeasibleTimingError as e2:
+            raise InfeasibleTimingError(f"{geometry} path: {e}; Drake Toppra: {e2}") from e2
+    # Dense check of every limit (stretching time, never the path, if needed). The
+    # way back is the approach reversed and the dwell a hold, so this covers the plan.
+    certified = certify(approach, robot.lower, robot.upper, v, a, dt_s=options.check_dt_s)
+    return certified, len(certified[0].t) - 1, dict(follow_through_depth_m=0.0)
+
+
+def _contact_figures(model, approach, posture, contact_s: float) -> dict:
+    """The planned tip speed at the first touch [m/s] and its angle from the technique's
+    direction [deg] (through.strike_direction)."""
+    vel = tip_velocity(model, approach, contact_s)[0]
+    speed = float(np.linalg.norm(vel))
+    n = strike_direction(model, posture)
+    angle = (float(np.degrees(np.arccos(np.clip(vel @ n / speed, -1.0, 1.0))))
+             if speed > 0 else 0.0)
+    return dict(contact_speed_m_s=speed, contact_direction_deg=angle)
 
 
 def _offset(traj, offsets) -> HermiteSpline:

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydrake.trajectories import PiecewisePolynomial
 
+from shunjun_drake.config import spec
 from shunjun_drake.errors import ConfigError, UnreachableTargetError
 from shunjun_drake.planning.ik import StrikePosture
 from shunjun_drake.planning.ik_problem import IkOptions
@@ -56,6 +57,15 @@ class PlannerOptions:
     # depth (IkOptions.depth_m) plus this [m]: the strike lands, it does not pass
     # through the target on the way (the simulated contact would stop it short).
     max_overshoot_m: float = 0.004
+    # The shinai's tip meets the target at this speed, moving along the technique's
+    # direction (through.py): the swing goes on through the strike posture and stops
+    # beyond it. 1.5 m/s is a blow a referee sees as a strike; 0 is the rest-to-rest
+    # touch (the swing stops at the strike posture) [m/s].
+    contact_speed_m_s: float = field(default=1.5, metadata=spec(0.0, 5.0, "m/s"))
+    # The follow-through beyond the strike posture takes the valid part at most this
+    # deep into the target (the target stops the shinai at its surface; the servos
+    # press on toward it) [m].
+    max_penetration_m: float = field(default=0.05, metadata=spec(0.0, 0.1, "m"))
 
 
 @dataclass
@@ -65,7 +75,7 @@ class StrikePlan:
     side: str
     trajectory: PiecewisePolynomial       # servo angles [rad] (5 x 1) over [0, duration]
     contact_time_s: float                 # first touch of the target in the model [s]
-    strike_time_s: float                  # arrival at the strike posture [s]
+    strike_time_s: float                  # the strike posture reached (at speed) [s]
     duration_s: float
     postures_servo: np.ndarray            # home, wind-up, strike (rows) [rad]
     posture: StrikePosture

@@ -4,11 +4,14 @@
 the default: the path itself with its exact derivatives, JointVelocityConstraint,
 JointAccelerationConstraint, TOPPRA) and `DrakeToppraParametrizer`
 (pydrake.multibody.optimization.Toppra, the stand-in when toppra fails
-numerically) implement it. Both time a path from rest to rest.
+numerically) implement it. Both time a path from rest to rest;
+`ToppraParametrizer.parametrize_through` also times one that passes a point of it
+(the strike posture) at a set path speed, as two TOPP-RA problems that meet there.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -31,6 +34,14 @@ MIN_GRID_SPACING_FRACTION = 1e-6
 #: Floor of the path speed sum a half-step's duration is divided by [1/s] (guards a
 #: step that starts and ends at rest).
 MIN_PATH_SPEED = 1e-12
+#: Uniform gridpoints of the follow-through's TOPP-RA problem (a short stretch).
+FOLLOW_THROUGH_GRIDPOINTS = 48
+#: A path speed capped at the most the limits allow is this fraction of it (so both
+#: TOPP-RA problems stay feasible through rounding).
+VIA_SPEED_FRACTION = 0.995
+#: Tries of the stretch before the via point (the requested speed, then the most the
+#: stretch reaches from rest).
+VIA_RETRIES = 2
 
 
 class InfeasibleTimingError(UnreachableTargetError):
@@ -49,9 +60,10 @@ class TimeParametrizer(Protocol):
 class _DrakeGeometricPath:
     """A Drake PiecewisePolynomial q(s) as a toppra geometric path (exact derivatives)."""
 
-    def __init__(self, path: PiecewisePolynomial):
+    def __init__(self, path: PiecewisePolynomial, interval=None):
         self._d = [path, path.derivative(1), path.derivative(2)]
-        self._interval = np.array([path.start_time(), path.end_time()])
+        self._interval = np.array(interval if interval is not None
+                                  else [path.start_time(), path.end_time()], float)
         self._dof = path.rows()
 
     def __call__(self, ss, order: int = 0):
@@ -82,12 +94,18 @@ class _DrakeGeometricPath:
 
 
 def _gridpoints(path: PiecewisePolynomial, count: int,
-                near_break: float = NEAR_BREAK_FRACTION) -> np.ndarray:
-    """count uniform points over the path, plus every break of it (where q'' jumps) and a
-    point near_break of the uniform spacing either side of each break: TOPP-RA's
-    interpolated constraints hold one path acceleration over each step, so the steps
-    next to a kink of the path are kept short (the swing loses ~1 % there, not ~5 %)."""
+                near_break: float = NEAR_BREAK_FRACTION, interval=None,
+                extra=()) -> np.ndarray:
+    """count uniform points over the path (or the interval (s0, s1) of it), plus every
+    break of it (where q'' jumps) and a point near_break of the uniform spacing either
+    side of each break: TOPP-RA's interpolated constraints hold one path acceleration
+    over each step, so the steps next to a kink of the path are kept short (the swing
+    loses ~1 % there, not ~5 %). `extra` points are added as breaks are."""
     b = np.asarray(path.get_segment_times())
+    if interval is not None:
+        lo, hi = interval
+        b = np.concatenate([[lo], b[(b > lo) & (b < hi)], [hi]])
+    b = np.unique(np.concatenate([b, [x for x in extra if b[0] < x < b[-1]]]))
     h = (b[-1] - b[0]) / max(count - 1, 1)
     extra = np.concatenate([b - near_break * h, b + near_break * h])
     extra = extra[(extra > b[0]) & (extra < b[-1])]
@@ -162,6 +180,67 @@ class ToppraParametrizer:
                 f"{np.round(a, 3).tolist()} rad/s^2 (joints {list(JOINT_NAMES)}); raise the "
                 f"limits in the robot YAML or choose other waypoints")
         return timed_from_parameters(path, grid, sd)
+
+    def parametrize_through(self, path, velocity_limit, acceleration_limit, s_via: float,
+                            sd_via: float, speed_cap=None) -> tuple[HermiteSpline, float, int]:
+        """From rest to rest along path, passing s_via at path speed sd_via (or the fastest
+        the limits allow there: the most the stretch before it reaches from rest and the
+        stretch after it can stop from). `speed_cap(s)` (optional) bounds the path speed
+        at path parameters s before s_via (an array; inf: no bound). Returns (the timed
+        swing, the path speed at s_via, the index of s_via among the swing's knots)."""
+        v = np.asarray(velocity_limit, float)
+        a = np.asarray(acceleration_limit, float)
+        vel, acc = _toppra_constraints(tuple(v.tolist()), tuple(a.tolist()))
+        s0, s1 = path.start_time(), path.end_time()
+        geometric = _DrakeGeometricPath(path, (s_via, s1))
+        g2 = _gridpoints(path, FOLLOW_THROUGH_GRIDPOINTS, interval=(s_via, s1))
+        after = algo.TOPPRA([vel, acc], geometric, gridpoints=g2)
+        # The most the stretch after s_via can stop from, and the velocity limits at s_via.
+        K = after.compute_controllable_sets(0.0, 0.0)
+        qs = np.abs(path.derivative(1).value(s_via).ravel())
+        x_max = min(float(K[0, 1]), float(np.min((v / np.maximum(qs, MIN_PATH_SPEED)) ** 2)))
+        sd = min(float(sd_via), math.sqrt(max(x_max, 0.0)) * VIA_SPEED_FRACTION)
+        before_path = _DrakeGeometricPath(path, (s0, s_via))
+        g1 = _gridpoints(path, self.gridpoints, interval=(s0, s_via))
+        first = vel
+        if speed_cap is not None:
+            cap = np.asarray(speed_cap(g1), float)
+            sd = min(sd, float(cap[-1]))
+            first = _CappedVelocity(vel, cap)
+        before = algo.TOPPRA([first, acc], before_path, gridpoints=g1)
+        for _ in range(VIA_RETRIES):
+            _, sd1, _ = before.compute_parameterization(0.0, sd)
+            if sd1 is not None and np.all(np.isfinite(sd1)):
+                break
+            # Not reachable from rest: the most that is, less a hair.
+            L = before.compute_reachable_sets(0.0, 0.0)
+            sd = math.sqrt(max(float(L[-1, 1]), 0.0)) * VIA_SPEED_FRACTION
+        _, sd2, _ = after.compute_parameterization(sd, 0.0)
+        if (sd1 is None or sd2 is None or not np.all(np.isfinite(sd1))
+                or not np.all(np.isfinite(sd2))):
+            raise InfeasibleTimingError(
+                f"toppra found no time parametrisation of the swing through the target "
+                f"(path speed {sd:.3f} at s = {s_via:.3f}) under velocity limits "
+                f"{np.round(v, 3).tolist()} rad/s and acceleration limits "
+                f"{np.round(a, 3).tolist()} rad/s^2")
+        grid = np.concatenate([g1, g2[1:]])
+        speeds = np.concatenate([sd1[:-1], [sd], sd2[1:]])
+        return timed_from_parameters(path, grid, speeds), sd, 2 * (len(g1) - 1)
+
+
+class _CappedVelocity(constraint.JointVelocityConstraint):
+    """A JointVelocityConstraint's limits, and a path speed of at most cap[i] at the i-th
+    gridpoint (inf: none)."""
+
+    def __init__(self, base: constraint.JointVelocityConstraint, cap):
+        constraint.LinearConstraint.__init__(self)      # the base's limits, not re-checked
+        self.vlim, self.dof, self._format_string = base.vlim, base.dof, base._format_string
+        self._x_max = np.square(np.asarray(cap, float))
+
+    def compute_constraint_params(self, path, gridpoints):
+        out = list(super().compute_constraint_params(path, gridpoints))
+        out[-1][:, 1] = np.minimum(out[-1][:, 1], self._x_max)
+        return tuple(out)
 
 
 @dataclass

@@ -179,6 +179,8 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None) -> "Station
         builder.Connect(plant.get_contact_results_output_port(),
                         monitor.GetInputPort("contact_results"))
         builder.Connect(plant.get_body_poses_output_port(), monitor.GetInputPort("body_poses"))
+        builder.Connect(plant.get_body_spatial_velocities_output_port(),
+                        monitor.GetInputPort("body_spatial_velocities"))
         builder.ExportOutput(monitor.get_output_port(0), "contacts")
 
     if not isinstance(scenario.camera, NoCamera):
