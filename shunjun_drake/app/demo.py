@@ -18,7 +18,8 @@ log = logging.getLogger(__name__)
 
 def run_demo(scenario: Scenario, *, html: str | None = None, poses: int = 50,
              techniques=None, seed: int = 0, workdir=None, progress=None,
-             closed_loop: bool = False, overwrite: bool = False) -> dict:
+             closed_loop: bool = False, overwrite: bool = False,
+             contact_speed_m_s: float | None = None) -> dict:
     """The demo: calibrate, look, locate the opponent, strike every seen target under the
     rules (see match.py); returns the figures. `html` saves the Meshcat recording;
     `overwrite` replaces the files an earlier run left in `workdir`."""
@@ -26,6 +27,8 @@ def run_demo(scenario: Scenario, *, html: str | None = None, poses: int = 50,
     if html:
         meshcat = StartMeshcat()
     options = DemoOptions(poses=poses, seed=seed, closed_loop=closed_loop, overwrite=overwrite)
+    if contact_speed_m_s is not None:
+        options.contact_speed_m_s = contact_speed_m_s
     if techniques:
         options.techniques = list(techniques)
     figures = run_match_demo(scenario, options=options, meshcat=meshcat,

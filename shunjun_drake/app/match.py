@@ -224,7 +224,8 @@ class MatchResult:
     sim_wall_s: float = 0.0
 
 
-def sensing_margins(margin_m: float, dwell_s: float = 0.08) -> "PlannerOptions":
+def sensing_margins(margin_m: float, dwell_s: float = 0.08,
+                    contact_speed_m_s: float | None = None) -> "PlannerOptions":
     """Planner options that allow for `margin_m` of sensing and calibration error.
 
     The planner's defaults suit exactly known targets (3 mm deep, 1 mm path
@@ -234,9 +235,11 @@ def sensing_margins(margin_m: float, dwell_s: float = 0.08) -> "PlannerOptions":
     between the opponent's tsuba and forearm: more would leave no posture).
     The posture is held `dwell_s` on the target: servos at their limits lag
     the time-optimal swing by a few mm at the reversal, and a longer press
-    lets them arrive.
+    lets them arrive. `contact_speed_m_s` replaces the planner's contact speed.
     """
     base = PlannerOptions()
+    if contact_speed_m_s is not None:
+        base = dataclasses.replace(base, contact_speed_m_s=contact_speed_m_s)
     return dataclasses.replace(
         base, path_clearance_m=max(base.path_clearance_m, margin_m),
         dwell_s=max(base.dwell_s, dwell_s),
@@ -350,6 +353,8 @@ class DemoOptions:
     closed_loop: bool = False
     # Replace the samples and calibration an earlier run left in the work folder.
     overwrite: bool = False
+    # The strikes' contact speed (PlannerOptions.contact_speed_m_s) [m/s].
+    contact_speed_m_s: float = PlannerOptions.contact_speed_m_s
 
 
 def run_match_demo(scenario: Scenario, *, options: DemoOptions | None = None, meshcat=None,
@@ -386,21 +391,23 @@ def run_match_demo(scenario: Scenario, *, options: DemoOptions | None = None, me
         f"{truth.lateral_m * 100:+.1f} cm, {truth.yaw_deg:+.1f} deg)")
     model = PlanningModel(cal.robot, opponent=placement,
                           camera_pose=camera_pose_from(cal.calibration))
+    planner_options = sensing_margins(options.margin_m,
+                                      contact_speed_m_s=options.contact_speed_m_s)
     say(f"    planner ready (first plan's kernels and caches: "
-        f"{warm_up(model, options=sensing_margins(options.margin_m)) * 1e3:.0f} ms)")
+        f"{warm_up(model, options=planner_options) * 1e3:.0f} ms)")
 
     rules = MatchRules(techniques=list(options.techniques)).validate()
     if options.closed_loop:
         say("4/4 fighting closed loop: camera -> detector -> calibration -> rules -> planner "
             "-> servos")
         match = play_closed_loop(scenario, cal, model, rules, seed=options.seed,
-                                 planner_options=sensing_margins(options.margin_m),
+                                 planner_options=planner_options,
                                  meshcat=meshcat)
     else:
         say("4/4 striking under the rules")
         rows, trajectory = plan_match(model, seen.targets_A, options.techniques, rules,
                                       rng=np.random.default_rng(options.seed),
-                                      options=sensing_margins(options.margin_m))
+                                      options=planner_options)
         match = play_match(scenario, rows, trajectory, meshcat=meshcat)
     if tmp is not None:
         tmp.cleanup()

@@ -34,9 +34,10 @@ log = logging.getLogger(__name__)
 MOTIONS = ("home", "men", "kote", "do", "tsuki")
 
 
-def planned_strike(station: Station, technique: str):
+def planned_strike(station: Station, technique: str, options=None):
     """The StrikePlan for `technique` at the station's opponent, in the station's controller
-    model (the calibration's camera pose for the camera's collision box, when calibrated)."""
+    model (the calibration's camera pose for the camera's collision box, when calibrated);
+    `options` are the PlannerOptions (default: the planner's)."""
     from shunjun_drake.planning.model import PlanningModel
     from shunjun_drake.planning.planner import plan_strike, warm_up
     from shunjun_drake.planning.strike import StrikeRequest
@@ -50,12 +51,14 @@ def planned_strike(station: Station, technique: str):
     model = PlanningModel(station.controller_robot, opponent=scenario.opponent,
                           camera_pose=camera_pose)
     target = model.target_centre_O_to_A(TECHNIQUE_TARGET[technique])
-    warm_up(model)              # one-time costs first, so plan_ms is the plan's own time
-    return plan_strike(StrikeRequest(technique, [float(v) for v in target], "", 1), model=model)
+    warm_up(model, options=options)   # one-time costs first, so plan_ms is the plan's own
+    return plan_strike(StrikeRequest(technique, [float(v) for v in target], "", 1), model=model,
+                       options=options)
 
 
 def motion_trajectory(station: Station, motion: str, *, preroll_s: float,
-                      hold_s: float) -> tuple[PiecewisePolynomial, float, dict]:
+                      hold_s: float, planner_options=None) -> tuple[PiecewisePolynomial, float,
+                                                                     dict]:
     """Servo-angle trajectory for `motion` on `station`, starting with `preroll_s` held at
     its start.
 
@@ -69,7 +72,7 @@ def motion_trajectory(station: Station, motion: str, *, preroll_s: float,
         return (PiecewisePolynomial.ZeroOrderHold([0.0, preroll_s + hold_s], knots), preroll_s,
                 {})
     if motion in MOTIONS:
-        plan = planned_strike(station, motion)
+        plan = planned_strike(station, motion, planner_options)
         traj = plan.trajectory
         start = traj.value(0.0).ravel()     # the planner's home (chudan)
         traj.shiftRight(preroll_s)
@@ -79,6 +82,7 @@ def motion_trajectory(station: Station, motion: str, *, preroll_s: float,
                        plan_contact_time_s=round(plan.contact_time_s, 3),
                        plan_duration_s=round(plan.duration_s, 3),
                        plan_ms=round(plan.figures["plan_ms"], 1),
+                       plan_contact_speed_m_s=round(plan.figures["contact_speed_m_s"], 3),
                        plan_clearance_mm=round(plan.figures.get("path_clearance_m", math.nan)
                                                * 1e3, 2))
         return pre, preroll_s, figures
@@ -120,7 +124,7 @@ def _deg(x) -> float | None:
 
 
 def run(scenario: Scenario, *, motion: str = "home", hold_s: float = 1.0,
-        realtime: bool = True) -> dict:
+        realtime: bool = True, planner_options=None) -> dict:
     """Build the station for `scenario`, play `motion`, return the run's figures.
 
     The run ends early when the servo interface latches a safe stop. Tracking
@@ -132,7 +136,8 @@ def run(scenario: Scenario, *, motion: str = "home", hold_s: float = 1.0,
     station = make_station(scenario)
     ramp = getattr(scenario.servos, "soft_start_ramp_s", 0.0)
     traj, t_motion, plan_figures = motion_trajectory(station, motion, preroll_s=ramp + 0.3,
-                                                     hold_s=hold_s)
+                                                     hold_s=hold_s,
+                                                     planner_options=planner_options)
     builder = DiagramBuilder()
     builder.AddSystem(station)
     source = builder.AddSystem(TrajectorySource(traj))

@@ -6,7 +6,16 @@ import json
 from shunjun_drake.app.demo import run_demo
 from shunjun_drake.app.match import CALIBRATION_FILES
 from shunjun_drake.calibration.solver import MIN_SAMPLES
-from shunjun_drake.cli.options import POSES, SCENARIO, SEED, CommaList, OutputFile, OutputFolder, add_force
+from shunjun_drake.cli.options import (
+    POSES,
+    SCENARIO,
+    SEED,
+    CommaList,
+    OutputFile,
+    OutputFolder,
+    add_contact_speed,
+    add_force,
+)
 from shunjun_drake.rules import TECHNIQUES
 from shunjun_drake.station.scenario import load_scenario
 
@@ -58,6 +67,7 @@ def add_subparser(subparsers, name: str, help: str) -> None:
                    help="fight with the whole robot in one diagram: each strike chosen from what "
                         "the camera sees then and planned then (default: plan the match from "
                         "the look, play it open loop)")
+    add_contact_speed(p)
     add_force(p, "the page and the files an earlier demo left in --out")
     p.set_defaults(func=_cli)
 
@@ -66,7 +76,8 @@ def _cli(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     figures = run_demo(scenario, html=args.html, poses=args.poses, techniques=args.techniques,
                        seed=args.seed, workdir=args.out, progress=print,
-                       closed_loop=args.closed_loop, overwrite=args.force)
+                       closed_loop=args.closed_loop, overwrite=args.force,
+                       contact_speed_m_s=args.contact_speed)
     _print_table(figures)
     print(json.dumps(figures))
     return 0

@@ -333,6 +333,9 @@ PORT = Text("serial device or URL")
 SCENARIO = NameOrFile("scenario", shipped_scenarios, resolve=scenario_path)
 #: A robot YAML file or a shipped robot name.
 ROBOT = NameOrFile("robot", lambda: sorted(NAMED_ROBOTS))
+#: The strikes' tip speed at contact (PlannerOptions.contact_speed_m_s's bounds) [m/s].
+CONTACT_SPEED = Number(float, 0.0, 5.0, why="0 is the rest-to-rest touch; the arm's "
+                       "joints reach at most a few m/s at the tip")
 
 
 # ------------------------------------------------------------------ after the parse
@@ -392,6 +395,13 @@ def check_outputs(args: argparse.Namespace) -> None:
         else:
             todo = "choose a new folder or delete them first"
         parser.error(f"argument {option}: {what}; {todo}")
+
+
+def add_contact_speed(parser: argparse.ArgumentParser) -> None:
+    """The ``--contact-speed`` of the commands that plan strikes (None: the planner's)."""
+    parser.add_argument("--contact-speed", type=CONTACT_SPEED, default=None, metavar="M_S",
+                        help="tip speed the shinai meets the target at [m/s] (default 1.5, "
+                             "a strike; 0: the rest-to-rest touch)")
 
 
 def add_force(parser: argparse.ArgumentParser, what: str = "the output files") -> None:

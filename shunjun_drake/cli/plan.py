@@ -11,7 +11,7 @@ from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.framework import DiagramBuilder
 
 from shunjun_drake import scene
-from shunjun_drake.cli.options import ROBOT, Number, OutputFile, add_force
+from shunjun_drake.cli.options import ROBOT, Number, OutputFile, add_contact_speed, add_force
 from shunjun_drake.planning.techniques import SIDES
 from shunjun_drake.robot import resolve_robot
 from shunjun_drake.rules import TECHNIQUE_TARGET, TECHNIQUES
@@ -34,6 +34,7 @@ def add_subparser(subparsers, name: str, help: str) -> None:
                    help="save a Meshcat page of the plan")
     p.add_argument("--plot", default=None, type=OutputFile(),
                    help="save a PNG of q, qdot, qddot vs limits")
+    add_contact_speed(p)
     add_force(p)
     p.set_defaults(func=_cli)
 
@@ -44,12 +45,16 @@ def _cli(args: argparse.Namespace) -> int:
     from shunjun_drake.planning.model import PlanningModel
     from shunjun_drake.planning.planner import plan_strike, warm_up
     from shunjun_drake.planning.show import plot_plan, show_plan
-    from shunjun_drake.planning.strike import StrikeRequest
+    from shunjun_drake.planning.strike import PlannerOptions, StrikeRequest
     robot = resolve_robot(args.robot)
     model = PlanningModel(robot, opponent=scene.OpponentPlacement())
-    warm_s = warm_up(model)        # one-time costs, so plan_ms is the plan's own time
+    options = PlannerOptions()
+    if args.contact_speed is not None:
+        options.contact_speed_m_s = args.contact_speed
+    warm_s = warm_up(model, options=options)   # one-time costs: plan_ms is the plan's own
     target = args.target or list(model.target_centre_O_to_A(TECHNIQUE_TARGET[args.technique]))
-    plan = plan_strike(StrikeRequest(args.technique, list(target), args.side, 1), model=model)
+    plan = plan_strike(StrikeRequest(args.technique, list(target), args.side, 1), model=model,
+                       options=options)
     if args.plot:
         plot_plan(plan, robot, args.plot)
     if args.html:

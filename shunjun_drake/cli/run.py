@@ -6,7 +6,7 @@ import json
 import sys
 
 from shunjun_drake.app.run import MOTIONS, run
-from shunjun_drake.cli.options import BAUD, PORT, SCENARIO, Number
+from shunjun_drake.cli.options import BAUD, PORT, SCENARIO, Number, add_contact_speed
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.ics.protocol import BAUDRATES
@@ -34,6 +34,7 @@ def add_subparser(subparsers, name: str, help: str) -> None:
                         "planner plans it at the scenario's opponent placement")
     p.add_argument("--hold", type=Number(float, 0.0, MAX_HOLD_S), default=1.0,
                    help=f"seconds to hold for `home` (at most {MAX_HOLD_S:g})")
+    add_contact_speed(p)
     p.set_defaults(func=_cli)
 
 
@@ -49,7 +50,12 @@ def _cli(args: argparse.Namespace) -> int:
         scenario = dataclasses.replace(scenario,
                                        servos=dataclasses.replace(scenario.servos, **changes))
         validate_scenario(scenario, args.scenario)
-    figures = run(scenario, motion=args.motion, hold_s=args.hold)
+    options = None
+    if args.contact_speed is not None:
+        # Deferred: the planner takes ~1.5 s to import, and only strikes need it.
+        from shunjun_drake.planning.strike import PlannerOptions
+        options = PlannerOptions(contact_speed_m_s=args.contact_speed)
+    figures = run(scenario, motion=args.motion, hold_s=args.hold, planner_options=options)
     print(json.dumps(figures))
     # The servo interface's fault policy judges the whole run (a safe stop is
     # latched): success is a run that played to its end with every servo answering.
