@@ -15,6 +15,10 @@ time to the strike against
     velocity limits and SimServos.servo_acceleration_rad_s2, 4 ms steps), the
     next step sent on arrival;
 and Drake's Toppra against the toppra package on the same geometric path.
+The strikes are then simulated (the StrikePlanner on the simulated station, one
+per technique at each distance of the grid, centred): the shinai tip's speed at
+the first contact (the plant's, from the hit monitor) against the configured
+contact speed, and the peak contact force against the hit monitor's bound.
 The grid is planned in `PASSES` passes (the machine's speed drifts by up to
 1.6x over tens of seconds; the latency median is over every pass, the medians
 of each pass are reported beside it); the other figures are deterministic and
@@ -27,19 +31,26 @@ import sys
 import time
 
 import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource
 
 from shunjun_drake import scene
+from shunjun_drake.hits import MAX_CONTACT_FORCE_N, classify_strike
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.path import make_path
 from shunjun_drake.planning.planner import try_plan_strike, warm_up
+from shunjun_drake.planning.strike import PlannerOptions, StrikeRequest, Unreachable
 from shunjun_drake.planning.strike import StrikePlan as Plan
-from shunjun_drake.planning.strike import StrikeRequest, Unreachable
+from shunjun_drake.planning.system import StrikePlanner
 from shunjun_drake.planning.timing import DrakeToppraParametrizer, ToppraParametrizer
 from shunjun_drake.planning.waypoints import load_waypoints
 from shunjun_drake.robot import seed_measured
 from shunjun_drake.rules import TECHNIQUE_TARGET
 from shunjun_drake.servos import servo_setpoint_step
-from shunjun_drake.station.scenario import SimServos
+from shunjun_drake.station.builder import make_station
+from shunjun_drake.station.scenario import Scenario, SimServos
 
 TECHNIQUES = ("men", "kote", "tsuki", "do")
 PASSES = 3
@@ -56,6 +67,27 @@ def servo_steps_time(postures, vmax, amax, dt_s: float) -> float:
             if t > 10.0:
                 raise RuntimeError("servo model did not arrive")
     return t
+
+
+def simulate_strike(technique: str, placement, margin_s: float = 0.1):
+    """(verdict, contacts) of one strike: the StrikePlanner on the simulated station."""
+    scenario = Scenario(true_robot="seed_measured", robot="seed_measured", opponent=placement)
+    model = PlanningModel(seed_measured(), opponent=placement, camera_pose=scenario.camera_pose)
+    C = model.target_centre_O_to_A(TECHNIQUE_TARGET[technique])
+    request = StrikeRequest(technique, list(C), "", 1)
+    builder = DiagramBuilder()
+    station = builder.AddSystem(make_station(scenario))
+    planner = builder.AddSystem(StrikePlanner(model))
+    source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(request)))
+    builder.Connect(source.get_output_port(), planner.GetInputPort("request"))
+    builder.Connect(planner.GetOutputPort("position"), station.GetInputPort("position"))
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(0.02)
+    ctx = simulator.get_context()
+    status = planner.GetOutputPort("plan_figures").Eval(planner.GetMyContextFromRoot(ctx))
+    simulator.AdvanceTo(0.02 + status.plan.duration_s + margin_s)
+    contacts = station.GetOutputPort("contacts").Eval(station.GetMyContextFromRoot(ctx))
+    return classify_strike(list(contacts), technique), list(contacts)
 
 
 def main(quick: bool = "--quick" in sys.argv) -> dict:
@@ -128,6 +160,20 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
                   f"contact {out.contact_time_s:.3f} s strike {out.strike_time_s:.3f} s "
                   f"bb x{r_strike[-1]:.3f} servo-steps {steps:.3f} s x{r_servo[-1]:.3f}",
                   file=sys.stderr)
+    # The strikes in simulation: tip speed at the first contact, peak contact force.
+    speeds, forces, verdicts = {t: [] for t in TECHNIQUES}, [], []
+    for d in sorted({p.distance_m for p in grid}):
+        for tech in TECHNIQUES:
+            outcome, contacts = simulate_strike(tech, scene.OpponentPlacement(distance_m=d))
+            verdicts.append(outcome.result)
+            on = [c for c in contacts if c.on_target]
+            if on:
+                speeds[tech].append(on[0].tip_speed_m_s)
+            forces += [c.peak_force_n for c in contacts]
+            print(f"{tech:5s} d={d:.2f} simulated: {outcome.result} tip "
+                  f"{on[0].tip_speed_m_s if on else float('nan'):.2f} m/s, peak "
+                  f"{max((c.peak_force_n for c in contacts), default=0.0):.1f} N",
+                  file=sys.stderr)
     n = sum(p["n"] for p in per.values())
     ok = sum(p["ok"] for p in per.values())
     result = dict(
@@ -143,6 +189,13 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
         contact_vs_servo_steps_ratio=statistics.median(r_servo),
         contact_vs_servo_steps_ratio_max=max(r_servo),
         drake_toppra_duration_ratio=statistics.median(r_drake),
+        contact_speed_setting_m_s=PlannerOptions().contact_speed_m_s,
+        contact_tip_speed_m_s=statistics.median([v for vs in speeds.values() for v in vs]),
+        contact_tip_speed_m_s_per_technique={t: statistics.median(v) if v else None
+                                             for t, v in speeds.items()},
+        peak_contact_force_n=max(forces, default=0.0),
+        contact_force_limit_n=MAX_CONTACT_FORCE_N,
+        simulated_valid_hits=f"{verdicts.count('valid_hit')}/{len(verdicts)}",
         cases=n, timing=sorted(timings), geometries=geometries)
     for tech, p in per.items():
         result[f"{tech}_success"] = p["ok"] / p["n"]

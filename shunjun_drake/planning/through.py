@@ -39,8 +39,9 @@ DEPTH_SAMPLES = 41
 LIMIT_MARGIN_RAD = 0.01
 #: A follow-through shorter than this in joint space is none [rad].
 MIN_FOLLOW_THROUGH_RAD = 1e-3
-#: Samples of the straight last segment the strike posture is looked for among.
-SEGMENT_SAMPLES = 2001
+#: Samples of the last segment the strike posture and the first touch are looked for
+#: among (and interpolated between).
+SEGMENT_SAMPLES = 201
 #: The swing cruises into the target at the contact speed for this long [s]: the
 #: servos lag the plan by up to v / (2 a) (~35 ms at the shoulder).
 CRUISE_S = 0.04
@@ -150,8 +151,15 @@ def first_touch(model, path, s_strike: float, q_from, posture: StrikePosture) ->
     s = s[s <= s_strike]
     if len(s) < 2:
         return s_strike
-    hit = np.nonzero(contact_gap(model, path.vector_values(s).T, posture) <= 0)[0]
-    return float(s[hit[0]]) if len(hit) else s_strike
+    gap = contact_gap(model, path.vector_values(s).T, posture)
+    hit = np.nonzero(gap <= 0)[0]
+    if not len(hit):
+        return s_strike
+    k = int(hit[0])
+    if k == 0:
+        return float(s[0])
+    # Between the samples, where the gap's line crosses zero.
+    return float(s[k - 1] + (s[k] - s[k - 1]) * gap[k - 1] / (gap[k - 1] - gap[k]))
 
 
 def tip_velocity(model, traj, t) -> np.ndarray:

@@ -34,6 +34,9 @@ MIN_GRID_SPACING_FRACTION = 1e-6
 #: Floor of the path speed sum a half-step's duration is divided by [1/s] (guards a
 #: step that starts and ends at rest).
 MIN_PATH_SPEED = 1e-12
+#: toppra's LP solver for its two-variable problems (named, so toppra does not look
+#: for the installed ones on every instance, ~1 ms).
+SOLVER = "seidel"
 #: Uniform gridpoints of the follow-through's TOPP-RA problem (a short stretch).
 FOLLOW_THROUGH_GRIDPOINTS = 48
 #: A path speed capped at the most the limits allow is this fraction of it (so both
@@ -171,7 +174,8 @@ class ToppraParametrizer:
         a = np.asarray(acceleration_limit, float)
         cons = _toppra_constraints(tuple(v.tolist()), tuple(a.tolist()))
         grid = _gridpoints(path, self.gridpoints)
-        instance = algo.TOPPRA(cons, _DrakeGeometricPath(path), gridpoints=grid)
+        instance = algo.TOPPRA(cons, _DrakeGeometricPath(path), gridpoints=grid,
+                               solver_wrapper=SOLVER)
         _, sd, _ = instance.compute_parameterization(0.0, 0.0)
         if sd is None or not np.all(np.isfinite(sd)):
             raise InfeasibleTimingError(
@@ -194,12 +198,16 @@ class ToppraParametrizer:
         s0, s1 = path.start_time(), path.end_time()
         geometric = _DrakeGeometricPath(path, (s_via, s1))
         g2 = _gridpoints(path, FOLLOW_THROUGH_GRIDPOINTS, interval=(s_via, s1))
-        after = algo.TOPPRA([vel, acc], geometric, gridpoints=g2)
-        # The most the stretch after s_via can stop from, and the velocity limits at s_via.
-        K = after.compute_controllable_sets(0.0, 0.0)
+        after = algo.TOPPRA([vel, acc], geometric, gridpoints=g2, solver_wrapper=SOLVER)
+        # At most the velocity limits at s_via, and the most the stretch after it can stop
+        # from (its controllable set, computed when the speed asked for is more).
         qs = np.abs(path.derivative(1).value(s_via).ravel())
-        x_max = min(float(K[0, 1]), float(np.min((v / np.maximum(qs, MIN_PATH_SPEED)) ** 2)))
-        sd = min(float(sd_via), math.sqrt(max(x_max, 0.0)) * VIA_SPEED_FRACTION)
+        sd = min(float(sd_via), math.sqrt(float(np.min((v / np.maximum(qs, MIN_PATH_SPEED))
+                                                       ** 2))) * VIA_SPEED_FRACTION)
+        _, sd2, _ = after.compute_parameterization(sd, 0.0)
+        if sd2 is None or not np.all(np.isfinite(sd2)):
+            K = after.compute_controllable_sets(0.0, 0.0)
+            sd = min(sd, math.sqrt(max(float(K[0, 1]), 0.0)) * VIA_SPEED_FRACTION)
         before_path = _DrakeGeometricPath(path, (s0, s_via))
         g1 = _gridpoints(path, self.gridpoints, interval=(s0, s_via))
         first = vel
@@ -207,7 +215,7 @@ class ToppraParametrizer:
             cap = np.asarray(speed_cap(g1), float)
             sd = min(sd, float(cap[-1]))
             first = _CappedVelocity(vel, cap)
-        before = algo.TOPPRA([first, acc], before_path, gridpoints=g1)
+        before = algo.TOPPRA([first, acc], before_path, gridpoints=g1, solver_wrapper=SOLVER)
         for _ in range(VIA_RETRIES):
             _, sd1, _ = before.compute_parameterization(0.0, sd)
             if sd1 is not None and np.all(np.isfinite(sd1)):
@@ -215,7 +223,8 @@ class ToppraParametrizer:
             # Not reachable from rest: the most that is, less a hair.
             L = before.compute_reachable_sets(0.0, 0.0)
             sd = math.sqrt(max(float(L[-1, 1]), 0.0)) * VIA_SPEED_FRACTION
-        _, sd2, _ = after.compute_parameterization(sd, 0.0)
+        if sd2 is None or sd2[0] != sd:
+            _, sd2, _ = after.compute_parameterization(sd, 0.0)
         if (sd1 is None or sd2 is None or not np.all(np.isfinite(sd1))
                 or not np.all(np.isfinite(sd2))):
             raise InfeasibleTimingError(
