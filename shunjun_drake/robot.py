@@ -106,7 +106,7 @@ class RobotParams:
     # Planner acceleration limits [rad/s^2]: what the simulated servos achieve, measured
     # from their step responses (station/steps.py, benchmarks/servo_steps.py: 0.8 rad steps
     # each way from two postures clear of contact, the smallest slope of the speed
-    # between 20 and 80 % of its peak: 55.9, 100.6, 61.0, 117.9, 115.3 rad/s^2), rounded
+    # between 20 and 80 % of its peak: 55.9, 100.6, 61.0, 117.9, 119.5 rad/s^2), rounded
     # down. servos.md 3 estimated 40, 80, 40, 100, 100 (a third of its upper bounds).
     acceleration_limit_rad_s2: list[float] = field(
         default_factory=lambda: [55.0, 100.0, 60.0, 115.0, 115.0],

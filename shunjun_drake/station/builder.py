@@ -174,7 +174,8 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None) -> "Station
 
     if not hardware:
         monitor = builder.AddSystem(HitMonitor(scene_graph, plant,
-                                               period_s=scenario.hit_check_period_s))
+                                               period_s=scenario.hit_check_period_s,
+                                               max_force_n=scenario.max_contact_force_n))
         monitor.set_name("hit_monitor")
         builder.Connect(plant.get_contact_results_output_port(),
                         monitor.GetInputPort("contact_results"))

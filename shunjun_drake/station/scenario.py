@@ -17,6 +17,7 @@ from shunjun_drake.calibration.io import apply_calibration, load_calibration
 from shunjun_drake.camera.config import NoCamera, ReplayCamera, SimCamera
 from shunjun_drake.config import YamlText, check, load_yaml, spec, yaml_file
 from shunjun_drake.errors import ShunjunError
+from shunjun_drake.hits import MAX_CONTACT_FORCE_N
 from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.resources import scenario_path
 from shunjun_drake.robot import CHUDAN_RAD, PER_JOINT, RobotParams, resolve_robot
@@ -85,6 +86,10 @@ class Scenario:
                                                             **PER_JOINT))
     # Period of the hit monitor's distance queries [s].
     hit_check_period_s: float = field(default=0.004, metadata=spec(1e-4, 0.1, "s"))
+    # The hardest contact the arm may make (what the servos and the shinai take); a
+    # harder one is a breakage, a foul (hits.MAX_CONTACT_FORCE_N) [N].
+    max_contact_force_n: float = field(default=MAX_CONTACT_FORCE_N,
+                                       metadata=spec(0.0, 1e4, "N", lo_open=True))
 
     def cross_checks(self):
         """The robots and the calibration the scenario names load (config.check applies it)."""

@@ -40,7 +40,7 @@ class StepResponse:
     def figures(self) -> tuple[float, float, float]:
         """(peak speed [rad/s], acceleration [rad/s^2], deceleration [rad/s^2]): the
         mean slope of |v| between RAMP_LO and RAMP_HI of its peak, rising and falling."""
-        s = np.abs(self.v) if self.step_rad > 0 else np.abs(self.v)
+        s = np.abs(self.v)
         k = int(np.argmax(s))
         peak = float(s[k])
 
