@@ -14,7 +14,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from shunjun_drake import scene
 from shunjun_drake.errors import ConfigError, UnreachableTargetError
-from shunjun_drake.hits import classify_strike
+from shunjun_drake.hits import MAX_CONTACT_FORCE_N, classify_strike
 from shunjun_drake.kinematics import forward_kinematics
 from shunjun_drake.planning.broad_phase import path_pairs
 from shunjun_drake.planning.certify import certify, deepest_penetration, limit_report
@@ -41,6 +41,7 @@ from shunjun_drake.planning.strike import (
 )
 from shunjun_drake.planning.system import PlannerStatus, StrikePlanner
 from shunjun_drake.planning.techniques import technique_spec
+from shunjun_drake.planning.through import CRUISE_S
 from shunjun_drake.planning.timing import DrakeToppraParametrizer, ToppraParametrizer
 from shunjun_drake.planning.waypoints import load_waypoints
 from shunjun_drake.robot import CHUDAN_RAD, seed_measured
@@ -226,6 +227,16 @@ def test_sim_strike_is_a_valid_hit(technique):
     assert status.ok and status.plan is not None
     assert outcome.result == "valid_hit", outcome.message
     assert abs(outcome.first_hit_time_s - plan.contact_time_s) < 0.05
+    # A strike, not a touch: the tip meets the target at the set speed (the plant's tip
+    # speed at the first contact, within 10 %; a swing stopping at the strike posture
+    # arrives at 1.1-1.3 m/s). A thrust along the shinai gets what the joints' speed
+    # limits allow (~0.6 m/s), as planned. No contact is harder than the bound.
+    first = outcome.contacts[0]
+    setting = PlannerOptions().contact_speed_m_s
+    expected = plan.figures["contact_speed_m_s"] if technique == "tsuki" else setting
+    assert first.tip_speed_m_s == pytest.approx(expected, rel=0.1)
+    assert max(c.peak_force_n for c in outcome.contacts) <= MAX_CONTACT_FORCE_N
+    assert not any(c.broke for c in outcome.contacts)
 
 
 def placements(n=20):
@@ -292,9 +303,14 @@ def test_reachable_targets_from_sampled_postures_all_plan(model, technique):
             continue                      # not a valid strike posture: sample again
         plan = plan_strike(StrikeRequest(technique, list(C), side, request_id=1), model=other)
         assert plan.posture.contact_error_m <= 0.002
-        # The issue's figure: time to contact within 1.05x the rest-to-rest bound.
-        assert plan.figures["contact_vs_bangbang"] <= 1.05
+        # Time to contact within 1.05x the rest-to-rest bound, plus the cruise into the
+        # target at the contact speed; the touch at rest within 1.05x.
+        bound = plan.figures["bangbang_s"]
+        assert plan.contact_time_s <= 1.05 * bound + CRUISE_S
         assert plan.figures["timing"] == "toppra"
+        touch = plan_strike(StrikeRequest(technique, list(C), side, request_id=1), model=other,
+                            options=PlannerOptions(contact_speed_m_s=0.0))
+        assert touch.figures["contact_vs_bangbang"] <= 1.05
         planned += 1
     assert planned == 3, f"only {planned} valid postures sampled in {tried} tries"
 

@@ -41,6 +41,7 @@ from shunjun_drake.planning.strike import (
 )
 from shunjun_drake.planning.techniques import technique_spec
 from shunjun_drake.planning.through import (
+    CRUISE_S,
     cruise_cap,
     first_touch,
     follow_through,
@@ -253,7 +254,10 @@ def _candidate(model, request, side, postures_servo, posture, geometry, scale, p
             f"{posture_target_name(posture)} at t = {t_deep:.3f} s (aimed "
             f"{options.ik.depth_m * 1e3:.0f} mm, allowed "
             f"{options.max_overshoot_m * 1e3:.0f} mm more)")
-    if contact > options.max_contact_ratio * bound:
+    # A swing through the target cruises into it at the contact speed (through.CRUISE_S).
+    allowed = options.max_contact_ratio * bound + (CRUISE_S if k_strike < len(approach.t) - 1
+                                                   else 0.0)
+    if contact > allowed:
         raise InfeasibleTimingError(
             f"{geometry} path: contact at {contact:.3f} s is {contact / bound:.3f}x the "
             f"rest-to-rest bound {bound:.3f} s")

@@ -4,6 +4,8 @@ plan or the typed reason there is none, and the planner's errors.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -106,8 +108,23 @@ class StrikeUnreachableError(UnreachableTargetError):
         self.unreachable = unreachable
 
 
+def check_bounded_options(options: PlannerOptions) -> None:
+    """Raise ConfigError for an option outside the bounds its field declares (the
+    fields with a spec; config.check cannot read the others' types)."""
+    for f in dataclasses.fields(options):
+        bound = f.metadata.get("spec")
+        if bound is None:
+            continue
+        value = getattr(options, f.name)
+        if not (math.isfinite(value) and bound.lo <= value <= bound.hi):
+            raise ConfigError(f"PlannerOptions.{f.name} = {value!r} {bound.unit} is out of "
+                              f"range: expected a number in [{bound.lo}, {bound.hi}] "
+                              f"{bound.unit}")
+
+
 def validate_request(request: StrikeRequest, robot: RobotParams, options: PlannerOptions) -> np.ndarray:
-    """Raise a typed error for a bad technique, side or target; return target_A."""
+    """Raise a typed error for a bad technique, side, target or option; return target_A."""
+    check_bounded_options(options)
     check_technique(request.technique)
     p = np.asarray(request.target_A, float).ravel()
     if p.shape != (3,) or not np.all(np.isfinite(p)):

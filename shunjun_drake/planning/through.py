@@ -44,7 +44,7 @@ MIN_FOLLOW_THROUGH_RAD = 1e-3
 SEGMENT_SAMPLES = 201
 #: The swing cruises into the target at the contact speed for this long [s]: the
 #: servos lag the plan by up to v / (2 a) (~35 ms at the shoulder).
-CRUISE_S = 0.04
+CRUISE_S = 0.05
 
 
 def strike_direction(model, posture: StrikePosture) -> np.ndarray:
