@@ -11,6 +11,7 @@ numerically) implement it. Both time a path from rest to rest;
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Protocol
@@ -18,6 +19,7 @@ from typing import Protocol
 import numpy as np
 import toppra.algorithm as algo
 import toppra.constraint as constraint
+import toppra.solverwrapper
 from pydrake.multibody.optimization import CalcGridPointsOptions, Toppra
 from pydrake.trajectories import PiecewisePolynomial
 
@@ -34,11 +36,16 @@ MIN_GRID_SPACING_FRACTION = 1e-6
 #: Floor of the path speed sum a half-step's duration is divided by [1/s] (guards a
 #: step that starts and ends at rest).
 MIN_PATH_SPEED = 1e-12
-#: toppra's LP solver for its two-variable problems (named, so toppra does not look
-#: for the installed ones on every instance, ~1 ms).
+#: toppra's LP solver for its two-variable problems.
 SOLVER = "seidel"
+
+# toppra's TOPPRA asks importlib which optional solvers are installed on every instance
+# (~0.5 ms each, three per strike through the target); the answer does not change while
+# the process runs.
+toppra.solverwrapper.available_solvers = functools.lru_cache(maxsize=None)(
+    toppra.solverwrapper.available_solvers)
 #: Uniform gridpoints of the follow-through's TOPP-RA problem (a short stretch).
-FOLLOW_THROUGH_GRIDPOINTS = 48
+FOLLOW_THROUGH_GRIDPOINTS = 24
 #: A path speed capped at the most the limits allow is this fraction of it (so both
 #: TOPP-RA problems stay feasible through rounding).
 VIA_SPEED_FRACTION = 0.995
