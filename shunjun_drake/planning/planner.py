@@ -332,13 +332,10 @@ def _timed_swing(model, postures_servo, posture, geometry, parametrizer, options
             raise InfeasibleTimingError(f"{geometry} path: {e}") from e
         certified = certify(approach, robot.lower, robot.upper, v, a, dt_s=options.check_dt_s)
         # The strike posture's knot: the first at or past it along the follow-through.
-        t = certified[0].t[k_touch:]
-        q = certified[0].q[k_touch:]
-        d = (q - posture.q_servo) @ (q_follow - posture.q_servo)
+        d = (certified[0].q[k_touch:] - posture.q_servo) @ (q_follow - posture.q_servo)
         k_strike = k_touch + int(np.argmax(d >= 0))
         return certified, k_strike, dict(follow_through_depth_m=ft_depth,
-                                         follow_through_servo=q_follow.tolist(),
-                                         strike_posture_s=float(t[k_strike - k_touch]))
+                                         follow_through_servo=q_follow.tolist())
     # The plan is timed in servo angles (the same limits apply to the true angles).
     path = swing_path(postures_servo, v, a, geometry=geometry)
     try:

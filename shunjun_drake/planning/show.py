@@ -37,7 +37,8 @@ def plot_plan(plan, robot, path) -> None:
             if j == 0:
                 ax.set_ylabel(unit)
     fig.suptitle(f"{plan.request.technique} from {plan.side}: contact at "
-                 f"{plan.contact_time_s:.3f} s (green), limits red")
+                 f"{plan.contact_time_s:.3f} s (green) at "
+                 f"{plan.figures.get('contact_speed_m_s', 0.0):.2f} m/s, limits red")
     path = Path(path)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=90, format=path.suffix[1:] or "png")
