@@ -3,7 +3,8 @@ servos' limits, its certification and collision check, and the StrikePlanner sys
 
 Modules, from the bottom up: techniques, waypoints (data); kernels, broad_phase,
 model (the planning world); ik_problem, ik (the strike posture); path, spline, timing,
-certify, collision (the swing); windups, strike, planner (a plan); system (the
+certify, collision (the swing); through (the strike through the target at a set tip
+speed, and its follow-through); windups, strike, planner (a plan); system (the
 StrikePlanner); show (plots and Meshcat); seeds (the stored IK seeds).
 """
 
