@@ -74,6 +74,17 @@ class StrikeOutcome:
     def valid(self) -> bool:
         return self.result == "valid_hit"
 
+    @property
+    def tip_speed_m_s(self) -> float:
+        """The shinai tip's speed when it first touched a target [m/s] (NaN: none)."""
+        on = [c for c in self.contacts if c.on_target]
+        return on[0].tip_speed_m_s if on else float("nan")
+
+    @property
+    def peak_force_n(self) -> float:
+        """The hardest contact of the strike [N] (0: nothing touched)."""
+        return max((c.peak_force_n for c in self.contacts), default=0.0)
+
 
 def classify_strike(contacts: list[Contact], technique: str) -> StrikeOutcome:
     """Judge a strike from the contacts recorded during it."""

@@ -6,7 +6,7 @@ import pytest
 from shunjun_drake.app.match import calibrate_in_sim
 from shunjun_drake.cli import main
 from shunjun_drake.errors import ConfigError
-from shunjun_drake.hits import classify_strike, contacts_between
+from shunjun_drake.hits import MAX_CONTACT_FORCE_N, classify_strike, contacts_between
 from shunjun_drake.robot import resolve_robot
 from shunjun_drake.station.scenario import Scenario
 from tests.reference_strike import hand_planned_men, simulate_trajectory
@@ -49,6 +49,12 @@ def test_demo_calibrates_detects_and_strikes_every_target(capsys, tmp_path):
     assert figures["results"] == {"men": "valid_hit", "kote": "valid_hit", "do": "valid_hit",
                                   "tsuki": "valid_hit"}
     assert figures["valid_hits"] == figures["strikes"] == 4
+    # Strikes, not touches: men, kote and do land at the set 1.5 m/s, within 10 % (a thrust at
+    # what the joints allow along the shinai), none harder than the breakage bound.
+    details = {d["technique"]: d for d in figures["strike_details"]}
+    for tech in ("men", "kote", "do"):
+        assert details[tech]["tip_speed_m_s"] == pytest.approx(1.5, rel=0.1), details[tech]
+    assert all(0 < d["peak_force_n"] <= MAX_CONTACT_FORCE_N for d in details.values())
     assert html.stat().st_size > 100_000  # a standalone Meshcat page
 
 

@@ -224,6 +224,11 @@ class MatchResult:
     sim_wall_s: float = 0.0
 
 
+def _rounded(x: float, digits: int) -> float | None:
+    """x rounded, or None when it is NaN (nothing measured)."""
+    return None if math.isnan(x) else round(x, digits)
+
+
 def sensing_margins(margin_m: float, dwell_s: float = 0.08,
                     contact_speed_m_s: float | None = None) -> "PlannerOptions":
     """Planner options that allow for `margin_m` of sensing and calibration error.
@@ -431,6 +436,8 @@ def run_match_demo(scenario: Scenario, *, options: DemoOptions | None = None, me
             "planned_time_to_contact_s": round(r.planned_contact_s - r.start_s, 3)
             if math.isfinite(r.planned_contact_s) else None,
             "plan_ms": round(r.plan_ms, 1),
+            "tip_speed_m_s": _rounded(r.outcome.tip_speed_m_s, 3) if r.outcome else None,
+            "peak_force_n": round(r.outcome.peak_force_n, 1) if r.outcome else None,
             "detail": r.outcome.message if r.outcome else r.unreachable,
         } for r in strikes],
         "calibration_samples": cal.samples,

@@ -28,11 +28,14 @@ def _print_table(figures: dict) -> None:
     print("  targets:     " + ", ".join(f"{k} {v:.1f} mm off" for k, v in
                                         figures["target_error_mm"].items())
           + (f"; not seen: {figures['targets_missed']}" if figures["targets_missed"] else ""))
-    header = ("technique", "result", "contact [s]", "planned [s]", "plan [ms]")
+    header = ("technique", "result", "contact [s]", "planned [s]", "plan [ms]", "tip [m/s]",
+              "force [N]")
     rows = [(d["technique"], d["result"],
              "-" if d["time_to_contact_s"] is None else f"{d['time_to_contact_s']:.3f}",
              "-" if d["planned_time_to_contact_s"] is None else
-             f"{d['planned_time_to_contact_s']:.3f}", f"{d['plan_ms']:.1f}")
+             f"{d['planned_time_to_contact_s']:.3f}", f"{d['plan_ms']:.1f}",
+             "-" if d["tip_speed_m_s"] is None else f"{d['tip_speed_m_s']:.2f}",
+             "-" if d["peak_force_n"] is None else f"{d['peak_force_n']:.0f}")
             for d in figures["strike_details"]]
     widths = [max(len(str(r[i])) for r in rows + [header]) for i in range(len(header))]
     line = lambda r: "  " + "  ".join(str(v).ljust(w) for v, w in zip(r, widths))
