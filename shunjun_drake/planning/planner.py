@@ -263,18 +263,14 @@ def _candidate(model, request, side, postures_servo, posture, geometry, scale, p
             f"rest-to-rest bound {bound:.3f} s")
     figures = dict(limits=report.__dict__)
     if check_path:
-        queries, closest, pair = check_collisions(
-            model, _offset(to_strike, robot.offsets), TECHNIQUE_TARGET[request.technique],
-            clearance_m=options.path_clearance_m)
-        figures.update(collision_queries=queries, path_clearance_m=closest,
-                       path_closest=pair)
         if k_strike < len(approach.t) - 1:
-            # The follow-through: the shinai may meet the opponent (the target stops
-            # it), the rest of the arm keeps clear of everything.
+            # The follow-through (first: it is short, and a shorter one is tried when
+            # it is not clear): the shinai may meet the opponent (the target stops it),
+            # the rest of the arm keeps clear of everything.
             past = HermiteSpline(approach.t[k_strike:], approach.q[k_strike:],
                                  approach.qd[k_strike:])
             try:
-                queries, closest, pair = check_collisions(
+                _, closest, pair = check_collisions(
                     model, _offset(past, robot.offsets),
                     follow_through_context(TECHNIQUE_TARGET[request.technique]),
                     clearance_m=options.path_clearance_m)
@@ -283,6 +279,11 @@ def _candidate(model, request, side, postures_servo, posture, geometry, scale, p
                     f"{geometry} path, the follow-through at {scale:g} of its length: {e}"
                 ) from e
             figures.update(follow_through_clearance_m=closest, follow_through_closest=pair)
+        queries, closest, pair = check_collisions(
+            model, _offset(to_strike, robot.offsets), TECHNIQUE_TARGET[request.technique],
+            clearance_m=options.path_clearance_m)
+        figures.update(collision_queries=queries, path_clearance_m=closest,
+                       path_closest=pair)
     T = to_strike.end_time()
     final = _strike_and_back(approach, options.dwell_s)
     figures.update(bangbang_s=bound, deepest_penetration_m=depth, contact_vs_bangbang=contact / bound,
