@@ -13,7 +13,8 @@ time to the strike against
 (b) the servo-native script: each posture sent as one step to the sim servos
     as they are modelled now (servos.servo_setpoint_step at the joints'
     velocity limits and SimServos.servo_acceleration_rad_s2, 4 ms steps), the
-    next step sent on arrival;
+    next step sent on arrival (`contact_vs_servo_steps_ratio`: the plan's time to
+    contact over the script's arrival at the strike posture);
 and Drake's Toppra against the toppra package on the same geometric path.
 The strikes are then simulated (the StrikePlanner on the simulated station, one
 per technique at each distance of the grid, centred): the shinai tip's speed at
