@@ -108,16 +108,19 @@ class StrikeUnreachableError(UnreachableTargetError):
         self.unreachable = unreachable
 
 
+#: PlannerOptions' fields that declare their bounds, with them (read once: every plan
+#: checks them).
+_BOUNDED = [(f.name, f.metadata["spec"]) for f in dataclasses.fields(PlannerOptions)
+            if "spec" in f.metadata]
+
+
 def check_bounded_options(options: PlannerOptions) -> None:
     """Raise ConfigError for an option outside the bounds its field declares (the
     fields with a spec; config.check cannot read the others' types)."""
-    for f in dataclasses.fields(options):
-        bound = f.metadata.get("spec")
-        if bound is None:
-            continue
-        value = getattr(options, f.name)
+    for name, bound in _BOUNDED:
+        value = getattr(options, name)
         if not (math.isfinite(value) and bound.lo <= value <= bound.hi):
-            raise ConfigError(f"PlannerOptions.{f.name} = {value!r} {bound.unit} is out of "
+            raise ConfigError(f"PlannerOptions.{name} = {value!r} {bound.unit} is out of "
                               f"range: expected a number in [{bound.lo}, {bound.hi}] "
                               f"{bound.unit}")
 
