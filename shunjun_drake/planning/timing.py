@@ -175,6 +175,8 @@ class ToppraParametrizer:
     name: str = "toppra"
     # Uniform gridpoints of the TOPP-RA problem (the path's breaks are added).
     gridpoints: int = 64
+    # ... and of the stretch before the via point of `parametrize_through`.
+    through_gridpoints: int = 48
 
     def parametrize(self, path, velocity_limit, acceleration_limit):
         v = np.asarray(velocity_limit, float)
@@ -216,7 +218,7 @@ class ToppraParametrizer:
             K = after.compute_controllable_sets(0.0, 0.0)
             sd = min(sd, math.sqrt(max(float(K[0, 1]), 0.0)) * VIA_SPEED_FRACTION)
         before_path = _DrakeGeometricPath(path, (s0, s_via))
-        g1 = _gridpoints(path, self.gridpoints, interval=(s0, s_via))
+        g1 = _gridpoints(path, self.through_gridpoints, interval=(s0, s_via))
         first = vel
         if speed_cap is not None:
             cap = np.asarray(speed_cap(g1), float)
