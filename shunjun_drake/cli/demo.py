@@ -7,7 +7,16 @@ from shunjun_drake.app.demo import run_demo
 from shunjun_drake.app.match import CALIBRATION_FILES
 from shunjun_drake.calibration.solver import MIN_SAMPLES
 from shunjun_drake.cli.log import add_log_options, run_log
-from shunjun_drake.cli.options import POSES, SCENARIO, SEED, CommaList, OutputFile, OutputFolder, add_force
+from shunjun_drake.cli.options import (
+    POSES,
+    SCENARIO,
+    SEED,
+    CommaList,
+    OutputFile,
+    OutputFolder,
+    add_contact_speed,
+    add_force,
+)
 from shunjun_drake.rules import TECHNIQUES
 from shunjun_drake.station.scenario import load_scenario
 
@@ -20,11 +29,14 @@ def _print_table(figures: dict) -> None:
     print("  targets:     " + ", ".join(f"{k} {v:.1f} mm off" for k, v in
                                         figures["target_error_mm"].items())
           + (f"; not seen: {figures['targets_missed']}" if figures["targets_missed"] else ""))
-    header = ("technique", "result", "contact [s]", "planned [s]", "plan [ms]")
+    header = ("technique", "result", "contact [s]", "planned [s]", "plan [ms]", "tip [m/s]",
+              "force [N]")
     rows = [(d["technique"], d["result"],
              "-" if d["time_to_contact_s"] is None else f"{d['time_to_contact_s']:.3f}",
              "-" if d["planned_time_to_contact_s"] is None else
-             f"{d['planned_time_to_contact_s']:.3f}", f"{d['plan_ms']:.1f}")
+             f"{d['planned_time_to_contact_s']:.3f}", f"{d['plan_ms']:.1f}",
+             "-" if d["tip_speed_m_s"] is None else f"{d['tip_speed_m_s']:.2f}",
+             "-" if d["peak_force_n"] is None else f"{d['peak_force_n']:.0f}")
             for d in figures["strike_details"]]
     widths = [max(len(str(r[i])) for r in rows + [header]) for i in range(len(header))]
     line = lambda r: "  " + "  ".join(str(v).ljust(w) for v, w in zip(r, widths))
@@ -59,6 +71,7 @@ def add_subparser(subparsers, name: str, help: str) -> None:
                    help="fight with the whole robot in one diagram: each strike chosen from what "
                         "the camera sees then and planned then (default: plan the match from "
                         "the look, play it open loop)")
+    add_contact_speed(p)
     add_force(p, "the page, the run log and the files an earlier demo left in --out")
     add_log_options(p)
     p.set_defaults(func=_cli)
@@ -69,7 +82,8 @@ def _cli(args: argparse.Namespace) -> int:
     with run_log(args, "demo"):
         figures = run_demo(scenario, html=args.html, poses=args.poses,
                            techniques=args.techniques, seed=args.seed, workdir=args.out,
-                           progress=print, closed_loop=args.closed_loop, overwrite=args.force)
+                           progress=print, closed_loop=args.closed_loop, overwrite=args.force,
+                           contact_speed_m_s=args.contact_speed)
     _print_table(figures)
     print(json.dumps(figures))
     return 0

@@ -4,11 +4,14 @@ plan or the typed reason there is none, and the planner's errors.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.trajectories import PiecewisePolynomial
 
+from shunjun_drake.config import spec
 from shunjun_drake.errors import ConfigError, UnreachableTargetError
 from shunjun_drake.planning.ik import StrikePosture
 from shunjun_drake.planning.ik_problem import IkOptions
@@ -56,6 +59,15 @@ class PlannerOptions:
     # depth (IkOptions.depth_m) plus this [m]: the strike lands, it does not pass
     # through the target on the way (the simulated contact would stop it short).
     max_overshoot_m: float = 0.004
+    # The shinai's tip meets the target at this speed, moving along the technique's
+    # direction (through.py): the swing goes on through the strike posture and stops
+    # beyond it. 1.5 m/s is a blow a referee sees as a strike; 0 is the rest-to-rest
+    # touch (the swing stops at the strike posture) [m/s].
+    contact_speed_m_s: float = field(default=1.5, metadata=spec(0.0, 5.0, "m/s"))
+    # The follow-through beyond the strike posture takes the valid part at most this
+    # deep into the target (the target stops the shinai at its surface; the servos
+    # press on toward it) [m].
+    max_penetration_m: float = field(default=0.05, metadata=spec(0.0, 0.1, "m"))
     # How the obstacles the camera saw (when given) meet the model's opponent parts:
     # "add" (the boxes the fitted model does not explain are checked besides the model)
     # or "replace" (every box is checked, the model's opponent parts are not); seen.py.
@@ -69,7 +81,7 @@ class StrikePlan:
     side: str
     trajectory: PiecewisePolynomial       # servo angles [rad] (5 x 1) over [0, duration]
     contact_time_s: float                 # first touch of the target in the model [s]
-    strike_time_s: float                  # arrival at the strike posture [s]
+    strike_time_s: float                  # the strike posture reached (at speed) [s]
     duration_s: float
     postures_servo: np.ndarray            # home, wind-up, strike (rows) [rad]
     posture: StrikePosture
@@ -100,8 +112,26 @@ class StrikeUnreachableError(UnreachableTargetError):
         self.unreachable = unreachable
 
 
+#: PlannerOptions' fields that declare their bounds, with them (read once: every plan
+#: checks them).
+_BOUNDED = [(f.name, f.metadata["spec"]) for f in dataclasses.fields(PlannerOptions)
+            if "spec" in f.metadata]
+
+
+def check_bounded_options(options: PlannerOptions) -> None:
+    """Raise ConfigError for an option outside the bounds its field declares (the
+    fields with a spec; config.check cannot read the others' types)."""
+    for name, bound in _BOUNDED:
+        value = getattr(options, name)
+        if not (math.isfinite(value) and bound.lo <= value <= bound.hi):
+            raise ConfigError(f"PlannerOptions.{name} = {value!r} {bound.unit} is out of "
+                              f"range: expected a number in [{bound.lo}, {bound.hi}] "
+                              f"{bound.unit}")
+
+
 def validate_request(request: StrikeRequest, robot: RobotParams, options: PlannerOptions) -> np.ndarray:
-    """Raise a typed error for a bad technique, side or target; return target_A."""
+    """Raise a typed error for a bad technique, side, target or option; return target_A."""
+    check_bounded_options(options)
     check_technique(request.technique)
     p = np.asarray(request.target_A, float).ravel()
     if p.shape != (3,) or not np.all(np.isfinite(p)):

@@ -191,11 +191,14 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None) -> "Station
 
     if not hardware:
         monitor = builder.AddSystem(HitMonitor(scene_graph, plant,
-                                               period_s=scenario.hit_check_period_s))
+                                               period_s=scenario.hit_check_period_s,
+                                               max_force_n=scenario.max_contact_force_n))
         monitor.set_name("hit_monitor")
         builder.Connect(plant.get_contact_results_output_port(),
                         monitor.GetInputPort("contact_results"))
         builder.Connect(plant.get_body_poses_output_port(), monitor.GetInputPort("body_poses"))
+        builder.Connect(plant.get_body_spatial_velocities_output_port(),
+                        monitor.GetInputPort("body_spatial_velocities"))
         builder.ExportOutput(monitor.get_output_port(0), "contacts")
 
     if not isinstance(scenario.camera, NoCamera):
