@@ -91,6 +91,42 @@ def classify_strike(contacts: list[Contact], technique: str) -> StrikeOutcome:
     return StrikeOutcome("miss", technique, target, contacts=contacts, message="nothing touched")
 
 
+_SHINAI_PARTS = (scene.SHINAI_VALID,) + scene.SHINAI_OTHER
+
+
+class ProximityParts:
+    """The scene's proximity geometries by (model, part) name, which are the arm's, and
+    where the shinai tip is (for a contact's distance from the tip along the shinai)."""
+
+    def __init__(self, scene_graph, plant):
+        inspector = scene_graph.model_inspector()
+        #: GeometryId -> (model name, part name).
+        self.names = {}
+        #: The arm's GeometryIds.
+        self.arm = set()
+        #: Index of the shinai body, and the tip's z in it [m].
+        self.shinai_body_index = None
+        self.tip_length_m = None
+        for gid in inspector.GetAllGeometryIds(Role.kProximity):
+            model, _, part = inspector.GetName(gid).partition("::")
+            self.names[gid] = (model, part)
+            if model == scene.ARM_MODEL_NAME:
+                self.arm.add(gid)
+                if part == scene.SHINAI_VALID:
+                    body = plant.GetBodyFromFrameId(inspector.GetFrameId(gid))
+                    self.shinai_body_index = int(body.index())
+                    # The tip is the far end of the valid part's cylinder.
+                    self.tip_length_m = (inspector.GetPoseInFrame(gid).translation()[2]
+                                         + inspector.GetShape(gid).length() / 2)
+
+    def tip_distance_m(self, part: str, p_W: np.ndarray, X_WS: RigidTransform) -> float:
+        """Distance of p_W from the shinai tip along the shinai when `part` is on the
+        shinai (X_WS: the shinai body's pose), else NaN."""
+        if part not in _SHINAI_PARTS:
+            return float("nan")
+        return float(self.tip_length_m - (X_WS.inverse() @ p_W)[2])
+
+
 class HitMonitor(LeafSystem):
     """Records contacts between the arm and everything else, from the plant's contact results.
 
@@ -114,22 +150,9 @@ class HitMonitor(LeafSystem):
     def __init__(self, scene_graph, plant, *, period_s: float = 0.004, max_episodes: int = 8,
                  rejoin_s: float = 0.05):
         super().__init__()
-        inspector = scene_graph.model_inspector()
-        self._names = {}
-        self._arm = set()
-        self._shinai_index = None
-        self._tip_length = None
-        for gid in inspector.GetAllGeometryIds(Role.kProximity):
-            model, _, part = inspector.GetName(gid).partition("::")
-            self._names[gid] = (model, part)
-            if model == scene.ARM_MODEL_NAME:
-                self._arm.add(gid)
-                if part == scene.SHINAI_VALID:
-                    body = plant.GetBodyFromFrameId(inspector.GetFrameId(gid))
-                    self._shinai_index = int(body.index())
-                    # The tip is the far end of the valid part's cylinder.
-                    self._tip_length = (inspector.GetPoseInFrame(gid).translation()[2]
-                                        + inspector.GetShape(gid).length() / 2)
+        self._parts = parts = ProximityParts(scene_graph, plant)
+        self._names, self._arm = parts.names, parts.arm
+        self._shinai_index = parts.shinai_body_index
         self._contact_results = self.DeclareAbstractInputPort(
             "contact_results", AbstractValue.Make(ContactResults()))
         self._body_poses = self.DeclareAbstractInputPort(
@@ -191,10 +214,10 @@ class HitMonitor(LeafSystem):
             if free.size == 0:
                 continue  # episodes full: the first max_episodes are kept
             p_W = np.array(info.contact_point())
-            tip = np.nan
-            if self._names[a][1] in (scene.SHINAI_VALID,) + scene.SHINAI_OTHER:
-                X_WS = self._body_poses.Eval(context)[self._shinai_index]
-                tip = self._tip_length - (X_WS.inverse() @ p_W)[2]
+            part = self._names[a][1]
+            tip = (self._parts.tip_distance_m(
+                part, p_W, self._body_poses.Eval(context)[self._shinai_index])
+                if part in _SHINAI_PARTS else np.nan)
             k = free[0] * _EPISODE
             table[row, k:k + _EPISODE] = [now, -pair.depth, *p_W, tip]
         if not touching:

@@ -1,0 +1,114 @@
+"""The hit judge of hardware in the loop: contacts from the mirror plant's geometry.
+
+On the real station the plant is a geometry-only mirror placed by the servos'
+replies: nothing pushes back, the shinai goes into the men as far as the
+servos take it, so there are no contact results to read. `GeometryJudge`
+replays the recorded arm positions through the same geometry instead: at every
+sample it asks the SceneGraph for the signed distances between the arm's
+proximity geometries and everything else (``ComputeSignedDistancePairwiseClosestPoints``,
+the plant's collision filters applied, as the simulated contacts are), and a
+pair at or below ``touch_m`` starts a contact episode as the HitMonitor's do
+(a pair that touches again within ``rejoin_s`` continues its episode). The
+contacts are :class:`~shunjun_drake.hits.Contact` records, judged per strike by
+the same `classify_strike` as in simulation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+from pydrake.multibody.tree import BodyIndex
+from pydrake.systems.framework import DiagramBuilder
+
+from shunjun_drake.hits import (
+    Contact,
+    ProximityParts,
+    StrikeOutcome,
+    classify_strike,
+    contacts_between,
+)
+from shunjun_drake.robot import NUM_JOINTS, RobotParams
+from shunjun_drake.scene.opponent import OpponentPlacement
+from shunjun_drake.scene.placement import CameraPose, add_scene
+
+
+class GeometryJudge:
+    """Contacts of the arm over a recorded motion, from signed distances in its scene.
+
+    Args:
+        robot: the robot whose geometry moved (on hardware in the loop the mirror's,
+            ``station.plant_robot``).
+        opponent: where the opponent stands.
+        camera_pose: where our camera is mounted (its body is an obstacle).
+        touch_m: a pair at or below this signed distance touches [m].
+        rejoin_s: a pair that touches again within this is the same episode [s].
+    """
+
+    def __init__(self, robot: RobotParams, *, opponent: OpponentPlacement,
+                 camera_pose: CameraPose | None = None, touch_m: float = 0.0,
+                 rejoin_s: float = 0.05):
+        builder = DiagramBuilder()
+        plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)
+        self._models = add_scene(plant, robot=robot, camera_pose=camera_pose, opponent=opponent)
+        plant.Finalize()
+        self._diagram = builder.Build()
+        self._context = self._diagram.CreateDefaultContext()
+        self._plant, self._scene_graph = plant, scene_graph
+        self._plant_context = plant.GetMyContextFromRoot(self._context)
+        self._sg_context = scene_graph.GetMyContextFromRoot(self._context)
+        self._parts = ProximityParts(scene_graph, plant)
+        self._shinai = plant.get_body(BodyIndex(self._parts.shinai_body_index))
+        self.touch_m = float(touch_m)
+        self.rejoin_s = float(rejoin_s)
+
+    @staticmethod
+    def for_station(station) -> "GeometryJudge":
+        """The judge for a station's plant (the hardware mirror, or the simulated robot)."""
+        s = station.scenario
+        return GeometryJudge(station.plant_robot, opponent=s.opponent, camera_pose=s.camera_pose)
+
+    def touching(self, q_plant) -> list[tuple]:
+        """(arm id, other id, signed distance, point on the arm part in W) of every pair at or
+        below touch_m with the arm at plant positions `q_plant` (servo angles + offsets)."""
+        self._plant.SetPositions(self._plant_context, self._models.arm,
+                                 np.asarray(q_plant, float)[:NUM_JOINTS])
+        query = self._scene_graph.get_query_output_port().Eval(self._sg_context)
+        arm = self._parts.arm
+        out = []
+        for pair in query.ComputeSignedDistancePairwiseClosestPoints(self.touch_m):
+            a, b, p_ACa = pair.id_A, pair.id_B, pair.p_ACa
+            if a not in arm and b not in arm:
+                continue
+            if b in arm and (a not in arm or b.get_value() < a.get_value()):
+                a, b, p_ACa = b, a, pair.p_BCb
+            out.append((a, b, float(pair.distance), query.GetPoseInWorld(a) @ p_ACa))
+        return out
+
+    def contacts(self, times_s, q_plant) -> list[Contact]:
+        """The contact episodes over a motion: `q_plant` (N, >= 5) at `times_s` (N,)."""
+        last: dict = {}
+        out = []
+        for t, q in zip(np.asarray(times_s, float), np.asarray(q_plant, float)):
+            found = self.touching(q)
+            if not found:
+                continue
+            X_WS = self._plant.EvalBodyPoseInWorld(self._plant_context, self._shinai)
+            for a, b, distance, p_W in found:
+                previous = last.get((a, b), -np.inf)
+                last[(a, b)] = t
+                if t - previous <= self.rejoin_s:
+                    continue      # the same episode goes on
+                part = self._parts.names[a][1]
+                other_model, other_part = self._parts.names[b]
+                out.append(Contact(float(t), part, other_model, other_part, distance,
+                                   np.asarray(p_W, float),
+                                   self._parts.tip_distance_m(part, p_W, X_WS)))
+        out.sort(key=lambda c: c.time_s)
+        return out
+
+    def judge(self, times_s, q_plant, strikes) -> list[StrikeOutcome]:
+        """One verdict per (technique, start_s, end_s) in `strikes`, from the contacts that
+        started in [start_s, end_s)."""
+        contacts = self.contacts(times_s, q_plant)
+        return [classify_strike(contacts_between(contacts, t0, t1), technique)
+                for technique, t0, t1 in strikes]
