@@ -2,6 +2,7 @@
 
 from shunjun_drake.camera.config import (  # noqa: F401
     Distractor,
+    MirrorCamera,
     NoCamera,
     ReplayCamera,
     SimCamera,
@@ -33,4 +34,5 @@ from shunjun_drake.camera.sources import (  # noqa: F401
     ensure_renderer,
     ideal_depth,
 )
+from shunjun_drake.camera.status import CameraStatus, FrameGate  # noqa: F401
 from shunjun_drake.camera.tof import tof_measurement  # noqa: F401

@@ -5,6 +5,7 @@ Pick one in a scenario file::
     camera: !NoCamera {}
     camera: !SimCamera {rate_hz: 30.0}
     camera: !ReplayCamera {folder: recordings/sim_3frames}
+    camera: !MirrorCamera {rate_hz: 10.0}     # hardware in the loop (diagrams/hil.yaml)
 
 Every backend exports the same ports (camera/sources.py documents them).
 """
@@ -113,6 +114,21 @@ class SimCamera:
     def validate(self, source: str = "camera") -> "SimCamera":
         """Range checks beyond the YAML types; raises ConfigError naming the field."""
         return check(self, source, fix="Fix it in the scenario's `camera: !SimCamera` block.")
+
+
+@dataclass
+class MirrorCamera(SimCamera):
+    """Hardware in the loop: the SimCamera's renderer and ToF model on the real station's mirror.
+
+    On a station with ``!IcsServos`` the plant is a geometry-only mirror placed
+    by the servos' replies; with this camera the mirror is the scenario's
+    ``true_robot`` (the emulated arm's own geometry, which calibration has to
+    find), and the camera renders it with the opponent where the scenario
+    puts it, from the scenario's true camera pose with its scale error.
+    """
+    # Fault injection: stop delivering frames this long after the start [s] (the last
+    # frame is held and ages, as an unplugged camera's would); 0 never stops.
+    stop_after_s: float = field(default=0.0, metadata=spec(0, 1e6, "s"))
 
 
 @dataclass

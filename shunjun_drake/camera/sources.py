@@ -153,7 +153,8 @@ class SimToFCamera(_FrameSource):
 
     Each frame's noise comes from ``np.random.default_rng([random_seed, k])``
     with k the frame number (round(t * rate)), so a frame is reproducible
-    from the seed and its time alone.
+    from the seed and its time alone. A MirrorCamera with ``stop_after_s``
+    stops delivering then: the last frame is held with its time stamp.
     """
 
     def __init__(self, cfg: SimCamera, *, scale=(1.0, 1.0, 1.0), random_seed: int = 0):
@@ -168,6 +169,12 @@ class SimToFCamera(_FrameSource):
             "color_registered_true", AbstractValue.Make(ImageRgba8U(d.width, d.height)))
         self._color_port = self.DeclareAbstractInputPort(
             "color_true", AbstractValue.Make(ImageRgba8U(c.width, c.height)))
+
+    def _update(self, context, state):
+        stop = getattr(self._cfg, "stop_after_s", 0.0)
+        if stop > 0 and context.get_time() >= stop:
+            return EventStatus.DidNothing()     # the injected fault: no new frame
+        return super()._update(context, state)
 
     def _make_frame(self, context) -> CameraFrame:
         t = context.get_time()

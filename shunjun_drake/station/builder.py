@@ -24,7 +24,7 @@ from pydrake.multibody.tree import PdControllerGains
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
-from shunjun_drake.camera.config import NoCamera
+from shunjun_drake.camera.config import MirrorCamera, NoCamera
 from shunjun_drake.hits import HitMonitor
 from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.ics.interface import add_ics_servo_interface
@@ -61,7 +61,8 @@ class Station(Diagram):
         #: The controller's model of the robot (the scenario's calibration applied).
         self.controller_robot = controller_robot
         #: The robot the plant is built from: the true robot in simulation, the
-        #: controller's model on hardware (the mirror).
+        #: controller's model on hardware (the mirror); with a MirrorCamera (hardware in
+        #: the loop) the scenario's true robot, the emulated arm's geometry.
         self.plant_robot = plant_robot
         #: True for the real servos (IcsServos), False for the simulation.
         self.hardware = hardware
@@ -120,8 +121,11 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None) -> "Station
     ctrl_robot = controller_robot(scenario)
     hardware = isinstance(scenario.servos, IcsServos)
     # In simulation the plant is the true robot; on hardware it mirrors the
-    # controller's model, driven by the measured positions.
-    plant_robot = ctrl_robot if hardware else resolve_robot(scenario.true_robot)
+    # controller's model, driven by the measured positions -- in the loop with a
+    # MirrorCamera, the emulated arm's true geometry, which the camera renders.
+    mirror_true = hardware and isinstance(scenario.camera, MirrorCamera)
+    plant_robot = ctrl_robot if hardware and not mirror_true else resolve_robot(
+        scenario.true_robot)
     builder = DiagramBuilder()
     if hardware:
         # A plant that is never simulated: it holds the geometry, and the
@@ -152,7 +156,7 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None) -> "Station
     if hardware:
         servo = add_ics_servo_interface(builder, scenario.servos, ctrl_robot)
         servo.set_name("servo_interface")
-        plant_state = builder.AddSystem(ServoToTrueState(ctrl_robot))
+        plant_state = builder.AddSystem(ServoToTrueState(plant_robot))
         plant_state.set_name("servo_to_true_state")
         builder.Connect(servo.GetOutputPort("state_estimated"), plant_state.get_input_port(0))
         to_pose = builder.AddSystem(MultibodyPositionToGeometryPose(plant,

@@ -14,7 +14,7 @@ import os
 from dataclasses import dataclass, field
 
 from shunjun_drake.calibration.io import apply_calibration, load_calibration
-from shunjun_drake.camera.config import NoCamera, ReplayCamera, SimCamera
+from shunjun_drake.camera.config import MirrorCamera, NoCamera, ReplayCamera, SimCamera
 from shunjun_drake.config import YamlText, check, load_yaml, spec, yaml_file
 from shunjun_drake.errors import ShunjunError
 from shunjun_drake.ics.config import IcsServos
@@ -71,8 +71,10 @@ class Scenario:
     calibration: str = ""
     # Servo backend: !SimServos {} or !IcsServos {port: ..., baudrate: ...}.
     servos: SimServos | IcsServos = field(default_factory=SimServos)
-    # Camera backend: !NoCamera {}, !SimCamera {...} or !ReplayCamera {folder: ...}.
-    camera: NoCamera | SimCamera | ReplayCamera = field(default_factory=NoCamera)
+    # Camera backend: !NoCamera {}, !SimCamera {...}, !ReplayCamera {folder: ...} or, on
+    # !IcsServos, !MirrorCamera {...} (hardware in the loop: diagrams/hil.yaml).
+    camera: NoCamera | SimCamera | ReplayCamera | MirrorCamera = field(
+        default_factory=NoCamera)
     # Where the camera is mounted (the simulated camera's true pose).
     camera_pose: CameraPose = field(default_factory=CameraPose)
     # Where the opponent stands.
@@ -87,7 +89,11 @@ class Scenario:
     hit_check_period_s: float = field(default=0.004, metadata=spec(1e-4, 0.1, "s"))
 
     def cross_checks(self):
-        """The robots and the calibration the scenario names load (config.check applies it)."""
+        """The robots and the calibration the scenario names load, and a MirrorCamera has a
+        mirror to render (config.check applies it)."""
+        if isinstance(self.camera, MirrorCamera) and not isinstance(self.servos, IcsServos):
+            yield "camera", ("!MirrorCamera renders the real station's mirror (servos: "
+                             "!IcsServos); in simulation use !SimCamera")
         for name in ("true_robot", "robot"):
             try:
                 resolve_robot(getattr(self, name))
