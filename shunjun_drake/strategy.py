@@ -53,12 +53,13 @@ class StrikeSelector(LeafSystem):
     planner's busy flag (1 while a strike runs). ``request``: a StrikeRequest
     whose ``request_id`` grows by one per new strike (the planner starts a
     plan on a new id). ``history``: the list of Attack made so far. Every
-    `period_s` while idle, after `rest_s` back in chudan, it picks at random
+    `period_s` (first at `offset_s`) while idle, after `rest_s` back in chudan, it picks at random
     among the allowed techniques whose target is seen; nothing while busy.
     """
 
     def __init__(self, rules: MatchRules | None = None, *, seed: int = 0,
-                 period_s: float = 0.1, rest_s: float = 0.2, start_s: float = 0.0):
+                 period_s: float = 0.1, rest_s: float = 0.2, start_s: float = 0.0,
+                 offset_s: float = 0.0):
         super().__init__()
         self._rules = (rules or MatchRules()).validate()
         self._seed = seed
@@ -70,7 +71,7 @@ class StrikeSelector(LeafSystem):
         self._state = self.DeclareAbstractState(AbstractValue.Make(
             _SelectorState(StrikeRequest(request_id=0), [], -math.inf,
                            np.random.default_rng(seed))))
-        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, offset_s, self._update)
         self.DeclareAbstractOutputPort(
             "request", lambda: AbstractValue.Make(StrikeRequest(request_id=0)),
             self._calc_request, prerequisites_of_calc={self.all_state_ticket()})

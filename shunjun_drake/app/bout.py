@@ -10,12 +10,17 @@ for the selector's rest, the selector picks a technique the ROBO-剣 rules allow
 among the targets seen *now* (through the calibration), and the planner plans
 it there (constrained IK, wind-up, toppra, checks) in the model of the
 opponent's body that the look fitted. Nothing is planned ahead: what the
-camera sees decides each strike. `play_bout` runs it in simulation and judges
-every strike with the station's hit monitor.
+camera sees decides each strike, and only a fresh frame (camera/status.py's
+FrameGate between CameraToArm and the selector): a camera that stops
+delivering holds the arm in chudan.
 
-`make_bout` takes any scenario with a camera, so the same wiring can be built on
-`IcsServos` with replayed frames; `play_bout` judges hits with the simulated
-station's hit monitor and is simulation only. Only simulation is tested here.
+`make_bout` takes any scenario with a camera, the simulated or the real
+station. `play_bout` runs it: in simulation as fast as it goes, judging every
+strike with the station's hit monitor; on the real station (hardware in the
+loop too) in real time, ending at a safe stop of the servos, timing each
+strike from its camera frame to its first servo command (bout_watch.py), and
+judging every strike from the mirror plant's geometry over the measured
+motion (hits_geometry.py).
 """
 
 from __future__ import annotations
@@ -29,11 +34,15 @@ from dataclasses import dataclass, field
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import VectorLogSink
 
+from shunjun_drake.app.bout_watch import BoutWatch
 from shunjun_drake.calibration import CameraToArm
 from shunjun_drake.camera.config import NoCamera
+from shunjun_drake.camera.status import FrameGate
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.hits import StrikeOutcome, classify_strike, contacts_between
+from shunjun_drake.hits_geometry import GeometryJudge
 from shunjun_drake.perception import TargetDetector
 from shunjun_drake.planning.system import StrikePlanner
 from shunjun_drake.rules import MatchRules
@@ -53,6 +62,9 @@ class BoutOptions:
     # after rest_s in chudan, so the frame it uses shows the arm back in chudan).
     camera_rate_hz: float = 5.0
     selector_period_s: float = 0.1
+    # The selector's first look [s]: off the camera's ticks (multiples of its period), it
+    # sees each frame as soon as it is made, not one period later.
+    selector_offset_s: float = 0.0
     # Back in chudan this long before the next choice (the servos settle, a fresh frame).
     rest_s: float = 0.3
     # No strike before this (the first frame) [s].
@@ -61,6 +73,8 @@ class BoutOptions:
     seed: int = 0
     # Stop once every technique has been struck this many times (0: fight to the end).
     each_technique: int = 1
+    # A camera frame older than this is stale: no strike starts from it (camera/status.py) [s].
+    max_frame_age_s: float = 0.5
 
 
 @dataclass
@@ -80,6 +94,15 @@ class BoutResult:
     strikes: list = field(default_factory=list)
     sim_s: float = 0.0
     wall_s: float = 0.0
+    # The servos' and the camera's last status (ServoStatus, camera.status.CameraStatus).
+    servo_status: object = None
+    camera_status: object = None
+    # On the real station: per strike, the frame it was chosen on and its first servo
+    # command (bout_watch.StrikeTiming); the commanded angles' log (times, (5, N)).
+    timings: list = field(default_factory=list)
+    commanded: tuple | None = None
+    # Real time the loop fell behind by and did not make up (RealTimeLag) [s].
+    lag_dropped_s: float = 0.0
 
     @property
     def valid_hits(self) -> int:
@@ -94,6 +117,37 @@ class Bout:
     selector: StrikeSelector
     planner: object
     detector: object
+    gate: object = None
+    # The real station's measured plant positions and commanded angles (VectorLogSinks).
+    plant_log: object = None
+    command_log: object = None
+
+
+class RealTimeLag:
+    """How the bout keeps real time on hardware when the loop cannot.
+
+    Drake paces a simulator against the wall clock since its last
+    ResetStatistics, and when behind runs flat out until it has caught up: after a
+    long plan or a busy CPU that would send the servos a burst of commands, the
+    strike faster than planned. Up to `catch_up_s` of lag is made up; beyond, the
+    pacing restarts from now and the lag is dropped (the bout runs late, never
+    fast); `dropped_s` sums it.
+    """
+
+    def __init__(self, catch_up_s: float = 0.05):
+        self.catch_up_s = catch_up_s
+        self.dropped_s = 0.0
+        self._t0 = self._wall0 = None
+
+    def check(self, simulator) -> None:
+        t, wall = simulator.get_context().get_time(), time.perf_counter()
+        if self._t0 is not None:
+            behind = (wall - self._wall0) - (t - self._t0)
+            if behind <= self.catch_up_s:
+                return
+            self.dropped_s += behind
+        simulator.ResetStatistics()
+        self._t0, self._wall0 = t, wall
 
 
 def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRules | None = None,
@@ -123,25 +177,42 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
     detector = TargetDetector.AddToBuilder(builder, station, robot=robot, X_AC=X_AC)
     to_arm = CameraToArm.AddToBuilder(builder, calibration,
                                       targets_C_port=detector.GetOutputPort("targets_C"))
+    gate = builder.AddNamedSystem("frame_gate", FrameGate(max_age_s=options.max_frame_age_s))
     selector = builder.AddNamedSystem("strike_selector", StrikeSelector(
         rules, seed=options.seed, period_s=options.selector_period_s, rest_s=options.rest_s,
-        start_s=options.start_s))
+        start_s=options.start_s, offset_s=options.selector_offset_s))
     planner = builder.AddNamedSystem("strike_planner", StrikePlanner(model,
                                                                      options=planner_options))
-    builder.Connect(to_arm.GetOutputPort("targets_A"), selector.GetInputPort("targets_A"))
+    builder.Connect(station.GetOutputPort("camera_frame"), gate.GetInputPort("camera_frame"))
+    builder.Connect(to_arm.GetOutputPort("targets_A"), gate.GetInputPort("targets"))
+    builder.Connect(gate.GetOutputPort("targets"), selector.GetInputPort("targets_A"))
     builder.Connect(planner.GetOutputPort("busy"), selector.GetInputPort("busy"))
     builder.Connect(selector.GetOutputPort("request"), planner.GetInputPort("request"))
     builder.Connect(planner.GetOutputPort("position"), station.GetInputPort("position"))
-    return Bout(builder.Build(), station, selector, planner, detector)
+    logs = {}
+    if station.hardware:   # what the geometry judge and the limit check read afterwards
+        period = scenario.servos.period_s
+        for name, port, n in (("plant_log", "plant_state", 10),
+                              ("command_log", "position_commanded", 5)):
+            logs[name] = builder.AddNamedSystem(name, VectorLogSink(n, publish_period=period))
+            builder.Connect(station.GetOutputPort(port), logs[name].get_input_port())
+    return Bout(builder.Build(), station, selector, planner, detector, gate, **logs)
 
 
 def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
               meshcat=None) -> BoutResult:
-    """Simulate the bout and judge each strike from the contacts between its start and
-    the next strike's start."""
+    """Run the bout and judge each strike from the contacts between its start and the next
+    strike's start (on the real station in real time, judged from the mirror's geometry)."""
     options = options or BoutOptions()
+    hardware = bout.station.hardware
     simulator = Simulator(bout.diagram)
     context = simulator.get_mutable_context()
+    watch = lag = None
+    if hardware:
+        lag = RealTimeLag()
+        simulator.set_target_realtime_rate(1.0)
+        watch = BoutWatch(bout, context)
+        simulator.set_monitor(watch)
     strikes: dict[int, BoutStrike] = {}
     techniques = bout.selector.rules.techniques
 
@@ -165,33 +236,62 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
 
     if meshcat is not None:
         meshcat.StartRecording()
-    simulator.Initialize()
     wall = time.perf_counter()
-    t, step = 0.0, options.selector_period_s / 2
-    while t < options.duration_s:
-        t = min(t + step, options.duration_s)
-        simulator.AdvanceTo(t)
-        record(t)
-        done = {k for k in techniques
-                if sum(s.technique == k and s.planned for s in strikes.values())
-                >= options.each_technique}
-        busy = bout.planner.GetOutputPort("busy").Eval(
-            bout.planner.GetMyContextFromRoot(context))[0] > 0.5
-        if options.each_technique and len(done) == len(techniques) and not busy:
-            simulator.AdvanceTo(t + options.rest_s)      # the last strike's contacts
-            t += options.rest_s
-            break
+    t, step, busy = 0.0, options.selector_period_s / 2, False
+    try:
+        simulator.Initialize()
+        wall = time.perf_counter()
+        if hardware:
+            lag.check(simulator)
+        while t < options.duration_s and not (watch and watch.stopped):
+            t = min(t + step, options.duration_s)
+            simulator.AdvanceTo(t)
+            if hardware:
+                lag.check(simulator)
+            record(t)
+            done = {k for k in techniques
+                    if sum(s.technique == k and s.planned for s in strikes.values())
+                    >= options.each_technique}
+            busy = bout.planner.GetOutputPort("busy").Eval(
+                bout.planner.GetMyContextFromRoot(context))[0] > 0.5
+            if options.each_technique and len(done) == len(techniques) and not busy:
+                simulator.AdvanceTo(t + options.rest_s)      # the last strike's contacts
+                t += options.rest_s
+                break
+        while busy and not (watch and watch.stopped):    # the strike under way finishes
+            t += step
+            simulator.AdvanceTo(t)
+            busy = bout.planner.GetOutputPort("busy").Eval(
+                bout.planner.GetMyContextFromRoot(context))[0] > 0.5
+        t = context.get_time()
+    finally:
+        if hardware:
+            bout.station.close()
     wall = time.perf_counter() - wall
     if meshcat is not None:
         meshcat.StopRecording()
         meshcat.PublishRecording()
-    contacts = list(bout.station.GetOutputPort("contacts").Eval(
-        bout.station.GetMyContextFromRoot(context)))
+    station_context = bout.station.GetMyContextFromRoot(context)
     ordered = [strikes[k] for k in sorted(strikes)]
     starts = [s.start_s for s in ordered] + [math.inf]
+    if hardware:
+        judge = GeometryJudge.for_station(bout.station)
+        plant_log = bout.plant_log.FindLog(context)
+        contacts = judge.contacts(plant_log.sample_times(), plant_log.data().T)
+    else:
+        contacts = list(bout.station.GetOutputPort("contacts").Eval(station_context))
     for s, t0, t1 in zip(ordered, starts[:-1], starts[1:]):
         if s.planned:
             s.outcome = classify_strike(contacts_between(contacts, t0, t1), s.technique)
         if progress:
             progress(s)
-    return BoutResult(ordered, t, wall)
+    result = BoutResult(ordered, t, wall,
+                        bout.station.GetOutputPort("status").Eval(station_context),
+                        bout.gate.GetOutputPort("camera_status").Eval(
+                            bout.gate.GetMyContextFromRoot(context)))
+    if hardware:
+        result.timings = watch.timings()
+        result.lag_dropped_s = lag.dropped_s
+        commands = bout.command_log.FindLog(context)
+        result.commanded = (commands.sample_times(), commands.data())
+    return result
