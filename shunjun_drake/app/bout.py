@@ -87,6 +87,7 @@ class BoutStrike:
     outcome: StrikeOutcome | None = None
     plan_ms: float = math.nan
     contact_time_s: float = math.nan  # planned contact, bout time [s]
+    interrupted: bool = False         # under way when the servos latched a safe stop
 
 
 @dataclass
@@ -200,9 +201,15 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
 
 
 def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
-              meshcat=None) -> BoutResult:
+              meshcat=None, during=None) -> BoutResult:
     """Run the bout and judge each strike from the contacts between its start and the next
-    strike's start (on the real station in real time, judged from the mirror's geometry)."""
+    strike's start (on the real station in real time, judged from the mirror's geometry).
+
+    `during(t, busy)`, when given, is called after each step of the loop (every half
+    selector period) with the bout time and whether a strike is under way: a hook
+    for what happens to the robot from outside (a fault injected, an operator).
+    A strike under way when the servos latch a safe stop is marked interrupted.
+    """
     options = options or BoutOptions()
     hardware = bout.station.hardware
     simulator = Simulator(bout.diagram)
@@ -249,6 +256,9 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
             if hardware:
                 lag.check(simulator)
             record(t)
+            if during is not None:
+                during(t, bout.planner.GetOutputPort("busy").Eval(
+                    bout.planner.GetMyContextFromRoot(context))[0] > 0.5)
             done = {k for k in techniques
                     if sum(s.technique == k and s.planned for s in strikes.values())
                     >= options.each_technique}
@@ -280,9 +290,13 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
         contacts = judge.contacts(plant_log.sample_times(), plant_log.data().T)
     else:
         contacts = list(bout.station.GetOutputPort("contacts").Eval(station_context))
+    stop_s = watch.safe_stop.safe_stop_time_s if watch and watch.stopped else math.inf
     for s, t0, t1 in zip(ordered, starts[:-1], starts[1:]):
         if s.planned:
             s.outcome = classify_strike(contacts_between(contacts, t0, t1), s.technique)
+            if t0 <= stop_s < t1 and not s.outcome.valid:
+                s.interrupted = True
+                s.outcome.message += f"; interrupted by the servos' safe stop at t={stop_s:.3f} s"
         if progress:
             progress(s)
     result = BoutResult(ordered, t, wall,

@@ -100,8 +100,10 @@ def _median(values) -> float | None:
 
 
 def fight(scenario: Scenario, options: FightOptions | None = None, *, rules=None,
-          progress=None) -> dict:
+          progress=None, during=None) -> dict:
     """Calibrate when asked, then fight for options.duration_s; the figures.
+
+    `during(t, busy)` is play_bout's hook (a fault injected mid-bout, an operator).
 
     Raises:
         ConfigError: the scenario has no camera, or no calibration and none is to be made.
@@ -115,7 +117,7 @@ def fight(scenario: Scenario, options: FightOptions | None = None, *, rules=None
     figures: dict = {}
     tmp = None
     if options.calibrate_poses:
-        workdir = options.workdir
+        workdir = None if options.workdir is None else Path(options.workdir)
         if workdir is None:
             tmp = tempfile.TemporaryDirectory(prefix="shunjun_run_")
             workdir = Path(tmp.name)
@@ -158,9 +160,16 @@ def fight(scenario: Scenario, options: FightOptions | None = None, *, rules=None
         f"-> planner -> servos")
     result = play_bout(bout, bout_options, progress=lambda s: say(
         f"    {s.start_s:6.2f} s {s.technique:5s} "
-        f"{s.outcome.result if s.outcome else 'not planned: ' + s.message}"))
+        f"{s.outcome.result if s.outcome else 'not planned: ' + s.message}"), during=during)
     if tmp is not None:
         tmp.cleanup()
+    servo, camera = result.servo_status, result.camera_status
+    if servo is not None and servo.safe_stop:
+        say(f"the servos stopped the bout at t={servo.safe_stop_time_s:.2f} s ({servo.mode}): "
+            f"{servo.last_error}")
+    if camera is not None and camera.stalls:
+        say(f"the camera stopped delivering {camera.stalls} time(s), {camera.stale_s:.1f} s "
+            f"in all; at the end: {camera.message}")
     figures.update(bout_figures(result, rules, robot))
     return figures
 
@@ -179,10 +188,12 @@ def bout_figures(result, rules: MatchRules, robot) -> dict:
         "valid_hits": verdicts["valid_hit"],
         "valid_hit_rate": round(verdicts["valid_hit"] / len(judged), 3) if judged else None,
         "verdicts": dict(verdicts),
+        "interrupted_strikes": sum(s.interrupted for s in strikes),
         "rule_violations": rule_violations(strikes, rules),
         "strike_details": [{
             "technique": s.technique, "start_s": round(s.start_s, 3),
             "result": s.outcome.result if s.outcome else "not_planned",
+            "interrupted": s.interrupted,
             "detail": s.outcome.message if s.outcome else s.message,
             "plan_ms": round(s.plan_ms, 1) if math.isfinite(s.plan_ms) else None,
         } for s in strikes],

@@ -103,6 +103,7 @@ class FrameGate(LeafSystem):
         elif not fresh and not stale:
             stale, since, stalls = 1.0, (frame_time + self.max_age_s if math.isfinite(frame_time)
                                          else now), stalls + 1
+            stale_s += now - since
             log.warning("camera not delivering at t=%.2f s: newest frame %.2f s old (more than "
                         "%.2f s): no strike starts, holding in chudan", now, age, self.max_age_s)
         discrete_state.set_value(int(self._state), [stale, since, stalls, stale_s, now])

@@ -1,12 +1,27 @@
 """`shunjun run`: the robot on the real servos or the ICS emulator; one JSON line."""
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import sys
 
+from shunjun_drake.app.fight import FightOptions, fight
+from shunjun_drake.app.hil import EmulatorProcess, needs_emulator, with_port
+from shunjun_drake.app.match import CALIBRATION_FILES
 from shunjun_drake.app.run import MOTIONS, run
-from shunjun_drake.cli.options import BAUD, PORT, SCENARIO, Number
+from shunjun_drake.camera.config import NoCamera
+from shunjun_drake.cli.options import (
+    BAUD,
+    PORT,
+    POSES,
+    PROBABILITY,
+    SCENARIO,
+    SEED,
+    Number,
+    OutputFolder,
+    add_force,
+)
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.ics.protocol import BAUDRATES
@@ -14,26 +29,50 @@ from shunjun_drake.station.scenario import load_scenario, validate_scenario
 
 #: The longest `--hold` [s]: an hour of holding the guard is a soak test, longer is a typo.
 MAX_HOLD_S = 3600.0
+#: The longest bout (`--duration`) [s]: a day of fighting is a soak test, longer is a typo.
+MAX_BOUT_S = 86400.0
 
 
 def add_subparser(subparsers, name: str, help: str) -> None:
     p = subparsers.add_parser(name, help=help, description=(
         "Run the robot from a scenario: the real KONDO servos (the shipped `real`) or the "
-        "ICS emulator (`shunjun servo emulate`, then --port PTY). Soft-starts into chudan, "
-        "plays the motion in real time, ends with one JSON line. Exits 1 when the servos' fault "
-        "policy latched a safe stop (the run ends there) or a servo was not answering at the "
-        "end."))
+        "ICS emulator (`shunjun servo emulate`, then --port PTY; or --emulate, which starts "
+        "it in another process, as `--scenario hil` does by itself). With a camera in the "
+        "scenario and no --motion the robot fights closed loop in real time (camera -> "
+        "detector -> calibration -> rules -> planner -> servos) for --duration; with "
+        "--motion, or without a camera, it soft-starts into chudan and plays that one "
+        "motion. Ends with one JSON line. Exits 1 when the servos' fault policy latched a "
+        "safe stop (the run ends there) or a servo was not answering at the end."))
     p.add_argument("--scenario", type=SCENARIO, default="real",
                    help="scenario: a YAML path or a shipped name (default: real)")
     p.add_argument("--port", type=PORT, default=None,
                    help="serial device or pyserial URL (overrides YAML)")
     p.add_argument("--baud", type=BAUD, default=None,
                    help=", ".join(map(str, BAUDRATES)) + " (overrides YAML)")
-    p.add_argument("--motion", choices=MOTIONS, default="home",
-                   help="home: hold the guard; men, kote, do, tsuki: that strike as the "
-                        "planner plans it at the scenario's opponent placement")
+    p.add_argument("--motion", choices=MOTIONS, default=None,
+                   help="play one motion open loop: home holds the guard; men, kote, do, tsuki: "
+                        "that strike as the planner plans it at the scenario's opponent "
+                        "placement (default: the bout with a camera, home without)")
     p.add_argument("--hold", type=Number(float, 0.0, MAX_HOLD_S), default=1.0,
                    help=f"seconds to hold for `home` (at most {MAX_HOLD_S:g})")
+    p.add_argument("--duration", type=Number(float, 1.0, MAX_BOUT_S), default=60.0,
+                   help="seconds of the bout (default 60)")
+    p.add_argument("--self-calibrate", action="store_true",
+                   help="before the bout, calibrate camera and arm from the controller's "
+                        "model: the marker on the shinai tip through --poses poses, measured "
+                        "through the camera (otherwise the scenario's `calibration`)")
+    p.add_argument("--poses", type=POSES, default=30,
+                   help="calibration poses for --self-calibrate (default 30)")
+    p.add_argument("--out", default=None, type=OutputFolder(CALIBRATION_FILES),
+                   help="folder to keep the --self-calibrate samples and YAML "
+                        "(default: temporary)")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the strategy's choices")
+    p.add_argument("--emulate", action="store_true",
+                   help="start the ICS emulator (`shunjun servo emulate`) in another process "
+                        "and run on its pty (implied by a scenario with `port: emulator`)")
+    p.add_argument("--fault-rate", type=PROBABILITY, default=0.0,
+                   help="the started emulator's random fault probability per command")
+    add_force(p, "the files an earlier run left in --out")
     p.set_defaults(func=_cli)
 
 
@@ -49,12 +88,38 @@ def _cli(args: argparse.Namespace) -> int:
         scenario = dataclasses.replace(scenario,
                                        servos=dataclasses.replace(scenario.servos, **changes))
         validate_scenario(scenario, args.scenario)
-    figures = run(scenario, motion=args.motion, hold_s=args.hold)
+    emulate = args.emulate or needs_emulator(scenario)
+    if emulate and not isinstance(scenario.servos, IcsServos):
+        raise ConfigError(f"--emulate needs a scenario with `servos: !IcsServos`; "
+                          f"{args.scenario} uses {type(scenario.servos).__name__}")
+    if args.fault_rate and not emulate:
+        raise ConfigError("--fault-rate sets the emulator's faults: add --emulate")
+    bout = args.motion is None and not isinstance(scenario.camera, NoCamera)
+    if args.self_calibrate and not bout:
+        raise ConfigError("--self-calibrate calibrates for the bout: it needs a camera in the "
+                          "scenario and no --motion")
+    with contextlib.ExitStack() as stack:
+        if emulate:
+            emulator = stack.enter_context(EmulatorProcess(fault_rate=args.fault_rate,
+                                                           seed=args.seed))
+            scenario = with_port(scenario, emulator.port, args.scenario)
+        if bout:
+            figures = fight(scenario, FightOptions(
+                duration_s=args.duration, seed=args.seed,
+                calibrate_poses=args.poses if args.self_calibrate else 0, workdir=args.out,
+                overwrite=args.force), progress=print)
+            ok = not figures["safe_stop"] and figures["servo_mode"] == "running"
+            ended = (f"the bout ended {figures['servo_mode']} at {figures['bout_s']} s: "
+                     f"{figures['last_error'] or 'a servo never answered'}")
+        else:
+            figures = run(scenario, motion=args.motion or "home", hold_s=args.hold)
+            ok = figures["completed"] and figures["mode"] == "running"
+            ended = (f"the run ended {figures['mode']} at {figures['ended_at_s']} s: "
+                     f"{figures['last_error'] or 'a servo never answered'}")
     print(json.dumps(figures))
     # The servo interface's fault policy judges the whole run (a safe stop is
     # latched): success is a run that played to its end with every servo answering.
-    if figures["completed"] and figures["mode"] == "running":
+    if ok:
         return 0
-    print(f"shunjun run: the run ended {figures['mode']} at {figures['ended_at_s']} s: "
-          f"{figures['last_error'] or 'a servo never answered'}", file=sys.stderr)
+    print(f"shunjun run: {ended}", file=sys.stderr)
     return 1

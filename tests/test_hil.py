@@ -1,0 +1,203 @@
+"""Hardware in the loop: the real station over the ICS emulator in another process, a camera
+rendering the mirror, the geometry hit judge, and the faults (a killed emulator, a stalled
+camera).
+
+The bouts run in real time against `shunjun servo emulate` on a pty, every byte through
+pyserial and the IcsServoInterface; the controller uses the simulation's true calibration
+(tests/test_bout.py's), so a bout needs no calibration run first.
+"""
+
+import dataclasses
+import logging
+
+import numpy as np
+import pytest
+from pydrake.common.value import AbstractValue
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource, TrajectorySource, VectorLogSink
+
+from shunjun_drake.app.fight import FightOptions, fight, out_of_limit_commands, rule_violations
+from shunjun_drake.app.hil import EMULATOR_PORT, EmulatorProcess, needs_emulator, with_port
+from shunjun_drake.calibration.io import save_calibration
+from shunjun_drake.camera.config import MirrorCamera
+from shunjun_drake.camera.frames import Intrinsics, empty_frame
+from shunjun_drake.camera.status import FrameGate
+from shunjun_drake.cli import main
+from shunjun_drake.errors import ConfigError
+from shunjun_drake.hits import classify_strike
+from shunjun_drake.hits_geometry import GeometryJudge
+from shunjun_drake.ics.config import IcsServos
+from shunjun_drake.robot import CHUDAN_RAD, nominal, resolve_robot
+from shunjun_drake.rules import MatchRules
+from shunjun_drake.station import Scenario, load_scenario, make_station
+from tests.reference_strike import hand_planned_men
+from tests.test_bout import true_calibration
+
+
+# --------------------------------------------------------------------------- fast
+def test_hil_scenario_is_the_real_station_over_the_emulator_with_a_mirror_camera():
+    scenario = load_scenario("hil")
+    assert isinstance(scenario.servos, IcsServos) and scenario.servos.port == EMULATOR_PORT
+    assert isinstance(scenario.camera, MirrorCamera)
+    assert needs_emulator(scenario) and not needs_emulator(load_scenario("real"))
+    moved = with_port(scenario, "/dev/pts/99")
+    assert moved.servos.port == "/dev/pts/99" and scenario.servos.port == EMULATOR_PORT
+    with pytest.raises(ConfigError, match="!IcsServos"):
+        with_port(load_scenario("sim"), "/dev/pts/99")
+
+
+def test_a_mirror_camera_needs_the_real_station():
+    with pytest.raises(ConfigError, match="camera.*MirrorCamera renders the real station"):
+        load_scenario("sim", overrides="camera: !MirrorCamera {}")
+    with pytest.raises(ConfigError, match="stop_after_s"):
+        load_scenario("hil", overrides="camera: !MirrorCamera {stop_after_s: -1}")
+
+
+@pytest.mark.parametrize("aim, expected", [("valid", "valid_hit"), ("wrong_part", "wrong_part"),
+                                           ("miss", "miss")])
+def test_geometry_judge_agrees_with_the_simulated_hit_monitor(aim, expected):
+    """The same strike on the simulated station: its contact results and the signed
+    distances over its logged motion give the same verdict, part and time."""
+    scenario = Scenario()
+    traj, _, t_strike = hand_planned_men(scenario, resolve_robot(scenario.true_robot), aim=aim)
+    station = make_station(scenario)
+    builder = DiagramBuilder()
+    builder.AddSystem(station)
+    source = builder.AddSystem(TrajectorySource(traj))
+    builder.Connect(source.get_output_port(), station.GetInputPort("position"))
+    sink = builder.AddSystem(VectorLogSink(10, publish_period=0.01))
+    builder.Connect(station.GetOutputPort("plant_state"), sink.get_input_port())
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(traj.end_time() + 0.3)
+    monitor = list(station.GetOutputPort("contacts").Eval(
+        station.GetMyContextFromRoot(simulator.get_context())))
+    log = sink.FindLog(simulator.get_context())
+    judge = GeometryJudge.for_station(station)
+    geometric = judge.contacts(log.sample_times(), log.data().T)
+    assert classify_strike(geometric, "men").result == classify_strike(monitor, "men").result \
+        == expected
+    assert [(c.arm_part, c.other_part) for c in geometric] == \
+        [(c.arm_part, c.other_part) for c in monitor]
+    for g, m in zip(geometric, monitor):
+        assert abs(g.time_s - m.time_s) <= 0.011            # one log period
+        assert abs(g.tip_distance_m - m.tip_distance_m) < 0.005
+        assert g.distance_m <= 0.0
+    if expected == "valid_hit":
+        assert abs(geometric[0].time_s - t_strike) < 0.1
+    # The arm in chudan touches nothing; the judge's verdict per strike window.
+    assert judge.touching(np.asarray(CHUDAN_RAD) + station.plant_robot.offsets) == []
+    assert judge.judge(log.sample_times(), log.data().T, [("men", 0.0, 99.0)])[0].result \
+        == expected
+
+
+def test_frame_gate_passes_targets_from_fresh_frames_only(caplog):
+    one = Intrinsics(1, 1, 1.0, 1.0, 0.0, 0.0)
+    builder = DiagramBuilder()
+    frame = builder.AddSystem(ConstantValueSource(AbstractValue.Make(empty_frame(one, one, 0.2))))
+    targets = builder.AddSystem(ConstantValueSource(AbstractValue.Make(["men", "do"])))
+    gate = builder.AddSystem(FrameGate(max_age_s=0.5))
+    builder.Connect(frame.get_output_port(), gate.GetInputPort("camera_frame"))
+    builder.Connect(targets.get_output_port(), gate.GetInputPort("targets"))
+    simulator = Simulator(builder.Build())
+    context = gate.GetMyContextFromRoot(simulator.get_mutable_context())
+    simulator.AdvanceTo(0.6)
+    assert gate.GetOutputPort("targets").Eval(context) == ["men", "do"]
+    status = gate.GetOutputPort("camera_status").Eval(context)
+    assert status.fresh and status.stalls == 0 and abs(status.age_s - 0.4) < 1e-9
+    with caplog.at_level(logging.WARNING):
+        simulator.AdvanceTo(1.5)
+    assert gate.GetOutputPort("targets").Eval(context) == []
+    status = gate.GetOutputPort("camera_status").Eval(context)
+    assert not status.fresh and status.stalls == 1
+    assert status.stale_since_s == pytest.approx(0.7)     # frame time + max age
+    assert status.stale_s == pytest.approx(1.5 - 0.7, abs=0.06)  # to the last check
+    assert "holding in chudan" in status.message
+    assert any("camera not delivering" in r.message for r in caplog.records)
+
+
+def test_rule_and_limit_checks_of_a_bout():
+    rules = MatchRules()
+    S = type("S", (), {})
+
+    def strike(technique, t):
+        s = S()
+        s.technique, s.start_s = technique, t
+        return s
+    ok = [strike("men", 0.0), strike("kote", 1.0), strike("do", 2.0), strike("men", 5.5)]
+    assert rule_violations(ok, rules) == 0
+    # the same technique within 3 s, and a fourth attack within the combination's rest
+    assert rule_violations([strike("men", 0.0), strike("men", 2.0)], rules) == 1
+    assert rule_violations(ok[:3] + [strike("men", 4.0)], rules) == 1
+    robot = nominal()
+    q = np.tile(np.asarray(CHUDAN_RAD)[:, None], (1, 4))
+    q[0, 2] = robot.upper[0] + 0.01
+    assert out_of_limit_commands((np.arange(4), q), robot) == 1
+
+
+def test_a_bout_on_the_real_station_needs_a_camera_and_a_calibration():
+    hil = load_scenario("hil")
+    with pytest.raises(ConfigError, match="--motion"):
+        fight(dataclasses.replace(load_scenario("real")), FightOptions())
+    with pytest.raises(ConfigError, match="calibration"):
+        fight(with_port(hil, "/dev/pts/99"), FightOptions())
+
+
+def test_run_refuses_self_calibrate_and_fault_rate_without_their_parts(capsys):
+    assert main(["run", "--scenario", "real", "--self-calibrate"]) == 1
+    assert "--self-calibrate" in capsys.readouterr().err
+    assert main(["run", "--scenario", "real", "--port", "/dev/null", "--fault-rate", "0.1"]) \
+        == 1
+    assert "--emulate" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- bouts
+@pytest.fixture
+def hil_calibrated(tmp_path):
+    """The hil scenario with the simulation's true calibration (no collection needed)."""
+    scenario = load_scenario("hil")
+    path = save_calibration(true_calibration(scenario.robot), tmp_path / "truth.yaml")
+    return dataclasses.replace(scenario, calibration=str(path))
+
+
+@pytest.mark.slow
+def test_hil_bout_hits_and_holds_when_the_camera_stalls(hil_calibrated):
+    """A short bout over the emulator in another process: the strikes the camera chose hit
+    (judged from the mirror's geometry); the camera stops at 6 s: no strike starts from
+    then on, the arm holds in chudan, and the figures say so."""
+    stop = 6.0
+    scenario = dataclasses.replace(hil_calibrated,
+                                   camera=MirrorCamera(rate_hz=10.0, color_width=320,
+                                                       color_height=240, stop_after_s=stop))
+    with EmulatorProcess() as emu:
+        figures = fight(with_port(scenario, emu.port), FightOptions(duration_s=9.0))
+    details = figures["strike_details"]
+    assert len(details) >= 3 and figures["valid_hits"] == len(details), details
+    assert figures["rule_violations"] == 0 and figures["bus_failures"] == 0
+    assert figures["out_of_limit_commands"] == 0 and not figures["safe_stop"]
+    assert max(d["start_s"] for d in details) < stop + 0.5   # the frame gate's max age
+    assert figures["camera_stalls"] == 1 and not figures["camera_fresh"]
+    assert figures["camera_stale_s"] > 2.0 and "holding in chudan" in figures["camera_status"]
+    assert figures["frame_to_command_sim_median_ms"] < 120
+    assert "ICS emulator" in emu.summary
+
+
+def test_emulator_killed_mid_strike_is_a_safe_stop_reported(hil_calibrated):
+    """SIGKILL to the emulator while a strike runs: the servo interface latches its safe
+    stop, the bout ends there, the strike is marked interrupted and the JSON says why."""
+    killed = {}
+    with EmulatorProcess() as emu:
+        def during(t, busy):
+            if busy and not killed:
+                killed.setdefault("t", t + 0.2)
+            if killed and t >= killed["t"] and emu.running:
+                emu.kill()
+        figures = fight(with_port(hil_calibrated, emu.port),
+                        FightOptions(duration_s=8.0, settle_s=0.3), during=during)
+    assert figures["safe_stop"] and figures["servo_mode"] == "safe_stop_hold"
+    assert killed["t"] <= figures["safe_stop_time_s"] < killed["t"] + 0.5
+    assert figures["bout_s"] < 8.0                 # it ended at the stop
+    assert "port failed" in figures["last_error"]
+    assert figures["interrupted_strikes"] == 1
+    assert figures["strike_details"][-1]["interrupted"]
+    assert figures["out_of_limit_commands"] == 0
