@@ -15,7 +15,10 @@ servos: !IcsServos
   port: emulator
   baudrate: 1250000
   ids: [0, 1, 2, 3, 4]
-  timeout_s: 0.02
+  # Reply margin [s]: the real adapter's 20 ms, doubled -- the emulator is a process on a
+  # possibly busy CPU, and its replies wait for the scheduler (its `late` fault, 50 ms,
+  # still times out).
+  timeout_s: 0.04
   period_s: 0.01
   retries: 1
   eeprom_timeout_s: 1.0

@@ -8,6 +8,7 @@ pyserial and the IcsServoInterface; the controller uses the simulation's true ca
 """
 
 import dataclasses
+import json
 import logging
 
 import numpy as np
@@ -97,12 +98,20 @@ def test_frame_gate_passes_targets_from_fresh_frames_only(caplog):
     frame = builder.AddSystem(ConstantValueSource(AbstractValue.Make(empty_frame(one, one, 0.2))))
     targets = builder.AddSystem(ConstantValueSource(AbstractValue.Make(["men", "do"])))
     gate = builder.AddSystem(FrameGate(max_age_s=0.5))
-    builder.Connect(frame.get_output_port(), gate.GetInputPort("camera_frame"))
-    builder.Connect(targets.get_output_port(), gate.GetInputPort("targets"))
+    # One that acts only on a frame at most 0.3 s old (a bout's decide_within_s).
+    prompt = builder.AddSystem(FrameGate(max_age_s=0.5, decide_within_s=0.3))
+    for g in (gate, prompt):
+        builder.Connect(frame.get_output_port(), g.GetInputPort("camera_frame"))
+        builder.Connect(targets.get_output_port(), g.GetInputPort("targets"))
     simulator = Simulator(builder.Build())
     context = gate.GetMyContextFromRoot(simulator.get_mutable_context())
+    prompt_context = prompt.GetMyContextFromRoot(simulator.get_mutable_context())
+    simulator.AdvanceTo(0.45)
+    assert prompt.GetOutputPort("targets").Eval(prompt_context) == ["men", "do"]
     simulator.AdvanceTo(0.6)
     assert gate.GetOutputPort("targets").Eval(context) == ["men", "do"]
+    assert prompt.GetOutputPort("targets").Eval(prompt_context) == []
+    assert prompt.GetOutputPort("camera_status").Eval(prompt_context).fresh
     status = gate.GetOutputPort("camera_status").Eval(context)
     assert status.fresh and status.stalls == 0 and abs(status.age_s - 0.4) < 1e-9
     with caplog.at_level(logging.WARNING):
@@ -114,6 +123,8 @@ def test_frame_gate_passes_targets_from_fresh_frames_only(caplog):
     assert status.stale_s == pytest.approx(1.5 - 0.7, abs=0.06)  # to the last check
     assert "holding in chudan" in status.message
     assert any("camera not delivering" in r.message for r in caplog.records)
+    with pytest.raises(ValueError, match="decide_within_s"):
+        FrameGate(max_age_s=0.5, decide_within_s=0.6)
 
 
 def test_rule_and_limit_checks_of_a_bout():
@@ -201,3 +212,14 @@ def test_emulator_killed_mid_strike_is_a_safe_stop_reported(hil_calibrated):
     assert figures["interrupted_strikes"] == 1
     assert figures["strike_details"][-1]["interrupted"]
     assert figures["out_of_limit_commands"] == 0
+
+
+@pytest.mark.slow
+def test_run_starts_the_emulator_for_the_hil_scenario(capsys):
+    """`port: emulator`: `shunjun run --scenario hil` starts `shunjun servo emulate` in
+    another process and runs on its pty; --motion plays one motion open loop."""
+    code = main(["run", "--scenario", "hil", "--motion", "home", "--hold", "0.3"])
+    figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert code == 0 and figures["backend"] == "ics" and figures["completed"]
+    assert figures["mode"] == "running" and sum(figures["failures"]) == 0
+    assert figures["transactions"][0] > 100        # 100 Hz over the soft start and the hold

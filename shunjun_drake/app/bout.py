@@ -75,6 +75,8 @@ class BoutOptions:
     each_technique: int = 1
     # A camera frame older than this is stale: no strike starts from it (camera/status.py) [s].
     max_frame_age_s: float = 0.5
+    # Strikes are chosen only on a frame at most this old (None: max_frame_age_s) [s].
+    decide_within_s: float | None = None
 
 
 @dataclass
@@ -178,7 +180,8 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
     detector = TargetDetector.AddToBuilder(builder, station, robot=robot, X_AC=X_AC)
     to_arm = CameraToArm.AddToBuilder(builder, calibration,
                                       targets_C_port=detector.GetOutputPort("targets_C"))
-    gate = builder.AddNamedSystem("frame_gate", FrameGate(max_age_s=options.max_frame_age_s))
+    gate = builder.AddNamedSystem("frame_gate", FrameGate(max_age_s=options.max_frame_age_s,
+                                                         decide_within_s=options.decide_within_s))
     selector = builder.AddNamedSystem("strike_selector", StrikeSelector(
         rules, seed=options.seed, period_s=options.selector_period_s, rest_s=options.rest_s,
         start_s=options.start_s, offset_s=options.selector_offset_s))

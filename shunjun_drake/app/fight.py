@@ -50,8 +50,10 @@ class FightOptions:
     # Camera frames during the bout [Hz], and how often the selector looks [s].
     camera_rate_hz: float = 10.0
     selector_period_s: float = 0.02
-    # ... first at this offset: off the camera's ticks, so it decides on a frame 10 ms old.
+    # ... first at this offset: off the camera's ticks, so it decides on a frame 10 ms old,
+    # and only on a frame at most decide_within_s old (the next frame, if need be).
     selector_offset_s: float = 0.01
+    decide_within_s: float = 0.035
     # Back in chudan this long before the next strike [s].
     rest_s: float = 0.3
     # No strike before the servos' soft start ends and this much more [s].
@@ -153,7 +155,8 @@ def fight(scenario: Scenario, options: FightOptions | None = None, *, rules=None
                                selector_offset_s=options.selector_offset_s,
                                rest_s=options.rest_s, start_s=ramp + options.settle_s,
                                seed=options.seed, each_technique=0,
-                               max_frame_age_s=options.max_frame_age_s)
+                               max_frame_age_s=options.max_frame_age_s,
+                               decide_within_s=options.decide_within_s)
     bout = make_bout(scenario, calibration, robot, model, rules=rules, options=bout_options,
                      planner_options=planner_options)
     say(f"fighting for {options.duration_s:g} s: camera -> detector -> calibration -> rules "
@@ -212,6 +215,8 @@ def bout_figures(result, rules: MatchRules, robot) -> dict:
         "bus_transactions": sum(h.transactions for h in health),
         "bus_retries": sum(h.retries for h in health),
         "bus_failures": sum(h.failures for h in health),
+        "bus_timeouts": sum(h.timeouts for h in health),
+        "bus_bad_replies": sum(h.bad_replies for h in health),
         "servo_update_ms": round(servo.update_duration_s * 1e3, 2)
         if servo is not None and math.isfinite(servo.update_duration_s) else None,
         "rejected_commands": servo.rejected_commands if servo is not None else 0,

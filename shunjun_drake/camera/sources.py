@@ -6,6 +6,9 @@ Backends (``scenario.camera``, camera/config.py):
   camera's optical frame C (one for depth and the colour registered to it at
   the depth intrinsics, one for the 640x480 colour camera) and applies a ToF
   noise model (camera/tof.py).
+* ``!MirrorCamera {...}`` is the same on the real station (hardware in the
+  loop): the scene it renders is the mirror plant the servos' replies move;
+  ``stop_after_s`` stops its frames (a camera fault, for tests).
 * ``!ReplayCamera {folder: ...}`` plays back frames recorded with
   ``FrameRecorder`` / ``RecordingWriter`` (camera/recording.py has the folder
   format), from any backend, including a real camera whose driver writes the

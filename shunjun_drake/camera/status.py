@@ -6,7 +6,12 @@ The contract, for every camera backend: a camera that stops delivering
 ``max_age_s`` is stale: the gate passes no targets from it, so the strike
 selector starts no strike and the arm holds in chudan (a strike already
 running finishes: its plan needs no frames), and it says so in the log and on
-its ``camera_status`` port. Fresh frames again open the gate again.
+its ``camera_status`` port. Fresh frames open the gate again.
+
+``decide_within_s`` (at most ``max_age_s``) narrows what the selector may
+act on: targets pass only from a frame at most that old, so a selector
+looking more often than the camera delivers decides just after a frame
+arrives, on the newest view, and never on one a frame period old.
 """
 
 from __future__ import annotations
@@ -58,17 +63,21 @@ class FrameGate(LeafSystem):
 
     ``camera_frame``: the camera's CameraFrame (its ``time_s`` in diagram
     time). ``targets``: a list (e.g. CameraToArm's ArmTargets), passed
-    unchanged when the newest frame is at most ``max_age_s`` old, else an
-    empty list. ``camera_status``: a :class:`CameraStatus`. Every
+    unchanged when the newest frame is at most ``decide_within_s`` (default
+    ``max_age_s``) old, else an empty list. ``camera_status``: a :class:`CameraStatus`. Every
     ``period_s`` the gate checks the age and logs when the camera stops and
     starts delivering (the stall count and time are kept in its state).
     """
 
-    def __init__(self, *, max_age_s: float = 0.5, period_s: float = 0.05):
+    def __init__(self, *, max_age_s: float = 0.5, decide_within_s: float | None = None,
+                 period_s: float = 0.05):
         super().__init__()
-        if not max_age_s > 0:
-            raise ValueError(f"max_age_s = {max_age_s}: expected a positive age [s]")
+        decide_within_s = max_age_s if decide_within_s is None else decide_within_s
+        if not 0 < decide_within_s <= max_age_s:
+            raise ValueError(f"max_age_s = {max_age_s}, decide_within_s = {decide_within_s}: "
+                             f"expected 0 < decide_within_s <= max_age_s [s]")
         self.max_age_s = float(max_age_s)
+        self.decide_within_s = float(decide_within_s)
         one_pixel = Intrinsics(1, 1, 1.0, 1.0, 0.0, 0.0)
         self._frame = self.DeclareAbstractInputPort(
             "camera_frame", AbstractValue.Make(empty_frame(one_pixel, one_pixel, math.nan)))
@@ -111,7 +120,8 @@ class FrameGate(LeafSystem):
 
     def _calc_targets(self, context, output):
         _, age = self._age(context)
-        output.set_value(list(self._targets.Eval(context)) if self._fresh(age) else [])
+        output.set_value(list(self._targets.Eval(context)) if age <= self.decide_within_s
+                         else [])
 
     def _calc_status(self, context, output):
         stale, since, stalls, stale_s, _ = context.get_discrete_state(self._state).value()
