@@ -250,9 +250,13 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
     t, step, busy = 0.0, options.selector_period_s / 2, False
     try:
         simulator.Initialize()
-        wall = time.perf_counter()
         if hardware:
+            # The detector's first call loads its compiled kernels (a second or two): on
+            # the first frame, while the servos soft-start, not on the first strike.
+            bout.detector.GetOutputPort("targets_C").Eval(
+                bout.detector.GetMyContextFromRoot(context))
             lag.check(simulator)
+        wall = time.perf_counter()
         while t < options.duration_s and not (watch and watch.stopped):
             t = min(t + step, options.duration_s)
             simulator.AdvanceTo(t)
