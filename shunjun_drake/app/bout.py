@@ -36,7 +36,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import VectorLogSink
 
-from shunjun_drake.app.bout_watch import BoutWatch
+from shunjun_drake.app.bout_watch import BoutWatch, RealTimeLag
 from shunjun_drake.calibration import CameraToArm
 from shunjun_drake.camera.config import NoCamera
 from shunjun_drake.camera.status import FrameGate
@@ -124,33 +124,6 @@ class Bout:
     # The real station's measured plant positions and commanded angles (VectorLogSinks).
     plant_log: object = None
     command_log: object = None
-
-
-class RealTimeLag:
-    """How the bout keeps real time on hardware when the loop cannot.
-
-    Drake paces a simulator against the wall clock since its last
-    ResetStatistics, and when behind runs flat out until it has caught up: after a
-    long plan or a busy CPU that would send the servos a burst of commands, the
-    strike faster than planned. Up to `catch_up_s` of lag is made up; beyond, the
-    pacing restarts from now and the lag is dropped (the bout runs late, never
-    fast); `dropped_s` sums it.
-    """
-
-    def __init__(self, catch_up_s: float = 0.05):
-        self.catch_up_s = catch_up_s
-        self.dropped_s = 0.0
-        self._t0 = self._wall0 = None
-
-    def check(self, simulator) -> None:
-        t, wall = simulator.get_context().get_time(), time.perf_counter()
-        if self._t0 is not None:
-            behind = (wall - self._wall0) - (t - self._t0)
-            if behind <= self.catch_up_s:
-                return
-            self.dropped_s += behind
-        simulator.ResetStatistics()
-        self._t0, self._wall0 = t, wall
 
 
 def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRules | None = None,

@@ -1,4 +1,4 @@
-"""BoutWatch: the Simulator monitor of a bout on the real station.
+"""A bout on the real station: its Simulator monitor (BoutWatch) and its real-time pacing.
 
 It ends the bout when the servo interface latches a safe stop (the emulator
 killed, the adapter unplugged: the servos hold or go limp, and the bout is
@@ -100,3 +100,30 @@ class BoutWatch:
             self.safe_stop = status
             return EventStatus.ReachedTermination(None, status.last_error)
         return EventStatus.DidNothing()
+
+
+class RealTimeLag:
+    """How the bout keeps real time on hardware when the loop cannot.
+
+    Drake paces a simulator against the wall clock since its last
+    ResetStatistics, and when behind runs flat out until it has caught up: after a
+    long plan or a busy CPU that would send the servos a burst of commands, the
+    strike faster than planned. Up to `catch_up_s` of lag is made up; beyond, the
+    pacing restarts from now and the lag is dropped (the bout runs late, never
+    fast); `dropped_s` sums it.
+    """
+
+    def __init__(self, catch_up_s: float = 0.05):
+        self.catch_up_s = catch_up_s
+        self.dropped_s = 0.0
+        self._t0 = self._wall0 = None
+
+    def check(self, simulator) -> None:
+        t, wall = simulator.get_context().get_time(), time.perf_counter()
+        if self._t0 is not None:
+            behind = (wall - self._wall0) - (t - self._t0)
+            if behind <= self.catch_up_s:
+                return
+            self.dropped_s += behind
+        simulator.ResetStatistics()
+        self._t0, self._wall0 = t, wall
