@@ -120,6 +120,7 @@ def main(argv=None) -> int:
         "fault_rejected_commands": faulty.get("rejected_commands"),
         "fault_bus_retries": faulty.get("bus_retries"),
         "fault_bus_failures": faulty.get("bus_failures"),
+        "fault_reading_glitches": faulty.get("reading_glitches"),
         "fault_safe_stop": faulty.get("safe_stop"),
         "fault_real_time_factor": faulty.get("real_time_factor"),
         "wall_s": round(time.perf_counter() - t0, 1),

@@ -11,6 +11,12 @@ pair at or below ``touch_m`` starts a contact episode as the HitMonitor's do
 (a pair that touches again within ``rejoin_s`` continues its episode). The
 contacts are :class:`~shunjun_drake.hits.Contact` records, judged per strike by
 the same `classify_strike` as in simulation.
+
+Readings, not motion: a sample that jumps more than ``glitch_rad`` away from
+both of its neighbours, which agree with each other, is a reading glitch (a
+reply the bus took for the servo's; the servo did not go there and back in one
+period) and is left out (:attr:`GeometryJudge.glitches` counts them); a jump
+that stays is motion, however fast it looks when the loop lagged.
 """
 
 from __future__ import annotations
@@ -42,11 +48,12 @@ class GeometryJudge:
         camera_pose: where our camera is mounted (its body is an obstacle).
         touch_m: a pair at or below this signed distance touches [m].
         rejoin_s: a pair that touches again within this is the same episode [s].
+        glitch_rad: a sample this far from both neighbours (which agree) is a glitch [rad].
     """
 
     def __init__(self, robot: RobotParams, *, opponent: OpponentPlacement,
                  camera_pose: CameraPose | None = None, touch_m: float = 0.0,
-                 rejoin_s: float = 0.05):
+                 rejoin_s: float = 0.05, glitch_rad: float = 0.05):
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)
         self._models = add_scene(plant, robot=robot, camera_pose=camera_pose, opponent=opponent)
@@ -60,6 +67,9 @@ class GeometryJudge:
         self._shinai = plant.get_body(BodyIndex(self._parts.shinai_body_index))
         self.touch_m = float(touch_m)
         self.rejoin_s = float(rejoin_s)
+        self.glitch_rad = float(glitch_rad)
+        #: Samples the last `contacts` call left out as reading glitches.
+        self.glitches = 0
 
     @staticmethod
     def for_station(station) -> "GeometryJudge":
@@ -84,11 +94,24 @@ class GeometryJudge:
             out.append((a, b, float(pair.distance), query.GetPoseInWorld(a) @ p_ACa))
         return out
 
+    def glitch_mask(self, q_plant) -> np.ndarray:
+        """(N,) True where a sample of `q_plant` (N, >= 5) is a reading glitch."""
+        q = np.asarray(q_plant, float)[:, :NUM_JOINTS]
+        glitch = np.zeros(len(q), dtype=bool)
+        if len(q) >= 3:
+            out = np.abs(q[1:-1] - q[:-2]).max(axis=1) > self.glitch_rad
+            back = np.abs(q[1:-1] - q[2:]).max(axis=1) > self.glitch_rad
+            still = np.abs(q[2:] - q[:-2]).max(axis=1) <= self.glitch_rad
+            glitch[1:-1] = out & back & still
+        return glitch
+
     def contacts(self, times_s, q_plant) -> list[Contact]:
         """The contact episodes over a motion: `q_plant` (N, >= 5) at `times_s` (N,)."""
         last: dict = {}
         out = []
-        for t, q in zip(np.asarray(times_s, float), np.asarray(q_plant, float)):
+        glitch = self.glitch_mask(q_plant)
+        self.glitches = int(glitch.sum())
+        for t, q in zip(np.asarray(times_s, float)[~glitch], np.asarray(q_plant, float)[~glitch]):
             found = self.touching(q)
             if not found:
                 continue

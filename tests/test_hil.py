@@ -92,6 +92,23 @@ def test_geometry_judge_agrees_with_the_simulated_hit_monitor(aim, expected):
         == expected
 
 
+def test_geometry_judge_leaves_out_a_glitched_reading_not_motion():
+    """One sample into the men and back is a reading glitch; the same jump that stays is
+    a hit, however fast it came."""
+    scenario = load_scenario("hil")
+    robot = resolve_robot(scenario.true_robot)
+    judge = GeometryJudge(robot, opponent=scenario.opponent, camera_pose=scenario.camera_pose)
+    home = np.asarray(CHUDAN_RAD) + robot.offsets
+    into_men = home + [0.0, 0.0, -0.1, 0.0, 0.0]       # the shinai's valid part in the men
+    t = np.arange(5) * 0.01
+    assert judge.contacts(t, [home, home, into_men, home, home]) == []
+    assert judge.glitches == 1
+    stays = judge.contacts(t, [home, home, into_men, into_men, into_men])
+    assert judge.glitches == 0
+    assert [(c.arm_part, c.other_part, c.time_s) for c in stays] == \
+        [("shinai_valid", "men", 0.02)]
+
+
 def test_frame_gate_passes_targets_from_fresh_frames_only(caplog):
     one = Intrinsics(1, 1, 1.0, 1.0, 0.0, 0.0)
     builder = DiagramBuilder()

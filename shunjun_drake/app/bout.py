@@ -106,6 +106,8 @@ class BoutResult:
     commanded: tuple | None = None
     # Real time the loop fell behind by and did not make up (RealTimeLag) [s].
     lag_dropped_s: float = 0.0
+    # Servo readings the geometry judge left out as glitches (hits_geometry.py).
+    reading_glitches: int = 0
 
     @property
     def valid_hits(self) -> int:
@@ -268,6 +270,9 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
         judge = GeometryJudge.for_station(bout.station)
         plant_log = bout.plant_log.FindLog(context)
         contacts = judge.contacts(plant_log.sample_times(), plant_log.data().T)
+        if judge.glitches:
+            log.warning("the judge left out %d glitched reading(s) of the servos (a sample "
+                        "away from both neighbours)", judge.glitches)
     else:
         contacts = list(bout.station.GetOutputPort("contacts").Eval(station_context))
     stop_s = watch.safe_stop.safe_stop_time_s if watch and watch.stopped else math.inf
@@ -286,6 +291,7 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
     if hardware:
         result.timings = watch.timings()
         result.lag_dropped_s = lag.dropped_s
+        result.reading_glitches = judge.glitches
         commands = bout.command_log.FindLog(context)
         result.commanded = (commands.sample_times(), commands.data())
     return result

@@ -204,6 +204,7 @@ def bout_figures(result, rules: MatchRules, robot) -> dict:
         "wall_s": round(result.wall_s, 2),
         "real_time_factor": round(result.sim_s / result.wall_s, 3) if result.wall_s else None,
         "lag_dropped_s": round(result.lag_dropped_s, 2),
+        "reading_glitches": result.reading_glitches,
         "frame_to_command_median_ms": _median(f2c),
         "frame_to_command_max_ms": _max(f2c),
         "frame_to_command_sim_median_ms": _median(f2c_sim),
