@@ -200,7 +200,7 @@ def test_hil_bout_hits_and_holds_when_the_camera_stalls(hil_calibrated):
     with EmulatorProcess() as emu:
         figures = fight(with_port(scenario, emu.port), FightOptions(duration_s=9.0))
     details = figures["strike_details"]
-    assert len(details) >= 3 and figures["valid_hits"] == len(details), details
+    assert len(details) >= 3 and figures["valid_hits"] == len(details), figures
     assert figures["rule_violations"] == 0 and figures["bus_failures"] == 0
     assert figures["out_of_limit_commands"] == 0 and not figures["safe_stop"]
     assert max(d["start_s"] for d in details) < stop + 0.5   # the frame gate's max age

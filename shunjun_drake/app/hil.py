@@ -97,7 +97,7 @@ class EmulatorProcess:
         if self.running:
             self._proc.send_signal(signal.SIGINT)
         try:
-            _, err = self._proc.communicate(timeout=5)
+            _, err = self._proc.communicate(timeout=15)
         except subprocess.TimeoutExpired:
             self._proc.kill()
             _, err = self._proc.communicate()
