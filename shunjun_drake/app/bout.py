@@ -11,12 +11,17 @@ for the selector's rest, the selector picks a technique the ROBO-剣 rules allow
 among the targets seen *now* (through the calibration), and the planner plans
 it there (constrained IK, wind-up, toppra, checks) in the model of the
 opponent's body that the look fitted. Nothing is planned ahead: what the
-camera sees decides each strike. `play_bout` runs it in simulation and judges
-every strike with the station's hit monitor.
+camera sees decides each strike, and only a fresh frame (camera/status.py's
+FrameGate between CameraToArm and the selector): a camera that stops
+delivering holds the arm in chudan.
 
-`make_bout` takes any scenario with a camera, so the same wiring can be built on
-`IcsServos` with replayed frames; `play_bout` judges hits with the simulated
-station's hit monitor and is simulation only. Only simulation is tested here.
+`make_bout` takes any scenario with a camera, the simulated or the real
+station. `play_bout` runs it: in simulation as fast as it goes, judging every
+strike with the station's hit monitor; on the real station (hardware in the
+loop too) in real time, ending at a safe stop of the servos, timing each
+strike from its camera frame to its first servo command (bout_watch.py), and
+judging every strike from the mirror plant's geometry over the measured
+motion (hits_geometry.py).
 """
 
 from __future__ import annotations
@@ -30,11 +35,15 @@ from dataclasses import dataclass, field
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import VectorLogSink
 
+from shunjun_drake.app.bout_watch import BoutWatch, RealTimeLag
 from shunjun_drake.calibration import CameraToArm
 from shunjun_drake.camera.config import NoCamera
+from shunjun_drake.camera.status import FrameGate
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.hits import StrikeOutcome, classify_strike, contacts_between
+from shunjun_drake.hits_geometry import GeometryJudge
 from shunjun_drake.perception import TargetDetector
 from shunjun_drake.planning.system import StrikePlanner
 from shunjun_drake.rules import MatchRules
@@ -55,6 +64,9 @@ class BoutOptions:
     # after rest_s in chudan, so the frame it uses shows the arm back in chudan).
     camera_rate_hz: float = 5.0
     selector_period_s: float = 0.1
+    # The selector's first look [s]: off the camera's ticks (multiples of its period), it
+    # sees each frame as soon as it is made, not one period later.
+    selector_offset_s: float = 0.0
     # Back in chudan this long before the next choice (the servos settle, a fresh frame).
     rest_s: float = 0.3
     # No strike before this (the first frame) [s].
@@ -67,6 +79,10 @@ class BoutOptions:
     # obstacles_C -> CameraToArm -> planner obstacles_A; how they meet the fitted
     # opponent model: PlannerOptions.seen_obstacles); False: the model alone.
     seen_obstacles: bool = True
+    # A camera frame older than this is stale: no strike starts from it (camera/status.py) [s].
+    max_frame_age_s: float = 0.5
+    # Strikes are chosen only on a frame at most this old (None: max_frame_age_s) [s].
+    decide_within_s: float | None = None
 
 
 @dataclass
@@ -79,6 +95,7 @@ class BoutStrike:
     outcome: StrikeOutcome | None = None
     plan_ms: float = math.nan
     contact_time_s: float = math.nan  # planned contact, bout time [s]
+    interrupted: bool = False         # under way when the servos latched a safe stop
 
 
 @dataclass
@@ -86,6 +103,17 @@ class BoutResult:
     strikes: list = field(default_factory=list)
     sim_s: float = 0.0
     wall_s: float = 0.0
+    # The servos' and the camera's last status (ServoStatus, camera.status.FrameGateStatus).
+    servo_status: object = None
+    camera_status: object = None
+    # On the real station: per strike, the frame it was chosen on and its first servo
+    # command (bout_watch.StrikeTiming); the commanded angles' log (times, (5, N)).
+    timings: list = field(default_factory=list)
+    commanded: tuple | None = None
+    # Real time the loop fell behind by and did not make up (RealTimeLag) [s].
+    lag_dropped_s: float = 0.0
+    # Servo readings the geometry judge left out as glitches (hits_geometry.py).
+    reading_glitches: int = 0
 
     @property
     def valid_hits(self) -> int:
@@ -100,6 +128,10 @@ class Bout:
     selector: StrikeSelector
     planner: object
     detector: object
+    gate: object = None
+    # The real station's measured plant positions and commanded angles (VectorLogSinks).
+    plant_log: object = None
+    command_log: object = None
 
 
 def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRules | None = None,
@@ -130,29 +162,53 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
     to_arm = CameraToArm.AddToBuilder(
         builder, calibration, targets_C_port=detector.GetOutputPort("targets_C"),
         obstacles_C_port=detector.GetOutputPort("obstacles_C") if options.seen_obstacles else None)
+    gate = builder.AddNamedSystem("frame_gate", FrameGate(max_age_s=options.max_frame_age_s,
+                                                         decide_within_s=options.decide_within_s))
     selector = builder.AddNamedSystem("strike_selector", StrikeSelector(
         rules, seed=options.seed, period_s=options.selector_period_s, rest_s=options.rest_s,
-        start_s=options.start_s))
+        start_s=options.start_s, offset_s=options.selector_offset_s))
     planner = builder.AddNamedSystem("strike_planner", StrikePlanner(model,
                                                                      options=planner_options))
-    builder.Connect(to_arm.GetOutputPort("targets_A"), selector.GetInputPort("targets_A"))
+    builder.Connect(station.GetOutputPort("camera_frame"), gate.GetInputPort("camera_frame"))
+    builder.Connect(to_arm.GetOutputPort("targets_A"), gate.GetInputPort("targets"))
+    builder.Connect(gate.GetOutputPort("targets"), selector.GetInputPort("targets_A"))
     builder.Connect(planner.GetOutputPort("busy"), selector.GetInputPort("busy"))
     builder.Connect(selector.GetOutputPort("request"), planner.GetInputPort("request"))
     if options.seen_obstacles:
         builder.Connect(to_arm.GetOutputPort("obstacles_A"), planner.GetInputPort("obstacles_A"))
     builder.Connect(planner.GetOutputPort("position"), station.GetInputPort("position"))
+    logs = {}
+    if station.hardware:   # what the geometry judge and the limit check read afterwards
+        period = scenario.servos.period_s
+        for name, port, n in (("plant_log", "plant_state", 10),
+                              ("command_log", "position_commanded", 5)):
+            logs[name] = builder.AddNamedSystem(name, VectorLogSink(n, publish_period=period))
+            builder.Connect(station.GetOutputPort(port), logs[name].get_input_port())
     log_bout(builder, station=station, detector=detector, to_arm=to_arm, selector=selector,
              planner=planner, calibration=calibration, robot=robot, options=options)
-    return Bout(builder.Build(), station, selector, planner, detector)
+    return Bout(builder.Build(), station, selector, planner, detector, gate, **logs)
 
 
 def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
-              meshcat=None) -> BoutResult:
-    """Simulate the bout and judge each strike from the contacts between its start and
-    the next strike's start."""
+              meshcat=None, during=None) -> BoutResult:
+    """Run the bout and judge each strike from the contacts between its start and the next
+    strike's start (on the real station in real time, judged from the mirror's geometry).
+
+    `during(t, busy)`, when given, is called after each step of the loop (every half
+    selector period) with the bout time and whether a strike is under way: a hook
+    for what happens to the robot from outside (a fault injected, an operator).
+    A strike under way when the servos latch a safe stop is marked interrupted.
+    """
     options = options or BoutOptions()
+    hardware = bout.station.hardware
     simulator = Simulator(bout.diagram)
     context = simulator.get_mutable_context()
+    watch = lag = None
+    if hardware:
+        lag = RealTimeLag()
+        simulator.set_target_realtime_rate(1.0)
+        watch = BoutWatch(bout, context)
+        simulator.set_monitor(watch)
     strikes: dict[int, BoutStrike] = {}
     techniques = bout.selector.rules.techniques
 
@@ -176,34 +232,78 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
 
     if meshcat is not None:
         meshcat.StartRecording()
-    simulator.Initialize()
     wall = time.perf_counter()
-    t, step = 0.0, options.selector_period_s / 2
-    while t < options.duration_s:
-        t = min(t + step, options.duration_s)
-        simulator.AdvanceTo(t)
-        record(t)
-        done = {k for k in techniques
-                if sum(s.technique == k and s.planned for s in strikes.values())
-                >= options.each_technique}
-        busy = bout.planner.GetOutputPort("busy").Eval(
-            bout.planner.GetMyContextFromRoot(context))[0] > 0.5
-        if options.each_technique and len(done) == len(techniques) and not busy:
-            simulator.AdvanceTo(t + options.rest_s)      # the last strike's contacts
-            t += options.rest_s
-            break
+    t, step, busy = 0.0, options.selector_period_s / 2, False
+    try:
+        simulator.Initialize()
+        if hardware:
+            # The detector's first call loads its compiled kernels (a second or two): on
+            # the first frame, while the servos soft-start, not on the first strike.
+            bout.detector.GetOutputPort("targets_C").Eval(
+                bout.detector.GetMyContextFromRoot(context))
+            lag.check(simulator)
+        wall = time.perf_counter()
+        while t < options.duration_s and not (watch and watch.stopped):
+            t = min(t + step, options.duration_s)
+            simulator.AdvanceTo(t)
+            if hardware:
+                lag.check(simulator)
+            record(t)
+            if during is not None:
+                during(t, bout.planner.GetOutputPort("busy").Eval(
+                    bout.planner.GetMyContextFromRoot(context))[0] > 0.5)
+            done = {k for k in techniques
+                    if sum(s.technique == k and s.planned for s in strikes.values())
+                    >= options.each_technique}
+            busy = bout.planner.GetOutputPort("busy").Eval(
+                bout.planner.GetMyContextFromRoot(context))[0] > 0.5
+            if options.each_technique and len(done) == len(techniques) and not busy:
+                simulator.AdvanceTo(t + options.rest_s)      # the last strike's contacts
+                t += options.rest_s
+                break
+        while busy and not (watch and watch.stopped):    # the strike under way finishes
+            t += step
+            simulator.AdvanceTo(t)
+            busy = bout.planner.GetOutputPort("busy").Eval(
+                bout.planner.GetMyContextFromRoot(context))[0] > 0.5
+        t = context.get_time()
+    finally:
+        if hardware:
+            bout.station.close()
     wall = time.perf_counter() - wall
     if meshcat is not None:
         meshcat.StopRecording()
         meshcat.PublishRecording()
-    contacts = list(bout.station.GetOutputPort("contacts").Eval(
-        bout.station.GetMyContextFromRoot(context)))
+    station_context = bout.station.GetMyContextFromRoot(context)
     ordered = [strikes[k] for k in sorted(strikes)]
     starts = [s.start_s for s in ordered] + [math.inf]
+    if hardware:
+        judge = GeometryJudge.for_station(bout.station)
+        plant_log = bout.plant_log.FindLog(context)
+        contacts = judge.contacts(plant_log.sample_times(), plant_log.data().T)
+        if judge.glitches:
+            log.warning("the judge left out %d glitched reading(s) of the servos (a sample "
+                        "away from both neighbours)", judge.glitches)
+    else:
+        contacts = list(bout.station.GetOutputPort("contacts").Eval(station_context))
+    stop_s = watch.safe_stop.safe_stop_time_s if watch and watch.stopped else math.inf
     for s, t0, t1 in zip(ordered, starts[:-1], starts[1:]):
         if s.planned:
             s.outcome = classify_strike(contacts_between(contacts, t0, t1), s.technique)
+            if t0 <= stop_s < t1 and not s.outcome.valid:
+                s.interrupted = True
+                s.outcome.message += f"; interrupted by the servos' safe stop at t={stop_s:.3f} s"
         if progress:
             progress(s)
     log_strikes(ordered)
-    return BoutResult(ordered, t, wall)
+    result = BoutResult(ordered, t, wall,
+                        bout.station.GetOutputPort("status").Eval(station_context),
+                        bout.gate.GetOutputPort("camera_status").Eval(
+                            bout.gate.GetMyContextFromRoot(context)))
+    if hardware:
+        result.timings = watch.timings()
+        result.lag_dropped_s = lag.dropped_s
+        result.reading_glitches = judge.glitches
+        commands = bout.command_log.FindLog(context)
+        result.commanded = (commands.sample_times(), commands.data())
+    return result

@@ -4,6 +4,7 @@ or a device (RealSense)."""
 from shunjun_drake.camera.config import (  # noqa: F401
     SIM_SERIAL,
     Distractor,
+    MirrorCamera,
     NoCamera,
     RealSenseCamera,
     ReplayCamera,
@@ -46,4 +47,5 @@ from shunjun_drake.camera.sources import (  # noqa: F401
     ensure_renderer,
     ideal_depth,
 )
+from shunjun_drake.camera.status import FrameGate, FrameGateStatus  # noqa: F401
 from shunjun_drake.camera.tof import tof_measurement  # noqa: F401

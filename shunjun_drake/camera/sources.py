@@ -6,6 +6,9 @@ Backends (``scenario.camera``, camera/config.py):
   camera's optical frame C (one for depth and the colour registered to it at
   the depth intrinsics, one for the 640x480 colour camera) and applies a ToF
   noise model (camera/tof.py).
+* ``!MirrorCamera {...}`` is the same on the real station (hardware in the
+  loop): the scene it renders is the mirror plant the servos' replies move;
+  ``stop_after_s`` stops its frames (a camera fault, for tests).
 * ``!ReplayCamera {folder: ...}`` plays back frames recorded with
   ``FrameRecorder`` / ``RecordingWriter`` (camera/recording.py has the folder
   format), from any backend, including a real camera whose driver writes the
@@ -44,7 +47,7 @@ from pydrake.geometry import (
     RenderEngineVtkParams,
 )
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus
 from pydrake.systems.sensors import ImageDepth32F, ImageRgba8U, RgbdSensor
 
 from shunjun_drake.camera.config import SIM_SERIAL, RealSenseCamera, ReplayCamera, SimCamera
@@ -82,7 +85,8 @@ class SimToFCamera(FrameSource):
 
     Each frame's noise comes from ``np.random.default_rng([random_seed, k])``
     with k the frame number (round(t * rate)), so a frame is reproducible
-    from the seed and its time alone.
+    from the seed and its time alone. A MirrorCamera with ``stop_after_s``
+    stops delivering then: the last frame is held with its time stamp.
     """
 
     def __init__(self, cfg: SimCamera, *, scale=(1.0, 1.0, 1.0), random_seed: int = 0):
@@ -97,6 +101,12 @@ class SimToFCamera(FrameSource):
             "color_registered_true", AbstractValue.Make(ImageRgba8U(d.width, d.height)))
         self._color_port = self.DeclareAbstractInputPort(
             "color_true", AbstractValue.Make(ImageRgba8U(c.width, c.height)))
+
+    def _update(self, context, state):
+        stop = getattr(self._cfg, "stop_after_s", 0.0)
+        if stop > 0 and context.get_time() >= stop:
+            return EventStatus.DidNothing()     # the injected fault: no new frame
+        return super()._update(context, state)
 
     def _make_frame(self, context) -> CameraFrame:
         t = context.get_time()
