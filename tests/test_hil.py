@@ -21,7 +21,7 @@ from pydrake.systems.primitives import ConstantValueSource, TrajectorySource, Ve
 from shunjun_drake.app.fight import FightOptions, fight, out_of_limit_commands, rule_violations
 from shunjun_drake.app.hil import EMULATOR_PORT, EmulatorProcess, needs_emulator, with_port
 from shunjun_drake.calibration.io import save_calibration
-from shunjun_drake.camera.config import MirrorCamera
+from shunjun_drake.camera.config import MirrorCamera, NoCamera
 from shunjun_drake.camera.frames import Intrinsics, empty_frame
 from shunjun_drake.camera.status import FrameGate
 from shunjun_drake.cli import main
@@ -29,6 +29,7 @@ from shunjun_drake.errors import ConfigError
 from shunjun_drake.hits import classify_strike
 from shunjun_drake.hits_geometry import GeometryJudge
 from shunjun_drake.ics.config import IcsServos
+from shunjun_drake.resources import scenario_path
 from shunjun_drake.robot import CHUDAN_RAD, nominal, resolve_robot
 from shunjun_drake.rules import MatchRules
 from shunjun_drake.station import Scenario, load_scenario, make_station
@@ -166,13 +167,19 @@ def test_rule_and_limit_checks_of_a_bout():
 def test_a_bout_on_the_real_station_needs_a_camera_and_a_calibration():
     hil = load_scenario("hil")
     with pytest.raises(ConfigError, match="--motion"):
-        fight(dataclasses.replace(load_scenario("real")), FightOptions())
+        fight(dataclasses.replace(load_scenario("real"), camera=NoCamera()), FightOptions())
     with pytest.raises(ConfigError, match="calibration"):
         fight(with_port(hil, "/dev/pts/99"), FightOptions())
 
 
-def test_run_refuses_self_calibrate_and_fault_rate_without_their_parts(capsys):
-    assert main(["run", "--scenario", "real", "--self-calibrate"]) == 1
+def test_run_refuses_self_calibrate_and_fault_rate_without_their_parts(capsys, tmp_path):
+    # The shipped `real` without its camera (its block runs to the next top-level key).
+    lines = scenario_path("real").read_text().splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("camera:"))
+    end = next(i for i in range(start + 1, len(lines)) if lines[i][:1] not in (" ", "#", ""))
+    no_camera = tmp_path / "real_no_camera.yaml"
+    no_camera.write_text("\n".join(lines[:start] + ["camera: !NoCamera {}"] + lines[end:]) + "\n")
+    assert main(["run", "--scenario", str(no_camera), "--self-calibrate"]) == 1
     assert "--self-calibrate" in capsys.readouterr().err
     assert main(["run", "--scenario", "real", "--port", "/dev/null", "--fault-rate", "0.1"]) \
         == 1

@@ -201,7 +201,7 @@ def test_a_second_host_is_refused_and_named(emu, capsys):
                                                  rf"pid {os.getpid()} "):
             IcsBus(emu.port)
         assert lock_holder(emu.port).startswith(f"pid {os.getpid()}")
-        rc = main(["run", "--port", emu.port, "--hold", "0.1"])
+        rc = main(["run", "--port", emu.port, "--motion", "home", "--hold", "0.1"])
         assert rc == 1
         assert f"another program holds {emu.port}" in _one_line(capsys.readouterr().err)
     finally:

@@ -70,7 +70,7 @@ def test_run_refuses_port_with_a_sim_scenario(capsys):
 
 
 def test_missing_port_is_a_clear_error(capsys):
-    code = main(["run", "--port", "/dev/ttyUSB_does_not_exist", "--hold", "0.1"])
+    code = main(["run", "--port", "/dev/ttyUSB_does_not_exist", "--motion", "home", "--hold", "0.1"])
     err = capsys.readouterr()
     assert code != 0
     text = err.err + err.out

@@ -342,7 +342,8 @@ def emulator(stepped_clock, monkeypatch):
 
 def test_shunjun_run_logs_servo_traffic_and_bus_health(emulator, tmp_path, capsys):
     path = tmp_path / "run.mcap"
-    assert main(["run", "--port", emulator.port, "--hold", "0.2", "--log", str(path)]) == 0
+    assert main(["run", "--port", emulator.port, "--motion", "home", "--hold", "0.2",
+                 "--log", str(path)]) == 0
     figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     data = read_log(path)
     assert data.end.complete and data.first("/run/info")["command"] == "run"
@@ -356,7 +357,8 @@ def test_shunjun_run_logs_servo_traffic_and_bus_health(emulator, tmp_path, capsy
     # Logged when it changes and once a second: at most the run's final counts.
     assert 0 < min(h["transactions"] for h in last["health"])
     assert all(h["transactions"] <= n for h, n in zip(last["health"], figures["transactions"]))
-    assert main(["run", "--port", emulator.port, "--hold", "0.2", "--log", str(path)]) == 2
+    assert main(["run", "--port", emulator.port, "--motion", "home", "--hold", "0.2",
+                 "--log", str(path)]) == 2
     assert "--force" in capsys.readouterr().err           # a log is not replaced silently
 
 
