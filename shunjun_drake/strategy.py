@@ -45,6 +45,7 @@ class StrikeSelector(LeafSystem):
         input_ports:
         - targets_A
         - busy
+        - enable
         output_ports:
         - request
         - history
@@ -55,6 +56,8 @@ class StrikeSelector(LeafSystem):
     plan on a new id). ``history``: the list of Attack made so far. Every
     `period_s` while idle, after `rest_s` back in chudan, it picks at random
     among the allowed techniques whose target is seen; nothing while busy.
+    ``enable`` (optional, 1): 0 holds every choice (the referee's 待て); unconnected
+    is enabled.
     """
 
     def __init__(self, rules: MatchRules | None = None, *, seed: int = 0,
@@ -66,6 +69,7 @@ class StrikeSelector(LeafSystem):
         self._start_s = start_s
         self._targets = self.DeclareAbstractInputPort("targets_A", AbstractValue.Make([]))
         self._busy = self.DeclareVectorInputPort("busy", 1)
+        self._enable = self.DeclareVectorInputPort("enable", 1)
         # State: (request, history, time the arm was last seen busy, rng).
         self._state = self.DeclareAbstractState(AbstractValue.Make(
             _SelectorState(StrikeRequest(request_id=0), [], -math.inf,
@@ -91,7 +95,8 @@ class StrikeSelector(LeafSystem):
                 state.get_mutable_abstract_state(int(self._state)).set_value(
                     _SelectorState(s.request, s.history, now, s.rng))
             return EventStatus.Succeeded()
-        if now < self._start_s or now - s.last_busy_s < self._rest_s:
+        enabled = not self._enable.HasValue(context) or self._enable.Eval(context)[0] > 0.5
+        if not enabled or now < self._start_s or now - s.last_busy_s < self._rest_s:
             return EventStatus.DidNothing()
         targets = self._targets.Eval(context) if self._targets.HasValue(context) else []
         seen = {t.kind: t for t in targets}

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
 
 from shunjun_drake.calibration import CameraToArm
 from shunjun_drake.camera.config import NoCamera
@@ -80,6 +81,9 @@ class BoutResult:
     strikes: list = field(default_factory=list)
     sim_s: float = 0.0
     wall_s: float = 0.0
+    calls: list = field(default_factory=list)     # the Announcer's CallRecords, if any
+    referee: object = None                         # the RefereeSystem's last status, if any
+    commands: tuple = ()                           # (times, 5 x N) servo command, with a referee
 
     @property
     def valid_hits(self) -> int:
@@ -94,10 +98,14 @@ class Bout:
     selector: StrikeSelector
     planner: object
     detector: object
+    announcer: object = None
+    referee: object = None
+    command_log: object = None     # a VectorLogSink of the servo command, with a referee
 
 
 def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRules | None = None,
-              options: BoutOptions | None = None, planner_options=None, meshcat=None) -> Bout:
+              options: BoutOptions | None = None, planner_options=None, meshcat=None,
+              announcer=None, referee=None) -> Bout:
     """The robot as one diagram (see the module docstring).
 
     Args:
@@ -107,6 +115,10 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
             detector's removal of our own arm).
         robot: the controller's (calibrated) RobotParams.
         model: the PlanningModel, with the opponent's placement (from the look).
+        announcer: a match.Announcer between the selector and the planner (each
+            strike called before it goes on), or None.
+        referee: a match.RefereeSystem between the planner and the servos (はじめ,
+            待て, 止め gate the selector and the command), or None.
     """
     options = options or BoutOptions()
     if isinstance(scenario.camera, NoCamera):
@@ -130,9 +142,27 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
                                                                      options=planner_options))
     builder.Connect(to_arm.GetOutputPort("targets_A"), selector.GetInputPort("targets_A"))
     builder.Connect(planner.GetOutputPort("busy"), selector.GetInputPort("busy"))
-    builder.Connect(selector.GetOutputPort("request"), planner.GetInputPort("request"))
-    builder.Connect(planner.GetOutputPort("position"), station.GetInputPort("position"))
-    return Bout(builder.Build(), station, selector, planner, detector)
+    request = selector.GetOutputPort("request")
+    if announcer is not None:
+        builder.AddNamedSystem("announcer", announcer)
+        builder.Connect(request, announcer.GetInputPort("request"))
+        builder.Connect(selector.GetOutputPort("history"), announcer.GetInputPort("history"))
+        request = announcer.GetOutputPort("request")
+    builder.Connect(request, planner.GetInputPort("request"))
+    position = planner.GetOutputPort("position")
+    if referee is not None:
+        builder.AddNamedSystem("referee", referee)
+        for name in ("position", "plan_figures", "busy"):
+            builder.Connect(planner.GetOutputPort(name), referee.GetInputPort(name))
+        builder.Connect(station.GetOutputPort("position_measured"),
+                        referee.GetInputPort("position_measured"))
+        builder.Connect(station.GetOutputPort("status"), referee.GetInputPort("servo_status"))
+        builder.Connect(referee.GetOutputPort("enable"), selector.GetInputPort("enable"))
+        position = referee.GetOutputPort("position")
+        log_sink = LogVectorOutput(position, builder, referee.period_s)
+    builder.Connect(position, station.GetInputPort("position"))
+    return Bout(builder.Build(), station, selector, planner, detector, announcer, referee,
+                log_sink if referee is not None else None)
 
 
 def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
@@ -194,4 +224,12 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
             s.outcome = classify_strike(contacts_between(contacts, t0, t1), s.technique)
         if progress:
             progress(s)
-    return BoutResult(ordered, t, wall)
+    result = BoutResult(ordered, t, wall)
+    for system, port in ((bout.announcer, "calls"), (bout.referee, "referee")):
+        if system is not None:
+            value = system.GetOutputPort(port).Eval(system.GetMyContextFromRoot(context))
+            setattr(result, port, value)
+    if bout.command_log is not None:
+        log = bout.command_log.FindLog(context)
+        result.commands = (log.sample_times().copy(), log.data().copy())
+    return result

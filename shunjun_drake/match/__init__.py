@@ -1,0 +1,22 @@
+"""A legal match: the technique called before each strike, the referee, the operator, clock and score.
+
+Modules: ``calls`` (the four calls rendered at start-up, the ALSA player, the WAV
+track), ``announcer`` (the Announcer system), ``commands`` (the referee's and
+operator's commands and their sources), ``halt`` (stops and moves along a
+certified path), ``referee`` (the RefereeSystem), ``clock`` (match clock and
+score), ``figures`` (the match's figures from the bout's logs), ``keyboard``
+(the operator's terminal), ``teach`` (teach and replay).
+"""
+
+from shunjun_drake.match.announcer import Announcer, CallRecord
+from shunjun_drake.match.calls import AlsaPlayer, AudioUnavailable, CallConfig, CallTrack, render_clips
+from shunjun_drake.match.clock import ClockRules, MatchClock
+from shunjun_drake.match.commands import (
+    COMMANDS,
+    MeshcatButtons,
+    QueueSource,
+    RefereeScript,
+    ScriptSource,
+    load_referee_script,
+)
+from shunjun_drake.match.referee import RefereeStatus, RefereeSystem

@@ -1,0 +1,387 @@
+"""The RefereeSystem: はじめ / 待て / 止め (and the operator's relax and e-stop) gate the fight.
+
+It sits between the StrikePlanner and the servos, and its ``enable`` gates the
+StrikeSelector. Modes:
+
+* ``waiting`` -- before はじめ: hold; the selector waits.
+* ``fighting`` -- the planner's command passes through; the selector chooses.
+* ``stopping`` -- 待て during a move: decelerate along the certified path
+  (halt.stop_along: within every joint's limits, on the checked geometry),
+  then ``halted`` (hold) or ``free`` (limp: the ICS free command, on request).
+* ``resuming`` -- はじめ after 待て: back along the aborted swing to chudan
+  (or, after free, the straight joint path from where the arm was left), wait
+  until the planner is idle, then ``fighting``.
+* ``ending`` -- 止め: stop, back to chudan, then ``ended`` (free).
+* ``fault`` -- the servos latched a safe stop: hold; はじめ is refused until
+  ``clear`` (and the servos report no safe stop any more).
+
+Every command, accepted or not, is kept in the status with its time and what
+it did; 待て's are kept with when the command stopped changing.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+
+from shunjun_drake.match.clock import ClockRules, MatchClock
+from shunjun_drake.match.commands import COMMANDS
+from shunjun_drake.match.halt import PathMove, move_along, stop_along, straight_path
+from shunjun_drake.planning.system import PlannerStatus
+from shunjun_drake.robot import NUM_JOINTS, RobotParams
+from shunjun_drake.servo_status import ServoStatus
+
+log = logging.getLogger(__name__)
+
+#: Modes in which the arm may move on the planner's command.
+FIGHTING = "fighting"
+
+
+@dataclass
+class CommandRecord:
+    time_s: float
+    command: str
+    source: str
+    accepted: bool
+    note: str = ""
+    mode: str = ""            # the mode after it
+
+
+@dataclass
+class HaltRecord:
+    """One 待て (or relax / 止め's stop): when it came and when the command stopped changing."""
+    command_s: float
+    stopped_s: float = math.nan
+    during_move: bool = False
+    free_s: float = math.nan      # when the free output went to 1 (if asked) [s]
+
+
+@dataclass
+class RefereeStatus:
+    mode: str = "waiting"
+    hold_q: list = field(default_factory=list)
+    move: PathMove | None = None
+    move_start_s: float = math.nan
+    then: str = ""                      # the mode after the move
+    free: bool = False
+    fault: str = ""
+    last_plan: tuple = ()               # (plan, start_s, contact_s) being followed now
+    held: tuple = ()                    # (path, tau, home tau) where the arm rests on a path
+    clock: MatchClock = field(default_factory=MatchClock)
+    commands: list = field(default_factory=list)
+    halts: list = field(default_factory=list)
+    requests: list = field(default_factory=list)     # operator requests for the app (debug, ...)
+
+    def __deepcopy__(self, memo):
+        """Moves and plans are never changed once made: share them (Drake copies the state
+        at every update)."""
+        new = copy.copy(self)
+        new.hold_q, new.commands, new.halts = list(self.hold_q), list(self.commands), \
+            [copy.copy(h) for h in self.halts]
+        new.requests, new.clock = list(self.requests), copy.deepcopy(self.clock, memo)
+        return new
+
+
+class RefereeSystem(LeafSystem):
+    """Gates the selector and the servo command by the referee's and the operator's commands.
+
+    .. pydrake_system::
+
+        name: RefereeSystem
+        input_ports:
+        - position
+        - plan_figures
+        - busy
+        - servo_status
+        - position_measured
+        output_ports:
+        - position
+        - enable
+        - free
+        - referee
+
+    ``position`` in: the planner's command [rad]; ``plan_figures``: its
+    PlannerStatus (the running plan, to stop along it); ``busy``: its busy flag;
+    ``servo_status`` (optional): a ServoStatus (a safe stop is a fault);
+    ``position_measured`` (optional): where the servos are (resuming after free).
+    ``position`` out: the command for the servos [rad]; ``enable``: 1 while the
+    selector may choose; ``free``: 1 while the servos should be free (limp);
+    ``referee``: the RefereeStatus (mode, clock and score, every command).
+
+    Args:
+        robot: the controller's limits (the stop's velocities and accelerations).
+        home: chudan [rad].
+        sources: objects with ``poll(now_s) -> list[RefereeCall]`` (commands.py).
+        clock_rules: the match clock and score.
+        period_s: how often commands are looked at [s] (the 待て's reaction time).
+    """
+
+    def __init__(self, robot: RobotParams, home, *, sources=(), clock_rules: ClockRules | None = None,
+                 period_s: float = 0.005):
+        super().__init__()
+        self._v = np.asarray(robot.velocity_limit_rad_s, float)
+        self._a = np.asarray(robot.acceleration_limit_rad_s2, float)
+        self._home = np.asarray(home, float)
+        self.period_s = float(period_s)
+        self._sources = list(sources)
+        self._q_in = self.DeclareVectorInputPort("position", NUM_JOINTS)
+        self._plan = self.DeclareAbstractInputPort("plan_figures",
+                                                   AbstractValue.Make(PlannerStatus()))
+        self._busy = self.DeclareVectorInputPort("busy", 1)
+        self._servo = self.DeclareAbstractInputPort("servo_status", AbstractValue.Make(ServoStatus()))
+        self._measured = self.DeclareVectorInputPort("position_measured", NUM_JOINTS)
+        self._state = self.DeclareAbstractState(AbstractValue.Make(RefereeStatus(
+            hold_q=list(self._home), clock=MatchClock(clock_rules or ClockRules()))))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._update)
+        self.DeclareVectorOutputPort("position", NUM_JOINTS, self._calc_position)
+        deps = {self.all_state_ticket()}
+        self.DeclareVectorOutputPort("enable", 1, self._calc_enable, prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("free", 1, self._calc_free, prerequisites_of_calc=deps)
+        self.DeclareAbstractOutputPort("referee", lambda: AbstractValue.Make(RefereeStatus()),
+                                       lambda c, o: o.set_value(self._s(c)),
+                                       prerequisites_of_calc=deps)
+
+    def add_source(self, source) -> None:
+        self._sources.append(source)
+
+    def _s(self, context) -> RefereeStatus:
+        return context.get_abstract_state(int(self._state)).get_value()
+
+    # ------------------------------------------------------------ what is sent
+    def _command(self, context, s: RefereeStatus) -> np.ndarray:
+        t = context.get_time()
+        if s.mode == FIGHTING and self._q_in.HasValue(context):
+            return np.asarray(self._q_in.Eval(context), float)
+        if s.move is not None:
+            return s.move.q(t - s.move_start_s)
+        return np.asarray(s.hold_q, float)
+
+    def _calc_position(self, context, output: BasicVector):
+        output.SetFromVector(self._command(context, self._s(context)))
+
+    def _calc_enable(self, context, output: BasicVector):
+        output.SetFromVector([1.0 if self._s(context).mode == FIGHTING else 0.0])
+
+    def _calc_free(self, context, output: BasicVector):
+        output.SetFromVector([1.0 if self._s(context).free else 0.0])
+
+    # ------------------------------------------------------------ the update
+    def _running_plan(self, context, t):
+        """(plan trajectory, its start time, τ now) of the planner's running plan, or None."""
+        if not self._plan.HasValue(context):
+            return None
+        p = self._plan.Eval(context)
+        if p is None or p.plan is None or not p.ok:
+            return None
+        if not 0.0 <= t - p.start_time_s < p.plan.duration_s:
+            return None
+        return p.plan.trajectory, p.start_time_s, p.plan.contact_time_s
+
+    def _update(self, context, state):
+        t = context.get_time()
+        s = copy.deepcopy(self._s(context))
+        changed = False
+        # a move that has ended
+        if s.move is not None and t - s.move_start_s >= s.move.duration_s:
+            m = s.move
+            s.hold_q, s.move = list(m.q(m.duration_s)), None
+            s.held = (m.path, m.tau_end, s.held[2] if s.held else 0.0)
+            changed = True
+            self._after_move(context, s, t)
+        if s.mode == "resuming" and s.move is None and not self._planner_busy(context):
+            s.mode = FIGHTING
+            changed = True
+        if s.mode == FIGHTING:
+            s.last_plan, s.held = self._running_plan(context, t) or (), ()
+        # a fault of the servos
+        if self._servo.HasValue(context):
+            status = self._servo.Eval(context)
+            if status is not None and status.safe_stop and not s.fault:
+                s.fault = status.last_error or status.mode
+                self._halt(context, s, t, "fault")
+                s.mode, s.then = ("stopping" if s.move else "fault"), "fault"
+                changed = True
+        for src in self._sources:
+            for call in src.poll(t):
+                self._handle(context, s, t, call)
+                changed = True
+        if s.clock.running and not s.clock.tick(t):
+            self._handle_yame(context, s, t)
+            changed = True
+        # when the command stopped changing after a halt
+        for h in s.halts:
+            if math.isnan(h.stopped_s) and s.move is None:
+                h.stopped_s = t
+                changed = True
+        if changed:
+            state.get_mutable_abstract_state(int(self._state)).set_value(s)
+            return EventStatus.Succeeded()
+        return EventStatus.DidNothing()
+
+    def _planner_busy(self, context) -> bool:
+        return self._busy.HasValue(context) and self._busy.Eval(context)[0] > 0.5
+
+    def _after_move(self, context, s: RefereeStatus, t: float) -> None:
+        if s.mode == "stopping":
+            then, s.then = s.then or "halted", ""
+            if then == "home":
+                self._end(context, s, t)
+            elif then == "resume":
+                self._resume(context, s, t)
+            else:
+                s.mode = then
+                if then == "free":
+                    self._go_free(s, t)
+        elif s.mode == "ending":
+            s.mode = "ended"
+            self._go_free(s, t)
+
+    def _go_free(self, s: RefereeStatus, t: float) -> None:
+        s.free = True
+        for h in s.halts:
+            if math.isnan(h.free_s):
+                h.free_s = t
+
+    def _halt(self, context, s: RefereeStatus, t: float, why: str) -> None:
+        """Stop where the arm is going: along the running plan or move, else hold now."""
+        q_now = self._command(context, s)
+        during = False
+        if s.mode == FIGHTING and s.last_plan:
+            traj, start, contact = s.last_plan
+            tau = t - start
+            if 0.0 <= tau < traj.end_time():
+                s.move = stop_along(traj, tau, self._v, self._a)
+                s.move_start_s = t
+                # Home again: back to the start before the contact, on to the end after it.
+                s.held = (s.move.path, tau, 0.0 if tau < contact else traj.end_time())
+                during = True
+        elif s.move is not None:
+            u = t - s.move_start_s
+            speed = float(s.move.sigma(u)[1][0])
+            s.move = stop_along(s.move.path, float(s.move.tau(u)[0]), self._v, self._a,
+                                speed=speed, direction=s.move.direction)
+            s.move_start_s = t
+            during = True
+        if not during:
+            s.move, s.hold_q = None, list(q_now)
+        s.halts.append(HaltRecord(t, during_move=during))
+        s.clock.halt(t)
+        log.info("halt (%s) at %.3f s%s", why, t, ", decelerating along the path" if during else "")
+
+    def _handle(self, context, s: RefereeStatus, t: float, call) -> None:
+        c = call.command
+        accepted, note = True, ""
+        if c not in COMMANDS:
+            accepted, note = False, f"unknown command {c!r}: ignored"
+        elif c in ("mate", "mate_free", "relax"):
+            free = c != "mate"
+            if s.mode in ("halted", "free", "fault", "ended", "waiting") or (
+                    s.mode == "stopping" and s.then != "resume"):
+                note = "already halted"
+                if free and not s.free and s.mode != "ended":
+                    if s.mode == "stopping":
+                        s.then = "free"
+                    else:
+                        s.mode = "free"
+                        self._go_free(s, t)
+                    note += "; going free"
+                if s.mode == "waiting":
+                    s.mode = "free" if free else "halted"
+                    if free:
+                        self._go_free(s, t)
+            else:
+                self._halt(context, s, t, c)
+                then = "free" if free else "halted"
+                s.mode, s.then = ("stopping", then) if s.move else (then, "")
+                if s.mode == "free":
+                    self._go_free(s, t)
+        elif c == "estop":
+            s.hold_q, s.move = list(self._command(context, s)), None
+            s.halts.append(HaltRecord(t, t, False, t))
+            s.clock.halt(t)
+            s.mode, s.free = "free", True
+        elif c == "hajime":
+            accepted, note = self._hajime(context, s, t)
+        elif c == "yame":
+            accepted, note = self._handle_yame(context, s, t)
+        elif c == "clear":
+            status = self._servo.Eval(context) if self._servo.HasValue(context) else None
+            if status is not None and status.safe_stop:
+                accepted, note = False, f"the servos still report {status.mode}: fix the bus first"
+            elif not s.fault:
+                accepted, note = False, "no fault to clear"
+            else:
+                s.fault, s.mode = "", "halted" if s.mode == "fault" else s.mode
+        elif c.startswith(("point_", "foul_", "timeout_")):
+            kind, side = c.split("_")
+            try:
+                getattr(s.clock, kind)(t, side)
+            except ValueError as e:
+                accepted, note = False, str(e)
+        else:       # debug strikes, recalibrate, quit: for the program that runs the match
+            if c == "quit":
+                self._handle_yame(context, s, t)
+            s.requests.append(call)
+        s.commands.append(CommandRecord(t, c, call.source, accepted, note, s.mode))
+        if not accepted:
+            log.warning("%s at %.3f s (%s): %s", c, t, call.source, note)
+
+    def _hajime(self, context, s: RefereeStatus, t: float) -> tuple[bool, str]:
+        if s.fault:
+            return False, f"halted by a fault ({s.fault}): press clear once it is fixed"
+        if s.mode == "ended" or s.clock.ended:
+            return False, "the match has ended"
+        if s.mode in (FIGHTING, "resuming"):
+            return True, "already fighting"
+        if s.mode == "stopping":
+            s.then = "resume"
+            return True, "resuming once stopped"
+        s.clock.start(t)
+        self._resume(context, s, t)
+        return True, ""
+
+    def _home_move(self, context, s: RefereeStatus) -> PathMove | None:
+        """Back to chudan: along the path the arm rests on, or straight from where it is."""
+        q = np.asarray(s.hold_q, float)
+        if s.free and self._measured.HasValue(context):
+            q = np.asarray(self._measured.Eval(context), float)
+        if s.held and not s.free:
+            path, tau, home_tau = s.held
+            return move_along(path, tau, home_tau, self._v, self._a)
+        if np.max(np.abs(q - self._home)) < 1e-6:
+            return None
+        path = straight_path(q, self._home, self._v)
+        return move_along(path, 0.0, path.end_time(), self._v, self._a)
+
+    def _resume(self, context, s: RefereeStatus, t: float) -> None:
+        s.move = self._home_move(context, s)
+        s.free, s.held, s.move_start_s, s.mode = False, (), t, "resuming"
+        if s.move is not None:
+            s.held = (s.move.path, s.move.tau0, s.move.tau_end)
+
+    def _handle_yame(self, context, s: RefereeStatus, t: float) -> tuple[bool, str]:
+        if s.mode == "ended":
+            return False, "the match has ended already"
+        if s.mode in (FIGHTING, "resuming", "stopping"):
+            self._halt(context, s, t, "yame")
+        s.clock.end(t)
+        if s.move is not None:                      # stop first, then back to chudan
+            s.mode, s.then = "stopping", "home"
+            return True, "stopping, then back to chudan"
+        self._end(context, s, t)
+        return True, ""
+
+    def _end(self, context, s: RefereeStatus, t: float) -> None:
+        s.move = self._home_move(context, s) if not s.free else None
+        if s.move is not None:
+            s.held = (s.move.path, s.move.tau0, s.move.tau_end)
+            s.move_start_s, s.mode = t, "ending"
+        else:
+            s.mode = "ended"
+            self._go_free(s, t)

@@ -1,0 +1,115 @@
+"""A legal match in the simulated closed-loop bout: every strike called first, a scripted referee.
+
+One bout (module fixture): はじめ, a 待て in the middle of the first swing, a
+second 待て, はじめ, fight, 止め. The figures are read from the command the
+servos were sent (a VectorLogSink on the referee's output), the calls, and the
+hit monitor's contacts.
+"""
+
+import math
+import wave
+
+import numpy as np
+import pytest
+
+from shunjun_drake.app.bout import BoutOptions, make_bout, play_bout
+from shunjun_drake.app.match import CalibrationStep, camera_pose_from, fit_opponent, look
+from shunjun_drake.calibration import apply_calibration
+from shunjun_drake.match.announcer import Announcer
+from shunjun_drake.match.calls import CallConfig, CallTrack, render_clips
+from shunjun_drake.match.commands import RefereeScript, ScriptEvent, ScriptSource
+from shunjun_drake.match.figures import StrikeEvent, call_figures, halt_figures, judge
+from shunjun_drake.match.referee import RefereeSystem
+from shunjun_drake.planning.model import PlanningModel
+from shunjun_drake.robot import CHUDAN_RAD, resolve_robot
+from shunjun_drake.rules import MatchRules
+from shunjun_drake.station.scenario import load_scenario
+from tests.test_bout import true_calibration
+
+SCRIPT = [(0.2, "hajime"), (0.55, "mate"), (0.6, "mate"), (1.4, "hajime"), (3.6, "yame")]
+
+
+@pytest.fixture(scope="module")
+def bout():
+    scenario = load_scenario("diagrams/sim_camera.yaml")
+    cal = true_calibration(scenario.robot)
+    robot = apply_calibration(resolve_robot(scenario.robot), cal)
+    seen = look(scenario, CalibrationStep(cal, robot, 0, 0, 0, 0, 0, 0, None))
+    model = PlanningModel(robot, opponent=fit_opponent(seen.targets_A),
+                          camera_pose=camera_pose_from(cal))
+    options = BoutOptions(seed=0, duration_s=5.0, each_technique=0)
+    config = CallConfig()
+    clips = render_clips(config)
+    announcer = Announcer(config, clips, track=CallTrack(clips))
+    script = RefereeScript([ScriptEvent(t, c) for t, c in SCRIPT])
+    referee = RefereeSystem(robot, CHUDAN_RAD, sources=[ScriptSource(script)])
+    b = make_bout(scenario, cal, robot, model, rules=MatchRules(techniques=["men", "kote"]),
+                  options=options, announcer=announcer, referee=referee)
+    return b, play_bout(b, options), robot
+
+
+def strikes_of(result):
+    return [StrikeEvent(i + 1, s.technique, s.outcome.first_hit_time_s if s.outcome else math.nan,
+                        bool(s.outcome and s.outcome.result == "valid_hit"))
+            for i, s in enumerate(result.strikes)]
+
+
+def test_every_strike_is_called_before_its_contact_and_none_goes_uncalled(bout):
+    b, result, _ = bout
+    strikes = strikes_of(result)
+    figures = call_figures(result.calls, strikes)
+    assert figures["strikes_with_contact"] >= 1
+    assert figures["announced_before_contact_rate"] == 1.0
+    assert figures["uncalled_strikes"] == 0
+    assert figures["call_latency_ms_max"] <= 20.0
+    # each call starts before the planner was even asked, and long before the contact
+    for s, c in zip(result.strikes, result.calls):
+        assert c.technique == s.technique and c.passed_on
+        assert c.start_s < s.contact_time_s - 0.2
+    # the calls are a WAV track on the bout's timeline
+    samples = b.announcer.track.samples(result.sim_s)
+    rate = 22050
+    loud = np.flatnonzero(np.abs(samples) > 500) / rate
+    assert loud.min() == pytest.approx(result.calls[0].start_s, abs=0.1)
+    assert len(samples) / rate >= result.sim_s
+
+
+def test_the_track_is_written_as_one_wav_file(bout, tmp_path):
+    b, result, _ = bout
+    path = b.announcer.track.write(tmp_path / "calls.wav", result.sim_s)
+    with wave.open(str(path)) as w:
+        assert w.getnchannels() == 1 and w.getframerate() == 22050
+        assert w.getnframes() / 22050 >= result.sim_s
+
+
+def test_mate_halts_the_swing_along_its_path_and_nothing_moves_until_hajime(bout):
+    _, result, robot = bout
+    ref = result.referee
+    assert [c.command for c in ref.commands] == [c for _, c in SCRIPT]
+    assert ref.commands[2].note == "already halted"          # 待て twice
+    times, q = result.commands
+    figures = halt_figures(ref, times, q)
+    assert figures["commands_after_halt"] == 0
+    # the stop along the path: within the joint limits, and it ends well before はじめ
+    assert 0 < figures["halt_latency_ms_max"] < 400
+    inside = (times >= 0.55) & (times <= 1.4)
+    v = np.diff(q[:, inside], axis=1) / np.diff(times[inside])
+    a = np.diff(v, axis=1) / np.diff(times[inside])[1:]
+    assert (np.abs(v).max(axis=1) <= np.asarray(robot.velocity_limit_rad_s) * 1.05).all()
+    assert (np.abs(a).max(axis=1) <= np.asarray(robot.acceleration_limit_rad_s2) * 1.2).all()
+    # the halted kote never lands; the men after はじめ does, and scores
+    assert result.strikes[0].technique == "kote" and result.strikes[0].outcome.result == "miss"
+    clock = judge(result.calls, strikes_of(result), ref)
+    assert clock.points["us"] == sum(s.outcome.result == "valid_hit" and 1.4 < s.outcome.first_hit_time_s
+                                     < 3.6 for s in result.strikes) >= 1
+
+
+def test_yame_ends_the_match_back_in_chudan(bout):
+    _, result, _ = bout
+    ref = result.referee
+    assert ref.clock.ended
+    times, q = result.commands
+    assert ref.mode == "ended" and ref.free                 # back in chudan, then free
+    np.testing.assert_allclose(q[:, -1], CHUDAN_RAD, atol=1e-6)
+    # nothing new after 止め: the selector stays disabled
+    assert all(s.start_s < 3.6 for s in result.strikes)
