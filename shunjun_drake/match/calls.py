@@ -18,7 +18,6 @@ No audio device (``aplay`` cannot open it, or dies later) is
 ``no_audio`` ("hold": not struck, "strike": struck with a warning).
 """
 
-from __future__ import annotations
 
 import io
 import logging

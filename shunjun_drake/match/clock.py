@@ -13,7 +13,6 @@ A point is given by :meth:`MatchClock.point` (the hit judge in simulation, the
 operator's key on hardware); every change is kept in ``events`` for the log.
 """
 
-from __future__ import annotations
 
 from dataclasses import dataclass, field
 
@@ -162,7 +161,7 @@ class MatchClock:
 
     def status(self, now_s: float) -> str:
         """One line for the operator: clock, score, fouls."""
-        left = self.remaining_s(now_s)
+        left = round(self.remaining_s(now_s), 1)
         p, f = self.points, self.fouls
         text = (f"{int(left // 60)}:{left % 60:04.1f} {p['us']}-{p['them']} "
                 f"fouls {f['us']}-{f['them']}")

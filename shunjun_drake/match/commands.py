@@ -13,7 +13,6 @@ through config/), :class:`QueueSource` (what a keyboard thread or a test
 pushes), :class:`MeshcatButtons` (buttons on the Meshcat page).
 """
 
-from __future__ import annotations
 
 import threading
 from dataclasses import dataclass, field

@@ -1,0 +1,243 @@
+"""The RefereeSystem alone, and the operator's keyboard through a real pty."""
+
+import os
+import pty
+import select
+import sys
+import time
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from shunjun_drake.errors import ConfigError
+from shunjun_drake.match.commands import QueueSource, RefereeScript, ScriptEvent, load_referee_script
+from shunjun_drake.match.halt import move_along, stop_along, straight_path
+from shunjun_drake.match.keyboard import KEYS
+from shunjun_drake.match.referee import RefereeSystem
+from shunjun_drake.planning.system import PlannerStatus
+from shunjun_drake.robot import CHUDAN_RAD, RobotParams
+from shunjun_drake.servo_status import ServoStatus
+
+ROBOT = RobotParams()
+V, A = np.asarray(ROBOT.velocity_limit_rad_s), np.asarray(ROBOT.acceleration_limit_rad_s2)
+
+
+class Rig:
+    """A RefereeSystem with the planner idle at chudan and the servos' status fixed."""
+
+    def __init__(self):
+        self.queue = QueueSource("test")
+        self.ref = RefereeSystem(ROBOT, CHUDAN_RAD, sources=[self.queue])
+        self.sim = Simulator(self.ref)
+        self.ctx = self.sim.get_mutable_context()
+        self.ref.GetInputPort("position").FixValue(self.ctx, np.array(CHUDAN_RAD))
+        self.ref.GetInputPort("plan_figures").FixValue(self.ctx, PlannerStatus())
+        self.ref.GetInputPort("busy").FixValue(self.ctx, [0.0])
+        self.servo(ServoStatus())
+        self.sim.Initialize()
+
+    def servo(self, status):
+        self.ref.GetInputPort("servo_status").FixValue(self.ctx, status)
+
+    def press(self, *commands, wait_s=0.02):
+        for c in commands:
+            self.queue.push(c)
+            self.sim.AdvanceTo(self.ctx.get_time() + wait_s)
+        return self.status
+
+    @property
+    def status(self):
+        return self.ref.GetOutputPort("referee").Eval(self.ctx)
+
+    def out(self, port):
+        return self.ref.GetOutputPort(port).Eval(self.ctx)[0]
+
+
+def test_hajime_mate_hajime_yame():
+    rig = Rig()
+    assert rig.status.mode == "waiting" and rig.out("enable") == 0
+    assert rig.press("hajime").mode == "fighting" and rig.out("enable") == 1
+    s = rig.press("mate", "mate")
+    assert s.mode == "halted" and rig.out("enable") == 0
+    assert s.commands[-1].note == "already halted" and len(s.halts) == 1
+    assert rig.press("hajime").mode == "fighting"
+    s = rig.press("yame")
+    assert s.mode == "ended" and rig.out("free") == 1 and s.clock.ended
+    assert not rig.press("hajime").commands[-1].accepted
+
+
+def test_an_unknown_command_is_ignored_and_kept():
+    rig = Rig()
+    s = rig.press("hajime", "kick")
+    assert s.mode == "fighting"
+    assert not s.commands[-1].accepted and "unknown" in s.commands[-1].note
+
+
+def test_hajime_while_halted_by_a_fault_is_refused_until_cleared():
+    rig = Rig()
+    rig.press("hajime")
+    rig.servo(ServoStatus(mode="safe_stop_hold", last_error="servo 2 silent"))
+    s = rig.press("hajime")
+    assert s.mode == "fault" and "servo 2 silent" in s.fault
+    assert not s.commands[-1].accepted and "clear" in s.commands[-1].note
+    s = rig.press("clear")                       # the servos still report the safe stop
+    assert not s.commands[-1].accepted and s.mode == "fault"
+    rig.servo(ServoStatus())
+    assert rig.press("clear").mode == "halted"
+    assert rig.press("hajime").mode == "fighting"
+
+
+def test_estop_frees_at_once_and_mate_free_after_the_stop():
+    rig = Rig()
+    rig.press("hajime")
+    s = rig.press("estop", wait_s=0.006)
+    assert s.mode == "free" and rig.out("free") == 1
+    assert s.halts[-1].free_s - s.commands[-1].time_s <= 0.005 + 1e-9
+    rig2 = Rig()
+    rig2.press("hajime")
+    s = rig2.press("mate_free")
+    assert s.mode == "free" and rig2.out("free") == 1
+
+
+def test_the_operators_decisions_score():
+    rig = Rig()
+    rig.press("hajime", "point_us", "foul_them", "foul_them")
+    s = rig.status
+    assert s.clock.points == {"us": 2, "them": 0} and s.clock.ended
+    s = rig.press("timeout_us")
+    assert s.commands[-1].command == "timeout_us"
+
+
+# --- stops along a path -----------------------------------------------------------------------
+def swing():
+    """A joint-space swing at the velocity limits of its slowest joint (a plan's worst case)."""
+    q0, q1 = np.array(CHUDAN_RAD), np.array(CHUDAN_RAD) + [0.9, 0.5, -0.8, 0.4, 0.6]
+    return straight_path(q0, q1, V)
+
+
+def test_a_stop_along_the_path_keeps_every_limit_and_the_path():
+    path = swing()
+    tau0 = 0.4 * path.end_time()
+    move = stop_along(path, tau0, V, A)
+    u = np.linspace(0, move.duration_s, 400)
+    q, qd, qdd = move.joint_motion(u)
+    assert (np.abs(qd) <= V * (1 + 1e-6)).all() and (np.abs(qdd) <= A * 1.01).all()
+    assert np.abs(qd[-1]).max() < 1e-9 and move.duration_s < 0.5
+    # on the path: each q is the path's q at some τ
+    taus = move.tau(u)
+    np.testing.assert_allclose(q, path.eval(taus), atol=1e-12)
+    assert np.all(np.diff(taus) >= -1e-12)
+    back = move_along(path, move.tau_end, 0.0, V, A)
+    np.testing.assert_allclose(back.q(back.duration_s), CHUDAN_RAD, atol=1e-9)
+
+
+# --- the referee script ----------------------------------------------------------------------
+def test_a_referee_script_is_loaded_and_checked(tmp_path):
+    f = tmp_path / "ref.yaml"
+    f.write_text("events:\n  - {time_s: 0.5, command: hajime}\n  - {time_s: 2.0, command: mate}\n")
+    script = load_referee_script(f)
+    assert [e.command for e in script.events] == ["hajime", "mate"]
+    f.write_text("events:\n  - {time_s: 0.5, command: dance}\n")
+    with pytest.raises(ConfigError, match="command"):
+        load_referee_script(f)
+    f.write_text("events:\n  - {time_s: 2.0, command: hajime}\n  - {time_s: 1.0, command: mate}\n")
+    with pytest.raises(ConfigError, match="time order"):
+        load_referee_script(f)
+    with pytest.raises(ConfigError):
+        RefereeScript([ScriptEvent(time_s=-1.0)]).validate()
+
+
+# --- the keyboard, through a real terminal ---------------------------------------------------
+CHILD = r"""
+import sys, time
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from shunjun_drake.match.commands import QueueSource
+from shunjun_drake.match.keyboard import KeyboardOperator, status_line
+from shunjun_drake.match.referee import RefereeSystem
+from shunjun_drake.planning.system import PlannerStatus
+from shunjun_drake.robot import CHUDAN_RAD, RobotParams
+from shunjun_drake.servo_status import ServoStatus
+q = QueueSource()
+ref = RefereeSystem(RobotParams(), CHUDAN_RAD, sources=[q])
+sim = Simulator(ref); ctx = sim.get_mutable_context()
+ref.GetInputPort("position").FixValue(ctx, np.array(CHUDAN_RAD))
+ref.GetInputPort("plan_figures").FixValue(ctx, PlannerStatus())
+ref.GetInputPort("busy").FixValue(ctx, [0.0])
+ref.GetInputPort("servo_status").FixValue(ctx, ServoStatus())
+sim.Initialize()
+op = KeyboardOperator(q, free_after_s=0.2)
+seen = 0
+while True:
+    sim.AdvanceTo(ctx.get_time() + 0.01)
+    s = ref.GetOutputPort("referee").Eval(ctx)
+    for c in s.commands[seen:]:
+        op.write(f"DID {c.command} {'ok' if c.accepted else 'refused'} -> {s.mode}\r\n")
+    seen = len(s.commands)
+    op.show_status(status_line(s, ctx.get_time(), detection="men", bus="ok"))
+    if any(c.command == "quit" for c in s.commands):
+        break
+    time.sleep(0.005)
+op.close()
+"""
+
+
+def read_until(fd, text, timeout_s=20.0):
+    buf = b""
+    end = time.monotonic() + timeout_s
+    while text.encode() not in buf:
+        r, _, _ = select.select([fd], [], [], max(0.0, end - time.monotonic()))
+        if not r:
+            raise AssertionError(f"{text!r} not on screen; got {buf.decode(errors='replace')[-600:]}")
+        try:
+            buf += os.read(fd, 4096)
+        except OSError:
+            break
+    return buf.decode(errors="replace")
+
+
+def test_each_key_does_what_the_screen_says():
+    pid, fd = pty.fork()
+    if pid == 0:  # the child: the operator's program on a real terminal
+        os.execvpe(sys.executable, [sys.executable, "-c", CHILD],
+                   dict(os.environ, PYTHONPATH=os.getcwd()))
+    try:
+        screen = read_until(fd, "Ctrl-C")
+        table = {}
+        for line in screen.splitlines():
+            parts = line.split()
+            if len(parts) >= 2 and parts[1] in KEYS.values():
+                table[" " if parts[0] == "space" else parts[0]] = parts[1]
+        assert table == KEYS
+        expect = {"h": "-> fighting", " ": "-> halted", "1": "-> fighting", "r": "-> free"}
+        for key in ("h", " ", " ", "x", "h", "1", "r"):
+            os.write(fd, key.encode())
+            if key == "x":
+                assert "unknown key: ignored" in read_until(fd, "key x:")
+                continue
+            shown = read_until(fd, f"DID {KEYS[key]} ok {expect[key]}")
+            assert f"key {'space' if key == ' ' else key}: {KEYS[key]}: " in shown
+        assert "1-0" in read_until(fd, "mode free (free)")     # the status line: the score
+        os.write(fd, b"\x03")                          # Ctrl-C: 待て, then free, then quit
+        screen = read_until(fd, "DID quit")
+        assert "safe stop" in screen and "DID estop" in screen
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:           # the child quits by itself
+            done, status = os.waitpid(pid, os.WNOHANG)
+            if done:
+                break
+            if select.select([fd], [], [], 0.05)[0]:
+                _drain(fd)
+        else:
+            raise AssertionError("the operator's program did not quit")
+    finally:
+        os.close(fd)
+    assert os.waitstatus_to_exitcode(status) == 0
+
+
+def _drain(fd):
+    try:
+        os.read(fd, 4096)
+    except OSError:
+        pass
