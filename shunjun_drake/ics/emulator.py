@@ -10,7 +10,9 @@ SC 5 on an ICS 3.5 servo, a malformed EEPROM image). Clients open
 Each :class:`EmulatedServo` moves toward its target no faster than its rated
 no-load speed (servos.md section 2) scaled by its speed parameter / 127, and
 does not move while free, so position replies track a trajectory the way the
-hardware does. Motion follows the wall clock by default; ``clock`` can make it
+hardware does -- unless a person moves it: a free servo can be moved "by hand"
+(``hand``, :meth:`IcsEmulator.move_by_hand`), and its replies then report
+where the hand put it (teach and replay). Motion follows the wall clock by default; ``clock`` can make it
 follow a simulation's time instead, so that tracking does not depend on how
 fast the host runs (reply delays stay wall-clock: they are what the bus waits for).
 
@@ -157,6 +159,9 @@ class IcsEmulator:
             answered (default: the wall clock, ``time.perf_counter``).
         line_check_s: how often the idle emulator parks the line after a
             client configured it [s].
+        hand: a person moving the arm: ``hand(servo_id, now) -> counts or None``,
+            asked whenever a free servo answers (None: that servo is not held);
+            see also :meth:`move_by_hand`.
     """
 
     def __init__(self, servos: list[EmulatedServo] | None = None, *, fault_rate: float = 0.0,
@@ -164,7 +169,8 @@ class IcsEmulator:
                  reply_delay_s: float = 0.0, eeprom_write_s: float = 0.5,
                  id0_header_0x80: bool = False, wire_baudrate: int | None = None,
                  clock: Callable[[], float] = time.perf_counter,
-                 line_check_s: float = 0.05):
+                 line_check_s: float = 0.05,
+                 hand: Callable[[int, float], float | None] | None = None):
         self.servos: dict[int, EmulatedServo] = {}
         for s in (servos if servos is not None else default_servos()):
             self.servos[s.id] = s
@@ -180,6 +186,7 @@ class IcsEmulator:
         self.id0_header_0x80 = id0_header_0x80
         self.wire_baudrate = wire_baudrate
         self.clock = clock
+        self.hand = hand
         self.line_check_s = float(line_check_s)
         self.faults: collections.Counter = collections.Counter()
         self.commands = 0
@@ -246,6 +253,17 @@ class IcsEmulator:
             termios.tcsetattr(self._master, termios.TCSANOW, a)
         except termios.error as e:
             logger.debug("reset_line: %s", e)
+
+    def move_by_hand(self, servo_id: int, position_ics: float) -> None:
+        """A person turns a free servo to position_ics [counts] (a servo under torque
+        resists: refused with ValueError)."""
+        with self._lock:
+            s = self.servos[servo_id]
+            if not s.free:
+                raise ValueError(f"servo {servo_id} holds its position (torque on); free it "
+                                 f"before moving it by hand")
+            s.position_ics = float(min(max(position_ics, P.POSITION_MIN_ICS),
+                                       P.POSITION_MAX_ICS))
 
     # -------------------------------------------------------------- faults
     def inject(self, kind: str, count: int = 1, servo_id: int | None = None) -> None:
@@ -345,7 +363,12 @@ class IcsEmulator:
         s = self.servos.get(sid)
         if s is None:
             return  # unknown ID: silence
-        s.advance(self.clock())
+        now = self.clock()
+        s.advance(now)
+        if s.free and self.hand is not None:
+            held = self.hand(sid, now)
+            if held is not None:
+                s.position_ics = float(min(max(held, P.POSITION_MIN_ICS), P.POSITION_MAX_ICS))
         delay = self.reply_delay_s
         if kind == P.CMD_POSITION:
             pos = (c[1] << 7) | c[2]

@@ -1,0 +1,146 @@
+"""Teach and replay on the ICS emulator: a hand moves the free servos, the robot plays it back."""
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from shunjun_drake.errors import ConfigError, JointLimitError, ModelFileError
+from shunjun_drake.ics.bus import IcsBus
+from shunjun_drake.ics.config import IcsServos
+from shunjun_drake.ics.emulator import IcsEmulator, default_servos
+from shunjun_drake.match.teach import (
+    TaughtMotion,
+    load_motion,
+    plan_replay,
+    play_on_bus,
+    record_motion,
+    replay_rms_deg,
+    save_motion,
+    with_taught_windup,
+)
+from shunjun_drake.planning.collision import PathCollisionError
+from shunjun_drake.planning.model import PlanningModel
+from shunjun_drake.planning.waypoints import load_waypoints
+from shunjun_drake.robot import CHUDAN_RAD, RobotParams
+
+CONFIG = IcsServos()
+MAPS = CONFIG.joint_maps()
+CHUDAN = np.array(CHUDAN_RAD)
+#: The hand's sweep per joint [rad]: out and back over 2 s, at rest at both ends.
+SWEEP = np.array([0.35, 0.5, -0.4, 0.6, 0.5])
+DURATION_S = 2.0
+
+
+def hand_posture(t: float) -> np.ndarray:
+    return CHUDAN + SWEEP * 0.5 * (1 - math.cos(2 * math.pi * min(max(t, 0.0), DURATION_S)
+                                                / DURATION_S))
+
+
+class Hand:
+    """A person holding the arm: the posture of the sweep at the time since `start`."""
+
+    def __init__(self):
+        self.start = math.inf
+
+    def __call__(self, sid, now):
+        if now < self.start:
+            return None
+        return MAPS[sid].to_ics(float(hand_posture(now - self.start)[sid]))
+
+
+@pytest.fixture
+def rig(request):
+    versions = getattr(request, "param", "3.5")
+    servos = default_servos()
+    for s in servos:
+        s.ics_version = versions
+    hand = Hand()
+    with IcsEmulator(servos, hand=hand) as emu, IcsBus(emu.port, CONFIG.baudrate) as bus:
+        for j, sid in enumerate(CONFIG.ids):          # hold chudan first
+            bus.set_position(sid, MAPS[j].to_ics(CHUDAN[j]))
+        for s in emu.servos.values():
+            s.position_ics = float(s.target_ics)
+        yield emu, bus, hand
+
+
+def teach(bus, hand, name="wave"):
+    hand.start = time.perf_counter()
+    return record_motion(bus, CONFIG, name, duration_s=DURATION_S)
+
+
+@pytest.mark.parametrize("rig", ["3.5", "3.6"], indirect=True)
+def test_a_hand_motion_is_recorded_at_50_hz_and_replayed_within_1_deg(rig, tmp_path):
+    emu, bus, hand = rig
+    motion = teach(bus, hand)
+    assert motion.read == ("ics36" if emu.servos[0].ics_version == "3.6" else "free_reply")
+    assert np.median(np.diff(motion.times_s)) <= 1 / 50 + 1e-3 and motion.rate_hz >= 45
+    # every sample lies on the hand's path (its five reads are a few ms apart)
+    truth = np.array([hand_posture(t) for t in np.linspace(0, DURATION_S, 4001)])
+    assert replay_rms_deg(motion.positions_rad, truth) < 0.3
+    assert np.degrees(np.ptp(motion.positions_rad, axis=0)).min() > 15      # it did move
+    assert all(not s.free for s in emu.servos.values())      # held where the hand left it
+    path = save_motion(motion, tmp_path / "wave.npz")
+    with pytest.raises(ConfigError, match="--force"):
+        save_motion(motion, path)
+    save_motion(motion, path, force=True)
+    again = load_motion(path)
+    np.testing.assert_array_equal(again.positions_rad, motion.positions_rad)
+    model = PlanningModel(RobotParams())
+    start = motion.positions_rad[-1]
+    traj = plan_replay(again, model, start)
+    times, replayed = play_on_bus(bus, CONFIG, traj)
+    rms = replay_rms_deg(motion.positions_rad, replayed)
+    assert rms <= 1.0, rms
+    # the replay ran within the velocity limits (the plan's, checked on the servos' replies)
+    v = np.abs(np.diff(replayed, axis=0) / np.diff(times)[:, None]).max(axis=0)
+    assert (v <= np.asarray(RobotParams().velocity_limit_rad_s) * 1.3).all()
+
+
+def test_a_taught_motion_that_breaks_a_limit_or_collides_is_refused():
+    robot = RobotParams()
+    model = PlanningModel(robot)
+    t = np.linspace(0, 1, 51)
+    beyond = CHUDAN + np.outer(t, [0, 0, 0, 0, 0])
+    beyond[30:, 2] = robot.upper[2] + 0.05
+    with pytest.raises(JointLimitError, match=r"elbow_pitch.* at 0\.60 s"):
+        plan_replay(TaughtMotion("too_far", t, beyond, [2]), model, CHUDAN)
+    into_floor = CHUDAN + np.outer(t, np.array([-1.5, 0, 0, 0, 0]) - CHUDAN)
+    with pytest.raises(PathCollisionError, match="floor"):
+        plan_replay(TaughtMotion("floor", t, into_floor, [0, 2, 4]), model, CHUDAN)
+
+
+def test_bad_motion_files_and_options_are_named(tmp_path):
+    with pytest.raises(ModelFileError, match="teach record"):
+        load_motion(tmp_path / "none.npz")
+    (tmp_path / "junk.npz").write_bytes(b"junk")
+    with pytest.raises(ConfigError, match="not a taught motion"):
+        load_motion(tmp_path / "junk.npz")
+    m = TaughtMotion("x", np.array([0.0, 0.0]), np.zeros((2, 5)), [0])
+    save_motion(m, tmp_path / "x.npz")
+    with pytest.raises(ConfigError, match="do not increase"):
+        load_motion(tmp_path / "x.npz")
+    with pytest.raises(ConfigError, match="50 Hz"):
+        record_motion(None, CONFIG, "slow", duration_s=1.0, rate_hz=20.0)
+    with pytest.raises(ConfigError, match="joints"):
+        record_motion(None, CONFIG, "x", duration_s=1.0, joints=[7])
+
+
+def test_the_emulator_refuses_a_hand_on_a_servo_under_torque():
+    with IcsEmulator() as emu, IcsBus(emu.port, 1250000) as bus:
+        bus.set_position(0, 7600)
+        with pytest.raises(ValueError, match="torque on"):
+            emu.move_by_hand(0, 8000)
+        bus.free(0)
+        emu.move_by_hand(0, 8000)
+        assert bus.free(0) == 8000
+
+
+def test_a_taught_posture_winds_up_a_technique():
+    robot = RobotParams()
+    w = with_taught_windup(load_waypoints(robot=robot), "taught_front",
+                           [-1.0, 0.0, 2.4, 0.0, 0.0], "men", "front", robot)
+    assert w.techniques["men"].windup["front"][0] == "taught_front"
+    with pytest.raises(ConfigError, match="side"):
+        with_taught_windup(w, "t", CHUDAN, "men", "left", robot)
