@@ -138,6 +138,8 @@ def valid_value(action, paths: Paths) -> str:
         return t.example()
     if isinstance(t, O.Text):
         return "text"
+    if isinstance(t, O.Name):
+        return "a_name"
     if isinstance(t, O.InputFolder):
         return str(paths.folder)
     if isinstance(t, (O.InputFile, O.NameOrFile)):
@@ -184,11 +186,16 @@ def tries(action, parser, paths: Paths):
                 yield f"list item {v}", f"0,{v}", True, []
             if t.ranges:
                 yield "empty range", "5-2", True, []
-                yield "range", "0-31", False, []
+                top = int(t.item.hi) if getattr(t.item, "hi", None) is not None else 31
+                yield "range", f"0-{top}", False, []
     elif isinstance(t, O.Text):
         for v in ("", "  "):
             yield f"text {v!r}", v, True, []
         yield "text", "/dev/ttyUSB0", False, []
+    elif isinstance(t, O.Name):
+        for v in ("", "a/b", "../x", "x" * 65, "a b"):
+            yield f"name {v!r}", v, True, []
+        yield "name", "wave-1_b", False, []
     elif isinstance(t, O.NameOrFile):
         yield "unknown name", "no_such_name", True, []
         yield "missing folder", str(paths.missing), True, []

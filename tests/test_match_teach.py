@@ -1,11 +1,13 @@
 """Teach and replay on the ICS emulator: a hand moves the free servos, the robot plays it back."""
 
+import json
 import math
 import time
 
 import numpy as np
 import pytest
 
+from shunjun_drake.cli import main
 from shunjun_drake.errors import ConfigError, JointLimitError, ModelFileError
 from shunjun_drake.ics.bus import IcsBus
 from shunjun_drake.ics.config import IcsServos
@@ -20,6 +22,7 @@ from shunjun_drake.match.teach import (
     save_motion,
     with_taught_windup,
 )
+from shunjun_drake.planning.certify import limit_report
 from shunjun_drake.planning.collision import PathCollisionError
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.waypoints import load_waypoints
@@ -93,9 +96,11 @@ def test_a_hand_motion_is_recorded_at_50_hz_and_replayed_within_1_deg(rig, tmp_p
     times, replayed = play_on_bus(bus, CONFIG, traj)
     rms = replay_rms_deg(motion.positions_rad, replayed)
     assert rms <= 1.0, rms
-    # the replay ran within the velocity limits (the plan's, checked on the servos' replies)
-    v = np.abs(np.diff(replayed, axis=0) / np.diff(times)[:, None]).max(axis=0)
-    assert (v <= np.asarray(RobotParams().velocity_limit_rad_s) * 1.3).all()
+    # the replay is timed within every limit (its cubic pieces' exact extremes)
+    r = RobotParams()
+    report = limit_report(traj, r.lower, r.upper, r.velocity_limit, r.acceleration_limit)
+    assert report.max_velocity_ratio <= 1.0 + 1e-6 and report.max_acceleration_ratio <= 1.0 + 1e-6
+    assert times[-1] == pytest.approx(traj.end_time())
 
 
 def test_a_taught_motion_that_breaks_a_limit_or_collides_is_refused():
@@ -144,3 +149,21 @@ def test_a_taught_posture_winds_up_a_technique():
     assert w.techniques["men"].windup["front"][0] == "taught_front"
     with pytest.raises(ConfigError, match="side"):
         with_taught_windup(w, "t", CHUDAN, "men", "left", robot)
+
+
+def test_shunjun_teach_record_and_play_on_the_emulator(rig, tmp_path, capsys):
+    emu, bus, hand = rig
+    bus.close()                          # the command opens the port itself
+    out = tmp_path / "wave.npz"
+    args = ["teach", "record", "wave", "--port", emu.port, "--seconds", str(DURATION_S),
+            "--out", str(out)]
+    hand.start = time.perf_counter()
+    assert main(args) == 0
+    rec = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rec["samples"] >= 90 and rec["rate_hz"] >= 45 and min(rec["span_deg"]) > 15
+    assert main(args) == 2                               # not replaced without --force
+    assert "--force" in capsys.readouterr().err
+    assert main(["teach", "play", "wave", "--port", emu.port, "--file", str(out)]) == 0
+    play = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert play["teach_replay_rms_deg"] <= 1.0
+    assert main(["teach", "record", "bad/name", "--port", emu.port]) == 2

@@ -26,6 +26,7 @@ SUBCOMMANDS = [
     ("perceive", "shunjun_drake.cli.perceive", "detect targets in camera frames; record and view"),
     ("plan", "shunjun_drake.cli.plan", "plan a strike and show it"),
     ("diagram", "shunjun_drake.cli.diagram", "render the station's system diagram (SVG)"),
+    ("teach", "shunjun_drake.cli.teach", "teach a motion by hand and play it back"),
 ]
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -166,6 +167,19 @@ class CommaList:
         if repeated:
             raise argparse.ArgumentTypeError(f"{text!r} lists {', '.join(repeated)} more than once")
         return items
+
+
+class Name:
+    """A name that becomes part of a file name: letters, digits, _ and -, at most 64."""
+
+    def __init__(self, what: str, becomes: str):
+        self.what, self.becomes = what, becomes
+
+    def __call__(self, text: str) -> str:
+        if not re.fullmatch(r"[A-Za-z0-9_-]{1,64}", text):
+            raise argparse.ArgumentTypeError(f"{self.what} {text!r}: use letters, digits, _ "
+                                             f"and - (it names the file {self.becomes})")
+        return text
 
 
 class Text:
@@ -333,6 +347,10 @@ PORT = Text("serial device or URL")
 SCENARIO = NameOrFile("scenario", shipped_scenarios, resolve=scenario_path)
 #: A robot YAML file or a shipped robot name.
 ROBOT = NameOrFile("robot", lambda: sorted(NAMED_ROBOTS))
+#: A taught motion's name (it names its file NAME.npz).
+MOTION_NAME = Name("motion name", "NAME.npz")
+#: Joint indices, e.g. 0-4 or 2,4.
+JOINTS = CommaList(item=Number(int, 0, 4), ranges=True, what="joint index")
 
 
 # ------------------------------------------------------------------ after the parse
