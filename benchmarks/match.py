@@ -1,0 +1,160 @@
+"""A legal match, scripted: はじめ, fight, 待て, はじめ, fight, 待て (free), はじめ, fight, 止め.
+
+The simulated closed-loop bout (app/bout.py: camera -> detector -> calibration
+-> rules -> Announcer -> planner -> RefereeSystem -> servos) with the referee
+script below, then a teach-and-replay round trip on the ICS emulator. Figures:
+
+* ``announced_before_contact_rate``: strikes whose call started before their
+  first contact, over the strikes that touched (1 = every one);
+  ``uncalled_strikes``: strikes the planner got without a call (0);
+* ``call_latency_ms_max``: request -> call start, in the bout; and
+  ``player_latency_ms_max``: the ALSA player's own (``--audio-device``; the
+  ALSA ``null`` device plays into nothing where there is no sound card);
+* ``halt_latency_ms_max``: 待て -> the servo command no longer changing (the
+  stop along the path within the acceleration limits included);
+  ``commands_after_halt``: command changes after that, before はじめ (0);
+* ``free_latency_ms_max``: 待て (free) -> the free output;
+* the score as judged (a point only for a valid hit called with its technique
+  before the contact, while fighting);
+* ``teach_replay_rms_deg``: a hand motion recorded on the emulator at 50 Hz and
+  replayed, RMS from the taught samples.
+
+Prints a table, then ONE JSON line last. Timings are the simulation's (the bout
+runs faster than real time); the lead moves the bout onto the HIL scenario.
+
+    .venv/bin/python benchmarks/match.py [--seconds 20] [--audio-device null]
+"""
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import numpy as np  # noqa: E402
+
+from shunjun_drake.app.bout import BoutOptions, make_bout, play_bout  # noqa: E402
+from shunjun_drake.app.match import CalibrationStep, camera_pose_from, fit_opponent, look  # noqa: E402
+from shunjun_drake.calibration import apply_calibration  # noqa: E402
+from shunjun_drake.ics.bus import IcsBus  # noqa: E402
+from shunjun_drake.ics.config import IcsServos  # noqa: E402
+from shunjun_drake.ics.emulator import IcsEmulator  # noqa: E402
+from shunjun_drake.match.announcer import Announcer  # noqa: E402
+from shunjun_drake.match.calls import AlsaPlayer, AudioUnavailable, CallConfig, CallTrack, render_clips  # noqa: E402
+from shunjun_drake.match.commands import RefereeScript, ScriptEvent, ScriptSource  # noqa: E402
+from shunjun_drake.match.figures import StrikeEvent, call_figures, free_figures, halt_figures, judge  # noqa: E402
+from shunjun_drake.match.referee import RefereeSystem  # noqa: E402
+from shunjun_drake.match.teach import plan_replay, play_on_bus, record_motion, replay_rms_deg  # noqa: E402
+from shunjun_drake.planning.model import PlanningModel  # noqa: E402
+from shunjun_drake.robot import CHUDAN_RAD, RobotParams, resolve_robot  # noqa: E402
+from shunjun_drake.rules import MatchRules  # noqa: E402
+from shunjun_drake.station.scenario import load_scenario  # noqa: E402
+from tests.test_bout import true_calibration  # noqa: E402
+
+
+def script(seconds: float) -> list[tuple[float, str]]:
+    """はじめ, 待て in the first swing (it starts at 0.3 s), はじめ, fight, 待て, はじめ,
+    fight, 待て free, はじめ, fight, 止め."""
+    a, b = max(0.3 * seconds, 3.0), max(0.6 * seconds, 5.0)
+    return [(0.2, "hajime"), (0.55, "mate"), (1.5, "hajime"), (a, "mate"), (a + 1.0, "hajime"),
+            (b, "mate_free"), (b + 1.0, "hajime"), (max(seconds - 2.0, b + 2.0), "yame")]
+
+
+def bout_figures(seconds: float, seed: int) -> dict:
+    scenario = load_scenario("diagrams/sim_camera.yaml")
+    cal = true_calibration(scenario.robot)
+    robot = apply_calibration(resolve_robot(scenario.robot), cal)
+    seen = look(scenario, CalibrationStep(cal, robot, 0, 0, 0, 0, 0, 0, None))
+    model = PlanningModel(robot, opponent=fit_opponent(seen.targets_A),
+                          camera_pose=camera_pose_from(cal))
+    config = CallConfig()
+    clips = render_clips(config)
+    announcer = Announcer(config, clips, track=CallTrack(clips))
+    events = script(seconds)
+    referee = RefereeSystem(robot, CHUDAN_RAD, sources=[ScriptSource(RefereeScript(
+        [ScriptEvent(t, c) for t, c in events]))])
+    options = BoutOptions(seed=seed, duration_s=seconds, each_technique=0)
+    bout = make_bout(scenario, cal, robot, model, options=options, announcer=announcer,
+                     referee=referee, rules=MatchRules(techniques=["men", "kote", "do", "tsuki"]))
+    t0 = time.perf_counter()
+    result = play_bout(bout, options)
+    wall = time.perf_counter() - t0
+    strikes = [StrikeEvent(i + 1, s.technique,
+                           s.outcome.first_hit_time_s if s.outcome else math.nan,
+                           bool(s.outcome and s.outcome.result == "valid_hit"))
+               for i, s in enumerate(result.strikes)]
+    ref = result.referee
+    times, commands = result.commands
+    clock = judge(result.calls, strikes, ref)
+    out = {**call_figures(result.calls, strikes), **halt_figures(ref, times, commands),
+           **free_figures(ref)}
+    out.update(score_us=clock.points["us"], score_them=clock.points["them"],
+               valid_hits=result.valid_hits, strikes=len(result.strikes),
+               referee_commands=[c.command for c in ref.commands], final_mode=ref.mode,
+               bout_s=round(result.sim_s, 2), bout_wall_s=round(wall, 1))
+    return out
+
+
+def player_figures(device: str) -> dict:
+    config = CallConfig(device=device)
+    clips = render_clips(config)
+    try:
+        player = AlsaPlayer(config, clips)
+    except AudioUnavailable as e:
+        return {"player_latency_ms_max": None, "audio": f"unavailable: {e}"[:120]}
+    try:
+        lat = []
+        for t in ("men", "kote", "do", "tsuki") * 3:
+            lat.append(player.play(t) * 1e3)
+            time.sleep(0.05)
+    finally:
+        player.close()
+    return {"player_latency_ms_max": round(max(lat), 2),
+            "player_latency_ms_median": round(float(np.median(lat)), 2), "audio": device}
+
+
+def teach_figures() -> dict:
+    config = IcsServos()
+    maps = config.joint_maps()
+    home = np.array(CHUDAN_RAD)
+    sweep = np.array([0.35, 0.5, -0.4, 0.6, 0.5])
+    state = {"start": math.inf}
+
+    def hand(sid, now):
+        t = min(max(now - state["start"], 0.0), 2.0)
+        return maps[sid].to_ics(float(home[sid] + sweep[sid] * 0.5 * (1 - math.cos(math.pi * t))))
+
+    with IcsEmulator(hand=hand) as emu, IcsBus(emu.port, config.baudrate) as bus:
+        for j, sid in enumerate(config.ids):
+            bus.set_position(sid, maps[j].to_ics(home[j]))
+        for s in emu.servos.values():
+            s.position_ics = float(s.target_ics)
+        state["start"] = time.perf_counter()
+        motion = record_motion(bus, config, "bench", duration_s=2.0)
+        traj = plan_replay(motion, PlanningModel(RobotParams()), motion.positions_rad[-1])
+        _, replayed = play_on_bus(bus, config, traj)
+    return {"teach_rate_hz": round(motion.rate_hz, 1),
+            "teach_replay_rms_deg": round(replay_rms_deg(motion.positions_rad, replayed), 3)}
+
+
+def main() -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seconds", type=float, default=20.0,
+                   help="simulated match time [s] (180: the rules' 3 minutes)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--audio-device", default="null", help="ALSA device for the player's figure")
+    args = p.parse_args()
+    figures = bout_figures(args.seconds, args.seed)
+    figures.update(player_figures(args.audio_device))
+    figures.update(teach_figures())
+    figures = {k: round(v, 3) if isinstance(v, float) else v for k, v in figures.items()}
+    for k, v in figures.items():
+        print(f"  {k:<32} {v}")
+    return figures
+
+
+if __name__ == "__main__":
+    print(json.dumps(main()))
