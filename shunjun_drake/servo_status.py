@@ -42,7 +42,8 @@ class ServoStatus:
     # "sim" or "ics".
     backend: str = "sim"
     # "starting", "running", "holding" (last good command held after a fault),
-    # "safe_stop_hold", "safe_stop_free".
+    # "free" (limp on request: the ICS interface's `free` input), "safe_stop_hold",
+    # "safe_stop_free".
     mode: str = "running"
     # Commands refused because they were NaN or outside the joint limits.
     rejected_commands: int = 0

@@ -8,9 +8,15 @@ import time
 
 import numpy as np
 import pytest
+from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 
 from shunjun_drake.errors import ConfigError
+from shunjun_drake.ics.config import IcsServos
+from shunjun_drake.ics.emulator import IcsEmulator
+from shunjun_drake.ics.interface import IcsServoInterface
 from shunjun_drake.match.commands import QueueSource, RefereeScript, ScriptEvent, load_referee_script
 from shunjun_drake.match.halt import move_along, stop_along, straight_path
 from shunjun_drake.match.keyboard import KEYS
@@ -152,7 +158,10 @@ def test_a_referee_script_is_loaded_and_checked(tmp_path):
 CHILD = r"""
 import sys, time
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 from shunjun_drake.match.commands import QueueSource
 from shunjun_drake.match.keyboard import KeyboardOperator, status_line
 from shunjun_drake.match.referee import RefereeSystem
@@ -241,3 +250,48 @@ def _drain(fd):
         os.read(fd, 4096)
     except OSError:
         pass
+
+
+# --- free on request: the ICS free command through the servo interface ----------------------
+def test_the_referees_free_frees_every_servo_on_the_bus_and_recaptures_after(stepped_clock):
+    """RefereeSystem.free -> IcsServoInterface.free: the servos go limp (the emulator sees
+    the free commands) within one servo period, and hold again after はじめ."""
+    with IcsEmulator(clock=stepped_clock) as emu:
+        queue = QueueSource("test")
+        b = DiagramBuilder()
+        ref = b.AddSystem(RefereeSystem(ROBOT, CHUDAN_RAD, sources=[queue]))
+        home = b.AddSystem(ConstantVectorSource(np.array(CHUDAN_RAD)))
+        idle = b.AddSystem(ConstantVectorSource([0.0]))
+        plan = b.AddSystem(ConstantValueSource(AbstractValue.Make(PlannerStatus())))
+        ics = b.AddSystem(IcsServoInterface(IcsServos(port=emu.port, timeout_s=0.05,
+                                                      soft_start_ramp_s=0.0), ROBOT))
+        b.Connect(home.get_output_port(), ref.GetInputPort("position"))
+        b.Connect(idle.get_output_port(), ref.GetInputPort("busy"))
+        b.Connect(plan.get_output_port(), ref.GetInputPort("plan_figures"))
+        b.Connect(ref.GetOutputPort("position"), ics.GetInputPort("position"))
+        b.Connect(ref.GetOutputPort("free"), ics.GetInputPort("free"))
+        b.Connect(ics.GetOutputPort("status"), ref.GetInputPort("servo_status"))
+        b.Connect(ics.GetOutputPort("position_measured"), ref.GetInputPort("position_measured"))
+        sim = Simulator(b.Build())
+        stepped_clock.follow(sim)
+        ctx = sim.get_mutable_context()
+        sim.AdvanceTo(0.05)
+        queue.push("hajime")
+        sim.AdvanceTo(0.1)
+        assert not any(s.free for s in emu.servos.values())
+        queue.push("mate_free")
+        t_free = 0.1
+        sim.AdvanceTo(t_free + 0.02)
+        status = ics.GetOutputPort("status").Eval(ics.GetMyContextFromRoot(ctx))
+        assert status.mode == "free" and all(s.free for s in emu.servos.values())
+        # the servos moved by hand while limp; はじめ goes back to chudan from there
+        emu.move_by_hand(0, emu.servos[0].position_ics + 300)
+        queue.push("hajime")
+        sim.AdvanceTo(1.5)
+        status = ics.GetOutputPort("status").Eval(ics.GetMyContextFromRoot(ctx))
+        assert status.mode == "running" and not any(s.free for s in emu.servos.values())
+        q = ics.GetOutputPort("position_measured").Eval(ics.GetMyContextFromRoot(ctx))
+        np.testing.assert_allclose(q, CHUDAN_RAD, atol=0.01)
+        r = ref.GetOutputPort("referee").Eval(ref.GetMyContextFromRoot(ctx))
+        assert r.mode == "fighting"
+        assert r.halts[-1].free_s - t_free <= ref.period_s + 1e-9

@@ -58,13 +58,18 @@ class IcsServoInterface(LeafSystem):
         name: IcsServoInterface
         input_ports:
         - position
+        - free
         output_ports:
         - position_commanded
         - position_measured
         - state_estimated
         - status
 
-    ``position`` (5): desired servo angles [rad]. ``position_commanded`` (5):
+    ``position`` (5): desired servo angles [rad]. ``free`` (1, optional): while
+    above 0.5 every servo gets the ICS free command (torque off, limp: the
+    referee's 待て on request) and the mode is "free"; when it drops, each servo is
+    captured again where it was left and ramps to ``position`` (the soft start).
+    ``position_commanded`` (5):
     the last command actually sent [rad]. ``position_measured`` (5): the
     servos' replies [rad]. ``state_estimated`` (10): measured q, then v from a
     low-pass-filtered finite difference [rad/s]. ``status``:
@@ -137,6 +142,7 @@ class IcsServoInterface(LeafSystem):
         self._window = self.DeclareAbstractState(AbstractValue.Make(
             _Window(np.zeros((w, n), dtype=bool), np.zeros(w))))
         self.DeclareVectorInputPort("position", n)
+        self._free_in = self.DeclareVectorInputPort("free", 1)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._update)
         self.DeclareStateOutputPort("position_commanded", self._cmd)
@@ -269,10 +275,13 @@ class IcsServoInterface(LeafSystem):
         safe = status.safe_stop
         lost = bus.lost
         attempted = np.zeros(n, dtype=bool)
+        limp = self._free_in.HasValue(context) and self._free_in.Eval(context)[0] > 0.5
+        if limp:      # captured again (soft start) once the free request ends
+            ramp[2 * n:] = 0.0
 
         # 1. what to send
         for j in range(n):  # servos that missed the soft start
-            if not ramp[2 * n + j] and not safe and lost is None:
+            if not ramp[2 * n + j] and not safe and not limp and lost is None:
                 attempted[j] = True
                 qj = self._capture(j, status)
                 if qj is not None:
@@ -281,7 +290,7 @@ class IcsServoInterface(LeafSystem):
                 lost = bus.lost
         captured = ramp[2 * n:].astype(bool)
         target = cmd_prev.copy()
-        if not safe and status.mode != "holding":
+        if not safe and not limp and status.mode != "holding":
             q_in = None
             if self.get_input_port(0).HasValue(context):
                 q_in = np.array(self.get_input_port(0).Eval(context), dtype=float)
@@ -302,7 +311,7 @@ class IcsServoInterface(LeafSystem):
         q = q_prev.copy()
         fresh = np.zeros(n, dtype=bool)
         cmd = cmd_prev.copy()
-        free = status.mode == "safe_stop_free"
+        free = status.mode == "safe_stop_free" or limp
         for j in range(n):
             if not (captured[j] or free) or lost is not None:
                 continue
@@ -348,6 +357,8 @@ class IcsServoInterface(LeafSystem):
                     f"`{JOINT_NAMES[j]}` (servo {self._ids[j]}) failed (more than "
                     f"max_miss_fraction {c.max_miss_fraction:g} of {c.miss_window_updates}): "
                     f"{status.last_error}"))
+            elif limp:
+                status.mode = "free"
             elif not fresh[captured].all() or not captured.all():
                 status.mode = "holding" if captured.all() else "starting"
             else:
