@@ -46,6 +46,7 @@ class StrikeSelector(LeafSystem):
         - targets_A
         - busy
         - enable
+        - debug
         output_ports:
         - request
         - history
@@ -57,7 +58,9 @@ class StrikeSelector(LeafSystem):
     `period_s` while idle, after `rest_s` back in chudan, it picks at random
     among the allowed techniques whose target is seen; nothing while busy.
     ``enable`` (optional, 1): 0 holds every choice (the referee's 待て); unconnected
-    is enabled.
+    is enabled. ``debug`` (optional): a StrikeRequest from the operator; a new
+    ``request_id`` strikes its technique at once at the target seen now (whatever
+    ``enable`` says and the rules' gaps; it is recorded as an attack all the same).
     """
 
     def __init__(self, rules: MatchRules | None = None, *, seed: int = 0,
@@ -70,6 +73,7 @@ class StrikeSelector(LeafSystem):
         self._targets = self.DeclareAbstractInputPort("targets_A", AbstractValue.Make([]))
         self._busy = self.DeclareVectorInputPort("busy", 1)
         self._enable = self.DeclareVectorInputPort("enable", 1)
+        self._debug = self.DeclareAbstractInputPort("debug", AbstractValue.Make(StrikeRequest()))
         # State: (request, history, time the arm was last seen busy, rng).
         self._state = self.DeclareAbstractState(AbstractValue.Make(
             _SelectorState(StrikeRequest(request_id=0), [], -math.inf,
@@ -93,24 +97,34 @@ class StrikeSelector(LeafSystem):
         if busy:
             if s.last_busy_s < now:
                 state.get_mutable_abstract_state(int(self._state)).set_value(
-                    _SelectorState(s.request, s.history, now, s.rng))
+                    _SelectorState(s.request, s.history, now, s.rng, s.debug_seen))
             return EventStatus.Succeeded()
-        enabled = not self._enable.HasValue(context) or self._enable.Eval(context)[0] > 0.5
-        if not enabled or now < self._start_s or now - s.last_busy_s < self._rest_s:
-            return EventStatus.DidNothing()
         targets = self._targets.Eval(context) if self._targets.HasValue(context) else []
         seen = {t.kind: t for t in targets}
         rng = copy.deepcopy(s.rng)
-        pick = choose_strike(s.history, now, seen, self._rules, rng)
-        if pick is None:
-            return EventStatus.DidNothing()
+        debug = self._debug.Eval(context) if self._debug.HasValue(context) else None
+        if debug is not None and debug.request_id > s.debug_seen:
+            kind = TECHNIQUE_TARGET.get(debug.technique)
+            if kind not in seen:                      # its target is not seen: dropped
+                state.get_mutable_abstract_state(int(self._state)).set_value(_SelectorState(
+                    s.request, s.history, s.last_busy_s, s.rng, debug.request_id))
+                return EventStatus.Succeeded()
+            pick = debug.technique, kind
+        else:
+            enabled = not self._enable.HasValue(context) or self._enable.Eval(context)[0] > 0.5
+            if not enabled or now < self._start_s or now - s.last_busy_s < self._rest_s:
+                return EventStatus.DidNothing()
+            pick = choose_strike(s.history, now, seen, self._rules, rng)
+            if pick is None:
+                return EventStatus.DidNothing()
         technique, kind = pick
         request = StrikeRequest(technique=technique,
                                 target_A=[float(v) for v in seen[kind].position_A],
                                 request_id=s.request.request_id + 1)
         # Count the arm busy from now, so the next choice waits for this strike.
         state.get_mutable_abstract_state(int(self._state)).set_value(
-            _SelectorState(request, s.history + [Attack(technique, now)], now, rng))
+            _SelectorState(request, s.history + [Attack(technique, now)], now, rng,
+                           debug.request_id if debug is not None else s.debug_seen))
         return EventStatus.Succeeded()
 
     def _calc_request(self, context, output):
@@ -126,3 +140,4 @@ class _SelectorState:
     history: list
     last_busy_s: float
     rng: np.random.Generator
+    debug_seen: int = 0

@@ -29,23 +29,27 @@ from tests.test_bout import true_calibration
 SCRIPT = [(0.2, "hajime"), (0.55, "mate"), (0.6, "mate"), (1.4, "hajime"), (3.6, "yame")]
 
 
-@pytest.fixture(scope="module")
-def bout():
+def refereed_bout(script, duration_s):
     scenario = load_scenario("diagrams/sim_camera.yaml")
     cal = true_calibration(scenario.robot)
     robot = apply_calibration(resolve_robot(scenario.robot), cal)
     seen = look(scenario, CalibrationStep(cal, robot, 0, 0, 0, 0, 0, 0, None))
     model = PlanningModel(robot, opponent=fit_opponent(seen.targets_A),
                           camera_pose=camera_pose_from(cal))
-    options = BoutOptions(seed=0, duration_s=5.0, each_technique=0)
+    options = BoutOptions(seed=0, duration_s=duration_s, each_technique=0)
     config = CallConfig()
     clips = render_clips(config)
     announcer = Announcer(config, clips, track=CallTrack(clips))
-    script = RefereeScript([ScriptEvent(t, c) for t, c in SCRIPT])
-    referee = RefereeSystem(robot, CHUDAN_RAD, sources=[ScriptSource(script)])
+    events = RefereeScript([ScriptEvent(t, c) for t, c in script])
+    referee = RefereeSystem(robot, CHUDAN_RAD, sources=[ScriptSource(events)])
     b = make_bout(scenario, cal, robot, model, rules=MatchRules(techniques=["men", "kote"]),
                   options=options, announcer=announcer, referee=referee)
     return b, play_bout(b, options), robot
+
+
+@pytest.fixture(scope="module")
+def bout():
+    return refereed_bout(SCRIPT, 5.0)
 
 
 def strikes_of(result):
@@ -113,3 +117,14 @@ def test_yame_ends_the_match_back_in_chudan(bout):
     np.testing.assert_allclose(q[:, -1], CHUDAN_RAD, atol=1e-6)
     # nothing new after 止め: the selector stays disabled
     assert all(s.start_s < 3.6 for s in result.strikes)
+
+
+def test_a_debug_strike_is_called_and_struck_outside_the_fight():
+    """The operator's debug men while waiting in chudan: called, struck at the target the
+    camera sees, then back to waiting; the selector chooses nothing else."""
+    _, result, _ = refereed_bout([(0.35, "debug_men")], 2.0)
+    assert [s.technique for s in result.strikes] == ["men"]
+    assert result.strikes[0].planned and result.strikes[0].outcome.result == "valid_hit"
+    assert result.calls[0].technique == "men" and result.calls[0].start_s < \
+        result.strikes[0].outcome.first_hit_time_s
+    assert result.referee.mode == "waiting"

@@ -295,3 +295,17 @@ def test_the_referees_free_frees_every_servo_on_the_bus_and_recaptures_after(ste
         r = ref.GetOutputPort("referee").Eval(ref.GetMyContextFromRoot(ctx))
         assert r.mode == "fighting"
         assert r.halts[-1].free_s - t_free <= ref.period_s + 1e-9
+
+
+def test_a_debug_strike_is_asked_only_of_a_halted_arm_in_chudan():
+    rig = Rig()
+    s = rig.press("debug_men")
+    assert s.mode == "debug" and s.debug.technique == "men" and s.debug.request_id == 1
+    assert rig.ref.GetOutputPort("debug").Eval(rig.ctx).request_id == 1
+    s = rig.press("hajime")
+    assert not s.commands[-1].accepted and "debug" in s.commands[-1].note
+    rig.sim.AdvanceTo(rig.ctx.get_time() + 1.1)         # never started (no planner): back
+    assert rig.status.mode == "waiting"
+    rig.press("hajime")
+    s = rig.press("debug_kote")
+    assert not s.commands[-1].accepted and s.mode == "fighting"

@@ -158,6 +158,7 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
                         referee.GetInputPort("position_measured"))
         builder.Connect(station.GetOutputPort("status"), referee.GetInputPort("servo_status"))
         builder.Connect(referee.GetOutputPort("enable"), selector.GetInputPort("enable"))
+        builder.Connect(referee.GetOutputPort("debug"), selector.GetInputPort("debug"))
         position = referee.GetOutputPort("position")
         log_sink = LogVectorOutput(position, builder, referee.period_s)
     builder.Connect(position, station.GetInputPort("position"))

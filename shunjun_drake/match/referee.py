@@ -14,6 +14,10 @@ StrikeSelector. Modes:
 * ``ending`` -- 止め: stop, back to chudan, then ``ended`` (free).
 * ``fault`` -- the servos latched a safe stop: hold; はじめ is refused until
   ``clear`` (and the servos report no safe stop any more).
+* ``debug`` -- an operator's debug strike (``debug_men`` ...; in chudan, while
+  waiting or halted): the request goes to the selector's ``debug`` input, which
+  strikes that technique at the target it sees now; the planner's command
+  passes until the strike is done, then the mode before it is back.
 
 Every command, accepted or not, is kept in the status with its time and what
 it did; 待て's are kept with when the command stopped changing.
@@ -33,14 +37,20 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from shunjun_drake.match.clock import ClockRules, MatchClock
 from shunjun_drake.match.commands import COMMANDS
 from shunjun_drake.match.halt import PathMove, move_along, stop_along, straight_path
+from shunjun_drake.planning.strike import StrikeRequest
 from shunjun_drake.planning.system import PlannerStatus
 from shunjun_drake.robot import NUM_JOINTS, RobotParams
 from shunjun_drake.servo_status import ServoStatus
 
 log = logging.getLogger(__name__)
 
-#: Modes in which the arm may move on the planner's command.
 FIGHTING = "fighting"
+#: A debug strike (an operator's key) runs: the planner's command passes, the selector waits.
+DEBUG = "debug"
+#: Modes in which the arm moves on the planner's command.
+PASSING = (FIGHTING, DEBUG)
+#: How long a debug strike may wait for the planner to start it (its target unseen) [s].
+DEBUG_WAIT_S = 1.0
 
 
 @dataclass
@@ -76,7 +86,11 @@ class RefereeStatus:
     clock: MatchClock = field(default_factory=MatchClock)
     commands: list = field(default_factory=list)
     halts: list = field(default_factory=list)
-    requests: list = field(default_factory=list)     # operator requests for the app (debug, ...)
+    requests: list = field(default_factory=list)     # operator requests for the app
+    debug: StrikeRequest = field(default_factory=lambda: StrikeRequest(request_id=0))
+    debug_from: str = ""                # the mode a debug strike returns to
+    debug_s: float = math.nan           # when it was asked [s]
+    debug_started: bool = False
 
     def __deepcopy__(self, memo):
         """Moves and plans are never changed once made: share them (Drake copies the state
@@ -105,6 +119,7 @@ class RefereeSystem(LeafSystem):
         - enable
         - free
         - referee
+        - debug
 
     ``position`` in: the planner's command [rad]; ``plan_figures``: its
     PlannerStatus (the running plan, to stop along it); ``busy``: its busy flag;
@@ -113,6 +128,8 @@ class RefereeSystem(LeafSystem):
     ``position`` out: the command for the servos [rad]; ``enable``: 1 while the
     selector may choose; ``free``: 1 while the servos should be free (limp);
     ``referee``: the RefereeStatus (mode, clock and score, every command).
+    ``debug``: the operator's last debug strike, a StrikeRequest whose
+    ``request_id`` grows by one per strike (its target is the selector's to find).
 
     Args:
         robot: the controller's limits (the stop's velocities and accelerations).
@@ -146,6 +163,9 @@ class RefereeSystem(LeafSystem):
         self.DeclareAbstractOutputPort("referee", lambda: AbstractValue.Make(RefereeStatus()),
                                        lambda c, o: o.set_value(self._s(c)),
                                        prerequisites_of_calc=deps)
+        self.DeclareAbstractOutputPort(
+            "debug", lambda: AbstractValue.Make(StrikeRequest(request_id=0)),
+            lambda c, o: o.set_value(self._s(c).debug), prerequisites_of_calc=deps)
 
     def add_source(self, source) -> None:
         self._sources.append(source)
@@ -156,7 +176,7 @@ class RefereeSystem(LeafSystem):
     # ------------------------------------------------------------ what is sent
     def _command(self, context, s: RefereeStatus) -> np.ndarray:
         t = context.get_time()
-        if s.mode == FIGHTING and self._q_in.HasValue(context):
+        if s.mode in PASSING and self._q_in.HasValue(context):
             return np.asarray(self._q_in.Eval(context), float)
         if s.move is not None:
             return s.move.q(t - s.move_start_s)
@@ -197,8 +217,16 @@ class RefereeSystem(LeafSystem):
         if s.mode == "resuming" and s.move is None and not self._planner_busy(context):
             s.mode = FIGHTING
             changed = True
-        if s.mode == FIGHTING:
+        if s.mode in PASSING:
             s.last_plan, s.held = self._running_plan(context, t) or (), ()
+        if s.mode == DEBUG:
+            changed = True
+            if self._planner_busy(context):
+                s.debug_started = True
+            elif s.debug_started or t - s.debug_s > DEBUG_WAIT_S:
+                if not s.debug_started:
+                    log.warning("debug %s: no strike (is its target seen?)", s.debug.technique)
+                s.mode = s.debug_from
         # a fault of the servos
         if self._servo.HasValue(context):
             status = self._servo.Eval(context)
@@ -252,7 +280,7 @@ class RefereeSystem(LeafSystem):
         """Stop where the arm is going: along the running plan or move, else hold now."""
         q_now = self._command(context, s)
         during = False
-        if s.mode == FIGHTING and s.last_plan:
+        if s.mode in PASSING and s.last_plan:
             traj, start, contact = s.last_plan
             tau = t - start
             if 0.0 <= tau < traj.end_time():
@@ -318,19 +346,30 @@ class RefereeSystem(LeafSystem):
                 accepted, note = False, "no fault to clear"
             else:
                 s.fault, s.mode = "", "halted" if s.mode == "fault" else s.mode
+        elif c.startswith("debug_"):
+            accepted, note = self._debug(context, s, t, c.removeprefix("debug_"))
         elif c.startswith(("point_", "foul_", "timeout_")):
             kind, side = c.split("_")
             try:
                 getattr(s.clock, kind)(t, side)
             except ValueError as e:
                 accepted, note = False, str(e)
-        else:       # debug strikes, recalibrate, quit: for the program that runs the match
+        else:       # recalibrate, quit: for the program that runs the match
             if c == "quit":
                 self._handle_yame(context, s, t)
             s.requests.append(call)
         s.commands.append(CommandRecord(t, c, call.source, accepted, note, s.mode))
         if not accepted:
             log.warning("%s at %.3f s (%s): %s", c, t, call.source, note)
+
+    def _debug(self, context, s: RefereeStatus, t: float, technique: str) -> tuple[bool, str]:
+        if s.mode not in ("waiting", "halted") or s.fault:
+            return False, f"a debug strike is for a halted arm; now {s.mode} (待て first)"
+        if np.max(np.abs(np.asarray(s.hold_q) - self._home)) > 1e-6:
+            return False, "the arm is not in chudan: はじめ and 待て, or 止め, first"
+        s.debug = StrikeRequest(technique=technique, request_id=s.debug.request_id + 1)
+        s.debug_from, s.debug_s, s.debug_started, s.mode = s.mode, t, False, DEBUG
+        return True, ""
 
     def _hajime(self, context, s: RefereeStatus, t: float) -> tuple[bool, str]:
         if s.fault:
@@ -339,6 +378,8 @@ class RefereeSystem(LeafSystem):
             return False, "the match has ended"
         if s.mode in (FIGHTING, "resuming"):
             return True, "already fighting"
+        if s.mode == DEBUG:
+            return False, "a debug strike runs; はじめ once it is done"
         if s.mode == "stopping":
             s.then = "resume"
             return True, "resuming once stopped"
@@ -368,7 +409,7 @@ class RefereeSystem(LeafSystem):
     def _handle_yame(self, context, s: RefereeStatus, t: float) -> tuple[bool, str]:
         if s.mode == "ended":
             return False, "the match has ended already"
-        if s.mode in (FIGHTING, "resuming", "stopping"):
+        if s.mode in PASSING + ("resuming", "stopping"):
             self._halt(context, s, t, "yame")
         s.clock.end(t)
         if s.move is not None:                      # stop first, then back to chudan
