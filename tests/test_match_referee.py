@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
+from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
@@ -17,7 +18,13 @@ from shunjun_drake.errors import ConfigError
 from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.ics.emulator import IcsEmulator
 from shunjun_drake.ics.interface import IcsServoInterface
-from shunjun_drake.match.commands import QueueSource, RefereeScript, ScriptEvent, load_referee_script
+from shunjun_drake.match.commands import (
+    MeshcatButtons,
+    QueueSource,
+    RefereeScript,
+    ScriptEvent,
+    load_referee_script,
+)
 from shunjun_drake.match.halt import move_along, stop_along, straight_path
 from shunjun_drake.match.keyboard import KEYS
 from shunjun_drake.match.referee import RefereeSystem
@@ -159,6 +166,7 @@ CHILD = r"""
 import sys, time
 import numpy as np
 from pydrake.common.value import AbstractValue
+from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
@@ -309,3 +317,27 @@ def test_a_debug_strike_is_asked_only_of_a_halted_arm_in_chudan():
     rig.press("hajime")
     s = rig.press("debug_kote")
     assert not s.commands[-1].accepted and s.mode == "fighting"
+
+
+def _msgpack_button(name: str) -> bytes:
+    """Meshcat's websocket message for a click on button `name` (msgpack, by hand)."""
+    def text(s):
+        b = s.encode()
+        return (bytes([0xA0 | len(b)]) if len(b) < 32 else bytes([0xD9, len(b)])) + b
+    return bytes([0x82]) + text("type") + text("button") + text("name") + text(name)
+
+
+def test_meshcat_buttons_are_referee_commands():
+    meshcat = Meshcat()
+    buttons = MeshcatButtons(meshcat)
+    names = meshcat.GetButtonNames()
+    assert any(n.startswith("hajime") for n in names) and any(n.startswith("mate") for n in names)
+    rig = Rig()
+    rig.ref.add_source(buttons)
+    hajime = next(n for n in names if n.startswith("hajime"))
+    meshcat._InjectWebsocketMessage(_msgpack_button(hajime))
+    rig.sim.AdvanceTo(rig.ctx.get_time() + 0.02)
+    s = rig.status
+    assert s.mode == "fighting" and s.commands[-1].source == "meshcat"
+    buttons.close()
+    assert not meshcat.GetButtonNames()
