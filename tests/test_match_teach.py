@@ -25,8 +25,11 @@ from shunjun_drake.match.teach import (
 from shunjun_drake.planning.certify import limit_report
 from shunjun_drake.planning.collision import PathCollisionError
 from shunjun_drake.planning.model import PlanningModel
+from shunjun_drake.planning.planner import try_plan_strike
+from shunjun_drake.planning.strike import StrikePlan, StrikeRequest
 from shunjun_drake.planning.waypoints import load_waypoints
 from shunjun_drake.robot import CHUDAN_RAD, RobotParams
+from shunjun_drake.scene.opponent import OpponentPlacement
 
 CONFIG = IcsServos()
 MAPS = CONFIG.joint_maps()
@@ -143,10 +146,19 @@ def test_the_emulator_refuses_a_hand_on_a_servo_under_torque():
 
 
 def test_a_taught_posture_winds_up_a_technique():
+    """A posture taught near the front wind-up becomes men's wind-up: the plan swings
+    through it and lands."""
     robot = RobotParams()
-    w = with_taught_windup(load_waypoints(robot=robot), "taught_front",
-                           [-1.0, 0.0, 2.4, 0.0, 0.0], "men", "front", robot)
+    taught = [-0.98, -0.03, 2.38, 0.0, 0.02]
+    w = with_taught_windup(load_waypoints(robot=robot), "taught_front", taught, "men", "front",
+                           robot)
     assert w.techniques["men"].windup["front"][0] == "taught_front"
+    model = PlanningModel(robot, opponent=OpponentPlacement())
+    target = model.target_centre_O_to_A("men")
+    plan = try_plan_strike(StrikeRequest("men", [float(v) for v in target], "", 1), model=model,
+                           waypoints=w)
+    assert isinstance(plan, StrikePlan), plan
+    np.testing.assert_allclose(plan.postures_servo[1], taught, atol=1e-9)
     with pytest.raises(ConfigError, match="side"):
         with_taught_windup(w, "t", CHUDAN, "men", "left", robot)
 

@@ -2,10 +2,11 @@
 
 Modules: ``calls`` (the four calls rendered at start-up, the ALSA player, the WAV
 track), ``announcer`` (the Announcer system), ``commands`` (the referee's and
-operator's commands and their sources), ``halt`` (stops and moves along a
-certified path), ``referee`` (the RefereeSystem), ``clock`` (match clock and
-score), ``figures`` (the match's figures from the bout's logs), ``keyboard``
-(the operator's terminal), ``teach`` (teach and replay).
+operator's commands and their sources: script, keyboard queue, Meshcat buttons),
+``halt`` (stops and moves along a certified path), ``referee`` and ``status`` (the
+RefereeSystem and what it keeps), ``clock`` (match clock and score), ``figures``
+(the match's figures from a bout's logs), ``keyboard`` (the operator's terminal),
+``teach`` (teach and replay).
 """
 
 from shunjun_drake.match.announcer import Announcer, CallRecord
@@ -19,4 +20,17 @@ from shunjun_drake.match.commands import (
     ScriptSource,
     load_referee_script,
 )
-from shunjun_drake.match.referee import RefereeStatus, RefereeSystem
+from shunjun_drake.match.figures import StrikeEvent, call_figures, free_figures, halt_figures, judge
+from shunjun_drake.match.keyboard import KEYS, KeyboardOperator, status_line
+from shunjun_drake.match.referee import RefereeSystem
+from shunjun_drake.match.status import RefereeStatus
+from shunjun_drake.match.teach import (
+    TaughtMotion,
+    load_motion,
+    plan_replay,
+    play_on_bus,
+    record_motion,
+    replay_rms_deg,
+    save_motion,
+    with_taught_windup,
+)

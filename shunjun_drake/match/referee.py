@@ -28,7 +28,6 @@ from __future__ import annotations
 import copy
 import logging
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -37,6 +36,7 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from shunjun_drake.match.clock import ClockRules, MatchClock
 from shunjun_drake.match.commands import COMMANDS
 from shunjun_drake.match.halt import PathMove, move_along, stop_along, straight_path
+from shunjun_drake.match.status import CommandRecord, HaltRecord, RefereeStatus
 from shunjun_drake.planning.strike import StrikeRequest
 from shunjun_drake.planning.system import PlannerStatus
 from shunjun_drake.robot import NUM_JOINTS, RobotParams
@@ -51,55 +51,6 @@ DEBUG = "debug"
 PASSING = (FIGHTING, DEBUG)
 #: How long a debug strike may wait for the planner to start it (its target unseen) [s].
 DEBUG_WAIT_S = 1.0
-
-
-@dataclass
-class CommandRecord:
-    time_s: float
-    command: str
-    source: str
-    accepted: bool
-    note: str = ""
-    mode: str = ""            # the mode after it
-
-
-@dataclass
-class HaltRecord:
-    """One 待て (or relax / 止め's stop): when it came and when the command stopped changing."""
-    command_s: float
-    stopped_s: float = math.nan
-    during_move: bool = False
-    free_s: float = math.nan      # when the free output went to 1 (if asked) [s]
-
-
-@dataclass
-class RefereeStatus:
-    mode: str = "waiting"
-    hold_q: list = field(default_factory=list)
-    move: PathMove | None = None
-    move_start_s: float = math.nan
-    then: str = ""                      # the mode after the move
-    free: bool = False
-    fault: str = ""
-    last_plan: tuple = ()               # (plan, start_s, contact_s) being followed now
-    held: tuple = ()                    # (path, tau, home tau) where the arm rests on a path
-    clock: MatchClock = field(default_factory=MatchClock)
-    commands: list = field(default_factory=list)
-    halts: list = field(default_factory=list)
-    requests: list = field(default_factory=list)     # operator requests for the app
-    debug: StrikeRequest = field(default_factory=lambda: StrikeRequest(request_id=0))
-    debug_from: str = ""                # the mode a debug strike returns to
-    debug_s: float = math.nan           # when it was asked [s]
-    debug_started: bool = False
-
-    def __deepcopy__(self, memo):
-        """Moves and plans are never changed once made: share them (Drake copies the state
-        at every update)."""
-        new = copy.copy(self)
-        new.hold_q, new.commands, new.halts = list(self.hold_q), list(self.commands), \
-            [copy.copy(h) for h in self.halts]
-        new.requests, new.clock = list(self.requests), copy.deepcopy(self.clock, memo)
-        return new
 
 
 class RefereeSystem(LeafSystem):

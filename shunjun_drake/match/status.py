@@ -1,0 +1,58 @@
+"""What the RefereeSystem keeps: its mode, the clock and score, every command and halt."""
+
+import copy
+import math
+from dataclasses import dataclass, field
+
+from shunjun_drake.match.clock import MatchClock
+from shunjun_drake.match.halt import PathMove
+from shunjun_drake.planning.strike import StrikeRequest
+
+
+@dataclass
+class CommandRecord:
+    time_s: float
+    command: str
+    source: str
+    accepted: bool
+    note: str = ""
+    mode: str = ""            # the mode after it
+
+
+@dataclass
+class HaltRecord:
+    """One 待て (or relax / 止め's stop): when it came and when the command stopped changing."""
+    command_s: float
+    stopped_s: float = math.nan
+    during_move: bool = False
+    free_s: float = math.nan      # when the free output went to 1 (if asked) [s]
+
+
+@dataclass
+class RefereeStatus:
+    mode: str = "waiting"
+    hold_q: list = field(default_factory=list)
+    move: PathMove | None = None
+    move_start_s: float = math.nan
+    then: str = ""                      # the mode after the move
+    free: bool = False
+    fault: str = ""
+    last_plan: tuple = ()               # (plan, start_s, contact_s) being followed now
+    held: tuple = ()                    # (path, tau, home tau) where the arm rests on a path
+    clock: MatchClock = field(default_factory=MatchClock)
+    commands: list = field(default_factory=list)
+    halts: list = field(default_factory=list)
+    requests: list = field(default_factory=list)     # operator requests for the app
+    debug: StrikeRequest = field(default_factory=lambda: StrikeRequest(request_id=0))
+    debug_from: str = ""                # the mode a debug strike returns to
+    debug_s: float = math.nan           # when it was asked [s]
+    debug_started: bool = False
+
+    def __deepcopy__(self, memo):
+        """Moves and plans are never changed once made: share them (Drake copies the state
+        at every update)."""
+        new = copy.copy(self)
+        new.hold_q, new.commands, new.halts = list(self.hold_q), list(self.commands), \
+            [copy.copy(h) for h in self.halts]
+        new.requests, new.clock = list(self.requests), copy.deepcopy(self.clock, memo)
+        return new
