@@ -171,7 +171,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 from shunjun_drake.match.commands import QueueSource
-from shunjun_drake.match.keyboard import KeyboardOperator, status_line
+from shunjun_drake.match.keyboard import KeyboardOperator, bus_health, status_line
 from shunjun_drake.match.referee import RefereeSystem
 from shunjun_drake.planning.system import PlannerStatus
 from shunjun_drake.robot import CHUDAN_RAD, RobotParams
@@ -192,7 +192,8 @@ while True:
     for c in s.commands[seen:]:
         op.write(f"DID {c.command} {'ok' if c.accepted else 'refused'} -> {s.mode}\r\n")
     seen = len(s.commands)
-    op.show_status(status_line(s, ctx.get_time(), detection="men", bus="ok"))
+    op.show_status(status_line(s, ctx.get_time(), detection="men",
+                               bus=bus_health(ServoStatus(mode="running"))))
     if any(c.command == "quit" for c in s.commands):
         break
     time.sleep(0.005)
@@ -235,7 +236,8 @@ def test_each_key_does_what_the_screen_says():
                 continue
             shown = read_until(fd, f"DID {KEYS[key]} ok {expect[key]}")
             assert f"key {'space' if key == ' ' else key}: {KEYS[key]}: " in shown
-        assert "1-0" in read_until(fd, "mode free (free)")     # the status line: the score
+        line = read_until(fd, "mode free (free)")          # the status line
+        assert "1-0" in line and "seen men" in line and "bus running 0 failed" in line
         os.write(fd, b"\x03")                          # Ctrl-C: 待て, then free, then quit
         screen = read_until(fd, "DID quit")
         assert "safe stop" in screen and "DID estop" in screen

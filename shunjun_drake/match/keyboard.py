@@ -44,8 +44,18 @@ def key_table() -> str:
     return "keys:\r\n" + "\r\n".join(lines) + "\r\n"
 
 
+def bus_health(servo) -> str:
+    """A ServoStatus in a few words: its mode, failed and retried transactions."""
+    if servo is None:
+        return "-"
+    failures = sum(h.failures for h in servo.health)
+    retries = sum(h.retries for h in servo.health)
+    return f"{servo.mode} {failures} failed {retries} retried"
+
+
 def status_line(status, now_s: float, *, detection: str = "", bus: str = "") -> str:
-    """mode | clock and score | last detection | bus health (a RefereeStatus)."""
+    """mode | clock and score | last detection | bus health (a RefereeStatus; `bus` from
+    :func:`bus_health`)."""
     parts = [f"mode {status.mode}{' (free)' if status.free else ''}",
              status.clock.status(now_s)]
     if status.fault:
@@ -70,7 +80,7 @@ class KeyboardOperator:
                  free_after_s: float = 1.0):
         self.queue = queue
         self._fd = sys.stdin.fileno() if fd is None else fd
-        self._out = out
+        self._out = out if out is not None or os.isatty(self._fd) else sys.stdout
         self._free_after_s = float(free_after_s)
         self._saved = None
         if os.isatty(self._fd):
