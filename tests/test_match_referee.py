@@ -31,6 +31,8 @@ from shunjun_drake.match.referee import RefereeSystem
 from shunjun_drake.planning.system import PlannerStatus
 from shunjun_drake.robot import CHUDAN_RAD, RobotParams
 from shunjun_drake.servo_status import ServoStatus
+from shunjun_drake.station.builder import make_station
+from shunjun_drake.station.scenario import load_scenario
 
 ROBOT = RobotParams()
 V, A = np.asarray(ROBOT.velocity_limit_rad_s), np.asarray(ROBOT.acceleration_limit_rad_s2)
@@ -343,3 +345,11 @@ def test_meshcat_buttons_are_referee_commands():
     assert s.mode == "fighting" and s.commands[-1].source == "meshcat"
     buttons.close()
     assert not meshcat.GetButtonNames()
+
+
+def test_the_real_station_takes_the_referees_free():
+    """The ICS station exports its servos' free input (the bout connects the referee's to
+    it); the simulated servos have none."""
+    real = make_station(load_scenario("real"))       # the port opens at initialization only
+    assert real.HasInputPort("free") and real.GetInputPort("free").size() == 1
+    assert not make_station(load_scenario("sim")).HasInputPort("free")

@@ -149,7 +149,7 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
         builder.Connect(selector.GetOutputPort("history"), announcer.GetInputPort("history"))
         request = announcer.GetOutputPort("request")
     builder.Connect(request, planner.GetInputPort("request"))
-    position = planner.GetOutputPort("position")
+    position, log_sink = planner.GetOutputPort("position"), None
     if referee is not None:
         builder.AddNamedSystem("referee", referee)
         for name in ("position", "plan_figures", "busy"):
@@ -159,11 +159,13 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
         builder.Connect(station.GetOutputPort("status"), referee.GetInputPort("servo_status"))
         builder.Connect(referee.GetOutputPort("enable"), selector.GetInputPort("enable"))
         builder.Connect(referee.GetOutputPort("debug"), selector.GetInputPort("debug"))
+        if station.HasInputPort("free"):          # the ICS servos: limp on the referee's word
+            builder.Connect(referee.GetOutputPort("free"), station.GetInputPort("free"))
         position = referee.GetOutputPort("position")
         log_sink = LogVectorOutput(position, builder, referee.period_s)
     builder.Connect(position, station.GetInputPort("position"))
     return Bout(builder.Build(), station, selector, planner, detector, announcer, referee,
-                log_sink if referee is not None else None)
+                log_sink)
 
 
 def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
