@@ -18,6 +18,7 @@ from shunjun_drake.camera.recording import RecordingMeta
 from shunjun_drake.config import YamlText, from_plain, load_yaml
 from shunjun_drake.errors import CalibrationError, ConfigError
 from shunjun_drake.ics.config import IcsServos
+from shunjun_drake.match.commands import RefereeScript
 from shunjun_drake.perception import DetectorConfig, load_detector_config
 from shunjun_drake.planning.waypoints import WaypointSet, load_waypoints
 from shunjun_drake.robot import RobotParams, load_robot_params
@@ -142,7 +143,7 @@ def test_json_data_follows_the_yaml_rules():
 # --- every number declares its bounds ------------------------------------------------------
 #: The schemas read from files, and the numbers whose rule is a cross check of their own.
 LOADED = (Scenario, RobotParams, Calibration, CalibrationSample, SamplesHeader, DetectorConfig,
-          RecordingMeta, WaypointSet)
+          RecordingMeta, WaypointSet, RefereeScript)
 CROSS_CHECKED = {("Calibration", "schema_version"), ("Calibration", "num_joints"),
                  ("SamplesHeader", "version"), ("SamplesHeader", "num_joints")}
 

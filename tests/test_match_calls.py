@@ -12,6 +12,7 @@ from shunjun_drake.match.announcer import Announcer
 from shunjun_drake.match.calls import AlsaPlayer, AudioUnavailable, CallConfig, CallTrack, render_clips
 from shunjun_drake.planning.strike import StrikeRequest
 from shunjun_drake.rules import TECHNIQUES
+from shunjun_drake.station.scenario import load_scenario
 
 pytestmark = pytest.mark.skipif(not shutil.which("espeak-ng") or not shutil.which("aplay"),
                                 reason="espeak-ng and alsa-utils (apt) are needed")
@@ -98,3 +99,13 @@ def test_a_request_goes_on_only_once_called(clips):
         player.close()
     assert passed.request_id == 1 and calls[0].audio == "played" and calls[0].technique == "kote"
     assert calls[0].latency_ms <= 20.0
+
+
+def test_the_scenario_names_the_calls_and_what_to_do_without_audio():
+    s = load_scenario("sim", data="calls: {no_audio: strike, device: 'null'}")
+    assert s.calls.no_audio == "strike" and s.calls.device == "null"
+    assert load_scenario("sim").calls.no_audio == "hold"
+    with pytest.raises(ConfigError, match="no_audio"):
+        load_scenario("sim", data="calls: {no_audio: shout}")
+    with pytest.raises(ConfigError, match="speed_wpm"):
+        load_scenario("sim", data="calls: {speed_wpm: 5000}")

@@ -18,6 +18,7 @@ from shunjun_drake.camera.config import NoCamera, ReplayCamera, SimCamera
 from shunjun_drake.config import YamlText, check, load_yaml, spec, yaml_file
 from shunjun_drake.errors import ShunjunError
 from shunjun_drake.ics.config import IcsServos
+from shunjun_drake.match.calls import CallConfig
 from shunjun_drake.resources import scenario_path
 from shunjun_drake.robot import CHUDAN_RAD, PER_JOINT, RobotParams, resolve_robot
 from shunjun_drake.scene.opponent import OpponentPlacement
@@ -85,6 +86,9 @@ class Scenario:
                                                             **PER_JOINT))
     # Period of the hit monitor's distance queries [s].
     hit_check_period_s: float = field(default=0.004, metadata=spec(1e-4, 0.1, "s"))
+    # The technique's call before every strike: speech or clips, the ALSA device, and what
+    # a strike does without an audio device (match/calls.py).
+    calls: CallConfig = field(default_factory=CallConfig)
 
     def cross_checks(self):
         """The robots and the calibration the scenario names load (config.check applies it)."""
