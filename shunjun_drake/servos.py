@@ -59,6 +59,7 @@ class SimServoInterface(LeafSystem):
         input_ports:
         - position
         - plant_state
+        - free
         output_ports:
         - desired_state
         - feedforward_torque
@@ -70,6 +71,10 @@ class SimServoInterface(LeafSystem):
     ``position``: servo angles [rad] (5). NaN or out-of-limit commands are
     refused: the last good command is held and the refusal counted in
     ``status``. ``plant_state``: the arm's true [q, v] (10) from the plant.
+    ``free`` (1, optional): while above 0.5 the servos are limp, as the ICS free
+    command leaves them: the setpoint follows the arm (the PD actuators only damp
+    its motion) and the command becomes where the arm is, so the servo resumes
+    from there; ``status.mode`` is "free".
     ``desired_state``: [q, v] (10) for the plant's PD actuators (true angles);
     ``feedforward_torque``: the servo's acceleration feed-forward (5) [N m].
     ``position_commanded``: the accepted command (5). ``position_measured``:
@@ -108,6 +113,7 @@ class SimServoInterface(LeafSystem):
         self._state = self.DeclareDiscreteState(x0)
         self._position = self.DeclareVectorInputPort("position", NUM_JOINTS)
         self._plant_state = self.DeclareVectorInputPort("plant_state", 2 * NUM_JOINTS)
+        self._free = self.DeclareVectorInputPort("free", 1)
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
         state_only = {self.all_state_ticket()}
         self.DeclareVectorOutputPort("desired_state", 2 * NUM_JOINTS, self._calc_desired,
@@ -122,7 +128,9 @@ class SimServoInterface(LeafSystem):
         self.DeclareVectorOutputPort("state_estimated", 2 * NUM_JOINTS, self._calc_estimated,
                                      prerequisites_of_calc=plant_only)
         self.DeclareAbstractOutputPort("status", lambda: AbstractValue.Make(ServoStatus()),
-                                       self._calc_status, prerequisites_of_calc=state_only)
+                                       self._calc_status,
+                                       prerequisites_of_calc={self.all_state_ticket(),
+                                                              self._free.ticket()})
 
     # ------------------------------------------------------------------
     def set_position(self, context, q_servo) -> None:
@@ -145,6 +153,11 @@ class SimServoInterface(LeafSystem):
         n = NUM_JOINTS
         x = context.get_discrete_state(self._state).value().tolist()
         cmd = x[:n]
+        if self._free.HasValue(context) and self._free.Eval(context)[0] > 0.5:
+            q = (self._plant_state.Eval(context)[:n] - self._offsets).tolist()
+            discrete_state.set_value(int(self._state), q + q + [0.0] * n + x[3 * n:4 * n + 1]
+                                     + [0.0] * n)
+            return EventStatus.Succeeded()
         if self._position.HasValue(context):
             q_in = self._position.Eval(context).tolist()
             # NaN fails every comparison, so it is refused too.
@@ -195,5 +208,6 @@ class SimServoInterface(LeafSystem):
                                            "servo command")
             except JointLimitError as e:
                 error = f"{e} (the last good command is held)"
-        output.set_value(ServoStatus(backend="sim", mode="running", rejected_commands=rejected,
-                                     last_error=error))
+        free = self._free.HasValue(context) and self._free.Eval(context)[0] > 0.5
+        output.set_value(ServoStatus(backend="sim", mode="free" if free else "running",
+                                     rejected_commands=rejected, last_error=error))

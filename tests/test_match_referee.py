@@ -347,9 +347,29 @@ def test_meshcat_buttons_are_referee_commands():
     assert not meshcat.GetButtonNames()
 
 
-def test_the_real_station_takes_the_referees_free():
-    """The ICS station exports its servos' free input (the bout connects the referee's to
-    it); the simulated servos have none."""
-    real = make_station(load_scenario("real"))       # the port opens at initialization only
-    assert real.HasInputPort("free") and real.GetInputPort("free").size() == 1
-    assert not make_station(load_scenario("sim")).HasInputPort("free")
+def test_both_stations_take_the_referees_free():
+    """The ICS and the simulated stations export their servos' free input (the bout
+    connects the referee's to it)."""
+    for name in ("real", "sim"):         # the real port opens at initialization only
+        station = make_station(load_scenario(name))
+        assert station.GetInputPort("free").size() == 1
+
+
+def test_the_simulated_servos_go_limp_and_resume_from_where_the_arm_fell():
+    station = make_station(load_scenario("sim"))
+    sim = Simulator(station)
+    ctx = sim.get_mutable_context()
+    station.GetInputPort("position").FixValue(ctx, np.array(CHUDAN_RAD))
+    free = station.GetInputPort("free")
+    free.FixValue(ctx, [1.0])
+    sim.AdvanceTo(0.5)
+    assert station.GetOutputPort("status").Eval(ctx).mode == "free"
+    fell = station.GetOutputPort("position_measured").Eval(ctx)
+    assert np.abs(fell - CHUDAN_RAD).max() > 0.02     # gravity moves the limp (damped) arm
+    cmd = station.GetOutputPort("position_commanded").Eval(ctx)
+    np.testing.assert_allclose(cmd, fell, atol=0.01)         # the command follows the arm
+    free.FixValue(ctx, [0.0])
+    sim.AdvanceTo(2.0)
+    assert station.GetOutputPort("status").Eval(ctx).mode == "running"
+    np.testing.assert_allclose(station.GetOutputPort("position_measured").Eval(ctx),
+                               CHUDAN_RAD, atol=0.01)

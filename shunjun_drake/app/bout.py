@@ -159,8 +159,7 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
         builder.Connect(station.GetOutputPort("status"), referee.GetInputPort("servo_status"))
         builder.Connect(referee.GetOutputPort("enable"), selector.GetInputPort("enable"))
         builder.Connect(referee.GetOutputPort("debug"), selector.GetInputPort("debug"))
-        if station.HasInputPort("free"):          # the ICS servos: limp on the referee's word
-            builder.Connect(referee.GetOutputPort("free"), station.GetInputPort("free"))
+        builder.Connect(referee.GetOutputPort("free"), station.GetInputPort("free"))
         position = referee.GetOutputPort("position")
         log_sink = LogVectorOutput(position, builder, referee.period_s)
     builder.Connect(position, station.GetInputPort("position"))

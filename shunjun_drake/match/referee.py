@@ -222,10 +222,10 @@ class RefereeSystem(LeafSystem):
             self._go_free(s, t)
 
     def _go_free(self, s: RefereeStatus, t: float) -> None:
+        """Free from now; the newest halt records when."""
+        if not s.free and s.halts and math.isnan(s.halts[-1].free_s):
+            s.halts[-1].free_s = t
         s.free = True
-        for h in s.halts:
-            if math.isnan(h.free_s):
-                h.free_s = t
 
     def _halt(self, context, s: RefereeStatus, t: float, why: str) -> None:
         """Stop where the arm is going: along the running plan or move, else hold now."""

@@ -5,8 +5,8 @@ back its plant, scene graph, model instances and scenario (as the
 manipulation course's station does). Whatever the backend, it exports the
 ServoInterface contract:
 
-* input ``position`` -- servo angles [rad] (5); with the ICS servos also
-  ``free`` (1: the servos limp while above 0.5, the referee's 待て on request);
+* inputs ``position`` -- servo angles [rad] (5) -- and ``free`` (1, optional:
+  the servos limp while above 0.5, the referee's 待て on request);
 * outputs ``position_commanded``, ``position_measured`` (5),
   ``state_estimated`` (10) and ``status`` (ServoStatus);
 * plus ``query_object``, ``body_poses`` and ``plant_state`` of the plant (in
@@ -168,8 +168,7 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None) -> "Station
         builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
 
     builder.ExportInput(servo.GetInputPort("position"), "position")
-    if servo.HasInputPort("free"):      # the ICS servos' free (limp) request
-        builder.ExportInput(servo.GetInputPort("free"), "free")
+    builder.ExportInput(servo.GetInputPort("free"), "free")
     for name in ("position_commanded", "position_measured", "state_estimated", "status"):
         builder.ExportOutput(servo.GetOutputPort(name), name)
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
