@@ -12,9 +12,10 @@ no-load speed (servos.md section 2) scaled by its speed parameter / 127, and
 does not move while free, so position replies track a trajectory the way the
 hardware does -- unless a person moves it: a free servo can be moved "by hand"
 (``hand``, :meth:`IcsEmulator.move_by_hand`), and its replies then report
-where the hand put it (teach and replay). Motion follows the wall clock by default; ``clock`` can make it
-follow a simulation's time instead, so that tracking does not depend on how
-fast the host runs (reply delays stay wall-clock: they are what the bus waits for).
+where the hand put it (teach and replay). Motion follows the wall clock by
+default; ``clock`` can make it follow a simulation's time instead, so that
+tracking does not depend on how fast the host runs (reply delays stay
+wall-clock: they are what the bus waits for).
 
 Faults (:data:`FAULTS`) are injected on demand (:meth:`IcsEmulator.inject`)
 or at random with ``fault_rate`` drawn from a seeded ``np.random.Generator``;
