@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import VectorLogSink
+from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from shunjun_drake.app.bout_watch import BoutWatch, RealTimeLag
 from shunjun_drake.calibration import CameraToArm
@@ -114,6 +114,9 @@ class BoutResult:
     lag_dropped_s: float = 0.0
     # Servo readings the geometry judge left out as glitches (hits_geometry.py).
     reading_glitches: int = 0
+    calls: list = field(default_factory=list)     # the Announcer's CallRecords, if any
+    referee: object = None                         # the RefereeSystem's last status, if any
+    commands: tuple = ()                           # (times, 5 x N) servo command, with a referee
 
     @property
     def valid_hits(self) -> int:
@@ -132,10 +135,14 @@ class Bout:
     # The real station's measured plant positions and commanded angles (VectorLogSinks).
     plant_log: object = None
     command_log: object = None
+    announcer: object = None
+    referee: object = None
+    referee_log: object = None     # a VectorLogSink of the servo command, with a referee
 
 
 def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRules | None = None,
-              options: BoutOptions | None = None, planner_options=None, meshcat=None) -> Bout:
+              options: BoutOptions | None = None, planner_options=None, meshcat=None,
+              announcer=None, referee=None) -> Bout:
     """The robot as one diagram (see the module docstring).
 
     Args:
@@ -145,6 +152,10 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
             detector's removal of our own arm).
         robot: the controller's (calibrated) RobotParams.
         model: the PlanningModel, with the opponent's placement (from the look).
+        announcer: a match.Announcer between the selector and the planner (each
+            strike called before it goes on), or None.
+        referee: a match.RefereeSystem between the planner and the servos (はじめ,
+            待て, 止め gate the selector and the command), or None.
     """
     options = options or BoutOptions()
     if isinstance(scenario.camera, NoCamera):
@@ -173,10 +184,29 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
     builder.Connect(to_arm.GetOutputPort("targets_A"), gate.GetInputPort("targets"))
     builder.Connect(gate.GetOutputPort("targets"), selector.GetInputPort("targets_A"))
     builder.Connect(planner.GetOutputPort("busy"), selector.GetInputPort("busy"))
-    builder.Connect(selector.GetOutputPort("request"), planner.GetInputPort("request"))
+    request = selector.GetOutputPort("request")
+    if announcer is not None:
+        builder.AddNamedSystem("announcer", announcer)
+        builder.Connect(request, announcer.GetInputPort("request"))
+        builder.Connect(selector.GetOutputPort("history"), announcer.GetInputPort("history"))
+        request = announcer.GetOutputPort("request")
+    builder.Connect(request, planner.GetInputPort("request"))
     if options.seen_obstacles:
         builder.Connect(to_arm.GetOutputPort("obstacles_A"), planner.GetInputPort("obstacles_A"))
-    builder.Connect(planner.GetOutputPort("position"), station.GetInputPort("position"))
+    position, referee_log = planner.GetOutputPort("position"), None
+    if referee is not None:
+        builder.AddNamedSystem("referee", referee)
+        for name in ("position", "plan_figures", "busy"):
+            builder.Connect(planner.GetOutputPort(name), referee.GetInputPort(name))
+        builder.Connect(station.GetOutputPort("position_measured"),
+                        referee.GetInputPort("position_measured"))
+        builder.Connect(station.GetOutputPort("status"), referee.GetInputPort("servo_status"))
+        builder.Connect(referee.GetOutputPort("enable"), selector.GetInputPort("enable"))
+        builder.Connect(referee.GetOutputPort("debug"), selector.GetInputPort("debug"))
+        builder.Connect(referee.GetOutputPort("free"), station.GetInputPort("free"))
+        position = referee.GetOutputPort("position")
+        referee_log = LogVectorOutput(position, builder, referee.period_s)
+    builder.Connect(position, station.GetInputPort("position"))
     logs = {}
     if station.hardware:   # what the geometry judge and the limit check read afterwards
         period = scenario.servos.period_s
@@ -186,7 +216,8 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
             builder.Connect(station.GetOutputPort(port), logs[name].get_input_port())
     log_bout(builder, station=station, detector=detector, to_arm=to_arm, selector=selector,
              planner=planner, calibration=calibration, robot=robot, options=options)
-    return Bout(builder.Build(), station, selector, planner, detector, gate, **logs)
+    return Bout(builder.Build(), station, selector, planner, detector, gate, **logs,
+                announcer=announcer, referee=referee, referee_log=referee_log)
 
 
 def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
@@ -306,4 +337,11 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
         result.reading_glitches = judge.glitches
         commands = bout.command_log.FindLog(context)
         result.commanded = (commands.sample_times(), commands.data())
+    for system, port in ((bout.announcer, "calls"), (bout.referee, "referee")):
+        if system is not None:
+            value = system.GetOutputPort(port).Eval(system.GetMyContextFromRoot(context))
+            setattr(result, port, value)
+    if bout.referee_log is not None:
+        sent = bout.referee_log.FindLog(context)
+        result.commands = (sent.sample_times().copy(), sent.data().copy())
     return result

@@ -29,6 +29,7 @@ SUBCOMMANDS = [
     ("replay", "shunjun_drake.cli.replay", "play a run log back through the diagram; is it reproduced?"),
     ("log", "shunjun_drake.cli.log", "run logs (MCAP): summary"),
     ("sweep", "shunjun_drake.cli.sweep", "Monte-Carlo bouts over opponents, placements and seeds"),
+    ("teach", "shunjun_drake.cli.teach", "teach a motion by hand and play it back"),
 ]
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -166,6 +167,19 @@ class CommaList:
         if repeated:
             raise argparse.ArgumentTypeError(f"{text!r} lists {', '.join(repeated)} more than once")
         return items
+
+
+class Name:
+    """A name that becomes part of a file name: letters, digits, _ and -, at most 64."""
+
+    def __init__(self, what: str, becomes: str):
+        self.what, self.becomes = what, becomes
+
+    def __call__(self, text: str) -> str:
+        if not re.fullmatch(r"[A-Za-z0-9_-]{1,64}", text):
+            raise argparse.ArgumentTypeError(f"{self.what} {text!r}: use letters, digits, _ "
+                                             f"and - (it names the file {self.becomes})")
+        return text
 
 
 class Text:
@@ -336,6 +350,10 @@ ROBOT = NameOrFile("robot", lambda: sorted(NAMED_ROBOTS))
 #: The strikes' tip speed at contact (PlannerOptions.contact_speed_m_s's bounds) [m/s].
 CONTACT_SPEED = Number(float, 0.0, 5.0, why="0 is the rest-to-rest touch; the arm's "
                        "joints reach at most a few m/s at the tip")
+#: A taught motion's name (it names its file NAME.npz).
+MOTION_NAME = Name("motion name", "NAME.npz")
+#: Joint indices, e.g. 0-4 or 2,4.
+JOINTS = CommaList(item=Number(int, 0, 4), ranges=True, what="joint index")
 
 
 # ------------------------------------------------------------------ after the parse

@@ -26,6 +26,7 @@ from shunjun_drake.config import YamlText, check, load_yaml, spec, yaml_file
 from shunjun_drake.errors import ShunjunError
 from shunjun_drake.hits import MAX_CONTACT_FORCE_N
 from shunjun_drake.ics.config import IcsServos
+from shunjun_drake.match.calls import CallConfig
 from shunjun_drake.resources import scenario_path
 from shunjun_drake.robot import CHUDAN_RAD, PER_JOINT, RobotParams, resolve_robot
 from shunjun_drake.scene.opponent import OpponentPlacement
@@ -104,6 +105,9 @@ class Scenario:
     # harder one is a breakage, a foul (hits.MAX_CONTACT_FORCE_N) [N].
     max_contact_force_n: float = field(default=MAX_CONTACT_FORCE_N,
                                        metadata=spec(0.0, 1e4, "N", lo_open=True))
+    # The technique's call before every strike: speech or clips, the ALSA device, and what
+    # a strike does without an audio device (match/calls.py).
+    calls: CallConfig = field(default_factory=CallConfig)
 
     def cross_checks(self):
         """The robots and the calibration the scenario names load, and a MirrorCamera has a
