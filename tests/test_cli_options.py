@@ -189,7 +189,9 @@ def tries(action, parser, paths: Paths):
             if t.ranges:
                 yield "empty range", "5-2", True, []
                 top = int(t.item.hi) if getattr(t.item, "hi", None) is not None else 31
+                top = min(top, O.MAX_RANGE_ITEMS - 1)
                 yield "range", f"0-{top}", False, []
+                yield "range too long", f"0-{O.MAX_RANGE_ITEMS}", True, []
     elif isinstance(t, O.Text):
         for v in ("", "  "):
             yield f"text {v!r}", v, True, []

@@ -1,5 +1,6 @@
 """The RefereeSystem alone, and the operator's keyboard through a real pty."""
 
+import dataclasses
 import os
 import pty
 import select
@@ -14,6 +15,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 
+from shunjun_drake.camera.config import NoCamera
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.ics.emulator import IcsEmulator
@@ -351,7 +353,8 @@ def test_both_stations_take_the_referees_free():
     """The ICS and the simulated stations export their servos' free input (the bout
     connects the referee's to it)."""
     for name in ("real", "sim"):         # the real port opens at initialization only
-        station = make_station(load_scenario(name))
+        # (no camera: the real scenario's RealSense is not plugged in here)
+        station = make_station(dataclasses.replace(load_scenario(name), camera=NoCamera()))
         assert station.GetInputPort("free").size() == 1
 
 

@@ -123,6 +123,10 @@ class BaudRate:
         return v
 
 
+#: The most items one range of a CommaList (e.g. seeds 0-999) may span.
+MAX_RANGE_ITEMS = 10_000
+
+
 class CommaList:
     """A non-empty comma-separated list without repeats; each item one of `choices`
     (when given) and converted by `item` (when given, e.g. a Number)."""
@@ -143,6 +147,10 @@ class CommaList:
                 if b < a:
                     raise argparse.ArgumentTypeError(f"{part!r} is an empty range (write "
                                                      f"the smaller {self.what} first)")
+                if b - a >= MAX_RANGE_ITEMS:
+                    raise argparse.ArgumentTypeError(
+                        f"{part!r} spans {b - a + 1} {self.what}s; at most "
+                        f"{MAX_RANGE_ITEMS} in one range")
                 out += list(range(a, b + 1))
             else:
                 out.append(self._one(part))
