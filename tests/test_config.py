@@ -113,7 +113,7 @@ def test_an_alias_bomb_is_refused():
 
 def test_complete_means_every_field():
     with pytest.raises(ConfigError, match=r"^<yaml>: the document lacks the fields "
-                                          r"\['height_m', 'yaw_deg'\] \(a complete file has all\)"):
+                                          r"\['height_m', 'yaw_deg', 'member'\] \(a complete file has all\)"):
         load_yaml(OpponentPlacement, YamlText("distance_m: 0.5\nlateral_m: 0"), complete=True)
 
 

@@ -9,7 +9,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 
 from shunjun_drake.camera.frames import Intrinsics, backproject
 from shunjun_drake.rules import TARGET_KINDS
-from shunjun_drake.scene.opponent import opponent_parts, opponent_target_centres_O
+from shunjun_drake.scene.family import opponent_member
 
 
 def opponent_truth_C(scenario, X_WC: RigidTransform) -> dict[str, np.ndarray]:
@@ -20,25 +20,30 @@ def opponent_truth_C(scenario, X_WC: RigidTransform) -> dict[str, np.ndarray]:
     """
     X_CO = X_WC.inverse() @ scenario.opponent.X_WO()
     scale = np.asarray(scenario.camera_pose.scale, float)
-    return {k: scale * (X_CO @ v) for k, v in opponent_target_centres_O().items()}
+    centres = opponent_member(scenario.opponent.member).target_centres_O()
+    return {k: scale * (X_CO @ v) for k, v in centres.items()}
 
 
 def visible_target_pixels(depth_true: np.ndarray, valid: np.ndarray, intr: Intrinsics, scenario,
                           X_WC: RigidTransform, tolerance_m: float = 0.004) -> dict[str, int]:
-    """Valid pixels whose true surface point lies on each target's surface (visibility)."""
+    """Valid pixels whose true surface point lies on each target's surface (visibility),
+    for the scenario's opponent family member."""
     z = np.where(np.isfinite(depth_true) & (depth_true > 0), depth_true, np.nan)
     P_C = backproject(z, intr).reshape(-1, 3)
     ok = valid.reshape(-1) & np.isfinite(P_C[:, 2])
     X_OC = scenario.opponent.X_WO().inverse() @ X_WC
     P_O = (X_OC.rotation().matrix() @ P_C[ok].T).T + X_OC.translation()
     counts = {}
-    for part in opponent_parts():
+    for part in opponent_member(scenario.opponent.member).parts:
         if part.name not in TARGET_KINDS:
             continue
         X_OP = RigidTransform(RollPitchYaw(part.rpy), part.xyz)
         Q = (X_OP.inverse().rotation().matrix() @ P_O.T).T + X_OP.inverse().translation()
         if part.kind == "sphere":
             on = np.abs(np.linalg.norm(Q, axis=1) - part.size[0]) <= tolerance_m
+        elif part.kind == "box":
+            q = np.abs(Q) - np.asarray(part.size) / 2
+            on = np.all(q <= tolerance_m, axis=1) & np.any(q >= -tolerance_m, axis=1)
         else:
             r, length = part.size
             rho = np.linalg.norm(Q[:, :2], axis=1)

@@ -99,6 +99,9 @@ class SimCamera:
     min_confidence: float = field(default=0.15, metadata=spec(0, 1))
     # Colour noise standard deviation [0-255 units].
     color_noise_std: float = field(default=2.0, metadata=spec(0, 255))
+    # Intensity of the renderer's headlight (1: Drake's default; the opponent
+    # family's members scale it by their light_scale).
+    light_intensity: float = field(default=1.0, metadata=spec(0.05, 10))
     # Extra visual-only shapes in the rendered scene (tests, benchmarks), names unique.
     distractors: list[Distractor] = field(default_factory=list)
 

@@ -36,6 +36,7 @@ from pydrake.geometry import (
     ColorRenderCamera,
     DepthRange,
     DepthRenderCamera,
+    LightParameter,
     MakeRenderEngineVtk,
     RenderCameraCore,
     RenderEngineVtkParams,
@@ -237,9 +238,14 @@ def _render_cameras(cfg: SimCamera):
     return ColorRenderCamera(core_d, False), depth_cam, ColorRenderCamera(core_c, False)
 
 
-def ensure_renderer(scene_graph) -> None:
+def ensure_renderer(scene_graph, light_intensity: float = 1.0) -> None:
+    """Give the scene graph our VTK renderer (once): Drake's headlight, scaled by
+    `light_intensity` (1: Drake's default light)."""
     if not scene_graph.HasRenderer(RENDERER_NAME):
-        scene_graph.AddRenderer(RENDERER_NAME, MakeRenderEngineVtk(RenderEngineVtkParams()))
+        params = RenderEngineVtkParams()
+        if light_intensity != 1.0:
+            params.lights = [LightParameter(intensity=light_intensity)]
+        scene_graph.AddRenderer(RENDERER_NAME, MakeRenderEngineVtk(params))
 
 
 class CameraSource(Diagram):
@@ -273,7 +279,7 @@ class CameraSource(Diagram):
         if isinstance(config, SimCamera):
             if scene_graph is None or X_WC is None:
                 raise ConfigError("CameraSource(SimCamera) needs the scene_graph and X_WC")
-            ensure_renderer(scene_graph)
+            ensure_renderer(scene_graph, config.light_intensity)
             creg_cam, depth_cam, color_cam = _render_cameras(config)
             world = scene_graph.world_frame_id()
             depth_sensor = builder.AddNamedSystem(

@@ -17,7 +17,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.geometry import Box, CollisionFilterDeclaration, Cylinder, GeometrySet, Role, Sphere
-from pydrake.math import RollPitchYaw
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.framework import DiagramBuilder
 
@@ -53,25 +52,17 @@ NEVER_NEAR_CANDIDATE_M = 0.05
 
 @dataclass(frozen=True)
 class TargetShape:
-    """A target's contact geometry: a sphere, or a cylinder along `axis_O` (in O)."""
-    kind: str                 # "sphere" | "cylinder"
-    radius_m: float
+    """A target's contact geometry: a sphere, or a cylinder, box or plate along `axis_O` (in O)."""
+    kind: str                 # "sphere" | "cylinder" | "box" | "plate"
+    radius_m: float           # a box's half width
     length_m: float = 0.0
     axis_O: tuple = (0.0, 0.0, 1.0)
 
 
-def target_shapes() -> dict[str, TargetShape]:
-    """The opponent's valid targets as the scene models them (scene.opponent_parts())."""
-    out = {}
-    for part in scene.opponent_parts():
-        if part.name not in TARGET_KINDS:
-            continue
-        if part.kind == "sphere":
-            out[part.name] = TargetShape("sphere", part.size[0])
-        else:
-            axis = RollPitchYaw(part.rpy).ToRotationMatrix().matrix()[:, 2]
-            out[part.name] = TargetShape("cylinder", part.size[0], part.size[1], tuple(axis))
-    return out
+def target_shapes(member: int = 0) -> dict[str, TargetShape]:
+    """The opponent's valid targets as the scene models them (the family member's)."""
+    return {t.kind: TargetShape(t.shape, t.radius_m, t.length_m, tuple(t.axis_O))
+            for t in scene.opponent_member(member).targets}
 
 
 class PlanningModel:
@@ -116,7 +107,7 @@ class PlanningModel:
             body = plant.GetBodyFromFrameId(inspector.GetFrameId(gid))
             self._arm_body[gid] = scene.ARM_BODIES.index(body.name())
         self._shinai_valid = self._geometry(scene.ARM_MODEL_NAME, scene.SHINAI_VALID)
-        self.shapes = target_shapes()
+        self.shapes = target_shapes(opponent.member if opponent is not None else 0)
         # One context per target (plus None), each with its own collision filter.
         self._contexts = {}
         for target in (None,) + (TARGET_NAMES if opponent is not None else ()):
@@ -180,13 +171,13 @@ class PlanningModel:
         """A target's centre in A at the model's opponent placement (needs an opponent)."""
         if self.opponent is None:
             raise ValueError("this planning model has no opponent; pass a target position")
-        p_O = scene.opponent_target_centres_O()[name]
+        p_O = scene.opponent_member(self.opponent.member).target_centres_O()[name]
         return np.asarray(self.X_WA.inverse() @ self.opponent.X_WO() @ p_O)
 
     def target_axis_A(self, name: str) -> np.ndarray | None:
-        """A cylinder target's axis direction in A (from the opponent's yaw), or None."""
+        """A target's axis direction in A (from the opponent's yaw), or None for a sphere."""
         shape = self.shapes[name]
-        if shape.kind != "cylinder":
+        if shape.kind == "sphere":
             return None
         X_WO = (self.opponent or scene.OpponentPlacement()).X_WO()
         R_AO = self.X_WA.rotation().inverse() @ X_WO.rotation()

@@ -13,11 +13,25 @@ from shunjun_drake.scene.arm import (  # noqa: F401
     SHINAI_VALID,
     arm_sdf,
 )
+from shunjun_drake.scene.family import (  # noqa: F401
+    DO_LENGTH_RANGE_M,
+    DO_RADIUS_RANGE_M,
+    GUARDS,
+    KIND_SHAPES,
+    KOTE_LENGTH_RANGE_M,
+    KOTE_RADIUS_RANGE_M,
+    MEN_RADIUS_RANGE_M,
+    PLATE_RADIUS_RANGE_M,
+    OpponentSpec,
+    TargetSpec,
+    opponent_member,
+)
 from shunjun_drake.scene.fixtures import camera_parts, stand_parts  # noqa: F401
 from shunjun_drake.scene.models import (  # noqa: F401
     generated_models,
     model_file,
     opponent_file,
+    static_model_sdf,
     write_generated_models,
 )
 from shunjun_drake.scene.opponent import (  # noqa: F401

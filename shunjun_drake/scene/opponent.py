@@ -21,7 +21,8 @@ class OpponentPlacement:
 
     The ranges keep the opponent where the arm (about 0.58 m of reach) can face
     it: 0.1 to 2 m away, within +-0.5 m to a side and in height, turned at most
-    90 deg (beyond that it shows us its back).
+    90 deg (beyond that it shows us its back). `member` names the robot
+    (scene/family.py: 0 is ours, any other seed another team's).
     """
     # Distance from our stand's centre to the opponent's centre along x [m]
     # (the rules: 50 cm between the robots).
@@ -33,6 +34,9 @@ class OpponentPlacement:
     height_m: float = field(default=0.0, metadata=spec(-0.5, 0.5, "m"))
     # Turn about the vertical, 0 = facing us [deg].
     yaw_deg: float = field(default=0.0, metadata=spec(-90, 90, "deg"))
+    # Which robot stands there: a member of the opponent family (scene/family.py);
+    # 0 is the shipped opponent (models/opponent.sdf).
+    member: int = field(default=0, metadata=spec(0, 2**31 - 1))
 
     def X_WO(self) -> RigidTransform:
         """Opponent frame O (x toward us, z up) in W."""

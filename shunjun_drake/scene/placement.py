@@ -19,8 +19,9 @@ from shunjun_drake.config import spec
 from shunjun_drake.resources import models_dir
 from shunjun_drake.robot import JOINT_NAMES, RobotParams
 from shunjun_drake.scene.arm import arm_sdf
+from shunjun_drake.scene.family import opponent_member
 from shunjun_drake.scene.models import model_file, opponent_file
-from shunjun_drake.scene.opponent import OpponentPlacement, opponent_target_centres_O
+from shunjun_drake.scene.opponent import OpponentPlacement
 
 #: Shoulder-pitch axis in W [m].
 P_W_SHOULDER = np.array([0.06, 0.0, 0.30])
@@ -91,7 +92,8 @@ def add_scene(plant: MultibodyPlant, *, robot: RobotParams, camera_pose: CameraP
     """Add the arm (from `robot`), stand, camera and opponent to `plant` (not finalized).
 
     `opponent=None` leaves the opponent out (e.g. a planning plant that models
-    obstacles itself).
+    obstacles itself); its `member` picks the robot (0: models/opponent.sdf,
+    else the family member's generated model).
     """
     camera_pose = camera_pose or CameraPose()
     parser = Parser(plant)
@@ -105,7 +107,10 @@ def add_scene(plant: MultibodyPlant, *, robot: RobotParams, camera_pose: CameraP
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("camera_body", camera), X_WC)
     opp = None
     if opponent is not None:
-        (opp,) = parser.AddModels(str(opponent_file()))
+        if opponent.member == 0:
+            (opp,) = parser.AddModels(str(opponent_file()))
+        else:
+            (opp,) = parser.AddModelsFromString(opponent_member(opponent.member).sdf(), "sdf")
         plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("opponent_body", opp),
                          opponent.X_WO())
     return SceneModels(arm, stand, camera, opp, X_WA, X_WC)
@@ -116,6 +121,6 @@ def arm_joint_indices(plant: MultibodyPlant, arm) -> list:
 
 
 def target_centre_A(kind: str, placement: OpponentPlacement) -> np.ndarray:
-    """True centre of one of the opponent's targets in the arm frame A [m]."""
-    p_O = opponent_target_centres_O()[kind]
+    """True centre of one of the opponent's targets in the arm frame A [m] (its member's)."""
+    p_O = opponent_member(placement.member).target_centres_O()[kind]
     return (X_WA.inverse() @ placement.X_WO()) @ p_O

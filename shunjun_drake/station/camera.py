@@ -4,6 +4,8 @@ camera/ knows cameras only (a config, the pose X_WC, the scale error, a
 seed); this module reads those from a Scenario and the scene's placement.
 """
 
+import dataclasses
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
@@ -16,6 +18,7 @@ from shunjun_drake.camera.distractors import add_distractors
 from shunjun_drake.camera.sources import CAMERA_PORTS, CameraSource
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.robot import JOINT_NAMES, resolve_robot
+from shunjun_drake.scene.family import opponent_member
 from shunjun_drake.scene.placement import SceneModels, add_scene
 from shunjun_drake.station.scenario import Scenario
 
@@ -33,6 +36,9 @@ def add_camera_source(builder: DiagramBuilder, *, scenario: Scenario, scene_grap
         raise ConfigError("add_camera_source called with !NoCamera")
     if isinstance(cfg, SimCamera):
         cfg.validate("scenario `camera`")
+        if scenario.opponent.member:  # the family member's arena light
+            cfg = dataclasses.replace(cfg, light_intensity=cfg.light_intensity * opponent_member(
+                scenario.opponent.member).light_scale)
         add_distractors(scene_graph, cfg.distractors, scenario.opponent.X_WO())
     camera = builder.AddNamedSystem("camera", CameraSource(
         cfg, scene_graph=scene_graph, X_WC=models.X_WC, scale=scenario.camera_pose.scale,
