@@ -82,7 +82,7 @@ def test_distractors_are_rejected_by_shape(scene_frames, caplog):
     with caplog.at_level(logging.DEBUG, logger="shunjun_drake.perception.detector"):
         detect_targets(frame.point_cloud_C)
     text = caplog.text
-    assert "men candidate rejected: free radius" in text  # the red cube is not round
+    assert "men candidate rejected: not round" in text  # the red cube is not round
     assert "do candidate rejected: not a cylinder" in text  # the ball is round, the do straight
 
 

@@ -2,8 +2,8 @@
 
 config (DetectorConfig, KindConfig), segmentation (crop, colour classes,
 self-removal, region growing), fits (sphere and capped-cylinder fits),
-detector (Target, detect_targets, the TargetDetector system), kernels (the
-numba loops).
+locate (a region's shape and size, Target), detector (detect_targets, the
+TargetDetector system), kernels and shape_kernels (the numba loops).
 """
 
 from shunjun_drake.perception.config import (  # noqa: F401

@@ -30,7 +30,16 @@ _RGB_MAX = 442.0
 
 @dataclass
 class KindConfig:
-    """Colour range and shape of one target kind.
+    """Colour range and shape family of one target kind.
+
+    A kind is a colour and a family of shapes (``shapes``), not one size: with
+    ``free_size`` (the default) the radius and length are estimated, within
+    [radius_min_m, radius_max_m] and [length_min_m, length_max_m], and the
+    known size (``radius_m``, ``length_m``) is only a prior, of standard
+    deviation ``size_sigma_m``: it settles what the points leave free (the
+    length of a kote whose far end is hidden, a box's hidden depth is its
+    width). A box is upright (edges along the world vertical) with a square
+    section across its axis: ``radius_m`` is its half width.
 
     Bounds: sizes within a metre (targets are a few cm), RMS gates within 10 cm.
     """
@@ -40,8 +49,23 @@ class KindConfig:
     # Minimum saturation and value, in [0, 1].
     saturation_min: float = field(default=0.45, metadata=spec(0, 1))
     value_min: float = field(default=0.12, metadata=spec(0, 1))
-    # Shape to fit: "sphere" or "cylinder".
+    # Shape to fit: "sphere" or "cylinder" (the prior's shape).
     shape: str = field(default="sphere", metadata=spec(choices=("sphere", "cylinder")))
+    # The kind's shape family: the shapes tried, the best fit kept (empty: [shape]).
+    # A curved plate fits as a cylinder (its centre: the centre of curvature).
+    shapes: list[str] = field(default_factory=list,
+                              metadata=spec(choices=("sphere", "cylinder", "box")))
+    # Estimate the size (else radius_m and length_m are known, as the marker's).
+    free_size: bool = True
+    # The sizes the estimate may take [m] (min at most max; the documented ranges
+    # plus a margin for the estimate's error).
+    radius_min_m: float = field(default=0.025, metadata=spec(0, 1, "m"))
+    radius_max_m: float = field(default=0.08, metadata=spec(0, 1, "m"))
+    length_min_m: float = field(default=0.0, metadata=spec(0, 1, "m"))
+    length_max_m: float = field(default=0.0, metadata=spec(0, 1, "m"))
+    # Standard deviation of the size prior [m] (large: a hint; a survey's profile
+    # narrows it to the measured sizes).
+    size_sigma_m: float = field(default=0.01, metadata=spec(0, 1, "m", lo_open=True))
     # Known radius [m] (sphere or cylinder; default the men's); length along the
     # axis [m] (cylinder, > 0 there: a cross check).
     radius_m: float = field(default=MEN_RADIUS_M, metadata=spec(0, 1, "m", lo_open=True))
@@ -73,32 +97,54 @@ class KindConfig:
     def cross_checks(self):
         if self.shape == "cylinder" and not self.length_m > 0:
             yield "length_m", "a cylinder needs length_m > 0"
+        if self.radius_min_m > self.radius_max_m:
+            yield "radius_min_m", f"need at most radius_max_m ({self.radius_max_m}) [m]"
+        if self.length_min_m > self.length_max_m:
+            yield "length_min_m", f"need at most length_max_m ({self.length_max_m}) [m]"
+        if "sphere" in self.family() and len(self.family()) > 1:
+            yield "shapes", "a sphere kind has no other shapes (a ball is not a cylinder)"
+
+    def family(self) -> list[str]:
+        """The shapes this kind may take."""
+        return list(self.shapes) or [self.shape]
 
 
 def _default_kinds() -> dict[str, KindConfig]:
-    """The shipped opponent's targets and the calibration marker.
+    """Any opponent's targets (scene/family.py's ranges) and the calibration marker.
 
-    Sizes from the scene; hue ranges around the models' colours (red men,
-    yellow kote, blue do, green marker). Each ``max_extent_m`` lies a little
-    above the object's largest extent (men 9 cm, kote 7.4 cm and do 14.4 cm
-    corner to corner, marker 3 cm), a margin for noise and edge pixels. The
-    kote, the smallest target and cut in two by the tsuba, gets fewer points,
-    a wider axis cone and a looser RMS, the marker fewer points still; these
-    gates were tuned on the sim frames of benchmarks/perception.py.
+    Found with no configuration (documented ranges; the gates add a margin for
+    the estimates' error): men a sphere of radius 30-70 mm; kote a cylinder
+    (radius 15-40 mm, i.e. 30-80 mm across) or a square box (half width
+    15-40 mm), 30-80 mm long, axis horizontal toward us; do an upright
+    cylinder, a square box or a curved plate, radius 30-80 mm, 60-200 mm long.
+    The priors are the shipped opponent's sizes (scene). Hue ranges around the
+    rule colours (red men, yellow kote, blue do, green marker). Look-alikes
+    are rejected by shape: a men must be round (a free sphere's RMS), a kote or
+    do straight (a ball that a free sphere fits better than the cylinder or
+    box is not one), every estimated size within its range, each region within
+    ``max_extent_m`` (the largest member's extent plus a margin). The kote,
+    the smallest target and cut in two by the tsuba, gets fewer points, a
+    wider axis cone and a looser RMS, the marker (its size known) fewer
+    points still; the gates were tuned on the frames of benchmarks/perception.py
+    and benchmarks/opponents.py.
     """
     return {
         "men": KindConfig(hue_min_deg=340, hue_max_deg=12, shape="sphere", radius_m=MEN_RADIUS_M,
-                          max_extent_m=0.12),
+                          radius_min_m=0.025, radius_max_m=0.08, max_extent_m=0.18,
+                          max_fit_rms_m=0.003, max_free_rms_m=0.004),
         "kote": KindConfig(hue_min_deg=38, hue_max_deg=72, shape="cylinder",
-                           radius_m=KOTE_RADIUS_M, length_m=KOTE_LENGTH_M, axis="horizontal",
-                           max_extent_m=0.09, max_axis_angle_deg=45.0, max_fit_rms_m=0.006,
-                           min_points=15),
-        "do": KindConfig(hue_min_deg=200, hue_max_deg=250, shape="cylinder", radius_m=DO_RADIUS_M,
-                         length_m=DO_LENGTH_M, axis="up", min_elongation=0.9, round_ratio=1.3,
-                         max_extent_m=0.17),
+                           shapes=["cylinder", "box"], radius_m=KOTE_RADIUS_M,
+                           length_m=KOTE_LENGTH_M, radius_min_m=0.012, radius_max_m=0.045,
+                           length_min_m=0.02, length_max_m=0.1, axis="horizontal",
+                           max_extent_m=0.16, max_axis_angle_deg=45.0, max_fit_rms_m=0.006,
+                           round_ratio=1.3, min_points=15),
+        "do": KindConfig(hue_min_deg=200, hue_max_deg=250, shape="cylinder",
+                         shapes=["cylinder", "box"], radius_m=DO_RADIUS_M, length_m=DO_LENGTH_M,
+                         radius_min_m=0.025, radius_max_m=0.09, length_min_m=0.045,
+                         length_max_m=0.23, axis="up", round_ratio=1.3, max_extent_m=0.32),
         # The scene's calibration marker (scene/models.py writes its radius unnamed).
         "marker": KindConfig(hue_min_deg=95, hue_max_deg=165, shape="sphere", radius_m=0.015,
-                             max_extent_m=0.045, min_points=8),
+                             free_size=False, max_extent_m=0.045, min_points=8),
     }
 
 

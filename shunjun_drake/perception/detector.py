@@ -5,12 +5,13 @@ API: ``detect_targets(cloud, config=None, *, robot=None, q=None, X_AC=None) -> l
 wires it to a station). ``Target``: ``kind`` (men | kote | do | marker), ``position_C``
 (3,) [m] -- the object's centre, not its visible surface --, ``covariance`` (3, 3)
 [m^2], ``point_count``, ``color_fraction``, plus ``centroid_C``, ``fit_rms_m``,
-``radius_m`` (free-radius estimate, spheres) and ``axis_C`` (cylinders).
+``shape`` (sphere | cylinder | box), the estimated ``radius_m`` (a box's half
+width) and ``length_m``, and ``axis_C`` (cylinders and boxes).
 ``DetectorConfig(kinds=["marker"])`` finds the calibration marker (the green
 15 mm sphere on the shinai tip) with the same pipeline.
 
-The pipeline (steps 1-4 in segmentation.py, the fits of step 6 in fits.py,
-the parameters in config.py):
+The pipeline (steps 1-4 in segmentation.py, step 6 in locate.py with the fits
+of fits.py and shape_kernels.py, the parameters in config.py):
 
 1. **Crop**: drop NaN/inf points, points nearer than ``min_distance_m`` or
    farther than ``max_distance_m`` from the camera, and (optionally) outside
@@ -34,17 +35,23 @@ the parameters in config.py):
    same result, a fraction of the work.
 5. **Classification**: the seed's rule, a region is of a kind when at least
    ``min_color_fraction`` (60 %) of its points are in that kind's range.
-   Regions of one kind whose centroids lie within the object's size merge
-   (the kote seen on both sides of its tsuba).
-6. **Position and shape**: a robust fit of the kind's shape with its known
-   size -- a sphere (men, marker: Gauss-Newton on |p - c| - r) or a capped
-   cylinder (do upright, kote horizontal: Levenberg-Marquardt on the signed
-   distance, so a visible cap fixes the centre along the axis) -- which
-   removes the ~3 cm bias of the visible-surface centroid toward the
-   camera. Shape features reject look-alikes: extent, the free-radius
-   sphere's radius and RMS (men is round: a red box is not), a ball fitting a
-   free sphere better than the cylinder (do is straight), the fit's RMS,
-   elongation and the axis direction.
+   Regions of one kind whose centroids lie within the kind's largest size and
+   whose boxes lie within ``MERGE_GAP_M`` merge (the kote seen on both sides
+   of its tsuba); a merged group that fits no shape is tried piece by piece.
+6. **Position, shape and size** (locate.py): a kind is a colour and a family
+   of shapes, its size estimated (the known size only a prior): men a sphere
+   (Gauss-Newton on |p - c| - r, the radius fitted too), kote and do a capped
+   cylinder (Levenberg-Marquardt on the signed distance, so a visible cap
+   fixes the centre along the axis) or an upright box with a square section
+   (a curved-plate do fits as a cylinder: its centre is its centre of
+   curvature), the better fit kept -- which removes the ~3 cm bias of the
+   visible-surface centroid toward the camera. A length is held at the
+   visible extent (no surface shows where an object ends), or at the prior
+   when seen end-on or cut by the image's border. Shape features reject
+   look-alikes: extent, the free sphere's radius, RMS and silhouette (men is
+   round: a red box is not), a ball fitting a free sphere better than the
+   cylinder or box (kote and do are straight), every size within its range,
+   the fit's RMS, elongation and the axis direction.
 
 Bad input: NaN/inf points are ignored; an empty or all-invalid frame gives
 ``[]``; a cloud that is not (H, W, 6) raises ``PerceptionError`` (the system
@@ -52,7 +59,7 @@ logs it and outputs ``[]``).
 
 Speed: the per-pixel and per-point loops (crop and colour class, self-removal,
 region growing, region statistics, the shape fits) are numba kernels in
-kernels.py, compiled on the first call of a process that has no
+kernels.py and shape_kernels.py, compiled on the first call of a process that has no
 cached machine code (about 15 s on two busy cores; ``cache=True`` keeps it in
 ``__pycache__`` for the next process, which loads it in ~0.5 s). Time detection
 after a warm-up call.
@@ -63,8 +70,6 @@ camera frame C, then r, g, b in 0..255; invalid points have NaN coordinates.
 
 
 import logging
-import math
-from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -74,14 +79,7 @@ from pydrake.systems.primitives import ConstantValueSource
 
 from shunjun_drake.perception import kernels as _kernels
 from shunjun_drake.perception.config import UP_A, DetectorConfig, KindConfig
-from shunjun_drake.perception.fits import (
-    axis_circle,
-    fit_sphere,
-    free_sphere_rms,
-    perp_basis,
-    refine_capped_cylinder,
-    robust_range,
-)
+from shunjun_drake.perception.locate import Target, locate
 from shunjun_drake.perception.segmentation import (
     check_cloud,
     crop_classify,
@@ -91,20 +89,6 @@ from shunjun_drake.perception.segmentation import (
 )
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class Target:
-    """A detected target in the camera frame C."""
-    kind: str                    # men | kote | do | marker
-    position_C: np.ndarray       # (3,) centre of the object [m]
-    covariance: np.ndarray       # (3, 3) of position_C [m^2]
-    point_count: int             # points in the region
-    color_fraction: float        # fraction of them in the kind's HSV range
-    centroid_C: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # (3,) [m]
-    fit_rms_m: float = math.nan  # trimmed RMS residual of the shape fit [m]
-    radius_m: float = math.nan   # free-radius estimate (spheres) [m]
-    axis_C: np.ndarray | None = None  # (3,) cylinder axis
 
 
 # --------------------------------------------------------------------------
@@ -160,7 +144,7 @@ def detect_targets(cloud, config: DetectorConfig | None = None, *, robot=None, q
     targets: list[Target] = []
     for kind, regions in groups.items():
         kc = cfg.kind_config[kind]
-        size = max(2 * kc.radius_m, kc.length_m if kc.shape == "cylinder" else 0.0)
+        size = _largest_size(kc)
         cents = {r[0]: xyz[order[starts[r[0]]:starts[r[0] + 1]]].mean(axis=0) for r in regions}
         boxes = {r: (box_lo[r], box_hi[r]) for r in cents}
         merged: list[list[int]] = []
@@ -168,158 +152,45 @@ def detect_targets(cloud, config: DetectorConfig | None = None, *, robot=None, q
             for g in merged:
                 lo = np.minimum(boxes[r][0], np.min([boxes[x][0] for x in g], axis=0))
                 hi = np.maximum(boxes[r][1], np.max([boxes[x][1] for x in g], axis=0))
-                if (np.linalg.norm(cents[r] - cents[g[0]]) <= size
+                gap = np.max(np.maximum(boxes[r][0] - np.max([boxes[x][1] for x in g], axis=0),
+                                        np.min([boxes[x][0] for x in g], axis=0) - boxes[r][1]))
+                if (np.linalg.norm(cents[r] - cents[g[0]]) <= size and gap <= MERGE_GAP_M
                         and np.max(hi - lo) <= kc.max_extent_m):
                     g.append(r)
                     break
             else:
                 merged.append([r])
         for g in merged:
-            idx = np.concatenate([order[starts[r]:starts[r + 1]] for r in g])
-            if len(idx) < kc.min_points:
-                continue
-            frac = float(sum(fractions[r, best[r]] * counts[r] for r in g) / len(idx))
-            t = _locate(xyz[idx].astype(float), kind, kc, up, frac, cfg.max_fit_points)
-            if t is not None:
-                targets.append(t)
+            # A merged group that fits no shape may be two objects (a target and a
+            # look-alike beside it): then each piece is tried alone.
+            for piece in [g] + ([[r] for r in g] if len(g) > 1 else []):
+                sel = np.concatenate([order[starts[r]:starts[r + 1]] for r in piece])
+                if len(sel) < kc.min_points:
+                    continue
+                frac = float(sum(fractions[r, best[r]] * counts[r] for r in piece) / len(sel))
+                row, col = np.divmod(idx[sel], W)
+                clipped = bool(row.min() <= 1 or row.max() >= H - 2 or col.min() <= 1
+                               or col.max() >= W - 2)
+                t = locate(np.ascontiguousarray(xyz[sel], float), kind, kc, up, frac,
+                           cfg.max_fit_points, clipped)
+                if t is not None:
+                    targets.append(t)
+                    if piece is g:
+                        break
     return targets
 
 
-def _locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
-            fraction: float, max_fit_points: int = 150) -> Target | None:
-    """The Target of one candidate region's points P (N, 3) in C, or None if a shape gate fails.
-
-    The cheap features first (extent, then the free sphere on every point),
-    the iterative fit on at most ``max_fit_points`` points; every rejection is
-    logged at DEBUG with the failing feature.
-    """
-    count = len(P)
-    lo, hi, centroid = _kernels.bounds_mean(P)
-    extent = float(np.max(hi - lo))
-    if extent > kc.max_extent_m:  # the cheapest feature first
-        log.debug("%s candidate of %d points rejected: extent %.3f m > %.3f m", kind, count,
-                  extent, kc.max_extent_m)
-        return None
-    # Shape features on every point (one linear solve); the iterative fits
-    # need a hundred or two points, not thousands.
-    c_free, r_free, rms_free = free_sphere_rms(P)
-    if len(P) > max_fit_points:
-        P = P[::-(-len(P) // max_fit_points)]
-    if kc.shape == "sphere":
-        if not (abs(r_free - kc.radius_m) <= kc.radius_tolerance * kc.radius_m):
-            log.debug("%s candidate rejected: free radius %.4f m vs %.4f m", kind, r_free,
-                      kc.radius_m)
-            return None
-        if rms_free > kc.max_free_rms_m:
-            log.debug("%s candidate rejected: not round (free sphere rms %.4f m)", kind,
-                      rms_free)
-            return None
-        # The free fit's centre, moved along the view ray by the radius
-        # difference, starts the known-radius fit next to its answer.
-        dirn = c_free / max(float(np.linalg.norm(c_free)), 1e-9)
-        c, cov, rms = fit_sphere(P, kc.radius_m, start=c_free + (kc.radius_m - r_free) * dirn)
-        if rms > kc.max_fit_rms_m:
-            log.debug("%s candidate rejected: sphere fit rms %.4f m", kind, rms)
-            return None
-        return Target(kind, c, cov, count, fraction, centroid, rms, r_free)
-    circle = None
-    if kc.axis == "up":  # cheap pre-check: straight about the vertical
-        # Loose bounds (radius within 0.6-1.6 of the known one, RMS within 1.2
-        # times the fit's limit): this only screens out round look-alikes.
-        circle = axis_circle(P, up)
-        _, r_axis, rms_axis = circle
-        if not (0.6 * kc.radius_m < r_axis < 1.6 * kc.radius_m
-                and rms_axis <= 1.2 * kc.max_fit_rms_m):
-            log.debug("%s candidate rejected: not a cylinder about the vertical (circle r "
-                      "%.4f m, rms %.4f m)", kind, r_axis, rms_axis)
-            return None
-    if kc.min_elongation > 0:  # cheap pre-check on the principal extents
-        elong = _kernels.principal_elongation(P, P.mean(axis=0))
-        if elong < kc.min_elongation:
-            log.debug("%s candidate rejected: principal elongation %.2f", kind, elong)
-            return None
-    c, cov, rms, axis, elongation = _locate_cylinder(P, kc, up, circle)
-    if rms > kc.max_fit_rms_m:
-        log.debug("%s candidate rejected: cylinder fit rms %.4f m", kind, rms)
-        return None
-    if kc.round_ratio > 0 and rms_free < kc.round_ratio * rms:
-        log.debug("%s candidate rejected: round (a %.3f m sphere fits it within %.4f m, "
-                  "the cylinder within %.4f m)", kind, r_free, rms_free, rms)
-        return None
-    if elongation < kc.min_elongation:
-        log.debug("%s candidate rejected: elongation %.2f < %.2f", kind, elongation,
-                  kc.min_elongation)
-        return None
-    if kc.axis == "up" and abs(axis @ up) < math.cos(math.radians(kc.max_axis_angle_deg)):
-        log.debug("%s candidate rejected: axis %.0f deg from vertical", kind,
-                  math.degrees(math.acos(min(1.0, abs(axis @ up)))))
-        return None
-    return Target(kind, c, cov, count, fraction, centroid, rms, math.nan, axis)
+#: Pieces of one kind merge only when their bounding boxes are this close [m] (an
+#: occluder as wide as the opponent's shinai or tsuba splits a target; a look-alike
+#: beside it stands further off).
+MERGE_GAP_M = 0.03
 
 
-def _locate_cylinder(P, kc: KindConfig, up: np.ndarray, circle=None):
-    """Centre, covariance, rms, axis and elongation of a cylinder target.
-
-    The start: the axis prior (world vertical, or the horizontal viewing
-    direction), the centroid pushed back by the radius, and along the axis
-    the visible extent's middle -- or, when part of the object is hidden,
-    the cap the camera sees (the top cap of an upright cylinder seen from
-    above, the near cap of one seen along its axis) plus half the length.
-    Then the capped-cylinder fit of refine_capped_cylinder.
-    """
-    m = P.mean(axis=0)
-    v = m / np.linalg.norm(m)
-    if kc.axis == "up":
-        a0 = up
-    else:
-        a0 = v - (v @ up) * up
-        a0 = a0 / np.linalg.norm(a0)
-        if kc.axis == "free":
-            a0 = np.linalg.eigh(np.cov((P - m).T))[1][:, 2]
-    push = v - (v @ a0) * a0
-    push = push / max(np.linalg.norm(push), 1e-9)
-    # The visible half of the lateral surface has its centroid 2/pi (~0.64)
-    # radius in front of the axis.
-    c0 = m + 0.7 * kc.radius_m * push
-    # A circle fitted to the points projected along the axis places the axis
-    # line when the lateral surface shows (not for a cap seen end-on).
-    # (``circle``: axis_circle(P, up) when the caller has it, for axis "up".)
-    c_axis, r_axis, _ = circle if circle is not None and kc.axis == "up" else axis_circle(P, a0)
-    if 0.6 * kc.radius_m < r_axis < 1.6 * kc.radius_m:
-        c_axis = c_axis + (kc.radius_m - r_axis) * push
-        if (c_axis - m) @ v > 0:  # behind the surface, as it must be
-            c0 = c_axis
-    t = (P - c0) @ a0
-    t_lo, t_hi = robust_range(t)
-    view_dot = abs(a0 @ v)
-    if t_hi - t_lo >= 0.85 * kc.length_m:  # the whole length shows (less the 2 % trims)
-        t_c = 0.5 * (t_lo + t_hi)
-    elif kc.axis == "up" and (-(c0 + t_hi * a0)) @ a0 > 0:
-        t_c = t_hi - 0.5 * kc.length_m  # the camera sees the top cap
-    elif view_dot >= 0.5:  # seen along its axis (within 60 deg): the near cap
-        t_c = t_lo + 0.5 * kc.length_m if a0 @ v > 0 else t_hi - 0.5 * kc.length_m
-    else:
-        t_c = 0.5 * (t_lo + t_hi)
-    centre, a, rms = refine_capped_cylinder(P, c0 + t_c * a0, a0, kc.radius_m, kc.length_m,
-                                            mode=kc.axis, up=up, a0=a0,
-                                            max_turn_deg=kc.max_axis_angle_deg)
-    if kc.axis == "up" and a @ up < 0:
-        a = -a
-    d = P - centre
-    t = d @ a
-    radial = d - np.outer(t, a)
-    e1, e2 = perp_basis(a)
-    lo, hi = robust_range(t)
-    extent = float(hi - lo)
-    across = max(np.ptp(radial @ e1), np.ptp(radial @ e2), 1e-6)
-    # A heuristic covariance: across the axis 2 rms / sqrt(n) (rms at least
-    # 1 mm); along it max(15 % of the length, rms) / sqrt(n / 10), as the
-    # axial position rests on the few cap and end points.
-    n = max(len(P), 1)
-    sigma_ax = max(kc.length_m * 0.15, rms)
-    cov = (max(rms, 1e-3) ** 2 * 4.0 / n) * (np.outer(e1, e1) + np.outer(e2, e2)) + (
-        sigma_ax ** 2 / max(1.0, n / 10.0)) * np.outer(a, a)
-    return centre, cov, rms, a, extent / across
+def _largest_size(kc: KindConfig) -> float:
+    """The largest extent an object of the kind may have [m] (pieces closer merge)."""
+    if not kc.free_size:
+        return max(2 * kc.radius_m, kc.length_m if kc.shape == "cylinder" else 0.0)
+    return max(2 * kc.radius_max_m, kc.length_max_m)
 
 
 # --------------------------------------------------------------------------

@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from shunjun_drake.perception import kernels as _kernels
+from shunjun_drake.perception import shape_kernels as _shape_kernels
 
 
 def fit_sphere(P: np.ndarray, radius: float, iterations: int = 6, start=None
@@ -64,12 +65,25 @@ def refine_capped_cylinder(P: np.ndarray, c: np.ndarray, a: np.ndarray, radius: 
     "free" let the axis turn both ways; "horizontal" only about ``up``, at
     most ``max_turn_deg`` from ``a0``. Along directions the points leave
     free, the damping keeps the starting value. Returns (centre, axis, rms).
+    (shape_kernels.cylinder_fit fits the size too.)
     """
-    c, a, rms = _kernels.refine_capped_cylinder(
+    c, a, rms, _, _ = _kernels.refine_capped_cylinder(
         np.ascontiguousarray(P, float), np.asarray(c, float), np.asarray(a, float),
         float(radius), float(length), mode == "horizontal", np.asarray(up, float),
-        np.asarray(a0, float), math.radians(max_turn_deg), int(iterations))
+        np.asarray(a0, float), math.radians(max_turn_deg), int(iterations), False,
+        np.zeros(2), np.zeros(2), np.zeros(2), np.full(2, np.inf))
     return c, a, float(rms)
+
+
+def fit_sphere_free(P: np.ndarray, start: np.ndarray, radius: float, *, prior: float,
+                    prior_weight: float, lo: float, hi: float, iterations: int = 6):
+    """Centre (3,), radius, centre covariance (3, 3) and trimmed RMS of a sphere of unknown
+    radius (Gauss-Newton from ``start`` and ``radius``; the radius pulled toward ``prior``
+    with ``prior_weight`` -- one point's squared residual weighs 1 -- and kept in [lo, hi])."""
+    c, r, cov, rms = _shape_kernels.fit_sphere_free(
+        np.ascontiguousarray(P, float), np.asarray(start, float).copy(), float(radius),
+        float(prior), float(prior_weight), float(lo), float(hi), int(iterations))
+    return c, float(r), cov, float(rms)
 
 
 def axis_circle(P: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, float, float]:

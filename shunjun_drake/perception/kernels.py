@@ -487,8 +487,15 @@ def cylinder_sdf(P, c, a, radius, length, dirs, nd, J):
 
 
 @numba.njit(cache=True)
-def refine_capped_cylinder(P, c, a, radius, length, horizontal, up, a0, phi_max, iterations):
-    """Levenberg-Marquardt on the capped cylinder's signed distance; (centre, axis, rms)."""
+def refine_capped_cylinder(P, c, a, radius, length, horizontal, up, a0, phi_max, iterations,
+                           fit_size, prior, w_prior, size_lo, size_hi):
+    """Levenberg-Marquardt on the capped cylinder's signed distance; (centre, axis, rms,
+    radius, length).
+
+    With ``fit_size`` the radius and length are fitted too, each pulled toward
+    ``prior`` (radius, length) with its weight ``w_prior`` (2,) (in units of one
+    point's squared residual) and kept within [size_lo, size_hi].
+    """
     n = P.shape[0]
     b0 = _cross(up, a0)
     phi = 0.0
@@ -499,8 +506,9 @@ def refine_capped_cylinder(P, c, a, radius, length, horizontal, up, a0, phi_max,
         a = np.cos(phi) * a0 + np.sin(phi) * b0
     lam = 1e-3
     nd = 1 if horizontal else 2
-    m = 3 + nd
-    J = np.empty((n, m))
+    ns = 2 if fit_size else 0
+    m = 3 + nd + ns
+    J = np.empty((n, 3 + nd))
     dirs = np.empty((2, 3))
     for _ in range(iterations):
         if horizontal:
@@ -513,13 +521,37 @@ def refine_capped_cylinder(P, c, a, radius, length, horizontal, up, a0, phi_max,
         w = trim_weights(res, 0.0015)
         A = np.zeros((m, m))
         g = np.zeros(m)
+        row = np.empty(m)
         for i in range(n):
             if w[i] == 0.0:
                 continue
+            for j in range(3 + nd):
+                row[j] = J[i, j]
+            if fit_size:
+                # d res / d radius = -wr, d res / d length = -wt / 2 (from J's pieces)
+                d0, d1, d2 = P[i, 0] - c[0], P[i, 1] - c[1], P[i, 2] - c[2]
+                t = d0 * a[0] + d1 * a[1] + d2 * a[2]
+                r0, r1, r2 = d0 - t * a[0], d1 - t * a[1], d2 - t * a[2]
+                qr = np.sqrt(r0 * r0 + r1 * r1 + r2 * r2) - radius
+                qt = abs(t) - 0.5 * length
+                pr, pt = max(qr, 0.0), max(qt, 0.0)
+                out = np.sqrt(pr * pr + pt * pt)
+                if out == 0:
+                    wr = 1.0 if qr >= qt else 0.0
+                    wt = 1.0 - wr
+                else:
+                    wr, wt = pr / out, pt / out
+                row[3 + nd] = -wr
+                row[4 + nd] = -0.5 * wt
             for j in range(m):
-                g[j] -= J[i, j] * res[i]
+                g[j] -= row[j] * res[i]
                 for k in range(m):
-                    A[j, k] += J[i, j] * J[i, k]
+                    A[j, k] += row[j] * row[k]
+        if fit_size:
+            g[3 + nd] -= w_prior[0] * (radius - prior[0])
+            A[3 + nd, 3 + nd] += w_prior[0]
+            g[4 + nd] -= w_prior[1] * (length - prior[1])
+            A[4 + nd, 4 + nd] += w_prior[1]
         for j in range(m):
             A[j, j] = A[j, j] * (1.0 + lam) + 1e-9
         x, _ = solve_small(A, g)
@@ -534,10 +566,17 @@ def refine_capped_cylinder(P, c, a, radius, length, horizontal, up, a0, phi_max,
             v = (a + min(max(x[3], -0.3), 0.3) * dirs[0]
                  + min(max(x[4], -0.3), 0.3) * dirs[1])
             a = v / np.sqrt(v @ v)
-        if step @ step < 1e-8:
+        ds = 0.0
+        if fit_size:
+            dr = min(max(x[3 + nd], -0.01), 0.01)
+            dl = min(max(x[4 + nd], -0.02), 0.02)
+            radius = min(max(radius + dr, size_lo[0]), size_hi[0])
+            length = min(max(length + dl, size_lo[1]), size_hi[1])
+            ds = dr * dr + dl * dl
+        if step @ step + ds < 1e-8:
             break
     res = cylinder_sdf(P, c, a, radius, length, dirs, -1, J)
-    return c, a, _trimmed_rms(res)
+    return c, a, _trimmed_rms(res), radius, length
 
 
 # --------------------------------------------------------------------------

@@ -1,0 +1,213 @@
+"""Where one candidate region's object is, its shape and size, or why it is no target.
+
+``locate(P, kind, kc, up, fraction)`` is step 6 of the detector's pipeline
+(perception/detector.py): a kind is a colour and a family of shapes
+(KindConfig.family()), so the region's points are fitted with each of the
+kind's shapes, their size estimated (shape_kernels.py; the known size only a
+prior), the best fit kept, and shape features reject look-alikes: the extent,
+a sphere's roundness and silhouette, a kote's or do's straightness (a ball
+that a free sphere fits better is not one), every estimated size within its
+range, the fit's RMS and the axis direction. Every rejection is logged at
+DEBUG with the failing feature.
+"""
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shunjun_drake.perception import kernels as _kernels
+from shunjun_drake.perception import shape_kernels as _shapes
+from shunjun_drake.perception.config import KindConfig
+from shunjun_drake.perception.fits import fit_sphere, fit_sphere_free, free_sphere_rms, perp_basis
+
+log = logging.getLogger("shunjun_drake.perception.detector")
+
+#: The depth noise a fit's residuals carry [m]: the scale of one point's weight in the priors.
+NOISE_M = 0.0015
+
+
+@dataclass
+class Target:
+    """A detected target in the camera frame C."""
+    kind: str                    # men | kote | do | marker
+    position_C: np.ndarray       # (3,) centre of the object [m]
+    covariance: np.ndarray       # (3, 3) of position_C [m^2]
+    point_count: int             # points in the region
+    color_fraction: float        # fraction of them in the kind's HSV range
+    centroid_C: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))  # (3,) [m]
+    fit_rms_m: float = math.nan  # trimmed RMS residual of the shape fit [m]
+    radius_m: float = math.nan   # estimated radius (sphere, cylinder; a box's half width) [m]
+    axis_C: np.ndarray | None = None  # (3,) cylinder or box axis
+    shape: str = ""              # the fitted shape: sphere | cylinder | box
+    length_m: float = math.nan   # estimated length along the axis (cylinder, box) [m]
+
+
+def locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
+           fraction: float, max_fit_points: int = 150, clipped: bool = False) -> Target | None:
+    """The Target of one candidate region's points P (N, 3) in C, or None if a shape gate fails.
+
+    The cheap features first (extent, then the free sphere on every point),
+    the iterative fits on at most ``max_fit_points`` points. ``clipped``: the
+    region touches the image's border (its visible extent is a lower bound).
+    """
+    count = len(P)
+    lo, hi, centroid = _kernels.bounds_mean(P)
+    extent = float(np.max(hi - lo))
+    if extent > kc.max_extent_m:  # the cheapest feature first
+        log.debug("%s candidate of %d points rejected: extent %.3f m > %.3f m", kind, count,
+                  extent, kc.max_extent_m)
+        return None
+    # Shape features on every point (one linear solve); the iterative fits
+    # need a hundred or two points, not thousands.
+    c_free, r_free, rms_free = free_sphere_rms(P)
+    if len(P) > max_fit_points:
+        P = np.ascontiguousarray(P[::-(-len(P) // max_fit_points)])
+    if kc.shape == "sphere":
+        return _locate_sphere(P, kind, kc, count, fraction, centroid, c_free, r_free, rms_free)
+    m = P.mean(axis=0)
+    v = m / np.linalg.norm(m)
+    fits = []
+    for shape in kc.family():
+        fit = (_cylinder if shape == "cylinder" else _box)(P, kind, kc, up, v, clipped)
+        if fit is not None:
+            fits.append(fit)
+    if not fits:
+        return None
+    shape, c, rms, axis, radius, length, elongation = min(fits, key=lambda f: f[2])
+    if rms > kc.max_fit_rms_m:
+        log.debug("%s candidate rejected: %s fit rms %.4f m", kind, shape, rms)
+        return None
+    if (kc.round_ratio > 0 and rms_free < kc.round_ratio * rms
+            and r_free < 1.5 * max(kc.radius_max_m, kc.radius_m)):
+        log.debug("%s candidate rejected: round (a %.3f m sphere fits it within %.4f m, "
+                  "the %s within %.4f m)", kind, r_free, rms_free, shape, rms)
+        return None
+    if elongation < kc.min_elongation:
+        log.debug("%s candidate rejected: elongation %.2f < %.2f", kind, elongation,
+                  kc.min_elongation)
+        return None
+    return Target(kind, c, _covariance(P, axis, rms, length), count, fraction, centroid, rms,
+                  radius, axis, shape, length)
+
+
+def _locate_sphere(P, kind, kc, count, fraction, centroid, c_free, r_free, rms_free):
+    """A sphere target: the free-radius gates (round, sized, whole), then the Gauss-Newton fit
+    (the radius fitted too with ``free_size``)."""
+    if kc.free_size:
+        ok = 0.7 * kc.radius_min_m <= r_free <= 1.3 * kc.radius_max_m
+    else:
+        ok = abs(r_free - kc.radius_m) <= kc.radius_tolerance * kc.radius_m
+    if not ok:
+        log.debug("%s candidate rejected: free radius %.4f m (%.4f m known, %.4f-%.4f m "
+                  "estimated)", kind, r_free, kc.radius_m, kc.radius_min_m, kc.radius_max_m)
+        return None
+    if rms_free > kc.max_free_rms_m:
+        log.debug("%s candidate rejected: not round (free sphere rms %.4f m)", kind, rms_free)
+        return None
+    if kc.free_size:
+        # A ball shows its whole silhouette (a flat patch fits a big sphere too).
+        e1, e2 = perp_basis(c_free / max(float(np.linalg.norm(c_free)), 1e-9))
+        width = max(np.ptp(P @ e1), np.ptp(P @ e2))
+        if width < 1.2 * r_free:
+            log.debug("%s candidate rejected: %.3f m wide, too narrow for a %.4f m ball", kind,
+                      width, r_free)
+            return None
+        c, r, cov, rms = fit_sphere_free(
+            P, c_free, min(max(r_free, kc.radius_min_m), kc.radius_max_m), prior=kc.radius_m,
+            prior_weight=prior_weight(kc), lo=0.5 * kc.radius_min_m, hi=1.5 * kc.radius_max_m)
+        if not kc.radius_min_m <= r <= kc.radius_max_m:
+            log.debug("%s candidate rejected: radius %.4f m outside %.4f-%.4f m", kind, r,
+                      kc.radius_min_m, kc.radius_max_m)
+            return None
+    else:
+        # The free fit's centre, moved along the view ray by the radius
+        # difference, starts the known-radius fit next to its answer.
+        dirn = c_free / max(float(np.linalg.norm(c_free)), 1e-9)
+        c, cov, rms = fit_sphere(P, kc.radius_m, start=c_free + (kc.radius_m - r_free) * dirn)
+        r = r_free
+    if rms > kc.max_fit_rms_m:
+        log.debug("%s candidate rejected: sphere fit rms %.4f m", kind, rms)
+        return None
+    return Target(kind, c, cov, count, fraction, centroid, rms, r, None, "sphere")
+
+
+def prior_weight(kc: KindConfig) -> float:
+    """The size prior's weight in units of one point's squared residual: a hint, as one
+    point measuring the size to ``size_sigma_m``."""
+    return (NOISE_M / kc.size_sigma_m) ** 2
+
+
+def _covariance(P, a, rms, length):
+    """A heuristic covariance: across the axis 2 rms / sqrt(n) (rms at least 1 mm);
+    along it max(15 % of the length, rms) / sqrt(n / 10), as the axial position
+    rests on the few cap and end points."""
+    e1, e2 = perp_basis(a)
+    n = max(len(P), 1)
+    sigma_ax = max(length * 0.15, rms)
+    return (max(rms, 1e-3) ** 2 * 4.0 / n) * (np.outer(e1, e1) + np.outer(e2, e2)) + (
+        sigma_ax ** 2 / max(1.0, n / 10.0)) * np.outer(a, a)
+
+
+def _axis_prior(P, kc: KindConfig, up: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The kind's axis prior: the world vertical, the horizontal view direction, or free
+    (the points' principal direction)."""
+    if kc.axis == "up":
+        return up
+    if kc.axis == "free":
+        return np.linalg.eigh(np.cov((P - P.mean(axis=0)).T))[1][:, 2]
+    a0 = v - (v @ up) * up
+    return a0 / np.linalg.norm(a0)
+
+
+def _sizes(kc: KindConfig):
+    """(radius prior, length prior, radius lo, hi, length lo, hi) of the kind [m]."""
+    if not kc.free_size:
+        return kc.radius_m, kc.length_m, kc.radius_m, kc.radius_m, kc.length_m, kc.length_m
+    return (kc.radius_m, kc.length_m, kc.radius_min_m, kc.radius_max_m, kc.length_min_m,
+            kc.length_max_m)
+
+
+def _cylinder(P, kind, kc: KindConfig, up: np.ndarray, v: np.ndarray, clipped: bool):
+    """(shape, centre, rms, axis, radius, length, elongation) of the cylinder fit
+    (shape_kernels.cylinder_fit), or None when it leaves the vertical or the size ranges."""
+    a0 = _axis_prior(P, kc, up, v)
+    r0, l0, r_lo, r_hi, l_lo, l_hi = _sizes(kc)
+    ok, r_axis, rms_axis, centre, a, rms, radius, length, elongation = _shapes.cylinder_fit(
+        P, a0, v, up, kc.axis == "up", kc.axis == "horizontal",
+        math.radians(kc.max_axis_angle_deg), r0, l0, kc.free_size, r_lo, r_hi, l_lo, l_hi,
+        prior_weight(kc), kc.max_fit_rms_m, clipped)
+    if not ok:  # the cheap pre-check (loose: it only screens out round look-alikes)
+        log.debug("%s candidate rejected: not a cylinder about the vertical (circle r "
+                  "%.4f m, rms %.4f m)", kind, r_axis, rms_axis)
+        return None
+    if kc.axis == "up" and abs(a @ up) < math.cos(math.radians(kc.max_axis_angle_deg)):
+        log.debug("%s candidate rejected: axis %.0f deg from vertical", kind,
+                  math.degrees(math.acos(min(1.0, abs(a @ up)))))
+        return None
+    if kc.free_size and not (r_lo <= radius <= r_hi and l_lo <= length <= l_hi):
+        log.debug("%s candidate rejected: cylinder r %.4f m, length %.4f m outside the "
+                  "ranges", kind, radius, length)
+        return None
+    return "cylinder", centre, rms, a, radius, length, elongation
+
+
+def _box(P, kind, kc: KindConfig, up: np.ndarray, v: np.ndarray, clipped: bool):
+    """(shape, centre, rms, axis, half width, length, elongation) of the upright box fit
+    (shape_kernels.box_fit: a square section across the axis, which is up or the
+    horizontal nearest the view), or None when it leaves the axis cone or the ranges."""
+    r0, l0, r_lo, r_hi, l_lo, l_hi = _sizes(kc)
+    centre, axis, rms, radius, length, ex = _shapes.box_fit(
+        P, v, up, kc.axis == "up", r0, l0, r_lo, r_hi, l_lo, l_hi, prior_weight(kc), clipped)
+    if kc.axis != "up":
+        h = v - (v @ up) * up
+        turn = math.degrees(math.acos(min(1.0, abs(float(ex @ h)) / np.linalg.norm(h))))
+        if turn > kc.max_axis_angle_deg:
+            log.debug("%s candidate rejected: box axis %.0f deg from the view", kind, turn)
+            return None
+    if not (r_lo <= radius <= r_hi and l_lo <= length <= l_hi):
+        log.debug("%s candidate rejected: box half width %.4f m, length %.4f m outside the "
+                  "ranges", kind, radius, length)
+        return None
+    return "box", centre, rms, axis, radius, length, length / max(2 * radius, 1e-6)
