@@ -66,6 +66,11 @@ class KindConfig:
     # Standard deviation of the size prior [m] (large: a hint; a survey's profile
     # narrows it to the measured sizes).
     size_sigma_m: float = field(default=0.01, metadata=spec(0, 1, "m", lo_open=True))
+    # An estimate within snap_m of the known radius (and within 3 snap_m of the
+    # known length -- for a horizontal kind, whose far end may hide, at most 3
+    # snap_m above it --, for the kind's own shape) is taken as the known size:
+    # the prior's own opponent is then located as well as with its size given (0: off).
+    snap_m: float = field(default=0.004, metadata=spec(0, 0.1, "m"))
     # Known radius [m] (sphere or cylinder; default the men's); length along the
     # axis [m] (cylinder, > 0 there: a cross check).
     radius_m: float = field(default=MEN_RADIUS_M, metadata=spec(0, 1, "m", lo_open=True))
@@ -86,6 +91,15 @@ class KindConfig:
     # factor times the cylinder's RMS (a ball is round, a cylinder straight
     # along its axis); 0 = off.
     round_ratio: float = field(default=0.0, metadata=spec(0, 100))
+    # Largest trimmed RMS of the fit in units of the camera's depth noise at the
+    # target's distance (DetectorConfig's noise model; 0: off). A men's sphere
+    # fit sits within ~1.1 of it, a box's within ~1.5 or more.
+    max_fit_sigmas: float = field(default=0.0, metadata=spec(0, 100))
+    # Look-alike shapes: a region that one of these (an upright box or cylinder
+    # of any size) fits `not_ratio` times better than the kind's own shape is
+    # not of the kind (a red box is not a men).
+    not_shapes: list[str] = field(default_factory=list, metadata=spec(choices=("cylinder", "box")))
+    not_ratio: float = field(default=1.3, metadata=spec(1, 100))
     # Sphere: largest trimmed RMS of the free-radius sphere fit [m] (a box's
     # faces and edges do not lie on a sphere).
     max_free_rms_m: float = field(default=0.005, metadata=spec(0, 0.1, "m", lo_open=True))
@@ -131,7 +145,7 @@ def _default_kinds() -> dict[str, KindConfig]:
     return {
         "men": KindConfig(hue_min_deg=340, hue_max_deg=12, shape="sphere", radius_m=MEN_RADIUS_M,
                           radius_min_m=0.025, radius_max_m=0.08, max_extent_m=0.18,
-                          max_fit_rms_m=0.003, max_free_rms_m=0.004),
+                          max_fit_sigmas=1.3, not_shapes=["box", "cylinder"]),
         "kote": KindConfig(hue_min_deg=38, hue_max_deg=72, shape="cylinder",
                            shapes=["cylinder", "box"], radius_m=KOTE_RADIUS_M,
                            length_m=KOTE_LENGTH_M, radius_min_m=0.012, radius_max_m=0.045,
@@ -192,6 +206,10 @@ class DetectorConfig:
     # Kinds to report (each with an entry in kind_config), and the colour and shape of every kind.
     kinds: list[str] = field(default_factory=lambda: ["men", "kote", "do"])
     kind_config: dict[str, KindConfig] = field(default_factory=_default_kinds)
+    # The camera's depth noise, sigma(d) = floor + quadratic * d^2 at distance d
+    # [m] (the DS325-like SimCamera's defaults), the unit of the kinds' max_fit_sigmas.
+    noise_floor_m: float = field(default=0.001, metadata=spec(0, 0.1, "m", lo_open=True))
+    noise_quadratic_m_per_m2: float = field(default=0.003, metadata=spec(0, 0.1, "m/m^2"))
     # World up in C when no X_AC estimate is given (default: the seed camera's); not zero.
     up_C: list[float] = field(default_factory=_seed_up_C, metadata=spec(-1e3, 1e3, n=3))
 

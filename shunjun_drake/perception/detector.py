@@ -141,6 +141,7 @@ def detect_targets(cloud, config: DetectorConfig | None = None, *, robot=None, q
         kind = kinds[best[region]]
         groups.setdefault(kind, []).append([int(region)])
     xyz = pts[:, :3]
+    noise = (cfg.noise_floor_m, cfg.noise_quadratic_m_per_m2)
     targets: list[Target] = []
     for kind, regions in groups.items():
         kc = cfg.kind_config[kind]
@@ -172,7 +173,7 @@ def detect_targets(cloud, config: DetectorConfig | None = None, *, robot=None, q
                 clipped = bool(row.min() <= 1 or row.max() >= H - 2 or col.min() <= 1
                                or col.max() >= W - 2)
                 t = locate(np.ascontiguousarray(xyz[sel], float), kind, kc, up, frac,
-                           cfg.max_fit_points, clipped)
+                           cfg.max_fit_points, clipped, noise)
                 if t is not None:
                     targets.append(t)
                     if piece is g:

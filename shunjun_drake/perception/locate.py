@@ -45,12 +45,14 @@ class Target:
 
 
 def locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
-           fraction: float, max_fit_points: int = 150, clipped: bool = False) -> Target | None:
+           fraction: float, max_fit_points: int = 150, clipped: bool = False,
+           noise=(NOISE_M, 0.0)) -> Target | None:
     """The Target of one candidate region's points P (N, 3) in C, or None if a shape gate fails.
 
     The cheap features first (extent, then the free sphere on every point),
     the iterative fits on at most ``max_fit_points`` points. ``clipped``: the
     region touches the image's border (its visible extent is a lower bound).
+    ``noise``: the camera's depth noise (floor [m], quadratic [m/m^2]).
     """
     count = len(P)
     lo, hi, centroid = _kernels.bounds_mean(P)
@@ -65,7 +67,15 @@ def locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
     if len(P) > max_fit_points:
         P = np.ascontiguousarray(P[::-(-len(P) // max_fit_points)])
     if kc.shape == "sphere":
-        return _locate_sphere(P, kind, kc, count, fraction, centroid, c_free, r_free, rms_free)
+        t = _locate_sphere(P, kind, kc, up, count, fraction, centroid, c_free, r_free,
+                           rms_free)
+        if t is not None and kc.max_fit_sigmas > 0:
+            sigma = noise[0] + noise[1] * float(t.position_C @ t.position_C)
+            if t.fit_rms_m > kc.max_fit_sigmas * sigma:
+                log.debug("%s candidate rejected: fit rms %.4f m is %.2f times the depth "
+                          "noise", kind, t.fit_rms_m, t.fit_rms_m / sigma)
+                return None
+        return t
     m = P.mean(axis=0)
     v = m / np.linalg.norm(m)
     fits = []
@@ -76,6 +86,14 @@ def locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
     if not fits:
         return None
     shape, c, rms, axis, radius, length, elongation = min(fits, key=lambda f: f[2])
+    # A horizontal kind's far end may hide: its visible length is a lower bound.
+    long = length - kc.length_m if kc.axis == "horizontal" else abs(length - kc.length_m)
+    if (kc.free_size and shape == kc.shape and abs(radius - kc.radius_m) <= kc.snap_m
+            and long <= 3 * kc.snap_m):
+        # the known size fits: locate it as known (the prior's own opponent)
+        known = _cylinder(P, kind, kc, up, v, clipped, known=True)
+        if known is not None:
+            shape, c, rms, axis, radius, length, elongation = known
     if rms > kc.max_fit_rms_m:
         log.debug("%s candidate rejected: %s fit rms %.4f m", kind, shape, rms)
         return None
@@ -92,7 +110,7 @@ def locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
                   radius, axis, shape, length)
 
 
-def _locate_sphere(P, kind, kc, count, fraction, centroid, c_free, r_free, rms_free):
+def _locate_sphere(P, kind, kc, up, count, fraction, centroid, c_free, r_free, rms_free):
     """A sphere target: the free-radius gates (round, sized, whole), then the Gauss-Newton fit
     (the radius fitted too with ``free_size``)."""
     if kc.free_size:
@@ -121,6 +139,13 @@ def _locate_sphere(P, kind, kc, count, fraction, centroid, c_free, r_free, rms_f
             log.debug("%s candidate rejected: radius %.4f m outside %.4f-%.4f m", kind, r,
                       kc.radius_min_m, kc.radius_max_m)
             return None
+        if width < 1.2 * r:
+            log.debug("%s candidate rejected: %.3f m wide, too narrow for a %.4f m ball", kind,
+                      width, r)
+            return None
+        if abs(r - kc.radius_m) <= kc.snap_m:  # the known size fits: locate it as known
+            c, cov, rms = fit_sphere(P, kc.radius_m, start=c + (kc.radius_m - r) * (
+                c / max(float(np.linalg.norm(c)), 1e-9)))
     else:
         # The free fit's centre, moved along the view ray by the radius
         # difference, starts the known-radius fit next to its answer.
@@ -130,7 +155,29 @@ def _locate_sphere(P, kind, kc, count, fraction, centroid, c_free, r_free, rms_f
     if rms > kc.max_fit_rms_m:
         log.debug("%s candidate rejected: sphere fit rms %.4f m", kind, rms)
         return None
+    for shape in kc.not_shapes:
+        other = _look_alike_rms(P, shape, r, up)
+        if other * kc.not_ratio < rms:
+            log.debug("%s candidate rejected: a %s fits it within %.4f m, the sphere within "
+                      "%.4f m", kind, shape, other, rms)
+            return None
     return Target(kind, c, cov, count, fraction, centroid, rms, r, None, "sphere")
+
+
+#: The sizes a look-alike's fit may take [m]: radius or half width, length.
+_LOOK_ALIKE_SIZES = (0.005, 0.15, 0.01, 0.3)
+
+
+def _look_alike_rms(P, shape: str, radius: float, up: np.ndarray) -> float:
+    """The trimmed RMS [m] of an upright box or cylinder of free size fitted to P."""
+    m = P.mean(axis=0)
+    v = m / np.linalg.norm(m)
+    r_lo, r_hi, l_lo, l_hi = _LOOK_ALIKE_SIZES
+    if shape == "box":
+        return float(_shapes.box_fit(P, v, up, True, radius, 2 * radius, r_lo, r_hi, l_lo, l_hi,
+                                     0.0, False)[2])
+    return float(_shapes.cylinder_fit(P, up, v, up, True, False, 0.5, radius, 2 * radius, True,
+                                      r_lo, r_hi, l_lo, l_hi, 0.0, np.inf, False)[5])
 
 
 def prior_weight(kc: KindConfig) -> float:
@@ -161,22 +208,25 @@ def _axis_prior(P, kc: KindConfig, up: np.ndarray, v: np.ndarray) -> np.ndarray:
     return a0 / np.linalg.norm(a0)
 
 
-def _sizes(kc: KindConfig):
+def _sizes(kc: KindConfig, free: bool = True):
     """(radius prior, length prior, radius lo, hi, length lo, hi) of the kind [m]."""
-    if not kc.free_size:
+    if not (kc.free_size and free):
         return kc.radius_m, kc.length_m, kc.radius_m, kc.radius_m, kc.length_m, kc.length_m
     return (kc.radius_m, kc.length_m, kc.radius_min_m, kc.radius_max_m, kc.length_min_m,
             kc.length_max_m)
 
 
-def _cylinder(P, kind, kc: KindConfig, up: np.ndarray, v: np.ndarray, clipped: bool):
+def _cylinder(P, kind, kc: KindConfig, up: np.ndarray, v: np.ndarray, clipped: bool,
+              known: bool = False):
     """(shape, centre, rms, axis, radius, length, elongation) of the cylinder fit
-    (shape_kernels.cylinder_fit), or None when it leaves the vertical or the size ranges."""
+    (shape_kernels.cylinder_fit; ``known``: of the kind's known size), or None when it
+    leaves the vertical or the size ranges."""
     a0 = _axis_prior(P, kc, up, v)
-    r0, l0, r_lo, r_hi, l_lo, l_hi = _sizes(kc)
+    free = kc.free_size and not known
+    r0, l0, r_lo, r_hi, l_lo, l_hi = _sizes(kc, free)
     ok, r_axis, rms_axis, centre, a, rms, radius, length, elongation = _shapes.cylinder_fit(
         P, a0, v, up, kc.axis == "up", kc.axis == "horizontal",
-        math.radians(kc.max_axis_angle_deg), r0, l0, kc.free_size, r_lo, r_hi, l_lo, l_hi,
+        math.radians(kc.max_axis_angle_deg), r0, l0, free, r_lo, r_hi, l_lo, l_hi,
         prior_weight(kc), kc.max_fit_rms_m, clipped)
     if not ok:  # the cheap pre-check (loose: it only screens out round look-alikes)
         log.debug("%s candidate rejected: not a cylinder about the vertical (circle r "
@@ -186,7 +236,7 @@ def _cylinder(P, kind, kc: KindConfig, up: np.ndarray, v: np.ndarray, clipped: b
         log.debug("%s candidate rejected: axis %.0f deg from vertical", kind,
                   math.degrees(math.acos(min(1.0, abs(a @ up)))))
         return None
-    if kc.free_size and not (r_lo <= radius <= r_hi and l_lo <= length <= l_hi):
+    if free and not (r_lo <= radius <= r_hi and l_lo <= length <= l_hi):
         log.debug("%s candidate rejected: cylinder r %.4f m, length %.4f m outside the "
                   "ranges", kind, radius, length)
         return None
@@ -197,7 +247,7 @@ def _box(P, kind, kc: KindConfig, up: np.ndarray, v: np.ndarray, clipped: bool):
     """(shape, centre, rms, axis, half width, length, elongation) of the upright box fit
     (shape_kernels.box_fit: a square section across the axis, which is up or the
     horizontal nearest the view), or None when it leaves the axis cone or the ranges."""
-    r0, l0, r_lo, r_hi, l_lo, l_hi = _sizes(kc)
+    r0, l0, r_lo, r_hi, l_lo, l_hi = _sizes(kc, True)
     centre, axis, rms, radius, length, ex = _shapes.box_fit(
         P, v, up, kc.axis == "up", r0, l0, r_lo, r_hi, l_lo, l_hi, prior_weight(kc), clipped)
     if kc.axis != "up":

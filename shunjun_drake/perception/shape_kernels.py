@@ -255,7 +255,7 @@ def cylinder_fit(P, a0, v, up, axis_up, horizontal, phi_max, r_prior, l_prior, f
         e1, e2 = perp_basis(a0)
         lo1, hi1 = robust_range(P @ e1)
         lo2, hi2 = robust_range(P @ e2)
-        width = max(hi1 - lo1, hi2 - lo2)
+        width = max(hi1 - lo1, hi2 - lo2) / RANGE_FRACTION
         if axis_up and r_min <= r_axis <= r_max:
             radius = r_axis
         else:
@@ -356,13 +356,13 @@ def box_fit(P, v, up, axis_up, r_prior, l_prior, r_min, r_max, l_min, l_max, w_h
     size_lo = np.empty(3)
     size_hi = np.empty(3)
     if axis_up:  # square section in x, y; z the length
-        h = _clip(0.5 * max(ext[0], ext[1]), r_min, r_max)
+        h = _clip(0.5 * max(ext[0], ext[1]) / RANGE_FRACTION, r_min, r_max)
         half[0], half[1] = h, h
         prior[0], prior[1] = r_prior, r_prior
         ti, tj, jl = 0, 1, 2
         spans = not clipped
     else:  # x along the axis (toward us), square section in y, z
-        h = _clip(0.5 * max(ext[1], ext[2]), r_min, r_max)
+        h = _clip(0.5 * max(ext[1], ext[2]) / RANGE_FRACTION, r_min, r_max)
         half[1], half[2] = h, h
         prior[1], prior[2] = r_prior, r_prior
         ti, tj, jl = 1, 2, 0
