@@ -67,8 +67,8 @@ class KindConfig:
     # narrows it to the measured sizes).
     size_sigma_m: float = field(default=0.01, metadata=spec(0, 1, "m", lo_open=True))
     # An estimate within snap_m of the known radius (and within 3 snap_m of the
-    # known length -- for a horizontal kind, whose far end may hide, at most 3
-    # snap_m above it --, for the kind's own shape) is taken as the known size:
+    # known length -- for a horizontal kind, whose far end may hide, up to 30 %
+    # below it --, for the kind's own shape) is taken as the known size:
     # the prior's own opponent is then located as well as with its size given (0: off).
     snap_m: float = field(default=0.004, metadata=spec(0, 0.1, "m"))
     # Known radius [m] (sphere or cylinder; default the men's); length along the
@@ -80,6 +80,9 @@ class KindConfig:
     # Largest angle between the fitted and the prior axis [deg]: from the
     # vertical ("up"), or from the viewing direction ("horizontal").
     max_axis_angle_deg: float = field(default=30.0, metadata=spec(0, 180, "deg"))
+    # A "horizontal" axis may dip (or rise) this much [deg] (a kote on a forearm
+    # sloping down to the hands; 0: it stays horizontal).
+    max_tilt_deg: float = field(default=0.0, metadata=spec(0, 90, "deg"))
     # Largest trimmed RMS distance of points from the fitted shape [m].
     max_fit_rms_m: float = field(default=0.004, metadata=spec(0, 0.1, "m", lo_open=True))
     # Sphere: the free-radius fit must lie within this fraction of radius_m.
@@ -129,7 +132,8 @@ def _default_kinds() -> dict[str, KindConfig]:
     Found with no configuration (documented ranges; the gates add a margin for
     the estimates' error): men a sphere of radius 30-70 mm; kote a cylinder
     (radius 15-40 mm, i.e. 30-80 mm across) or a square box (half width
-    15-40 mm), 30-80 mm long, axis horizontal toward us; do an upright
+    15-40 mm), 30-80 mm long, axis toward us, level or dipping up to 40 deg;
+    do an upright
     cylinder, a square box or a curved plate, radius 30-80 mm, 60-200 mm long.
     The priors are the shipped opponent's sizes (scene). Hue ranges around the
     rule colours (red men, yellow kote, blue do, green marker). Look-alikes
@@ -150,7 +154,8 @@ def _default_kinds() -> dict[str, KindConfig]:
                            shapes=["cylinder", "box"], radius_m=KOTE_RADIUS_M,
                            length_m=KOTE_LENGTH_M, radius_min_m=0.012, radius_max_m=0.045,
                            length_min_m=0.02, length_max_m=0.1, axis="horizontal",
-                           max_extent_m=0.16, max_axis_angle_deg=45.0, max_fit_rms_m=0.006,
+                           max_extent_m=0.16, max_axis_angle_deg=45.0, max_tilt_deg=40.0,
+                           max_fit_rms_m=0.006,
                            round_ratio=1.3, min_points=15),
         "do": KindConfig(hue_min_deg=200, hue_max_deg=250, shape="cylinder",
                          shapes=["cylinder", "box"], radius_m=DO_RADIUS_M, length_m=DO_LENGTH_M,

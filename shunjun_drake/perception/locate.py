@@ -79,17 +79,27 @@ def locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
     m = P.mean(axis=0)
     v = m / np.linalg.norm(m)
     fits = []
-    for shape in kc.family():
-        fit = (_cylinder if shape == "cylinder" else _box)(P, kind, kc, up, v, clipped)
+    up_box = up  # a tilted kind's box stands on the cylinder's axis
+    for shape in sorted(kc.family(), key=lambda s: s != "cylinder"):  # the cylinder first
+        if shape == "cylinder":
+            fit = _cylinder(P, kind, kc, up, v, clipped)
+            if fit is not None and kc.max_tilt_deg > 0:
+                a = fit[3]
+                up_box = up - (up @ a) * a
+                up_box = up_box / np.linalg.norm(up_box)
+        else:
+            fit = _box(P, kind, kc, up, v, clipped, up_box)
         if fit is not None:
             fits.append(fit)
     if not fits:
         return None
     shape, c, rms, axis, radius, length, elongation = min(fits, key=lambda f: f[2])
-    # A horizontal kind's far end may hide: its visible length is a lower bound.
-    long = length - kc.length_m if kc.axis == "horizontal" else abs(length - kc.length_m)
+    # A horizontal kind's far end may hide (behind its tsuba): its visible length
+    # may fall short of the known one by up to 30 %.
+    dl = length - kc.length_m
+    short = 0.3 * kc.length_m if kc.axis == "horizontal" else 3 * kc.snap_m
     if (kc.free_size and shape == kc.shape and abs(radius - kc.radius_m) <= kc.snap_m
-            and long <= 3 * kc.snap_m):
+            and -short <= dl <= 3 * kc.snap_m):
         # the known size fits: locate it as known (the prior's own opponent)
         known = _cylinder(P, kind, kc, up, v, clipped, known=True)
         if known is not None:
@@ -208,6 +218,19 @@ def _axis_prior(P, kc: KindConfig, up: np.ndarray, v: np.ndarray) -> np.ndarray:
     return a0 / np.linalg.norm(a0)
 
 
+def _level_enough(a, a0, up, kc: KindConfig, kind: str) -> bool:
+    """A horizontal kind's axis a: turned at most max_axis_angle_deg from the prior a0
+    about the vertical, dipping at most max_tilt_deg (+ 5 deg) from the level."""
+    tilt = math.degrees(math.asin(min(1.0, abs(float(a @ up)))))
+    h = a - (a @ up) * up
+    turn = math.degrees(math.acos(min(1.0, abs(float(h @ a0)) / max(np.linalg.norm(h), 1e-9))))
+    if turn > kc.max_axis_angle_deg or tilt > kc.max_tilt_deg + 5.0:
+        log.debug("%s candidate rejected: axis turned %.0f deg, tilted %.0f deg", kind, turn,
+                  tilt)
+        return False
+    return True
+
+
 def _sizes(kc: KindConfig, free: bool = True):
     """(radius prior, length prior, radius lo, hi, length lo, hi) of the kind [m]."""
     if not (kc.free_size and free):
@@ -225,7 +248,7 @@ def _cylinder(P, kind, kc: KindConfig, up: np.ndarray, v: np.ndarray, clipped: b
     free = kc.free_size and not known
     r0, l0, r_lo, r_hi, l_lo, l_hi = _sizes(kc, free)
     ok, r_axis, rms_axis, centre, a, rms, radius, length, elongation = _shapes.cylinder_fit(
-        P, a0, v, up, kc.axis == "up", kc.axis == "horizontal",
+        P, a0, v, up, kc.axis == "up", kc.axis == "horizontal" and kc.max_tilt_deg == 0,
         math.radians(kc.max_axis_angle_deg), r0, l0, free, r_lo, r_hi, l_lo, l_hi,
         prior_weight(kc), kc.max_fit_rms_m, clipped)
     if not ok:  # the cheap pre-check (loose: it only screens out round look-alikes)
@@ -236,6 +259,8 @@ def _cylinder(P, kind, kc: KindConfig, up: np.ndarray, v: np.ndarray, clipped: b
         log.debug("%s candidate rejected: axis %.0f deg from vertical", kind,
                   math.degrees(math.acos(min(1.0, abs(a @ up)))))
         return None
+    if kc.axis == "horizontal" and not _level_enough(a, a0, up, kc, kind):
+        return None
     if free and not (r_lo <= radius <= r_hi and l_lo <= length <= l_hi):
         log.debug("%s candidate rejected: cylinder r %.4f m, length %.4f m outside the "
                   "ranges", kind, radius, length)
@@ -243,19 +268,18 @@ def _cylinder(P, kind, kc: KindConfig, up: np.ndarray, v: np.ndarray, clipped: b
     return "cylinder", centre, rms, a, radius, length, elongation
 
 
-def _box(P, kind, kc: KindConfig, up: np.ndarray, v: np.ndarray, clipped: bool):
+def _box(P, kind, kc: KindConfig, up: np.ndarray, v: np.ndarray, clipped: bool,
+         up_box: np.ndarray):
     """(shape, centre, rms, axis, half width, length, elongation) of the upright box fit
     (shape_kernels.box_fit: a square section across the axis, which is up or the
-    horizontal nearest the view), or None when it leaves the axis cone or the ranges."""
+    horizontal nearest the view; a tilted kind's box stands on ``up_box``, square to its
+    cylinder's axis), or None when it leaves the axis cone or the ranges."""
     r0, l0, r_lo, r_hi, l_lo, l_hi = _sizes(kc, True)
     centre, axis, rms, radius, length, ex = _shapes.box_fit(
-        P, v, up, kc.axis == "up", r0, l0, r_lo, r_hi, l_lo, l_hi, prior_weight(kc), clipped)
-    if kc.axis != "up":
-        h = v - (v @ up) * up
-        turn = math.degrees(math.acos(min(1.0, abs(float(ex @ h)) / np.linalg.norm(h))))
-        if turn > kc.max_axis_angle_deg:
-            log.debug("%s candidate rejected: box axis %.0f deg from the view", kind, turn)
-            return None
+        P, v, up_box, kc.axis == "up", r0, l0, r_lo, r_hi, l_lo, l_hi, prior_weight(kc),
+        clipped)
+    if kc.axis != "up" and not _level_enough(ex, _axis_prior(P, kc, up, v), up, kc, kind):
+        return None
     if not (r_lo <= radius <= r_hi and l_lo <= length <= l_hi):
         log.debug("%s candidate rejected: box half width %.4f m, length %.4f m outside the "
                   "ranges", kind, radius, length)

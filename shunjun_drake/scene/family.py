@@ -14,8 +14,9 @@ Ranges (drawn uniformly unless said otherwise) [m]:
 
 * men: a sphere, radius 0.030-0.070, on a neck above the body;
 * kote: a cylinder (radius 0.015-0.040, i.e. 30-80 mm across) or a square
-  box (half width 0.015-0.040), 0.030-0.080 long, its axis horizontal toward
-  us (turned up to +-10 deg), at the end of the forearm;
+  box (half width 0.015-0.040), 0.030-0.080 long, its axis toward us (turned
+  up to +-10 deg) and dipping 15-35 deg toward its tip (the forearm's slope in
+  chudan), at the end of the forearm;
 * do: an upright cylinder, an upright square box (radius = half width) or a
   curved plate (the front arc, 70-110 deg, of a cylinder standing out of the
   body), radius 0.030-0.080 (plate 0.050-0.080), 0.060-0.200 long; a plate's
@@ -63,6 +64,7 @@ KOTE_LENGTH_RANGE_M = (0.030, 0.080)
 DO_RADIUS_RANGE_M = (0.030, 0.080)
 PLATE_RADIUS_RANGE_M = (0.050, 0.080)
 DO_LENGTH_RANGE_M = (0.060, 0.200)
+KOTE_TILT_RANGE_DEG = (15.0, 35.0)
 GUARDS = ("across", "raised", "low")
 #: Shinai directions in O (x toward us, z up) of the guard postures, before jitter.
 _GUARD_DIR = {"across": (0.844, -0.298, -0.447), "raised": (0.60, -0.15, 0.78),
@@ -220,19 +222,23 @@ def opponent_member(seed: int) -> OpponentSpec:
     kote_yaw = math.radians(u(-10, 10))
     kote_z = min(max(do_z + _GUARD_KOTE_DZ[guard] + u(-0.02, 0.02), 0.27), top + 0.02)
     kote_xyz = (front + u(0.05, 0.09), -side, kote_z)
-    axis = (math.cos(kote_yaw), math.sin(kote_yaw), 0.0)
+    # The forearm's slope in chudan: the kote's axis dips toward its tip (drawn
+    # apart, so that the other draws stay as they were).
+    tilt = math.radians(np.random.default_rng([0x5EED, seed, 1]).uniform(*KOTE_TILT_RANGE_DEG))
+    axis = (math.cos(tilt) * math.cos(kote_yaw), math.cos(tilt) * math.sin(kote_yaw),
+            -math.sin(tilt))
     if kote_shape == "box":
         parts.append(Part("kote", "box", (kote_len, 2 * kote_r, 2 * kote_r), kote_xyz,
-                          (0, 0, kote_yaw), rgba=rgba["kote"], mass_kg=0.05,
+                          (0, tilt, kote_yaw), rgba=rgba["kote"], mass_kg=0.05,
                           friction=TARGET_FRICTION))
     else:
-        parts.append(Part("kote", "cylinder", (kote_r, kote_len), kote_xyz,
-                          (0, math.pi / 2, kote_yaw), rgba=rgba["kote"], mass_kg=0.05,
-                          friction=TARGET_FRICTION))
+        parts.append(Part("kote", "cylinder", (kote_r, kote_len), kote_xyz, _along(axis),
+                          rgba=rgba["kote"], mass_kg=0.05, friction=TARGET_FRICTION))
     kote = np.array(kote_xyz)
-    arm_len = max(kote[0] - kote_len / 2 * axis[0] + 0.01, 0.04)
+    back = kote - kote_len / 2 * np.array(axis)
+    arm_len = max(back[0] + 0.01, 0.04)
     arm_t = u(0.02, 0.035)
-    arm_c = (arm_len / 2 - 0.005, -side, kote_xyz[2])
+    arm_c = (arm_len / 2 - 0.005, -side, float(back[2]))
     if rng.uniform() < 0.5:
         parts.append(Part("forearm", "box", (arm_len, arm_t, arm_t), arm_c, rgba=grey,
                           mass_kg=0.1))
