@@ -3,6 +3,7 @@
     shunjun perceive snapshot [--scenario sim] -o out.png [--html PATH] [--meshcat]
     shunjun perceive record [--scenario sim] -o FOLDER [-n 30]
     shunjun perceive snapshot --scenario replay --folder FOLDER -o out.png
+    shunjun perceive survey [--scenario sim_camera] [-n 3] -o profile.yaml
 
 A scenario with ``camera: !NoCamera {}`` (the shipped `sim`) gets the default
 ``!SimCamera {}``. The detector removes our own arm with the controller's
@@ -11,6 +12,7 @@ robot model at the scenario's initial posture and the configured camera pose.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 from pathlib import Path
@@ -39,8 +41,10 @@ from shunjun_drake.cli.options import (
     add_force,
 )
 from shunjun_drake.perception import DetectorConfig, detect_targets, load_detector_config
+from shunjun_drake.perception.survey import survey_opponent
 from shunjun_drake.scene.arm import MARKER_RADIUS_M
 from shunjun_drake.scene.opponent import DO_RADIUS_M, KOTE_RADIUS_M, MEN_RADIUS_M
+from shunjun_drake.scene.profile import save_profile
 from shunjun_drake.station.camera import make_camera_scene
 from shunjun_drake.station.scenario import controller_robot, load_scenario
 from shunjun_drake.visualization import frame_scene, save_page
@@ -87,6 +91,14 @@ def add_subparser(subparsers, name: str = "perceive", help: str = "") -> None:
                    help="folder to write (created; it must not hold frames)")
     r.add_argument("-n", type=Number(int, 1), default=30, help="number of frames")
     r.set_defaults(func=_record)
+
+    v = sub.add_parser("survey", help="fuse a few frames into the opponent's profile (YAML)")
+    common(v)
+    v.add_argument("-n", type=Number(int, 1, 100), default=3, help="frames to fuse")
+    v.add_argument("-o", "--output", default="opponent_profile.yaml", type=OutputFile(),
+                   help="profile YAML to write")
+    add_force(v)
+    v.set_defaults(func=_survey)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
@@ -193,6 +205,40 @@ def _snapshot(args) -> int:
         print(json.dumps({"targets": [{"kind": t.kind, "position_C": [float(v) for v in
                                                                      t.position_C],
                                        "point_count": t.point_count} for t in targets]}))
+    return 0
+
+
+def survey_frames(scenario, n: int) -> list:
+    """n frames of the scenario's camera (the simulated one: n noise seeds), our arm at its
+    initial posture."""
+    clouds = []
+    for k in range(n):
+        sc = dataclasses.replace(scenario, random_seed=(scenario.random_seed + k) % 2**32)
+        diagram, _ = make_camera_scene(sc)
+        context = diagram.CreateDefaultContext()
+        Simulator(diagram, context).Initialize()
+        clouds.append(np.array(diagram.GetOutputPort("camera_frame").Eval(context).point_cloud_C))
+        if isinstance(scenario.camera, ReplayCamera):
+            break  # a replay's first frame: the same each time
+    return clouds
+
+
+def _survey(args) -> int:
+    scenario = load_camera_scenario(args.scenario, args.folder)
+    profile = survey_opponent(survey_frames(scenario, args.n), robot=controller_robot(scenario),
+                              q=scenario.initial_position_rad,
+                              X_AC=scenario.camera_pose.X_AC())
+    for kind, t in profile.targets.items():
+        print(f"{kind:5s} {t.shape:8s} radius {1e3 * t.radius_m:5.1f} mm  length "
+              f"{1e3 * t.length_m:5.1f} mm  seen in {t.frames}/{profile.frames} frames")
+    print(f"obstacles: {len(profile.obstacles)} boxes")
+    out = save_profile(profile, args.output)
+    print(f"wrote {out}")
+    print(json.dumps({"profile": str(out), "frames": profile.frames,
+                      "targets": {k: {"shape": t.shape, "radius_m": round(t.radius_m, 4),
+                                      "length_m": round(t.length_m, 4)}
+                                  for k, t in profile.targets.items()},
+                      "obstacles": len(profile.obstacles)}))
     return 0
 
 

@@ -3,7 +3,8 @@
 config (DetectorConfig, KindConfig), segmentation (crop, colour classes,
 self-removal, region growing), fits (sphere and capped-cylinder fits),
 locate (a region's shape and size, Target), detector (detect_targets, the
-TargetDetector system), kernels and shape_kernels (the numba loops).
+TargetDetector system), survey (an opponent's profile from a few frames),
+kernels and shape_kernels (the numba loops).
 """
 
 from shunjun_drake.perception.config import (  # noqa: F401
@@ -28,4 +29,9 @@ from shunjun_drake.perception.segmentation import (  # noqa: F401
     rgb_to_hsv,
     robot_capsules_C,
     self_mask,
+)
+from shunjun_drake.perception.survey import (  # noqa: F401
+    obstacle_boxes,
+    profile_detector_config,
+    survey_opponent,
 )

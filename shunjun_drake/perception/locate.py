@@ -79,16 +79,17 @@ def locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
     m = P.mean(axis=0)
     v = m / np.linalg.norm(m)
     fits = []
-    up_box = up  # a tilted kind's box stands on the cylinder's axis
-    for shape in sorted(kc.family(), key=lambda s: s != "cylinder"):  # the cylinder first
-        if shape == "cylinder":
-            fit = _cylinder(P, kind, kc, up, v, clipped)
-            if fit is not None and kc.max_tilt_deg > 0:
-                a = fit[3]
-                up_box = up - (up @ a) * a
-                up_box = up_box / np.linalg.norm(up_box)
-        else:
-            fit = _box(P, kind, kc, up, v, clipped, up_box)
+    family = kc.family()
+    up_box = up  # a tilted kind's box stands square to its cylinder's axis
+    if "cylinder" in family or (kc.max_tilt_deg > 0 and "box" in family):
+        fit = _cylinder(P, kind, kc, up, v, clipped)
+        if fit is not None and kc.max_tilt_deg > 0:
+            up_box = up - (up @ fit[3]) * fit[3]
+            up_box = up_box / np.linalg.norm(up_box)
+        if fit is not None and "cylinder" in family:
+            fits.append(fit)
+    if "box" in family:
+        fit = _box(P, kind, kc, up, v, clipped, up_box)
         if fit is not None:
             fits.append(fit)
     if not fits:

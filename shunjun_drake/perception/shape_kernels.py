@@ -232,7 +232,7 @@ def cylinder_fit(P, a0, v, up, axis_up, horizontal, phi_max, r_prior, l_prior, f
     near cap seen along the axis, plus half the length. The fit: kernels'
     refine_capped_cylinder, the radius a hint's weight, the length held (the
     visible extent when the points span at least a radius along the axis, else
-    the prior's; ``clipped``, cut by the image's border, at least the prior's).
+    at least the prior's, as when ``clipped`` by the image's border).
     An upright cylinder's centre along its axis is then the extent's middle
     (unless clipped).
 
@@ -277,7 +277,7 @@ def cylinder_fit(P, a0, v, up, axis_up, horizontal, phi_max, r_prior, l_prior, f
     spans = free_size and (t_hi - t_lo) >= radius and not clipped
     if spans:
         held = _clip((t_hi - t_lo) / RANGE_FRACTION, l_min, l_max)
-    elif free_size and clipped:
+    elif free_size:  # at least what shows
         held = _clip(max((t_hi - t_lo) / RANGE_FRACTION, l_prior), l_min, l_max)
     length = held
     if t_hi - t_lo >= 0.85 * length:
@@ -320,7 +320,7 @@ def box_fit(P, v, up, axis_up, r_prior, l_prior, r_min, r_max, l_min, l_max, w_h
     above (x within 45 deg of the view), the faces the camera sees at the points'
     near extents, a hidden face one width (the square section) behind, the
     length the visible extent along the axis (or the prior's, for a box seen
-    end-on: its x extent under its half width; ``clipped`` by the image's
+    end-on -- its x extent under its half width -- or ``clipped`` by the image's
     border: at least the prior's, an upright one hanging from its top). The
     fit: refine_upright_box, the section tied square, the length held; an
     upright box's centre along its axis is then the extent's middle (unless clipped).
@@ -373,11 +373,9 @@ def box_fit(P, v, up, axis_up, r_prior, l_prior, r_min, r_max, l_min, l_max, w_h
     w[jl] = float(n)  # the length held, as if every point measured it
     if spans:
         half[jl] = _clip(0.5 * ext[jl] / RANGE_FRACTION, 0.5 * l_min, 0.5 * l_max)
-    elif axis_up:
+    else:  # at least what shows
         half[jl] = _clip(0.5 * max(ext[jl] / RANGE_FRACTION, l_prior), 0.5 * l_min,
                          0.5 * l_max)
-    else:
-        half[jl] = 0.5 * l_prior
     prior[jl] = half[jl]
     c = np.empty(3)  # behind the near faces (x: the front face faces the camera)
     c[0] = lo[0] + half[0]

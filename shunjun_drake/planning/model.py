@@ -26,6 +26,7 @@ from shunjun_drake.planning.broad_phase import box_half_extents, path_pairs
 from shunjun_drake.robot import NUM_JOINTS, RobotParams
 from shunjun_drake.rules import TARGET_KINDS
 from shunjun_drake.scene.placement import CameraPose, add_scene
+from shunjun_drake.scene.profile import OpponentProfile
 
 log = logging.getLogger(__name__)
 
@@ -59,10 +60,18 @@ class TargetShape:
     axis_O: tuple = (0.0, 0.0, 1.0)
 
 
-def target_shapes(member: int = 0) -> dict[str, TargetShape]:
-    """The opponent's valid targets as the scene models them (the family member's)."""
-    return {t.kind: TargetShape(t.shape, t.radius_m, t.length_m, tuple(t.axis_O))
-            for t in scene.opponent_member(member).targets}
+def target_shapes(member: int = 0, profile: OpponentProfile | None = None
+                  ) -> dict[str, TargetShape]:
+    """The opponent's valid targets as the scene models them (the family member's), each
+    measured one as the survey's ``profile`` has it (its shape and size; the axis in O
+    the model's): the planner aims at the measured surface."""
+    shapes = {t.kind: TargetShape(t.shape, t.radius_m, t.length_m, tuple(t.axis_O))
+              for t in scene.opponent_member(member).targets}
+    for kind, tp in (profile.targets.items() if profile is not None else ()):
+        if kind in shapes:
+            shapes[kind] = TargetShape(tp.shape, tp.radius_m, tp.length_m,
+                                       shapes[kind].axis_O)
+    return shapes
 
 
 class PlanningModel:
@@ -73,10 +82,12 @@ class PlanningModel:
         opponent: where the opponent is believed to stand; None leaves it out
             (then only our stand, camera and floor are obstacles).
         camera_pose: the camera mount (for its collision box).
+        profile: a survey's OpponentProfile (scene/profile.py): the targets' measured
+            shapes and sizes replace the model's in ``shapes`` (what the strike aims at).
     """
 
     def __init__(self, robot: RobotParams, *, opponent: scene.OpponentPlacement | None = None,
-                 camera_pose: CameraPose | None = None):
+                 camera_pose: CameraPose | None = None, profile: OpponentProfile | None = None):
         robot.validate()
         self.robot = robot
         self.opponent = opponent
@@ -107,7 +118,7 @@ class PlanningModel:
             body = plant.GetBodyFromFrameId(inspector.GetFrameId(gid))
             self._arm_body[gid] = scene.ARM_BODIES.index(body.name())
         self._shinai_valid = self._geometry(scene.ARM_MODEL_NAME, scene.SHINAI_VALID)
-        self.shapes = target_shapes(opponent.member if opponent is not None else 0)
+        self.shapes = target_shapes(opponent.member if opponent is not None else 0, profile)
         # One context per target (plus None), each with its own collision filter.
         self._contexts = {}
         for target in (None,) + (TARGET_NAMES if opponent is not None else ()):

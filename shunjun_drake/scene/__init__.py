@@ -74,3 +74,10 @@ from shunjun_drake.scene.placement import (  # noqa: F401
     seed_X_AC,
     target_centre_A,
 )
+from shunjun_drake.scene.profile import (  # noqa: F401
+    ObstacleBox,
+    OpponentProfile,
+    TargetProfile,
+    load_profile,
+    save_profile,
+)
