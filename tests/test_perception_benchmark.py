@@ -18,3 +18,16 @@ def test_benchmark_prints_its_figures_last():
         assert key in result
     assert result["frames"] == 3 and result["missed"] == 0 and result["false_targets"] == 0
     assert result["centre_error_mm"]["men"]["max"] <= 10.0
+
+
+def test_opponents_benchmark_prints_its_figures_last():
+    out = subprocess.run([sys.executable, str(REPO / "benchmarks" / "opponents.py"), "--members",
+                          "2", "--placements", "1", "--repeats", "1"], capture_output=True,
+                         text=True, check=True, cwd=REPO, timeout=180).stdout
+    result = json.loads(out.strip().splitlines()[-1])
+    for key in ("detected_rate", "centre_error_mm_median", "centre_error_mm_p95",
+                "false_targets", "detect_median_ms", "frames_with_decoys"):
+        assert key in result
+    assert result["frames"] == 2 and result["members"] == 2
+    assert result["detected_rate"] == 1.0 and result["false_targets"] == 0
+    assert result["centre_error_mm_median"] <= 5.0 and result["centre_error_mm_p95"] <= 20.0
