@@ -68,7 +68,7 @@ def locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
         P = np.ascontiguousarray(P[::-(-len(P) // max_fit_points)])
     if kc.shape == "sphere":
         t = _locate_sphere(P, kind, kc, up, count, fraction, centroid, c_free, r_free,
-                           rms_free)
+                           rms_free, noise)
         if t is not None and kc.max_fit_sigmas > 0:
             sigma = noise[0] + noise[1] * float(t.position_C @ t.position_C)
             if t.fit_rms_m > kc.max_fit_sigmas * sigma:
@@ -88,6 +88,12 @@ def locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
             up_box = up_box / np.linalg.norm(up_box)
         if fit is not None and "cylinder" in family:
             fits.append(fit)
+            if _snaps(fit, kc):
+                # the known size fits: locate it as known (the prior's own opponent)
+                known = _cylinder(P, kind, kc, up, v, clipped, known=True)
+                if known is not None and known[2] <= kc.max_fit_rms_m:
+                    fits = [known]
+                    family = ()  # a good fit of the known shape: no box needed
     if "box" in family:
         fit = _box(P, kind, kc, up, v, clipped, up_box)
         if fit is not None:
@@ -95,16 +101,6 @@ def locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
     if not fits:
         return None
     shape, c, rms, axis, radius, length, elongation = min(fits, key=lambda f: f[2])
-    # A horizontal kind's far end may hide (behind its tsuba): its visible length
-    # may fall short of the known one by up to 30 %.
-    dl = length - kc.length_m
-    short = 0.3 * kc.length_m if kc.axis == "horizontal" else 3 * kc.snap_m
-    if (kc.free_size and shape == kc.shape and abs(radius - kc.radius_m) <= kc.snap_m
-            and -short <= dl <= 3 * kc.snap_m):
-        # the known size fits: locate it as known (the prior's own opponent)
-        known = _cylinder(P, kind, kc, up, v, clipped, known=True)
-        if known is not None:
-            shape, c, rms, axis, radius, length, elongation = known
     if rms > kc.max_fit_rms_m:
         log.debug("%s candidate rejected: %s fit rms %.4f m", kind, shape, rms)
         return None
@@ -121,7 +117,8 @@ def locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
                   radius, axis, shape, length)
 
 
-def _locate_sphere(P, kind, kc, up, count, fraction, centroid, c_free, r_free, rms_free):
+def _locate_sphere(P, kind, kc, up, count, fraction, centroid, c_free, r_free, rms_free,
+                   noise=(NOISE_M, 0.0)):
     """A sphere target: the free-radius gates (round, sized, whole), then the Gauss-Newton fit
     (the radius fitted too with ``free_size``)."""
     if kc.free_size:
@@ -166,7 +163,9 @@ def _locate_sphere(P, kind, kc, up, count, fraction, centroid, c_free, r_free, r
     if rms > kc.max_fit_rms_m:
         log.debug("%s candidate rejected: sphere fit rms %.4f m", kind, rms)
         return None
-    for shape in kc.not_shapes:
+    # (a fit within the depth noise needs no look-alike check: a box's sphere fit is
+    # well above it)
+    for shape in kc.not_shapes if rms > noise[0] + noise[1] * float(c @ c) else ():
         other = _look_alike_rms(P, shape, r, up)
         if other * kc.not_ratio < rms:
             log.debug("%s candidate rejected: a %s fits it within %.4f m, the sphere within "
@@ -189,6 +188,17 @@ def _look_alike_rms(P, shape: str, radius: float, up: np.ndarray) -> float:
                                      0.0, False)[2])
     return float(_shapes.cylinder_fit(P, up, v, up, True, False, 0.5, radius, 2 * radius, True,
                                       r_lo, r_hi, l_lo, l_hi, 0.0, np.inf, False)[5])
+
+
+def _snaps(fit, kc: KindConfig) -> bool:
+    """Whether a cylinder fit's estimated size agrees with the kind's known one (within
+    snap_m in radius, 3 snap_m in length; a horizontal kind's far end may hide behind
+    its tsuba, so its visible length may fall short by up to 30 %)."""
+    radius, length = fit[4], fit[5]
+    dl = length - kc.length_m
+    short = 0.3 * kc.length_m if kc.axis == "horizontal" else 3 * kc.snap_m
+    return (kc.free_size and kc.shape == "cylinder" and abs(radius - kc.radius_m) <= kc.snap_m
+            and -short <= dl <= 3 * kc.snap_m)
 
 
 def prior_weight(kc: KindConfig) -> float:
