@@ -13,11 +13,25 @@ from shunjun_drake.scene.arm import (  # noqa: F401
     SHINAI_VALID,
     arm_sdf,
 )
+from shunjun_drake.scene.family import (  # noqa: F401
+    DO_LENGTH_RANGE_M,
+    DO_RADIUS_RANGE_M,
+    GUARDS,
+    KIND_SHAPES,
+    KOTE_LENGTH_RANGE_M,
+    KOTE_RADIUS_RANGE_M,
+    MEN_RADIUS_RANGE_M,
+    PLATE_RADIUS_RANGE_M,
+    OpponentSpec,
+    TargetSpec,
+    opponent_member,
+)
 from shunjun_drake.scene.fixtures import camera_parts, stand_parts  # noqa: F401
 from shunjun_drake.scene.models import (  # noqa: F401
     generated_models,
     model_file,
     opponent_file,
+    static_model_sdf,
     write_generated_models,
 )
 from shunjun_drake.scene.opponent import (  # noqa: F401
@@ -59,4 +73,11 @@ from shunjun_drake.scene.placement import (  # noqa: F401
     factor_scaled_rotation,
     seed_X_AC,
     target_centre_A,
+)
+from shunjun_drake.scene.profile import (  # noqa: F401
+    ObstacleBox,
+    OpponentProfile,
+    TargetProfile,
+    load_profile,
+    save_profile,
 )
