@@ -89,12 +89,17 @@ def test_results_are_written_as_they_come_and_resume_skips_the_done(tmp_path, ca
 def test_the_opponent_axis_enters_the_scenario_in_one_place():
     scenario = load_scenario("diagrams/sim_camera.yaml")
     stance = OpponentPlacement(0.52, 0.01, 0.0, 5.0)
-    assert available_opponents() == [0]
+    assert 0 in available_opponents() and 49 in available_opponents()
     assert opponent_scenario(scenario, 0, stance).opponent == stance
-    with pytest.raises(ConfigError, match="opponent 3"):
-        opponent_scenario(scenario, 3, stance)
+    # a family member: the same stance, that member's robot (its own target sizes)
+    member = opponent_scenario(scenario, 3, stance).opponent
+    assert member.member == 3 and member.distance_m == stance.distance_m
+    with pytest.raises(ConfigError, match="opponent -1"):
+        opponent_scenario(scenario, -1, stance)
     with pytest.raises(ConfigError, match="opponents"):
-        SweepOptions(opponents=[0, 3]).validate()
+        SweepOptions(opponents=[0, -3]).validate()
+    with pytest.raises(ConfigError, match="opponents"):
+        SweepOptions(opponents=[0, 0]).validate()
     a, b = draw_placements(SweepOptions(placements=20)), draw_placements(SweepOptions(placements=20))
     assert a == b and len({p.yaw_deg for p in a}) == 20
     assert all(abs(p.distance_m - 0.5) <= 0.05 and abs(p.yaw_deg) <= 15 for p in a)
@@ -103,7 +108,7 @@ def test_the_opponent_axis_enters_the_scenario_in_one_place():
 @pytest.mark.parametrize("argv, message", [
     (["--workers", "-1"], "--workers"),
     (["--placements", "0"], "--placements"),
-    (["--opponents", "7"], "--opponents"),
+    (["--opponents", "0,-7"], "--opponents"),
     (["--techniques", "men,men"], "--techniques"),
     (["--seeds", "3-1"], "--seeds"),
     (["--resume", "--force"], "contradict"),

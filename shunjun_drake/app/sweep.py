@@ -14,9 +14,9 @@ Where the bouts run: ``workers = 0`` in this process; ``workers >= 1`` on a
 ``ProcessPoolExecutor`` of that many spawned processes (`local_results`); or as Ray
 tasks on a cluster (app/sweep_ray.py, the optional ``ray`` extra).
 
-The opponent axis enters the scenario in one function, `opponent_scenario`; the
-members it knows are `available_opponents()` (the shipped opponent, member 0,
-until a family of simulated opponents lands).
+The opponent axis enters the scenario in one function, `opponent_scenario`: a
+member of the family of simulated opponents (scene/family.py; member 0 is the
+shipped opponent, any member up to MAX_MEMBER is a seeded variation).
 """
 
 from __future__ import annotations
@@ -60,9 +60,13 @@ SWEEP_SCHEMA = 1
 OBSTACLES = ("model", "add", "replace")
 
 
-def available_opponents() -> list[int]:
-    """The opponent members a sweep can fight (0: the shipped opponent)."""
-    return [0]
+#: The highest family member a sweep names (members are seeds; 0 is the shipped one).
+MAX_MEMBER = 10**6
+
+
+def available_opponents() -> range:
+    """The opponent members a sweep can fight (scene/family.py; 0: the shipped opponent)."""
+    return range(MAX_MEMBER + 1)
 
 
 def opponent_scenario(scenario: Scenario, opponent: int,
@@ -70,9 +74,9 @@ def opponent_scenario(scenario: Scenario, opponent: int,
     """The scenario with opponent member `opponent` standing at `placement` (the one place
     the opponent axis enters a scenario)."""
     if opponent not in available_opponents():
-        raise ConfigError(f"opponent {opponent} is not a member this package knows; "
-                          f"available: {available_opponents()}")
-    return dataclasses.replace(scenario, opponent=placement)
+        raise ConfigError(f"opponent {opponent} is not a member of the family; members are "
+                          f"0..{MAX_MEMBER}")
+    return dataclasses.replace(scenario, opponent=dataclasses.replace(placement, member=opponent))
 
 
 @dataclass
@@ -102,8 +106,8 @@ class SweepOptions:
     def cross_checks(self):
         for i, k in enumerate(self.opponents):
             if k not in available_opponents():
-                yield f"opponents[{i}]", (f"opponent {k} is not available; the members are "
-                                          f"{available_opponents()}")
+                yield f"opponents[{i}]", (f"opponent {k} is not a member of the family; "
+                                          f"members are 0..{MAX_MEMBER}")
         if not self.opponents or len(set(self.opponents)) != len(self.opponents):
             yield "opponents", "needs at least one opponent, none twice"
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from shunjun_drake.app.sweep import OBSTACLES, SweepOptions, available_opponents, run_sweep
+from shunjun_drake.app.sweep import MAX_MEMBER, OBSTACLES, SweepOptions, run_sweep
 from shunjun_drake.app.sweep_report import plot_hit_rates, summarize, table
 from shunjun_drake.cli.options import (
     POSES,
@@ -41,8 +41,10 @@ def add_subparser(subparsers, name: str, help: str) -> None:
     p.add_argument("--scenario", type=SCENARIO, default="sim_camera",
                    help="scenario: a YAML path or a shipped name (default: sim_camera)")
     p.add_argument("--opponents", default="0",
-                   type=CommaList([str(k) for k in available_opponents()], what="opponent"),
-                   help="comma-separated opponent members (default 0, the shipped opponent)")
+                   type=CommaList(item=Number(int, 0, MAX_MEMBER), ranges=True,
+                                  what="opponent member"),
+                   help="opponent members of the simulated family, e.g. 0-49 (default 0, the "
+                        "shipped opponent)")
     p.add_argument("--placements", type=Number(int, 1, 10**5), default=3,
                    help="random placements of each opponent (default 3)")
     p.add_argument("--placement-seed", type=SEED, default=0,
