@@ -4,13 +4,17 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# Debian packages: Graphviz (the system diagram), espeak-ng and alsa-utils (the spoken calls).
+APT := graphviz espeak-ng alsa-utils
 
 .PHONY: setup demo test lint test-slow bench diagram clean
 
 $(STAMP): pyproject.toml
-	@command -v dot >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 && \
-	  (apt-get install -y -qq graphviz >/dev/null 2>&1 || (apt-get update -qq >/dev/null 2>&1 && \
-	   apt-get install -y -qq graphviz >/dev/null 2>&1)) || echo "note: Graphviz not installed; 'shunjun diagram' needs it"; }
+	@{ command -v dot && command -v espeak-ng && command -v aplay; } >/dev/null 2>&1 || \
+	  { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 && \
+	  (apt-get install -y -qq $(APT) >/dev/null 2>&1 || (apt-get update -qq >/dev/null 2>&1 && \
+	   apt-get install -y -qq $(APT) >/dev/null 2>&1)) || \
+	  echo "note: not installed: $(APT) ('shunjun diagram' needs Graphviz, the spoken calls espeak-ng and aplay)"; }
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e ".[test]"
