@@ -70,8 +70,9 @@ class TimeParametrizer(Protocol):
 class _DrakeGeometricPath:
     """A Drake PiecewisePolynomial q(s) as a toppra geometric path (exact derivatives)."""
 
-    def __init__(self, path: PiecewisePolynomial, interval=None):
-        self._d = [path, path.derivative(1), path.derivative(2)]
+    def __init__(self, path: PiecewisePolynomial, interval=None, derivatives=None):
+        # derivatives: (q', q'') of path, when already made (each costs ~0.1 ms).
+        self._d = [path, *(derivatives or (path.derivative(1), path.derivative(2)))]
         self._interval = np.array(interval if interval is not None
                                   else [path.start_time(), path.end_time()], float)
         self._dof = path.rows()
@@ -84,6 +85,11 @@ class _DrakeGeometricPath:
     @property
     def dof(self) -> int:
         return self._dof
+
+    @property
+    def derivatives(self):
+        """(q', q'') of the path, for another interval of it."""
+        return self._d[1], self._d[2]
 
     @property
     def path_interval(self):
@@ -206,18 +212,19 @@ class ToppraParametrizer:
         vel, acc = _toppra_constraints(tuple(v.tolist()), tuple(a.tolist()))
         s0, s1 = path.start_time(), path.end_time()
         geometric = _DrakeGeometricPath(path, (s_via, s1))
+        derivatives = geometric.derivatives
         g2 = _gridpoints(path, FOLLOW_THROUGH_GRIDPOINTS, interval=(s_via, s1))
         after = algo.TOPPRA([vel, acc], geometric, gridpoints=g2, solver_wrapper=SOLVER)
         # At most the velocity limits at s_via, and the most the stretch after it can stop
         # from (its controllable set, computed when the speed asked for is more).
-        qs = np.abs(path.derivative(1).value(s_via).ravel())
+        qs = np.abs(derivatives[0].value(s_via).ravel())
         sd = min(float(sd_via), math.sqrt(float(np.min((v / np.maximum(qs, MIN_PATH_SPEED))
                                                        ** 2))) * VIA_SPEED_FRACTION)
         _, sd2, _ = after.compute_parameterization(sd, 0.0)
         if sd2 is None or not np.all(np.isfinite(sd2)):
             K = after.compute_controllable_sets(0.0, 0.0)
             sd = min(sd, math.sqrt(max(float(K[0, 1]), 0.0)) * VIA_SPEED_FRACTION)
-        before_path = _DrakeGeometricPath(path, (s0, s_via))
+        before_path = _DrakeGeometricPath(path, (s0, s_via), derivatives)
         g1 = _gridpoints(path, self.through_gridpoints, interval=(s0, s_via))
         first = vel
         if speed_cap is not None:
