@@ -178,10 +178,12 @@ class HitMonitor(LeafSystem):
 
     ``contacts``: list[Contact] sorted by time, one per contact episode of an
     arm-part/other-part pair (the other part may be the arm's own, a foul; the
-    first `max_episodes` of each pair), so one run can hold several strikes
-    (see `contacts_between`). Reading the plant's own (sampled) contact
-    results costs almost nothing; a contact is a
-    penetration the contact solver resolved. Each episode's peak force and
+    newest `max_episodes` of each pair: a ring, so a long bout's late strikes are
+    recorded too; a reader that wants them all reads the port at least every
+    `max_episodes` episodes of a pair, e.g. at each strike's start, into a
+    `ContactLog`), so one run can hold several strikes (see `contacts_between`).
+    Reading the plant's own (sampled) contact results costs almost nothing; a
+    contact is a penetration the contact solver resolved. Each episode's peak force and
     impulse are of the contact force summed over the pair's contact points at
     each sample (with `period_s` the plant's step, every step's force, the
     impulse of the step over its length); ``body_spatial_velocities`` gives the
@@ -204,8 +206,8 @@ class HitMonitor(LeafSystem):
             "body_poses", AbstractValue.Make([RigidTransform()]))
         self._body_velocities = self.DeclareAbstractInputPort(
             "body_spatial_velocities", AbstractValue.Make([SpatialVelocity()]))
-        # A fixed table, one row per (arm part, other part) pair and up to
-        # `max_episodes` contact episodes each (an episode starts when the pair
+        # A fixed table, one row per (arm part, other part) pair and a ring of the
+        # newest `max_episodes` contact episodes each (an episode starts when the pair
         # touches after `rejoin_s` without touching, so a shinai that bounces
         # on a target is one strike): start time (NaN = none), penetration,
         # point (3), tip distance, peak force, impulse, tip speed; then the time the
@@ -223,7 +225,6 @@ class HitMonitor(LeafSystem):
         for i, ga in enumerate(self._arm_ids):
             for gb in self._arm_ids[i + 1:]:
                 self._row[(ga, gb)] = len(self._row)
-        self._episodes = max_episodes
         self._cols = max_episodes * _EPISODE + 1
         self._rejoin_s = rejoin_s
         table = np.full((len(self._row), self._cols), np.nan)
@@ -268,13 +269,8 @@ class HitMonitor(LeafSystem):
                 force[row] = force[row] + np.asarray(info.contact_force())
                 continue
             force[row] = np.asarray(info.contact_force())
-            if now - table[row, -1] <= self._rejoin_s:
-                table[row, -1] = now
+            if not begin_episode(table, row, now, self._rejoin_s):
                 continue  # the same episode goes on
-            free = np.flatnonzero(np.isnan(table[row, 0:-1:_EPISODE]))
-            if free.size == 0:
-                continue  # episodes full: the first max_episodes are kept
-            table[row, -1] = now
             p_W = np.array(info.contact_point())
             part = self._names[a][1]
             tip, speed = np.nan, np.nan
@@ -282,20 +278,12 @@ class HitMonitor(LeafSystem):
                 tip = self._parts.tip_distance_m(
                     part, p_W, self._body_poses.Eval(context)[self._shinai_index])
                 speed = before
-            k = free[0] * _EPISODE
-            table[row, k:k + _EPISODE] = [now, -pair.depth, *p_W, tip, 0.0, 0.0, speed]
+            k = current_episode(table, row)
+            table[row, k + 1:k + _EPISODE] = [-pair.depth, *p_W, tip, 0.0, 0.0, speed]
         if not force:
             return EventStatus.Succeeded()
         for row, f in force.items():
-            # The episode going on is the last one begun (a pair whose episodes are
-            # full was not marked as touching now).
-            begun = np.flatnonzero(~np.isnan(table[row, 0:-1:_EPISODE]))
-            if begun.size == 0 or table[row, -1] != now:
-                continue
-            k = begun[-1] * _EPISODE
-            magnitude = float(np.linalg.norm(f))
-            table[row, k + _PEAK] = max(table[row, k + _PEAK], magnitude)
-            table[row, k + _PEAK + 1] += magnitude * self._period
+            add_force(table, row, now, float(np.linalg.norm(f)), self._period)
         discrete_state.set_value(int(self._table), table.ravel())
         return EventStatus.Succeeded()
 
@@ -304,10 +292,7 @@ class HitMonitor(LeafSystem):
         out = []
         for (a, b), row in self._row.items():
             other_model, other_part = self._names[b]
-            for k in range(0, self._cols - 1, _EPISODE):
-                r = table[row, k:k + _EPISODE]
-                if np.isnan(r[0]):
-                    break
+            for r in episodes(table, row):
                 out.append(Contact(float(r[0]), self._names[a][1], other_model, other_part,
                                    float(r[1]), np.array(r[2:5]), float(r[5]), float(r[6]),
                                    float(r[7]), float(r[8]), self._max_force))
@@ -319,6 +304,61 @@ class HitMonitor(LeafSystem):
 #: (then its impulse) sits.
 _EPISODE = 9
 _PEAK = 6
+
+
+def begin_episode(table: np.ndarray, row: int, now: float, rejoin_s: float) -> bool:
+    """Mark `row`'s pair touching at `now`; True when that begins a new episode (its
+    start time written into a free slot of the ring, else over the oldest episode),
+    False when it goes on with the last (touched within `rejoin_s`)."""
+    touched = now - table[row, -1] <= rejoin_s
+    table[row, -1] = now
+    if touched:
+        return False
+    starts = table[row, 0:-1:_EPISODE]
+    free = np.flatnonzero(np.isnan(starts))
+    k = (free[0] if free.size else int(np.argmin(starts))) * _EPISODE
+    table[row, k:k + _EPISODE] = np.nan
+    table[row, k] = now
+    table[row, k + _PEAK:k + _PEAK + 2] = 0.0
+    return True
+
+
+def current_episode(table: np.ndarray, row: int) -> int:
+    """The column where `row`'s newest episode begins."""
+    return int(np.nanargmax(table[row, 0:-1:_EPISODE])) * _EPISODE
+
+
+def add_force(table: np.ndarray, row: int, now: float, force_n: float, period_s: float) -> None:
+    """Add one sample's contact force [N] to `row`'s episode going on at `now` (its peak,
+    and its impulse over the sample's `period_s`)."""
+    if table[row, -1] != now:
+        return
+    k = current_episode(table, row)
+    table[row, k + _PEAK] = max(table[row, k + _PEAK], force_n)
+    table[row, k + _PEAK + 1] += force_n * period_s
+
+
+def episodes(table: np.ndarray, row: int) -> list[np.ndarray]:
+    """`row`'s recorded episodes (time, penetration, point (3), tip distance, peak force,
+    impulse, tip speed), oldest first."""
+    rows = [table[row, k:k + _EPISODE] for k in range(0, table.shape[1] - 1, _EPISODE)]
+    return sorted((r for r in rows if not np.isnan(r[0])), key=lambda r: r[0])
+
+
+class ContactLog:
+    """Every contact episode seen over several reads of the HitMonitor's `contacts` (its
+    ring keeps each pair's newest episodes only): read it at each strike's start and
+    at the end, and the bout's contacts are all kept, each at its latest figures."""
+
+    def __init__(self):
+        self._seen: dict[tuple, Contact] = {}
+
+    def add(self, contacts: list[Contact]) -> None:
+        for c in contacts:
+            self._seen[(c.time_s, c.arm_part, c.other_model, c.other_part)] = c
+
+    def contacts(self) -> list[Contact]:
+        return sorted(self._seen.values(), key=lambda c: c.time_s)
 
 
 def contacts_between(contacts: list[Contact], t0_s: float, t1_s: float) -> list[Contact]:

@@ -42,7 +42,7 @@ from shunjun_drake.calibration import CameraToArm
 from shunjun_drake.camera.config import NoCamera
 from shunjun_drake.camera.status import FrameGate
 from shunjun_drake.errors import ConfigError
-from shunjun_drake.hits import StrikeOutcome, classify_strike, contacts_between
+from shunjun_drake.hits import ContactLog, StrikeOutcome, classify_strike, contacts_between
 from shunjun_drake.hits_geometry import GeometryJudge
 from shunjun_drake.perception import TargetDetector
 from shunjun_drake.planning.system import StrikePlanner
@@ -242,6 +242,13 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
         simulator.set_monitor(watch)
     strikes: dict[int, BoutStrike] = {}
     techniques = bout.selector.rules.techniques
+    # The hit monitor keeps each pair's newest episodes: read at each strike's start.
+    contact_log = ContactLog()
+
+    def read_contacts():
+        if not hardware:
+            contact_log.add(bout.station.GetOutputPort("contacts").Eval(
+                bout.station.GetMyContextFromRoot(context)))
 
     def record(t):
         sel = bout.selector.GetMyContextFromRoot(context)
@@ -249,6 +256,7 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
         status = bout.planner.GetOutputPort("plan_figures").Eval(
             bout.planner.GetMyContextFromRoot(context))
         if request.request_id > 0 and request.request_id not in strikes:
+            read_contacts()
             history = bout.selector.GetOutputPort("history").Eval(sel)
             strikes[request.request_id] = BoutStrike(request.technique, history[-1].time_s,
                                                      list(request.target_A), False)
@@ -316,7 +324,8 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
             log.warning("the judge left out %d glitched reading(s) of the servos (a sample "
                         "away from both neighbours)", judge.glitches)
     else:
-        contacts = list(bout.station.GetOutputPort("contacts").Eval(station_context))
+        read_contacts()
+        contacts = contact_log.contacts()
     stop_s = watch.safe_stop.safe_stop_time_s if watch and watch.stopped else math.inf
     for s, t0, t1 in zip(ordered, starts[:-1], starts[1:]):
         if s.planned:

@@ -52,7 +52,7 @@ from shunjun_drake.calibration.model import predict
 from shunjun_drake.calibration.solver import MIN_SAMPLES
 from shunjun_drake.camera.config import NoCamera, SimCamera
 from shunjun_drake.errors import CalibrationError, ConfigError
-from shunjun_drake.hits import StrikeOutcome, classify_strike, contacts_between
+from shunjun_drake.hits import ContactLog, StrikeOutcome, classify_strike, contacts_between
 from shunjun_drake.perception import DetectorConfig, detect_targets
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.planner import try_plan_strike, warm_up
@@ -313,20 +313,24 @@ def play_match(scenario: Scenario, rows: list, trajectory: PiecewisePolynomial, 
     if meshcat is not None:
         meshcat.StartRecording()
     simulator.Initialize()
+    starts = [r.start_s for r in rows if not r.unreachable] + [math.inf]
+    # The hit monitor keeps each pair's newest episodes: read at each strike's start.
+    contact_log = ContactLog()
+    monitor = station.GetOutputPort("contacts")
     wall = time.perf_counter()
-    simulator.AdvanceTo(trajectory.end_time())
+    for t in starts[1:-1] + [trajectory.end_time()]:
+        simulator.AdvanceTo(max(t, simulator.get_context().get_time()))
+        contact_log.add(monitor.Eval(station.GetMyContextFromRoot(simulator.get_context())))
     wall = time.perf_counter() - wall
     if meshcat is not None:
         meshcat.StopRecording()
         meshcat.PublishRecording()
-    contacts = station.GetOutputPort("contacts").Eval(station.GetMyContextFromRoot(
-        simulator.get_context()))
-    starts = [r.start_s for r in rows if not r.unreachable] + [math.inf]
+    contacts = contact_log.contacts()
     k = 0
     for r in rows:
         if r.unreachable:
             continue
-        window = contacts_between(list(contacts), starts[k], starts[k + 1])
+        window = contacts_between(contacts, starts[k], starts[k + 1])
         r.outcome = classify_strike(window, r.technique)
         k += 1
     log_strikes(rows, segment="match")
