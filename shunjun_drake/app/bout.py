@@ -142,7 +142,7 @@ class Bout:
 
 def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRules | None = None,
               options: BoutOptions | None = None, planner_options=None, meshcat=None,
-              announcer=None, referee=None) -> Bout:
+              announcer=None, referee=None, observe=None) -> Bout:
     """The robot as one diagram (see the module docstring).
 
     Args:
@@ -156,6 +156,8 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
             strike called before it goes on), or None.
         referee: a match.RefereeSystem between the planner and the servos (はじめ,
             待て, 止め gate the selector and the command), or None.
+        observe: called as observe(builder, station) before the diagram is built, to
+            add what watches it (the operator's status line), or None.
     """
     options = options or BoutOptions()
     if isinstance(scenario.camera, NoCamera):
@@ -216,6 +218,8 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
             builder.Connect(station.GetOutputPort(port), logs[name].get_input_port())
     log_bout(builder, station=station, detector=detector, to_arm=to_arm, selector=selector,
              planner=planner, calibration=calibration, robot=robot, options=options)
+    if observe is not None:
+        observe(builder, station)
     return Bout(builder.Build(), station, selector, planner, detector, gate, **logs,
                 announcer=announcer, referee=referee, referee_log=referee_log)
 

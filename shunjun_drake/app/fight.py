@@ -31,9 +31,11 @@ import numpy as np
 
 from shunjun_drake.app.bout import BoutOptions, make_bout, play_bout
 from shunjun_drake.app.match import calibrate_in_sim, camera_pose_from, sensing_margins
+from shunjun_drake.app.officiate import add_observers, make_officials, match_figures
 from shunjun_drake.calibration.io import load_calibration
 from shunjun_drake.camera.config import NoCamera
 from shunjun_drake.errors import ConfigError
+from shunjun_drake.match.commands import load_referee_script
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.planner import warm_up
 from shunjun_drake.rules import Attack, MatchRules, allowed_techniques
@@ -72,6 +74,12 @@ class FightOptions:
     workdir: Path | None = None
     # Replace the calibration files an earlier run left in workdir.
     overwrite: bool = False
+    # The referee's timed script (YAML; app/officiate.py), and the operator's keys
+    # (stdin a terminal); without either (or a Meshcat's buttons) no referee: the
+    # robot fights from the start. Every strike is called (played: on the speaker).
+    referee_script: Path | None = None
+    keyboard: bool = False
+    play_calls: bool = False
 
 
 def rule_violations(strikes, rules: MatchRules) -> int:
@@ -104,10 +112,12 @@ def _median(values) -> float | None:
 
 
 def fight(scenario: Scenario, options: FightOptions | None = None, *, rules=None,
-          progress=None, during=None) -> dict:
-    """Calibrate when asked, then fight for options.duration_s; the figures.
+          progress=None, during=None, meshcat=None) -> dict:
+    """Calibrate when asked, then fight for options.duration_s, officiated (the calls,
+    the referee: app/officiate.py); the figures.
 
-    `during(t, busy)` is play_bout's hook (a fault injected mid-bout, an operator).
+    `during(t, busy)` is play_bout's hook (a fault injected mid-bout, an operator);
+    `meshcat`, when open, shows the bout and the referee's buttons.
 
     Raises:
         ConfigError: the scenario has no camera, or no calibration and none is to be made.
@@ -118,6 +128,9 @@ def fight(scenario: Scenario, options: FightOptions | None = None, *, rules=None
         raise ConfigError("the robot fights from what its camera sees, and the scenario has "
                           "`camera: !NoCamera {}`; configure its camera, or play one strike "
                           "open loop with --motion")
+    # A bad referee script is refused before anything moves.
+    script = (load_referee_script(options.referee_script)
+              if options.referee_script is not None else None)
     figures: dict = {}
     tmp = None
     if options.calibrate_poses:
@@ -162,13 +175,20 @@ def fight(scenario: Scenario, options: FightOptions | None = None, *, rules=None
                                seed=options.seed, each_technique=0,
                                max_frame_age_s=options.max_frame_age_s,
                                decide_within_s=options.decide_within_s)
-    bout = make_bout(scenario, calibration, robot, model, rules=rules, options=bout_options,
-                     planner_options=planner_options)
-    say(f"fighting for {options.duration_s:g} s: camera -> detector -> calibration -> rules "
-        f"-> planner -> servos")
-    result = play_bout(bout, bout_options, progress=lambda s: say(
-        f"    {s.start_s:6.2f} s {s.technique:5s} "
-        f"{s.outcome.result if s.outcome else 'not planned: ' + s.message}"), during=during)
+    with make_officials(scenario, robot, script=script,
+                        keyboard=options.keyboard, meshcat=meshcat,
+                        play=options.play_calls) as officials:
+        bout = make_bout(scenario, calibration, robot, model, rules=rules, options=bout_options,
+                         planner_options=planner_options, meshcat=meshcat,
+                         announcer=officials.announcer, referee=officials.referee,
+                         observe=add_observers(officials))
+        say(f"fighting for {options.duration_s:g} s: camera -> detector -> calibration -> "
+            f"rules -> announcer -> planner -> {'referee -> ' if officials.referee else ''}"
+            f"servos")
+        result = play_bout(bout, bout_options, progress=lambda s: say(
+            f"    {s.start_s:6.2f} s {s.technique:5s} "
+            f"{s.outcome.result if s.outcome else 'not planned: ' + s.message}"),
+            during=during)
     if tmp is not None:
         tmp.cleanup()
     servo, camera = result.servo_status, result.camera_status
@@ -179,6 +199,7 @@ def fight(scenario: Scenario, options: FightOptions | None = None, *, rules=None
         say(f"the camera stopped delivering {camera.stalls} time(s), {camera.stale_s:.1f} s "
             f"in all; at the end: {camera.message}")
     figures.update(bout_figures(result, rules, robot))
+    figures.update(match_figures(result, officials))
     return figures
 
 

@@ -19,6 +19,7 @@ from shunjun_drake.cli.options import (
     PROBABILITY,
     SCENARIO,
     SEED,
+    InputFile,
     Number,
     OutputFolder,
     add_contact_speed,
@@ -33,6 +34,8 @@ from shunjun_drake.station.scenario import load_scenario, validate_scenario
 MAX_HOLD_S = 3600.0
 #: The longest bout (`--duration`) [s]: a day of fighting is a soak test, longer is a typo.
 MAX_BOUT_S = 86400.0
+REFEREE_SCRIPT = InputFile("referee script", "a YAML file: `events: [{time_s: 1.0, command: "
+                                             "hajime}, {time_s: 20.0, command: yame}]`")
 
 
 def add_subparser(subparsers, name: str, help: str) -> None:
@@ -74,6 +77,12 @@ def add_subparser(subparsers, name: str, help: str) -> None:
                         "and run on its pty (implied by a scenario with `port: emulator`)")
     p.add_argument("--fault-rate", type=PROBABILITY, default=0.0,
                    help="the started emulator's random fault probability per command")
+    p.add_argument("--referee-script", type=REFEREE_SCRIPT, default=None,
+                   help="the referee's timed calls (はじめ hajime, 待て mate / mate_free, 止め "
+                        "yame) for the bout; with it, or the operator's keys (stdin a "
+                        "terminal), or --meshcat, the robot waits for はじめ")
+    p.add_argument("--meshcat", action="store_true",
+                   help="show the bout in a Meshcat, with a button for each referee command")
     add_contact_speed(p)
     add_force(p, "the files an earlier run left in --out, and the run log")
     add_log_options(p)
@@ -114,12 +123,23 @@ def _cli(args: argparse.Namespace) -> int:
             scenario = with_port(scenario, emulator.port, args.scenario)
         stack.enter_context(run_log(args, "run"))
         if bout:
+            meshcat = None
+            if args.meshcat:
+                # Deferred: only a run with a Meshcat needs its server.
+                from pydrake.geometry import StartMeshcat
+                meshcat = StartMeshcat()
             figures = fight(scenario, FightOptions(
                 duration_s=args.duration, seed=args.seed,
                 calibrate_poses=args.poses if args.self_calibrate else 0, workdir=args.out,
-                overwrite=args.force, contact_speed_m_s=args.contact_speed),
-                progress=print)
-            ok = not figures["safe_stop"] and figures["servo_mode"] == "running"
+                overwrite=args.force, contact_speed_m_s=args.contact_speed,
+                referee_script=args.referee_script, keyboard=sys.stdin.isatty(),
+                # The calls through the speaker on the robot; on the emulator, the track.
+                play_calls=isinstance(scenario.servos, IcsServos) and not emulate),
+                progress=print, meshcat=meshcat)
+            # 止め (or 待て free) leaves the servos free on the referee's word.
+            freed = figures["servo_mode"] == "free" and figures.get("referee_mode") in (
+                "ended", "free")
+            ok = not figures["safe_stop"] and (figures["servo_mode"] == "running" or freed)
             ended = (f"the bout ended {figures['servo_mode']} at {figures['bout_s']} s: "
                      f"{figures['last_error'] or 'a servo never answered'}")
         else:

@@ -1,0 +1,212 @@
+"""The match's officials on `shunjun run`'s bout: the Announcer, the referee and their record.
+
+:func:`make_officials` makes what app/bout.py's make_bout takes: the Announcer
+always (every strike called before it goes on; on hardware played through
+``aplay`` on the scenario's ``calls.device``, on hardware in the loop and in
+simulation only on the track), and a RefereeSystem when a command can come:
+from a ``--referee-script`` (YAML, match/commands.py's loader), the operator's
+keyboard (stdin a terminal: match/keyboard.py, with its status line), and
+Meshcat buttons (a Meshcat open). Without any, the robot fights from the start
+as it did before.
+
+:func:`match_figures` records the match after the bout: the calls, the
+referee's commands and the score into the run log (``/match/call``,
+``/match/referee``, ``/match/score``), the calls' WAV track beside the log
+(``NAME.calls.wav``), and the figures for the JSON line: the
+announced-before-contact rate and call latency, the 待て's reaction and time
+to rest, the commands after a halt, the free latency and the score.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import EventStatus, LeafSystem
+
+from shunjun_drake.match.announcer import Announcer
+from shunjun_drake.match.calls import AlsaPlayer, AudioUnavailable, CallTrack, render_clips
+from shunjun_drake.match.commands import MeshcatButtons, QueueSource, RefereeScript, ScriptSource
+from shunjun_drake.match.figures import StrikeEvent, call_figures, free_figures, halt_figures, judge
+from shunjun_drake.match.keyboard import KeyboardOperator, bus_health, status_line
+from shunjun_drake.match.referee import RefereeSystem
+from shunjun_drake.match.status import RefereeStatus
+from shunjun_drake.robot import CHUDAN_RAD
+from shunjun_drake.runlog.writer import active_log, write
+from shunjun_drake.servo_status import ServoStatus
+
+log = logging.getLogger(__name__)
+
+#: How often the operator's status line is rewritten [s].
+STATUS_PERIOD_S = 0.2
+
+
+@dataclass
+class Officials:
+    """The Announcer, the RefereeSystem (None: no command can come) and what feeds them."""
+    announcer: Announcer
+    referee: RefereeSystem | None = None
+    track: CallTrack | None = None
+    player: AlsaPlayer | None = None
+    keyboard: KeyboardOperator | None = None
+    buttons: MeshcatButtons | None = None
+    sources: list = field(default_factory=list)
+
+    def close(self) -> None:
+        for part in (self.player, self.keyboard, self.buttons):
+            if part is not None:
+                part.close()
+
+    def __enter__(self) -> "Officials":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def make_officials(scenario, robot, *, script: RefereeScript | None = None,
+                   keyboard: bool = False, meshcat=None, play: bool = False) -> Officials:
+    """The officials for one bout (see the module docstring); `script`: the referee's
+    (match.load_referee_script); `play`: the calls through the speaker.
+
+    Raises:
+        AudioUnavailable: `play` and no audio device, with ``calls.no_audio: hold``.
+    """
+    config = scenario.calls.validate()
+    clips = render_clips(config)
+    player = None
+    if play:
+        try:
+            player = AlsaPlayer(config, clips)
+        except AudioUnavailable as e:
+            if config.no_audio == "hold":
+                raise
+            log.warning("the calls are not heard (%s): striking without them "
+                        "(calls.no_audio: strike)", e)
+    track = CallTrack(clips)
+    officials = Officials(Announcer(config, clips, player=player, track=track), track=track,
+                          player=player)
+    if script is not None:
+        officials.sources.append(ScriptSource(script))
+    if keyboard:
+        queue = QueueSource("keyboard")
+        officials.sources.append(queue)
+        officials.keyboard = KeyboardOperator(queue)
+    if meshcat is not None:
+        officials.buttons = MeshcatButtons(meshcat)
+        officials.sources.append(officials.buttons)
+    if officials.sources:
+        officials.referee = RefereeSystem(robot, CHUDAN_RAD, sources=officials.sources)
+    return officials
+
+
+class StatusLine(LeafSystem):
+    """Rewrites the operator's status line (mode, clock, score, bus) every STATUS_PERIOD_S.
+
+    .. pydrake_system::
+
+        name: StatusLine
+        input_ports:
+        - referee
+        - servo_status
+    """
+
+    def __init__(self, keyboard: KeyboardOperator):
+        super().__init__()
+        self._keyboard = keyboard
+        self._referee = self.DeclareAbstractInputPort("referee",
+                                                      AbstractValue.Make(RefereeStatus()))
+        self._servo = self.DeclareAbstractInputPort("servo_status",
+                                                    AbstractValue.Make(ServoStatus()))
+        self.DeclarePeriodicPublishEvent(STATUS_PERIOD_S, 0.0, self._show)
+
+    def _show(self, context):
+        servo = self._servo.Eval(context) if self._servo.HasValue(context) else None
+        self._keyboard.show_status(status_line(self._referee.Eval(context), context.get_time(),
+                                               bus=bus_health(servo) if servo else ""))
+        return EventStatus.Succeeded()
+
+
+def add_observers(officials: Officials):
+    """make_bout's `observe` hook: the keyboard's status line on the referee's status."""
+    def observe(builder, station):
+        if officials.keyboard is None or officials.referee is None:
+            return
+        line = builder.AddNamedSystem("status_line", StatusLine(officials.keyboard))
+        builder.Connect(officials.referee.GetOutputPort("referee"), line.GetInputPort("referee"))
+        builder.Connect(station.GetOutputPort("status"), line.GetInputPort("servo_status"))
+    return observe
+
+
+def reaction_ms(times: np.ndarray, commands: np.ndarray, t0_s: float, rest_s: float) -> float:
+    """From a 待て at t0_s to the first command sample slower than the last one before it
+    (the stop begun) [ms]; 0 when the command was not changing at the 待て."""
+    speed = np.r_[0.0, np.abs(np.diff(commands, axis=1)).max(axis=0)]
+    before = np.flatnonzero(times <= t0_s)
+    if before.size == 0 or speed[before[-1]] <= 1e-9:
+        return 0.0
+    after = np.flatnonzero((times > t0_s) & (speed < speed[before[-1]]))
+    return float((times[after[0]] - t0_s) * 1e3) if after.size else (rest_s - t0_s) * 1e3
+
+
+def strike_events(result) -> list[StrikeEvent]:
+    """The bout's strikes for the match's judge: first contact of any kind, the verdict."""
+    out = []
+    for i, s in enumerate(result.strikes):
+        contacts = s.outcome.contacts if s.outcome else []
+        out.append(StrikeEvent(i + 1, s.technique,
+                               min((c.time_s for c in contacts), default=math.nan),
+                               bool(s.outcome and s.outcome.valid)))
+    return out
+
+
+def match_figures(result, officials: Officials) -> dict:
+    """Log the match (calls, referee, score; the WAV track beside the log) and its figures.
+
+    The halt figures are read from the servo interface's sent commands on the real
+    station (hardware in the loop too), else from the referee's command output.
+    ``halt_reaction_ms_max``: 待て (or relax, 止め) -> the first decelerating command;
+    ``halt_latency_ms_max``: 待て -> the command no longer changing (the stop
+    within the joint acceleration limits, 110-325 ms from a full-speed swing).
+    """
+    strikes = strike_events(result)
+    calls = list(result.calls)
+    for c in calls:
+        write("/match/call", c.start_s, c)
+    figures = {**call_figures(calls, strikes)}
+    runlog = active_log()
+    if runlog is not None and officials.track is not None:
+        wav = runlog.path.with_suffix(".calls.wav")
+        officials.track.write(wav, result.sim_s)
+        figures["calls_wav"] = str(wav)
+    ref = result.referee
+    if ref is None:
+        return _rounded(figures)
+    for c in ref.commands:
+        write("/match/referee", c.time_s, c)
+    times, commands = result.commanded if result.commanded is not None else result.commands
+    times, commands = np.asarray(times), np.asarray(commands)
+    figures.update(halt_figures(ref, times, commands))
+    reactions = [reaction_ms(times, commands, h.command_s,
+                             h.stopped_s if math.isfinite(h.stopped_s) else h.command_s)
+                 for h in ref.halts]
+    figures["halt_reaction_ms_max"] = max(reactions) if reactions else math.nan
+    figures.update(free_figures(ref))
+    clock = judge(calls, strikes, ref)
+    score = {"us": clock.points["us"], "them": clock.points["them"],
+             "events": [dataclasses.asdict(e) for e in clock.events]}
+    write("/match/score", result.sim_s, score)
+    figures.update(score={"us": score["us"], "them": score["them"]},
+                   referee_commands=[f"{c.time_s:.2f} {c.command}{'' if c.accepted else ' (refused)'}"
+                                     for c in ref.commands],
+                   referee_mode=ref.mode)
+    return _rounded(figures)
+
+
+def _rounded(figures: dict) -> dict:
+    return {k: (None if not math.isfinite(v) else round(v, 3)) if isinstance(v, float) else v
+            for k, v in figures.items()}
