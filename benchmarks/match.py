@@ -1,8 +1,20 @@
-"""A legal match, scripted: はじめ, fight, 待て, はじめ, fight, 待て (free), はじめ, fight, 止め.
+"""A legal match, scripted: on hardware in the loop, then in simulation, then teach and replay.
 
-The simulated closed-loop bout (app/bout.py: camera -> detector -> calibration
--> rules -> Announcer -> planner -> RefereeSystem -> servos) with the referee
-script below, then a teach-and-replay round trip on the ICS emulator. Figures:
+``--station hil`` (the default): `shunjun run`'s closed-loop bout (app/fight.py)
+on the real station over the ICS emulator in another process, in real time,
+with the referee script はじめ, fight, 待て, はじめ, fight, 止め (``--seconds``,
+default 90; at most the rules' 3 minutes). The halt figures are read from the
+servo interface's sent commands (10 ms): ``halt_reaction_ms_max``: 待て -> the
+first decelerating command (the referee's reaction); ``halt_latency_ms_max``:
+待て -> the command no longer changing, i.e. the time to rest (a full-speed
+swing stopped within the joint acceleration limits takes 110-325 ms);
+``halts_during_move``: how many 待て found the arm moving (``--mate-at`` moves it).
+
+``--station sim``: the simulated closed-loop bout (app/bout.py: camera ->
+detector -> calibration -> rules -> Announcer -> planner -> RefereeSystem ->
+servos) with the referee script はじめ, fight, 待て, はじめ, fight, 待て (free),
+はじめ, fight, 止め. Both then make a teach-and-replay round trip on the ICS
+emulator. Figures:
 
 * ``announced_before_contact_rate``: strikes whose call started before their
   first contact, over the strikes that touched (1 = every one);
@@ -19,16 +31,18 @@ script below, then a teach-and-replay round trip on the ICS emulator. Figures:
 * ``teach_replay_rms_deg``: a hand motion recorded on the emulator at 50 Hz and
   replayed, RMS from the taught samples.
 
-Prints a table, then ONE JSON line last. Timings are the simulation's (the bout
-runs faster than real time); the lead moves the bout onto the HIL scenario.
+Prints a table, then ONE JSON line last. In simulation the timings are the
+simulation's (the bout runs faster than real time); on HIL they are real time.
 
-    .venv/bin/python benchmarks/match.py [--seconds 20] [--audio-device null]
+    .venv/bin/python benchmarks/match.py [--station hil|sim] [--seconds 90] [--audio-device null]
 """
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -37,8 +51,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import numpy as np  # noqa: E402
 
 from shunjun_drake.app.bout import BoutOptions, make_bout, play_bout  # noqa: E402
+from shunjun_drake.app.fight import FightOptions, fight  # noqa: E402
+from shunjun_drake.app.hil import EmulatorProcess, with_port  # noqa: E402
 from shunjun_drake.app.match import CalibrationStep, camera_pose_from, fit_opponent, look  # noqa: E402
 from shunjun_drake.calibration import apply_calibration  # noqa: E402
+from shunjun_drake.calibration.io import save_calibration  # noqa: E402
 from shunjun_drake.ics.bus import IcsBus  # noqa: E402
 from shunjun_drake.ics.config import IcsServos  # noqa: E402
 from shunjun_drake.ics.emulator import IcsEmulator  # noqa: E402
@@ -61,6 +78,34 @@ def script(seconds: float) -> list[tuple[float, str]]:
     a, b = max(0.3 * seconds, 3.0), max(0.6 * seconds, 5.0)
     return [(0.2, "hajime"), (0.55, "mate"), (1.5, "hajime"), (a, "mate"), (a + 1.0, "hajime"),
             (b, "mate_free"), (b + 1.0, "hajime"), (max(seconds - 2.0, b + 2.0), "yame")]
+
+
+def hil_script(seconds: float, mate_s: float) -> list[tuple[float, str]]:
+    """はじめ, fight, 待て at mate_s, はじめ 1.5 s later, fight, 止め 2 s before the end."""
+    return [(0.5, "hajime"), (mate_s, "mate"), (mate_s + 1.5, "hajime"),
+            (seconds - 2.0, "yame")]
+
+
+HIL_KEYS = ("announced_before_contact_rate", "uncalled_strikes", "calls", "call_latency_ms_max",
+            "halt_reaction_ms_max", "halt_latency_ms_max", "halts", "halts_during_move",
+            "commands_after_halt", "free_latency_ms_max", "score", "referee_commands",
+            "referee_mode", "strikes", "valid_hits", "verdicts", "bout_s", "wall_s",
+            "real_time_factor", "lag_dropped_s", "bus_failures", "safe_stop", "servo_mode")
+
+
+def hil_figures(seconds: float, seed: int, mate_s: float) -> dict:
+    """The scripted match on the HIL station (see the module docstring)."""
+    scenario = load_scenario("hil")
+    with tempfile.TemporaryDirectory(prefix="bench_match_") as tmp:
+        cal = save_calibration(true_calibration(scenario.robot), Path(tmp) / "truth.yaml")
+        script = Path(tmp) / "referee.yaml"
+        script.write_text("events:\n" + "".join(
+            f"  - {{time_s: {t}, command: {c}}}\n" for t, c in hil_script(seconds, mate_s)))
+        scenario = dataclasses.replace(scenario, calibration=str(cal))
+        with EmulatorProcess(seed=seed) as emu:
+            figures = fight(with_port(scenario, emu.port),
+                            FightOptions(duration_s=seconds, seed=seed, referee_script=script))
+    return {k: figures.get(k) for k in HIL_KEYS}
 
 
 def bout_figures(seconds: float, seed: int) -> dict:
@@ -142,12 +187,21 @@ def teach_figures() -> dict:
 
 def main() -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seconds", type=float, default=20.0,
-                   help="simulated match time [s] (180: the rules' 3 minutes)")
+    p.add_argument("--station", choices=("hil", "sim"), default="hil",
+                   help="the bout on hardware in the loop (real time) or in simulation")
+    p.add_argument("--seconds", type=float, default=None,
+                   help="match time [s] (default hil 90, sim 20; 180: the rules' 3 minutes)")
+    p.add_argument("--mate-at", type=float, default=None,
+                   help="hil: the 待て's time [s] (default 40%% of the match)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--audio-device", default="null", help="ALSA device for the player's figure")
     args = p.parse_args()
-    figures = bout_figures(args.seconds, args.seed)
+    if args.station == "hil":
+        seconds = min(args.seconds or 90.0, 180.0)
+        figures = {"station": "hil", **hil_figures(seconds, args.seed,
+                                                   args.mate_at or round(0.4 * seconds, 2))}
+    else:
+        figures = {"station": "sim", **bout_figures(args.seconds or 20.0, args.seed)}
     figures.update(player_figures(args.audio_device))
     figures.update(teach_figures())
     figures = {k: round(v, 3) if isinstance(v, float) else v for k, v in figures.items()}
