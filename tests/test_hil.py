@@ -32,6 +32,7 @@ from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.resources import scenario_path
 from shunjun_drake.robot import CHUDAN_RAD, nominal, resolve_robot
 from shunjun_drake.rules import MatchRules
+from shunjun_drake.runlog import read_log
 from shunjun_drake.station import Scenario, load_scenario, make_station
 from tests.reference_strike import hand_planned_men
 from tests.test_bout import true_calibration
@@ -247,3 +248,47 @@ def test_run_starts_the_emulator_for_the_hil_scenario(capsys):
     assert code == 0 and figures["backend"] == "ics" and figures["completed"]
     assert figures["mode"] == "running" and sum(figures["failures"]) == 0
     assert figures["transactions"][0] > 100        # 100 Hz over the soft start and the hold
+
+
+@pytest.mark.slow
+def test_run_on_hil_with_a_referee_script_calls_halts_and_resumes(capsys, tmp_path):
+    """`shunjun run --scenario hil --referee-script`: はじめ, 待て in the first swing, はじめ,
+    止め. Every strike is called before its contact; after the 待て the servo interface's
+    commands decelerate at once and, once at rest, do not change until はじめ; はじめ
+    resumes the fight; calls, commands and score are in the log, the calls' WAV beside it."""
+    scenario = load_scenario("hil")
+    cal = save_calibration(true_calibration(scenario.robot), tmp_path / "truth.yaml")
+    yaml = tmp_path / "hil.yaml"
+    yaml.write_text(scenario_path("hil").read_text().replace('calibration: ""',
+                                                              f'calibration: "{cal}"'))
+    script = tmp_path / "referee.yaml"
+    script.write_text("events:\n  - {time_s: 0.5, command: hajime}\n"
+                      "  - {time_s: 2.3, command: mate}\n  - {time_s: 3.5, command: hajime}\n"
+                      "  - {time_s: 8.0, command: yame}\n")
+    log_path = tmp_path / "run.mcap"
+    code = main(["run", "--scenario", str(yaml), "--referee-script", str(script),
+                 "--duration", "9", "--log", str(log_path)])
+    figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert code == 0, figures
+    assert figures["referee_commands"] == ["0.50 hajime", "2.30 mate", "3.50 hajime",
+                                           "8.00 yame"]
+    assert figures["referee_mode"] == "ended" and figures["servo_mode"] == "free"
+    assert figures["calls"] == figures["strikes"] >= 2 and figures["uncalled_strikes"] == 0
+    assert figures["announced_before_contact_rate"] == 1.0
+    # The 待て caught the first swing: the stop began within the referee's and the
+    # servos' periods, the arm came to rest within the acceleration limits, then held.
+    assert figures["halts_during_move"] >= 1
+    assert figures["halt_reaction_ms_max"] <= 20.0
+    assert 0 < figures["halt_latency_ms_max"] < 400.0
+    assert figures["commands_after_halt"] == 0
+    starts = [d["start_s"] for d in figures["strike_details"]]
+    assert not [t for t in starts if 2.3 < t < 3.5]            # no strike while halted
+    assert [t for t in starts if 3.5 < t < 8.0]                # はじめ resumed the fight
+    # The halted swing scores nothing; the valid hits after はじめ do.
+    assert figures["strike_details"][0]["result"] != "valid_hit"
+    assert figures["score"]["them"] == 0 and 1 <= figures["score"]["us"] <= figures["valid_hits"]
+    assert (tmp_path / "run.calls.wav").stat().st_size > 1000
+    data = read_log(log_path)
+    topics = [m.topic for m in data.messages]
+    assert topics.count("/match/referee") == 4 and topics.count("/match/score") == 1
+    assert topics.count("/match/call") == figures["calls"]
