@@ -127,7 +127,8 @@ def classify_strike(contacts: list[Contact], technique: str) -> StrikeOutcome:
     return StrikeOutcome("miss", technique, target, contacts=contacts, message="nothing touched")
 
 
-_SHINAI_PARTS = (scene.SHINAI_VALID,) + scene.SHINAI_OTHER
+#: The shinai's proximity parts (the valid part and the rest).
+SHINAI_PARTS = (scene.SHINAI_VALID,) + scene.SHINAI_OTHER
 
 
 class ProximityParts:
@@ -158,7 +159,7 @@ class ProximityParts:
     def tip_distance_m(self, part: str, p_W: np.ndarray, X_WS: RigidTransform) -> float:
         """Distance of p_W from the shinai tip along the shinai when `part` is on the
         shinai (X_WS: the shinai body's pose), else NaN."""
-        if part not in _SHINAI_PARTS:
+        if part not in SHINAI_PARTS:
             return float("nan")
         return float(self.tip_length_m - (X_WS.inverse() @ p_W)[2])
 
@@ -274,7 +275,7 @@ class HitMonitor(LeafSystem):
             p_W = np.array(info.contact_point())
             part = self._names[a][1]
             tip, speed = np.nan, np.nan
-            if part in _SHINAI_PARTS:
+            if part in SHINAI_PARTS:
                 tip = self._parts.tip_distance_m(
                     part, p_W, self._body_poses.Eval(context)[self._shinai_index])
                 speed = before

@@ -17,6 +17,12 @@ both of its neighbours, which agree with each other, is a reading glitch (a
 reply the bus took for the servo's; the servo did not go there and back in one
 period) and is left out (:attr:`GeometryJudge.glitches` counts them); a jump
 that stays is motion, however fast it looks when the loop lagged.
+
+Nothing stops the mirror's shinai: a strike through the target (planning/through.py)
+follows through up to its penetration bound, where a real target would have stopped
+the shinai at its surface, so the mirror's shinai reaches the opponent's body behind a
+dō. `stopped_at_first_touch` judges what the real arm would have touched: a strike's
+contacts up to the shinai's first touch of the opponent, none after it.
 """
 
 from __future__ import annotations
@@ -26,7 +32,9 @@ from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.framework import DiagramBuilder
 
+from shunjun_drake import scene
 from shunjun_drake.hits import (
+    SHINAI_PARTS,
     Contact,
     ProximityParts,
     StrikeOutcome,
@@ -36,6 +44,16 @@ from shunjun_drake.hits import (
 from shunjun_drake.robot import NUM_JOINTS, RobotParams
 from shunjun_drake.scene.opponent import OpponentPlacement
 from shunjun_drake.scene.placement import CameraPose, add_scene
+
+
+def stopped_at_first_touch(contacts: list[Contact]) -> list[Contact]:
+    """One strike's contacts (sorted by time) as a real opponent would allow them: those
+    that began no later than the shinai's first touch of the opponent (that touch stops
+    the arm), all of them when the shinai never touched the opponent."""
+    first = next((c.time_s for c in contacts
+                  if c.arm_part in SHINAI_PARTS and c.other_model == scene.OPPONENT_MODEL_NAME),
+                 None)
+    return list(contacts) if first is None else [c for c in contacts if c.time_s <= first]
 
 
 class GeometryJudge:
@@ -133,5 +151,6 @@ class GeometryJudge:
         """One verdict per (technique, start_s, end_s) in `strikes`, from the contacts that
         started in [start_s, end_s)."""
         contacts = self.contacts(times_s, q_plant)
-        return [classify_strike(contacts_between(contacts, t0, t1), technique)
+        return [classify_strike(stopped_at_first_touch(contacts_between(contacts, t0, t1)),
+                                technique)
                 for technique, t0, t1 in strikes]

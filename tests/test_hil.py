@@ -292,3 +292,23 @@ def test_run_on_hil_with_a_referee_script_calls_halts_and_resumes(capsys, tmp_pa
     topics = [m.topic for m in data.messages]
     assert topics.count("/match/referee") == 4 and topics.count("/match/score") == 1
     assert topics.count("/match/call") == figures["calls"]
+
+
+def test_the_mirror_judge_stops_the_shinai_where_it_first_meets_the_opponent():
+    """The mirror's shinai follows through where a real dō would stop it: its later touch
+    of the body behind is not a foul, a touch before or with the first one still is."""
+    from shunjun_drake.hits import Contact
+    from shunjun_drake.hits_geometry import stopped_at_first_touch
+
+    def c(t, arm, other):
+        return Contact(t, arm, "opponent", other, -0.001, tip_distance_m=0.05)
+
+    through = [c(1.00, "shinai_valid", "do"), c(1.04, "shinai_valid", "body")]
+    assert classify_strike(through, "do").result == "foul"          # judged as the mirror moved
+    assert classify_strike(stopped_at_first_touch(through), "do").result == "valid_hit"
+    before = [c(0.90, "tsuba", "body")] + through                   # the arm hit the body first
+    assert classify_strike(stopped_at_first_touch(before), "do").result == "foul"
+    together = [c(1.00, "shinai_valid", "do"), c(1.00, "shinai_shaft", "body")]
+    assert classify_strike(stopped_at_first_touch(together), "do").result == "foul"
+    missed = [Contact(1.0, "elbow_servo", "stand", "post", -0.001)]
+    assert stopped_at_first_touch(missed) == missed                 # no touch of the opponent

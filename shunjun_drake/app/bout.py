@@ -43,7 +43,7 @@ from shunjun_drake.camera.config import NoCamera
 from shunjun_drake.camera.status import FrameGate
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.hits import ContactLog, StrikeOutcome, classify_strike, contacts_between
-from shunjun_drake.hits_geometry import GeometryJudge
+from shunjun_drake.hits_geometry import GeometryJudge, stopped_at_first_touch
 from shunjun_drake.perception import TargetDetector
 from shunjun_drake.planning.system import StrikePlanner
 from shunjun_drake.rules import MatchRules
@@ -333,7 +333,10 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
     stop_s = watch.safe_stop.safe_stop_time_s if watch and watch.stopped else math.inf
     for s, t0, t1 in zip(ordered, starts[:-1], starts[1:]):
         if s.planned:
-            s.outcome = classify_strike(contacts_between(contacts, t0, t1), s.technique)
+            window = contacts_between(contacts, t0, t1)
+            if hardware:      # the mirror's shinai is not stopped by the target (hits_geometry)
+                window = stopped_at_first_touch(window)
+            s.outcome = classify_strike(window, s.technique)
             if t0 <= stop_s < t1 and not s.outcome.valid:
                 s.interrupted = True
                 s.outcome.message += f"; interrupted by the servos' safe stop at t={stop_s:.3f} s"
