@@ -9,12 +9,12 @@ import math
 from pathlib import Path
 
 from shunjun_drake.app.identify import run_identification, write_identified_robot
+from shunjun_drake.cli.bus_scenario import scenario_with_bus
 from shunjun_drake.cli.options import BAUD, PORT, SCENARIO, CommaList, Number, OutputFile, add_force
 from shunjun_drake.errors import ConfigError
-from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.robot import JOINT_NAMES, NAMED_ROBOTS, resolve_robot
 from shunjun_drake.servo_id import MIN_AMPLITUDE_RAD, plan_experiment
-from shunjun_drake.station.scenario import controller_robot, load_scenario, validate_scenario
+from shunjun_drake.station.scenario import controller_robot
 
 #: The largest amplitude [rad]: "small moves about chudan"; more is a swing, not a probe.
 MAX_AMPLITUDE_RAD = 1.0
@@ -46,21 +46,6 @@ def add_subparser_identify(sub, name: str = "identify") -> argparse.ArgumentPars
     return p
 
 
-def _scenario(args):
-    scenario = load_scenario(args.scenario)
-    if args.port or args.baud:
-        if not isinstance(scenario.servos, IcsServos):
-            raise ConfigError(f"--port/--baud need a scenario with `servos: !IcsServos`; "
-                              f"{args.scenario} uses {type(scenario.servos).__name__}")
-        changes = {"port": args.port} if args.port else {}
-        if args.baud:
-            changes["baudrate"] = args.baud
-        scenario = dataclasses.replace(scenario,
-                                       servos=dataclasses.replace(scenario.servos, **changes))
-        validate_scenario(scenario, args.scenario)
-    return scenario
-
-
 def output_path(scenario, output: str | None, force: bool) -> Path:
     """Where the identified robot goes: `output`, else the scenario's robot file; refused
     (ConfigError) when that is a shipped robot or an existing file without --force."""
@@ -78,7 +63,7 @@ def output_path(scenario, output: str | None, force: bool) -> Path:
 
 
 def _cli(args: argparse.Namespace) -> int:
-    scenario = _scenario(args)
+    scenario = scenario_with_bus(args)
     path = output_path(scenario, args.output, args.force)
     # The moves are checked against the limits before anything moves.
     plan_experiment(controller_robot(scenario), scenario.initial_position_rad,

@@ -2,7 +2,6 @@
 
 import argparse
 import contextlib
-import dataclasses
 import json
 import sys
 
@@ -11,6 +10,7 @@ from shunjun_drake.app.hil import EmulatorProcess, needs_emulator, with_port
 from shunjun_drake.app.match import CALIBRATION_FILES
 from shunjun_drake.app.run import MOTIONS, run
 from shunjun_drake.camera.config import NoCamera
+from shunjun_drake.cli.bus_scenario import scenario_with_bus
 from shunjun_drake.cli.log import add_log_options, run_log
 from shunjun_drake.cli.options import (
     BAUD,
@@ -28,7 +28,6 @@ from shunjun_drake.cli.options import (
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.ics.protocol import BAUDRATES
-from shunjun_drake.station.scenario import load_scenario, validate_scenario
 
 #: The longest `--hold` [s]: an hour of holding the guard is a soak test, longer is a typo.
 MAX_HOLD_S = 3600.0
@@ -90,17 +89,7 @@ def add_subparser(subparsers, name: str, help: str) -> None:
 
 
 def _cli(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.scenario)
-    if args.port or args.baud:
-        if not isinstance(scenario.servos, IcsServos):
-            raise ConfigError(f"--port/--baud need a scenario with `servos: !IcsServos`; "
-                              f"{args.scenario} uses {type(scenario.servos).__name__}")
-        changes = {"port": args.port} if args.port else {}
-        if args.baud:
-            changes["baudrate"] = args.baud
-        scenario = dataclasses.replace(scenario,
-                                       servos=dataclasses.replace(scenario.servos, **changes))
-        validate_scenario(scenario, args.scenario)
+    scenario = scenario_with_bus(args)
     emulate = args.emulate or needs_emulator(scenario)
     if emulate and not isinstance(scenario.servos, IcsServos):
         raise ConfigError(f"--emulate needs a scenario with `servos: !IcsServos`; "

@@ -1,9 +1,9 @@
 """`shunjun teach record NAME` / `shunjun teach play NAME`: direct teaching and replay."""
 
-import dataclasses
 import json
 
 from shunjun_drake.app.teach import teach_play, teach_record
+from shunjun_drake.cli.bus_scenario import scenario_with_bus
 from shunjun_drake.cli.options import (
     BAUD,
     JOINTS,
@@ -15,10 +15,7 @@ from shunjun_drake.cli.options import (
     OutputFile,
     add_force,
 )
-from shunjun_drake.errors import ConfigError
-from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.robot import JOINT_NAMES
-from shunjun_drake.station.scenario import load_scenario, validate_scenario
 
 #: The longest recording [s]: ten minutes of moving the arm by hand is plenty.
 MAX_RECORD_S = 600.0
@@ -54,25 +51,12 @@ def add_subparser(subparsers, name: str, help: str) -> None:
     play.set_defaults(func=_play)
 
 
-def _scenario(args):
-    scenario = load_scenario(args.scenario)
-    if args.port or args.baud:
-        if not isinstance(scenario.servos, IcsServos):
-            raise ConfigError(f"--port/--baud need `servos: !IcsServos`; {args.scenario} uses "
-                              f"{type(scenario.servos).__name__}")
-        changes = {k: v for k, v in (("port", args.port), ("baudrate", args.baud)) if v}
-        scenario = dataclasses.replace(scenario,
-                                       servos=dataclasses.replace(scenario.servos, **changes))
-        validate_scenario(scenario, args.scenario)
-    return scenario
-
-
 def _record(args) -> int:
-    print(json.dumps(teach_record(_scenario(args), args.name, args.out, duration_s=args.seconds,
+    print(json.dumps(teach_record(scenario_with_bus(args), args.name, args.out, duration_s=args.seconds,
                                   joints=args.joints, rate_hz=args.rate, force=args.force)))
     return 0
 
 
 def _play(args) -> int:
-    print(json.dumps(teach_play(_scenario(args), args.file or f"{args.name}.npz")))
+    print(json.dumps(teach_play(scenario_with_bus(args), args.file or f"{args.name}.npz")))
     return 0
