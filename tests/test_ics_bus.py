@@ -259,6 +259,37 @@ def test_a_late_reply_is_rejected_by_a_later_transaction(emu, bus):
     assert bus.set_position(3, 7600) == 7600  # and the line is clean again
 
 
+def test_a_late_reply_to_the_same_command_is_not_taken_for_the_next_answer():
+    """Servo 2's reply comes after the bus gave up on it and before the answer to the next
+    command to servo 2 (the servos here answer after a turnaround): byte for byte it is an
+    answer, so the bus listens to the end of the margin, sees one reply too many and asks
+    again, instead of reporting the position the servo had before it was moved."""
+    with IcsEmulator(reply_delay_s=0.2, late_s=0.1) as e, \
+            IcsBus(e.port, 1250000, timeout_s=0.25, retries=0) as b:
+        e.inject("late", servo_id=2)
+        with pytest.raises(ServoTimeoutError):
+            b.free(2)  # its reply (7500) comes at 0.3 s, the bus gave up at 0.25 s
+        e.move_by_hand(2, 9000)
+        b.retries = 1
+        assert b.free(2) == 9000  # not the late 7500 that came first
+        h = b.health(2)
+        assert (h.timeouts, h.bad_replies, h.retries, h.failures) == (1, 1, 1, 1)
+
+
+def test_a_late_reply_completing_a_short_one_is_rejected(emu, bus):
+    """A reply short of a byte, completed by another servo's late reply in the same margin,
+    is not decoded from the mix: the bytes beyond echo + reply give it away."""
+    emu.late_s = 2 * MARGIN_S
+    emu.inject("late", servo_id=2)
+    bus.retries = 0
+    with pytest.raises(ServoTimeoutError):
+        bus.set_position(2, 7500)
+    emu.inject("no_reply", servo_id=4)  # servo 4 stays silent; servo 2's reply comes in
+    with pytest.raises(ServoProtocolError, match="more than echo \\+ reply"):
+        bus.transact(4, P.encode_position(4, 7500), 2, lambda r: r, "position",
+                     margin_s=4 * MARGIN_S)
+
+
 def _soak(n, seed, late_s):
     limits = (5000, 10000)
     with IcsEmulator(fault_rate=0.01, seed=seed, late_s=late_s) as e, \

@@ -8,6 +8,15 @@ retried a bounded number of times and counted per servo
 (:class:`~shunjun_drake.servo_status.ServoHealth`), every failed attempt
 by its cause. Every method is thread-safe (one lock per bus).
 
+A reply that comes after the bus gave up on it (a *stray*) must not be taken
+for the answer to a later command: every exchange first drains what is
+pending, reads everything that arrives (more than echo + reply is rejected as
+"extra bytes"), and while a stray may still be on its way (for
+``stray_guard_s`` after an attempt whose reply did not come) it lingers after
+the reply for a quiet interval, or, for the command whose reply is missing
+(same command byte: a stray is indistinguishable from its answer), until the
+deadline, so that the stray shows as extra bytes instead of being decoded.
+
 A port that fails (unplugged adapter, emulator gone, closed) is not retried:
 the bus is *lost* (:attr:`IcsBus.lost`) and every later command raises
 ServoPortError at once, without touching the file descriptor again.
@@ -65,12 +74,14 @@ class IcsBus:
             anything else raises JointLimitError. IDs not listed get the ICS
             range 3500..11500.
         low_latency: ask the driver for the 1 ms FTDI latency timer.
+        stray_guard_s: how long after an attempt whose reply did not come a
+            stray reply is guarded against [s] (default: twice timeout_s).
     """
 
     def __init__(self, port, baudrate: int = 1250000, *, timeout_s: float = 0.02,
                  eeprom_timeout_s: float = 1.0, retries: int = 1,
                  limits_ics: dict[int, tuple[int, int]] | None = None,
-                 low_latency: bool = True):
+                 low_latency: bool = True, stray_guard_s: float | None = None):
         if baudrate not in P.BAUDRATES:
             raise ServoValueError(f"baud rate {baudrate!r} is not an ICS rate "
                                   f"{list(P.BAUDRATES)}; run `shunjun servo probe` to find it")
@@ -80,6 +91,8 @@ class IcsBus:
         self.timeout_s = float(timeout_s)
         self.eeprom_timeout_s = float(eeprom_timeout_s)
         self.retries = int(retries)
+        self.stray_guard_s = 2.0 * self.timeout_s if stray_guard_s is None else stray_guard_s
+        self._stray: tuple[int, float] | None = None  # (command byte, guarded until)
         self._limits: dict[int, tuple[int, int]] = {}
         for sid, (lo, hi) in (limits_ics or {}).items():
             self.set_limits(sid, lo, hi)
@@ -160,35 +173,54 @@ class IcsBus:
         return h
 
     # ---------------------------------------------------------- transaction
-    def _exchange(self, tx: bytes, n_reply: int, margin_s: float) -> bytearray:
-        """Flush, write tx, read echo + reply until the deadline. Returns what came."""
+    def _exchange(self, tx: bytes, n_reply: int, margin_s: float, linger_s: float = 0.0
+                  ) -> tuple[bytearray, int]:
+        """Drain, write tx, read echo + reply until the deadline.
+
+        Everything that arrives is read (more than echo + reply is returned
+        for the caller to reject); once echo + reply are in, reading goes on
+        for linger_s more (within the deadline). Returns (what came, how many
+        stale bytes were drained before the write).
+        """
         n = len(tx) + n_reply
         fd = self._fd
         if fd is not None:
             try:
+                stale = 0
+                for _ in range(64):  # bounded: a flooding line is the caller's next error
+                    if not select.select((fd,), (), (), 0)[0]:
+                        break
+                    chunk = os.read(fd, 4096)
+                    if not chunk:
+                        break
+                    stale += len(chunk)
                 termios.tcflush(fd, termios.TCIFLUSH)
                 sent = os.write(fd, tx)
                 while sent < len(tx):
                     select.select([], [fd], [], margin_s)
                     sent += os.write(fd, tx[sent:])
                 deadline = _perf() + (len(tx) + n_reply) * self._byte_s + margin_s
+                end = deadline
                 buf = bytearray()
                 while True:
-                    r, _, _ = select.select((fd,), (), (), max(0.0, deadline - _perf()))
+                    r, _, _ = select.select((fd,), (), (), max(0.0, end - _perf()))
                     if r:
-                        chunk = os.read(fd, n - len(buf))
+                        chunk = os.read(fd, 4096)
                         # b"" is a hang-up (the pty's other end went away) or, with VMIN 0,
                         # bytes another reader of the port took first
                         if not chunk and hung_up(fd):
                             raise ServoPortError(f"{self.url}: the line hung up (adapter "
                                                  f"unplugged or emulator stopped)")
+                        full = len(buf) >= n
                         buf += chunk
-                        if len(buf) >= n:
-                            return buf
-                    elif _perf() >= deadline:
-                        return buf
+                        if len(buf) > n or len(buf) == n and linger_s <= 0.0:
+                            return buf, stale
+                        if len(buf) == n and not full:
+                            end = min(deadline, _perf() + linger_s)
+                    elif _perf() >= end:
+                        return buf, stale
             except BlockingIOError:
-                return bytearray()
+                return bytearray(), 0
             except (OSError, termios.error) as e:
                 if isinstance(e, ServoPortError):
                     raise
@@ -199,21 +231,42 @@ class IcsBus:
                                      f"adapter is still attached") from e
         ser = self._ser
         try:
+            stale = ser.in_waiting
             ser.reset_input_buffer()
             ser.write(tx)
             deadline = _perf() + (len(tx) + n_reply) * self._byte_s + margin_s
+            end = deadline
             buf = bytearray()
-            while len(buf) < n:
-                chunk = ser.read(n - len(buf))
+            while len(buf) <= n:
+                chunk = ser.read(max(1, n - len(buf), ser.in_waiting))
                 if chunk:
+                    full = len(buf) >= n
                     buf += chunk
-                elif _perf() >= deadline:
+                    if len(buf) > n or len(buf) == n and linger_s <= 0.0:
+                        break
+                    if len(buf) == n and not full:
+                        end = min(deadline, _perf() + linger_s)
+                elif _perf() >= end:
                     break
                 else:
-                    time.sleep(min(1e-4, max(0.0, deadline - _perf())))
-            return buf
+                    time.sleep(min(1e-4, max(0.0, end - _perf())))
+            return buf, stale
         except serial.SerialException as e:
             raise ServoPortError(f"{self.url}: I/O error on the servo port: {e}") from e
+
+    def _linger_s(self, tx: bytes, margin_s: float) -> float:
+        """How long to listen past a complete reply: 0 when no stray is expected, until
+        the guard ends for the command whose reply went missing, else a quiet interval."""
+        if self._stray is None:
+            return 0.0
+        cmd, until = self._stray
+        left = until - _perf()
+        if left <= 0.0:
+            self._stray = None
+            return 0.0
+        if tx[0] == cmd:
+            return min(left, margin_s)
+        return min(left, 4 * self._byte_s + 1e-3)
 
     def transact(self, servo_id, tx: bytes, n_reply: int, decode: Callable[[bytes], object],
                  what: str, margin_s: float | None = None, retries: int | None = None):
@@ -245,12 +298,23 @@ class IcsBus:
                     causes.append("port lost")
                     break
                 try:
-                    rx = self._exchange(tx, n_reply, margin)
+                    rx, stale = self._exchange(tx, n_reply, margin, self._linger_s(tx, margin))
                 except ServoPortError as e:
                     self._lost = err = e
                     h.port_errors += 1
                     causes.append("port error")
                     break
+                if stale or len(rx) > n_tx + n_reply:
+                    self._stray = None  # it has come: drained, or rejected below
+                if len(rx) > n_tx + n_reply:
+                    extra = len(rx) - n_tx - n_reply
+                    err = ServoProtocolError(
+                        f"servo {servo_id}: {what}: {extra} byte(s) more than echo + reply "
+                        f"({bytes(rx).hex(' ')}): a late reply to an earlier command came "
+                        f"in; retry, check power and cabling")
+                    h.bad_replies += 1
+                    causes.append(f"{extra} extra byte(s) (a late reply)")
+                    continue
                 if len(rx) == n_tx + n_reply and rx[:n_tx] == tx:
                     try:
                         value = decode(bytes(rx[n_tx:]))
@@ -266,6 +330,8 @@ class IcsBus:
                     return value
                 err, cause = self._classify(servo_id, tx, rx, n_reply, what)
                 if isinstance(err, ServoTimeoutError):
+                    # its reply may still come: guard the next exchanges against it
+                    self._stray = (tx[0], _perf() + self.stray_guard_s)
                     h.timeouts += 1
                 else:
                     h.bad_replies += 1
