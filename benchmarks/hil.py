@@ -14,7 +14,10 @@ camera's noise). Everything runs in real time, so this takes a few minutes.
    from the mirror's geometry (``valid_hit_rate``, target >= 0.95;
    ``rule_violations`` 0; ``bus_failures`` 0); ``frame_to_command_median_ms``
    (target <= 100): wall time from the frame a strike was chosen on to its
-   first servo command (app/bout_watch.py says how it is read).
+   first servo command (app/bout_watch.py says how it is read). The bout is
+   logged (MCAP) and ``shunjun log summary``'s figure from the log is reported
+   beside it (``log_frame_to_command_*``: run time, and wall time from when the
+   logger saw the frame), with ``replay_reproduced_rate`` of that log.
 3. **A bout with `--fault-rate` faults** (1 %: every kind the emulator has,
    drawn per answered command): no command outside the joint limits, and the
    strikes lost (not a valid hit) at most 1 in 50.
@@ -42,6 +45,9 @@ from pathlib import Path
 
 from shunjun_drake.app.fight import FightOptions, fight
 from shunjun_drake.app.hil import EmulatorProcess, with_port
+from shunjun_drake.app.replay import replay
+from shunjun_drake.runlog import open_run_log, read_log
+from shunjun_drake.runlog.summary import summarize
 from shunjun_drake.station import load_scenario
 
 
@@ -54,9 +60,14 @@ def _faults(summary: str) -> dict:
         return {}
 
 
-def _bout(scenario, options: FightOptions, *, fault_rate: float, seed: int) -> tuple[dict, dict]:
+def _bout(scenario, options: FightOptions, *, fault_rate: float, seed: int,
+          log: Path | None = None) -> tuple[dict, dict]:
     with EmulatorProcess(fault_rate=fault_rate, seed=seed) as emu:
-        figures = fight(with_port(scenario, emu.port), options, progress=print)
+        if log is None:
+            figures = fight(with_port(scenario, emu.port), options, progress=print)
+        else:
+            with open_run_log(log, command="benchmarks/hil.py"):
+                figures = fight(with_port(scenario, emu.port), options, progress=print)
     return figures, _faults(emu.summary)
 
 
@@ -76,7 +87,9 @@ def main(argv=None) -> int:
         clean, _ = _bout(scenario, FightOptions(duration_s=args.duration, seed=args.seed,
                                                 calibrate_poses=args.poses,
                                                 workdir=Path(tmp)),
-                         fault_rate=0.0, seed=args.seed)
+                         fault_rate=0.0, seed=args.seed, log=Path(tmp) / "hil.mcap")
+        logged = summarize(read_log(Path(tmp) / "hil.mcap"))["frame_to_command_ms"]
+        replayed = replay(Path(tmp) / "hil.mcap").rate
         faulty, faults = {}, {}
         if args.fault_duration > 0:
             calibrated = dataclasses.replace(scenario, calibration=str(Path(tmp) /
@@ -107,6 +120,11 @@ def main(argv=None) -> int:
         "frame_to_command_median_ms": clean["frame_to_command_median_ms"],
         "frame_to_command_max_ms": clean["frame_to_command_max_ms"],
         "frame_to_command_sim_median_ms": clean["frame_to_command_sim_median_ms"],
+        "log_frame_to_command_median_ms": logged["median"],
+        "log_frame_to_command_max_ms": logged["max"],
+        "log_frame_to_command_wall_median_ms": logged["wall_median"],
+        "log_frame_to_command_strikes": logged["count"],
+        "replay_reproduced_rate": replayed,
         "real_time_factor": clean["real_time_factor"],
         "lag_dropped_s": clean["lag_dropped_s"],
         "servo_update_ms": clean["servo_update_ms"],

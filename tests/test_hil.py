@@ -247,3 +247,29 @@ def test_run_starts_the_emulator_for_the_hil_scenario(capsys):
     assert code == 0 and figures["backend"] == "ics" and figures["completed"]
     assert figures["mode"] == "running" and sum(figures["failures"]) == 0
     assert figures["transactions"][0] > 100        # 100 Hz over the soft start and the hold
+
+
+@pytest.mark.slow
+def test_a_hil_run_log_is_summarized_and_replayed(tmp_path, capsys):
+    """`shunjun run --scenario hil` (the emulator started for it) writes a log whose
+    summary times each strike from its frame to its first servo command, and which replays
+    exactly: the detections and decisions depend only on the logged frames, angles and busy
+    flags, not on the bus's timing."""
+    scenario = load_scenario("hil")
+    calibration = save_calibration(true_calibration(scenario.robot), tmp_path / "truth.yaml")
+    hil = tmp_path / "hil.yaml"
+    hil.write_text(scenario_path("hil").read_text().replace(
+        'calibration: ""', f'calibration: "{calibration}"'))
+    log = tmp_path / "hil.mcap"
+    assert main(["run", "--scenario", str(hil), "--duration", "6", "--log", str(log)]) == 0
+    figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert main(["log", "summary", str(log)]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    f2c = summary["frame_to_command_ms"]
+    assert f2c["count"] == figures["strikes"] >= 1
+    # the same strikes timed the same way as the bout's own monitor, in run time
+    assert f2c["median"] == pytest.approx(figures["frame_to_command_sim_median_ms"], abs=1.0)
+    assert 0 < f2c["wall_median"] < 1000
+    assert main(["replay", str(log)]) == 0
+    replayed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert replayed["replay_reproduced_rate"] == 1.0 and replayed["decisions"] >= 1

@@ -162,6 +162,31 @@ def test_log_summary_prints_a_table_and_one_json_line(bout_log, capsys):
     assert figures["bus"]["mode"] == "running" and figures["errors"] == 0
     assert figures["log_mb_per_minute"] > 0
     assert any(line.strip().startswith("strikes") and "valid_hit 1" in line for line in lines)
+    # the decision names the frame it was chosen from: the newest one at that look (5 Hz)
+    decision = read_log(path).topic("/strategy/decision")[-1].data
+    assert 0.0 <= decision["time_s"] - decision["frame_time_s"] < 0.2 + 1e-9, decision
+    # the simulated station logs no servo commands per strike: no figure
+    assert figures["frame_to_command_ms"] == {"count": 0, "median": None, "max": None,
+                                              "wall_median": None, "wall_max": None}
+
+
+def test_log_summary_times_frame_to_command_from_the_decisions_and_first_commands(tmp_path):
+    """Per strike: its first servo command's time less its decision's frame time stamp."""
+    path = tmp_path / "f2c.mcap"
+    with open_run_log(path, command="test") as runlog:
+        for rid, frame_s, chosen_s, first_s in ((1, 0.9, 1.0, 1.05), (2, 2.9, 3.0, 3.13),
+                                                (3, 4.9, 5.0, 4.97), (4, None, 7.0, 7.2)):
+            runlog.write("/strategy/decision", chosen_s, {
+                "request_id": rid, "technique": "men", "frame_time_s": frame_s,
+                "frame_wall_unix_s": None if frame_s is None else 1e9 + frame_s})
+            if rid != 3:   # strike 3 was never commanded
+                runlog.write("/servo/first_command", first_s, {
+                    "request_id": rid, "technique": "men", "time_s": first_s,
+                    "plan_start_s": first_s - 0.01, "commanded_rad": [0.0] * 5,
+                    "wall_unix_s": 1e9 + first_s + 0.01 * rid})   # the run fell behind
+    f2c = summarize(read_log(path))["frame_to_command_ms"]
+    assert f2c == {"count": 2, "median": 190.0, "max": 230.0, "wall_median": 205.0,
+                   "wall_max": 250.0}
 
 
 def test_other_parts_add_topics_with_one_call_and_errors_land_in_the_log(tmp_path):

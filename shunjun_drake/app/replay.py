@@ -135,7 +135,7 @@ def _replay_bout(data: Segment, result: ReplayResult, detector_config, out, tole
                                       targets_C_port=detector.GetOutputPort("targets_C"))
     selector = builder.AddNamedSystem("strike_selector", StrikeSelector(
         rules, seed=sel["seed"], period_s=sel["period_s"], rest_s=sel["rest_s"],
-        start_s=sel["start_s"]))
+        start_s=sel["start_s"], offset_s=sel.get("offset_s", 0.0)))
     builder.Connect(to_arm.GetOutputPort("targets_A"), selector.GetInputPort("targets_A"))
     builder.Connect(busy_source.get_output_port(), selector.GetInputPort("busy"))
 
@@ -151,7 +151,8 @@ def _replay_bout(data: Segment, result: ReplayResult, detector_config, out, tole
                 "request": selector.GetOutputPort("request"),
                 "history": selector.GetOutputPort("history"),
                 "position_measured": q_source.get_output_port()},
-                rules=rules, look_period_s=sel["period_s"], servo_period_s=0.0, frames=False)
+                rules=rules, look_period_s=sel["period_s"],
+                look_offset_s=sel.get("offset_s", 0.0), servo_period_s=0.0, frames=False)
             diagram = builder.Build()
             end = max([m.t for m in detections] + [m.t for m in data.topic("/strategy/decision")]
                       + [camera.end_time_s])
@@ -241,6 +242,11 @@ def _compare_detections(logged, replayed, result: ReplayResult, tolerance_m):
                 f"{[x['kind'] for x in r['targets_C']]} (worst {min(err_C, err_A) * 1e3:.3f} mm)")
 
 
+def _same_time(a, b) -> bool:
+    """Two time stamps (or None) equal to the log's precision (ns, after segment offsets)."""
+    return a is None and b is None or None not in (a, b) and abs(a - b) <= 1e-6
+
+
 def _compare_decisions(logged, replayed, result: ReplayResult, tolerance_m, until_s=math.inf):
     again = {m.data["request_id"]: m.data for m in replayed}
     for m in logged:
@@ -248,6 +254,7 @@ def _compare_decisions(logged, replayed, result: ReplayResult, tolerance_m, unti
         d, r = m.data, again.get(m.data["request_id"])
         if (r is not None and r["technique"] == d["technique"]
                 and abs(r["time_s"] - d["time_s"]) <= 1e-6
+                and _same_time(r.get("frame_time_s"), d.get("frame_time_s"))
                 and np.linalg.norm(np.subtract(r["target_A"], d["target_A"])) <= tolerance_m):
             result.decisions_reproduced += 1
         else:

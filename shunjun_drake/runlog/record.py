@@ -70,6 +70,7 @@ def log_bout(builder, *, station, detector, to_arm, selector, planner, calibrati
     _setup(runlog, "bout", _camera(station), robot=robot, calibration=calibration,
            detector=detector.config, rules=selector.rules,
            selector={"seed": options.seed, "period_s": options.selector_period_s,
+                     "offset_s": options.selector_offset_s,
                      "rest_s": options.rest_s, "start_s": options.start_s},
            bout=dataclasses.asdict(options))
     log_calibration(0.0, calibration)
@@ -82,8 +83,12 @@ def log_bout(builder, *, station, detector, to_arm, selector, planner, calibrati
              "plan_figures": planner.GetOutputPort("plan_figures")}
     for name in ("position_commanded", "position_measured", "status"):
         ports[name] = station.GetOutputPort(name)
+    servo_period = getattr(station.scenario.servos, "period_s", 0.0) if station.hardware \
+        else 0.0  # hardware only: on the simulated station an event would add steps
     add_run_logger(builder, runlog, ports, rules=selector.rules,
-                   look_period_s=options.selector_period_s, camera=_camera(station))
+                   look_period_s=options.selector_period_s,
+                   look_offset_s=options.selector_offset_s, camera=_camera(station),
+                   command_period_s=servo_period)
 
 
 def log_station(builder, station, *, servo_period_s: float = 0.02, segment: str = "station",

@@ -11,6 +11,35 @@ from shunjun_drake.runlog.reader import RunLogData
 ERROR_LEVELS = (4, 5)
 
 
+def _median_max(values) -> tuple:
+    v = sorted(values)
+    if not v:
+        return None, None
+    mid = len(v) // 2
+    median = v[mid] if len(v) % 2 else 0.5 * (v[mid - 1] + v[mid])
+    return round(median, 1), round(v[-1], 1)
+
+
+def frame_to_command_ms(data: RunLogData) -> dict:
+    """Each strike's way from the frame it was chosen on (/strategy/decision's frame time
+    stamp) to its first servo command (/servo/first_command, hardware runs): count, median
+    and max [ms] in run time, and in wall time (from when the logger first saw the frame;
+    larger by the real-time lag the run dropped); None without such strikes."""
+    decisions = {m.data.get("request_id"): m.data for m in data.topic("/strategy/decision")}
+    run, wall = [], []
+    for m in data.topic("/servo/first_command"):
+        d = decisions.get(m.data.get("request_id"))
+        if d is None or d.get("frame_time_s") is None:
+            continue
+        run.append((m.data["time_s"] - d["frame_time_s"]) * 1e3)
+        if d.get("frame_wall_unix_s") is not None and m.data.get("wall_unix_s") is not None:
+            wall.append((m.data["wall_unix_s"] - d["frame_wall_unix_s"]) * 1e3)
+    median, top = _median_max(run)
+    wall_median, wall_top = _median_max(wall)
+    return {"count": len(run), "median": median, "max": top, "wall_median": wall_median,
+            "wall_max": wall_top}
+
+
 def summarize(data: RunLogData) -> dict:
     """Duration, frames, detections per kind, decisions, plans, strikes and outcomes, bus
     health and errors of a run log."""
@@ -52,6 +81,7 @@ def summarize(data: RunLogData) -> dict:
         "strikes": sum(outcomes.values()),
         "outcomes": dict(sorted(outcomes.items())),
         "valid_hits": outcomes.get("valid_hit", 0),
+        "frame_to_command_ms": frame_to_command_ms(data),
         "bus": bus,
         "warnings": sum(1 for m in data.topic("/log") if getattr(m.data, "level", 0) == 3),
         "errors": len(errors),
@@ -75,6 +105,7 @@ def summary_table(s: dict) -> list[str]:
             ("decisions", f"{s['decisions']} ({fmt(s['decisions_per_technique'])})"),
             ("plans", f"{s['plans']} ({s['plans_ok']} ok)"),
             ("strikes", f"{s['strikes']} ({fmt(s['outcomes'])})"),
+            ("frame to command [ms]", s["frame_to_command_ms"]),
             ("bus", s["bus"]), ("warnings", s["warnings"]), ("errors", s["errors"])]
     rows += [("", e) for e in s["first_errors"]]
     width = max(len(r[0]) for r in rows)

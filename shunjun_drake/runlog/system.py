@@ -4,13 +4,23 @@
 ports it is given (any subset of :data:`LOGGER_INPUTS`) and returns the
 system. It samples them with periodic events:
 
-* every ``look_period_s`` (the strike selector's period, same offset): a new
+* every ``look_period_s`` from ``look_offset_s`` (the strike selector's period and
+  offset): a new
   camera frame (by its time stamp) is logged; the planner's busy flag; while
   the arm is idle the detections in C and A with the servo angles they used; a
   new strike request as a decision (allowed techniques, seen targets, chosen,
   why); a new or changed planner status as a plan.
 * every ``servo_period_s``: servo commands and readings, and the servo status
   when its mode, errors, retries or failures change (and once a second).
+* every ``command_period_s`` (on hardware: the servo interface's period, so
+  that it sees each servo update and adds no step): a strike's first servo
+  command, the first servo update after its plan's start (as app/bout_watch.py
+  reads it), on /servo/first_command.
+
+Besides run time, the decision carries the wall clock (``time.time()``) of
+the first look that saw its frame and the first command the wall clock of the
+event that saw it sent, so ``shunjun log summary`` can time frame to command
+both ways (they differ by the real-time lag a busy loop dropped).
 
 The look events are *unrestricted updates that change nothing*: Drake
 evaluates every update of one time step on the state before it, so the
@@ -22,6 +32,7 @@ decision against the log. The other events publish.
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -68,19 +79,24 @@ class RunLogger(LeafSystem):
         runlog: where to write.
         rules: the selector's MatchRules (to log which techniques were allowed).
         look_period_s: the selector's period [s].
+        look_offset_s: the selector's first look [s].
         servo_period_s: how often servo traffic is logged [s] (0: never).
         frames: log camera frames (replay logs only the decisions, not the frames again).
         camera: the camera source (its ``depth_intrinsics`` and ``scale``), so a frame's
             cloud is logged as the depth that rebuilds it (topics.frame_messages).
+        command_period_s: how often to look for a strike's first servo command [s]
+            (0: never).
     """
 
     def __init__(self, runlog: RunLog, *, rules: MatchRules | None = None,
-                 look_period_s: float = 0.1, servo_period_s: float = 0.02, frames: bool = True,
-                 camera=None):
+                 look_period_s: float = 0.1, look_offset_s: float = 0.0,
+                 servo_period_s: float = 0.02, frames: bool = True,
+                 camera=None, command_period_s: float = 0.0):
         super().__init__()
         self._log = runlog
         self._rules = rules or MatchRules()
         self._frames = frames
+        self._look_period_s = look_period_s
         self._depth = getattr(camera, "depth_intrinsics", None)
         self._scale = getattr(camera, "scale", None)
         self._ports = {}
@@ -93,9 +109,15 @@ class RunLogger(LeafSystem):
         self._last_status = None
         self._status_s = -math.inf
         self._seen: dict[float, set] = {}
-        self.DeclarePeriodicUnrestrictedUpdateEvent(look_period_s, 0.0, self._look)
+        # the last looks' frames: look time -> (frame time stamp, wall when first seen)
+        self._look_frames: dict[float, tuple[float | None, float | None]] = {}
+        self._frame_wall = (math.nan, math.nan)  # (newest frame's time stamp, wall seen)
+        self._commanded = 0  # request id of the last strike whose first command was logged
+        self.DeclarePeriodicUnrestrictedUpdateEvent(look_period_s, look_offset_s, self._look)
         if servo_period_s > 0:
             self.DeclarePeriodicPublishEvent(servo_period_s, 0.0, self._servos)
+        if command_period_s > 0:
+            self.DeclarePeriodicPublishEvent(command_period_s, 0.0, self._first_command)
 
     def _value(self, context, name):
         port = self._ports[name]
@@ -104,6 +126,11 @@ class RunLogger(LeafSystem):
     def _look(self, context, state):
         t = context.get_time()
         frame = self._value(context, "camera_frame")
+        self._look_frames = {k: v for k, v in self._look_frames.items() if k >= t - 3 *
+                             self._look_period_s}
+        if frame is not None and frame.time_s != self._frame_wall[0]:
+            self._frame_wall = (float(frame.time_s), time.time())
+        self._look_frames[t] = self._frame_wall if frame is not None else (None, None)
         if self._frames and frame is not None and frame.time_s > self._last_frame_s:
             self._last_frame_s = frame.time_s
             for topic, msg in topics.frame_messages(
@@ -144,9 +171,30 @@ class RunLogger(LeafSystem):
         chosen_s = history[-1].time_s if history else context.get_time()
         before = history[:-1]
         seen = self._seen.get(chosen_s, set())
-        self._log.write("/strategy/decision", chosen_s, topics.decision(
+        # the selector chose at an earlier look, from the frame that look saw
+        frame_s, frame_wall = self._look_frames.get(chosen_s, (None, None))
+        decision = topics.decision(
             request, before, seen, allowed_techniques(before, chosen_s, self._rules),
-            time_s=chosen_s))
+            time_s=chosen_s, frame_time_s=frame_s)
+        self._log.write("/strategy/decision", chosen_s, {
+            **decision, "frame_wall_unix_s": frame_wall})
+
+    def _first_command(self, context):
+        plan = self._value(context, "plan_figures")
+        status = self._value(context, "status")
+        if (plan is None or status is None or not plan.ok
+                or plan.request_id <= self._commanded
+                or not status.time_s > plan.start_time_s + 1e-9):
+            return EventStatus.DidNothing()
+        self._commanded = plan.request_id
+        cmd = self._value(context, "position_commanded")
+        self._log.write("/servo/first_command", status.time_s, {
+            "request_id": int(plan.request_id),
+            "technique": plan.plan.request.technique if plan.plan is not None else None,
+            "time_s": float(status.time_s), "plan_start_s": float(plan.start_time_s),
+            "wall_unix_s": time.time(),
+            "commanded_rad": None if cmd is None else np.asarray(cmd)})
+        return EventStatus.Succeeded()
 
     def _servos(self, context):
         t = context.get_time()

@@ -21,10 +21,13 @@ Topics (log time = run time [s]; JSON unless a Foxglove schema is named):
 ``/perception/detections``     targets in C and A with covariances, the q and frame used
 ``/perception/scene``          foxglove.SceneUpdate: the targets in A as spheres
 ``/strategy/busy``             the planner's busy flag at each look of the selector
-``/strategy/decision``         allowed techniques, seen targets, options, chosen, why
+``/strategy/decision``         allowed techniques, seen targets, options, chosen, why, and
+                               the time stamp of the frame it was chosen from
 ``/planning/plan``             each plan: trajectory samples, contact time, figures
 ``/servo/state``               commanded and measured servo angles [rad]
 ``/servo/status``              ServoStatus: mode, rejected commands, per-servo bus health
+``/servo/first_command``       each strike's first servo command on hardware: the servo
+                               update that sent it, the plan's start, the angles [rad]
 ``/match/judgement``           each strike's outcome (the hit monitor or a referee)
 =============================  ==========================================================
 
@@ -112,7 +115,9 @@ SCHEMAS = {
         "seen": {"type": "array", "items": {"type": "string"}},
         "options": {"type": "array", "items": {"type": "string"}},
         "technique": {"type": "string"}, "target_kind": {"type": "string"},
-        "target_A": _VEC3, "why": {"type": "string"}}},
+        "target_A": _VEC3, "why": {"type": "string"},
+        "frame_time_s": {"type": ["number", "null"]},
+        "frame_wall_unix_s": {"type": ["number", "null"]}}},
     "/planning/plan": {"title": "shunjun.Plan", "type": "object", "properties": {
         "request_id": {"type": "integer"}, "ok": {"type": "boolean"},
         "message": {"type": "string"}, "technique": {"type": ["string", "null"]},
@@ -128,6 +133,11 @@ SCHEMAS = {
         "rejected_commands": {"type": "integer"}, "last_error": {"type": "string"},
         "transactions": {"type": "integer"}, "retries": {"type": "integer"},
         "failures": {"type": "integer"}, "health": {"type": "array"}}},
+    "/servo/first_command": {"title": "shunjun.FirstCommand", "type": "object", "properties": {
+        "request_id": {"type": "integer"}, "technique": {"type": ["string", "null"]},
+        "time_s": {"type": "number"}, "plan_start_s": {"type": "number"},
+        "wall_unix_s": {"type": "number"},
+        "commanded_rad": {"type": "array", "items": {"type": "number"}}}},
     "/match/judgement": {"title": "shunjun.Judgement", "type": "object", "properties": {
         "technique": {"type": "string"}, "result": {"type": "string"},
         "valid": {"type": "boolean"}, "message": {"type": "string"}}},
@@ -279,9 +289,10 @@ def camera_transform(t: float, transform) -> FrameTransforms:
 
 # --------------------------------------------------------------------------
 # Strategy, planning, servos, errors
-def decision(request, history, seen_kinds, allowed, *, time_s: float) -> dict:
+def decision(request, history, seen_kinds, allowed, *, time_s: float,
+             frame_time_s: float | None = None) -> dict:
     """/strategy/decision of a StrikeRequest chosen at time_s from `allowed` techniques
-    and the kinds seen."""
+    and the kinds seen (in the frame stamped frame_time_s)."""
     options = [k for k in allowed if TECHNIQUE_TARGET[k] in seen_kinds]
     return {"time_s": time_s, "request_id": int(request.request_id),
             "allowed": list(allowed), "seen": sorted(seen_kinds), "options": options,
@@ -289,6 +300,7 @@ def decision(request, history, seen_kinds, allowed, *, time_s: float) -> dict:
             "target_kind": TECHNIQUE_TARGET.get(request.technique, ""),
             "target_A": _vec(request.target_A),
             "why": f"random among allowed and seen: {options}",
+            "frame_time_s": frame_time_s,
             "history": [[a.technique, a.time_s] for a in history]}
 
 
