@@ -21,6 +21,7 @@ from pydrake.systems.primitives import ConstantValueSource, TrajectorySource, Ve
 from shunjun_drake.app.fight import FightOptions, fight, out_of_limit_commands, rule_violations
 from shunjun_drake.app.hil import EMULATOR_PORT, EmulatorProcess, needs_emulator, with_port
 from shunjun_drake.calibration.io import save_calibration
+from shunjun_drake.calibration.samples import read_samples
 from shunjun_drake.camera.config import MirrorCamera, NoCamera
 from shunjun_drake.camera.frames import Intrinsics, empty_frame
 from shunjun_drake.camera.status import FrameGate
@@ -273,3 +274,24 @@ def test_a_hil_run_log_is_summarized_and_replayed(tmp_path, capsys):
     assert main(["replay", str(log)]) == 0
     replayed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert replayed["replay_reproduced_rate"] == 1.0 and replayed["decisions"] >= 1
+
+
+def test_perceive_snapshot_of_the_hil_scenario_opens_no_servo_port(tmp_path, capsys):
+    """A snapshot renders the camera's scene at the scenario's initial posture without the
+    servos, so `port: emulator` needs no emulator there (nothing opens a port by that
+    name)."""
+    assert main(["perceive", "snapshot", "--scenario", "hil", "-o",
+                 str(tmp_path / "snap.png")]) == 0
+    out = capsys.readouterr().out
+    assert all(k in out for k in ("men", "kote", "do")) and (tmp_path / "snap.png").exists()
+
+
+@pytest.mark.slow
+def test_calibrate_collect_starts_the_emulator_for_the_hil_scenario(tmp_path, capsys):
+    """`shunjun calibrate collect --scenario hil` drives the arm over the emulator started
+    for it (as `shunjun run` does), not a port named `emulator`."""
+    out = tmp_path / "samples.csv"
+    assert main(["calibrate", "collect", "--scenario", "hil", "-o", str(out), "-n", "8",
+                 "--no-log"]) == 0
+    _, samples = read_samples(out)
+    assert len(samples) >= 6   # a pose whose marker is hidden is skipped

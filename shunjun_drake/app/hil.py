@@ -4,13 +4,15 @@
 pyserial and the IcsServoInterface) with ``port: emulator``: whoever runs it
 starts `shunjun servo emulate` in another process (:class:`EmulatorProcess`)
 and puts the pty it prints in the scenario (:func:`with_port`), as
-``shunjun run --scenario hil`` and the tests do. The emulated servos move at
+``shunjun run --scenario hil`` and the tests do (:func:`emulated` does both
+for any command that drives the servos: ``shunjun calibrate collect``). The emulated servos move at
 their own rated speeds by the wall clock, as real ones do, and the camera
 (``!MirrorCamera``) renders the mirror plant they move.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import signal
@@ -30,6 +32,17 @@ EMULATOR_PORT = "emulator"
 def needs_emulator(scenario: Scenario) -> bool:
     """True when the scenario's servos are the emulator to be started (``port: emulator``)."""
     return isinstance(scenario.servos, IcsServos) and scenario.servos.port == EMULATOR_PORT
+
+
+@contextlib.contextmanager
+def emulated(scenario: Scenario, source: str = "scenario", **emulator):
+    """`scenario` as it is, or, when its servos are on ``port: emulator``, on the pty of
+    an EmulatorProcess(**emulator) started for it and stopped at the end."""
+    if not needs_emulator(scenario):
+        yield scenario
+        return
+    with EmulatorProcess(**emulator) as process:
+        yield with_port(scenario, process.port, source)
 
 
 def with_port(scenario: Scenario, port: str, source: str = "scenario") -> Scenario:

@@ -19,6 +19,7 @@ import numpy as np
 from pydrake.geometry import StartMeshcat
 
 from shunjun_drake.app.collect import collect_samples
+from shunjun_drake.app.hil import emulated
 from shunjun_drake.atomic import write_text
 from shunjun_drake.calibration.io import calibration_from_result, save_calibration
 from shunjun_drake.calibration.poses import generate_poses
@@ -42,6 +43,7 @@ from shunjun_drake.cli.options import (
 from shunjun_drake.kinematics import forward_kinematics
 from shunjun_drake.robot import resolve_robot
 from shunjun_drake.scene.placement import X_WA
+from shunjun_drake.station.scenario import load_scenario
 from shunjun_drake.visualization import frame_scene, save_page
 
 log = logging.getLogger(__name__)
@@ -167,9 +169,11 @@ def _synth(args: argparse.Namespace) -> int:
 
 
 def _collect(args: argparse.Namespace) -> int:
-    with run_log(args, "calibrate collect"):
+    # `port: emulator` (the hil scenario): the emulator is started for the collection
+    with emulated(load_scenario(args.scenario), args.scenario) as scenario, \
+            run_log(args, "calibrate collect"):
         collect_samples(args.scenario, args.output, n=args.n, resume=args.resume,
-                        seed=args.seed, overwrite=args.force,
+                        seed=args.seed, overwrite=args.force, scenario=scenario,
                         progress=lambda i, n, msg: print(f"[{i}/{n}] {msg}", file=sys.stderr,
                                                          flush=True))
     return 0
