@@ -12,6 +12,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from shunjun_drake.app.collect import CollectOptions, collect_samples, marker_from_detector
+from shunjun_drake.app.fight import FightOptions, fight
 from shunjun_drake.calibration import read_samples
 from shunjun_drake.calibration.io import (
     CHECKSUM_KEY,
@@ -25,10 +26,11 @@ from shunjun_drake.cli import main
 from shunjun_drake.cli.perceive import take_snapshot
 from shunjun_drake.errors import CalibrationError
 from shunjun_drake.ics.emulator import IcsEmulator
-from shunjun_drake.robot import nominal
+from shunjun_drake.robot import CHUDAN_RAD, nominal
 from shunjun_drake.station.builder import make_station
 from shunjun_drake.station.camera import make_camera_scene
 from shunjun_drake.station.scenario import load_scenario
+from tests.test_bout import true_calibration
 
 pytest.importorskip("pyrealsense2", reason="the RealSense tests need the realsense extra")
 
@@ -161,3 +163,29 @@ def test_a_calibration_for_another_camera_serial_is_refused(marker_db3, tmp_path
     with caplog.at_level(logging.WARNING, logger="shunjun_drake"):
         make_station(load_scenario(data=f"{camera}calibration: {old}")).close()
     assert "records no camera" in caplog.text
+
+
+@pytest.mark.slow
+def test_a_recording_that_ends_mid_bout_stops_the_strikes_and_holds(emu, tmp_path):
+    """The device camera plays a recording of the simulated camera that ends 1.5 s into a
+    bout on the emulated servos: the camera is lost and keeps its last frame, the frame
+    gate lets no strike start once that frame is too old, the arm holds in chudan and the
+    figures say so; the servos run on (no safe stop)."""
+    (tmp_path / "camera.yaml").write_text("camera: !SimCamera {}\n")
+    recording = tmp_path / "opponent.db3"
+    assert main(["perceive", "record-realsense", "--scenario", str(tmp_path / "camera.yaml"),
+                 str(recording), "--frames", "45"]) == 0          # 1.5 s at 30 Hz
+    truth = save_calibration(true_calibration(load_scenario("real").robot),
+                             tmp_path / "truth.yaml")
+    scenario = _real(emu.port, camera=RealSenseCamera(playback=str(recording)),
+                     calibration=str(truth))
+    figures = fight(scenario, FightOptions(duration_s=5.0, settle_s=0.3))
+    assert figures["bout_s"] == 5.0 and not figures["safe_stop"]
+    assert figures["servo_mode"] == "running" and figures["out_of_limit_commands"] == 0
+    starts = [d["start_s"] for d in figures["strike_details"]]
+    assert starts and max(starts) < 1.5 + 0.5          # none after the last frame's max age
+    assert figures["camera_stalls"] == 1 and not figures["camera_fresh"]
+    assert figures["camera_stale_s"] > 2.5 and "holding in chudan" in figures["camera_status"]
+    maps = scenario.servos.joint_maps()
+    held = [maps[j].to_rad(emu.servos[i].target_ics) for j, i in enumerate(scenario.servos.ids)]
+    np.testing.assert_allclose(held, CHUDAN_RAD, atol=0.01)
