@@ -290,6 +290,18 @@ def test_a_late_reply_completing_a_short_one_is_rejected(emu, bus):
                      margin_s=4 * MARGIN_S)
 
 
+def test_a_retry_answered_at_once_is_kept_while_the_late_reply_is_still_due(emu, bus):
+    """The retry of a command whose reply is late gets its own reply with the echo: it is
+    taken (the late one comes after it, and is drained before the next command)."""
+    emu.late_s = 1.5 * MARGIN_S        # after the first attempt's margin, within the guard
+    emu.inject("late", servo_id=3)
+    assert 7500 <= bus.set_position(3, 7600) <= 7600
+    h = bus.health(3)
+    assert (h.timeouts, h.bad_replies, h.failures) == (1, 0, 0)
+    time.sleep(MARGIN_S)                # the late reply has come by now
+    assert bus.set_position(3, 7600) <= 7600 and bus.health(3).failures == 0
+
+
 def _soak(n, seed, late_s):
     limits = (5000, 10000)
     with IcsEmulator(fault_rate=0.01, seed=seed, late_s=late_s) as e, \

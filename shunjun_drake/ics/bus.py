@@ -14,8 +14,11 @@ pending, reads everything that arrives (more than echo + reply is rejected as
 "extra bytes"), and while a stray may still be on its way (for
 ``stray_guard_s`` after an attempt whose reply did not come) it lingers after
 the reply for a quiet interval, or, for the command whose reply is missing
-(same command byte: a stray is indistinguishable from its answer), until the
-deadline, so that the stray shows as extra bytes instead of being decoded.
+(same command byte: a stray is indistinguishable from its answer) when the
+reply did not follow its echo at once, until the deadline, so that the stray
+shows as extra bytes instead of being decoded. (A reply that follows its
+echo within the quiet interval is its own: the stray would have to come in
+that instant, and then it is extra bytes too.)
 
 A port that fails (unplugged adapter, emulator gone, closed) is not retried:
 the bus is *lost* (:attr:`IcsBus.lost`) and every later command raises
@@ -173,14 +176,15 @@ class IcsBus:
         return h
 
     # ---------------------------------------------------------- transaction
-    def _exchange(self, tx: bytes, n_reply: int, margin_s: float, linger_s: float = 0.0
-                  ) -> tuple[bytearray, int]:
+    def _exchange(self, tx: bytes, n_reply: int, margin_s: float,
+                  linger: tuple[float, float] = (0.0, 0.0)) -> tuple[bytearray, int]:
         """Drain, write tx, read echo + reply until the deadline.
 
         Everything that arrives is read (more than echo + reply is returned
         for the caller to reject); once echo + reply are in, reading goes on
-        for linger_s more (within the deadline). Returns (what came, how many
-        stale bytes were drained before the write).
+        (within the deadline) for ``linger[0]`` more when the reply came within
+        that long of its echo, else for ``linger[1]``. Returns (what came, how
+        many stale bytes were drained before the write).
         """
         n = len(tx) + n_reply
         fd = self._fd
@@ -201,6 +205,7 @@ class IcsBus:
                     sent += os.write(fd, tx[sent:])
                 deadline = _perf() + (len(tx) + n_reply) * self._byte_s + margin_s
                 end = deadline
+                echo_s = None
                 buf = bytearray()
                 while True:
                     r, _, _ = select.select((fd,), (), (), max(0.0, end - _perf()))
@@ -213,9 +218,14 @@ class IcsBus:
                                                  f"unplugged or emulator stopped)")
                         full = len(buf) >= n
                         buf += chunk
-                        if len(buf) > n or len(buf) == n and linger_s <= 0.0:
+                        if echo_s is None and len(buf) >= len(tx):
+                            echo_s = _perf()
+                        if len(buf) > n:
                             return buf, stale
                         if len(buf) == n and not full:
+                            linger_s = self._after_reply(linger, echo_s)
+                            if linger_s <= 0.0:
+                                return buf, stale
                             end = min(deadline, _perf() + linger_s)
                     elif _perf() >= end:
                         return buf, stale
@@ -236,15 +246,21 @@ class IcsBus:
             ser.write(tx)
             deadline = _perf() + (len(tx) + n_reply) * self._byte_s + margin_s
             end = deadline
+            echo_s = None
             buf = bytearray()
             while len(buf) <= n:
                 chunk = ser.read(max(1, n - len(buf), ser.in_waiting))
                 if chunk:
                     full = len(buf) >= n
                     buf += chunk
-                    if len(buf) > n or len(buf) == n and linger_s <= 0.0:
+                    if echo_s is None and len(buf) >= len(tx):
+                        echo_s = _perf()
+                    if len(buf) > n:
                         break
                     if len(buf) == n and not full:
+                        linger_s = self._after_reply(linger, echo_s)
+                        if linger_s <= 0.0:
+                            break
                         end = min(deadline, _perf() + linger_s)
                 elif _perf() >= end:
                     break
@@ -254,19 +270,29 @@ class IcsBus:
         except serial.SerialException as e:
             raise ServoPortError(f"{self.url}: I/O error on the servo port: {e}") from e
 
-    def _linger_s(self, tx: bytes, margin_s: float) -> float:
-        """How long to listen past a complete reply: 0 when no stray is expected, until
-        the guard ends for the command whose reply went missing, else a quiet interval."""
+    def _quiet_s(self) -> float:
+        """The quiet interval: a few bytes' wire time and a millisecond [s]."""
+        return 4 * self._byte_s + 1e-3
+
+    def _after_reply(self, linger: tuple[float, float], echo_s: float | None) -> float:
+        """linger[0] for a reply that came within the quiet interval of its echo, else
+        linger[1] (see :meth:`_exchange`)."""
+        prompt = echo_s is not None and _perf() - echo_s <= self._quiet_s()
+        return linger[0] if prompt else linger[1]
+
+    def _linger(self, tx: bytes, margin_s: float) -> tuple[float, float]:
+        """How long to listen past a complete reply (see :meth:`_exchange`): not at all
+        when no stray is expected; a quiet interval, or for the command whose reply went
+        missing, when its reply was slow to follow the echo, to the end of the margin."""
         if self._stray is None:
-            return 0.0
+            return 0.0, 0.0
         cmd, until = self._stray
         left = until - _perf()
         if left <= 0.0:
             self._stray = None
-            return 0.0
-        if tx[0] == cmd:
-            return min(left, margin_s)
-        return min(left, 4 * self._byte_s + 1e-3)
+            return 0.0, 0.0
+        quiet = min(left, self._quiet_s())
+        return quiet, (min(left, margin_s) if tx[0] == cmd else quiet)
 
     def transact(self, servo_id, tx: bytes, n_reply: int, decode: Callable[[bytes], object],
                  what: str, margin_s: float | None = None, retries: int | None = None):
@@ -298,7 +324,7 @@ class IcsBus:
                     causes.append("port lost")
                     break
                 try:
-                    rx, stale = self._exchange(tx, n_reply, margin, self._linger_s(tx, margin))
+                    rx, stale = self._exchange(tx, n_reply, margin, self._linger(tx, margin))
                 except ServoPortError as e:
                     self._lost = err = e
                     h.port_errors += 1
