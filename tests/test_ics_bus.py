@@ -274,6 +274,13 @@ def test_a_late_reply_to_the_same_command_is_not_taken_for_the_next_answer():
         assert b.free(2) == 9000  # not the late 7500 that came first
         h = b.health(2)
         assert (h.timeouts, h.bad_replies, h.retries, h.failures) == (1, 1, 1, 1)
+        # the same again, but the servo has not moved: both replies say 9000, so that is
+        # the answer, whichever of the two is its own
+        e.inject("late", servo_id=2)
+        b.retries = 0
+        with pytest.raises(ServoTimeoutError):
+            b.free(2)
+        assert b.free(2) == 9000 and b.health(2).failures == 2   # the timeout only
 
 
 def test_a_late_reply_completing_a_short_one_is_rejected(emu, bus):

@@ -18,7 +18,9 @@ the reply for a quiet interval, or, for the command whose reply is missing
 reply did not follow its echo at once, until the deadline, so that the stray
 shows as extra bytes instead of being decoded. (A reply that follows its
 echo within the quiet interval is its own: the stray would have to come in
-that instant, and then it is extra bytes too.)
+that instant, and then it is extra bytes too.) Extra bytes that are only
+echoes of this command and replies equal to each other (an attempt answered
+late, the same position twice) leave nothing to choose: that reply is taken.
 
 A port that fails (unplugged adapter, emulator gone, closed) is not retried:
 the bus is *lost* (:attr:`IcsBus.lost`) and every later command raises
@@ -332,6 +334,10 @@ class IcsBus:
                     break
                 if stale or len(rx) > n_tx + n_reply:
                     self._stray = None  # it has come: drained, or rejected below
+                if len(rx) > n_tx + n_reply and rx[:n_tx] == tx:
+                    same = _same_replies(bytes(rx[n_tx:]), tx, n_reply)
+                    if same is not None:
+                        rx = bytearray(tx + same)
                 if len(rx) > n_tx + n_reply:
                     extra = len(rx) - n_tx - n_reply
                     err = ServoProtocolError(
@@ -498,6 +504,21 @@ class IcsBus:
     def scan(self, ids: Iterable[int] = range(32), timeout_s: float | None = None) -> list[int]:
         """IDs that answer a stretch read."""
         return [i for i in ids if self.ping(i, timeout_s)]
+
+
+def _same_replies(body: bytes, tx: bytes, n_reply: int) -> bytes | None:
+    """The reply when `body` (after the first echo) is only echoes of tx and two or more
+    equal replies of n_reply bytes; else None."""
+    replies, i = [], 0
+    while i < len(body):
+        if body[i:i + len(tx)] == tx:
+            i += len(tx)
+            continue
+        replies.append(body[i:i + n_reply])
+        i += n_reply
+    if len(replies) > 1 and len(replies[0]) == n_reply and replies.count(replies[0]) == len(replies):
+        return replies[0]
+    return None
 
 
 def probe_baudrate(port: str, ids: Iterable[int] = range(32), timeout_s: float = 0.01,
