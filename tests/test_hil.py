@@ -21,6 +21,7 @@ from pydrake.systems.primitives import ConstantValueSource, TrajectorySource, Ve
 from shunjun_drake.app.fight import FightOptions, fight, out_of_limit_commands, rule_violations
 from shunjun_drake.app.hil import EMULATOR_PORT, EmulatorProcess, needs_emulator, with_port
 from shunjun_drake.calibration.io import save_calibration
+from shunjun_drake.calibration.samples import read_samples
 from shunjun_drake.camera.config import MirrorCamera, NoCamera
 from shunjun_drake.camera.frames import Intrinsics, empty_frame
 from shunjun_drake.camera.status import FrameGate
@@ -312,3 +313,47 @@ def test_the_mirror_judge_stops_the_shinai_where_it_first_meets_the_opponent():
     assert classify_strike(stopped_at_first_touch(together), "do").result == "foul"
     missed = [Contact(1.0, "elbow_servo", "stand", "post", -0.001)]
     assert stopped_at_first_touch(missed) == missed                 # no touch of the opponent
+def test_a_hil_run_log_is_summarized_and_replayed(tmp_path, capsys):
+    """`shunjun run --scenario hil` (the emulator started for it) writes a log whose
+    summary times each strike from its frame to its first servo command, and which replays
+    exactly: the detections and decisions depend only on the logged frames, angles and busy
+    flags, not on the bus's timing."""
+    scenario = load_scenario("hil")
+    calibration = save_calibration(true_calibration(scenario.robot), tmp_path / "truth.yaml")
+    hil = tmp_path / "hil.yaml"
+    hil.write_text(scenario_path("hil").read_text().replace(
+        'calibration: ""', f'calibration: "{calibration}"'))
+    log = tmp_path / "hil.mcap"
+    assert main(["run", "--scenario", str(hil), "--duration", "6", "--log", str(log)]) == 0
+    figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert main(["log", "summary", str(log)]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    f2c = summary["frame_to_command_ms"]
+    assert f2c["count"] == figures["strikes"] >= 1
+    # the same strikes timed the same way as the bout's own monitor, in run time
+    assert f2c["median"] == pytest.approx(figures["frame_to_command_sim_median_ms"], abs=1.0)
+    assert 0 < f2c["wall_median"] < 1000
+    assert main(["replay", str(log)]) == 0
+    replayed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert replayed["replay_reproduced_rate"] == 1.0 and replayed["decisions"] >= 1
+
+
+def test_perceive_snapshot_of_the_hil_scenario_opens_no_servo_port(tmp_path, capsys):
+    """A snapshot renders the camera's scene at the scenario's initial posture without the
+    servos, so `port: emulator` needs no emulator there (nothing opens a port by that
+    name)."""
+    assert main(["perceive", "snapshot", "--scenario", "hil", "-o",
+                 str(tmp_path / "snap.png")]) == 0
+    out = capsys.readouterr().out
+    assert all(k in out for k in ("men", "kote", "do")) and (tmp_path / "snap.png").exists()
+
+
+@pytest.mark.slow
+def test_calibrate_collect_starts_the_emulator_for_the_hil_scenario(tmp_path, capsys):
+    """`shunjun calibrate collect --scenario hil` drives the arm over the emulator started
+    for it (as `shunjun run` does), not a port named `emulator`."""
+    out = tmp_path / "samples.csv"
+    assert main(["calibrate", "collect", "--scenario", "hil", "-o", str(out), "-n", "8",
+                 "--no-log"]) == 0
+    _, samples = read_samples(out)
+    assert len(samples) >= 6   # a pose whose marker is hidden is skipped
