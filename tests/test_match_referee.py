@@ -30,6 +30,7 @@ from shunjun_drake.match.commands import (
 from shunjun_drake.match.halt import move_along, stop_along, straight_path
 from shunjun_drake.match.keyboard import KEYS
 from shunjun_drake.match.referee import RefereeSystem
+from shunjun_drake.planning.spline import HermiteSpline
 from shunjun_drake.planning.system import PlannerStatus
 from shunjun_drake.robot import CHUDAN_RAD, RobotParams
 from shunjun_drake.servo_status import ServoStatus
@@ -149,6 +150,33 @@ def test_a_stop_along_the_path_keeps_every_limit_and_the_path():
     np.testing.assert_allclose(back.q(back.duration_s), CHUDAN_RAD, atol=1e-9)
 
 
+
+def braking_swing():
+    """A time-optimal 1-joint-led swing: the shoulder accelerates at its limit to 90 % of
+    its top speed, then brakes at its limit to rest (the others follow at a third)."""
+    a = A[0]
+    T = 0.9 * V[0] / a
+    t = np.linspace(0.0, 2 * T, 41)
+    s = np.where(t < T, 0.5 * a * t * t, a * T * T - 0.5 * a * (2 * T - t) ** 2)
+    sd = np.where(t < T, a * t, a * (2 * T - t))
+    w = np.array([1.0, 1 / 3, -1 / 3, 1 / 3, 1 / 3])
+    return HermiteSpline(t, np.array(CHUDAN_RAD) + s[:, None] * w, sd[:, None] * w)
+
+
+def test_a_stop_while_the_plan_brakes_at_a_limit_coasts_then_stops_within_the_limits():
+    """While a joint already brakes at its limit no ramp from now fits: the stop used to
+    fall back to a 12 s ramp (the plan played on, the 待て ignored)."""
+    path = braking_swing()
+    tau0 = 0.7 * path.end_time()           # braking, before the plan's own rest
+    move = stop_along(path, tau0, V, A)
+    assert move.duration_s <= path.end_time() - tau0 + 1e-9 and move.cruise_s > 0.0
+    u = np.linspace(0, move.duration_s, 400)
+    q, qd, qdd = move.joint_motion(u)
+    assert (np.abs(qd) <= V * (1 + 1e-6)).all() and (np.abs(qdd) <= A * 1.01).all()
+    assert np.abs(qd[-1]).max() < 1e-9 and move.tau_end <= path.end_time() + 1e-12
+    # where nothing brakes at a limit the stop ramps at once
+    assert stop_along(path, 0.2 * path.end_time(), V, A).cruise_s == 0.0
+
 # --- the referee script ----------------------------------------------------------------------
 def test_a_referee_script_is_loaded_and_checked(tmp_path):
     f = tmp_path / "ref.yaml"
@@ -177,6 +205,7 @@ from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 from shunjun_drake.match.commands import QueueSource
 from shunjun_drake.match.keyboard import KeyboardOperator, bus_health, status_line
 from shunjun_drake.match.referee import RefereeSystem
+from shunjun_drake.planning.spline import HermiteSpline
 from shunjun_drake.planning.system import PlannerStatus
 from shunjun_drake.robot import CHUDAN_RAD, RobotParams
 from shunjun_drake.servo_status import ServoStatus

@@ -6,7 +6,11 @@ stays on the checked geometry) and keeps the velocities within the limits
 (τ̇ ≤ 1); the accelerations are q'' τ̇² + q' τ̈, so the ramp's τ̈ = ±1/T is
 chosen (the shortest T on a grid) such that every joint stays within its
 acceleration limit at samples along the move, with the plan's own
-accelerations included.
+accelerations included. Where the plan already brakes a joint at its limit
+(a time-optimal plan does, most of the time), slowing the path at once would
+brake that joint harder for any T, so the stop first coasts along the plan
+(τ̇ held, as planned) for the shortest time on a grid after which a ramp fits,
+at most to the plan's end where it rests by itself.
 
 :func:`stop_along` is the 待て: from path speed `speed` to rest as fast as the
 limits allow. :func:`move_along` goes from rest at τa to rest at τb (either
@@ -25,6 +29,8 @@ from shunjun_drake.planning.spline import HermiteSpline
 
 #: Ramp times tried, shortest first [s].
 RAMP_GRID_S = tuple(0.01 * 1.2 ** k for k in range(40))
+#: Coasts before a stop's ramp tried, shortest first [s] (the servo interface's period).
+COAST_STEP_S = 0.01
 #: Samples per move at which the limits are checked.
 CHECK_SAMPLES = 80
 
@@ -79,11 +85,13 @@ class PathMove:
         return q, dq * (d * sd)[:, None], ddq * (sd * sd)[:, None] + dq * (d * sdd)[:, None]
 
 
-def _profile(path, tau0, direction, speed0, distance, ramp_s) -> PathMove:
-    """Rest (or speed0) to rest over `distance` of path (stop only: distance None)."""
+def _profile(path, tau0, direction, speed0, distance, ramp_s, coast_s=0.0) -> PathMove:
+    """Rest (or speed0) to rest over `distance` of path (stop only: distance None, after
+    coasting at speed0 for coast_s)."""
     a = 1.0 / ramp_s
     if distance is None:                                   # stop from speed0
-        return PathMove(path, tau0, direction, speed0, ramp_s, 0.0, speed0, speed0 / a)
+        return PathMove(path, tau0, direction, speed0, ramp_s, coast_s, speed0,
+                        coast_s + speed0 / a)
     if distance <= 0.0:
         return PathMove(path, tau0, direction, 0.0, ramp_s, 0.0, 0.0, 0.0)
     peak = min(1.0, math.sqrt(a * distance))               # triangular when short
@@ -112,10 +120,31 @@ def _fastest(make, velocity_limit, acceleration_limit) -> PathMove:
 def stop_along(path, tau0: float, velocity_limit, acceleration_limit, *,
                speed: float = 1.0, direction: float = 1.0) -> PathMove:
     """The quickest stop from path speed `speed` at τ0 that keeps every joint within its
-    limits (the arm stays on the path)."""
+    limits (the arm stays on the path): a coast along the plan, then the shortest ramp
+    that fits after it; the shortest such stop on the grids."""
     path = HermiteSpline.from_trajectory(path)
-    return _fastest(lambda r: _profile(path, tau0, direction, float(speed), None, r),
-                    velocity_limit, acceleration_limit)
+    v, a = np.asarray(velocity_limit, float), np.asarray(acceleration_limit, float)
+    speed = float(speed)
+    left = (path.end_time() - tau0) if direction > 0 else (tau0 - path.start_time())
+    coast_max = max(left, 0.0) / speed if speed > 0 else 0.0
+    end = path.end_time() if direction > 0 else path.start_time()
+    best = None       # the plan's own stop: coast to its end, where it is at rest
+    to_end = PathMove(path, tau0, direction, speed, RAMP_GRID_S[0], coast_max, speed, coast_max)
+    if np.abs(path.eval([end], 1)).max() < 1e-6 and _within(to_end, v, a):
+        best = to_end
+    for k in range(int(coast_max / COAST_STEP_S) + 1):
+        coast = k * COAST_STEP_S
+        if best is not None and coast >= best.duration_s:
+            break
+        for ramp in RAMP_GRID_S:
+            move = _profile(path, tau0, direction, speed, None, ramp, coast)
+            if best is not None and move.duration_s >= best.duration_s:
+                break
+            if _within(move, v, a):
+                best = move
+                break
+    # none fits: the slowest ramp from now (its accelerations are the plan's, scaled down)
+    return best or _profile(path, tau0, direction, speed, None, RAMP_GRID_S[-1])
 
 
 def move_along(path, tau_from: float, tau_to: float, velocity_limit,
