@@ -6,6 +6,7 @@ import pty
 import select
 import sys
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -27,9 +28,11 @@ from shunjun_drake.match.commands import (
     ScriptEvent,
     load_referee_script,
 )
+from shunjun_drake.match.figures import halt_figures
 from shunjun_drake.match.halt import move_along, stop_along, straight_path
 from shunjun_drake.match.keyboard import KEYS
 from shunjun_drake.match.referee import RefereeSystem
+from shunjun_drake.match.status import CommandRecord, HaltRecord
 from shunjun_drake.planning.spline import HermiteSpline
 from shunjun_drake.planning.system import PlannerStatus
 from shunjun_drake.robot import CHUDAN_RAD, RobotParams
@@ -405,3 +408,24 @@ def test_the_simulated_servos_go_limp_and_resume_from_where_the_arm_fell():
     assert station.GetOutputPort("status").Eval(ctx).mode == "running"
     np.testing.assert_allclose(station.GetOutputPort("position_measured").Eval(ctx),
                                CHUDAN_RAD, atol=0.01)
+
+
+def test_the_halt_figures_count_the_mates_and_every_change_after_their_stop():
+    """halts and halts_during_move count the same 待て's (the 止め's stop is not one), and a
+    command change after the stop, before はじめ, is counted."""
+    times = np.round(np.arange(0.0, 4.0, 0.01), 6)
+    q = np.tile(np.array(CHUDAN_RAD)[:, None], len(times))
+    swing_ = (times >= 0.9) & (times <= 1.05)                 # moving at 待て (1.0), at rest by 1.05
+    q[0, swing_] += np.cumsum(swing_[swing_]) * 1e-3
+    q[0, times > 1.05] = q[0, swing_][-1]
+    q[0, (times > 2.9)] += np.arange((times > 2.9).sum()) * 1e-3   # 止め's stop and way home
+    commands = [CommandRecord(0.5, "hajime", "test", True), CommandRecord(1.0, "mate", "test", True),
+                CommandRecord(2.0, "hajime", "test", True), CommandRecord(3.0, "yame", "test", True)]
+    ref = SimpleNamespace(commands=commands, halts=[HaltRecord(1.0, 1.05, True),
+                                                    HaltRecord(3.0, 3.3, True)])
+    figures = halt_figures(ref, times, q)
+    assert figures["halts"] == figures["halts_during_move"] == 1
+    assert figures["commands_after_halt"] == 0
+    assert figures["halt_latency_ms_max"] == pytest.approx(50.0)
+    q[1, times == 1.5] += 1e-3                # a blip while held: two changes, there and back
+    assert halt_figures(ref, times, q)["commands_after_halt"] == 2

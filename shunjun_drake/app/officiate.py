@@ -195,7 +195,6 @@ def match_figures(result, officials: Officials) -> dict:
                              h.stopped_s if math.isfinite(h.stopped_s) else h.command_s)
                  for h in ref.halts]
     figures["halt_reaction_ms_max"] = max(reactions) if reactions else math.nan
-    figures["halts_during_move"] = sum(h.during_move for h in ref.halts)
     figures.update(free_figures(ref))
     clock = judge(calls, strikes, ref)
     score = {"us": clock.points["us"], "them": clock.points["them"],

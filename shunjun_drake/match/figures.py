@@ -5,7 +5,9 @@
 * ``call_latency_ms_max``: the longest wait from a request to its call's sound.
 * ``halt_latency_ms_max``: from a 待て to the servo command no longer changing
   (the stop along the path included), the longest; ``commands_after_halt``: how
-  many logged command changes there were after that and before the next はじめ.
+  many logged command changes there were after that and before the next はじめ;
+  ``halts`` and ``halts_during_move`` count those halts (止め and faults are not
+  among them), all and the ones that found the arm moving.
 * ``free_latency_ms_max``: from a free request (待て free, relax, e-stop) to the
   free output, the longest.
 * The score: a point only for a valid hit with its technique called before the
@@ -58,7 +60,7 @@ def halt_figures(referee, times: np.ndarray, commands: np.ndarray) -> dict:
     """
     moving = np.r_[False, np.abs(np.diff(commands, axis=1)).max(axis=0) > STILL_RAD]
     dt = float(np.median(np.diff(times))) if len(times) > 1 else 0.0
-    latencies, after, counted = [], 0, set()
+    latencies, after, during, counted = [], 0, 0, set()
     for t0, t1 in _halt_windows(referee, ("mate", "mate_free", "relax", "estop")):
         if t0 in counted:
             continue
@@ -75,8 +77,9 @@ def halt_figures(referee, times: np.ndarray, commands: np.ndarray) -> dict:
             stopped = times[i]
         latencies.append((stopped - t0) * 1e3)
         after += int((inside & moving & (times > stopped)).sum())
+        during += any(h.during_move for h in referee.halts if abs(h.command_s - t0) < 1e-9)
     return {"halt_latency_ms_max": max(latencies) if latencies else math.nan,
-            "halts": len(latencies), "commands_after_halt": after}
+            "halts": len(latencies), "halts_during_move": during, "commands_after_halt": after}
 
 
 def call_figures(calls, strikes: list[StrikeEvent]) -> dict:
