@@ -34,6 +34,7 @@ from pydrake.systems.primitives import ConstantValueSource
 
 from shunjun_drake.calibration import CameraToArm, target_to_arm
 from shunjun_drake.calibration.io import Calibration
+from shunjun_drake.camera.status import FrameGate
 from shunjun_drake.config import from_plain
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.perception import DetectorConfig, TargetDetector, detect_targets
@@ -136,7 +137,14 @@ def _replay_bout(data: Segment, result: ReplayResult, detector_config, out, tole
     selector = builder.AddNamedSystem("strike_selector", StrikeSelector(
         rules, seed=sel["seed"], period_s=sel["period_s"], rest_s=sel["rest_s"],
         start_s=sel["start_s"], offset_s=sel.get("offset_s", 0.0)))
-    builder.Connect(to_arm.GetOutputPort("targets_A"), selector.GetInputPort("targets_A"))
+    # The bout's FrameGate as it was set (targets from fresh frames only; on hardware only
+    # just after a frame): without it the selector would decide on frames the bout's did not.
+    bout = setup.get("bout", {})
+    gate = builder.AddNamedSystem("frame_gate", FrameGate(
+        max_age_s=bout.get("max_frame_age_s", 0.5), decide_within_s=bout.get("decide_within_s")))
+    builder.Connect(camera.GetOutputPort("camera_frame"), gate.GetInputPort("camera_frame"))
+    builder.Connect(to_arm.GetOutputPort("targets_A"), gate.GetInputPort("targets"))
+    builder.Connect(gate.GetOutputPort("targets"), selector.GetInputPort("targets_A"))
     builder.Connect(busy_source.get_output_port(), selector.GetInputPort("busy"))
 
     with tempfile.TemporaryDirectory(prefix="shunjun_replay_") as tmp:
