@@ -45,17 +45,20 @@ def emulated(scenario: Scenario, source: str = "scenario", **emulator):
         yield with_port(scenario, process.port, source)
 
 
-def with_port(scenario: Scenario, port: str, source: str = "scenario") -> Scenario:
-    """A copy of `scenario` with its IcsServos on `port`.
+def with_port(scenario: Scenario, port: str | None, source: str = "scenario", *,
+              baudrate: int | None = None) -> Scenario:
+    """A copy of `scenario` with its IcsServos on `port` (None: its own) at `baudrate`
+    (None: its own).
 
     Raises:
         ConfigError: the scenario's servos are not IcsServos.
     """
     if not isinstance(scenario.servos, IcsServos):
-        raise ConfigError(f"{source} uses `servos: !{type(scenario.servos).__name__}`; the "
-                          f"emulator and a serial port need `servos: !IcsServos`")
+        raise ConfigError(f"{source} uses `servos: !{type(scenario.servos).__name__}`; a serial "
+                          f"port, a baud rate or the emulator need `servos: !IcsServos`")
+    changes = {k: v for k, v in (("port", port), ("baudrate", baudrate)) if v}
     return validate_scenario(dataclasses.replace(
-        scenario, servos=dataclasses.replace(scenario.servos, port=port)), source)
+        scenario, servos=dataclasses.replace(scenario.servos, **changes)), source)
 
 
 class EmulatorProcess:
