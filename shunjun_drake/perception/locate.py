@@ -26,6 +26,9 @@ log = logging.getLogger("shunjun_drake.perception.detector")
 
 #: The depth noise a fit's residuals carry [m]: the scale of one point's weight in the priors.
 NOISE_M = 0.0015
+#: One face seen edge-on spans about 4 depth-noise sigmas (its 2nd-98th percentiles); a
+#: kote's points that span 6 along its axis show more than its near face (its length).
+FACE_SIGMAS = 6.0
 
 
 @dataclass
@@ -78,11 +81,12 @@ def locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
         return t
     m = P.mean(axis=0)
     v = m / np.linalg.norm(m)
+    face_m = FACE_SIGMAS * (noise[0] + noise[1] * float(m @ m))
     fits = []
     family = kc.family()
     up_box = up  # a tilted kind's box stands square to its cylinder's axis
     if "cylinder" in family or (kc.max_tilt_deg > 0 and "box" in family):
-        fit = _cylinder(P, kind, kc, up, v, clipped)
+        fit = _cylinder(P, kind, kc, up, v, clipped, face_m)
         if fit is not None and kc.max_tilt_deg > 0:
             up_box = up - (up @ fit[3]) * fit[3]
             up_box = up_box / np.linalg.norm(up_box)
@@ -90,12 +94,12 @@ def locate(P: np.ndarray, kind: str, kc: KindConfig, up: np.ndarray,
             fits.append(fit)
             if _snaps(fit, kc):
                 # the known size fits: locate it as known (the prior's own opponent)
-                known = _cylinder(P, kind, kc, up, v, clipped, known=True)
+                known = _cylinder(P, kind, kc, up, v, clipped, face_m, known=True)
                 if known is not None and known[2] <= kc.max_fit_rms_m:
                     fits = [known]
                     family = ()  # a good fit of the known shape: no box needed
     if "box" in family:
-        fit = _box(P, kind, kc, up, v, clipped, up_box)
+        fit = _box(P, kind, kc, up, v, clipped, up_box, face_m)
         if fit is not None:
             fits.append(fit)
     if not fits:
@@ -185,9 +189,9 @@ def _look_alike_rms(P, shape: str, radius: float, up: np.ndarray) -> float:
     r_lo, r_hi, l_lo, l_hi = _LOOK_ALIKE_SIZES
     if shape == "box":
         return float(_shapes.box_fit(P, v, up, True, radius, 2 * radius, r_lo, r_hi, l_lo, l_hi,
-                                     0.0, False)[2])
+                                     0.0, False, 0.0)[2])
     return float(_shapes.cylinder_fit(P, up, v, up, True, False, 0.5, radius, 2 * radius, True,
-                                      r_lo, r_hi, l_lo, l_hi, 0.0, np.inf, False)[5])
+                                      r_lo, r_hi, l_lo, l_hi, 0.0, np.inf, False, 0.0)[5])
 
 
 def _snaps(fit, kc: KindConfig) -> bool:
@@ -251,17 +255,18 @@ def _sizes(kc: KindConfig, free: bool = True):
 
 
 def _cylinder(P, kind, kc: KindConfig, up: np.ndarray, v: np.ndarray, clipped: bool,
-              known: bool = False):
+              face_m: float, known: bool = False):
     """(shape, centre, rms, axis, radius, length, elongation) of the cylinder fit
-    (shape_kernels.cylinder_fit; ``known``: of the kind's known size), or None when it
-    leaves the vertical or the size ranges."""
+    (shape_kernels.cylinder_fit; ``known``: of the kind's known size; ``face_m``: the
+    extent along the axis one face shows, FACE_SIGMAS), or None when it leaves the
+    vertical or the size ranges."""
     a0 = _axis_prior(P, kc, up, v)
     free = kc.free_size and not known
     r0, l0, r_lo, r_hi, l_lo, l_hi = _sizes(kc, free)
     ok, r_axis, rms_axis, centre, a, rms, radius, length, elongation = _shapes.cylinder_fit(
         P, a0, v, up, kc.axis == "up", kc.axis == "horizontal" and kc.max_tilt_deg == 0,
         math.radians(kc.max_axis_angle_deg), r0, l0, free, r_lo, r_hi, l_lo, l_hi,
-        prior_weight(kc), kc.max_fit_rms_m, clipped)
+        prior_weight(kc), kc.max_fit_rms_m, clipped, face_m)
     if not ok:  # the cheap pre-check (loose: it only screens out round look-alikes)
         log.debug("%s candidate rejected: not a cylinder about the vertical (circle r "
                   "%.4f m, rms %.4f m)", kind, r_axis, rms_axis)
@@ -280,7 +285,7 @@ def _cylinder(P, kind, kc: KindConfig, up: np.ndarray, v: np.ndarray, clipped: b
 
 
 def _box(P, kind, kc: KindConfig, up: np.ndarray, v: np.ndarray, clipped: bool,
-         up_box: np.ndarray):
+         up_box: np.ndarray, face_m: float):
     """(shape, centre, rms, axis, half width, length, elongation) of the upright box fit
     (shape_kernels.box_fit: a square section across the axis, which is up or the
     horizontal nearest the view; a tilted kind's box stands on ``up_box``, square to its
@@ -288,7 +293,7 @@ def _box(P, kind, kc: KindConfig, up: np.ndarray, v: np.ndarray, clipped: bool,
     r0, l0, r_lo, r_hi, l_lo, l_hi = _sizes(kc, True)
     centre, axis, rms, radius, length, ex = _shapes.box_fit(
         P, v, up_box, kc.axis == "up", r0, l0, r_lo, r_hi, l_lo, l_hi, prior_weight(kc),
-        clipped)
+        clipped, face_m)
     if kc.axis != "up" and not _level_enough(ex, _axis_prior(P, kc, up, v), up, kc, kind):
         return None
     if not (r_lo <= radius <= r_hi and l_lo <= length <= l_hi):

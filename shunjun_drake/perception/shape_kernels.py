@@ -221,8 +221,25 @@ def _clip(x, lo, hi):
 
 
 @numba.njit(cache=True)
+def _along_fitted_axis(P, centre, a, length, face_m, l_min, l_max):
+    """(length, centre) of a level or tilted target from its points along the fitted unit
+    axis a: from the fitted near end (the face toward the camera, which the fit places
+    on its points) to the points' far extent, when that shows more than one face (at
+    least ``face_m``) and at least the smallest length ``l_min``; else the fit's own
+    (one face seen: the length held, the centre half of it behind the face)."""
+    if a @ centre > 0:  # toward the camera, at C's origin
+        a = -a
+    near = centre + 0.5 * length * a
+    far, _ = robust_range((P - near) @ a)
+    if -far < max(face_m, l_min):
+        return length, centre
+    length = min(-far, l_max)
+    return length, near - 0.5 * length * a
+
+
+@numba.njit(cache=True)
 def cylinder_fit(P, a0, v, up, axis_up, horizontal, phi_max, r_prior, l_prior, free_size,
-                 r_min, r_max, l_min, l_max, w_hint, max_rms, clipped):
+                 r_min, r_max, l_min, l_max, w_hint, max_rms, clipped, face_m):
     """A capped cylinder about the axis prior a0 (v: the view direction, unit).
 
     The start: the size (the circle across the axis for an upright one, else
@@ -234,7 +251,12 @@ def cylinder_fit(P, a0, v, up, axis_up, horizontal, phi_max, r_prior, l_prior, f
     visible extent when the points span at least a radius along the axis, else
     at least the prior's, as when ``clipped`` by the image's border).
     An upright cylinder's centre along its axis is then the extent's middle
-    (unless clipped).
+    (unless clipped); a tilted or level one's length and centre along the
+    *fitted* axis are then measured again (the start's axis is only the prior's:
+    along it a dipping kote's extent mixes its length with its section), unless
+    the points show no more than one face (an extent under ``face_m``, a
+    face's thickness in the depth noise: the near cap seen end-on, the centre
+    half the held length behind it) or are clipped.
 
     Returns (pre-check passed, circle r, circle rms, centre, axis, rms, radius,
     length, elongation: the axial extent over the largest across it).
@@ -298,6 +320,8 @@ def cylinder_fit(P, a0, v, up, axis_up, horizontal, phi_max, r_prior, l_prior, f
     if spans and axis_up:
         mid = c0 + 0.5 * (t_lo + t_hi) * a0
         centre = centre + ((mid - centre) @ a) * a
+    if free_size and not axis_up and not clipped:
+        length, centre = _along_fitted_axis(P, centre, a, length, face_m, l_min, l_max)
     if axis_up and a @ up < 0:
         a = -a
     d = P - centre
@@ -312,7 +336,7 @@ def cylinder_fit(P, a0, v, up, axis_up, horizontal, phi_max, r_prior, l_prior, f
 
 @numba.njit(cache=True)
 def box_fit(P, v, up, axis_up, r_prior, l_prior, r_min, r_max, l_min, l_max, w_hint,
-            clipped):
+            clipped, face_m):
     """An upright box with a square section across its axis (up, or the horizontal
     nearest the view direction v).
 
@@ -323,7 +347,9 @@ def box_fit(P, v, up, axis_up, r_prior, l_prior, r_min, r_max, l_min, l_max, w_h
     end-on -- its x extent under its half width -- or ``clipped`` by the image's
     border: at least the prior's, an upright one hanging from its top). The
     fit: refine_upright_box, the section tied square, the length held; an
-    upright box's centre along its axis is then the extent's middle (unless clipped).
+    upright box's centre along its axis is then the extent's middle (unless clipped),
+    a level one's length and centre along the fitted x measured again, as
+    cylinder_fit's (``face_m``: a face's thickness in the depth noise).
 
     Returns (centre, axis, rms, half width, length, x direction).
     """
@@ -394,4 +420,7 @@ def box_fit(P, v, up, axis_up, r_prior, l_prior, r_min, r_max, l_min, l_max, w_h
         if spans:
             centre = centre + ((c_start - centre) @ up) * up
         return centre, up.copy(), rms, 0.5 * (half[0] + half[1]), 2 * half[2], ex
-    return centre, ex, rms, 0.5 * (half[1] + half[2]), 2 * half[0], ex
+    length = 2 * half[0]
+    if not clipped:  # the length along the fitted x (cylinder_fit's _along_fitted_axis)
+        length, centre = _along_fitted_axis(P, centre, ex, length, face_m, l_min, l_max)
+    return centre, ex, rms, 0.5 * (half[1] + half[2]), length, ex
