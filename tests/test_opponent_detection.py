@@ -30,9 +30,11 @@ RAISED_RAD = [-2.4, 0.0, 0.6, 0.0, 0.0]
 MEMBERS = (13, 3, 8)
 
 
-def _frame(member: int, seed: int = 0, yaw_deg: float = 0.0):
+def _frame(member: int, seed: int = 0, yaw_deg: float = 0.0, distance_m: float = 0.5,
+           lateral_m: float = 0.0):
     sc = Scenario(camera=SimCamera(), random_seed=seed,
-                  opponent=OpponentPlacement(member=member, yaw_deg=yaw_deg))
+                  opponent=OpponentPlacement(member=member, yaw_deg=yaw_deg,
+                                             distance_m=distance_m, lateral_m=lateral_m))
     diagram, _ = make_camera_scene(sc, position_rad=RAISED_RAD)
     ctx = diagram.CreateDefaultContext()
     Simulator(diagram, ctx).Initialize()
@@ -74,6 +76,24 @@ def test_any_members_targets_are_found_within_the_figures(member_frames):
             assert abs(t.radius_m - truth_t.radius_m) <= 0.006, (member, t.kind, t.radius_m)
             if t.kind == "do":
                 assert abs(t.length_m - truth_t.length_m) <= 0.01, (member, t.length_m)
+
+
+@pytest.mark.parametrize("member, placement", [
+    (41, (0.468, 0.046, 9.0)),  # a box kote 31 mm long, 76 mm across: its near face and top
+    (38, (0.5, 0.0, 0.0)),      # a cylinder kote 79 mm long, near the shipped one's radius
+])
+def test_a_kote_of_any_length_is_located_along_its_axis(member, placement):
+    """The kote's length is measured along its fitted axis, from the near face to the
+    points' far end (Drake's renderer, the ToF noise): its centre lies within 7 mm, its
+    length within 12 mm (the old fit held a short fat kote at the prior's 60 mm, 15 mm
+    behind, and took a long one near the shipped radius for the shipped one)."""
+    distance_m, lateral_m, yaw_deg = placement
+    _sc, cloud, truth = _frame(member, yaw_deg=yaw_deg, distance_m=distance_m,
+                               lateral_m=lateral_m)
+    spec = opponent_member(member).target("kote")
+    (kote,) = [t for t in detect_targets(cloud) if t.kind == "kote"]
+    assert np.linalg.norm(kote.position_C - truth["kote"]) <= 0.007, kote.position_C
+    assert abs(kote.length_m - spec.length_m) <= 0.012, (kote.length_m, spec.length_m)
 
 
 def test_look_alikes_of_target_colours_are_rejected(member_frames):
