@@ -114,9 +114,10 @@ def min_area_yaw(u, v):
 
 
 @numba.njit(cache=True)
-def _box_sdf(P, c, R, half, J):
+def _box_sdf(P, c, R, half, w, J):
     """Signed distance (N,) of points to the box (centre c, axes R's columns, half sizes);
-    J (N, 7) gets d/d(c, yaw about R[:, 2], half)."""
+    J (N, 8) gets d/d(c, yaw about the axis w (in the box's axes), half, pitch about
+    R[:, 1])."""
     n = P.shape[0]
     res = np.empty(n)
     for i in range(n):
@@ -144,17 +145,23 @@ def _box_sdf(P, c, R, half, J):
                 res[i], g2, h2 = q2, s2, -1.0
         for j in range(3):
             J[i, j] = -(R[j, 0] * g0 + R[j, 1] * g1 + R[j, 2] * g2)
-        J[i, 3] = g0 * p1 - g1 * p0
+        # a turn about the unit axis u moves p by p x u (u in the box's axes)
+        J[i, 3] = g0 * (p1 * w[2] - p2 * w[1]) + g1 * (p2 * w[0] - p0 * w[2]) + g2 * (
+            p0 * w[1] - p1 * w[0])
         J[i, 4], J[i, 5], J[i, 6] = h0, h1, h2
+        J[i, 7] = g2 * p0 - g0 * p2
     return res
 
 
 @numba.njit(cache=True)
 def refine_upright_box(P, c, yaw, half, h1, up, prior, w_prior, tie_i, tie_j, w_tie,
-                       half_lo, half_hi, iterations):
-    """Levenberg-Marquardt on an upright box's signed distance; (centre, yaw, half sizes, rms).
+                       half_lo, half_hi, iterations, tilt):
+    """Levenberg-Marquardt on an upright box's signed distance; (centre, axes R (3, 3),
+    half sizes, rms).
 
-    The box's axes: x = cos(yaw) h1 + sin(yaw) (up x h1), y = up x x, z = up.
+    The box's axes: x0 = cos(yaw) h1 + sin(yaw) (up x h1), y = up x x0, and with
+    ``tilt`` a pitch p about y (a level box's dip, from an approximate ``up``):
+    x = cos(p) x0 - sin(p) up, z = sin(p) x0 + cos(p) up (else x = x0, z = up).
     The half sizes are pulled toward ``prior`` (3,) with weights ``w_prior`` (3,) and
     half[tie_i] toward half[tie_j] with weight ``w_tie`` (a square section:
     what decides a hidden face's distance), kept in [half_lo, half_hi].
@@ -163,27 +170,30 @@ def refine_upright_box(P, c, yaw, half, h1, up, prior, w_prior, tie_i, tie_j, w_
     h2 = _cross(up, h1)
     c = c.copy()
     half = half.copy()
-    J = np.empty((n, 7))
+    m = 8 if tilt else 7
+    J = np.empty((n, 8))
     R = np.empty((3, 3))
+    pitch = 0.0
     lam = 1e-3
     it = 0
     while True:
-        ex = np.cos(yaw) * h1 + np.sin(yaw) * h2
-        ey = _cross(up, ex)
+        x0 = np.cos(yaw) * h1 + np.sin(yaw) * h2
+        ey = _cross(up, x0)
+        cp, sp = np.cos(pitch), np.sin(pitch)
         for j in range(3):
-            R[j, 0], R[j, 1], R[j, 2] = ex[j], ey[j], up[j]
-        res = _box_sdf(P, c, R, half, J)
+            R[j, 0], R[j, 1], R[j, 2] = cp * x0[j] - sp * up[j], ey[j], sp * x0[j] + cp * up[j]
+        res = _box_sdf(P, c, R, half, R.T @ up, J)
         if it >= iterations:
-            return c, yaw, half, _trimmed_rms(res)
+            return c, R.copy(), half, _trimmed_rms(res)
         w = trim_weights(res, 0.0015)
-        A = np.zeros((7, 7))
-        g = np.zeros(7)
+        A = np.zeros((m, m))
+        g = np.zeros(m)
         for i in range(n):
             if w[i] == 0.0:
                 continue
-            for j in range(7):
+            for j in range(m):
                 g[j] -= J[i, j] * res[i]
-                for k in range(7):
+                for k in range(m):
                     A[j, k] += J[i, j] * J[i, k]
         for k in range(3):
             g[4 + k] -= w_prior[k] * (half[k] - prior[k])
@@ -197,9 +207,11 @@ def refine_upright_box(P, c, yaw, half, h1, up, prior, w_prior, tie_i, tie_j, w_
             A[b, b] += w_tie
             A[a, b] -= w_tie
             A[b, a] -= w_tie
-        for j in range(7):
+        for j in range(m):
             A[j, j] = A[j, j] * (1.0 + lam) + 1e-9
         x, _solved = solve_small(A, g)
+        dp = min(max(x[7], -0.2), 0.2) if tilt else 0.0
+        pitch += dp
         step = np.empty(3)
         for j in range(3):
             step[j] = min(max(x[j], -0.02), 0.02)
@@ -211,7 +223,7 @@ def refine_upright_box(P, c, yaw, half, h1, up, prior, w_prior, tie_i, tie_j, w_
             half[k] = min(max(half[k] + dk, half_lo[k]), half_hi[k])
             ds += dk * dk
         it += 1
-        if step @ step + ds + x[3] * x[3] * 1e-2 < 1e-8:
+        if step @ step + ds + (x[3] * x[3] + dp * dp) * 1e-2 < 1e-8:
             iterations = it  # evaluate once more at the new values and stop
 
 
@@ -413,9 +425,10 @@ def box_fit(P, v, up, axis_up, r_prior, l_prior, r_min, r_max, l_min, l_max, w_h
         c[1] = 0.5 * (lo[1] + hi[1])
     c[2] = 0.5 * (lo[2] + hi[2]) if spans or not axis_up else hi[2] - half[2]
     c_start = R @ c
-    centre, yaw, half, rms = refine_upright_box(P, c_start, yaw, half, h1, up, prior, w,
-                                                ti, tj, float(n), size_lo, size_hi, 5)
-    ex = np.cos(yaw) * h1 + np.sin(yaw) * h2
+    centre, R, half, rms = refine_upright_box(P, c_start, yaw, half, h1, up, prior, w,
+                                              ti, tj, float(n), size_lo, size_hi, 5,
+                                              not axis_up)
+    ex = R[:, 0].copy()
     if axis_up:
         if spans:
             centre = centre + ((c_start - centre) @ up) * up
