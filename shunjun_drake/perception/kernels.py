@@ -545,8 +545,11 @@ def refine_capped_cylinder(P, c, a, radius, length, horizontal, up, a0, phi_max,
                 row[4 + nd] = -0.5 * wt
             for j in range(m):
                 g[j] -= row[j] * res[i]
-                for k in range(m):
+                for k in range(j, m):  # the upper triangle; A is symmetric
                     A[j, k] += row[j] * row[k]
+        for j in range(m):
+            for k in range(j):
+                A[j, k] = A[k, j]
         if fit_size:
             g[3 + nd] -= w_prior[0] * (radius - prior[0])
             A[3 + nd, 3 + nd] += w_prior[0]

@@ -193,8 +193,11 @@ def refine_upright_box(P, c, yaw, half, h1, up, prior, w_prior, tie_i, tie_j, w_
                 continue
             for j in range(m):
                 g[j] -= J[i, j] * res[i]
-                for k in range(m):
+                for k in range(j, m):  # the upper triangle; A is symmetric
                     A[j, k] += J[i, j] * J[i, k]
+        for j in range(m):
+            for k in range(j):
+                A[j, k] = A[k, j]
         for k in range(3):
             g[4 + k] -= w_prior[k] * (half[k] - prior[k])
             A[4 + k, 4 + k] += w_prior[k]
