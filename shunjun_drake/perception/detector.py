@@ -48,8 +48,11 @@ of fits.py and shape_kernels.py, the parameters in config.py):
    (a curved-plate do fits as a cylinder: its centre is its centre of
    curvature), the better fit kept -- which removes the ~3 cm bias of the
    visible-surface centroid toward the camera. A length is held at the
-   visible extent (no surface shows where an object ends), or at the prior
-   when seen end-on or cut by the image's border. Shape features reject
+   visible extent (no surface shows where an object ends) -- a level or
+   dipping kote's measured along its fitted axis, from the near face the fit
+   places to the points' far end, its box's dip fitted too --, or at the
+   prior when seen end-on (one face: the centre half the prior's length
+   behind it) or cut by the image's border. Shape features reject
    look-alikes: extent, the free sphere's radius, RMS and silhouette (men is
    round: a red box is not), a ball fitting a free sphere better than the
    cylinder or box (kote and do are straight), every size within its range,

@@ -7,8 +7,10 @@ fitted with the centre, each pulled toward a prior with its own weight (in
 units of one point's squared residual: a light hint settles only what the
 points leave free, a heavy one holds a size the camera cannot see). The points
 carry nothing about a length beyond what they cover (no surface is seen
-there), so a length is held at the visible extent along the axis, or, seen
-end-on, at the prior's. Compiled on first call (``cache=True``), as kernels.py.
+there), so a length is held at the visible extent along the axis (a level
+target's along its fitted axis, from the fitted near face to the far points),
+or, seen end-on (one face), at the prior's, the centre half of it behind the
+face. Compiled on first call (``cache=True``), as kernels.py.
 """
 
 import numba
