@@ -15,6 +15,7 @@ from shunjun_drake.perception import (
     profile_detector_config,
     survey_opponent,
 )
+from shunjun_drake.perception.locate import locate
 from shunjun_drake.planning.model import target_shapes
 from shunjun_drake.rules import TARGET_KINDS
 from shunjun_drake.scene.family import opponent_member
@@ -94,6 +95,49 @@ def test_a_kote_of_any_length_is_located_along_its_axis(member, placement):
     (kote,) = [t for t in detect_targets(cloud) if t.kind == "kote"]
     assert np.linalg.norm(kote.position_C - truth["kote"]) <= 0.007, kote.position_C
     assert abs(kote.length_m - spec.length_m) <= 0.012, (kote.length_m, spec.length_m)
+
+
+def _box_surface_seen(centre, R, size, step=0.0015, noise_m=0.0015, seed=0):
+    """Points of a box's faces that face the camera at C's origin (R's columns: its axes;
+    size: its full extents), with depth noise along the rays."""
+    rng = np.random.default_rng(seed)
+    pts = []
+    for k in range(3):
+        for sign in (-1.0, 1.0):
+            n = sign * R[:, k]
+            face = centre + 0.5 * size[k] * n
+            if n @ face >= 0:
+                continue  # faces away from the camera
+            i, j = [x for x in range(3) if x != k]
+            u = np.arange(-size[i] / 2, size[i] / 2, step)
+            w = np.arange(-size[j] / 2, size[j] / 2, step)
+            U, V = np.meshgrid(u, w)
+            pts.append(face + U.reshape(-1, 1) * R[:, i] + V.reshape(-1, 1) * R[:, j])
+    P = np.concatenate(pts)
+    ray = P / np.linalg.norm(P, axis=1, keepdims=True)
+    return P + rng.normal(0.0, noise_m, (len(P), 1)) * ray
+
+
+def test_a_short_wide_dipping_box_kote_is_located_with_its_length_and_dip():
+    """A kote box 31 mm long and 76 mm across, dipping 25 deg toward us, its near face and
+    top seen: its length (not the prior's 60 mm) and centre, within 3 mm."""
+    kc = DetectorConfig().kind_config["kote"]
+    up = np.asarray(DetectorConfig().up_C, float)
+    up /= np.linalg.norm(up)
+    centre = np.array([0.05, 0.08, 0.5])
+    toward = -(centre - (centre @ up) * up)
+    toward /= np.linalg.norm(toward)
+    tilt = np.radians(25.0)
+    axis = np.cos(tilt) * toward - np.sin(tilt) * up  # toward us and down to its tip
+    side = np.cross(up, axis)
+    side /= np.linalg.norm(side)
+    R = np.column_stack([axis, side, np.cross(axis, side)])
+    P = _box_surface_seen(centre, R, (0.031, 0.076, 0.076))
+    t = locate(P, "kote", kc, up, 1.0)
+    assert t is not None and t.shape == "box"
+    assert np.linalg.norm(t.position_C - centre) <= 0.003, t.position_C - centre
+    assert abs(t.length_m - 0.031) <= 0.003, t.length_m
+    assert abs(abs(t.axis_C @ axis) - 1.0) <= 1 - np.cos(np.radians(3.0)), t.axis_C @ axis
 
 
 def test_look_alikes_of_target_colours_are_rejected(member_frames):
