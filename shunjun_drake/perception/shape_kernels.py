@@ -7,8 +7,10 @@ fitted with the centre, each pulled toward a prior with its own weight (in
 units of one point's squared residual: a light hint settles only what the
 points leave free, a heavy one holds a size the camera cannot see). The points
 carry nothing about a length beyond what they cover (no surface is seen
-there), so a length is held at the visible extent along the axis, or, seen
-end-on, at the prior's. Compiled on first call (``cache=True``), as kernels.py.
+there), so a length is held at the visible extent along the axis (a level
+target's along its fitted axis, from the fitted near face to the far points),
+or, seen end-on (one face), at the prior's, the centre half of it behind the
+face. Compiled on first call (``cache=True``), as kernels.py.
 """
 
 import numba
@@ -114,9 +116,10 @@ def min_area_yaw(u, v):
 
 
 @numba.njit(cache=True)
-def _box_sdf(P, c, R, half, J):
+def _box_sdf(P, c, R, half, w, J):
     """Signed distance (N,) of points to the box (centre c, axes R's columns, half sizes);
-    J (N, 7) gets d/d(c, yaw about R[:, 2], half)."""
+    J (N, 8) gets d/d(c, yaw about the axis w (in the box's axes), half, pitch about
+    R[:, 1])."""
     n = P.shape[0]
     res = np.empty(n)
     for i in range(n):
@@ -144,17 +147,23 @@ def _box_sdf(P, c, R, half, J):
                 res[i], g2, h2 = q2, s2, -1.0
         for j in range(3):
             J[i, j] = -(R[j, 0] * g0 + R[j, 1] * g1 + R[j, 2] * g2)
-        J[i, 3] = g0 * p1 - g1 * p0
+        # a turn about the unit axis u moves p by p x u (u in the box's axes)
+        J[i, 3] = g0 * (p1 * w[2] - p2 * w[1]) + g1 * (p2 * w[0] - p0 * w[2]) + g2 * (
+            p0 * w[1] - p1 * w[0])
         J[i, 4], J[i, 5], J[i, 6] = h0, h1, h2
+        J[i, 7] = g2 * p0 - g0 * p2
     return res
 
 
 @numba.njit(cache=True)
 def refine_upright_box(P, c, yaw, half, h1, up, prior, w_prior, tie_i, tie_j, w_tie,
-                       half_lo, half_hi, iterations):
-    """Levenberg-Marquardt on an upright box's signed distance; (centre, yaw, half sizes, rms).
+                       half_lo, half_hi, iterations, tilt):
+    """Levenberg-Marquardt on an upright box's signed distance; (centre, axes R (3, 3),
+    half sizes, rms).
 
-    The box's axes: x = cos(yaw) h1 + sin(yaw) (up x h1), y = up x x, z = up.
+    The box's axes: x0 = cos(yaw) h1 + sin(yaw) (up x h1), y = up x x0, and with
+    ``tilt`` a pitch p about y (a level box's dip, from an approximate ``up``):
+    x = cos(p) x0 - sin(p) up, z = sin(p) x0 + cos(p) up (else x = x0, z = up).
     The half sizes are pulled toward ``prior`` (3,) with weights ``w_prior`` (3,) and
     half[tie_i] toward half[tie_j] with weight ``w_tie`` (a square section:
     what decides a hidden face's distance), kept in [half_lo, half_hi].
@@ -163,28 +172,34 @@ def refine_upright_box(P, c, yaw, half, h1, up, prior, w_prior, tie_i, tie_j, w_
     h2 = _cross(up, h1)
     c = c.copy()
     half = half.copy()
-    J = np.empty((n, 7))
+    m = 8 if tilt else 7
+    J = np.empty((n, 8))
     R = np.empty((3, 3))
+    pitch = 0.0
     lam = 1e-3
     it = 0
     while True:
-        ex = np.cos(yaw) * h1 + np.sin(yaw) * h2
-        ey = _cross(up, ex)
+        x0 = np.cos(yaw) * h1 + np.sin(yaw) * h2
+        ey = _cross(up, x0)
+        cp, sp = np.cos(pitch), np.sin(pitch)
         for j in range(3):
-            R[j, 0], R[j, 1], R[j, 2] = ex[j], ey[j], up[j]
-        res = _box_sdf(P, c, R, half, J)
+            R[j, 0], R[j, 1], R[j, 2] = cp * x0[j] - sp * up[j], ey[j], sp * x0[j] + cp * up[j]
+        res = _box_sdf(P, c, R, half, R.T @ up, J)
         if it >= iterations:
-            return c, yaw, half, _trimmed_rms(res)
+            return c, R.copy(), half, _trimmed_rms(res)
         w = trim_weights(res, 0.0015)
-        A = np.zeros((7, 7))
-        g = np.zeros(7)
+        A = np.zeros((m, m))
+        g = np.zeros(m)
         for i in range(n):
             if w[i] == 0.0:
                 continue
-            for j in range(7):
+            for j in range(m):
                 g[j] -= J[i, j] * res[i]
-                for k in range(7):
+                for k in range(j, m):  # the upper triangle; A is symmetric
                     A[j, k] += J[i, j] * J[i, k]
+        for j in range(m):
+            for k in range(j):
+                A[j, k] = A[k, j]
         for k in range(3):
             g[4 + k] -= w_prior[k] * (half[k] - prior[k])
             A[4 + k, 4 + k] += w_prior[k]
@@ -197,9 +212,11 @@ def refine_upright_box(P, c, yaw, half, h1, up, prior, w_prior, tie_i, tie_j, w_
             A[b, b] += w_tie
             A[a, b] -= w_tie
             A[b, a] -= w_tie
-        for j in range(7):
+        for j in range(m):
             A[j, j] = A[j, j] * (1.0 + lam) + 1e-9
         x, _solved = solve_small(A, g)
+        dp = min(max(x[7], -0.2), 0.2) if tilt else 0.0
+        pitch += dp
         step = np.empty(3)
         for j in range(3):
             step[j] = min(max(x[j], -0.02), 0.02)
@@ -211,7 +228,7 @@ def refine_upright_box(P, c, yaw, half, h1, up, prior, w_prior, tie_i, tie_j, w_
             half[k] = min(max(half[k] + dk, half_lo[k]), half_hi[k])
             ds += dk * dk
         it += 1
-        if step @ step + ds + x[3] * x[3] * 1e-2 < 1e-8:
+        if step @ step + ds + (x[3] * x[3] + dp * dp) * 1e-2 < 1e-8:
             iterations = it  # evaluate once more at the new values and stop
 
 
@@ -221,8 +238,25 @@ def _clip(x, lo, hi):
 
 
 @numba.njit(cache=True)
+def _along_fitted_axis(P, centre, a, length, face_m, l_min, l_max):
+    """(length, centre) of a level or tilted target from its points along the fitted unit
+    axis a: from the fitted near end (the face toward the camera, which the fit places
+    on its points) to the points' far extent, when that shows more than one face (at
+    least ``face_m``) and at least the smallest length ``l_min``; else the fit's own
+    (one face seen: the length held, the centre half of it behind the face)."""
+    if a @ centre > 0:  # toward the camera, at C's origin
+        a = -a
+    near = centre + 0.5 * length * a
+    far, _ = robust_range((P - near) @ a)
+    if -far < max(face_m, l_min):
+        return length, centre
+    length = min(-far, l_max)
+    return length, near - 0.5 * length * a
+
+
+@numba.njit(cache=True)
 def cylinder_fit(P, a0, v, up, axis_up, horizontal, phi_max, r_prior, l_prior, free_size,
-                 r_min, r_max, l_min, l_max, w_hint, max_rms, clipped):
+                 r_min, r_max, l_min, l_max, w_hint, max_rms, clipped, face_m):
     """A capped cylinder about the axis prior a0 (v: the view direction, unit).
 
     The start: the size (the circle across the axis for an upright one, else
@@ -234,7 +268,12 @@ def cylinder_fit(P, a0, v, up, axis_up, horizontal, phi_max, r_prior, l_prior, f
     visible extent when the points span at least a radius along the axis, else
     at least the prior's, as when ``clipped`` by the image's border).
     An upright cylinder's centre along its axis is then the extent's middle
-    (unless clipped).
+    (unless clipped); a tilted or level one's length and centre along the
+    *fitted* axis are then measured again (the start's axis is only the prior's:
+    along it a dipping kote's extent mixes its length with its section), unless
+    the points show no more than one face (an extent under ``face_m``, a
+    face's thickness in the depth noise: the near cap seen end-on, the centre
+    half the held length behind it) or are clipped.
 
     Returns (pre-check passed, circle r, circle rms, centre, axis, rms, radius,
     length, elongation: the axial extent over the largest across it).
@@ -298,6 +337,8 @@ def cylinder_fit(P, a0, v, up, axis_up, horizontal, phi_max, r_prior, l_prior, f
     if spans and axis_up:
         mid = c0 + 0.5 * (t_lo + t_hi) * a0
         centre = centre + ((mid - centre) @ a) * a
+    if free_size and not axis_up and not clipped:
+        length, centre = _along_fitted_axis(P, centre, a, length, face_m, l_min, l_max)
     if axis_up and a @ up < 0:
         a = -a
     d = P - centre
@@ -312,7 +353,7 @@ def cylinder_fit(P, a0, v, up, axis_up, horizontal, phi_max, r_prior, l_prior, f
 
 @numba.njit(cache=True)
 def box_fit(P, v, up, axis_up, r_prior, l_prior, r_min, r_max, l_min, l_max, w_hint,
-            clipped):
+            clipped, face_m):
     """An upright box with a square section across its axis (up, or the horizontal
     nearest the view direction v).
 
@@ -323,7 +364,9 @@ def box_fit(P, v, up, axis_up, r_prior, l_prior, r_min, r_max, l_min, l_max, w_h
     end-on -- its x extent under its half width -- or ``clipped`` by the image's
     border: at least the prior's, an upright one hanging from its top). The
     fit: refine_upright_box, the section tied square, the length held; an
-    upright box's centre along its axis is then the extent's middle (unless clipped).
+    upright box's centre along its axis is then the extent's middle (unless clipped),
+    a level one's length and centre along the fitted x measured again, as
+    cylinder_fit's (``face_m``: a face's thickness in the depth noise).
 
     Returns (centre, axis, rms, half width, length, x direction).
     """
@@ -387,11 +430,15 @@ def box_fit(P, v, up, axis_up, r_prior, l_prior, r_min, r_max, l_min, l_max, w_h
         c[1] = 0.5 * (lo[1] + hi[1])
     c[2] = 0.5 * (lo[2] + hi[2]) if spans or not axis_up else hi[2] - half[2]
     c_start = R @ c
-    centre, yaw, half, rms = refine_upright_box(P, c_start, yaw, half, h1, up, prior, w,
-                                                ti, tj, float(n), size_lo, size_hi, 5)
-    ex = np.cos(yaw) * h1 + np.sin(yaw) * h2
+    centre, R, half, rms = refine_upright_box(P, c_start, yaw, half, h1, up, prior, w,
+                                              ti, tj, float(n), size_lo, size_hi, 5,
+                                              not axis_up)
+    ex = R[:, 0].copy()
     if axis_up:
         if spans:
             centre = centre + ((c_start - centre) @ up) * up
         return centre, up.copy(), rms, 0.5 * (half[0] + half[1]), 2 * half[2], ex
-    return centre, ex, rms, 0.5 * (half[1] + half[2]), 2 * half[0], ex
+    length = 2 * half[0]
+    if not clipped:  # the length along the fitted x (cylinder_fit's _along_fitted_axis)
+        length, centre = _along_fitted_axis(P, centre, ex, length, face_m, l_min, l_max)
+    return centre, ex, rms, 0.5 * (half[1] + half[2]), length, ex
