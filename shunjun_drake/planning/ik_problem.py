@@ -1,7 +1,8 @@
 """One strike-posture IK problem on the planning plant, and one SNOPT solve of it.
 
-`solve_once` poses a Drake `InverseKinematics` problem (ik.py searches over starts
-with it):
+`IkProgram` is a Drake `InverseKinematics` problem built once per model, technique
+spec, options and mode (`ik_program` keeps them) and re-posed for each target and
+start; `solve_once` solves it once (ik.py searches over starts with it):
 
 * **on target** -- the target's centre C lies at the aimed distance from the
   shinai's axis (`AddPointToLineDistanceConstraint`: target radius + shinai
@@ -27,7 +28,9 @@ Every constraint carries a description, so a failure names what was infeasible.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -112,9 +115,13 @@ class WristCost:
     def __init__(self, model: PlanningModel, target_A, length_m: float, weight: float):
         self._l01 = float(model.robot.upper_arm_m)
         self._l23 = float(model.robot.lower_arm_m)
-        self._C = [float(v) for v in target_A]
         self._l = float(length_m)
         self._w = float(weight)
+        self.set_target(target_A)
+
+    def set_target(self, target_A) -> None:
+        """Aim the term at another target (A frame) [m]."""
+        self._C = [float(v) for v in target_A]
 
     def wrist_and_jacobian(self, q):
         c0, s0 = math.cos(q[0]), math.sin(q[0])
@@ -148,91 +155,192 @@ class WristCost:
         return self.value_and_gradient(np.asarray(q, float))[0]
 
 
-def add_constraints(ik: InverseKinematics, model: PlanningModel, spec: TechniqueSpec,
-                     target_A: np.ndarray, options: IkOptions, *, orientation: bool = True,
-                     collision: bool = True) -> None:
+def _add_orientation(ik: InverseKinematics, model: PlanningModel, spec: TechniqueSpec,
+                     tag: str) -> list:
+    """The technique's cones: the shinai's direction, the swing side, and for cylinder
+    targets a normal perpendicular to the cylinder; their bindings."""
+    A, S = model.arm_base_frame, model.shinai_frame
+    b = ik.AddAngleBetweenVectorsConstraint(S, [0, 0, 1], A, list(spec.axis_A), 0.0,
+                                            math.radians(spec.axis_cone_deg))
+    b.evaluator().set_description(f"{tag}: shinai direction within {spec.axis_cone_deg} deg")
+    out = [b]
+    if spec.contact == "tip":
+        return out
+    b = ik.AddAngleBetweenVectorsConstraint(S, [0, -1, 0], A, list(spec.normal_A), 0.0,
+                                            math.radians(spec.normal_cone_deg))
+    b.evaluator().set_description(f"{tag}: strike side within {spec.normal_cone_deg} deg")
+    out.append(b)
+    axis = model.target_axis_A(spec.target)
+    if axis is not None:
+        t = math.radians(spec.perpendicular_tolerance_deg)
+        b = ik.AddAngleBetweenVectorsConstraint(S, [0, -1, 0], A, list(axis),
+                                                math.pi / 2 - t, math.pi / 2 + t)
+        b.evaluator().set_description(f"{tag}: lands on the side of the "
+                                      f"{spec.target} cylinder")
+        out.append(b)
+    return out
+
+
+def _add_on_target(ik: InverseKinematics, model: PlanningModel, spec: TechniqueSpec,
+                   target_A, options: IkOptions, tag: str) -> list:
+    """The constraints that put the target's centre at the aimed contact; their bindings."""
     A, S = model.arm_base_frame, model.shinai_frame
     robot = model.robot
     L4, v = robot.wrist_to_tip_m, robot.valid_part_m
     d = aimed_distance_m(model, spec, options)
     tol = options.depth_tolerance_m
-    tag = f"{spec.technique}/{spec.side}"
     if spec.contact == "tip":
         lat = options.tsuki_lateral_m
         b = ik.AddPositionConstraint(A, target_A, S, [-lat, -lat, L4 + d - tol],
                                      [lat, lat, L4 + d + tol])
         b.evaluator().set_description(f"{tag}: tip {d * 1e3:.1f} mm short of the men centre, "
                                       f"on the thrust line")
-    else:
-        b = ik.AddPointToLineDistanceConstraint(A, target_A, S, [0, 0, L4], [0, 0, 1],
-                                                d - tol, d + tol)
-        b.evaluator().set_description(f"{tag}: shinai axis {d * 1e3:.1f} mm from the "
-                                      f"{spec.target} centre")
-        lat = options.lateral_fraction * d
-        z_lo = L4 - v + options.root_margin_m
-        z_hi = L4 - options.tip_margin_m
-        b = ik.AddPositionConstraint(A, target_A, S, [-lat, SWING_SIDE_FRACTION * d, z_lo],
-                                     [lat, d + tol, z_hi])
-        b.evaluator().set_description(f"{tag}: {spec.target} under the valid part, on the "
-                                      f"swing side")
-    if orientation:
-        b = ik.AddAngleBetweenVectorsConstraint(S, [0, 0, 1], A, list(spec.axis_A), 0.0,
-                                                math.radians(spec.axis_cone_deg))
-        b.evaluator().set_description(f"{tag}: shinai direction within {spec.axis_cone_deg} deg")
-        if spec.contact != "tip":
-            b = ik.AddAngleBetweenVectorsConstraint(S, [0, -1, 0], A, list(spec.normal_A), 0.0,
-                                                    math.radians(spec.normal_cone_deg))
-            b.evaluator().set_description(f"{tag}: strike side within {spec.normal_cone_deg} deg")
-            axis = model.target_axis_A(spec.target)
-            if axis is not None:
-                t = math.radians(spec.perpendicular_tolerance_deg)
-                b = ik.AddAngleBetweenVectorsConstraint(S, [0, -1, 0], A, list(axis),
-                                                        math.pi / 2 - t, math.pi / 2 + t)
-                b.evaluator().set_description(f"{tag}: lands on the side of the "
-                                              f"{spec.target} cylinder")
-    if collision:
-        b = ik.AddMinimumDistanceLowerBoundConstraint(options.clearance_m, options.influence_m)
-        b.evaluator().set_description(f"{tag}: clearance {options.clearance_m * 1e3:.0f} mm "
-                                      f"from obstacles and the arm itself")
+        return [b]
+    b1 = ik.AddPointToLineDistanceConstraint(A, target_A, S, [0, 0, L4], [0, 0, 1],
+                                             d - tol, d + tol)
+    b1.evaluator().set_description(f"{tag}: shinai axis {d * 1e3:.1f} mm from the "
+                                   f"{spec.target} centre")
+    lat = options.lateral_fraction * d
+    z_lo = L4 - v + options.root_margin_m
+    z_hi = L4 - options.tip_margin_m
+    b2 = ik.AddPositionConstraint(A, target_A, S, [-lat, SWING_SIDE_FRACTION * d, z_lo],
+                                  [lat, d + tol, z_hi])
+    b2.evaluator().set_description(f"{tag}: {spec.target} under the valid part, on the "
+                                   f"swing side")
+    return [b1, b2]
+
+
+#: The clearance of an IkProgram: none, the minimum-distance constraint over every
+#: pair, or one distance constraint per pair listed at each solve.
+CLEARANCES = ("none", "all", "pairs")
+
+
+class IkProgram:
+    """One strike-posture IK problem on the planning plant, built once and re-posed.
+
+    What depends only on the scene, the technique's spec and the options is built
+    once: the joint limits less a margin, the technique's cones, the clearance
+    (`AddMinimumDistanceLowerBoundConstraint` over every pair the target's
+    collision-filtered context keeps, for clearance "all"), the wrist term and, for
+    a thrust, the twists' pull toward 0. What a solve changes is replaced at each
+    `solve`: the on-target constraints (their point is the target), the listed pairs'
+    `AddDistanceConstraint` (clearance "pairs") and the pull toward the start. The
+    constraints and costs are put back in one order (on target, cones, clearance,
+    pairs; wrist, start, twists), so a re-posed program is the very program a fresh
+    one is: the same solution. Building one costs about as much as a solve (~0.5 ms);
+    `ik_program` keeps them per model.
+    """
+
+    def __init__(self, model: PlanningModel, spec: TechniqueSpec, options: IkOptions, *,
+                 orientation: bool = True, clearance: str = "all", cost: bool = True):
+        if clearance not in CLEARANCES:
+            raise ValueError(f"clearance {clearance!r}; use one of {CLEARANCES}")
+        self.model, self.spec, self.options = model, spec, options
+        self.clearance, self.cost = clearance, cost
+        self._tag = tag = f"{spec.technique}/{spec.side}"
+        ctx = model.plant_context(spec.target if clearance != "none" else None)
+        ik = InverseKinematics(model.plant, ctx, with_joint_limits=False)
+        m = options.limit_margin_rad
+        ik.get_mutable_prog().AddBoundingBoxConstraint(
+            model.lower_true + m, model.upper_true - m, ik.q()).evaluator().set_description(
+            f"joint limits less {m} rad")
+        # The cones and the clearance come after the on-target constraints, as they are
+        # posed: each solve takes them off and adds them back behind the new ones.
+        self._static = _add_orientation(ik, model, spec, tag) if orientation else []
+        if clearance == "all":
+            b = ik.AddMinimumDistanceLowerBoundConstraint(options.clearance_m,
+                                                          options.influence_m)
+            b.evaluator().set_description(f"{tag}: clearance {options.clearance_m * 1e3:.0f} "
+                                          f"mm from obstacles and the arm itself")
+            self._static.append(b)
+        self.ik, self.prog, self.q = ik, ik.get_mutable_prog(), ik.q()
+        self._wrist, self._twist = None, []
+        if cost:
+            L4, v = model.robot.wrist_to_tip_m, model.robot.valid_part_m
+            d = aimed_distance_m(model, spec, options)
+            ell = L4 + d if spec.contact == "tip" else math.hypot(L4 - v / 2, d)
+            self._wrist = WristCost(model, np.zeros(3), ell, options.wrist_weight)
+            self.prog.AddCost(self._wrist, self.q).evaluator().set_description(
+                "seed wrist term")
+            if spec.contact == "tip" and options.tsuki_twist_weight > 0:
+                n = len(self.q)
+                W = np.zeros((n, n))
+                W[1, 1] = W[3, 3] = options.tsuki_twist_weight
+                b = self.prog.AddQuadraticErrorCost(W, np.zeros(n), self.q)
+                b.evaluator().set_description("tsuki: twists toward 0")
+                self._twist = [b]
+        self._posed_constraints, self._posed_costs = [], []
+        self._solver = SnoptSolver()
+        self._solver_options = SolverOptions()
+        sid = self._solver.solver_id()
+        self._solver_options.SetOption(sid, "Major iterations limit", options.major_iterations)
+        self._solver_options.SetOption(sid, "Major optimality tolerance",
+                                       options.optimality_tolerance)
+
+    def pose(self, target_A, q0, pairs=()) -> None:
+        """Replace the target, the start the cost pulls toward, and the listed pairs."""
+        if pairs and self.clearance != "pairs":
+            raise ValueError("pairs are listed only for clearance 'pairs'")
+        prog, ik, options = self.prog, self.ik, self.options
+        # Off come the posed constraints and everything behind them, and the quadratic
+        # costs; on again in the order a fresh program has them.
+        for b in self._posed_constraints + self._static:
+            prog.RemoveConstraint(b)
+        for b in self._posed_costs + self._twist:
+            prog.RemoveCost(b)
+        target_A = np.asarray(target_A, float)
+        on_target = _add_on_target(ik, self.model, self.spec, target_A, options, self._tag)
+        for b in self._static:
+            prog.AddConstraint(b)
+        listed = []
+        for ids in pairs:
+            a, b = self.model.pair_names(ids)
+            c = ik.AddDistanceConstraint(ids, options.clearance_m, np.inf)
+            c.evaluator().set_description(f"{self._tag}: {a} clear of {b} by "
+                                          f"{options.clearance_m * 1e3:.0f} mm")
+            listed.append(c)
+        self._posed_constraints, self._posed_costs = on_target + listed, []
+        if self.cost:
+            self._wrist.set_target(target_A)
+            self._posed_costs = [prog.AddQuadraticErrorCost(
+                options.posture_weight * np.eye(len(self.q)), np.asarray(q0, float), self.q)]
+            for b in self._twist:
+                prog.AddCost(b)
+
+    def solve(self, target_A, q0, *, pairs=(), guess=None):
+        """One SNOPT solve (from `guess`, default q0; the posture term pulls toward q0).
+        Returns (prog, result, q); prog is this program, re-posed at its next solve."""
+        self.pose(target_A, q0, pairs)
+        guess = np.asarray(q0 if guess is None else guess, float)
+        self.prog.SetInitialGuess(self.q, guess)
+        result = self._solver.Solve(self.prog, guess, self._solver_options)
+        return self.prog, result, result.GetSolution(self.q)
+
+
+_PROGRAMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def ik_program(model: PlanningModel, spec: TechniqueSpec, options: IkOptions, *,
+               orientation: bool = True, clearance: str = "all",
+               cost: bool = True) -> IkProgram:
+    """The IkProgram of this model, spec, options and mode, built at its first use and
+    kept with the model (a new scene is a new PlanningModel, so nothing outlives it)."""
+    key = (spec, dataclasses.astuple(options), orientation, clearance, cost)
+    programs = _PROGRAMS.setdefault(model, {})
+    if key not in programs:
+        programs[key] = IkProgram(model, spec, options, orientation=orientation,
+                                  clearance=clearance, cost=cost)
+    return programs[key]
 
 
 def solve_once(model, spec, target_A, q0, options, *, orientation=True, collision=True,
-                cost=True, pairs=None, guess=None):
+               cost=True, pairs=None, guess=None, fresh=False):
     """One SNOPT solve (from `guess`, default q0; the posture term pulls toward q0).
     collision: the minimum-distance constraint over every pair; or, with `pairs`
-    [(id a, id b)], one distance constraint per listed pair."""
-    ctx = model.plant_context(spec.target if (collision or pairs) else None)
-    ik = InverseKinematics(model.plant, ctx, with_joint_limits=False)
-    m = options.limit_margin_rad
-    ik.get_mutable_prog().AddBoundingBoxConstraint(
-        model.lower_true + m, model.upper_true - m, ik.q()).evaluator().set_description(
-        f"joint limits less {m} rad")
-    add_constraints(ik, model, spec, target_A, options, orientation=orientation,
-                     collision=collision and pairs is None)
-    for ids in pairs or ():
-        a, b = model.pair_names(ids)
-        ik.AddDistanceConstraint(ids, options.clearance_m, np.inf).evaluator().set_description(
-            f"{spec.technique}/{spec.side}: {a} clear of {b} by "
-            f"{options.clearance_m * 1e3:.0f} mm")
-    prog = ik.get_mutable_prog()
-    q = ik.q()
-    if cost:
-        L4, v = model.robot.wrist_to_tip_m, model.robot.valid_part_m
-        d = aimed_distance_m(model, spec, options)
-        ell = L4 + d if spec.contact == "tip" else math.hypot(L4 - v / 2, d)
-        prog.AddCost(WristCost(model, target_A, ell, options.wrist_weight), q).evaluator(
-        ).set_description("seed wrist term")
-        prog.AddQuadraticErrorCost(options.posture_weight * np.eye(len(q)), q0, q)
-        if spec.contact == "tip" and options.tsuki_twist_weight > 0:
-            W = np.zeros((len(q), len(q)))
-            W[1, 1] = W[3, 3] = options.tsuki_twist_weight
-            prog.AddQuadraticErrorCost(W, np.zeros(len(q)), q).evaluator().set_description(
-                "tsuki: twists toward 0")
-    guess = q0 if guess is None else guess
-    prog.SetInitialGuess(q, guess)
-    solver = SnoptSolver()
-    opts = SolverOptions()
-    opts.SetOption(solver.solver_id(), "Major iterations limit", options.major_iterations)
-    opts.SetOption(solver.solver_id(), "Major optimality tolerance", options.optimality_tolerance)
-    result = solver.Solve(prog, guess, opts)
-    return prog, result, result.GetSolution(q)
+    [(id a, id b)], one distance constraint per listed pair. The model's IkProgram
+    for the mode is re-posed (`fresh`: a new one, built for this solve alone)."""
+    clearance = "pairs" if pairs is not None else "all" if collision else "none"
+    kw = dict(orientation=orientation, clearance=clearance, cost=cost)
+    program = (IkProgram(model, spec, options, **kw) if fresh else
+               ik_program(model, spec, options, **kw))
+    return program.solve(target_A, q0, pairs=tuple(pairs or ()), guess=guess)
