@@ -94,6 +94,19 @@ class BodyMotion:
         return self.n
 
 
+def check_posture(model, q_true, target, *, clearance_m: float = CLEARANCE_M) -> None:
+    """Raise PathCollisionError when a pair is within clearance_m at one posture (true
+    angles) in target's context: the pair the path check refuses on any swing that
+    passes there (it watches every unfiltered pair of the arm but those proven apart,
+    and queries the last sample), at the cost of one query."""
+    near = model.close_pairs(np.asarray(q_true, float), target, clearance_m)
+    if near:
+        d, _, ids = min(near, key=lambda p: p[0])
+        a, b = model.pair_names(ids)
+        raise PathCollisionError(f"the swing ends with {a} {d * 1e3:.1f} mm from {b} "
+                                 f"(clearance {clearance_m * 1e3:.1f} mm); refused")
+
+
 def check_collisions(model, traj, target: str | None, *, clearance_m: float = CLEARANCE_M,
                      dt_s: float = CHECK_DT_S, cap_m: float = CAP_M, fine_m: float = FINE_M):
     """Conservative advancement along traj (true angles); see `_check_collisions`."""

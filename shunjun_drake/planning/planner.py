@@ -28,7 +28,7 @@ from shunjun_drake.planning.certify import (
     posture_target_name,
     tsuki_first_touch_from_tip,
 )
-from shunjun_drake.planning.collision import PathCollisionError, check_collisions
+from shunjun_drake.planning.collision import PathCollisionError, check_collisions, check_posture
 from shunjun_drake.planning.ik import IkFailure, solve_strike_posture
 from shunjun_drake.planning.model import PlanningModel, follow_through_context
 from shunjun_drake.planning.path import rest_to_rest_bound, swing_path
@@ -239,7 +239,7 @@ def _candidate(model, request, side, postures_servo, posture, geometry, scale, p
     (0: none), or the InfeasibleTimingError or PathCollisionError that refuses it."""
     robot = model.robot
     approach, k_strike, through = _timed_swing(model, postures_servo, posture, geometry,
-                                               parametrizer, options, scale)
+                                               parametrizer, options, scale, check_path)
     approach, report = approach
     # The swing up to the strike posture; past it (the follow-through) the target
     # stops the shinai, so only its depth is bounded (`max_penetration_m`).
@@ -325,14 +325,15 @@ def _candidate(model, request, side, postures_servo, posture, geometry, scale, p
 
 
 def _timed_swing(model, postures_servo, posture, geometry, parametrizer, options,
-                 scale: float = 1.0):
+                 scale: float = 1.0, check_path: bool = False):
     """((the certified approach, its LimitReport), the index of the strike posture among
     its knots, figures of the follow-through) on one path geometry.
 
     With a contact speed (and a parametriser that can pass a point at speed) the path
     goes on through the strike posture to the follow-through (through.py), at `scale`
     of its length; else, or when there is no room for one (or scale is 0), it stops
-    at the strike posture."""
+    at the strike posture. With `check_path`, a follow-through whose end (where the
+    swing rests) the path check would refuse is refused before it is timed."""
     robot = model.robot
     v, a = robot.velocity_limit, robot.acceleration_limit
     frac = options.limit_fraction
@@ -343,6 +344,15 @@ def _timed_swing(model, postures_servo, posture, geometry, parametrizer, options
                                   v * frac, a * frac, options.max_penetration_m, scale=scale)
     if q_follow is not None:
         q_follow, ft_depth = q_follow
+        if check_path:
+            try:
+                check_posture(model, model.to_true(q_follow),
+                              follow_through_context(TECHNIQUE_TARGET[posture.technique]),
+                              clearance_m=options.path_clearance_m)
+            except PathCollisionError as e:
+                raise FollowThroughCollisionError(
+                    f"{geometry} path, the follow-through at {scale:g} of its length: {e}"
+                ) from e
         path, s_strike = through_path(postures_servo, q_follow, v, a, geometry=geometry)
         # The contact speed is set where the path first touches the target.
         s_touch = first_touch(model, path, s_strike, postures_servo[-2], posture)
