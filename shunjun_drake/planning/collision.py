@@ -14,7 +14,7 @@ import numpy as np
 from shunjun_drake.errors import UnreachableTargetError
 from shunjun_drake.kinematics import forward_kinematics
 from shunjun_drake.planning.broad_phase import UnlistedPairError, path_pairs
-from shunjun_drake.planning.kernels import corner_steps
+from shunjun_drake.planning.kernels import corner_steps, far_limits, first_exceeding
 from shunjun_drake.planning.spline import sample_times
 
 #: Clearance the swing keeps from everything it may not touch [m].
@@ -25,10 +25,6 @@ CHECK_DT_S = 1e-3
 CAP_M = 0.05
 #: Pairs nearer than this are re-queried on their own, with their own budgets [m].
 FINE_M = 0.025
-#: Samples the search for a used-up budget looks at first; each next window is
-#: `SEARCH_GROWTH` times longer (a budget mostly lasts tens of samples).
-SEARCH_WINDOW = 64
-SEARCH_GROWTH = 4
 
 
 class PathCollisionError(UnreachableTargetError):
@@ -45,7 +41,7 @@ class BodyMotion:
     box (`kernels.corner_steps`). Summed over the samples from i to m,
     plus the largest one-sample step (the motion between two samples), that bounds
     the swept motion; the sums are cumulative, so where a budget runs out is one
-    comparison of every later sample against a threshold.
+    comparison of each later sample against a threshold (`kernels.first_exceeding`).
     """
 
     def __init__(self, st: np.ndarray):
@@ -79,19 +75,7 @@ class BodyMotion:
         (entries with an infinite limit never do)."""
         if i + 1 >= self.n:
             return self.n
-        arc = self._arc
-        threshold = arc[i] + (limits - self._slack)
-        # arc is non-decreasing down each column: the first row past any threshold,
-        # looked for in ever longer windows.
-        lo, width = i + 1, SEARCH_WINDOW
-        while lo < self.n:
-            hi = min(lo + width, self.n)
-            over = (arc[lo:hi] > threshold).any(axis=1)
-            k = int(over.argmax())
-            if over[k]:
-                return lo + k
-            lo, width = hi, SEARCH_GROWTH * width
-        return self.n
+        return int(first_exceeding(self._arc, self._slack, i, limits))
 
 
 def check_posture(model, q_true, target, *, clearance_m: float = CLEARANCE_M) -> None:
@@ -160,13 +144,11 @@ def _check_collisions(model, traj, target: str | None, *, clearance_m: float, dt
         """([(d, entry, ids)] of every pair whose lower bound is within cap_m, queried at
         sample i; the entries' limits from the others' lower bounds, all >= cap_m)."""
         lb = pairs_watched.lower_bounds(motion.p[i], motion.R[i])
-        near = lb < cap_m
-        limits = np.full(num_entries, np.inf)
-        np.minimum.at(limits, cols[~near], lb[~near])
+        limits, near = far_limits(lb, cols, cap_m, num_entries)
         plant.SetPositions(ctx, q[i])
         query = port.Eval(ctx)
         out = [(query.ComputeSignedDistancePairClosestPoints(*ids[k]).distance, int(cols[k]),
-                ids[k]) for k in np.flatnonzero(near)]
+                ids[k]) for k in near.tolist()]
         return out, limits - clearance_m
 
     def budget(pairs, i, limits):

@@ -3,7 +3,10 @@
 `corner_steps` bounds how far each arm geometry moves between dense samples;
 `pair_lower_bounds` bounds each watched pair's distance at one sample from
 bounding volumes (the check's broad phase). Both run on `kinematics_kernels.fk_batch`'s
-output. ``cache=True`` keeps the machine code in ``__pycache__``.
+output. `far_limits` folds the bounds of the pairs needing no query into the motion
+budgets, and `first_exceeding` finds where a budget is used up (a scan that stops
+there, where numpy compares whole windows). ``cache=True`` keeps the machine code in
+``__pycache__``.
 """
 
 import math
@@ -111,3 +114,41 @@ def pair_lower_bounds(p, R, body, centre, radius, R_AH, c_H, half, wg, wh, sa, s
         out[W + k] = (math.sqrt((cw[g, 0] - cw[h, 0]) ** 2 + (cw[g, 1] - cw[h, 1]) ** 2
                                 + (cw[g, 2] - cw[h, 2]) ** 2) - radius[g] - radius[h])
     return out
+
+
+@numba.njit(cache=True)
+def far_limits(lb, cols, cap, num_entries):
+    """(limits, near): limits[f] the least lower bound lb[k] over the pairs k of entry
+    cols[k] whose bound is at least cap (inf where none), and the indices of the others
+    (the pairs to query), in order."""
+    limits = np.full(num_entries, np.inf)
+    near = np.empty(lb.shape[0], dtype=np.int64)
+    n = 0
+    for k in range(lb.shape[0]):
+        if lb[k] < cap:
+            near[n] = k
+            n += 1
+        elif lb[k] < limits[cols[k]]:
+            limits[cols[k]] = lb[k]
+    return limits, near[:n]
+
+
+@numba.njit(cache=True)
+def first_exceeding(arc, slack, i, limits):
+    """The first row m > i with arc[m, f] > arc[i, f] + limits[f] - slack[f] for some
+    column f (infinite limits never are), or len(arc). arc is non-decreasing down each
+    column (cumulative motion bounds)."""
+    n, num = arc.shape
+    cols = np.empty(num, dtype=np.int64)
+    threshold = np.empty(num)
+    k = 0
+    for f in range(num):
+        if limits[f] < np.inf:
+            cols[k] = f
+            threshold[k] = arc[i, f] + (limits[f] - slack[f])
+            k += 1
+    for m in range(i + 1, n):
+        for j in range(k):
+            if arc[m, cols[j]] > threshold[j]:
+                return m
+    return n
