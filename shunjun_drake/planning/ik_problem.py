@@ -46,6 +46,9 @@ MIN_WRIST_DISTANCE_M = 1e-9
 #: The target's centre sits on the shinai's swing side (-y of S) by at least this
 #: fraction of the aimed contact distance.
 SWING_SIDE_FRACTION = 0.5
+#: SNOPT's check of the derivatives at the start (-1: none; the default, 0, costs one
+#: more evaluation per solve and leaves the iterates as they are).
+SNOPT_VERIFY_LEVEL = -1
 
 
 @dataclass
@@ -276,6 +279,7 @@ class IkProgram:
         self._solver_options.SetOption(sid, "Major iterations limit", options.major_iterations)
         self._solver_options.SetOption(sid, "Major optimality tolerance",
                                        options.optimality_tolerance)
+        self._solver_options.SetOption(sid, "Verify level", SNOPT_VERIFY_LEVEL)
 
     def pose(self, target_A, q0, pairs=()) -> None:
         """Replace the target, the start the cost pulls toward, and the listed pairs."""
