@@ -1,0 +1,141 @@
+"""What makes a plan cheaper gives the same answers: the reused IK program, the end
+check of a follow-through, the compiled budget search of the path check."""
+
+import numpy as np
+import pytest
+
+from shunjun_drake import scene
+from shunjun_drake.planning.collision import PathCollisionError, check_collisions, check_posture
+from shunjun_drake.planning.ik import _verify
+from shunjun_drake.planning.ik_problem import IkOptions, ik_program, solve_once
+from shunjun_drake.planning.kernels import far_limits, first_exceeding
+from shunjun_drake.planning.model import PlanningModel, follow_through_context
+from shunjun_drake.planning.planner import _timed_swing, plan_strike
+from shunjun_drake.planning.spline import HermiteSpline
+from shunjun_drake.planning.strike import PlannerOptions, StrikeRequest
+from shunjun_drake.planning.techniques import technique_spec
+from shunjun_drake.planning.timing import ToppraParametrizer
+from shunjun_drake.planning.waypoints import load_waypoints
+from shunjun_drake.robot import seed_measured
+from shunjun_drake.rules import TECHNIQUE_TARGET
+
+SIDES = {"men": "front", "kote": "left", "do": "right", "tsuki": "front"}
+
+
+@pytest.fixture(scope="module")
+def model():
+    return PlanningModel(seed_measured(), opponent=scene.OpponentPlacement())
+
+
+@pytest.fixture(scope="module")
+def waypoints():
+    return load_waypoints(robot=seed_measured())
+
+
+@pytest.mark.parametrize("technique", ["men", "kote", "do", "tsuki"])
+def test_reused_ik_program_gives_a_fresh_programs_solution(model, waypoints, technique):
+    """The model's IK program, posed and solved for another target, start and pairs
+    first, then for this one, finds exactly what a program built for this solve alone
+    finds, in every clearance mode; and the posture is a valid strike."""
+    side = SIDES[technique]
+    spec = technique_spec(technique, side)
+    options = IkOptions()
+    C = model.target_centre_O_to_A(TECHNIQUE_TARGET[technique])
+    q0 = model.to_true(waypoints.seed(technique, side))
+    pairs = sorted({ids for _, _, ids in model.close_pairs(q0, spec.target, 0.05)},
+                   key=lambda p: (p[0].get_value(), p[1].get_value()))[:3]
+    assert pairs
+    solutions = []
+    for kw in (dict(collision=False), dict(collision=True), dict(collision=True, pairs=pairs)):
+        # Another target, start and pair list first: what the reuse must replace.
+        solve_once(model, spec, C + [0.02, -0.01, 0.015], q0 + 0.05, options,
+                   **{**kw, "pairs": pairs[:1] if "pairs" in kw else None})
+        _, reused, q_reused = solve_once(model, spec, C, q0, options, **kw)
+        _, fresh, q_fresh = solve_once(model, spec, C, q0, options, fresh=True, **kw)
+        assert reused.is_success() == fresh.is_success()
+        np.testing.assert_array_equal(q_reused, q_fresh)
+        assert reused.get_optimal_cost() == fresh.get_optimal_cost()
+        solutions.append(q_reused)
+    # The clearance over every pair: a valid strike posture.
+    ok, figures, why = _verify(model, spec, C, solutions[1], options)
+    assert ok, why
+    assert figures["contact_error_m"] < 2e-3
+    # One program per mode and model: kept, and a new scene (model) gets its own.
+    assert ik_program(model, spec, options) is ik_program(model, spec, options)
+    other = PlanningModel(seed_measured(), opponent=scene.OpponentPlacement(distance_m=0.5))
+    assert ik_program(other, spec, options) is not ik_program(model, spec, options)
+
+
+def test_compiled_budget_search_matches_numpy(rng):
+    """first_exceeding and far_limits answer what the numpy expressions they replace do."""
+    n, num = 300, 30
+    arc = np.concatenate([np.zeros((1, num)), np.cumsum(rng.uniform(0, 1e-3, (n - 1, num)),
+                                                         axis=0)])
+    slack = rng.uniform(0, 1e-3, num)
+    for _ in range(200):
+        i = int(rng.integers(0, n - 1))
+        limits = rng.uniform(0, 0.05, num)
+        limits[rng.random(num) < 0.5] = np.inf
+        over = (arc[i + 1:] > arc[i] + (limits - slack)).any(axis=1)
+        expect = i + 1 + int(over.argmax()) if over.any() else n
+        assert first_exceeding(arc, slack, i, limits) == expect
+    assert first_exceeding(arc, slack, 0, np.full(num, np.inf)) == n
+    lb = rng.uniform(-0.01, 0.1, 400)
+    cols = rng.integers(0, num, 400)
+    limits, near = far_limits(lb, cols, 0.05, num)
+    expect = np.full(num, np.inf)
+    np.minimum.at(expect, cols[lb >= 0.05], lb[lb >= 0.05])
+    np.testing.assert_array_equal(limits, expect)
+    np.testing.assert_array_equal(near, np.flatnonzero(lb < 0.05))
+
+
+def test_end_check_catches_a_collision_the_path_check_catches(model):
+    """The strike posture lies in the men: with the men an obstacle (context None) both
+    the path check of the swing there and the one query at its end refuse it; with
+    the men the target, both pass."""
+    plan = plan_strike(StrikeRequest("men", list(model.target_centre_O_to_A("men")),
+                                     request_id=1), model=model)
+    traj = HermiteSpline.from_trajectory(plan.trajectory)
+    k = int(np.searchsorted(traj.t, plan.strike_time_s))
+    true = HermiteSpline(traj.t[:k + 1], traj.q[:k + 1], traj.qd[:k + 1]).offset(
+        model.robot.offsets)
+    end = true.value(true.end_time()).ravel()
+    with pytest.raises(PathCollisionError, match="refused"):
+        check_collisions(model, true, None, clearance_m=0.001)
+    with pytest.raises(PathCollisionError, match="shinai_valid .* from opponent::men"):
+        check_posture(model, end, None, clearance_m=0.001)
+    check_collisions(model, true, "men", clearance_m=0.001)
+    check_posture(model, end, "men", clearance_m=0.001)
+
+
+@pytest.mark.parametrize("placement", [scene.OpponentPlacement(distance_m=d, lateral_m=y)
+                                       for d, y in ((0.48, -0.02), (0.48, 0.02), (0.5, 0.0))],
+                         ids=lambda p: f"d{p.distance_m:.2f}y{p.lateral_m:+.2f}")
+def test_a_follow_through_refused_at_its_end_is_refused_by_the_path_check(placement):
+    """A kote's follow-through the planner refuses before timing it (its end within the
+    clearance of the stand) is one the path check of the timed follow-through refuses
+    too: the end check only saves the timing. Its plan keeps the same clearance."""
+    model = PlanningModel(seed_measured(), opponent=placement)
+    options = PlannerOptions()
+    plan = plan_strike(StrikeRequest("kote", list(model.target_centre_O_to_A("kote")),
+                                     "left", 1), model=model, options=options)
+    postures = np.asarray(plan.figures["postures_servo"])
+    context = follow_through_context("kote")
+    refused = 0
+    for geometry in options.geometries:
+        for scale in (1.0, 0.5):
+            try:
+                _timed_swing(model, postures, plan.posture, geometry, ToppraParametrizer(),
+                             options, scale, check_path=True)
+            except PathCollisionError:
+                refused += 1
+                (approach, _), k_strike, _ = _timed_swing(
+                    model, postures, plan.posture, geometry, ToppraParametrizer(), options,
+                    scale, check_path=False)
+                past = HermiteSpline(approach.t[k_strike:], approach.q[k_strike:],
+                                     approach.qd[k_strike:]).offset(model.robot.offsets)
+                with pytest.raises(PathCollisionError, match="refused"):
+                    check_collisions(model, past, context,
+                                     clearance_m=options.path_clearance_m)
+    assert refused       # the full follow-through ends by the stand at these placements
+    assert plan.figures["path_clearance_m"] >= options.path_clearance_m
