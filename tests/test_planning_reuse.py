@@ -1,6 +1,9 @@
 """What makes a plan cheaper gives the same answers: the reused IK program, the end
 check of a follow-through, the compiled budget search of the path check."""
 
+import gc
+import weakref
+
 import numpy as np
 import pytest
 
@@ -60,10 +63,15 @@ def test_reused_ik_program_gives_a_fresh_programs_solution(model, waypoints, tec
     ok, figures, why = _verify(model, spec, C, solutions[1], options)
     assert ok, why
     assert figures["contact_error_m"] < 2e-3
-    # One program per mode and model: kept, and a new scene (model) gets its own.
+    # One program per mode and model: kept, a new scene (model) gets its own, and the
+    # programs go with their model.
     assert ik_program(model, spec, options) is ik_program(model, spec, options)
     other = PlanningModel(seed_measured(), opponent=scene.OpponentPlacement(distance_m=0.5))
     assert ik_program(other, spec, options) is not ik_program(model, spec, options)
+    gone = weakref.ref(other)
+    del other
+    gc.collect()
+    assert gone() is None
 
 
 def test_compiled_budget_search_matches_numpy(rng):

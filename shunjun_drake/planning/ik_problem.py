@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -321,16 +320,13 @@ class IkProgram:
         return self.prog, result, result.GetSolution(self.q)
 
 
-_PROGRAMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
 def ik_program(model: PlanningModel, spec: TechniqueSpec, options: IkOptions, *,
                orientation: bool = True, clearance: str = "all",
                cost: bool = True) -> IkProgram:
     """The IkProgram of this model, spec, options and mode, built at its first use and
-    kept with the model (a new scene is a new PlanningModel, so nothing outlives it)."""
+    kept with the model (a new scene is a new PlanningModel: its programs go with it)."""
     key = (spec, dataclasses.astuple(options), orientation, clearance, cost)
-    programs = _PROGRAMS.setdefault(model, {})
+    programs = model.__dict__.setdefault("_ik_programs", {})
     if key not in programs:
         programs[key] = IkProgram(model, spec, options, orientation=orientation,
                                   clearance=clearance, cost=cost)
