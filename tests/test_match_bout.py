@@ -3,7 +3,8 @@
 One bout (module fixture): はじめ, a 待て in the middle of the first swing, a
 second 待て, はじめ, fight, 止め. The figures are read from the command the
 servos were sent (a VectorLogSink on the referee's output), the calls, and the
-hit monitor's contacts.
+hit monitor's contacts; the arm's own motion from the plant (a Recorder on the
+station's plant_state, added through make_bout's observe hook).
 """
 
 import math
@@ -11,6 +12,7 @@ import wave
 
 import numpy as np
 import pytest
+from pydrake.systems.framework import EventStatus, LeafSystem
 
 from shunjun_drake.app.bout import BoutOptions, make_bout, play_bout
 from shunjun_drake.app.match import CalibrationStep, camera_pose_from, fit_opponent, look
@@ -29,6 +31,26 @@ from tests.test_bout import true_calibration
 SCRIPT = [(0.2, "hajime"), (0.55, "mate"), (0.6, "mate"), (1.4, "hajime"), (3.6, "yame")]
 
 
+class Recorder(LeafSystem):
+    """Keeps (time, plant_state) every 5 ms in `rows` (the bout's simulator is play_bout's)."""
+
+    def __init__(self):
+        super().__init__()
+        self.rows = []
+        self.DeclareVectorInputPort("plant_state", 10)
+        self.DeclarePeriodicPublishEvent(0.005, 0.0, self._keep)
+
+    def _keep(self, context):
+        self.rows.append((context.get_time(), self.get_input_port().Eval(context).copy()))
+        return EventStatus.Succeeded()
+
+    def motion(self):
+        """times, q (N, 5), v (N, 5) of the plant [true rad]."""
+        t = np.array([r[0] for r in self.rows])
+        x = np.array([r[1] for r in self.rows])
+        return t, x[:, :5], x[:, 5:]
+
+
 def refereed_bout(script, duration_s):
     scenario = load_scenario("diagrams/sim_camera.yaml")
     cal = true_calibration(scenario.robot)
@@ -42,8 +64,14 @@ def refereed_bout(script, duration_s):
     announcer = Announcer(config, clips, track=CallTrack(clips))
     events = RefereeScript([ScriptEvent(t, c) for t, c in script])
     referee = RefereeSystem(robot, CHUDAN_RAD, sources=[ScriptSource(events)])
+    recorder = Recorder()
+
+    def observe(builder, station):
+        builder.AddSystem(recorder)
+        builder.Connect(station.GetOutputPort("plant_state"), recorder.get_input_port())
     b = make_bout(scenario, cal, robot, model, rules=MatchRules(techniques=["men", "kote"]),
-                  options=options, announcer=announcer, referee=referee)
+                  options=options, announcer=announcer, referee=referee, observe=observe)
+    b.recorder = recorder
     return b, play_bout(b, options), robot
 
 
@@ -87,25 +115,40 @@ def test_the_track_is_written_as_one_wav_file(bout, tmp_path):
 
 
 def test_mate_halts_the_swing_along_its_path_and_nothing_moves_until_hajime(bout):
-    _, result, robot = bout
+    b, result, robot = bout
     ref = result.referee
     assert [c.command for c in ref.commands] == [c for _, c in SCRIPT]
     assert ref.commands[2].note == "already halted"          # 待て twice
     times, q = result.commands
     figures = halt_figures(ref, times, q)
-    assert figures["commands_after_halt"] == 0
-    # the stop along the path: within the joint limits, and it ends well before はじめ
-    assert 0 < figures["halt_latency_ms_max"] < 400
-    inside = (times >= 0.55) & (times <= 1.4)
-    v = np.diff(q[:, inside], axis=1) / np.diff(times[inside])
-    a = np.diff(v, axis=1) / np.diff(times[inside])[1:]
-    assert (np.abs(v).max(axis=1) <= np.asarray(robot.velocity_limit_rad_s) * 1.05).all()
-    assert (np.abs(a).max(axis=1) <= np.asarray(robot.acceleration_limit_rad_s2) * 1.2).all()
+    # one command in the 待て's first tick (the stop's rest), kept until はじめ
+    assert figures["commands_after_halt"] == 0 and figures["halt_fallbacks"] == 0
+    assert figures["halts_during_move"] == 1
+    assert 0 < figures["halt_latency_ms_max"] <= 2 * 1e3 * ref_period(b)
+    halt = ref.halts[0]
+    assert halt.during_move and not halt.fallback and halt.stopped_s == halt.command_s
+    # The arm itself brakes within the joint limits and is at rest on the command well
+    # before はじめ. (Its accelerations are checked on the servo model and the emulator,
+    # test_match_brake.py: the simulated servos' PD exceeds the planner's acceleration
+    # limits in every swing of the bout, braked or not.)
+    t, qa, va = b.recorder.motion()
+    inside = (t >= 0.55) & (t <= 1.4)
+    assert (np.abs(va[inside]).max(axis=0) <= np.asarray(robot.velocity_limit_rad_s) * 1.05).all()
+    assert (qa[inside] >= robot.lower + robot.offsets - 1e-3).all()
+    assert (qa[inside] <= robot.upper + robot.offsets + 1e-3).all()
+    rest = (t > halt.command_s + halt.brake_s + 0.1) & (t < 1.4)
+    assert np.abs(va[rest]).max() < 0.05
+    held = q[:, (times > 0.55) & (times < 1.4)]
+    np.testing.assert_allclose(qa[rest][-1], held[:, -1] + robot.offsets, atol=0.02)
     # the halted kote never lands; the men after はじめ does, and scores
     assert result.strikes[0].technique == "kote" and result.strikes[0].outcome.result == "miss"
     clock = judge(result.calls, strikes_of(result), ref)
     assert clock.points["us"] == sum(s.outcome.result == "valid_hit" and 1.4 < s.outcome.first_hit_time_s
                                      < 3.6 for s in result.strikes) >= 1
+
+
+def ref_period(b):
+    return b.referee.period_s
 
 
 def test_yame_ends_the_match_back_in_chudan(bout):

@@ -47,9 +47,9 @@ V, A = np.asarray(ROBOT.velocity_limit_rad_s), np.asarray(ROBOT.acceleration_lim
 class Rig:
     """A RefereeSystem with the planner idle at chudan and the servos' status fixed."""
 
-    def __init__(self):
+    def __init__(self, model=None):
         self.queue = QueueSource("test")
-        self.ref = RefereeSystem(ROBOT, CHUDAN_RAD, sources=[self.queue])
+        self.ref = RefereeSystem(ROBOT, CHUDAN_RAD, sources=[self.queue], model=model)
         self.sim = Simulator(self.ref)
         self.ctx = self.sim.get_mutable_context()
         self.ref.GetInputPort("position").FixValue(self.ctx, np.array(CHUDAN_RAD))
@@ -57,6 +57,18 @@ class Rig:
         self.ref.GetInputPort("busy").FixValue(self.ctx, [0.0])
         self.servo(ServoStatus())
         self.sim.Initialize()
+
+    def plan(self, trajectory, technique="men"):
+        """The planner runs `trajectory` (servo angles) from now, for a `technique`."""
+        plan = SimpleNamespace(trajectory=trajectory, duration_s=trajectory.end_time(),
+                               contact_time_s=trajectory.end_time(),
+                               request=SimpleNamespace(technique=technique))
+        start = self.ctx.get_time()
+        self.ref.GetInputPort("plan_figures").FixValue(self.ctx, PlannerStatus(
+            request_id=1, ok=True, plan=plan, start_time_s=start))
+        self.ref.GetInputPort("busy").FixValue(self.ctx, [1.0])
+        self.planner_q = lambda: trajectory.value(self.ctx.get_time() - start).ravel()
+        return start
 
     def servo(self, status):
         self.ref.GetInputPort("servo_status").FixValue(self.ctx, status)
@@ -109,16 +121,21 @@ def test_hajime_while_halted_by_a_fault_is_refused_until_cleared():
     assert rig.press("hajime").mode == "fighting"
 
 
-def test_estop_frees_at_once_and_mate_free_after_the_stop():
+def test_estop_and_mate_free_free_at_once_and_relax_after_the_stop():
+    for command in ("estop", "mate_free"):
+        rig = Rig()
+        rig.press("hajime")
+        s = rig.press(command, wait_s=0.006)
+        assert s.mode == "free" and rig.out("free") == 1 and not s.clock.running
+        assert s.halts[-1].free_s - s.commands[-1].time_s <= 0.005 + 1e-9
     rig = Rig()
     rig.press("hajime")
-    s = rig.press("estop", wait_s=0.006)
-    assert s.mode == "free" and rig.out("free") == 1
-    assert s.halts[-1].free_s - s.commands[-1].time_s <= 0.005 + 1e-9
-    rig2 = Rig()
-    rig2.press("hajime")
-    s = rig2.press("mate_free")
-    assert s.mode == "free" and rig2.out("free") == 1
+    rig.plan(braking_swing())
+    rig.sim.AdvanceTo(rig.ctx.get_time() + 0.1)
+    s = rig.press("relax", wait_s=0.006)
+    assert s.mode == "stopping" and rig.out("free") == 0          # the brake first
+    rig.sim.AdvanceTo(rig.ctx.get_time() + s.halts[-1].brake_s + 0.01)
+    assert rig.status.mode == "free" and rig.out("free") == 1
 
 
 def test_the_operators_decisions_score():
@@ -412,7 +429,7 @@ def test_the_simulated_servos_go_limp_and_resume_from_where_the_arm_fell():
 
 def test_the_halt_figures_count_the_mates_and_every_change_after_their_stop():
     """halts and halts_during_move count the same 待て's (the 止め's stop is not one), and a
-    command change after the stop, before はじめ, is counted."""
+    command that differs from the hold command after the stop, before はじめ, is counted."""
     times = np.round(np.arange(0.0, 4.0, 0.01), 6)
     q = np.tile(np.array(CHUDAN_RAD)[:, None], len(times))
     swing_ = (times >= 0.9) & (times <= 1.05)                 # moving at 待て (1.0), at rest by 1.05
@@ -427,5 +444,9 @@ def test_the_halt_figures_count_the_mates_and_every_change_after_their_stop():
     assert figures["halts"] == figures["halts_during_move"] == 1
     assert figures["commands_after_halt"] == 0
     assert figures["halt_latency_ms_max"] == pytest.approx(50.0)
-    q[1, times == 1.5] += 1e-3                # a blip while held: two changes, there and back
-    assert halt_figures(ref, times, q)["commands_after_halt"] == 2
+    q[1, times == 1.5] += 1e-3                # a blip while held: one command not the hold
+    assert halt_figures(ref, times, q)["commands_after_halt"] == 1
+    q[1, (times > 1.6) & (times < 1.625)] -= 1e-3     # and two more, on another servo
+    figures = halt_figures(ref, times, q)
+    assert figures["commands_after_halt"] == 3 and figures["halt_latency_ms_max"] == \
+        pytest.approx(50.0)

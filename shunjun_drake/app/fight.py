@@ -80,6 +80,9 @@ class FightOptions:
     referee_script: Path | None = None
     keyboard: bool = False
     play_calls: bool = False
+    # The ICS emulator's byte log (app/hil.EmulatorProcess byte_log): the halt and free
+    # figures are read from what reached the servos (None: from the sent commands).
+    byte_log: Path | None = None
 
 
 def rule_violations(strikes, rules: MatchRules) -> int:
@@ -177,7 +180,7 @@ def fight(scenario: Scenario, options: FightOptions | None = None, *, rules=None
                                decide_within_s=options.decide_within_s)
     with make_officials(scenario, robot, script=script,
                         keyboard=options.keyboard, meshcat=meshcat,
-                        play=options.play_calls) as officials:
+                        play=options.play_calls, model=model) as officials:
         bout = make_bout(scenario, calibration, robot, model, rules=rules, options=bout_options,
                          planner_options=planner_options, meshcat=meshcat,
                          announcer=officials.announcer, referee=officials.referee,
@@ -199,7 +202,7 @@ def fight(scenario: Scenario, options: FightOptions | None = None, *, rules=None
         say(f"the camera stopped delivering {camera.stalls} time(s), {camera.stale_s:.1f} s "
             f"in all; at the end: {camera.message}")
     figures.update(bout_figures(result, rules, robot))
-    figures.update(match_figures(result, officials))
+    figures.update(match_figures(result, officials, byte_log=options.byte_log))
     return figures
 
 

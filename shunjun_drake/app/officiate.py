@@ -28,10 +28,18 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
 
+from shunjun_drake.ics.emulator import read_byte_log
 from shunjun_drake.match.announcer import Announcer
 from shunjun_drake.match.calls import AlsaPlayer, AudioUnavailable, CallTrack, render_clips
 from shunjun_drake.match.commands import MeshcatButtons, QueueSource, RefereeScript, ScriptSource
-from shunjun_drake.match.figures import StrikeEvent, call_figures, free_figures, halt_figures, judge
+from shunjun_drake.match.figures import (
+    StrikeEvent,
+    bus_halt_figures,
+    call_figures,
+    free_figures,
+    halt_figures,
+    judge,
+)
 from shunjun_drake.match.keyboard import KeyboardOperator, bus_health, status_line
 from shunjun_drake.match.referee import RefereeSystem
 from shunjun_drake.match.status import RefereeStatus
@@ -43,6 +51,8 @@ log = logging.getLogger(__name__)
 
 #: How often the operator's status line is rewritten [s].
 STATUS_PERIOD_S = 0.2
+#: A command step this many times the swing's last one is a jump (halt_reaction_ms).
+JUMP = 1.5
 
 
 @dataclass
@@ -69,9 +79,11 @@ class Officials:
 
 
 def make_officials(scenario, robot, *, script: RefereeScript | None = None,
-                   keyboard: bool = False, meshcat=None, play: bool = False) -> Officials:
+                   keyboard: bool = False, meshcat=None, play: bool = False,
+                   model=None) -> Officials:
     """The officials for one bout (see the module docstring); `script`: the referee's
-    (match.load_referee_script); `play`: the calls through the speaker.
+    (match.load_referee_script); `play`: the calls through the speaker; `model`: the
+    PlanningModel a 待て's brake is checked in (match/brake.py).
 
     Raises:
         AudioUnavailable: `play` and no audio device, with ``calls.no_audio: hold``.
@@ -100,7 +112,8 @@ def make_officials(scenario, robot, *, script: RefereeScript | None = None,
         officials.buttons = MeshcatButtons(meshcat)
         officials.sources.append(officials.buttons)
     if officials.sources:
-        officials.referee = RefereeSystem(robot, CHUDAN_RAD, sources=officials.sources)
+        officials.referee = RefereeSystem(robot, CHUDAN_RAD, sources=officials.sources,
+                                          model=model)
     return officials
 
 
@@ -143,13 +156,15 @@ def add_observers(officials: Officials):
 
 
 def reaction_ms(times: np.ndarray, commands: np.ndarray, t0_s: float, rest_s: float) -> float:
-    """From a 待て at t0_s to the first command sample slower than the last one before it
-    (the stop begun) [ms]; 0 when the command was not changing at the 待て."""
+    """From a 待て at t0_s to the first command sample that leaves the swing's pace: slower
+    than the last step before it (a stop begun), or a jump (the one brake command) [ms];
+    0 when the command was not changing at the 待て."""
     speed = np.r_[0.0, np.abs(np.diff(commands, axis=1)).max(axis=0)]
     before = np.flatnonzero(times <= t0_s)
     if before.size == 0 or speed[before[-1]] <= 1e-9:
         return 0.0
-    after = np.flatnonzero((times > t0_s) & (speed < speed[before[-1]]))
+    pace = speed[before[-1]]
+    after = np.flatnonzero((times > t0_s) & ((speed < pace) | (speed > JUMP * pace)))
     return float((times[after[0]] - t0_s) * 1e3) if after.size else (rest_s - t0_s) * 1e3
 
 
@@ -164,14 +179,16 @@ def strike_events(result) -> list[StrikeEvent]:
     return out
 
 
-def match_figures(result, officials: Officials) -> dict:
+def match_figures(result, officials: Officials, *, byte_log=None) -> dict:
     """Log the match (calls, referee, score; the WAV track beside the log) and its figures.
 
-    The halt figures are read from the servo interface's sent commands on the real
-    station (hardware in the loop too), else from the referee's command output.
-    ``halt_reaction_ms_max``: 待て (or relax, 止め) -> the first decelerating command;
-    ``halt_latency_ms_max``: 待て -> the command no longer changing (the stop
-    within the joint acceleration limits, 110-325 ms from a full-speed swing).
+    The halt figures are read from the ICS emulator's byte log when there is one
+    (`byte_log`: what reached the servos, when), else from the servo interface's
+    sent commands on the real station, else from the referee's command output.
+    ``halt_reaction_ms_max``: 待て (or relax, 止め) -> the first command that is not
+    the swing's next; ``halt_latency_ms_max``: 待て -> the command no longer
+    changing (the one brake command, match/brake.py); ``free_latency_ms_max``: the
+    free request -> the free command (match/figures.py).
     """
     strikes = strike_events(result)
     calls = list(result.calls)
@@ -196,11 +213,17 @@ def match_figures(result, officials: Officials) -> dict:
                  for h in ref.halts]
     figures["halt_reaction_ms_max"] = max(reactions) if reactions else math.nan
     figures.update(free_figures(ref))
+    if byte_log is not None:
+        figures.update(bus_halt_figures(ref, read_byte_log(byte_log)),
+                       halt_figures_from="emulator byte log")
     clock = judge(calls, strikes, ref)
     score = {"us": clock.points["us"], "them": clock.points["them"],
              "events": [dataclasses.asdict(e) for e in clock.events]}
     write("/match/score", result.sim_s, score)
     figures.update(score={"us": score["us"], "them": score["them"]},
+                   score_events=[f"{e.time_s:.2f} (bout {e.at_s:.2f} s) {e.kind} {e.side} "
+                                 f"{e.detail}".rstrip() for e in clock.events
+                                 if e.kind in ("point", "end")],
                    referee_commands=[f"{c.time_s:.2f} {c.command}{'' if c.accepted else ' (refused)'}"
                                      for c in ref.commands],
                    referee_mode=ref.mode)

@@ -3,13 +3,19 @@
 * ``announced_before_contact_rate``: strikes whose call started before their
   contact, over the strikes that made contact (1 = every one).
 * ``call_latency_ms_max``: the longest wait from a request to its call's sound.
-* ``halt_latency_ms_max``: from a 待て to the servo command no longer changing
-  (the stop along the path included), the longest; ``commands_after_halt``: how
-  many logged command changes there were after that and before the next はじめ;
-  ``halts`` and ``halts_during_move`` count those halts (止め and faults are not
-  among them), all and the ones that found the arm moving.
+* ``halt_latency_ms_max``: from a 待て to the servo command no longer changing,
+  i.e. to the first command equal to the hold command (the one a halt keeps: the
+  last before the next はじめ or free), the longest over the halts and servos;
+  ``commands_after_halt``: commands after that, before the next はじめ, that
+  differ from the hold command (0: one command, then kept); ``halts`` and
+  ``halts_during_move`` count those halts (止め and faults are not among them), all
+  and the ones that found the arm moving; ``halt_fallbacks`` the ones whose one
+  brake command failed its check (match/brake.py: stopped stepwise instead).
 * ``free_latency_ms_max``: from a free request (待て free, relax, e-stop) to the
   free output, the longest.
+* :func:`bus_halt_figures`: the halt and free figures read from the ICS
+  emulator's byte log (ics.emulator.read_byte_log: every servo's position and
+  free commands, on the monotonic clock of the referee's ``wall_s``).
 * The score: a point only for a valid hit with its technique called before the
   contact, while fighting (not after a 待て or 止め).
 """
@@ -21,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from shunjun_drake.ics.protocol import CMD_POSITION
 from shunjun_drake.match.clock import ClockRules, MatchClock
 
 #: A command is no longer changing when it moves less than this between samples [rad].
@@ -39,47 +46,87 @@ class StrikeEvent:
 HALTS = ("mate", "mate_free", "relax", "estop", "yame", "quit")
 
 
-def _halt_windows(referee, kinds=HALTS) -> list[tuple[float, float]]:
-    """(halt time, next はじめ time or inf) of every accepted halt command of `kinds`."""
+#: The halts the halt figures count (止め goes back to chudan after its stop: not one).
+MATE = ("mate", "mate_free", "relax", "estop")
+FREES = ("mate_free", "relax", "estop")
+
+
+def _halt_windows(referee, kinds=HALTS, clock: str = "time_s") -> list[tuple[float, float]]:
+    """(halt time, next はじめ time or inf) of every accepted halt command of `kinds`, on
+    the commands' `clock` (``time_s``: diagram time, ``wall_s``: the monotonic clock)."""
     out, halts = [], []
     for c in referee.commands:
         if c.command in kinds and c.accepted:
-            halts.append(c.time_s)
+            halts.append(getattr(c, clock))
         elif c.command == "hajime" and c.accepted and halts:
-            out += [(h, c.time_s) for h in halts]
+            out += [(h, getattr(c, clock)) for h in halts]
             halts = []
     return out + [(h, math.inf) for h in halts]
 
 
-def halt_figures(referee, times: np.ndarray, commands: np.ndarray) -> dict:
-    """halt_latency_ms_max and commands_after_halt from the logged command (5 x N).
+def _hold_figures(times: np.ndarray, values: np.ndarray, t0: float, t1: float,
+                  same: float) -> tuple[float, int]:
+    """(time to the hold command [s] or NaN: none sent, commands after it that differ from
+    it) of one servo's commands in (t0, t1); the hold command is the last one."""
+    inside = np.flatnonzero((times > t0) & (times < t1))
+    if not inside.size:
+        return math.nan, 0
+    hold = values[inside[-1]]
+    equal = np.abs(values[inside] - hold) <= same
+    first = int(np.argmax(equal))
+    return float(times[inside[first]] - t0), int((~equal[first:]).sum())
 
-    The stop is the run of changing samples that begins at the 待て; any change
-    after it and before the next はじめ counts in commands_after_halt. 止め is left
-    out (it goes back to chudan after its stop).
-    """
-    moving = np.r_[False, np.abs(np.diff(commands, axis=1)).max(axis=0) > STILL_RAD]
-    dt = float(np.median(np.diff(times))) if len(times) > 1 else 0.0
+
+def halt_figures(referee, times: np.ndarray, commands: np.ndarray) -> dict:
+    """The halt figures (module docstring) from the logged command (5 x N) [rad]."""
     latencies, after, during, counted = [], 0, 0, set()
-    for t0, t1 in _halt_windows(referee, ("mate", "mate_free", "relax", "estop")):
+    for t0, t1 in _halt_windows(referee, MATE):
         if t0 in counted:
             continue
         counted.add(t0)
-        inside = (times > t0) & (times < t1)
-        stopped = t0
-        for i in np.flatnonzero(inside):
-            if not moving[i]:
-                if times[i] > t0 + 1.5 * dt:
-                    break
-                continue
-            if times[i] - stopped > 1.5 * dt:
-                break
-            stopped = times[i]
-        latencies.append((stopped - t0) * 1e3)
-        after += int((inside & moving & (times > stopped)).sum())
+        per = [_hold_figures(times, row, t0, t1, STILL_RAD) for row in commands]
+        latencies.append(max((w for w, _ in per if math.isfinite(w)), default=0.0) * 1e3)
+        after += sum(n for _, n in per)
         during += any(h.during_move for h in referee.halts if abs(h.command_s - t0) < 1e-9)
     return {"halt_latency_ms_max": max(latencies) if latencies else math.nan,
-            "halts": len(latencies), "halts_during_move": during, "commands_after_halt": after}
+            "halts": len(latencies), "halts_during_move": during, "commands_after_halt": after,
+            "halt_fallbacks": sum(getattr(h, "fallback", False) for h in referee.halts)}
+
+
+def bus_commands(entries) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Servo id -> (times, counts) of its position commands in a byte log's entries
+    ((time, bytes) pairs); counts 0 is the free command."""
+    per: dict[int, list] = {}
+    for t, b in entries:
+        if len(b) == 3 and (b[0] & 0xE0) == CMD_POSITION:
+            per.setdefault(b[0] & 0x1F, []).append((t, (b[1] << 7) | b[2]))
+    return {sid: (np.array([t for t, _ in v]), np.array([c for _, c in v], float))
+            for sid, v in sorted(per.items())}
+
+
+def bus_halt_figures(referee, entries) -> dict:
+    """halt_latency_ms_max, commands_after_halt and free_latency_ms_max read from the
+    emulator's byte log `entries` (the referee's commands on their ``wall_s``): per
+    servo, its position commands after the 待て and before the next はじめ or its free
+    command; the free latency from the request to the last servo's free command."""
+    per = bus_commands(entries)
+    latencies, after, frees = [], 0, []
+    for t0, t1 in sorted(set(_halt_windows(referee, MATE, "wall_s"))):
+        worst, freed = 0.0, []
+        for times, counts in per.values():
+            free = np.flatnonzero((times > t0) & (times < t1) & (counts == 0))
+            end = times[free[0]] if free.size else t1
+            pos = counts != 0
+            wait, n = _hold_figures(times[pos], counts[pos], t0, end, 0.0)
+            worst = max(worst, wait if math.isfinite(wait) else 0.0)
+            after += n
+            freed.append(end - t0 if free.size else math.inf)
+        latencies.append(worst * 1e3)
+        if any(c.command in FREES and c.accepted and c.wall_s == t0 for c in referee.commands):
+            frees.append(max(freed) * 1e3)
+    return {"halt_latency_ms_max": max(latencies) if latencies else math.nan,
+            "commands_after_halt": after,
+            "free_latency_ms_max": max(frees) if frees else math.nan, "frees": len(frees)}
 
 
 def call_figures(calls, strikes: list[StrikeEvent]) -> dict:
@@ -110,12 +157,15 @@ def free_figures(referee) -> dict:
 def judge(calls, strikes: list[StrikeEvent], referee,
           rules: ClockRules | None = None) -> MatchClock:
     """The score: a point for each valid hit called with its technique before the contact,
-    landed while fighting (between a はじめ and the next 待て / 止め)."""
+    landed while fighting (between a はじめ and the next 待て / 止め). The referee's はじめ
+    and halts run the clock, so each point is at the match time of its hit."""
     clock = MatchClock(rules or ClockRules())
     windows = _halt_windows(referee)
     starts = [c.time_s for c in referee.commands if c.command == "hajime" and c.accepted]
     by_id = {c.request_id: c for c in calls}
-    for s in sorted(strikes, key=lambda s: s.contact_s if math.isfinite(s.contact_s) else 1e18):
+    events = [(c.time_s, 0, "start" if c.command == "hajime" else "halt", None)
+              for c in referee.commands if c.accepted and c.command in ("hajime",) + HALTS]
+    for s in strikes:
         c = by_id.get(s.request_id)
         if not (s.valid and c and c.passed_on and c.technique == s.technique
                 and c.start_s < s.contact_s):
@@ -123,5 +173,10 @@ def judge(calls, strikes: list[StrikeEvent], referee,
         begun = any(t <= s.contact_s for t in starts)
         halted = any(t0 <= s.contact_s < t1 for t0, t1 in windows)
         if begun and not halted:
-            clock.point(s.contact_s, "us", s.technique)
+            events.append((s.contact_s, 1, "point", s.technique))
+    for t, _, kind, technique in sorted(events, key=lambda e: e[:2]):
+        if kind == "point":
+            clock.point(t, "us", technique)
+        elif not clock.ended:
+            getattr(clock, kind)(t)
     return clock

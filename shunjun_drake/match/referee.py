@@ -5,9 +5,12 @@ StrikeSelector. Modes:
 
 * ``waiting`` -- before はじめ: hold; the selector waits.
 * ``fighting`` -- the planner's command passes through; the selector chooses.
-* ``stopping`` -- 待て during a move: decelerate along the certified path
-  (halt.stop_along: within every joint's limits, on the checked geometry),
-  then ``halted`` (hold) or ``free`` (limp: the ICS free command, on request).
+* ``stopping`` -- 待て during a move: the servos brake to where the stop along
+  the certified path would rest, on one command sent in the first tick and then
+  kept (match/brake.py: their motion predicted with the planner's servo model and
+  checked for the joint limits and collisions first; if it fails, the stepwise
+  halt.stop_along), then ``halted`` (hold). ``待て free`` (and e-stop) go
+  ``free`` (limp: the ICS free command) at once; ``relax`` stops, then frees.
 * ``resuming`` -- はじめ after 待て: back along the aborted swing to chudan
   (or, after free, the straight joint path from where the arm was left), wait
   until the planner is idle, then ``fighting``.
@@ -28,18 +31,21 @@ from __future__ import annotations
 import copy
 import logging
 import math
+import time
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
+from shunjun_drake.match.brake import HoldMove, plan_brake
 from shunjun_drake.match.clock import ClockRules, MatchClock
 from shunjun_drake.match.commands import COMMANDS
-from shunjun_drake.match.halt import PathMove, move_along, stop_along, straight_path
+from shunjun_drake.match.halt import PathMove, move_along, straight_path
 from shunjun_drake.match.status import CommandRecord, HaltRecord, RefereeStatus
 from shunjun_drake.planning.strike import StrikeRequest
 from shunjun_drake.planning.system import PlannerStatus
 from shunjun_drake.robot import NUM_JOINTS, RobotParams
+from shunjun_drake.rules import TECHNIQUE_TARGET
 from shunjun_drake.servo_status import ServoStatus
 
 log = logging.getLogger(__name__)
@@ -88,11 +94,14 @@ class RefereeSystem(LeafSystem):
         sources: objects with ``poll(now_s) -> list[RefereeCall]`` (commands.py).
         clock_rules: the match clock and score.
         period_s: how often commands are looked at [s] (the 待て's reaction time).
+        model: the PlanningModel a 待て's brake is checked in for collisions (None:
+            the joint limits only).
     """
 
     def __init__(self, robot: RobotParams, home, *, sources=(), clock_rules: ClockRules | None = None,
-                 period_s: float = 0.005):
+                 period_s: float = 0.005, model=None):
         super().__init__()
+        self._robot, self._model = robot, model
         self._v = np.asarray(robot.velocity_limit_rad_s, float)
         self._a = np.asarray(robot.acceleration_limit_rad_s2, float)
         self._home = np.asarray(home, float)
@@ -121,6 +130,12 @@ class RefereeSystem(LeafSystem):
     def add_source(self, source) -> None:
         self._sources.append(source)
 
+    def quit_done(self, context) -> bool:
+        """True once ``quit`` was asked and its safe stop is done (back in chudan, free):
+        the program running the bout ends it (app/bout.py's play_bout)."""
+        s = self._s(context)
+        return s.mode == "ended" and any(c.command == "quit" for c in s.requests)
+
     def _s(self, context) -> RefereeStatus:
         return context.get_abstract_state(int(self._state)).get_value()
 
@@ -144,7 +159,8 @@ class RefereeSystem(LeafSystem):
 
     # ------------------------------------------------------------ the update
     def _running_plan(self, context, t):
-        """(plan trajectory, its start time, τ now) of the planner's running plan, or None."""
+        """(plan trajectory, its start time, contact τ, its target) of the planner's running
+        plan, or None."""
         if not self._plan.HasValue(context):
             return None
         p = self._plan.Eval(context)
@@ -152,7 +168,8 @@ class RefereeSystem(LeafSystem):
             return None
         if not 0.0 <= t - p.start_time_s < p.plan.duration_s:
             return None
-        return p.plan.trajectory, p.start_time_s, p.plan.contact_time_s
+        return (p.plan.trajectory, p.start_time_s, p.plan.contact_time_s,
+                TECHNIQUE_TARGET.get(p.plan.request.technique))
 
     def _update(self, context, state):
         t = context.get_time()
@@ -228,36 +245,54 @@ class RefereeSystem(LeafSystem):
         s.free = True
 
     def _halt(self, context, s: RefereeStatus, t: float, why: str) -> None:
-        """Stop where the arm is going: along the running plan or move, else hold now."""
+        """Stop where the arm is going: brake to the rest of the stop along the running
+        plan or move (one command, or stepwise if that fails its check), else hold now."""
         q_now = self._command(context, s)
-        during = False
+        record = HaltRecord(t)
         if s.mode in PASSING and s.last_plan:
-            traj, start, contact = s.last_plan
+            traj, start, contact, target = s.last_plan
             tau = t - start
             if 0.0 <= tau < traj.end_time():
-                s.move = stop_along(traj, tau, self._v, self._a)
-                s.move_start_s = t
+                self._brake(s, t, record, traj, tau, 1.0, 1.0, target, contact)
                 # Home again: back to the start before the contact, on to the end after it.
                 s.held = (s.move.path, tau, 0.0 if tau < contact else traj.end_time())
-                during = True
+        elif isinstance(s.move, HoldMove):
+            record.during_move, record.stopped_s = True, t     # braking on its command already
         elif s.move is not None:
             u = t - s.move_start_s
             speed = float(s.move.sigma(u)[1][0])
-            s.move = stop_along(s.move.path, float(s.move.tau(u)[0]), self._v, self._a,
-                                speed=speed, direction=s.move.direction)
-            s.move_start_s = t
-            during = True
-        if not during:
+            self._brake(s, t, record, s.move.path, float(s.move.tau(u)[0]), speed,
+                        s.move.direction, None, math.inf)
+        if not record.during_move:
             s.move, s.hold_q = None, list(q_now)
-        s.halts.append(HaltRecord(t, during_move=during))
+        s.halts.append(record)
         s.clock.halt(t)
-        log.info("halt (%s) at %.3f s%s", why, t, ", decelerating along the path" if during else "")
+        log.info("halt (%s) at %.3f s%s", why, t, "" if not record.during_move else
+                 ", braking on one command" if not record.fallback else
+                 ", stepwise along the path (the one command failed its check)")
+
+    def _brake(self, s: RefereeStatus, t: float, record: HaltRecord, path, tau: float,
+               speed: float, direction: float, target, contact_tau: float) -> None:
+        """The servos brake to the along-path stop's rest on one command from now, checked
+        (match/brake.py); if the check fails, the stepwise stop."""
+        brake = plan_brake(path, tau, self._robot, speed=speed, direction=direction,
+                           model=self._model, target=target, contact_tau=contact_tau)
+        record.during_move, record.brake_s = True, brake.duration_s
+        if brake.ok:
+            s.move, record.stopped_s = brake.hold(), t
+        else:
+            s.move, record.fallback = brake.stop, True
+            log.warning("待て at %.3f s: one brake command refused (%s); stopping stepwise "
+                        "along the path", t, brake.reason)
+        s.move_start_s = t
 
     def _handle(self, context, s: RefereeStatus, t: float, call) -> None:
         c = call.command
         accepted, note = True, ""
         if c not in COMMANDS:
             accepted, note = False, f"unknown command {c!r}: ignored"
+        elif c == "mate_free" and s.mode != "ended":
+            self._free_now(context, s, t, "待て free")
         elif c in ("mate", "mate_free", "relax"):
             free = c != "mate"
             if s.mode in ("halted", "free", "fault", "ended", "waiting") or (
@@ -281,10 +316,7 @@ class RefereeSystem(LeafSystem):
                 if s.mode == "free":
                     self._go_free(s, t)
         elif c == "estop":
-            s.hold_q, s.move = list(self._command(context, s)), None
-            s.halts.append(HaltRecord(t, t, False, t))
-            s.clock.halt(t)
-            s.mode, s.free = "free", True
+            self._free_now(context, s, t, "e-stop")
         elif c == "hajime":
             accepted, note = self._hajime(context, s, t)
         elif c == "yame":
@@ -309,9 +341,22 @@ class RefereeSystem(LeafSystem):
             if c == "quit":
                 self._handle_yame(context, s, t)
             s.requests.append(call)
-        s.commands.append(CommandRecord(t, c, call.source, accepted, note, s.mode))
+        s.commands.append(CommandRecord(t, c, call.source, accepted, note, s.mode,
+                                        time.monotonic()))
         if not accepted:
             log.warning("%s at %.3f s (%s): %s", c, t, call.source, note)
+
+    def _free_now(self, context, s: RefereeStatus, t: float, why: str) -> None:
+        """Every servo free (limp) from this tick: the ICS free command; a halt for the
+        record (the arm is not braked: the servos stop driving)."""
+        during = s.mode in PASSING + ("resuming", "stopping", "ending") and (
+            s.move is not None or bool(self._running_plan(context, t)))
+        if s.mode not in ("free",) or not s.free:
+            s.halts.append(HaltRecord(t, t, during, t))
+        s.hold_q, s.move, s.then = list(self._command(context, s)), None, ""
+        s.clock.halt(t)
+        s.mode, s.free = "free", True
+        log.info("%s at %.3f s: every servo free", why, t)
 
     def _debug(self, context, s: RefereeStatus, t: float, technique: str) -> tuple[bool, str]:
         if s.mode not in ("waiting", "halted") or s.fault:

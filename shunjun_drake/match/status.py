@@ -17,6 +17,7 @@ class CommandRecord:
     accepted: bool
     note: str = ""
     mode: str = ""            # the mode after it
+    wall_s: float = math.nan  # time.monotonic() when it was handled (the bus log's clock) [s]
 
 
 @dataclass
@@ -26,6 +27,8 @@ class HaltRecord:
     stopped_s: float = math.nan
     during_move: bool = False
     free_s: float = math.nan      # when the free output went to 1 (if asked) [s]
+    brake_s: float = math.nan     # the servos' predicted time to rest on the brake command [s]
+    fallback: bool = False        # the one brake command failed its check: stepwise stop
 
 
 @dataclass
@@ -37,7 +40,7 @@ class RefereeStatus:
     then: str = ""                      # the mode after the move
     free: bool = False
     fault: str = ""
-    last_plan: tuple = ()               # (plan, start_s, contact_s) being followed now
+    last_plan: tuple = ()               # (plan, start_s, contact_s, target) being followed now
     held: tuple = ()                    # (path, tau, home tau) where the arm rests on a path
     clock: MatchClock = field(default_factory=MatchClock)
     commands: list = field(default_factory=list)
