@@ -68,14 +68,18 @@ class EmulatorProcess:
         fault_rate: the emulator's random fault probability per answered command.
         seed: seed of its fault draws.
         ids: the servo IDs on its bus.
+        byte_log: where it writes every command it receives (``--byte-log``;
+            ics.emulator.read_byte_log reads it), or None. Replaced if present.
 
     The port is :attr:`port` once started; :meth:`kill` ends the emulator at
     once (the port dies under the station, as an unplugged adapter's), and
     :attr:`summary` holds what it printed at its end (commands, faults).
     """
 
-    def __init__(self, *, fault_rate: float = 0.0, seed: int = 0, ids=(0, 1, 2, 3, 4)):
+    def __init__(self, *, fault_rate: float = 0.0, seed: int = 0, ids=(0, 1, 2, 3, 4),
+                 byte_log=None):
         self.fault_rate, self.seed, self.ids = float(fault_rate), int(seed), list(ids)
+        self.byte_log = byte_log
         self.port: str | None = None
         self.summary = ""
         self._proc: subprocess.Popen | None = None
@@ -84,6 +88,8 @@ class EmulatorProcess:
         cmd = [sys.executable, "-m", "shunjun_drake.cli", "servo", "emulate",
                "--ids", ",".join(map(str, self.ids)), "--fault-rate", repr(self.fault_rate),
                "--seed", str(self.seed)]
+        if self.byte_log is not None:
+            cmd += ["--byte-log", str(self.byte_log), "--force"]
         self._proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                       text=True)
         port = self._proc.stdout.readline().strip()

@@ -381,6 +381,10 @@ def add_subparser_emulate(sub, name="emulate"):
     p.add_argument("--dynamics", type=InputFile("servo dynamics YAML"), default=None,
                    help="per-joint speed_rad_s, acceleration_rad_s2, delay_s (YAML; default: "
                         "rated speeds, instant acceleration, no delay)")
+    p.add_argument("--byte-log", type=OutputFile(), default=None,
+                   help="write every command received, one line each: monotonic time [s] "
+                        "and its bytes in hex")
+    add_force(p, "the --byte-log file")
     p.set_defaults(func=_run_emulate)
     return p
 
@@ -394,7 +398,8 @@ def _run_emulate(args) -> int:
     servos = default_servos(ids, dynamics)
     for s in servos:
         s.ics_version = args.ics
-    emu = IcsEmulator(servos, fault_rate=args.fault_rate, seed=args.seed)
+    emu = IcsEmulator(servos, fault_rate=args.fault_rate, seed=args.seed,
+                      byte_log=args.byte_log)
     with emu:
         print(emu.port, flush=True)
         sys.stderr.write(f"ICS emulator: servos {ids} on {emu.port}; Ctrl-C to stop\n")

@@ -26,6 +26,11 @@ Faults (:data:`FAULTS`) are injected on demand (:meth:`IcsEmulator.inject`)
 or at random with ``fault_rate`` drawn from a seeded ``np.random.Generator``;
 :attr:`IcsEmulator.faults` counts them by kind.
 
+``byte_log`` writes every command the emulator receives, one line each, as
+``TIME HEX`` with TIME the system-wide monotonic clock (``time.monotonic``,
+the same in every process) when its last byte arrived: what the servos were
+sent and when, for figures read from the bus itself (:func:`read_byte_log`).
+
 A client may close and reopen the pty at any rate, parity and timeout, as
 often as it likes. The pty quirk behind that promise (ics-protocol.md
 section 12): a Linux pty drops PARENB, and glibc's ``tcsetattr`` then fails
@@ -228,6 +233,8 @@ class IcsEmulator:
         hand: a person moving the arm: ``hand(servo_id, now) -> counts or None``,
             asked whenever a free servo answers (None: that servo is not held);
             see also :meth:`move_by_hand`.
+        byte_log: a file to write every received command to (see the module
+            docstring), or None.
     """
 
     def __init__(self, servos: list[EmulatedServo] | None = None, *, fault_rate: float = 0.0,
@@ -236,7 +243,10 @@ class IcsEmulator:
                  id0_header_0x80: bool = False, wire_baudrate: int | None = None,
                  clock: Callable[[], float] = time.perf_counter,
                  line_check_s: float = 0.05,
-                 hand: Callable[[int, float], float | None] | None = None):
+                 hand: Callable[[int, float], float | None] | None = None,
+                 byte_log=None):
+        self.byte_log = byte_log
+        self._byte_log = None
         self.servos: dict[int, EmulatedServo] = {}
         for s in (servos if servos is not None else default_servos()):
             self.servos[s.id] = s
@@ -275,6 +285,8 @@ class IcsEmulator:
         tty.setraw(self._slave)
         self.port = os.ttyname(self._slave)
         self.reset_line()
+        if self.byte_log is not None:
+            self._byte_log = open(self.byte_log, "w", buffering=1)
         self._wake_r, self._wake_w = os.pipe()
         self._running = True
         self._thread = threading.Thread(target=self._loop, name="ics-emulator", daemon=True)
@@ -288,6 +300,9 @@ class IcsEmulator:
         self._running = False
         os.write(self._wake_w, b"x")
         self._thread.join(2.0)
+        if self._byte_log is not None:
+            self._byte_log.close()
+            self._byte_log = None
         for fd in (self._master, self._slave, self._wake_r, self._wake_w):
             try:
                 os.close(fd)
@@ -418,6 +433,8 @@ class IcsEmulator:
                 cmd.clear()
                 self._need = 0
                 self.commands += 1
+                if self._byte_log is not None:
+                    self._byte_log.write(f"{time.monotonic():.6f} {c.hex()}\n")
                 self._answer(c, out)
         return out
 
@@ -565,3 +582,13 @@ class IcsEmulator:
         for i in ids:  # several talkers: the bytes collide (wired-AND)
             b &= 0xE0 | i
         out.append(b)
+
+
+def read_byte_log(path) -> list[tuple[float, bytes]]:
+    """The (monotonic time [s], command bytes) an emulator's ``byte_log`` holds, in order."""
+    out = []
+    with open(path) as f:
+        for line in f:
+            t, _, data = line.partition(" ")
+            out.append((float(t), bytes.fromhex(data.strip())))
+    return out
