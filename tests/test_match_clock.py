@@ -1,9 +1,14 @@
 """The match clock and score (ROBO-剣: 3 minutes, first to 2 points, 2 fouls = 1 point, one time-out)."""
 
+from types import SimpleNamespace
+
 import pytest
 
 from shunjun_drake.errors import ConfigError
+from shunjun_drake.match.announcer import CallRecord
 from shunjun_drake.match.clock import ClockRules, MatchClock
+from shunjun_drake.match.figures import StrikeEvent, judge
+from shunjun_drake.match.status import CommandRecord
 
 
 def test_the_clock_runs_only_between_hajime_and_mate():
@@ -82,3 +87,20 @@ def test_bad_sides_techniques_and_rules_are_refused():
         c.point(0.0, "us", "kick")
     with pytest.raises(ConfigError, match="points_to_win"):
         MatchClock(ClockRules(points_to_win=0))
+
+
+def test_the_judges_points_carry_the_match_time_of_their_hits():
+    """The score is kept on the referee's clock: a hit 1 s after the second はじめ, after
+    2 s of fighting and a 待て, scores at 3 s of match time (bout time 6 s); a hit while
+    halted or before はじめ scores nothing."""
+    commands = [CommandRecord(1.0, "hajime", "script", True), CommandRecord(3.0, "mate", "script", True),
+                CommandRecord(5.0, "hajime", "script", True)]
+    referee = SimpleNamespace(commands=commands, halts=[])
+    calls = [CallRecord(k, "men", t - 0.5, t - 0.5, t - 0.3, 1.0, True)
+             for k, t in ((1, 0.8), (2, 4.0), (3, 6.0), (4, 8.5))]
+    strikes = [StrikeEvent(k, "men", t, True) for k, t in ((1, 0.8), (2, 4.0), (3, 6.0), (4, 8.5))]
+    clock = judge(calls, strikes, referee)
+    points = [e for e in clock.events if e.kind == "point"]
+    assert [(e.time_s, e.at_s) for e in points] == [(3.0, 6.0), (5.5, 8.5)]
+    assert clock.points["us"] == 2 and clock.ended
+    assert clock.events[-1].kind == "end" and clock.events[-1].time_s == 5.5

@@ -43,11 +43,13 @@ class ClockRules:
 
 @dataclass
 class ScoreEvent:
-    """One change of the score or the clock, at match time `time_s` (running clock)."""
+    """One change of the score or the clock, at match time `time_s` (running clock) and at
+    the caller's time `at_s` (the bout's)."""
     time_s: float
     kind: str            # "start", "halt", "point", "foul", "timeout", "end"
     side: str = ""
     detail: str = ""
+    at_s: float = 0.0
 
 
 @dataclass
@@ -183,7 +185,8 @@ class MatchClock:
         return None if us == them else ("us" if us > them else "them")
 
     def _log(self, now_s, kind, side="", detail=""):
-        self.events.append(ScoreEvent(round(self.elapsed_s(now_s), 6), kind, side, detail))
+        self.events.append(ScoreEvent(round(self.elapsed_s(now_s), 6), kind, side, detail,
+                                      round(now_s, 6)))
 
     @staticmethod
     def _check_side(side: str) -> None:
