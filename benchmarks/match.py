@@ -2,13 +2,19 @@
 
 ``--station hil`` (the default): `shunjun run`'s closed-loop bout (app/fight.py)
 on the real station over the ICS emulator in another process, in real time,
-with the referee script はじめ, fight, 待て, はじめ, fight, 止め (``--seconds``,
-default 90; at most the rules' 3 minutes). The halt figures are read from the
-servo interface's sent commands (10 ms): ``halt_reaction_ms_max``: 待て -> the
-first decelerating command (the referee's reaction); ``halt_latency_ms_max``:
-待て -> the command no longer changing, i.e. the time to rest (a full-speed
-swing stopped within the joint acceleration limits takes 110-325 ms);
-``halts_during_move``: how many 待て found the arm moving (``--mate-at`` moves it).
+with the referee script はじめ, fight, 待て, はじめ, fight, 待て (free), はじめ,
+fight, 止め at the rules' 3 minutes of match time (the clock runs only while
+fighting: a 186 s bout by default, ``--seconds``; ``--quick``: 20 s). The
+halt and free figures are read from the emulator's byte log (every command the
+servos got, on the monotonic clock the referee stamps its commands with):
+``halt_latency_ms_max``: 待て -> every servo's command no longer changing (one
+brake command, match/brake.py);
+``commands_after_halt``: commands after it, before はじめ, that differ from the
+hold command; ``free_latency_ms_max``: 待て free -> the last servo's free
+command; ``halt_reaction_ms_max``: 待て -> the first command off the swing's pace
+(from the servo interface's sent commands); ``halts_during_move``: how many 待て
+found the arm moving (``--mate-at`` moves the first); ``halt_fallbacks``: 待て
+whose one command failed its check and stopped stepwise.
 
 ``--station sim``: the simulated closed-loop bout (app/bout.py: camera ->
 detector -> calibration -> rules -> Announcer -> planner -> RefereeSystem ->
@@ -22,10 +28,10 @@ emulator. Figures:
 * ``call_latency_ms_max``: request -> call start, in the bout; and
   ``player_latency_ms_max``: the ALSA player's own (``--audio-device``; the
   ALSA ``null`` device plays into nothing where there is no sound card);
-* ``halt_latency_ms_max``: 待て -> the servo command no longer changing (the
-  stop along the path within the acceleration limits included);
-  ``commands_after_halt``: command changes after that, before はじめ (0);
-* ``free_latency_ms_max``: 待て (free) -> the free output;
+* ``halt_latency_ms_max``: 待て -> the servo command no longer changing;
+  ``commands_after_halt``: commands after that, before はじめ, that differ from
+  the hold command (0);
+* ``free_latency_ms_max``: 待て (free) -> the free output (in simulation);
 * the score as judged (a point only for a valid hit called with its technique
   before the contact, while fighting);
 * ``teach_replay_rms_deg``: a hand motion recorded on the emulator at 50 Hz and
@@ -34,7 +40,8 @@ emulator. Figures:
 Prints a table, then ONE JSON line last. In simulation the timings are the
 simulation's (the bout runs faster than real time); on HIL they are real time.
 
-    .venv/bin/python benchmarks/match.py [--station hil|sim] [--seconds 90] [--audio-device null]
+    .venv/bin/python benchmarks/match.py [--station hil|sim] [--seconds 180 | --quick]
+        [--audio-device null]
 """
 
 import argparse
@@ -81,14 +88,18 @@ def script(seconds: float) -> list[tuple[float, str]]:
 
 
 def hil_script(seconds: float, mate_s: float) -> list[tuple[float, str]]:
-    """はじめ, fight, 待て at mate_s, はじめ 1.5 s later, fight, 止め 2 s before the end."""
+    """はじめ, fight, 待て at mate_s, はじめ 1.5 s later, fight, 待て free at 70 %, はじめ 1.5 s
+    later, fight, 止め 2.5 s before the end (bout time: the match clock stops while halted,
+    so 止め comes at seconds - 6 s of match time: 3 minutes in a 186 s bout)."""
+    free_s = max(round(0.7 * seconds, 2), mate_s + 3.0)
     return [(0.5, "hajime"), (mate_s, "mate"), (mate_s + 1.5, "hajime"),
-            (seconds - 2.0, "yame")]
+            (free_s, "mate_free"), (free_s + 1.5, "hajime"), (seconds - 2.5, "yame")]
 
 
 HIL_KEYS = ("announced_before_contact_rate", "uncalled_strikes", "calls", "call_latency_ms_max",
             "halt_reaction_ms_max", "halt_latency_ms_max", "halts", "halts_during_move",
-            "commands_after_halt", "free_latency_ms_max", "score", "referee_commands",
+            "halt_fallbacks", "commands_after_halt", "free_latency_ms_max", "frees",
+            "halt_figures_from", "score", "score_events", "referee_commands",
             "referee_mode", "strikes", "valid_hits", "verdicts", "bout_s", "wall_s",
             "real_time_factor", "lag_dropped_s", "bus_failures", "safe_stop", "servo_mode")
 
@@ -102,9 +113,11 @@ def hil_figures(seconds: float, seed: int, mate_s: float) -> dict:
         script.write_text("events:\n" + "".join(
             f"  - {{time_s: {t}, command: {c}}}\n" for t, c in hil_script(seconds, mate_s)))
         scenario = dataclasses.replace(scenario, calibration=str(cal))
-        with EmulatorProcess(seed=seed) as emu:
+        byte_log = Path(tmp) / "bytes.log"
+        with EmulatorProcess(seed=seed, byte_log=byte_log) as emu:
             figures = fight(with_port(scenario, emu.port),
-                            FightOptions(duration_s=seconds, seed=seed, referee_script=script))
+                            FightOptions(duration_s=seconds, seed=seed, referee_script=script,
+                                         byte_log=byte_log))
     return {k: figures.get(k) for k in HIL_KEYS}
 
 
@@ -119,7 +132,7 @@ def bout_figures(seconds: float, seed: int) -> dict:
     clips = render_clips(config)
     announcer = Announcer(config, clips, track=CallTrack(clips))
     events = script(seconds)
-    referee = RefereeSystem(robot, CHUDAN_RAD, sources=[ScriptSource(RefereeScript(
+    referee = RefereeSystem(robot, CHUDAN_RAD, model=model, sources=[ScriptSource(RefereeScript(
         [ScriptEvent(t, c) for t, c in events]))])
     options = BoutOptions(seed=seed, duration_s=seconds, each_technique=0)
     bout = make_bout(scenario, cal, robot, model, options=options, announcer=announcer,
@@ -190,14 +203,16 @@ def main() -> dict:
     p.add_argument("--station", choices=("hil", "sim"), default="hil",
                    help="the bout on hardware in the loop (real time) or in simulation")
     p.add_argument("--seconds", type=float, default=None,
-                   help="match time [s] (default hil 90, sim 20; 180: the rules' 3 minutes)")
+                   help="bout time [s] (default hil 186: the rules' 3 minutes of match time, "
+                        "3 s halted, 3 s before and after; sim 20)")
+    p.add_argument("--quick", action="store_true", help="a 20 s bout (a check, not the figure)")
     p.add_argument("--mate-at", type=float, default=None,
                    help="hil: the 待て's time [s] (default 40%% of the match)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--audio-device", default="null", help="ALSA device for the player's figure")
     args = p.parse_args()
     if args.station == "hil":
-        seconds = min(args.seconds or 90.0, 180.0)
+        seconds = 20.0 if args.quick else (args.seconds or 186.0)
         figures = {"station": "hil", **hil_figures(seconds, args.seed,
                                                    args.mate_at or round(0.4 * seconds, 2))}
     else:

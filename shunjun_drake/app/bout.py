@@ -233,6 +233,7 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
     selector period) with the bout time and whether a strike is under way: a hook
     for what happens to the robot from outside (a fault injected, an operator).
     A strike under way when the servos latch a safe stop is marked interrupted.
+    The referee's ``quit`` (the operator's key) ends the bout once its safe stop is done.
     """
     options = options or BoutOptions()
     hardware = bout.station.hardware
@@ -295,6 +296,12 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
             if during is not None:
                 during(t, bout.planner.GetOutputPort("busy").Eval(
                     bout.planner.GetMyContextFromRoot(context))[0] > 0.5)
+            if bout.referee is not None and bout.referee.quit_done(
+                    bout.referee.GetMyContextFromRoot(context)):
+                log.info("the operator quit the bout at %.2f s", t)
+                t += step
+                simulator.AdvanceTo(t)          # the servos take the referee's free
+                break
             done = {k for k in techniques
                     if sum(s.technique == k and s.planned for s in strikes.values())
                     >= options.each_technique}
