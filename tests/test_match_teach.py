@@ -115,7 +115,7 @@ def test_a_taught_motion_that_breaks_a_limit_or_collides_is_refused():
     with pytest.raises(JointLimitError, match=r"elbow_pitch.* at 0\.60 s"):
         plan_replay(TaughtMotion("too_far", t, beyond, [2]), model, CHUDAN)
     into_floor = CHUDAN + np.outer(t, np.array([-1.5, 0, 0, 0, 0]) - CHUDAN)
-    with pytest.raises(PathCollisionError, match="floor"):
+    with pytest.raises(PathCollisionError, match=r"floor.* at t = \d"):
         plan_replay(TaughtMotion("floor", t, into_floor, [0, 2, 4]), model, CHUDAN)
 
 

@@ -5,6 +5,7 @@ import pytest
 
 from shunjun_drake.app.officiate import make_officials, reaction_ms
 from shunjun_drake.errors import ConfigError
+from shunjun_drake.match.calls import AudioUnavailable
 from shunjun_drake.match.commands import RefereeScript, ScriptEvent, load_referee_script
 from shunjun_drake.robot import RobotParams
 from shunjun_drake.station import load_scenario
@@ -33,3 +34,18 @@ def test_reaction_is_the_first_slower_command_after_the_halt():
     commands = np.tile(np.cumsum(speed), (5, 1))
     assert reaction_ms(times, commands, 0.095, 0.16) == pytest.approx(15.0)
     assert reaction_ms(times, np.zeros((5, times.size)), 0.095, 0.095) == 0.0   # at rest
+    jump = np.tile(np.cumsum(np.r_[np.full(10, 0.02), 0.3, np.zeros(9)]), (5, 1))
+    assert reaction_ms(times, jump, 0.095, 0.1) == pytest.approx(5.0)   # the brake command
+
+
+def test_without_an_audio_device_the_bout_holds_or_strikes_as_the_scenario_says(caplog):
+    """No such device (aplay cannot open it): ``no_audio: hold`` refuses before the bout,
+    naming the device and the policy; ``strike`` fights on without the player, warned."""
+    robot = RobotParams()
+    hold = load_scenario("hil", data="calls: {device: 'hw:97,0', no_audio: hold}")
+    with pytest.raises(AudioUnavailable, match="hw:97,0"):
+        make_officials(hold, robot, play=True)
+    strike = load_scenario("hil", data="calls: {device: 'hw:97,0', no_audio: strike}")
+    with make_officials(strike, robot, play=True) as officials:
+        assert officials.player is None and officials.announcer is not None
+    assert "no_audio: strike" in caplog.text
