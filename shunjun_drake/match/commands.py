@@ -23,7 +23,7 @@ from shunjun_drake.config import check, load_yaml, spec, yaml_file
 COMMANDS = {
     "hajime": "はじめ: start or resume",
     "mate": "待て: halt at once and hold",
-    "mate_free": "待て, then free (limp)",
+    "mate_free": "待て and free (limp) at once",
     "yame": "止め: end: back to chudan, then free",
     "relax": "stop, then free all servos",
     "estop": "free all servos at once",

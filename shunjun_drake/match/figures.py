@@ -144,7 +144,7 @@ def call_figures(calls, strikes: list[StrikeEvent]) -> dict:
 
 def free_figures(referee) -> dict:
     asked = [c.time_s for c in referee.commands
-             if c.command in ("mate_free", "relax", "estop") and c.accepted]
+             if c.command in FREES and c.accepted]
     lat = []
     for t0 in asked:
         free = [h.free_s for h in referee.halts if h.command_s >= t0 - 1e-9
