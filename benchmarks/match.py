@@ -98,7 +98,8 @@ def hil_script(seconds: float, mate_s: float) -> list[tuple[float, str]]:
 
 HIL_KEYS = ("announced_before_contact_rate", "uncalled_strikes", "calls", "call_latency_ms_max",
             "halt_reaction_ms_max", "halt_latency_ms_max", "halts", "halts_during_move",
-            "halt_fallbacks", "commands_after_halt", "free_latency_ms_max", "frees",
+            "halt_fallbacks", "commands_after_halt", "commands_before_hold_max",
+            "free_latency_ms_max", "frees", "commands_before_free_max", "servo_update_ms",
             "halt_figures_from", "score", "score_events", "referee_commands",
             "referee_mode", "strikes", "valid_hits", "verdicts", "bout_s", "wall_s",
             "real_time_factor", "lag_dropped_s", "bus_failures", "safe_stop", "servo_mode")

@@ -167,7 +167,7 @@ def test_on_the_bus_the_servos_brake_on_one_command_within_the_limits(stepped_cl
     assert halt.during_move and not halt.fallback and r.mode == "halted"
     entries = read_byte_log(log_path)
     figures = bus_halt_figures(r, entries)
-    assert figures["halt_latency_ms_max"] <= 20.0 and figures["commands_after_halt"] == 0
+    assert figures["commands_before_hold_max"] <= 1 and figures["commands_after_halt"] == 0
     wall = r.commands[-1].wall_s
     stop = stop_along(swing, halt.command_s - t_plan, V, A)
     for sid, (times, counts) in bus_commands(entries).items():

@@ -65,16 +65,17 @@ def _halt_windows(referee, kinds=HALTS, clock: str = "time_s") -> list[tuple[flo
 
 
 def _hold_figures(times: np.ndarray, values: np.ndarray, t0: float, t1: float,
-                  same: float) -> tuple[float, int]:
+                  same: float) -> tuple[float, int, int]:
     """(time to the hold command [s] or NaN: none sent, commands after it that differ from
-    it) of one servo's commands in (t0, t1); the hold command is the last one."""
+    it, commands before it) of one servo's commands in (t0, t1); the hold command is the
+    last one."""
     inside = np.flatnonzero((times > t0) & (times < t1))
     if not inside.size:
-        return math.nan, 0
+        return math.nan, 0, 0
     hold = values[inside[-1]]
     equal = np.abs(values[inside] - hold) <= same
     first = int(np.argmax(equal))
-    return float(times[inside[first]] - t0), int((~equal[first:]).sum())
+    return float(times[inside[first]] - t0), int((~equal[first:]).sum()), first
 
 
 def halt_figures(referee, times: np.ndarray, commands: np.ndarray) -> dict:
@@ -85,8 +86,8 @@ def halt_figures(referee, times: np.ndarray, commands: np.ndarray) -> dict:
             continue
         counted.add(t0)
         per = [_hold_figures(times, row, t0, t1, STILL_RAD) for row in commands]
-        latencies.append(max((w for w, _ in per if math.isfinite(w)), default=0.0) * 1e3)
-        after += sum(n for _, n in per)
+        latencies.append(max((w for w, _, _ in per if math.isfinite(w)), default=0.0) * 1e3)
+        after += sum(n for _, n, _ in per)
         during += any(h.during_move for h in referee.halts if abs(h.command_s - t0) < 1e-9)
     return {"halt_latency_ms_max": max(latencies) if latencies else math.nan,
             "halts": len(latencies), "halts_during_move": during, "commands_after_halt": after,
@@ -108,25 +109,35 @@ def bus_halt_figures(referee, entries) -> dict:
     """halt_latency_ms_max, commands_after_halt and free_latency_ms_max read from the
     emulator's byte log `entries` (the referee's commands on their ``wall_s``): per
     servo, its position commands after the 待て and before the next はじめ or its free
-    command; the free latency from the request to the last servo's free command."""
+    command; the free latency from the request to the last servo's free command.
+    ``commands_before_hold_max`` / ``commands_before_free_max``: the most commands a
+    servo got after the 待て before its hold (free) command -- at most 1 (the servo
+    interface's update in the 待て's own tick) when the first update after the referee's
+    tick sends it, whatever the machine's load."""
     per = bus_commands(entries)
-    latencies, after, frees = [], 0, []
+    latencies, after, frees, before_hold, before_free = [], 0, [], 0, 0
     for t0, t1 in sorted(set(_halt_windows(referee, MATE, "wall_s"))):
         worst, freed = 0.0, []
+        asked = any(c.command in FREES and c.accepted and c.wall_s == t0
+                    for c in referee.commands)
         for times, counts in per.values():
             free = np.flatnonzero((times > t0) & (times < t1) & (counts == 0))
             end = times[free[0]] if free.size else t1
             pos = counts != 0
-            wait, n = _hold_figures(times[pos], counts[pos], t0, end, 0.0)
+            wait, n, first = _hold_figures(times[pos], counts[pos], t0, end, 0.0)
             worst = max(worst, wait if math.isfinite(wait) else 0.0)
             after += n
+            before_hold = max(before_hold, first)
             freed.append(end - t0 if free.size else math.inf)
+            if asked:
+                before_free = max(before_free, int(((times > t0) & (times < end)).sum()))
         latencies.append(worst * 1e3)
-        if any(c.command in FREES and c.accepted and c.wall_s == t0 for c in referee.commands):
+        if asked:
             frees.append(max(freed) * 1e3)
     return {"halt_latency_ms_max": max(latencies) if latencies else math.nan,
-            "commands_after_halt": after,
-            "free_latency_ms_max": max(frees) if frees else math.nan, "frees": len(frees)}
+            "commands_after_halt": after, "commands_before_hold_max": before_hold,
+            "free_latency_ms_max": max(frees) if frees else math.nan, "frees": len(frees),
+            "commands_before_free_max": before_free}
 
 
 def call_figures(calls, strikes: list[StrikeEvent]) -> dict:
