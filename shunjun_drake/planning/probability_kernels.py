@@ -1,0 +1,96 @@
+"""Compiled (numba) loop of the hit probability (probability.py): each draw's verdict at
+the shinai's first touch of the opponent. ``cache=True`` keeps the machine code in
+``__pycache__``.
+"""
+
+import math
+
+import numba
+import numpy as np
+
+#: Verdicts, as `classify_strike` names them.
+VALID, FOUL, WRONG_PART, MISS = 0, 1, 2, 3
+#: Solid kinds and roles (probability._Solid).
+SPHERE, CYLINDER, BOX = 0, 1, 2
+DECLARED, OTHER_TARGET, OBSTACLE = 0, 1, 2
+
+
+@numba.njit(cache=True)
+def solid_distance(x0, x1, x2, kind, centre, R, size):
+    """Signed distance [m] of the point (x0, x1, x2) in A from one solid's surface
+    (centre (3,), R (3, 3) its frame in A, size (3,): radius; radius and half length;
+    half extents)."""
+    d0, d1, d2 = x0 - centre[0], x1 - centre[1], x2 - centre[2]
+    a = d0 * R[0, 0] + d1 * R[1, 0] + d2 * R[2, 0]
+    b = d0 * R[0, 1] + d1 * R[1, 1] + d2 * R[2, 1]
+    c = d0 * R[0, 2] + d1 * R[1, 2] + d2 * R[2, 2]
+    if kind == SPHERE:
+        return math.sqrt(a * a + b * b + c * c) - size[0]
+    if kind == CYLINDER:
+        u = math.sqrt(a * a + b * b) - size[0]
+        v = abs(c) - size[1]
+        uo, vo = max(u, 0.0), max(v, 0.0)
+        return math.sqrt(uo * uo + vo * vo) + min(max(u, v), 0.0)
+    qa, qb, qc = abs(a) - size[0], abs(b) - size[1], abs(c) - size[2]
+    oa, ob, oc = max(qa, 0.0), max(qb, 0.0), max(qc, 0.0)
+    return math.sqrt(oa * oa + ob * ob + oc * oc) + min(max(qa, max(qb, qc)), 0.0)
+
+
+@numba.njit(cache=True)
+def first_touch_verdicts(wrist, direction, along, shift, valid_point, active, kinds, centres,
+                         Rs, sizes, roles, radius):
+    """(n,) verdicts: draw k's shinai, at time step t the points wrist[k, t] +
+    along[k, p] direction[k, t] (capsule radius `radius`) of an opponent moved by
+    shift[k], judged at its first touch of any solid (solid s is looked at in the
+    steps t where active[t, s]: those within the errors' reach): a foul when an
+    obstacle is touched, the wrong part when a point not valid_point[p] touches a
+    target, a miss when another target (or nothing, over every step) is touched,
+    else valid."""
+    n, T = wrist.shape[0], wrist.shape[1]
+    P, S = along.shape[1], kinds.shape[0]
+    out = np.full(n, MISS, dtype=np.int64)
+    for k in range(n):
+        for t in range(T):
+            touched = obstacle = wrong = other = declared = False
+            for p in range(P):
+                x0 = wrist[k, t, 0] + along[k, p] * direction[k, t, 0] - shift[k, 0]
+                x1 = wrist[k, t, 1] + along[k, p] * direction[k, t, 1] - shift[k, 1]
+                x2 = wrist[k, t, 2] + along[k, p] * direction[k, t, 2] - shift[k, 2]
+                for s in range(S):
+                    if not active[t, s] or solid_distance(
+                            x0, x1, x2, kinds[s], centres[s], Rs[s], sizes[s]) - radius > 0.0:
+                        continue
+                    touched = True
+                    if roles[s] == OBSTACLE:
+                        obstacle = True
+                    else:
+                        if not valid_point[p]:
+                            wrong = True
+                        if roles[s] == OTHER_TARGET:
+                            other = True
+                        else:
+                            declared = True
+            if touched:
+                if obstacle:
+                    out[k] = FOUL
+                elif wrong:
+                    out[k] = WRONG_PART
+                elif declared and not other:
+                    out[k] = VALID
+                break
+    return out
+
+
+@numba.njit(cache=True)
+def nearest(points, kinds, centres, Rs, sizes):
+    """(N, S) the least signed distance [m] of the points (N, P, 3) from each solid."""
+    N, P, S = points.shape[0], points.shape[1], kinds.shape[0]
+    out = np.full((N, S), np.inf)
+    for i in range(N):
+        for p in range(P):
+            for s in range(S):
+                d = solid_distance(points[i, p, 0], points[i, p, 1], points[i, p, 2],
+                                   kinds[s], centres[s], Rs[s], sizes[s])
+                if d < out[i, s]:
+                    out[i, s] = d
+    return out
