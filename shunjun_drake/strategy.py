@@ -6,33 +6,68 @@
   each follows the previous one by less than `combo_rest_s`.
 
 Shunjun's strategy: a = the techniques allowed now, b = the targets seen;
-strike a random one of a ∩ b, record what and when, return to chudan. The
+strike a random one of a ∩ b (``choice: uniform``), or the one most likely to
+land (``choice: most_likely``, with a likelihood such as
+planning/likelihood.py's), record what and when, return to chudan. The
 rules are pure functions here so they can be tested without a diagram.
 """
 
 import copy
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
 
+from shunjun_drake.config import YamlText, check, load_yaml, spec, yaml_file
+from shunjun_drake.errors import ConfigError
 from shunjun_drake.planning.strike import StrikeRequest
 from shunjun_drake.rules import TECHNIQUE_TARGET, Attack, MatchRules, allowed_techniques
 
+#: How the selector chooses among the allowed techniques whose target is seen.
+CHOICES = ("uniform", "most_likely")
+
+
+@dataclass
+class SelectorConfig:
+    """How the strike selector chooses its technique."""
+    # "uniform": at random (the seed's); "most_likely": the highest probability of a
+    # valid hit (planning/probability.py), ties in the rules' order.
+    choice: str = field(default="uniform", metadata=spec(choices=CHOICES))
+
+    def validate(self, source: str = "SelectorConfig") -> "SelectorConfig":
+        return check(self, source, fix=f"Use one of {list(CHOICES)}.")
+
+
+def load_selector_config(filename=None, *, data: str | None = None) -> SelectorConfig:
+    """SelectorConfig from YAML (file or string), checked by config.load_yaml."""
+    doc = yaml_file(filename, "selector config") if filename is not None else YamlText(data or "")
+    return load_yaml(SelectorConfig, doc, defaults=SelectorConfig(),
+                     fix=f"Fix that value in the selector config (choice: one of {list(CHOICES)}).")
+
 
 def choose_strike(history: list[Attack], now_s: float, seen: dict, rules: MatchRules,
-                  rng: np.random.Generator):
-    """(technique, target kind) picked at random from allowed ∩ seen, or None.
+                  rng: np.random.Generator, *, choice: str = "uniform", likelihood=None):
+    """(technique, target kind) from allowed ∩ seen, or None: at random (``uniform``),
+    or the one with the highest ``likelihood(technique, seen[kind])`` (``most_likely``;
+    ties go to the rules' order).
 
     `seen` maps a target kind ("men", "kote", "do") to anything (its position).
     """
+    if choice not in CHOICES:
+        raise ConfigError(f"choice {choice!r} is not one of {list(CHOICES)}")
+    if choice == "most_likely" and likelihood is None:
+        raise ConfigError("choice 'most_likely' needs a likelihood(technique, target)")
     options = [t for t in allowed_techniques(history, now_s, rules)
                if TECHNIQUE_TARGET[t] in seen]
     if not options:
         return None
-    technique = options[int(rng.integers(len(options)))]
+    if choice == "most_likely":
+        scores = [float(likelihood(t, seen[TECHNIQUE_TARGET[t]])) for t in options]
+        technique = options[int(np.argmax(scores))]
+    else:
+        technique = options[int(rng.integers(len(options)))]
     return technique, TECHNIQUE_TARGET[technique]
 
 
@@ -65,9 +100,15 @@ class StrikeSelector(LeafSystem):
 
     def __init__(self, rules: MatchRules | None = None, *, seed: int = 0,
                  period_s: float = 0.1, rest_s: float = 0.2, start_s: float = 0.0,
-                 offset_s: float = 0.0):
+                 offset_s: float = 0.0, config: SelectorConfig | None = None,
+                 likelihood=None):
         super().__init__()
         self._rules = (rules or MatchRules()).validate()
+        self._config = (config or SelectorConfig()).validate()
+        if self._config.choice == "most_likely" and likelihood is None:
+            raise ConfigError("StrikeSelector: choice 'most_likely' needs a "
+                              "likelihood(technique, target) (planning/likelihood.py)")
+        self._likelihood = likelihood
         self._seed = seed
         self._rest_s = rest_s
         self._start_s = start_s
@@ -115,13 +156,16 @@ class StrikeSelector(LeafSystem):
             enabled = not self._enable.HasValue(context) or self._enable.Eval(context)[0] > 0.5
             if not enabled or now < self._start_s or now - s.last_busy_s < self._rest_s:
                 return EventStatus.DidNothing()
-            pick = choose_strike(s.history, now, seen, self._rules, rng)
+            pick = choose_strike(s.history, now, seen, self._rules, rng,
+                                 choice=self._config.choice, likelihood=self._likelihood)
             if pick is None:
                 return EventStatus.DidNothing()
         technique, kind = pick
+        cov = getattr(seen[kind], "covariance_A", None)
         request = StrikeRequest(technique=technique,
                                 target_A=[float(v) for v in seen[kind].position_A],
-                                request_id=s.request.request_id + 1)
+                                request_id=s.request.request_id + 1,
+                                covariance_A=[] if cov is None else np.asarray(cov).tolist())
         # Count the arm busy from now, so the next choice waits for this strike.
         state.get_mutable_abstract_state(int(self._state)).set_value(
             _SelectorState(request, s.history + [Attack(technique, now)], now, rng,

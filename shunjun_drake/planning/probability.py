@@ -320,3 +320,20 @@ def hit_probability(model, plan, uncertainty: StrikeUncertainty,
     share = np.bincount(verdict, minlength=4) / n
     return HitProbability(float(share[VALID]), float(share[FOUL]), float(share[WRONG_PART]),
                           float(share[MISS]), n)
+
+
+def request_uncertainty(base: StrikeUncertainty, request) -> StrikeUncertainty:
+    """`base` with the request's own target covariance (StrikeRequest.covariance_A), when it
+    carries one."""
+    cov = np.asarray(getattr(request, "covariance_A", []) or [], float)
+    return base if cov.size == 0 else dataclasses.replace(base, target_covariance_A=cov)
+
+
+def attach_probability(model, plan, uncertainty: StrikeUncertainty,
+                       options: ProbabilityOptions | None = None) -> HitProbability:
+    """Estimate `plan`'s hit probability and put it in its figures (``hit_probability``:
+    the share of draws judged valid; ``hit_outcomes``: every verdict's share, and the
+    draws), which the log's /planning/plan carries."""
+    p = hit_probability(model, plan, uncertainty, options)
+    plan.figures.update(hit_probability=p.valid, hit_outcomes=p.as_dict())
+    return p

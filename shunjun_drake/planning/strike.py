@@ -32,6 +32,9 @@ class StrikeRequest:
     # "front" | "right" | "left", or "" for the technique's preferred sides in order.
     side: str = ""
     request_id: int = 0
+    # The detector's covariance of target_A (3 x 3) [m^2], or empty: not known (the
+    # planner's hit probability then takes its own, planning/probability.py).
+    covariance_A: list = field(default_factory=list)
 
 
 @dataclass

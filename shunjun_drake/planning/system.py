@@ -14,6 +14,12 @@ from shunjun_drake.errors import ConfigError, UnreachableTargetError
 from shunjun_drake.geometry import ObstacleSet
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.planner import try_plan_strike, warm_up
+from shunjun_drake.planning.probability import (
+    ProbabilityOptions,
+    StrikeUncertainty,
+    attach_probability,
+    request_uncertainty,
+)
 from shunjun_drake.planning.strike import PlannerOptions, StrikePlan, StrikeRequest, Unreachable
 from shunjun_drake.planning.waypoints import WaypointSet, load_waypoints
 from shunjun_drake.robot import NUM_JOINTS
@@ -69,15 +75,22 @@ class StrikePlanner(LeafSystem):
     ``position``: desired servo angles [rad] (5); home when idle.
     ``busy``: 1 while a plan runs. ``contact_time``: the running (or last)
     plan's contact time in diagram time [s], NaN if none. ``plan_figures``:
-    a PlannerStatus. Outputs depend on state and time only, so
+    a PlannerStatus; with an ``uncertainty``, each plan's figures carry its
+    ``hit_probability`` (probability.py). Outputs depend on state and time only, so
     ``station.position <- planner.position`` makes no algebraic loop.
     """
 
     def __init__(self, model: PlanningModel, *, waypoints: WaypointSet | None = None,
                  options: PlannerOptions | None = None, period_s: float = PERIOD_S,
-                 parametrizer=None, warm: bool = True):
+                 parametrizer=None, warm: bool = True,
+                 uncertainty: StrikeUncertainty | None = None,
+                 probability_options: ProbabilityOptions | None = None):
         super().__init__()
         self._model = model
+        # Each plan's hit probability (its figures' hit_probability) under this
+        # uncertainty, the request's target covariance in place of its own; None: none.
+        self._uncertainty = None if uncertainty is None else uncertainty.validate()
+        self._probability_options = (probability_options or ProbabilityOptions()).validate()
         self._waypoints = waypoints or load_waypoints(robot=model.robot)
         if warm:   # the first plan's one-time costs now, not on the first strike
             warm_up(model, self._waypoints, options)
@@ -128,6 +141,10 @@ class StrikePlanner(LeafSystem):
                                     previous)
             else:
                 previous[(request.technique, out.side)] = out.postures_servo[-1]
+                if self._uncertainty is not None:
+                    attach_probability(self._model, out,
+                                       request_uncertainty(self._uncertainty, request),
+                                       self._probability_options)
                 new = PlannerStatus(request.request_id, True, "planned", out, None, t, previous)
         state.get_mutable_abstract_state(int(self._status)).set_value(new)
         return EventStatus.Succeeded()
