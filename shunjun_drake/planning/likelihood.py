@@ -3,6 +3,8 @@ the strike at the target seen and estimate its hit probability (probability.py).
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from shunjun_drake.planning.planner import try_plan_strike
@@ -56,6 +58,5 @@ class PlanLikelihood:
             return 0.0
         u = self._uncertainty
         if cov is not None:
-            u = StrikeUncertainty(u.calibration_x, u.calibration_covariance,
-                                  np.asarray(cov, float), u.prediction_covariance_A)
+            u = dataclasses.replace(u, target_covariance_A=np.asarray(cov, float))
         return hit_probability(self._model, plan, u, self._probability_options).valid

@@ -87,11 +87,13 @@ class StrikeUncertainty:
     the map); ``calibration_covariance`` (15, 15) in the same layout, or None.
     ``target_covariance_A``: the detector's covariance of the target's centre in A [m^2];
     ``prediction_covariance_A``: the prediction's, zero for a target standing still [m^2].
+    ``bias_A``: a known mean error of the target's position (truth - belief) in A [m].
     """
     calibration_x: np.ndarray | None = None
     calibration_covariance: np.ndarray | None = None
     target_covariance_A: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
     prediction_covariance_A: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    bias_A: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def validate(self) -> "StrikeUncertainty":
         """Raise ConfigError naming a covariance of the wrong shape, not finite, not
@@ -108,6 +110,10 @@ class StrikeUncertainty:
             _check_covariance("calibration_covariance", self.calibration_covariance, n)
         _check_covariance("target_covariance_A", self.target_covariance_A, 3)
         _check_covariance("prediction_covariance_A", self.prediction_covariance_A, 3)
+        bias = np.asarray(self.bias_A, float)
+        if bias.shape != (3,) or not np.all(np.isfinite(bias)):
+            raise ConfigError(f"StrikeUncertainty.bias_A must be 3 finite numbers [m]; got "
+                              f"{self.bias_A!r}")
         return self
 
     def scaled(self, factor: float) -> "StrikeUncertainty":
@@ -185,6 +191,7 @@ def sample_errors(uncertainty: StrikeUncertainty, target_A, n: int,
     """n draws of the truth's departure from the plan's belief: (target shift in A (n, 3)
     [m], length errors (n, 3) [m], zero-offset errors of the five joints (n, 5) [rad])."""
     shift = rng.standard_normal((n, 3)) @ covariance_sqrt(uncertainty.target_covariance_A).T
+    shift += np.asarray(uncertainty.bias_A, float)
     shift += rng.standard_normal((n, 3)) @ covariance_sqrt(
         uncertainty.prediction_covariance_A).T
     d_len, d_off = np.zeros((n, 3)), np.zeros((n, 5))

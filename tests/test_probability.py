@@ -1,0 +1,185 @@
+"""The hit probability of a plan (planning/probability.py) and the selector's choice by it."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from shunjun_drake import scene
+from shunjun_drake.errors import ConfigError
+from shunjun_drake.hits_geometry import GeometryJudge
+from shunjun_drake.kinematics import forward_kinematics
+from shunjun_drake.planning.likelihood import PlanLikelihood
+from shunjun_drake.planning.model import PlanningModel
+from shunjun_drake.planning.planner import plan_strike
+from shunjun_drake.planning.probability import (
+    ProbabilityOptions,
+    StrikeUncertainty,
+    attach_probability,
+    hit_probability,
+    map_jacobian,
+    request_uncertainty,
+)
+from shunjun_drake.planning.strike import StrikeRequest
+from shunjun_drake.robot import seed_measured
+from shunjun_drake.rules import Attack, MatchRules
+from shunjun_drake.strategy import SelectorConfig, StrikeSelector, choose_strike, load_selector_config
+
+PLACEMENT = scene.OpponentPlacement()
+
+
+@pytest.fixture(scope="module")
+def model():
+    return PlanningModel(seed_measured(), opponent=PLACEMENT)
+
+
+@pytest.fixture(scope="module")
+def plans(model):
+    out = {}
+    for technique in ("men", "kote"):
+        target = model.target_centre_O_to_A(technique)
+        out[technique] = plan_strike(StrikeRequest(technique, list(target)), model=model)
+    return out
+
+
+def isotropic(sigma_m: float, **kw) -> StrikeUncertainty:
+    return StrikeUncertainty(target_covariance_A=sigma_m ** 2 * np.eye(3), **kw)
+
+
+def test_a_centred_strike_with_a_tiny_covariance_lands_and_the_odds_fall_as_it_grows(
+        model, plans):
+    p = [hit_probability(model, plans["men"], isotropic(s)).valid
+         for s in (1e-4, 0.015, 0.03, 0.06)]
+    assert p[0] == 1.0
+    assert p[0] >= p[1] > p[2] > p[3]
+    assert p[3] < 0.5
+    # the kote is smaller than the men: at the same covariance it is likelier missed
+    kote = hit_probability(model, plans["kote"], isotropic(0.03)).valid
+    assert kote < p[2]
+
+
+def test_the_odds_fall_as_the_target_moves_off_the_aim(model, plans):
+    plan = plans["men"]
+    _, R = forward_kinematics(plan.posture.q_servo + model.robot.offsets,
+                              model.robot.lengths3_m)
+    along = R[5][:, 2]                         # the shinai's direction at the strike
+    # toward the hilt: the contact (5 cm from the tip) leaves the 10 cm valid part
+    p = [hit_probability(model, plan, isotropic(0.005, bias_A=-d * along)).valid
+         for d in (0.0, 0.04, 0.05, 0.065)]
+    assert p[0] == 1.0
+    assert p[0] >= p[1] > p[2] > p[3]
+    assert p[3] < 0.05
+
+
+def test_a_single_draw_is_judged_as_the_geometry_judge_judges_the_moved_opponent(
+        model, plans):
+    """Zero covariance and a bias: the estimate is 0 or 1, and it agrees with the hit judge
+    (signed distances of the Drake scene) on the plan's motion with the opponent moved."""
+    plan = plans["men"]
+    _, R = forward_kinematics(plan.posture.q_servo + model.robot.offsets,
+                              model.robot.lengths3_m)
+    along = R[5][:, 2]
+    R_WA = model.X_WA.rotation().matrix()
+    t = np.arange(0.0, 0.5 * plan.duration_s, 0.002)
+    q = np.asarray(plan.trajectory.vector_values(t)).T + model.robot.offsets
+    verdicts = {}
+    for d in (0.0, 0.08, 0.14, -0.07):
+        bias = d * along
+        predicted = hit_probability(model, plan, StrikeUncertainty(bias_A=bias),
+                                    ProbabilityOptions(samples=16))
+        dW = R_WA @ bias
+        moved = dataclasses.replace(PLACEMENT, distance_m=PLACEMENT.distance_m + dW[0],
+                                    lateral_m=PLACEMENT.lateral_m + dW[1],
+                                    height_m=PLACEMENT.height_m + dW[2])
+        outcome = GeometryJudge(model.robot, opponent=moved).judge(
+            t, q, [("men", 0.0, t[-1] + 1.0)])[0]
+        assert predicted.valid in (0.0, 1.0)
+        assert predicted.valid == float(outcome.valid), (d, predicted, outcome.result)
+        verdicts[d] = outcome.result
+    assert verdicts[0.0] == "valid_hit" and set(verdicts.values()) != {"valid_hit"}
+
+
+def test_the_calibration_moves_the_target_as_its_camera_map_says(model, plans):
+    """Only the camera map's 8 parameters move a seen target; a translation of the map by
+    dt moves it by -R^T dt; the lengths' and offsets' errors move the arm instead."""
+    x = np.zeros(15)
+    x[6:8] = 1.0
+    x[8:11] = seed_measured().lengths3_m
+    J = map_jacobian(x, [0.1, -0.05, 0.4])
+    np.testing.assert_allclose(J[:, 3:6], -np.eye(3), atol=1e-6)
+    cov = np.zeros((15, 15))
+    cov[12, 12] = 0.1 ** 2                   # the elbow's zero offset, 0.1 rad
+    p = hit_probability(model, plans["kote"], StrikeUncertainty(x, cov)).valid
+    assert p < 0.9
+    cov[12, 12] = 1e-5 ** 2
+    assert hit_probability(model, plans["kote"], StrikeUncertainty(x, cov)).valid == 1.0
+
+
+def test_each_plan_carries_its_probability_and_the_request_its_covariance(model, plans):
+    plan = dataclasses.replace(plans["men"], figures=dict(plans["men"].figures))
+    attach_probability(model, plan, isotropic(1e-4))
+    assert plan.figures["hit_probability"] == 1.0
+    assert plan.figures["hit_outcomes"]["samples"] == ProbabilityOptions().samples
+    request = StrikeRequest("men", [0, 0, 0.4], covariance_A=(4e-4 * np.eye(3)).tolist())
+    u = request_uncertainty(isotropic(1e-4), request)
+    np.testing.assert_allclose(u.target_covariance_A, 4e-4 * np.eye(3))
+    assert request_uncertainty(isotropic(1e-4), StrikeRequest()).target_covariance_A[0, 0] == 1e-8
+
+
+@pytest.mark.parametrize("bad, message", [
+    (dict(target_covariance_A=np.ones((2, 2))), "3x3"),
+    (dict(target_covariance_A=np.array([[1e-4, 1e-5, 0], [0, 1e-4, 0], [0, 0, 1e-4]])),
+     "not symmetric"),
+    (dict(prediction_covariance_A=-1e-4 * np.eye(3)), "positive semi-definite"),
+    (dict(calibration_covariance=np.eye(15)), "together"),
+    (dict(bias_A=[0.0, np.nan, 0.0]), "bias_A"),
+])
+def test_bad_uncertainty_is_a_typed_error(model, plans, bad, message):
+    with pytest.raises(ConfigError, match=message):
+        hit_probability(model, plans["men"], StrikeUncertainty(**bad))
+
+
+def test_bad_options_are_a_typed_error(model, plans):
+    with pytest.raises(ConfigError, match="samples"):
+        hit_probability(model, plans["men"], isotropic(1e-3), ProbabilityOptions(samples=1))
+
+
+def test_the_selector_picks_the_likelier_technique():
+    rules = MatchRules()
+    seen = {"men": 0, "kote": 0, "do": 0}
+    odds = {"men": 0.4, "kote": 0.9, "do": 0.7}
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        assert choose_strike([], 0.0, seen, rules, rng, choice="most_likely",
+                             likelihood=lambda t, _: odds[t]) == ("kote", "kote")
+    # kote just struck: the likeliest of the others
+    assert choose_strike([Attack("kote", 0.0)], 1.0, seen, rules, rng, choice="most_likely",
+                         likelihood=lambda t, _: odds[t]) == ("do", "do")
+    picks = {choose_strike([], 0.0, seen, rules, rng)[0] for _ in range(50)}
+    assert picks == {"men", "kote", "do"}      # uniform stays the default
+
+
+def test_the_plan_likelihood_ranks_a_hidden_kote_below_a_plain_men(model):
+    likelihood = PlanLikelihood(model, isotropic(0.02))
+
+    class Seen:
+        def __init__(self, kind):
+            self.position_A = model.target_centre_O_to_A(kind)
+            self.covariance_A = None
+
+    men, kote = likelihood("men", Seen("men")), likelihood("kote", Seen("kote"))
+    assert men > kote
+    assert likelihood("men", Seen("men")) == men          # the cached plan
+
+
+def test_bad_selector_config_is_a_typed_error():
+    assert load_selector_config(data="choice: most_likely").choice == "most_likely"
+    with pytest.raises(ConfigError, match="choice"):
+        load_selector_config(data="choice: best")
+    with pytest.raises(ConfigError, match="choice"):
+        SelectorConfig(choice="best").validate()
+    with pytest.raises(ConfigError, match="likelihood"):
+        StrikeSelector(config=SelectorConfig(choice="most_likely"))
+    with pytest.raises(ConfigError, match="choice"):
+        choose_strike([], 0.0, {"men": 0}, MatchRules(), np.random.default_rng(0),
+                      choice="best")
