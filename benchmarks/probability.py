@@ -8,9 +8,12 @@ believes as the covariances say, seeded:
   poses, 2 mm marker noise, calibration/synthetic.py); the truth's parameters are
   the believed ones (the seed robot and camera map) plus a draw from it: the true
   arm's lengths and zero offsets, and the true camera map;
-* the detection: each target's centre is seen in C through the true map with an error
-  drawn from the detector's covariance (``--detector-sigma-mm`` per axis in C), and
-  put into A through the believed map, where the plan aims.
+* the detection: the opponent is seen in C through the true map with an error drawn
+  from the detector's covariance (``--detector-sigma-mm`` per axis in C; one error for
+  the whole opponent, as the look fits it), and put into A through the believed map:
+  each strike is planned in a PlanningModel whose opponent stands where it is believed
+  (the planner's collision and depth checks know no more than the camera), and aims at
+  the target's believed centre.
 
 Both are inflated by one factor per situation (log-uniform in ``--inflate``), so
 that the predicted probabilities spread over the deciles rather than all sit near 1.
@@ -95,7 +98,7 @@ def _map(x):
 def _situation(i: int) -> dict:
     """One situation: a truth drawn, every technique planned, predicted and judged."""
     w = _W
-    args, model, robot, x_hat = w["args"], w["model"], w["robot"], w["x_hat"]
+    args, robot, x_hat = w["args"], w["robot"], w["x_hat"]
     rng = np.random.default_rng([args.seed, i])
     lo, hi = np.log(args.inflate[0]), np.log(args.inflate[1])
     k = float(np.exp(rng.uniform(lo, hi)))
@@ -112,11 +115,18 @@ def _situation(i: int) -> dict:
     SR_b, t_b = _map(x_hat)
     cov_C = (k * args.detector_sigma_mm * 1e-3) ** 2 * np.eye(3)
     M_AC = np.linalg.inv(SR_b)
-    seen = {}
-    for kind in ("men", "kote", "do"):
-        p_true = model.target_centre_O_to_A(kind)
-        p_C = SR_t @ p_true + t_t + rng.multivariate_normal(np.zeros(3), cov_C)
-        seen[kind] = M_AC @ (p_C - t_b)
+    # The look sees the whole opponent off by one detection error (the planner's model
+    # stands where it is believed, not where it is: it knows no more than the camera).
+    noise_C = rng.multivariate_normal(np.zeros(3), cov_C)
+    truth_model = w["model"]
+    seen = {kind: M_AC @ (SR_t @ truth_model.target_centre_O_to_A(kind) + t_t + noise_C - t_b)
+            for kind in ("men", "kote", "do")}
+    dW = truth_model.X_WA.rotation().matrix() @ (
+        seen["men"] - truth_model.target_centre_O_to_A("men"))
+    placement = w["placement"]
+    model = PlanningModel(robot, opponent=dataclasses.replace(
+        placement, distance_m=placement.distance_m + dW[0],
+        lateral_m=placement.lateral_m + dW[1], height_m=placement.height_m + dW[2]))
     uncertainty = StrikeUncertainty(x_hat, cov_cal, M_AC @ cov_C @ M_AC.T)
     out = {"situation": i, "inflation": k, "strikes": {}}
     for technique in TECHNIQUES:

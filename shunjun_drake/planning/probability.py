@@ -294,15 +294,26 @@ def hit_probability(model, plan, uncertainty: StrikeUncertainty,
     module docstring. Bad uncertainty or options raise ConfigError."""
     options = (options or ProbabilityOptions()).validate()
     uncertainty.validate()
+    n = options.samples
+    draws = sample_errors(uncertainty, plan.request.target_A, n,
+                          np.random.default_rng(options.seed))
+    share = np.bincount(judge_draws(model, plan, *draws, options), minlength=4) / n
+    return HitProbability(float(share[VALID]), float(share[FOUL]), float(share[WRONG_PART]),
+                          float(share[MISS]), n)
+
+
+def judge_draws(model, plan, shift, d_len, d_off,
+                options: ProbabilityOptions | None = None) -> np.ndarray:
+    """The verdict (probability_kernels: VALID, FOUL, WRONG_PART, MISS) of `plan` in each
+    of n truths: the opponent moved by shift (n, 3) [m] in A, the arm's lengths off by
+    d_len (n, 3) [m] and its zero offsets by d_off (n, 5) [rad]."""
+    options = options or ProbabilityOptions()
     robot = model.robot
     technique, target_A = plan.request.technique, np.asarray(plan.request.target_A, float)
-    n = options.samples
-    rng = np.random.default_rng(options.seed)
-    shift, d_len, d_off = sample_errors(uncertainty, target_A, n, rng)
+    shift, d_len, d_off = (np.atleast_2d(np.asarray(a, float)) for a in (shift, d_len, d_off))
     L4 = float(robot.lengths3_m[2])
     count = max(2, int(np.ceil((L4 - SHAFT_START_M) / options.point_spacing_m)) + 1)
     along = np.linspace(SHAFT_START_M, L4, count)
-    valid_from = L4 - robot.valid_part_m
     solids = opponent_solids(model, technique, target_A)
     # How far the errors can move the shinai relative to the opponent: the largest
     # draw's shift plus its tip's move at the strike posture.
@@ -318,15 +329,12 @@ def hit_probability(model, plan, uncertainty: StrikeUncertainty,
     # keep their place along it as a fraction of the draw's wrist-to-tip length.
     wrist, direction = _shinai_axis(q[None] + d_off[:, None],
                                     (robot.lengths3_m + d_len)[:, None])
-    valid_point = along >= valid_from
+    valid_point = along >= L4 - robot.valid_part_m
     if technique == "tsuki":
         valid_point &= along >= L4 - TSUKI_TIP_TOLERANCE_M
-    verdict = first_touch_verdicts(
+    return first_touch_verdicts(
         wrist, direction, along[None] * (L4 + d_len[:, 2:3]) / L4, shift, valid_point,
         active, *_arrays(solids), robot.shinai_radius_m)
-    share = np.bincount(verdict, minlength=4) / n
-    return HitProbability(float(share[VALID]), float(share[FOUL]), float(share[WRONG_PART]),
-                          float(share[MISS]), n)
 
 
 def request_uncertainty(base: StrikeUncertainty, request) -> StrikeUncertainty:
