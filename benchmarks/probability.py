@@ -36,7 +36,7 @@ observed valid-hit rates; ``probability_calibration_error_max``, the largest
 situations: the valid-hit rate of ``choice: most_likely`` against ``uniform``
 (strategy.choose_strike, the rules' four techniques allowed and every target seen).
 
-    .venv/bin/python benchmarks/probability.py [--situations 256] [--workers 2] [--seed 0]
+    .venv/bin/python benchmarks/probability.py [--situations 272] [--workers 2] [--seed 0]
 """
 
 import argparse
@@ -207,7 +207,7 @@ def _figures(results, args) -> dict:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--situations", type=int, default=256,
+    ap.add_argument("--situations", type=int, default=272,
                     help="situations, each striking the four techniques")
     ap.add_argument("--workers", type=int, default=2, help="processes (the machine's cores)")
     ap.add_argument("--seed", type=int, default=0)
