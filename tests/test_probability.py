@@ -183,3 +183,42 @@ def test_bad_selector_config_is_a_typed_error():
     with pytest.raises(ConfigError, match="choice"):
         choose_strike([], 0.0, {"men": 0}, MatchRules(), np.random.default_rng(0),
                       choice="best")
+
+
+@pytest.mark.slow
+def test_a_bout_choosing_the_likeliest_strikes_it_first_and_logs_every_probability():
+    """Closed loop with ``choice: most_likely`` and a calibration uncertain by a few mm: the
+    first strike is the technique whose plan is likeliest to land at the look's targets,
+    and every plan carries its hit probability into the bout's strikes."""
+    from shunjun_drake.app.bout import BoutOptions, make_bout, play_bout
+    from shunjun_drake.app.match import CalibrationStep, camera_pose_from, fit_opponent, look
+    from shunjun_drake.app.odds import calibration_uncertainty
+    from shunjun_drake.calibration import PARAMETER_NAMES, Calibration, apply_calibration
+    from shunjun_drake.calibration.synthetic import true_parameters
+    from shunjun_drake.robot import resolve_robot
+    from shunjun_drake.station.scenario import load_scenario
+
+    scenario = load_scenario("diagrams/sim_camera.yaml")
+    p = true_parameters()
+    std = {n: (0.01 if n.startswith(("translation", "offset")) else 0.0)
+           for n in PARAMETER_NAMES}
+    cal = Calibration(robot_name=scenario.robot, rotation_vector_rad=p.rotation_vector.tolist(),
+                      translation_m=p.translation_m.tolist(), scale_y=p.scale_y,
+                      scale_z=p.scale_z, upper_arm_m=float(p.lengths3_m[0]),
+                      lower_arm_m=float(p.lengths3_m[1]),
+                      wrist_to_tip_m=float(p.lengths3_m[2]),
+                      joint_offsets_rad=p.offsets5_rad.tolist(), std=std)
+    robot = apply_calibration(resolve_robot(scenario.robot), cal)
+    seen = look(scenario, CalibrationStep(cal, robot, 0, 0, 0, 0, 0, 0, None))
+    model = PlanningModel(robot, opponent=fit_opponent(seen.targets_A),
+                          camera_pose=camera_pose_from(cal))
+    likelihood = PlanLikelihood(model, calibration_uncertainty(cal))
+    odds = {t: likelihood(t, seen.targets_A[t]) for t in ("men", "kote", "do")}
+    assert max(odds.values()) - min(odds.values()) > 0.05, odds
+    options = BoutOptions(duration_s=9.0, selector=SelectorConfig("most_likely"))
+    bout = make_bout(scenario, cal, robot, model,
+                     rules=MatchRules(techniques=["men", "kote", "do"]), options=options)
+    result = play_bout(bout, options)
+    assert result.strikes[0].technique == max(odds, key=odds.get), (odds, result.strikes)
+    for s in result.strikes:
+        assert s.planned and 0.0 <= s.hit_probability <= 1.0

@@ -38,6 +38,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from shunjun_drake.app.bout_watch import BoutWatch, RealTimeLag
+from shunjun_drake.app.odds import calibration_uncertainty
 from shunjun_drake.calibration import CameraToArm
 from shunjun_drake.camera.config import NoCamera
 from shunjun_drake.camera.status import FrameGate
@@ -45,12 +46,13 @@ from shunjun_drake.errors import ConfigError
 from shunjun_drake.hits import ContactLog, StrikeOutcome, classify_strike, contacts_between
 from shunjun_drake.hits_geometry import GeometryJudge, stopped_at_first_touch
 from shunjun_drake.perception import TargetDetector
+from shunjun_drake.planning.likelihood import PlanLikelihood
 from shunjun_drake.planning.system import StrikePlanner
 from shunjun_drake.rules import MatchRules
 from shunjun_drake.runlog.record import log_bout, log_strikes
 from shunjun_drake.station.builder import make_station
 from shunjun_drake.station.scenario import Scenario
-from shunjun_drake.strategy import StrikeSelector
+from shunjun_drake.strategy import SelectorConfig, StrikeSelector
 
 log = logging.getLogger(__name__)
 
@@ -83,6 +85,11 @@ class BoutOptions:
     max_frame_age_s: float = 0.5
     # Strikes are chosen only on a frame at most this old (None: max_frame_age_s) [s].
     decide_within_s: float | None = None
+    # How the selector chooses (uniform, or most_likely: by each plan's hit probability).
+    selector: SelectorConfig = field(default_factory=SelectorConfig)
+    # Give every plan its hit probability (planning/probability.py; always with
+    # most_likely) under the calibration's and the detector's uncertainty.
+    hit_probability: bool = False
 
 
 @dataclass
@@ -95,6 +102,7 @@ class BoutStrike:
     outcome: StrikeOutcome | None = None
     plan_ms: float = math.nan
     contact_time_s: float = math.nan  # planned contact, bout time [s]
+    hit_probability: float = math.nan  # the plan's P(valid hit), if estimated
     interrupted: bool = False         # under way when the servos latched a safe stop
 
 
@@ -177,11 +185,14 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
         obstacles_C_port=detector.GetOutputPort("obstacles_C") if options.seen_obstacles else None)
     gate = builder.AddNamedSystem("frame_gate", FrameGate(max_age_s=options.max_frame_age_s,
                                                          decide_within_s=options.decide_within_s))
+    likely = options.selector.validate().choice == "most_likely"
+    odds = calibration_uncertainty(calibration) if likely or options.hit_probability else None
     selector = builder.AddNamedSystem("strike_selector", StrikeSelector(
         rules, seed=options.seed, period_s=options.selector_period_s, rest_s=options.rest_s,
-        start_s=options.start_s, offset_s=options.selector_offset_s))
-    planner = builder.AddNamedSystem("strike_planner", StrikePlanner(model,
-                                                                     options=planner_options))
+        start_s=options.start_s, offset_s=options.selector_offset_s, config=options.selector,
+        likelihood=PlanLikelihood(model, odds, options=planner_options) if likely else None))
+    planner = builder.AddNamedSystem("strike_planner", StrikePlanner(
+        model, options=planner_options, uncertainty=odds))
     builder.Connect(station.GetOutputPort("camera_frame"), gate.GetInputPort("camera_frame"))
     builder.Connect(to_arm.GetOutputPort("targets_A"), gate.GetInputPort("targets"))
     builder.Connect(gate.GetOutputPort("targets"), selector.GetInputPort("targets_A"))
@@ -270,6 +281,7 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
                 s.planned = True
                 s.plan_ms = status.plan.figures.get("plan_ms", math.nan)
                 s.contact_time_s = status.start_time_s + status.plan.contact_time_s
+                s.hit_probability = status.plan.figures.get("hit_probability", math.nan)
             elif not status.ok:
                 s.message = status.message
 

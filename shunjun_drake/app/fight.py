@@ -40,6 +40,7 @@ from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.planner import warm_up
 from shunjun_drake.rules import Attack, MatchRules, allowed_techniques
 from shunjun_drake.station.scenario import Scenario, controller_robot
+from shunjun_drake.strategy import SelectorConfig
 
 log = logging.getLogger(__name__)
 
@@ -62,6 +63,9 @@ class FightOptions:
     settle_s: float = 1.0
     # Seed of the selector's random choices.
     seed: int = 0
+    # How the selector chooses: "uniform" (at random) or "most_likely" (by each plan's
+    # hit probability; strategy.SelectorConfig).
+    choice: str = "uniform"
     # Sensing and calibration error the strikes allow for [m].
     margin_m: float = 0.002
     # A frame older than this is stale: no strike starts [s].
@@ -174,7 +178,8 @@ def fight(scenario: Scenario, options: FightOptions | None = None, *, rules=None
                                rest_s=options.rest_s, start_s=ramp + options.settle_s,
                                seed=options.seed, each_technique=0,
                                max_frame_age_s=options.max_frame_age_s,
-                               decide_within_s=options.decide_within_s)
+                               decide_within_s=options.decide_within_s,
+                               selector=SelectorConfig(options.choice).validate())
     with make_officials(scenario, robot, script=script,
                         keyboard=options.keyboard, meshcat=meshcat,
                         play=options.play_calls) as officials:
@@ -225,6 +230,8 @@ def bout_figures(result, rules: MatchRules, robot) -> dict:
             "interrupted": s.interrupted,
             "detail": s.outcome.message if s.outcome else s.message,
             "plan_ms": round(s.plan_ms, 1) if math.isfinite(s.plan_ms) else None,
+            "hit_probability": (s.hit_probability if math.isfinite(s.hit_probability)
+                                else None),
         } for s in strikes],
         "bout_s": round(result.sim_s, 2),
         "wall_s": round(result.wall_s, 2),

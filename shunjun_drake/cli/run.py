@@ -71,6 +71,10 @@ def add_subparser(subparsers, name: str, help: str) -> None:
                    help="folder to keep the --self-calibrate samples and YAML "
                         "(default: temporary)")
     p.add_argument("--seed", type=SEED, default=0, help="seed of the strategy's choices")
+    p.add_argument("--choice", choices=("uniform", "most_likely"), default="uniform",
+                   help="how the strategy picks among the allowed and seen techniques: at "
+                        "random, or the one most likely to land (each plan's hit probability "
+                        "under the calibration's and the detector's uncertainty)")
     p.add_argument("--emulate", action="store_true",
                    help="start the ICS emulator (`shunjun servo emulate`) in another process "
                         "and run on its pty (implied by a scenario with `port: emulator`)")
@@ -118,7 +122,7 @@ def _cli(args: argparse.Namespace) -> int:
                 from pydrake.geometry import StartMeshcat
                 meshcat = StartMeshcat()
             figures = fight(scenario, FightOptions(
-                duration_s=args.duration, seed=args.seed,
+                duration_s=args.duration, seed=args.seed, choice=args.choice,
                 calibrate_poses=args.poses if args.self_calibrate else 0, workdir=args.out,
                 overwrite=args.force, contact_speed_m_s=args.contact_speed,
                 referee_script=args.referee_script, keyboard=sys.stdin.isatty(),

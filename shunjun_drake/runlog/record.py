@@ -71,7 +71,8 @@ def log_bout(builder, *, station, detector, to_arm, selector, planner, calibrati
            detector=detector.config, rules=selector.rules,
            selector={"seed": options.seed, "period_s": options.selector_period_s,
                      "offset_s": options.selector_offset_s,
-                     "rest_s": options.rest_s, "start_s": options.start_s},
+                     "rest_s": options.rest_s, "start_s": options.start_s,
+                     "choice": options.selector.choice},
            bout=dataclasses.asdict(options))
     log_calibration(0.0, calibration)
     ports = {"camera_frame": station.GetOutputPort("camera_frame"),
