@@ -9,17 +9,21 @@ time to the strike against
 (a) the rest-to-rest per-joint bang-bang bound for the same postures
     (home -> wind-up -> strike, stopping at the wind-up; path.swing_trajectory
     is its exact reference); the plans themselves are timed by toppra (the default
-    parametriser) on the "through" or "synchronized" path geometry;
+    parametriser) on the "overlap", "through" or "synchronized" path geometry;
 (b) the servo-native script: each posture sent as one step to the sim servos
     as they are modelled now (servos.servo_setpoint_step at the joints'
     velocity limits and SimServos.servo_acceleration_rad_s2, 4 ms steps), the
     next step sent on arrival (`contact_vs_servo_steps_ratio`: the plan's time to
-    contact over the script's arrival at the strike posture);
+    contact over the script's arrival at the strike posture, both after the servos'
+    response delay, once for the streamed plan and once per step for the script;
+    also per technique);
 and Drake's Toppra against the toppra package on the same geometric path.
 The strikes are then simulated (the StrikePlanner on the simulated station, one
 per technique at each distance of the grid, centred): the shinai tip's speed at
 the first contact (the plant's, from the hit monitor) against the configured
-contact speed, and the peak contact force against the hit monitor's bound.
+contact speed and against what the plans asked (per technique: a thrust along the
+shinai gets what the joints' speed limits allow), and the peak contact force against
+the hit monitor's bound.
 The grid is planned in `PASSES` passes (the machine's speed drifts by up to
 1.6x over tens of seconds; the latency median is over every pass, the medians
 of each pass are reported beside it); the other figures are deterministic and
@@ -57,11 +61,14 @@ TECHNIQUES = ("men", "kote", "tsuki", "do")
 PASSES = 3
 
 
-def servo_steps_time(postures, vmax, amax, dt_s: float) -> float:
-    """Each posture a step command to the simulated servos; the next sent on arrival [s]."""
+def servo_steps_time(postures, vmax, amax, dt_s: float, delay_s: float = 0.0) -> float:
+    """Each posture a step command to the simulated servos; the next sent on arrival [s].
+    Each step is acted on delay_s after it is sent (the servos' response delay; a
+    streamed plan waits for it once)."""
     sp, rate, t = list(postures[0]), [0.0] * len(vmax), 0.0
     for target in postures[1:]:
         target = list(target)
+        t += delay_s
         while sp != target or any(rate):
             sp, rate = servo_setpoint_step(target, sp, rate, list(vmax), list(amax), dt_s)
             t += dt_s
@@ -71,7 +78,7 @@ def servo_steps_time(postures, vmax, amax, dt_s: float) -> float:
 
 
 def simulate_strike(technique: str, placement, margin_s: float = 0.1):
-    """(verdict, contacts) of one strike: the StrikePlanner on the simulated station."""
+    """(verdict, contacts, plan) of one strike: the StrikePlanner on the simulated station."""
     scenario = Scenario(true_robot="seed_measured", robot="seed_measured", opponent=placement)
     model = PlanningModel(seed_measured(), opponent=placement, camera_pose=scenario.camera_pose)
     C = model.target_centre_O_to_A(TECHNIQUE_TARGET[technique])
@@ -88,7 +95,7 @@ def simulate_strike(technique: str, placement, margin_s: float = 0.1):
     status = planner.GetOutputPort("plan_figures").Eval(planner.GetMyContextFromRoot(ctx))
     simulator.AdvanceTo(0.02 + status.plan.duration_s + margin_s)
     contacts = station.GetOutputPort("contacts").Eval(station.GetMyContextFromRoot(ctx))
-    return classify_strike(list(contacts), technique), list(contacts)
+    return classify_strike(list(contacts), technique), list(contacts), status.plan
 
 
 def main(quick: bool = "--quick" in sys.argv) -> dict:
@@ -99,7 +106,8 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
             for y in ((-0.02, 0.0, 0.02) if not quick else (0.0,))
             for h in ((-0.015, 0.015) if not quick else (0.0,))]
     latency, r_bb, r_strike, r_servo, r_drake = [], [], [], [], []
-    per = {t: dict(n=0, ok=0, ratios=[], ms=[]) for t in TECHNIQUES}
+    per = {t: dict(n=0, ok=0, ratios=[], ms=[], servo=[]) for t in TECHNIQUES}
+    delay_s = max(servo_cfg.servo_delay_s)
     geometries, timings = {}, set()
     # The waypoint set is loaded once and each technique's last strike posture kept, as
     # the StrikePlanner does: a robot's next strike starts its IK from its last one, here
@@ -148,8 +156,9 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
             r_bb.append(out.figures["contact_vs_bangbang"])
             r_strike.append(out.figures["strike_vs_bangbang"])
             steps = servo_steps_time(P, robot.velocity_limit, servo_cfg.servo_acceleration_rad_s2,
-                                     servo_cfg.time_step_s)
-            r_servo.append(out.contact_time_s / steps)
+                                     servo_cfg.time_step_s, delay_s)
+            r_servo.append((out.contact_time_s + delay_s) / steps)
+            per[tech]["servo"].append(r_servo[-1])
             path = make_path(P, robot.velocity_limit, robot.acceleration_limit)
             a = ToppraParametrizer().parametrize(path, robot.velocity_limit,
                                                  robot.acceleration_limit)
@@ -163,10 +172,12 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
                   file=sys.stderr)
     # The strikes in simulation: tip speed at the first contact, peak contact force.
     speeds, forces, verdicts = {t: [] for t in TECHNIQUES}, [], []
+    planned = {t: [] for t in TECHNIQUES}
     for d in sorted({p.distance_m for p in grid}):
         for tech in TECHNIQUES:
-            outcome, contacts = simulate_strike(tech, scene.OpponentPlacement(distance_m=d))
+            outcome, contacts, plan = simulate_strike(tech, scene.OpponentPlacement(distance_m=d))
             verdicts.append(outcome.result)
+            planned[tech].append(plan.figures["contact_speed_m_s"])
             on = [c for c in contacts if c.on_target]
             if on:
                 speeds[tech].append(on[0].tip_speed_m_s)
@@ -189,11 +200,18 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
         strike_vs_bangbang_ratio_max=max(r_strike),
         contact_vs_servo_steps_ratio=statistics.median(r_servo),
         contact_vs_servo_steps_ratio_max=max(r_servo),
+        contact_vs_servo_steps_ratio_per_technique={
+            t: statistics.median(p["servo"]) if p["servo"] else None for t, p in per.items()},
+        servo_delay_s=delay_s,
         drake_toppra_duration_ratio=statistics.median(r_drake),
         contact_speed_setting_m_s=PlannerOptions().contact_speed_m_s,
         contact_tip_speed_m_s=statistics.median([v for vs in speeds.values() for v in vs]),
         contact_tip_speed_m_s_per_technique={t: statistics.median(v) if v else None
                                              for t, v in speeds.items()},
+        # What each technique's plans asked of the tip at the first touch: the setting,
+        # or less where the joints' limits allow no more (a thrust along the shinai).
+        contact_tip_speed_planned_m_s_per_technique={
+            t: statistics.median(v) if v else None for t, v in planned.items()},
         peak_contact_force_n=max(forces, default=0.0),
         contact_force_limit_n=MAX_CONTACT_FORCE_N,
         simulated_valid_hits=f"{verdicts.count('valid_hit')}/{len(verdicts)}",

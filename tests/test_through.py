@@ -15,10 +15,12 @@ from shunjun_drake.errors import ConfigError
 from shunjun_drake.hits import MAX_CONTACT_FORCE_N, classify_strike
 from shunjun_drake.planning.certify import limit_report, valid_part_depth
 from shunjun_drake.planning.model import PlanningModel
+from shunjun_drake.planning.path import overlapped_swing, swing_trajectory
 from shunjun_drake.planning.planner import plan_strike
 from shunjun_drake.planning.strike import PlannerOptions, StrikeRequest
 from shunjun_drake.planning.system import StrikePlanner
 from shunjun_drake.planning.through import strike_direction, tip_velocity
+from shunjun_drake.planning.waypoints import load_waypoints
 from shunjun_drake.robot import seed_measured
 from shunjun_drake.rules import TECHNIQUE_TARGET
 from shunjun_drake.station.builder import make_station
@@ -158,3 +160,50 @@ def test_the_planning_limits_are_what_the_simulated_servos_do(joint):
     limit = float(seed_measured().acceleration_limit[joint])
     assert 0.9 * measured["acceleration_rad_s2"] <= limit <= measured["acceleration_rad_s2"]
     assert seed_measured().velocity_limit[joint] <= measured["peak_speed_rad_s"]
+
+
+def test_an_overlapped_swing_blends_through_the_wind_up():
+    """The segments of the synchronized swing, each begun before the one before ends:
+    shorter, from rest to rest at the same postures, no joint stopping at the wind-up
+    that keeps its direction, and on the straight line onto the target once the blend
+    is over; with no overlap it is the synchronized swing itself."""
+    robot = seed_measured()
+    v, a = robot.velocity_limit, robot.acceleration_limit
+    wp = load_waypoints(robot=robot)
+    P = np.array([wp.home_posture, wp.posture("windup_front"), wp.seed("men", "front")])
+    sync = swing_trajectory(P, v, a)
+    same, _ = overlapped_swing(P, v, a, overlap=0.0)
+    t = np.linspace(0.0, sync.end_time(), 200)
+    np.testing.assert_allclose(same.vector_values(t), sync.vector_values(t), atol=1e-9)
+    blend, t_last = overlapped_swing(P, v, a)
+    assert blend.end_time() < 0.85 * sync.end_time()
+    for k, q in ((0, P[0]), (-1, P[-1])):
+        tk = [blend.start_time(), blend.end_time()][k]
+        np.testing.assert_allclose(blend.value(tk).ravel(), q, atol=1e-12)
+        np.testing.assert_allclose(blend.derivative(1).value(tk).ravel(), 0.0, atol=1e-12)
+    # The shoulder rises all the way (home -> wind-up -> strike): it never stops between
+    # (past its first and before its last 50 ms).
+    tt = np.linspace(0.05, blend.end_time() - 0.05, 2001)
+    assert blend.derivative(1).vector_values(tt)[0].min() > 0.5
+    assert sync.derivative(1).vector_values(np.linspace(0.05, sync.end_time() - 0.05,
+                                                        2001))[0].min() < 0.01
+    # After the blend: on the line from the wind-up to the strike posture.
+    seg = P[2] - P[1]
+    q = blend.vector_values(np.linspace(t_last, blend.end_time(), 50)).T - P[1]
+    off = q - np.outer(q @ seg / (seg @ seg), seg)
+    assert np.abs(off).max() < 1e-9
+    # Before it, off the line (it is a blend).
+    q0 = blend.value(0.5 * t_last).ravel() - P[1]
+    assert np.abs(q0 - (q0 @ seg / (seg @ seg)) * seg).max() > 0.05
+
+
+@pytest.mark.parametrize("technique", ["men", "kote", "do", "tsuki"])
+def test_the_blended_strike_keeps_every_limit_unstretched(model, technique):
+    """Every technique is planned on the blended path; TOPP-RA's steps at its breaks keep
+    the limits, so the dense check need not stretch the swing (a dō's wrist reversal
+    broke them by 13 % when the piece ending at a break went unchecked, and the whole
+    swing was stretched 7 %), and the contact comes sooner than stopping at the wind-up."""
+    plan = plan_strike(request(model, technique), model=model)
+    assert plan.figures["geometry"] == "overlap"
+    assert plan.figures["limits"]["time_scale"] < 1.005
+    assert plan.figures["contact_vs_bangbang"] < (1.0 if technique == "tsuki" else 0.93)

@@ -11,8 +11,13 @@
   that arrives at the same instant. Piecewise quadratic and exact, so the
   dense check never has to stretch it, and the time to the strike posture
   equals the rest-to-rest bound by construction.
+* `overlapped_swing` -- `swing_trajectory`'s segments, each started before the one
+  before it ends (a fraction of the shorter of the two): the joints blend through
+  the wind-up instead of stopping there (the last segment's straight end, onto the
+  target, is kept).
 * `swing_path` -- the geometry the planner hands the time parametriser: "through"
-  (the cubic above) or "synchronized" (`swing_trajectory` read as a path q(s)).
+  (the cubic above), "synchronized" (`swing_trajectory` read as a path q(s)) or
+  "overlap" (`overlapped_swing` read as a path).
 """
 
 from __future__ import annotations
@@ -33,6 +38,11 @@ MIN_SEGMENT_MOVE_RAD = 1e-9
 MIN_KNOT_SPACING_S = 1e-6
 #: Length of the hold `swing_trajectory` returns when no posture moves [s].
 EMPTY_SWING_S = 1e-3
+#: `overlapped_swing` starts each segment this fraction of the shorter of it and the
+#: one before it early.
+OVERLAP_FRACTION = 0.5
+#: The path geometries `swing_path` (and through.through_path) make.
+GEOMETRIES = ("overlap", "through", "synchronized")
 
 
 def bangbang_time(dq, v, a) -> np.ndarray:
@@ -150,6 +160,50 @@ def swing_trajectory(postures, v, a, *, straight_last: bool = True) -> Piecewise
     return PiecewisePolynomial.CubicHermite(np.array(times), np.array(qs).T, np.array(qds).T)
 
 
+def overlapped_swing(postures, v, a, overlap: float = OVERLAP_FRACTION,
+                     last_overlap_s: float = math.inf):
+    """(the swing, the time from which it is on its last segment alone): `swing_trajectory`'s
+    segments superposed, each starting `overlap` of the shorter of it and the one
+    before it early (0: `swing_trajectory` itself), the last at most last_overlap_s.
+
+    Each segment is its own rest-to-rest profile (the last one straight), so the
+    sum is piecewise quadratic, exact as a cubic Hermite on the union of the knots.
+    A joint that keeps its direction at a wind-up passes it at speed; one that
+    reverses turns before it (the superposed accelerations may pass the limits:
+    the time parametriser slows the path there). Once the last segment's overlap
+    is over, the swing is on the straight line onto the target.
+    """
+    postures = np.asarray(postures, float)
+    segments = [swing_trajectory([q0, q1], v, a, straight_last=(k == len(postures) - 2))
+                for k, (q0, q1) in enumerate(zip(postures[:-1], postures[1:]))
+                if float(np.abs(q1 - q0).max()) > MIN_SEGMENT_MOVE_RAD]
+    if len(segments) < 2:
+        return swing_trajectory(postures, v, a), 0.0
+    starts, t0 = [], 0.0
+    for k, seg in enumerate(segments):
+        if k:
+            early = overlap * min(segments[k - 1].end_time(), seg.end_time())
+            if k == len(segments) - 1:
+                early = min(early, max(last_overlap_s, 0.0))
+            t0 += segments[k - 1].end_time() - early
+        starts.append(t0)
+    knots = np.unique(np.concatenate([t + np.asarray(seg.get_segment_times())
+                                      for t, seg in zip(starts, segments)]))
+    keep = np.concatenate([[True], np.diff(knots) > MIN_KNOT_SPACING_S])
+    knots = knots[keep]
+    knots[-1] = starts[-1] + segments[-1].end_time()
+    q = np.tile(postures[0], (len(knots), 1))
+    qd = np.zeros_like(q)
+    for t, seg in zip(starts, segments):
+        tau = np.clip(knots - t, 0.0, seg.end_time())
+        q += seg.vector_values(tau).T - seg.value(0.0).ravel()
+        inside = (knots > t) & (knots < t + seg.end_time())
+        qd[inside] += seg.derivative(1).vector_values(tau[inside]).T
+    q[-1] = postures[-1]
+    return (PiecewisePolynomial.CubicHermite(knots, q.T, qd.T),
+            starts[-2] + segments[-2].end_time())
+
+
 def swing_path(postures, v, a, *, geometry: str = "synchronized") -> PiecewisePolynomial:
     """The geometric path of a swing through postures (rows), to be time-parametrised.
 
@@ -157,10 +211,14 @@ def swing_path(postures, v, a, *, geometry: str = "synchronized") -> PiecewisePo
     last segment straight) read as a path q(s), s in seconds, stopping at each
     posture: timed by toppra it reaches the rest-to-rest bound. "through": the
     shape-preserving cubic (`make_path`), on which joints that keep their direction
-    pass the wind-up without stopping (and may beat the bound).
+    pass the wind-up without stopping (and may beat the bound). "overlap": the
+    segments of "synchronized" blended (`overlapped_swing`), the last one, onto the
+    target, straight from its start.
     """
     if geometry == "synchronized":
         return swing_trajectory(postures, v, a)
     if geometry == "through":
         return make_path(postures, v, a)
-    raise ValueError(f"unknown path geometry {geometry!r}; valid: ['synchronized', 'through']")
+    if geometry == "overlap":
+        return overlapped_swing(postures, v, a, last_overlap_s=0.0)[0]
+    raise ValueError(f"unknown path geometry {geometry!r}; valid: {list(GEOMETRIES)}")

@@ -200,8 +200,10 @@ def _spec_variants(technique: str, side: str, previous=None, model=None):
 
 
 def _geometries(technique: str, options: PlannerOptions) -> tuple[str, ...]:
-    """The path geometries to time, in order (tsuki keeps its straight thrust)."""
-    return ("synchronized",) if technique == "tsuki" else options.geometries
+    """The path geometries to time, in order (tsuki keeps its straight thrust: not the
+    cubic through the postures)."""
+    return (tuple(g for g in options.geometries if g != "through") if technique == "tsuki"
+            else options.geometries)
 
 
 class FollowThroughCollisionError(PathCollisionError):
@@ -343,9 +345,10 @@ def _timed_swing(model, postures_servo, posture, geometry, parametrizer, options
                                   v * frac, a * frac, options.max_penetration_m, scale=scale)
     if q_follow is not None:
         q_follow, ft_depth = q_follow
-        path, s_strike = through_path(postures_servo, q_follow, v, a, geometry=geometry)
+        path, s_strike, s_last = through_path(postures_servo, q_follow, v, a, geometry=geometry,
+                                              thrust=posture.technique == "tsuki")
         # The contact speed is set where the path first touches the target.
-        s_touch = first_touch(model, path, s_strike, postures_servo[-2], posture)
+        s_touch = first_touch(model, path, s_strike, s_last, posture)
         q_touch = path.value(s_touch).ravel()
         dq = path.derivative(1).value(s_touch).ravel()
         gain = float(np.linalg.norm(tip_jacobian(q_touch, robot.lengths3_m, robot.offsets) @ dq))

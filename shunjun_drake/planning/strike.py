@@ -44,11 +44,13 @@ class PlannerOptions:
     check_dt_s: float = 2e-3
     # Hold the strike posture this long on the target [s] (the hit monitor samples every 4 ms).
     dwell_s: float = 0.03
-    # Path geometries timed in turn: "through" (shape-preserving cubic through the
+    # Path geometries timed in turn (path.py): "overlap" (the segments of
+    # "synchronized" blended, each started before the one before it ends: the joints
+    # pass the wind-up without stopping), "through" (shape-preserving cubic through the
     # postures: joints that do not reverse at the wind-up pass it without stopping) and
     # "synchronized" (every joint's rest-to-rest bang-bang profile, synchronised per
     # segment, the last segment straight: toppra on it reaches the bound).
-    geometries: tuple = ("through", "synchronized")
+    geometries: tuple = ("overlap", "through", "synchronized")
     # Accept a timing whose time to contact is within this of the rest-to-rest bound.
     max_contact_ratio: float = 1.05
     # Clearance kept along the swing from everything but the struck target [m].

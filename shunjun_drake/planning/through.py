@@ -14,8 +14,9 @@ follow-through until the swing returns.
 * `strike_direction` -- the technique's direction at the strike posture (into the
   target: from the shinai's axis to the target's centre; a thrust's, the shinai's);
 * `follow_through` -- the follow-through posture and the depth it reaches;
-* `through_path` -- the path home -> wind-up(s) -> strike posture -> follow-through
-  and the path parameter of the strike posture on it;
+* `through_path` -- the path home -> wind-up(s) -> strike posture -> follow-through,
+  the path parameter of the strike posture on it and where its straight approach
+  onto the target begins;
 * `cruise_cap` -- the cap on the path speed that makes the swing cruise into the
   target at the contact speed;
 * `tip_velocity` -- the shinai tip's velocity along a timed swing.
@@ -28,7 +29,7 @@ import numpy as np
 from shunjun_drake.kinematics import forward_kinematics, tip_jacobian
 from shunjun_drake.planning.certify import contact_gap, valid_part_depth
 from shunjun_drake.planning.ik import StrikePosture
-from shunjun_drake.planning.path import make_path, swing_trajectory
+from shunjun_drake.planning.path import GEOMETRIES, make_path, overlapped_swing, swing_trajectory
 
 #: The follow-through reaches this much beyond the joints' stopping distance from the
 #: contact speed (the timing's grid and the limit fraction cost a little).
@@ -42,6 +43,12 @@ MIN_FOLLOW_THROUGH_RAD = 1e-3
 #: Samples of the last segment the strike posture and the first touch are looked for
 #: among (and interpolated between).
 SEGMENT_SAMPLES = 201
+#: The blend of an "overlap" path into its last segment ends at least this long (in the
+#: segment's own timing) before the strike posture [s].
+STRAIGHT_APPROACH_S = 0.03
+#: ... and a thrust's, this fraction of its way from the pull-back to the strike posture
+#: (the last 56 mm of a 70 mm thrust straight).
+THRUST_STRAIGHT_FRACTION = 0.8
 #: The swing cruises into the target at the contact speed for this long [s]: the
 #: servos lag the plan by up to v / (2 a) (~35 ms at the shoulder).
 CRUISE_S = 0.05
@@ -112,42 +119,60 @@ def follow_through(model, posture: StrikePosture, q_from, contact_speed_m_s: flo
     return q_c + reach * u, float(depth.max())
 
 
-def through_path(postures_servo, q_follow, v, a, *, geometry: str):
-    """(path, s of the strike posture): the swing's path on through the strike posture
-    (the last of postures_servo) to q_follow. "synchronized": rest-to-rest bang-bang
-    segments, the last one straight on to the follow-through; "through": the
+def through_path(postures_servo, q_follow, v, a, *, geometry: str, thrust: bool = False):
+    """(path, s of the strike posture, s where the last segment begins): the swing's path
+    on through the strike posture (the last of postures_servo) to q_follow.
+    "synchronized": rest-to-rest bang-bang segments, the last one straight on to the
+    follow-through; "overlap": the same segments blended (path.overlapped_swing), the
+    last segment straight once the one before it has ended, STRAIGHT_APPROACH_S
+    before the strike posture (a `thrust`: over THRUST_STRAIGHT_FRACTION of its way
+    from the pull-back); "through": the
     shape-preserving cubic through every posture and the follow-through."""
     postures = np.asarray(postures_servo, float)
-    q_c = postures[-1]
+    q_c, q_w = postures[-1], postures[-2]
     if geometry == "through":
         path = make_path(np.vstack([postures, q_follow]), v, a)
-        return path, float(path.get_segment_times()[-2])
-    if geometry != "synchronized":
-        raise ValueError(f"unknown path geometry {geometry!r}; valid: ['synchronized', 'through']")
-    path = swing_trajectory(np.vstack([postures[:-1], q_follow]), v, a)
+        b = path.get_segment_times()
+        return path, float(b[-2]), float(b[-3])
+    if geometry == "synchronized":
+        path = swing_trajectory(np.vstack([postures[:-1], q_follow]), v, a)
+        s_from = _last_time_at(path, q_w)
+    elif geometry == "overlap":
+        # The blend into the last segment ends STRAIGHT_APPROACH_S before the strike
+        # posture (a thrust: THRUST_STRAIGHT_FRACTION of its way from the pull-back
+        # before), so the shinai comes in along the strike's line.
+        last = swing_trajectory([q_w, q_follow], v, a)
+        s = np.linspace(0.0, last.end_time(), SEGMENT_SAMPLES)
+        seg = np.asarray(q_follow) - q_w
+        frac = np.maximum.accumulate((last.vector_values(s).T - q_w) @ seg / float(seg @ seg))
+        at = float((q_c - q_w) @ seg / float(seg @ seg))
+        blend_s = (float(np.interp(at * (1.0 - THRUST_STRAIGHT_FRACTION), frac, s)) if thrust
+                   else float(np.interp(at, frac, s)) - STRAIGHT_APPROACH_S)
+        path, s_from = overlapped_swing(np.vstack([postures[:-1], q_follow]), v, a,
+                                        last_overlap_s=blend_s)
+    else:
+        raise ValueError(f"unknown path geometry {geometry!r}; valid: {list(GEOMETRIES)}")
     # The strike posture lies on the straight last segment: where its fraction of
     # the segment is reached.
-    q_w = postures[-2]
-    s = last_segment_samples(path, q_w)
+    s = np.linspace(s_from, path.end_time(), SEGMENT_SAMPLES)
     seg = np.asarray(q_follow) - q_w
     frac = (path.vector_values(s).T - q_w) @ seg / float(seg @ seg)
     target = float((q_c - q_w) @ seg / float(seg @ seg))
-    return path, float(np.interp(target, np.maximum.accumulate(frac), s))
+    return path, float(np.interp(target, np.maximum.accumulate(frac), s)), s_from
 
 
-def last_segment_samples(path, q_from, count: int = SEGMENT_SAMPLES) -> np.ndarray:
-    """count path parameters from where the path is at q_from for the last time (the
-    wind-up or pull-back before the strike) to its end."""
+def _last_time_at(path, q) -> float:
+    """The last knot of path at q (the wind-up or pull-back before the strike), or its start."""
     b = np.asarray(path.get_segment_times())
-    q = path.vector_values(b).T
-    at = np.nonzero(np.abs(q - q_from).max(axis=1) < 1e-9)[0]
-    return np.linspace(float(b[at[-1]]) if len(at) else float(b[0]), float(b[-1]), count)
+    at = np.nonzero(np.abs(path.vector_values(b).T - q).max(axis=1) < 1e-9)[0]
+    return float(b[at[-1]]) if len(at) else float(b[0])
 
 
-def first_touch(model, path, s_strike: float, q_from, posture: StrikePosture) -> float:
-    """The path parameter of the path's first touch of the target before s_strike (the
-    contact is planned at speed there), or s_strike if none is found."""
-    s = last_segment_samples(path, q_from)
+def first_touch(model, path, s_strike: float, s_from: float, posture: StrikePosture) -> float:
+    """The path parameter of the path's first touch of the target between s_from (where
+    the last segment begins) and s_strike (the contact is planned at speed there), or
+    s_strike if none is found."""
+    s = np.linspace(s_from, float(path.end_time()), SEGMENT_SAMPLES)
     s = s[s <= s_strike]
     if len(s) < 2:
         return s_strike
