@@ -1,10 +1,11 @@
 """Plan a strike: `try_plan_strike` (a StrikePlan or an Unreachable), `plan_strike` (the
 same, raising), and `warm_up`.
 
-A plan is home -> wind-up -> strike posture, met at the set contact speed and
-followed through beyond it (through.py; or, at contact speed 0, reached at
-rest), a short dwell there, and the same swing back (time-reversed, so it is as
-fast and as clear), in the controller's servo angles. Nothing leaves `plan_strike` that has not been
+A plan is home -> wind-up -> strike posture (blended through the wind-up:
+path.overlapped_swing), met at the set contact speed and followed through beyond it
+(through.py; or, at contact speed 0, reached at rest), a short dwell there, and the
+same swing back (time-reversed, so it is as fast and as clear), in the controller's
+servo angles. Nothing leaves `plan_strike` that has not been
 checked densely against every joint limit and for collisions along the whole
 swing (the valid part touching the declared target being the one contact
 allowed). The StrikePlanner system (system.py) runs plans in a diagram.

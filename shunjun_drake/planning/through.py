@@ -120,14 +120,14 @@ def follow_through(model, posture: StrikePosture, q_from, contact_speed_m_s: flo
 
 
 def through_path(postures_servo, q_follow, v, a, *, geometry: str, thrust: bool = False):
-    """(path, s of the strike posture, s where the last segment begins): the swing's path
-    on through the strike posture (the last of postures_servo) to q_follow.
-    "synchronized": rest-to-rest bang-bang segments, the last one straight on to the
-    follow-through; "overlap": the same segments blended (path.overlapped_swing), the
-    last segment straight once the one before it has ended, STRAIGHT_APPROACH_S
-    before the strike posture (a `thrust`: over THRUST_STRAIGHT_FRACTION of its way
-    from the pull-back); "through": the
-    shape-preserving cubic through every posture and the follow-through."""
+    """(path, s of the strike posture, s from which the path is on its last segment alone):
+    the swing's path on through the strike posture (the last of postures_servo) to
+    q_follow. "synchronized": rest-to-rest bang-bang segments, the last one straight
+    on to the follow-through; "overlap": the same segments blended
+    (path.overlapped_swing), the blend into the last one over STRAIGHT_APPROACH_S
+    before the strike posture (a `thrust`'s over the first 1 - THRUST_STRAIGHT_FRACTION
+    of its way from the pull-back); "through": the shape-preserving cubic through
+    every posture and the follow-through."""
     postures = np.asarray(postures_servo, float)
     q_c, q_w = postures[-1], postures[-2]
     if geometry == "through":
@@ -138,9 +138,8 @@ def through_path(postures_servo, q_follow, v, a, *, geometry: str, thrust: bool 
         path = swing_trajectory(np.vstack([postures[:-1], q_follow]), v, a)
         s_from = _last_time_at(path, q_w)
     elif geometry == "overlap":
-        # The blend into the last segment ends STRAIGHT_APPROACH_S before the strike
-        # posture (a thrust: THRUST_STRAIGHT_FRACTION of its way from the pull-back
-        # before), so the shinai comes in along the strike's line.
+        # Where the blend into the last segment must end, in the segment's own time:
+        # the shinai comes in along the strike's line.
         last = swing_trajectory([q_w, q_follow], v, a)
         s = np.linspace(0.0, last.end_time(), SEGMENT_SAMPLES)
         seg = np.asarray(q_follow) - q_w
