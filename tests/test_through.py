@@ -15,7 +15,7 @@ from shunjun_drake.errors import ConfigError
 from shunjun_drake.hits import MAX_CONTACT_FORCE_N, classify_strike
 from shunjun_drake.planning.certify import limit_report, valid_part_depth
 from shunjun_drake.planning.model import PlanningModel
-from shunjun_drake.planning.path import overlapped_swing, swing_trajectory
+from shunjun_drake.planning.path import overlapped_swing, straight_time_at, swing_trajectory
 from shunjun_drake.planning.planner import plan_strike
 from shunjun_drake.planning.strike import PlannerOptions, StrikeRequest
 from shunjun_drake.planning.system import StrikePlanner
@@ -195,6 +195,11 @@ def test_an_overlapped_swing_blends_through_the_wind_up():
     # Before it, off the line (it is a blend).
     q0 = blend.value(0.5 * t_last).ravel() - P[1]
     assert np.abs(q0 - (q0 @ seg / (seg @ seg)) * seg).max() > 0.05
+    # The straight segment's own clock: where it is a fraction of the way, at every phase.
+    line = swing_trajectory(P[1:], v, a)
+    for f in (0.0, 0.01, 0.3, 0.5, 0.9, 0.995, 1.0):
+        np.testing.assert_allclose(line.value(straight_time_at(P[1], P[2], v, a, f)).ravel(),
+                                   P[1] + f * seg, atol=1e-9)
 
 
 @pytest.mark.parametrize("technique", ["men", "kote", "do", "tsuki"])

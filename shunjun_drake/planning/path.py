@@ -11,6 +11,7 @@
   that arrives at the same instant. Piecewise quadratic and exact, so the
   dense check never has to stretch it, and the time to the strike posture
   equals the rest-to-rest bound by construction.
+* `straight_time_at` -- when a straight segment of it is a given fraction of the way.
 * `overlapped_swing` -- `swing_trajectory`'s segments, each started before the one
   before it ends (a fraction of the shorter of the two): the joints blend through
   the wind-up instead of stopping there (the last segment's straight end, onto the
@@ -158,6 +159,24 @@ def swing_trajectory(postures, v, a, *, straight_last: bool = True) -> Piecewise
         qs.append(postures[-1])
         qds.append(np.zeros(n))
     return PiecewisePolynomial.CubicHermite(np.array(times), np.array(qs).T, np.array(qds).T)
+
+
+def straight_time_at(q0, q1, v, a, fraction: float) -> float:
+    """When the straight rest-to-rest segment q0 -> q1 of `swing_trajectory` (one common
+    trapezoid, the fastest the line allows) is `fraction` of the way along [s]."""
+    dq = np.abs(np.asarray(q1, float) - np.asarray(q0, float))
+    moving = dq > ZERO_DISPLACEMENT_RAD
+    vs = float((np.asarray(v, float)[moving] / dq[moving]).min())
+    as_ = float((np.asarray(a, float)[moving] / dq[moving]).min())
+    T = float(bangbang_time(1.0, vs, as_))
+    vc, ta = _trapezoid(1.0, T, vs, as_)
+    f = min(max(float(fraction), 0.0), 1.0)
+    ramp = 0.5 * as_ * ta * ta
+    if f <= ramp:
+        return math.sqrt(2.0 * f / as_)
+    if f >= 1.0 - ramp:
+        return T - math.sqrt(2.0 * (1.0 - f) / as_)
+    return ta + (f - ramp) / vc
 
 
 def overlapped_swing(postures, v, a, overlap: float = OVERLAP_FRACTION,

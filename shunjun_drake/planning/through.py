@@ -29,7 +29,13 @@ import numpy as np
 from shunjun_drake.kinematics import forward_kinematics, tip_jacobian
 from shunjun_drake.planning.certify import contact_gap, valid_part_depth
 from shunjun_drake.planning.ik import StrikePosture
-from shunjun_drake.planning.path import GEOMETRIES, make_path, overlapped_swing, swing_trajectory
+from shunjun_drake.planning.path import (
+    GEOMETRIES,
+    make_path,
+    overlapped_swing,
+    straight_time_at,
+    swing_trajectory,
+)
 
 #: The follow-through reaches this much beyond the joints' stopping distance from the
 #: contact speed (the timing's grid and the limit fraction cost a little).
@@ -140,13 +146,10 @@ def through_path(postures_servo, q_follow, v, a, *, geometry: str, thrust: bool 
     elif geometry == "overlap":
         # Where the blend into the last segment must end, in the segment's own time:
         # the shinai comes in along the strike's line.
-        last = swing_trajectory([q_w, q_follow], v, a)
-        s = np.linspace(0.0, last.end_time(), SEGMENT_SAMPLES)
         seg = np.asarray(q_follow) - q_w
-        frac = np.maximum.accumulate((last.vector_values(s).T - q_w) @ seg / float(seg @ seg))
         at = float((q_c - q_w) @ seg / float(seg @ seg))
-        blend_s = (float(np.interp(at * (1.0 - THRUST_STRAIGHT_FRACTION), frac, s)) if thrust
-                   else float(np.interp(at, frac, s)) - STRAIGHT_APPROACH_S)
+        blend_s = (straight_time_at(q_w, q_follow, v, a, at * (1.0 - THRUST_STRAIGHT_FRACTION))
+                   if thrust else straight_time_at(q_w, q_follow, v, a, at) - STRAIGHT_APPROACH_S)
         path, s_from = overlapped_swing(np.vstack([postures[:-1], q_follow]), v, a,
                                         last_overlap_s=blend_s)
     else:
