@@ -39,8 +39,6 @@ MIN_GRID_SPACING_FRACTION = 1e-6
 #: Floor of the path speed sum a half-step's duration is divided by [1/s] (guards a
 #: step that starts and ends at rest).
 MIN_PATH_SPEED = 1e-12
-#: The timed swing is a cubic Hermite on this many pieces per TOPP-RA step.
-PIECES_PER_STEP = 2
 #: toppra's LP solver for its two-variable problems.
 SOLVER = "seidel"
 
@@ -138,22 +136,24 @@ def _gridpoints(path: PiecewisePolynomial, count: int,
     return g
 
 
-def timed_from_parameters(path: PiecewisePolynomial, grid, sd,
-                          pieces: int = PIECES_PER_STEP) -> HermiteSpline:
+def timed_from_parameters(path: PiecewisePolynomial, grid, sd) -> HermiteSpline:
     """q(t) from a path q(s) and the path speed sd at gridpoints, constant s-acceleration
     between them (TOPP-RA's own parametrisation), as a cubic Hermite spline (a
-    HermiteSpline) on the gridpoints and `pieces` - 1 evenly spaced points between each
-    two: positions and velocities exact there (x = sd^2 is linear in s, and each piece
-    takes 2 ds / (sd_a + sd_b)). The joints' acceleration is linear in s between
-    gridpoints; more pieces follow it more closely (fewer stretched swings)."""
+    HermiteSpline) on the gridpoints and the midpoints between them: positions and
+    velocities exact there."""
     grid, sd = np.asarray(grid, float), np.maximum(np.asarray(sd, float), 0.0)
     x = sd * sd
-    f = np.arange(pieces) / pieces
-    s = np.concatenate([(grid[:-1, None] + f * np.diff(grid)[:, None]).ravel(), grid[-1:]])
-    xs = np.concatenate([(x[:-1, None] + f * np.diff(x)[:, None]).ravel(), x[-1:]])
-    v = np.sqrt(np.maximum(xs, 0.0))
-    v[::pieces] = sd
-    dt = 2.0 * np.diff(s) / np.maximum(v[:-1] + v[1:], MIN_PATH_SPEED)
+    ds = np.diff(grid)
+    xm = 0.5 * (x[:-1] + x[1:])                       # x = sd^2 is linear in s
+    sdm = np.sqrt(xm)
+    t_half1 = ds / np.maximum(sd[:-1] + sdm, MIN_PATH_SPEED)    # 2 (ds/2) / (sd_i + sd_m)
+    t_half2 = ds / np.maximum(sdm + sd[1:], MIN_PATH_SPEED)
+    s = np.empty(2 * len(grid) - 1)
+    s[0::2], s[1::2] = grid, grid[:-1] + 0.5 * ds
+    v = np.empty_like(s)
+    v[0::2], v[1::2] = sd, sdm
+    dt = np.empty(len(s) - 1)
+    dt[0::2], dt[1::2] = t_half1, t_half2
     t = np.concatenate([[0.0], np.cumsum(dt)])
     q = path.vector_values(s)
     qd = path.derivative(1).vector_values(s) * v
@@ -254,8 +254,7 @@ class ToppraParametrizer:
                 f"{np.round(a, 3).tolist()} rad/s^2")
         grid = np.concatenate([g1, g2[1:]])
         speeds = np.concatenate([sd1[:-1], [sd], sd2[1:]])
-        return (timed_from_parameters(path, grid, speeds), sd,
-                PIECES_PER_STEP * (len(g1) - 1))
+        return timed_from_parameters(path, grid, speeds), sd, 2 * (len(g1) - 1)
 
 
 class _CappedVelocity(constraint.JointVelocityConstraint):
