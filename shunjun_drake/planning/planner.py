@@ -1,10 +1,11 @@
 """Plan a strike: `try_plan_strike` (a StrikePlan or an Unreachable), `plan_strike` (the
 same, raising), and `warm_up`.
 
-A plan is home -> wind-up -> strike posture, met at the set contact speed and
-followed through beyond it (through.py; or, at contact speed 0, reached at
-rest), a short dwell there, and the same swing back (time-reversed, so it is as
-fast and as clear), in the controller's servo angles. Nothing leaves `plan_strike` that has not been
+A plan is home -> wind-up -> strike posture (blended through the wind-up:
+path.overlapped_swing), met at the set contact speed and followed through beyond it
+(through.py; or, at contact speed 0, reached at rest), a short dwell there, and the
+same swing back (time-reversed, so it is as fast and as clear), in the controller's
+servo angles. Nothing leaves `plan_strike` that has not been
 checked densely against every joint limit and for collisions along the whole
 swing (the valid part touching the declared target being the one contact
 allowed). The StrikePlanner system (system.py) runs plans in a diagram.
@@ -200,8 +201,10 @@ def _spec_variants(technique: str, side: str, previous=None, model=None):
 
 
 def _geometries(technique: str, options: PlannerOptions) -> tuple[str, ...]:
-    """The path geometries to time, in order (tsuki keeps its straight thrust)."""
-    return ("synchronized",) if technique == "tsuki" else options.geometries
+    """The path geometries to time, in order (tsuki keeps its straight thrust: not the
+    cubic through the postures)."""
+    return (tuple(g for g in options.geometries if g != "through") if technique == "tsuki"
+            else options.geometries)
 
 
 class FollowThroughCollisionError(PathCollisionError):
@@ -353,9 +356,10 @@ def _timed_swing(model, postures_servo, posture, geometry, parametrizer, options
                 raise FollowThroughCollisionError(
                     f"{geometry} path, the follow-through at {scale:g} of its length: {e}"
                 ) from e
-        path, s_strike = through_path(postures_servo, q_follow, v, a, geometry=geometry)
+        path, s_strike, s_last = through_path(postures_servo, q_follow, v, a, geometry=geometry,
+                                              thrust=posture.technique == "tsuki")
         # The contact speed is set where the path first touches the target.
-        s_touch = first_touch(model, path, s_strike, postures_servo[-2], posture)
+        s_touch = first_touch(model, path, s_strike, s_last, posture)
         q_touch = path.value(s_touch).ravel()
         dq = path.derivative(1).value(s_touch).ravel()
         gain = float(np.linalg.norm(tip_jacobian(q_touch, robot.lengths3_m, robot.offsets) @ dq))

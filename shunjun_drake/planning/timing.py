@@ -28,8 +28,11 @@ from shunjun_drake.planning.spline import HermiteSpline
 from shunjun_drake.robot import JOINT_NAMES
 
 #: Gridpoints added either side of each path break, at this fraction of the uniform
-#: spacing (TOPP-RA holds one path acceleration per step: short steps at a kink).
-NEAR_BREAK_FRACTION = 0.15
+#: spacing: TOPP-RA holds one path acceleration per step (short steps at a kink), and
+#: a path's q'' at a break is the next piece's, so the point just before it checks the
+#: piece that ends there (at 0.15 a blended swing broke its acceleration limits by up
+#: to 13 % there and was stretched 7 % to fix it).
+NEAR_BREAK_FRACTION = 0.002
 #: Gridpoints closer than this fraction of the path interval are merged (toppra
 #: divides by the spacing).
 MIN_GRID_SPACING_FRACTION = 1e-6
@@ -116,7 +119,8 @@ def _gridpoints(path: PiecewisePolynomial, count: int,
     break of it (where q'' jumps) and a point near_break of the uniform spacing either
     side of each break: TOPP-RA's interpolated constraints hold one path acceleration
     over each step, so the steps next to a kink of the path are kept short (the swing
-    loses ~1 % there, not ~5 %). `extra` points are added as breaks are."""
+    loses ~1 % there, not ~5 %), and the piece that ends at a break is checked just
+    before it. `extra` points are added as breaks are."""
     b = np.asarray(path.get_segment_times())
     if interval is not None:
         lo, hi = interval
