@@ -97,6 +97,23 @@ def test_a_kote_of_any_length_is_located_along_its_axis(member, placement):
     assert abs(kote.length_m - spec.length_m) <= 0.012, (kote.length_m, spec.length_m)
 
 
+@pytest.mark.parametrize("seed, placement", [
+    # (benchmarks/opponents.py's placements of member 0 with --seed 2 and 1)
+    (6, (0.493263, 0.016930, -2.316460)),  # the bottom edge cuts it 20 mm below centre
+    (3, (0.5328, -0.0091, 1.488)),  # 43 mm below centre
+])
+def test_a_do_cut_by_the_image_border_hangs_from_its_top(seed, placement):
+    """The shipped opponent's do, its bottom cut off by the image's border (Drake's
+    renderer, the ToF noise): no cap shows, so its centre along the axis is set half
+    its length below the points' top, within 4 mm (the fit left it free and it drifted
+    up to 37 mm up; a do strike aimed there misses or fouls)."""
+    distance_m, lateral_m, yaw_deg = placement
+    _sc, cloud, truth = _frame(0, seed, yaw_deg=yaw_deg, distance_m=distance_m,
+                               lateral_m=lateral_m)
+    (do,) = [t for t in detect_targets(cloud) if t.kind == "do"]
+    assert np.linalg.norm(do.position_C - truth["do"]) <= 0.004, do.position_C - truth["do"]
+
+
 def _box_surface_seen(centre, R, size, step=0.0015, noise_m=0.0015, seed=0):
     """Points of a box's faces that face the camera at C's origin (R's columns: its axes;
     size: its full extents), with depth noise along the rays."""

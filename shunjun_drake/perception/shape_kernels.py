@@ -238,6 +238,22 @@ def _clip(x, lo, hi):
 
 
 @numba.njit(cache=True)
+def _hang_from_top(P, centre, a, length):
+    """The centre of an upright target whose bottom is hidden (clipped by the image's
+    border, or shorter than the length held), moved along its upward unit axis a to
+    half the length below its points' top: the caps show no points there, so the fit
+    leaves its position along the axis free (it drifted up to 37 mm up the shipped
+    do cut by the image's bottom edge). Points showing most of the length keep their
+    middle; a top the camera sees from below keeps the fit's."""
+    t_lo, t_hi = robust_range((P - centre) @ a)
+    if t_hi - t_lo >= 0.85 * length:
+        return centre + 0.5 * (t_lo + t_hi) * a
+    if (-(centre + t_hi * a)) @ a <= 0:  # the camera is below the top
+        return centre
+    return centre + (t_hi - 0.5 * length) * a
+
+
+@numba.njit(cache=True)
 def _along_fitted_axis(P, centre, a, length, face_m, l_min, l_max):
     """(length, centre) of a level or tilted target from its points along the fitted unit
     axis a: from the fitted near end (the face toward the camera, which the fit places
@@ -341,6 +357,8 @@ def cylinder_fit(P, a0, v, up, axis_up, horizontal, phi_max, r_prior, l_prior, f
         length, centre = _along_fitted_axis(P, centre, a, length, face_m, l_min, l_max)
     if axis_up and a @ up < 0:
         a = -a
+    if axis_up and not spans:
+        centre = _hang_from_top(P, centre, a, length)
     d = P - centre
     t = d @ a
     e1, e2 = perp_basis(a)
@@ -437,6 +455,8 @@ def box_fit(P, v, up, axis_up, r_prior, l_prior, r_min, r_max, l_min, l_max, w_h
     if axis_up:
         if spans:
             centre = centre + ((c_start - centre) @ up) * up
+        else:
+            centre = _hang_from_top(P, centre, up, 2 * half[2])
         return centre, up.copy(), rms, 0.5 * (half[0] + half[1]), 2 * half[2], ex
     length = 2 * half[0]
     if not clipped:  # the length along the fitted x (cylinder_fit's _along_fitted_axis)
