@@ -63,7 +63,8 @@ def test_a_track_of_a_target_moving_at_a_known_speed_recovers_the_velocity(order
 
 
 def test_association_keeps_kinds_apart_gates_a_jump_and_lets_unseen_tracks_die():
-    tracker = MultiTargetTracker(TrackerOptions(confirm_hits=2, max_miss_s=0.3))
+    tracker = MultiTargetTracker(TrackerOptions(confirm_hits=2, max_miss_s=0.3, memory_s=0.0,
+                                                envelope_s=0.0))
     cov = np.eye(3) * 1e-6
     for i in range(5):
         t = 0.1 * i

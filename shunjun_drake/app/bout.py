@@ -38,6 +38,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from shunjun_drake.app.bout_watch import BoutWatch, RealTimeLag
+from shunjun_drake.app.moving import add_tracking
 from shunjun_drake.calibration import CameraToArm
 from shunjun_drake.camera.config import NoCamera
 from shunjun_drake.camera.status import FrameGate
@@ -83,6 +84,13 @@ class BoutOptions:
     max_frame_age_s: float = 0.5
     # Strikes are chosen only on a frame at most this old (None: max_frame_age_s) [s].
     decide_within_s: float | None = None
+    # Track the targets across frames and aim where they will be at the contact, with a
+    # commit point and an abort (app/moving.py); False: at what the newest frame shows.
+    tracking: bool = False
+    # The tracker's and the aim's options (tracking.TrackerOptions, planning.moving.LeadOptions;
+    # None: their defaults).
+    tracker: object = None
+    lead: object = None
 
 
 @dataclass
@@ -96,6 +104,8 @@ class BoutStrike:
     plan_ms: float = math.nan
     contact_time_s: float = math.nan  # planned contact, bout time [s]
     interrupted: bool = False         # under way when the servos latched a safe stop
+    aborted: bool = False             # given up before its commit point (planning/moving.py)
+    lead: dict | None = None          # its aim at a moving target (planning/moving.py)
 
 
 @dataclass
@@ -117,6 +127,7 @@ class BoutResult:
     calls: list = field(default_factory=list)     # the Announcer's CallRecords, if any
     referee: object = None                         # the RefereeSystem's last status, if any
     commands: tuple = ()                           # (times, 5 x N) servo command, with a referee
+    opponent_states: tuple | None = None           # (times, 8 x N) a moving opponent's joints
 
     @property
     def valid_hits(self) -> int:
@@ -138,6 +149,7 @@ class Bout:
     announcer: object = None
     referee: object = None
     referee_log: object = None     # a VectorLogSink of the servo command, with a referee
+    opponent_log: object = None    # a VectorLogSink of a moving opponent's joints, tracking
 
 
 def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRules | None = None,
@@ -177,13 +189,20 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
         obstacles_C_port=detector.GetOutputPort("obstacles_C") if options.seen_obstacles else None)
     gate = builder.AddNamedSystem("frame_gate", FrameGate(max_age_s=options.max_frame_age_s,
                                                          decide_within_s=options.decide_within_s))
+    targets, opponent_log = to_arm.GetOutputPort("targets_A"), None
+    if options.tracking:
+        tracker, planner, opponent_log = add_tracking(
+            builder, station, targets, model, planner_options=planner_options,
+            tracker=options.tracker, lead=options.lead)
+        targets = tracker.GetOutputPort("targets_A")
+    else:
+        planner = builder.AddNamedSystem("strike_planner", StrikePlanner(
+            model, options=planner_options))
     selector = builder.AddNamedSystem("strike_selector", StrikeSelector(
         rules, seed=options.seed, period_s=options.selector_period_s, rest_s=options.rest_s,
         start_s=options.start_s, offset_s=options.selector_offset_s))
-    planner = builder.AddNamedSystem("strike_planner", StrikePlanner(model,
-                                                                     options=planner_options))
     builder.Connect(station.GetOutputPort("camera_frame"), gate.GetInputPort("camera_frame"))
-    builder.Connect(to_arm.GetOutputPort("targets_A"), gate.GetInputPort("targets"))
+    builder.Connect(targets, gate.GetInputPort("targets"))
     builder.Connect(gate.GetOutputPort("targets"), selector.GetInputPort("targets_A"))
     builder.Connect(planner.GetOutputPort("busy"), selector.GetInputPort("busy"))
     request = selector.GetOutputPort("request")
@@ -221,7 +240,8 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
     if observe is not None:
         observe(builder, station)
     return Bout(builder.Build(), station, selector, planner, detector, gate, **logs,
-                announcer=announcer, referee=referee, referee_log=referee_log)
+                announcer=announcer, referee=referee, referee_log=referee_log,
+                opponent_log=opponent_log)
 
 
 def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
@@ -268,10 +288,13 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
             s = strikes[status.request_id]
             if not s.planned and status.plan is not None and status.ok:
                 s.planned = True
+                s.lead = status.plan.figures.get("lead")
                 s.plan_ms = status.plan.figures.get("plan_ms", math.nan)
                 s.contact_time_s = status.start_time_s + status.plan.contact_time_s
             elif not status.ok:
                 s.message = status.message
+            if s.planned and status.plan is not None and "aborted" in status.plan.figures:
+                s.aborted, s.message = True, "aborted: the prediction moved before the commit point"
 
     if meshcat is not None:
         meshcat.StartRecording()
@@ -296,7 +319,8 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
                 during(t, bout.planner.GetOutputPort("busy").Eval(
                     bout.planner.GetMyContextFromRoot(context))[0] > 0.5)
             done = {k for k in techniques
-                    if sum(s.technique == k and s.planned for s in strikes.values())
+                    if sum(s.technique == k and s.planned and not s.aborted
+                           for s in strikes.values())
                     >= options.each_technique}
             busy = bout.planner.GetOutputPort("busy").Eval(
                 bout.planner.GetMyContextFromRoot(context))[0] > 0.5
@@ -332,7 +356,7 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
         contacts = contact_log.contacts()
     stop_s = watch.safe_stop.safe_stop_time_s if watch and watch.stopped else math.inf
     for s, t0, t1 in zip(ordered, starts[:-1], starts[1:]):
-        if s.planned:
+        if s.planned and not s.aborted:
             window = contacts_between(contacts, t0, t1)
             if hardware:      # the mirror's shinai is not stopped by the target (hits_geometry)
                 window = stopped_at_first_touch(window)
@@ -357,6 +381,9 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
         if system is not None:
             value = system.GetOutputPort(port).Eval(system.GetMyContextFromRoot(context))
             setattr(result, port, value)
+    if bout.opponent_log is not None:
+        moved = bout.opponent_log.FindLog(context)
+        result.opponent_states = (moved.sample_times().copy(), moved.data().copy())
     if bout.referee_log is not None:
         sent = bout.referee_log.FindLog(context)
         result.commands = (sent.sample_times().copy(), sent.data().copy())

@@ -44,6 +44,7 @@ from shunjun_drake.app.match import (
     look,
     sensing_margins,
 )
+from shunjun_drake.app.moving import contact_errors
 from shunjun_drake.atomic import write_text
 from shunjun_drake.calibration.io import Calibration, apply_calibration, load_calibration
 from shunjun_drake.camera.config import NoCamera, SimCamera
@@ -51,6 +52,7 @@ from shunjun_drake.config import check, spec
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.rules import TECHNIQUES, MatchRules
+from shunjun_drake.scene.motion import PROFILES, OpponentMotion
 from shunjun_drake.scene.opponent import OpponentPlacement
 from shunjun_drake.station.scenario import Scenario, controller_robot
 
@@ -59,6 +61,10 @@ SWEEP_SCHEMA = 1
 #: What the plans keep clear of (SweepOptions.obstacles).
 OBSTACLES = ("model", "add", "replace")
 
+
+#: A tracking bout's selector looks every 20 ms, 10 ms off the camera's ticks (as `shunjun
+#: run`'s: it decides on the newest frame).
+TRACKING_TIMING = {"selector_period_s": 0.02, "selector_offset_s": 0.01}
 
 #: The highest family member a sweep names (members are seeds; 0 is the shipped one).
 MAX_MEMBER = 10**6
@@ -102,6 +108,14 @@ class SweepOptions:
     # "add" (besides it, the camera's boxes it does not explain) or "replace" (the
     # camera's boxes instead of its opponent parts); planning/seen.py.
     obstacles: str = field(default="add", metadata=spec(choices=OBSTACLES))
+    # Speeds of the opponent's motion [m/s] (one bout per speed too; 0: it stands still),
+    # its profile (scene/motion.py), and whether the bouts track and lead the targets
+    # (app/moving.py; the camera at tracking_camera_hz then).
+    opponent_speeds: list[float] = field(default_factory=lambda: [0.0],
+                                         metadata=spec(0.0, 0.5, "m/s"))
+    motion_profile: str = field(default="sway", metadata=spec(choices=PROFILES))
+    tracking: bool = False
+    tracking_camera_hz: float = field(default=20.0, metadata=spec(1.0, 120.0, "Hz"))
 
     def cross_checks(self):
         for i, k in enumerate(self.opponents):
@@ -112,6 +126,8 @@ class SweepOptions:
             yield "opponents", "needs at least one opponent, none twice"
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
             yield "seeds", "needs at least one seed, none twice"
+        if not self.opponent_speeds or len(set(self.opponent_speeds)) != len(self.opponent_speeds):
+            yield "opponent_speeds", "needs at least one speed, none twice"
         if not self.techniques or len(set(self.techniques)) != len(self.techniques):
             yield "techniques", "needs at least one technique, none twice"
 
@@ -137,6 +153,9 @@ class BoutJob:
     each_technique: int
     margin_m: float
     obstacles: str
+    motion: OpponentMotion = field(default_factory=OpponentMotion)
+    tracking: bool = False
+    camera_hz: float = 5.0
 
 
 def draw_placements(options: SweepOptions) -> list[OpponentPlacement]:
@@ -155,10 +174,23 @@ def draw_placements(options: SweepOptions) -> list[OpponentPlacement]:
 def make_jobs(options: SweepOptions, scenario: Scenario, calibration: Calibration) -> list[BoutJob]:
     """Every bout of the sweep, in a fixed order (opponent, placement, seed)."""
     stances = draw_placements(options)
-    return [BoutJob(f"o{o}-p{p}-s{s}", o, p, s, dataclasses.asdict(stance), scenario,
-                    calibration, tuple(options.techniques), options.each_technique,
-                    options.margin_m, options.obstacles)
-            for o in options.opponents for p, stance in enumerate(stances) for s in options.seeds]
+    speeds = options.opponent_speeds
+    camera_hz = options.tracking_camera_hz if options.tracking else BoutOptions().camera_rate_hz
+    return [BoutJob(f"o{o}-p{p}-s{s}" + (f"-v{v:g}" if speeds != [0.0] else ""), o, p, s,
+                    dataclasses.asdict(stance), scenario, calibration, tuple(options.techniques),
+                    options.each_technique, options.margin_m, options.obstacles,
+                    motion_of(options.motion_profile, v, o, p, s), options.tracking, camera_hz)
+            for o in options.opponents for p, stance in enumerate(stances) for s in options.seeds
+            for v in speeds]
+
+
+def motion_of(profile: str, speed_m_s: float, opponent: int, placement: int,
+              seed: int) -> OpponentMotion:
+    """A bout's opponent motion: the profile at the speed, seeded by the bout (still at 0)."""
+    if speed_m_s <= 0:
+        return OpponentMotion()
+    return OpponentMotion(profile=profile, speed_m_s=speed_m_s,
+                          seed=(opponent * 1_000_003 + placement * 1009 + seed) % 2**32)
 
 
 def run_bout(job: BoutJob) -> dict:
@@ -168,9 +200,11 @@ def run_bout(job: BoutJob) -> dict:
     """
     t0 = time.perf_counter()
     line = {"key": job.key, "opponent": job.opponent, "placement": job.placement,
-            "seed": job.seed, "stance": job.stance}
+            "seed": job.seed, "stance": job.stance, "speed_m_s": job.motion.speed_m_s}
     try:
-        scenario = opponent_scenario(job.scenario, job.opponent, OpponentPlacement(**job.stance))
+        scenario = dataclasses.replace(
+            opponent_scenario(job.scenario, job.opponent, OpponentPlacement(**job.stance)),
+            opponent_motion=job.motion)
         robot = apply_calibration(controller_robot(scenario), job.calibration)
         seen = look(scenario, CalibrationStep(job.calibration, robot, 0, math.nan, math.nan,
                                               math.nan, math.nan, 0.0, None))
@@ -178,7 +212,9 @@ def run_bout(job: BoutJob) -> dict:
                               camera_pose=camera_pose_from(job.calibration))
         options = BoutOptions(seed=job.seed, duration_s=6.0 * len(job.techniques) + 3.0,
                               each_technique=job.each_technique,
-                              seen_obstacles=job.obstacles != "model")
+                              seen_obstacles=job.obstacles != "model", tracking=job.tracking,
+                              **(TRACKING_TIMING if job.tracking else {}),
+                              camera_rate_hz=job.camera_hz)
         planner_options = sensing_margins(job.margin_m)
         if job.obstacles != "model":
             planner_options = dataclasses.replace(planner_options, seen_obstacles=job.obstacles)
@@ -191,15 +227,19 @@ def run_bout(job: BoutJob) -> dict:
         return line
     line.update(
         error=None, targets_seen=sorted(seen.targets_A), targets_missed=seen.missed,
-        strikes=[{"technique": s.technique, "planned": s.planned,
-                  "result": s.outcome.result if s.outcome else "unplanned",
+        strikes=[{"technique": s.technique, "planned": s.planned and not s.aborted,
+                  "result": s.outcome.result if s.outcome else
+                  ("aborted" if s.aborted else "unplanned"),
                   "start_s": round(s.start_s, 3),
                   "detail": (s.outcome.message if s.outcome else s.message)[:300]}
                  for s in result.strikes],
         never_hit=[k for k in job.techniques
                    if not any(s.technique == k and s.outcome is not None and s.outcome.valid
                               for s in result.strikes)],
-        sim_s=round(result.sim_s, 3), wall_s=round(time.perf_counter() - t0, 3))
+        sim_s=round(result.sim_s, 3), wall_s=round(time.perf_counter() - t0, 3),
+        speed_m_s=job.motion.speed_m_s, profile=job.motion.profile, camera_hz=job.camera_hz,
+        aborted=sum(s.aborted for s in result.strikes),
+        leads=contact_errors(result.strikes, scenario, result.opponent_states))
     return line
 
 

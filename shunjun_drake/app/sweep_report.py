@@ -30,11 +30,13 @@ def summarize(lines: list[dict], techniques, *, wall_s: float, ran: int, workers
     counts = collections.Counter()
     by_technique = {k: collections.Counter() for k in techniques}
     by_placement: dict[int, collections.Counter] = {}
+    by_speed: dict[float, collections.Counter] = {}
     for line in bouts:
         place = by_placement.setdefault(line["placement"], collections.Counter())
+        speed = by_speed.setdefault(line.get("speed_m_s", 0.0), collections.Counter())
         for s in line["strikes"]:
             for c in (counts, by_technique.setdefault(s["technique"], collections.Counter()),
-                      place):
+                      place, speed):
                 c[s["result"]] += 1
                 c["asked"] += 1
                 c["made"] += s["planned"]
@@ -54,6 +56,11 @@ def summarize(lines: list[dict], techniques, *, wall_s: float, ran: int, workers
                          for k, c in by_technique.items()},
         "by_placement": {str(p): _rate(c["valid_hit"], c["asked"])
                          for p, c in sorted(by_placement.items())},
+        # The opponent's speed [m/s] -> valid hits of the strikes made (aborted ones are not).
+        "by_speed": {f"{v:g}": {"made": c["made"], "valid_hit_rate": _rate(c["valid_hit"],
+                                                                            c["made"]),
+                                "fouls": c["foul"], "aborted": c["aborted"]}
+                     for v, c in sorted(by_speed.items())},
         "bouts_run": ran,
         "workers": workers,
         "wall_s": round(wall_s, 1),

@@ -25,6 +25,7 @@ from shunjun_drake.cli.options import (
 )
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.rules import TECHNIQUES
+from shunjun_drake.scene.motion import PROFILES
 from shunjun_drake.station.scenario import load_scenario
 
 #: Files written beside the results (``--out``): the plot and the self-calibration.
@@ -65,6 +66,15 @@ def add_subparser(subparsers, name: str, help: str) -> None:
                    help="what each plan keeps clear of: the fitted opponent model alone "
                         "(model), besides it the camera's boxes it does not explain (add, the "
                         "default), or the camera's boxes instead of its opponent parts (replace)")
+    p.add_argument("--opponent-speed", type=CommaList(item=Number(float, 0, 0.5),
+                                                      what="speed [m/s]"), default="0",
+                   help="speeds of the opponent's motion [m/s], e.g. 0,0.1,0.2: one bout per "
+                        "speed too (default 0: it stands still)")
+    p.add_argument("--motion", choices=PROFILES, default="sway",
+                   help="the moving opponent's profile (default sway; scene/motion.py)")
+    p.add_argument("--track", action="store_true",
+                   help="track the targets across frames and aim at the contact (camera at "
+                        "20 Hz; app/moving.py)")
     p.add_argument("--workers", type=Number(int, 0, 512), default=1,
                    help="processes of the local pool (default 1; 0: in this process)")
     p.add_argument("--ray", type=Text("Ray address"), default=None, metavar="ADDRESS",
@@ -94,7 +104,9 @@ def _cli(args: argparse.Namespace) -> int:
                            placements=args.placements, placement_seed=args.placement_seed,
                            spread_m=args.spread_cm / 100, spread_deg=args.spread_deg,
                            seeds=args.seeds, techniques=args.techniques,
-                           margin_m=args.margin_mm / 1000, obstacles=args.obstacles)
+                           margin_m=args.margin_mm / 1000, obstacles=args.obstacles,
+                           opponent_speeds=[float(v) for v in args.opponent_speed],
+                           motion_profile=args.motion, tracking=args.track)
     runner = None
     if args.ray:
         # Deferred: Ray is an optional extra (and a second to import); only --ray needs it.

@@ -116,9 +116,7 @@ class StrikePlanner(LeafSystem):
         obstacles = (self._obstacles.Eval(context) if self._obstacles.HasValue(context)
                      else None)
         try:
-            out = try_plan_strike(request, model=self._model, waypoints=self._waypoints,
-                                  previous=previous, parametrizer=self._parametrizer,
-                                  options=self._options, obstacles=obstacles)
+            out = self._plan(context, request, previous, obstacles)
         except (ConfigError, UnreachableTargetError) as e:
             new = PlannerStatus(request.request_id, False, str(e), None, None, math.nan)
         else:
@@ -131,6 +129,13 @@ class StrikePlanner(LeafSystem):
                 new = PlannerStatus(request.request_id, True, "planned", out, None, t, previous)
         state.get_mutable_abstract_state(int(self._status)).set_value(new)
         return EventStatus.Succeeded()
+
+    def _plan(self, context, request: StrikeRequest, previous: dict, obstacles):
+        """One plan of `request` (StrikePlan or Unreachable); planning/moving.py's planner
+        aims at where a moving target will be instead."""
+        return try_plan_strike(request, model=self._model, waypoints=self._waypoints,
+                               previous=previous, parametrizer=self._parametrizer,
+                               options=self._options, obstacles=obstacles)
 
     def _calc_position(self, context, output: BasicVector):
         status = context.get_abstract_state(int(self._status)).get_value()

@@ -21,7 +21,8 @@ from shunjun_drake.robot import JOINT_NAMES, RobotParams
 from shunjun_drake.scene.arm import arm_sdf
 from shunjun_drake.scene.family import opponent_member
 from shunjun_drake.scene.models import model_file, opponent_file
-from shunjun_drake.scene.opponent import OpponentPlacement
+from shunjun_drake.scene.motion import add_motion_actuators, moving_opponent_sdf
+from shunjun_drake.scene.opponent import OPPONENT_MODEL_NAME, OpponentPlacement
 
 #: Shoulder-pitch axis in W [m].
 P_W_SHOULDER = np.array([0.06, 0.0, 0.30])
@@ -88,12 +89,13 @@ class SceneModels:
 
 def add_scene(plant: MultibodyPlant, *, robot: RobotParams, camera_pose: CameraPose | None = None,
               opponent: OpponentPlacement | None = None,
-              marker: bool = False) -> SceneModels:
+              marker: bool = False, moving_opponent: bool = False) -> SceneModels:
     """Add the arm (from `robot`), stand, camera and opponent to `plant` (not finalized).
 
     `opponent=None` leaves the opponent out (e.g. a planning plant that models
     obstacles itself); its `member` picks the robot (0: models/opponent.sdf,
-    else the family member's generated model).
+    else the family member's generated model). `moving_opponent` puts it on its four
+    PD-actuated joints (scene/motion.py) instead of welding it.
     """
     camera_pose = camera_pose or CameraPose()
     parser = Parser(plant)
@@ -107,12 +109,20 @@ def add_scene(plant: MultibodyPlant, *, robot: RobotParams, camera_pose: CameraP
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("camera_body", camera), X_WC)
     opp = None
     if opponent is not None:
-        if opponent.member == 0:
+        if moving_opponent:
+            parts = opponent_member(opponent.member).parts
+            (opp,) = parser.AddModelsFromString(moving_opponent_sdf(
+                OPPONENT_MODEL_NAME, parts, f"opponent family member {opponent.member}"), "sdf")
+            plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("opponent_root", opp),
+                             opponent.X_WO())
+            add_motion_actuators(plant, opp)
+        elif opponent.member == 0:
             (opp,) = parser.AddModels(str(opponent_file()))
         else:
             (opp,) = parser.AddModelsFromString(opponent_member(opponent.member).sdf(), "sdf")
-        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("opponent_body", opp),
-                         opponent.X_WO())
+        if not moving_opponent:
+            plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("opponent_body", opp),
+                             opponent.X_WO())
     return SceneModels(arm, stand, camera, opp, X_WA, X_WC)
 
 

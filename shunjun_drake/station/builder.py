@@ -39,6 +39,7 @@ from shunjun_drake.robot import JOINT_NAMES, NUM_JOINTS, RobotParams, resolve_ro
 from shunjun_drake.scene.placement import SceneModels, add_scene
 from shunjun_drake.servos import SimServoInterface
 from shunjun_drake.station.camera import add_camera_source
+from shunjun_drake.station.opponent_motion import add_opponent_motion
 from shunjun_drake.station.scenario import Scenario, SimServos, controller_robot, validate_scenario
 
 log = logging.getLogger(__name__)
@@ -157,8 +158,10 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None) -> "Station
                                  discrete_contact_approximation="sap"), builder)
     plant.set_name("plant")
     scene_graph.set_name("scene_graph")
+    moving = not hardware and scenario.opponent_motion.moving
     models = add_scene(plant, robot=plant_robot, camera_pose=scenario.camera_pose,
-                       opponent=scenario.opponent, marker=scenario.calibration_marker)
+                       opponent=scenario.opponent, marker=scenario.calibration_marker,
+                       moving_opponent=moving)
     if not hardware:
         cfg: SimServos = scenario.servos
         for i, name in enumerate(JOINT_NAMES):
@@ -187,6 +190,8 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None) -> "Station
         servo = _add_sim_servos(builder, plant, models, scenario, plant_robot, ctrl_robot)
         plant_state_port = plant.get_state_output_port(models.arm)
         builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
+        if moving:
+            add_opponent_motion(builder, plant, models.opponent, scenario.opponent_motion)
 
     builder.ExportInput(servo.GetInputPort("position"), "position")
     builder.ExportInput(servo.GetInputPort("free"), "free")

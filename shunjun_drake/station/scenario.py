@@ -29,6 +29,7 @@ from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.match.calls import CallConfig
 from shunjun_drake.resources import scenario_path
 from shunjun_drake.robot import CHUDAN_RAD, PER_JOINT, RobotParams, resolve_robot
+from shunjun_drake.scene.motion import OpponentMotion
 from shunjun_drake.scene.opponent import OpponentPlacement
 from shunjun_drake.scene.placement import CameraPose
 
@@ -93,6 +94,8 @@ class Scenario:
     camera_pose: CameraPose = field(default_factory=CameraPose)
     # Where the opponent stands.
     opponent: OpponentPlacement = field(default_factory=OpponentPlacement)
+    # How it moves (scene/motion.py: still, sway, advance, guard, stops, mixed; in simulation).
+    opponent_motion: OpponentMotion = field(default_factory=OpponentMotion)
     # Put a green calibration marker sphere on the shinai tip.
     calibration_marker: bool = False
     # Servo angles at t = 0 [rad] (the station checks them against the true robot's limits).

@@ -22,9 +22,19 @@ import numpy as np
 ORDERS = {"velocity": 2, "acceleration": 3}
 
 
-def transition(dt: float, order: int) -> np.ndarray:
-    """F of one axis over dt: p += v dt (+ a dt^2/2), v += a dt."""
+def transition(dt: float, order: int, memory_s: float = 0.0) -> np.ndarray:
+    """F of one axis over dt: p += v dt (+ a dt^2/2), v += a dt; with a memory tau > 0 the
+    highest derivative decays as exp(-dt/tau) (Singer's model: a sway reverses, a step
+    stops; the prediction's displacement stays bounded by v tau)."""
     F = np.eye(order)
+    if memory_s > 0:
+        tau, e = memory_s, math.exp(-abs(dt) / memory_s)
+        if order == 2:
+            F[0, 1], F[1, 1] = tau * (1 - e) * math.copysign(1, dt), e
+        else:
+            F[0, 1], F[1, 2], F[2, 2] = dt, tau * (1 - e) * math.copysign(1, dt), e
+            F[0, 2] = tau * tau * (abs(dt) / tau - 1 + e)
+        return F
     for i in range(order):
         for j in range(i + 1, order):
             F[i, j] = dt ** (j - i) / math.factorial(j - i)
@@ -58,13 +68,17 @@ class KalmanTrack:
         initial_speed_m_s: the prior's standard deviation of the velocity (and of
             the acceleration, per second) before a second frame.
         floor_m: the least standard deviation of a measurement [m].
+        memory_s: the highest derivative's correlation time [s] (0: constant; the
+            process noise is the constant model's, a bound on the decaying one's).
     """
 
     def __init__(self, time_s: float, position_A, covariance_A, *, order: int = 2,
-                 q: float = 0.5, initial_speed_m_s: float = 0.3, floor_m: float = 0.002):
+                 q: float = 0.5, initial_speed_m_s: float = 0.3, floor_m: float = 0.002,
+                 memory_s: float = 0.0):
         if order not in (2, 3):
             raise ValueError(f"order {order}: the filter models 2 (velocity) or 3 (acceleration)")
         self.order, self.q, self.floor_m = order, float(q), float(floor_m)
+        self.memory_s = float(memory_s)
         self.time_s = float(time_s)
         n = 3 * order
         self.x = np.zeros(n)
@@ -84,7 +98,7 @@ class KalmanTrack:
     def propagated(self, time_s: float) -> tuple[np.ndarray, np.ndarray]:
         """(x, P) extrapolated to time_s (before or after the newest measurement)."""
         dt = float(time_s) - self.time_s
-        F = _per_axis(transition(dt, self.order))
+        F = _per_axis(transition(dt, self.order, self.memory_s))
         Q = _per_axis(process_noise(abs(dt), self.order, self.q))
         return F @ self.x, F @ self.P @ F.T + Q
 

@@ -33,6 +33,9 @@ class TrackerOptions:
     # Process noise spectral density of the model's highest derivative (the opponent's
     # changes of pace: a sway reversing at 30 cm/s over 0.2 s is about 1.5 m/s^2).
     process_noise: float = field(default=0.3, metadata=spec(1e-6, 100.0, lo_open=False))
+    # The velocity's (acceleration's) memory: it decays over this time in the prediction, so
+    # a sway that reverses is not extrapolated far past its end (0: constant) [s].
+    memory_s: float = field(default=0.3, metadata=spec(0.0, 100.0, "s"))
     # A measurement is never believed better than this (calibration, frame timing) [m].
     floor_m: float = field(default=0.002, metadata=spec(0.0, 0.05, "m"))
     # The prior's velocity standard deviation, before a second frame [m/s].
@@ -41,6 +44,11 @@ class TrackerOptions:
     gate_sigma: float = field(default=5.0, metadata=spec(1.0, 100.0))
     # ... and within this distance of its prediction [m].
     gate_m: float = field(default=0.06, metadata=spec(0.001, 1.0, "m"))
+    # The opponent keeps to its ground: a prediction stays within the box its target went
+    # through over the last envelope_s (once seen that long), widened by envelope_margin_m
+    # (a sway's turn is not extrapolated beyond it; 0: no box) [s], [m].
+    envelope_s: float = field(default=3.0, metadata=spec(0.0, 60.0, "s"))
+    envelope_margin_m: float = field(default=0.01, metadata=spec(0.0, 1.0, "m"))
     # Measurements before a track is confirmed (predicted from).
     confirm_hits: int = field(default=2, metadata=spec(1, 100))
     # A track unseen this long dies [s].
@@ -52,22 +60,41 @@ class TrackerOptions:
 
 @dataclass
 class Track:
-    """One target's track."""
+    """One target's track, with the measured centres of the last envelope_s."""
     track_id: int
     kind: str
     filter: KalmanTrack
     last_seen_s: float
     confirmed: bool = False
+    envelope_s: float = 0.0
+    envelope_margin_m: float = 0.0
+    history: list = field(default_factory=list)     # (time [s], centre (3,) [m])
 
     @property
     def hits(self) -> int:
         return self.filter.updates
 
+    def add(self, time_s: float, position_A) -> None:
+        self.history.append((float(time_s), np.asarray(position_A, float)))
+        self.history = [h for h in self.history if h[0] >= time_s - self.envelope_s]
+
+    def envelope(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(lo, hi) of the box the prediction keeps to, or None before envelope_s of history."""
+        if self.envelope_s <= 0 or not self.history or \
+                self.history[-1][0] - self.history[0][0] < 0.5 * self.envelope_s:
+            return None
+        points = np.array([p for _, p in self.history])
+        return (points.min(axis=0) - self.envelope_margin_m,
+                points.max(axis=0) + self.envelope_margin_m)
+
     def predict(self, time_s: float) -> TargetPrediction:
-        """The target at time_s, from this track's newest estimate."""
+        """The target at time_s, from this track's newest estimate (kept to its envelope)."""
         x, P = self.filter.propagated(time_s)
-        return TargetPrediction(self.kind, x[:3].copy(), P[:3, :3].copy(), x[3:6].copy(),
-                                float(time_s))
+        p = x[:3].copy()
+        box = self.envelope()
+        if box is not None and time_s > self.filter.time_s:
+            p = np.clip(p, *box)
+        return TargetPrediction(self.kind, p, P[:3, :3].copy(), x[3:6].copy(), float(time_s))
 
 
 class MultiTargetTracker:
@@ -83,8 +110,11 @@ class MultiTargetTracker:
         o = self.options
         f = KalmanTrack(time_s, target.position_A, target.covariance_A, order=ORDERS[o.model],
                         q=o.process_noise, initial_speed_m_s=o.initial_speed_m_s,
-                        floor_m=o.floor_m)
-        return Track(next(self._ids), target.kind, f, time_s, o.confirm_hits <= 1)
+                        floor_m=o.floor_m, memory_s=o.memory_s)
+        track = Track(next(self._ids), target.kind, f, time_s, o.confirm_hits <= 1,
+                      o.envelope_s, o.envelope_margin_m)
+        track.add(time_s, target.position_A)
+        return track
 
     def update(self, time_s: float, targets) -> None:
         """Fuse one frame's detections (taken at time_s)."""
@@ -111,6 +141,7 @@ class MultiTargetTracker:
                 tr, d = tracks[i], dets[j]
                 tr.filter.update(time_s, d.position_A, d.covariance_A)
                 tr.last_seen_s = time_s
+                tr.add(time_s, d.position_A)
                 tr.confirmed = tr.confirmed or tr.hits >= o.confirm_hits
             self.tracks += [self._new(time_s, d) for j, d in enumerate(dets) if j not in used_d]
         self.tracks = [tr for tr in self.tracks if time_s - tr.last_seen_s <= o.max_miss_s]

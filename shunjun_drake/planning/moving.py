@@ -1,0 +1,189 @@
+"""Striking a target that moves: aim at the plan's own time of contact, commit, or abort.
+
+:class:`TrackingStrikePlanner` is the StrikePlanner with the tracker's
+``tracks`` (tracking/system.py) as an input. For a request whose target kind is
+tracked it aims where the track predicts the target at the plan's contact, and
+that time depends on the aim: it plans at the target's position now, then again
+at the prediction for the contact time found, until the contact time settles
+(``settle_s``; at most ``iterations`` plans). Until the *commit point*
+(``commit_before_contact_s`` before the planned contact) each update compares
+the track's newest prediction for the contact time with the aim; a prediction
+that moved more than ``abort_m`` aborts the strike (logged): the arm brakes
+along its path and retraces it home (the path the plan checked), and the
+selector chooses again (a replan on the newest frames). After the commit point
+the strike is no longer changed, and so is a strike after ``max_aborts`` aborts
+in a row (a target that keeps changing its mind is struck where it is predicted).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import EventStatus
+from pydrake.trajectories import PiecewisePolynomial
+
+from shunjun_drake.config import check, spec
+from shunjun_drake.errors import ConfigError
+from shunjun_drake.planning.planner import try_plan_strike
+from shunjun_drake.planning.strike import StrikePlan
+from shunjun_drake.planning.system import PlannerStatus, StrikePlanner
+from shunjun_drake.rules import TECHNIQUE_TARGET
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class LeadOptions:
+    """How a moving target is aimed at, committed to and given up (SI units)."""
+    # Plans per strike at most while the contact time settles, and how still it must be [s].
+    iterations: int = field(default=4, metadata=spec(1, 20))
+    settle_s: float = field(default=0.005, metadata=spec(1e-4, 0.1, "s"))
+    # The commit point: this long before the planned contact [s].
+    commit_before_contact_s: float = field(default=0.12, metadata=spec(0.0, 2.0, "s"))
+    # Abort before the commit point when the prediction for the contact moved this far [m].
+    abort_m: float = field(default=0.03, metadata=spec(0.001, 0.5, "m"))
+    # After this many aborts in a row the next strike is not aborted (a target that keeps
+    # changing its mind is struck where it is predicted, not chased forever).
+    max_aborts: int = field(default=2, metadata=spec(0, 100))
+    # An aborted swing brakes along its path in this time, then retraces it [s].
+    brake_s: float = field(default=0.08, metadata=spec(0.01, 1.0, "s"))
+
+    def validate(self) -> "LeadOptions":
+        check(self, "lead options")
+        if self.brake_s / 2 > self.commit_before_contact_s and self.commit_before_contact_s > 0:
+            raise ConfigError(f"brake_s {self.brake_s} s: an aborted swing goes on brake_s / 2 "
+                             f"along its path, past the commit point "
+                             f"({self.commit_before_contact_s} s before contact)")
+        return self
+
+
+def retrace(plan: StrikePlan, tau_s: float, brake_s: float, dt_s: float = 0.004):
+    """The plan's path from tau_s braked to rest in brake_s (going on brake_s / 2), then
+    back along it to home (the plan's start, at rest): (trajectory, duration [s])."""
+    b = brake_s
+    back = tau_s + b / 2
+    total = 2 * b + tau_s
+    times = np.arange(0.0, total + dt_s, dt_s)
+    s = np.where(times < b, tau_s + times - times ** 2 / (2 * b),
+                 np.where(times < 2 * b, back - (times - b) ** 2 / (2 * b),
+                          tau_s - (times - 2 * b)))
+    s = np.clip(s, 0.0, plan.duration_s)
+    q = np.column_stack([plan.trajectory.value(float(v)).ravel() for v in s])
+    return PiecewisePolynomial.FirstOrderHold(times, q), float(times[-1])
+
+
+class TrackingStrikePlanner(StrikePlanner):
+    """A StrikePlanner that aims at the tracked target's position at contact.
+
+    .. pydrake_system::
+
+        name: TrackingStrikePlanner
+        input_ports:
+        - request
+        - obstacles_A (optional)
+        - tracks (optional)
+        output_ports:
+        - position
+        - busy
+        - contact_time
+        - plan_figures
+
+    ``tracks``: the TargetTracker's dict kind -> Track. Unconnected, or a kind
+    without a track, plans as the StrikePlanner does. A plan's figures hold
+    ``lead`` (the iterations, each contact time, the aim, the frame it came from)
+    and, for an aborted strike, ``aborted`` (when, how far the prediction moved).
+    The other ports: StrikePlanner's.
+    """
+
+    def __init__(self, model, *, lead: LeadOptions | None = None, **kwargs):
+        super().__init__(model, **kwargs)
+        self.lead = (lead or LeadOptions()).validate()
+        self._tracks = self.DeclareAbstractInputPort("tracks", AbstractValue.Make({}))
+        self._aborts = self.DeclareDiscreteState(1)     # aborts in a row
+
+    def _track(self, context, technique: str):
+        if not self._tracks.HasValue(context):
+            return None
+        return self._tracks.Eval(context).get(TECHNIQUE_TARGET.get(technique))
+
+    def _plan(self, context, request, previous, obstacles):
+        track = self._track(context, request.technique)
+        if track is None:
+            return super()._plan(context, request, previous, obstacles)
+        t = context.get_time()
+        aim = track.predict(t).position_A
+        contacts, out = [], None
+        for _ in range(self.lead.iterations):
+            out = try_plan_strike(dataclasses.replace(request, target_A=[float(v) for v in aim]),
+                                  model=self._model, waypoints=self._waypoints,
+                                  previous=previous, parametrizer=self._parametrizer,
+                                  options=self._options, obstacles=obstacles)
+            if not isinstance(out, StrikePlan):
+                return out
+            contacts.append(out.contact_time_s)
+            settled = len(contacts) > 1 and abs(contacts[-1] - contacts[-2]) <= self.lead.settle_s
+            if settled:
+                break
+            aim = track.predict(t + out.contact_time_s).position_A
+        prediction = track.predict(t + out.contact_time_s)
+        out.figures["lead"] = {
+            "iterations": len(contacts), "contact_times_s": [round(c, 4) for c in contacts],
+            "aim_A": [float(v) for v in out.request.target_A],
+            "predicted_at_contact_A": [float(v) for v in prediction.position_A],
+            "sigma_at_contact_m": prediction.sigma_m,
+            "velocity_A": [float(v) for v in prediction.velocity_A],
+            "frame_time_s": float(track.last_seen_s), "planned_at_s": t,
+            "contact_at_s": t + out.contact_time_s}
+        return out
+
+    def _update(self, context, state):
+        status: PlannerStatus = context.get_abstract_state(int(self._status)).get_value()
+        t = context.get_time()
+        plan = status.plan
+        if not (self._running(status, t) and status.ok and "lead" in plan.figures
+                and "aborted" not in plan.figures):
+            result = super()._update(context, state)
+            new = state.get_abstract_state(int(self._status)).get_value()
+            if (new.request_id != status.request_id and new.plan is not None
+                    and "lead" in new.plan.figures):
+                # A new strike: abortable unless max_aborts came in a row before it.
+                aborted = plan is not None and "aborted" in plan.figures
+                aborts = context.get_discrete_state(self._aborts).value()[0] if aborted else 0
+                abortable = aborts < self.lead.max_aborts
+                new.plan.figures["lead"]["abortable"] = abortable
+                state.get_mutable_discrete_state(self._aborts).set_value(
+                    [aborts if abortable else 0.0])
+            return result
+        if not plan.figures["lead"].get("abortable", True):
+            return EventStatus.DidNothing()
+        contact_at = status.start_time_s + plan.contact_time_s
+        if t >= contact_at - self.lead.commit_before_contact_s:
+            return EventStatus.DidNothing()          # committed: the strike is not changed
+        track = self._track(context, plan.request.technique)
+        if track is None:
+            return EventStatus.DidNothing()
+        moved = float(np.linalg.norm(track.predict(contact_at).position_A
+                                     - np.asarray(plan.request.target_A)))
+        if moved <= self.lead.abort_m:
+            return EventStatus.DidNothing()
+        log.warning("strike %d (%s) aborted at t=%.3f s, %.0f ms before its contact: the "
+                    "prediction for the contact moved %.1f mm (more than %.1f): braking and "
+                    "retracing home, then choosing again", status.request_id,
+                    plan.request.technique, t, (contact_at - t) * 1e3, moved * 1e3,
+                    self.lead.abort_m * 1e3)
+        trajectory, duration = retrace(plan, t - status.start_time_s, self.lead.brake_s)
+        figures = dict(plan.figures, aborted={"at_s": t, "moved_m": moved,
+                                              "before_contact_s": contact_at - t})
+        back = dataclasses.replace(plan, trajectory=trajectory, duration_s=duration,
+                                   contact_time_s=math.nan, strike_time_s=math.nan,
+                                   figures=figures)
+        state.get_mutable_abstract_state(int(self._status)).set_value(
+            dataclasses.replace(status, plan=back, start_time_s=t, message="aborted"))
+        aborts = context.get_discrete_state(self._aborts).value()[0]
+        state.get_mutable_discrete_state(self._aborts).set_value([aborts + 1])
+        return EventStatus.Succeeded()
