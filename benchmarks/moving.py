@@ -25,6 +25,7 @@ Figures (one JSON line last):
   rendering one SimCamera frame and detecting its targets).
 
     .venv/bin/python benchmarks/moving.py [--members 4] [--placements 1] [--workers 2]
+    .venv/bin/python benchmarks/moving.py --from-results DIR/moving_sweep.jsonl
 """
 
 import argparse
@@ -147,6 +148,17 @@ if __name__ == "__main__":
     parser.add_argument("--techniques", default="men,kote,do,tsuki")
     parser.add_argument("--out-dir", type=Path, default=None,
                         help="keep the sweep's results here (default: a temporary folder)")
+    parser.add_argument("--from-results", type=Path, default=None,
+                        help="only summarize this sweep's results file (e.g. an interrupted "
+                             "run's: the bouts it holds)")
     args = parser.parse_args()
+    if args.from_results is not None:
+        _, held = read_results(args.from_results)
+        held = list(held.values())
+        print(json.dumps({"results": str(args.from_results), "bouts": len(held),
+                          **figures_of(held),
+                          "camera_hz_bout": sorted({line.get("camera_hz") for line in held}),
+                          "camera_hz_allowed": round(camera_hz_allowed(), 1)}))
+        sys.exit(0)
     main(args.members, args.placements, args.workers, args.motion, args.techniques,
          args.out_dir)

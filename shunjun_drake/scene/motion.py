@@ -23,7 +23,6 @@ hit judge sees the moving opponent's real geometry (the plant's contacts), and
 :func:`opponent_pose_terms` gives the truth of any target at any time.
 """
 
-from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
@@ -123,6 +122,7 @@ def motion_samples(m: OpponentMotion, duration_s: float) -> tuple[np.ndarray, np
     x, vel, held = np.zeros(4), np.zeros(4), 0.0
     a = m.acceleration_m_s2 * (3.0 if m.profile == "stops" else 1.0)
     for i in range(n):
+        p[:, i], v[:, i] = x, vel
         d = target - x
         dist = float(np.linalg.norm(d))
         if dist < 1e-4 and np.linalg.norm(vel) < a * _DT:
@@ -138,7 +138,6 @@ def motion_samples(m: OpponentMotion, duration_s: float) -> tuple[np.ndarray, np
             vel = vel + (dv if dvn <= a * _DT else dv * (a * _DT / dvn))
             step = vel * _DT
             x = target.copy() if np.linalg.norm(step) >= dist else x + step
-        p[:, i], v[:, i] = x, vel
     return times, p / lever[:, None], v / lever[:, None]
 
 
