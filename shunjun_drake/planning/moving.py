@@ -8,9 +8,10 @@ at the prediction for the contact time found, until the contact time settles
 (``settle_s``; at most ``iterations`` plans). Until the *commit point*
 (``commit_before_contact_s`` before the planned contact) each update compares
 the track's newest prediction for the contact time with the aim; a prediction
-that moved more than ``abort_m`` aborts the strike (logged): the arm brakes
-along its path and retraces it home (the path the plan checked), and the
-selector chooses again (a replan on the newest frames). After the commit point
+that moved more than ``abort_m`` while the target moves (``min_speed_m_s``)
+aborts the strike (logged): the arm brakes along its path and retraces it home
+(the path the plan checked), and the selector chooses again (a replan on the
+newest frames). After the commit point
 the strike is no longer changed, and so is a strike after ``max_aborts`` aborts
 in a row (a target that keeps changing its mind is struck where it is predicted).
 """
@@ -47,6 +48,10 @@ class LeadOptions:
     commit_before_contact_s: float = field(default=0.12, metadata=spec(0.0, 2.0, "s"))
     # Abort before the commit point when the prediction for the contact moved this far [m].
     abort_m: float = field(default=0.03, metadata=spec(0.001, 0.5, "m"))
+    # ... and only while the target moves at least this fast: a still target whose centre
+    # jumps is a detection glitch (our own arm hiding part of it mid-swing), not a change
+    # of course [m/s].
+    min_speed_m_s: float = field(default=0.03, metadata=spec(0.0, 1.0, "m/s"))
     # After this many aborts in a row the next strike is not aborted (a target that keeps
     # changing its mind is struck where it is predicted, not chased forever).
     max_aborts: int = field(default=2, metadata=spec(0, 100))
@@ -169,7 +174,8 @@ class TrackingStrikePlanner(StrikePlanner):
             return EventStatus.DidNothing()
         moved = float(np.linalg.norm(track.predict(contact_at).position_A
                                      - np.asarray(plan.request.target_A)))
-        if moved <= self.lead.abort_m:
+        speed = float(np.linalg.norm(track.predict(t).velocity_A))
+        if moved <= self.lead.abort_m or speed < self.lead.min_speed_m_s:
             return EventStatus.DidNothing()
         log.warning("strike %d (%s) aborted at t=%.3f s, %.0f ms before its contact: the "
                     "prediction for the contact moved %.1f mm (more than %.1f): braking and "
