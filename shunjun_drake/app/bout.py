@@ -142,7 +142,7 @@ class Bout:
 
 def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRules | None = None,
               options: BoutOptions | None = None, planner_options=None, meshcat=None,
-              announcer=None, referee=None, observe=None) -> Bout:
+              announcer=None, referee=None, observe=None, waypoints=None) -> Bout:
     """The robot as one diagram (see the module docstring).
 
     Args:
@@ -158,6 +158,8 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
             待て, 止め gate the selector and the command), or None.
         observe: called as observe(builder, station) before the diagram is built, to
             add what watches it (the operator's status line), or None.
+        waypoints: the planner's WaypointSet (its home is where each strike starts and
+            ends: planning/stance.py), or None for the shipped one.
     """
     options = options or BoutOptions()
     if isinstance(scenario.camera, NoCamera):
@@ -180,8 +182,8 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
     selector = builder.AddNamedSystem("strike_selector", StrikeSelector(
         rules, seed=options.seed, period_s=options.selector_period_s, rest_s=options.rest_s,
         start_s=options.start_s, offset_s=options.selector_offset_s))
-    planner = builder.AddNamedSystem("strike_planner", StrikePlanner(model,
-                                                                     options=planner_options))
+    planner = builder.AddNamedSystem("strike_planner", StrikePlanner(
+        model, waypoints=waypoints, options=planner_options))
     builder.Connect(station.GetOutputPort("camera_frame"), gate.GetInputPort("camera_frame"))
     builder.Connect(to_arm.GetOutputPort("targets_A"), gate.GetInputPort("targets"))
     builder.Connect(gate.GetOutputPort("targets"), selector.GetInputPort("targets_A"))

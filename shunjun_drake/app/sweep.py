@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from shunjun_drake.app.bout import BoutOptions, make_bout, play_bout
+from shunjun_drake.app.bout_survey import measured_model, survey_look
 from shunjun_drake.app.match import (
     CalibrationStep,
     calibrate_in_sim,
@@ -50,6 +51,8 @@ from shunjun_drake.camera.config import NoCamera, SimCamera
 from shunjun_drake.config import check, spec
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.planning.model import PlanningModel
+from shunjun_drake.planning.stance import clear_stance, with_home
+from shunjun_drake.planning.waypoints import load_waypoints
 from shunjun_drake.rules import TECHNIQUES, MatchRules
 from shunjun_drake.scene.opponent import OpponentPlacement
 from shunjun_drake.station.scenario import Scenario, controller_robot
@@ -58,6 +61,8 @@ from shunjun_drake.station.scenario import Scenario, controller_robot
 SWEEP_SCHEMA = 1
 #: What the plans keep clear of (SweepOptions.obstacles).
 OBSTACLES = ("model", "add", "replace")
+#: What the plans take the opponent to be (SweepOptions.opponent_model).
+OPPONENT_MODELS = ("measured", "shipped")
 
 
 #: The highest family member a sweep names (members are seeds; 0 is the shipped one).
@@ -102,6 +107,10 @@ class SweepOptions:
     # "add" (besides it, the camera's boxes it does not explain) or "replace" (the
     # camera's boxes instead of its opponent parts); planning/seen.py.
     obstacles: str = field(default="add", metadata=spec(choices=OBSTACLES))
+    # The opponent the plans are made in: "measured" (surveyed at the bout's start:
+    # its targets' measured sizes and the seen boxes; app/bout_survey.py) or
+    # "shipped" (our opponent model placed by fitting its targets to the seen ones).
+    opponent_model: str = field(default="measured", metadata=spec(choices=OPPONENT_MODELS))
 
     def cross_checks(self):
         for i, k in enumerate(self.opponents):
@@ -137,6 +146,7 @@ class BoutJob:
     each_technique: int
     margin_m: float
     obstacles: str
+    opponent_model: str = "measured"
 
 
 def draw_placements(options: SweepOptions) -> list[OpponentPlacement]:
@@ -157,7 +167,7 @@ def make_jobs(options: SweepOptions, scenario: Scenario, calibration: Calibratio
     stances = draw_placements(options)
     return [BoutJob(f"o{o}-p{p}-s{s}", o, p, s, dataclasses.asdict(stance), scenario,
                     calibration, tuple(options.techniques), options.each_technique,
-                    options.margin_m, options.obstacles)
+                    options.margin_m, options.obstacles, options.opponent_model)
             for o in options.opponents for p, stance in enumerate(stances) for s in options.seeds]
 
 
@@ -172,10 +182,21 @@ def run_bout(job: BoutJob) -> dict:
     try:
         scenario = opponent_scenario(job.scenario, job.opponent, OpponentPlacement(**job.stance))
         robot = apply_calibration(controller_robot(scenario), job.calibration)
-        seen = look(scenario, CalibrationStep(job.calibration, robot, 0, math.nan, math.nan,
-                                              math.nan, math.nan, 0.0, None))
-        model = PlanningModel(robot, opponent=fit_opponent(seen.targets_A),
-                              camera_pose=camera_pose_from(job.calibration))
+        step = CalibrationStep(job.calibration, robot, 0, math.nan, math.nan, math.nan,
+                               math.nan, 0.0, None)
+        if job.opponent_model == "measured":     # app/bout_survey.py
+            survey = survey_look(scenario, step)
+            seen = survey.look
+            model = measured_model(robot, survey, camera_pose_from(job.calibration))
+        else:
+            seen = look(scenario, step)
+            model = PlanningModel(robot, opponent=fit_opponent(seen.targets_A),
+                                  camera_pose=camera_pose_from(job.calibration))
+        waypoints = load_waypoints(robot=robot)
+        home_name, home, home_clearance = clear_stance(model, waypoints)
+        if home_name != waypoints.home:     # our guard clear of their targets
+            waypoints = with_home(waypoints, home)
+            scenario = dataclasses.replace(scenario, initial_position_rad=home.tolist())
         options = BoutOptions(seed=job.seed, duration_s=6.0 * len(job.techniques) + 3.0,
                               each_technique=job.each_technique,
                               seen_obstacles=job.obstacles != "model")
@@ -184,13 +205,14 @@ def run_bout(job: BoutJob) -> dict:
             planner_options = dataclasses.replace(planner_options, seen_obstacles=job.obstacles)
         bout = make_bout(scenario, job.calibration, robot, model,
                          rules=MatchRules(techniques=list(job.techniques)), options=options,
-                         planner_options=planner_options)
+                         planner_options=planner_options, waypoints=waypoints)
         result = play_bout(bout, options)
     except Exception as e:  # one bad bout is a result, not the end of the sweep
         line.update(error=f"{type(e).__name__}: {e}", strikes=[], wall_s=time.perf_counter() - t0)
         return line
     line.update(
         error=None, targets_seen=sorted(seen.targets_A), targets_missed=seen.missed,
+        home=home_name, home_clearance_mm=round(home_clearance * 1e3, 1),
         strikes=[{"technique": s.technique, "planned": s.planned,
                   "result": s.outcome.result if s.outcome else "unplanned",
                   "start_s": round(s.start_s, 3),

@@ -67,13 +67,14 @@ class TargetShape:
     axis_O: tuple = (0.0, 0.0, 1.0)
 
 
-def target_shapes(member: int = 0, profile: OpponentProfile | None = None
-                  ) -> dict[str, TargetShape]:
-    """The opponent's valid targets as the scene models them (the family member's), each
-    measured one as the survey's ``profile`` has it (its shape and size; the axis in O
-    the model's): the planner aims at the measured surface."""
+def target_shapes(member: int = 0, profile: OpponentProfile | None = None,
+                  spec: scene.OpponentSpec | None = None) -> dict[str, TargetShape]:
+    """The opponent's valid targets as the scene models them (the family member's, or
+    `spec`'s: scene/measured.py's measured opponent), each measured one as the
+    survey's ``profile`` has it (its shape and size; the axis in O the model's): the
+    planner aims at the measured surface."""
     shapes = {t.kind: TargetShape(t.shape, t.radius_m, t.length_m, tuple(t.axis_O))
-              for t in scene.opponent_member(member).targets}
+              for t in (spec or scene.opponent_member(member)).targets}
     for kind, tp in (profile.targets.items() if profile is not None else ()):
         if kind in shapes:
             shapes[kind] = TargetShape(tp.shape, tp.radius_m, tp.length_m,
@@ -91,16 +92,21 @@ class PlanningModel:
         camera_pose: the camera mount (for its collision box).
         profile: a survey's OpponentProfile (scene/profile.py): the targets' measured
             shapes and sizes replace the model's in ``shapes`` (what the strike aims at).
+        opponent_spec: the robot standing at `opponent` instead of its member (an
+            OpponentSpec, e.g. scene/measured.py's model of what the camera saw).
     """
 
     def __init__(self, robot: RobotParams, *, opponent: scene.OpponentPlacement | None = None,
-                 camera_pose: CameraPose | None = None, profile: OpponentProfile | None = None):
+                 camera_pose: CameraPose | None = None, profile: OpponentProfile | None = None,
+                 opponent_spec: scene.OpponentSpec | None = None):
         robot.validate()
         self.robot = robot
         self.opponent = opponent
+        self.opponent_spec = opponent_spec if opponent is not None else None
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)
-        self.models = add_scene(plant, robot=robot, camera_pose=camera_pose, opponent=opponent)
+        self.models = add_scene(plant, robot=robot, camera_pose=camera_pose, opponent=opponent,
+                                opponent_spec=self.opponent_spec)
         plant.Finalize()
         self.diagram = builder.Build()
         self.plant = plant
@@ -125,7 +131,8 @@ class PlanningModel:
             body = plant.GetBodyFromFrameId(inspector.GetFrameId(gid))
             self._arm_body[gid] = scene.ARM_BODIES.index(body.name())
         self._shinai_valid = self._geometry(scene.ARM_MODEL_NAME, scene.SHINAI_VALID)
-        self.shapes = target_shapes(opponent.member if opponent is not None else 0, profile)
+        self.shapes = target_shapes(opponent.member if opponent is not None else 0, profile,
+                                    self.opponent_spec)
         # One context per target (plus None), each with its own collision filter; and
         # per target one for the follow-through past the strike posture
         # (`follow_through_context`), where the whole shinai may meet the opponent
@@ -197,8 +204,8 @@ class PlanningModel:
                 GeometrySet(self._shinai_valid),
                 GeometrySet(self._geometry(scene.OPPONENT_MODEL_NAME, target))))
         manager.Apply(CollisionFilterDeclaration().ExcludeBetween(arm, GeometrySet(
-            [self._geometry(scene.OPPONENT_MODEL_NAME, part)
-             for part in scene.OPPONENT_OBSTACLES])))
+            [gid for gid, (m, part) in self.geometry_names.items()
+             if m == scene.OPPONENT_MODEL_NAME and part not in TARGET_NAMES])))
         return ctx
 
     def plant_context(self, target: str | None):
@@ -225,7 +232,8 @@ class PlanningModel:
         """A target's centre in A at the model's opponent placement (needs an opponent)."""
         if self.opponent is None:
             raise ValueError("this planning model has no opponent; pass a target position")
-        p_O = scene.opponent_member(self.opponent.member).target_centres_O()[name]
+        p_O = (self.opponent_spec or scene.opponent_member(self.opponent.member)
+               ).target_centres_O()[name]
         return np.asarray(self.X_WA.inverse() @ self.opponent.X_WO() @ p_O)
 
     def target_axis_A(self, name: str) -> np.ndarray | None:

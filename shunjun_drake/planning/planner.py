@@ -41,7 +41,7 @@ from shunjun_drake.planning.strike import (
     Unreachable,
     validate_request,
 )
-from shunjun_drake.planning.techniques import technique_spec
+from shunjun_drake.planning.techniques import technique_spec, thrust_axes
 from shunjun_drake.planning.through import (
     CRUISE_S,
     cruise_cap,
@@ -124,7 +124,8 @@ def try_plan_strike(request: StrikeRequest, *, model: PlanningModel,
     for side in sides:
         windups = waypoints.windups(request.technique, side)
         for spec in _spec_variants(request.technique, side,
-                                   _previous_posture(previous, request.technique, side), model):
+                                   _previous_posture(previous, request.technique, side), model,
+                                   target_A):
             res = solve_strike_posture(model, request.technique, target_A, side=side,
                                        starts=_starts(model, waypoints, previous, request.technique,
                                                      side, windups[0][1]),
@@ -183,14 +184,16 @@ def _previous_posture(previous, technique: str, side: str):
     return previous
 
 
-def _spec_variants(technique: str, side: str, previous=None, model=None):
-    """The technique's spec, or for a thrust one spec per thrust direction: in the
-    technique's order, or, after a previous thrust, nearest its shinai direction
+def _spec_variants(technique: str, side: str, previous=None, model=None, target_A=None):
+    """The technique's spec, or for a thrust one spec per thrust direction
+    (techniques.thrust_axes: the fixed ones that reach target_A, then ones aimed at
+    it): in that order, or, after a previous thrust, nearest its shinai direction
     first (the neighbouring target is most often struck the same way)."""
     spec = technique_spec(technique, side)
     if not spec.thrust_axes_A:
         return [spec]
-    axes = list(spec.thrust_axes_A)
+    axes = (thrust_axes(spec, target_A) if target_A is not None
+            else list(spec.thrust_axes_A))
     if previous is not None and model is not None:
         _, R = forward_kinematics(model.to_true(previous), model.robot.lengths3_m)
         last = R[5][:, 2]

@@ -73,6 +73,34 @@ SPECS = {
 }
 
 
+#: A thrust aimed at a target off the fixed directions' reach (another team's men, higher
+#: or nearer): directions turned from the line shoulder -> target by (elevation up,
+#: azimuth right) [deg], the most often feasible first (found on the opponent family).
+AIMED_THRUST_TURNS_DEG = ((-20, -10), (-20, 10), (-10, 10), (-10, -10), (-20, 0), (10, -10),
+                          (20, -10))
+#: A fixed thrust direction farther than this from the line shoulder -> target is not
+#: tried (it folds the arm away from the target) [deg].
+FIXED_THRUST_REACH_DEG = 45.0
+
+
+def thrust_axes(spec: TechniqueSpec, target_A) -> list[tuple]:
+    """The thrust directions to try at target_A (A, m): the spec's fixed ones within
+    FIXED_THRUST_REACH_DEG of the line from the shoulder (A's origin) to the target,
+    then the line turned by AIMED_THRUST_TURNS_DEG. [] for a technique without thrusts."""
+    if not spec.thrust_axes_A:
+        return []
+    d = _unit(target_A)
+    axes = [a for a in spec.thrust_axes_A
+            if np.degrees(np.arccos(np.clip(np.dot(a, d), -1, 1))) <= FIXED_THRUST_REACH_DEG]
+    elevation = np.arctan2(-d[1], np.hypot(d[0], d[2]))
+    azimuth = np.arctan2(d[0], d[2])
+    for up, right in AIMED_THRUST_TURNS_DEG:
+        e, a = elevation + np.radians(up), azimuth + np.radians(right)
+        axes.append((float(np.cos(e) * np.sin(a)), float(-np.sin(e)),
+                     float(np.cos(e) * np.cos(a))))
+    return axes
+
+
 def check_technique(technique) -> str:
     if technique not in TECHNIQUES:
         raise ConfigError(f"unknown technique {technique!r}; valid techniques are "

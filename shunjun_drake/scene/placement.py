@@ -19,7 +19,7 @@ from shunjun_drake.config import spec
 from shunjun_drake.resources import models_dir
 from shunjun_drake.robot import JOINT_NAMES, RobotParams
 from shunjun_drake.scene.arm import arm_sdf
-from shunjun_drake.scene.family import opponent_member
+from shunjun_drake.scene.family import OpponentSpec, opponent_member
 from shunjun_drake.scene.models import model_file, opponent_file
 from shunjun_drake.scene.opponent import OpponentPlacement
 
@@ -88,12 +88,13 @@ class SceneModels:
 
 def add_scene(plant: MultibodyPlant, *, robot: RobotParams, camera_pose: CameraPose | None = None,
               opponent: OpponentPlacement | None = None,
-              marker: bool = False) -> SceneModels:
+              marker: bool = False, opponent_spec: OpponentSpec | None = None) -> SceneModels:
     """Add the arm (from `robot`), stand, camera and opponent to `plant` (not finalized).
 
     `opponent=None` leaves the opponent out (e.g. a planning plant that models
     obstacles itself); its `member` picks the robot (0: models/opponent.sdf,
-    else the family member's generated model).
+    else the family member's generated model); `opponent_spec`, when given, is the
+    robot standing there instead (e.g. scene/measured.py's model of what was seen).
     """
     camera_pose = camera_pose or CameraPose()
     parser = Parser(plant)
@@ -107,7 +108,9 @@ def add_scene(plant: MultibodyPlant, *, robot: RobotParams, camera_pose: CameraP
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("camera_body", camera), X_WC)
     opp = None
     if opponent is not None:
-        if opponent.member == 0:
+        if opponent_spec is not None:
+            (opp,) = parser.AddModelsFromString(opponent_spec.sdf(), "sdf")
+        elif opponent.member == 0:
             (opp,) = parser.AddModels(str(opponent_file()))
         else:
             (opp,) = parser.AddModelsFromString(opponent_member(opponent.member).sdf(), "sdf")

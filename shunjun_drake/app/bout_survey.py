@@ -1,0 +1,111 @@
+"""The start of a bout: survey the opponent and plan against what was measured.
+
+`survey_look` is match.look over a few frames: with the arm raised out of the
+camera's view it fuses the frames into the opponent's profile (perception/survey.py:
+each target's measured shape, size, centre and axis) and boxes the non-target
+clusters of the frame that saw the most targets (perception/obstacles.py, their
+uncertainty margin included), all mapped into A through the calibration.
+`measured_model` builds the planning model on it: the opponent placed by
+`fit_opponent` (the frame O), its targets the measured ones and its obstacles the
+seen boxes (scene/measured.py); the shipped opponent model stands in only for a
+target the survey did not see, and entirely when it saw none.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.analysis import Simulator
+
+from shunjun_drake.app.match import LOOK_RAD, CalibrationStep, LookStep, fit_opponent
+from shunjun_drake.calibration.system import obstacles_to_arm, target_to_arm
+from shunjun_drake.errors import PerceptionError
+from shunjun_drake.geometry import ObstacleSet
+from shunjun_drake.perception.config import DetectorConfig
+from shunjun_drake.perception.detector import detect_targets
+from shunjun_drake.perception.obstacles import ObstacleConfig, find_obstacles
+from shunjun_drake.perception.survey import survey_opponent
+from shunjun_drake.planning.model import PlanningModel
+from shunjun_drake.rules import TARGET_KINDS
+from shunjun_drake.scene.measured import MeasuredTarget, measured_opponent
+from shunjun_drake.scene.placement import target_centre_A
+from shunjun_drake.station.builder import make_station
+from shunjun_drake.station.scenario import Scenario
+
+#: Frames the survey fuses, this far apart [s] (the camera's noise differs in each).
+SURVEY_FRAMES = 3
+SURVEY_SPACING_S = 0.2
+#: The survey's boxes split deeper than a frame's in the bout (an L of the body and
+#: its neck is two boxes, not one round the empty corner): it is done once.
+SURVEY_OBSTACLES = ObstacleConfig(max_splits=5, min_split_gain=0.2)
+
+
+@dataclass
+class SurveyStep:
+    """What the start of a bout measured: the look (targets in A), the measured
+    targets and seen boxes (A), and the frames fused."""
+    look: LookStep
+    targets: list = field(default_factory=list)        # scene.measured.MeasuredTarget
+    obstacles: ObstacleSet = field(default_factory=lambda: ObstacleSet(frame="A"))
+    frames: int = 0
+
+
+def survey_look(scenario: Scenario, cal: CalibrationStep, *, frames: int = SURVEY_FRAMES
+                ) -> SurveyStep:
+    """Look at the opponent over `frames` frames with the arm raised and measure it."""
+    s = dataclasses.replace(scenario, initial_position_rad=list(LOOK_RAD),
+                            calibration_marker=False)
+    station = make_station(s)
+    simulator = Simulator(station)
+    context = simulator.get_mutable_context()
+    station.GetInputPort("position").FixValue(context, np.array(LOOK_RAD))
+    simulator.Initialize()
+    clouds, q = [], None
+    for k in range(frames):
+        simulator.AdvanceTo(0.05 + k * SURVEY_SPACING_S)
+        clouds.append(station.GetOutputPort("point_cloud_C").Eval(context).copy())
+        q = station.GetOutputPort("position_measured").Eval(context).copy()
+    T = cal.calibration.transform()
+    X_AC = RigidTransform(RotationMatrix(T.R.T), T.camera_position_A())
+    config = DetectorConfig()
+    try:
+        profile = survey_opponent(clouds, config, robot=cal.robot, q=q, X_AC=X_AC)
+    except PerceptionError:
+        return SurveyStep(LookStep({}, {}, float("nan"), list(TARGET_KINDS)), frames=frames)
+    # The frame that saw the most targets gives the look's targets and the boxes.
+    found = [detect_targets(c, config, robot=cal.robot, q=q, X_AC=X_AC) for c in clouds]
+    best = int(np.argmax([len({t.kind for t in f if t.kind in TARGET_KINDS}) for f in found]))
+    targets_A = {}
+    for t in found[best]:
+        if t.kind in TARGET_KINDS and (t.kind not in targets_A
+                                       or t.point_count > targets_A[t.kind].point_count):
+            targets_A[t.kind] = target_to_arm(t, T)
+    measured = []
+    for kind, tp in profile.targets.items():
+        centre_A = T.to_arm(np.asarray(tp.position_C, float))
+        axis_C = np.asarray(tp.axis_C, float)
+        axis_A = T.M_AC @ axis_C if np.linalg.norm(axis_C) > 0 else np.array([0.0, 0.0, 1.0])
+        measured.append(MeasuredTarget(kind, tp.shape, tp.radius_m, tp.length_m,
+                                       tuple(float(v) for v in centre_A),
+                                       tuple(float(v) for v in axis_A / np.linalg.norm(axis_A))))
+        if kind in targets_A:       # the fused centre: steadier than one frame's
+            targets_A[kind] = dataclasses.replace(targets_A[kind], position_A=centre_A)
+    boxes = obstacles_to_arm(find_obstacles(clouds[best], found[best], config,
+                                            SURVEY_OBSTACLES, robot=cal.robot, q=q, X_AC=X_AC),
+                             T)
+    errors = {k: float(np.linalg.norm(v.position_A - target_centre_A(k, scenario.opponent)))
+              * 1e3 for k, v in targets_A.items()}
+    missed = [k for k in TARGET_KINDS if k not in targets_A]
+    return SurveyStep(LookStep(targets_A, errors, float("nan"), missed), measured, boxes, frames)
+
+
+def measured_model(robot, survey: SurveyStep, camera_pose) -> PlanningModel:
+    """The planning model of the measured opponent (see the module docstring)."""
+    placement = fit_opponent(survey.look.targets_A)
+    if not survey.targets:
+        return PlanningModel(robot, opponent=placement, camera_pose=camera_pose)
+    spec = measured_opponent(survey.targets, list(survey.obstacles.boxes), placement)
+    return PlanningModel(robot, opponent=placement, camera_pose=camera_pose, opponent_spec=spec)
