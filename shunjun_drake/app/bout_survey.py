@@ -41,6 +41,16 @@ SURVEY_SPACING_S = 0.2
 #: The survey's boxes split deeper than a frame's in the bout (an L of the body and
 #: its neck is two boxes, not one round the empty corner): it is done once.
 SURVEY_OBSTACLES = ObstacleConfig(max_splits=5, min_split_gain=0.2)
+#: A point this near a measured target's shape is the target's (its shaded rim) [m] ...
+TARGET_PAD_M = 0.012
+#: ... and along a cylinder's or box's axis this much farther [m].
+TARGET_END_PAD_M = 0.015
+#: A seen box within this of a measured target's surface [m] ...
+NEAR_TARGET_M = 0.03
+#: ... grows this much on every side (the part may go on hidden behind the target) [m].
+OCCLUDED_M = 0.008
+#: The colour every other point is given for the obstacle pass (no target colour).
+GREY = 128.0
 
 
 @dataclass
@@ -93,13 +103,55 @@ def survey_look(scenario: Scenario, cal: CalibrationStep, *, frames: int = SURVE
                                        tuple(float(v) for v in axis_A / np.linalg.norm(axis_A))))
         if kind in targets_A:       # the fused centre: steadier than one frame's
             targets_A[kind] = dataclasses.replace(targets_A[kind], position_A=centre_A)
-    boxes = obstacles_to_arm(find_obstacles(clouds[best], found[best], config,
-                                            SURVEY_OBSTACLES, robot=cal.robot, q=q, X_AC=X_AC),
-                             T)
+    boxes = obstacles_to_arm(find_obstacles(without_targets(clouds[best], profile), (),
+                                            config, SURVEY_OBSTACLES, robot=cal.robot, q=q,
+                                            X_AC=X_AC), T)
+    boxes = dataclasses.replace(boxes, boxes=tuple(beside_targets_grown(boxes.boxes, measured)))
     errors = {k: float(np.linalg.norm(v.position_A - target_centre_A(k, scenario.opponent)))
               * 1e3 for k, v in targets_A.items()}
     missed = [k for k in TARGET_KINDS if k not in targets_A]
     return SurveyStep(LookStep(targets_A, errors, float("nan"), missed), measured, boxes, frames)
+
+
+def without_targets(cloud: np.ndarray, profile) -> np.ndarray:
+    """The cloud with the measured targets' points (their shapes grown by TARGET_PAD_M;
+    a cylinder's or box's ends by TARGET_END_PAD_M more: a kote's far end hides behind
+    its tsuba) left out (NaN) and every other point grey: what is left of a target
+    colour is a look-alike the detector turned down (a red box beside the men), an
+    obstacle like any other (find_obstacles drops target colours)."""
+    out = np.array(cloud, dtype=float, copy=True)
+    P = out[..., :3]
+    drop = np.zeros(P.shape[:2], bool)
+    with np.errstate(invalid="ignore"):
+        for tp in profile.targets.values():
+            d = P - np.asarray(tp.position_C, float)
+            if tp.shape == "sphere":
+                drop |= np.linalg.norm(d, axis=-1) <= tp.radius_m + TARGET_PAD_M
+                continue
+            a = np.asarray(tp.axis_C, float) / np.linalg.norm(tp.axis_C)
+            t = d @ a
+            rho = np.linalg.norm(d - t[..., None] * a, axis=-1)
+            r = tp.radius_m * (np.sqrt(2.0) if tp.shape == "box" else 1.0)
+            drop |= (rho <= r + TARGET_PAD_M) & (
+                np.abs(t) <= 0.5 * tp.length_m + TARGET_PAD_M + TARGET_END_PAD_M)
+    out[drop, :3] = np.nan
+    out[..., 3:] = GREY
+    return out.astype(np.asarray(cloud).dtype)
+
+
+def beside_targets_grown(boxes, targets) -> list:
+    """The boxes, each within NEAR_TARGET_M of a measured target's surface grown by
+    OCCLUDED_M on every side: a part beside a target (the kote's tsuba and forearm)
+    may go on hidden behind it, where the camera cannot see how far."""
+    out = []
+    for box in boxes:
+        near = any(float(box.distance(np.asarray(t.centre_A))) - max(t.radius_m, 0.5 * t.length_m)
+                   <= NEAR_TARGET_M for t in targets)
+        if near:
+            box = dataclasses.replace(box, half_extents=box.half_extents + OCCLUDED_M,
+                                      margin_m=box.margin_m + OCCLUDED_M)
+        out.append(box)
+    return out
 
 
 def measured_model(robot, survey: SurveyStep, camera_pose) -> PlanningModel:
