@@ -10,7 +10,13 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from shunjun_drake.app.sweep import MAX_MEMBER, OBSTACLES, SweepOptions, run_sweep
+from shunjun_drake.app.sweep import (
+    MAX_MEMBER,
+    OBSTACLES,
+    OPPONENT_MODELS,
+    SweepOptions,
+    run_sweep,
+)
 from shunjun_drake.app.sweep_report import plot_hit_rates, summarize, table
 from shunjun_drake.cli.options import (
     POSES,
@@ -65,6 +71,10 @@ def add_subparser(subparsers, name: str, help: str) -> None:
                    help="what each plan keeps clear of: the fitted opponent model alone "
                         "(model), besides it the camera's boxes it does not explain (add, the "
                         "default), or the camera's boxes instead of its opponent parts (replace)")
+    p.add_argument("--opponent-model", choices=OPPONENT_MODELS, default="measured",
+                   help="what the plans take the opponent to be: surveyed at each bout's "
+                        "start, its targets' measured sizes and the seen parts (measured, the "
+                        "default), or our shipped model placed on the seen targets (shipped)")
     p.add_argument("--workers", type=Number(int, 0, 512), default=1,
                    help="processes of the local pool (default 1; 0: in this process)")
     p.add_argument("--ray", type=Text("Ray address"), default=None, metavar="ADDRESS",
@@ -94,7 +104,8 @@ def _cli(args: argparse.Namespace) -> int:
                            placements=args.placements, placement_seed=args.placement_seed,
                            spread_m=args.spread_cm / 100, spread_deg=args.spread_deg,
                            seeds=args.seeds, techniques=args.techniques,
-                           margin_m=args.margin_mm / 1000, obstacles=args.obstacles)
+                           margin_m=args.margin_mm / 1000, obstacles=args.obstacles,
+                           opponent_model=args.opponent_model)
     runner = None
     if args.ray:
         # Deferred: Ray is an optional extra (and a second to import); only --ray needs it.

@@ -1,0 +1,118 @@
+"""Planning against the opponent as measured: the measured model (scene/measured.py), the
+guard stance clear of it (planning/stance.py), tsuki thrusts aimed at another team's men
+(planning/techniques.py thrust_axes) and the bout survey's obstacle pass (app/bout_survey.py)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from shunjun_drake import scene
+from shunjun_drake.app.bout_survey import beside_targets_grown, without_targets
+from shunjun_drake.geometry import ObstacleBox
+from shunjun_drake.planning.model import PlanningModel
+from shunjun_drake.planning.planner import try_plan_strike
+from shunjun_drake.planning.stance import clear_stance, opponent_clearance, with_home
+from shunjun_drake.planning.strike import StrikeRequest, Unreachable
+from shunjun_drake.planning.techniques import technique_spec, thrust_axes
+from shunjun_drake.planning.waypoints import load_waypoints
+from shunjun_drake.robot import CHUDAN_RAD, RobotParams
+from shunjun_drake.scene.measured import MeasuredTarget, measured_opponent
+from shunjun_drake.scene.placement import target_centre_A
+from shunjun_drake.scene.profile import OpponentProfile, TargetProfile
+
+#: The sweep's first random placement (distance +1.4 cm, sideways -2.3 cm, turned -13.8 deg).
+PLACEMENT = scene.OpponentPlacement(0.5137, -0.0230, 0.0, -13.77)
+
+
+def _measured(member: int, placement=PLACEMENT):
+    """MeasuredTargets of a family member's true targets, and one seen box (its tsuba)."""
+    truth = dataclasses.replace(placement, member=member)
+    spec = scene.opponent_member(member)
+    R_AO = (scene.X_WA.inverse() @ truth.X_WO()).rotation().matrix()
+    targets = [MeasuredTarget(t.kind, "cylinder" if t.shape == "plate" else t.shape, t.radius_m,
+                              t.length_m, tuple(target_centre_A(t.kind, truth)),
+                              tuple(R_AO @ np.asarray(t.axis_O)))
+               for t in spec.targets]
+    tsuba = next(p for p in spec.parts if p.name == "tsuba")
+    c = scene.X_WA.inverse() @ truth.X_WO() @ np.asarray(tsuba.xyz)
+    box = ObstacleBox(np.asarray(c), np.eye(3), np.full(3, 0.02), 0.005, 40)
+    return truth, targets, box
+
+
+def test_the_measured_model_aims_at_the_measured_targets_and_keeps_clear_of_the_seen_boxes():
+    truth, targets, box = _measured(3)
+    fitted = scene.OpponentPlacement(0.50, 0.0, 0.0, 0.0)   # O: where the fit put it
+    spec = measured_opponent(targets[:2], [box], fitted)     # the do not measured
+    model = PlanningModel(RobotParams(), opponent=fitted, opponent_spec=spec)
+    for t in targets[:2]:
+        np.testing.assert_allclose(model.target_centre_O_to_A(t.kind), t.centre_A, atol=1e-9)
+        assert model.shapes[t.kind].radius_m == pytest.approx(t.radius_m)
+    # The kote's axis in A is the measured one (the perpendicular constraint uses it).
+    np.testing.assert_allclose(model.target_axis_A("kote"), targets[1].axis_A, atol=1e-9)
+    # The do was not measured: the shipped model's, at the fitted placement.
+    np.testing.assert_allclose(model.target_centre_O_to_A("do"),
+                               target_centre_A("do", fitted), atol=1e-9)
+    assert model.shapes["do"].radius_m == pytest.approx(scene.DO_RADIUS_M)
+    # The seen box is an obstacle: an arm posture inside it collides.
+    names = {"::".join(n) for n in model.geometry_names.values()}
+    assert "opponent::seen_0" in names and "opponent::tsuba" not in names
+
+
+def test_a_guard_that_rests_in_the_opponent_is_changed_to_one_clear_of_it():
+    robot = RobotParams()
+    waypoints = load_waypoints(robot=robot)
+    # Member 3's do stands within our chudan's reach: the shaft rests 6 mm into it.
+    model = PlanningModel(robot, opponent=dataclasses.replace(PLACEMENT, member=3))
+    assert opponent_clearance(model, CHUDAN_RAD) < 0
+    name, q, clearance = clear_stance(model, waypoints)
+    assert name != waypoints.home and clearance >= 0.01
+    assert opponent_clearance(model, q) == pytest.approx(clearance)
+    assert np.all(q >= robot.lower) and np.all(q <= robot.upper)
+    assert list(with_home(waypoints, q).home_posture) == pytest.approx(list(q))
+    # The shipped opponent leaves chudan as it is.
+    shipped = PlanningModel(robot, opponent=PLACEMENT)
+    assert clear_stance(shipped, waypoints)[0] == waypoints.home
+
+
+def test_a_tsuki_at_a_high_men_is_aimed_at_it():
+    robot = RobotParams()
+    truth = dataclasses.replace(PLACEMENT, member=11)     # men 27 cm above the shoulder
+    men = target_centre_A("men", truth)
+    spec = technique_spec("tsuki", "front")
+    axes = thrust_axes(spec, men)
+    # Of the fixed directions (all tilted down) only those within 45 deg of the line to
+    # the men are tried; then the ones aimed at it, most of them rising to it.
+    fixed = [a for a in axes if any(np.allclose(a, f) for f in spec.thrust_axes_A)]
+    assert len(fixed) < len(spec.thrust_axes_A) and axes[:len(fixed)] == fixed
+    d = men / np.linalg.norm(men)
+    assert all(np.degrees(np.arccos(np.dot(a, d))) <= 45 for a in fixed)
+    assert sum(a[1] < 0 for a in axes[len(fixed):]) >= 5
+    model = PlanningModel(robot, opponent=truth)
+    plan = try_plan_strike(StrikeRequest("tsuki", list(men), "", 1), model=model)
+    assert not isinstance(plan, Unreachable), plan.message
+    assert plan.figures["contact_from_tip_m"] <= 0.012
+    # At the shipped men the fixed directions come first, as before.
+    assert thrust_axes(spec, [0.0, -0.08, 0.405])[:len(spec.thrust_axes_A)] == list(
+        spec.thrust_axes_A)
+
+
+def test_the_survey_obstacle_pass_leaves_out_the_targets_and_keeps_look_alikes():
+    cloud = np.full((4, 4, 6), np.nan, np.float32)
+    cloud[0, 0] = [0.0, 0.0, 0.50, 220, 30, 30]      # on the men (red)
+    cloud[0, 1] = [0.0, 0.06, 0.50, 220, 30, 30]     # 6 cm off it: a red look-alike
+    cloud[1, 0] = [0.1, 0.0, 0.60, 40, 40, 200]      # at the do's end, inside its pad
+    profile = OpponentProfile(targets={
+        "men": TargetProfile("sphere", 0.04, position_C=[0.0, 0.0, 0.5]),
+        "do": TargetProfile("cylinder", 0.05, 0.1, position_C=[0.1, 0.0, 0.66],
+                            axis_C=[0.0, 0.0, 1.0])})
+    out = without_targets(cloud, profile)
+    assert np.isnan(out[0, 0, :3]).all() and np.isnan(out[1, 0, :3]).all()
+    np.testing.assert_allclose(out[0, 1], [0.0, 0.06, 0.50, 128, 128, 128])
+    # A box beside a target grows; one far from it does not.
+    men = MeasuredTarget("men", "sphere", 0.04, 0.0, (0.0, 0.0, 0.5))
+    near = ObstacleBox(np.array([0.0, 0.07, 0.5]), np.eye(3), np.full(3, 0.01), 0.005, 30)
+    far = dataclasses.replace(near, centre=np.array([0.3, 0.0, 0.5]))
+    grown = beside_targets_grown([near, far], [men])
+    assert grown[0].half_extents[0] > near.half_extents[0]
+    np.testing.assert_allclose(grown[1].half_extents, far.half_extents)
