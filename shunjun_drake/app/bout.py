@@ -162,7 +162,7 @@ class Bout:
 
 def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRules | None = None,
               options: BoutOptions | None = None, planner_options=None, meshcat=None,
-              announcer=None, referee=None, observe=None) -> Bout:
+              announcer=None, referee=None, observe=None, waypoints=None) -> Bout:
     """The robot as one diagram (see the module docstring).
 
     Args:
@@ -178,6 +178,8 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
             待て, 止め gate the selector and the command), or None.
         observe: called as observe(builder, station) before the diagram is built, to
             add what watches it (the operator's status line), or None.
+        waypoints: the planner's WaypointSet (its home is where each strike starts and
+            ends: planning/stance.py), or None for the shipped one.
     """
     options = options or BoutOptions()
     if isinstance(scenario.camera, NoCamera):
@@ -203,15 +205,16 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
     if options.tracking:
         tracker, planner, opponent_log = add_tracking(
             builder, station, targets, model, planner_options=planner_options,
-            tracker=options.tracker, lead=options.lead, uncertainty=odds)
+            tracker=options.tracker, lead=options.lead, uncertainty=odds, waypoints=waypoints)
         targets = tracker.GetOutputPort("targets_A")
     else:
         planner = builder.AddNamedSystem("strike_planner", StrikePlanner(
-            model, options=planner_options, uncertainty=odds))
+            model, waypoints=waypoints, options=planner_options, uncertainty=odds))
     selector = builder.AddNamedSystem("strike_selector", StrikeSelector(
         rules, seed=options.seed, period_s=options.selector_period_s, rest_s=options.rest_s,
         start_s=options.start_s, offset_s=options.selector_offset_s, config=options.selector,
-        likelihood=PlanLikelihood(model, odds, options=planner_options) if likely else None))
+        likelihood=PlanLikelihood(model, odds, waypoints=waypoints, options=planner_options)
+        if likely else None))
     builder.Connect(station.GetOutputPort("camera_frame"), gate.GetInputPort("camera_frame"))
     builder.Connect(targets, gate.GetInputPort("targets"))
     builder.Connect(gate.GetOutputPort("targets"), selector.GetInputPort("targets_A"))

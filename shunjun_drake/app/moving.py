@@ -27,7 +27,7 @@ OPPONENT_LOG_PERIOD_S = 0.01
 
 def add_tracking(builder, station, targets_A_port, model, *, planner_options=None,
                  tracker: TrackerOptions | None = None, lead: LeadOptions | None = None,
-                 uncertainty=None):
+                 uncertainty=None, waypoints=None):
     """(tracker, planner, opponent_log or None) added to `builder` (see the module docstring);
     the caller connects tracker.targets_A on to the gate and the planner's request;
     `uncertainty` (planning.probability.StrikeUncertainty) gives each plan its hit probability."""
@@ -36,7 +36,8 @@ def add_tracking(builder, station, targets_A_port, model, *, planner_options=Non
                     tracker_system.GetInputPort("camera_frame"))
     builder.Connect(targets_A_port, tracker_system.GetInputPort("targets_A"))
     planner = builder.AddNamedSystem("strike_planner", TrackingStrikePlanner(
-        model, lead=lead, options=planner_options, uncertainty=uncertainty))
+        model, lead=lead, options=planner_options, uncertainty=uncertainty,
+        waypoints=waypoints))
     builder.Connect(tracker_system.GetOutputPort("tracks"), planner.GetInputPort("tracks"))
     opponent_log = None
     if station.HasOutputPort("opponent_state"):

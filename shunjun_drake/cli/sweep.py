@@ -10,7 +10,13 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from shunjun_drake.app.sweep import MAX_MEMBER, OBSTACLES, SweepOptions, run_sweep
+from shunjun_drake.app.sweep import (
+    MAX_MEMBER,
+    OBSTACLES,
+    OPPONENT_MODELS,
+    SweepOptions,
+    run_sweep,
+)
 from shunjun_drake.app.sweep_report import plot_hit_rates, summarize, table
 from shunjun_drake.cli.options import (
     POSES,
@@ -75,6 +81,10 @@ def add_subparser(subparsers, name: str, help: str) -> None:
     p.add_argument("--track", action="store_true",
                    help="track the targets across frames and aim at the contact (camera at "
                         "20 Hz; app/moving.py)")
+    p.add_argument("--opponent-model", choices=OPPONENT_MODELS, default="measured",
+                   help="what the plans take the opponent to be: surveyed at each bout's "
+                        "start, its targets' measured sizes and the seen parts (measured, the "
+                        "default), or our shipped model placed on the seen targets (shipped)")
     p.add_argument("--workers", type=Number(int, 0, 512), default=1,
                    help="processes of the local pool (default 1; 0: in this process)")
     p.add_argument("--ray", type=Text("Ray address"), default=None, metavar="ADDRESS",
@@ -106,7 +116,9 @@ def _cli(args: argparse.Namespace) -> int:
                            seeds=args.seeds, techniques=args.techniques,
                            margin_m=args.margin_mm / 1000, obstacles=args.obstacles,
                            opponent_speeds=[float(v) for v in args.opponent_speed],
-                           motion_profile=args.motion, tracking=args.track)
+                           motion_profile=args.motion, tracking=args.track,
+                           opponent_model=args.opponent_model)
+
     runner = None
     if args.ray:
         # Deferred: Ray is an optional extra (and a second to import); only --ray needs it.

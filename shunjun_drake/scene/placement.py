@@ -19,7 +19,7 @@ from shunjun_drake.config import spec
 from shunjun_drake.resources import models_dir
 from shunjun_drake.robot import JOINT_NAMES, RobotParams
 from shunjun_drake.scene.arm import arm_sdf
-from shunjun_drake.scene.family import opponent_member
+from shunjun_drake.scene.family import OpponentSpec, opponent_member
 from shunjun_drake.scene.models import model_file, opponent_file
 from shunjun_drake.scene.motion import add_motion_actuators, moving_opponent_sdf
 from shunjun_drake.scene.opponent import OPPONENT_MODEL_NAME, OpponentPlacement
@@ -89,13 +89,16 @@ class SceneModels:
 
 def add_scene(plant: MultibodyPlant, *, robot: RobotParams, camera_pose: CameraPose | None = None,
               opponent: OpponentPlacement | None = None,
-              marker: bool = False, moving_opponent: bool = False) -> SceneModels:
+              marker: bool = False, moving_opponent: bool = False,
+              opponent_spec: OpponentSpec | None = None) -> SceneModels:
     """Add the arm (from `robot`), stand, camera and opponent to `plant` (not finalized).
 
     `opponent=None` leaves the opponent out (e.g. a planning plant that models
     obstacles itself); its `member` picks the robot (0: models/opponent.sdf,
-    else the family member's generated model). `moving_opponent` puts it on its four
-    PD-actuated joints (scene/motion.py) instead of welding it.
+    else the family member's generated model); `opponent_spec`, when given, is the
+    robot standing there instead (e.g. scene/measured.py's model of what was seen).
+    `moving_opponent` puts it on its four PD-actuated joints (scene/motion.py) instead
+    of welding it.
     """
     camera_pose = camera_pose or CameraPose()
     parser = Parser(plant)
@@ -110,12 +113,15 @@ def add_scene(plant: MultibodyPlant, *, robot: RobotParams, camera_pose: CameraP
     opp = None
     if opponent is not None:
         if moving_opponent:
-            parts = opponent_member(opponent.member).parts
+            spec = opponent_spec or opponent_member(opponent.member)
             (opp,) = parser.AddModelsFromString(moving_opponent_sdf(
-                OPPONENT_MODEL_NAME, parts, f"opponent family member {opponent.member}"), "sdf")
+                OPPONENT_MODEL_NAME, spec.parts, f"opponent family member {opponent.member}"),
+                "sdf")
             plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("opponent_root", opp),
                              opponent.X_WO())
             add_motion_actuators(plant, opp)
+        elif opponent_spec is not None:
+            (opp,) = parser.AddModelsFromString(opponent_spec.sdf(), "sdf")
         elif opponent.member == 0:
             (opp,) = parser.AddModels(str(opponent_file()))
         else:
