@@ -332,11 +332,53 @@ def test_a_calibration_is_complete_and_signed_or_refused(tmp_path, calibration_t
     assert load_calibration(crlf).scale_y == _value_in(text, "scale_y")
 
 
+def test_the_full_covariance_round_trips_signed_and_is_checked(tmp_path, poses, caplog):
+    """The solver's 15x15 covariance is kept exactly (its correlations are strong: the map
+    and the arm trade off); a bad one is refused naming the file and the fix; a file
+    written before it was kept loads with the diagonal of std squared and a warning."""
+    data = make_synthetic(poses, np.random.default_rng(17))
+    result = solve_calibration(data.samples(), robot=nominal())
+    calib = calibration_from_result(result, nominal())
+    path = save_calibration(calib, tmp_path / "calib.yaml")
+    cov = load_calibration(path).parameter_covariance()
+    assert np.array_equal(cov, np.array(calib.covariance)) and np.array_equal(cov, cov.T)
+    np.testing.assert_allclose(cov, result.covariance, rtol=0, atol=1e-15 * np.abs(cov).max())
+    corr = cov / np.outer(result.std, result.std)
+    assert np.abs(corr - np.diag(np.diag(corr))).max() > 0.5      # the correlations matter
+    text = path.read_text()
+    assert "covariance:" in text and _resigned(text) == text        # signed with the rest
+    lines = text.splitlines(keepends=True)
+
+    def bad(match: str, matrix) -> None:
+        (tmp_path / "bad.yaml").write_text(_resigned(
+            _without(lines, "covariance") + f"covariance: {json.dumps(np.asarray(matrix).tolist())}\n"))
+        with pytest.raises(CalibrationError, match=rf"bad\.yaml:.*`covariance`.*{match}.*sign"):
+            load_calibration(tmp_path / "bad.yaml")
+
+    bad("15x15", cov[:, :14])
+    skew = cov.copy()
+    skew[0, 1] += 0.1 * abs(cov[0, 1]) + 1e-12
+    bad("not symmetric", skew)
+    wide = cov.copy()                          # corr(0, 1) = 2: not a covariance
+    wide[0, 1] = wide[1, 0] = 2 * np.sqrt(cov[0, 0] * cov[1, 1])
+    bad("not positive semi-definite", wide)
+    big = cov.copy()
+    big[3, 3] *= 4                             # translation_x's sigma doubled, not in std
+    bad("translation_x", big)
+    # Written before the covariance was kept: the diagonal, with a warning.
+    (tmp_path / "old.yaml").write_text(_resigned(_without(lines, "covariance")))
+    with caplog.at_level("WARNING"):
+        old = load_calibration(tmp_path / "old.yaml")
+    assert "no parameter covariance" in caplog.text and old.covariance == []
+    np.testing.assert_array_equal(old.parameter_covariance(),
+                                  np.diag([calib.std[n] ** 2 for n in PARAMETER_NAMES]))
+
+
 def _without(lines: list[str], key: str) -> str:
     """The YAML lines without top-level `key`'s entry (its line and the indented ones after)."""
     out, inside = [], False
     for ln in lines:
-        if not ln[0].isspace():
+        if not ln[0].isspace() and ln[0] != "-":    # "- " items belong to the key above
             inside = ln.startswith(key + ":")
         if not inside:
             out.append(ln)

@@ -6,6 +6,14 @@ import numpy as np
 import pytest
 
 from shunjun_drake import scene
+from shunjun_drake.app.odds import calibration_uncertainty
+from shunjun_drake.calibration import (
+    apply_calibration,
+    calibration_from_result,
+    generate_poses,
+    solve_calibration,
+)
+from shunjun_drake.calibration.synthetic import make_synthetic
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.hits_geometry import GeometryJudge
 from shunjun_drake.kinematics import forward_kinematics
@@ -21,7 +29,7 @@ from shunjun_drake.planning.probability import (
     request_uncertainty,
 )
 from shunjun_drake.planning.strike import StrikeRequest
-from shunjun_drake.robot import seed_measured
+from shunjun_drake.robot import nominal, seed_measured
 from shunjun_drake.rules import Attack, MatchRules
 from shunjun_drake.strategy import SelectorConfig, StrikeSelector, choose_strike, load_selector_config
 
@@ -222,3 +230,26 @@ def test_a_bout_choosing_the_likeliest_strikes_it_first_and_logs_every_probabili
     assert result.strikes[0].technique == max(odds, key=odds.get), (odds, result.strikes)
     for s in result.strikes:
         assert s.planned and 0.0 <= s.hit_probability <= 1.0
+
+
+def test_the_bout_odds_use_the_calibrations_correlations_which_raise_them():
+    """A calibration solved from synthetic samples keeps its covariance; the bout's odds use
+    its off-diagonals, under which the camera map's and the arm's errors largely cancel: a
+    kote is likelier to land than the diagonal (the standard deviations alone) says."""
+    q = generate_poses(50, rng=np.random.default_rng(0), candidates=8000).q
+    result = solve_calibration(make_synthetic(q, np.random.default_rng(17)).samples(),
+                               robot=nominal())
+    cal = calibration_from_result(result, nominal())
+    full = calibration_uncertainty(cal)
+    np.testing.assert_array_equal(full.calibration_covariance, np.array(cal.covariance))
+    assert np.count_nonzero(full.calibration_covariance - np.diag(np.diag(
+        full.calibration_covariance))) > 100
+    diag = dataclasses.replace(full, calibration_covariance=np.diag(np.diag(
+        full.calibration_covariance)))
+    model = PlanningModel(apply_calibration(nominal(), cal), opponent=PLACEMENT)
+    plan = plan_strike(StrikeRequest("kote", list(model.target_centre_O_to_A("kote"))),
+                       model=model)
+    # Twenty times the fit's error, where the diagonal's kote lands about half the time.
+    p_full = hit_probability(model, plan, full.scaled(20)).valid
+    p_diag = hit_probability(model, plan, diag.scaled(20)).valid
+    assert p_full > p_diag + 0.1 and 0.3 < p_diag < 0.7, (p_full, p_diag)

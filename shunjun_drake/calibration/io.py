@@ -20,6 +20,15 @@ A calibration holds for one camera: ``camera_serial`` records the camera the
 samples were measured with (its serial; ``"sim"`` for the simulated camera),
 and :func:`check_camera` refuses it for another. A file written before it was
 recorded loads with ``camera_serial: ""`` (unknown), accepted with a warning.
+
+``covariance`` keeps the solver's full 15x15 covariance of the parameters (rows
+and columns in PARAMETER_NAMES' order, SI units), signed with the rest: the
+camera map's and the arm's errors are strongly correlated in a fit, so the
+standard deviations alone overstate what a strike is unsure of. It must be
+symmetric, positive semi-definite and agree with ``std`` on its diagonal. A file
+written before it was kept loads with ``covariance: []`` (a warning), and
+:meth:`Calibration.parameter_covariance` then falls back to the diagonal of
+``std`` squared.
 """
 
 
@@ -120,6 +129,9 @@ class Calibration:
     # One standard deviation of each of the 15 parameters, by name (SI units); no upper
     # bound: a direction the poses leave undetermined (--allow-unobservable) has a huge one.
     std: dict[str, float] = field(default_factory=dict, metadata=spec(0))
+    # The parameters' 15x15 covariance in PARAMETER_NAMES' order (SI units), or [] (not
+    # recorded: the diagonal of std squared).
+    covariance: list[list[float]] = field(default_factory=list)
     provenance: CalibrationProvenance = field(default_factory=CalibrationProvenance)
 
     @property
@@ -128,6 +140,13 @@ class Calibration:
                                self.scale_y, self.scale_z,
                                np.array([self.upper_arm_m, self.lower_arm_m, self.wrist_to_tip_m]),
                                np.array(self.joint_offsets_rad[1:]))
+
+    def parameter_covariance(self) -> np.ndarray:
+        """The (15, 15) covariance of the parameters: the recorded one, or (none recorded)
+        the diagonal of the standard deviations squared, which ignores their correlations."""
+        if self.covariance:
+            return np.array(self.covariance, float)
+        return np.diag([float(self.std.get(n, 0.0)) ** 2 for n in PARAMETER_NAMES])
 
     def transform(self) -> "CameraArmTransform":
         p = self.params
@@ -149,10 +168,42 @@ class Calibration:
             extra = sorted(set(self.std) - set(PARAMETER_NAMES))
             yield "std", (f"expected the standard deviation of each of the {len(PARAMETER_NAMES)} "
                           f"parameters {list(PARAMETER_NAMES)}; missing {missing}, unknown {extra}")
+        elif self.covariance:
+            problem = _covariance_problem(self.covariance, self.std)
+            if problem:
+                yield "covariance", CalibrationError(
+                    f"{problem}; solve it again (`shunjun calibrate solve`), or delete the "
+                    f"`covariance` key and re-sign the file (`python -m "
+                    f"shunjun_drake.calibration sign FILE`) to use the standard deviations "
+                    f"alone")
 
     def validate(self, source: str = "calibration") -> "Calibration":
         """Self, or the error naming the first bad field (config.check)."""
         return check(self, source, fix=_FIX)
+
+
+def _covariance_problem(cov: list, std: dict) -> str:
+    """What is wrong with a recorded covariance ("" when it is fine)."""
+    n = len(PARAMETER_NAMES)
+    if len(cov) != n or any(len(row) != n for row in cov):
+        return (f"expected a {n}x{n} matrix (rows and columns in the order "
+                f"{list(PARAMETER_NAMES)}); got {len(cov)} rows of "
+                f"{sorted({len(row) for row in cov})} values")
+    c = np.array(cov, float)          # finite: the field's spec
+    scale = max(float(np.abs(c).max()), 1e-300)
+    asym = float(np.abs(c - c.T).max())
+    if asym > 1e-9 * scale:
+        return f"not symmetric (largest difference {asym:.3g} across the diagonal)"
+    low = float(np.linalg.eigvalsh(c).min())
+    if low < -1e-9 * scale:
+        return f"not positive semi-definite (smallest eigenvalue {low:.3g})"
+    s = np.array([std[name] for name in PARAMETER_NAMES])
+    d = np.sqrt(np.maximum(np.diag(c), 0.0))
+    if not np.allclose(d, s, rtol=1e-6, atol=1e-12 * max(float(s.max()), 1e-300)):
+        k = int(np.argmax(np.abs(d - s)))
+        return (f"its diagonal disagrees with `std`: {PARAMETER_NAMES[k]} has a standard "
+                f"deviation of {d[k]:.6g} in the covariance and {s[k]:.6g} in `std`")
+    return ""
 
 
 @dataclass
@@ -206,6 +257,7 @@ def calibration_from_result(result, robot: RobotParams, *, samples_file: str | o
     if camera_serial is None:
         camera_serial = read_samples(samples_file)[0].camera_serial if samples_file else ""
     p = result.params
+    cov = np.asarray(result.covariance, float)
     prov = CalibrationProvenance(
         samples_file=str(samples_file),
         samples_sha256=file_sha256(samples_file) if samples_file else "",
@@ -222,7 +274,8 @@ def calibration_from_result(result, robot: RobotParams, *, samples_file: str | o
         translation_m=p.translation_m.tolist(), scale_y=p.scale_y, scale_z=p.scale_z,
         upper_arm_m=float(p.lengths3_m[0]), lower_arm_m=float(p.lengths3_m[1]),
         wrist_to_tip_m=float(p.lengths3_m[2]), joint_offsets_rad=p.offsets5_rad.tolist(),
-        std={n: float(s) for n, s in zip(PARAMETER_NAMES, result.std)}, provenance=prov)
+        std={n: float(s) for n, s in zip(PARAMETER_NAMES, result.std)},
+        covariance=(0.5 * (cov + cov.T)).tolist(), provenance=prov)
 
 
 def _signed(body: str) -> str:
@@ -274,6 +327,11 @@ def _load_checked(text: str, path: Path) -> Calibration:
                                f"reads; re-run `shunjun calibrate solve`")
     if isinstance(plain, dict) and "camera_serial" not in plain:  # written before it was kept
         doc = YamlText(doc.text.rstrip("\n") + '\ncamera_serial: ""\n', doc.name)
+    if isinstance(plain, dict) and "covariance" not in plain:  # written before it was kept
+        log.warning("%s records no parameter covariance (written before calibrations did); "
+                    "using the standard deviations alone, which overstate a strike's error; "
+                    "solve it again to record it", path)
+        doc = YamlText(doc.text.rstrip("\n") + "\ncovariance: []\n", doc.name)
     return load_yaml(Calibration, doc, complete=True, fix=_FIX)
 
 
