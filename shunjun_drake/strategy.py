@@ -13,6 +13,7 @@ rules are pure functions here so they can be tested without a diagram.
 """
 
 import copy
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -47,6 +48,17 @@ def load_selector_config(filename=None, *, data: str | None = None) -> SelectorC
                      fix=f"Fix that value in the selector config (choice: one of {list(CHOICES)}).")
 
 
+@dataclass
+class StrikeChoice:
+    """A strike chosen and how: ``rule`` is the selector's choice ("uniform" or
+    "most_likely") or "operator" (a debug strike); ``probabilities`` maps each candidate
+    technique to its likelihood (most_likely only)."""
+    technique: str = ""
+    target_kind: str = ""
+    rule: str = ""
+    probabilities: dict = field(default_factory=dict)
+
+
 def choose_strike(history: list[Attack], now_s: float, seen: dict, rules: MatchRules,
                   rng: np.random.Generator, *, choice: str = "uniform", likelihood=None):
     """(technique, target kind) from allowed ∩ seen, or None: at random (``uniform``),
@@ -55,6 +67,14 @@ def choose_strike(history: list[Attack], now_s: float, seen: dict, rules: MatchR
 
     `seen` maps a target kind ("men", "kote", "do") to anything (its position).
     """
+    pick = decide_strike(history, now_s, seen, rules, rng, choice=choice, likelihood=likelihood)
+    return None if pick is None else (pick.technique, pick.target_kind)
+
+
+def decide_strike(history: list[Attack], now_s: float, seen: dict, rules: MatchRules,
+                  rng: np.random.Generator, *, choice: str = "uniform",
+                  likelihood=None) -> StrikeChoice | None:
+    """choose_strike's choice as a StrikeChoice (with the candidates' likelihoods), or None."""
     if choice not in CHOICES:
         raise ConfigError(f"choice {choice!r} is not one of {list(CHOICES)}")
     if choice == "most_likely" and likelihood is None:
@@ -63,12 +83,13 @@ def choose_strike(history: list[Attack], now_s: float, seen: dict, rules: MatchR
                if TECHNIQUE_TARGET[t] in seen]
     if not options:
         return None
+    scores = {}
     if choice == "most_likely":
-        scores = [float(likelihood(t, seen[TECHNIQUE_TARGET[t]])) for t in options]
-        technique = options[int(np.argmax(scores))]
+        scores = {t: float(likelihood(t, seen[TECHNIQUE_TARGET[t]])) for t in options}
+        technique = options[int(np.argmax(list(scores.values())))]
     else:
         technique = options[int(rng.integers(len(options)))]
-    return technique, TECHNIQUE_TARGET[technique]
+    return StrikeChoice(technique, TECHNIQUE_TARGET[technique], choice, scores)
 
 
 class StrikeSelector(LeafSystem):
@@ -85,13 +106,16 @@ class StrikeSelector(LeafSystem):
         output_ports:
         - request
         - history
+        - choice
 
     ``targets_A``: list of ArmTarget (CameraToArm's output). ``busy``: the
     planner's busy flag (1 while a strike runs). ``request``: a StrikeRequest
     whose ``request_id`` grows by one per new strike (the planner starts a
-    plan on a new id). ``history``: the list of Attack made so far. Every
-    `period_s` (first at `offset_s`) while idle, after `rest_s` back in chudan, it picks at random
-    among the allowed techniques whose target is seen; nothing while busy.
+    plan on a new id). ``history``: the list of Attack made so far. ``choice``: the
+    StrikeChoice of the current request (how it was chosen; empty before the first). Every
+    `period_s` (first at `offset_s`) while idle, after `rest_s` back in chudan, it picks
+    among the allowed techniques whose target is seen (by its config's choice); nothing
+    while busy.
     ``enable`` (optional, 1): 0 holds every choice (the referee's 待て); unconnected
     is enabled. ``debug`` (optional): a StrikeRequest from the operator; a new
     ``request_id`` strikes its technique at once at the target seen now (whatever
@@ -127,6 +151,9 @@ class StrikeSelector(LeafSystem):
         self.DeclareAbstractOutputPort(
             "history", lambda: AbstractValue.Make([]), self._calc_history,
             prerequisites_of_calc={self.all_state_ticket()})
+        self.DeclareAbstractOutputPort(
+            "choice", lambda: AbstractValue.Make(StrikeChoice()), self._calc_choice,
+            prerequisites_of_calc={self.all_state_ticket()})
 
     @property
     def rules(self) -> MatchRules:
@@ -139,7 +166,7 @@ class StrikeSelector(LeafSystem):
         if busy:
             if s.last_busy_s < now:
                 state.get_mutable_abstract_state(int(self._state)).set_value(
-                    _SelectorState(s.request, s.history, now, s.rng, s.debug_seen))
+                    dataclasses.replace(s, last_busy_s=now))
             return EventStatus.Succeeded()
         targets = self._targets.Eval(context) if self._targets.HasValue(context) else []
         seen = {t.kind: t for t in targets}
@@ -148,19 +175,19 @@ class StrikeSelector(LeafSystem):
         if debug is not None and debug.request_id > s.debug_seen:
             kind = TECHNIQUE_TARGET.get(debug.technique)
             if kind not in seen:                      # its target is not seen: dropped
-                state.get_mutable_abstract_state(int(self._state)).set_value(_SelectorState(
-                    s.request, s.history, s.last_busy_s, s.rng, debug.request_id))
+                state.get_mutable_abstract_state(int(self._state)).set_value(
+                    dataclasses.replace(s, debug_seen=debug.request_id))
                 return EventStatus.Succeeded()
-            pick = debug.technique, kind
+            pick = StrikeChoice(debug.technique, kind, "operator")
         else:
             enabled = not self._enable.HasValue(context) or self._enable.Eval(context)[0] > 0.5
             if not enabled or now < self._start_s or now - s.last_busy_s < self._rest_s:
                 return EventStatus.DidNothing()
-            pick = choose_strike(s.history, now, seen, self._rules, rng,
+            pick = decide_strike(s.history, now, seen, self._rules, rng,
                                  choice=self._config.choice, likelihood=self._likelihood)
             if pick is None:
                 return EventStatus.DidNothing()
-        technique, kind = pick
+        technique, kind = pick.technique, pick.target_kind
         cov = getattr(seen[kind], "covariance_A", None)
         request = StrikeRequest(technique=technique,
                                 target_A=[float(v) for v in seen[kind].position_A],
@@ -169,7 +196,7 @@ class StrikeSelector(LeafSystem):
         # Count the arm busy from now, so the next choice waits for this strike.
         state.get_mutable_abstract_state(int(self._state)).set_value(
             _SelectorState(request, s.history + [Attack(technique, now)], now, rng,
-                           debug.request_id if debug is not None else s.debug_seen))
+                           debug.request_id if debug is not None else s.debug_seen, pick))
         return EventStatus.Succeeded()
 
     def _calc_request(self, context, output):
@@ -177,6 +204,9 @@ class StrikeSelector(LeafSystem):
 
     def _calc_history(self, context, output):
         output.set_value(list(context.get_abstract_state(int(self._state)).get_value().history))
+
+    def _calc_choice(self, context, output):
+        output.set_value(context.get_abstract_state(int(self._state)).get_value().choice)
 
 
 @dataclass
@@ -186,3 +216,4 @@ class _SelectorState:
     last_busy_s: float
     rng: np.random.Generator
     debug_seen: int = 0
+    choice: StrikeChoice = field(default_factory=StrikeChoice)

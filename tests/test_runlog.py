@@ -15,24 +15,26 @@ import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantValueSource, TrajectorySource
+from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from shunjun_drake.app import run as app_run
 from shunjun_drake.app.bout import BoutOptions
 from shunjun_drake.app.collect import collect_samples
 from shunjun_drake.app.replay import replay
+from shunjun_drake.calibration.system import ArmTarget
 from shunjun_drake.camera.frames import CameraFrame, Intrinsics, organized_cloud
 from shunjun_drake.cli import main
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.ics.emulator import IcsEmulator
 from shunjun_drake.perception import DetectorConfig
-from shunjun_drake.rules import TECHNIQUE_TARGET
-from shunjun_drake.runlog import RunLog, log_port, open_run_log, read_log, write
+from shunjun_drake.rules import TECHNIQUE_TARGET, MatchRules
+from shunjun_drake.runlog import RunLog, add_run_logger, log_port, open_run_log, read_log, write
 from shunjun_drake.runlog.images import decode_frame, measured_z
 from shunjun_drake.runlog.summary import summarize
 from shunjun_drake.runlog.topics import FRAME_TOPICS, SCHEMAS, foxglove_layout, frame_messages
 from shunjun_drake.station.scenario import load_scenario
+from shunjun_drake.strategy import SelectorConfig, StrikeSelector
 from tests.test_bout import fight
 
 REPO = Path(__file__).resolve().parents[1]
@@ -72,6 +74,7 @@ def test_a_bout_writes_one_readable_log(bout_log):
     assert decision["technique"] == strike.technique == "men"
     assert decision["time_s"] == pytest.approx(strike.start_s, abs=1e-12)
     assert decision["allowed"] == ["men"] and "men" in decision["seen"]
+    assert decision["rule"] == "uniform" and decision["why"] == "random among allowed and seen: ['men']"
     assert decision["target_A"] == pytest.approx(strike.target_A, abs=1e-12)
     # ... and the detection it came from, in C and in A with covariances.
     at = [m.data for m in bout.topic("/perception/detections") if abs(m.t - strike.start_s) < 1e-6]
@@ -455,3 +458,39 @@ def test_any_port_is_logged_with_one_call(tmp_path):
     assert [round(m.t, 6) for m in ticks] == [0.0, 0.1, 0.2, 0.3, 0.4]
     assert ticks[2].data == pytest.approx([0.2, 0.4])
     assert [m.data for m in data.topic("/camera/status")] == [{"camera": "streaming"}]
+
+
+@pytest.mark.parametrize("choice", ["most_likely", "uniform"])
+def test_the_decision_says_which_rule_chose_and_the_candidates_odds(tmp_path, choice):
+    """/strategy/decision names the selector's rule; for most_likely it carries every
+    candidate's probability and the choice is the likeliest."""
+    odds = {"men": 0.4, "kote": 0.9, "do": 0.7}
+    seen = [ArmTarget(kind, np.array([0.3, 0.0, 0.1 * i]), 1e-6 * np.eye(3))
+            for i, kind in enumerate(odds)]
+    rules = MatchRules(techniques=["men", "kote", "do"])
+    builder = DiagramBuilder()
+    selector = builder.AddSystem(StrikeSelector(
+        rules, config=SelectorConfig(choice), period_s=0.1,
+        likelihood=(lambda t, _: odds[t]) if choice == "most_likely" else None))
+    targets = builder.AddSystem(ConstantValueSource(AbstractValue.Make(seen)))
+    idle = builder.AddSystem(ConstantVectorSource([0.0]))
+    builder.Connect(targets.get_output_port(), selector.GetInputPort("targets_A"))
+    builder.Connect(idle.get_output_port(), selector.GetInputPort("busy"))
+    path = tmp_path / "decisions.mcap"
+    with open_run_log(path, command="test") as runlog:
+        add_run_logger(builder, runlog, {
+            "targets_A": targets.get_output_port(), "busy": idle.get_output_port(),
+            **{name: selector.GetOutputPort(name) for name in ("request", "history", "choice")}},
+            rules=rules, look_period_s=0.1, servo_period_s=0.0)
+        Simulator(builder.Build()).AdvanceTo(0.65)
+    decisions = [m.data for m in read_log(path).topic("/strategy/decision")]
+    assert len(decisions) >= 2 and all(d["rule"] == choice for d in decisions)
+    first, second = decisions[:2]
+    if choice == "most_likely":
+        assert first["probabilities"] == odds and first["technique"] == "kote"
+        assert first["why"] == ("most likely to land among allowed and seen: "
+                                "men 0.400, kote 0.900, do 0.700")
+        # kote may not repeat within 3 s: the likeliest of the other two
+        assert second["probabilities"] == {"men": 0.4, "do": 0.7} and second["technique"] == "do"
+    else:
+        assert first["probabilities"] == {} and first["why"].startswith("random among")

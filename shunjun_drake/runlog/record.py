@@ -81,6 +81,7 @@ def log_bout(builder, *, station, detector, to_arm, selector, planner, calibrati
              "busy": planner.GetOutputPort("busy"),
              "request": selector.GetOutputPort("request"),
              "history": selector.GetOutputPort("history"),
+             "choice": selector.GetOutputPort("choice"),
              "plan_figures": planner.GetOutputPort("plan_figures")}
     for name in ("position_commanded", "position_measured", "status"):
         ports[name] = station.GetOutputPort(name)

@@ -9,7 +9,7 @@ system. It samples them with periodic events:
   camera frame (by its time stamp) is logged; the planner's busy flag; while
   the arm is idle the detections in C and A with the servo angles they used; a
   new strike request as a decision (allowed techniques, seen targets, chosen,
-  why); a new or changed planner status as a plan.
+  by which rule and why); a new or changed planner status as a plan.
 * every ``servo_period_s``: servo commands and readings, and the servo status
   when its mode, errors, retries or failures change (and once a second).
 * every ``command_period_s`` (on hardware: the servo interface's period, so
@@ -50,6 +50,7 @@ LOGGER_INPUTS = {
     "busy": ("vector", 1),
     "request": ("abstract", 0),
     "history": ("abstract", 0),
+    "choice": ("abstract", 0),
     "plan_figures": ("abstract", 0),
     "position_commanded": ("vector", 5),
     "position_measured": ("vector", 5),
@@ -70,6 +71,7 @@ class RunLogger(LeafSystem):
         - busy (optional)
         - request (optional)
         - history (optional)
+        - choice (optional)
         - plan_figures (optional)
         - position_commanded (optional)
         - position_measured (optional)
@@ -173,9 +175,12 @@ class RunLogger(LeafSystem):
         seen = self._seen.get(chosen_s, set())
         # the selector chose at an earlier look, from the frame that look saw
         frame_s, frame_wall = self._look_frames.get(chosen_s, (None, None))
+        choice = self._value(context, "choice")     # the selector's StrikeChoice, if wired
+        how = ({"rule": choice.rule, "probabilities": choice.probabilities}
+               if choice is not None and choice.rule else {})
         decision = topics.decision(
             request, before, seen, allowed_techniques(before, chosen_s, self._rules),
-            time_s=chosen_s, frame_time_s=frame_s)
+            time_s=chosen_s, frame_time_s=frame_s, **how)
         self._log.write("/strategy/decision", chosen_s, {
             **decision, "frame_wall_unix_s": frame_wall})
 

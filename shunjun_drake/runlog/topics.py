@@ -290,16 +290,26 @@ def camera_transform(t: float, transform) -> FrameTransforms:
 # --------------------------------------------------------------------------
 # Strategy, planning, servos, errors
 def decision(request, history, seen_kinds, allowed, *, time_s: float,
-             frame_time_s: float | None = None) -> dict:
+             frame_time_s: float | None = None, rule: str = "uniform",
+             probabilities: dict | None = None) -> dict:
     """/strategy/decision of a StrikeRequest chosen at time_s from `allowed` techniques
-    and the kinds seen (in the frame stamped frame_time_s)."""
+    and the kinds seen (in the frame stamped frame_time_s) by `rule` (strategy.StrikeChoice:
+    "uniform", "most_likely" with each candidate's `probabilities`, or "operator")."""
     options = [k for k in allowed if TECHNIQUE_TARGET[k] in seen_kinds]
+    probabilities = {k: float(v) for k, v in (probabilities or {}).items()}
+    if rule == "most_likely":
+        odds = ", ".join(f"{k} {v:.3f}" for k, v in probabilities.items())
+        why = f"most likely to land among allowed and seen: {odds}"
+    elif rule == "operator":
+        why = "the operator's debug strike"
+    else:
+        why = f"random among allowed and seen: {options}"
     return {"time_s": time_s, "request_id": int(request.request_id),
             "allowed": list(allowed), "seen": sorted(seen_kinds), "options": options,
             "technique": request.technique,
             "target_kind": TECHNIQUE_TARGET.get(request.technique, ""),
             "target_A": _vec(request.target_A),
-            "why": f"random among allowed and seen: {options}",
+            "rule": rule, "probabilities": probabilities, "why": why,
             "frame_time_s": frame_time_s,
             "history": [[a.technique, a.time_s] for a in history]}
 
