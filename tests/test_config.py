@@ -146,6 +146,8 @@ def test_json_data_follows_the_yaml_rules():
 LOADED = (Scenario, RobotParams, Calibration, CalibrationSample, SamplesHeader, DetectorConfig,
           RecordingMeta, WaypointSet, ServoDynamics, RefereeScript)
 CROSS_CHECKED = {("Calibration", "schema_version"), ("Calibration", "num_joints"),
+                 # bounded by `std` (its diagonal) and positive semi-definiteness
+                 ("Calibration", "covariance"),
                  ("SamplesHeader", "version"), ("SamplesHeader", "num_joints")}
 
 
