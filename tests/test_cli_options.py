@@ -29,7 +29,8 @@ from shunjun_drake.cli import options as O
 from shunjun_drake.ics.protocol import BAUDRATES, check_id
 from shunjun_drake.robot import NAMED_ROBOTS
 
-#: Longest a refusal may take [s] (they take milliseconds; the machine is shared).
+#: Most CPU a refusal may take [s] (they take milliseconds; CPU time, not the wall clock,
+#: so that a busy machine does not fail it; the work itself is caught by WorkStarted).
 MAX_REFUSAL_S = 1.0
 
 
@@ -304,7 +305,7 @@ def _files(tmp: Path) -> set:
 
 
 def run_case(case: Case, parser, tmp: Path, capsys) -> tuple[str, str | None, float]:
-    """(how it ended, what was wrong or None, how long a refusal took [s])."""
+    """(how it ended, what was wrong or None, the CPU time a refusal took [s])."""
     capsys.readouterr()
     if not case.refused:
         try:
@@ -314,14 +315,14 @@ def run_case(case: Case, parser, tmp: Path, capsys) -> tuple[str, str | None, fl
             return "refused a good value", capsys.readouterr().err.strip(), 0.0
         return "accepted", None, 0.0
     before = _files(tmp)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     try:
         code = cli.main(case.argv)
     except SystemExit as e:
         code = e.code
     except WorkStarted as e:
         return "work started", f"the command ran ({e})", 0.0
-    elapsed = time.perf_counter() - t0
+    elapsed = time.process_time() - t0
     err = capsys.readouterr().err
     lines = err.strip().splitlines()
     options = case.action.option_strings or [case.action.dest, case.action.metavar or ""]
@@ -356,7 +357,7 @@ def test_every_option_refuses_bad_values_before_any_work(guarded_parser, tmp_pat
     options = {(c.command, c.option) for c in cases}
     with capsys.disabled():
         print(f"\n  CLI cases: {len(cases)} over {len(options)} options of {len(commands)} "
-              f"commands; ended: {dict(ended)}; slowest refusal {slowest * 1e3:.1f} ms; "
+              f"commands; ended: {dict(ended)}; slowest refusal {slowest * 1e3:.1f} ms CPU; "
               f"by check: {dict(by_kind)}")
     assert failures == [], f"{len(failures)} of {len(cases)} cases:\n" + "\n".join(failures)
     # Every command that takes a value is in the table (servo ports takes none).

@@ -68,9 +68,11 @@ def test_limits_refuse_before_sending(emu, bus):
     assert bus.set_position(1, 9000) == 7500
 
 
-def test_unknown_id_times_out_with_advice(emu, bus):
+def test_unknown_id_times_out_with_advice(emu):
+    # an EEPROM margin far beyond any busy machine's delay: the wait is the position one's
+    bus = IcsBus(emu.port, 1250000, timeout_s=MARGIN_S, eeprom_timeout_s=10.0, retries=1)
     t0 = time.perf_counter()
-    with pytest.raises(ServoTimeoutError, match="servo 9: position: no reply after the echo"):
+    with bus, pytest.raises(ServoTimeoutError, match="servo 9: position: no reply after the echo"):
         bus.set_position(9, 7500)
     # 2 attempts, each waiting out the position margin (not the EEPROM one)
     assert 2 * MARGIN_S <= time.perf_counter() - t0 < 2 * bus.eeprom_timeout_s

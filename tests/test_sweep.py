@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+import shunjun_drake.app.sweep as sweep_module
 import shunjun_drake.cli as cli
 from shunjun_drake.app.sweep import (
     SweepOptions,
@@ -114,14 +115,16 @@ def test_the_opponent_axis_enters_the_scenario_in_one_place():
     (["--resume", "--force"], "contradict"),
     (["--resume"], "does not exist"),
 ])
-def test_bad_options_are_refused_before_any_bout(tmp_path, capsys, argv, message):
+def test_bad_options_are_refused_before_any_bout(tmp_path, capsys, monkeypatch, argv, message):
     out = tmp_path / "s.jsonl"
     if "--force" in argv:
         out.write_text("{}\n")
-    t0 = time.perf_counter()
+
+    def no_bouts(*a, **k):                # the bouts' jobs are made first: none may be
+        raise AssertionError("the sweep made its bouts before refusing")
+    monkeypatch.setattr(sweep_module, "make_jobs", no_bouts)
     code = cli.main(["sweep", "--out", str(out), *argv])
     assert code in (1, 2) and message in capsys.readouterr().err
-    assert time.perf_counter() - t0 < 2.0
     assert not out.with_suffix(".png").exists()
 
 
