@@ -18,9 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.systems.analysis import Simulator
 
-from shunjun_drake.app.match import LOOK_RAD, CalibrationStep, LookStep, fit_opponent
+from shunjun_drake.app.match import CalibrationStep, LookStep, fit_opponent, look_simulator
 from shunjun_drake.calibration.system import obstacles_to_arm, target_to_arm
 from shunjun_drake.errors import PerceptionError
 from shunjun_drake.geometry import ObstacleSet
@@ -32,7 +31,6 @@ from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.rules import TARGET_KINDS
 from shunjun_drake.scene.measured import MeasuredTarget, measured_opponent
 from shunjun_drake.scene.placement import target_centre_A
-from shunjun_drake.station.builder import make_station
 from shunjun_drake.station.scenario import Scenario
 
 #: Frames the survey fuses, this far apart [s] (the camera's noise differs in each).
@@ -66,13 +64,7 @@ class SurveyStep:
 def survey_look(scenario: Scenario, cal: CalibrationStep, *, frames: int = SURVEY_FRAMES
                 ) -> SurveyStep:
     """Look at the opponent over `frames` frames with the arm raised and measure it."""
-    s = dataclasses.replace(scenario, initial_position_rad=list(LOOK_RAD),
-                            calibration_marker=False)
-    station = make_station(s)
-    simulator = Simulator(station)
-    context = simulator.get_mutable_context()
-    station.GetInputPort("position").FixValue(context, np.array(LOOK_RAD))
-    simulator.Initialize()
+    station, simulator, context = look_simulator(scenario)
     clouds, q = [], None
     for k in range(frames):
         simulator.AdvanceTo(0.05 + k * SURVEY_SPACING_S)

@@ -147,8 +147,9 @@ class LookStep:
     missed: list
 
 
-def look(scenario: Scenario, cal: CalibrationStep) -> LookStep:
-    """One camera frame with the arm raised; targets in A through the calibration."""
+def look_simulator(scenario: Scenario):
+    """(station, simulator, context) of `scenario` with the arm held raised (LOOK_RAD) and
+    no calibration marker: what a look or a survey sees the opponent from."""
     s = dataclasses.replace(scenario, initial_position_rad=list(LOOK_RAD),
                             calibration_marker=False)
     station = make_station(s)
@@ -156,6 +157,12 @@ def look(scenario: Scenario, cal: CalibrationStep) -> LookStep:
     context = simulator.get_mutable_context()
     station.GetInputPort("position").FixValue(context, np.array(LOOK_RAD))
     simulator.Initialize()
+    return station, simulator, context
+
+
+def look(scenario: Scenario, cal: CalibrationStep) -> LookStep:
+    """One camera frame with the arm raised; targets in A through the calibration."""
+    station, simulator, context = look_simulator(scenario)
     simulator.AdvanceTo(0.05)
     cloud = station.GetOutputPort("point_cloud_C").Eval(context)
     q = station.GetOutputPort("position_measured").Eval(context)
