@@ -208,15 +208,7 @@ def test_the_blended_strike_keeps_every_limit_unstretched(model, technique):
     the limits, so the dense check need not stretch the swing (a dō's wrist reversal
     broke them by 13 % when the piece ending at a break went unchecked, and the whole
     swing was stretched 7 %), and the contact comes sooner than stopping at the wind-up."""
-    plan = plan_strike(request(model, technique), model=model,
-                       options=PlannerOptions(unblended=()))
+    plan = plan_strike(request(model, technique), model=model)
     assert plan.figures["geometry"] == "overlap"
     assert plan.figures["limits"]["time_scale"] < 1.005
     assert plan.figures["contact_vs_bangbang"] < (1.0 if technique == "tsuki" else 0.93)
-
-
-def test_kote_is_not_blended_by_default(model):
-    """The kote keeps the unblended path (options.unblended): blended, it grazed the
-    forearm beside the target on hardware in the loop."""
-    assert plan_strike(request(model, "kote"), model=model).figures["geometry"] != "overlap"
-    assert plan_strike(request(model, "men"), model=model).figures["geometry"] == "overlap"

@@ -205,11 +205,9 @@ def _spec_variants(technique: str, side: str, previous=None, model=None, target_
 
 def _geometries(technique: str, options: PlannerOptions) -> tuple[str, ...]:
     """The path geometries to time, in order (tsuki keeps its straight thrust: not the
-    cubic through the postures; options.unblended skip the blend)."""
-    skip = {"through"} if technique == "tsuki" else set()
-    if technique in options.unblended:
-        skip.add("overlap")
-    return tuple(g for g in options.geometries if g not in skip)
+    cubic through the postures)."""
+    return (tuple(g for g in options.geometries if g != "through") if technique == "tsuki"
+            else options.geometries)
 
 
 class FollowThroughCollisionError(PathCollisionError):

@@ -54,10 +54,6 @@ class PlannerOptions:
     # "synchronized" (every joint's rest-to-rest bang-bang profile, synchronised per
     # segment, the last segment straight: toppra on it reaches the bound).
     geometries: tuple = ("overlap", "through", "synchronized")
-    # Techniques not blended ("overlap" skipped). Kote: on hardware in the loop, where the
-    # servos lag the plan, the blended kote grazed the forearm beside the target in 2-3
-    # of 12 strikes a minute in three of five 60 s bouts; on the "through" path none did.
-    unblended: tuple = ("kote",)
     # Accept a timing whose time to contact is within this of the rest-to-rest bound.
     max_contact_ratio: float = 1.05
     # Clearance kept along the swing from everything but the struck target [m].
