@@ -16,6 +16,7 @@ from shunjun_drake.calibration import CalibrationSample, SamplesHeader, load_cal
 from shunjun_drake.calibration.io import Calibration
 from shunjun_drake.camera.recording import RecordingMeta
 from shunjun_drake.config import YamlText, from_plain, load_yaml
+from shunjun_drake.config.checks import Place
 from shunjun_drake.errors import CalibrationError, ConfigError
 from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.match.commands import RefereeScript
@@ -182,3 +183,12 @@ def test_every_number_of_every_loaded_dataclass_declares_its_bounds():
             if numeric and not bounded and (schema.__name__, f.name) not in CROSS_CHECKED:
                 missing.append(f"{schema.__name__}.{f.name}")
     assert not missing, f"numbers without declared bounds (add metadata=spec(...)): {missing}"
+
+
+def test_a_damaged_key_is_placed_at_its_document_not_looped_on():
+    """A key the path grammar does not end with (a bit-flipped "q[x") is placed at the
+    file; the slow loader fuzz hung on one before."""
+    place = Place("s.jsonl", [("s.jsonl", {"header": (0, 0), "header.robot": (1, 4)})])
+    assert place("header.robot[x") == "s.jsonl"
+    assert place("header.robot.name[2]") == "s.jsonl:2:5"
+    assert place("other") == "s.jsonl"

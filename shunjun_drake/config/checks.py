@@ -87,7 +87,10 @@ class Place:
                     return f"{name}:{line + 1}:{col + 1}"
             if not path:
                 return self.source
-            path = re.sub(r"(\.[^.\[]*|\[\d+\])$", "", path) if re.search(r"[.\[]", path) else ""
+            # Drop the last `.key` or `[i]`; a path that ends otherwise (a damaged file's
+            # key such as "a[b") goes straight to the document.
+            parent = re.sub(r"(\.[^.\[]*|\[\d+\])$", "", path)
+            path = parent if parent != path else ""
 
 
 class Fail:
