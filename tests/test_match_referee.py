@@ -281,13 +281,18 @@ def test_each_key_does_what_the_screen_says():
             if len(parts) >= 2 and parts[1] in KEYS.values():
                 table[" " if parts[0] == "space" else parts[0]] = parts[1]
         assert table == KEYS
-        expect = {"h": "-> fighting", " ": "-> halted", "1": "-> fighting", "r": "-> free"}
+        expect = {" ": "-> halted", "1": "-> fighting", "r": "-> free"}
         for key in ("h", " ", " ", "x", "h", "1", "r"):
             os.write(fd, key.encode())
             if key == "x":
                 assert "unknown key: ignored" in read_until(fd, "key x:")
                 continue
-            shown = read_until(fd, f"DID {KEYS[key]} ok {expect[key]}")
+            if key == "h":   # はじめ after a 待て resumes (back to chudan) before fighting,
+                # and the child prints the mode of the tick it saw the command in
+                shown = read_until(fd, f"DID {KEYS[key]} ok -> ")
+                shown += read_until(fd, "mode fighting")
+            else:
+                shown = read_until(fd, f"DID {KEYS[key]} ok {expect[key]}")
             assert f"key {'space' if key == ' ' else key}: {KEYS[key]}: " in shown
         line = read_until(fd, "mode free (free)")          # the status line
         assert "1-0" in line and "seen men" in line and "bus running 0 failed" in line
