@@ -285,6 +285,22 @@ def lstsq_normal(A, b):
 
 
 @numba.njit(cache=True)
+def kept_normal_equations(J, res, w):
+    """(JᵀJ, Jᵀr) over the rows with a nonzero weight `w` (Gauss-Newton's step)."""
+    m = J.shape[1]
+    A = np.zeros((m, m))
+    g = np.zeros(m)
+    for i in range(J.shape[0]):
+        if w[i] == 0.0:
+            continue
+        for j in range(m):
+            g[j] += J[i, j] * res[i]
+            for k in range(m):
+                A[j, k] += J[i, j] * J[i, k]
+    return A, g
+
+
+@numba.njit(cache=True)
 def trim_weights(res, floor):
     """0/1 weights keeping residuals within 2.5 robust sigmas.
 
@@ -347,15 +363,7 @@ def fit_sphere(P, radius, iterations, c0):
             s = max(dist, 1e-9)
             J[i, 0], J[i, 1], J[i, 2] = d0 / s, d1 / s, d2 / s
         w = trim_weights(res, 0.0015)
-        A = np.zeros((3, 3))
-        g = np.zeros(3)
-        for i in range(n):
-            if w[i] == 0.0:
-                continue
-            for j in range(3):
-                g[j] += J[i, j] * res[i]
-                for k in range(3):
-                    A[j, k] += J[i, j] * J[i, k]
+        A, g = kept_normal_equations(J, res, w)
         if it == iterations:  # the final evaluation
             s = 0.0
             sw = 0.0

@@ -20,6 +20,7 @@ from shunjun_drake.perception.kernels import (
     _cross,
     _trimmed_rms,
     axis_circle,
+    kept_normal_equations,
     perp_basis,
     refine_capped_cylinder,
     solve_small,
@@ -59,15 +60,7 @@ def fit_sphere_free(P, c0, r0, r_prior, w_prior, r_lo, r_hi, iterations):
             s = max(dist, 1e-9)
             J[i, 0], J[i, 1], J[i, 2], J[i, 3] = d0 / s, d1 / s, d2 / s, 1.0
         w = trim_weights(res, 0.0015)
-        A = np.zeros((4, 4))
-        g = np.zeros(4)
-        for i in range(n):
-            if w[i] == 0.0:
-                continue
-            for j in range(4):
-                g[j] += J[i, j] * res[i]
-                for k in range(4):
-                    A[j, k] += J[i, j] * J[i, k]
+        A, g = kept_normal_equations(J, res, w)
         g[3] -= w_prior * (r - r_prior)
         A[3, 3] += w_prior
         if it == iterations:
