@@ -18,6 +18,17 @@ reply the bus took for the servo's; the servo did not go there and back in one
 period) and is left out (:attr:`GeometryJudge.glitches` counts them); a jump
 that stays is motion, however fast it looks when the loop lagged.
 
+When between samples, not at which sample: the readings come one servo period
+apart (10 ms of bout time, more when a reply went missing), and a strike moves
+the shinai ~10 mm in that time, so the first sample in which the shinai touches
+the kote can already have it 10 mm through, down to the forearm the kote is worn
+on -- the arm met the kote first, and the forearm only in the mirror, after a real
+kote had stopped the shinai. So each episode begins when its pair first touches
+between the sample it is first seen in and the one before, on the straight line
+between their postures (bisection on that pair's signed distance,
+``onset_tolerance_s``): the order in which pairs begin is the order the arm met
+them, whichever sample each was first seen in.
+
 Nothing stops the mirror's shinai: a strike through the target (planning/through.py)
 follows through up to its penetration bound, where a real target would have stopped
 the shinai at its surface, so the mirror's shinai reaches the opponent's body behind a
@@ -67,11 +78,13 @@ class GeometryJudge:
         touch_m: a pair at or below this signed distance touches [m].
         rejoin_s: a pair that touches again within this is the same episode [s].
         glitch_rad: a sample this far from both neighbours (which agree) is a glitch [rad].
+        onset_tolerance_s: how finely an episode's start is placed between two samples [s].
     """
 
     def __init__(self, robot: RobotParams, *, opponent: OpponentPlacement,
                  camera_pose: CameraPose | None = None, touch_m: float = 0.0,
-                 rejoin_s: float = 0.05, glitch_rad: float = 0.05):
+                 rejoin_s: float = 0.05, glitch_rad: float = 0.05,
+                 onset_tolerance_s: float = 1e-4):
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)
         self._models = add_scene(plant, robot=robot, camera_pose=camera_pose, opponent=opponent)
@@ -86,6 +99,10 @@ class GeometryJudge:
         self.touch_m = float(touch_m)
         self.rejoin_s = float(rejoin_s)
         self.glitch_rad = float(glitch_rad)
+        self.onset_tolerance_s = float(onset_tolerance_s)
+        if not self.onset_tolerance_s > 0.0:
+            raise ValueError(f"GeometryJudge onset_tolerance_s must be > 0 s, got "
+                             f"{onset_tolerance_s!r}")
         #: Samples the last `contacts` call left out as reading glitches.
         self.glitches = 0
 
@@ -95,11 +112,36 @@ class GeometryJudge:
         s = station.scenario
         return GeometryJudge(station.plant_robot, opponent=s.opponent, camera_pose=s.camera_pose)
 
+    def _set_arm(self, q_plant) -> None:
+        self._plant.SetPositions(self._plant_context, self._models.arm,
+                                 np.asarray(q_plant, float)[:NUM_JOINTS])
+
+    def pair_distance(self, q_plant, a, b) -> float:
+        """Signed distance [m] between geometries `a` and `b` with the arm at `q_plant`."""
+        self._set_arm(q_plant)
+        query = self._scene_graph.get_query_output_port().Eval(self._sg_context)
+        return float(query.ComputeSignedDistancePairClosestPoints(a, b).distance)
+
+    def onset(self, t0: float, q0, t1: float, q1, a, b) -> float:
+        """When pair (a, b), apart at (t0, q0) and touching at (t1, q1), first touches on
+        the straight line between the two postures [s] (to onset_tolerance_s); t1 when it
+        touched at t0 already."""
+        q0, q1 = np.asarray(q0, float), np.asarray(q1, float)
+        if self.pair_distance(q0, a, b) <= self.touch_m:
+            return t1
+        lo, hi = 0.0, 1.0       # apart at lo, touching at hi (fractions of the step)
+        while (hi - lo) * (t1 - t0) > self.onset_tolerance_s:
+            mid = 0.5 * (lo + hi)
+            if self.pair_distance(q0 + mid * (q1 - q0), a, b) <= self.touch_m:
+                hi = mid
+            else:
+                lo = mid
+        return t0 + hi * (t1 - t0)
+
     def touching(self, q_plant) -> list[tuple]:
         """(arm id, other id, signed distance, point on the arm part in W) of every pair at or
         below touch_m with the arm at plant positions `q_plant` (servo angles + offsets)."""
-        self._plant.SetPositions(self._plant_context, self._models.arm,
-                                 np.asarray(q_plant, float)[:NUM_JOINTS])
+        self._set_arm(q_plant)
         query = self._scene_graph.get_query_output_port().Eval(self._sg_context)
         arm = self._parts.arm
         out = []
@@ -124,26 +166,34 @@ class GeometryJudge:
         return glitch
 
     def contacts(self, times_s, q_plant) -> list[Contact]:
-        """The contact episodes over a motion: `q_plant` (N, >= 5) at `times_s` (N,)."""
+        """The contact episodes over a motion: `q_plant` (N, >= 5) at `times_s` (N,); each
+        begins when its pair first touched between its first sample and the one before
+        (:meth:`onset`), its distance, point and tip distance as first seen."""
         last: dict = {}
         out = []
         glitch = self.glitch_mask(q_plant)
         self.glitches = int(glitch.sum())
+        before = None          # the previous kept sample (t, q)
         for t, q in zip(np.asarray(times_s, float)[~glitch], np.asarray(q_plant, float)[~glitch]):
             found = self.touching(q)
-            if not found:
-                continue
-            X_WS = self._plant.EvalBodyPoseInWorld(self._plant_context, self._shinai)
-            for a, b, distance, p_W in found:
-                previous = last.get((a, b), -np.inf)
-                last[(a, b)] = t
-                if t - previous <= self.rejoin_s:
-                    continue      # the same episode goes on
-                part = self._parts.names[a][1]
-                other_model, other_part = self._parts.names[b]
-                out.append(Contact(float(t), part, other_model, other_part, distance,
-                                   np.asarray(p_W, float),
-                                   self._parts.tip_distance_m(part, p_W, X_WS)))
+            started = []
+            if found:
+                X_WS = self._plant.EvalBodyPoseInWorld(self._plant_context, self._shinai)
+                for a, b, distance, p_W in found:
+                    previous = last.get((a, b), -np.inf)
+                    last[(a, b)] = t
+                    if t - previous <= self.rejoin_s:
+                        continue      # the same episode goes on
+                    part = self._parts.names[a][1]
+                    other_model, other_part = self._parts.names[b]
+                    started.append((a, b, Contact(
+                        float(t), part, other_model, other_part, distance,
+                        np.asarray(p_W, float), self._parts.tip_distance_m(part, p_W, X_WS))))
+            for a, b, contact in started:
+                if before is not None:
+                    contact.time_s = self.onset(before[0], before[1], t, q, a, b)
+                out.append(contact)
+            before = (t, q)
         out.sort(key=lambda c: c.time_s)
         return out
 

@@ -29,7 +29,7 @@ from shunjun_drake.camera.status import FrameGate
 from shunjun_drake.cli import main
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.hits import classify_strike
-from shunjun_drake.hits_geometry import GeometryJudge
+from shunjun_drake.hits_geometry import GeometryJudge, stopped_at_first_touch
 from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.resources import scenario_path
 from shunjun_drake.robot import CHUDAN_RAD, nominal, resolve_robot
@@ -113,8 +113,64 @@ def test_geometry_judge_leaves_out_a_glitched_reading_not_motion():
     assert judge.glitches == 1
     stays = judge.contacts(t, [home, home, into_men, into_men, into_men])
     assert judge.glitches == 0
-    assert [(c.arm_part, c.other_part, c.time_s) for c in stays] == \
-        [("shinai_valid", "men", 0.02)]
+    assert [(c.arm_part, c.other_part) for c in stays] == [("shinai_valid", "men")]
+    # first seen at 0.02 s; it began on the way there from the home posture of 0.01 s
+    assert 0.01 < stays[0].time_s < 0.02
+    assert judge.pair_distance(home, *_pair(judge, "shinai_valid", "men")) > 0.0
+
+
+def _pair(judge, arm_part, opponent_part):
+    """The (arm, opponent) GeometryIds of two parts' names."""
+    names = judge._parts.names
+    (a,) = [g for g, (_, part) in names.items() if g in judge._parts.arm and part == arm_part]
+    (b,) = [g for g, (model, part) in names.items()
+            if model == "opponent" and part == opponent_part]
+    return a, b
+
+
+#: Two readings of a kote 20 ms apart from a HIL bout (servo angles [rad]; the reply in
+#: between came too): before, the shinai clear of the opponent; after, 24 mm through the
+#: kote and 15 mm into the forearm it is worn on.
+KOTE_BEFORE_RAD = [-0.99706, -1.2641, 2.28167, -0.79168, -1.60751]
+KOTE_THROUGH_RAD = [-1.0165, -1.29767, 2.28344, -0.87415, -1.70824]
+
+
+def test_the_mirror_judge_orders_touches_by_when_they_began_between_readings():
+    """A kote whose first touching reading is through the kote and into the forearm met the
+    kote first: the judge places each episode's start between the readings, so the shinai
+    is stopped at the kote (a valid hit), not judged a foul on the forearm it reached in
+    the mirror after that."""
+    scenario = load_scenario("hil")
+    robot = resolve_robot(scenario.true_robot)
+    judge = GeometryJudge(robot, opponent=scenario.opponent, camera_pose=scenario.camera_pose)
+    before = np.asarray(KOTE_BEFORE_RAD) + robot.offsets
+    through = np.asarray(KOTE_THROUGH_RAD) + robot.offsets
+    assert judge.touching(before) == []
+    seen = {judge._parts.names[b][1]: d for a, b, d, _ in judge.touching(through)
+            if judge._parts.names[a][1] == "shinai_valid"}
+    assert seen["kote"] < -0.02 and seen["forearm"] < -0.01     # both touched in one reading
+
+    t = [1.00, 1.02]
+    contacts = judge.contacts(t, [before, through])
+    by_part = {c.other_part: c for c in contacts}
+    assert {"kote", "forearm"} <= set(by_part)
+    kote, forearm = by_part["kote"].time_s, by_part["forearm"].time_s
+    assert 1.00 < kote < forearm <= 1.02
+    # each start is where that pair first touches on the line between the readings
+    s = np.linspace(0.0, 1.0, 2001)
+    for part, start in (("kote", kote), ("forearm", forearm)):
+        d = np.array([judge.pair_distance(before + x * (through - before),
+                                          *_pair(judge, "shinai_valid", part)) for x in s])
+        first = t[0] + s[np.argmax(d <= 0.0)] * (t[1] - t[0])
+        assert abs(start - first) <= judge.onset_tolerance_s + 1e-5
+    assert forearm - kote > 0.002      # the kote ~2.5 ms of the 20 ms sooner
+    verdict = classify_strike(stopped_at_first_touch(contacts), "kote")
+    assert verdict.result == "valid_hit", verdict.message
+    # Judged at the reading (both touches at 1.02 s), the same motion was a foul.
+    at_reading = [dataclasses.replace(c, time_s=1.02) for c in contacts]
+    assert classify_strike(stopped_at_first_touch(at_reading), "kote").result == "foul"
+    with pytest.raises(ValueError, match="onset_tolerance_s"):
+        GeometryJudge(robot, opponent=scenario.opponent, onset_tolerance_s=0.0)
 
 
 def test_frame_gate_passes_targets_from_fresh_frames_only(caplog):
@@ -305,7 +361,6 @@ def test_the_mirror_judge_stops_the_shinai_where_it_first_meets_the_opponent():
     """The mirror's shinai follows through where a real dō would stop it: its later touch
     of the body behind is not a foul, a touch before or with the first one still is."""
     from shunjun_drake.hits import Contact
-    from shunjun_drake.hits_geometry import stopped_at_first_touch
 
     def c(t, arm, other):
         return Contact(t, arm, "opponent", other, -0.001, tip_distance_m=0.05)
