@@ -18,7 +18,7 @@ reply the bus took for the servo's; the servo did not go there and back in one
 period) and is left out (:attr:`GeometryJudge.glitches` counts them); a jump
 that stays is motion, however fast it looks when the loop lagged.
 
-When between samples, not at which sample: the readings come one servo period
+Touches begin between samples, not at one: the readings come one servo period
 apart (10 ms of bout time, more when a reply went missing), and a strike moves
 the shinai ~10 mm in that time, so the first sample in which the shinai touches
 the kote can already have it 10 mm through, down to the forearm the kote is worn
