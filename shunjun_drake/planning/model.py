@@ -135,14 +135,15 @@ class PlanningModel:
                                     self.opponent_spec)
         # One context per target (plus None), each with its own collision filter; and
         # per target one for the follow-through past the strike posture
-        # (`follow_through_context`), where the whole shinai may meet the opponent
-        # (the target stops it at its surface) and the rest of the arm may not.
+        # (`follow_through_context`), where the whole shinai may meet the target (it
+        # stops the shinai at its surface) and nothing else: not the opponent's other
+        # parts (a shinai pressed on past a short kote or a round men slides off it,
+        # into the tsuba or forearm beside it or the neck behind: a foul), and the rest
+        # of the arm nothing at all.
         self._contexts = {}
         shinai = GeometrySet([g for g in self.arm_geometries
                               if plant.GetBodyFromFrameId(inspector.GetFrameId(g)).name()
                               == scene.ARM_BODIES[-1]])
-        opponent_set = GeometrySet([g for g, (m, _) in self.geometry_names.items()
-                                    if m == scene.OPPONENT_MODEL_NAME])
         for target in (None,) + (TARGET_NAMES if opponent is not None else ()):
             for through in ((False, True) if target is not None else (False,)):
                 ctx = self.diagram.CreateDefaultContext()
@@ -151,7 +152,6 @@ class PlanningModel:
                     manager = scene_graph.collision_filter_manager(sg_ctx)
                     manager.Apply(CollisionFilterDeclaration().ExcludeBetween(
                         shinai if through else GeometrySet(self._shinai_valid),
-                        opponent_set if through else
                         GeometrySet(self._geometry(scene.OPPONENT_MODEL_NAME, target))))
                 self._contexts[follow_through_context(target) if through else target] = ctx
         self._path_pairs = {}       # the path check's watched pairs, per (target, entries)

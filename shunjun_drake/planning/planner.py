@@ -66,9 +66,10 @@ from shunjun_drake.rules import TECHNIQUE_TARGET
 TSUKI_FIRST_TOUCH_FROM_TIP_M = 0.012
 #: Until a tsuki's swing reaches the pull-back, the shinai keeps this far from the men [m].
 TSUKI_CLEAR_BEFORE_THRUST_M = 0.015
-#: A follow-through that would bring the arm into something is tried again at these
-#: fractions of its length (0: none, the rest-to-rest touch).
-FOLLOW_THROUGH_SCALES = (1.0, 0.5, 0.0)
+#: A follow-through that would bring the arm into something (the shinai into anything
+#: but the target) is tried again at these fractions of its length (0: none, the
+#: rest-to-rest touch).
+FOLLOW_THROUGH_SCALES = (1.0, 0.5, 0.25, 0.0)
 
 
 def _starts(model: PlanningModel, waypoints: WaypointSet, previous, technique: str, side: str,
@@ -288,8 +289,8 @@ def _candidate(model, request, side, postures_servo, posture, geometry, scale, p
     if check_path:
         if k_strike < len(approach.t) - 1:
             # The follow-through (first: it is short, and a shorter one is tried when
-            # it is not clear): the shinai may meet the opponent (the target stops it),
-            # the rest of the arm keeps clear of everything.
+            # it is not clear): the shinai may meet the target (it stops the shinai),
+            # nothing else; the rest of the arm keeps clear of everything.
             past = HermiteSpline(approach.t[k_strike:], approach.q[k_strike:],
                                  approach.qd[k_strike:])
             try:
