@@ -4,7 +4,9 @@
 camera's view it fuses the frames into the opponent's profile (perception/survey.py:
 each target's measured shape, size, centre and axis) and boxes the non-target
 clusters of the frame that saw the most targets (perception/obstacles.py, their
-uncertainty margin included), all mapped into A through the calibration.
+uncertainty margin included) and, behind a dō the camera sees only an arc of (a
+curved plate fitted as a cylinder), the cylinder's part behind the arc's chord
+(perception/plate.py), all mapped into A through the calibration.
 `measured_model` builds the planning model on it: the opponent placed by
 `fit_opponent` (the frame O), its targets the measured ones and its obstacles the
 seen boxes (scene/measured.py); the shipped opponent model stands in only for a
@@ -26,6 +28,7 @@ from shunjun_drake.geometry import ObstacleSet
 from shunjun_drake.perception.config import DetectorConfig
 from shunjun_drake.perception.detector import detect_targets
 from shunjun_drake.perception.obstacles import ObstacleConfig, find_obstacles
+from shunjun_drake.perception.plate import plate_backing
 from shunjun_drake.perception.survey import survey_opponent
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.rules import TARGET_KINDS
@@ -98,7 +101,8 @@ def survey_look(scenario: Scenario, cal: CalibrationStep, *, frames: int = SURVE
     boxes = obstacles_to_arm(find_obstacles(without_targets(clouds[best], profile), (),
                                             config, SURVEY_OBSTACLES, robot=cal.robot, q=q,
                                             X_AC=X_AC), T)
-    boxes = dataclasses.replace(boxes, boxes=tuple(beside_targets_grown(boxes.boxes, measured)))
+    boxes = dataclasses.replace(boxes, boxes=tuple(beside_targets_grown(boxes.boxes, measured))
+                                + plate_backings(clouds[best], profile, T))
     errors = {k: float(np.linalg.norm(v.position_A - target_centre_A(k, scenario.opponent)))
               * 1e3 for k, v in targets_A.items()}
     missed = [k for k in TARGET_KINDS if k not in targets_A]
@@ -129,6 +133,19 @@ def without_targets(cloud: np.ndarray, profile) -> np.ndarray:
     out[drop, :3] = np.nan
     out[..., 3:] = GREY
     return out.astype(np.asarray(cloud).dtype)
+
+
+def plate_backings(cloud: np.ndarray, profile, T) -> tuple:
+    """The boxes (A) behind the arc of each cylinder the camera sees only an arc of (a
+    curved-plate dō: perception/plate.py), as obstacles."""
+    out = []
+    for tp in profile.targets.values():
+        if tp.shape != "cylinder" or not np.linalg.norm(tp.axis_C) > 0:
+            continue
+        box = plate_backing(cloud, tp.position_C, tp.axis_C, tp.radius_m, tp.length_m)
+        if box is not None:
+            out.append(box.mapped(T.M_AC, -T.M_AC @ T.t))
+    return tuple(out)
 
 
 def beside_targets_grown(boxes, targets) -> list:
