@@ -6,7 +6,8 @@ each target's measured shape, size, centre and axis) and boxes the non-target
 clusters of the frame that saw the most targets (perception/obstacles.py, their
 uncertainty margin included) and, behind a dō the camera sees only an arc of (a
 curved plate fitted as a cylinder), the cylinder's part behind the arc's chord
-(perception/plate.py), all mapped into A through the calibration.
+(perception/plate.py), and behind the kote along its axis the forearm it hides
+(`behind_kote`), all in A through the calibration.
 `measured_model` builds the planning model on it: the opponent placed by
 `fit_opponent` (the frame O), its targets the measured ones and its obstacles the
 seen boxes (scene/measured.py); the shipped opponent model stands in only for a
@@ -24,7 +25,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from shunjun_drake.app.match import CalibrationStep, LookStep, fit_opponent, look_simulator
 from shunjun_drake.calibration.system import obstacles_to_arm, target_to_arm
 from shunjun_drake.errors import PerceptionError
-from shunjun_drake.geometry import ObstacleSet
+from shunjun_drake.geometry import ObstacleBox, ObstacleSet
 from shunjun_drake.perception.config import DetectorConfig
 from shunjun_drake.perception.detector import detect_targets
 from shunjun_drake.perception.obstacles import ObstacleConfig, find_obstacles
@@ -50,6 +51,12 @@ TARGET_END_PAD_M = 0.015
 NEAR_TARGET_M = 0.03
 #: ... grows this much on every side (the part may go on hidden behind the target) [m].
 OCCLUDED_M = 0.008
+#: Behind the kote, along its axis away from the camera, this deep is taken to be the
+#: forearm it is worn on [m] (hidden behind the kote; the family's reach the kote's far
+#: end) ...
+KOTE_SHADOW_M = 0.04
+#: ... at least this half width [m] (the family's forearms are 20-35 mm thick).
+FOREARM_HALF_M = 0.018
 #: The colour every other point is given for the obstacle pass (no target colour).
 GREY = 128.0
 
@@ -102,7 +109,8 @@ def survey_look(scenario: Scenario, cal: CalibrationStep, *, frames: int = SURVE
                                             config, SURVEY_OBSTACLES, robot=cal.robot, q=q,
                                             X_AC=X_AC), T)
     boxes = dataclasses.replace(boxes, boxes=tuple(beside_targets_grown(boxes.boxes, measured))
-                                + plate_backings(clouds[best], profile, T))
+                                + plate_backings(clouds[best], profile, T)
+                                + behind_kote(measured, T.camera_position_A()))
     errors = {k: float(np.linalg.norm(v.position_A - target_centre_A(k, scenario.opponent)))
               * 1e3 for k, v in targets_A.items()}
     missed = [k for k in TARGET_KINDS if k not in targets_A]
@@ -145,6 +153,29 @@ def plate_backings(cloud: np.ndarray, profile, T) -> tuple:
         box = plate_backing(cloud, tp.position_C, tp.axis_C, tp.radius_m, tp.length_m)
         if box is not None:
             out.append(box.mapped(T.M_AC, -T.M_AC @ T.t))
+    return tuple(out)
+
+
+def behind_kote(targets, camera_A) -> tuple:
+    """The box (A) that goes on behind the measured kote along its axis, away from the
+    camera, KOTE_SHADOW_M deep and as wide as the kote (at least FOREARM_HALF_M): the
+    forearm it is worn on, hidden behind it (and its points near the kote's far end
+    left out as the kote's by `without_targets`), so that a kote strike keeps clear
+    of it."""
+    out = []
+    for t in targets:
+        if t.kind != "kote" or t.shape == "sphere":
+            continue
+        c = np.asarray(t.centre_A, float)
+        a = np.asarray(t.axis_A, float) / np.linalg.norm(t.axis_A)
+        if a @ (c - np.asarray(camera_A, float)) < 0:
+            a = -a                                   # away from the camera
+        x = np.cross([0.0, 1.0, 0.0], a) if abs(a[1]) < 0.9 else np.cross([1.0, 0.0, 0.0], a)
+        x /= np.linalg.norm(x)
+        half_w = max(t.radius_m * (np.sqrt(2.0) if t.shape == "box" else 1.0), FOREARM_HALF_M)
+        centre = c + (0.5 * t.length_m + 0.5 * KOTE_SHADOW_M) * a
+        out.append(ObstacleBox(centre, np.column_stack([x, np.cross(a, x), a]),
+                               np.array([half_w, half_w, 0.5 * KOTE_SHADOW_M]), 0.0, 0))
     return tuple(out)
 
 
