@@ -5,9 +5,9 @@ strike pressed on past a short kote slid off it into the opponent's tsuba or
 forearm beside it (member 2 at the sweep's first placement: `shinai_valid touched
 opponent::tsuba`), a tsuki into the neck behind the men. The planner let the whole
 shinai meet the whole opponent past the strike posture (the target would stop it);
-now the shinai may meet the target only, and a follow-through that would reach
-another part is shortened (planner.FOLLOW_THROUGH_SCALES) down to the rest-to-rest
-touch.
+against a measured opponent (app/bout_survey.py measured_planner_options) the shinai
+may meet the target only, and a follow-through that would reach another part is
+shortened (planner.FOLLOW_THROUGH_SCALES) down to the rest-to-rest touch.
 """
 
 import dataclasses
@@ -16,16 +16,18 @@ import numpy as np
 import pytest
 
 from shunjun_drake import scene
-from shunjun_drake.app.bout_survey import behind_kote
+from shunjun_drake.app.bout_survey import behind_kote, measured_planner_options
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.planner import try_plan_strike
 from shunjun_drake.planning.spline import sample_times
-from shunjun_drake.planning.strike import StrikeRequest, Unreachable
+from shunjun_drake.planning.strike import PlannerOptions, StrikeRequest, Unreachable
 from shunjun_drake.robot import seed_measured
 from shunjun_drake.rules import TECHNIQUE_TARGET
 from shunjun_drake.scene.measured import MeasuredTarget, measured_opponent
 from shunjun_drake.scene.placement import SEED_SR, SEED_T_C, target_centre_A
 
+#: The planner's options for an opponent known as measured (the sweep's).
+MEASURED = measured_planner_options(PlannerOptions())
 #: The sweep's first random placement (`shunjun sweep`, placement seed 0: distance
 #: +1.4 cm, sideways -2.3 cm, turned -13.8 deg).
 PLACEMENT = scene.OpponentPlacement(0.5136961687321454, -0.02302132862361297, 0.0,
@@ -60,7 +62,7 @@ def test_the_follow_through_keeps_the_shinai_off_the_parts_beside_the_target(mem
     model = PlanningModel(seed_measured(), opponent=truth)
     target = TECHNIQUE_TARGET[technique]
     plan = try_plan_strike(StrikeRequest(technique, list(model.target_centre_O_to_A(target)),
-                                         request_id=1), model=model)
+                                         request_id=1), model=model, options=MEASURED)
     if isinstance(plan, Unreachable):
         assert plan.reason and plan.message
         return
@@ -95,7 +97,8 @@ def test_the_kote_strike_keeps_clear_of_the_forearm_hidden_behind_the_kote():
     assert shadow[0].distance(np.asarray(kote.centre_A)[None])[0] > 0.5 * kote.length_m - 1e-6
     model = PlanningModel(seed_measured(), opponent=truth,
                           opponent_spec=measured_opponent(targets, list(shadow), truth))
-    plan = try_plan_strike(StrikeRequest("kote", list(kote.centre_A), request_id=1), model=model)
+    plan = try_plan_strike(StrikeRequest("kote", list(kote.centre_A), request_id=1), model=model,
+                           options=MEASURED)
     if isinstance(plan, Unreachable):
         assert plan.reason and plan.message
         return

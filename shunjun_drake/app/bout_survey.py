@@ -32,6 +32,7 @@ from shunjun_drake.perception.obstacles import ObstacleConfig, find_obstacles
 from shunjun_drake.perception.plate import plate_backing
 from shunjun_drake.perception.survey import survey_opponent
 from shunjun_drake.planning.model import PlanningModel
+from shunjun_drake.planning.strike import PlannerOptions
 from shunjun_drake.rules import TARGET_KINDS
 from shunjun_drake.scene.measured import MeasuredTarget, measured_opponent
 from shunjun_drake.scene.placement import target_centre_A
@@ -57,6 +58,9 @@ OCCLUDED_M = 0.008
 KOTE_SHADOW_M = 0.04
 #: ... at least this half width [m] (the family's forearms are 20-35 mm thick).
 FOREARM_HALF_M = 0.018
+#: A strike at a measured opponent takes the valid part at most this fraction of the
+#: target's radius into it (measured_planner_options).
+FOLLOW_THROUGH_OF_RADIUS = 0.5
 #: The colour every other point is given for the obstacle pass (no target colour).
 GREY = 128.0
 
@@ -192,6 +196,17 @@ def beside_targets_grown(boxes, targets) -> list:
                                       margin_m=box.margin_m + OCCLUDED_M)
         out.append(box)
     return out
+
+
+def measured_planner_options(options: PlannerOptions) -> PlannerOptions:
+    """`options` for strikes at an opponent known only as measured: the follow-through's
+    shinai may meet the target alone, not the parts beside it, and goes at most
+    FOLLOW_THROUGH_OF_RADIUS of the target's radius into it (a shinai pressed on past a
+    short kote slides off it into the tsuba or forearm beside it; the strikes land
+    slower for it: the shorter follow-through leaves less room to stop from the contact
+    speed)."""
+    return dataclasses.replace(options, follow_through_meets="target",
+                               max_penetration_of_radius=FOLLOW_THROUGH_OF_RADIUS)
 
 
 def measured_model(robot, survey: SurveyStep, camera_pose) -> PlanningModel:

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from shunjun_drake.app.bout import BoutOptions, make_bout, play_bout
-from shunjun_drake.app.bout_survey import measured_model, survey_look
+from shunjun_drake.app.bout_survey import measured_model, measured_planner_options, survey_look
 from shunjun_drake.app.match import (
     CalibrationStep,
     calibrate_in_sim,
@@ -238,6 +238,8 @@ def run_bout(job: BoutJob) -> dict:
                               **(TRACKING_TIMING if job.tracking else {}),
                               camera_rate_hz=job.camera_hz)
         planner_options = sensing_margins(job.margin_m)
+        if job.opponent_model == "measured":
+            planner_options = measured_planner_options(planner_options)
         if job.obstacles != "model":
             planner_options = dataclasses.replace(planner_options, seen_obstacles=job.obstacles)
         bout = make_bout(scenario, job.calibration, robot, model,

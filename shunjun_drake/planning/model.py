@@ -53,9 +53,19 @@ NEVER_NEAR_SAMPLES = 64
 NEVER_NEAR_CANDIDATE_M = 0.05
 
 
-def follow_through_context(target: str) -> tuple:
-    """The key of target's follow-through context (PlanningModel.plant_context)."""
-    return ("follow_through", target)
+#: What the shinai may meet past the strike posture (PlannerOptions.follow_through_meets):
+#: the whole opponent (the target stops it first), or the target alone.
+FOLLOW_THROUGH_MEETS = ("opponent", "target")
+
+
+def follow_through_context(target: str, meets: str = "opponent") -> tuple:
+    """The key of target's follow-through context (PlanningModel.plant_context): the
+    shinai may meet the whole opponent (`meets` "opponent") or the target alone
+    ("target")."""
+    if meets not in FOLLOW_THROUGH_MEETS:
+        raise ValueError(f"follow-through meets {meets!r}; valid: {FOLLOW_THROUGH_MEETS}")
+    return ("follow_through", target) if meets == "opponent" else ("follow_through", target,
+                                                                     "target")
 
 
 @dataclass(frozen=True)
@@ -134,26 +144,29 @@ class PlanningModel:
         self.shapes = target_shapes(opponent.member if opponent is not None else 0, profile,
                                     self.opponent_spec)
         # One context per target (plus None), each with its own collision filter; and
-        # per target one for the follow-through past the strike posture
-        # (`follow_through_context`), where the whole shinai may meet the target (it
-        # stops the shinai at its surface) and nothing else: not the opponent's other
-        # parts (a shinai pressed on past a short kote or a round men slides off it,
-        # into the tsuba or forearm beside it or the neck behind: a foul), and the rest
-        # of the arm nothing at all.
+        # per target two for the follow-through past the strike posture
+        # (`follow_through_context`): the whole shinai may meet the opponent (the target
+        # stops it at its surface), or the target alone -- not the opponent's other
+        # parts (a shinai pressed on past a short kote slides off it into the tsuba or
+        # forearm beside it: a foul); the rest of the arm may meet nothing.
         self._contexts = {}
         shinai = GeometrySet([g for g in self.arm_geometries
                               if plant.GetBodyFromFrameId(inspector.GetFrameId(g)).name()
                               == scene.ARM_BODIES[-1]])
+        opponent_set = GeometrySet([g for g, (m, _) in self.geometry_names.items()
+                                    if m == scene.OPPONENT_MODEL_NAME])
         for target in (None,) + (TARGET_NAMES if opponent is not None else ()):
-            for through in ((False, True) if target is not None else (False,)):
+            for through in ((None,) + FOLLOW_THROUGH_MEETS if target is not None else (None,)):
                 ctx = self.diagram.CreateDefaultContext()
                 if target is not None:
                     sg_ctx = scene_graph.GetMyMutableContextFromRoot(ctx)
                     manager = scene_graph.collision_filter_manager(sg_ctx)
                     manager.Apply(CollisionFilterDeclaration().ExcludeBetween(
-                        shinai if through else GeometrySet(self._shinai_valid),
+                        GeometrySet(self._shinai_valid) if through is None else shinai,
+                        opponent_set if through == "opponent" else
                         GeometrySet(self._geometry(scene.OPPONENT_MODEL_NAME, target))))
-                self._contexts[follow_through_context(target) if through else target] = ctx
+                key = target if through is None else follow_through_context(target, through)
+                self._contexts[key] = ctx
         self._path_pairs = {}       # the path check's watched pairs, per (target, entries)
         # The path check's per-geometry bounding spheres (~2 ms of SceneGraph queries):
         # built with the model, not in its first plan. Should they disagree with the

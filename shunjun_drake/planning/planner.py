@@ -31,7 +31,11 @@ from shunjun_drake.planning.certify import (
 )
 from shunjun_drake.planning.collision import PathCollisionError, check_collisions, check_posture
 from shunjun_drake.planning.ik import IkFailure, solve_strike_posture
-from shunjun_drake.planning.model import PlanningModel, follow_through_context
+from shunjun_drake.planning.model import (
+    FOLLOW_THROUGH_MEETS,
+    PlanningModel,
+    follow_through_context,
+)
 from shunjun_drake.planning.path import rest_to_rest_bound, swing_path
 from shunjun_drake.planning.seen import check_seen_obstacles, unexplained_boxes
 from shunjun_drake.planning.spline import HermiteSpline
@@ -66,9 +70,9 @@ from shunjun_drake.rules import TECHNIQUE_TARGET
 TSUKI_FIRST_TOUCH_FROM_TIP_M = 0.012
 #: Until a tsuki's swing reaches the pull-back, the shinai keeps this far from the men [m].
 TSUKI_CLEAR_BEFORE_THRUST_M = 0.015
-#: A follow-through that would bring the arm into something (the shinai into anything
-#: but the target) is tried again at these fractions of its length (0: none, the
-#: rest-to-rest touch).
+#: A follow-through that would bring the arm into something (the shinai into what
+#: PlannerOptions.follow_through_meets does not let it meet) is tried again at these
+#: fractions of its length (0: none, the rest-to-rest touch).
 FOLLOW_THROUGH_SCALES = (1.0, 0.5, 0.25, 0.0)
 
 
@@ -106,6 +110,9 @@ def try_plan_strike(request: StrikeRequest, *, model: PlanningModel,
     options = options or PlannerOptions()
     if obstacles is not None and not obstacles.measured:
         obstacles = None
+    if options.follow_through_meets not in FOLLOW_THROUGH_MEETS:
+        raise ConfigError(f"PlannerOptions.follow_through_meets is "
+                          f"{options.follow_through_meets!r}; use one of {FOLLOW_THROUGH_MEETS}")
     if options.seen_obstacles not in ("add", "replace"):
         raise ConfigError(f"PlannerOptions.seen_obstacles is {options.seen_obstacles!r}; "
                           f"use 'add' or 'replace'")
@@ -289,14 +296,16 @@ def _candidate(model, request, side, postures_servo, posture, geometry, scale, p
     if check_path:
         if k_strike < len(approach.t) - 1:
             # The follow-through (first: it is short, and a shorter one is tried when
-            # it is not clear): the shinai may meet the target (it stops the shinai),
-            # nothing else; the rest of the arm keeps clear of everything.
+            # it is not clear): the shinai may meet the opponent, or only the target
+            # (options.follow_through_meets; the target stops it), the rest of the arm
+            # keeps clear of everything.
             past = HermiteSpline(approach.t[k_strike:], approach.q[k_strike:],
                                  approach.qd[k_strike:])
             try:
                 _, closest, pair = check_collisions(
                     model, _offset(past, robot.offsets),
-                    follow_through_context(TECHNIQUE_TARGET[request.technique]),
+                    follow_through_context(TECHNIQUE_TARGET[request.technique],
+                                           options.follow_through_meets),
                     clearance_m=options.path_clearance_m)
             except PathCollisionError as e:
                 raise FollowThroughCollisionError(
@@ -348,13 +357,15 @@ def _timed_swing(model, postures_servo, posture, geometry, parametrizer, options
     if (options.contact_speed_m_s > 0 and scale > 0
             and hasattr(parametrizer, "parametrize_through")):
         q_follow = follow_through(model, posture, postures_servo[-2], options.contact_speed_m_s,
-                                  v * frac, a * frac, options.max_penetration_m, scale=scale)
+                                  v * frac, a * frac, options.max_penetration_m, scale=scale,
+                                  of_radius=options.max_penetration_of_radius)
     if q_follow is not None:
         q_follow, ft_depth = q_follow
         if check_path:
             try:
                 check_posture(model, model.to_true(q_follow),
-                              follow_through_context(TECHNIQUE_TARGET[posture.technique]),
+                              follow_through_context(TECHNIQUE_TARGET[posture.technique],
+                                                     options.follow_through_meets),
                               clearance_m=options.path_clearance_m)
             except PathCollisionError as e:
                 raise FollowThroughCollisionError(

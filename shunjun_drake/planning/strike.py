@@ -77,6 +77,17 @@ class PlannerOptions:
     # "add" (the boxes the fitted model does not explain are checked besides the model)
     # or "replace" (every box is checked, the model's opponent parts are not); seen.py.
     seen_obstacles: str = "add"
+    # What the shinai may meet past the strike posture: the whole "opponent" (the target
+    # stops it first) or the "target" alone (an opponent known only as measured: a
+    # shinai pressed on past a short kote slides off it into the tsuba or forearm
+    # beside it). A follow-through that would meet more is shortened
+    # (planner.FOLLOW_THROUGH_SCALES; the contact speed comes down with it).
+    follow_through_meets: str = "opponent"
+    # The follow-through takes the valid part at most this fraction of the target's
+    # radius (a box's half width) into it, within max_penetration_m (0: no such bound):
+    # the shinai pressed deep through a small kote slides off it (and the contact
+    # speed comes down with the shorter follow-through).
+    max_penetration_of_radius: float = field(default=0.0, metadata=spec(0.0, 10.0))
 
 
 @dataclass

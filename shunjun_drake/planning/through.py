@@ -41,11 +41,6 @@ from shunjun_drake.rules import TECHNIQUE_TARGET
 #: The follow-through reaches this much beyond the joints' stopping distance from the
 #: contact speed (the timing's grid and the limit fraction cost a little).
 STOPPING_MARGIN = 2.0
-#: The follow-through takes the valid part at most this fraction of the target's radius
-#: (a box's half width) into it, within the planner's penetration bound: pressed deeper
-#: through a small round kote the stopped shinai slides off it into the tsuba or
-#: forearm beside it, and a thrust pressed deeper into the men breaks (hits.py).
-PENETRATION_OF_RADIUS = 0.5
 #: Points along the follow-through direction its depth into the target is looked at.
 DEPTH_SAMPLES = 41
 #: The follow-through keeps this far inside the joint limits [rad].
@@ -84,20 +79,20 @@ def strike_direction(model, posture: StrikePosture) -> np.ndarray:
 
 def follow_through(model, posture: StrikePosture, q_from, contact_speed_m_s: float,
                    velocity_limit, acceleration_limit, max_penetration_m: float, *,
-                   scale: float = 1.0):
+                   scale: float = 1.0, of_radius: float = 0.0):
     """The follow-through posture [servo rad] beyond the strike posture along the
     direction from q_from (the wind-up or pull-back before it), and the deepest its
     valid part goes into the target [m]; None when there is no room for one.
 
     Far enough for each joint to stop from the speed the contact speed asks of it
     (at most its velocity limit; STOPPING_MARGIN more), shortened to stay within
-    max_penetration_m of depth (and PENETRATION_OF_RADIUS of the target's radius) and
-    inside the joint limits; `scale` of that.
+    max_penetration_m of depth (and, when `of_radius` > 0, that fraction of the target's
+    radius) and inside the joint limits; `scale` of that.
     """
     robot = model.robot
     shape = model.shapes.get(TECHNIQUE_TARGET[posture.technique])
-    if shape is not None:
-        max_penetration_m = min(max_penetration_m, PENETRATION_OF_RADIUS * shape.radius_m)
+    if of_radius > 0 and shape is not None:
+        max_penetration_m = min(max_penetration_m, of_radius * shape.radius_m)
     q_c = np.asarray(posture.q_servo, float)
     d = q_c - np.asarray(q_from, float)
     if np.linalg.norm(d) < MIN_FOLLOW_THROUGH_RAD:
