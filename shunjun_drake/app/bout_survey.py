@@ -4,7 +4,10 @@
 camera's view it fuses the frames into the opponent's profile (perception/survey.py:
 each target's measured shape, size, centre and axis) and boxes the non-target
 clusters of the frame that saw the most targets (perception/obstacles.py, their
-uncertainty margin included), all mapped into A through the calibration.
+uncertainty margin included) and, behind a dō the camera sees only an arc of (a
+curved plate fitted as a cylinder), the cylinder's part behind the arc's chord
+(perception/plate.py), and behind the kote along its axis the forearm it hides
+(`behind_kote`), all in A through the calibration.
 `measured_model` builds the planning model on it: the opponent placed by
 `fit_opponent` (the frame O), its targets the measured ones and its obstacles the
 seen boxes (scene/measured.py); the shipped opponent model stands in only for a
@@ -22,12 +25,14 @@ from pydrake.math import RigidTransform, RotationMatrix
 from shunjun_drake.app.match import CalibrationStep, LookStep, fit_opponent, look_simulator
 from shunjun_drake.calibration.system import obstacles_to_arm, target_to_arm
 from shunjun_drake.errors import PerceptionError
-from shunjun_drake.geometry import ObstacleSet
+from shunjun_drake.geometry import ObstacleBox, ObstacleSet
 from shunjun_drake.perception.config import DetectorConfig
 from shunjun_drake.perception.detector import detect_targets
 from shunjun_drake.perception.obstacles import ObstacleConfig, find_obstacles
+from shunjun_drake.perception.plate import plate_backing
 from shunjun_drake.perception.survey import survey_opponent
 from shunjun_drake.planning.model import PlanningModel
+from shunjun_drake.planning.strike import PlannerOptions
 from shunjun_drake.rules import TARGET_KINDS
 from shunjun_drake.scene.measured import MeasuredTarget, measured_opponent
 from shunjun_drake.scene.placement import target_centre_A
@@ -47,6 +52,15 @@ TARGET_END_PAD_M = 0.015
 NEAR_TARGET_M = 0.03
 #: ... grows this much on every side (the part may go on hidden behind the target) [m].
 OCCLUDED_M = 0.008
+#: Behind the kote, along its axis away from the camera, this deep is taken to be the
+#: forearm it is worn on [m] (hidden behind the kote; the family's reach the kote's far
+#: end) ...
+KOTE_SHADOW_M = 0.04
+#: ... at least this half width [m] (the family's forearms are 20-35 mm thick).
+FOREARM_HALF_M = 0.018
+#: A strike at a measured opponent takes the valid part at most this fraction of the
+#: target's radius into it (measured_planner_options).
+FOLLOW_THROUGH_OF_RADIUS = 0.5
 #: The colour every other point is given for the obstacle pass (no target colour).
 GREY = 128.0
 
@@ -98,7 +112,9 @@ def survey_look(scenario: Scenario, cal: CalibrationStep, *, frames: int = SURVE
     boxes = obstacles_to_arm(find_obstacles(without_targets(clouds[best], profile), (),
                                             config, SURVEY_OBSTACLES, robot=cal.robot, q=q,
                                             X_AC=X_AC), T)
-    boxes = dataclasses.replace(boxes, boxes=tuple(beside_targets_grown(boxes.boxes, measured)))
+    boxes = dataclasses.replace(boxes, boxes=tuple(beside_targets_grown(boxes.boxes, measured))
+                                + plate_backings(clouds[best], profile, T)
+                                + behind_kote(measured, T.camera_position_A()))
     errors = {k: float(np.linalg.norm(v.position_A - target_centre_A(k, scenario.opponent)))
               * 1e3 for k, v in targets_A.items()}
     missed = [k for k in TARGET_KINDS if k not in targets_A]
@@ -131,6 +147,42 @@ def without_targets(cloud: np.ndarray, profile) -> np.ndarray:
     return out.astype(np.asarray(cloud).dtype)
 
 
+def plate_backings(cloud: np.ndarray, profile, T) -> tuple:
+    """The boxes (A) behind the arc of each cylinder the camera sees only an arc of (a
+    curved-plate dō: perception/plate.py), as obstacles."""
+    out = []
+    for tp in profile.targets.values():
+        if tp.shape != "cylinder" or not np.linalg.norm(tp.axis_C) > 0:
+            continue
+        box = plate_backing(cloud, tp.position_C, tp.axis_C, tp.radius_m, tp.length_m)
+        if box is not None:
+            out.append(box.mapped(T.M_AC, -T.M_AC @ T.t))
+    return tuple(out)
+
+
+def behind_kote(targets, camera_A) -> tuple:
+    """The box (A) that goes on behind the measured kote along its axis, away from the
+    camera, KOTE_SHADOW_M deep and as wide as the kote (at least FOREARM_HALF_M): the
+    forearm it is worn on, hidden behind it (and its points near the kote's far end
+    left out as the kote's by `without_targets`), so that a kote strike keeps clear
+    of it."""
+    out = []
+    for t in targets:
+        if t.kind != "kote" or t.shape == "sphere":
+            continue
+        c = np.asarray(t.centre_A, float)
+        a = np.asarray(t.axis_A, float) / np.linalg.norm(t.axis_A)
+        if a @ (c - np.asarray(camera_A, float)) < 0:
+            a = -a                                   # away from the camera
+        x = np.cross([0.0, 1.0, 0.0], a) if abs(a[1]) < 0.9 else np.cross([1.0, 0.0, 0.0], a)
+        x /= np.linalg.norm(x)
+        half_w = max(t.radius_m * (np.sqrt(2.0) if t.shape == "box" else 1.0), FOREARM_HALF_M)
+        centre = c + (0.5 * t.length_m + 0.5 * KOTE_SHADOW_M) * a
+        out.append(ObstacleBox(centre, np.column_stack([x, np.cross(a, x), a]),
+                               np.array([half_w, half_w, 0.5 * KOTE_SHADOW_M]), 0.0, 0))
+    return tuple(out)
+
+
 def beside_targets_grown(boxes, targets) -> list:
     """The boxes, each within NEAR_TARGET_M of a measured target's surface grown by
     OCCLUDED_M on every side: a part beside a target (the kote's tsuba and forearm)
@@ -144,6 +196,17 @@ def beside_targets_grown(boxes, targets) -> list:
                                       margin_m=box.margin_m + OCCLUDED_M)
         out.append(box)
     return out
+
+
+def measured_planner_options(options: PlannerOptions) -> PlannerOptions:
+    """`options` for strikes at an opponent known only as measured: the follow-through's
+    shinai may meet the target alone, not the parts beside it, and goes at most
+    FOLLOW_THROUGH_OF_RADIUS of the target's radius into it (a shinai pressed on past a
+    short kote slides off it into the tsuba or forearm beside it; the strikes land
+    slower for it: the shorter follow-through leaves less room to stop from the contact
+    speed)."""
+    return dataclasses.replace(options, follow_through_meets="target",
+                               max_penetration_of_radius=FOLLOW_THROUGH_OF_RADIUS)
 
 
 def measured_model(robot, survey: SurveyStep, camera_pose) -> PlanningModel:

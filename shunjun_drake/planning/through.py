@@ -36,6 +36,7 @@ from shunjun_drake.planning.path import (
     straight_time_at,
     swing_trajectory,
 )
+from shunjun_drake.rules import TECHNIQUE_TARGET
 
 #: The follow-through reaches this much beyond the joints' stopping distance from the
 #: contact speed (the timing's grid and the limit fraction cost a little).
@@ -78,16 +79,20 @@ def strike_direction(model, posture: StrikePosture) -> np.ndarray:
 
 def follow_through(model, posture: StrikePosture, q_from, contact_speed_m_s: float,
                    velocity_limit, acceleration_limit, max_penetration_m: float, *,
-                   scale: float = 1.0):
+                   scale: float = 1.0, of_radius: float = 0.0):
     """The follow-through posture [servo rad] beyond the strike posture along the
     direction from q_from (the wind-up or pull-back before it), and the deepest its
     valid part goes into the target [m]; None when there is no room for one.
 
     Far enough for each joint to stop from the speed the contact speed asks of it
     (at most its velocity limit; STOPPING_MARGIN more), shortened to stay within
-    max_penetration_m of depth and inside the joint limits; `scale` of that.
+    max_penetration_m of depth (and, when `of_radius` > 0, that fraction of the target's
+    radius) and inside the joint limits; `scale` of that.
     """
     robot = model.robot
+    shape = model.shapes.get(TECHNIQUE_TARGET[posture.technique])
+    if of_radius > 0 and shape is not None:
+        max_penetration_m = min(max_penetration_m, of_radius * shape.radius_m)
     q_c = np.asarray(posture.q_servo, float)
     d = q_c - np.asarray(q_from, float)
     if np.linalg.norm(d) < MIN_FOLLOW_THROUGH_RAD:
