@@ -17,7 +17,6 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-import toppra.algorithm as algo
 import toppra.constraint as constraint
 import toppra.solverwrapper
 from pydrake.multibody.optimization import CalcGridPointsOptions, Toppra
@@ -25,6 +24,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from shunjun_drake.errors import UnreachableTargetError
 from shunjun_drake.planning.spline import HermiteSpline
+from shunjun_drake.planning.toppra_steps import StagedTOPPRA
 from shunjun_drake.robot import JOINT_NAMES
 
 #: Gridpoints added either side of each path break, at this fraction of the uniform
@@ -193,7 +193,7 @@ class ToppraParametrizer:
         a = np.asarray(acceleration_limit, float)
         cons = _toppra_constraints(tuple(v.tolist()), tuple(a.tolist()))
         grid = _gridpoints(path, self.gridpoints)
-        instance = algo.TOPPRA(cons, _DrakeGeometricPath(path), gridpoints=grid,
+        instance = StagedTOPPRA(cons, _DrakeGeometricPath(path), gridpoints=grid,
                                solver_wrapper=SOLVER)
         _, sd, _ = instance.compute_parameterization(0.0, 0.0)
         if sd is None or not np.all(np.isfinite(sd)):
@@ -218,7 +218,7 @@ class ToppraParametrizer:
         geometric = _DrakeGeometricPath(path, (s_via, s1))
         derivatives = geometric.derivatives
         g2 = _gridpoints(path, FOLLOW_THROUGH_GRIDPOINTS, interval=(s_via, s1))
-        after = algo.TOPPRA([vel, acc], geometric, gridpoints=g2, solver_wrapper=SOLVER)
+        after = StagedTOPPRA([vel, acc], geometric, gridpoints=g2, solver_wrapper=SOLVER)
         # At most the velocity limits at s_via, and the most the stretch after it can stop
         # from (its controllable set, computed when the speed asked for is more).
         qs = np.abs(derivatives[0].value(s_via).ravel())
@@ -235,7 +235,7 @@ class ToppraParametrizer:
             cap = np.asarray(speed_cap(g1), float)
             sd = min(sd, float(cap[-1]))
             first = _CappedVelocity(vel, cap)
-        before = algo.TOPPRA([first, acc], before_path, gridpoints=g1, solver_wrapper=SOLVER)
+        before = StagedTOPPRA([first, acc], before_path, gridpoints=g1, solver_wrapper=SOLVER)
         for _ in range(VIA_RETRIES):
             _, sd1, _ = before.compute_parameterization(0.0, sd)
             if sd1 is not None and np.all(np.isfinite(sd1)):
