@@ -147,3 +147,45 @@ def test_a_follow_through_refused_at_its_end_is_refused_by_the_path_check(placem
                                      clearance_m=options.path_clearance_m)
     assert refused       # the full follow-through ends by the stand at these placements
     assert plan.figures["path_clearance_m"] >= options.path_clearance_m
+
+
+def test_staged_toppra_is_toppras_toppra(waypoints):
+    """StagedTOPPRA gives toppra's TOPPRA's answers bit for bit on a swing's path: the
+    controllable sets, the parametrisation from rest to rest and to a set speed, and the
+    NaNs (and None) where the end speed asked for is not controllable."""
+    import toppra.algorithm as algo
+
+    from shunjun_drake.planning.path import swing_path
+    from shunjun_drake.planning.timing import (
+        SOLVER,
+        _DrakeGeometricPath,
+        _gridpoints,
+        _toppra_constraints,
+    )
+    from shunjun_drake.planning.toppra_steps import StagedTOPPRA
+
+    r = seed_measured()
+    home, windup = waypoints.home_posture, waypoints.posture("windup_front")
+    strike = waypoints.seed("men", "front")
+    path = swing_path(np.array([home, windup, strike]), r.velocity_limit,
+                      r.acceleration_limit, geometry="overlap")
+    cons = _toppra_constraints(tuple(r.velocity_limit.tolist()),
+                               tuple(r.acceleration_limit.tolist()))
+    grid = _gridpoints(path, 48)
+    theirs, ours = (cls(cons, _DrakeGeometricPath(path), gridpoints=grid, solver_wrapper=SOLVER)
+                    for cls in (algo.TOPPRA, StagedTOPPRA))
+    K = theirs.compute_controllable_sets(0.0, 0.0)
+    np.testing.assert_array_equal(ours.compute_controllable_sets(0.0, 0.0), K)
+    assert np.all(np.isfinite(K)) and K[len(K) // 2, 1] > 0.1
+    for sd_end in (0.0, 0.5 * float(np.sqrt(K[-2, 1]))):
+        a, b = (x.compute_parameterization(0.0, sd_end) for x in (theirs, ours))
+        for u, w in zip(a, b):
+            np.testing.assert_array_equal(u, w)
+        assert np.all(np.isfinite(b[1])) and b[1][-1] == pytest.approx(sd_end, abs=1e-6)
+    # An end speed that the path cannot reach from rest: both say so alike.
+    fast = 50.0 * float(np.sqrt(K[:, 1].max()))
+    np.testing.assert_array_equal(ours.compute_controllable_sets(fast, fast),
+                                  theirs.compute_controllable_sets(fast, fast))
+    assert np.isnan(ours.compute_controllable_sets(fast, fast)).any()
+    a, b = (x.compute_parameterization(0.0, fast) for x in (theirs, ours))
+    assert a[1] is None and b[1] is None
