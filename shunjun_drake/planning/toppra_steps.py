@@ -4,13 +4,13 @@
 wrapper (the seidel LP), the same passes (`compute_controllable_sets`,
 `compute_parameterization`, their NaN checks, retries and clamps are toppra's own).
 Only the backward pass (`compute_controllable_sets`: the controllable set of each
-stage), its stage step `_one_step` and the forward pass's stage step `_forward_step`
-(the fastest controllable velocity) are redone: they pose the very LPs toppra
-poses, with the same arguments, clamp and stop as toppra does and return the same
-values, but keep the objective vectors made once per instance instead of building
-them (and re-reading the stage lengths, testing arrays for NaN) at every stage. On
-a swing's ~100-stage problems that overhead was more than half of TOPP-RA's time;
-the LPs were the rest.
+stage), the forward pass (`compute_parameterization`: the fastest controllable
+velocity at each stage) and their stage steps (`_one_step`, `_forward_step`) are
+redone: they pose the very LPs toppra poses, with the same arguments, clamp, retry
+and stop as toppra does and return (and record) the same values, but keep the
+objective vectors made once per instance instead of building them (and re-reading
+the stage lengths, testing arrays for NaN) at every stage. On a swing's ~100-stage
+problems that overhead was more than half of TOPP-RA's time; the LPs were the rest.
 """
 
 from __future__ import annotations
@@ -20,6 +20,9 @@ import math
 
 import numpy as np
 import toppra.algorithm as algo
+import toppra.exceptions
+from toppra.algorithm import ParameterizationReturnCode
+from toppra.constants import MAX_TRIES, SMALL, TINY
 
 _log = logging.getLogger(__name__)
 
@@ -75,3 +78,62 @@ class StagedTOPPRA(algo.TOPPRA):
             return np.array([np.nan, np.nan])
         return self._solve(i, None, self._g_forward[i], x, x, float(K_next[0]),
                            float(K_next[1]))
+
+    def compute_parameterization(self, sd_start, sd_end, return_data=False):
+        """toppra's: (path accelerations (N,), path speeds (N + 1,), auxiliary variables)
+        from sd_start to sd_end, and K with return_data; (None, None, None[, K]) when
+        the end speed is not controllable from the start, NaN speeds when the forward
+        pass fails."""
+        if sd_end < 0 or sd_start < 0:
+            raise toppra.exceptions.BadInputVelocities(
+                f"Negative path velocities: path velocities must be positive: "
+                f"({sd_start}, {sd_end})")
+        data = self._problem_data
+        K = self.compute_controllable_sets(sd_end, sd_end)
+        x_start = sd_start ** 2
+        if (np.isnan(K).any() or x_start + SMALL < K[0, 0] or K[0, 1] + SMALL < x_start):
+            if not np.isnan(K).any():
+                data.K = K
+            data.return_code = ParameterizationReturnCode.FailUncontrollable
+            return (None, None, None, K) if return_data else (None, None, None)
+        data.K = K
+        sw = self.solver_wrapper
+        N = sw.get_no_stages()
+        deltas = np.asarray(sw.get_deltas(), float).tolist()
+        k_lo, k_hi = K[:, 0].tolist(), K[:, 1].tolist()
+        xs = [0.0] * (N + 1)
+        xs[0] = x_start
+        us = [0.0] * N
+        v_vec = np.zeros((N, sw.get_no_vars() - 2))
+        solve, g_forward = self._solve, self._g_forward
+        tries, i = 0, 0
+        sw.setup_solver()
+        while i < self._N:
+            x = xs[i]
+            res = solve(i, None, g_forward[i], x, x, k_lo[i + 1], k_hi[i + 1])
+            u = res[0]
+            if math.isnan(u):
+                # toppra's: the next stage's bounds are a hair infeasible; x a little less.
+                if tries < MAX_TRIES:
+                    xs[i] = max(x - TINY, 0.999 * x)
+                    tries += 1
+                    _log.debug("forward pass: x[%d] reduced to %g", i, xs[i])
+                else:
+                    xs[i + 1:] = [np.nan] * (N - i)
+                    break
+            else:
+                tries = 0
+                us[i] = u
+                x_next = x + 2 * deltas[i] * u
+                x_next = max(x_next - TINY, 0.9999 * x_next)
+                xs[i + 1] = min(k_hi[i + 1], max(k_lo[i + 1], x_next))
+                if len(res) > 2:
+                    v_vec[i] = res[2:]
+                i += 1
+        sw.close_solver()
+        sd_vec = np.sqrt(np.array(xs))
+        sdd_vec = np.array(us)
+        data.sd_vec, data.sdd_vec = sd_vec, np.copy(sdd_vec)
+        data.return_code = (ParameterizationReturnCode.ErrUnknown if np.isnan(sd_vec).any()
+                            else ParameterizationReturnCode.Ok)
+        return (sdd_vec, sd_vec, v_vec, K) if return_data else (sdd_vec, sd_vec, v_vec)
