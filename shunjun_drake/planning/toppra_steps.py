@@ -1,16 +1,16 @@
-"""toppra's TOPP-RA with its two stage steps done without the per-step overhead.
+"""toppra's TOPP-RA, its two passes run without the per-stage overhead.
 
 `StagedTOPPRA` is `toppra.algorithm.TOPPRA`: the same constraints, the same solver
-wrapper (the seidel LP), the same passes (`compute_controllable_sets`,
-`compute_parameterization`, their NaN checks, retries and clamps are toppra's own).
-Only the backward pass (`compute_controllable_sets`: the controllable set of each
-stage), the forward pass (`compute_parameterization`: the fastest controllable
-velocity at each stage) and their stage steps (`_one_step`, `_forward_step`) are
-redone: they pose the very LPs toppra poses, with the same arguments, clamp, retry
-and stop as toppra does and return (and record) the same values, but keep the
-objective vectors made once per instance instead of building them (and re-reading
-the stage lengths, testing arrays for NaN) at every stage. On a swing's ~100-stage
-problems that overhead was more than half of TOPP-RA's time; the LPs were the rest.
+wrapper (the seidel LP), the same gridpoints. Its backward pass
+(`compute_controllable_sets`: the controllable squared path speeds at each stage),
+forward pass (`compute_parameterization`: the fastest controllable speed at each
+stage) and their stage steps (`_one_step`, `_forward_step`) are toppra's, rewritten
+on plain floats: they pose the very LPs toppra poses, with the same arguments,
+clamp, retry and stop as toppra does and return (and record) the same values, bit
+for bit, but make the LP objectives once per instance instead of at every stage
+(and do not re-read the stage lengths or test arrays for NaN there). On a swing's
+~100-stage problems that overhead was more than half of TOPP-RA's time; the LPs
+are the rest.
 """
 
 from __future__ import annotations
