@@ -61,12 +61,13 @@ class LimitReport:
 
 
 def limit_report(traj, lower, upper, v, a, dt_s: float = CHECK_DT_S, *,
-                 dense: bool = True) -> LimitReport:
+                 dense: bool = True, extremes=None) -> LimitReport:
     """Worst use of every limit by traj (a HermiteSpline or a C1 piecewise-cubic
-    PiecewisePolynomial): exact per piece (a cubic's extremes), and, with `dense`, on
-    a resampling every dt_s (plus both sides of every break) as a cross-check."""
+    PiecewisePolynomial): exact per piece (a cubic's extremes; `extremes`: traj's
+    HermiteSpline.extremes(), when already found), and, with `dense`, on a resampling
+    every dt_s (plus both sides of every break) as a cross-check."""
     spline = HermiteSpline.from_trajectory(traj)
-    qmin, qmax, vmax, amax = spline.extremes()
+    qmin, qmax, vmax, amax = extremes if extremes is not None else spline.extremes()
     t = np.zeros(0)
     if dense:
         t = sample_times(spline, dt_s, with_breaks=True)
@@ -88,10 +89,11 @@ def certify(traj, lower, upper, v, a, *, dt_s: float = CHECK_DT_S,
     for _ in range(STRETCH_ROUNDS):
         # The exact per-piece extremes find the stretch; the dense resampling
         # cross-checks the one that passes.
-        rep = limit_report(traj, lower, upper, v, a, dt_s, dense=False)
+        extremes = traj.extremes()
+        rep = limit_report(traj, lower, upper, v, a, dt_s, dense=False, extremes=extremes)
         k = max(rep.max_velocity_ratio, math.sqrt(rep.max_acceleration_ratio))
         if k <= 1.0:
-            rep = limit_report(traj, lower, upper, v, a, dt_s)
+            rep = limit_report(traj, lower, upper, v, a, dt_s, extremes=extremes)
             k = max(rep.max_velocity_ratio, math.sqrt(rep.max_acceleration_ratio))
         if rep.position_margin_rad < -POSITION_TOLERANCE_RAD:
             raise JointLimitError(f"the swing leaves the joint limits by "

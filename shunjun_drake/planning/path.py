@@ -100,6 +100,28 @@ def _trapezoid_state(t, dq, T, vc, ta, a):
     return sgn * (0.5 * a * ta * ta + vc * (t - ta)), sgn * vc
 
 
+def _trapezoids(dq, T: float, v, a):
+    """`_trapezoid` of each joint (arrays over the joints): (cruise speeds, ramp times)."""
+    dq = np.abs(dq)
+    moving = (dq > ZERO_DISPLACEMENT_RAD) & (T > 0.0)
+    disc = np.maximum(a * a * T * T - 4.0 * a * dq, 0.0)
+    vc = np.where(moving, np.minimum((a * T - np.sqrt(disc)) / 2.0, v), 0.0)
+    return vc, np.where(moving, vc / a, 0.0)
+
+
+def _trapezoid_states(t: float, dq, T: float, vc, ta, a):
+    """`_trapezoid_state` of each joint at t (arrays over the joints): (q, qd)."""
+    sgn = np.where(dq >= 0, 1.0, -1.0)
+    r = max(T - t, 0.0)
+    ramp_up, ramp_down = t <= ta, t >= T - ta
+    q = np.where(ramp_up, sgn * 0.5 * a * t * t,
+                 np.where(ramp_down, dq - sgn * 0.5 * a * r * r,
+                          sgn * (0.5 * a * ta * ta + vc * (t - ta))))
+    qd = np.where(ramp_up, sgn * a * t, np.where(ramp_down, sgn * a * r, sgn * vc))
+    still = vc == 0.0
+    return np.where(still, 0.0, q), np.where(still, 0.0, qd)
+
+
 def swing_trajectory(postures, v, a, *, straight_last: bool = True) -> PiecewisePolynomial:
     """Rest-to-rest through each posture (rows), each segment near its bang-bang time.
 
@@ -129,13 +151,14 @@ def swing_trajectory(postures, v, a, *, straight_last: bool = True) -> Piecewise
             as_ = float((a[moving] / np.abs(dq[moving])).min())
             T = float(bangbang_time(1.0, vs, as_))
             vc, ta = _trapezoid(1.0, T, vs, as_)
-            prof = [(vc * abs(dq[j]), ta) for j in range(n)]
-            acc = [as_ * abs(dq[j]) for j in range(n)]
+            vcs, tas = vc * np.abs(dq), np.full(n, ta)
+            acc = as_ * np.abs(dq)
         else:
             T = float(bangbang_time(dq, v, a).max())
-            prof = [_trapezoid(dq[j], T, v[j], a[j]) for j in range(n)]
-            acc = list(a)
-        cuts = sorted({x for vc, ta in prof if vc > 0 for x in (ta, T - ta)} | {T})
+            vcs, tas = _trapezoids(dq, T, v, a)
+            acc = a
+        cuts = sorted({float(x) for vc, ta in zip(vcs, tas) if vc > 0 for x in (ta, T - ta)}
+                      | {T})
         kept = []
         for c in cuts:
             if c > MIN_KNOT_SPACING_S and (not kept or c - kept[-1] > MIN_KNOT_SPACING_S):
@@ -144,10 +167,8 @@ def swing_trajectory(postures, v, a, *, straight_last: bool = True) -> Piecewise
             kept.append(T)
         kept[-1] = T
         for c in kept:
-            st = [_trapezoid_state(c, dq[j], T, prof[j][0], prof[j][1], acc[j])
-                  for j in range(n)]
-            q = q0 + np.array([x[0] for x in st])
-            qd = np.array([x[1] for x in st])
+            dqc, qd = _trapezoid_states(c, dq, T, vcs, tas, acc)
+            q = q0 + dqc
             if c == T:
                 q, qd = q1.copy(), np.zeros(n)
             times.append(t0 + c)
