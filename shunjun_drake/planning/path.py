@@ -109,10 +109,12 @@ def _trapezoids(dq, T: float, v, a):
     return vc, np.where(moving, vc / a, 0.0)
 
 
-def _trapezoid_states(t: float, dq, T: float, vc, ta, a):
-    """`_trapezoid_state` of each joint at t (arrays over the joints): (q, qd)."""
+def _trapezoid_states(t, dq, T: float, vc, ta, a):
+    """`_trapezoid_state` of each joint (columns: arrays over the joints) at each of
+    the times t (rows): (q, qd), each (len(t), joints)."""
+    t = np.asarray(t, float)[:, None]
     sgn = np.where(dq >= 0, 1.0, -1.0)
-    r = max(T - t, 0.0)
+    r = np.maximum(T - t, 0.0)
     ramp_up, ramp_down = t <= ta, t >= T - ta
     q = np.where(ramp_up, sgn * 0.5 * a * t * t,
                  np.where(ramp_down, dq - sgn * 0.5 * a * r * r,
@@ -166,14 +168,12 @@ def swing_trajectory(postures, v, a, *, straight_last: bool = True) -> Piecewise
         if T - kept[-1] > MIN_KNOT_SPACING_S:
             kept.append(T)
         kept[-1] = T
-        for c in kept:
-            dqc, qd = _trapezoid_states(c, dq, T, vcs, tas, acc)
-            q = q0 + dqc
-            if c == T:
-                q, qd = q1.copy(), np.zeros(n)
-            times.append(t0 + c)
-            qs.append(q)
-            qds.append(qd)
+        dqc, qdc = _trapezoid_states(kept, dq, T, vcs, tas, acc)
+        qc = q0 + dqc
+        qc[-1], qdc[-1] = q1, 0.0           # kept[-1] is T: the segment ends at rest on q1
+        times += [t0 + c for c in kept]
+        qs += list(qc)
+        qds += list(qdc)
         t0 += T
     if len(times) < 2:
         times.append(EMPTY_SWING_S)
