@@ -26,8 +26,10 @@ shinai gets what the joints' speed limits allow), and the peak contact force aga
 the hit monitor's bound.
 The grid is planned in `PASSES` passes (the machine's speed drifts by up to
 1.6x over tens of seconds; the latency median is over every pass, the medians
-of each pass are reported beside it); the other figures are deterministic and
-come from the first pass. Prints one JSON line last.
+of each pass are reported beside it; `plan_cpu_median_ms` is the same median of the
+process's CPU time per plan, which other processes on the machine inflate less than
+the wall time); the other figures are deterministic and come from the first pass.
+Prints one JSON line last.
 """
 
 import json
@@ -105,7 +107,7 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
             for d in (0.48, 0.50, 0.52)
             for y in ((-0.02, 0.0, 0.02) if not quick else (0.0,))
             for h in ((-0.015, 0.015) if not quick else (0.0,))]
-    latency, r_bb, r_strike, r_servo, r_drake = [], [], [], [], []
+    latency, cpu, r_bb, r_strike, r_servo, r_drake = [], [], [], [], [], []
     per = {t: dict(n=0, ok=0, ratios=[], ms=[], servo=[]) for t in TECHNIQUES}
     delay_s = max(servo_cfg.servo_delay_s)
     geometries, timings = {}, set()
@@ -124,13 +126,15 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
         for model in models:
             for tech in TECHNIQUES:
                 C = model.target_centre_O_to_A(TECHNIQUE_TARGET[tech])
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 out = try_plan_strike(StrikeRequest(tech, list(C), "", 1), model=model,
                                       waypoints=waypoints, previous=previous)
                 dt = (time.perf_counter() - t0) * 1e3
+                dc = (time.process_time() - c0) * 1e3
                 if isinstance(out, Plan):
                     previous[(tech, out.side)] = out.postures_servo[2]
                     pass_latency.append(dt)
+                    cpu.append(dc)
                     per[tech]["ms"].append(dt)
         pass_medians.append(statistics.median(pass_latency))
         latency += pass_latency
@@ -193,6 +197,8 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
         plan_median_ms_per_pass=pass_medians,
         plan_p90_ms=float(np.percentile(latency, 90)),
         plan_max_ms=max(latency),
+        plan_cpu_median_ms=statistics.median(cpu),
+        plan_cpu_p90_ms=float(np.percentile(cpu, 90)),
         ik_success_rate=ok / n,
         contact_vs_bangbang_ratio=statistics.median(r_bb),
         contact_vs_bangbang_ratio_max=max(r_bb),
