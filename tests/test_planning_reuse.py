@@ -1,16 +1,20 @@
-"""What makes a plan cheaper gives the same answers: the reused IK program, the end
-check of a follow-through, the compiled budget search of the path check."""
+"""What makes a plan cheaper gives the same answers: the reused IK program, the
+symbolic wrist term, the end check of a follow-through, the compiled budget search
+of the path check."""
 
 import gc
 import weakref
 
 import numpy as np
 import pytest
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.solvers import MathematicalProgram
 
 from shunjun_drake import scene
+from shunjun_drake.kinematics import forward_kinematics
 from shunjun_drake.planning.collision import PathCollisionError, check_collisions, check_posture
 from shunjun_drake.planning.ik import _verify
-from shunjun_drake.planning.ik_problem import IkOptions, ik_program, solve_once
+from shunjun_drake.planning.ik_problem import IkOptions, WristCost, ik_program, solve_once
 from shunjun_drake.planning.kernels import far_limits, first_exceeding
 from shunjun_drake.planning.model import PlanningModel, follow_through_context
 from shunjun_drake.planning.planner import _timed_swing, plan_strike
@@ -72,6 +76,30 @@ def test_reused_ik_program_gives_a_fresh_programs_solution(model, waypoints, tec
     del other
     gc.collect()
     assert gone() is None
+
+
+def test_symbolic_wrist_term_is_the_fk_wrists_term(model, rng):
+    """The wrist term Drake evaluates is w (|wrist - C| - l)^2 with the package FK's
+    wrist, and its gradient that term's central difference."""
+    robot = model.robot
+    C, ell, w = np.array([0.35, -0.12, 0.18]), 0.31, 100.0
+    term = WristCost(model, np.zeros(3), ell, w)
+    term.set_target(C)
+    prog = MathematicalProgram()
+    q = prog.NewContinuousVariables(5, "q")
+    binding = prog.AddCost(term.expression(q))
+
+    def fk_term(x):
+        wrist = forward_kinematics(x, robot.lengths3_m)[0][4]
+        return w * (np.linalg.norm(wrist - C) - ell) ** 2
+
+    for _ in range(20):
+        x = rng.uniform(model.lower_true, model.upper_true)
+        ad = prog.EvalBinding(binding, InitializeAutoDiff(x))
+        assert ExtractValue(ad).item() == pytest.approx(fk_term(x), rel=1e-12, abs=1e-12)
+        h = 1e-6
+        fd = [(fk_term(x + h * e) - fk_term(x - h * e)) / (2 * h) for e in np.eye(5)]
+        np.testing.assert_allclose(ExtractGradient(ad).ravel(), fd, atol=1e-5)
 
 
 def test_compiled_budget_search_matches_numpy(rng):

@@ -187,22 +187,26 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
         q0 = np.asarray(q0, float)
         reach = options.clearance_m + options.active_set_margin_m
 
-        def near(q, figures):
+        first = options.clearance_m + options.active_set_first_margin_m
+
+        def near(q, figures, reach=reach):
             """The pairs within reach at q: from the re-check's query when it got there."""
-            if "near_pairs" in figures:
+            if "near_pairs" in figures and reach <= NEAR_PAIRS_M:
                 return {ids for d, ids in figures["near_pairs"] if d <= reach}
             return {ids for _, _, ids in model.close_pairs(q, spec.target, reach)}
 
         pairs = near(q0, {})
         guess = q0
-        if not pairs:
+        if pairs:
+            pairs = near(q0, {}, first)
+        else:
             prog, relaxed, q_r = solve_once(model, spec, target_A, q0, options,
                                              collision=False)
             ok, figures = accept_if_ok(f"{name} (clear unconstrained)", prog, relaxed, q_r,
                                        False)
             if ok or "min_clearance_m" not in figures:   # done, or failed before clearance
                 return
-            pairs = near(q_r, figures)
+            pairs = near(q_r, figures, first)
             guess = q_r
         for _ in range(options.active_set_rounds):
             prog, result, q = solve_once(model, spec, target_A, q0, options, collision=True,
