@@ -89,7 +89,7 @@ class IkOptions:
     # ... the first round those nearer than the clearance plus this [m] (SNOPT moves
     # the arm more than that margin: the pairs it then brings too close are the
     # rounds after; this wider first list spares most of them).
-    active_set_first_margin_m: float = 0.002
+    active_set_first_margin_m: float = 0.01
     # SNOPT's major iteration limit per start (a good start converges in < 30).
     major_iterations: int = 60
     # Keep the strike posture this far inside the joint limits [rad].
