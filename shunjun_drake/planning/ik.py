@@ -3,8 +3,9 @@
 `solve_strike_posture` solves the IK problem (ik_problem.py) from each start in
 turn, with the clearance as an active set: the problem is solved without it, and
 if that posture is clear it is the answer; else one `AddDistanceConstraint` per
-pair found near it (a cheap query each per iteration), adding pairs the re-check
-finds too close. Should that fail, `AddMinimumDistanceLowerBoundConstraint` over
+pair found near it (a cheap query each per iteration; the first round takes every
+pair within a wider margin, as SNOPT moves the arm farther than the later rounds'),
+adding pairs the re-check finds too close. Should that fail, `AddMinimumDistanceLowerBoundConstraint` over
 every pair at once, then the same from each start's no-clearance solution.
 
 Each solution is re-checked with the package's own forward kinematics and a
@@ -183,7 +184,9 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
         near the relaxed posture (one cheap distance query each per iteration, where
         the minimum-distance constraint queries every pair), adding any pair the
         re-check finds too close. A start that is itself near an obstacle (the last
-        kote, folded by the stand) goes straight to the pairs near it."""
+        kote, folded by the stand) goes straight to the pairs near it. The first round
+        lists the pairs within active_set_first_margin_m, the later ones those within
+        active_set_margin_m of the clearance."""
         q0 = np.asarray(q0, float)
         reach = options.clearance_m + options.active_set_margin_m
 
