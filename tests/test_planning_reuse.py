@@ -1,16 +1,20 @@
-"""What makes a plan cheaper gives the same answers: the reused IK program, the end
-check of a follow-through, the compiled budget search of the path check."""
+"""What makes a plan cheaper gives the same answers: the reused IK program, the
+symbolic wrist term, the end check of a follow-through, the compiled budget search
+of the path check."""
 
 import gc
 import weakref
 
 import numpy as np
 import pytest
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.solvers import MathematicalProgram
 
 from shunjun_drake import scene
+from shunjun_drake.kinematics import forward_kinematics
 from shunjun_drake.planning.collision import PathCollisionError, check_collisions, check_posture
 from shunjun_drake.planning.ik import _verify
-from shunjun_drake.planning.ik_problem import IkOptions, ik_program, solve_once
+from shunjun_drake.planning.ik_problem import IkOptions, WristCost, ik_program, solve_once
 from shunjun_drake.planning.kernels import far_limits, first_exceeding
 from shunjun_drake.planning.model import PlanningModel, follow_through_context
 from shunjun_drake.planning.planner import _timed_swing, plan_strike
@@ -72,6 +76,30 @@ def test_reused_ik_program_gives_a_fresh_programs_solution(model, waypoints, tec
     del other
     gc.collect()
     assert gone() is None
+
+
+def test_symbolic_wrist_term_is_the_fk_wrists_term(model, rng):
+    """The wrist term Drake evaluates is w (|wrist - C| - l)^2 with the package FK's
+    wrist, and its gradient that term's central difference."""
+    robot = model.robot
+    C, ell, w = np.array([0.35, -0.12, 0.18]), 0.31, 100.0
+    term = WristCost(model, np.zeros(3), ell, w)
+    term.set_target(C)
+    prog = MathematicalProgram()
+    q = prog.NewContinuousVariables(5, "q")
+    binding = prog.AddCost(term.expression(q))
+
+    def fk_term(x):
+        wrist = forward_kinematics(x, robot.lengths3_m)[0][4]
+        return w * (np.linalg.norm(wrist - C) - ell) ** 2
+
+    for _ in range(20):
+        x = rng.uniform(model.lower_true, model.upper_true)
+        ad = prog.EvalBinding(binding, InitializeAutoDiff(x))
+        assert ExtractValue(ad).item() == pytest.approx(fk_term(x), rel=1e-12, abs=1e-12)
+        h = 1e-6
+        fd = [(fk_term(x + h * e) - fk_term(x - h * e)) / (2 * h) for e in np.eye(5)]
+        np.testing.assert_allclose(ExtractGradient(ad).ravel(), fd, atol=1e-5)
 
 
 def test_compiled_budget_search_matches_numpy(rng):
@@ -147,3 +175,45 @@ def test_a_follow_through_refused_at_its_end_is_refused_by_the_path_check(placem
                                      clearance_m=options.path_clearance_m)
     assert refused       # the full follow-through ends by the stand at these placements
     assert plan.figures["path_clearance_m"] >= options.path_clearance_m
+
+
+def test_staged_toppra_is_toppras_toppra(waypoints):
+    """StagedTOPPRA gives toppra's TOPPRA's answers bit for bit on a swing's path: the
+    controllable sets, the parametrisation from rest to rest and to a set speed, and the
+    NaNs (and None) where the end speed asked for is not controllable."""
+    import toppra.algorithm as algo
+
+    from shunjun_drake.planning.path import swing_path
+    from shunjun_drake.planning.timing import (
+        SOLVER,
+        _DrakeGeometricPath,
+        _gridpoints,
+        _toppra_constraints,
+    )
+    from shunjun_drake.planning.toppra_steps import StagedTOPPRA
+
+    r = seed_measured()
+    home, windup = waypoints.home_posture, waypoints.posture("windup_front")
+    strike = waypoints.seed("men", "front")
+    path = swing_path(np.array([home, windup, strike]), r.velocity_limit,
+                      r.acceleration_limit, geometry="overlap")
+    cons = _toppra_constraints(tuple(r.velocity_limit.tolist()),
+                               tuple(r.acceleration_limit.tolist()))
+    grid = _gridpoints(path, 48)
+    theirs, ours = (cls(cons, _DrakeGeometricPath(path), gridpoints=grid, solver_wrapper=SOLVER)
+                    for cls in (algo.TOPPRA, StagedTOPPRA))
+    K = theirs.compute_controllable_sets(0.0, 0.0)
+    np.testing.assert_array_equal(ours.compute_controllable_sets(0.0, 0.0), K)
+    assert np.all(np.isfinite(K)) and K[len(K) // 2, 1] > 0.1
+    for sd_end in (0.0, 0.5 * float(np.sqrt(K[-2, 1]))):
+        a, b = (x.compute_parameterization(0.0, sd_end) for x in (theirs, ours))
+        for u, w in zip(a, b):
+            np.testing.assert_array_equal(u, w)
+        assert np.all(np.isfinite(b[1])) and b[1][-1] == pytest.approx(sd_end, abs=1e-6)
+    # An end speed that the path cannot reach from rest: both say so alike.
+    fast = 50.0 * float(np.sqrt(K[:, 1].max()))
+    np.testing.assert_array_equal(ours.compute_controllable_sets(fast, fast),
+                                  theirs.compute_controllable_sets(fast, fast))
+    assert np.isnan(ours.compute_controllable_sets(fast, fast)).any()
+    a, b = (x.compute_parameterization(0.0, fast) for x in (theirs, ours))
+    assert a[1] is None and b[1] is None

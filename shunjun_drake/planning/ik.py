@@ -3,8 +3,9 @@
 `solve_strike_posture` solves the IK problem (ik_problem.py) from each start in
 turn, with the clearance as an active set: the problem is solved without it, and
 if that posture is clear it is the answer; else one `AddDistanceConstraint` per
-pair found near it (a cheap query each per iteration), adding pairs the re-check
-finds too close. Should that fail, `AddMinimumDistanceLowerBoundConstraint` over
+pair found near it (a cheap query each per iteration; the first round takes every
+pair within a wider margin, as SNOPT moves the arm farther than the later rounds'),
+adding pairs the re-check finds too close. Should that fail, `AddMinimumDistanceLowerBoundConstraint` over
 every pair at once, then the same from each start's no-clearance solution.
 
 Each solution is re-checked with the package's own forward kinematics and a
@@ -183,26 +184,32 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
         near the relaxed posture (one cheap distance query each per iteration, where
         the minimum-distance constraint queries every pair), adding any pair the
         re-check finds too close. A start that is itself near an obstacle (the last
-        kote, folded by the stand) goes straight to the pairs near it."""
+        kote, folded by the stand) goes straight to the pairs near it. The first round
+        lists the pairs within active_set_first_margin_m, the later ones those within
+        active_set_margin_m of the clearance."""
         q0 = np.asarray(q0, float)
         reach = options.clearance_m + options.active_set_margin_m
 
-        def near(q, figures):
+        first = options.clearance_m + options.active_set_first_margin_m
+
+        def near(q, figures, reach=reach):
             """The pairs within reach at q: from the re-check's query when it got there."""
-            if "near_pairs" in figures:
+            if "near_pairs" in figures and reach <= NEAR_PAIRS_M:
                 return {ids for d, ids in figures["near_pairs"] if d <= reach}
             return {ids for _, _, ids in model.close_pairs(q, spec.target, reach)}
 
         pairs = near(q0, {})
         guess = q0
-        if not pairs:
+        if pairs:
+            pairs = near(q0, {}, first)
+        else:
             prog, relaxed, q_r = solve_once(model, spec, target_A, q0, options,
                                              collision=False)
             ok, figures = accept_if_ok(f"{name} (clear unconstrained)", prog, relaxed, q_r,
                                        False)
             if ok or "min_clearance_m" not in figures:   # done, or failed before clearance
                 return
-            pairs = near(q_r, figures)
+            pairs = near(q_r, figures, first)
             guess = q_r
         for _ in range(options.active_set_rounds):
             prog, result, q = solve_once(model, spec, target_A, q0, options, collision=True,
