@@ -13,7 +13,7 @@ import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 
 from shunjun_drake.camera.config import NoCamera
@@ -26,6 +26,7 @@ from shunjun_drake.match.commands import (
     QueueSource,
     RefereeScript,
     ScriptEvent,
+    ScriptSource,
     load_referee_script,
 )
 from shunjun_drake.match.figures import halt_figures
@@ -220,7 +221,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 from shunjun_drake.match.commands import QueueSource
 from shunjun_drake.match.keyboard import KeyboardOperator, bus_health, status_line
@@ -321,27 +322,51 @@ def _drain(fd):
 
 
 # --- free on request: the ICS free command through the servo interface ----------------------
+class _Probe(LeafSystem):
+    """Records, at one event at `at_s` (an unrestricted update, as a camera frame's render
+    is), whether every emulated servo is free."""
+
+    def __init__(self, emu, at_s: float):
+        super().__init__()
+        self.seen: list[tuple[float, bool]] = []
+        self._emu = emu
+        self.DeclarePeriodicUnrestrictedUpdateEvent(100.0, at_s, self._look)
+
+    def _look(self, context, state):
+        self.seen.append((context.get_time(), all(s.free for s in self._emu.servos.values())))
+        return EventStatus.DidNothing()
+
+
+def _referee_on_the_bus(emu, clock, sources, probe=None):
+    """RefereeSystem (holding chudan) -> IcsServoInterface on the emulator's bus; `probe`
+    a system added after them."""
+    b = DiagramBuilder()
+    ref = b.AddSystem(RefereeSystem(ROBOT, CHUDAN_RAD, sources=sources))
+    home = b.AddSystem(ConstantVectorSource(np.array(CHUDAN_RAD)))
+    idle = b.AddSystem(ConstantVectorSource([0.0]))
+    plan = b.AddSystem(ConstantValueSource(AbstractValue.Make(PlannerStatus())))
+    ics = b.AddSystem(IcsServoInterface(IcsServos(port=emu.port, timeout_s=0.05,
+                                                  soft_start_ramp_s=0.0), ROBOT))
+    b.Connect(home.get_output_port(), ref.GetInputPort("position"))
+    b.Connect(idle.get_output_port(), ref.GetInputPort("busy"))
+    b.Connect(plan.get_output_port(), ref.GetInputPort("plan_figures"))
+    b.Connect(ref.GetOutputPort("position"), ics.GetInputPort("position"))
+    b.Connect(ref.GetOutputPort("free"), ics.GetInputPort("free"))
+    b.Connect(ics.GetOutputPort("status"), ref.GetInputPort("servo_status"))
+    b.Connect(ics.GetOutputPort("position_measured"), ref.GetInputPort("position_measured"))
+    if probe is not None:
+        b.AddSystem(probe)
+    sim = Simulator(b.Build())
+    clock.follow(sim)
+    return sim, ref, ics
+
+
 def test_the_referees_free_frees_every_servo_on_the_bus_and_recaptures_after(stepped_clock):
     """RefereeSystem.free -> IcsServoInterface.free: the servos go limp (the emulator sees
     the free commands) within one servo period, and hold again after はじめ."""
     with IcsEmulator(clock=stepped_clock) as emu:
         queue = QueueSource("test")
-        b = DiagramBuilder()
-        ref = b.AddSystem(RefereeSystem(ROBOT, CHUDAN_RAD, sources=[queue]))
-        home = b.AddSystem(ConstantVectorSource(np.array(CHUDAN_RAD)))
-        idle = b.AddSystem(ConstantVectorSource([0.0]))
-        plan = b.AddSystem(ConstantValueSource(AbstractValue.Make(PlannerStatus())))
-        ics = b.AddSystem(IcsServoInterface(IcsServos(port=emu.port, timeout_s=0.05,
-                                                      soft_start_ramp_s=0.0), ROBOT))
-        b.Connect(home.get_output_port(), ref.GetInputPort("position"))
-        b.Connect(idle.get_output_port(), ref.GetInputPort("busy"))
-        b.Connect(plan.get_output_port(), ref.GetInputPort("plan_figures"))
-        b.Connect(ref.GetOutputPort("position"), ics.GetInputPort("position"))
-        b.Connect(ref.GetOutputPort("free"), ics.GetInputPort("free"))
-        b.Connect(ics.GetOutputPort("status"), ref.GetInputPort("servo_status"))
-        b.Connect(ics.GetOutputPort("position_measured"), ref.GetInputPort("position_measured"))
-        sim = Simulator(b.Build())
-        stepped_clock.follow(sim)
+        sim, ref, ics = _referee_on_the_bus(emu, stepped_clock, [queue])
         ctx = sim.get_mutable_context()
         sim.AdvanceTo(0.05)
         queue.push("hajime")
@@ -363,6 +388,32 @@ def test_the_referees_free_frees_every_servo_on_the_bus_and_recaptures_after(ste
         r = ref.GetOutputPort("referee").Eval(ref.GetMyContextFromRoot(ctx))
         assert r.mode == "fighting"
         assert r.halts[-1].free_s - t_free <= ref.period_s + 1e-9
+
+
+def test_the_referees_free_is_on_the_bus_before_the_next_event_runs(stepped_clock):
+    """待て free at a referee tick that is not a servo update's (0.105 s: the updates are at
+    0.10 and 0.11): the free commands go out at the end of the referee's own step, so an
+    event just after it (here at +0.1 ms; on HIL the camera's render, whose 10 Hz ticks
+    fall 1 ulp after the 5 ms grid's at times like 130.2 s, and take tens of ms) finds
+    every servo free already -- it does not sit between the 待て and the free. (Before,
+    the free waited for the next servo update, after that event: the probe saw the
+    servos still driven.)"""
+    t_free = 0.105
+    with IcsEmulator(clock=stepped_clock) as emu:
+        probe = _Probe(emu, t_free + 1e-4)
+        script = ScriptSource(RefereeScript([ScriptEvent(0.05, "hajime"),
+                                             ScriptEvent(t_free, "mate_free")]))
+        sim, ref, ics = _referee_on_the_bus(emu, stepped_clock, [script], probe)
+        ctx = sim.get_mutable_context()
+        sim.AdvanceTo(t_free - 0.001)
+        assert not any(s.free for s in emu.servos.values())
+        sim.AdvanceTo(t_free + 0.02)
+        assert probe.seen == [(pytest.approx(t_free + 1e-4), True)]
+        r = ref.GetOutputPort("referee").Eval(ref.GetMyContextFromRoot(ctx))
+        assert r.mode == "free" and r.halts[-1].free_s == pytest.approx(t_free)
+        status = ics.GetOutputPort("status").Eval(ics.GetMyContextFromRoot(ctx))
+        assert status.mode == "free" and status.last_error == ""
+        assert all(s.free for s in emu.servos.values())
 
 
 def test_a_debug_strike_is_asked_only_of_a_halted_arm_in_chudan():

@@ -69,6 +69,11 @@ class IcsServoInterface(LeafSystem):
     above 0.5 every servo gets the ICS free command (torque off, limp: the
     referee's 待て on request) and the mode is "free"; when it drops, each servo is
     captured again where it was left and ramps to ``position`` (the soft start).
+    A rise of ``free`` does not wait for the next periodic update: a per-step
+    publish sends the free commands at the end of the very step whose event raised
+    it (the referee's tick), before any later event of the diagram runs -- a camera
+    frame rendered in between would otherwise hold the torque on for its whole
+    render (tens of ms). The update then keeps them free as before.
     ``position_commanded`` (5):
     the last command actually sent [rad]. ``position_measured`` (5): the
     servos' replies [rad]. ``state_estimated`` (10): measured q, then v from a
@@ -145,6 +150,9 @@ class IcsServoInterface(LeafSystem):
         self._free_in = self.DeclareVectorInputPort("free", 1)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._update)
+        # The free request goes on the bus at the end of the step that raised it, not at
+        # the next periodic update (see _free_at_once).
+        self.DeclarePerStepPublishEvent(self._free_at_once)
         self.DeclareStateOutputPort("position_commanded", self._cmd)
         self.DeclareStateOutputPort("position_measured", self._q)
         self.DeclareStateOutputPort("state_estimated", self._x)
@@ -258,6 +266,28 @@ class IcsServoInterface(LeafSystem):
             status.last_error = f"unexpected error in the servo update: {e!r}"
             status.mode = status.mode if status.safe_stop else "holding"
             state.get_mutable_abstract_state(self._status).set_value(status)
+        return EventStatus.Succeeded()
+
+    def _free_at_once(self, context):
+        """Per-step publish: while ``free`` is asked and the last update did not free the
+        servos yet, send every servo the ICS free command now. Nothing is stored (a
+        publish changes no state): the next update frees them again, records the replies
+        and sets the mode; a failed transaction is the update's to count."""
+        if not (self._free_in.HasValue(context) and self._free_in.Eval(context)[0] > 0.5):
+            return EventStatus.DidNothing()
+        status = context.get_abstract_state(self._status).get_value()
+        bus = self._bus
+        if status.mode == "free" or status.safe_stop or bus is None or bus.lost is not None:
+            return EventStatus.DidNothing()
+        for sid in self._ids:
+            try:
+                bus.free(sid)
+            except _BUS_ERRORS as e:
+                logger.warning("free at once: servo %d: %s (the next update tries again)",
+                               sid, e)
+            except Exception:  # the control loop never dies
+                logger.exception("IcsServoInterface free at once failed")
+                break
         return EventStatus.Succeeded()
 
     def _do_update(self, context, state):
