@@ -21,6 +21,7 @@ from shunjun_drake.errors import ConfigError
 from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.ics.emulator import IcsEmulator
 from shunjun_drake.ics.interface import IcsServoInterface
+from shunjun_drake.match.clock import ClockRules
 from shunjun_drake.match.commands import (
     MeshcatButtons,
     QueueSource,
@@ -48,9 +49,10 @@ V, A = np.asarray(ROBOT.velocity_limit_rad_s), np.asarray(ROBOT.acceleration_lim
 class Rig:
     """A RefereeSystem with the planner idle at chudan and the servos' status fixed."""
 
-    def __init__(self, model=None):
+    def __init__(self, model=None, clock_rules=None):
         self.queue = QueueSource("test")
-        self.ref = RefereeSystem(ROBOT, CHUDAN_RAD, sources=[self.queue], model=model)
+        self.ref = RefereeSystem(ROBOT, CHUDAN_RAD, sources=[self.queue], model=model,
+                                 clock_rules=clock_rules)
         self.sim = Simulator(self.ref)
         self.ctx = self.sim.get_mutable_context()
         self.ref.GetInputPort("position").FixValue(self.ctx, np.array(CHUDAN_RAD))
@@ -146,6 +148,40 @@ def test_the_operators_decisions_score():
     assert s.clock.points == {"us": 2, "them": 0} and s.clock.ended
     s = rig.press("timeout_us")
     assert s.commands[-1].command == "timeout_us"
+
+
+def test_the_decision_ends_the_match_as_yame_does_back_in_chudan_then_free():
+    """The second point (best of three) in the middle of a swing: the match ends as 止め
+    does -- the swing stopped, back to chudan, then free; the selector disabled, no
+    はじめ after it -- and the status and the record say what ended it."""
+    rig = Rig()
+    rig.press("hajime", "point_us")
+    assert rig.status.mode == "fighting" and not rig.status.clock.ended
+    start = rig.plan(braking_swing())
+    rig.sim.AdvanceTo(start + 0.1)
+    s = rig.press("point_us", wait_s=0.006)
+    assert s.clock.ended and s.clock.winner == "us" and s.ended_by == "us reached 2 points"
+    assert s.commands[-1].accepted and "ends as 止め" in s.commands[-1].note
+    assert s.mode == "stopping" and s.then == "home" and s.halts[-1].during_move
+    assert rig.out("enable") == 0 and rig.out("free") == 0       # the brake first
+    rig.ref.GetInputPort("busy").FixValue(rig.ctx, [0.0])
+    rig.sim.AdvanceTo(rig.ctx.get_time() + 3.0)
+    s = rig.status
+    assert s.mode == "ended" and rig.out("free") == 1 and rig.out("enable") == 0
+    np.testing.assert_allclose(rig.ref.GetOutputPort("position").Eval(rig.ctx), CHUDAN_RAD,
+                               atol=1e-9)
+    assert not rig.press("hajime").commands[-1].accepted
+
+
+def test_time_up_ends_the_match_as_yame_does():
+    rig = Rig(clock_rules=ClockRules(duration_s=1.0))
+    rig.press("hajime", "mate", "hajime")          # the clock stops while halted
+    rig.sim.AdvanceTo(0.9)
+    assert rig.status.mode == "fighting"
+    rig.sim.AdvanceTo(1.2)
+    s = rig.status
+    assert s.mode == "ended" and rig.out("free") == 1 and s.ended_by == "time up, level"
+    assert s.clock.elapsed_s(1.2) == pytest.approx(1.0)
 
 
 # --- stops along a path -----------------------------------------------------------------------

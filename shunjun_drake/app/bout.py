@@ -38,6 +38,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from shunjun_drake.app.bout_watch import BoutWatch, RealTimeLag
+from shunjun_drake.app.live_judge import LiveJudge
 from shunjun_drake.app.moving import add_tracking
 from shunjun_drake.app.odds import calibration_uncertainty
 from shunjun_drake.calibration import CameraToArm
@@ -98,6 +99,11 @@ class BoutOptions:
     # None: their defaults).
     tracker: object = None
     lead: object = None
+    # With a referee and an announcer: the hit judge gives the referee each point as it is
+    # earned (app/live_judge.py), so the match ends at the points that win as 止め does.
+    # False (a measurement bout that must run its referee script to the end): points are
+    # only judged afterwards, and the decision does not stop the robot.
+    judge_live: bool = True
 
 
 @dataclass
@@ -312,6 +318,9 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
             if s.planned and status.plan is not None and "aborted" in status.plan.figures:
                 s.aborted, s.message = True, "aborted: the prediction moved before the commit point"
 
+    live = None
+    if options.judge_live and bout.referee is not None and bout.announcer is not None:
+        live = LiveJudge(bout, context, read_contacts=read_contacts, contact_log=contact_log)
     if meshcat is not None:
         meshcat.StartRecording()
     wall = time.perf_counter()
@@ -331,6 +340,8 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
             if hardware:
                 lag.check(simulator)
             record(t)
+            if live is not None:
+                live.step(t, strikes)
             if during is not None:
                 during(t, bout.planner.GetOutputPort("busy").Eval(
                     bout.planner.GetMyContextFromRoot(context))[0] > 0.5)

@@ -87,6 +87,10 @@ class FightOptions:
     # The ICS emulator's byte log (app/hil.EmulatorProcess byte_log): the halt and free
     # figures are read from what reached the servos (None: from the sent commands).
     byte_log: Path | None = None
+    # The hit judge gives the referee its points as they are earned, and the match ends at
+    # the points that win (BoutOptions.judge_live); False: a measurement bout whose referee
+    # script runs to its end whatever the score (the score only judged afterwards).
+    judge_live: bool = True
 
 
 def rule_violations(strikes, rules: MatchRules) -> int:
@@ -182,7 +186,8 @@ def fight(scenario: Scenario, options: FightOptions | None = None, *, rules=None
                                seed=options.seed, each_technique=0,
                                max_frame_age_s=options.max_frame_age_s,
                                decide_within_s=options.decide_within_s,
-                               selector=SelectorConfig(options.choice).validate())
+                               selector=SelectorConfig(options.choice).validate(),
+                               judge_live=options.judge_live)
     with make_officials(scenario, robot, script=script,
                         keyboard=options.keyboard, meshcat=meshcat,
                         play=options.play_calls, model=model) as officials:

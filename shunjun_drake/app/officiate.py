@@ -226,8 +226,21 @@ def match_figures(result, officials: Officials, *, byte_log=None) -> dict:
                                  if e.kind in ("point", "end")],
                    referee_commands=[f"{c.time_s:.2f} {c.command}{'' if c.accepted else ' (refused)'}"
                                      for c in ref.commands],
-                   referee_mode=ref.mode)
+                   referee_mode=ref.mode, **match_end_figures(ref, result.strikes))
     return _rounded(figures)
+
+
+def match_end_figures(ref: RefereeStatus, strikes) -> dict:
+    """How the referee's match ended: ``match_end`` ("MATCH-TIME (bout B s) WHY", None while
+    it goes on), ``strikes_after_end`` (strikes asked for after it: 0), ``judge_points``
+    (the points the hit judge gave during the bout)."""
+    end = next((e for e in reversed(ref.clock.events) if e.kind == "end"), None)
+    after = sum(s.start_s > end.at_s for s in strikes) if end is not None else 0
+    return {"match_end": None if end is None else
+            f"{end.time_s:.2f} (bout {end.at_s:.2f} s) {ref.ended_by or end.detail}",
+            "strikes_after_end": after,
+            "judge_points": sum(c.source == "judge" and c.command == "point_us" and c.accepted
+                                for c in ref.commands)}
 
 
 def _rounded(figures: dict) -> dict:

@@ -165,25 +165,30 @@ def free_figures(referee) -> dict:
     return {"free_latency_ms_max": max(lat) if lat else math.nan, "frees": len(lat)}
 
 
+def scores(strike: StrikeEvent, call, referee) -> bool:
+    """True when `strike` earns a point: a valid hit, its technique called (`call`, its
+    CallRecord or None) and passed on before the contact, landed while fighting (after a
+    はじめ, not between a 待て / 止め and the next はじめ, by the referee's commands)."""
+    if not (strike.valid and call is not None and call.passed_on
+            and call.technique == strike.technique and call.start_s < strike.contact_s):
+        return False
+    begun = any(c.time_s <= strike.contact_s for c in referee.commands
+                if c.command == "hajime" and c.accepted)
+    halted = any(t0 <= strike.contact_s < t1 for t0, t1 in _halt_windows(referee))
+    return begun and not halted
+
+
 def judge(calls, strikes: list[StrikeEvent], referee,
           rules: ClockRules | None = None) -> MatchClock:
     """The score: a point for each valid hit called with its technique before the contact,
     landed while fighting (between a はじめ and the next 待て / 止め). The referee's はじめ
     and halts run the clock, so each point is at the match time of its hit."""
     clock = MatchClock(rules or ClockRules())
-    windows = _halt_windows(referee)
-    starts = [c.time_s for c in referee.commands if c.command == "hajime" and c.accepted]
     by_id = {c.request_id: c for c in calls}
     events = [(c.time_s, 0, "start" if c.command == "hajime" else "halt", None)
               for c in referee.commands if c.accepted and c.command in ("hajime",) + HALTS]
     for s in strikes:
-        c = by_id.get(s.request_id)
-        if not (s.valid and c and c.passed_on and c.technique == s.technique
-                and c.start_s < s.contact_s):
-            continue
-        begun = any(t <= s.contact_s for t in starts)
-        halted = any(t0 <= s.contact_s < t1 for t0, t1 in windows)
-        if begun and not halted:
+        if scores(s, by_id.get(s.request_id), referee):
             events.append((s.contact_s, 1, "point", s.technique))
     for t, _, kind, technique in sorted(events, key=lambda e: e[:2]):
         if kind == "point":

@@ -14,7 +14,11 @@ StrikeSelector. Modes:
 * ``resuming`` -- はじめ after 待て: back along the aborted swing to chudan
   (or, after free, the straight joint path from where the arm was left), wait
   until the planner is idle, then ``fighting``.
-* ``ending`` -- 止め: stop, back to chudan, then ``ended`` (free).
+* ``ending`` -- 止め: stop, back to chudan, then ``ended`` (free). The match
+  clock's own end -- a side reaching the points that win (best of three: the
+  hit judge's ``point_us`` in simulation and on hardware in the loop, the
+  operator's key on hardware) or time up -- ends the match the same way;
+  ``ended_by`` in the status says what ended it.
 * ``fault`` -- the servos latched a safe stop: hold; はじめ is refused until
   ``clear`` (and the servos report no safe stop any more).
 * ``debug`` -- an operator's debug strike (``debug_men`` ...; in chudan, while
@@ -208,7 +212,7 @@ class RefereeSystem(LeafSystem):
                 self._handle(context, s, t, call)
                 changed = True
         if s.clock.running and not s.clock.tick(t):
-            self._handle_yame(context, s, t)
+            self._decided(context, s, t)
             changed = True
         # when the command stopped changing after a halt
         for h in s.halts:
@@ -337,8 +341,13 @@ class RefereeSystem(LeafSystem):
                 getattr(s.clock, kind)(t, side)
             except ValueError as e:
                 accepted, note = False, str(e)
+            else:
+                if s.clock.ended and s.mode not in ("ended", "ending") and not (
+                        s.mode == "stopping" and s.then == "home"):
+                    note = self._decided(context, s, t)
         else:       # recalibrate, quit: for the program that runs the match
             if c == "quit":
+                s.ended_by = s.ended_by or "quit"
                 self._handle_yame(context, s, t)
             s.requests.append(call)
         s.commands.append(CommandRecord(t, c, call.source, accepted, note, s.mode,
@@ -402,9 +411,21 @@ class RefereeSystem(LeafSystem):
         if s.move is not None:
             s.held = (s.move.path, s.move.tau0, s.move.tau_end)
 
+    def _decided(self, context, s: RefereeStatus, t: float) -> str:
+        """The clock ended the match (a side reached the points that win, or time is up):
+        it ends as 止め does -- stop, back to chudan, then free; the selector strikes no
+        more. The note for the record."""
+        end = next((e for e in reversed(s.clock.events) if e.kind == "end"), None)
+        why = end.detail if end is not None else "the match clock ended"
+        s.ended_by = why
+        log.info("the match is decided at %.3f s (%s): it ends as 止め", t, why)
+        self._handle_yame(context, s, t)
+        return f"the match is decided ({why}): it ends as 止め (back to chudan, then free)"
+
     def _handle_yame(self, context, s: RefereeStatus, t: float) -> tuple[bool, str]:
         if s.mode == "ended":
             return False, "the match has ended already"
+        s.ended_by = s.ended_by or "止め"
         if s.mode in PASSING + ("resuming", "stopping"):
             self._halt(context, s, t, "yame")
         s.clock.end(t)

@@ -50,6 +50,7 @@ class RefereeStatus:
     debug_from: str = ""                # the mode a debug strike returns to
     debug_s: float = math.nan           # when it was asked [s]
     debug_started: bool = False
+    ended_by: str = ""                  # what ended the match: "止め", "us reached 2 points", ...
 
     def __deepcopy__(self, memo):
         """Moves and plans are never changed once made: share them (Drake copies the state
