@@ -16,6 +16,19 @@ command; ``halt_reaction_ms_max``: 待て -> the first command off the swing's p
 found the arm moving (``--mate-at`` moves the first); ``halt_fallbacks``: 待て
 whose one command failed its check and stopped stepwise.
 
+The measurement bout runs its referee script to the end: under the rules the
+hit judge's second point ends the match (best of three; the robot then goes back
+to chudan and free, as at 止め), within seconds of the first はじめ here, which
+would leave the later 待て / はじめ / 待て free / 止め nothing to act on. So in that
+bout (``measurement_bout`` in the JSON says so) the judge's points are counted
+afterwards (``score``, ``score_events``: still ending at 2 points) and do not
+stop the robot (FightOptions.judge_live False). The decided match follows on
+the same station (``--decided-seconds``, 14 s; its figures prefixed
+``decided_``): はじめ only, the judge gives its points live, and the second one
+ends the match -- ``decided_match_end``, ``decided_strikes_after_end`` (0),
+``decided_end_in_chudan_rad_max``, ``decided_end_to_free_s`` (the decision to the
+first free command in the byte log), the script's late 止め refused.
+
 ``--station sim``: the simulated closed-loop bout (app/bout.py: camera ->
 detector -> calibration -> rules -> Announcer -> planner -> RefereeSystem ->
 servos) with the referee script はじめ, fight, 待て, はじめ, fight, 待て (free),
@@ -100,26 +113,54 @@ HIL_KEYS = ("announced_before_contact_rate", "uncalled_strikes", "calls", "call_
             "halt_reaction_ms_max", "halt_latency_ms_max", "halts", "halts_during_move",
             "halt_fallbacks", "commands_after_halt", "commands_before_hold_max",
             "free_latency_ms_max", "frees", "commands_before_free_max", "servo_update_ms",
-            "halt_figures_from", "score", "score_events", "referee_commands",
+            "halt_figures_from", "score", "score_events", "match_end", "referee_commands",
             "referee_mode", "strikes", "valid_hits", "verdicts", "bout_s", "wall_s",
             "real_time_factor", "lag_dropped_s", "bus_failures", "safe_stop", "servo_mode")
 
 
-def hil_figures(seconds: float, seed: int, mate_s: float) -> dict:
-    """The scripted match on the HIL station (see the module docstring)."""
+#: The decided match's figures (prefixed ``decided_``).
+DECIDED_KEYS = ("match_end", "judge_points", "score", "strikes", "strikes_after_end",
+                "referee_commands", "referee_mode", "servo_mode", "end_to_free_s",
+                "end_in_chudan_rad_max", "bout_s", "safe_stop")
+
+
+def _write_script(path: Path, events) -> Path:
+    path.write_text("events:\n" + "".join(f"  - {{time_s: {t}, command: {c}}}\n"
+                                          for t, c in events))
+    return path
+
+
+def hil_figures(seconds: float, seed: int, mate_s: float, decided_s: float) -> dict:
+    """The scripted match on the HIL station (see the module docstring): the measurement
+    bout (the judge's decision does not end it), then the decided match."""
     scenario = load_scenario("hil")
     with tempfile.TemporaryDirectory(prefix="bench_match_") as tmp:
         cal = save_calibration(true_calibration(scenario.robot), Path(tmp) / "truth.yaml")
-        script = Path(tmp) / "referee.yaml"
-        script.write_text("events:\n" + "".join(
-            f"  - {{time_s: {t}, command: {c}}}\n" for t, c in hil_script(seconds, mate_s)))
         scenario = dataclasses.replace(scenario, calibration=str(cal))
+        script = _write_script(Path(tmp) / "referee.yaml", hil_script(seconds, mate_s))
         byte_log = Path(tmp) / "bytes.log"
         with EmulatorProcess(seed=seed, byte_log=byte_log) as emu:
             figures = fight(with_port(scenario, emu.port),
                             FightOptions(duration_s=seconds, seed=seed, referee_script=script,
-                                         byte_log=byte_log))
-    return {k: figures.get(k) for k in HIL_KEYS}
+                                         byte_log=byte_log, judge_live=False))
+        out = {"measurement_bout": "the referee script runs to its end: the judge's points "
+                                   "are counted afterwards and do not end it",
+               **{k: figures.get(k) for k in HIL_KEYS}}
+        if decided_s > 0:
+            out.update(decided_figures(scenario, seed, decided_s, Path(tmp)))
+    return out
+
+
+def decided_figures(scenario, seed: int, seconds: float, tmp: Path) -> dict:
+    """The match as the rules end it: はじめ, and a 止め 1 s before the bout's end that the
+    judge's second point should make needless (refused: the match has ended)."""
+    script = _write_script(tmp / "decided.yaml", [(0.5, "hajime"), (seconds - 1.0, "yame")])
+    byte_log = tmp / "decided_bytes.log"
+    with EmulatorProcess(seed=seed, byte_log=byte_log) as emu:
+        figures = fight(with_port(scenario, emu.port),
+                        FightOptions(duration_s=seconds, seed=seed, referee_script=script,
+                                     byte_log=byte_log))
+    return {f"decided_{k}": figures.get(k) for k in DECIDED_KEYS}
 
 
 def bout_figures(seconds: float, seed: int) -> dict:
@@ -135,7 +176,8 @@ def bout_figures(seconds: float, seed: int) -> dict:
     events = script(seconds)
     referee = RefereeSystem(robot, CHUDAN_RAD, model=model, sources=[ScriptSource(RefereeScript(
         [ScriptEvent(t, c) for t, c in events]))])
-    options = BoutOptions(seed=seed, duration_s=seconds, each_technique=0)
+    # the measurement bout: the script runs to its end, the score judged afterwards
+    options = BoutOptions(seed=seed, duration_s=seconds, each_technique=0, judge_live=False)
     bout = make_bout(scenario, cal, robot, model, options=options, announcer=announcer,
                      referee=referee, rules=MatchRules(techniques=["men", "kote", "do", "tsuki"]))
     t0 = time.perf_counter()
@@ -209,13 +251,17 @@ def main() -> dict:
     p.add_argument("--quick", action="store_true", help="a 20 s bout (a check, not the figure)")
     p.add_argument("--mate-at", type=float, default=None,
                    help="hil: the 待て's time [s] (default 40%% of the match)")
+    p.add_argument("--decided-seconds", type=float, default=14.0,
+                   help="hil: the decided match's bout [s] (はじめ, then the judge's second "
+                        "point ends it; 止め 1 s before the end; 0: not run)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--audio-device", default="null", help="ALSA device for the player's figure")
     args = p.parse_args()
     if args.station == "hil":
         seconds = 20.0 if args.quick else (args.seconds or 186.0)
         figures = {"station": "hil", **hil_figures(seconds, args.seed,
-                                                   args.mate_at or round(0.4 * seconds, 2))}
+                                                   args.mate_at or round(0.4 * seconds, 2),
+                                                   args.decided_seconds)}
     else:
         figures = {"station": "sim", **bout_figures(args.seconds or 20.0, args.seed)}
     figures.update(player_figures(args.audio_device))

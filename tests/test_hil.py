@@ -277,8 +277,15 @@ def test_run_on_hil_with_a_referee_script_calls_halts_and_resumes(capsys, tmp_pa
                  "--duration", "9", "--log", str(log_path)])
     figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert code == 0, figures
-    assert figures["referee_commands"] == ["0.50 hajime", "2.30 mate", "3.50 hajime",
-                                           "8.00 yame"]
+    # the script's commands, and the hit judge's points as it gave them (best of three:
+    # a second point ends the match, and the script's 止め is refused)
+    commands = figures["referee_commands"]
+    points = [c for c in commands if c.endswith("point_us")]
+    decided = figures["judge_points"] == 2
+    assert [c for c in commands if c not in points][:3] == ["0.50 hajime", "2.30 mate",
+                                                            "3.50 hajime"]
+    assert commands[-1] == "8.00 yame" + (" (refused)" if decided else "")
+    assert len(points) == figures["judge_points"] == figures["score"]["us"]
     assert figures["referee_mode"] == "ended" and figures["servo_mode"] == "free"
     assert figures["calls"] == figures["strikes"] >= 2 and figures["uncalled_strikes"] == 0
     assert figures["announced_before_contact_rate"] == 1.0
@@ -297,7 +304,8 @@ def test_run_on_hil_with_a_referee_script_calls_halts_and_resumes(capsys, tmp_pa
     assert (tmp_path / "run.calls.wav").stat().st_size > 1000
     data = read_log(log_path)
     topics = [m.topic for m in data.messages]
-    assert topics.count("/match/referee") == 4 and topics.count("/match/score") == 1
+    assert topics.count("/match/referee") == len(commands)
+    assert topics.count("/match/score") == 1
     assert topics.count("/match/call") == figures["calls"]
 
 

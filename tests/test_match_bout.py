@@ -117,8 +117,9 @@ def test_the_track_is_written_as_one_wav_file(bout, tmp_path):
 def test_mate_halts_the_swing_along_its_path_and_nothing_moves_until_hajime(bout):
     b, result, robot = bout
     ref = result.referee
-    assert [c.command for c in ref.commands] == [c for _, c in SCRIPT]
-    assert ref.commands[2].note == "already halted"          # 待て twice
+    scripted = [c for c in ref.commands if c.source == "script"]
+    assert [c.command for c in scripted] == [c for _, c in SCRIPT]
+    assert scripted[2].note == "already halted"          # 待て twice
     times, q = result.commands
     figures = halt_figures(ref, times, q)
     # one command in the 待て's first tick (the stop's rest), kept until はじめ
@@ -145,6 +146,11 @@ def test_mate_halts_the_swing_along_its_path_and_nothing_moves_until_hajime(bout
     clock = judge(result.calls, strikes_of(result), ref)
     assert clock.points["us"] == sum(s.outcome.result == "valid_hit" and 1.4 < s.outcome.first_hit_time_s
                                      < 3.6 for s in result.strikes) >= 1
+    # the hit judge gave the referee the same points during the bout, each after its hit
+    given = [c for c in ref.commands if c.source == "judge"]
+    assert [c.command for c in given] == ["point_us"] * clock.points["us"]
+    hits = [e.at_s for e in clock.events if e.kind == "point"]
+    assert all(h < c.time_s for h, c in zip(hits, given))
 
 
 def ref_period(b):
@@ -171,3 +177,26 @@ def test_a_debug_strike_is_called_and_struck_outside_the_fight():
     assert result.calls[0].technique == "men" and result.calls[0].start_s < \
         result.strikes[0].outcome.first_hit_time_s
     assert result.referee.mode == "waiting"
+
+
+@pytest.mark.slow
+def test_the_judges_second_point_ends_the_match_as_yame_does():
+    """Best of three in the simulated bout: the hit judge's second point ends the match
+    there and then -- no strike after it, back in chudan, then free -- long before the
+    script's 止め (refused: the match has ended)."""
+    b, result, _ = refereed_bout([(0.2, "hajime"), (7.5, "yame")], 8.0)
+    ref = result.referee
+    assert ref.ended_by == "us reached 2 points" and ref.clock.winner == "us"
+    given = [c for c in ref.commands if c.source == "judge"]
+    assert [c.command for c in given] == ["point_us", "point_us"]
+    decided = given[-1].time_s
+    assert decided < 7.0
+    assert [(c.source, c.accepted, c.time_s) for c in ref.commands if c.command == "yame"] == [
+        ("decision", True, decided), ("script", False, pytest.approx(7.5))]
+    assert all(s.start_s < decided for s in result.strikes)
+    assert ref.mode == "ended" and ref.free
+    times, q = result.commands
+    np.testing.assert_allclose(q[:, -1], CHUDAN_RAD, atol=1e-6)
+    # the post-hoc judge agrees: the same two points, the match over at the second
+    clock = judge(result.calls, strikes_of(result), ref)
+    assert clock.points == {"us": 2, "them": 0} and clock.ended

@@ -49,7 +49,8 @@ def test_a_scripted_hil_match_halts_frees_and_scores_by_the_emulators_byte_log(t
     byte_log = tmp_path / "bytes.log"
     with EmulatorProcess(byte_log=byte_log) as emu:
         figures = fight(with_port(scenario, emu.port),
-                        FightOptions(duration_s=12.0, referee_script=script, byte_log=byte_log))
+                        FightOptions(duration_s=12.0, referee_script=script, byte_log=byte_log,
+                                     judge_live=False))     # the script runs to its end
     assert figures["halt_figures_from"] == "emulator byte log"
     assert [c.split()[1] for c in figures["referee_commands"]] == [c for _, c in SCRIPT]
     assert figures["halts"] == 2 and figures["frees"] == 1
@@ -63,6 +64,29 @@ def test_a_scripted_hil_match_halts_frees_and_scores_by_the_emulators_byte_log(t
     for e in points:                 # "match-time (bout B s) point us men"
         match_s, bout_s = float(e.split()[0]), float(e.split()[2])
         assert 0.0 < match_s < bout_s
+
+
+@pytest.mark.slow
+def test_on_hil_the_judges_second_point_ends_the_match_as_yame_does(tmp_path):
+    """Best of three on hardware in the loop: the hit judge's second point ends the match
+    at once -- no strike after it, back in chudan, the servos free by the emulator's own
+    record -- long before the script's 止め, which is refused."""
+    scenario = load_scenario(str(hil_with_calibration(tmp_path)))
+    script = tmp_path / "referee.yaml"
+    script.write_text("events:\n  - {time_s: 0.5, command: hajime}\n"
+                      "  - {time_s: 13.0, command: yame}\n")
+    with EmulatorProcess() as emu:
+        figures = fight(with_port(scenario, emu.port),
+                        FightOptions(duration_s=14.0, referee_script=script))
+    assert figures["judge_points"] == 2 and figures["score"] == {"us": 2, "them": 0}
+    assert figures["match_end"].endswith("us reached 2 points")
+    end_bout_s = float(figures["match_end"].split()[2])
+    assert end_bout_s < 12.0 and figures["strikes_after_end"] == 0
+    assert all(d["start_s"] < end_bout_s for d in figures["strike_details"])
+    assert figures["referee_commands"][-2:] == [f"{end_bout_s:.2f} yame",
+                                                "13.00 yame (refused)"]
+    assert figures["referee_mode"] == "ended" and figures["servo_mode"] == "free"
+    assert figures["safe_stop"] is False
 
 
 @pytest.mark.slow

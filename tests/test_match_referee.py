@@ -161,7 +161,10 @@ def test_the_decision_ends_the_match_as_yame_does_back_in_chudan_then_free():
     rig.sim.AdvanceTo(start + 0.1)
     s = rig.press("point_us", wait_s=0.006)
     assert s.clock.ended and s.clock.winner == "us" and s.ended_by == "us reached 2 points"
-    assert s.commands[-1].accepted and "ends as 止め" in s.commands[-1].note
+    point, end = s.commands[-2:]
+    assert point.command == "point_us" and point.accepted
+    assert (end.command, end.source, end.accepted) == ("yame", "decision", True)
+    assert "ends as 止め" in end.note
     assert s.mode == "stopping" and s.then == "home" and s.halts[-1].during_move
     assert rig.out("enable") == 0 and rig.out("free") == 0       # the brake first
     rig.ref.GetInputPort("busy").FixValue(rig.ctx, [0.0])
@@ -181,6 +184,7 @@ def test_time_up_ends_the_match_as_yame_does():
     rig.sim.AdvanceTo(1.2)
     s = rig.status
     assert s.mode == "ended" and rig.out("free") == 1 and s.ended_by == "time up, level"
+    assert (s.commands[-1].command, s.commands[-1].source) == ("yame", "decision")
     assert s.clock.elapsed_s(1.2) == pytest.approx(1.0)
 
 

@@ -38,7 +38,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from shunjun_drake.app.bout_watch import BoutWatch, RealTimeLag
-from shunjun_drake.app.live_judge import LiveJudge
+from shunjun_drake.app.live_judge import LiveJudge, judges_live
 from shunjun_drake.app.moving import add_tracking
 from shunjun_drake.app.odds import calibration_uncertainty
 from shunjun_drake.calibration import CameraToArm
@@ -99,8 +99,9 @@ class BoutOptions:
     # None: their defaults).
     tracker: object = None
     lead: object = None
-    # With a referee and an announcer: the hit judge gives the referee each point as it is
-    # earned (app/live_judge.py), so the match ends at the points that win as 止め does.
+    # With a referee and an announcer, in simulation and on hardware in the loop: the hit
+    # judge gives the referee each point as it is earned (app/live_judge.py), so the match
+    # ends at the points that win as 止め does (on the real robot the operator's keys do).
     # False (a measurement bout that must run its referee script to the end): points are
     # only judged afterwards, and the decision does not stop the robot.
     judge_live: bool = True
@@ -319,7 +320,8 @@ def play_bout(bout: Bout, options: BoutOptions | None = None, *, progress=None,
                 s.aborted, s.message = True, "aborted: the prediction moved before the commit point"
 
     live = None
-    if options.judge_live and bout.referee is not None and bout.announcer is not None:
+    if options.judge_live and bout.referee is not None and bout.announcer is not None \
+            and judges_live(bout.station):
         live = LiveJudge(bout, context, read_contacts=read_contacts, contact_log=contact_log)
     if meshcat is not None:
         meshcat.StartRecording()

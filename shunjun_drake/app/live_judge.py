@@ -8,7 +8,8 @@ simulation from the hit monitor's contacts, on the real station from the
 mirror's geometry over the measured motion: hits_geometry.py), and gives the
 referee a ``point_us`` at once for a point (match/figures.py's :func:`scores`:
 a valid hit, called with its technique before the contact, while fighting) --
-as the operator's key does on hardware. The referee's clock counts it; at the
+as the operator's key does on the real robot (where there is no live judge:
+:func:`judges_live`). The referee's clock counts it; at the
 points that win the referee ends the match as 止め does (match/referee.py).
 """
 
@@ -19,12 +20,21 @@ import math
 
 import numpy as np
 
+from shunjun_drake.camera.config import MirrorCamera
 from shunjun_drake.hits import classify_strike, contacts_between
 from shunjun_drake.hits_geometry import GeometryJudge, stopped_at_first_touch
 from shunjun_drake.match.commands import QueueSource
 from shunjun_drake.match.figures import StrikeEvent, scores
 
 log = logging.getLogger(__name__)
+
+
+def judges_live(station) -> bool:
+    """True where a hit judge can see the hits: in simulation (the hit monitor) and on
+    hardware in the loop (a MirrorCamera: the mirror has the true robot's geometry and the
+    opponent where the scenario places it). On the real robot the referee's decisions
+    are the operator's keys."""
+    return not station.hardware or isinstance(station.scenario.camera, MirrorCamera)
 
 
 class LiveJudge:

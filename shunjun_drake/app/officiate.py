@@ -29,6 +29,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from shunjun_drake.ics.emulator import read_byte_log
+from shunjun_drake.ics.protocol import CMD_POSITION
 from shunjun_drake.match.announcer import Announcer
 from shunjun_drake.match.calls import AlsaPlayer, AudioUnavailable, CallTrack, render_clips
 from shunjun_drake.match.commands import MeshcatButtons, QueueSource, RefereeScript, ScriptSource
@@ -213,9 +214,9 @@ def match_figures(result, officials: Officials, *, byte_log=None) -> dict:
                  for h in ref.halts]
     figures["halt_reaction_ms_max"] = max(reactions) if reactions else math.nan
     figures.update(free_figures(ref))
-    if byte_log is not None:
-        figures.update(bus_halt_figures(ref, read_byte_log(byte_log)),
-                       halt_figures_from="emulator byte log")
+    entries = read_byte_log(byte_log) if byte_log is not None else None
+    if entries is not None:
+        figures.update(bus_halt_figures(ref, entries), halt_figures_from="emulator byte log")
     clock = judge(calls, strikes, ref)
     score = {"us": clock.points["us"], "them": clock.points["them"],
              "events": [dataclasses.asdict(e) for e in clock.events]}
@@ -226,21 +227,34 @@ def match_figures(result, officials: Officials, *, byte_log=None) -> dict:
                                  if e.kind in ("point", "end")],
                    referee_commands=[f"{c.time_s:.2f} {c.command}{'' if c.accepted else ' (refused)'}"
                                      for c in ref.commands],
-                   referee_mode=ref.mode, **match_end_figures(ref, result.strikes))
+                   referee_mode=ref.mode,
+                   **match_end_figures(ref, result.strikes, (times, commands), entries))
     return _rounded(figures)
 
 
-def match_end_figures(ref: RefereeStatus, strikes) -> dict:
+def match_end_figures(ref: RefereeStatus, strikes, commanded, entries=None) -> dict:
     """How the referee's match ended: ``match_end`` ("MATCH-TIME (bout B s) WHY", None while
     it goes on), ``strikes_after_end`` (strikes asked for after it: 0), ``judge_points``
-    (the points the hit judge gave during the bout)."""
+    (the points the hit judge gave during the bout), ``end_in_chudan_rad_max`` (the last
+    servo command's largest distance from chudan) and, from the emulator's byte log
+    `entries`, ``end_to_free_s`` (the accepted 止め -- the script's, or the decision's --
+    to the first free command after it: the way back to chudan, then free)."""
     end = next((e for e in reversed(ref.clock.events) if e.kind == "end"), None)
     after = sum(s.start_s > end.at_s for s in strikes) if end is not None else 0
-    return {"match_end": None if end is None else
-            f"{end.time_s:.2f} (bout {end.at_s:.2f} s) {ref.ended_by or end.detail}",
-            "strikes_after_end": after,
-            "judge_points": sum(c.source == "judge" and c.command == "point_us" and c.accepted
-                                for c in ref.commands)}
+    times, q = commanded
+    out = {"match_end": None if end is None else
+           f"{end.time_s:.2f} (bout {end.at_s:.2f} s) {ref.ended_by or end.detail}",
+           "strikes_after_end": after,
+           "judge_points": sum(c.source == "judge" and c.command == "point_us" and c.accepted
+                               for c in ref.commands),
+           "end_in_chudan_rad_max": float(np.abs(np.asarray(q)[:, -1] - CHUDAN_RAD).max())
+           if np.size(q) else math.nan}
+    yame = next((c for c in ref.commands if c.command == "yame" and c.accepted), None)
+    if entries is not None and yame is not None:
+        freed = [t for t, b in entries if len(b) == 3 and (b[0] & 0xE0) == CMD_POSITION
+                 and b[1] == b[2] == 0 and t > yame.wall_s]
+        out["end_to_free_s"] = min(freed) - yame.wall_s if freed else math.nan
+    return out
 
 
 def _rounded(figures: dict) -> dict:

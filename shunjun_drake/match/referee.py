@@ -18,7 +18,8 @@ StrikeSelector. Modes:
   clock's own end -- a side reaching the points that win (best of three: the
   hit judge's ``point_us`` in simulation and on hardware in the loop, the
   operator's key on hardware) or time up -- ends the match the same way;
-  ``ended_by`` in the status says what ended it.
+  ``ended_by`` in the status says what ended it, and a 止め from source
+  ``decision`` is kept among the commands.
 * ``fault`` -- the servos latched a safe stop: hold; はじめ is refused until
   ``clear`` (and the servos report no safe stop any more).
 * ``debug`` -- an operator's debug strike (``debug_men`` ...; in chudan, while
@@ -292,7 +293,7 @@ class RefereeSystem(LeafSystem):
 
     def _handle(self, context, s: RefereeStatus, t: float, call) -> None:
         c = call.command
-        accepted, note = True, ""
+        accepted, note, decided = True, "", False
         if c not in COMMANDS:
             accepted, note = False, f"unknown command {c!r}: ignored"
         elif c == "mate_free" and s.mode != "ended":
@@ -342,9 +343,8 @@ class RefereeSystem(LeafSystem):
             except ValueError as e:
                 accepted, note = False, str(e)
             else:
-                if s.clock.ended and s.mode not in ("ended", "ending") and not (
-                        s.mode == "stopping" and s.then == "home"):
-                    note = self._decided(context, s, t)
+                decided = s.clock.ended and s.mode not in ("ended", "ending") and not (
+                    s.mode == "stopping" and s.then == "home")
         else:       # recalibrate, quit: for the program that runs the match
             if c == "quit":
                 s.ended_by = s.ended_by or "quit"
@@ -352,6 +352,8 @@ class RefereeSystem(LeafSystem):
             s.requests.append(call)
         s.commands.append(CommandRecord(t, c, call.source, accepted, note, s.mode,
                                         time.monotonic()))
+        if decided:
+            self._decided(context, s, t)
         if not accepted:
             log.warning("%s at %.3f s (%s): %s", c, t, call.source, note)
 
@@ -411,16 +413,19 @@ class RefereeSystem(LeafSystem):
         if s.move is not None:
             s.held = (s.move.path, s.move.tau0, s.move.tau_end)
 
-    def _decided(self, context, s: RefereeStatus, t: float) -> str:
+    def _decided(self, context, s: RefereeStatus, t: float) -> None:
         """The clock ended the match (a side reached the points that win, or time is up):
         it ends as 止め does -- stop, back to chudan, then free; the selector strikes no
-        more. The note for the record."""
+        more. Kept as a 止め from source ``decision``."""
         end = next((e for e in reversed(s.clock.events) if e.kind == "end"), None)
         why = end.detail if end is not None else "the match clock ended"
         s.ended_by = why
         log.info("the match is decided at %.3f s (%s): it ends as 止め", t, why)
         self._handle_yame(context, s, t)
-        return f"the match is decided ({why}): it ends as 止め (back to chudan, then free)"
+        s.commands.append(CommandRecord(
+            t, "yame", "decision", True,
+            f"the match is decided ({why}): it ends as 止め (back to chudan, then free)",
+            s.mode, time.monotonic()))
 
     def _handle_yame(self, context, s: RefereeStatus, t: float) -> tuple[bool, str]:
         if s.mode == "ended":
