@@ -29,6 +29,7 @@ from shunjun_drake.match.figures import (
     free_figures,
     halt_figures,
     judge,
+    scores,
 )
 from shunjun_drake.match.keyboard import KEYS, KeyboardOperator, status_line
 from shunjun_drake.match.referee import RefereeSystem
