@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
 from pydrake.systems.primitives import ConstantValueSource, TrajectorySource, VectorLogSink
 from pydrake.trajectories import PiecewisePolynomial
 
@@ -21,7 +21,7 @@ from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.ics.emulator import IcsEmulator, default_servos, read_byte_log
 from shunjun_drake.ics.interface import IcsServoInterface
 from shunjun_drake.match.brake import HoldMove, plan_brake, servo_dynamics
-from shunjun_drake.match.commands import QueueSource
+from shunjun_drake.match.commands import QueueSource, RefereeScript, ScriptEvent, ScriptSource
 from shunjun_drake.match.figures import bus_commands, bus_halt_figures
 from shunjun_drake.match.halt import stop_along
 from shunjun_drake.match.referee import RefereeSystem
@@ -113,48 +113,113 @@ def test_a_refused_brake_falls_back_to_the_stepwise_stop_and_is_counted(men):
     assert rig.status.mode == "halted"
 
 
+T_PLAN = 0.3
+
+
+def _braking_on_the_bus(emu, clock, sources, probe=None):
+    """The referee (over a swing planned from T_PLAN) -> the real servo interface on the
+    emulator's bus, the arm at chudan; `probe` a system added after them. Returns the
+    simulator, the referee, the measured-position log and the swing."""
+    swing = braking_swing()
+    knots = np.r_[0.0, swing.t + T_PLAN]
+    held = HermiteSpline(knots, np.vstack([swing.q[:1], swing.q]),
+                         np.vstack([np.zeros((1, 5)), swing.qd]))
+    model = PlanningModel(ROBOT, opponent=OpponentPlacement())
+    b = DiagramBuilder()
+    ref = b.AddSystem(RefereeSystem(ROBOT, CHUDAN_RAD, sources=sources, model=model))
+    planner = b.AddSystem(TrajectorySource(held.to_piecewise_polynomial()))
+    plan = SimpleNamespace(trajectory=swing, duration_s=swing.end_time(),
+                           contact_time_s=swing.end_time(),
+                           request=SimpleNamespace(technique="men"))
+    status = b.AddSystem(ConstantValueSource(AbstractValue.Make(PlannerStatus(
+        request_id=1, ok=True, plan=plan, start_time_s=T_PLAN))))
+    busy = b.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(
+        [0.0, T_PLAN, 5.0], [[0.0, 1.0, 1.0]])))          # the planner busy from T_PLAN
+    ics = b.AddSystem(IcsServoInterface(IcsServos(port=emu.port, timeout_s=0.05,
+                                                  soft_start_ramp_s=0.0), ROBOT))
+    measured = b.AddSystem(VectorLogSink(5, publish_period=0.01))
+    b.Connect(planner.get_output_port(), ref.GetInputPort("position"))
+    b.Connect(busy.get_output_port(), ref.GetInputPort("busy"))
+    b.Connect(status.get_output_port(), ref.GetInputPort("plan_figures"))
+    b.Connect(ref.GetOutputPort("position"), ics.GetInputPort("position"))
+    b.Connect(ref.GetOutputPort("free"), ics.GetInputPort("free"))
+    b.Connect(ref.GetOutputPort("halt"), ics.GetInputPort("halt"))
+    b.Connect(ics.GetOutputPort("status"), ref.GetInputPort("servo_status"))
+    b.Connect(ics.GetOutputPort("position_measured"), ref.GetInputPort("position_measured"))
+    b.Connect(ics.GetOutputPort("position_measured"), measured.get_input_port())
+    if probe is not None:
+        b.AddSystem(probe)
+    sim = Simulator(b.Build())
+    clock.follow(sim)
+    maps = IcsServos().joint_maps()
+    for s in emu.servos.values():        # the arm at chudan, the servos holding it
+        s.position_ics = float(maps[s.id].to_ics(CHUDAN_RAD[s.id]))
+    return sim, ref, measured, swing
+
+
+def _last_command(servo) -> int:
+    """The last position command an emulated servo was sent (pending its delay or not)."""
+    return int(servo._pending[-1][1]) if servo._pending else int(servo.target_ics)
+
+
+class _Probe(LeafSystem):
+    """Records, at one event at `at_s` (an unrestricted update, as a camera frame's render
+    is), the last command each emulated servo was sent."""
+
+    def __init__(self, emu, at_s: float):
+        super().__init__()
+        self.seen: list[tuple[float, dict]] = []
+        self._emu = emu
+        self.DeclarePeriodicUnrestrictedUpdateEvent(100.0, at_s, self._look)
+
+    def _look(self, context, state):
+        self.seen.append((context.get_time(),
+                          {sid: _last_command(s) for sid, s in self._emu.servos.items()}))
+        return EventStatus.DidNothing()
+
+
+def test_the_referees_brake_is_on_the_bus_before_the_next_event_runs(stepped_clock):
+    """待て during a move at a referee tick that is not a servo update's (0.435 s: the
+    updates are at 0.35 and 0.36): the referee's halt sends the one brake command at the
+    end of its own step, so an event just after it (+0.1 ms; on HIL the camera's render,
+    tens of ms) finds every servo already sent the brake, and nothing after changes it.
+    (Before, the brake waited for the next servo update, after that event: the probe saw
+    the path's last command.)"""
+    t_mate = 0.355
+    maps = IcsServos().joint_maps()
+    with IcsEmulator(default_servos(dynamics=servo_dynamics(ROBOT)), clock=stepped_clock) as emu:
+        probe = _Probe(emu, t_mate + 1e-4)
+        script = ScriptSource(RefereeScript([ScriptEvent(0.1, "hajime"),
+                                             ScriptEvent(t_mate - 1e-6, "mate")]))
+        sim, ref, _, swing = _braking_on_the_bus(emu, stepped_clock, [script], probe)
+        ctx = sim.get_mutable_context()
+        sim.AdvanceTo(t_mate - 0.001)
+        before = {sid: _last_command(s) for sid, s in emu.servos.items()}
+        sim.AdvanceTo(t_mate + 0.5)
+        r = ref.GetOutputPort("referee").Eval(ref.GetMyContextFromRoot(ctx))
+        final = {sid: _last_command(s) for sid, s in emu.servos.items()}
+    halt = r.halts[-1]
+    assert halt.during_move and not halt.fallback and halt.command_s == pytest.approx(t_mate)
+    stop = stop_along(swing, t_mate - T_PLAN, V, A)
+    brake = {sid: int(maps[sid].to_ics(stop.q(stop.duration_s)[sid])) for sid in final}
+    assert final == brake and before != brake         # the arm was still on its path
+    assert probe.seen == [(pytest.approx(t_mate + 1e-4), brake)]
+
+
 def test_on_the_bus_the_servos_brake_on_one_command_within_the_limits(stepped_clock, tmp_path):
     """The referee over the real servo interface and the emulator (its servos at the
     planner's speed and acceleration): after the 待て the byte log holds one new command
     per servo, kept; the servos' replies stop within the joint limits, clear of the
     opponent, where the stop along the path rests."""
-    swing = braking_swing()
-    t_plan = 0.3
-    knots = np.r_[0.0, swing.t + t_plan]
-    held = HermiteSpline(knots, np.vstack([swing.q[:1], swing.q]),
-                         np.vstack([np.zeros((1, 5)), swing.qd]))
     log_path = tmp_path / "bytes.log"
     servos = default_servos(dynamics=servo_dynamics(ROBOT))
     with IcsEmulator(servos, clock=stepped_clock, byte_log=log_path) as emu:
         queue = QueueSource("test")
+        sim, ref, measured, swing = _braking_on_the_bus(emu, stepped_clock, [queue])
+        t_plan = T_PLAN
         model = PlanningModel(ROBOT, opponent=OpponentPlacement())
-        b = DiagramBuilder()
-        ref = b.AddSystem(RefereeSystem(ROBOT, CHUDAN_RAD, sources=[queue], model=model))
-        planner = b.AddSystem(TrajectorySource(held.to_piecewise_polynomial()))
-        plan = SimpleNamespace(trajectory=swing, duration_s=swing.end_time(),
-                               contact_time_s=swing.end_time(),
-                               request=SimpleNamespace(technique="men"))
-        status = b.AddSystem(ConstantValueSource(AbstractValue.Make(PlannerStatus(
-            request_id=1, ok=True, plan=plan, start_time_s=t_plan))))
-        busy = b.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(
-            [0.0, t_plan, 5.0], [[0.0, 1.0, 1.0]])))          # the planner busy from t_plan
-        ics = b.AddSystem(IcsServoInterface(IcsServos(port=emu.port, timeout_s=0.05,
-                                                      soft_start_ramp_s=0.0), ROBOT))
-        measured = b.AddSystem(VectorLogSink(5, publish_period=0.01))
-        b.Connect(planner.get_output_port(), ref.GetInputPort("position"))
-        b.Connect(busy.get_output_port(), ref.GetInputPort("busy"))
-        b.Connect(status.get_output_port(), ref.GetInputPort("plan_figures"))
-        b.Connect(ref.GetOutputPort("position"), ics.GetInputPort("position"))
-        b.Connect(ref.GetOutputPort("free"), ics.GetInputPort("free"))
-        b.Connect(ics.GetOutputPort("status"), ref.GetInputPort("servo_status"))
-        b.Connect(ics.GetOutputPort("position_measured"), ref.GetInputPort("position_measured"))
-        b.Connect(ics.GetOutputPort("position_measured"), measured.get_input_port())
-        sim = Simulator(b.Build())
-        stepped_clock.follow(sim)
         ctx = sim.get_mutable_context()
         maps = IcsServos().joint_maps()
-        for s in emu.servos.values():        # the arm at chudan, the servos holding it
-            s.position_ics = float(maps[s.id].to_ics(CHUDAN_RAD[s.id]))
         sim.AdvanceTo(0.1)
         queue.push("hajime")
         t_mate = t_plan + 0.4 * swing.end_time()

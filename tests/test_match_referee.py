@@ -392,6 +392,7 @@ def _referee_on_the_bus(emu, clock, sources, probe=None):
     b.Connect(plan.get_output_port(), ref.GetInputPort("plan_figures"))
     b.Connect(ref.GetOutputPort("position"), ics.GetInputPort("position"))
     b.Connect(ref.GetOutputPort("free"), ics.GetInputPort("free"))
+    b.Connect(ref.GetOutputPort("halt"), ics.GetInputPort("halt"))
     b.Connect(ics.GetOutputPort("status"), ref.GetInputPort("servo_status"))
     b.Connect(ics.GetOutputPort("position_measured"), ref.GetInputPort("position_measured"))
     if probe is not None:
@@ -501,6 +502,12 @@ def test_both_stations_take_the_referees_free():
         # (no camera: the real scenario's RealSense is not plugged in here)
         station = make_station(dataclasses.replace(load_scenario(name), camera=NoCamera()))
         assert station.GetInputPort("free").size() == 1
+    # the 待て's brake goes on the ICS bus at the end of the referee's step (the ICS
+    # interface's halt); the simulated servos sample their command every 1 ms of
+    # simulated time, which no render in between delays
+    assert make_station(dataclasses.replace(load_scenario("real"), camera=NoCamera())
+                        ).GetInputPort("halt").size() == 1
+    assert not make_station(load_scenario("sim")).HasInputPort("halt")
 
 
 def test_the_simulated_servos_go_limp_and_resume_from_where_the_arm_fell():

@@ -59,6 +59,7 @@ class IcsServoInterface(LeafSystem):
         input_ports:
         - position
         - free
+        - halt
         output_ports:
         - position_commanded
         - position_measured
@@ -74,6 +75,13 @@ class IcsServoInterface(LeafSystem):
     it (the referee's tick), before any later event of the diagram runs -- a camera
     frame rendered in between would otherwise hold the torque on for its whole
     render (tens of ms). The update then keeps them free as before.
+    ``halt`` (1, optional): above 0.5 while ``position`` is the referee's 待て
+    brake command (one checked posture, held: match/brake.py). Its rise likewise
+    does not wait for the next periodic update: the same per-step publish sends
+    ``position`` to every servo at the end of the referee's step, so the servos
+    brake and the bus's command stops changing before a later event (a camera
+    frame) runs. Only a command the update would send unchanged goes early
+    (running, soft start done, within the limits); the update then sends it again.
     ``position_commanded`` (5):
     the last command actually sent [rad]. ``position_measured`` (5): the
     servos' replies [rad]. ``state_estimated`` (10): measured q, then v from a
@@ -148,11 +156,12 @@ class IcsServoInterface(LeafSystem):
             _Window(np.zeros((w, n), dtype=bool), np.zeros(w))))
         self.DeclareVectorInputPort("position", n)
         self._free_in = self.DeclareVectorInputPort("free", 1)
+        self._halt_in = self.DeclareVectorInputPort("halt", 1)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._update)
-        # The free request goes on the bus at the end of the step that raised it, not at
-        # the next periodic update (see _free_at_once).
-        self.DeclarePerStepPublishEvent(self._free_at_once)
+        # The free request and the 待て's brake command go on the bus at the end of the
+        # step that raised them, not at the next periodic update (see _at_once).
+        self.DeclarePerStepPublishEvent(self._at_once)
         self.DeclareStateOutputPort("position_commanded", self._cmd)
         self.DeclareStateOutputPort("position_measured", self._q)
         self.DeclareStateOutputPort("state_estimated", self._x)
@@ -268,25 +277,62 @@ class IcsServoInterface(LeafSystem):
             state.get_mutable_abstract_state(self._status).set_value(status)
         return EventStatus.Succeeded()
 
+    def _at_once(self, context):
+        """Per-step publish: the free request (:meth:`_free_at_once`) or else the 待て's
+        brake command (:meth:`_halt_at_once`) on the bus now."""
+        if self._free_in.HasValue(context) and self._free_in.Eval(context)[0] > 0.5:
+            return self._free_at_once(context)
+        if self._halt_in.HasValue(context) and self._halt_in.Eval(context)[0] > 0.5:
+            return self._halt_at_once(context)
+        return EventStatus.DidNothing()
+
     def _free_at_once(self, context):
-        """Per-step publish: while ``free`` is asked and the last update did not free the
-        servos yet, send every servo the ICS free command now. Nothing is stored (a
-        publish changes no state): the next update frees them again, records the replies
-        and sets the mode; a failed transaction is the update's to count."""
-        if not (self._free_in.HasValue(context) and self._free_in.Eval(context)[0] > 0.5):
-            return EventStatus.DidNothing()
+        """While ``free`` is asked and the last update did not free the servos yet, send
+        every servo the ICS free command now. Nothing is stored (a publish changes no
+        state): the next update frees them again, records the replies and sets the mode;
+        a failed transaction is the update's to count."""
         status = context.get_abstract_state(self._status).get_value()
         bus = self._bus
         if status.mode == "free" or status.safe_stop or bus is None or bus.lost is not None:
             return EventStatus.DidNothing()
-        for sid in self._ids:
+        return self._send_at_once(lambda j: bus.free(self._ids[j]), "free")
+
+    def _halt_at_once(self, context):
+        """While ``halt`` is asked and ``position`` (the brake command) is not the last
+        command the update sent, send it to every servo now -- only when the next update
+        would send exactly it: running, every servo captured and its soft start over, and
+        the command within the limits (a refused one is the update's to count). Nothing
+        is stored: the next update sends the same command and records it."""
+        status = context.get_abstract_state(self._status).get_value()
+        bus = self._bus
+        if (status.mode != "running" or status.safe_stop or bus is None
+                or bus.lost is not None or not self.get_input_port(0).HasValue(context)):
+            return EventStatus.DidNothing()
+        n = NUM_JOINTS
+        ramp = context.get_discrete_state(self._ramp).value()
+        r = self._config.soft_start_ramp_s
+        if not ramp[2 * n:].all() or (r > 0 and context.get_time() - ramp[:n].max() < r):
+            return EventStatus.DidNothing()
+        q_in = np.array(self.get_input_port(0).Eval(context), dtype=float)
+        cmd = context.get_discrete_state(self._cmd).value()
+        if np.array_equal(q_in, cmd):
+            return EventStatus.DidNothing()
+        try:
+            self._robot.check_command(q_in, source="IcsServoInterface input `position`")
+        except JointLimitError:
+            return EventStatus.DidNothing()
+        return self._send_at_once(
+            lambda j: bus.set_position(self._ids[j], self._maps[j].to_ics(q_in[j])), "halt")
+
+    def _send_at_once(self, send, what: str):
+        for j in range(NUM_JOINTS):
             try:
-                bus.free(sid)
-            except _BUS_ERRORS as e:
-                logger.warning("free at once: servo %d: %s (the next update tries again)",
-                               sid, e)
+                send(j)
+            except (_BUS_ERRORS + (JointLimitError,)) as e:
+                logger.warning("%s at once: servo %d: %s (the next update tries again)",
+                               what, self._ids[j], e)
             except Exception:  # the control loop never dies
-                logger.exception("IcsServoInterface free at once failed")
+                logger.exception("IcsServoInterface %s at once failed", what)
                 break
         return EventStatus.Succeeded()
 
@@ -335,7 +381,7 @@ class IcsServoInterface(LeafSystem):
                 for j in range(n):
                     r = c.soft_start_ramp_s
                     a = 1.0 if r <= 0 else min(1.0, max(0.0, (t - ramp[j]) / r))
-                    target[j] = ramp[n + j] + a * (q_in[j] - ramp[n + j])
+                    target[j] = q_in[j] if a >= 1.0 else ramp[n + j] + a * (q_in[j] - ramp[n + j])
 
         # 2. send it, read the replies (nothing once the port is lost)
         q = q_prev.copy()

@@ -80,6 +80,7 @@ class RefereeSystem(LeafSystem):
         - position
         - enable
         - free
+        - halt
         - referee
         - debug
 
@@ -89,6 +90,8 @@ class RefereeSystem(LeafSystem):
     ``position_measured`` (optional): where the servos are (resuming after free).
     ``position`` out: the command for the servos [rad]; ``enable``: 1 while the
     selector may choose; ``free``: 1 while the servos should be free (limp);
+    ``halt``: 1 while ``position`` is a 待て's one brake command, held (the servo
+    interface sends it at the end of this system's step, not at its next update);
     ``referee``: the RefereeStatus (mode, clock and score, every command).
     ``debug``: the operator's last debug strike, a StrikeRequest whose
     ``request_id`` grows by one per strike (its target is the selector's to find).
@@ -125,6 +128,7 @@ class RefereeSystem(LeafSystem):
         deps = {self.all_state_ticket()}
         self.DeclareVectorOutputPort("enable", 1, self._calc_enable, prerequisites_of_calc=deps)
         self.DeclareVectorOutputPort("free", 1, self._calc_free, prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("halt", 1, self._calc_halt, prerequisites_of_calc=deps)
         self.DeclareAbstractOutputPort("referee", lambda: AbstractValue.Make(RefereeStatus()),
                                        lambda c, o: o.set_value(self._s(c)),
                                        prerequisites_of_calc=deps)
@@ -161,6 +165,9 @@ class RefereeSystem(LeafSystem):
 
     def _calc_free(self, context, output: BasicVector):
         output.SetFromVector([1.0 if self._s(context).free else 0.0])
+
+    def _calc_halt(self, context, output: BasicVector):
+        output.SetFromVector([1.0 if isinstance(self._s(context).move, HoldMove) else 0.0])
 
     # ------------------------------------------------------------ the update
     def _running_plan(self, context, t):
