@@ -63,6 +63,7 @@ class SimServoInterface(LeafSystem):
         - position
         - plant_state
         - free
+        - halt
         output_ports:
         - desired_state
         - feedforward_torque
@@ -78,6 +79,12 @@ class SimServoInterface(LeafSystem):
     command leaves them: the setpoint follows the arm (the PD actuators only damp
     its motion) and the command becomes where the arm is, so the servo resumes
     from there; ``status.mode`` is "free".
+    ``halt`` (1, optional): the referee's 待て brake, as the ICS interface takes it
+    (its own update would send the brake only after a camera frame rendered in
+    between, tens of ms of wall-clock time on the bus). These servos take every
+    command at their next period of simulated time, which no event in between
+    delays, so they read nothing from it: it is there so that the same diagram runs
+    on either station.
     ``desired_state``: [q, v] (10) for the plant's PD actuators (true angles);
     ``feedforward_torque``: the servo's acceleration feed-forward (5) [N m].
     ``position_commanded``: the accepted command (5). ``position_measured``:
@@ -123,6 +130,7 @@ class SimServoInterface(LeafSystem):
         self._position = self.DeclareVectorInputPort("position", NUM_JOINTS)
         self._plant_state = self.DeclareVectorInputPort("plant_state", 2 * NUM_JOINTS)
         self._free = self.DeclareVectorInputPort("free", 1)
+        self.DeclareVectorInputPort("halt", 1)   # the ICS interface's (see above)
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
         state_only = {self.all_state_ticket()}
         self.DeclareVectorOutputPort("desired_state", 2 * NUM_JOINTS, self._calc_desired,

@@ -69,8 +69,9 @@ def _emu_targets_rad(emu, cfg):
 def test_ports_and_no_feedthrough(emu):
     ics = IcsServoInterface(_cfg(emu), nominal())
     assert [ics.get_input_port(i).get_name() for i in range(ics.num_input_ports())] == [
-        "position", "free"]
+        "position", "free", "halt"]
     assert ics.get_input_port(0).size() == 5 and ics.get_input_port(1).size() == 1
+    assert ics.get_input_port(2).size() == 1
     sizes = {ics.get_output_port(i).get_name(): ics.get_output_port(i)
              for i in range(ics.num_output_ports())}
     assert list(sizes) == ["position_commanded", "position_measured", "state_estimated",

@@ -496,18 +496,13 @@ def test_meshcat_buttons_are_referee_commands():
 
 
 def test_both_stations_take_the_referees_free():
-    """The ICS and the simulated stations export their servos' free input (the bout
-    connects the referee's to it)."""
+    """The ICS and the simulated stations export their servos' free and halt inputs (the
+    bout connects the referee's to them)."""
     for name in ("real", "sim"):         # the real port opens at initialization only
         # (no camera: the real scenario's RealSense is not plugged in here)
         station = make_station(dataclasses.replace(load_scenario(name), camera=NoCamera()))
         assert station.GetInputPort("free").size() == 1
-    # the 待て's brake goes on the ICS bus at the end of the referee's step (the ICS
-    # interface's halt); the simulated servos sample their command every 1 ms of
-    # simulated time, which no render in between delays
-    assert make_station(dataclasses.replace(load_scenario("real"), camera=NoCamera())
-                        ).GetInputPort("halt").size() == 1
-    assert not make_station(load_scenario("sim")).HasInputPort("halt")
+        assert station.GetInputPort("halt").size() == 1      # the 待て's brake
 
 
 def test_the_simulated_servos_go_limp_and_resume_from_where_the_arm_fell():

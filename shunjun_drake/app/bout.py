@@ -246,8 +246,7 @@ def make_bout(scenario: Scenario, calibration, robot, model, *, rules: MatchRule
         builder.Connect(referee.GetOutputPort("enable"), selector.GetInputPort("enable"))
         builder.Connect(referee.GetOutputPort("debug"), selector.GetInputPort("debug"))
         builder.Connect(referee.GetOutputPort("free"), station.GetInputPort("free"))
-        if station.HasInputPort("halt"):   # the ICS station: the brake on the bus at once
-            builder.Connect(referee.GetOutputPort("halt"), station.GetInputPort("halt"))
+        builder.Connect(referee.GetOutputPort("halt"), station.GetInputPort("halt"))
         position = referee.GetOutputPort("position")
         referee_log = LogVectorOutput(position, builder, referee.period_s)
     builder.Connect(position, station.GetInputPort("position"))

@@ -195,8 +195,7 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None) -> "Station
 
     builder.ExportInput(servo.GetInputPort("position"), "position")
     builder.ExportInput(servo.GetInputPort("free"), "free")
-    if servo.HasInputPort("halt"):   # the ICS interface: the 待て's brake at once
-        builder.ExportInput(servo.GetInputPort("halt"), "halt")
+    builder.ExportInput(servo.GetInputPort("halt"), "halt")
     for name in ("position_commanded", "position_measured", "state_estimated", "status"):
         builder.ExportOutput(servo.GetOutputPort(name), name)
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
