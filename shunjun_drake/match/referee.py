@@ -14,7 +14,12 @@ StrikeSelector. Modes:
 * ``resuming`` -- はじめ after 待て: back along the aborted swing to chudan
   (or, after free, the straight joint path from where the arm was left), wait
   until the planner is idle, then ``fighting``.
-* ``ending`` -- 止め: stop, back to chudan, then ``ended`` (free).
+* ``ending`` -- 止め: stop, back to chudan, then ``ended`` (free). The match
+  clock's own end -- a side reaching the points that win (best of three: the
+  hit judge's ``point_us`` in simulation and on hardware in the loop, the
+  operator's key on hardware) or time up -- ends the match the same way;
+  ``ended_by`` in the status says what ended it, and a 止め from source
+  ``decision`` is kept among the commands.
 * ``fault`` -- the servos latched a safe stop: hold; はじめ is refused until
   ``clear`` (and the servos report no safe stop any more).
 * ``debug`` -- an operator's debug strike (``debug_men`` ...; in chudan, while
@@ -75,6 +80,7 @@ class RefereeSystem(LeafSystem):
         - position
         - enable
         - free
+        - halt
         - referee
         - debug
 
@@ -84,6 +90,8 @@ class RefereeSystem(LeafSystem):
     ``position_measured`` (optional): where the servos are (resuming after free).
     ``position`` out: the command for the servos [rad]; ``enable``: 1 while the
     selector may choose; ``free``: 1 while the servos should be free (limp);
+    ``halt``: 1 while ``position`` is a 待て's one brake command, held (the servo
+    interface sends it at the end of this system's step, not at its next update);
     ``referee``: the RefereeStatus (mode, clock and score, every command).
     ``debug``: the operator's last debug strike, a StrikeRequest whose
     ``request_id`` grows by one per strike (its target is the selector's to find).
@@ -120,6 +128,7 @@ class RefereeSystem(LeafSystem):
         deps = {self.all_state_ticket()}
         self.DeclareVectorOutputPort("enable", 1, self._calc_enable, prerequisites_of_calc=deps)
         self.DeclareVectorOutputPort("free", 1, self._calc_free, prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("halt", 1, self._calc_halt, prerequisites_of_calc=deps)
         self.DeclareAbstractOutputPort("referee", lambda: AbstractValue.Make(RefereeStatus()),
                                        lambda c, o: o.set_value(self._s(c)),
                                        prerequisites_of_calc=deps)
@@ -156,6 +165,9 @@ class RefereeSystem(LeafSystem):
 
     def _calc_free(self, context, output: BasicVector):
         output.SetFromVector([1.0 if self._s(context).free else 0.0])
+
+    def _calc_halt(self, context, output: BasicVector):
+        output.SetFromVector([1.0 if isinstance(self._s(context).move, HoldMove) else 0.0])
 
     # ------------------------------------------------------------ the update
     def _running_plan(self, context, t):
@@ -208,7 +220,7 @@ class RefereeSystem(LeafSystem):
                 self._handle(context, s, t, call)
                 changed = True
         if s.clock.running and not s.clock.tick(t):
-            self._handle_yame(context, s, t)
+            self._decided(context, s, t)
             changed = True
         # when the command stopped changing after a halt
         for h in s.halts:
@@ -288,7 +300,7 @@ class RefereeSystem(LeafSystem):
 
     def _handle(self, context, s: RefereeStatus, t: float, call) -> None:
         c = call.command
-        accepted, note = True, ""
+        accepted, note, decided = True, "", False
         if c not in COMMANDS:
             accepted, note = False, f"unknown command {c!r}: ignored"
         elif c == "mate_free" and s.mode != "ended":
@@ -337,12 +349,18 @@ class RefereeSystem(LeafSystem):
                 getattr(s.clock, kind)(t, side)
             except ValueError as e:
                 accepted, note = False, str(e)
+            else:
+                decided = s.clock.ended and s.mode not in ("ended", "ending") and not (
+                    s.mode == "stopping" and s.then == "home")
         else:       # recalibrate, quit: for the program that runs the match
             if c == "quit":
+                s.ended_by = s.ended_by or "quit"
                 self._handle_yame(context, s, t)
             s.requests.append(call)
         s.commands.append(CommandRecord(t, c, call.source, accepted, note, s.mode,
                                         time.monotonic()))
+        if decided:
+            self._decided(context, s, t)
         if not accepted:
             log.warning("%s at %.3f s (%s): %s", c, t, call.source, note)
 
@@ -402,9 +420,24 @@ class RefereeSystem(LeafSystem):
         if s.move is not None:
             s.held = (s.move.path, s.move.tau0, s.move.tau_end)
 
+    def _decided(self, context, s: RefereeStatus, t: float) -> None:
+        """The clock ended the match (a side reached the points that win, or time is up):
+        it ends as 止め does -- stop, back to chudan, then free; the selector strikes no
+        more. Kept as a 止め from source ``decision``."""
+        end = next((e for e in reversed(s.clock.events) if e.kind == "end"), None)
+        why = end.detail if end is not None else "the match clock ended"
+        s.ended_by = why
+        log.info("the match is decided at %.3f s (%s): it ends as 止め", t, why)
+        self._handle_yame(context, s, t)
+        s.commands.append(CommandRecord(
+            t, "yame", "decision", True,
+            f"the match is decided ({why}): it ends as 止め (back to chudan, then free)",
+            s.mode, time.monotonic()))
+
     def _handle_yame(self, context, s: RefereeStatus, t: float) -> tuple[bool, str]:
         if s.mode == "ended":
             return False, "the match has ended already"
+        s.ended_by = s.ended_by or "止め"
         if s.mode in PASSING + ("resuming", "stopping"):
             self._halt(context, s, t, "yame")
         s.clock.end(t)
