@@ -10,7 +10,9 @@ the plant's collision filters applied, as the simulated contacts are), and a
 pair at or below ``touch_m`` starts a contact episode as the HitMonitor's do
 (a pair that touches again within ``rejoin_s`` continues its episode). The
 contacts are :class:`~shunjun_drake.hits.Contact` records, judged per strike by
-the same `classify_strike` as in simulation.
+the same `classify_strike` as in simulation. An opponent that moves (the
+scenario's ``opponent_motion``, which the loop's mirror follows) is placed at
+each sample's time along the same seeded profile.
 
 Readings, not motion: a sample that jumps more than ``glitch_rad`` away from
 both of its neighbours, which agree with each other, is a reading glitch (a
@@ -42,6 +44,7 @@ from shunjun_drake.hits import (
     contacts_between,
 )
 from shunjun_drake.robot import NUM_JOINTS, RobotParams
+from shunjun_drake.scene.motion import OpponentMotion, motion_trajectory
 from shunjun_drake.scene.opponent import OpponentPlacement
 from shunjun_drake.scene.placement import CameraPose, add_scene
 
@@ -67,15 +70,21 @@ class GeometryJudge:
         touch_m: a pair at or below this signed distance touches [m].
         rejoin_s: a pair that touches again within this is the same episode [s].
         glitch_rad: a sample this far from both neighbours (which agree) is a glitch [rad].
+        motion: how the opponent moved (scene/motion.py's OpponentMotion, over the
+            samples' times: the loop's mirror follows it), or None: it stood still.
     """
 
     def __init__(self, robot: RobotParams, *, opponent: OpponentPlacement,
                  camera_pose: CameraPose | None = None, touch_m: float = 0.0,
-                 rejoin_s: float = 0.05, glitch_rad: float = 0.05):
+                 rejoin_s: float = 0.05, glitch_rad: float = 0.05,
+                 motion: OpponentMotion | None = None):
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)
-        self._models = add_scene(plant, robot=robot, camera_pose=camera_pose, opponent=opponent)
+        moving = motion is not None and motion.moving
+        self._models = add_scene(plant, robot=robot, camera_pose=camera_pose, opponent=opponent,
+                                 moving_opponent=moving)
         plant.Finalize()
+        self._motion = motion_trajectory(motion, motion.horizon_s) if moving else None
         self._diagram = builder.Build()
         self._context = self._diagram.CreateDefaultContext()
         self._plant, self._scene_graph = plant, scene_graph
@@ -93,13 +102,18 @@ class GeometryJudge:
     def for_station(station) -> "GeometryJudge":
         """The judge for a station's plant (the hardware mirror, or the simulated robot)."""
         s = station.scenario
-        return GeometryJudge(station.plant_robot, opponent=s.opponent, camera_pose=s.camera_pose)
+        return GeometryJudge(station.plant_robot, opponent=s.opponent, camera_pose=s.camera_pose,
+                             motion=s.opponent_motion)
 
-    def touching(self, q_plant) -> list[tuple]:
+    def touching(self, q_plant, time_s: float = 0.0) -> list[tuple]:
         """(arm id, other id, signed distance, point on the arm part in W) of every pair at or
-        below touch_m with the arm at plant positions `q_plant` (servo angles + offsets)."""
+        below touch_m with the arm at plant positions `q_plant` (servo angles + offsets) and a
+        moving opponent where its motion has it at `time_s` [s]."""
         self._plant.SetPositions(self._plant_context, self._models.arm,
                                  np.asarray(q_plant, float)[:NUM_JOINTS])
+        if self._motion is not None:
+            self._plant.SetPositions(self._plant_context, self._models.opponent,
+                                     self._motion.value(float(time_s)).ravel())
         query = self._scene_graph.get_query_output_port().Eval(self._sg_context)
         arm = self._parts.arm
         out = []
@@ -130,7 +144,7 @@ class GeometryJudge:
         glitch = self.glitch_mask(q_plant)
         self.glitches = int(glitch.sum())
         for t, q in zip(np.asarray(times_s, float)[~glitch], np.asarray(q_plant, float)[~glitch]):
-            found = self.touching(q)
+            found = self.touching(q, t)
             if not found:
                 continue
             X_WS = self._plant.EvalBodyPoseInWorld(self._plant_context, self._shinai)

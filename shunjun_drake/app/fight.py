@@ -3,7 +3,9 @@
 What bout.py wires in simulation, on the station the scenario names (the real
 servos, or hardware in the loop over the emulator): camera -> TargetDetector
 -> CameraToArm -> FrameGate -> StrikeSelector -> StrikePlanner ->
-IcsServoInterface, in real time, for `duration_s`. The calibration is the
+IcsServoInterface, in real time, for `duration_s`; with ``tracking`` the
+TargetTracker and the TrackingStrikePlanner of the simulated bout
+(app/moving.py) aim at where each target will be at the plan's contact. The calibration is the
 scenario's, or (``calibrate_poses``) one collected there and then: the marker
 on the shinai tip is driven through generated poses, measured through the
 camera and the detector, and the 15 parameters are solved from the ruler
@@ -31,6 +33,7 @@ import numpy as np
 
 from shunjun_drake.app.bout import BoutOptions, make_bout, play_bout
 from shunjun_drake.app.match import calibrate_in_sim, camera_pose_from, sensing_margins
+from shunjun_drake.app.moving import tracking_figures
 from shunjun_drake.app.officiate import add_observers, make_officials, match_figures
 from shunjun_drake.calibration.io import load_calibration
 from shunjun_drake.camera.config import NoCamera
@@ -84,6 +87,13 @@ class FightOptions:
     referee_script: Path | None = None
     keyboard: bool = False
     play_calls: bool = False
+    # Track the targets across frames and aim where each will be at its contact, with a
+    # commit point and an abort (app/moving.py, as the simulated bout's), and the
+    # tracker's and the aim's options (tracking.TrackerOptions, planning.moving.LeadOptions;
+    # None: their defaults); False: strike where the newest frame shows the target.
+    tracking: bool = False
+    tracker: object = None
+    lead: object = None
     # The ICS emulator's byte log (app/hil.EmulatorProcess byte_log): the halt and free
     # figures are read from what reached the servos (None: from the sent commands).
     byte_log: Path | None = None
@@ -182,7 +192,9 @@ def fight(scenario: Scenario, options: FightOptions | None = None, *, rules=None
                                seed=options.seed, each_technique=0,
                                max_frame_age_s=options.max_frame_age_s,
                                decide_within_s=options.decide_within_s,
-                               selector=SelectorConfig(options.choice).validate())
+                               selector=SelectorConfig(options.choice).validate(),
+                               tracking=options.tracking, tracker=options.tracker,
+                               lead=options.lead)
     with make_officials(scenario, robot, script=script,
                         keyboard=options.keyboard, meshcat=meshcat,
                         play=options.play_calls, model=model) as officials:
@@ -207,14 +219,24 @@ def fight(scenario: Scenario, options: FightOptions | None = None, *, rules=None
         say(f"the camera stopped delivering {camera.stalls} time(s), {camera.stale_s:.1f} s "
             f"in all; at the end: {camera.message}")
     figures.update(bout_figures(result, rules, robot))
+    if options.tracking:
+        figures.update(tracking_figures(result, scenario))
     figures.update(match_figures(result, officials, byte_log=options.byte_log))
     return figures
+
+
+def _verdict(strike) -> str:
+    """A strike's result: its judged verdict, aborted (given up before its commit point:
+    planning/moving.py) or not planned."""
+    if strike.outcome is not None:
+        return strike.outcome.result
+    return "aborted" if strike.aborted else "not_planned"
 
 
 def bout_figures(result, rules: MatchRules, robot) -> dict:
     """The JSON figures of a bout's result."""
     strikes = result.strikes
-    verdicts = Counter(s.outcome.result if s.outcome else "not_planned" for s in strikes)
+    verdicts = Counter(_verdict(s) for s in strikes)
     judged = [s for s in strikes if s.outcome is not None]
     servo, camera = result.servo_status, result.camera_status
     f2c = [t.frame_to_command_ms for t in result.timings]
@@ -229,7 +251,7 @@ def bout_figures(result, rules: MatchRules, robot) -> dict:
         "rule_violations": rule_violations(strikes, rules),
         "strike_details": [{
             "technique": s.technique, "start_s": round(s.start_s, 3),
-            "result": s.outcome.result if s.outcome else "not_planned",
+            "result": _verdict(s),
             "interrupted": s.interrupted,
             "detail": s.outcome.message if s.outcome else s.message,
             "plan_ms": round(s.plan_ms, 1) if math.isfinite(s.plan_ms) else None,

@@ -58,7 +58,8 @@ def true_target_A(scenario, kind: str, q_opponent) -> np.ndarray:
 
 def contact_errors(strikes, scenario, opponent_states) -> list[dict]:
     """Per planned (not aborted) strike with a lead: the prediction's error at the planned
-    contact against the true target there [m], and the frame-to-contact time [s].
+    contact against the true target there [m], what aiming where the target truly was at
+    the frame would have missed it by (``unled_error_m``), and the frame-to-contact time [s].
     `opponent_states` is the opponent log's (times, (8, N)); None: it stood still."""
     if opponent_states is None:
         times, q = np.array([0.0, 1e9]), np.zeros((8, 2))
@@ -69,13 +70,32 @@ def contact_errors(strikes, scenario, opponent_states) -> list[dict]:
         lead = getattr(s, "lead", None)
         if not s.planned or getattr(s, "aborted", False) or not lead:
             continue
-        t = lead["contact_at_s"]
-        qt = [np.interp(t, times, q[i]) for i in range(4)]
-        truth = true_target_A(scenario, TECHNIQUE_TARGET[s.technique], qt)
+        t, kind = lead["contact_at_s"], TECHNIQUE_TARGET[s.technique]
+        truth, seen = (true_target_A(scenario, kind, [np.interp(at, times, q[i])
+                                                      for i in range(4)])
+                       for at in (t, lead["frame_time_s"]))
         out.append({"technique": s.technique,
                     "error_m": float(np.linalg.norm(np.asarray(lead["aim_A"]) - truth)),
+                    "unled_error_m": float(np.linalg.norm(seen - truth)),
                     "frame_to_contact_s": t - lead["frame_time_s"],
                     "frame_to_plan_s": lead["planned_at_s"] - lead["frame_time_s"],
                     "iterations": lead["iterations"],
                     "speed_m_s": float(np.linalg.norm(lead["velocity_A"]))})
     return out
+
+
+def tracking_figures(result, scenario) -> dict:
+    """The tracked bout's JSON figures: aborted strikes, and per strike made from a
+    prediction its lead (contact_errors: the aim's error at the planned contact against
+    the true target, when the opponent's motion was logged; the frame-to-contact time);
+    their medians [mm], [ms]."""
+    leads = contact_errors(result.strikes, scenario, result.opponent_states)
+    errors = [e["error_m"] * 1e3 for e in leads]
+    f2c = [e["frame_to_contact_s"] * 1e3 for e in leads]
+    median = (lambda xs: round(float(np.median(xs)), 1) if xs else None)
+    return {"aborted_strikes": sum(bool(s.aborted) for s in result.strikes),
+            "led_strikes": len(leads),
+            "tracker_error_mm_median": median(errors),
+            "frame_to_contact_ms_median": median(f2c),
+            "leads": [{k: (round(v, 4) if isinstance(v, float) else v) for k, v in e.items()}
+                      for e in leads]}

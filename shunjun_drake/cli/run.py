@@ -2,6 +2,7 @@
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import sys
 
@@ -28,6 +29,7 @@ from shunjun_drake.cli.options import (
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.ics.protocol import BAUDRATES
+from shunjun_drake.scene.motion import PROFILES
 
 #: The longest `--hold` [s]: an hour of holding the guard is a soak test, longer is a typo.
 MAX_HOLD_S = 3600.0
@@ -86,14 +88,38 @@ def add_subparser(subparsers, name: str, help: str) -> None:
                         "terminal), or --meshcat, the robot waits for はじめ")
     p.add_argument("--meshcat", action="store_true",
                    help="show the bout in a Meshcat, with a button for each referee command")
+    p.add_argument("--track", action="store_true",
+                   help="track the targets across frames and aim each strike where its target "
+                        "will be at the contact (a Kalman filter, the plan iterated to its own "
+                        "contact time, a commit point, an abort), as the simulated bout does")
+    p.add_argument("--opponent-motion", choices=PROFILES, default=None,
+                   help="move the opponent along this seeded profile (scene/motion.py; "
+                        "overrides the scenario's `opponent_motion`): the simulated one, "
+                        "or in the loop the mirror's that the MirrorCamera renders")
+    p.add_argument("--opponent-speed", type=Number(float, 0.0, 0.5), default=None,
+                   help="the moving opponent's cruise speed [m/s] (default 0.1 with "
+                        "--opponent-motion)")
     add_contact_speed(p)
     add_force(p, "the files an earlier run left in --out, and the run log")
     add_log_options(p)
     p.set_defaults(func=_cli)
 
 
+def with_opponent_motion(scenario, args: argparse.Namespace):
+    """The scenario with --opponent-motion and --opponent-speed applied (seeded by --seed)."""
+    if args.opponent_motion is None:
+        if args.opponent_speed is not None:
+            raise ConfigError("--opponent-speed is the speed of --opponent-motion: name the "
+                              f"profile too ({', '.join(PROFILES)})")
+        return scenario
+    speed = 0.1 if args.opponent_speed is None else args.opponent_speed
+    motion = dataclasses.replace(scenario.opponent_motion, profile=args.opponent_motion,
+                                 speed_m_s=speed, seed=args.seed)
+    return dataclasses.replace(scenario, opponent_motion=motion)    # checked by the station
+
+
 def _cli(args: argparse.Namespace) -> int:
-    scenario = scenario_with_bus(args)
+    scenario = with_opponent_motion(scenario_with_bus(args), args)
     emulate = args.emulate or needs_emulator(scenario)
     if emulate and not isinstance(scenario.servos, IcsServos):
         raise ConfigError(f"--emulate needs a scenario with `servos: !IcsServos`; "
@@ -101,6 +127,9 @@ def _cli(args: argparse.Namespace) -> int:
     if args.fault_rate and not emulate:
         raise ConfigError("--fault-rate sets the emulator's faults: add --emulate")
     bout = args.motion is None and not isinstance(scenario.camera, NoCamera)
+    if args.track and not bout:
+        raise ConfigError("--track follows the targets through the camera in the closed-loop "
+                          "bout: it needs a camera in the scenario and no --motion")
     if args.self_calibrate and not bout:
         raise ConfigError("--self-calibrate calibrates for the bout: it needs a camera in the "
                           "scenario and no --motion")
@@ -127,7 +156,8 @@ def _cli(args: argparse.Namespace) -> int:
                 overwrite=args.force, contact_speed_m_s=args.contact_speed,
                 referee_script=args.referee_script, keyboard=sys.stdin.isatty(),
                 # The calls through the speaker on the robot; on the emulator, the track.
-                play_calls=isinstance(scenario.servos, IcsServos) and not emulate),
+                play_calls=isinstance(scenario.servos, IcsServos) and not emulate,
+                tracking=args.track),
                 progress=print, meshcat=meshcat)
             # 止め (or 待て free) leaves the servos free on the referee's word.
             freed = figures["servo_mode"] == "free" and figures.get("referee_mode") in (

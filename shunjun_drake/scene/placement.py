@@ -119,7 +119,8 @@ def add_scene(plant: MultibodyPlant, *, robot: RobotParams, camera_pose: CameraP
                 "sdf")
             plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("opponent_root", opp),
                              opponent.X_WO())
-            add_motion_actuators(plant, opp)
+            if plant.time_step() > 0:     # a geometry-only mirror is never simulated
+                add_motion_actuators(plant, opp)
         elif opponent_spec is not None:
             (opp,) = parser.AddModelsFromString(opponent_spec.sdf(), "sdf")
         elif opponent.member == 0:

@@ -11,7 +11,10 @@ ServoInterface contract:
   ``state_estimated`` (10) and ``status`` (ServoStatus);
 * plus ``query_object``, ``body_poses`` and ``plant_state`` of the plant (in
   the real station the plant mirrors the measured positions), ``contacts``
-  (HitMonitor events, simulation only) and the camera's ports when a camera is
+  (HitMonitor events, simulation only), ``opponent_state`` (the joints' [q, v],
+  8) of an opponent that moves (scenario ``opponent_motion``: in simulation, or
+  on the real station in the loop with a MirrorCamera, whose mirror's opponent
+  follows the same seeded profile) and the camera's ports when a camera is
   configured (a device camera adds ``camera_status``: whoever drives the arm
   from the camera holds while it is not ok).
 
@@ -32,6 +35,7 @@ from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
 from shunjun_drake.calibration.io import check_camera, load_calibration
 from shunjun_drake.camera.config import SIM_SERIAL, MirrorCamera, NoCamera
+from shunjun_drake.errors import ConfigError
 from shunjun_drake.hits import HitMonitor
 from shunjun_drake.ics.config import IcsServos
 from shunjun_drake.ics.interface import add_ics_servo_interface
@@ -39,7 +43,11 @@ from shunjun_drake.robot import JOINT_NAMES, NUM_JOINTS, RobotParams, resolve_ro
 from shunjun_drake.scene.placement import SceneModels, add_scene
 from shunjun_drake.servos import SimServoInterface
 from shunjun_drake.station.camera import add_camera_source
-from shunjun_drake.station.opponent_motion import add_opponent_motion
+from shunjun_drake.station.opponent_motion import (
+    MirrorState,
+    add_opponent_motion,
+    opponent_motion_source,
+)
 from shunjun_drake.station.scenario import Scenario, SimServos, controller_robot, validate_scenario
 
 log = logging.getLogger(__name__)
@@ -98,6 +106,10 @@ class Station(Diagram):
         x = self.GetOutputPort("plant_state").Eval(self.GetMyContextFromRoot(root_context))
         context = self._plant.CreateDefaultContext()
         self._plant.SetPositionsAndVelocities(context, self.models.arm, x)
+        if self.HasOutputPort("opponent_state"):    # the loop's moving opponent
+            self._plant.SetPositionsAndVelocities(
+                context, self.models.opponent, self.GetOutputPort("opponent_state").Eval(
+                    self.GetMyContextFromRoot(root_context)))
         return context
 
     def camera_serial(self) -> str:
@@ -158,7 +170,13 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None) -> "Station
                                  discrete_contact_approximation="sap"), builder)
     plant.set_name("plant")
     scene_graph.set_name("scene_graph")
-    moving = not hardware and scenario.opponent_motion.moving
+    moving = scenario.opponent_motion.moving
+    if moving and hardware and not mirror_true:
+        raise ConfigError(
+            f"`opponent_motion: {{profile: {scenario.opponent_motion.profile}}}` moves the "
+            f"simulated opponent (the simulation's, or the mirror's in the loop with "
+            f"`camera: !MirrorCamera`); the real station's opponent moves by itself: leave "
+            f"`opponent_motion` out (profile still)")
     models = add_scene(plant, robot=plant_robot, camera_pose=scenario.camera_pose,
                        opponent=scenario.opponent, marker=scenario.calibration_marker,
                        moving_opponent=moving)
@@ -182,7 +200,16 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None) -> "Station
         builder.Connect(servo.GetOutputPort("state_estimated"), plant_state.get_input_port(0))
         to_pose = builder.AddSystem(MultibodyPositionToGeometryPose(plant,
                                                                     input_multibody_state=True))
-        builder.Connect(plant_state.get_output_port(0), to_pose.get_input_port())
+        if moving:      # the mirror's opponent where the seeded profile has it
+            motion = opponent_motion_source(builder, scenario.opponent_motion)
+            whole = builder.AddNamedSystem("mirror_state", MirrorState(plant, models.arm,
+                                                                       models.opponent))
+            builder.Connect(plant_state.get_output_port(0), whole.GetInputPort("arm_state"))
+            builder.Connect(motion.get_output_port(), whole.GetInputPort("opponent_state"))
+            builder.Connect(whole.get_output_port(0), to_pose.get_input_port())
+            builder.ExportOutput(motion.get_output_port(), "opponent_state")
+        else:
+            builder.Connect(plant_state.get_output_port(0), to_pose.get_input_port())
         builder.Connect(to_pose.get_output_port(),
                         scene_graph.get_source_pose_port(plant.get_source_id()))
         plant_state_port = plant_state.get_output_port(0)
