@@ -18,7 +18,6 @@ from shunjun_drake.hits_geometry import GeometryJudge
 from shunjun_drake.resources import scenario_path
 from shunjun_drake.robot import CHUDAN_RAD, resolve_robot
 from shunjun_drake.scene.motion import OpponentMotion, motion_samples
-from shunjun_drake.scene.placement import X_WA
 from shunjun_drake.station import load_scenario, make_station
 from tests.test_bout import true_calibration
 from tests.test_hil import BUS_RETRIES, BUS_TIMEOUT_S

@@ -93,3 +93,44 @@ def test_bad_tracker_options_are_refused():
         TrackerOptions(gate_m=-1.0).validate()
     with pytest.raises(ConfigError, match="model"):
         TrackerOptions(model="jerk").validate()
+
+
+def test_a_sway_is_fitted_and_predicted_through_its_turn_a_straight_walk_is_not():
+    """Centres of a 3 cm, 2.1 s sway at 20 Hz with 2 mm noise: the sine fit finds its
+    frequency and predicts 0.45 s ahead (through the turn) within 4 mm, where the constant
+    velocity Kalman track is centimetres off; a straight walk and a stop-and-go keep the
+    Kalman prediction (the fit is refused)."""
+    from shunjun_drake.tracking.periodic import fit_sway, usable
+
+    rng = np.random.default_rng(1)
+    omega, amp = 3.0, 0.03
+    cov = np.eye(3) * 0.002 ** 2
+
+    def sway(t):
+        return np.array([0.3, amp * np.sin(omega * t), 0.4])
+
+    errors = {}
+    for use in (True, False):
+        tracker = MultiTargetTracker(TrackerOptions(sway=use))
+        errs = []
+        for i in range(100):
+            t = i * 0.05
+            tracker.update(t, [Seen("men", sway(t) + rng.normal(0, 0.002, 3), cov)])
+            if t > 3.0:
+                p = tracker.best("men").predict(t + 0.45)
+                errs.append(np.linalg.norm(p.position_A - sway(t + 0.45)))
+        errors[use] = np.median(errs)
+    assert errors[True] < 0.004 < 0.015 < errors[False], errors
+    fit = tracker.best("men").sway()
+    assert fit is None                          # the Kalman-only tracker has no sway model
+    times = np.arange(60) * 0.05
+    fit = fit_sway(times, [sway(t) + rng.normal(0, 0.002, 3) for t in times])
+    assert fit.omega_rad_s == pytest.approx(omega, rel=0.02)
+    assert fit.amplitude_m == pytest.approx(amp, abs=0.003)
+    assert usable(fit, max_rms_m=0.004, min_periods=0.6, min_gain=2.0)
+    walk = [np.array([0.3, 0.1 * t, 0.4]) + rng.normal(0, 0.002, 3) for t in times]
+    assert not usable(fit_sway(times, walk), max_rms_m=0.004, min_periods=0.6, min_gain=2.0)
+    stop_go = [np.array([0.3, 0.1 * min(t, 1.0) + 0.1 * max(t - 2.0, 0.0), 0.4])
+               + rng.normal(0, 0.002, 3) for t in times]
+    assert not usable(fit_sway(times, stop_go), max_rms_m=0.004, min_periods=0.6,
+                      min_gain=2.0)

@@ -23,6 +23,12 @@ class _TrackerState:
     frame_time_s: float = -math.inf
     newest: tuple = ()      # the newest frame's detections (ArmTargets)
 
+    def __deepcopy__(self, memo):
+        """The same state: an update makes a new one (a copied tracker), never changes this
+        one, and Drake copies the tracker's state at every update (every 10 ms: the deep
+        copy of each track's history was a tenth of a tracked bout's time)."""
+        return self
+
 
 class TargetTracker(LeafSystem):
     """Tracks the targets across frames and says where each is now (tracking/tracker.py).
@@ -91,4 +97,7 @@ class TargetTracker(LeafSystem):
 
     def _calc_tracks(self, context, output):
         tracker = context.get_abstract_state(int(self._state)).get_value().tracker
-        output.set_value({k: copy.deepcopy(tracker.best(k)) for k in tracker.kinds()})
+        tracks = {k: tracker.best(k) for k in tracker.kinds()}
+        for track in tracks.values():
+            track.sway()        # fitted once per frame, and carried by the copies
+        output.set_value({k: copy.deepcopy(t) for k, t in tracks.items()})

@@ -10,7 +10,9 @@ with the most measurements (the rules' opponent has one target per kind; a
 second track of a kind is a decoy or a mismatch the gate kept apart).
 
 Predictions (:class:`TargetPrediction`) are made for any time: the newest
-frame's, now, or the strike's planned contact.
+frame's, now, or the strike's planned contact; a track whose recent centres a
+sine explains (a sway, an advance and retreat, the guard going up and down:
+tracking/periodic.py) is predicted along it, others by its Kalman filter.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import numpy as np
 
 from shunjun_drake.config import check, spec
 from shunjun_drake.tracking.kalman import ORDERS, KalmanTrack
+from shunjun_drake.tracking.periodic import SwayFit, fit_sway, usable
 from shunjun_drake.tracking.prediction import TargetPrediction
 
 
@@ -49,6 +52,15 @@ class TrackerOptions:
     # (a sway's turn is not extrapolated beyond it; 0: no box) [s], [m].
     envelope_s: float = field(default=3.0, metadata=spec(0.0, 60.0, "s"))
     envelope_margin_m: float = field(default=0.01, metadata=spec(0.0, 1.0, "m"))
+    # A target that sways (back and forth: sway, advance and retreat, the guard) is predicted
+    # by the sine its last sway_window_s of centres fit (tracking/periodic.py) when the fit
+    # is within sway_max_rms_m of them, spans sway_min_periods of its period and is
+    # sway_min_gain times better than a straight line; otherwise by the Kalman filter.
+    sway: bool = True
+    sway_window_s: float = field(default=3.0, metadata=spec(0.5, 60.0, "s"))
+    sway_max_rms_m: float = field(default=0.004, metadata=spec(1e-4, 0.1, "m"))
+    sway_min_periods: float = field(default=0.6, metadata=spec(0.1, 10.0))
+    sway_min_gain: float = field(default=2.0, metadata=spec(1.0, 100.0))
     # Measurements before a track is confirmed (predicted from).
     confirm_hits: int = field(default=2, metadata=spec(1, 100))
     # A track unseen this long dies [s].
@@ -69,6 +81,8 @@ class Track:
     envelope_s: float = 0.0
     envelope_margin_m: float = 0.0
     history: list = field(default_factory=list)     # (time [s], centre (3,) [m])
+    options: TrackerOptions | None = None           # the sway model's (None: no sway model)
+    _sway: tuple = (None, None)                     # (newest history time, its SwayFit)
 
     @property
     def hits(self) -> int:
@@ -76,20 +90,49 @@ class Track:
 
     def add(self, time_s: float, position_A) -> None:
         self.history.append((float(time_s), np.asarray(position_A, float)))
-        self.history = [h for h in self.history if h[0] >= time_s - self.envelope_s]
+        keep = max(self.envelope_s, self.options.sway_window_s if self.options else 0.0)
+        self.history = [h for h in self.history if h[0] >= time_s - keep]
 
     def envelope(self) -> tuple[np.ndarray, np.ndarray] | None:
         """(lo, hi) of the box the prediction keeps to, or None before envelope_s of history."""
-        if self.envelope_s <= 0 or not self.history or \
-                self.history[-1][0] - self.history[0][0] < 0.5 * self.envelope_s:
+        if self.envelope_s <= 0 or not self.history:
             return None
-        points = np.array([p for _, p in self.history])
+        recent = [p for t, p in self.history if t >= self.history[-1][0] - self.envelope_s]
+        span = self.history[-1][0] - next(t for t, _ in self.history
+                                          if t >= self.history[-1][0] - self.envelope_s)
+        if span < 0.5 * self.envelope_s:
+            return None
+        points = np.array(recent)
         return (points.min(axis=0) - self.envelope_margin_m,
                 points.max(axis=0) + self.envelope_margin_m)
 
+    def sway(self) -> SwayFit | None:
+        """The sine that explains the last sway_window_s of centres, or None (the options'
+        tests: tracking/periodic.py's usable)."""
+        o = self.options
+        if o is None or not o.sway or not self.history:
+            return None
+        newest = self.history[-1][0]
+        if self._sway[0] != newest:
+            recent = [(t, p) for t, p in self.history if t >= newest - o.sway_window_s]
+            fit = fit_sway([t for t, _ in recent], [p for _, p in recent])
+            ok = usable(fit, max_rms_m=o.sway_max_rms_m, min_periods=o.sway_min_periods,
+                        min_gain=o.sway_min_gain)
+            self._sway = (newest, fit if ok else None)
+        return self._sway[1]
+
     def predict(self, time_s: float) -> TargetPrediction:
-        """The target at time_s, from this track's newest estimate (kept to its envelope)."""
+        """The target at time_s: on its sway when one explains it (the fit's residual and its
+        drift over the lead added to the filter's covariance), else from the Kalman
+        filter's newest estimate, kept to its envelope."""
         x, P = self.filter.propagated(time_s)
+        fit = self.sway()
+        if fit is not None:
+            lead = max(float(time_s) - fit.t0_s, 0.0)
+            spread = fit.rms_m ** 2 * (1.0 + lead * fit.omega_rad_s)
+            cov = self.filter.P[:3, :3] + np.eye(3) * spread
+            return TargetPrediction(self.kind, fit.position(time_s), cov,
+                                    fit.velocity(time_s), float(time_s))
         p = x[:3].copy()
         box = self.envelope()
         if box is not None and time_s > self.filter.time_s:
@@ -112,7 +155,7 @@ class MultiTargetTracker:
                         q=o.process_noise, initial_speed_m_s=o.initial_speed_m_s,
                         floor_m=o.floor_m, memory_s=o.memory_s)
         track = Track(next(self._ids), target.kind, f, time_s, o.confirm_hits <= 1,
-                      o.envelope_s, o.envelope_margin_m)
+                      o.envelope_s, o.envelope_margin_m, options=o)
         track.add(time_s, target.position_A)
         return track
 
