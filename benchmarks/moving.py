@@ -24,6 +24,14 @@ Figures (one JSON line last):
   rate rendering and detection allow on this machine (1 / the median wall time of
   rendering one SimCamera frame and detecting its targets).
 
+Where a bout's time goes (cProfile of one 20 cm/s bout, 27 s simulated): the camera
+(rendering, the ToF model, detection) 46 %, planning 31 % (IK solves: most of it for
+strikes that were then aborted or found unreachable), the tracker 5 %, the hit monitor
+3 %; a fresh checkout's first bout also compiles the numba kernels (half of it, once).
+So the figures come from strikes that land: more of them per bout (``--each-technique``,
+default 2), fewer aborted ones (the tracker's sway model), bouts on the sweep's process
+pool (``--workers``).
+
     .venv/bin/python benchmarks/moving.py [--members 4] [--placements 1] [--workers 2]
     .venv/bin/python benchmarks/moving.py --from-results DIR/moving_sweep.jsonl
 """
@@ -113,7 +121,8 @@ def figures_of(lines: list[dict]) -> dict:
 
 
 def main(members: int = 4, placements: int = 1, workers: int = 2, motion: str = "sway",
-         techniques: str = "men,kote,do,tsuki", out_dir: Path | None = None) -> dict:
+         techniques: str = "men,kote,do,tsuki", out_dir: Path | None = None,
+         each_technique: int = 2) -> dict:
     with tempfile.TemporaryDirectory(prefix="shunjun_bench_moving_") as tmp:
         folder = Path(out_dir or tmp)
         folder.mkdir(parents=True, exist_ok=True)
@@ -125,12 +134,14 @@ def main(members: int = 4, placements: int = 1, workers: int = 2, motion: str = 
                         "--placements", str(placements), "--track",
                         "--opponent-speed", ",".join(f"{v:g}" for v in SPEEDS),
                         "--motion", motion, "--techniques", techniques,
+                        "--each-technique", str(each_technique),
                         "--workers", str(workers), "--calibration", calibration,
                         "--out", str(out), "--force"])
         wall = time.perf_counter() - t0
         _, lines = read_results(out)
         lines = list(lines.values())
     figures = {"members": members, "placements": placements, "motion": motion,
+               "each_technique": each_technique,
                "techniques": techniques.split(","), "bouts": len(lines), "sweep_exit": code,
                "sweep_wall_s": round(wall, 1), **figures_of(lines),
                "camera_hz_bout": sorted({line.get("camera_hz") for line in lines}),
@@ -146,6 +157,9 @@ if __name__ == "__main__":
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--motion", default="sway")
     parser.add_argument("--techniques", default="men,kote,do,tsuki")
+    parser.add_argument("--each-technique", type=int, default=2,
+                        help="strikes of each technique per bout (default 2: a bout's set-up, "
+                             "its survey and its first frames, shared by twice the strikes)")
     parser.add_argument("--out-dir", type=Path, default=None,
                         help="keep the sweep's results here (default: a temporary folder)")
     parser.add_argument("--from-results", type=Path, default=None,
@@ -161,4 +175,4 @@ if __name__ == "__main__":
                           "camera_hz_allowed": round(camera_hz_allowed(), 1)}))
         sys.exit(0)
     main(args.members, args.placements, args.workers, args.motion, args.techniques,
-         args.out_dir)
+         args.out_dir, args.each_technique)

@@ -65,7 +65,11 @@ def add_subparser(subparsers, name: str, help: str) -> None:
                         "placement and seed")
     p.add_argument("--techniques", type=CommaList(TECHNIQUES, what="technique"),
                    default="men,kote,do,tsuki",
-                   help="techniques of each bout, each struck once (default men,kote,do,tsuki)")
+                   help="techniques of each bout, each struck --each-technique times "
+                        "(default men,kote,do,tsuki)")
+    p.add_argument("--each-technique", type=Number(int, 1, 10), default=1,
+                   help="strikes of each technique per bout (default 1; more: more strikes "
+                        "per bout's set-up)")
     p.add_argument("--margin-mm", type=Number(float, 0, 50), default=0.0,
                    help="sensing error the strikes allow for [mm] (default 0)")
     p.add_argument("--obstacles", choices=OBSTACLES, default="add",
@@ -114,6 +118,7 @@ def _cli(args: argparse.Namespace) -> int:
                            placements=args.placements, placement_seed=args.placement_seed,
                            spread_m=args.spread_cm / 100, spread_deg=args.spread_deg,
                            seeds=args.seeds, techniques=args.techniques,
+                           each_technique=args.each_technique,
                            margin_m=args.margin_mm / 1000, obstacles=args.obstacles,
                            opponent_speeds=[float(v) for v in args.opponent_speed],
                            motion_profile=args.motion, tracking=args.track,
