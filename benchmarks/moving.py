@@ -16,7 +16,9 @@ Figures (one JSON line last):
   strikes made at each speed (aborted strikes are not strikes made; their count
   is ``aborted_*``), and ``fouls`` over all;
 * ``tracker_error_mm_median`` / ``_p95`` of the moving bouts: the aim's distance
-  from the true target centre (the opponent's logged joints) at the planned contact;
+  from the true target centre (the opponent's logged joints) at the planned contact
+  (``unled_error_mm_*``: where the target truly was at the frame, against the same);
+  ``unplanned_*``: strikes the planner found no clear swing for;
 * ``frame_to_contact_ms_median`` (the strike's end-to-end latency from the frame it
   was planned from to its contact) and ``frame_to_plan_ms_median`` (the frame to
   the plan's start, in the bout's time), ``plan_iterations_median``;
@@ -96,6 +98,7 @@ def figures_of(lines: list[dict]) -> dict:
     leads = [e for line in lines if not line.get("error") and line["speed_m_s"] > 0
              for e in line.get("leads", [])]
     errors = [e["error_m"] * 1e3 for e in leads]
+    unled = [e["unled_error_m"] * 1e3 for e in leads if "unled_error_m" in e]
     f2c = [e["frame_to_contact_s"] * 1e3 for line in lines if not line.get("error")
            for e in line.get("leads", [])]
     f2p = [e["frame_to_plan_s"] * 1e3 for line in lines if not line.get("error")
@@ -108,12 +111,15 @@ def figures_of(lines: list[dict]) -> dict:
         out[f"valid_hit_rate_{name[v]}"] = _rate(by_speed[v])
         out[f"strikes_made_{name[v]}"] = sum(s["planned"] for s in by_speed[v])
         out[f"aborted_{name[v]}"] = sum(s["result"] == "aborted" for s in by_speed[v])
+        out[f"unplanned_{name[v]}"] = sum(s["result"] == "unplanned" for s in by_speed[v])
     out["fouls"] = sum(s["result"] == "foul" for v in SPEEDS for s in by_speed[v])
     out["by_technique_moving"] = {
         k: _rate([s for v in SPEEDS[1:] for s in by_speed[v] if s["technique"] == k])
         for k in sorted({s["technique"] for v in SPEEDS for s in by_speed[v]})}
     pct = (lambda xs, q: round(float(np.percentile(xs, q)), 1) if xs else None)
     out.update(tracker_error_mm_median=pct(errors, 50), tracker_error_mm_p95=pct(errors, 95),
+               tracker_error_strikes=len(errors),
+               unled_error_mm_median=pct(unled, 50), unled_error_mm_p95=pct(unled, 95),
                frame_to_contact_ms_median=pct(f2c, 50), frame_to_plan_ms_median=pct(f2p, 50),
                plan_iterations_median=pct(its, 50),
                bout_errors=sum(1 for line in lines if line.get("error")))
