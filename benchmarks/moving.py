@@ -16,13 +16,23 @@ Figures (one JSON line last):
   strikes made at each speed (aborted strikes are not strikes made; their count
   is ``aborted_*``), and ``fouls`` over all;
 * ``tracker_error_mm_median`` / ``_p95`` of the moving bouts: the aim's distance
-  from the true target centre (the opponent's logged joints) at the planned contact;
+  from the true target centre (the opponent's logged joints) at the planned contact
+  (``unled_error_mm_*``: where the target truly was at the frame, against the same);
+  ``unplanned_*``: strikes the planner found no clear swing for;
 * ``frame_to_contact_ms_median`` (the strike's end-to-end latency from the frame it
   was planned from to its contact) and ``frame_to_plan_ms_median`` (the frame to
   the plan's start, in the bout's time), ``plan_iterations_median``;
 * ``camera_hz_bout``: the camera's rate in the bouts; ``camera_hz_allowed``: the
   rate rendering and detection allow on this machine (1 / the median wall time of
   rendering one SimCamera frame and detecting its targets).
+
+Where a bout's time goes (cProfile of one 20 cm/s bout, 27 s simulated): the camera
+(rendering, the ToF model, detection) 46 %, planning 31 % (IK solves: most of it for
+strikes that were then aborted or found unreachable), the tracker 5 %, the hit monitor
+3 %; a fresh checkout's first bout also compiles the numba kernels (half of it, once).
+So the figures come from strikes that land: more of them per bout (``--each-technique``,
+default 2), fewer aborted ones (the tracker's sway model), bouts on the sweep's process
+pool (``--workers``).
 
     .venv/bin/python benchmarks/moving.py [--members 4] [--placements 1] [--workers 2]
     .venv/bin/python benchmarks/moving.py --from-results DIR/moving_sweep.jsonl
@@ -88,6 +98,7 @@ def figures_of(lines: list[dict]) -> dict:
     leads = [e for line in lines if not line.get("error") and line["speed_m_s"] > 0
              for e in line.get("leads", [])]
     errors = [e["error_m"] * 1e3 for e in leads]
+    unled = [e["unled_error_m"] * 1e3 for e in leads if "unled_error_m" in e]
     f2c = [e["frame_to_contact_s"] * 1e3 for line in lines if not line.get("error")
            for e in line.get("leads", [])]
     f2p = [e["frame_to_plan_s"] * 1e3 for line in lines if not line.get("error")
@@ -100,12 +111,15 @@ def figures_of(lines: list[dict]) -> dict:
         out[f"valid_hit_rate_{name[v]}"] = _rate(by_speed[v])
         out[f"strikes_made_{name[v]}"] = sum(s["planned"] for s in by_speed[v])
         out[f"aborted_{name[v]}"] = sum(s["result"] == "aborted" for s in by_speed[v])
+        out[f"unplanned_{name[v]}"] = sum(s["result"] == "unplanned" for s in by_speed[v])
     out["fouls"] = sum(s["result"] == "foul" for v in SPEEDS for s in by_speed[v])
     out["by_technique_moving"] = {
         k: _rate([s for v in SPEEDS[1:] for s in by_speed[v] if s["technique"] == k])
         for k in sorted({s["technique"] for v in SPEEDS for s in by_speed[v]})}
     pct = (lambda xs, q: round(float(np.percentile(xs, q)), 1) if xs else None)
     out.update(tracker_error_mm_median=pct(errors, 50), tracker_error_mm_p95=pct(errors, 95),
+               tracker_error_strikes=len(errors),
+               unled_error_mm_median=pct(unled, 50), unled_error_mm_p95=pct(unled, 95),
                frame_to_contact_ms_median=pct(f2c, 50), frame_to_plan_ms_median=pct(f2p, 50),
                plan_iterations_median=pct(its, 50),
                bout_errors=sum(1 for line in lines if line.get("error")))
@@ -113,7 +127,8 @@ def figures_of(lines: list[dict]) -> dict:
 
 
 def main(members: int = 4, placements: int = 1, workers: int = 2, motion: str = "sway",
-         techniques: str = "men,kote,do,tsuki", out_dir: Path | None = None) -> dict:
+         techniques: str = "men,kote,do,tsuki", out_dir: Path | None = None,
+         each_technique: int = 2) -> dict:
     with tempfile.TemporaryDirectory(prefix="shunjun_bench_moving_") as tmp:
         folder = Path(out_dir or tmp)
         folder.mkdir(parents=True, exist_ok=True)
@@ -125,12 +140,14 @@ def main(members: int = 4, placements: int = 1, workers: int = 2, motion: str = 
                         "--placements", str(placements), "--track",
                         "--opponent-speed", ",".join(f"{v:g}" for v in SPEEDS),
                         "--motion", motion, "--techniques", techniques,
+                        "--each-technique", str(each_technique),
                         "--workers", str(workers), "--calibration", calibration,
                         "--out", str(out), "--force"])
         wall = time.perf_counter() - t0
         _, lines = read_results(out)
         lines = list(lines.values())
     figures = {"members": members, "placements": placements, "motion": motion,
+               "each_technique": each_technique,
                "techniques": techniques.split(","), "bouts": len(lines), "sweep_exit": code,
                "sweep_wall_s": round(wall, 1), **figures_of(lines),
                "camera_hz_bout": sorted({line.get("camera_hz") for line in lines}),
@@ -146,6 +163,9 @@ if __name__ == "__main__":
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--motion", default="sway")
     parser.add_argument("--techniques", default="men,kote,do,tsuki")
+    parser.add_argument("--each-technique", type=int, default=2,
+                        help="strikes of each technique per bout (default 2: a bout's set-up, "
+                             "its survey and its first frames, shared by twice the strikes)")
     parser.add_argument("--out-dir", type=Path, default=None,
                         help="keep the sweep's results here (default: a temporary folder)")
     parser.add_argument("--from-results", type=Path, default=None,
@@ -161,4 +181,4 @@ if __name__ == "__main__":
                           "camera_hz_allowed": round(camera_hz_allowed(), 1)}))
         sys.exit(0)
     main(args.members, args.placements, args.workers, args.motion, args.techniques,
-         args.out_dir)
+         args.out_dir, args.each_technique)

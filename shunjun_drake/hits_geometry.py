@@ -10,7 +10,9 @@ the plant's collision filters applied, as the simulated contacts are), and a
 pair at or below ``touch_m`` starts a contact episode as the HitMonitor's do
 (a pair that touches again within ``rejoin_s`` continues its episode). The
 contacts are :class:`~shunjun_drake.hits.Contact` records, judged per strike by
-the same `classify_strike` as in simulation.
+the same `classify_strike` as in simulation. An opponent that moves (the
+scenario's ``opponent_motion``, which the loop's mirror follows) is placed at
+each sample's time along the same seeded profile.
 
 Readings, not motion: a sample that jumps more than ``glitch_rad`` away from
 both of its neighbours, which agree with each other, is a reading glitch (a
@@ -53,6 +55,7 @@ from shunjun_drake.hits import (
     contacts_between,
 )
 from shunjun_drake.robot import NUM_JOINTS, RobotParams
+from shunjun_drake.scene.motion import OpponentMotion, motion_trajectory
 from shunjun_drake.scene.opponent import OpponentPlacement
 from shunjun_drake.scene.placement import CameraPose, add_scene
 
@@ -79,16 +82,21 @@ class GeometryJudge:
         rejoin_s: a pair that touches again within this is the same episode [s].
         glitch_rad: a sample this far from both neighbours (which agree) is a glitch [rad].
         onset_tolerance_s: how finely an episode's start is placed between two samples [s].
+        motion: how the opponent moved (scene/motion.py's OpponentMotion, over the
+            samples' times: the loop's mirror follows it), or None: it stood still.
     """
 
     def __init__(self, robot: RobotParams, *, opponent: OpponentPlacement,
                  camera_pose: CameraPose | None = None, touch_m: float = 0.0,
                  rejoin_s: float = 0.05, glitch_rad: float = 0.05,
-                 onset_tolerance_s: float = 1e-4):
+                 onset_tolerance_s: float = 1e-4, motion: OpponentMotion | None = None):
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)
-        self._models = add_scene(plant, robot=robot, camera_pose=camera_pose, opponent=opponent)
+        moving = motion is not None and motion.moving
+        self._models = add_scene(plant, robot=robot, camera_pose=camera_pose, opponent=opponent,
+                                 moving_opponent=moving)
         plant.Finalize()
+        self._motion = motion_trajectory(motion, motion.horizon_s) if moving else None
         self._diagram = builder.Build()
         self._context = self._diagram.CreateDefaultContext()
         self._plant, self._scene_graph = plant, scene_graph
@@ -110,38 +118,47 @@ class GeometryJudge:
     def for_station(station) -> "GeometryJudge":
         """The judge for a station's plant (the hardware mirror, or the simulated robot)."""
         s = station.scenario
-        return GeometryJudge(station.plant_robot, opponent=s.opponent, camera_pose=s.camera_pose)
+        return GeometryJudge(station.plant_robot, opponent=s.opponent, camera_pose=s.camera_pose,
+                             motion=s.opponent_motion)
 
-    def _set_arm(self, q_plant) -> None:
+    def _set_pose(self, q_plant, time_s: float) -> None:
+        """The arm at plant positions `q_plant`, a moving opponent where its motion has it at
+        `time_s` [s]."""
         self._plant.SetPositions(self._plant_context, self._models.arm,
                                  np.asarray(q_plant, float)[:NUM_JOINTS])
+        if self._motion is not None:
+            self._plant.SetPositions(self._plant_context, self._models.opponent,
+                                     self._motion.value(float(time_s)).ravel())
 
-    def pair_distance(self, q_plant, a, b) -> float:
-        """Signed distance [m] between geometries `a` and `b` with the arm at `q_plant`."""
-        self._set_arm(q_plant)
+    def pair_distance(self, q_plant, a, b, time_s: float = 0.0) -> float:
+        """Signed distance [m] between geometries `a` and `b` with the arm at `q_plant` (and a
+        moving opponent at `time_s`)."""
+        self._set_pose(q_plant, time_s)
         query = self._scene_graph.get_query_output_port().Eval(self._sg_context)
         return float(query.ComputeSignedDistancePairClosestPoints(a, b).distance)
 
     def onset(self, t0: float, q0, t1: float, q1, a, b) -> float:
         """When pair (a, b), apart at (t0, q0) and touching at (t1, q1), first touches on
-        the straight line between the two postures [s] (to onset_tolerance_s); t1 when it
-        touched at t0 already."""
+        the straight line between the two postures (and times, for a moving opponent) [s]
+        (to onset_tolerance_s); t1 when it touched at t0 already."""
         q0, q1 = np.asarray(q0, float), np.asarray(q1, float)
-        if self.pair_distance(q0, a, b) <= self.touch_m:
+        if self.pair_distance(q0, a, b, t0) <= self.touch_m:
             return t1
         lo, hi = 0.0, 1.0       # apart at lo, touching at hi (fractions of the step)
         while (hi - lo) * (t1 - t0) > self.onset_tolerance_s:
             mid = 0.5 * (lo + hi)
-            if self.pair_distance(q0 + mid * (q1 - q0), a, b) <= self.touch_m:
+            if self.pair_distance(q0 + mid * (q1 - q0), a, b, t0 + mid * (t1 - t0)) \
+                    <= self.touch_m:
                 hi = mid
             else:
                 lo = mid
         return t0 + hi * (t1 - t0)
 
-    def touching(self, q_plant) -> list[tuple]:
+    def touching(self, q_plant, time_s: float = 0.0) -> list[tuple]:
         """(arm id, other id, signed distance, point on the arm part in W) of every pair at or
-        below touch_m with the arm at plant positions `q_plant` (servo angles + offsets)."""
-        self._set_arm(q_plant)
+        below touch_m with the arm at plant positions `q_plant` (servo angles + offsets) and a
+        moving opponent where its motion has it at `time_s` [s]."""
+        self._set_pose(q_plant, time_s)
         query = self._scene_graph.get_query_output_port().Eval(self._sg_context)
         arm = self._parts.arm
         out = []
@@ -175,7 +192,7 @@ class GeometryJudge:
         self.glitches = int(glitch.sum())
         before = None          # the previous kept sample (t, q)
         for t, q in zip(np.asarray(times_s, float)[~glitch], np.asarray(q_plant, float)[~glitch]):
-            found = self.touching(q)
+            found = self.touching(q, t)
             started = []
             if found:
                 X_WS = self._plant.EvalBodyPoseInWorld(self._plant_context, self._shinai)
