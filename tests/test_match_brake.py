@@ -33,7 +33,7 @@ from shunjun_drake.planning.strike import StrikeRequest
 from shunjun_drake.planning.system import PlannerStatus
 from shunjun_drake.robot import CHUDAN_RAD, RobotParams
 from shunjun_drake.scene.placement import OpponentPlacement
-from tests.test_match_referee import Rig, braking_swing
+from tests.test_match_referee import Rig, braking_swing, wire_referee_to_servos
 
 ROBOT = RobotParams()
 V, A = ROBOT.velocity_limit, ROBOT.acceleration_limit
@@ -141,11 +141,7 @@ def _braking_on_the_bus(emu, clock, sources, probe=None):
     b.Connect(planner.get_output_port(), ref.GetInputPort("position"))
     b.Connect(busy.get_output_port(), ref.GetInputPort("busy"))
     b.Connect(status.get_output_port(), ref.GetInputPort("plan_figures"))
-    b.Connect(ref.GetOutputPort("position"), ics.GetInputPort("position"))
-    b.Connect(ref.GetOutputPort("free"), ics.GetInputPort("free"))
-    b.Connect(ref.GetOutputPort("halt"), ics.GetInputPort("halt"))
-    b.Connect(ics.GetOutputPort("status"), ref.GetInputPort("servo_status"))
-    b.Connect(ics.GetOutputPort("position_measured"), ref.GetInputPort("position_measured"))
+    wire_referee_to_servos(b, ref, ics)
     b.Connect(ics.GetOutputPort("position_measured"), measured.get_input_port())
     if probe is not None:
         b.AddSystem(probe)

@@ -377,6 +377,16 @@ class _Probe(LeafSystem):
         return EventStatus.DidNothing()
 
 
+def wire_referee_to_servos(b, ref, ics):
+    """The referee's position, free and halt into the servo interface `ics`; its status and
+    measured positions back into the referee."""
+    b.Connect(ref.GetOutputPort("position"), ics.GetInputPort("position"))
+    b.Connect(ref.GetOutputPort("free"), ics.GetInputPort("free"))
+    b.Connect(ref.GetOutputPort("halt"), ics.GetInputPort("halt"))
+    b.Connect(ics.GetOutputPort("status"), ref.GetInputPort("servo_status"))
+    b.Connect(ics.GetOutputPort("position_measured"), ref.GetInputPort("position_measured"))
+
+
 def _referee_on_the_bus(emu, clock, sources, probe=None):
     """RefereeSystem (holding chudan) -> IcsServoInterface on the emulator's bus; `probe`
     a system added after them."""
@@ -390,11 +400,7 @@ def _referee_on_the_bus(emu, clock, sources, probe=None):
     b.Connect(home.get_output_port(), ref.GetInputPort("position"))
     b.Connect(idle.get_output_port(), ref.GetInputPort("busy"))
     b.Connect(plan.get_output_port(), ref.GetInputPort("plan_figures"))
-    b.Connect(ref.GetOutputPort("position"), ics.GetInputPort("position"))
-    b.Connect(ref.GetOutputPort("free"), ics.GetInputPort("free"))
-    b.Connect(ref.GetOutputPort("halt"), ics.GetInputPort("halt"))
-    b.Connect(ics.GetOutputPort("status"), ref.GetInputPort("servo_status"))
-    b.Connect(ics.GetOutputPort("position_measured"), ref.GetInputPort("position_measured"))
+    wire_referee_to_servos(b, ref, ics)
     if probe is not None:
         b.AddSystem(probe)
     sim = Simulator(b.Build())
