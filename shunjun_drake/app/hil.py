@@ -125,6 +125,10 @@ class EmulatorProcess:
             _, err = self._proc.communicate()
         lines = [x for x in (err or "").splitlines() if "commands" in x]
         self.summary = lines[-1].strip() if lines else ""
+        if not self.summary:      # it ended without its counts: say how, for the log
+            tail = " | ".join((err or "").strip().splitlines()[-3:])
+            log.warning("the ICS emulator (exit code %s) printed no counts; its last words: %s",
+                        self._proc.returncode, tail or "none")
         self._proc = None
 
     def __enter__(self) -> "EmulatorProcess":
