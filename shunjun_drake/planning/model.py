@@ -12,6 +12,7 @@ the camera and the floor.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
 
@@ -113,6 +114,8 @@ class PlanningModel:
         self.robot = robot
         self.opponent = opponent
         self.opponent_spec = opponent_spec if opponent is not None else None
+        self.camera_pose = camera_pose
+        self.profile = profile
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)
         self.models = add_scene(plant, robot=robot, camera_pose=camera_pose, opponent=opponent,
@@ -179,6 +182,19 @@ class PlanningModel:
                 path_pairs(self, target, self.arm_self_entries())
         except RuntimeError:
             pass
+
+    def moved(self, shift_A) -> PlanningModel:
+        """This model with its opponent (every part, the targets too) translated by
+        `shift_A` [m] in A: the same robot, camera, profile and opponent spec."""
+        if self.opponent is None:
+            raise ValueError("this planning model has no opponent to move")
+        d_W = self.X_WA.rotation().matrix() @ np.asarray(shift_A, float)
+        placement = dataclasses.replace(self.opponent,
+                                        distance_m=self.opponent.distance_m + float(d_W[0]),
+                                        lateral_m=self.opponent.lateral_m + float(d_W[1]),
+                                        height_m=self.opponent.height_m + float(d_W[2]))
+        return PlanningModel(self.robot, opponent=placement, camera_pose=self.camera_pose,
+                             profile=self.profile, opponent_spec=self.opponent_spec)
 
     # ------------------------------------------------------------------
     def _geometry(self, model: str, part: str):

@@ -14,6 +14,16 @@ aborts the strike (logged): the arm brakes along its path and retraces it home
 newest frames). After the commit point
 the strike is no longer changed, and so is a strike after ``max_aborts`` aborts
 in a row (a target that keeps changing its mind is struck where it is predicted).
+
+The opponent moves as a whole, not only the target struck: each plan is made
+against the planning model's opponent moved by `opponent_shift_A` (the mean of
+the tracked targets' predicted displacement at the plan's contact from where the
+model has them, rounded to ``shift_grid_m``: a cache of moved models, built once
+per grid cell) and against the camera's obstacles moved by the tracks' predicted
+displacement from their frame to the contact (`shifted_obstacles`). Without it a
+swing is checked against the opponent where it stood at the survey: aims a sway
+of a few cm took behind its stale body are refused, and swings planned past it
+meet the body where it has moved to.
 """
 
 from __future__ import annotations
@@ -21,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,6 +41,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from shunjun_drake.config import check, spec
 from shunjun_drake.errors import ConfigError
+from shunjun_drake.geometry import ObstacleSet
 from shunjun_drake.planning.planner import try_plan_strike
 from shunjun_drake.planning.strike import StrikePlan
 from shunjun_drake.planning.system import PlannerStatus, StrikePlanner
@@ -57,6 +69,11 @@ class LeadOptions:
     max_aborts: int = field(default=2, metadata=spec(0, 100))
     # An aborted swing brakes along its path in this time, then retraces it [s].
     brake_s: float = field(default=0.08, metadata=spec(0.01, 1.0, "s"))
+    # Plans are made against the model's opponent moved with the tracked targets
+    # (opponent_shift_A), rounded to this grid (0: not moved) [m]...
+    shift_grid_m: float = field(default=0.01, metadata=spec(0.0, 0.1, "m"))
+    # ... with at most this many moved models kept.
+    shift_cache: int = field(default=32, metadata=spec(1, 1000))
 
     def validate(self) -> "LeadOptions":
         check(self, "lead options")
@@ -80,6 +97,45 @@ def retrace(plan: StrikePlan, tau_s: float, brake_s: float, dt_s: float = 0.004)
     s = np.clip(s, 0.0, plan.duration_s)
     q = np.column_stack([plan.trajectory.value(float(v)).ravel() for v in s])
     return PiecewisePolynomial.FirstOrderHold(times, q), float(times[-1])
+
+
+def opponent_shift_A(model, predictions) -> np.ndarray:
+    """The translation [m] in A that takes the model's opponent to where the tracked
+    targets are predicted: the mean over `predictions` (TargetPredictions, or a dict of
+    them) of each one's position less the model's centre of its target (the least
+    squares translation of the model's targets onto the predicted ones). Zero without a
+    prediction of a target the model has, or without an opponent in the model."""
+    if isinstance(predictions, dict):
+        predictions = list(predictions.values())
+    if model.opponent is None:
+        return np.zeros(3)
+    deltas = [np.asarray(p.position_A, float) - model.target_centre_O_to_A(p.kind)
+              for p in predictions if p.kind in model.shapes]
+    return np.mean(deltas, axis=0) if deltas else np.zeros(3)
+
+
+def rounded_shift(shift_A, grid_m: float) -> tuple:
+    """`shift_A` on the grid (a cache key: integer multiples of grid_m); () for no grid."""
+    if grid_m <= 0:
+        return ()
+    return tuple(int(round(float(v) / grid_m)) for v in shift_A)
+
+
+def shifted_obstacles(obstacles: ObstacleSet | None, shift_A) -> ObstacleSet | None:
+    """`obstacles` (in A) translated by `shift_A` [m] (None stays None)."""
+    if obstacles is None or not obstacles.boxes:
+        return obstacles
+    moved = obstacles.mapped(np.eye(3), np.asarray(shift_A, float), obstacles.frame)
+    moved.figures["shifted_m"] = [float(v) for v in shift_A]
+    return moved
+
+
+def tracked_displacement_A(tracks: dict, from_s: float, to_s: float) -> np.ndarray:
+    """The mean over `tracks` (kind -> Track) of the predicted motion from from_s to
+    to_s [m] (zero without tracks)."""
+    moves = [tr.predict(to_s).position_A - tr.predict(from_s).position_A
+             for tr in tracks.values() if tr is not None]
+    return np.mean(moves, axis=0) if moves else np.zeros(3)
 
 
 class TrackingStrikePlanner(StrikePlanner):
@@ -110,6 +166,22 @@ class TrackingStrikePlanner(StrikePlanner):
         self.lead = (lead or LeadOptions()).validate()
         self._tracks = self.DeclareAbstractInputPort("tracks", AbstractValue.Make({}))
         self._aborts = self.DeclareDiscreteState(1)     # aborts in a row
+        self._moved = OrderedDict()                      # rounded shift -> moved model
+
+    def _moved_model(self, shift_A):
+        """(the model with its opponent moved by shift_A on the grid, the shift used)."""
+        key = rounded_shift(shift_A, self.lead.shift_grid_m)
+        if not key or not any(key) or self._model.opponent is None:
+            return self._model, np.zeros(3)
+        if key not in self._moved:
+            self._moved[key] = self._model.moved(np.asarray(key) * self.lead.shift_grid_m)
+            while len(self._moved) > self.lead.shift_cache:
+                self._moved.popitem(last=False)
+        self._moved.move_to_end(key)
+        return self._moved[key], np.asarray(key, float) * self.lead.shift_grid_m
+
+    def _all_tracks(self, context) -> dict:
+        return dict(self._tracks.Eval(context)) if self._tracks.HasValue(context) else {}
 
     def _track(self, context, technique: str):
         if not self._tracks.HasValue(context):
@@ -121,22 +193,30 @@ class TrackingStrikePlanner(StrikePlanner):
         if track is None:
             return super()._plan(context, request, previous, obstacles)
         t = context.get_time()
-        aim = track.predict(t).position_A
-        contacts, out = [], None
+        tracks = self._all_tracks(context)
+        seen_at = (obstacles.time_s if obstacles is not None and math.isfinite(obstacles.time_s)
+                   else float(track.last_seen_s))
+        at = t
+        contacts, out, shift = [], None, np.zeros(3)
         for _ in range(self.lead.iterations):
+            aim = track.predict(at).position_A
+            model, shift = self._moved_model(opponent_shift_A(
+                self._model, [tr.predict(at) for tr in tracks.values()]))
+            seen = shifted_obstacles(obstacles, tracked_displacement_A(tracks, seen_at, at))
             out = try_plan_strike(dataclasses.replace(request, target_A=[float(v) for v in aim]),
-                                  model=self._model, waypoints=self._waypoints,
+                                  model=model, waypoints=self._waypoints,
                                   previous=previous, parametrizer=self._parametrizer,
-                                  options=self._options, obstacles=obstacles)
+                                  options=self._options, obstacles=seen)
             if not isinstance(out, StrikePlan):
                 return out
             contacts.append(out.contact_time_s)
             settled = len(contacts) > 1 and abs(contacts[-1] - contacts[-2]) <= self.lead.settle_s
             if settled:
                 break
-            aim = track.predict(t + out.contact_time_s).position_A
+            at = t + out.contact_time_s
         prediction = track.predict(t + out.contact_time_s)
         out.figures["lead"] = {
+            "opponent_shift_A": [float(v) for v in shift],
             "iterations": len(contacts), "contact_times_s": [round(c, 4) for c in contacts],
             "aim_A": [float(v) for v in out.request.target_A],
             "predicted_at_contact_A": [float(v) for v in prediction.position_A],

@@ -1,0 +1,124 @@
+"""The tracking planner plans against the opponent where the tracks put it, not where the
+survey left it (planning/moving.py: opponent_shift_A, the moved model, shifted obstacles)."""
+
+import types
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from shunjun_drake import scene
+from shunjun_drake.geometry import ObstacleBox, ObstacleSet
+from shunjun_drake.planning.model import PlanningModel
+from shunjun_drake.planning.moving import (
+    LeadOptions,
+    TrackingStrikePlanner,
+    opponent_shift_A,
+    rounded_shift,
+    shifted_obstacles,
+    tracked_displacement_A,
+)
+from shunjun_drake.planning.strike import StrikeRequest
+from shunjun_drake.robot import RobotParams
+from shunjun_drake.tracking import MultiTargetTracker
+from shunjun_drake.tracking.prediction import TargetPrediction
+
+KINDS = ("men", "kote", "do")
+
+
+@pytest.fixture(scope="module")
+def model():
+    return PlanningModel(RobotParams(), opponent=scene.OpponentPlacement())
+
+
+def _tracks(model, shift, *, speed_A=(0.0, 0.0, 0.0)):
+    """kind -> Track of the model's targets moved by `shift`, seen at 20 Hz over the last
+    second (moving at speed_A), up to t = 0."""
+    tracker = MultiTargetTracker()
+    cov = np.eye(3) * 0.002 ** 2
+    for t in np.arange(-1.0, 1e-9, 0.05):
+        tracker.update(t, [types.SimpleNamespace(
+            kind=k, position_A=model.target_centre_O_to_A(k) + shift + np.asarray(speed_A) * t,
+            covariance_A=cov) for k in KINDS])
+    return {k: tracker.best(k) for k in KINDS}
+
+
+def _opponent_gap_m(model, plan, target):
+    """The swing's closest approach (up to its contact) to any opponent geometry the
+    target's filter does not let the shinai touch, in `model` [m] (negative: inside)."""
+    best = 1.0
+    for t in np.arange(0.0, plan.contact_time_s, 0.002):
+        q = model.to_true(plan.trajectory.value(t).ravel())
+        for d, _, ids in model.close_pairs(q, target, 0.05):
+            if any(n.startswith("opponent::") for n in model.pair_names(ids)):
+                best = min(best, d)
+    return best
+
+
+def test_the_shift_is_the_tracked_targets_mean_displacement_and_moves_every_part(model):
+    d = np.array([0.03, -0.01, 0.02])
+    predictions = [TargetPrediction(k, model.target_centre_O_to_A(k) + d + 0.001 * (i - 1),
+                                    np.eye(3) * 1e-6, np.zeros(3), 0.0)
+                   for i, k in enumerate(KINDS)]
+    np.testing.assert_allclose(opponent_shift_A(model, predictions), d, atol=1e-12)
+    assert np.all(opponent_shift_A(model, []) == 0)
+    assert rounded_shift(d, 0.01) == (3, -1, 2) and rounded_shift(d, 0.0) == ()
+    moved = model.moved(d)
+    for k in KINDS:
+        np.testing.assert_allclose(moved.target_centre_O_to_A(k),
+                                   model.target_centre_O_to_A(k) + d, atol=1e-12)
+    # The plant's own geometry moved with it: the body's pose in A, by d.
+    def body_A(m):
+        ctx = m.plant_context(None)
+        query = m.plant.get_geometry_query_input_port().Eval(ctx)
+        gid = m._geometry(scene.OPPONENT_MODEL_NAME, "body")
+        return (m.X_WA.inverse() @ query.GetPoseInWorld(gid)).translation()
+    np.testing.assert_allclose(body_A(moved) - body_A(model), d, atol=1e-12)
+    # Seen boxes move with the tracks' predicted motion between their frame and the contact.
+    box = ObstacleBox(centre=np.array([0.0, 0.1, 0.3]), axes=np.eye(3),
+                      half_extents=np.array([0.02, 0.03, 0.04]))
+    seen = ObstacleSet((box,), "A", 0.0, True)
+    tracks = _tracks(model, np.zeros(3), speed_A=(0.1, 0.0, 0.0))
+    move = tracked_displacement_A(tracks, 0.0, 0.3)
+    # (the tracker's velocity fades over its memory_s: less than the 3 cm at 10 cm/s)
+    expected = np.mean([tr.predict(0.3).position_A - tr.predict(0.0).position_A
+                        for tr in tracks.values()], axis=0)
+    np.testing.assert_allclose(move, expected, atol=1e-12)
+    assert 0.01 < move[0] <= 0.03 and np.abs(move[1:]).max() < 1e-3
+    np.testing.assert_allclose(shifted_obstacles(seen, move).boxes[0].centre,
+                               box.centre + move, atol=1e-12)
+    np.testing.assert_allclose(shifted_obstacles(seen, move).boxes[0].half_extents,
+                               box.half_extents, atol=1e-12)
+
+
+def _plan(model, technique, shift, grid_m):
+    planner = TrackingStrikePlanner(model, lead=LeadOptions(shift_grid_m=grid_m), warm=False)
+    simulator = Simulator(planner)
+    context = simulator.get_mutable_context()
+    planner.GetInputPort("request").FixValue(context, StrikeRequest(
+        technique, list(model.target_centre_O_to_A(technique)), "", 1))
+    planner.GetInputPort("tracks").FixValue(context, _tracks(model, shift))
+    simulator.AdvanceTo(0.015)
+    return planner.GetOutputPort("plan_figures").Eval(context)
+
+
+@pytest.mark.parametrize("technique, shift", [("kote", (0.0, -0.06, 0.0)),
+                                              ("do", (0.0, 0.0, -0.06))])
+def test_a_moved_opponent_is_planned_around_where_the_stale_model_would_hit_it(
+        model, technique, shift):
+    """The opponent 6 cm from where the model stands: without the shift the swing is
+    planned through the moved opponent (its tsuba, its body); with it the planner plans
+    a swing clear of the moved opponent, or refuses the strike."""
+    shift = np.asarray(shift)
+    moved = model.moved(shift)
+    stale = _plan(model, technique, shift, 0.0)
+    assert stale.ok and "opponent_shift_A" in stale.plan.figures["lead"]
+    assert _opponent_gap_m(moved, stale.plan, technique) < -0.005     # into the moved one
+    fresh = _plan(model, technique, shift, 0.01)
+    if fresh.ok:
+        np.testing.assert_allclose(fresh.plan.figures["lead"]["opponent_shift_A"], shift,
+                                   atol=1e-9)
+        assert _opponent_gap_m(moved, fresh.plan, technique) > 0.0009  # the 1 mm clearance
+    else:
+        assert "cannot strike" in fresh.message
+    assert technique != "kote" or fresh.ok      # kote: a clear swing exists, and is found
