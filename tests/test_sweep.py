@@ -195,3 +195,25 @@ def test_a_sweep_on_a_local_ray(tmp_path, calibration_file):
                     runner=ray_runner("local"), calibration_file=calibration_file)
     assert run.ran == 2 and len(lines_of(out)) == 3
     assert all(line["error"] is None and line["strikes"] for line in run.lines), run.lines
+
+
+@pytest.mark.slow
+def test_each_technique_strikes_every_technique_the_asked_number_of_times(tmp_path,
+                                                                         calibration_file):
+    """`--each-technique 2`: the bout goes on until men and kote have each been struck
+    (planned, not aborted) twice, and ends with the strike that completed the set."""
+    out = tmp_path / "s.jsonl"
+    code = cli.main(["sweep", "--placements", "1", "--techniques", "men,kote",
+                     "--each-technique", "2", "--workers", "0",
+                     "--calibration", calibration_file, "--out", str(out)])
+    assert code == 0
+    (bout,) = lines_of(out)[1:]
+    assert bout["error"] is None
+    made = [s["technique"] for s in bout["strikes"]
+            if s["planned"] and s["result"] != "aborted"]
+    counts = {k: made.count(k) for k in ("men", "kote")}
+    assert min(counts.values()) >= 2, bout["strikes"]
+    # It stopped at once: before the last strike made, one technique was still short of 2.
+    before = made[:-1]
+    assert min(before.count(k) for k in ("men", "kote")) < 2, bout["strikes"]
+    assert lines_of(out)[0]["each_technique"] == 2
