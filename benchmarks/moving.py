@@ -22,6 +22,9 @@ Figures (one JSON line last):
 * ``frame_to_contact_ms_median`` (the strike's end-to-end latency from the frame it
   was planned from to its contact) and ``frame_to_plan_ms_median`` (the frame to
   the plan's start, in the bout's time), ``plan_iterations_median``;
+* ``opponent_shift_mm_*``: how far the plans moved the model's opponent to where the
+  tracks predicted it at the contact (planning/moving.py; static: the survey's fit
+  against the tracks, ~0);
 * ``camera_hz_bout``: the camera's rate in the bouts; ``camera_hz_allowed``: the
   rate rendering and detection allow on this machine (1 / the median wall time of
   rendering one SimCamera frame and detecting its targets).
@@ -105,6 +108,9 @@ def figures_of(lines: list[dict]) -> dict:
            for e in line.get("leads", [])]
     its = [e["iterations"] for line in lines if not line.get("error")
            for e in line.get("leads", [])]
+    shifts = {moving: [e["opponent_shift_m"] * 1e3 for line in lines if not line.get("error")
+                       and (line["speed_m_s"] > 0) == moving for e in line.get("leads", [])
+                       if "opponent_shift_m" in e] for moving in (False, True)}
     name = {0.0: "static", 0.1: "10cm_s", 0.2: "20cm_s"}
     out = {}
     for v in SPEEDS:
@@ -122,6 +128,9 @@ def figures_of(lines: list[dict]) -> dict:
                unled_error_mm_median=pct(unled, 50), unled_error_mm_p95=pct(unled, 95),
                frame_to_contact_ms_median=pct(f2c, 50), frame_to_plan_ms_median=pct(f2p, 50),
                plan_iterations_median=pct(its, 50),
+               opponent_shift_mm_p95_static=pct(shifts[False], 95),
+               opponent_shift_mm_median_moving=pct(shifts[True], 50),
+               opponent_shift_mm_p95_moving=pct(shifts[True], 95),
                bout_errors=sum(1 for line in lines if line.get("error")))
     return out
 

@@ -154,5 +154,7 @@ def test_a_strike_on_a_swaying_opponent_lands_where_the_tracker_led_it():
         lead["iterations"] == 4
     (error,) = [e for e in contact_errors([strike], scenario, result.opponent_states)]
     assert error["error_m"] < 0.02, error
+    # The model's opponent was moved to where the tracks had it (a 10 cm/s sway: some cm).
+    assert error["opponent_shift_m"] < 0.08, error
     assert 0.2 < error["frame_to_contact_s"] < 0.6
     assert not any(s.outcome and s.outcome.result == "foul" for s in result.strikes)

@@ -59,7 +59,8 @@ def true_target_A(scenario, kind: str, q_opponent) -> np.ndarray:
 def contact_errors(strikes, scenario, opponent_states) -> list[dict]:
     """Per planned (not aborted) strike with a lead: the prediction's error at the planned
     contact against the true target there [m], what aiming where the target truly was at
-    the frame would have missed it by (``unled_error_m``), and the frame-to-contact time [s].
+    the frame would have missed it by (``unled_error_m``), the frame-to-contact time [s] and
+    how far the plan moved the model's opponent (``opponent_shift_m``, planning/moving.py).
     `opponent_states` is the opponent log's (times, (8, N)); None: it stood still."""
     if opponent_states is None:
         times, q = np.array([0.0, 1e9]), np.zeros((8, 2))
@@ -80,6 +81,8 @@ def contact_errors(strikes, scenario, opponent_states) -> list[dict]:
                     "frame_to_contact_s": t - lead["frame_time_s"],
                     "frame_to_plan_s": lead["planned_at_s"] - lead["frame_time_s"],
                     "iterations": lead["iterations"],
+                    "opponent_shift_m": float(np.linalg.norm(
+                        lead.get("opponent_shift_A", np.zeros(3)))),
                     "speed_m_s": float(np.linalg.norm(lead["velocity_A"]))})
     return out
 
