@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from shunjun_drake.kinematics_kernels import fk_batch  # compiled loop, same product
+from shunjun_drake.kinematics_kernels import fk_batch, tip_jacobian_batch  # compiled, same floats
 from shunjun_drake.robot import JOINT_AXES, NUM_JOINTS
 
 
@@ -112,8 +112,13 @@ def joint_axes_in_A(R: np.ndarray) -> np.ndarray:
 
 
 def tip_jacobian(q, lengths, offsets=None):
-    """d(tip)/dq, shape (..., 3, 5): axis_n x (tip - p_n) for each joint n."""
+    """d(tip)/dq, shape (..., 3, 5): axis_n x (tip - p_n) for each joint n (float batches
+    in `kinematics_kernels.tip_jacobian_batch`, the same floats)."""
     p, R = forward_kinematics(q, lengths, offsets)
+    if p.dtype == np.float64:
+        batch = p.shape[:-2]
+        J = tip_jacobian_batch(p.reshape(-1, 6, 3), R.reshape(-1, 6, 3, 3), _AXIS_IS_X)
+        return J.reshape(batch + (3, NUM_JOINTS))
     axes = joint_axes_in_A(R)
     tip = p[..., 5:6, :]
     cols = np.cross(axes, tip - p[..., :NUM_JOINTS, :])

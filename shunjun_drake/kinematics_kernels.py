@@ -45,3 +45,25 @@ def fk_batch(theta, lengths, axis_is_x):
                 p[k, j + 1, r] = p[k, j, r] + lengths[j] * R[k, j + 1, r, 2]
     return p, R
 
+
+
+@numba.njit(cache=True)
+def tip_jacobian_batch(p, R, axis_is_x):
+    """d(tip)/dq (N, 3, 5) from fk_batch's (p, R): column n is joint n's axis in A
+    (R[:, n + 1]'s x or z column) crossed with tip - p[:, n], in numpy.cross's order of
+    operations (the same floats as `kinematics.tip_jacobian`'s numpy expression)."""
+    n = p.shape[0]
+    J = np.empty((n, 3, 5))
+    for k in range(n):
+        for j in range(5):
+            col = 0 if axis_is_x[j] else 2
+            a0 = R[k, j + 1, 0, col]
+            a1 = R[k, j + 1, 1, col]
+            a2 = R[k, j + 1, 2, col]
+            b0 = p[k, 5, 0] - p[k, j, 0]
+            b1 = p[k, 5, 1] - p[k, j, 1]
+            b2 = p[k, 5, 2] - p[k, j, 2]
+            J[k, 0, j] = a1 * b2 - a2 * b1
+            J[k, 1, j] = a2 * b0 - a0 * b2
+            J[k, 2, j] = a0 * b1 - a1 * b0
+    return J

@@ -14,6 +14,8 @@ import math
 import numpy as np
 from pydrake.trajectories import PiecewisePolynomial
 
+from shunjun_drake.planning.spline_kernels import hermite_eval
+
 #: A polynomial coefficient below this counts as zero (guards the divisions that
 #: find a piece's stationary points).
 ZERO_COEFFICIENT = 1e-300
@@ -76,20 +78,10 @@ class HermiteSpline:
         return self.eval_all(ts, orders=(order,))[0]
 
     def eval_all(self, ts, orders=(0, 1, 2)) -> list[np.ndarray]:
-        """[(len(ts), n) values of each derivative in orders] at times ts, one lookup."""
-        ts = np.clip(np.atleast_1d(np.asarray(ts, float)), self.t[0], self.t[-1])
-        i = np.clip(np.searchsorted(self.t, ts, side="right") - 1, 0, len(self.t) - 2)
-        tau = (ts - self.t[i])[:, None]
-        c1, c2, c3 = (c[i] for c in self._c[1:])
-        out = []
-        for order in orders:
-            if order == 0:
-                out.append(self._c[0][i] + tau * (c1 + tau * (c2 + tau * c3)))
-            elif order == 1:
-                out.append(c1 + tau * (2 * c2 + 3 * tau * c3))
-            else:
-                out.append(2 * c2 + 6 * tau * c3)
-        return out
+        """[(len(ts), n) values of each derivative in orders] at times ts
+        (`spline_kernels.hermite_eval`)."""
+        ts = np.ascontiguousarray(np.atleast_1d(np.asarray(ts, float)))
+        return [hermite_eval(self.t, *self._c, ts, order) for order in orders]
 
     def vector_values(self, ts) -> np.ndarray:
         return self.eval(ts).T
