@@ -28,6 +28,8 @@ import math
 import numpy as np
 from pydrake.trajectories import PiecewisePolynomial
 
+from shunjun_drake.planning.spline import HermiteSpline
+
 #: Shortest knot spacing of `make_path`: a segment whose postures (nearly) coincide
 #: still gets this much bang-bang time, so the knots stay distinct [s].
 MIN_SEGMENT_TIME_S = 1e-3
@@ -134,7 +136,26 @@ def swing_trajectory(postures, v, a, *, straight_last: bool = True) -> Piecewise
     one common trapezoid (the fastest the line allows), so the shinai comes in
     along the strike's own direction rather than sweeping through the target.
     Returns the exact piecewise quadratic as a PiecewisePolynomial (cubic
-    Hermite on every switch time).
+    Hermite on every switch time; `swing_spline`: the same knots as a HermiteSpline).
+    """
+    t, q, qd = _swing_knots(postures, v, a, straight_last=straight_last)
+    return PiecewisePolynomial.CubicHermite(t, q.T, qd.T)
+
+
+def swing_spline(postures, v, a, *, straight_last: bool = True) -> HermiteSpline:
+    """`swing_trajectory`'s knots as a HermiteSpline (evaluated in numpy: the planner's
+    internal paths)."""
+    return HermiteSpline(*_swing_knots(postures, v, a, straight_last=straight_last))
+
+
+def _swing_knots(postures, v, a, *, straight_last: bool = True):
+    """(times, positions (rows), velocities (rows)) of `swing_trajectory`'s knots.
+
+    In a free segment every joint accelerates at its limit, coasts at the speed
+    that makes it arrive with the slowest joint, and brakes at its limit: the
+    segment takes exactly max_j bangbang_time(dq_j). The last segment (onto
+    the target) is, with `straight_last`, a straight line in joint space under
+    one common trapezoid (the fastest the line allows), so the shinai comes in
     """
     postures = np.asarray(postures, float)
     v, a = np.asarray(v, float), np.asarray(a, float)
@@ -179,7 +200,7 @@ def swing_trajectory(postures, v, a, *, straight_last: bool = True) -> Piecewise
         times.append(EMPTY_SWING_S)
         qs.append(postures[-1])
         qds.append(np.zeros(n))
-    return PiecewisePolynomial.CubicHermite(np.array(times), np.array(qs).T, np.array(qds).T)
+    return np.array(times), np.array(qs), np.array(qds)
 
 
 def straight_time_at(q0, q1, v, a, fraction: float) -> float:
@@ -202,7 +223,8 @@ def straight_time_at(q0, q1, v, a, fraction: float) -> float:
 
 def overlapped_swing(postures, v, a, overlap: float = OVERLAP_FRACTION,
                      last_overlap_s: float = math.inf):
-    """(the swing, the time from which it is on its last segment alone): `swing_trajectory`'s
+    """(the swing as a HermiteSpline, the time from which it is on its last segment
+    alone): `swing_trajectory`'s
     segments superposed, each starting `overlap` of the shorter of it and the one
     before it early (0: `swing_trajectory` itself), the last at most last_overlap_s.
 
@@ -214,11 +236,11 @@ def overlapped_swing(postures, v, a, overlap: float = OVERLAP_FRACTION,
     is over, the swing is on the straight line onto the target.
     """
     postures = np.asarray(postures, float)
-    segments = [swing_trajectory([q0, q1], v, a, straight_last=(k == len(postures) - 2))
+    segments = [swing_spline([q0, q1], v, a, straight_last=(k == len(postures) - 2))
                 for k, (q0, q1) in enumerate(zip(postures[:-1], postures[1:]))
                 if float(np.abs(q1 - q0).max()) > MIN_SEGMENT_MOVE_RAD]
     if len(segments) < 2:
-        return swing_trajectory(postures, v, a), 0.0
+        return swing_spline(postures, v, a), 0.0
     starts, t0 = [], 0.0
     for k, seg in enumerate(segments):
         if k:
@@ -227,7 +249,7 @@ def overlapped_swing(postures, v, a, overlap: float = OVERLAP_FRACTION,
                 early = min(early, max(last_overlap_s, 0.0))
             t0 += segments[k - 1].end_time() - early
         starts.append(t0)
-    knots = np.unique(np.concatenate([t + np.asarray(seg.get_segment_times())
+    knots = np.unique(np.concatenate([t + seg.t
                                       for t, seg in zip(starts, segments)]))
     keep = np.concatenate([[True], np.diff(knots) > MIN_KNOT_SPACING_S])
     knots = knots[keep]
@@ -236,12 +258,11 @@ def overlapped_swing(postures, v, a, overlap: float = OVERLAP_FRACTION,
     qd = np.zeros_like(q)
     for t, seg in zip(starts, segments):
         tau = np.clip(knots - t, 0.0, seg.end_time())
-        q += seg.vector_values(tau).T - seg.value(0.0).ravel()
+        q += seg.eval(tau) - seg.q[0]
         inside = (knots > t) & (knots < t + seg.end_time())
-        qd[inside] += seg.derivative(1).vector_values(tau[inside]).T
+        qd[inside] += seg.eval(tau[inside], 1)
     q[-1] = postures[-1]
-    return (PiecewisePolynomial.CubicHermite(knots, q.T, qd.T),
-            starts[-2] + segments[-2].end_time())
+    return HermiteSpline(knots, q, qd), starts[-2] + segments[-2].end_time()
 
 
 def swing_path(postures, v, a, *, geometry: str = "synchronized") -> PiecewisePolynomial:

@@ -34,7 +34,7 @@ from shunjun_drake.planning.path import (
     make_path,
     overlapped_swing,
     straight_time_at,
-    swing_trajectory,
+    swing_spline,
 )
 from shunjun_drake.rules import TECHNIQUE_TARGET
 
@@ -146,7 +146,7 @@ def through_path(postures_servo, q_follow, v, a, *, geometry: str, thrust: bool 
         b = path.get_segment_times()
         return path, float(b[-2]), float(b[-3])
     if geometry == "synchronized":
-        path = swing_trajectory(np.vstack([postures[:-1], q_follow]), v, a)
+        path = swing_spline(np.vstack([postures[:-1], q_follow]), v, a)
         s_from = _last_time_at(path, q_w)
     elif geometry == "overlap":
         # Where the blend into the last segment must end, in the segment's own time:

@@ -71,7 +71,8 @@ class TimeParametrizer(Protocol):
 
 
 class _DrakeGeometricPath:
-    """A Drake PiecewisePolynomial q(s) as a toppra geometric path (exact derivatives)."""
+    """A Drake PiecewisePolynomial (or a HermiteSpline) q(s) as a toppra geometric path
+    (exact derivatives)."""
 
     def __init__(self, path: PiecewisePolynomial, interval=None, derivatives=None):
         # derivatives: (q', q'') of path, when already made (each costs ~0.1 ms).
@@ -283,6 +284,8 @@ class DrakeToppraParametrizer:
     def parametrize(self, path, velocity_limit, acceleration_limit):
         v = np.asarray(velocity_limit, float)
         a = np.asarray(acceleration_limit, float)
+        if isinstance(path, HermiteSpline):      # the planner's paths; Drake's needs its own
+            path = path.to_piecewise_polynomial()
         grid = Toppra.CalcGridPoints(path, CalcGridPointsOptions())
         solver = Toppra(path, self.plant, grid)
         solver.AddJointVelocityLimit(-v, v)
