@@ -1,6 +1,7 @@
 """What makes a plan cheaper gives the same answers: the reused IK program, the
 symbolic wrist term, the end check of a follow-through, the compiled budget search
-of the path check."""
+of the path check, the compiled tip Jacobian and spline evaluation, the planner's
+HermiteSpline paths, the controllable sets a StagedTOPPRA keeps."""
 
 import gc
 import weakref
@@ -217,3 +218,144 @@ def test_staged_toppra_is_toppras_toppra(waypoints):
     assert np.isnan(ours.compute_controllable_sets(fast, fast)).any()
     a, b = (x.compute_parameterization(0.0, fast) for x in (theirs, ours))
     assert a[1] is None and b[1] is None
+
+
+def _numpy_tip_jacobian(q, lengths, offsets):
+    """kinematics.tip_jacobian's numpy expression (before its compiled loop)."""
+    from shunjun_drake.kinematics import joint_axes_in_A
+    p, R = forward_kinematics(q, lengths, offsets)
+    return np.swapaxes(np.cross(joint_axes_in_A(R), p[..., 5:6, :] - p[..., :5, :]), -1, -2)
+
+
+def test_compiled_tip_jacobian_is_numpys(rng):
+    """The compiled tip Jacobian gives numpy's cross products bit for bit, in every batch
+    shape, and is the derivative of the tip (central differences)."""
+    from shunjun_drake.kinematics import tip_jacobian, tip_position
+    r = seed_measured()
+    q = rng.uniform(-2.5, 2.5, size=(60, 5))
+    for qq in (q, q[0], q.reshape(6, 10, 5)):
+        J = tip_jacobian(qq, r.lengths3_m, r.offsets)
+        np.testing.assert_array_equal(J, _numpy_tip_jacobian(qq, r.lengths3_m, r.offsets))
+    h = 1e-6
+    fd = np.stack([(tip_position(q + h * e, r.lengths3_m, r.offsets)
+                    - tip_position(q - h * e, r.lengths3_m, r.offsets)) / (2 * h)
+                   for e in np.eye(5)], axis=-1)
+    np.testing.assert_allclose(tip_jacobian(q, r.lengths3_m, r.offsets), fd, atol=1e-8)
+
+
+def _numpy_eval_all(spline, ts, orders=(0, 1, 2)):
+    """HermiteSpline.eval_all's numpy expressions (before its compiled loop)."""
+    ts = np.clip(np.atleast_1d(np.asarray(ts, float)), spline.t[0], spline.t[-1])
+    i = np.clip(np.searchsorted(spline.t, ts, side="right") - 1, 0, len(spline.t) - 2)
+    tau = (ts - spline.t[i])[:, None]
+    c0, c1, c2, c3 = (c[i] for c in spline._c)
+    table = {0: c0 + tau * (c1 + tau * (c2 + tau * c3)), 1: c1 + tau * (2 * c2 + 3 * tau * c3),
+             2: 2 * c2 + 6 * tau * c3}
+    return [table[k] for k in orders]
+
+
+def test_compiled_spline_evaluation_is_numpys(rng):
+    """The compiled HermiteSpline evaluation gives the numpy expressions' values bit for
+    bit: inside pieces, on breaks (the piece after), before and after the ends (clipped),
+    from transposed (non-contiguous) knot arrays, and agrees with Drake's CubicHermite."""
+    t = np.cumsum(rng.uniform(1e-3, 2e-2, 80))
+    spline = HermiteSpline(t, rng.normal(size=(80, 5)), rng.normal(size=(5, 80)).T)
+    ts = np.concatenate([rng.uniform(t[0] - 0.05, t[-1] + 0.05, 500), t])
+    for a, b in zip(spline.eval_all(ts), _numpy_eval_all(spline, ts)):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(spline.eval(ts[:7], 1), _numpy_eval_all(spline, ts[:7], (1,))[0])
+    drake = spline.to_piecewise_polynomial()
+    inside = ts[(ts > t[0]) & (ts < t[-1])]
+    np.testing.assert_allclose(spline.vector_values(inside), drake.vector_values(inside),
+                               atol=1e-12)
+    np.testing.assert_allclose(spline.derivative(2).vector_values(inside[:50]),
+                               drake.derivative(2).vector_values(inside[:50]), atol=1e-8)
+
+
+def test_spline_paths_are_the_piecewise_polynomials(waypoints):
+    """swing_spline is swing_trajectory's curve (its knots and in between), the overlap
+    path (a HermiteSpline) is the superposed segments' Drake curves, and both
+    parametrisers time it (Drake's Toppra from its PiecewisePolynomial)."""
+    from shunjun_drake.planning.path import overlapped_swing, swing_spline, swing_trajectory
+    from shunjun_drake.planning.timing import DrakeToppraParametrizer
+    r = seed_measured()
+    v, a = r.velocity_limit, r.acceleration_limit
+    P = np.array([waypoints.home_posture, waypoints.posture("windup_front"),
+                  waypoints.seed("men", "front")])
+    drake, ours = swing_trajectory(P, v, a), swing_spline(P, v, a)
+    np.testing.assert_allclose(ours.t, drake.get_segment_times(), atol=0)
+    s = np.linspace(0.0, drake.end_time(), 997)
+    for k in (0, 1, 2):
+        np.testing.assert_allclose(ours.derivative(k).vector_values(s) if k else
+                                   ours.vector_values(s),
+                                   drake.derivative(k).vector_values(s) if k else
+                                   drake.vector_values(s), atol=1e-9)
+    path, s_last = overlapped_swing(P, v, a, last_overlap_s=0.0)
+    assert isinstance(path, HermiteSpline) and 0.0 < s_last < path.end_time()
+    segs = [swing_trajectory(P[k:k + 2], v, a, straight_last=k == 1) for k in (0, 1)]
+    start2 = segs[0].end_time()         # last_overlap_s = 0: no overlap onto the target
+    tau = np.clip(s - start2, 0.0, segs[1].end_time())
+    expect = (segs[0].vector_values(np.clip(s, 0.0, segs[0].end_time())).T
+              + segs[1].vector_values(tau).T - P[1])
+    s = s[s <= path.end_time()]
+    np.testing.assert_allclose(path.vector_values(s).T, expect[:len(s)], atol=1e-9)
+    timed = ToppraParametrizer().parametrize(path, v, a)
+    by_drake = DrakeToppraParametrizer(PlanningModel(r).plant).parametrize(path, v, a)
+    assert by_drake.end_time() == pytest.approx(timed.end_time(), rel=0.05)
+
+
+def test_staged_toppra_keeps_its_controllable_sets(waypoints):
+    """A StagedTOPPRA timed again from another start speed, and asked for its
+    controllable sets after that, answers what a fresh instance does."""
+    from shunjun_drake.planning.path import swing_path
+    from shunjun_drake.planning.timing import (
+        SOLVER,
+        _DrakeGeometricPath,
+        _gridpoints,
+        _toppra_constraints,
+    )
+    from shunjun_drake.planning.toppra_steps import StagedTOPPRA
+    r = seed_measured()
+    P = np.array([waypoints.home_posture, waypoints.posture("windup_front"),
+                  waypoints.seed("men", "front")])
+    path = swing_path(P, r.velocity_limit, r.acceleration_limit, geometry="overlap")
+    cons = _toppra_constraints(tuple(r.velocity_limit.tolist()),
+                               tuple(r.acceleration_limit.tolist()))
+    grid = _gridpoints(path, 32)
+
+    def fresh():
+        return StagedTOPPRA(cons, _DrakeGeometricPath(path), gridpoints=grid,
+                            solver_wrapper=SOLVER)
+
+    kept = fresh()
+    first = kept.compute_parameterization(0.0, 0.0)
+    K = kept.compute_controllable_sets(0.0, 0.0)
+    K[:] = np.nan                       # a caller's copy: the kept sets are untouched
+    sd0 = 0.5 * float(np.sqrt(fresh().compute_controllable_sets(0.0, 0.0)[0, 1]))
+    for start in (sd0, 0.0):
+        for u, w in zip(kept.compute_parameterization(start, 0.0),
+                        fresh().compute_parameterization(start, 0.0)):
+            np.testing.assert_array_equal(u, w)
+    np.testing.assert_array_equal(kept.compute_controllable_sets(0.0, 0.0),
+                                  fresh().compute_controllable_sets(0.0, 0.0))
+    assert np.all(np.isfinite(first[1])) and first[1][0] == 0.0
+
+
+def test_end_check_is_the_close_pairs_verdict(model, rng):
+    """check_posture (the path check's pairs, bounded first) refuses exactly the postures
+    where some arm pair of the context is within the clearance (every pair SceneGraph
+    finds), over random postures and in the men's and no target's context."""
+    q = rng.uniform(model.lower_true, model.upper_true, size=(150, 5))
+    refused = 0
+    for target in ("men", None):
+        for clearance in (0.001, 0.01):
+            for qk in q:
+                truth = bool(model.close_pairs(qk, target, clearance))
+                try:
+                    check_posture(model, qk, target, clearance_m=clearance)
+                    said = False
+                except PathCollisionError:
+                    said = True
+                assert said == truth, (qk, target, clearance)
+                refused += said
+    assert 0 < refused < 4 * len(q)

@@ -86,13 +86,36 @@ def check_posture(model, q_true, target, *, clearance_m: float = CLEARANCE_M) ->
     """Raise PathCollisionError when a pair is within clearance_m at one posture (true
     angles) in target's context: the pair the path check refuses on any swing that
     passes there (it watches every unfiltered pair of the arm but those proven apart,
-    and queries the last sample), at the cost of one query."""
-    near = model.close_pairs(np.asarray(q_true, float), target, clearance_m)
+    and queries the last sample), at the cost of one query: the path check's own
+    pairs (`broad_phase.PathPairs`), a SceneGraph distance for each whose bound is
+    within clearance_m."""
+    q = np.atleast_2d(np.asarray(q_true, float))
+    try:
+        near = _pairs_within(model, q, target, model.arm_self_entries(), clearance_m)
+    except UnlistedPairError:
+        body = model.geometry_spheres()[1]
+        near = _pairs_within(model, q, target, [(k, g) for g in range(len(body))
+                                                for k in range(body[g])], clearance_m)
     if near:
-        d, _, ids = min(near, key=lambda p: p[0])
+        d, ids = min(near, key=lambda p: p[0])
         a, b = model.pair_names(ids)
         raise PathCollisionError(f"the swing ends with {a} {d * 1e3:.1f} mm from {b} "
                                  f"(clearance {clearance_m * 1e3:.1f} mm); refused")
+
+
+def _pairs_within(model, q, target, self_keys, distance_m: float):
+    """[(distance, ids)] of the path check's pairs within distance_m at posture q (1 x 5)."""
+    pairs = path_pairs(model, target, self_keys)
+    p, R = forward_kinematics(q, model.robot.link_lengths_m)
+    near = np.flatnonzero(pairs.lower_bounds(p[0], R[0]) < distance_m)
+    if not len(near):
+        return []
+    ctx = model.plant_context(target)
+    model.plant.SetPositions(ctx, q[0])
+    query = model.plant.get_geometry_query_input_port().Eval(ctx)
+    out = [(query.ComputeSignedDistancePairClosestPoints(*pairs.ids[k]).distance, pairs.ids[k])
+           for k in near.tolist()]
+    return [(d, ids) for d, ids in out if d < distance_m]
 
 
 def check_collisions(model, traj, target: str | None, *, clearance_m: float = CLEARANCE_M,

@@ -259,6 +259,7 @@ class IkProgram:
                 b.evaluator().set_description("tsuki: twists toward 0")
                 self._twist = [b]
         self._posed_constraints, self._posed_costs = [], []
+        self._pair_constraints = {}
         self._solver = SnoptSolver()
         self._solver_options = SolverOptions()
         sid = self._solver.solver_id()
@@ -284,10 +285,17 @@ class IkProgram:
             prog.AddConstraint(b)
         listed = []
         for ids in pairs:
-            a, b = self.model.pair_names(ids)
-            c = ik.AddDistanceConstraint(ids, options.clearance_m, np.inf)
-            c.evaluator().set_description(f"{self._tag}: {a} clear of {b} by "
-                                          f"{options.clearance_m * 1e3:.0f} mm")
+            c = self._pair_constraints.get(ids)
+            if c is None:
+                # A pair's constraint depends on nothing a solve changes: made at its
+                # first listing, put back in at the next ones.
+                a, b = self.model.pair_names(ids)
+                c = ik.AddDistanceConstraint(ids, options.clearance_m, np.inf)
+                c.evaluator().set_description(f"{self._tag}: {a} clear of {b} by "
+                                              f"{options.clearance_m * 1e3:.0f} mm")
+                self._pair_constraints[ids] = c
+            else:
+                prog.AddConstraint(c)
             listed.append(c)
         self._posed_constraints, self._posed_costs = on_target + listed, []
         if self.cost:
