@@ -1,7 +1,7 @@
 """What makes a plan cheaper gives the same answers: the reused IK program, the
 symbolic wrist term, the end check of a follow-through, the compiled budget search
 of the path check, the compiled tip Jacobian and spline evaluation, the planner's
-HermiteSpline paths, the controllable sets a StagedTOPPRA keeps."""
+HermiteSpline paths, the end check on the path check's pairs."""
 
 import gc
 import weakref
@@ -302,43 +302,6 @@ def test_spline_paths_are_the_piecewise_polynomials(waypoints):
     timed = ToppraParametrizer().parametrize(path, v, a)
     by_drake = DrakeToppraParametrizer(PlanningModel(r).plant).parametrize(path, v, a)
     assert by_drake.end_time() == pytest.approx(timed.end_time(), rel=0.05)
-
-
-def test_staged_toppra_keeps_its_controllable_sets(waypoints):
-    """A StagedTOPPRA timed again from another start speed, and asked for its
-    controllable sets after that, answers what a fresh instance does."""
-    from shunjun_drake.planning.path import swing_path
-    from shunjun_drake.planning.timing import (
-        SOLVER,
-        _DrakeGeometricPath,
-        _gridpoints,
-        _toppra_constraints,
-    )
-    from shunjun_drake.planning.toppra_steps import StagedTOPPRA
-    r = seed_measured()
-    P = np.array([waypoints.home_posture, waypoints.posture("windup_front"),
-                  waypoints.seed("men", "front")])
-    path = swing_path(P, r.velocity_limit, r.acceleration_limit, geometry="overlap")
-    cons = _toppra_constraints(tuple(r.velocity_limit.tolist()),
-                               tuple(r.acceleration_limit.tolist()))
-    grid = _gridpoints(path, 32)
-
-    def fresh():
-        return StagedTOPPRA(cons, _DrakeGeometricPath(path), gridpoints=grid,
-                            solver_wrapper=SOLVER)
-
-    kept = fresh()
-    first = kept.compute_parameterization(0.0, 0.0)
-    K = kept.compute_controllable_sets(0.0, 0.0)
-    K[:] = np.nan                       # a caller's copy: the kept sets are untouched
-    sd0 = 0.5 * float(np.sqrt(fresh().compute_controllable_sets(0.0, 0.0)[0, 1]))
-    for start in (sd0, 0.0):
-        for u, w in zip(kept.compute_parameterization(start, 0.0),
-                        fresh().compute_parameterization(start, 0.0)):
-            np.testing.assert_array_equal(u, w)
-    np.testing.assert_array_equal(kept.compute_controllable_sets(0.0, 0.0),
-                                  fresh().compute_controllable_sets(0.0, 0.0))
-    assert np.all(np.isfinite(first[1])) and first[1][0] == 0.0
 
 
 def test_end_check_is_the_close_pairs_verdict(model, rng):

@@ -25,10 +25,14 @@ CLEARANCE_M = 0.001
 #: kinematics and the bounds cost half of 1 ms's, for ~2 % more queries (the planning
 #: benchmark grid's 144 checks: the same verdicts as at 1 ms).
 CHECK_DT_S = 2e-3
-#: Pairs whose bounding-volume distance is beyond this count as this far: no query [m].
-CAP_M = 0.05
+#: Pairs whose bounding-volume distance is beyond this count as this far: no query [m]
+#: (the closest distance a check reports is capped here too).
+CAP_M = 0.03
 #: Pairs nearer than this are re-queried on their own, with their own budgets [m].
-FINE_M = 0.025
+#: (3 cm / 1 cm: ~15 % less CPU per check than 5 cm / 2.5 cm over the planning
+#: benchmark grid's 144 checks, the same verdicts; the arm's own neighbouring links
+#: sit 3-5 cm apart and were queried at every full query.)
+FINE_M = 0.01
 
 
 class PathCollisionError(UnreachableTargetError):

@@ -10,9 +10,7 @@ clamp, retry and stop as toppra does and return (and record) the same values, bi
 for bit, but make the LP objectives once per instance instead of at every stage
 (and do not re-read the stage lengths or test arrays for NaN there). On a swing's
 ~100-stage problems that overhead was more than half of TOPP-RA's time; the LPs
-are the rest. An instance keeps the controllable sets it computed, per end speeds:
-they depend on nothing else (a stretch timed again from another start speed, or
-asked for its controllable sets after a parametrisation, does not pose them again).
+are the rest.
 """
 
 from __future__ import annotations
@@ -46,20 +44,12 @@ class StagedTOPPRA(algo.TOPPRA):
         self._g_forward[:, 0] = -2.0 * deltas
         self._g_forward[:, 1] = -1.0
         self._solve = sw.solve_stagewise_optim
-        self._controllable = {}
 
     def compute_controllable_sets(self, sdmin, sdmax):
         """toppra's: K (N + 1, 2), the controllable squared path speeds at each gridpoint
-        (back from [sdmin^2, sdmax^2] at the last), up to the first stage with none (NaN).
-        Kept per (sdmin, sdmax); each call returns its own copy."""
+        (back from [sdmin^2, sdmax^2] at the last), up to the first stage with none (NaN)."""
         if not 0 <= sdmin <= sdmax:
             raise ValueError(f"controllable sets need 0 <= sdmin <= sdmax, got {sdmin}, {sdmax}")
-        key = (float(sdmin), float(sdmax))
-        if key not in self._controllable:
-            self._controllable[key] = self._controllable_sets(sdmin, sdmax)
-        return self._controllable[key].copy()
-
-    def _controllable_sets(self, sdmin, sdmax):
         N = self._N
         K = np.zeros((N + 1, 2))
         K[N] = lo, hi = sdmin ** 2, sdmax ** 2
