@@ -8,7 +8,8 @@ import math
 
 import numpy as np
 
-from shunjun_drake.perception.plate import face_beside, plate_backing, seen_arc
+from shunjun_drake.geometry import ObstacleBox
+from shunjun_drake.perception.plate import behind_plate, face_beside, plate_backing, seen_arc
 
 #: The dō's axis point in C (0.5 m ahead of the camera), its axis (C's y: vertical).
 CENTRE = np.array([0.0, 0.0, 0.5])
@@ -66,3 +67,61 @@ def test_too_few_points_measure_no_arc():
     cloud = _cloud(45.0, RADIUS * math.cos(math.radians(45.0)), 0.09)[:20]
     assert seen_arc(cloud, CENTRE, AXIS, RADIUS, LENGTH) is None
     assert plate_backing(cloud, CENTRE, AXIS, RADIUS, LENGTH) is None
+
+
+def _body_face_box(measured_front: float, margin: float) -> ObstacleBox:
+    """A seen box of the face a plate stands out of (C: the camera toward -z of the
+    face), 10 mm thick as measured, its front `measured_front` from the dō's axis toward
+    the camera, grown by `margin` on every side (as obstacles.py and the survey grow it)."""
+    centre = CENTRE + [0.0, 0.0, -(measured_front - 0.005)]
+    return ObstacleBox(centre, np.eye(3), np.array([0.10, 0.08, 0.005]) + margin, margin, 900)
+
+
+def test_the_face_a_plate_stands_out_of_gives_up_its_margin_over_the_arc():
+    """Member 1 of the family: the body box's 14.5 mm margin covered the whole 84 deg
+    arc (r 62 mm, 16 mm in front of the face), and every dō strike was refused as
+    "only by touching an obstacle". Cut back to the chord, the arc's middle stands
+    out of the face again; the face itself stays covered."""
+    half = 40.0
+    chord = RADIUS * math.cos(math.radians(half))
+    backing = plate_backing(_cloud(half, chord, 0.09), CENTRE, AXIS, RADIUS, LENGTH)
+    assert backing is not None
+    margin = 0.0145
+    face = _body_face_box(chord, margin)
+    front = CENTRE + [0.0, 0.0, -RADIUS]                 # the middle of the arc
+    assert face.distance(front[None])[0] < 0.004        # within the planner's clearance
+    cut = behind_plate(face, backing)
+    sagitta = RADIUS - chord                            # 16.4 mm
+    assert cut.distance(front[None])[0] > sagitta - 0.003
+    # Its back and sides keep their margin; the seen face itself is still inside it.
+    assert np.allclose(cut.half_extents[:2], face.half_extents[:2])
+    back_z = face.centre[2] + face.half_extents[2]
+    assert abs(cut.centre[2] + cut.half_extents[2] - back_z) < 1e-12
+    for x in (-0.09, 0.0, 0.09):
+        assert cut.distance((CENTRE + [x, 0.0, -(chord - 0.001)])[None])[0] == 0.0
+
+
+def test_a_box_measured_in_front_of_the_chord_keeps_its_margin():
+    """Never behind its measured front: a face measured 8 mm in front of the chord is
+    cut to there; a part standing 30 mm in front of it (not the face) is left whole."""
+    half = 45.0
+    chord = RADIUS * math.cos(math.radians(half))
+    backing = plate_backing(_cloud(half, chord, 0.09), CENTRE, AXIS, RADIUS, LENGTH)
+    near = behind_plate(_body_face_box(chord + 0.008, 0.01), backing)
+    assert abs(-(near.centre[2] - near.half_extents[2] - CENTRE[2]) - (chord + 0.008)) < 1e-9
+    ahead = _body_face_box(chord + 0.03, 0.01)
+    assert behind_plate(ahead, backing) is ahead
+
+
+def test_a_box_away_from_the_plate_or_turned_is_left_as_it_is():
+    half = 45.0
+    chord = RADIUS * math.cos(math.radians(half))
+    backing = plate_backing(_cloud(half, chord, 0.09), CENTRE, AXIS, RADIUS, LENGTH)
+    far = _body_face_box(chord, 0.01)
+    far = ObstacleBox(far.centre + [0.4, 0.0, 0.0], far.axes, far.half_extents, 0.01, 900)
+    assert behind_plate(far, backing) is far
+    c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
+    turned = _body_face_box(chord, 0.01)
+    turned = ObstacleBox(turned.centre, np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]),
+                         turned.half_extents, 0.01, 900)
+    assert behind_plate(turned, backing) is turned

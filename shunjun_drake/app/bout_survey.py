@@ -6,8 +6,10 @@ each target's measured shape, size, centre and axis) and boxes the non-target
 clusters of the frame that saw the most targets (perception/obstacles.py, their
 uncertainty margin included) and, behind a dō the camera sees only an arc of (a
 curved plate fitted as a cylinder), the cylinder's part behind the arc's chord
-(perception/plate.py), and behind the kote along its axis the forearm it hides
-(`behind_kote`), all in A through the calibration.
+(perception/plate.py; the seen face the plate stands out of is cut back to that
+chord, its margin grown over the plate's arc left out: `behind_plate`), and behind
+the kote along its axis the forearm it hides (`behind_kote`), all in A through the
+calibration.
 `measured_model` builds the planning model on it: the opponent placed by
 `fit_opponent` (the frame O), its targets the measured ones and its obstacles the
 seen boxes (scene/measured.py); the shipped opponent model stands in only for a
@@ -29,7 +31,7 @@ from shunjun_drake.geometry import ObstacleBox, ObstacleSet
 from shunjun_drake.perception.config import DetectorConfig
 from shunjun_drake.perception.detector import detect_targets
 from shunjun_drake.perception.obstacles import ObstacleConfig, find_obstacles
-from shunjun_drake.perception.plate import plate_backing
+from shunjun_drake.perception.plate import behind_plate, plate_backing
 from shunjun_drake.perception.survey import survey_opponent
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.strike import PlannerOptions
@@ -112,8 +114,11 @@ def survey_look(scenario: Scenario, cal: CalibrationStep, *, frames: int = SURVE
     boxes = obstacles_to_arm(find_obstacles(without_targets(clouds[best], profile), (),
                                             config, SURVEY_OBSTACLES, robot=cal.robot, q=q,
                                             X_AC=X_AC), T)
-    boxes = dataclasses.replace(boxes, boxes=tuple(beside_targets_grown(boxes.boxes, measured))
-                                + plate_backings(clouds[best], profile, T)
+    backings = plate_backings(clouds[best], profile, T)
+    seen = beside_targets_grown(boxes.boxes, measured)
+    for backing in backings:
+        seen = [behind_plate(box, backing) for box in seen]
+    boxes = dataclasses.replace(boxes, boxes=tuple(seen) + backings
                                 + behind_kote(measured, T.camera_position_A()))
     errors = {k: float(np.linalg.norm(v.position_A - target_centre_A(k, scenario.opponent)))
               * 1e3 for k, v in targets_A.items()}

@@ -111,3 +111,66 @@ def plate_backing(cloud_C: np.ndarray, centre_C, axis_C, radius_m: float, length
     half = np.array([0.5 * (front - back), radius_m + PAD_M, 0.5 * length_m + PAD_M])
     return ObstacleBox(c + 0.5 * (front + back) * u, np.column_stack([u, v, a]),
                        half + margin_m, margin_m, 0)
+
+
+#: A seen box is cut back to a plate's chord only along an axis within this of the
+#: plate's front direction [deg] ...
+FACE_ALIGN_DEG = 15.0
+#: ... and only when its measured front (its margin left out) is at most this in front
+#: of the chord [m] (a part standing out in front of the plate is left as it is).
+FACE_TOLERANCE_M = 0.012
+
+
+def behind_plate(box: ObstacleBox, backing: ObstacleBox) -> ObstacleBox:
+    """`box` with the margin it grew in front of a plate's chord cut back, when it is the
+    face the plate stands out of.
+
+    A seen box grows its uncertainty margin on every side (perception/obstacles.py; a box
+    beside a target more, app/bout_survey.py): grown toward the camera, the face a
+    curved-plate dō stands out of swallows the plate's arc, which stands only
+    r (1 - cos(arc / 2)) (9-34 mm in the family) in front of it, and no strike at the dō
+    is clear of it. In front of the chord, over the plate's footprint, there is only the
+    plate (a valid target) and air: the camera saw it. So a box that meets the
+    `backing` (`plate_backing`'s box, its front face the chord's plane), has an axis
+    within FACE_ALIGN_DEG of the plate's front direction and whose measured front --
+    without its margin -- is at most FACE_TOLERANCE_M in front of the chord has its front
+    face moved back to the chord, never behind its measured front and never grown.
+    Any other box is returned as it is."""
+    u = backing.axes[:, 0]
+    chord = backing.centre + backing.half_extents[0] * u
+    grown = ObstacleBox(backing.centre, backing.axes, backing.half_extents + box.margin_m)
+    if not _overlap(box, grown):
+        return box
+    dots = box.axes.T @ u
+    k = int(np.argmax(np.abs(dots)))
+    if abs(dots[k]) < math.cos(math.radians(FACE_ALIGN_DEG)):
+        return box
+    s = 1.0 if dots[k] > 0 else -1.0
+    e = s * box.axes[:, k]
+    h = float(box.half_extents[k])
+    measured = h - box.margin_m
+    at_chord = float((chord - box.centre) @ e)
+    if measured > at_chord + FACE_TOLERANCE_M:
+        return box
+    front = min(h, max(measured, at_chord))
+    if front >= h:
+        return box
+    half = box.half_extents.copy()
+    half[k] = 0.5 * (front + h)
+    return ObstacleBox(box.centre + 0.5 * (front - h) * e, box.axes, half, box.margin_m,
+                       box.point_count)
+
+
+def _overlap(a: ObstacleBox, b: ObstacleBox) -> bool:
+    """Whether two oriented boxes overlap (the separating-axis test)."""
+    axes = [a.axes[:, i] for i in range(3)] + [b.axes[:, i] for i in range(3)]
+    axes += [np.cross(a.axes[:, i], b.axes[:, j]) for i in range(3) for j in range(3)]
+    d = b.centre - a.centre
+    for n in axes:
+        if np.linalg.norm(n) < 1e-9:
+            continue
+        ra = np.abs(a.axes.T @ n) @ a.half_extents
+        rb = np.abs(b.axes.T @ n) @ b.half_extents
+        if abs(d @ n) > ra + rb:
+            return False
+    return True
