@@ -58,7 +58,10 @@ OCCLUDED_M = 0.008
 #: forearm it is worn on [m] (hidden behind the kote; the family's reach the kote's far
 #: end) ...
 KOTE_SHADOW_M = 0.04
-#: ... at least this half width [m] (the family's forearms are 20-35 mm thick).
+#: ... this half width [m]: the family's forearms are 20-35 mm thick. Not the kote's
+#: (30-80 mm across, worn over the forearm): a box as thick as the kote right behind a
+#: short one (members 3 and 5: 30-46 mm long) left the shinai no room on it between
+#: that box and the tsuba's, and every kote strike was refused.
 FOREARM_HALF_M = 0.018
 #: A strike at a measured opponent takes the valid part at most this fraction of the
 #: target's radius into it (measured_planner_options).
@@ -167,7 +170,7 @@ def plate_backings(cloud: np.ndarray, profile, T) -> tuple:
 
 def behind_kote(targets, camera_A) -> tuple:
     """The box (A) that goes on behind the measured kote along its axis, away from the
-    camera, KOTE_SHADOW_M deep and as wide as the kote (at least FOREARM_HALF_M): the
+    camera, KOTE_SHADOW_M deep and FOREARM_HALF_M wide either side of its axis: the
     forearm it is worn on, hidden behind it (and its points near the kote's far end
     left out as the kote's by `without_targets`), so that a kote strike keeps clear
     of it."""
@@ -181,7 +184,7 @@ def behind_kote(targets, camera_A) -> tuple:
             a = -a                                   # away from the camera
         x = np.cross([0.0, 1.0, 0.0], a) if abs(a[1]) < 0.9 else np.cross([1.0, 0.0, 0.0], a)
         x /= np.linalg.norm(x)
-        half_w = max(t.radius_m * (np.sqrt(2.0) if t.shape == "box" else 1.0), FOREARM_HALF_M)
+        half_w = FOREARM_HALF_M
         centre = c + (0.5 * t.length_m + 0.5 * KOTE_SHADOW_M) * a
         out.append(ObstacleBox(centre, np.column_stack([x, np.cross(a, x), a]),
                                np.array([half_w, half_w, 0.5 * KOTE_SHADOW_M]), 0.0, 0))
