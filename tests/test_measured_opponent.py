@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 
 from shunjun_drake import scene
-from shunjun_drake.app.bout_survey import beside_targets_grown, without_targets
+from shunjun_drake.app.bout_survey import (
+    FOREARM_HALF_M,
+    behind_kote,
+    beside_targets_grown,
+    without_targets,
+)
 from shunjun_drake.geometry import ObstacleBox
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.planner import try_plan_strike
@@ -116,3 +121,22 @@ def test_the_survey_obstacle_pass_leaves_out_the_targets_and_keeps_look_alikes()
     grown = beside_targets_grown([near, far], [men])
     assert grown[0].half_extents[0] > near.half_extents[0]
     np.testing.assert_allclose(grown[1].half_extents, far.half_extents)
+
+
+def test_the_box_behind_a_thick_kote_is_the_forearm_not_the_kote():
+    """Member 5's kote (29 mm radius, 30 mm long) measured 27 mm x 23 mm: the box behind
+    it was 27 mm either side of its axis (as thick as the kote, right behind it), and no
+    shinai fitted on the kote between it and the tsuba's box. It is as thick as the
+    family's thickest forearm, which every member's forearm fits in."""
+    kote = MeasuredTarget("kote", "cylinder", 0.027, 0.023, (-0.137, -0.095, 0.376),
+                          (0.0, 0.5, -0.866))
+    (box,) = behind_kote([kote], np.array([0.0, -0.3, -0.1]))
+    np.testing.assert_allclose(box.half_extents[:2], [FOREARM_HALF_M, FOREARM_HALF_M])
+    # It starts at the kote's far end, along the axis away from the camera.
+    a = np.array(kote.axis_A) / np.linalg.norm(kote.axis_A)
+    np.testing.assert_allclose(box.centre, np.array(kote.centre_A) - (0.0115 + 0.02) * a,
+                               atol=1e-12)
+    for m in range(1, 50):
+        forearm = next(p for p in scene.opponent_member(m).parts if p.name == "forearm")
+        half = forearm.size[1] / 2 if forearm.kind == "box" else forearm.size[0]
+        assert half <= FOREARM_HALF_M, m
