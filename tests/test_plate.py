@@ -7,6 +7,7 @@ opponent::body` in their dō strikes)."""
 import math
 
 import numpy as np
+import pytest
 
 from shunjun_drake.geometry import ObstacleBox
 from shunjun_drake.perception.plate import behind_plate, face_beside, plate_backing, seen_arc
@@ -125,3 +126,46 @@ def test_a_box_away_from_the_plate_or_turned_is_left_as_it_is():
     turned = ObstacleBox(turned.centre, np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]),
                          turned.half_extents, 0.01, 900)
     assert behind_plate(turned, backing) is turned
+
+
+@pytest.mark.slow
+def test_member_1s_surveyed_body_box_leaves_its_plate_do_clear_and_covers_its_face():
+    """The sweep's first placement of member 1 (a plate dō, r 62 mm, 84 deg arc), surveyed
+    by the simulated camera: the seen body box grown 14.5 mm held every point of the arc
+    (41 of 41). Now no seen box but the backing comes within 8 mm of the arc's middle,
+    and the true body's front face is still inside the boxes."""
+    from shunjun_drake.app.bout_survey import survey_look
+    from shunjun_drake.app.match import CalibrationStep
+    from shunjun_drake.app.sweep import SweepOptions, draw_placements, opponent_scenario
+    from shunjun_drake.calibration import apply_calibration
+    from shunjun_drake.scene.family import opponent_member
+    from shunjun_drake.scene.placement import X_WA
+    from shunjun_drake.station.scenario import controller_robot, load_scenario
+    from tests.test_bout import true_calibration
+
+    scenario = opponent_scenario(load_scenario("sim_camera"), 1,
+                                 draw_placements(SweepOptions(placements=1))[0])
+    cal = true_calibration(scenario.robot)
+    robot = apply_calibration(controller_robot(scenario), cal)
+    survey = survey_look(scenario, CalibrationStep(cal, robot, 0, math.nan, math.nan, math.nan,
+                                                   math.nan, 0.0, None))
+    spec = opponent_member(1)
+    do = spec.target("do")
+    X_AO = X_WA.inverse() @ scenario.opponent.X_WO()
+    half = math.radians(do.arc_deg / 2)
+    c = np.asarray(do.xyz_O)
+    arc = np.array([X_AO @ (c + do.radius_m * np.array([math.cos(a), math.sin(a), 0.0]))
+                    for a in np.linspace(-half, half, 41)])
+    boxes = survey.obstacles.boxes
+    backing = [b for b in boxes if b.point_count == 0 and b.margin_m == 0.0
+               and abs(b.half_extents[1] - (do.radius_m + 0.012)) < 0.005]
+    assert len(backing) == 1
+    seen = [b for b in boxes if b.point_count > 0]
+    middle = arc[15:26]                                  # within +-11 deg of the middle
+    assert min(float(b.distance(middle).min()) for b in seen) > 0.008
+    body = next(p for p in spec.parts if p.name == "body")
+    dx, dy, dz = body.size
+    ys, zs = np.meshgrid(np.linspace(-dy / 2, dy / 2, 21), np.linspace(-dz / 2, dz / 2, 21))
+    face = np.array([X_AO @ np.array([dx / 2, y, z + body.xyz[2]])
+                     for y, z in zip(ys.ravel(), zs.ravel())])
+    assert np.min([b.distance(face) for b in boxes], axis=0).max() == 0.0
