@@ -60,8 +60,9 @@ OCCLUDED_M = 0.008
 KOTE_SHADOW_M = 0.04
 #: ... this half width [m]: the family's forearms are 20-35 mm thick. Not the kote's
 #: (30-80 mm across, worn over the forearm): a box as thick as the kote right behind a
-#: short one (members 3 and 5: 30-46 mm long) left the shinai no room on it between
-#: that box and the tsuba's, and every kote strike was refused.
+#: short one (member 5: 30 mm long, 58 across) left the shinai no posture on it between
+#: that box and the tsuba's. (Member 5's kote is still refused: the swing to it passes
+#: the tsuba's box, and on the true model it has under 4 mm to spare beyond the clearance.)
 FOREARM_HALF_M = 0.018
 #: A strike at a measured opponent takes the valid part at most this fraction of the
 #: target's radius into it (measured_planner_options).
