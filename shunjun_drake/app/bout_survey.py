@@ -6,8 +6,10 @@ each target's measured shape, size, centre and axis) and boxes the non-target
 clusters of the frame that saw the most targets (perception/obstacles.py, their
 uncertainty margin included) and, behind a dō the camera sees only an arc of (a
 curved plate fitted as a cylinder), the cylinder's part behind the arc's chord
-(perception/plate.py), and behind the kote along its axis the forearm it hides
-(`behind_kote`), all in A through the calibration.
+(perception/plate.py; the seen face the plate stands out of is cut back to that
+chord, its margin grown over the plate's arc left out: `behind_plate`), and behind
+the kote along its axis the forearm it hides (`behind_kote`), all in A through the
+calibration.
 `measured_model` builds the planning model on it: the opponent placed by
 `fit_opponent` (the frame O), its targets the measured ones and its obstacles the
 seen boxes (scene/measured.py); the shipped opponent model stands in only for a
@@ -29,7 +31,7 @@ from shunjun_drake.geometry import ObstacleBox, ObstacleSet
 from shunjun_drake.perception.config import DetectorConfig
 from shunjun_drake.perception.detector import detect_targets
 from shunjun_drake.perception.obstacles import ObstacleConfig, find_obstacles
-from shunjun_drake.perception.plate import plate_backing
+from shunjun_drake.perception.plate import behind_plate, plate_backing
 from shunjun_drake.perception.survey import survey_opponent
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.strike import PlannerOptions
@@ -56,7 +58,11 @@ OCCLUDED_M = 0.008
 #: forearm it is worn on [m] (hidden behind the kote; the family's reach the kote's far
 #: end) ...
 KOTE_SHADOW_M = 0.04
-#: ... at least this half width [m] (the family's forearms are 20-35 mm thick).
+#: ... this half width [m]: the family's forearms are 20-35 mm thick. Not the kote's
+#: (30-80 mm across, worn over the forearm): a box as thick as the kote right behind a
+#: short one (member 5: 30 mm long, 58 across) left the shinai no posture on it between
+#: that box and the tsuba's. (Member 5's kote is still refused: the swing to it passes
+#: the tsuba's box, and on the true model it has under 4 mm to spare beyond the clearance.)
 FOREARM_HALF_M = 0.018
 #: A strike at a measured opponent takes the valid part at most this fraction of the
 #: target's radius into it (measured_planner_options).
@@ -112,8 +118,11 @@ def survey_look(scenario: Scenario, cal: CalibrationStep, *, frames: int = SURVE
     boxes = obstacles_to_arm(find_obstacles(without_targets(clouds[best], profile), (),
                                             config, SURVEY_OBSTACLES, robot=cal.robot, q=q,
                                             X_AC=X_AC), T)
-    boxes = dataclasses.replace(boxes, boxes=tuple(beside_targets_grown(boxes.boxes, measured))
-                                + plate_backings(clouds[best], profile, T)
+    backings = plate_backings(clouds[best], profile, T)
+    seen = beside_targets_grown(boxes.boxes, measured)
+    for backing in backings:
+        seen = [behind_plate(box, backing) for box in seen]
+    boxes = dataclasses.replace(boxes, boxes=tuple(seen) + backings
                                 + behind_kote(measured, T.camera_position_A()))
     errors = {k: float(np.linalg.norm(v.position_A - target_centre_A(k, scenario.opponent)))
               * 1e3 for k, v in targets_A.items()}
@@ -162,7 +171,7 @@ def plate_backings(cloud: np.ndarray, profile, T) -> tuple:
 
 def behind_kote(targets, camera_A) -> tuple:
     """The box (A) that goes on behind the measured kote along its axis, away from the
-    camera, KOTE_SHADOW_M deep and as wide as the kote (at least FOREARM_HALF_M): the
+    camera, KOTE_SHADOW_M deep and FOREARM_HALF_M wide either side of its axis: the
     forearm it is worn on, hidden behind it (and its points near the kote's far end
     left out as the kote's by `without_targets`), so that a kote strike keeps clear
     of it."""
@@ -176,7 +185,7 @@ def behind_kote(targets, camera_A) -> tuple:
             a = -a                                   # away from the camera
         x = np.cross([0.0, 1.0, 0.0], a) if abs(a[1]) < 0.9 else np.cross([1.0, 0.0, 0.0], a)
         x /= np.linalg.norm(x)
-        half_w = max(t.radius_m * (np.sqrt(2.0) if t.shape == "box" else 1.0), FOREARM_HALF_M)
+        half_w = FOREARM_HALF_M
         centre = c + (0.5 * t.length_m + 0.5 * KOTE_SHADOW_M) * a
         out.append(ObstacleBox(centre, np.column_stack([x, np.cross(a, x), a]),
                                np.array([half_w, half_w, 0.5 * KOTE_SHADOW_M]), 0.0, 0))
