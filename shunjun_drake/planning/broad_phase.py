@@ -11,6 +11,8 @@ model uses for its arm geometries too.
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 from pydrake.geometry import Box, Cylinder, Sphere
 
@@ -66,6 +68,7 @@ class PathPairs:
             R_list.append(X.rotation().matrix())
             c_list.append(X.translation())
             h_list.append(half)
+        self.obstacles = others
         self._R_AH = np.array(R_list).reshape(-1, 3, 3)
         self._c_H = np.array(c_list).reshape(-1, 3)
         self._half = np.array(h_list).reshape(-1, 3)
@@ -99,6 +102,15 @@ class PathPairs:
         self.cols = np.array(cols, dtype=np.int64)
         self._wg, self._wh = np.array(wg, dtype=np.int64), np.array(wh, dtype=np.int64)
         self._sa, self._sb = np.array(sa, dtype=np.int64), np.array(sb, dtype=np.int64)
+
+    def moved(self, geometries, shift_A) -> PathPairs:
+        """These pairs with the obstacles among `geometries` translated by shift_A [m] in
+        A (the same pairs: the collision filter does not depend on the placement)."""
+        new = copy.copy(self)
+        rows = [h for h, g in enumerate(self.obstacles) if g in geometries]
+        new._c_H = self._c_H.copy()
+        new._c_H[rows] += np.asarray(shift_A, float)
+        return new
 
     def lower_bounds(self, p: np.ndarray, R: np.ndarray) -> np.ndarray:
         """Each pair's distance lower bound [m] (in the order of `ids`) at a sample with

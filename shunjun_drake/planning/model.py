@@ -35,6 +35,9 @@ log = logging.getLogger(__name__)
 TARGET_NAMES = TARGET_KINDS
 #: Second part of the key of a context without the opponent model's obstacles (`seen_key`).
 SEEN = "seen"
+#: The planning plant's frame on the world the opponent is welded to: its pose, a
+#: parameter of each context, is the opponent's placement (`PlanningModel.moved`).
+OPPONENT_FRAME = "opponent_placement"
 
 #: Added to every arm geometry's bounding sphere radius and box half extents, so the
 #: bounds hold through rounding [m].
@@ -93,6 +96,11 @@ def target_shapes(member: int = 0, profile: OpponentProfile | None = None,
     return shapes
 
 
+#: What `PlanningModel.moved` does not share with the model it moves: its placement, its
+#: contexts and what holds them or the opponent's poses.
+_PER_PLACEMENT = ("opponent", "_contexts", "_unplaced", "_path_pairs", "_never_near", "_ik_programs")
+
+
 class PlanningModel:
     """The plant the planner plans in, with a collision-filtered context per target.
 
@@ -119,7 +127,8 @@ class PlanningModel:
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=0.0), builder)
         self.models = add_scene(plant, robot=robot, camera_pose=camera_pose, opponent=opponent,
-                                opponent_spec=self.opponent_spec)
+                                opponent_spec=self.opponent_spec,
+                                opponent_frame=OPPONENT_FRAME if opponent is not None else None)
         plant.Finalize()
         self.diagram = builder.Build()
         self.plant = plant
@@ -153,14 +162,17 @@ class PlanningModel:
         # parts (a shinai pressed on past a short kote slides off it into the tsuba or
         # forearm beside it: a foul); the rest of the arm may meet nothing.
         self._contexts = {}
+        self._unplaced = {}         # key -> a context to clone and place at first use (moved)
         shinai = GeometrySet([g for g in self.arm_geometries
                               if plant.GetBodyFromFrameId(inspector.GetFrameId(g)).name()
                               == scene.ARM_BODIES[-1]])
         opponent_set = GeometrySet([g for g, (m, _) in self.geometry_names.items()
                                     if m == scene.OPPONENT_MODEL_NAME])
+        self._opponent_geometries = frozenset(
+            g for g, (m, _) in self.geometry_names.items() if m == scene.OPPONENT_MODEL_NAME)
         for target in (None,) + (TARGET_NAMES if opponent is not None else ()):
             for through in ((None,) + FOLLOW_THROUGH_MEETS if target is not None else (None,)):
-                ctx = self.diagram.CreateDefaultContext()
+                ctx = self._new_context()
                 if target is not None:
                     sg_ctx = scene_graph.GetMyMutableContextFromRoot(ctx)
                     manager = scene_graph.collision_filter_manager(sg_ctx)
@@ -185,16 +197,56 @@ class PlanningModel:
 
     def moved(self, shift_A) -> PlanningModel:
         """This model with its opponent (every part, the targets too) translated by
-        `shift_A` [m] in A: the same robot, camera, profile and opponent spec."""
+        `shift_A` [m] in A: the same robot, camera, profile and opponent spec.
+
+        A context change, not a new plant: the copy shares this model's plant, diagram
+        and everything of the arm and the static obstacles (its geometry bounds, its
+        own pairs, the never-near pairs), and gets, at their first use, clones of this
+        model's collision-filtered contexts with the opponent's frame (OPPONENT_FRAME)
+        at the new placement; the path check's pairs are this model's with the
+        opponent's obstacle boxes translated by shift_A. Its IK programs are built at
+        their first use (they hold its contexts).
+        """
         if self.opponent is None:
             raise ValueError("this planning model has no opponent to move")
-        d_W = self.X_WA.rotation().matrix() @ np.asarray(shift_A, float)
+        shift_A = np.asarray(shift_A, float)
+        if shift_A.shape != (3,) or not np.all(np.isfinite(shift_A)):
+            raise ValueError(f"opponent shift {shift_A!r} must be 3 finite numbers [m]")
+        d_W = self.X_WA.rotation().matrix() @ shift_A
         placement = dataclasses.replace(self.opponent,
                                         distance_m=self.opponent.distance_m + float(d_W[0]),
                                         lateral_m=self.opponent.lateral_m + float(d_W[1]),
                                         height_m=self.opponent.height_m + float(d_W[2]))
-        return PlanningModel(self.robot, opponent=placement, camera_pose=self.camera_pose,
-                             profile=self.profile, opponent_spec=self.opponent_spec)
+        new = object.__new__(PlanningModel)
+        new.__dict__.update({k: v for k, v in self.__dict__.items() if k not in _PER_PLACEMENT})
+        new.opponent = placement
+        # Each context is cloned, and its opponent placed, at its first use (~2 ms each).
+        new._contexts = {}
+        new._unplaced = {**self._unplaced, **self._contexts}
+        never_near = getattr(self, "_never_near", None)
+        if never_near is not None and not any(
+                self._opponent_geometries.intersection(ids) for ids in never_near):
+            # No pair with the opponent was proven never near (it stands beyond the reach
+            # of what at most two joints move), so none is skipped at the new placement:
+            # what a fresh build finds, or (should the opponent have come within 5 cm
+            # of the shoulder) a few more pairs watched.
+            new._never_near = never_near
+            new._path_pairs = {key: pairs.moved(self._opponent_geometries, shift_A)
+                               for key, pairs in self._path_pairs.items()}
+        else:       # proven again at the new placement, and the pairs listed again
+            new._path_pairs = {}
+        return new
+
+    def _new_context(self):
+        """A default diagram context with the opponent at this model's placement."""
+        ctx = self.diagram.CreateDefaultContext()
+        self._place_opponent(ctx)
+        return ctx
+
+    def _place_opponent(self, ctx) -> None:
+        if self.opponent is not None:
+            self.plant.GetFrameByName(OPPONENT_FRAME).SetPoseInParentFrame(
+                self.plant.GetMyMutableContextFromRoot(ctx), self.opponent.X_WO())
 
     # ------------------------------------------------------------------
     def _geometry(self, model: str, part: str):
@@ -208,6 +260,9 @@ class PlanningModel:
         `follow_through_context(target)`); ``(target, SEEN)`` (`seen_key`): the same with
         the opponent's non-target parts filtered off too, for a swing checked against the
         obstacles the camera saw."""
+        if target in self._unplaced:
+            ctx = self._contexts[target] = self._unplaced.pop(target).Clone()
+            self._place_opponent(ctx)
         if isinstance(target, tuple) and target[-1] == SEEN and target not in self._contexts:
             self._contexts[target] = self._seen_context(target[0])
         if target is not None and target not in self._contexts:
@@ -224,7 +279,7 @@ class PlanningModel:
     def _seen_context(self, target: str | None):
         """A context like target's whose filter also lets the arm through the opponent
         model's non-target parts."""
-        ctx = self.diagram.CreateDefaultContext()
+        ctx = self._new_context()
         sg_ctx = self.scene_graph.GetMyMutableContextFromRoot(ctx)
         manager = self.scene_graph.collision_filter_manager(sg_ctx)
         arm = GeometrySet(list(self.arm_geometries))

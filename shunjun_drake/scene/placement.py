@@ -14,6 +14,7 @@ import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import FixedOffsetFrame
 
 from shunjun_drake.config import spec
 from shunjun_drake.resources import models_dir
@@ -90,7 +91,8 @@ class SceneModels:
 def add_scene(plant: MultibodyPlant, *, robot: RobotParams, camera_pose: CameraPose | None = None,
               opponent: OpponentPlacement | None = None,
               marker: bool = False, moving_opponent: bool = False,
-              opponent_spec: OpponentSpec | None = None) -> SceneModels:
+              opponent_spec: OpponentSpec | None = None,
+              opponent_frame: str | None = None) -> SceneModels:
     """Add the arm (from `robot`), stand, camera and opponent to `plant` (not finalized).
 
     `opponent=None` leaves the opponent out (e.g. a planning plant that models
@@ -98,7 +100,10 @@ def add_scene(plant: MultibodyPlant, *, robot: RobotParams, camera_pose: CameraP
     else the family member's generated model); `opponent_spec`, when given, is the
     robot standing there instead (e.g. scene/measured.py's model of what was seen).
     `moving_opponent` puts it on its four PD-actuated joints (scene/motion.py) instead
-    of welding it.
+    of welding it. `opponent_frame`, when given, names a FixedOffsetFrame on the world
+    at the opponent's placement that a welded opponent is welded to instead of the
+    world: its pose is a parameter of each context (FixedOffsetFrame.SetPoseInParentFrame),
+    so the opponent moves with a context change, not a new plant.
     """
     camera_pose = camera_pose or CameraPose()
     parser = Parser(plant)
@@ -127,7 +132,11 @@ def add_scene(plant: MultibodyPlant, *, robot: RobotParams, camera_pose: CameraP
             (opp,) = parser.AddModels(str(opponent_file()))
         else:
             (opp,) = parser.AddModelsFromString(opponent_member(opponent.member).sdf(), "sdf")
-        if not moving_opponent:
+        if not moving_opponent and opponent_frame is not None:
+            parent = plant.AddFrame(FixedOffsetFrame(opponent_frame, plant.world_frame(),
+                                                     opponent.X_WO()))
+            plant.WeldFrames(parent, plant.GetFrameByName("opponent_body", opp))
+        elif not moving_opponent:
             plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("opponent_body", opp),
                              opponent.X_WO())
     return SceneModels(arm, stand, camera, opp, X_WA, X_WC)
