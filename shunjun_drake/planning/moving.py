@@ -18,11 +18,13 @@ in a row (a target that keeps changing its mind is struck where it is predicted)
 The opponent moves as a whole, not only the target struck: each plan is made
 against the planning model's opponent moved by `opponent_shift_A` (the mean of
 the tracked targets' predicted displacement at the plan's contact from where the
-model has them, rounded to ``shift_grid_m``: a cache of moved models, built once
-per grid cell) and against the camera's obstacles moved by the tracks' predicted
-displacement from their frame to the contact (`shifted_obstacles`). Without it a
-swing is checked against the opponent where it stood at the survey: aims a sway
-of a few cm took behind its stale body are refused, and swings planned past it
+model has them, rounded to ``shift_grid_m``: a cache of moved models, one per grid
+cell, each a context change of the same plant (`PlanningModel.moved`, ~1 ms, plus
+~10 ms of contexts and IK programs at its first plan), not a new plant) and
+against the camera's obstacles moved by the tracks' predicted displacement from
+their frame to the contact (`shifted_obstacles`). Without it a swing is checked
+against the opponent where it stood at the survey: aims a sway of a few cm took
+behind its stale body are refused, and swings planned past it
 meet the body where it has moved to.
 """
 
