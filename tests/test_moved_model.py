@@ -17,6 +17,8 @@ from shunjun_drake.planning.model import (
     PlanningModel,
     follow_through_context,
 )
+from shunjun_drake.planning.planner import try_plan_strike
+from shunjun_drake.planning.strike import StrikePlan, StrikeRequest
 from shunjun_drake.robot import NUM_JOINTS, RobotParams
 
 SHIFTS = [(0.03, -0.02, 0.01), (-0.04, 0.05, -0.02)]
@@ -120,3 +122,21 @@ def test_a_model_moved_twice_is_the_sum_of_its_moves_and_bad_shifts_raise(base):
         base.moved([0.0, np.nan, 0.0])
     with pytest.raises(ValueError, match="no opponent"):
         PlanningModel(RobotParams()).moved([0.01, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("technique", ["kote", "do"])
+def test_a_strike_planned_in_a_moved_model_is_the_one_planned_in_a_fresh_model(
+        base, technique):
+    """Its IK programs hold the moved contexts: the plan is a fresh model's (the same
+    swing, to the same contact)."""
+    shift = (0.0, -0.03, 0.02)
+    moved, fresh = base.moved(shift), _fresh(base, shift)
+    request = StrikeRequest(technique, [float(v) for v in fresh.target_centre_O_to_A(technique)])
+    plans = [try_plan_strike(request, model=m) for m in (moved, fresh)]
+    assert all(isinstance(p, StrikePlan) for p in plans), plans
+    a, b = plans[0], plans[1]
+    assert a.duration_s == pytest.approx(b.duration_s, abs=1e-9)
+    t = np.linspace(0.0, a.duration_s, 50)
+    np.testing.assert_allclose(a.trajectory.vector_values(t), b.trajectory.vector_values(t),
+                               atol=1e-6)
+    assert a.contact_time_s == pytest.approx(b.contact_time_s, abs=1e-9)
