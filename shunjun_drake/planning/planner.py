@@ -17,7 +17,6 @@ import dataclasses
 import time
 
 import numpy as np
-from pydrake.trajectories import PiecewisePolynomial
 
 from shunjun_drake.errors import ConfigError, JointLimitError
 from shunjun_drake.geometry import ObstacleSet
@@ -423,15 +422,16 @@ def _offset(traj, offsets) -> HermiteSpline:
     return HermiteSpline.from_trajectory(traj).offset(offsets)
 
 
-def _strike_and_back(approach, dwell_s: float) -> PiecewisePolynomial:
-    """approach, a hold of dwell_s, then approach backwards in time (one CubicHermite:
-    Drake's ReverseTime and ConcatenateInTime on the pieces cost 5x more)."""
+def _strike_and_back(approach, dwell_s: float) -> HermiteSpline:
+    """approach, a hold of dwell_s, then approach backwards in time (one cubic Hermite:
+    Drake's ReverseTime and ConcatenateInTime on the pieces cost 5x more; the plan
+    builds its PiecewisePolynomial when one is read, StrikePlan.trajectory)."""
     a = HermiteSpline.from_trajectory(approach)
     T = a.end_time()
     t = np.concatenate([a.t, T + dwell_s + (T - a.t[::-1])])
     qq = np.concatenate([a.q, a.q[::-1]], axis=0)
     vv = np.concatenate([a.qd, -a.qd[::-1]], axis=0)
-    return PiecewisePolynomial.CubicHermite(t, qq.T, vv.T)
+    return HermiteSpline(t, qq, vv)
 
 
 def plan_strike(request: StrikeRequest, *, model: PlanningModel, previous=None,

@@ -15,6 +15,7 @@ from shunjun_drake.config import spec
 from shunjun_drake.errors import ConfigError, UnreachableTargetError
 from shunjun_drake.planning.ik import StrikePosture
 from shunjun_drake.planning.ik_problem import IkOptions
+from shunjun_drake.planning.spline import HermiteSpline
 from shunjun_drake.planning.techniques import check_technique
 from shunjun_drake.robot import RobotParams
 
@@ -92,7 +93,13 @@ class PlannerOptions:
 
 @dataclass
 class StrikePlan:
-    """A checked strike: servo angles over time, starting at t = 0 at home."""
+    """A checked strike: servo angles over time, starting at t = 0 at home.
+
+    ``trajectory`` is given as a PiecewisePolynomial or as the planner's HermiteSpline
+    (the same cubic Hermite knots); a spline's PiecewisePolynomial is built at the first
+    read of ``trajectory`` (~2 ms for a swing's ~400 knots), and `servo_angles` reads
+    the spline itself, so a plan that is only streamed never builds one.
+    """
     request: StrikeRequest
     side: str
     trajectory: PiecewisePolynomial       # servo angles [rad] (5 x 1) over [0, duration]
@@ -102,6 +109,31 @@ class StrikePlan:
     postures_servo: np.ndarray            # home, wind-up, strike (rows) [rad]
     posture: StrikePosture
     figures: dict = field(default_factory=dict)
+
+    def servo_angles(self, tau: float) -> np.ndarray:
+        """The servo angles at tau into the plan [rad] (5,)."""
+        swing = self.__dict__.get("_swing")
+        source = swing if swing is not None else self.trajectory
+        return np.asarray(source.value(tau)).ravel()
+
+
+def _get_trajectory(plan: StrikePlan) -> PiecewisePolynomial:
+    if plan.__dict__.get("_trajectory") is None:
+        plan._trajectory = plan._swing.to_piecewise_polynomial()
+    return plan._trajectory
+
+
+def _set_trajectory(plan: StrikePlan, trajectory) -> None:
+    if isinstance(trajectory, HermiteSpline):
+        plan._swing, plan._trajectory = trajectory, None
+    else:
+        plan._swing, plan._trajectory = None, trajectory
+
+
+# After the dataclass is made (a property in the class body would be taken for the
+# field's default): the generated __init__, replace and copies go through it.
+StrikePlan.trajectory = property(_get_trajectory, _set_trajectory,
+                                 doc="Servo angles [rad] (5 x 1) over [0, duration].")
 
 
 @dataclass

@@ -160,7 +160,7 @@ class StrikePlanner(LeafSystem):
         q = self._home
         if status.plan is not None and status.ok:
             tau = min(max(t - status.start_time_s, 0.0), status.plan.duration_s)
-            q = status.plan.trajectory.value(tau).ravel()
+            q = status.plan.servo_angles(tau)
         output.SetFromVector(q)
 
     def _calc_busy(self, context, output: BasicVector):
