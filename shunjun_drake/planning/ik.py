@@ -198,10 +198,14 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
                 return {ids for d, ids in figures["near_pairs"] if d <= reach}
             return {ids for _, _, ids in model.close_pairs(q, spec.target, reach)}
 
-        pairs = near(q0, {})
+        # One query at the start lists the pairs within either reach (the first round's
+        # list when the start is near something).
+        at_start = [(float(d), ids) for d, _, ids in
+                    model.close_pairs(q0, spec.target, max(reach, first))]
+        pairs = {ids for d, ids in at_start if d <= reach}
         guess = q0
         if pairs:
-            pairs = near(q0, {}, first)
+            pairs = {ids for d, ids in at_start if d <= first}
         else:
             prog, relaxed, q_r = solve_once(model, spec, target_A, q0, options,
                                              collision=False)

@@ -324,7 +324,10 @@ def ik_program(model: PlanningModel, spec: TechniqueSpec, options: IkOptions, *,
                cost: bool = True) -> IkProgram:
     """The IkProgram of this model, spec, options and mode, built at its first use and
     kept with the model (a new scene is a new PlanningModel: its programs go with it)."""
-    key = (spec, dataclasses.astuple(options), orientation, clearance, cost)
+    # IkOptions holds scalars only: its fields' values are the key (astuple's deep copy
+    # cost ~0.15 ms a plan).
+    key = (spec, tuple(getattr(options, f.name) for f in dataclasses.fields(options)),
+           orientation, clearance, cost)
     programs = model.__dict__.setdefault("_ik_programs", {})
     if key not in programs:
         programs[key] = IkProgram(model, spec, options, orientation=orientation,
