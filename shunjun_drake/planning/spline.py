@@ -40,12 +40,22 @@ class HermiteSpline:
         self.t = np.asarray(breaks, float)            # (N,)
         self.q = np.asarray(q, float)                 # (N, n)
         self.qd = np.asarray(qd, float)               # (N, n)
-        h = np.diff(self.t)[:, None]
-        p0, p1, m0, m1 = self.q[:-1], self.q[1:], self.qd[:-1], self.qd[1:]
-        # q = c0 + c1 tau + c2 tau^2 + c3 tau^3 on each piece, tau = t - t_i.
-        self._c = (p0, m0, (3 * (p1 - p0) / h - 2 * m0 - m1) / h,
-                   (2 * (p0 - p1) / h + m0 + m1) / (h * h))
-        self._h = h
+        self._coefficients = None                     # made at the first evaluation
+
+    @property
+    def _c(self):
+        """(c0, c1, c2, c3) of each piece: q = c0 + c1 tau + c2 tau^2 + c3 tau^3, tau =
+        t - t_i (made once, when first needed: many splines are only sliced or offset)."""
+        if self._coefficients is None:
+            h = self._h
+            p0, p1, m0, m1 = self.q[:-1], self.q[1:], self.qd[:-1], self.qd[1:]
+            self._coefficients = (p0, m0, (3 * (p1 - p0) / h - 2 * m0 - m1) / h,
+                                  (2 * (p0 - p1) / h + m0 + m1) / (h * h))
+        return self._coefficients
+
+    @property
+    def _h(self):
+        return np.diff(self.t)[:, None]
 
     @classmethod
     def from_trajectory(cls, traj) -> "HermiteSpline":
