@@ -14,7 +14,7 @@ import math
 import numpy as np
 from pydrake.trajectories import PiecewisePolynomial
 
-from shunjun_drake.planning.spline_kernels import hermite_eval
+from shunjun_drake.planning.spline_kernels import hermite_eval, hermite_extremes
 
 #: A polynomial coefficient below this counts as zero (guards the divisions that
 #: find a piece's stationary points).
@@ -111,32 +111,12 @@ class HermiteSpline:
 
     # --- exact extremes -----------------------------------------------------------
     def extremes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Exact per-joint (min q, max q, max |qd|, max |qdd|) over the whole curve."""
-        c0, c1, c2, c3 = self._c
-        h = self._h
-        acc = np.maximum(np.abs(2 * c2), np.abs(2 * c2 + 6 * c3 * h)).max(axis=0)
-        vel = np.abs(self.qd).max(axis=0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            tv = np.where(np.abs(c3) > ZERO_COEFFICIENT, -c2 / (3 * c3), -1.0)     # qdd = 0
-        inside = (tv > 0) & (tv < h)
-        vv = np.where(inside, np.abs(c1 + tv * (2 * c2 + 3 * tv * c3)), 0.0)
-        vel = np.maximum(vel, vv.max(axis=0))
-        qmin, qmax = self.q.min(axis=0), self.q.max(axis=0)
-        # Interior stationary points: roots of c1 + 2 c2 tau + 3 c3 tau^2.
-        A, B, C = 3 * c3, 2 * c2, c1
-        with np.errstate(divide="ignore", invalid="ignore"):
-            disc = np.sqrt(np.maximum(B * B - 4 * A * C, 0.0))
-            lin = np.where(np.abs(B) > ZERO_COEFFICIENT, -C / B, -1.0)
-            quad = np.abs(A) > LINEAR_RELATIVE * (np.abs(B) + np.abs(C) + ZERO_COEFFICIENT)
-            roots = [np.where(quad, (-B + disc) / (2 * A), lin),
-                     np.where(quad, (-B - disc) / (2 * A), lin)]
-        for r in roots:
-            ok = (r > 0) & (r < h) & np.isfinite(r)
-            r = np.where(ok, r, 0.0)
-            val = c0 + r * (c1 + r * (c2 + r * c3))
-            qmin = np.minimum(qmin, np.where(ok, val, np.inf).min(axis=0))
-            qmax = np.maximum(qmax, np.where(ok, val, -np.inf).max(axis=0))
-        return qmin, qmax, vel, acc
+        """Exact per-joint (min q, max q, max |qd|, max |qdd|) over the whole curve: the
+        knots, each piece's interior stationary points (roots of c1 + 2 c2 tau + 3 c3
+        tau^2) and its largest speed (where qdd = 0); q'' is linear in a piece, so its
+        extremes are at the ends (`spline_kernels.hermite_extremes`)."""
+        return hermite_extremes(self.t, *self._c, self.q, self.qd, ZERO_COEFFICIENT,
+                                LINEAR_RELATIVE)
 
 
 class _HermiteDerivative:
