@@ -22,7 +22,7 @@ from shunjun_drake.planning.strike import StrikeRequest, Unreachable
 from shunjun_drake.planning.techniques import technique_spec, thrust_axes
 from shunjun_drake.planning.waypoints import load_waypoints
 from shunjun_drake.robot import CHUDAN_RAD, RobotParams
-from shunjun_drake.scene.measured import MeasuredTarget, measured_opponent
+from shunjun_drake.scene.measured import UNSTRUCK_MARGIN_M, MeasuredTarget, measured_opponent
 from shunjun_drake.scene.placement import target_centre_A
 from shunjun_drake.scene.profile import OpponentProfile, TargetProfile
 
@@ -62,6 +62,45 @@ def test_the_measured_model_aims_at_the_measured_targets_and_keeps_clear_of_the_
     # The seen box is an obstacle: an arm posture inside it collides.
     names = {"::".join(n) for n in model.geometry_names.values()}
     assert "opponent::seen_0" in names and "opponent::tsuba" not in names
+
+
+def test_each_measured_target_is_an_obstacle_with_a_margin_to_the_strikes_at_the_others():
+    """The unstruck targets are measured no better than the seen boxes: a point 5 mm off
+    the measured do's front is inside the do's obstacle twin (8 mm), which every arm
+    geometry must keep clear of in the men's and kote's contexts and may pass in the do's."""
+    truth, targets, box = _measured(3)
+    spec = measured_opponent(targets, [box], truth)
+    model = PlanningModel(RobotParams(), opponent=truth, opponent_spec=spec)
+    do = next(t for t in targets if t.kind == "do")
+    # The do's front, toward the arm's base (A's origin), 5 mm out.
+    c = np.asarray(do.centre_A)
+    toward = -c / np.linalg.norm(c)
+    ctx = model.plant_context("men")
+    query = model.plant.get_geometry_query_input_port().Eval(ctx)
+    inspector = query.inspector()
+    twin = model._margin_twin("do")
+    assert twin is not None and model._margin_twin(None) is None
+    X_WA = model.X_WA
+    def distance(gid, p_A):
+        p_W = X_WA @ p_A
+        return next(d.distance for d in query.ComputeSignedDistanceToPoint(p_W, 1.0)
+                    if d.id_G == gid)
+    do_gid = model._geometry(scene.OPPONENT_MODEL_NAME, "do")
+    s = 0.0                          # walk out to the do's surface along `toward`
+    while distance(do_gid, c + s * toward) < 0:
+        s += 0.0005
+    p = c + (s + 0.005) * toward
+    assert distance(do_gid, p) == pytest.approx(0.005, abs=6e-4)
+    assert distance(twin, p) == pytest.approx(0.005 - UNSTRUCK_MARGIN_M, abs=6e-4)
+    arm = sorted(model.arm_geometries)
+    for key, filtered in (("men", False), ("kote", False), ("do", True),
+                          (("follow_through", "do"), True),
+                          (("follow_through", "do", "target"), True)):
+        inspector = model.plant.get_geometry_query_input_port().Eval(
+            model.plant_context(key)).inspector()
+        assert all(inspector.CollisionFiltered(g, twin) == filtered for g in arm), key
+    # The do itself is as measured (the strike at it aims at its surface).
+    assert model.shapes["do"].radius_m == pytest.approx(do.radius_m)
 
 
 def test_a_guard_that_rests_in_the_opponent_is_changed_to_one_clear_of_it():

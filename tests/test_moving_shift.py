@@ -1,6 +1,7 @@
 """The tracking planner plans against the opponent where the tracks put it, not where the
 survey left it (planning/moving.py: opponent_shift_A, the moved model, shifted obstacles)."""
 
+import dataclasses
 import types
 
 import numpy as np
@@ -55,7 +56,30 @@ def _opponent_gap_m(model, plan, target):
     return best
 
 
-def test_the_shift_is_the_tracked_targets_mean_displacement_and_moves_every_part(model):
+def test_one_target_tracked_off_its_surveyed_centre_does_not_move_a_still_opponent(model):
+    """Member 3's kote was detected 11 mm off its surveyed centre while the opponent stood
+    still: the mean of the three moves the model 3.7 mm, the median leaves it where it
+    stands."""
+    off = {"kote": np.array([0.0004, -0.0078, 0.0080])}
+    still = [TargetPrediction(k, model.target_centre_O_to_A(k) + off.get(k, 0.0),
+                              np.eye(3) * 1e-6, np.zeros(3), 0.0) for k in KINDS]
+    assert np.abs(opponent_shift_A(model, still)).max() < 1e-12
+    # ... and a sway of the whole opponent, with the kote off by as much, is followed.
+    d = np.array([0.0, -0.004, 0.0])
+    swayed = [dataclasses.replace(p, position_A=p.position_A + d) for p in still]
+    np.testing.assert_allclose(opponent_shift_A(model, swayed), d, atol=1e-12)
+
+
+def test_the_default_grid_moves_the_model_within_a_millimetre_of_the_shift():
+    """The shift's grid rounding is lost from the ~1 mm clearance: a 4 mm sway (member
+    4's body when a do strike met it) moves the model, to within 1 mm each axis."""
+    grid = LeadOptions().shift_grid_m
+    for shift in (np.array([0.0, 0.004, 0.0]), np.array([-0.0031, 0.0047, 0.0012])):
+        cell = np.asarray(rounded_shift(shift, grid), float) * grid
+        assert np.abs(cell - shift).max() <= 0.001 + 1e-12
+
+
+def test_the_shift_is_the_tracked_targets_median_displacement_and_moves_every_part(model):
     d = np.array([0.03, -0.01, 0.02])
     predictions = [TargetPrediction(k, model.target_centre_O_to_A(k) + d + 0.001 * (i - 1),
                                     np.eye(3) * 1e-6, np.zeros(3), 0.0)

@@ -7,7 +7,9 @@ target (men, do, kote) gets a diagram context whose SceneGraph collision
 filter lets the shinai's valid part touch that target -- and nothing else is
 let off: the shaft, tsuba and the rest of the arm still must keep clear of it,
 as must everything of the arm from the opponent's non-target parts, our stand,
-the camera and the floor.
+the camera and the floor. A measured opponent's targets have obstacle twins
+(scene/measured.py ``<kind>_margin``: grown by the measuring margin), obstacles
+in every context but their own target's.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from shunjun_drake.kinematics import forward_kinematics
 from shunjun_drake.planning.broad_phase import box_half_extents, path_pairs
 from shunjun_drake.robot import NUM_JOINTS, RobotParams
 from shunjun_drake.rules import TARGET_KINDS
+from shunjun_drake.scene.measured import MARGIN_SUFFIX
 from shunjun_drake.scene.placement import CameraPose, add_scene
 from shunjun_drake.scene.profile import OpponentProfile
 
@@ -180,6 +183,12 @@ class PlanningModel:
                         GeometrySet(self._shinai_valid) if through is None else shinai,
                         opponent_set if through == "opponent" else
                         GeometrySet(self._geometry(scene.OPPONENT_MODEL_NAME, target))))
+                twin = self._margin_twin(target)
+                if twin is not None:    # the struck target's obstacle twin: not an obstacle
+                    scene_graph.collision_filter_manager(
+                        scene_graph.GetMyMutableContextFromRoot(ctx)).Apply(
+                        CollisionFilterDeclaration().ExcludeBetween(
+                            GeometrySet(list(self.arm_geometries)), GeometrySet(twin)))
                 key = target if through is None else follow_through_context(target, through)
                 self._contexts[key] = ctx
         self._path_pairs = {}       # the path check's watched pairs, per (target, entries)
@@ -254,6 +263,15 @@ class PlanningModel:
             if name == (model, part):
                 return gid
         raise KeyError(f"no collision geometry {model}::{part} in the planning plant")
+
+    def _margin_twin(self, target: str | None):
+        """The geometry of `target`'s obstacle twin (scene/measured.py `margin_part`: the
+        target grown by its measuring margin, an obstacle of the strikes at the other
+        targets), or None (no opponent spec, or a model without twins)."""
+        if target is None:
+            return None
+        name = (scene.OPPONENT_MODEL_NAME, target + MARGIN_SUFFIX)
+        return next((g for g, n in self.geometry_names.items() if n == name), None)
 
     def root_context(self, target):
         """The diagram context whose collision filter allows `target` (None: nothing; or

@@ -16,7 +16,7 @@ the strike is no longer changed, and so is a strike after ``max_aborts`` aborts
 in a row (a target that keeps changing its mind is struck where it is predicted).
 
 The opponent moves as a whole, not only the target struck: each plan is made
-against the planning model's opponent moved by `opponent_shift_A` (the mean of
+against the planning model's opponent moved by `opponent_shift_A` (the median of
 the tracked targets' predicted displacement at the plan's contact from where the
 model has them, rounded to ``shift_grid_m``: a cache of moved models, one per grid
 cell, each a context change of the same plant (`PlanningModel.moved`, ~1 ms, plus
@@ -72,8 +72,10 @@ class LeadOptions:
     # An aborted swing brakes along its path in this time, then retraces it [s].
     brake_s: float = field(default=0.08, metadata=spec(0.01, 1.0, "s"))
     # Plans are made against the model's opponent moved with the tracked targets
-    # (opponent_shift_A), rounded to this grid (0: not moved) [m]...
-    shift_grid_m: float = field(default=0.01, metadata=spec(0.0, 0.1, "m"))
+    # (opponent_shift_A), rounded to this grid (0: not moved) [m] (its rounding, up to
+    # half a cell each axis, is lost from the path check's ~1 mm clearance: a 1 cm grid
+    # left a body swayed 4 mm where the model had not moved, and a do strike met it)...
+    shift_grid_m: float = field(default=0.002, metadata=spec(0.0, 0.1, "m"))
     # ... with at most this many moved models kept.
     shift_cache: int = field(default=32, metadata=spec(1, 1000))
 
@@ -103,9 +105,13 @@ def retrace(plan: StrikePlan, tau_s: float, brake_s: float, dt_s: float = 0.004)
 
 def opponent_shift_A(model, predictions) -> np.ndarray:
     """The translation [m] in A that takes the model's opponent to where the tracked
-    targets are predicted: the mean over `predictions` (TargetPredictions, or a dict of
-    them) of each one's position less the model's centre of its target (the least
-    squares translation of the model's targets onto the predicted ones). Zero without a
+    targets are predicted: the median over `predictions` (TargetPredictions, or a dict of
+    them), axis by axis, of each one's position less the model's centre of its target.
+    The median, not the mean (the least squares translation): one target's track can
+    stand off the survey's centre of it while the opponent stands still (a kote partly
+    hidden: member 3's kote detections stood 11 mm off its surveyed centre, and with
+    the mean its still opponent's plans were made 14 mm from it, a 1 cm cell in two
+    axes). Zero without a
     prediction of a target the model has, or without an opponent in the model."""
     if isinstance(predictions, dict):
         predictions = list(predictions.values())
@@ -113,7 +119,7 @@ def opponent_shift_A(model, predictions) -> np.ndarray:
         return np.zeros(3)
     deltas = [np.asarray(p.position_A, float) - model.target_centre_O_to_A(p.kind)
               for p in predictions if p.kind in model.shapes]
-    return np.mean(deltas, axis=0) if deltas else np.zeros(3)
+    return np.median(deltas, axis=0) if deltas else np.zeros(3)
 
 
 def rounded_shift(shift_A, grid_m: float) -> tuple:

@@ -9,7 +9,12 @@ uncertainty margin included), all in the arm frame A -- into an
 :class:`~shunjun_drake.scene.family.OpponentSpec` in the frame O of a placement
 (the one `fit_opponent` found), with the shipped model's naming contract: model
 ``opponent``, valid targets ``men``, ``kote``, ``do``, every other geometry
-(``seen_<k>``) an obstacle. The planning model built on it (planning/model.py
+(``seen_<k>``) an obstacle. Each target is also an obstacle for the strikes at the
+others, ``UNSTRUCK_MARGIN_M`` bigger on every side (``<kind>_margin``, `margin_part`):
+the seen boxes carry their uncertainty margin, and a target is measured no better (a
+box's square section is fitted to the fitted placement's yaw, not its own facing:
+member 3's dō stood 7 mm out of its measured box at the corners, and a men strike's
+tsuba met it). The planning model built on it (planning/model.py
 ``PlanningModel(opponent_spec=...)``) aims at the measured surfaces and keeps
 clear of the seen parts. A target the survey did not see comes from the shipped
 model at that placement (the fallback), so every target has its geometry.
@@ -17,6 +22,7 @@ model at that placement (the fallback), so every target has its geometry.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +39,25 @@ from shunjun_drake.scene.placement import X_WA
 SEEN_RGBA = (0.45, 0.55, 0.45, 0.5)
 #: The thinnest a seen box is made [m] (a flat patch still has a back).
 MIN_HALF_M = 0.002
+#: A measured target, as an obstacle of a strike at another target, is this much bigger
+#: on every side [m] (its size, centre and a box's facing are measured to a few mm).
+UNSTRUCK_MARGIN_M = 0.008
+#: The suffix of a target's obstacle twin (`margin_part`).
+MARGIN_SUFFIX = "_margin"
+
+
+def margin_part(part: Part, margin_m: float = UNSTRUCK_MARGIN_M) -> Part:
+    """Target `part`'s obstacle twin ``<name>_margin``: the same pose, `margin_m` bigger on
+    every side (a sphere's and cylinder's radius, a cylinder's and box's length and sides),
+    no visual (the planning model lets the arm through it in that target's contexts)."""
+    if part.kind == "sphere":
+        size = (part.size[0] + margin_m,)
+    elif part.kind == "cylinder":
+        size = (part.size[0] + margin_m, part.size[1] + 2 * margin_m)
+    else:
+        size = tuple(float(v) + 2 * margin_m for v in part.size)
+    return dataclasses.replace(part, name=part.name + MARGIN_SUFFIX, size=size, visual=False,
+                               mass_kg=0.0)
 
 
 @dataclass(frozen=True)
@@ -63,8 +88,9 @@ def measured_opponent(targets: list[MeasuredTarget], boxes: list[ObstacleBox],
     """The OpponentSpec (in O of `placement`) of the measured targets and seen boxes (A).
 
     Every measured target becomes its valid geometry (a sphere, or a cylinder or box
-    along its axis, of the measured size); each box an obstacle part ``seen_<k>``.
-    A kind not measured falls back to the shipped model's target at `placement`.
+    along its axis, of the measured size), and its obstacle twin (`margin_part`); each
+    box an obstacle part ``seen_<k>``. A kind not measured falls back to the shipped
+    model's target at `placement`.
     """
     X_OA = placement.X_WO().inverse() @ X_WA
     R_OA = X_OA.rotation().matrix()
@@ -90,6 +116,7 @@ def measured_opponent(targets: list[MeasuredTarget], boxes: list[ObstacleBox],
                               _rpy_of(_frame_with_z(axis_O))))
         specs.append(TargetSpec(kind, t.shape, t.radius_m, t.length_m, c_O,
                                 tuple(float(v) for v in axis_O)))
+    parts += [margin_part(p) for p in parts if p.name in TARGET_KINDS]
     for k, box in enumerate(boxes):
         c_O = tuple(float(v) for v in X_OA @ np.asarray(box.centre, float))
         R = R_OA @ np.asarray(box.axes, float)
