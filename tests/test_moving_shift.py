@@ -146,3 +146,28 @@ def test_a_moved_opponent_is_planned_around_where_the_stale_model_would_hit_it(
     else:
         assert "cannot strike" in fresh.message
     assert technique != "kote" or fresh.ok      # kote: a clear swing exists, and is found
+
+
+def test_a_moving_target_predicted_too_loosely_is_not_struck(model):
+    """Tracks moving 10 cm/s with no sway to explain them are predicted by their Kalman
+    filters, uncertain by far more than 3 cm at a contact half a second on: the strike is
+    refused ("uncertain", the selector chooses again); the same prediction of a still
+    opponent, or with the bound loosened, is struck."""
+    tracks = _tracks(model, np.zeros(3), speed_A=(0.0, 0.1, 0.0))
+    sigma = tracks["men"].predict(0.5).sigma_m
+    assert sigma > 0.03
+
+    def plan(lead, tracks):
+        planner = TrackingStrikePlanner(model, lead=lead, warm=False)
+        simulator = Simulator(planner)
+        context = simulator.get_mutable_context()
+        planner.GetInputPort("request").FixValue(context, StrikeRequest(
+            "men", list(model.target_centre_O_to_A("men")), "", 1))
+        planner.GetInputPort("tracks").FixValue(context, tracks)
+        simulator.AdvanceTo(0.015)
+        return planner.GetOutputPort("plan_figures").Eval(context)
+
+    refused = plan(LeadOptions(), tracks)
+    assert not refused.ok and "uncertain by" in refused.message
+    assert plan(LeadOptions(max_sigma_m=1.0), tracks).ok
+    assert plan(LeadOptions(min_speed_m_s=0.5), tracks).ok     # "still": no bound

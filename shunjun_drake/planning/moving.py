@@ -14,6 +14,9 @@ aborts the strike (logged): the arm brakes along its path and retraces it home
 newest frames). After the commit point
 the strike is no longer changed, and so is a strike after ``max_aborts`` aborts
 in a row (a target that keeps changing its mind is struck where it is predicted).
+A strike whose prediction for the contact is uncertain by more than
+``max_sigma_m`` while the opponent moves is not made (Unreachable, reason
+"uncertain"): the selector chooses again on newer frames.
 
 The opponent moves as a whole, not only the target struck: each plan is made
 against the planning model's opponent moved by `opponent_shift_A` (the median of
@@ -45,7 +48,7 @@ from shunjun_drake.config import check, spec
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.geometry import ObstacleSet
 from shunjun_drake.planning.planner import try_plan_strike
-from shunjun_drake.planning.strike import StrikePlan
+from shunjun_drake.planning.strike import StrikePlan, Unreachable
 from shunjun_drake.planning.system import PlannerStatus, StrikePlanner
 from shunjun_drake.rules import TECHNIQUE_TARGET
 
@@ -78,6 +81,12 @@ class LeadOptions:
     shift_grid_m: float = field(default=0.002, metadata=spec(0.0, 0.1, "m"))
     # ... with at most this many moved models kept.
     shift_cache: int = field(default=32, metadata=spec(1, 1000))
+    # A strike is not made at a prediction for its contact less certain than this (its
+    # largest standard deviation) while the opponent moves (a track predicted at least
+    # min_speed_m_s at the contact): a track no sway explains, on its Kalman filter
+    # through a sway's turn, under-leads by cm (member 2's kote: 28 mm, sigma 12 cm, a
+    # foul on its tsuba) [m].
+    max_sigma_m: float = field(default=0.03, metadata=spec(0.001, 1.0, "m"))
 
     def validate(self) -> "LeadOptions":
         check(self, "lead options")
@@ -223,6 +232,14 @@ class TrackingStrikePlanner(StrikePlanner):
                 break
             at = t + out.contact_time_s
         prediction = track.predict(t + out.contact_time_s)
+        moving = max((float(np.linalg.norm(tr.predict(t + out.contact_time_s).velocity_A))
+                      for tr in tracks.values()), default=0.0) >= self.lead.min_speed_m_s
+        if moving and prediction.sigma_m > self.lead.max_sigma_m:
+            return Unreachable(
+                out.request, "uncertain",
+                f"cannot strike {request.technique}: the {track.kind}'s prediction for the "
+                f"contact is uncertain by {prediction.sigma_m * 1e3:.0f} mm (more than "
+                f"{self.lead.max_sigma_m * 1e3:.0f}) while the opponent moves")
         out.figures["lead"] = {
             "opponent_shift_A": [float(v) for v in shift],
             "iterations": len(contacts), "contact_times_s": [round(c, 4) for c in contacts],

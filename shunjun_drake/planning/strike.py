@@ -107,7 +107,8 @@ class StrikePlan:
 @dataclass
 class Unreachable:
     """No plan: why, in words and as a reason code (out_of_reach | orientation |
-    collision | limits), with the solver's infeasible constraints."""
+    collision | limits | uncertain: a moving target predicted too loosely), with the
+    solver's infeasible constraints."""
     request: StrikeRequest
     reason: str
     message: str
