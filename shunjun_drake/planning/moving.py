@@ -14,9 +14,12 @@ aborts the strike (logged): the arm brakes along its path and retraces it home
 newest frames). After the commit point
 the strike is no longer changed, and so is a strike after ``max_aborts`` aborts
 in a row (a target that keeps changing its mind is struck where it is predicted).
+A strike whose prediction for the contact is uncertain by more than
+``max_sigma_m`` while the opponent moves is not made (Unreachable, reason
+"uncertain"): the selector chooses again on newer frames.
 
 The opponent moves as a whole, not only the target struck: each plan is made
-against the planning model's opponent moved by `opponent_shift_A` (the mean of
+against the planning model's opponent moved by `opponent_shift_A` (the median of
 the tracked targets' predicted displacement at the plan's contact from where the
 model has them, rounded to ``shift_grid_m``: a cache of moved models, one per grid
 cell, each a context change of the same plant (`PlanningModel.moved`, ~1 ms, plus
@@ -45,7 +48,7 @@ from shunjun_drake.config import check, spec
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.geometry import ObstacleSet
 from shunjun_drake.planning.planner import try_plan_strike
-from shunjun_drake.planning.strike import StrikePlan
+from shunjun_drake.planning.strike import StrikePlan, Unreachable
 from shunjun_drake.planning.system import PlannerStatus, StrikePlanner
 from shunjun_drake.rules import TECHNIQUE_TARGET
 
@@ -72,10 +75,18 @@ class LeadOptions:
     # An aborted swing brakes along its path in this time, then retraces it [s].
     brake_s: float = field(default=0.08, metadata=spec(0.01, 1.0, "s"))
     # Plans are made against the model's opponent moved with the tracked targets
-    # (opponent_shift_A), rounded to this grid (0: not moved) [m]...
-    shift_grid_m: float = field(default=0.01, metadata=spec(0.0, 0.1, "m"))
+    # (opponent_shift_A), rounded to this grid (0: not moved) [m] (its rounding, up to
+    # half a cell each axis, is lost from the path check's ~1 mm clearance: a 1 cm grid
+    # left a body swayed 4 mm where the model had not moved, and a do strike met it)...
+    shift_grid_m: float = field(default=0.002, metadata=spec(0.0, 0.1, "m"))
     # ... with at most this many moved models kept.
     shift_cache: int = field(default=32, metadata=spec(1, 1000))
+    # A strike is not made at a prediction for its contact less certain than this (its
+    # largest standard deviation) while the opponent moves (a track predicted at least
+    # min_speed_m_s at the contact): a track no sway explains, on its Kalman filter
+    # through a sway's turn, under-leads by cm (member 2's kote: 28 mm, sigma 12 cm, a
+    # foul on its tsuba) [m].
+    max_sigma_m: float = field(default=0.03, metadata=spec(0.001, 1.0, "m"))
 
     def validate(self) -> "LeadOptions":
         check(self, "lead options")
@@ -103,9 +114,13 @@ def retrace(plan: StrikePlan, tau_s: float, brake_s: float, dt_s: float = 0.004)
 
 def opponent_shift_A(model, predictions) -> np.ndarray:
     """The translation [m] in A that takes the model's opponent to where the tracked
-    targets are predicted: the mean over `predictions` (TargetPredictions, or a dict of
-    them) of each one's position less the model's centre of its target (the least
-    squares translation of the model's targets onto the predicted ones). Zero without a
+    targets are predicted: the median over `predictions` (TargetPredictions, or a dict of
+    them), axis by axis, of each one's position less the model's centre of its target.
+    The median, not the mean (the least squares translation): one target's track can
+    stand off the survey's centre of it while the opponent stands still (a kote partly
+    hidden: member 3's kote detections stood 11 mm off its surveyed centre, and with
+    the mean its still opponent's plans were made 14 mm from it, a 1 cm cell in two
+    axes). Zero without a
     prediction of a target the model has, or without an opponent in the model."""
     if isinstance(predictions, dict):
         predictions = list(predictions.values())
@@ -113,7 +128,7 @@ def opponent_shift_A(model, predictions) -> np.ndarray:
         return np.zeros(3)
     deltas = [np.asarray(p.position_A, float) - model.target_centre_O_to_A(p.kind)
               for p in predictions if p.kind in model.shapes]
-    return np.mean(deltas, axis=0) if deltas else np.zeros(3)
+    return np.median(deltas, axis=0) if deltas else np.zeros(3)
 
 
 def rounded_shift(shift_A, grid_m: float) -> tuple:
@@ -217,6 +232,14 @@ class TrackingStrikePlanner(StrikePlanner):
                 break
             at = t + out.contact_time_s
         prediction = track.predict(t + out.contact_time_s)
+        moving = max((float(np.linalg.norm(tr.predict(t + out.contact_time_s).velocity_A))
+                      for tr in tracks.values()), default=0.0) >= self.lead.min_speed_m_s
+        if moving and prediction.sigma_m > self.lead.max_sigma_m:
+            return Unreachable(
+                out.request, "uncertain",
+                f"cannot strike {request.technique}: the {track.kind}'s prediction for the "
+                f"contact is uncertain by {prediction.sigma_m * 1e3:.0f} mm (more than "
+                f"{self.lead.max_sigma_m * 1e3:.0f}) while the opponent moves")
         out.figures["lead"] = {
             "opponent_shift_A": [float(v) for v in shift],
             "iterations": len(contacts), "contact_times_s": [round(c, 4) for c in contacts],
