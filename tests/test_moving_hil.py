@@ -124,7 +124,11 @@ def test_run_track_strikes_a_swaying_opponent_in_the_loop_from_the_prediction(tm
     assert code == 0, figures
     leads = figures["leads"]
     assert figures["led_strikes"] == len(leads) >= 2, figures["strike_details"]
-    assert all(e["iterations"] >= 2 and e["speed_m_s"] > 0.02 for e in leads), leads
+    # A strike planned as the sway turns leads a target that is (nearly) still; the others
+    # are led, their plan iterated to its own contact time. When a strike falls in the
+    # sway depends on the bout's wall-clock pace (the emulator, the load).
+    moving = [e for e in leads if e["speed_m_s"] > 0.02]
+    assert len(moving) >= 2 and all(e["iterations"] >= 2 for e in moving), leads
     assert np.median([e["error_m"] for e in leads]) < 0.02, leads
     assert np.median([e["error_m"] for e in leads]) < \
         np.median([e["unled_error_m"] for e in leads]), leads
