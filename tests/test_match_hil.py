@@ -137,6 +137,11 @@ def test_the_quit_key_ends_shunjun_run_early(tmp_path):
     line = next(x for x in reversed(out.splitlines()) if x.strip().startswith("{"))
     figures = json.loads(line[line.index("{"):])
     assert figures["bout_s"] < 30.0          # bout time: it ended long before its 60 s
-    assert [c.split()[1] for c in figures["referee_commands"]] == ["hajime", "quit"]
+    # The operator's keys, in order; the live judge's points (a strike that landed in the
+    # seconds of fighting) come between them as the referee's commands from the judge.
+    commands = [c.split()[1] for c in figures["referee_commands"]]
+    assert [c for c in commands if not c.startswith("point_")] == ["hajime", "quit"], commands
+    valid = sum(s["result"] == "valid_hit" for s in figures["strike_details"])
+    assert commands.count("point_us") <= valid and "point_them" not in commands, figures
     assert figures["referee_mode"] == "ended" and figures["servo_mode"] == "free"
     assert os.waitstatus_to_exitcode(status) == 0
