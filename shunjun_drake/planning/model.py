@@ -183,11 +183,9 @@ class PlanningModel:
                         GeometrySet(self._shinai_valid) if through is None else shinai,
                         opponent_set if through == "opponent" else
                         GeometrySet(self._geometry(scene.OPPONENT_MODEL_NAME, target))))
-                twin = self._margin_twin(target)
-                if twin is not None:    # the struck target's obstacle twin: not an obstacle
-                    scene_graph.collision_filter_manager(
-                        scene_graph.GetMyMutableContextFromRoot(ctx)).Apply(
-                        CollisionFilterDeclaration().ExcludeBetween(
+                    twin = self._margin_twin(target)
+                    if twin is not None:    # the struck target's obstacle twin: not an obstacle
+                        manager.Apply(CollisionFilterDeclaration().ExcludeBetween(
                             GeometrySet(list(self.arm_geometries)), GeometrySet(twin)))
                 key = target if through is None else follow_through_context(target, through)
                 self._contexts[key] = ctx
