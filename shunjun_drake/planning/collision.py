@@ -107,6 +107,24 @@ def check_posture(model, q_true, target, *, clearance_m: float = CLEARANCE_M) ->
                                  f"(clearance {clearance_m * 1e3:.1f} mm); refused")
 
 
+def pairs_within(model, q_true, target, distance_m: float) -> list:
+    """[(distance, (id a, id b))] of the unfiltered pairs within distance_m at one posture
+    (true angles) in target's context, ids in the order of their values (as
+    `PlanningModel.close_pairs` gives them): the path check's broad phase and a
+    SceneGraph distance for each pair its bound leaves, not a query of every pair. The
+    pairs the model proves never near (`never_near_pairs`) are left out: none is listed
+    nearer than NEVER_NEAR_M."""
+    q = np.atleast_2d(np.asarray(q_true, float))
+    try:
+        near = _pairs_within(model, q, target, model.arm_self_entries(), distance_m)
+    except UnlistedPairError:
+        body = model.geometry_spheres()[1]
+        near = _pairs_within(model, q, target, [(k, g) for g in range(len(body))
+                                                for k in range(body[g])], distance_m)
+    return [(float(d), ids if ids[0].get_value() < ids[1].get_value() else ids[::-1])
+            for d, ids in near]
+
+
 def _pairs_within(model, q, target, self_keys, distance_m: float):
     """[(distance, ids)] of the path check's pairs within distance_m at posture q (1 x 5)."""
     pairs = path_pairs(model, target, self_keys)

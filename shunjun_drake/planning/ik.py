@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shunjun_drake.kinematics import forward_kinematics
+from shunjun_drake.kinematics import forward_kinematics, joint_axes_in_A
+from shunjun_drake.planning.collision import pairs_within
 from shunjun_drake.planning.ik_problem import IkOptions, aimed_distance_m, solve_once
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.techniques import TechniqueSpec, technique_spec
@@ -125,6 +126,39 @@ def _verify(model: PlanningModel, spec: TechniqueSpec, target_A, q_true, options
     return True, figures, ""
 
 
+def toward_target(model: PlanningModel, spec: TechniqueSpec, target_A, q_true,
+                  options: IkOptions) -> np.ndarray:
+    """The posture one linearised step from q_true (true angles) puts the aimed contact
+    on target_A: the shinai's point nearest the target (a thrust's tip) moved, by the
+    least joint motion (the point's Jacobian's pseudo-inverse), to the aimed distance
+    from the target's centre; inside the joint limits. A start's guess of where the
+    solve goes: the pairs near it are the ones the strike posture brings close."""
+    robot = model.robot
+    L4 = robot.wrist_to_tip_m
+    p, R = forward_kinematics(np.asarray(q_true, float), robot.lengths3_m)
+    wrist, axis = p[4], R[5][:, 2]
+    C = np.asarray(target_A, float)
+    d_aim = aimed_distance_m(model, spec, options)
+    if spec.contact == "tip":
+        point = wrist + L4 * axis
+        move = C - d_aim * axis - point
+    else:
+        s = float(np.clip((C - wrist) @ axis, L4 - robot.valid_part_m, L4))
+        point = wrist + s * axis
+        off = C - point
+        dist = float(np.linalg.norm(off))
+        move = off * (1.0 - d_aim / dist) if dist > 0 else np.zeros(3)
+    # Column n: joint n's axis crossed with the lever from it (np.cross costs 30 us here).
+    w, r = joint_axes_in_A(R), point - p[:5]
+    J = (w[:, [1, 2, 0]] * r[:, [2, 0, 1]] - w[:, [2, 0, 1]] * r[:, [1, 2, 0]]).T   # (3, 5)
+    try:
+        step = J.T @ np.linalg.solve(J @ J.T, move)             # the least-norm step
+    except np.linalg.LinAlgError:
+        step = np.linalg.lstsq(J, move, rcond=None)[0]
+    return np.minimum(np.maximum(np.asarray(q_true, float) + step, model.lower_true),
+                      model.upper_true)
+
+
 def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side: str,
                          starts: list[tuple[str, np.ndarray]],
                          options: IkOptions | None = None,
@@ -184,7 +218,9 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
         near the relaxed posture (one cheap distance query each per iteration, where
         the minimum-distance constraint queries every pair), adding any pair the
         re-check finds too close. A start that is itself near an obstacle (the last
-        kote, folded by the stand) goes straight to the pairs near it. The first round
+        kote, folded by the stand), or whose linearised step toward the target is
+        (`toward_target`: the last kote's shinai onto the forearm beside the new kote),
+        goes straight to the pairs near either, solved from the step. The first round
         lists the pairs within active_set_first_margin_m, the later ones those within
         active_set_margin_m of the clearance."""
         q0 = np.asarray(q0, float)
@@ -198,14 +234,19 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
                 return {ids for d, ids in figures["near_pairs"] if d <= reach}
             return {ids for _, _, ids in model.close_pairs(q, spec.target, reach)}
 
-        # One query at the start lists the pairs within either reach (the first round's
-        # list when the start is near something).
-        at_start = [(float(d), ids) for d, _, ids in
-                    model.close_pairs(q0, spec.target, max(reach, first))]
-        pairs = {ids for d, ids in at_start if d <= reach}
+        # The pairs near the start (within either reach: the first round's list when the
+        # start is near something) and near the posture a linearised step toward the
+        # target predicts (toward_target: what the strike posture brings close), from
+        # the path check's broad phase. With either, the first round starts at the
+        # predicted posture.
+        at_start = pairs_within(model, q0, spec.target, max(reach, first))
+        q1 = toward_target(model, spec, target_A, q0, options)
+        ahead = {ids for _, ids in pairs_within(model, q1, spec.target, first)}
+        pairs = {ids for d, ids in at_start if d <= reach} | ahead
         guess = q0
         if pairs:
-            pairs = {ids for d, ids in at_start if d <= first}
+            pairs = {ids for d, ids in at_start if d <= first} | ahead
+            guess = q1
         else:
             prog, relaxed, q_r = solve_once(model, spec, target_A, q0, options,
                                              collision=False)
