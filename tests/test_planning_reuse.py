@@ -13,7 +13,12 @@ from pydrake.solvers import MathematicalProgram
 
 from shunjun_drake import scene
 from shunjun_drake.kinematics import forward_kinematics
-from shunjun_drake.planning.collision import PathCollisionError, check_collisions, check_posture
+from shunjun_drake.planning.collision import (
+    PathCollisionError,
+    check_collisions,
+    check_posture,
+    pairs_within,
+)
 from shunjun_drake.planning.ik import _verify
 from shunjun_drake.planning.ik_problem import IkOptions, WristCost, ik_program, solve_once
 from shunjun_drake.planning.kernels import far_limits, first_exceeding
@@ -322,3 +327,32 @@ def test_end_check_is_the_close_pairs_verdict(model, rng):
                 assert said == truth, (qk, target, clearance)
                 refused += said
     assert 0 < refused < 4 * len(q)
+
+
+def test_pairs_within_are_the_close_pairs(model, rng):
+    """pairs_within (the path check's broad phase, then a query per pair) lists the very
+    pairs, ids and distances close_pairs (every pair SceneGraph finds) lists within a
+    distance below the never-near bound, over random postures in two contexts."""
+    q = rng.uniform(model.lower_true, model.upper_true, size=(150, 5))
+    listed = 0
+    for target in ("kote", None):
+        for qk in q:
+            truth = sorted((ids[0].get_value(), ids[1].get_value(), d)
+                           for d, _, ids in model.close_pairs(qk, target, 0.009))
+            said = sorted((ids[0].get_value(), ids[1].get_value(), d)
+                          for d, ids in pairs_within(model, qk, target, 0.009))
+            assert [k[:2] for k in said] == [k[:2] for k in truth], (qk, target)
+            np.testing.assert_allclose([k[2] for k in said], [k[2] for k in truth], atol=1e-12)
+            listed += len(truth)
+    assert listed > 0
+
+
+def test_plan_servo_angles_at_are_its_trajectorys(model, waypoints):
+    """StrikePlan.servo_angles_at (the planner's spline) gives the servo angles its
+    trajectory (the PiecewisePolynomial) gives, over the whole plan."""
+    C = model.target_centre_O_to_A("kote")
+    plan = plan_strike(StrikeRequest("kote", list(C), "", 1), model=model, waypoints=waypoints)
+    t = np.linspace(0.0, plan.duration_s, 301)
+    np.testing.assert_allclose(plan.servo_angles_at(t), plan.trajectory.vector_values(t).T,
+                               atol=1e-12)
+    assert np.ptp(plan.servo_angles_at(t), axis=0).max() > 0.3

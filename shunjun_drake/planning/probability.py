@@ -280,7 +280,7 @@ def _window(model, plan, solids, along, reach_m: float, dt_s: float):
     at each."""
     t_end = 0.5 * plan.duration_s
     t = np.arange(0.0, t_end + 0.5 * dt_s, dt_s)
-    q = np.asarray(plan.trajectory.vector_values(t)).T + model.robot.offsets
+    q = plan.servo_angles_at(t) + model.robot.offsets
     pts = _shinai_points(q, model.robot.lengths3_m, along)
     active = nearest(pts, *_arrays(solids)[:4]) - model.robot.shinai_radius_m <= reach_m
     near = np.flatnonzero(active.any(axis=1))
@@ -324,7 +324,7 @@ def judge_draws(model, plan, shift, d_len, d_off,
     reach = float(np.linalg.norm(tips - tip0, axis=-1).max(initial=0.0)
                   + np.linalg.norm(shift, axis=-1).max(initial=0.0)) + WINDOW_MARGIN_M
     t, active = _window(model, plan, solids, along, reach, options.dt_s)
-    q = np.asarray(plan.trajectory.vector_values(t)).T + robot.offsets      # (T, 5)
+    q = plan.servo_angles_at(t) + robot.offsets      # (T, 5)
     # Each draw's shinai along the window (its wrist and direction, (n, T, 3)); its points
     # keep their place along it as a fraction of the draw's wrist-to-tip length.
     wrist, direction = _shinai_axis(q[None] + d_off[:, None],

@@ -116,6 +116,13 @@ class StrikePlan:
         source = swing if swing is not None else self.trajectory
         return np.asarray(source.value(tau)).ravel()
 
+    def servo_angles_at(self, taus) -> np.ndarray:
+        """The servo angles at each of the times taus into the plan [rad] (len(taus), 5):
+        from the planner's spline when the plan has one (no PiecewisePolynomial built)."""
+        swing = self.__dict__.get("_swing")
+        source = swing if swing is not None else self.trajectory
+        return np.asarray(source.vector_values(np.asarray(taus, float))).T
+
 
 def _get_trajectory(plan: StrikePlan) -> PiecewisePolynomial:
     if plan.__dict__.get("_trajectory") is None:
