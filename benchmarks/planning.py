@@ -25,10 +25,15 @@ contact speed and against what the plans asked (per technique: a thrust along th
 shinai gets what the joints' speed limits allow), and the peak contact force against
 the hit monitor's bound.
 The grid is planned in `PASSES` passes (the machine's speed drifts by up to
-1.6x over tens of seconds; the latency median is over every pass, the medians
+2x over tens of seconds; the latency median is over every pass, the medians
 of each pass are reported beside it; `plan_cpu_median_ms` is the same median of the
 process's CPU time per plan, which other processes on the machine inflate less than
 the wall time); the other figures are deterministic and come from the first pass.
+The machine's speed is measured beside the plans: a fixed workload of the kinds a
+plan is made of (`reference_workload`: SNOPT solves of a small trigonometric
+problem, small-array numpy, a Python loop; none of the planner's code), timed in CPU
+before each placement's plans, so `plan_vs_reference_ratio` (the CPU median of the
+plans over the workload's) tells a slower planner from a slow phase of the machine.
 Prints one JSON line last.
 """
 
@@ -39,6 +44,8 @@ import time
 
 import numpy as np
 from pydrake.common.value import AbstractValue
+from pydrake.solvers import MathematicalProgram, SnoptSolver
+from pydrake.symbolic import cos, sin
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantValueSource
@@ -61,6 +68,47 @@ from shunjun_drake.station.scenario import Scenario, SimServos
 
 TECHNIQUES = ("men", "kote", "tsuki", "do")
 PASSES = 3
+
+
+def _reference_program():
+    """A planar five-link arm's tip (0.1 m links) on a thin ring and to one side of a
+    line, pulled toward a fixed posture: a small trigonometric program like the IK's."""
+    prog = MathematicalProgram()
+    q = prog.NewContinuousVariables(5, "q")
+    x = sum(0.1 * cos(sum(q[:k + 1])) for k in range(5))
+    y = sum(0.1 * sin(sum(q[:k + 1])) for k in range(5))
+    prog.AddConstraint(x * x + y * y <= 0.09)
+    prog.AddConstraint(x * x + y * y >= 0.0896)
+    prog.AddConstraint(y - x >= 0.05)
+    prog.AddQuadraticErrorCost(np.eye(5), np.full(5, 0.3), q)
+    prog.AddBoundingBoxConstraint(-2.0, 2.0, q)
+    return prog
+
+
+_REFERENCE = _reference_program()
+
+
+def reference_workload() -> float:
+    """CPU time of a fixed workload of the kinds a plan is made of [ms]: two SNOPT solves
+    of `_reference_program` from fixed starts, small-array numpy (a power iteration, a
+    cumulative motion bound), a Python loop. It does not change with the planner."""
+    rng = np.random.default_rng(0)
+    solver = SnoptSolver()
+    c0 = time.process_time()
+    for k in range(2):
+        if not solver.Solve(_REFERENCE, np.full(5, 0.1 * k), None).is_success():
+            raise RuntimeError("the reference program did not solve")
+    A, v = rng.standard_normal((3, 3)), rng.standard_normal(3)
+    for _ in range(200):
+        v = A @ v
+        v /= np.linalg.norm(v)
+    x = rng.standard_normal((400, 5))
+    for _ in range(10):
+        np.cumsum(np.abs(np.diff(np.sin(x), axis=0)), axis=0).max(axis=0)
+    total = 0
+    for i in range(5000):
+        total += i % 7
+    return (time.process_time() - c0) * 1e3
 
 
 def servo_steps_time(postures, vmax, amax, dt_s: float, delay_s: float = 0.0) -> float:
@@ -120,10 +168,12 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
     # demo do before the match).
     warm_up(PlanningModel(robot), waypoints)
     models = [PlanningModel(robot, opponent=placement) for placement in grid]
-    pass_medians = []
+    pass_medians, reference = [], []
+    reference_workload()
     for _ in range(1 if quick else PASSES):
         pass_latency = []
         for model in models:
+            reference.append(reference_workload())
             for tech in TECHNIQUES:
                 C = model.target_centre_O_to_A(TECHNIQUE_TARGET[tech])
                 t0, c0 = time.perf_counter(), time.process_time()
@@ -199,6 +249,8 @@ def main(quick: bool = "--quick" in sys.argv) -> dict:
         plan_max_ms=max(latency),
         plan_cpu_median_ms=statistics.median(cpu),
         plan_cpu_p90_ms=float(np.percentile(cpu, 90)),
+        reference_workload_ms=statistics.median(reference),
+        plan_vs_reference_ratio=statistics.median(cpu) / statistics.median(reference),
         ik_success_rate=ok / n,
         contact_vs_bangbang_ratio=statistics.median(r_bb),
         contact_vs_bangbang_ratio_max=max(r_bb),
