@@ -146,8 +146,12 @@ def tsuki_first_touch_from_tip(model, approach, posture: StrikePosture) -> float
     q = approach.vector_values(t).T
     p, R = forward_kinematics(q, robot.lengths3_m, robot.offsets)
     u = np.linspace(0.0, robot.valid_part_m, VALID_PART_POINTS)                    # back from the tip
-    pts = p[:, 5][:, None, :] - u[None, :, None] * R[:, 5, :, 2][:, None, :]
-    gap = (np.linalg.norm(pts - posture.target_A, axis=2) - model.shapes["men"].radius_m
+    # |tip - u axis - C|^2 = |r|^2 - 2 u (r . axis) + u^2 (r = tip - C, axis a unit vector):
+    # the points' distances without the (samples, points, 3) array.
+    r = p[:, 5] - np.asarray(posture.target_A, float)
+    along = np.einsum("ij,ij->i", r, R[:, 5, :, 2])
+    d2 = np.einsum("ij,ij->i", r, r)[:, None] - 2.0 * along[:, None] * u[None, :] + u * u
+    gap = (np.sqrt(np.maximum(d2, 0.0)) - model.shapes["men"].radius_m
            - robot.shinai_radius_m)
     touching = np.nonzero((gap <= 0).any(axis=1))[0]
     if not len(touching):
