@@ -77,8 +77,9 @@ VALID_PART_SLACK_M = 1e-3
 #: constraint's smoothing lets it) [m].
 CLEARANCE_SLACK_M = 1e-3
 #: The re-check lists every pair within this of each other (the active-set clearance
-#: reuses the list); none listed counts as this far [m].
-NEAR_PAIRS_M = 0.05
+#: reuses the list: its rounds look within the clearance plus their margins, 6 and 14 mm
+#: by default); none listed counts as this far [m]. (At 5 cm the query cost twice as much.)
+NEAR_PAIRS_M = 0.015
 #: A failure names the constraints violated by more than this (constraint units).
 DIAGNOSE_TOLERANCE = 1e-4
 #: A failure's relaxed problems are solved from this many of the starts.
