@@ -186,8 +186,10 @@ class ToppraParametrizer:
     name: str = "toppra"
     # Uniform gridpoints of the TOPP-RA problem (the path's breaks are added).
     gridpoints: int = 64
-    # ... and of the stretch before the via point of `parametrize_through`.
-    through_gridpoints: int = 48
+    # ... and of the stretch before the via point of `parametrize_through` (its breaks
+    # add three each, some 40 on a strike's swing; at 48 the planning benchmark's
+    # contacts came 0.2 % sooner for a sixth more TOPP-RA stages).
+    through_gridpoints: int = 32
 
     def parametrize(self, path, velocity_limit, acceleration_limit):
         v = np.asarray(velocity_limit, float)
