@@ -76,6 +76,9 @@ VALID_PART_SLACK_M = 1e-3
 #: ... and the nearest pair come this much inside the clearance (the minimum-distance
 #: constraint's smoothing lets it) [m].
 CLEARANCE_SLACK_M = 1e-3
+#: The name of the start that is the last strike's posture of the technique and side
+#: (the planner's first start, when there is one).
+PREVIOUS_START = "previous"
 #: The re-check lists every pair within this of each other (the active-set clearance
 #: reuses the list: its rounds look within the clearance plus their margins, 6 and 14 mm
 #: by default); none listed counts as this far [m]. (At 5 cm the query cost twice as much.)
@@ -219,9 +222,10 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
         near the relaxed posture (one cheap distance query each per iteration, where
         the minimum-distance constraint queries every pair), adding any pair the
         re-check finds too close. A start that is itself near an obstacle (the last
-        kote, folded by the stand), or whose linearised step toward the target is
-        (`toward_target`: the last kote's shinai onto the forearm beside the new kote),
-        goes straight to the pairs near either, solved from the step. The first round
+        kote, folded by the stand), or the last strike's posture whose linearised step
+        toward the target is (`toward_target`: the last kote's shinai onto the forearm
+        beside the new kote), goes straight to the pairs near either, solved from the
+        step. The first round
         lists the pairs within active_set_first_margin_m, the later ones those within
         active_set_margin_m of the clearance."""
         q0 = np.asarray(q0, float)
@@ -236,13 +240,17 @@ def solve_strike_posture(model: PlanningModel, technique: str, target_A, *, side
             return {ids for _, _, ids in model.close_pairs(q, spec.target, reach)}
 
         # The pairs near the start (within either reach: the first round's list when the
-        # start is near something) and near the posture a linearised step toward the
-        # target predicts (toward_target: what the strike posture brings close), from
-        # the path check's broad phase. With either, the first round starts at the
-        # predicted posture.
+        # start is near something) and, from the last strike's posture (a neighbouring
+        # target), near the posture a linearised step toward the target predicts
+        # (toward_target: what the strike posture brings close), from the path check's
+        # broad phase. With either, the first round starts at the predicted posture.
+        # (From the generic starts, farther off, the step draws kotes onto the forearm's
+        # clearance: 3 of 20 simulated kotes slid off into it.)
         at_start = pairs_within(model, q0, spec.target, max(reach, first))
-        q1 = toward_target(model, spec, target_A, q0, options)
-        ahead = {ids for _, ids in pairs_within(model, q1, spec.target, first)}
+        q1, ahead = q0, set()
+        if name == PREVIOUS_START:
+            q1 = toward_target(model, spec, target_A, q0, options)
+            ahead = {ids for _, ids in pairs_within(model, q1, spec.target, first)}
         pairs = {ids for d, ids in at_start if d <= reach} | ahead
         guess = q0
         if pairs:

@@ -29,7 +29,7 @@ from shunjun_drake.planning.certify import (
     tsuki_first_touch_from_tip,
 )
 from shunjun_drake.planning.collision import PathCollisionError, check_collisions, check_posture
-from shunjun_drake.planning.ik import IkFailure, solve_strike_posture
+from shunjun_drake.planning.ik import PREVIOUS_START, IkFailure, solve_strike_posture
 from shunjun_drake.planning.model import (
     FOLLOW_THROUGH_MEETS,
     PlanningModel,
@@ -83,7 +83,7 @@ def _starts(model: PlanningModel, waypoints: WaypointSet, previous, technique: s
     starts = []
     previous = _previous_posture(previous, technique, side)
     if previous is not None:
-        starts.append(("previous", model.to_true(previous)))
+        starts.append((PREVIOUS_START, model.to_true(previous)))
     seed = waypoints.seed(technique, side)
     if seed is not None:
         starts.append(("seed", model.to_true(seed)))
