@@ -162,6 +162,33 @@ def test_the_survey_obstacle_pass_leaves_out_the_targets_and_keeps_look_alikes()
     np.testing.assert_allclose(grown[1].half_extents, far.half_extents)
 
 
+def test_the_survey_leaves_out_a_target_by_its_colour_not_other_parts_in_its_grown_shape():
+    """Inside a target's grown shape only its colour and what lies next to it (its shaded
+    rim) are its own: member 25's body beside its box do (within the box's corner radius)
+    was left out as the do's and its do strikes went into it; member 2's tsuba beyond its
+    kote, measured 60 mm long for 33, was left out as the kote's."""
+    blue, grey, yellow, black = [40, 40, 200], [150, 150, 155], [230, 200, 20], [25, 25, 25]
+    cloud = np.full((3, 4, 6), np.nan, np.float32)
+    # A box do of half width 50 mm, its axis along y at x = 0, z = 0.6 (C).
+    cloud[0, 0] = [0.0, 0.0, 0.55, *blue]       # its front face
+    cloud[0, 1] = [0.05, 0.0, 0.55, *blue]      # its corner: beyond the half width
+    cloud[0, 2] = [0.06, 0.0, 0.554, *grey]     # its shaded rim, 4 mm from the corner
+    cloud[0, 3] = [-0.065, 0.0, 0.57, *grey]    # the body beside it, 76 mm from the axis
+    # A kote along x at x = 0.3, measured 60 mm long; the tsuba 25 mm from its centre.
+    cloud[1, 0] = [0.30, 0.0, 0.578, *yellow]   # the kote
+    cloud[1, 1] = [0.325, 0.0, 0.585, *black]   # the tsuba (its points 25 mm off the kote's)
+    profile = OpponentProfile(targets={
+        "do": TargetProfile("box", 0.05, 0.15, position_C=[0.0, 0.0, 0.6],
+                            axis_C=[0.0, 1.0, 0.0]),
+        "kote": TargetProfile("cylinder", 0.022, 0.06, position_C=[0.3, 0.0, 0.6],
+                              axis_C=[1.0, 0.0, 0.0])})
+    out = without_targets(cloud, profile)
+    gone = np.isnan(out[..., 0])
+    assert gone[0, 0] and gone[0, 1] and gone[0, 2] and gone[1, 0]
+    assert not gone[0, 3] and not gone[1, 1]
+    np.testing.assert_allclose(out[0, 3], [-0.065, 0.0, 0.57, 128, 128, 128], atol=1e-6)
+
+
 def test_the_box_behind_a_thick_kote_is_the_forearm_not_the_kote():
     """Member 5's kote (29 mm radius, 30 mm long) measured 27 mm x 23 mm: the box behind
     it was 27 mm either side of its axis (as thick as the kote, right behind it), and no

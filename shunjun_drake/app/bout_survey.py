@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
+from scipy.spatial import cKDTree
 
 from shunjun_drake.app.match import CalibrationStep, LookStep, fit_opponent, look_simulator
 from shunjun_drake.calibration.system import obstacles_to_arm, target_to_arm
@@ -32,6 +33,7 @@ from shunjun_drake.perception.config import DetectorConfig
 from shunjun_drake.perception.detector import detect_targets
 from shunjun_drake.perception.obstacles import ObstacleConfig, find_obstacles
 from shunjun_drake.perception.plate import behind_plate, plate_backing
+from shunjun_drake.perception.segmentation import class_lut
 from shunjun_drake.perception.survey import survey_opponent
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.strike import PlannerOptions
@@ -115,7 +117,7 @@ def survey_look(scenario: Scenario, cal: CalibrationStep, *, frames: int = SURVE
                                        tuple(float(v) for v in axis_A / np.linalg.norm(axis_A))))
         if kind in targets_A:       # the fused centre: steadier than one frame's
             targets_A[kind] = dataclasses.replace(targets_A[kind], position_A=centre_A)
-    boxes = obstacles_to_arm(find_obstacles(without_targets(clouds[best], profile), (),
+    boxes = obstacles_to_arm(find_obstacles(without_targets(clouds[best], profile, config), (),
                                             config, SURVEY_OBSTACLES, robot=cal.robot, q=q,
                                             X_AC=X_AC), T)
     backings = plate_backings(clouds[best], profile, T)
@@ -130,27 +132,49 @@ def survey_look(scenario: Scenario, cal: CalibrationStep, *, frames: int = SURVE
     return SurveyStep(LookStep(targets_A, errors, float("nan"), missed), measured, boxes, frames)
 
 
-def without_targets(cloud: np.ndarray, profile) -> np.ndarray:
-    """The cloud with the measured targets' points (their shapes grown by TARGET_PAD_M;
-    a cylinder's or box's ends by TARGET_END_PAD_M more: a kote's far end hides behind
-    its tsuba) left out (NaN) and every other point grey: what is left of a target
-    colour is a look-alike the detector turned down (a red box beside the men), an
-    obstacle like any other (find_obstacles drops target colours)."""
+def without_targets(cloud: np.ndarray, profile, config: DetectorConfig | None = None
+                    ) -> np.ndarray:
+    """The cloud with the measured targets' points left out (NaN) and every other point
+    grey: what is left of a target colour is a look-alike the detector turned down (a red
+    box beside the men), an obstacle like any other (find_obstacles drops target colours).
+
+    A target's points are those within its measured shape grown by TARGET_PAD_M (a
+    cylinder's or box's ends by TARGET_END_PAD_M more: a kote's far end hides behind its
+    tsuba; a box's section by its corners: its facing is not measured) that show the
+    target's colour (``config``'s classes) or lie within TARGET_PAD_M of a point that
+    does (its shaded rim). A part of another colour inside that grown shape is not the
+    target's: the body beside a box dō (member 25: within the box's corner radius, and
+    its dō strikes went into it) or the tsuba beyond a kote measured too long (member 2:
+    33 mm long, measured 60).
+    """
+    config = config or DetectorConfig()
     out = np.array(cloud, dtype=float, copy=True)
     P = out[..., :3]
+    rgb = np.clip(np.nan_to_num(out[..., 3:]), 0, 255).astype(np.int64)
+    colour = class_lut(config)[(rgb[..., 0] >> 2) << 12 | (rgb[..., 1] >> 2) << 6
+                               | rgb[..., 2] >> 2]
     drop = np.zeros(P.shape[:2], bool)
     with np.errstate(invalid="ignore"):
-        for tp in profile.targets.values():
+        for kind, tp in profile.targets.items():
             d = P - np.asarray(tp.position_C, float)
             if tp.shape == "sphere":
-                drop |= np.linalg.norm(d, axis=-1) <= tp.radius_m + TARGET_PAD_M
+                inside = np.linalg.norm(d, axis=-1) <= tp.radius_m + TARGET_PAD_M
+            else:
+                a = np.asarray(tp.axis_C, float) / np.linalg.norm(tp.axis_C)
+                t = d @ a
+                rho = np.linalg.norm(d - t[..., None] * a, axis=-1)
+                r = tp.radius_m * (np.sqrt(2.0) if tp.shape == "box" else 1.0)
+                inside = (rho <= r + TARGET_PAD_M) & (
+                    np.abs(t) <= 0.5 * tp.length_m + TARGET_PAD_M + TARGET_END_PAD_M)
+            if kind not in config.kinds:
+                drop |= inside
                 continue
-            a = np.asarray(tp.axis_C, float) / np.linalg.norm(tp.axis_C)
-            t = d @ a
-            rho = np.linalg.norm(d - t[..., None] * a, axis=-1)
-            r = tp.radius_m * (np.sqrt(2.0) if tp.shape == "box" else 1.0)
-            drop |= (rho <= r + TARGET_PAD_M) & (
-                np.abs(t) <= 0.5 * tp.length_m + TARGET_PAD_M + TARGET_END_PAD_M)
+            own = inside & (colour == config.kinds.index(kind) + 1)
+            rest = inside & ~own
+            if own.any() and rest.any():
+                near = cKDTree(P[own]).query(P[rest], distance_upper_bound=TARGET_PAD_M)[0]
+                rest[rest] = np.isfinite(near)
+            drop |= own | (rest if own.any() else inside)
     out[drop, :3] = np.nan
     out[..., 3:] = GREY
     return out.astype(np.asarray(cloud).dtype)
