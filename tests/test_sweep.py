@@ -106,6 +106,38 @@ def test_the_opponent_axis_enters_the_scenario_in_one_place():
     assert all(abs(p.distance_m - 0.5) <= 0.05 and abs(p.yaw_deg) <= 15 for p in a)
 
 
+def test_each_member_can_stand_at_placements_of_its_own(tmp_path, monkeypatch):
+    """--placement-per-member: each member's placements are drawn from the seed and the
+    member (the same whichever members the sweep fights); without it every member
+    stands at the one shared set."""
+    scenario, cal = load_scenario("sim_camera"), true_calibration("nominal")
+    options = SweepOptions(opponents=[0, 4, 9], placements=2, placement_seed=1,
+                           placement_per_member=True)
+    jobs = sweep_module.make_jobs(options, scenario, cal)
+    stances = {(j.opponent, j.placement): j.stance for j in jobs}
+    assert len(jobs) == 6 and len({(s["distance_m"], s["yaw_deg"]) for s in stances.values()}) == 6
+    assert all(abs(s["distance_m"] - 0.5) <= 0.05 and abs(s["lateral_m"]) <= 0.05
+               and abs(s["yaw_deg"]) <= 15 for s in stances.values())
+    alone = sweep_module.make_jobs(SweepOptions(opponents=[9], placements=2, placement_seed=1,
+                                                placement_per_member=True), scenario, cal)
+    assert [j.stance for j in alone] == [stances[(9, 0)], stances[(9, 1)]]
+    shared = sweep_module.make_jobs(SweepOptions(opponents=[0, 4, 9], placements=2,
+                                                 placement_seed=1), scenario, cal)
+    assert {j.opponent: j.stance for j in shared if j.placement == 0}[4] == \
+        {j.opponent: j.stance for j in shared if j.placement == 0}[9]
+    assert "placement_per_member" in options.header() and options.header() != \
+        SweepOptions(opponents=[0, 4, 9], placements=2, placement_seed=1).header()
+    # The command line's flag sets it.
+    seen = {}
+
+    def fake_run(scenario, options, out, **kw):
+        seen["options"] = options
+        raise ConfigError("stop here")
+    monkeypatch.setattr("shunjun_drake.cli.sweep.run_sweep", fake_run)
+    cli.main(["sweep", "--placement-per-member", "--out", str(tmp_path / "s.jsonl")])
+    assert seen["options"].placement_per_member
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--workers", "-1"], "--workers"),
     (["--placements", "0"], "--placements"),

@@ -98,6 +98,10 @@ class SweepOptions:
     # Random placements of each opponent, and the seed they are drawn from.
     placements: int = field(default=3, metadata=spec(1, 10**5))
     placement_seed: int = field(default=0, metadata=spec(0, 2**32 - 1))
+    # Draw each member's placements of its own (seeded by the placement seed and the
+    # member: a member's are the same whichever others the sweep fights); False: one
+    # set of placements that every member stands at.
+    placement_per_member: bool = False
     # Largest offset of a placement from the rules' stance: distance and sideways [m], turn [deg].
     spread_m: float = field(default=0.05, metadata=spec(0, 0.3, "m"))
     spread_deg: float = field(default=15.0, metadata=spec(0, 60, "deg"))
@@ -168,9 +172,12 @@ class BoutJob:
     opponent_model: str = "measured"
 
 
-def draw_placements(options: SweepOptions) -> list[OpponentPlacement]:
-    """The sweep's random placements, uniform within the spreads of the rules' stance."""
-    rng = np.random.default_rng(options.placement_seed)
+def draw_placements(options: SweepOptions, member: int | None = None) -> list[OpponentPlacement]:
+    """The sweep's random placements, uniform within the spreads of the rules' stance:
+    drawn from the placement seed, or with `member` (options.placement_per_member) from
+    the seed and that member."""
+    rng = np.random.default_rng(options.placement_seed if member is None
+                                else [options.placement_seed, member])
     base = OpponentPlacement()
     out = []
     for _ in range(options.placements):
@@ -183,7 +190,8 @@ def draw_placements(options: SweepOptions) -> list[OpponentPlacement]:
 
 def make_jobs(options: SweepOptions, scenario: Scenario, calibration: Calibration) -> list[BoutJob]:
     """Every bout of the sweep, in a fixed order (opponent, placement, seed)."""
-    stances = draw_placements(options)
+    shared = None if options.placement_per_member else draw_placements(options)
+    stances = {o: shared or draw_placements(options, o) for o in options.opponents}
     speeds = options.opponent_speeds
     camera_hz = options.tracking_camera_hz if options.tracking else BoutOptions().camera_rate_hz
     return [BoutJob(f"o{o}-p{p}-s{s}" + (f"-v{v:g}" if speeds != [0.0] else ""), o, p, s,
@@ -191,8 +199,8 @@ def make_jobs(options: SweepOptions, scenario: Scenario, calibration: Calibratio
                     options.each_technique, options.margin_m, options.obstacles,
                     motion_of(options.motion_profile, v, o, p, s), options.tracking, camera_hz,
                     options.opponent_model)
-            for o in options.opponents for p, stance in enumerate(stances) for s in options.seeds
-            for v in speeds]
+            for o in options.opponents for p, stance in enumerate(stances[o])
+            for s in options.seeds for v in speeds]
 
 
 def motion_of(profile: str, speed_m_s: float, opponent: int, placement: int,

@@ -56,6 +56,9 @@ def add_subparser(subparsers, name: str, help: str) -> None:
                    help="random placements of each opponent (default 3)")
     p.add_argument("--placement-seed", type=SEED, default=0,
                    help="seed the placements are drawn from (default 0)")
+    p.add_argument("--placement-per-member", action="store_true",
+                   help="draw each opponent member's placements of its own (from the seed and "
+                        "the member); default: every member stands at the same placements")
     p.add_argument("--spread-cm", type=Number(float, 0, 30), default=5.0,
                    help="largest offset of a placement in distance and sideways [cm] (default 5)")
     p.add_argument("--spread-deg", type=Number(float, 0, 60), default=15.0,
@@ -116,6 +119,7 @@ def _cli(args: argparse.Namespace) -> int:
         raise ConfigError(f"--resume: {args.out} does not exist; drop --resume to start it")
     options = SweepOptions(opponents=[int(k) for k in args.opponents],
                            placements=args.placements, placement_seed=args.placement_seed,
+                           placement_per_member=args.placement_per_member,
                            spread_m=args.spread_cm / 100, spread_deg=args.spread_deg,
                            seeds=args.seeds, techniques=args.techniques,
                            each_technique=args.each_technique,
