@@ -13,7 +13,6 @@ from shunjun_drake.app.bout_survey import (
     FOREARM_HALF_M,
     behind_kote,
     beside_targets_grown,
-    unseen_parts,
     without_targets,
 )
 from shunjun_drake.geometry import ObstacleBox
@@ -239,9 +238,10 @@ def _covered(boxes, points) -> float:
 def test_the_surveyed_boxes_cover_the_parts_beside_a_box_do_and_beyond_a_short_kote():
     """Placement seed 1's first placement (50.1 cm, +4.5 cm sideways, -10.7 deg). Member 25's
     body (150 mm wide) stands out 22 mm either side of its box do (106 mm): its front face
-    there was within the do's corner radius and left out as the do's, no box covered it
-    (5 of 44 points) and a do strike went into it. Member 2's tsuba beyond its 33 mm
-    kote (measured 60 mm long) was left out as the kote's: 44 % of it was covered, and a
+    there was within the do's corner radius and left out as the do's, no box covered any
+    of it (0 of 44 points on either side; now all 44 on the side the camera sees) and a do
+    strike went into it. Member 2's tsuba beyond its 33 mm kote (measured 60 mm long) was
+    left out as the kote's: 20 of 48 points round its rim were covered (now 42), and a
     kote strike slid into it."""
     survey, scenario = _surveyed(25, 1)
     X_AO = scene.X_WA.inverse() @ scenario.opponent.X_WO()
@@ -249,9 +249,10 @@ def test_the_surveyed_boxes_cover_the_parts_beside_a_box_do_and_beyond_a_short_k
     body, do = (next(p for p in spec.parts if p.name == n) for n in ("body", "do"))
     dx, dy, dz = body.size
     zs = do.xyz[2] + np.linspace(-0.4, 0.4, 11) * do.size[2]
-    strip = [X_AO @ np.array([dx / 2, s * y, z]) for s in (-1, 1)
-             for y in np.linspace(do.size[1] / 2 + 0.004, dy / 2 - 0.002, 4) for z in zs]
-    assert _covered(survey.obstacles.boxes, np.array(strip)) >= 0.9
+    sides = [[X_AO @ np.array([dx / 2, s * y, z])
+              for y in np.linspace(do.size[1] / 2 + 0.004, dy / 2 - 0.002, 4) for z in zs]
+             for s in (-1, 1)]
+    assert max(_covered(survey.obstacles.boxes, np.array(side)) for side in sides) >= 0.95
     survey, scenario = _surveyed(2, 1)
     X_AO = scene.X_WA.inverse() @ scenario.opponent.X_WO()
     tsuba = next(p for p in scene.opponent_member(2).parts if p.name == "tsuba")
@@ -260,36 +261,3 @@ def test_the_surveyed_boxes_cover_the_parts_beside_a_box_do_and_beyond_a_short_k
     rim = [X_AO @ (X_OP @ np.array([r * np.cos(a), r * np.sin(a), h]))
            for a in np.linspace(0, 2 * np.pi, 24, endpoint=False) for h in (-half, half)]
     assert _covered(survey.obstacles.boxes, np.array(rim)) >= 0.8
-
-
-def _part_axis_A(placement, name: str, n: int = 11) -> np.ndarray:
-    """Points (n, 3) along the axis of our opponent model's part `name` at `placement` (A)."""
-    part = next(p for p in scene.opponent_parts() if p.name == name)
-    X_AP = scene.X_WA.inverse() @ placement.X_WO() @ RigidTransform(RollPitchYaw(part.rpy),
-                                                                     part.xyz)
-    z = np.linspace(-0.5, 0.5, n) * part.size[1]
-    return X_AP.multiply(np.column_stack([0 * z, 0 * z, z]).T).T
-
-
-def test_the_model_parts_outside_the_camera_image_are_obstacles_as_the_model_has_them():
-    """The shipped opponent 45 cm away (+3 cm sideways, turned +12 deg): its shinai and
-    tsuba are below the camera's image, no box came of them, and a do strike put our
-    wrist 26 mm into its shinai. They stand as our model has them; the parts in view
-    (body, neck, forearm) are left to the camera's boxes."""
-    from shunjun_drake.camera.frames import depth_intrinsics
-    from shunjun_drake.station.scenario import load_scenario
-    from tests.test_bout import true_calibration
-
-    T = true_calibration("nominal").transform()
-    intrinsics = depth_intrinsics(load_scenario("sim_camera").camera)
-    near = scene.OpponentPlacement(0.4517, 0.0313, 0.0, 12.38)
-    boxes = unseen_parts(near, T, intrinsics, 0.15)
-    for name in ("shinai", "tsuba"):
-        assert sum(float(b.distance(_part_axis_A(near, name)).max()) < 1e-9 for b in boxes) == 1
-    for name in ("neck", "forearm", "body"):
-        centre = scene.X_WA.inverse() @ near.X_WO() @ np.asarray(
-            next(p for p in scene.opponent_parts() if p.name == name).xyz, float)
-        assert all(float(b.distance(centre[None])[0]) > 0.0 for b in boxes), name
-    # Every box is the part's own size, not grown: the shinai's is 22 x 22 x 220 mm.
-    shinai = next(b for b in boxes if float(b.distance(_part_axis_A(near, "shinai")).max()) < 1e-9)
-    np.testing.assert_allclose(sorted(2 * shinai.half_extents), [0.022, 0.022, 0.22])

@@ -8,9 +8,8 @@ uncertainty margin included) and, behind a dō the camera sees only an arc of (a
 curved plate fitted as a cylinder), the cylinder's part behind the arc's chord
 (perception/plate.py; the seen face the plate stands out of is cut back to that
 chord, its margin grown over the plate's arc left out: `behind_plate`), and behind
-the kote along its axis the forearm it hides (`behind_kote`), and the parts of our
-opponent model (placed by the fit) that lie mostly outside the camera's image, which it
-cannot have seen (`unseen_parts`), all in A through the calibration.
+the kote along its axis the forearm it hides (`behind_kote`), all in A through the
+calibration.
 `measured_model` builds the planning model on it: the opponent placed by
 `fit_opponent` (the frame O), its targets the measured ones and its obstacles the
 seen boxes (scene/measured.py); the shipped opponent model stands in only for a
@@ -23,13 +22,11 @@ import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.math import RigidTransform, RotationMatrix
 from scipy.spatial import cKDTree
 
 from shunjun_drake.app.match import CalibrationStep, LookStep, fit_opponent, look_simulator
 from shunjun_drake.calibration.system import obstacles_to_arm, target_to_arm
-from shunjun_drake.camera.config import SimCamera
-from shunjun_drake.camera.frames import depth_intrinsics
 from shunjun_drake.errors import PerceptionError
 from shunjun_drake.geometry import ObstacleBox, ObstacleSet
 from shunjun_drake.perception.config import DetectorConfig
@@ -42,8 +39,7 @@ from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.strike import PlannerOptions
 from shunjun_drake.rules import TARGET_KINDS
 from shunjun_drake.scene.measured import MeasuredTarget, measured_opponent
-from shunjun_drake.scene.opponent import opponent_parts
-from shunjun_drake.scene.placement import X_WA, target_centre_A
+from shunjun_drake.scene.placement import target_centre_A
 from shunjun_drake.station.scenario import Scenario
 
 #: Frames the survey fuses, this far apart [s] (the camera's noise differs in each).
@@ -75,13 +71,6 @@ FOREARM_HALF_M = 0.018
 FOLLOW_THROUGH_OF_RADIUS = 0.5
 #: The colour every other point is given for the obstacle pass (no target colour).
 GREY = 128.0
-#: A part of our opponent model (placed by the fit) less than this fraction of whose
-#: surface lies in the camera's image is an obstacle as the model has it: the camera
-#: cannot have seen it (the shipped opponent's shinai points down out of the image: at
-#: most 22 % of it is in view over the sweep's placements, none at 45 cm).
-UNSEEN_FRACTION = 0.5
-#: Samples per part for that fraction: around and along a cylinder, on a box's faces.
-UNSEEN_SAMPLES = 9
 
 
 @dataclass
@@ -135,11 +124,8 @@ def survey_look(scenario: Scenario, cal: CalibrationStep, *, frames: int = SURVE
     seen = beside_targets_grown(boxes.boxes, measured)
     for backing in backings:
         seen = [behind_plate(box, backing) for box in seen]
-    unseen = (unseen_parts(fit_opponent(targets_A), T, depth_intrinsics(scenario.camera),
-                           config.min_distance_m)
-              if targets_A and isinstance(scenario.camera, SimCamera) else ())
     boxes = dataclasses.replace(boxes, boxes=tuple(seen) + backings
-                                + behind_kote(measured, T.camera_position_A()) + unseen)
+                                + behind_kote(measured, T.camera_position_A()))
     errors = {k: float(np.linalg.norm(v.position_A - target_centre_A(k, scenario.opponent)))
               * 1e3 for k, v in targets_A.items()}
     missed = [k for k in TARGET_KINDS if k not in targets_A]
@@ -227,43 +213,6 @@ def behind_kote(targets, camera_A) -> tuple:
         centre = c + (0.5 * t.length_m + 0.5 * KOTE_SHADOW_M) * a
         out.append(ObstacleBox(centre, np.column_stack([x, np.cross(a, x), a]),
                                np.array([half_w, half_w, 0.5 * KOTE_SHADOW_M]), 0.0, 0))
-    return tuple(out)
-
-
-def unseen_parts(placement, T, intrinsics, min_distance_m: float) -> tuple:
-    """The boxes (A) of our opponent model's non-target parts at `placement` that lie
-    mostly outside the camera's image (less than UNSEEN_FRACTION of their surface samples
-    in it, nearer than `min_distance_m` counting as out): what the camera cannot have
-    seen stands as the model has it, so that no swing goes through it unchecked (the
-    shipped opponent at 45 cm, its shinai and tsuba below the image: a do strike put our
-    wrist 26 mm into its shinai)."""
-    X_AO = X_WA.inverse() @ placement.X_WO()
-    out = []
-    for part in opponent_parts():
-        if part.name in TARGET_KINDS:
-            continue
-        X_AP = X_AO @ RigidTransform(RollPitchYaw(part.rpy), part.xyz)
-        half = (np.asarray(part.size, float) / 2 if part.kind == "box" else
-                np.array([part.size[0], part.size[0], 0.5 * part.size[1]])
-                if part.kind == "cylinder" else np.full(3, part.size[0]))
-        g = np.linspace(-1.0, 1.0, UNSEEN_SAMPLES)
-        if part.kind == "box":          # a grid on each face
-            grid = np.stack([a.ravel() for a in np.meshgrid(g, g)], axis=1)
-            local = np.concatenate([np.insert(grid, k, s, axis=1) for k in range(3)
-                                    for s in (-1.0, 1.0)]) * half
-        else:                           # around and along it (a sphere: meridians)
-            t = np.linspace(0.0, 2 * np.pi, UNSEEN_SAMPLES, endpoint=False)
-            local = np.array([[half[0] * np.cos(a), half[1] * np.sin(a), half[2] * z]
-                              for a in t for z in g])
-        p_C = T.to_camera(X_AP.multiply(local.T).T)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = intrinsics.fx * p_C[:, 0] / p_C[:, 2] + intrinsics.cx
-            v = intrinsics.fy * p_C[:, 1] / p_C[:, 2] + intrinsics.cy
-        seen = ((np.linalg.norm(p_C, axis=1) >= min_distance_m) & (p_C[:, 2] > 0)
-                & (u >= -0.5) & (u <= intrinsics.width - 0.5)
-                & (v >= -0.5) & (v <= intrinsics.height - 0.5))
-        if seen.mean() < UNSEEN_FRACTION:
-            out.append(ObstacleBox(X_AP.translation(), X_AP.rotation().matrix(), half, 0.0, 0))
     return tuple(out)
 
 
