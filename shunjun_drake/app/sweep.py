@@ -175,7 +175,8 @@ class BoutJob:
 def draw_placements(options: SweepOptions, member: int | None = None) -> list[OpponentPlacement]:
     """The sweep's random placements, uniform within the spreads of the rules' stance:
     drawn from the placement seed, or with `member` (options.placement_per_member) from
-    the seed and that member."""
+    the seed and that member (numpy's SeedSequence of [seed, member]: member 0's are the
+    shared ones, since [seed, 0] seeds as seed does)."""
     rng = np.random.default_rng(options.placement_seed if member is None
                                 else [options.placement_seed, member])
     base = OpponentPlacement()
