@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from pydrake.math import RigidTransform, RollPitchYaw
 
 from shunjun_drake import scene
 from shunjun_drake.app.bout_survey import (
@@ -162,6 +163,33 @@ def test_the_survey_obstacle_pass_leaves_out_the_targets_and_keeps_look_alikes()
     np.testing.assert_allclose(grown[1].half_extents, far.half_extents)
 
 
+def test_the_survey_leaves_out_a_target_by_its_colour_not_other_parts_in_its_grown_shape():
+    """Inside a target's grown shape only its colour and what lies next to it (its shaded
+    rim) are its own: member 25's body beside its box do (within the box's corner radius)
+    was left out as the do's and its do strikes went into it; member 2's tsuba beyond its
+    kote, measured 60 mm long for 33, was left out as the kote's."""
+    blue, grey, yellow, black = [40, 40, 200], [150, 150, 155], [230, 200, 20], [25, 25, 25]
+    cloud = np.full((3, 4, 6), np.nan, np.float32)
+    # A box do of half width 50 mm, its axis along y at x = 0, z = 0.6 (C).
+    cloud[0, 0] = [0.0, 0.0, 0.55, *blue]       # its front face
+    cloud[0, 1] = [0.05, 0.0, 0.55, *blue]      # its corner: beyond the half width
+    cloud[0, 2] = [0.06, 0.0, 0.554, *grey]     # its shaded rim, 4 mm from the corner
+    cloud[0, 3] = [-0.065, 0.0, 0.57, *grey]    # the body beside it, 76 mm from the axis
+    # A kote along x at x = 0.3, measured 60 mm long; the tsuba 25 mm from its centre.
+    cloud[1, 0] = [0.30, 0.0, 0.578, *yellow]   # the kote
+    cloud[1, 1] = [0.325, 0.0, 0.585, *black]   # the tsuba (its points 25 mm off the kote's)
+    profile = OpponentProfile(targets={
+        "do": TargetProfile("box", 0.05, 0.15, position_C=[0.0, 0.0, 0.6],
+                            axis_C=[0.0, 1.0, 0.0]),
+        "kote": TargetProfile("cylinder", 0.022, 0.06, position_C=[0.3, 0.0, 0.6],
+                              axis_C=[1.0, 0.0, 0.0])})
+    out = without_targets(cloud, profile)
+    gone = np.isnan(out[..., 0])
+    assert gone[0, 0] and gone[0, 1] and gone[0, 2] and gone[1, 0]
+    assert not gone[0, 3] and not gone[1, 1]
+    np.testing.assert_allclose(out[0, 3], [-0.065, 0.0, 0.57, 128, 128, 128], atol=1e-6)
+
+
 def test_the_box_behind_a_thick_kote_is_the_forearm_not_the_kote():
     """Member 5's kote (29 mm radius, 30 mm long) measured 27 mm x 23 mm: the box behind
     it was 27 mm either side of its axis (as thick as the kote, right behind it), and no
@@ -179,3 +207,57 @@ def test_the_box_behind_a_thick_kote_is_the_forearm_not_the_kote():
         forearm = next(p for p in scene.opponent_member(m).parts if p.name == "forearm")
         half = forearm.size[1] / 2 if forearm.kind == "box" else forearm.size[0]
         assert half <= FOREARM_HALF_M, m
+
+
+def _surveyed(member: int, placement_seed: int):
+    """(survey, scenario) of a family member at the sweep's first placement of
+    `placement_seed`, surveyed by the simulated camera with the true calibration."""
+    import math
+
+    from shunjun_drake.app.bout_survey import survey_look
+    from shunjun_drake.app.match import CalibrationStep
+    from shunjun_drake.app.sweep import SweepOptions, draw_placements, opponent_scenario
+    from shunjun_drake.calibration import apply_calibration
+    from shunjun_drake.station.scenario import controller_robot, load_scenario
+    from tests.test_bout import true_calibration
+
+    scenario = opponent_scenario(load_scenario("sim_camera"), member, draw_placements(
+        SweepOptions(placements=1, placement_seed=placement_seed))[0])
+    cal = true_calibration(scenario.robot)
+    robot = apply_calibration(controller_robot(scenario), cal)
+    return survey_look(scenario, CalibrationStep(cal, robot, 0, math.nan, math.nan, math.nan,
+                                                 math.nan, 0.0, None)), scenario
+
+
+def _covered(boxes, points) -> float:
+    """The fraction of `points` (A) inside some box."""
+    return float(np.mean(np.min([b.distance(points) for b in boxes], axis=0) <= 0.0))
+
+
+@pytest.mark.slow
+def test_the_surveyed_boxes_cover_the_parts_beside_a_box_do_and_beyond_a_short_kote():
+    """Placement seed 1's first placement (50.1 cm, +4.5 cm sideways, -10.7 deg). Member 25's
+    body (150 mm wide) stands out 22 mm either side of its box do (106 mm): its front face
+    there was within the do's corner radius and left out as the do's, no box covered any
+    of it (0 of 44 points on either side; now all 44 on the side the camera sees) and a do
+    strike went into it. Member 2's tsuba beyond its 33 mm kote (measured 60 mm long) was
+    left out as the kote's: 20 of 48 points round its rim were covered (now 42), and a
+    kote strike slid into it."""
+    survey, scenario = _surveyed(25, 1)
+    X_AO = scene.X_WA.inverse() @ scenario.opponent.X_WO()
+    spec = scene.opponent_member(25)
+    body, do = (next(p for p in spec.parts if p.name == n) for n in ("body", "do"))
+    dx, dy, dz = body.size
+    zs = do.xyz[2] + np.linspace(-0.4, 0.4, 11) * do.size[2]
+    sides = [[X_AO @ np.array([dx / 2, s * y, z])
+              for y in np.linspace(do.size[1] / 2 + 0.004, dy / 2 - 0.002, 4) for z in zs]
+             for s in (-1, 1)]
+    assert max(_covered(survey.obstacles.boxes, np.array(side)) for side in sides) >= 0.95
+    survey, scenario = _surveyed(2, 1)
+    X_AO = scene.X_WA.inverse() @ scenario.opponent.X_WO()
+    tsuba = next(p for p in scene.opponent_member(2).parts if p.name == "tsuba")
+    X_OP = RigidTransform(RollPitchYaw(tsuba.rpy), tsuba.xyz)
+    r, half = tsuba.size[0], tsuba.size[1] / 2
+    rim = [X_AO @ (X_OP @ np.array([r * np.cos(a), r * np.sin(a), h]))
+           for a in np.linspace(0, 2 * np.pi, 24, endpoint=False) for h in (-half, half)]
+    assert _covered(survey.obstacles.boxes, np.array(rim)) >= 0.8
