@@ -25,8 +25,16 @@ from shunjun_drake.planning.probability import (
     StrikeUncertainty,
     attach_probability,
     hit_probability,
+    judge_draws,
     map_jacobian,
     request_uncertainty,
+)
+from shunjun_drake.planning.probability_kernels import (
+    FOUL,
+    MISS,
+    VALID,
+    WRONG_PART,
+    first_touch_verdicts,
 )
 from shunjun_drake.planning.strike import StrikeRequest
 from shunjun_drake.robot import nominal, seed_measured
@@ -34,6 +42,7 @@ from shunjun_drake.rules import Attack, MatchRules
 from shunjun_drake.strategy import SelectorConfig, StrikeSelector, choose_strike, load_selector_config
 
 PLACEMENT = scene.OpponentPlacement()
+VERDICTS = {VALID: "valid_hit", FOUL: "foul", WRONG_PART: "wrong_part", MISS: "miss"}
 
 
 @pytest.fixture(scope="module")
@@ -105,6 +114,50 @@ def test_a_single_draw_is_judged_as_the_geometry_judge_judges_the_moved_opponent
         assert predicted.valid == float(outcome.valid), (d, predicted, outcome.result)
         verdicts[d] = outcome.result
     assert verdicts[0.0] == "valid_hit" and set(verdicts.values()) != {"valid_hit"}
+
+
+def test_draws_whose_elbow_is_off_are_judged_fouls_where_the_arm_touches_itself_or_the_stand(
+        model, plans):
+    """Zero offsets a few degrees off move the forearm into the upper arm or our stand's
+    shoulder servo before the kote is struck (the hit judge's foul): each draw's verdict
+    agrees with the GeometryJudge of that true arm, those fouls included."""
+    plan = plans["kote"]
+    robot = model.robot
+    n = 12
+    d_off = np.zeros((n, 5))
+    d_off[:, 1:] = np.random.default_rng(3).normal(0.0, 0.04, (n, 4))
+    predicted = judge_draws(model, plan, np.zeros((n, 3)), np.zeros((n, 3)), d_off)
+    t = np.arange(0.0, 0.5 * plan.duration_s, 0.002)
+    q = np.asarray(plan.trajectory.vector_values(t)).T
+    touched = set()
+    for k in range(n):
+        true = dataclasses.replace(robot, joint_offsets_rad=list(robot.offsets + d_off[k]))
+        outcome = GeometryJudge(true, opponent=PLACEMENT).judge(
+            t, q + true.offsets, [("kote", 0.0, t[-1] + 1.0)])[0]
+        assert VERDICTS[predicted[k]] == outcome.result, (k, outcome.message)
+        if outcome.result == "foul":
+            touched.add(outcome.message.split(" touched ")[1].split(" at ")[0])
+    assert {"shunjun_arm::lower_arm_b_link", "stand::shoulder_servo"} <= touched, touched
+
+
+def test_the_first_touch_is_placed_between_the_samples():
+    """A shinai moving 8 cm in one step meets a target 1 cm before the obstacle behind it:
+    both are touched at the step's end, but the target was met first (valid), and with
+    the obstacle in front it is a foul; the touch is placed within the step."""
+    radius = 0.001
+    wrist = np.array([[[0.0, 0.0, 0.0], [0.08, 0.0, 0.0]]])        # one draw, two steps
+    direction = np.tile([0.0, 0.0, 1.0], (1, 2, 1))
+    eye = np.tile(np.eye(3), (2, 1, 1))
+    for obstacle_from, expected in ((0.06, VALID), (0.04, FOUL)):
+        half = 0.5 * (0.2 - obstacle_from)
+        verdicts, when = first_touch_verdicts(
+            wrist, direction, np.zeros((1, 1)), np.zeros((1, 3)), np.array([True]),
+            np.ones((2, 2), dtype=bool), np.array([0, 2]),
+            np.array([[0.07, 0.0, 0.0], [obstacle_from + half, 0.0, 0.0]]), eye,
+            np.array([[0.02, 0.0, 0.0], [half, 0.05, 0.05]]), np.array([0, 2]), radius)
+        assert verdicts[0] == expected
+        first = min(0.05, obstacle_from) - radius
+        assert abs(when[0] - first / 0.08) < 1 / 32, when
 
 
 def test_the_calibration_moves_the_target_as_its_camera_map_says(model, plans):

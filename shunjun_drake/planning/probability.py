@@ -21,7 +21,11 @@ it touches a non-target, the wrong part when the shaft lands, a miss when nothin
 touched along the swing. The shinai is its axis sampled every few mm with its
 radius (a capsule); the opponent is the model's parts (spheres, cylinders and boxes,
 exact distances); the motion is the plan's, sampled at `dt_s` from where the nominal
-shinai first comes within reach of the errors to the end of the follow-through.
+shinai first comes within reach of the errors to the end of the follow-through, and
+each first touch placed between its samples. The rest of the arm is judged too
+(probability_arm.py): a draw whose arm touches itself, our stand or (tsuba, hilt,
+forearm) the opponent before its shinai's first touch is a foul (the wrong part for
+the tsuba or hilt on a target), as the hit judge calls it.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ from shunjun_drake import scene
 from shunjun_drake.config import check, spec
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.kinematics import forward_kinematics
+from shunjun_drake.planning.probability_arm import ArmPairs
 from shunjun_drake.planning.probability_kernels import (
     FOUL,
     MISS,
@@ -58,6 +63,8 @@ _OFFSETS = slice(11, 15)
 SHAFT_START_M = 0.06
 #: The window starts where the nominal shinai is within the errors' reach plus this [m].
 WINDOW_MARGIN_M = 0.01
+#: The rest of the arm's pairs are listed within the errors' reach plus this [m].
+ARM_REACH_MARGIN_M = 0.002
 #: Step of the finite differences of the camera map [rad, m, -].
 _FD_STEP = 1e-6
 
@@ -273,19 +280,16 @@ def _shinai_points(q_true, lengths3, along):
     return wrist[..., None, :] + np.asarray(along)[..., None] * direction[..., None, :]
 
 
-def _window(model, plan, solids, along, reach_m: float, dt_s: float):
-    """(times, active): the times at which the swing is judged, from the first sample at
-    which the nominal shinai comes within reach_m of the opponent to the end of the
-    follow-through (the middle of the plan), and (T, S) which solids are within reach
-    at each."""
-    t_end = 0.5 * plan.duration_s
-    t = np.arange(0.0, t_end + 0.5 * dt_s, dt_s)
-    q = np.asarray(plan.trajectory.vector_values(t)).T + model.robot.offsets
+def _window(model, q, solids, along, reach_m: float):
+    """(k, active): the first sample k of `q` (the plan's true angles (T, 5) at the
+    judged times) at which the nominal shinai comes within reach_m of the opponent (the
+    shinai is judged from there to the end), and (T - k, S) which solids are within
+    reach at each sample from k on."""
     pts = _shinai_points(q, model.robot.lengths3_m, along)
     active = nearest(pts, *_arrays(solids)[:4]) - model.robot.shinai_radius_m <= reach_m
     near = np.flatnonzero(active.any(axis=1))
-    k = near[0] if near.size else len(t) - 1
-    return t[k:], np.ascontiguousarray(active[k:])
+    k = int(near[0]) if near.size else len(q) - 1
+    return k, np.ascontiguousarray(active[k:])
 
 
 def hit_probability(model, plan, uncertainty: StrikeUncertainty,
@@ -321,20 +325,39 @@ def judge_draws(model, plan, shift, d_len, d_off,
     tip0 = _shinai_points(q_strike, robot.lengths3_m, along[-1:])[-1]
     tips = _shinai_points(q_strike + d_off, robot.lengths3_m + d_len,
                           (L4 + d_len[:, 2:3]))[:, -1]
+    shift_reach = float(np.linalg.norm(shift, axis=-1).max(initial=0.0))
     reach = float(np.linalg.norm(tips - tip0, axis=-1).max(initial=0.0)
-                  + np.linalg.norm(shift, axis=-1).max(initial=0.0)) + WINDOW_MARGIN_M
-    t, active = _window(model, plan, solids, along, reach, options.dt_s)
+                  + shift_reach) + WINDOW_MARGIN_M
+    # The judged times: from the start to the end of the follow-through (the middle of the
+    # plan); the shinai from where it first comes within the errors' reach of the opponent.
+    t = np.arange(0.0, 0.5 * plan.duration_s + 0.5 * options.dt_s, options.dt_s)
     q = np.asarray(plan.trajectory.vector_values(t)).T + robot.offsets      # (T, 5)
+    k0, active = _window(model, q, solids, along, reach)
     # Each draw's shinai along the window (its wrist and direction, (n, T, 3)); its points
     # keep their place along it as a fraction of the draw's wrist-to-tip length.
-    wrist, direction = _shinai_axis(q[None] + d_off[:, None],
+    wrist, direction = _shinai_axis(q[k0:][None] + d_off[:, None],
                                     (robot.lengths3_m + d_len)[:, None])
     valid_point = along >= L4 - robot.valid_part_m
     if technique == "tsuki":
         valid_point &= along >= L4 - TSUKI_TIP_TOLERANCE_M
-    return first_touch_verdicts(
+    verdicts, when = first_touch_verdicts(
         wrist, direction, along[None] * (L4 + d_len[:, 2:3]) / L4, shift, valid_point,
         active, *_arrays(solids), robot.shinai_radius_m)
+    # The rest of the arm: a touch of our stand, the arm itself or (tsuba, hilt, forearm)
+    # the opponent before the shinai's first touch of the opponent decides the verdict.
+    shift0 = (target_A - model.target_centre_O_to_A(TECHNIQUE_TARGET[technique])
+              if model.opponent is not None else np.zeros(3))
+    lever = float(robot.lengths3_m[:2].sum()) + SHAFT_START_M
+    arm_reach = float((np.abs(d_off).sum(axis=1) * lever + np.abs(d_len).sum(axis=1))
+                      .max(initial=0.0) + shift_reach + np.linalg.norm(shift0)
+                      ) + ARM_REACH_MARGIN_M
+    # (only up to the last draw's first touch: later samples cannot decide a verdict)
+    last = min(len(q), int(np.ceil(when.max(initial=0.0))) + k0 + 1)
+    arm = ArmPairs(model, q[:last], arm_reach, shift0)
+    arm_when, arm_verdict = arm.first_touch(shift, d_len, d_off)
+    first = (arm_verdict != MISS) & (arm_when <= when + k0)
+    verdicts[first] = arm_verdict[first]
+    return verdicts
 
 
 def request_uncertainty(base: StrikeUncertainty, request) -> StrikeUncertainty:

@@ -37,48 +37,91 @@ def solid_distance(x0, x1, x2, kind, centre, R, size):
 
 
 @numba.njit(cache=True)
+def _touches(w0, w1, w2, e0, e1, e2, along_k, shift_k, valid_point, active_a, active_b, kinds,
+             centres, Rs, sizes, roles, radius):
+    """What the shinai with its wrist at w and direction e touches, as flags (touched, an
+    obstacle, by a part not valid, another target, the declared target); solid s is looked
+    at where active_a[s] or active_b[s]."""
+    touched = obstacle = wrong = other = declared = False
+    for p in range(along_k.shape[0]):
+        x0 = w0 + along_k[p] * e0 - shift_k[0]
+        x1 = w1 + along_k[p] * e1 - shift_k[1]
+        x2 = w2 + along_k[p] * e2 - shift_k[2]
+        for s in range(kinds.shape[0]):
+            if not (active_a[s] or active_b[s]) or solid_distance(
+                    x0, x1, x2, kinds[s], centres[s], Rs[s], sizes[s]) - radius > 0.0:
+                continue
+            touched = True
+            if roles[s] == OBSTACLE:
+                obstacle = True
+            else:
+                if not valid_point[p]:
+                    wrong = True
+                if roles[s] == OTHER_TARGET:
+                    other = True
+                else:
+                    declared = True
+    return touched, obstacle, wrong, other, declared
+
+
+@numba.njit(cache=True)
 def first_touch_verdicts(wrist, direction, along, shift, valid_point, active, kinds, centres,
-                         Rs, sizes, roles, radius):
+                         Rs, sizes, roles, radius, onset_steps=6):
     """(n,) verdicts: draw k's shinai, at time step t the points wrist[k, t] +
     along[k, p] direction[k, t] (capsule radius `radius`) of an opponent moved by
     shift[k], judged at its first touch of any solid (solid s is looked at in the
     steps t where active[t, s]: those within the errors' reach): a foul when an
     obstacle is touched, the wrong part when a point not valid_point[p] touches a
     target, a miss when another target (or nothing, over every step) is touched,
-    else valid."""
+    else valid.
+
+    The first touch is placed between the step it is first seen in and the one before
+    by `onset_steps` bisections on the straight line between the two shinai poses (a
+    2 ms step moves a strike's shinai ~3 mm: a dō and the body behind it can both be
+    within it, although the dō was met first).
+
+    Returns (verdicts, when): when[k] the fractional step of draw k's first touch
+    (T: none)."""
     n, T = wrist.shape[0], wrist.shape[1]
-    P, S = along.shape[1], kinds.shape[0]
     out = np.full(n, MISS, dtype=np.int64)
+    when = np.full(n, float(T))
     for k in range(n):
         for t in range(T):
-            touched = obstacle = wrong = other = declared = False
-            for p in range(P):
-                x0 = wrist[k, t, 0] + along[k, p] * direction[k, t, 0] - shift[k, 0]
-                x1 = wrist[k, t, 1] + along[k, p] * direction[k, t, 1] - shift[k, 1]
-                x2 = wrist[k, t, 2] + along[k, p] * direction[k, t, 2] - shift[k, 2]
-                for s in range(S):
-                    if not active[t, s] or solid_distance(
-                            x0, x1, x2, kinds[s], centres[s], Rs[s], sizes[s]) - radius > 0.0:
-                        continue
-                    touched = True
-                    if roles[s] == OBSTACLE:
-                        obstacle = True
+            flags = _touches(wrist[k, t, 0], wrist[k, t, 1], wrist[k, t, 2],
+                             direction[k, t, 0], direction[k, t, 1], direction[k, t, 2],
+                             along[k], shift[k], valid_point, active[t], active[t], kinds,
+                             centres, Rs, sizes, roles, radius)
+            if not flags[0]:
+                continue
+            hi = 1.0
+            if t > 0:
+                lo = 0.0
+                for _ in range(onset_steps):
+                    f = 0.5 * (lo + hi)
+                    e = np.empty(3)
+                    w = np.empty(3)
+                    for i in range(3):
+                        w[i] = wrist[k, t - 1, i] + f * (wrist[k, t, i] - wrist[k, t - 1, i])
+                        e[i] = (direction[k, t - 1, i]
+                                + f * (direction[k, t, i] - direction[k, t - 1, i]))
+                    norm = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+                    mid = _touches(w[0], w[1], w[2], e[0] / norm, e[1] / norm, e[2] / norm,
+                                   along[k], shift[k], valid_point, active[t - 1], active[t],
+                                   kinds, centres, Rs, sizes, roles, radius)
+                    if mid[0]:
+                        hi, flags = f, mid
                     else:
-                        if not valid_point[p]:
-                            wrong = True
-                        if roles[s] == OTHER_TARGET:
-                            other = True
-                        else:
-                            declared = True
-            if touched:
-                if obstacle:
-                    out[k] = FOUL
-                elif wrong:
-                    out[k] = WRONG_PART
-                elif declared and not other:
-                    out[k] = VALID
-                break
-    return out
+                        lo = f
+            touched, obstacle, wrong, other, declared = flags
+            when[k] = t - 1.0 + hi if t > 0 else 0.0
+            if obstacle:
+                out[k] = FOUL
+            elif wrong:
+                out[k] = WRONG_PART
+            elif declared and not other:
+                out[k] = VALID
+            break
+    return out, when
 
 
 @numba.njit(cache=True)

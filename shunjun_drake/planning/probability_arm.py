@@ -1,0 +1,198 @@
+"""The rest of the arm under the hit probability's errors: when each draw's true arm first
+touches something other than the opponent's parts that the shinai kernel judges.
+
+`probability.judge_draws` judges the shinai's shaft and valid part against the
+opponent. The truth's zero offsets and lengths also move the rest of the arm: a plan
+that keeps its 1 mm clearance between the forearm and our stand's shoulder servo, or
+between the upper arm and the forearm, can touch in a truth whose elbow sits a few
+mrad off (the rules' breakage; the hit judge's foul), and the tsuba, hilt, wrist and
+forearm can meet the opponent. Those pairs are few and their distances smooth, so they
+are linearised: at every sample of the swing each pair within the errors' reach gives
+its signed distance d and its gradient in the joint angles, the link lengths and the
+opponent's shift (Drake's closest points and the plant's Jacobians), and draw k first
+touches it where d + g . errors_k reaches 0 (placed between samples by the linear
+interpolation of that value).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.multibody.tree import JacobianWrtVariable
+
+from shunjun_drake import scene
+from shunjun_drake.kinematics import forward_kinematics
+from shunjun_drake.planning.model import NEVER_NEAR_M
+from shunjun_drake.planning.probability_kernels import FOUL, MISS, WRONG_PART
+from shunjun_drake.rules import TARGET_KINDS
+from shunjun_drake.scene.measured import MARGIN_SUFFIX
+
+#: A full distance query every this many samples; the pairs it lists within reach plus
+#: the most the arm can move until the next are queried alone at the samples between.
+QUERY_STRIDE = 5
+#: Finite-difference step of the link lengths [m].
+_LENGTH_STEP_M = 1e-4
+#: The shinai geometries the shinai kernel judges against the opponent.
+KERNEL_PARTS = (scene.SHINAI_VALID, "shinai_shaft")
+
+
+def _link_lengths(robot, lengths3) -> np.ndarray:
+    """[L0..L4] of the arm with the three calibrated sums lengths3 (the robot's splits)."""
+    u, lo, w = lengths3
+    f1, f2 = robot.upper_twist_fraction, robot.lower_twist_fraction
+    return np.array([u * f1, u * (1 - f1), lo * f2, lo * (1 - f2), w])
+
+
+def _origin_length_jacobian(robot, q_true) -> np.ndarray:
+    """d p_body / d lengths3 in A, (T, 5 bodies, 3, 3): how the three sums move each arm
+    body's origin (a body's geometry moves with its origin)."""
+    base = robot.lengths3_m
+    p0 = forward_kinematics(q_true, _link_lengths(robot, base))[0][:, :5]
+    out = np.empty(p0.shape + (3,))
+    for i in range(3):
+        step = np.zeros(3)
+        step[i] = _LENGTH_STEP_M
+        p1 = forward_kinematics(q_true, _link_lengths(robot, base + step))[0][:, :5]
+        out[..., i] = (p1 - p0) / _LENGTH_STEP_M
+    return out
+
+
+class ArmPairs:
+    """Every pair of the arm with our stand, camera and floor, with its own other links,
+    and (apart from the shinai's shaft and valid part) with the opponent, along a
+    swing: linearised distances at the samples (see the module docstring).
+
+    Args:
+        model: the PlanningModel the plan was made in.
+        q_true: (T, 5) the plan's true angles at the samples.
+        reach_m: pairs farther than this at a sample are left out there.
+        opponent_shift_A: where the judged opponent is relative to the model's (the
+            shinai kernel's solids are moved to the aimed target) [m].
+    """
+
+    def __init__(self, model, q_true: np.ndarray, reach_m: float, opponent_shift_A):
+        plant, robot = model.plant, model.robot
+        ctx = model.plant_context(None)
+        inspector = model.scene_graph.model_inspector()
+        self._R_AW = model.X_WA.rotation().inverse().matrix()
+        self._dp_dL = _origin_length_jacobian(robot, q_true)
+        self._model, self._ctx, self._inspector = model, ctx, inspector
+        # How far any point of each arm body moves from a sample: its origin's move plus its
+        # farthest geometry corner's distance times the turn of the joints below it.
+        p = forward_kinematics(q_true, robot.link_lengths_m)[0][:, :5]
+        index, body = model.geometry_spheres()[:2]
+        corners = np.linalg.norm(model.geometry_corners(), axis=-1).max(axis=1)
+        radius = np.array([corners[body == k].max(initial=0.0) for k in range(5)])
+        never = model.never_near_pairs() if reach_m < NEVER_NEAR_M else set()
+        rows = []
+        kinds = {}          # pair -> (its verdict or None: not watched, body a, body b)
+        for i0 in range(0, len(q_true), QUERY_STRIDE):
+            span = slice(i0, min(i0 + QUERY_STRIDE, len(q_true)))
+            turn = np.cumsum(np.abs(q_true[span] - q_true[i0]), axis=1)       # (S, 5)
+            # move[j, k]: how far body k's points move from sample i0 to i0 + j (a static
+            # geometry: column 5, not at all)
+            move = np.zeros((span.stop - span.start, 6))
+            move[:, :5] = np.maximum.accumulate(
+                np.linalg.norm(p[span] - p[i0], axis=-1) + turn * radius, axis=0)
+            plant.SetPositions(ctx, q_true[i0])
+            query = plant.get_geometry_query_input_port().Eval(ctx)
+            listed = []
+            for pair in query.ComputeSignedDistancePairwiseClosestPoints(
+                    reach_m + 2 * float(move[-1].max())):
+                key = (pair.id_A, pair.id_B)
+                info = kinds.get(key)
+                if info is None:
+                    info = kinds[key] = (None if key in never or key[::-1] in never
+                                         else self._verdict(*key),
+                                         model._arm_body.get(key[0], 5),
+                                         model._arm_body.get(key[1], 5))
+                verdict, ka, kb = info
+                if verdict is None:
+                    continue
+                if pair.distance <= reach_m:
+                    rows.append(self._row(i0, pair, verdict))
+                # the samples after i0 at which the pair may be within reach
+                near = pair.distance - move[1:, ka] - move[1:, kb] <= reach_m
+                if near.any():
+                    listed.append((pair.id_A, pair.id_B, verdict, near))
+            for j in range(1, span.stop - span.start):
+                todo = [(a, b, v) for a, b, v, near in listed if near[j - 1]]
+                if not todo:
+                    continue
+                plant.SetPositions(ctx, q_true[i0 + j])
+                query = plant.get_geometry_query_input_port().Eval(ctx)
+                for a, b, verdict in todo:
+                    pair = query.ComputeSignedDistancePairClosestPoints(a, b)
+                    if pair.distance <= reach_m:
+                        rows.append(self._row(i0 + j, pair, verdict))
+        self.samples = len(q_true)
+        self._shift0 = np.asarray(opponent_shift_A, float)
+        self._sample = np.array([r[0] for r in rows], dtype=np.int64)
+        self._distance = np.array([r[1] for r in rows])
+        self._gradient = np.array([r[2] for r in rows]).reshape(-1, 11)
+        self._verdicts = np.array([r[3] for r in rows], dtype=np.int64)
+        # previous[r]: the same pair's row at the sample before (-1: not within reach then)
+        where = {(r[4], r[0]): n for n, r in enumerate(rows)}
+        self._previous = np.array([where.get((r[4], r[0] - 1), -1) for r in rows],
+                                  dtype=np.int64)
+        #: Rows (pairs within reach at a sample) over the swing.
+        self.rows = len(rows)
+
+    def _verdict(self, a, b):
+        """How a touch of pair (a, b) is judged (FOUL, WRONG_PART), or None: not the arm's,
+        or the shinai kernel's (the shaft and valid part against the opponent, which also
+        leaves out a measured opponent's obstacle twins)."""
+        names, arm_body = self._model.geometry_names, self._model._arm_body
+        if a not in arm_body and b not in arm_body:
+            return None
+        other = [names[g] for g in (a, b) if g not in arm_body]
+        if other and other[0][0] == scene.OPPONENT_MODEL_NAME:
+            arm_part = names[a if a in arm_body else b][1]
+            if arm_part in KERNEL_PARTS or other[0][1].endswith(MARGIN_SUFFIX):
+                return None
+            if other[0][1] in TARGET_KINDS and arm_part in scene.SHINAI_OTHER:
+                return WRONG_PART
+        return FOUL
+
+    def _row(self, i, pair, verdict):
+        """(sample, distance, gradient in (offsets 5, lengths 3, opponent shift 3), verdict,
+        pair) of one pair at sample i, from its closest points and the plant's Jacobians."""
+        model, plant, ctx = self._model, self._model.plant, self._ctx
+        world = plant.world_frame()
+        n_W = np.asarray(pair.nhat_BA_W, float)     # from B towards A
+        g = np.zeros(11)
+        for gid, p_G, sign in ((pair.id_A, pair.p_ACa, 1.0), (pair.id_B, pair.p_BCb, -1.0)):
+            k = model._arm_body.get(gid)
+            if k is not None:
+                frame = plant.GetBodyFromFrameId(self._inspector.GetFrameId(gid)).body_frame()
+                p_F = self._inspector.GetPoseInFrame(gid) @ np.asarray(p_G, float)
+                J = plant.CalcJacobianTranslationalVelocity(
+                    ctx, JacobianWrtVariable.kQDot, frame, p_F, world, world)
+                g[:5] += sign * (n_W @ J)
+                g[5:8] += sign * ((self._R_AW @ n_W) @ self._dp_dL[i, k])
+            elif model.geometry_names[gid][0] == scene.OPPONENT_MODEL_NAME:
+                g[8:] += sign * (self._R_AW @ n_W)
+        return i, float(pair.distance), g, verdict, (pair.id_A, pair.id_B)
+
+    def first_touch(self, shift, d_len, d_off) -> tuple[np.ndarray, np.ndarray]:
+        """(when, verdict), each (n,): the first (fractional) sample at which draw k's arm
+        touches one of the pairs (self.samples: never), and the verdict of that touch
+        (FOUL, or WRONG_PART for the tsuba or hilt on a target; MISS: never)."""
+        shift, d_len, d_off = (np.atleast_2d(np.asarray(a, float)) for a in (shift, d_len, d_off))
+        n = len(shift)
+        when = np.full(n, float(self.samples))
+        verdict = np.full(n, MISS, dtype=np.int64)
+        if not self.rows:
+            return when, verdict
+        errors = np.concatenate([d_off, d_len, shift + self._shift0], axis=1)   # (n, 11)
+        value = self._distance[None] + errors @ self._gradient.T                # (n, R)
+        touching = value <= 0.0
+        first_sample = np.where(touching, self._sample[None], self.samples).min(axis=1)
+        for k in np.flatnonzero(first_sample < self.samples):
+            rows = np.flatnonzero(touching[k] & (self._sample == first_sample[k]))
+            r = rows[np.argmin(self._verdicts[rows] != FOUL)]     # a foul before a wrong part
+            frac, before = 1.0, self._previous[r]
+            if before >= 0 and value[k, before] > 0.0:
+                frac = value[k, before] / (value[k, before] - value[k, r])
+            when[k] = max(first_sample[k] - 1 + frac, 0.0)
+            verdict[k] = self._verdicts[r]
+        return when, verdict
