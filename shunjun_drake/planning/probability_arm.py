@@ -17,10 +17,9 @@ interpolation of that value).
 from __future__ import annotations
 
 import numpy as np
-from pydrake.multibody.tree import JacobianWrtVariable
 
 from shunjun_drake import scene
-from shunjun_drake.kinematics import forward_kinematics
+from shunjun_drake.kinematics import forward_kinematics, joint_axes_in_A
 from shunjun_drake.planning.model import NEVER_NEAR_M
 from shunjun_drake.planning.probability_kernels import FOUL, MISS, WRONG_PART
 from shunjun_drake.rules import TARGET_KINDS
@@ -56,6 +55,22 @@ def _origin_length_jacobian(robot, q_true) -> np.ndarray:
     return out
 
 
+#: A pair end that is the opponent's (else an arm body index, or -1: static).
+OPPONENT = -2
+
+
+def _row(i, pair, query, verdict, ends):
+    """(sample, distance, normal from B to A in W, end A, end B, verdict, pair) of one
+    pair at sample i; `ends` says what each end is (an arm body index, OPPONENT, or -1:
+    our stand, camera, floor); an end is (that, its closest point in W for an arm body)."""
+    out = []
+    for end, gid, p_G in ((ends[0], pair.id_A, pair.p_ACa), (ends[1], pair.id_B, pair.p_BCb)):
+        out.append((end, query.GetPoseInWorld(gid) @ np.asarray(p_G, float)
+                    if end >= 0 else None))
+    return (i, float(pair.distance), np.asarray(pair.nhat_BA_W, float), out[0], out[1],
+            verdict, (pair.id_A, pair.id_B))
+
+
 class ArmPairs:
     """Every pair of the arm with our stand, camera and floor, with its own other links,
     and (apart from the shinai's shaft and valid part) with the opponent, along a
@@ -72,19 +87,18 @@ class ArmPairs:
     def __init__(self, model, q_true: np.ndarray, reach_m: float, opponent_shift_A):
         plant, robot = model.plant, model.robot
         ctx = model.plant_context(None)
-        inspector = model.scene_graph.model_inspector()
-        self._R_AW = model.X_WA.rotation().inverse().matrix()
-        self._dp_dL = _origin_length_jacobian(robot, q_true)
-        self._model, self._ctx, self._inspector = model, ctx, inspector
+        self._model = model
         # How far any point of each arm body moves from a sample: its origin's move plus its
         # farthest geometry corner's distance times the turn of the joints below it.
-        p = forward_kinematics(q_true, robot.link_lengths_m)[0][:, :5]
-        index, body = model.geometry_spheres()[:2]
+        p_all, R_all = forward_kinematics(q_true, robot.link_lengths_m)
+        p = p_all[:, :5]
+        body = model.geometry_spheres()[1]
         corners = np.linalg.norm(model.geometry_corners(), axis=-1).max(axis=1)
         radius = np.array([corners[body == k].max(initial=0.0) for k in range(5)])
         never = model.never_near_pairs() if reach_m < NEVER_NEAR_M else set()
+        arm_body, names = model._arm_body, model.geometry_names
         rows = []
-        kinds = {}          # pair -> (its verdict or None: not watched, body a, body b)
+        kinds = {}          # pair -> (its verdict or None: not watched, what its ends are)
         for i0 in range(0, len(q_true), QUERY_STRIDE):
             span = slice(i0, min(i0 + QUERY_STRIDE, len(q_true)))
             turn = np.cumsum(np.abs(q_true[span] - q_true[i0]), axis=1)       # (S, 5)
@@ -101,41 +115,72 @@ class ArmPairs:
                 key = (pair.id_A, pair.id_B)
                 info = kinds.get(key)
                 if info is None:
+                    ends = tuple(arm_body.get(g, OPPONENT if names[g][0] ==
+                                              scene.OPPONENT_MODEL_NAME else -1) for g in key)
                     info = kinds[key] = (None if key in never or key[::-1] in never
-                                         else self._verdict(*key),
-                                         model._arm_body.get(key[0], 5),
-                                         model._arm_body.get(key[1], 5))
-                verdict, ka, kb = info
+                                         else self._verdict(*key), ends)
+                verdict, ends = info
+                ka, kb = (e if e >= 0 else 5 for e in ends)
                 if verdict is None:
                     continue
                 if pair.distance <= reach_m:
-                    rows.append(self._row(i0, pair, verdict))
+                    rows.append(_row(i0, pair, query, verdict, ends))
                 # the samples after i0 at which the pair may be within reach
                 near = pair.distance - move[1:, ka] - move[1:, kb] <= reach_m
                 if near.any():
-                    listed.append((pair.id_A, pair.id_B, verdict, near))
+                    listed.append((pair.id_A, pair.id_B, (verdict, ends), near))
             for j in range(1, span.stop - span.start):
                 todo = [(a, b, v) for a, b, v, near in listed if near[j - 1]]
                 if not todo:
                     continue
                 plant.SetPositions(ctx, q_true[i0 + j])
                 query = plant.get_geometry_query_input_port().Eval(ctx)
-                for a, b, verdict in todo:
+                for a, b, (verdict, ends) in todo:
                     pair = query.ComputeSignedDistancePairClosestPoints(a, b)
                     if pair.distance <= reach_m:
-                        rows.append(self._row(i0 + j, pair, verdict))
+                        rows.append(_row(i0 + j, pair, query, verdict, ends))
         self.samples = len(q_true)
         self._shift0 = np.asarray(opponent_shift_A, float)
         self._sample = np.array([r[0] for r in rows], dtype=np.int64)
         self._distance = np.array([r[1] for r in rows])
-        self._gradient = np.array([r[2] for r in rows]).reshape(-1, 11)
-        self._verdicts = np.array([r[3] for r in rows], dtype=np.int64)
+        self._verdicts = np.array([r[5] for r in rows], dtype=np.int64)
+        self._gradient = self._gradients(model, rows, p_all, R_all,
+                                         _origin_length_jacobian(robot, q_true))
         # previous[r]: the same pair's row at the sample before (-1: not within reach then)
-        where = {(r[4], r[0]): n for n, r in enumerate(rows)}
-        self._previous = np.array([where.get((r[4], r[0] - 1), -1) for r in rows],
+        where = {(r[6], r[0]): n for n, r in enumerate(rows)}
+        self._previous = np.array([where.get((r[6], r[0] - 1), -1) for r in rows],
                                   dtype=np.int64)
         #: Rows (pairs within reach at a sample) over the swing.
         self.rows = len(rows)
+
+    @staticmethod
+    def _gradients(model, rows, p, R, dp_dL) -> np.ndarray:
+        """(R, 11): each row's distance gradient in the offsets (5), lengths (3) and the
+        opponent's shift (3): a point x of arm body k moves by axis_j x (x - p_j) per
+        radian of each joint j <= k and by dp_dL[k] per metre of the lengths; an
+        opponent's point by the shift."""
+        g = np.zeros((len(rows), 11))
+        if not rows:
+            return g
+        X_AW = model.X_WA.inverse()
+        R_AW = X_AW.rotation().matrix()
+        i = np.array([r[0] for r in rows], dtype=np.int64)
+        n_A = np.array([r[2] for r in rows]) @ R_AW.T            # from B towards A, in A
+        axes = joint_axes_in_A(R)                                 # (T, 5, 3)
+        for end, sign in ((3, 1.0), (4, -1.0)):
+            body = np.array([r[end][0] for r in rows], dtype=np.int64)
+            arm = body >= 0
+            if arm.any():
+                x_A = (np.array([r[end][1] for r in rows if r[end][0] >= 0]) @ R_AW.T
+                       + X_AW.translation())
+                ia, ka, na = i[arm], body[arm], n_A[arm]
+                lever = np.cross(axes[ia], x_A[:, None, :] - p[ia, :5])      # (r, 5, 3)
+                below = np.arange(5)[None, :] <= ka[:, None]
+                g[arm, :5] += sign * np.einsum("rjc,rc->rj", lever, na) * below
+                g[arm, 5:8] += sign * np.einsum("rc,rcl->rl", na, dp_dL[ia, ka])
+            opponent = np.array([r[end][0] == OPPONENT for r in rows])
+            g[opponent, 8:] += sign * n_A[opponent]
+        return g
 
     def _verdict(self, a, b):
         """How a touch of pair (a, b) is judged (FOUL, WRONG_PART), or None: not the arm's,
@@ -152,26 +197,6 @@ class ArmPairs:
             if other[0][1] in TARGET_KINDS and arm_part in scene.SHINAI_OTHER:
                 return WRONG_PART
         return FOUL
-
-    def _row(self, i, pair, verdict):
-        """(sample, distance, gradient in (offsets 5, lengths 3, opponent shift 3), verdict,
-        pair) of one pair at sample i, from its closest points and the plant's Jacobians."""
-        model, plant, ctx = self._model, self._model.plant, self._ctx
-        world = plant.world_frame()
-        n_W = np.asarray(pair.nhat_BA_W, float)     # from B towards A
-        g = np.zeros(11)
-        for gid, p_G, sign in ((pair.id_A, pair.p_ACa, 1.0), (pair.id_B, pair.p_BCb, -1.0)):
-            k = model._arm_body.get(gid)
-            if k is not None:
-                frame = plant.GetBodyFromFrameId(self._inspector.GetFrameId(gid)).body_frame()
-                p_F = self._inspector.GetPoseInFrame(gid) @ np.asarray(p_G, float)
-                J = plant.CalcJacobianTranslationalVelocity(
-                    ctx, JacobianWrtVariable.kQDot, frame, p_F, world, world)
-                g[:5] += sign * (n_W @ J)
-                g[5:8] += sign * ((self._R_AW @ n_W) @ self._dp_dL[i, k])
-            elif model.geometry_names[gid][0] == scene.OPPONENT_MODEL_NAME:
-                g[8:] += sign * (self._R_AW @ n_W)
-        return i, float(pair.distance), g, verdict, (pair.id_A, pair.id_B)
 
     def first_touch(self, shift, d_len, d_off) -> tuple[np.ndarray, np.ndarray]:
         """(when, verdict), each (n,): the first (fractional) sample at which draw k's arm
