@@ -28,6 +28,7 @@ from shunjun_drake.planning.probability import (
     judge_draws,
     map_jacobian,
     request_uncertainty,
+    shinai_spheres,
 )
 from shunjun_drake.planning.probability_kernels import (
     FOUL,
@@ -150,14 +151,35 @@ def test_the_first_touch_is_placed_between_the_samples():
     eye = np.tile(np.eye(3), (2, 1, 1))
     for obstacle_from, expected in ((0.06, VALID), (0.04, FOUL)):
         half = 0.5 * (0.2 - obstacle_from)
+        cross = np.tile([1.0, 0.0, 0.0], (1, 2, 1))
         verdicts, when = first_touch_verdicts(
-            wrist, direction, np.zeros((1, 1)), np.zeros((1, 3)), np.array([True]),
+            wrist, direction, cross, np.cross(direction, cross), np.zeros((1, 1)),
+            np.zeros((1, 2)), np.array([radius]), np.zeros((1, 3)), np.array([True]),
             np.ones((2, 2), dtype=bool), np.array([0, 2]),
             np.array([[0.07, 0.0, 0.0], [obstacle_from + half, 0.0, 0.0]]), eye,
-            np.array([[0.02, 0.0, 0.0], [half, 0.05, 0.05]]), np.array([0, 2]), radius)
+            np.array([[0.02, 0.0, 0.0], [half, 0.05, 0.05]]), np.array([0, 2]))
         assert verdicts[0] == expected
         first = min(0.05, obstacle_from) - radius
         assert abs(when[0] - first / 0.08) < 1 / 32, when
+
+
+def test_the_shinai_ends_at_its_flat_tip():
+    """The spheres stay within the shinai's cylinder (none reaches past the tip, as a
+    capsule's cap would by a radius) and cover its end: every point of the tip's face and
+    of its side over the last radius of length is within 2.1 mm of a sphere."""
+    L4, r = 0.31, 0.011
+    along, offsets, radii = shinai_spheres(L4, r, 0.008)
+    assert np.all(along + radii <= L4 + 1e-12)
+    assert np.all(np.hypot(*offsets.T) + radii <= r + 1e-12)
+    rng = np.random.default_rng(0)
+    rho, angle = r * np.sqrt(rng.uniform(0, 1, 2000)), rng.uniform(0, 2 * np.pi, 2000)
+    face = np.stack([L4 + 0 * rho, rho * np.cos(angle), rho * np.sin(angle)], axis=1)
+    side = np.stack([L4 - rng.uniform(0, r, 2000), r * np.cos(angle), r * np.sin(angle)],
+                    axis=1)
+    centres = np.column_stack([along, offsets])
+    for surface in (face, side):
+        gap = (np.linalg.norm(surface[:, None] - centres[None], axis=-1) - radii).min(axis=1)
+        assert gap.max() < 2.1e-3, gap.max()
 
 
 def test_the_calibration_moves_the_target_as_its_camera_map_says(model, plans):

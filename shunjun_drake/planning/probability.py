@@ -18,9 +18,11 @@ shinai's first touch of the opponent (`hits.classify_strike` with
 `hits_geometry.stopped_at_first_touch`): valid when only the valid part touches and
 only the declared target (a tsuki within the tip tolerance of the tip), a foul when
 it touches a non-target, the wrong part when the shaft lands, a miss when nothing is
-touched along the swing. The shinai is its axis sampled every few mm with its
-radius (a capsule); the opponent is the model's parts (spheres, cylinders and boxes,
-exact distances); the motion is the plan's, sampled at `dt_s` from where the nominal
+touched along the swing. The shinai is spheres of its radius along its axis up to
+one radius short of its flat tip and small spheres covering the tip (`shinai_spheres`:
+a capsule's cap would reach a radius past it); the opponent is the model's parts
+(spheres, cylinders and boxes, exact distances); the motion is the plan's, sampled at
+`dt_s` from where the nominal
 shinai first comes within reach of the errors to the end of the follow-through, and
 each first touch placed between its samples. The rest of the arm is judged too
 (probability_arm.py): a draw whose arm touches itself, our stand or (tsuba, hilt,
@@ -61,6 +63,10 @@ _LENGTHS = slice(8, 11)
 _OFFSETS = slice(11, 15)
 #: Where the shinai's shaft begins along it, from the wrist axis (scene/arm.py) [m].
 SHAFT_START_M = 0.06
+#: Spheres around the rim in each ring at the shinai's tip, and the rings' spacing along
+#: it in small spheres' radii (shinai_spheres).
+RIM_SPHERES = 12
+RIM_RING_STEP = 1.6
 #: The window starts where the nominal shinai is within the errors' reach plus this [m].
 WINDOW_MARGIN_M = 0.01
 #: The rest of the arm's pairs are listed within the errors' reach plus this [m].
@@ -261,16 +267,48 @@ def _arrays(solids: list[_Solid]):
             np.array([s.role for s in solids]))
 
 
-def _shinai_axis(q_true, lengths3):
+def _shinai_axis(q_true, lengths3, cross: bool = False):
     """The wrist's position and the shinai's direction in A, each (..., 3), at true angles
     q_true (..., 5) with lengths3 (..., 3) (the links' directions do not depend on their
-    lengths, so the lengths may differ per draw)."""
+    lengths, so the lengths may differ per draw); with `cross`, also the shinai frame's x
+    and y axes (..., 3) each."""
     _, R = forward_kinematics(np.ascontiguousarray(np.broadcast_to(
         q_true, np.broadcast_shapes(np.shape(q_true), np.shape(lengths3)[:-1] + (5,)))),
         np.ones(3))
     lengths3 = np.asarray(lengths3, float)
     wrist = lengths3[..., 0, None] * R[..., 1, :, 2] + lengths3[..., 1, None] * R[..., 3, :, 2]
+    if cross:
+        return (wrist, R[..., 5, :, 2], np.ascontiguousarray(R[..., 5, :, 0]),
+                np.ascontiguousarray(R[..., 5, :, 1]))
     return wrist, R[..., 5, :, 2]
+
+
+def shinai_spheres(L4: float, radius: float, spacing: float):
+    """The shinai from SHAFT_START_M to its flat tip as spheres: (along the axis from the
+    wrist (P,) [m], offsets across it (P, 2) [m], radii (P,) [m]).
+
+    Its axis carries spheres of its radius up to one radius short of the tip, so that
+    none reaches past the tip (a capsule through the tip would reach one radius past it:
+    a dō strike's tip would touch the body behind the dō first). Its last radius of
+    length is covered by spheres of a third of its radius: at the tip's face one on the
+    axis, a ring of 6 and a ring of 12 at the rim, and rings of 12 at the rim behind it;
+    no point of the shinai's surface is more than 2.1 mm from them."""
+    count = max(2, int(np.ceil((L4 - radius - SHAFT_START_M) / spacing)) + 1)
+    along = list(np.linspace(SHAFT_START_M, L4 - radius, count))
+    offsets = [(0.0, 0.0)] * count
+    small = radius / 3.0
+    rings = [(L4 - small, 0.0, 1, 0.0), (L4 - small, 0.5 * (radius - small), 6, 0.0),
+             (L4 - small, radius - small, RIM_SPHERES, np.pi / RIM_SPHERES)]
+    depth = L4 - small - RIM_RING_STEP * small
+    while depth > L4 - radius:
+        rings.append((depth, radius - small, RIM_SPHERES, 0.0))
+        depth -= RIM_RING_STEP * small
+    for a, ring, k, phase in rings:
+        for angle in phase + np.arange(k) * (2 * np.pi / k):
+            along.append(a)
+            offsets.append((ring * np.cos(angle), ring * np.sin(angle)))
+    radii = [radius] * count + [small] * (len(along) - count)
+    return np.array(along), np.array(offsets), np.array(radii)
 
 
 def _shinai_points(q_true, lengths3, along):
@@ -317,7 +355,7 @@ def judge_draws(model, plan, shift, d_len, d_off,
     shift, d_len, d_off = (np.atleast_2d(np.asarray(a, float)) for a in (shift, d_len, d_off))
     L4 = float(robot.lengths3_m[2])
     count = max(2, int(np.ceil((L4 - SHAFT_START_M) / options.point_spacing_m)) + 1)
-    along = np.linspace(SHAFT_START_M, L4, count)
+    along = np.linspace(SHAFT_START_M, L4, count)      # the axis, for the reach and window
     solids = opponent_solids(model, technique, target_A)
     # How far the errors can move the shinai relative to the opponent: the largest
     # draw's shift plus its tip's move at the strike posture.
@@ -335,14 +373,16 @@ def judge_draws(model, plan, shift, d_len, d_off,
     k0, active = _window(model, q, solids, along, reach)
     # Each draw's shinai along the window (its wrist and direction, (n, T, 3)); its points
     # keep their place along it as a fraction of the draw's wrist-to-tip length.
-    wrist, direction = _shinai_axis(q[k0:][None] + d_off[:, None],
-                                    (robot.lengths3_m + d_len)[:, None])
-    valid_point = along >= L4 - robot.valid_part_m
+    wrist, direction, cross_u, cross_v = _shinai_axis(
+        q[k0:][None] + d_off[:, None], (robot.lengths3_m + d_len)[:, None], cross=True)
+    s_along, s_offsets, s_radii = shinai_spheres(L4, robot.shinai_radius_m,
+                                                 options.point_spacing_m)
+    valid_point = s_along >= L4 - robot.valid_part_m
     if technique == "tsuki":
-        valid_point &= along >= L4 - TSUKI_TIP_TOLERANCE_M
+        valid_point &= s_along >= L4 - TSUKI_TIP_TOLERANCE_M
     verdicts, when = first_touch_verdicts(
-        wrist, direction, along[None] * (L4 + d_len[:, 2:3]) / L4, shift, valid_point,
-        active, *_arrays(solids), robot.shinai_radius_m)
+        wrist, direction, cross_u, cross_v, s_along[None] * (L4 + d_len[:, 2:3]) / L4,
+        s_offsets, s_radii, shift, valid_point, active, *_arrays(solids))
     # The rest of the arm: a touch of our stand, the arm itself or (tsuba, hilt, forearm)
     # the opponent before the shinai's first touch of the opponent decides the verdict.
     shift0 = (target_A - model.target_centre_O_to_A(TECHNIQUE_TARGET[technique])

@@ -37,19 +37,21 @@ def solid_distance(x0, x1, x2, kind, centre, R, size):
 
 
 @numba.njit(cache=True)
-def _touches(w0, w1, w2, e0, e1, e2, along_k, shift_k, valid_point, active_a, active_b, kinds,
-             centres, Rs, sizes, roles, radius):
-    """What the shinai with its wrist at w and direction e touches, as flags (touched, an
-    obstacle, by a part not valid, another target, the declared target); solid s is looked
-    at where active_a[s] or active_b[s]."""
+def _touches(w, d, u, v, along_k, offsets, radii, shift_k, valid_point, active_a, active_b,
+             kinds, centres, Rs, sizes, roles):
+    """What the shinai with its wrist at w, direction d and cross axes u, v touches, as
+    flags (touched, an obstacle, by a part not valid, another target, the declared
+    target): its spheres p centred at w + along_k[p] d + offsets[p, 0] u + offsets[p, 1] v
+    with radius radii[p]; solid s is looked at where active_a[s] or active_b[s]."""
     touched = obstacle = wrong = other = declared = False
     for p in range(along_k.shape[0]):
-        x0 = w0 + along_k[p] * e0 - shift_k[0]
-        x1 = w1 + along_k[p] * e1 - shift_k[1]
-        x2 = w2 + along_k[p] * e2 - shift_k[2]
+        a, o0, o1 = along_k[p], offsets[p, 0], offsets[p, 1]
+        x0 = w[0] + a * d[0] + o0 * u[0] + o1 * v[0] - shift_k[0]
+        x1 = w[1] + a * d[1] + o0 * u[1] + o1 * v[1] - shift_k[1]
+        x2 = w[2] + a * d[2] + o0 * u[2] + o1 * v[2] - shift_k[2]
         for s in range(kinds.shape[0]):
             if not (active_a[s] or active_b[s]) or solid_distance(
-                    x0, x1, x2, kinds[s], centres[s], Rs[s], sizes[s]) - radius > 0.0:
+                    x0, x1, x2, kinds[s], centres[s], Rs[s], sizes[s]) - radii[p] > 0.0:
                 continue
             touched = True
             if roles[s] == OBSTACLE:
@@ -65,32 +67,31 @@ def _touches(w0, w1, w2, e0, e1, e2, along_k, shift_k, valid_point, active_a, ac
 
 
 @numba.njit(cache=True)
-def first_touch_verdicts(wrist, direction, along, shift, valid_point, active, kinds, centres,
-                         Rs, sizes, roles, radius, onset_steps=6):
-    """(n,) verdicts: draw k's shinai, at time step t the points wrist[k, t] +
-    along[k, p] direction[k, t] (capsule radius `radius`) of an opponent moved by
-    shift[k], judged at its first touch of any solid (solid s is looked at in the
-    steps t where active[t, s]: those within the errors' reach): a foul when an
-    obstacle is touched, the wrong part when a point not valid_point[p] touches a
-    target, a miss when another target (or nothing, over every step) is touched,
-    else valid.
+def first_touch_verdicts(wrist, direction, cross_u, cross_v, along, offsets, radii, shift,
+                         valid_point, active, kinds, centres, Rs, sizes, roles,
+                         onset_steps=6):
+    """(verdicts (n,), when (n,)): draw k's shinai at time step t, the spheres
+    wrist[k, t] + along[k, p] direction[k, t] + offsets[p] . (cross_u, cross_v)[k, t]
+    of radius radii[p], against an opponent moved by shift[k], judged at its first touch
+    of any solid (solid s is looked at in the steps t where active[t, s]: those within
+    the errors' reach): a foul when an obstacle is touched, the wrong part when a point
+    not valid_point[p] touches a target, a miss when another target (or nothing, over
+    every step) is touched, else valid; when[k] the fractional step of that touch (T:
+    none).
 
     The first touch is placed between the step it is first seen in and the one before
     by `onset_steps` bisections on the straight line between the two shinai poses (a
     2 ms step moves a strike's shinai ~3 mm: a dō and the body behind it can both be
-    within it, although the dō was met first).
-
-    Returns (verdicts, when): when[k] the fractional step of draw k's first touch
-    (T: none)."""
+    within it, although the dō was met first)."""
     n, T = wrist.shape[0], wrist.shape[1]
     out = np.full(n, MISS, dtype=np.int64)
     when = np.full(n, float(T))
+    w, d, u, v = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     for k in range(n):
         for t in range(T):
-            flags = _touches(wrist[k, t, 0], wrist[k, t, 1], wrist[k, t, 2],
-                             direction[k, t, 0], direction[k, t, 1], direction[k, t, 2],
-                             along[k], shift[k], valid_point, active[t], active[t], kinds,
-                             centres, Rs, sizes, roles, radius)
+            flags = _touches(wrist[k, t], direction[k, t], cross_u[k, t], cross_v[k, t],
+                             along[k], offsets, radii, shift[k], valid_point, active[t],
+                             active[t], kinds, centres, Rs, sizes, roles)
             if not flags[0]:
                 continue
             hi = 1.0
@@ -98,16 +99,18 @@ def first_touch_verdicts(wrist, direction, along, shift, valid_point, active, ki
                 lo = 0.0
                 for _ in range(onset_steps):
                     f = 0.5 * (lo + hi)
-                    e = np.empty(3)
-                    w = np.empty(3)
                     for i in range(3):
                         w[i] = wrist[k, t - 1, i] + f * (wrist[k, t, i] - wrist[k, t - 1, i])
-                        e[i] = (direction[k, t - 1, i]
+                        d[i] = (direction[k, t - 1, i]
                                 + f * (direction[k, t, i] - direction[k, t - 1, i]))
-                    norm = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
-                    mid = _touches(w[0], w[1], w[2], e[0] / norm, e[1] / norm, e[2] / norm,
-                                   along[k], shift[k], valid_point, active[t - 1], active[t],
-                                   kinds, centres, Rs, sizes, roles, radius)
+                        u[i] = cross_u[k, t - 1, i] + f * (cross_u[k, t, i] - cross_u[k, t - 1, i])
+                        v[i] = cross_v[k, t - 1, i] + f * (cross_v[k, t, i] - cross_v[k, t - 1, i])
+                    norm = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+                    for i in range(3):
+                        d[i] /= norm
+                    mid = _touches(w, d, u, v, along[k], offsets, radii, shift[k],
+                                   valid_point, active[t - 1], active[t], kinds, centres, Rs,
+                                   sizes, roles)
                     if mid[0]:
                         hi, flags = f, mid
                     else:
