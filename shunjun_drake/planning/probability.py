@@ -369,7 +369,7 @@ def judge_draws(model, plan, shift, d_len, d_off,
     # The judged times: from the start to the end of the follow-through (the middle of the
     # plan); the shinai from where it first comes within the errors' reach of the opponent.
     t = np.arange(0.0, 0.5 * plan.duration_s + 0.5 * options.dt_s, options.dt_s)
-    q = np.asarray(plan.trajectory.vector_values(t)).T + robot.offsets      # (T, 5)
+    q = plan.servo_angles_at(t) + robot.offsets      # (T, 5)
     k0, active = _window(model, q, solids, along, reach)
     # Each draw's shinai along the window (its wrist and direction, (n, T, 3)); its points
     # keep their place along it as a fraction of the draw's wrist-to-tip length.
