@@ -93,13 +93,7 @@ def check_posture(model, q_true, target, *, clearance_m: float = CLEARANCE_M) ->
     and queries the last sample), at the cost of one query: the path check's own
     pairs (`broad_phase.PathPairs`), a SceneGraph distance for each whose bound is
     within clearance_m."""
-    q = np.atleast_2d(np.asarray(q_true, float))
-    try:
-        near = _pairs_within(model, q, target, model.arm_self_entries(), clearance_m)
-    except UnlistedPairError:
-        body = model.geometry_spheres()[1]
-        near = _pairs_within(model, q, target, [(k, g) for g in range(len(body))
-                                                for k in range(body[g])], clearance_m)
+    near = pairs_within(model, q_true, target, clearance_m)
     if near:
         d, ids = min(near, key=lambda p: p[0])
         a, b = model.pair_names(ids)
