@@ -8,12 +8,25 @@ believes as the covariances say, seeded:
   poses, 2 mm marker noise, calibration/synthetic.py); the truth's parameters are
   the believed ones (the seed robot and camera map) plus a draw from it: the true
   arm's lengths and zero offsets, and the true camera map;
-* the detection: the opponent is seen in C through the true map with an error drawn
-  from the detector's covariance (``--detector-sigma-mm`` per axis in C; one error for
-  the whole opponent, as the look fits it), and put into A through the believed map:
-  each strike is planned in a PlanningModel whose opponent stands where it is believed
-  (the planner's collision and depth checks know no more than the camera), and aims at
-  the target's believed centre.
+* the detection: the look sees the whole opponent off by one error drawn from the
+  detector's covariance (``--detector-sigma-mm`` per axis in C; one error for the
+  whole opponent, as the look fits it).
+
+Where the truth stands (``--truth``):
+
+* ``around`` (the default): the camera saw the opponent at the nominal placement, and the
+  truth is drawn around what is seen: each target truly stands where its reading, less
+  the detection error, maps through the true camera map (the judged opponent moved so
+  that the struck target is there). The planner's model and its aim are the nominal
+  ones. This is what the predictor assumes -- given what is seen, the truth departs
+  from it as the covariances say (a flat prior on where the opponent stands, as in a
+  bout);
+* ``fixed``: the opponent always stands at the nominal placement and the belief is drawn
+  around it (each strike planned in a PlanningModel moved to where the opponent is
+  believed). With the errors inflated up to 40 times (σ of centimetres) the truth is
+  then always the one comfortable placement, while a belief far from it makes the
+  predictor expect the truth as far again: the predictions of the unusual beliefs (the
+  middle deciles) come out pessimistic.
 
 Both are inflated by one factor per situation (log-uniform in ``--inflate``), so
 that the predicted probabilities spread over the deciles rather than all sit near 1.
@@ -110,23 +123,43 @@ def _situation(i: int) -> dict:
         robot, upper_arm_m=float(truth.lengths3_m[0]), lower_arm_m=float(truth.lengths3_m[1]),
         wrist_to_tip_m=float(truth.lengths3_m[2]),
         joint_offsets_rad=[float(v) for v in truth.offsets5_rad])
-    judge = GeometryJudge(true_robot, opponent=w["placement"])
     SR_t, t_t = _map(x_true)
     SR_b, t_b = _map(x_hat)
     cov_C = (k * args.detector_sigma_mm * 1e-3) ** 2 * np.eye(3)
     M_AC = np.linalg.inv(SR_b)
-    # The look sees the whole opponent off by one detection error (the planner's model
-    # stands where it is believed, not where it is: it knows no more than the camera).
+    # The look sees the whole opponent off by one detection error.
     noise_C = rng.multivariate_normal(np.zeros(3), cov_C)
-    truth_model = w["model"]
-    seen = {kind: M_AC @ (SR_t @ truth_model.target_centre_O_to_A(kind) + t_t + noise_C - t_b)
-            for kind in ("men", "kote", "do")}
-    dW = truth_model.X_WA.rotation().matrix() @ (
-        seen["men"] - truth_model.target_centre_O_to_A("men"))
+    nominal = w["model"]
     placement = w["placement"]
-    model = PlanningModel(robot, opponent=dataclasses.replace(
-        placement, distance_m=placement.distance_m + dW[0],
-        lateral_m=placement.lateral_m + dW[1], height_m=placement.height_m + dW[2]))
+    R_WA = nominal.X_WA.rotation().matrix()
+
+    def moved(shift_A):
+        dW = R_WA @ shift_A
+        return dataclasses.replace(placement, distance_m=placement.distance_m + dW[0],
+                                   lateral_m=placement.lateral_m + dW[1],
+                                   height_m=placement.height_m + dW[2])
+
+    kinds = ("men", "kote", "do")
+    if args.truth == "fixed":
+        # The opponent stands at the nominal placement; the camera sees it through the true
+        # map, the planner puts it in A through the believed map (its model stands where it
+        # is believed: it knows no more than the camera).
+        seen = {kind: M_AC @ (SR_t @ nominal.target_centre_O_to_A(kind) + t_t + noise_C - t_b)
+                for kind in kinds}
+        model = PlanningModel(robot, opponent=moved(seen["men"]
+                                                     - nominal.target_centre_O_to_A("men")))
+        judges = dict.fromkeys(kinds, GeometryJudge(true_robot, opponent=placement))
+    else:
+        # The camera saw the opponent at the nominal placement; where it truly stands is the
+        # point whose reading, through the true map and less the detection error, the believed
+        # map puts there: the truth drawn around what is seen, as the predictor assumes.
+        seen = {kind: nominal.target_centre_O_to_A(kind) for kind in kinds}
+        model = PlanningModel(robot, opponent=placement)
+        judges = {}
+        for kind in kinds:
+            reading = np.linalg.inv(M_AC) @ seen[kind] + t_b - noise_C
+            true_A = np.linalg.solve(SR_t, reading - t_t)
+            judges[kind] = GeometryJudge(true_robot, opponent=moved(true_A - seen[kind]))
     uncertainty = StrikeUncertainty(x_hat, cov_cal, M_AC @ cov_C @ M_AC.T)
     out = {"situation": i, "inflation": k, "strikes": {}}
     for technique in TECHNIQUES:
@@ -136,7 +169,7 @@ def _situation(i: int) -> dict:
             out["strikes"][technique] = {"planned": False, "predicted": 0.0, "valid": False}
             continue
         p = hit_probability(model, plan, uncertainty, w["options"]).valid
-        verdict = _judge(judge, plan, true_robot, technique)
+        verdict = _judge(judges[TECHNIQUE_TARGET[technique]], plan, true_robot, technique)
         out["strikes"][technique] = {"planned": True, "predicted": p,
                                      "valid": verdict.valid, "result": verdict.result}
     return out
@@ -220,6 +253,10 @@ def main():
                     help="the servo command period (the ICS bus's) [s]")
     ap.add_argument("--min-decile", type=int, default=50,
                     help="deciles with at least this many strikes count in the error")
+    ap.add_argument("--truth", choices=("around", "fixed"), default="around",
+                    help="around: the opponent seen at the nominal placement, the truth drawn "
+                         "around it; fixed: the truth at the nominal placement, the belief "
+                         "drawn around it")
     ap.add_argument("--verbose", action="store_true", help="a line per situation")
     args = ap.parse_args()
     t0 = time.perf_counter()
@@ -234,7 +271,7 @@ def main():
                 print(json.dumps(r), file=sys.stderr)
     out = {"benchmark": "probability", "situations": args.situations, "seed": args.seed,
            "samples": args.samples, "inflate": list(args.inflate),
-           "detector_sigma_mm": args.detector_sigma_mm,
+           "detector_sigma_mm": args.detector_sigma_mm, "truth": args.truth,
            "calibration_std": np.sqrt(np.diag(cov_cal)).tolist(),
            **_figures(results, args), "wall_s": time.perf_counter() - t0}
     print(json.dumps(out))
