@@ -67,26 +67,24 @@ def corner_steps(p, R, body, corners, ent_a, ent_g):
         if m == 0:
             continue
         for g in range(G):
-            best = 0.0
-            for c in range(8):
-                dx = X[cur, g, c, 0] - X[prv, g, c, 0]
-                dy = X[cur, g, c, 1] - X[prv, g, c, 1]
-                dz = X[cur, g, c, 2] - X[prv, g, c, 2]
-                d = dx * dx + dy * dy + dz * dz
-                if d > best:
-                    best = d
-            st[m - 1, g] = math.sqrt(best)
+            st[m - 1, g] = _farthest_corner_step(X, cur, prv, g)
         for e in range(E):
-            best = 0.0
-            for c in range(8):
-                dx = Y[cur, e, c, 0] - Y[prv, e, c, 0]
-                dy = Y[cur, e, c, 1] - Y[prv, e, c, 1]
-                dz = Y[cur, e, c, 2] - Y[prv, e, c, 2]
-                d = dx * dx + dy * dy + dz * dz
-                if d > best:
-                    best = d
-            st[m - 1, G + e] = math.sqrt(best)
+            st[m - 1, G + e] = _farthest_corner_step(Y, cur, prv, e)
     return st
+
+
+@numba.njit(cache=True, inline="always")
+def _farthest_corner_step(X, cur, prv, g):
+    """The farthest any of box g's 8 corners X[., g] moves from slot prv to slot cur."""
+    best = 0.0
+    for c in range(8):
+        dx = X[cur, g, c, 0] - X[prv, g, c, 0]
+        dy = X[cur, g, c, 1] - X[prv, g, c, 1]
+        dz = X[cur, g, c, 2] - X[prv, g, c, 2]
+        d = dx * dx + dy * dy + dz * dz
+        if d > best:
+            best = d
+    return math.sqrt(best)
 
 
 @numba.njit(cache=True)
