@@ -9,12 +9,14 @@ mrad off (the rules' breakage; the hit judge's foul), and the tsuba, hilt, wrist
 forearm can meet the opponent. Those pairs are few and their distances smooth, so they
 are linearised: at every sample of the swing each pair within the errors' reach gives
 its signed distance d and its gradient in the joint angles, the link lengths and the
-opponent's shift (Drake's closest points and the plant's Jacobians), and draw k first
+opponent's shift (Drake's closest points, the package's joint axes), and draw k first
 touches it where d + g . errors_k reaches 0 (placed between samples by the linear
 interpolation of that value).
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 
@@ -34,23 +36,14 @@ _LENGTH_STEP_M = 1e-4
 KERNEL_PARTS = (scene.SHINAI_VALID, "shinai_shaft")
 
 
-def _link_lengths(robot, lengths3) -> np.ndarray:
-    """[L0..L4] of the arm with the three calibrated sums lengths3 (the robot's splits)."""
-    u, lo, w = lengths3
-    f1, f2 = robot.upper_twist_fraction, robot.lower_twist_fraction
-    return np.array([u * f1, u * (1 - f1), lo * f2, lo * (1 - f2), w])
-
-
 def _origin_length_jacobian(robot, q_true) -> np.ndarray:
     """d p_body / d lengths3 in A, (T, 5 bodies, 3, 3): how the three sums move each arm
     body's origin (a body's geometry moves with its origin)."""
-    base = robot.lengths3_m
-    p0 = forward_kinematics(q_true, _link_lengths(robot, base))[0][:, :5]
+    p0 = forward_kinematics(q_true, robot.link_lengths_m)[0][:, :5]
     out = np.empty(p0.shape + (3,))
-    for i in range(3):
-        step = np.zeros(3)
-        step[i] = _LENGTH_STEP_M
-        p1 = forward_kinematics(q_true, _link_lengths(robot, base + step))[0][:, :5]
+    for i, name in enumerate(("upper_arm_m", "lower_arm_m", "wrist_to_tip_m")):
+        longer = dataclasses.replace(robot, **{name: getattr(robot, name) + _LENGTH_STEP_M})
+        p1 = forward_kinematics(q_true, longer.link_lengths_m)[0][:, :5]
         out[..., i] = (p1 - p0) / _LENGTH_STEP_M
     return out
 
