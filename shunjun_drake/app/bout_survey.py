@@ -33,7 +33,7 @@ from shunjun_drake.perception.config import DetectorConfig
 from shunjun_drake.perception.detector import detect_targets
 from shunjun_drake.perception.obstacles import ObstacleConfig, find_obstacles
 from shunjun_drake.perception.plate import behind_plate, plate_backing
-from shunjun_drake.perception.segmentation import class_lut
+from shunjun_drake.perception.segmentation import colour_classes
 from shunjun_drake.perception.survey import survey_opponent
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.strike import PlannerOptions
@@ -150,9 +150,7 @@ def without_targets(cloud: np.ndarray, profile, config: DetectorConfig | None = 
     config = config or DetectorConfig()
     out = np.array(cloud, dtype=float, copy=True)
     P = out[..., :3]
-    rgb = np.clip(np.nan_to_num(out[..., 3:]), 0, 255).astype(np.int64)
-    colour = class_lut(config)[(rgb[..., 0] >> 2) << 12 | (rgb[..., 1] >> 2) << 6
-                               | rgb[..., 2] >> 2]
+    colour = colour_classes(out[..., 3:], config)
     drop = np.zeros(P.shape[:2], bool)
     with np.errstate(invalid="ignore"):
         for kind, tp in profile.targets.items():

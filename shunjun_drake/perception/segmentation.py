@@ -113,6 +113,13 @@ def class_lut(cfg: DetectorConfig) -> np.ndarray:
     return _class_lut(ranges).reshape(-1)
 
 
+def colour_classes(rgb: np.ndarray, cfg: DetectorConfig) -> np.ndarray:
+    """The colour class (0 none, k for ``cfg.kinds[k - 1]``) of each RGB triple (..., 3),
+    from class_lut as crop_classify looks it up (NaN colours count as black)."""
+    c = np.clip(np.nan_to_num(np.asarray(rgb, float)), 0, 255).astype(np.int64)
+    return class_lut(cfg)[(c[..., 0] >> 2) << 12 | (c[..., 1] >> 2) << 6 | c[..., 2] >> 2]
+
+
 @functools.lru_cache(maxsize=8)
 def _class_lut(ranges: tuple) -> np.ndarray:
     """(64, 64, 64) int8 class of every RGB cell (4 units wide, its centre's HSV).
