@@ -153,6 +153,13 @@ class RobotParams:
     effort_limit_nm: list[float] = field(
         default_factory=lambda: [5.26, 3.27, 1.96, 1.09, 1.09],
         metadata=spec(1e-3, 50.0, "N m", **PER_JOINT))
+    # Motor inertia reflected through each servo's gearbox, about its joint [kg m^2] (an
+    # estimate: ~1e-7 kg m^2 rotors behind ~300:1 gears). The arm's model carries it
+    # (scene/arm.py): the simulation's dynamics, and the planner's effective mass at a
+    # strike's contact (planning/impact.py).
+    rotor_inertia_kgm2: list[float] = field(
+        default_factory=lambda: [0.008, 0.004, 0.004, 0.002, 0.002],
+        metadata=spec(0.0, 1.0, "kg m^2", **PER_JOINT))
     # The servos' response delay, command to motion [s] (bus transaction and servo
     # control period; `shunjun servo identify` measures it).
     servo_delay_s: list[float] = field(default_factory=lambda: [0.0] * 5,

@@ -244,6 +244,14 @@ class PlanningModel:
             new._path_pairs = {}
         return new
 
+    def dynamics_context(self):
+        """The plant's own context (no geometry) for its dynamics at set joint angles: the
+        mass matrix and Jacobians (planning/impact.py); one per plant, shared by `moved`."""
+        ctx = self.__dict__.get("_dynamics_context")
+        if ctx is None:
+            ctx = self._dynamics_context = self.plant.CreateDefaultContext()
+        return ctx
+
     def _new_context(self):
         """A default diagram context with the opponent at this model's placement."""
         ctx = self.diagram.CreateDefaultContext()

@@ -186,8 +186,6 @@ def make_station(scenario: Scenario, meshcat: Meshcat | None = None) -> "Station
             actuator = plant.GetJointActuatorByName(name, models.arm)
             actuator.set_controller_gains(PdControllerGains(p=cfg.position_gain[i],
                                                             d=cfg.damping_gain[i]))
-            actuator.set_default_rotor_inertia(cfg.rotor_inertia_kgm2[i])
-            actuator.set_default_gear_ratio(1.0)
     plant.Finalize()
     _set_default_positions(plant, models,
                            np.asarray(scenario.initial_position_rad) + plant_robot.offsets)

@@ -49,11 +49,6 @@ class SimServos:
         metadata=spec(0, 1e5, "N m/rad", **PER_JOINT))
     damping_gain: list[float] = field(default_factory=lambda: [9.0, 3.0, 3.5, 1.2, 1.2],
                                       metadata=spec(0, 1e4, "N m s/rad", **PER_JOINT))
-    # Motor inertia reflected through each servo's gearbox [kg m^2] (an estimate:
-    # ~1e-7 kg m^2 rotors behind ~300:1 gears); it also keeps the dynamics well conditioned.
-    rotor_inertia_kgm2: list[float] = field(
-        default_factory=lambda: [0.008, 0.004, 0.004, 0.002, 0.002],
-        metadata=spec(0, 1, "kg m^2", **PER_JOINT))
     # The servos' own acceleration [rad/s^2]: between the planner's limits and servos.md's
     # upper-bound estimates (section 3), so that the effort limits can deliver it.
     servo_acceleration_rad_s2: list[float] = field(
@@ -63,8 +58,9 @@ class SimServos:
     # transaction and the servo's control period), rounded to whole time steps.
     servo_delay_s: list[float] = field(default_factory=lambda: [0.0] * 5,
                                        metadata=spec(0, 0.2, "s", **PER_JOINT))
-    # Inertia each servo assumes for its acceleration feed-forward [kg m^2]: the
-    # rotor inertia plus half the worst-case arm inertia of servos.md section 3.
+    # Inertia each servo assumes for its acceleration feed-forward [kg m^2]: the rotor
+    # inertia (RobotParams.rotor_inertia_kgm2) plus half the worst-case arm inertia of
+    # servos.md section 3.
     feedforward_inertia_kgm2: list[float] = field(
         default_factory=lambda: [0.0185, 0.0076, 0.0076, 0.003, 0.003],
         metadata=spec(0, 1, "kg m^2", **PER_JOINT))
