@@ -30,6 +30,7 @@ from shunjun_drake.planning.certify import (
 )
 from shunjun_drake.planning.collision import PathCollisionError, check_collisions, check_posture
 from shunjun_drake.planning.ik import PREVIOUS_START, IkFailure, solve_strike_posture
+from shunjun_drake.planning.impact import effective_mass_kg, impact_force_n, impact_speed_cap
 from shunjun_drake.planning.model import (
     FOLLOW_THROUGH_MEETS,
     PlanningModel,
@@ -228,6 +229,7 @@ def _time_plan(model, request, side, postures_servo, posture, parametrizer, opti
     bound and whose path is clear is the plan. A follow-through that is not clear is
     shortened (FOLLOW_THROUGH_SCALES), down to none: the rest-to-rest touch."""
     parametrizer = parametrizer or ToppraParametrizer()
+    options, impact = _impact_capped(model, posture, options)
     bound = rest_to_rest_bound(postures_servo, model.robot.velocity_limit,
                                model.robot.acceleration_limit)
     scales = FOLLOW_THROUGH_SCALES if options.contact_speed_m_s > 0 else (0.0,)
@@ -235,15 +237,35 @@ def _time_plan(model, request, side, postures_servo, posture, parametrizer, opti
     for geometry in _geometries(request.technique, options):
         for scale in scales:
             try:
-                return _candidate(model, request, side, postures_servo, posture, geometry, scale,
-                                  parametrizer, options, check_path, bound, obstacles)
+                plan = _candidate(model, request, side, postures_servo, posture, geometry,
+                                  scale, parametrizer, options, check_path, bound, obstacles)
             except FollowThroughCollisionError as e:
                 errors.append(e)
+                continue
             except (InfeasibleTimingError, PathCollisionError) as e:
                 errors.append(e)
                 break
+            if impact is not None:
+                impact.update(predicted_contact_force_n=impact_force_n(
+                    impact["effective_mass_kg"], plan.figures["contact_speed_m_s"], options))
+            plan.figures.update(impact or {})
+            return plan
     collisions = [e for e in errors if isinstance(e, PathCollisionError)]
     raise (collisions[0] if collisions else errors[0])
+
+
+def _impact_capped(model, posture, options: PlannerOptions):
+    """(options with a thrust's contact speed capped so that its predicted peak force is
+    within the bound, the figures of the impact: effective mass, speed cap); a swing's
+    options unchanged, and None."""
+    if posture.technique != "tsuki":
+        return options, None
+    mass = effective_mass_kg(model, posture.q_true, posture.contact_from_tip_m,
+                             strike_direction(model, posture))
+    cap = impact_speed_cap(mass, options)
+    if cap < options.contact_speed_m_s:
+        options = dataclasses.replace(options, contact_speed_m_s=cap)
+    return options, dict(effective_mass_kg=mass, contact_speed_cap_m_s=cap)
 
 
 def _candidate(model, request, side, postures_servo, posture, geometry, scale, parametrizer,

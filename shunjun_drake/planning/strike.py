@@ -13,6 +13,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from shunjun_drake.config import spec
 from shunjun_drake.errors import ConfigError, UnreachableTargetError
+from shunjun_drake.hits import MAX_CONTACT_FORCE_N
 from shunjun_drake.planning.ik import StrikePosture
 from shunjun_drake.planning.ik_problem import IkOptions
 from shunjun_drake.planning.spline import HermiteSpline
@@ -70,6 +71,18 @@ class PlannerOptions:
     # beyond it. 1.5 m/s is a blow a referee sees as a strike; 0 is the rest-to-rest
     # touch (the swing stops at the strike posture) [m/s].
     contact_speed_m_s: float = field(default=1.5, metadata=spec(0.0, 5.0, "m/s"))
+    # The hardest contact the arm may make (hits.MAX_CONTACT_FORCE_N) [N]: a thrust's
+    # contact speed is capped so that its predicted peak force (impact.py: the arm's
+    # effective mass at the contact) is at most contact_force_margin of it.
+    max_contact_force_n: float = field(default=MAX_CONTACT_FORCE_N,
+                                       metadata=spec(1.0, 1e4, "N"))
+    contact_force_margin: float = field(default=0.9, metadata=spec(0.1, 1.0))
+    # The thrust's impact model, peak force sqrt(k m) (v + v0) at contact speed v with
+    # effective mass m: the upper envelope of 130 simulated thrusts (SAP contact, the
+    # simulated servos; m 0.33-1.16 kg, v 0.2-1.07 m/s, peaks 24-128 N; none above it,
+    # median 5.5 N below) [N/m] and [m/s].
+    impact_stiffness_n_m: float = field(default=13230.0, metadata=spec(1.0, 1e7, "N/m"))
+    impact_speed_offset_m_s: float = field(default=0.581, metadata=spec(0.0, 5.0, "m/s"))
     # The follow-through beyond the strike posture takes the valid part at most this
     # deep into the target (the target stops the shinai at its surface; the servos
     # press on toward it) [m].
