@@ -46,6 +46,7 @@ def test_yaml_round_trip(tmp_path):
     ("upper_arm_m: 5.0", "upper_arm_m"),
     ("joint_offsets_rad: [0, 0, 0]", "joint_offsets_rad"),
     ("velocity_limit_rad_s: [1, 1, -1, 1, 1]", "velocity_limit_rad_s[2]"),
+    ("rotor_inertia_kgm2: [0.008, 0.004, -0.004, 0.002, 0.002]", "rotor_inertia_kgm2[2]"),
     ("position_lower_rad: [0.5, -1, -1, -1, -1]\nposition_upper_rad: [0.2, 1, 1, 1, 1]",
      "position_lower_rad[0]"),
 ])

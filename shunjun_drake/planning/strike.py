@@ -73,10 +73,13 @@ class PlannerOptions:
     contact_speed_m_s: float = field(default=1.5, metadata=spec(0.0, 5.0, "m/s"))
     # The hardest contact the arm may make (hits.MAX_CONTACT_FORCE_N) [N]: a thrust's
     # contact speed is capped so that its predicted peak force (impact.py: the arm's
-    # effective mass at the contact) is at most contact_force_margin of it.
+    # effective mass at the contact) is at most contact_force_margin of it. In a
+    # closed-loop bout the controller's model and the perceived target have the servos
+    # meet the men faster than planned (o2-p0-s0 of the family sweep: 0.49 m/s for
+    # 0.41 planned, 99.6 N for 90 predicted): the margin leaves room for that.
     max_contact_force_n: float = field(default=MAX_CONTACT_FORCE_N,
                                        metadata=spec(1.0, 1e4, "N"))
-    contact_force_margin: float = field(default=0.9, metadata=spec(0.1, 1.0))
+    contact_force_margin: float = field(default=0.8, metadata=spec(0.1, 1.0))
     # The thrust's impact model, peak force sqrt(k m) (v + v0) at contact speed v with
     # effective mass m: the upper envelope of 130 simulated thrusts (SAP contact, the
     # simulated servos; m 0.33-1.16 kg, v 0.2-1.07 m/s, peaks 24-128 N; none above it,
