@@ -4,7 +4,9 @@ servos' limits, its certification and collision check, and the StrikePlanner sys
 Modules, from the bottom up: techniques, waypoints (data); kernels, broad_phase,
 model (the planning world); ik_problem, ik (the strike posture); path, spline, timing,
 certify, collision, seen (the swing); through (the strike through the target at a set
-tip speed, and its follow-through); windups, strike, planner (a plan); system (the
+tip speed, and its follow-through); impact (a thrust's effective mass at the contact and
+the contact speed that keeps its peak force in bounds); windups, strike, planner (a
+plan); system (the
 StrikePlanner); show (plots and Meshcat); seeds (the stored IK seeds); probability,
 probability_kernels (a plan's P(valid hit) under the calibration's, the target's and the
 prediction's covariance), likelihood (the selector's ranking by it).

@@ -3,7 +3,8 @@ same, raising), and `warm_up`.
 
 A plan is home -> wind-up -> strike posture (blended through the wind-up:
 path.overlapped_swing), met at the set contact speed and followed through beyond it
-(through.py; or, at contact speed 0, reached at rest), a short dwell there, and the
+(through.py; or, at contact speed 0, reached at rest; a thrust's contact speed capped so
+that its predicted peak force stays in bounds, impact.py), a short dwell there, and the
 same swing back (time-reversed, so it is as fast and as clear), in the controller's
 servo angles. Nothing leaves `plan_strike` that has not been
 checked densely against every joint limit and for collisions along the whole
