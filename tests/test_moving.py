@@ -13,6 +13,7 @@ from pydrake.trajectories import PiecewisePolynomial
 from shunjun_drake.app.bout import BoutOptions, make_bout, play_bout
 from shunjun_drake.app.match import CalibrationStep, camera_pose_from, fit_opponent, look
 from shunjun_drake.app.moving import contact_errors, true_target_A
+from shunjun_drake.app.sweep import SweepOptions, make_jobs, run_bout
 from shunjun_drake.calibration import apply_calibration
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.planning.model import PlanningModel
@@ -158,3 +159,19 @@ def test_a_strike_on_a_swaying_opponent_lands_where_the_tracker_led_it():
     assert error["opponent_shift_m"] < 0.08, error
     assert 0.2 < error["frame_to_contact_s"] < 0.6
     assert not any(s.outcome and s.outcome.result == "foul" for s in result.strikes)
+
+
+@pytest.mark.slow
+def test_a_swaying_opponents_shinai_is_met_neither_before_nor_after_a_contact():
+    """The moving benchmark's bout of member 2 swaying at 10 cm/s: before the path checks
+    followed the opponent along its predicted path, two men swings met its shinai (one
+    0.22 s before its contact, where the opponent then stood 18 mm nearer, one on its
+    way home 0.5 s after). Every strike made lands with the valid part."""
+    options = SweepOptions(opponents=[2], placements=1, opponent_speeds=[0.1],
+                           motion_profile="sway", tracking=True, each_technique=2).validate()
+    (job,) = make_jobs(options, load_scenario("sim_camera"), true_calibration("nominal"))
+    line = run_bout(job)
+    assert line["error"] is None, line["error"]
+    made = [s for s in line["strikes"] if s["planned"]]
+    assert len(made) >= 6, line["strikes"]
+    assert all(s["result"] == "valid_hit" for s in made), made

@@ -17,7 +17,6 @@ from shunjun_drake.planning.moving import (
     opponent_shift_A,
     rounded_shift,
     shifted_obstacles,
-    tracked_displacement_A,
 )
 from shunjun_drake.planning.strike import StrikeRequest
 from shunjun_drake.robot import RobotParams
@@ -98,17 +97,11 @@ def test_the_shift_is_the_tracked_targets_median_displacement_and_moves_every_pa
         gid = m._geometry(scene.OPPONENT_MODEL_NAME, "body")
         return (m.X_WA.inverse() @ query.GetPoseInWorld(gid)).translation()
     np.testing.assert_allclose(body_A(moved) - body_A(model), d, atol=1e-12)
-    # Seen boxes move with the tracks' predicted motion between their frame and the contact.
+    # Seen boxes are moved by a translation and keep their size.
     box = ObstacleBox(centre=np.array([0.0, 0.1, 0.3]), axes=np.eye(3),
                       half_extents=np.array([0.02, 0.03, 0.04]))
     seen = ObstacleSet((box,), "A", 0.0, True)
-    tracks = _tracks(model, np.zeros(3), speed_A=(0.1, 0.0, 0.0))
-    move = tracked_displacement_A(tracks, 0.0, 0.3)
-    # (the tracker's velocity fades over its memory_s: less than the 3 cm at 10 cm/s)
-    expected = np.mean([tr.predict(0.3).position_A - tr.predict(0.0).position_A
-                        for tr in tracks.values()], axis=0)
-    np.testing.assert_allclose(move, expected, atol=1e-12)
-    assert 0.01 < move[0] <= 0.03 and np.abs(move[1:]).max() < 1e-3
+    move = np.array([0.02, -0.01, 0.0])
     np.testing.assert_allclose(shifted_obstacles(seen, move).boxes[0].centre,
                                box.centre + move, atol=1e-12)
     np.testing.assert_allclose(shifted_obstacles(seen, move).boxes[0].half_extents,

@@ -112,6 +112,14 @@ class PathPairs:
         new._c_H[rows] += np.asarray(shift_A, float)
         return new
 
+    def with_obstacles(self, geometries) -> np.ndarray:
+        """1.0 for each pair (in the order of `ids`) of an arm geometry with one of
+        `geometries` (GeometryIds), else 0.0."""
+        rows = np.array([g in geometries for g in self.obstacles], dtype=bool)
+        out = np.zeros(len(self.ids))
+        out[:len(self._wh)] = rows[self._wh] if len(self._wh) else 0.0
+        return out
+
     def lower_bounds(self, p: np.ndarray, R: np.ndarray) -> np.ndarray:
         """Each pair's distance lower bound [m] (in the order of `ids`) at a sample with
         kinematics p (6, 3), R (6, 3, 3); a positive bound holds, a pair that overlaps

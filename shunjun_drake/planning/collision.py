@@ -15,6 +15,7 @@ from shunjun_drake.errors import UnreachableTargetError
 from shunjun_drake.kinematics import forward_kinematics
 from shunjun_drake.planning.broad_phase import UnlistedPairError, path_pairs
 from shunjun_drake.planning.kernels import corner_steps, far_limits, first_exceeding
+from shunjun_drake.planning.opponent_path import OpponentPath
 from shunjun_drake.planning.spline import sample_times
 
 #: Clearance the swing keeps from everything it may not touch [m].
@@ -63,18 +64,24 @@ class BodyMotion:
         self.n = n
 
     @classmethod
-    def of_arm(cls, model, q: np.ndarray, self_pairs) -> BodyMotion:
+    def of_arm(cls, model, q: np.ndarray, self_pairs, moved: np.ndarray | None = None
+               ) -> BodyMotion:
         """One entry per arm geometry (the motion in A of its bounding box: the bound
         for obstacle pairs), then one per (a, g) in self_pairs, arm body a below the
         body of geometry g (the motion of g's bounding box in body a's frame: the
         bound for the arm's own pairs, a geometry of body a against g). Each step is
         the farthest any corner of the box moves (a point's motion is affine in the
-        point, so its length is largest at a corner)."""
+        point, so its length is largest at a corner). `moved` (N-1,): how far the
+        opponent moves in each step [m] (an OpponentPath's), added to every arm
+        geometry's step in A: the bound on their relative motion."""
         p, R = forward_kinematics(q, model.robot.link_lengths_m)
         body = np.asarray(model.geometry_spheres()[1], dtype=np.int64)
         a = np.array([k for k, _ in self_pairs], dtype=np.int64)
         g = np.array([k for _, k in self_pairs], dtype=np.int64)
-        motion = cls(corner_steps(p, R, body, model.geometry_corners(), a, g))
+        steps = corner_steps(p, R, body, model.geometry_corners(), a, g)
+        if moved is not None:
+            steps[:, :len(body)] += np.asarray(moved, float)[:, None]
+        motion = cls(steps)
         motion.p, motion.R = p, R          # the samples' kinematics, for the lower bounds
         return motion
 
@@ -135,17 +142,28 @@ def _pairs_within(model, q, target, self_keys, distance_m: float):
 
 
 def check_collisions(model, traj, target: str | None, *, clearance_m: float = CLEARANCE_M,
-                     dt_s: float = CHECK_DT_S, cap_m: float = CAP_M, fine_m: float = FINE_M):
-    """Conservative advancement along traj (true angles); see `_check_collisions`."""
+                     dt_s: float = CHECK_DT_S, cap_m: float = CAP_M, fine_m: float = FINE_M,
+                     opponent_path: OpponentPath | None = None):
+    """Conservative advancement along traj (true angles); see `_check_collisions`.
+
+    `opponent_path`: where the opponent is (translated from the model's placement) at
+    each time of traj; None: where the model places it throughout."""
     kw = dict(clearance_m=clearance_m, dt_s=dt_s, cap_m=cap_m, fine_m=fine_m)
+    if opponent_path is not None and (model.opponent is None or opponent_path.still()):
+        opponent_path = None
     try:
-        return _check_collisions(model, traj, target, **kw)
+        return _check_collisions(model, traj, target, opponent_path=opponent_path, **kw)
     except UnlistedPairError:
-        return _check_collisions(model, traj, target, all_self_pairs=True, **kw)
+        return _check_collisions(model, traj, target, all_self_pairs=True,
+                                 opponent_path=opponent_path, **kw)
+    finally:
+        if opponent_path is not None:     # the context's opponent back where the model has it
+            model.place_opponent_shifted(model.plant_context(target), np.zeros(3))
 
 
 def _check_collisions(model, traj, target: str | None, *, clearance_m: float, dt_s: float,
-                      cap_m: float, fine_m: float, all_self_pairs: bool = False):
+                      cap_m: float, fine_m: float, all_self_pairs: bool = False,
+                      opponent_path: OpponentPath | None = None):
     """Conservative advancement along traj (true angles) in target's filtered context.
 
     Two bodies d apart cannot touch while their relative motion moves no point
@@ -164,6 +182,11 @@ def _check_collisions(model, traj, target: str | None, *, clearance_m: float, dt
     as their budget from that sample lasts; meanwhile only the pairs nearer than
     fine_m are re-queried, with their own, shorter budgets. When the far budget
     runs out, the next query is a full one again.
+
+    A moving opponent (`opponent_path`): each query places it where the path has it at
+    that sample, the broad phase's bounds of its pairs are lowered by how far that is
+    from the model's placement, and each step of the opponent is added to the arm's
+    motion bounds in A (the two bodies' relative motion).
     Returns (queries, closest distance, pair names); raises PathCollisionError.
     """
     t = sample_times(traj, dt_s)
@@ -173,7 +196,11 @@ def _check_collisions(model, traj, target: str | None, *, clearance_m: float, dt
     # The arm's own pairs the filter lets through; every one, should another turn up.
     self_keys = (model.arm_self_entries() if not all_self_pairs else
                  [(k, g) for g in range(num_geometries) for k in range(body[g])])
-    motion = BodyMotion.of_arm(model, q, self_keys)
+    shift = moved = None
+    if opponent_path is not None:
+        shift = opponent_path.at(t)
+        moved = np.linalg.norm(np.diff(shift, axis=0), axis=1)
+    motion = BodyMotion.of_arm(model, q, self_keys, moved)
     num_entries = num_geometries + len(self_keys)
     ctx = model.plant_context(target)
     plant = model.plant
@@ -181,14 +208,23 @@ def _check_collisions(model, traj, target: str | None, *, clearance_m: float, dt
     state = dict(closest=cap_m, ids=None)
     pairs_watched = path_pairs(model, target, self_keys)
     ids, cols = pairs_watched.ids, pairs_watched.cols
+    opponent_pairs = (pairs_watched.with_obstacles(model.opponent_geometries)
+                      if shift is not None else None)
     n = len(t)
+
+    def place(i):
+        plant.SetPositions(ctx, q[i])
+        if shift is not None:
+            model.place_opponent_shifted(ctx, shift[i])
 
     def full_query(i):
         """([(d, entry, ids)] of every pair whose lower bound is within cap_m, queried at
         sample i; the entries' limits from the others' lower bounds, all >= cap_m)."""
         lb = pairs_watched.lower_bounds(motion.p[i], motion.R[i])
+        if shift is not None:
+            lb = lb - opponent_pairs * float(np.linalg.norm(shift[i]))
         limits, near = far_limits(lb, cols, cap_m, num_entries)
-        plant.SetPositions(ctx, q[i])
+        place(i)
         query = port.Eval(ctx)
         out = [(query.ComputeSignedDistancePairClosestPoints(*ids[k]).distance, int(cols[k]),
                 ids[k]) for k in near.tolist()]
@@ -228,7 +264,7 @@ def _check_collisions(model, traj, target: str | None, *, clearance_m: float, dt
             if i >= j_far - 1 or not near:
                 break
             # Fine query: only the near pairs, each on its own.
-            plant.SetPositions(ctx, q[i])
+            place(i)
             query = port.Eval(ctx)
             near = [(query.ComputeSignedDistancePairClosestPoints(*ids).distance, c, ids)
                     for _, c, ids in near]

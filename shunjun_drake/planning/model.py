@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.geometry import Box, CollisionFilterDeclaration, Cylinder, GeometrySet, Role, Sphere
+from pydrake.math import RigidTransform
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.framework import DiagramBuilder
 
@@ -249,6 +250,19 @@ class PlanningModel:
         ctx = self.diagram.CreateDefaultContext()
         self._place_opponent(ctx)
         return ctx
+
+    @property
+    def opponent_geometries(self) -> frozenset:
+        """The GeometryIds of the opponent's parts (its targets too)."""
+        return self._opponent_geometries
+
+    def place_opponent_shifted(self, plant_context, shift_A) -> None:
+        """Put the opponent in `plant_context` (a plant context of this model's) translated
+        by shift_A [m] in A from this model's placement (zeros: back at it)."""
+        X = self.opponent.X_WO()
+        d_W = self.X_WA.rotation().matrix() @ np.asarray(shift_A, float)
+        self.plant.GetFrameByName(OPPONENT_FRAME).SetPoseInParentFrame(
+            plant_context, RigidTransform(X.rotation(), X.translation() + d_W))
 
     def _place_opponent(self, ctx) -> None:
         if self.opponent is not None:

@@ -28,7 +28,13 @@ against the camera's obstacles moved by the tracks' predicted displacement from
 their frame to the contact (`shifted_obstacles`). Without it a swing is checked
 against the opponent where it stood at the survey: aims a sway of a few cm took
 behind its stale body are refused, and swings planned past it
-meet the body where it has moved to.
+meet the body where it has moved to. And the opponent does not stand at its
+contact placement throughout: the path checks follow it along its predicted path
+(`opponent_path`: every sample of the wind-up, the follow-through and the way home
+against the opponent where the tracks have it then). Without that, a men swing clear
+of the opponent's shinai at the contact met it 0.22 s before, where the opponent then
+stood 18 mm nearer, and another met it on the way home, 0.5 s after its contact
+(member 2 at 10 cm/s).
 """
 
 from __future__ import annotations
@@ -47,6 +53,7 @@ from pydrake.trajectories import PiecewisePolynomial
 from shunjun_drake.config import check, spec
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.geometry import ObstacleSet
+from shunjun_drake.planning.opponent_path import OpponentPath
 from shunjun_drake.planning.planner import try_plan_strike
 from shunjun_drake.planning.strike import StrikePlan, Unreachable
 from shunjun_drake.planning.system import PlannerStatus, StrikePlanner
@@ -87,6 +94,12 @@ class LeadOptions:
     # through a sway's turn, under-leads by cm (member 2's kote: 28 mm, sigma 12 cm, a
     # foul on its tsuba) [m].
     max_sigma_m: float = field(default=0.03, metadata=spec(0.001, 1.0, "m"))
+    # The path checks follow the opponent where the tracks predict it over the whole
+    # plan (planning/opponent_path.py: in the wind-up, the follow-through, the way
+    # home), sampled this often over this long from the plan's start [s] (linear between:
+    # a 0.2 m/s sway's curve departs from its chord by < 0.1 mm at 40 ms).
+    path_step_s: float = field(default=0.04, metadata=spec(0.005, 0.5, "s"))
+    path_horizon_s: float = field(default=3.0, metadata=spec(0.0, 20.0, "s"))
 
     def validate(self) -> "LeadOptions":
         check(self, "lead options")
@@ -147,12 +160,23 @@ def shifted_obstacles(obstacles: ObstacleSet | None, shift_A) -> ObstacleSet | N
     return moved
 
 
-def tracked_displacement_A(tracks: dict, from_s: float, to_s: float) -> np.ndarray:
-    """The mean over `tracks` (kind -> Track) of the predicted motion from from_s to
-    to_s [m] (zero without tracks)."""
-    moves = [tr.predict(to_s).position_A - tr.predict(from_s).position_A
-             for tr in tracks.values() if tr is not None]
-    return np.mean(moves, axis=0) if moves else np.zeros(3)
+def opponent_path(model, tracks: dict, start_s: float, shift_A, lead: LeadOptions
+                  ) -> OpponentPath | None:
+    """The opponent's predicted path over a plan that starts at start_s [s]: at plan
+    times 0, path_step_s, ... up to path_horizon_s, `opponent_shift_A` of the tracks'
+    predictions then, less shift_A (where the plan's model has it). None when the
+    opponent stays within one shift_grid_m cell of it (a still opponent is checked
+    where the model has it, as before)."""
+    tracks = [tr for tr in tracks.values() if tr is not None]
+    if not tracks or model.opponent is None:
+        return None
+    times = np.arange(0.0, lead.path_horizon_s + lead.path_step_s / 2, lead.path_step_s)
+    shifts = np.array([opponent_shift_A(model, [tr.predict(start_s + float(tau))
+                                                for tr in tracks]) for tau in times])
+    shifts -= np.asarray(shift_A, float)
+    if np.linalg.norm(shifts.max(axis=0) - shifts.min(axis=0)) < max(lead.shift_grid_m, 1e-6):
+        return None
+    return OpponentPath(times, shifts)
 
 
 class TrackingStrikePlanner(StrikePlanner):
@@ -219,11 +243,16 @@ class TrackingStrikePlanner(StrikePlanner):
             aim = track.predict(at).position_A
             model, shift = self._moved_model(opponent_shift_A(
                 self._model, [tr.predict(at) for tr in tracks.values()]))
-            seen = shifted_obstacles(obstacles, tracked_displacement_A(tracks, seen_at, at))
+            # The boxes from their frame to where the model's opponent stands, and both
+            # along the opponent's predicted path over the plan.
+            seen = shifted_obstacles(obstacles, shift - opponent_shift_A(
+                self._model, [tr.predict(seen_at) for tr in tracks.values()]))
             out = try_plan_strike(dataclasses.replace(request, target_A=[float(v) for v in aim]),
                                   model=model, waypoints=self._waypoints,
                                   previous=previous, parametrizer=self._parametrizer,
-                                  options=self._options, obstacles=seen)
+                                  options=self._options, obstacles=seen,
+                                  opponent_path=opponent_path(self._model, tracks, t, shift,
+                                                              self.lead))
             if not isinstance(out, StrikePlan):
                 return out
             contacts.append(out.contact_time_s)

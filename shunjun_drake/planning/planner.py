@@ -35,6 +35,7 @@ from shunjun_drake.planning.model import (
     PlanningModel,
     follow_through_context,
 )
+from shunjun_drake.planning.opponent_path import OpponentPath
 from shunjun_drake.planning.path import rest_to_rest_bound, swing_path
 from shunjun_drake.planning.seen import check_seen_obstacles, unexplained_boxes
 from shunjun_drake.planning.spline import HermiteSpline
@@ -97,7 +98,8 @@ def try_plan_strike(request: StrikeRequest, *, model: PlanningModel,
                     waypoints: WaypointSet | None = None, previous=None,
                     parametrizer=None, options: PlannerOptions | None = None,
                     check_path: bool = True,
-                    obstacles: ObstacleSet | None = None) -> StrikePlan | Unreachable:
+                    obstacles: ObstacleSet | None = None,
+                    opponent_path: OpponentPath | None = None) -> StrikePlan | Unreachable:
     """Plan a strike, or say why it cannot be done. Bad input raises (see plan_strike).
 
     ``obstacles``: what the camera saw of the opponent besides its targets, in A
@@ -105,6 +107,9 @@ def try_plan_strike(request: StrikeRequest, *, model: PlanningModel,
     of those boxes too, the ones the fitted model does not explain or, with
     ``options.seen_obstacles = "replace"``, all of them instead of the model's
     opponent parts (seen.py). Without a set the model's opponent stands alone.
+    ``opponent_path``: where a moving opponent (the model's, and the boxes) is at each
+    time of the plan (opponent_path.py); the swing and its way home are checked
+    against it there. None: it stands where the model has it.
     """
     options = options or PlannerOptions()
     if obstacles is not None and not obstacles.measured:
@@ -163,7 +168,7 @@ def try_plan_strike(request: StrikeRequest, *, model: PlanningModel,
                 postures = np.array([home, *via, res.q_servo])
                 try:
                     plan = _time_plan(model, request, side, postures, res, parametrizer, options,
-                                      check_path, obstacles)
+                                      check_path, obstacles, opponent_path)
                 except (InfeasibleTimingError, PathCollisionError, JointLimitError) as e:
                     failures.append(IkFailure(request.technique, side,
                                               "collision" if isinstance(e, PathCollisionError)
@@ -222,7 +227,7 @@ class FollowThroughCollisionError(PathCollisionError):
 
 
 def _time_plan(model, request, side, postures_servo, posture, parametrizer, options,
-               check_path, obstacles=None) -> StrikePlan:
+               check_path, obstacles=None, opponent_path=None) -> StrikePlan:
     """Time the swing with the parametriser on each candidate geometry in turn; the first
     whose time to contact is within `max_contact_ratio` of the rest-to-rest bang-bang
     bound and whose path is clear is the plan. A follow-through that is not clear is
@@ -236,7 +241,8 @@ def _time_plan(model, request, side, postures_servo, posture, parametrizer, opti
         for scale in scales:
             try:
                 return _candidate(model, request, side, postures_servo, posture, geometry, scale,
-                                  parametrizer, options, check_path, bound, obstacles)
+                                  parametrizer, options, check_path, bound, obstacles,
+                                  opponent_path)
             except FollowThroughCollisionError as e:
                 errors.append(e)
             except (InfeasibleTimingError, PathCollisionError) as e:
@@ -247,9 +253,11 @@ def _time_plan(model, request, side, postures_servo, posture, parametrizer, opti
 
 
 def _candidate(model, request, side, postures_servo, posture, geometry, scale, parametrizer,
-               options, check_path, bound, obstacles=None) -> StrikePlan:
+               options, check_path, bound, obstacles=None, opponent_path=None) -> StrikePlan:
     """The plan on one path geometry with the follow-through at `scale` of its length
-    (0: none), or the InfeasibleTimingError or PathCollisionError that refuses it."""
+    (0: none), or the InfeasibleTimingError or PathCollisionError that refuses it.
+    With an `opponent_path` every part is checked against the opponent where it is
+    then, and the way home too (it retraces the approach while the opponent moves on)."""
     robot = model.robot
     approach, k_strike, through = _timed_swing(model, postures_servo, posture, geometry,
                                                parametrizer, options, scale, check_path)
@@ -305,7 +313,7 @@ def _candidate(model, request, side, postures_servo, posture, geometry, scale, p
                     model, _offset(past, robot.offsets),
                     follow_through_context(TECHNIQUE_TARGET[request.technique],
                                            options.follow_through_meets),
-                    clearance_m=options.path_clearance_m)
+                    clearance_m=options.path_clearance_m, opponent_path=opponent_path)
             except PathCollisionError as e:
                 raise FollowThroughCollisionError(
                     f"{geometry} path, the follow-through at {scale:g} of its length: {e}"
@@ -316,9 +324,13 @@ def _candidate(model, request, side, postures_servo, posture, geometry, scale, p
         replace = obstacles is not None and options.seen_obstacles == "replace"
         queries, closest, pair = check_collisions(
             model, true_traj, model.seen_key(target) if replace else target,
-            clearance_m=options.path_clearance_m)
+            clearance_m=options.path_clearance_m, opponent_path=opponent_path)
         seen = (None if obstacles is None else check_seen_obstacles(
-            model, true_traj, obstacles, clearance_m=options.path_clearance_m))
+            model, true_traj, obstacles, clearance_m=options.path_clearance_m,
+            opponent_path=opponent_path))
+        if opponent_path is not None:
+            figures.update(way_home_clearance_m=_check_way_home(
+                model, approach, k_strike, request, options, obstacles, opponent_path))
         figures.update(collision_queries=queries, path_clearance_m=closest,
                        path_closest=pair,
                        obstacles="model" if obstacles is None else options.seen_obstacles,
@@ -420,6 +432,38 @@ def _contact_figures(model, approach, posture, contact_s: float) -> dict:
 
 def _offset(traj, offsets) -> HermiteSpline:
     return HermiteSpline.from_trajectory(traj).offset(offsets)
+
+
+def _check_way_home(model, approach, k_strike, request, options, obstacles,
+                    opponent_path: OpponentPath) -> float:
+    """The closest the way home (`_strike_and_back`: the approach backwards in time after
+    the dwell) comes to what it may not touch, against the opponent where opponent_path
+    has it then [m]: the approach's parts checked as the forward checks do (the
+    follow-through, then the swing to the strike posture and its seen boxes), with the
+    path mirrored onto the way home's times. Raises PathCollisionError, named so."""
+    robot, target = model.robot, TECHNIQUE_TARGET[request.technique]
+    back = opponent_path.mirrored(about_s=float(approach.t[-1]) + options.dwell_s / 2)
+    to_strike = _offset(HermiteSpline(approach.t[:k_strike + 1], approach.q[:k_strike + 1],
+                                      approach.qd[:k_strike + 1]), robot.offsets)
+    replace = obstacles is not None and options.seen_obstacles == "replace"
+    parts = [(to_strike, model.seen_key(target) if replace else target)]
+    if k_strike < len(approach.t) - 1:
+        parts.append((_offset(HermiteSpline(approach.t[k_strike:], approach.q[k_strike:],
+                                            approach.qd[k_strike:]), robot.offsets),
+                      follow_through_context(target, options.follow_through_meets)))
+    closest = np.inf
+    try:
+        for traj, context in parts[::-1]:
+            closest = min(closest, check_collisions(
+                model, traj, context, clearance_m=options.path_clearance_m,
+                opponent_path=back)[1])
+        if obstacles is not None:
+            closest = min(closest, check_seen_obstacles(
+                model, to_strike, obstacles, clearance_m=options.path_clearance_m,
+                opponent_path=back))
+    except PathCollisionError as e:
+        raise PathCollisionError(f"on the way home (the moving opponent): {e}") from e
+    return float(closest)
 
 
 def _strike_and_back(approach, dwell_s: float) -> HermiteSpline:

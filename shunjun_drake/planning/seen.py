@@ -38,6 +38,7 @@ from shunjun_drake.geometry import ObstacleSet
 from shunjun_drake.kinematics import forward_kinematics
 from shunjun_drake.planning.collision import PathCollisionError
 from shunjun_drake.planning.model import BOUND_PADDING_M
+from shunjun_drake.planning.opponent_path import OpponentPath
 from shunjun_drake.planning.spline import sample_times
 
 #: Spacing of the swing's samples [s].
@@ -109,12 +110,15 @@ def unexplained_boxes(model, obstacles: ObstacleSet) -> tuple:
 
 
 def check_seen_obstacles(model, traj, obstacles: ObstacleSet, *,
-                         clearance_m: float, dt_s: float = CHECK_DT_S) -> float:
+                         clearance_m: float, dt_s: float = CHECK_DT_S,
+                         opponent_path: OpponentPath | None = None) -> float:
     """The closest the swing traj (true angles) comes to a seen box [m] (at most
     REPORT_CAP_M);
     raises PathCollisionError when nearer than clearance_m.
 
     ``obstacles`` must be in the arm frame A (CameraToArm's ``obstacles_A``).
+    `opponent_path`: the boxes (the opponent's) move with it over traj's times: each
+    sample is judged in the opponent's frame (the arm's points less its translation).
     """
     if obstacles.frame != "A":
         raise ValueError(f"obstacles are in frame {obstacles.frame!r}; the planner needs them "
@@ -127,6 +131,8 @@ def check_seen_obstacles(model, traj, obstacles: ObstacleSet, *,
     local, body, radius, geometry = arm_capsules(model)
     # Every sample point in A at every sample: (N, P, 3).
     X = p[:, body] + np.einsum("npij,pj->npi", R[:, body + 1], local)
+    if opponent_path is not None:
+        X = X - opponent_path.at(t)[:, None, :]
     step = np.linalg.norm(np.diff(X, axis=0), axis=2).max(axis=1)
     slack = 0.5 * np.maximum(np.concatenate([step, [0.0]]), np.concatenate([[0.0], step]))
     closest = REPORT_CAP_M
