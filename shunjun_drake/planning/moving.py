@@ -244,15 +244,17 @@ class TrackingStrikePlanner(StrikePlanner):
             model, shift = self._moved_model(opponent_shift_A(
                 self._model, [tr.predict(at) for tr in tracks.values()]))
             # The boxes from their frame to where the model's opponent stands, and both
-            # along the opponent's predicted path over the plan.
+            # along the opponent's predicted path over the plan -- from the second plan
+            # on: the first aims where the target is now, only to find a contact time
+            # (against an opponent moving on from there, its aim is not one to check).
             seen = shifted_obstacles(obstacles, shift - opponent_shift_A(
                 self._model, [tr.predict(seen_at) for tr in tracks.values()]))
+            path = (opponent_path(self._model, tracks, t, shift, self.lead)
+                    if contacts or self.lead.iterations == 1 else None)
             out = try_plan_strike(dataclasses.replace(request, target_A=[float(v) for v in aim]),
                                   model=model, waypoints=self._waypoints,
                                   previous=previous, parametrizer=self._parametrizer,
-                                  options=self._options, obstacles=seen,
-                                  opponent_path=opponent_path(self._model, tracks, t, shift,
-                                                              self.lead))
+                                  options=self._options, obstacles=seen, opponent_path=path)
             if not isinstance(out, StrikePlan):
                 return out
             contacts.append(out.contact_time_s)
