@@ -3,22 +3,17 @@ inertia), the predicted peak force, and the contact speed capped to keep it in b
 
 import numpy as np
 import pytest
-from pydrake.common.value import AbstractValue
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantValueSource
 
 from shunjun_drake import scene
-from shunjun_drake.hits import MAX_CONTACT_FORCE_N, classify_strike
+from shunjun_drake.hits import MAX_CONTACT_FORCE_N
 from shunjun_drake.planning.impact import effective_mass_kg, impact_force_n, impact_speed_cap
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.planner import plan_strike
 from shunjun_drake.planning.strike import PlannerOptions, StrikeRequest
-from shunjun_drake.planning.system import StrikePlanner
 from shunjun_drake.planning.through import strike_direction
 from shunjun_drake.robot import seed_measured
-from shunjun_drake.station.builder import make_station
 from shunjun_drake.station.scenario import Scenario
+from tests.test_through import simulate as simulate_strike
 
 #: Member 2 standing far, to one side and turned: the thrust reaches it with the
 #: shoulder and elbow nearly in line with the shinai (~1.1 kg at the tip; the default
@@ -103,22 +98,11 @@ def test_a_swing_keeps_the_contact_speed(light):
 
 
 def simulate(placement, options):
-    scenario = Scenario(true_robot="seed_measured", robot="seed_measured", opponent=placement)
-    model = PlanningModel(seed_measured(), opponent=placement, camera_pose=scenario.camera_pose)
-    request = StrikeRequest("tsuki", list(model.target_centre_O_to_A("men")), request_id=1)
-    builder = DiagramBuilder()
-    station = builder.AddSystem(make_station(scenario))
-    planner = builder.AddSystem(StrikePlanner(model, options=options))
-    source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(request)))
-    builder.Connect(source.get_output_port(), planner.GetInputPort("request"))
-    builder.Connect(planner.GetOutputPort("position"), station.GetInputPort("position"))
-    simulator = Simulator(builder.Build())
-    simulator.AdvanceTo(0.02)
-    ctx = simulator.get_context()
-    plan = planner.GetOutputPort("plan_figures").Eval(planner.GetMyContextFromRoot(ctx)).plan
-    simulator.AdvanceTo(0.02 + plan.duration_s + 0.1)
-    contacts = list(station.GetOutputPort("contacts").Eval(station.GetMyContextFromRoot(ctx)))
-    return classify_strike(contacts, "tsuki"), plan
+    """(verdict, plan) of a tsuki at `placement` by the StrikePlanner on the simulated station."""
+    outcome, _, plan = simulate_strike(
+        "tsuki", options=options,
+        scenario=Scenario(true_robot="seed_measured", robot="seed_measured", opponent=placement))
+    return outcome, plan
 
 
 def test_a_heavy_thrust_lands_under_the_force_limit_in_simulation():
