@@ -31,14 +31,16 @@ def model():
     return PlanningModel(RobotParams(), opponent=scene.OpponentPlacement())
 
 
-def _tracks(model, shift, *, speed_A=(0.0, 0.0, 0.0)):
-    """kind -> Track of the model's targets moved by `shift`, seen at 20 Hz over the last
-    second (moving at speed_A), up to t = 0."""
+def _tracks(model, shift, *, speed_A=(0.0, 0.0, 0.0), off=None):
+    """kind -> Track of the model's targets moved by `shift` (and `off`: kind -> its own
+    offset), seen at 20 Hz over the last second (moving at speed_A), up to t = 0."""
     tracker = MultiTargetTracker()
     cov = np.eye(3) * 0.002 ** 2
+    off = off or {}
     for t in np.arange(-1.0, 1e-9, 0.05):
         tracker.update(t, [types.SimpleNamespace(
-            kind=k, position_A=model.target_centre_O_to_A(k) + shift + np.asarray(speed_A) * t,
+            kind=k, position_A=(model.target_centre_O_to_A(k) + shift + off.get(k, 0.0)
+                                + np.asarray(speed_A) * t),
             covariance_A=cov) for k in KINDS])
     return {k: tracker.best(k) for k in KINDS}
 
@@ -108,13 +110,13 @@ def test_the_shift_is_the_tracked_targets_median_displacement_and_moves_every_pa
                                box.half_extents, atol=1e-12)
 
 
-def _plan(model, technique, shift, grid_m):
+def _plan(model, technique, shift, grid_m, off=None):
     planner = TrackingStrikePlanner(model, lead=LeadOptions(shift_grid_m=grid_m), warm=False)
     simulator = Simulator(planner)
     context = simulator.get_mutable_context()
     planner.GetInputPort("request").FixValue(context, StrikeRequest(
         technique, list(model.target_centre_O_to_A(technique)), "", 1))
-    planner.GetInputPort("tracks").FixValue(context, _tracks(model, shift))
+    planner.GetInputPort("tracks").FixValue(context, _tracks(model, shift, off=off))
     simulator.AdvanceTo(0.015)
     return planner.GetOutputPort("plan_figures").Eval(context)
 
@@ -164,3 +166,21 @@ def test_a_moving_target_predicted_too_loosely_is_not_struck(model):
     assert not refused.ok and "uncertain by" in refused.message
     assert plan(LeadOptions(max_sigma_m=1.0), tracks).ok
     assert plan(LeadOptions(min_speed_m_s=0.5), tracks).ok     # "still": no bound
+
+
+def test_a_still_opponent_is_aimed_at_the_surveyed_centre_a_moved_one_at_its_track(model):
+    """Member 3's still do was tracked 15 mm off its surveyed centre (our arm hid part of
+    it) and a strike aimed at the track met it with the shaft: an opponent standing where
+    it was surveyed is aimed at the survey's centre; one that has moved 3 cm, at its
+    track."""
+    off = {"do": np.array([0.015, 0.0, 0.0])}
+    still = _plan(model, "do", np.zeros(3), 0.002, off)
+    assert still.ok
+    np.testing.assert_allclose(still.plan.figures["lead"]["aim_A"],
+                               model.target_centre_O_to_A("do"), atol=1e-9)
+    shift = np.array([0.0, 0.03, 0.0])
+    moved = _plan(model, "do", shift, 0.002, off)
+    assert moved.ok
+    np.testing.assert_allclose(moved.plan.figures["lead"]["aim_A"],
+                               model.target_centre_O_to_A("do") + shift + off["do"],
+                               atol=0.002)

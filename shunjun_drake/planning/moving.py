@@ -100,6 +100,14 @@ class LeadOptions:
     # a 0.2 m/s sway's curve departs from its chord by < 0.1 mm at 40 ms).
     path_step_s: float = field(default=0.04, metadata=spec(0.005, 0.5, "s"))
     path_horizon_s: float = field(default=3.0, metadata=spec(0.0, 20.0, "s"))
+    # An opponent that stands where it was surveyed (no track moving, now or at the
+    # contact, and the tracks' median within this of the survey's centres) is aimed at
+    # the survey's centre of the target, not its track: a partial view (our arm before
+    # the target) biases a track (member 3's still do tracked 15 mm off, and a do strike
+    # met it with the shaft, 10 cm from the tip); an opponent that has moved, even one
+    # at a sway's turn, is aimed at its track (its median shift is not the target's
+    # when the sway turns it: a men aimed so at a turn was 24 mm off) [m].
+    survey_aim_m: float = field(default=0.01, metadata=spec(0.0, 0.5, "m"))
 
     def validate(self) -> "LeadOptions":
         check(self, "lead options")
@@ -221,6 +229,12 @@ class TrackingStrikePlanner(StrikePlanner):
         self._moved.move_to_end(key)
         return self._moved[key], np.asarray(key, float) * self.lead.shift_grid_m
 
+    def _moving(self, tracks: dict, time_s: float) -> bool:
+        """Whether any track is predicted to move at least min_speed_m_s at time_s."""
+        return max((float(np.linalg.norm(tr.predict(time_s).velocity_A))
+                    for tr in tracks.values() if tr is not None),
+                   default=0.0) >= self.lead.min_speed_m_s
+
     def _all_tracks(self, context) -> dict:
         return dict(self._tracks.Eval(context)) if self._tracks.HasValue(context) else {}
 
@@ -243,6 +257,9 @@ class TrackingStrikePlanner(StrikePlanner):
             aim = track.predict(at).position_A
             model, shift = self._moved_model(opponent_shift_A(
                 self._model, [tr.predict(at) for tr in tracks.values()]))
+            if (track.kind in model.shapes and np.linalg.norm(shift) <= self.lead.survey_aim_m
+                    and not (self._moving(tracks, t) or self._moving(tracks, at))):
+                aim = model.target_centre_O_to_A(track.kind)   # see survey_aim_m
             # The boxes from their frame to where the model's opponent stands, and both
             # along the opponent's predicted path over the plan -- from the second plan
             # on: the first aims where the target is now, only to find a contact time
@@ -263,8 +280,7 @@ class TrackingStrikePlanner(StrikePlanner):
                 break
             at = t + out.contact_time_s
         prediction = track.predict(t + out.contact_time_s)
-        moving = max((float(np.linalg.norm(tr.predict(t + out.contact_time_s).velocity_A))
-                      for tr in tracks.values()), default=0.0) >= self.lead.min_speed_m_s
+        moving = self._moving(tracks, t + out.contact_time_s)
         if moving and prediction.sigma_m > self.lead.max_sigma_m:
             return Unreachable(
                 out.request, "uncertain",
