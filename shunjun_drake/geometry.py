@@ -1,4 +1,5 @@
-"""Plain obstacle geometry passed between layers: oriented boxes in one named frame.
+"""Plain obstacle geometry passed between layers: oriented boxes in one named frame, and
+the sticks a part the camera cannot see may be.
 
 The detector (perception) measures the opponent's non-target parts as
 ``ObstacleBox`` es in the camera frame C; the calibration maps them into the arm
@@ -73,3 +74,21 @@ class ObstacleSet:
         """Every box mapped by x -> M x + b into ``frame`` (ObstacleBox.mapped)."""
         return ObstacleSet(tuple(box.mapped(M, b) for box in self.boxes), frame, self.time_s,
                            self.measured, dict(self.figures))
+
+
+@dataclass(frozen=True)
+class HiddenSticks:
+    """Where a part the camera cannot see may be: sticks (segments from each of
+    ``starts`` (K, 3) to each of ``ends`` (K, 3) [m]) of radius ``radius_m`` in
+    ``frame``, one of which it is, none more likely than another (perception/hidden.py:
+    the opponent's shinai held out of the image)."""
+    starts: np.ndarray
+    ends: np.ndarray
+    radius_m: float
+    frame: str = "A"
+
+    def moved(self, shift) -> HiddenSticks:
+        """The sticks translated by `shift` (3,) [m]."""
+        d = np.asarray(shift, float)
+        return HiddenSticks(np.asarray(self.starts, float) + d, np.asarray(self.ends, float) + d,
+                            self.radius_m, self.frame)

@@ -8,8 +8,10 @@ uncertainty margin included) and, behind a dō the camera sees only an arc of (a
 curved plate fitted as a cylinder), the cylinder's part behind the arc's chord
 (perception/plate.py; the seen face the plate stands out of is cut back to that
 chord, its margin grown over the plate's arc left out: `behind_plate`), and behind
-the kote along its axis the forearm it hides (`behind_kote`), all in A through the
-calibration.
+the kote along its axis the forearm it hides (`behind_kote`), and from the kote's
+front end the fan of sticks its shinai may be, unseen, where the depth image leaves it
+possible (perception/hidden.py: a guard held low points it out of the image's bottom;
+`hidden_shinai_A`, the model's ``hidden_sticks``), all in A through the calibration.
 `measured_model` builds the planning model on it: the opponent placed by
 `fit_opponent` (the frame O), its targets the measured ones and its obstacles the
 seen boxes (scene/measured.py); the shipped opponent model stands in only for a
@@ -25,18 +27,21 @@ import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from scipy.spatial import cKDTree
 
+from shunjun_drake import scene
 from shunjun_drake.app.match import CalibrationStep, LookStep, fit_opponent, look_simulator
 from shunjun_drake.calibration.system import obstacles_to_arm, target_to_arm
 from shunjun_drake.errors import PerceptionError
-from shunjun_drake.geometry import ObstacleBox, ObstacleSet
+from shunjun_drake.geometry import HiddenSticks, ObstacleBox, ObstacleSet
 from shunjun_drake.perception.config import DetectorConfig
 from shunjun_drake.perception.detector import detect_targets
+from shunjun_drake.perception.hidden import hidden_shinai, kote_front_C, own_capsules_C
 from shunjun_drake.perception.obstacles import ObstacleConfig, find_obstacles
 from shunjun_drake.perception.plate import behind_plate, plate_backing
 from shunjun_drake.perception.segmentation import colour_classes
 from shunjun_drake.perception.survey import survey_opponent
 from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.strike import PlannerOptions
+from shunjun_drake.robot import CHUDAN_RAD
 from shunjun_drake.rules import TARGET_KINDS
 from shunjun_drake.scene.measured import MeasuredTarget, measured_opponent
 from shunjun_drake.scene.placement import target_centre_A
@@ -81,6 +86,7 @@ class SurveyStep:
     targets: list = field(default_factory=list)        # scene.measured.MeasuredTarget
     obstacles: ObstacleSet = field(default_factory=lambda: ObstacleSet(frame="A"))
     frames: int = 0
+    hidden: HiddenSticks | None = None      # where the kote's shinai may be, unseen
 
 
 def survey_look(scenario: Scenario, cal: CalibrationStep, *, frames: int = SURVEY_FRAMES
@@ -126,10 +132,13 @@ def survey_look(scenario: Scenario, cal: CalibrationStep, *, frames: int = SURVE
         seen = [behind_plate(box, backing) for box in seen]
     boxes = dataclasses.replace(boxes, boxes=tuple(seen) + backings
                                 + behind_kote(measured, T.camera_position_A()))
+    hidden = hidden_shinai_A(clouds[best], profile, targets_A, T, cal.robot, [q, CHUDAN_RAD],
+                             X_AC)
     errors = {k: float(np.linalg.norm(v.position_A - target_centre_A(k, scenario.opponent)))
               * 1e3 for k, v in targets_A.items()}
     missed = [k for k in TARGET_KINDS if k not in targets_A]
-    return SurveyStep(LookStep(targets_A, errors, float("nan"), missed), measured, boxes, frames)
+    return SurveyStep(LookStep(targets_A, errors, float("nan"), missed), measured, boxes, frames,
+                      hidden)
 
 
 def without_targets(cloud: np.ndarray, profile, config: DetectorConfig | None = None
@@ -191,6 +200,25 @@ def plate_backings(cloud: np.ndarray, profile, T) -> tuple:
     return tuple(out)
 
 
+def hidden_shinai_A(cloud, profile, targets_A: dict, T, robot, postures, X_AC
+                    ) -> HiddenSticks | None:
+    """The sticks (A) where the measured kote's shinai may be, unseen (perception/hidden.py):
+    toward us as the opponent fitted to the targets faces, above the floor (ours: W's
+    z = 0; the fitted opponent's height stands in for its targets' own), clear of our arm
+    at `postures` (the survey's, chudan). None without a measured kote's axis."""
+    kote = profile.targets.get("kote")
+    if kote is None or kote.shape == "sphere" or not np.linalg.norm(kote.axis_C) > 0:
+        return None
+    X_AW = scene.X_WA.inverse()
+    toward_A = X_AW.rotation().matrix() @ fit_opponent(targets_A).X_WO().rotation().matrix()[:, 0]
+    floor_A = (X_AW.translation(), X_AW.rotation().matrix()[:, 2])   # the floor we stand on
+    sticks = hidden_shinai(cloud, kote_front_C(kote.position_C, kote.axis_C, kote.length_m),
+                           T.M_CA @ toward_A, avoid=own_capsules_C(postures, robot, X_AC),
+                           floor_C=(T.to_camera(floor_A[0]), T.M_CA @ floor_A[1]))
+    return HiddenSticks(T.to_arm(sticks.starts).reshape(-1, 3),
+                        T.to_arm(sticks.ends).reshape(-1, 3), sticks.radius_m, "A")
+
+
 def behind_kote(targets, camera_A) -> tuple:
     """The box (A) that goes on behind the measured kote along its axis, away from the
     camera, KOTE_SHADOW_M deep and FOREARM_HALF_M wide either side of its axis: the
@@ -246,4 +274,5 @@ def measured_model(robot, survey: SurveyStep, camera_pose) -> PlanningModel:
     if not survey.targets:
         return PlanningModel(robot, opponent=placement, camera_pose=camera_pose)
     spec = measured_opponent(survey.targets, list(survey.obstacles.boxes), placement)
-    return PlanningModel(robot, opponent=placement, camera_pose=camera_pose, opponent_spec=spec)
+    return PlanningModel(robot, opponent=placement, camera_pose=camera_pose, opponent_spec=spec,
+                         hidden_sticks=survey.hidden)

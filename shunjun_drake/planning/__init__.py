@@ -3,7 +3,7 @@ servos' limits, its certification and collision check, and the StrikePlanner sys
 
 Modules, from the bottom up: techniques, waypoints (data); kernels, broad_phase,
 model (the planning world); ik_problem, ik (the strike posture); path, spline, timing,
-certify, collision, seen (the swing); through (the strike through the target at a set
+certify, collision, seen, hidden_risk (the swing); through (the strike through the target at a set
 tip speed, and its follow-through); impact (a thrust's effective mass at the contact and
 the contact speed that keeps its peak force in bounds); windups, strike, planner (a
 plan); system (the

@@ -162,3 +162,26 @@ def first_exceeding(arc, slack, i, limits):
             if arc[m, cols[j]] > threshold[j]:
                 return m
     return n
+
+
+@numba.njit(cache=True)
+def sticks_met(starts, ends, stick_radius, points, radii, clearance):
+    """(K,) bool: stick k (segment starts[k] -> ends[k], radius stick_radius) comes within
+    clearance of some point (M, 3) of radius radii (M,) (hidden_risk.py). A stick's scan
+    stops at its first such point."""
+    K = starts.shape[0]
+    M = points.shape[0]
+    out = np.zeros(K, np.bool_)
+    for k in range(K):
+        ax, ay, az = starts[k, 0], starts[k, 1], starts[k, 2]
+        bx, by, bz = ends[k, 0] - ax, ends[k, 1] - ay, ends[k, 2] - az
+        L2 = max(bx * bx + by * by + bz * bz, 1e-12)
+        for m in range(M):
+            dx, dy, dz = points[m, 0] - ax, points[m, 1] - ay, points[m, 2] - az
+            t = min(max((dx * bx + dy * by + dz * bz) / L2, 0.0), 1.0)
+            ex, ey, ez = dx - t * bx, dy - t * by, dz - t * bz
+            reach = radii[m] + stick_radius + clearance
+            if ex * ex + ey * ey + ez * ez < reach * reach:
+                out[k] = True
+                break
+    return out

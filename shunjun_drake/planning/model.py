@@ -25,6 +25,7 @@ from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.framework import DiagramBuilder
 
 from shunjun_drake import scene
+from shunjun_drake.geometry import HiddenSticks
 from shunjun_drake.kinematics import forward_kinematics
 from shunjun_drake.planning.broad_phase import box_half_extents, path_pairs
 from shunjun_drake.robot import NUM_JOINTS, RobotParams
@@ -121,9 +122,13 @@ class PlanningModel:
 
     def __init__(self, robot: RobotParams, *, opponent: scene.OpponentPlacement | None = None,
                  camera_pose: CameraPose | None = None, profile: OpponentProfile | None = None,
-                 opponent_spec: scene.OpponentSpec | None = None):
+                 opponent_spec: scene.OpponentSpec | None = None,
+                 hidden_sticks: HiddenSticks | None = None):
         robot.validate()
         self.robot = robot
+        # Where a part of the opponent the camera could not see may be (in A; moved with
+        # the opponent): the planner keeps its swings' risk of meeting it bounded.
+        self.hidden_sticks = hidden_sticks if opponent is not None else None
         self.opponent = opponent
         self.opponent_spec = opponent_spec if opponent is not None else None
         self.camera_pose = camera_pose
@@ -228,6 +233,8 @@ class PlanningModel:
         new = object.__new__(PlanningModel)
         new.__dict__.update({k: v for k, v in self.__dict__.items() if k not in _PER_PLACEMENT})
         new.opponent = placement
+        if self.hidden_sticks is not None:
+            new.hidden_sticks = self.hidden_sticks.moved(shift_A)
         # Each context is cloned, and its opponent placed, at its first use (~2 ms each).
         new._contexts = {}
         new._unplaced = {**self._unplaced, **self._contexts}

@@ -9,7 +9,9 @@ same swing back (time-reversed, so it is as fast and as clear), in the controlle
 servo angles. Nothing leaves `plan_strike` that has not been
 checked densely against every joint limit and for collisions along the whole
 swing (the valid part touching the declared target being the one contact
-allowed). The StrikePlanner system (system.py) runs plans in a diagram.
+allowed), and, where the model keeps the sticks an unseen shinai may be, refused when
+it meets more than a share of them (hidden_risk.py). The StrikePlanner system
+(system.py) runs plans in a diagram.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from shunjun_drake.planning.certify import (
     tsuki_first_touch_from_tip,
 )
 from shunjun_drake.planning.collision import PathCollisionError, check_collisions, check_posture
+from shunjun_drake.planning.hidden_risk import hidden_risk
 from shunjun_drake.planning.ik import PREVIOUS_START, IkFailure, solve_strike_posture
 from shunjun_drake.planning.impact import effective_mass_kg, impact_force_n, impact_speed_cap
 from shunjun_drake.planning.model import (
@@ -354,6 +357,23 @@ def _candidate(model, request, side, postures_servo, posture, geometry, scale, p
         if opponent_path is not None:
             figures.update(way_home_clearance_m=_check_way_home(
                 model, approach, k_strike, request, options, obstacles, opponent_path))
+        if model.hidden_sticks is not None:
+            # There and back (the way home retraces it: the same arm poses, the
+            # opponent where its path has it then).
+            whole = _offset(approach, robot.offsets)
+            risk = hidden_risk(model, whole, clearance_m=options.path_clearance_m,
+                               opponent_path=opponent_path)
+            if opponent_path is not None:
+                risk = max(risk, hidden_risk(
+                    model, whole, clearance_m=options.path_clearance_m,
+                    opponent_path=opponent_path.mirrored(
+                        about_s=float(approach.t[-1]) + options.dwell_s / 2)))
+            if risk > options.max_hidden_risk:
+                raise PathCollisionError(
+                    f"{geometry} path: the swing meets {risk:.0%} of the sticks the "
+                    f"opponent's unseen shinai may be (allowed "
+                    f"{options.max_hidden_risk:.0%}); refused")
+            figures.update(hidden_risk=risk)
         figures.update(collision_queries=queries, path_clearance_m=closest,
                        path_closest=pair,
                        obstacles="model" if obstacles is None else options.seen_obstacles,

@@ -105,6 +105,12 @@ class PlannerOptions:
     # the shinai pressed deep through a small kote slides off it (and the contact
     # speed comes down with the shorter follow-through).
     max_penetration_of_radius: float = field(default=0.0, metadata=spec(0.0, 10.0))
+    # A swing may meet at most this share of the sticks where the opponent's unseen
+    # shinai may be (the model's hidden_sticks, all equally likely: the chance it meets
+    # the shinai; hidden_risk.py). A low guard out of the image leaves a do strike
+    # meeting ~46 % of them (its wrist and forearm under the kote; the real shinai: a
+    # foul), a men or tsuki 10-15 %.
+    max_hidden_risk: float = field(default=0.25, metadata=spec(0.0, 1.0))
 
 
 @dataclass
