@@ -194,3 +194,12 @@ def test_the_sticks_met_are_those_some_point_comes_within_reach_of():
     np.testing.assert_array_equal(sticks_met_by(sticks, P, r, 0.002), expected)
     moved = sticks.moved([0.0, 0.0, 1.0])
     assert not sticks_met_by(moved, P, r, 0.002).any()
+
+
+def test_a_bad_hidden_shinai_config_is_refused_naming_the_field():
+    from shunjun_drake.errors import ConfigError
+    from shunjun_drake.perception.hidden import hidden_shinai
+
+    with pytest.raises(ConfigError, match="reach_m"):
+        hidden_shinai(np.zeros((4, 4, 6)), [0, 0, 0.4], [0, 0, -1],
+                      config=HiddenShinaiConfig(reach_m=-1.0))

@@ -49,7 +49,7 @@ class HiddenShinaiConfig:
     # Samples along each stick from this far out of the kote, this far apart [m].
     start_m: float = field(default=0.02, metadata=spec(0.0, 0.5, "m"))
     step_m: float = field(default=0.01, metadata=spec(0.002, 0.1, "m"))
-    # The shinai's radius (the family's 11 mm) plus a margin [m]: the boxes grow by it.
+    # The shinai's radius (the family's 11 mm) plus a margin [m]: each stick's radius.
     radius_m: float = field(default=0.015, metadata=spec(0.0, 0.1, "m"))
     # The sticks point toward us within this angle [deg] (the family's guards: 32-61).
     cone_deg: float = field(default=70.0, metadata=spec(1.0, 180.0, "deg"))
@@ -180,7 +180,7 @@ def hidden_shinai(cloud: np.ndarray, root_C, toward_C, *, avoid=None, floor_C=No
     """The sticks (in C) from root_C the image, `avoid` and the floor leave possible
     (`possible_sticks`), every ``keep_every``-th of them, each as long as it can be, from
     ``judged_from_m`` out."""
-    cfg = config or HiddenShinaiConfig()
+    cfg = (config or HiddenShinaiConfig()).validate()
     d, length = possible_sticks(cloud, root_C, toward_C, avoid=avoid, floor_C=floor_C,
                                 config=cfg)
     root = np.asarray(root_C, float)
