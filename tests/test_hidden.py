@@ -4,6 +4,7 @@ held low out of the image's bottom, one raised in view -- and is narrow where th
 sees it; the planner refuses a swing that meets too many of them (hidden_risk.py)."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -203,3 +204,24 @@ def test_a_bad_hidden_shinai_config_is_refused_naming_the_field():
     with pytest.raises(ConfigError, match="reach_m"):
         hidden_shinai(np.zeros((4, 4, 6)), [0, 0, 0.4], [0, 0, -1],
                       config=HiddenShinaiConfig(reach_m=-1.0))
+
+
+@pytest.mark.slow
+def test_a_bout_against_a_low_guard_makes_no_foul_on_its_unseen_shinai(tmp_path):
+    """Closed loop: member 25 at its own placement holds its shinai out of the image; before
+    the fan its three do strikes each met it with our wrist servo (6 fouls). Now every
+    strike made is valid, and the do strikes are refused for their risk."""
+    import shunjun_drake.cli as cli
+    from shunjun_drake.calibration import save_calibration
+
+    calibration = str(save_calibration(true_calibration("nominal"), tmp_path / "true.yaml"))
+    out = tmp_path / "s.jsonl"
+    assert cli.main(["sweep", "--opponents", "25", "--placements", "1",
+                     "--placement-per-member", "--workers", "0",
+                     "--calibration", calibration, "--out", str(out)]) == 0
+    bout = [json.loads(line) for line in out.read_text().splitlines()][1]
+    assert bout["error"] is None
+    made = [s for s in bout["strikes"] if s["planned"]]
+    assert len(made) >= 4 and all(s["result"] == "valid_hit" for s in made), bout["strikes"]
+    refused = [s for s in bout["strikes"] if s["technique"] == "do" and not s["planned"]]
+    assert refused and any("unseen shinai" in s["detail"] for s in refused), refused
