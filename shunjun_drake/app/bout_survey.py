@@ -203,9 +203,10 @@ def plate_backings(cloud: np.ndarray, profile, T) -> tuple:
 def hidden_shinai_A(cloud, profile, targets_A: dict, T, robot, postures, X_AC
                     ) -> HiddenSticks | None:
     """The sticks (A) where the measured kote's shinai may be, unseen (perception/hidden.py):
-    toward us as the opponent fitted to the targets faces, above the floor (ours: W's
-    z = 0; the fitted opponent's height stands in for its targets' own), clear of our arm
-    at `postures` (the survey's, chudan). None without a measured kote's axis."""
+    toward us as the opponent fitted to the targets faces, above the floor we stand on
+    (W's z = 0: the fitted opponent's height is not its floor, the fit puts our model's
+    targets where another team's are), clear of our arm at `postures` (the survey's,
+    chudan). None without a measured kote's axis."""
     kote = profile.targets.get("kote")
     if kote is None or kote.shape == "sphere" or not np.linalg.norm(kote.axis_C) > 0:
         return None
