@@ -13,11 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from shunjun_drake.kinematics import forward_kinematics
 from shunjun_drake.planning.kernels import sticks_met
 from shunjun_drake.planning.opponent_path import OpponentPath
-from shunjun_drake.planning.seen import POINT_SPACING_M, arm_capsules
-from shunjun_drake.planning.spline import sample_times
+from shunjun_drake.planning.seen import POINT_SPACING_M, arm_capsules, swept_points
 
 #: Spacing of the swing's samples [s].
 CHECK_DT_S = 0.005
@@ -29,17 +27,11 @@ def hidden_risk(model, traj, *, clearance_m: float = 0.0,
                 opponent_path: OpponentPath | None = None) -> float:
     """The share (0-1) of model.hidden_sticks the swing traj (true angles) comes within
     clearance_m of (0 without sticks); with `opponent_path` the sticks move with it."""
-    sticks = getattr(model, "hidden_sticks", None)
+    sticks = model.hidden_sticks
     if sticks is None or not len(sticks.ends):
         return 0.0
-    t = sample_times(traj, CHECK_DT_S)
-    q = traj.vector_values(t).T
-    p, R = forward_kinematics(q, model.robot.link_lengths_m)
-    local, body, radius, _ = arm_capsules(model)
-    local, body, radius = (a[::POINT_STRIDE] for a in (local, body, radius))
-    X = p[:, body] + np.einsum("npij,pj->npi", R[:, body + 1], local)     # (N, P, 3)
-    if opponent_path is not None:
-        X = X - opponent_path.at(t)[:, None, :]
+    _, X = swept_points(model, traj, CHECK_DT_S, opponent_path, POINT_STRIDE)   # (N, P, 3)
+    radius = arm_capsules(model)[2][::POINT_STRIDE]
     step = np.linalg.norm(np.diff(X, axis=0), axis=2)                      # (N-1, P)
     zero = np.zeros((1, X.shape[1]))
     slack = 0.5 * np.maximum(np.vstack([step, zero]), np.vstack([zero, step]))

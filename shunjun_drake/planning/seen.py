@@ -81,6 +81,21 @@ def arm_capsules(model):
     return model._seen_capsules
 
 
+def swept_points(model, traj, dt_s: float, opponent_path: OpponentPath | None = None,
+                 stride: int = 1):
+    """(times (N,), points (N, P, 3)): every ``stride``-th sample point of the arm's
+    capsules (arm_capsules) in A at every dt_s of traj (true angles); with
+    `opponent_path`, in the opponent's frame (less its translation then)."""
+    t = sample_times(traj, dt_s)
+    q = traj.vector_values(t).T
+    p, R = forward_kinematics(q, model.robot.link_lengths_m)
+    local, body = (a[::stride] for a in arm_capsules(model)[:2])
+    X = p[:, body] + np.einsum("npij,pj->npi", R[:, body + 1], local)
+    if opponent_path is not None:
+        X = X - opponent_path.at(t)[:, None, :]
+    return t, X
+
+
 def unexplained_boxes(model, obstacles: ObstacleSet) -> tuple:
     """The seen boxes the planning model's fitted opponent does not explain.
 
@@ -125,14 +140,8 @@ def check_seen_obstacles(model, traj, obstacles: ObstacleSet, *,
                          f"in the arm frame A (map them with the calibration: CameraToArm)")
     if not obstacles.boxes:
         return REPORT_CAP_M
-    t = sample_times(traj, dt_s)
-    q = traj.vector_values(t).T
-    p, R = forward_kinematics(q, model.robot.link_lengths_m)
+    t, X = swept_points(model, traj, dt_s, opponent_path)
     local, body, radius, geometry = arm_capsules(model)
-    # Every sample point in A at every sample: (N, P, 3).
-    X = p[:, body] + np.einsum("npij,pj->npi", R[:, body + 1], local)
-    if opponent_path is not None:
-        X = X - opponent_path.at(t)[:, None, :]
     step = np.linalg.norm(np.diff(X, axis=0), axis=2).max(axis=1)
     slack = 0.5 * np.maximum(np.concatenate([step, [0.0]]), np.concatenate([[0.0], step]))
     closest = REPORT_CAP_M
