@@ -253,12 +253,14 @@ class TrackingStrikePlanner(StrikePlanner):
                    else float(track.last_seen_s))
         at = t
         contacts, out, shift = [], None, np.zeros(3)
+        still_now = not self._moving(tracks, t)
         for _ in range(self.lead.iterations):
             aim = track.predict(at).position_A
             model, shift = self._moved_model(opponent_shift_A(
                 self._model, [tr.predict(at) for tr in tracks.values()]))
-            if (track.kind in model.shapes and np.linalg.norm(shift) <= self.lead.survey_aim_m
-                    and not (self._moving(tracks, t) or self._moving(tracks, at))):
+            if (still_now and track.kind in model.shapes
+                    and np.linalg.norm(shift) <= self.lead.survey_aim_m
+                    and not self._moving(tracks, at)):
                 aim = model.target_centre_O_to_A(track.kind)   # see survey_aim_m
             # The boxes from their frame to where the model's opponent stands, and both
             # along the opponent's predicted path over the plan -- from the second plan
