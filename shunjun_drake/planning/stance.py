@@ -22,8 +22,12 @@ from shunjun_drake.planning.model import PlanningModel
 from shunjun_drake.planning.waypoints import WaypointSet
 
 #: Changes of the home posture tried in turn, (joint index, servo angle change [rad]):
-#: the wrist pitch raising the tip (up and back), then the shoulder doing so.
-STANCES = (((4, 0.15),), ((4, 0.3),), ((4, 0.45),), ((0, 0.2),), ((0, 0.2), (4, 0.3)))
+#: the wrist pitch raising the tip (up and back), then the shoulder doing so, then the
+#: elbow drawing it back as well (a dō 15 cm out of a body 45 cm away: member 29 of the
+#: family at its placement, whose dō the chudan shinai went 62 mm into, is clear of the
+#: wrist raised 0.6 rad).
+STANCES = (((4, 0.15),), ((4, 0.3),), ((4, 0.45),), ((0, 0.2),), ((0, 0.2), (4, 0.3)),
+           ((4, 0.6),), ((2, 0.3), (4, 0.3)), ((0, 0.4), (4, 0.3)), ((0, 0.2), (4, 0.6)))
 #: The opponent keeps at least this far from the arm in the guard posture [m].
 STANCE_CLEARANCE_M = 0.01
 #: Name of a changed home posture in the waypoint set.
