@@ -99,6 +99,20 @@ def _starts(model: PlanningModel, waypoints: WaypointSet, previous, technique: s
     return starts
 
 
+def surveyed_aim(model: PlanningModel, request: StrikeRequest, within_m: float
+                 ) -> StrikeRequest:
+    """`request` aimed at the model's own centre of its target when the model's opponent
+    was surveyed (it has an opponent spec of its own) and the request's target lies
+    within `within_m` of that centre (PlannerOptions.survey_aim_m); else `request`."""
+    target = TECHNIQUE_TARGET.get(request.technique)
+    if within_m <= 0 or model.opponent_spec is None or target not in model.shapes:
+        return request
+    centre = model.target_centre_O_to_A(target)
+    if not np.linalg.norm(np.asarray(request.target_A, float) - centre) <= within_m:
+        return request
+    return dataclasses.replace(request, target_A=[float(v) for v in centre])
+
+
 def try_plan_strike(request: StrikeRequest, *, model: PlanningModel,
                     waypoints: WaypointSet | None = None, previous=None,
                     parametrizer=None, options: PlannerOptions | None = None,
