@@ -59,7 +59,8 @@ TARGET_PAD_M = 0.012
 TARGET_END_PAD_M = 0.015
 #: A seen box within this of a measured target's surface [m] ...
 NEAR_TARGET_M = 0.03
-#: ... grows this much on every side (the part may go on hidden behind the target) [m].
+#: ... grows this much away from the camera and toward the target (the part may go on
+#: hidden behind the target: `grown_toward`) [m].
 OCCLUDED_M = 0.008
 #: Behind the kote, along its axis away from the camera, this deep is taken to be the
 #: forearm it is worn on [m] (hidden behind the kote; the family's reach the kote's far
@@ -74,6 +75,9 @@ FOREARM_HALF_M = 0.018
 #: A strike at a measured opponent takes the valid part at most this fraction of the
 #: target's radius into it (measured_planner_options).
 FOLLOW_THROUGH_OF_RADIUS = 0.5
+#: A strike at a still measured opponent is aimed at the survey's centre of its target
+#: when the frame's lies within this of it (PlannerOptions.survey_aim_m) [m].
+SURVEY_AIM_M = 0.01
 #: The colour every other point is given for the obstacle pass (no target colour).
 GREY = 128.0
 
@@ -127,7 +131,7 @@ def survey_look(scenario: Scenario, cal: CalibrationStep, *, frames: int = SURVE
                                             config, SURVEY_OBSTACLES, robot=cal.robot, q=q,
                                             X_AC=X_AC), T)
     backings = plate_backings(clouds[best], profile, T)
-    seen = beside_targets_grown(boxes.boxes, measured)
+    seen = beside_targets_grown(boxes.boxes, measured, T.camera_position_A())
     for backing in backings:
         seen = [behind_plate(box, backing) for box in seen]
     boxes = dataclasses.replace(boxes, boxes=tuple(seen) + backings
@@ -243,19 +247,47 @@ def behind_kote(targets, camera_A) -> tuple:
     return tuple(out)
 
 
-def beside_targets_grown(boxes, targets) -> list:
+def beside_targets_grown(boxes, targets, camera_A=None) -> list:
     """The boxes, each within NEAR_TARGET_M of a measured target's surface grown by
-    OCCLUDED_M on every side: a part beside a target (the kote's tsuba and forearm)
-    may go on hidden behind it, where the camera cannot see how far."""
+    OCCLUDED_M: a part beside a target (the kote's tsuba and forearm) may go on hidden
+    behind it, where the camera cannot see how far. With the camera's position
+    `camera_A` only where the target may hide it (`grown_toward`); without, on every
+    side."""
     out = []
     for box in boxes:
-        near = any(float(box.distance(np.asarray(t.centre_A))) - max(t.radius_m, 0.5 * t.length_m)
-                   <= NEAR_TARGET_M for t in targets)
-        if near:
+        near = [t for t in targets
+                if float(box.distance(np.asarray(t.centre_A))) - max(t.radius_m, 0.5 * t.length_m)
+                <= NEAR_TARGET_M]
+        if near and camera_A is None:
             box = dataclasses.replace(box, half_extents=box.half_extents + OCCLUDED_M,
                                       margin_m=box.margin_m + OCCLUDED_M)
+        elif near:
+            box = grown_toward(box, OCCLUDED_M, camera_A, [t.centre_A for t in near])
         out.append(box)
     return out
+
+
+def grown_toward(box: ObstacleBox, depth_m: float, camera_A, centres) -> ObstacleBox:
+    """The box enclosing `box` and its copies moved depth_m away from the camera at
+    camera_A (along the ray through its centre) and depth_m toward each of `centres`
+    (across that ray): where a target beside it may hide it. Its sides facing the
+    camera and away from the targets are seen, and stay (the survey's boxes grown on
+    every side left no kote strike on 18 of 50 members that the true opponent allows)."""
+    c = np.asarray(box.centre, float)
+    ray = c - np.asarray(camera_A, float)
+    ray /= np.linalg.norm(ray)
+    shifts = [np.zeros(3), depth_m * ray]
+    for centre in centres:
+        d = np.asarray(centre, float) - c
+        d -= (d @ ray) * ray
+        n = float(np.linalg.norm(d))
+        if n > 1e-9:
+            shifts.append(depth_m * d / n)
+    R = np.asarray(box.axes, float)
+    local = np.array(shifts) @ R                 # the shifts along the box's axes
+    lo, hi = local.min(axis=0), local.max(axis=0)
+    return dataclasses.replace(box, centre=c + R @ (0.5 * (lo + hi)),
+                               half_extents=box.half_extents + 0.5 * (hi - lo))
 
 
 def measured_planner_options(options: PlannerOptions) -> PlannerOptions:
@@ -266,7 +298,8 @@ def measured_planner_options(options: PlannerOptions) -> PlannerOptions:
     slower for it: the shorter follow-through leaves less room to stop from the contact
     speed)."""
     return dataclasses.replace(options, follow_through_meets="target",
-                               max_penetration_of_radius=FOLLOW_THROUGH_OF_RADIUS)
+                               max_penetration_of_radius=FOLLOW_THROUGH_OF_RADIUS,
+                               survey_aim_m=SURVEY_AIM_M)
 
 
 def measured_model(robot, survey: SurveyStep, camera_pose) -> PlanningModel:
