@@ -63,7 +63,8 @@ NEVER_NEAR_CANDIDATE_M = 0.05
 
 
 #: What the shinai may meet past the strike posture (PlannerOptions.follow_through_meets):
-#: the whole opponent (the target stops it first), or the target alone.
+#: the whole opponent (the target stops it first), or the target alone and with the
+#: valid part alone (the shaft beside it on a flat dō is a touch by the wrong part).
 FOLLOW_THROUGH_MEETS = ("opponent", "target")
 
 
@@ -167,9 +168,12 @@ class PlanningModel:
         # One context per target (plus None), each with its own collision filter; and
         # per target two for the follow-through past the strike posture
         # (`follow_through_context`): the whole shinai may meet the opponent (the target
-        # stops it at its surface), or the target alone -- not the opponent's other
-        # parts (a shinai pressed on past a short kote slides off it into the tsuba or
-        # forearm beside it: a foul); the rest of the arm may meet nothing.
+        # stops it at its surface), or the valid part the target alone -- not the
+        # opponent's other parts (a shinai pressed on past a short kote slides off it
+        # into the tsuba or forearm beside it: a foul), nor the shaft the target (member
+        # 26's box dō, 152 mm across: the shaft beside the valid part followed it onto
+        # the face, a wrong part three times in a bout); the rest of the arm may meet
+        # nothing.
         self._contexts = {}
         self._unplaced = {}         # key -> a context to clone and place at first use (moved)
         shinai = GeometrySet([g for g in self.arm_geometries
@@ -186,7 +190,7 @@ class PlanningModel:
                     sg_ctx = scene_graph.GetMyMutableContextFromRoot(ctx)
                     manager = scene_graph.collision_filter_manager(sg_ctx)
                     manager.Apply(CollisionFilterDeclaration().ExcludeBetween(
-                        GeometrySet(self._shinai_valid) if through is None else shinai,
+                        shinai if through == "opponent" else GeometrySet(self._shinai_valid),
                         opponent_set if through == "opponent" else
                         GeometrySet(self._geometry(scene.OPPONENT_MODEL_NAME, target))))
                     twin = self._margin_twin(target)
