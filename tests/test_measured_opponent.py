@@ -11,14 +11,21 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from shunjun_drake import scene
 from shunjun_drake.app.bout_survey import (
     FOREARM_HALF_M,
+    OCCLUDED_M,
     behind_kote,
     beside_targets_grown,
     without_targets,
 )
 from shunjun_drake.geometry import ObstacleBox
 from shunjun_drake.planning.model import PlanningModel
-from shunjun_drake.planning.planner import try_plan_strike
-from shunjun_drake.planning.stance import clear_stance, opponent_clearance, with_home
+from shunjun_drake.planning.planner import surveyed_aim, try_plan_strike
+from shunjun_drake.planning.stance import (
+    STANCE_CLEARANCE_M,
+    STANCES,
+    clear_stance,
+    opponent_clearance,
+    with_home,
+)
 from shunjun_drake.planning.strike import StrikeRequest, Unreachable
 from shunjun_drake.planning.techniques import technique_spec, thrust_axes
 from shunjun_drake.planning.waypoints import load_waypoints
@@ -26,6 +33,7 @@ from shunjun_drake.robot import CHUDAN_RAD, RobotParams
 from shunjun_drake.scene.measured import UNSTRUCK_MARGIN_M, MeasuredTarget, measured_opponent
 from shunjun_drake.scene.placement import target_centre_A
 from shunjun_drake.scene.profile import OpponentProfile, TargetProfile
+from tests.test_bout import true_calibration
 
 #: The sweep's first random placement (distance +1.4 cm, sideways -2.3 cm, turned -13.8 deg).
 PLACEMENT = scene.OpponentPlacement(0.5137, -0.0230, 0.0, -13.77)
@@ -120,6 +128,59 @@ def test_a_guard_that_rests_in_the_opponent_is_changed_to_one_clear_of_it():
     assert clear_stance(shipped, waypoints)[0] == waypoints.home
 
 
+def test_a_guard_in_a_near_dos_reach_is_drawn_back_until_clear_and_strikes_from_there():
+    """Member 29 at its own first placement in the sweep (45 cm away): our chudan's shaft
+    rests 62 mm in its do as surveyed, and none of the stances before (the wrist raised
+    up to 0.45 rad, the shoulder 0.2) was clear of its measured do; every strike of its
+    bouts was refused. The wrist raised 0.6 rad is clear, and the men is struck from it."""
+    from shunjun_drake.app.bout_survey import measured_model
+    from shunjun_drake.app.match import camera_pose_from
+    from shunjun_drake.calibration import apply_calibration
+    from shunjun_drake.station.scenario import controller_robot
+
+    survey, scenario = _surveyed(29, 0, per_member=True)
+    cal = true_calibration(scenario.robot)
+    robot = apply_calibration(controller_robot(scenario), cal)
+    waypoints = load_waypoints(robot=robot)
+    model = measured_model(robot, survey, camera_pose_from(cal))
+    home = np.asarray(waypoints.home_posture, float)
+    assert opponent_clearance(model, home) < -0.05
+    for change in STANCES[:5]:
+        q = home.copy()
+        for j, dq in change:
+            q[j] += dq
+        assert opponent_clearance(model, q) < STANCE_CLEARANCE_M, change
+    name, q, clearance = clear_stance(model, waypoints)
+    assert name != waypoints.home and clearance >= STANCE_CLEARANCE_M
+    plan = try_plan_strike(StrikeRequest("men", list(model.target_centre_O_to_A("men"))),
+                           model=model, waypoints=with_home(waypoints, q))
+    assert not isinstance(plan, Unreachable), plan.message
+    np.testing.assert_allclose(plan.servo_angles(0.0), q, atol=1e-9)
+
+
+def test_a_target_seen_near_the_surveyed_centre_is_aimed_at_the_survey():
+    """A frame's target within survey_aim_m of the surveyed centre is aimed at the survey
+    (steadier: our arm hides part of it in the bout's frames); farther off (the opponent
+    moved), without a survey (the shipped model) or with the option off, as seen."""
+    truth, targets, box = _measured(3)
+    measured = PlanningModel(RobotParams(), opponent=truth,
+                             opponent_spec=measured_opponent(targets, [box], truth))
+    do = np.asarray(next(t for t in targets if t.kind == "do").centre_A)
+    seen = StrikeRequest("do", list(do + [0.003, 0.0, -0.004]), "", 7)
+    aimed = surveyed_aim(measured, seen, 0.01)
+    np.testing.assert_allclose(aimed.target_A, do, atol=1e-9)
+    assert aimed.request_id == 7 and aimed.technique == "do"
+    # A tsuki's target is the men's.
+    men = np.asarray(next(t for t in targets if t.kind == "men").centre_A)
+    np.testing.assert_allclose(surveyed_aim(
+        measured, StrikeRequest("tsuki", list(men + 0.002)), 0.01).target_A, men, atol=1e-9)
+    far = StrikeRequest("do", list(do + [0.0, 0.0, -0.02]))
+    assert surveyed_aim(measured, far, 0.01) is far
+    assert surveyed_aim(measured, seen, 0.0) is seen
+    shipped = PlanningModel(RobotParams(), opponent=truth)
+    assert surveyed_aim(shipped, seen, 0.01) is seen
+
+
 def test_a_tsuki_at_a_high_men_is_aimed_at_it():
     robot = RobotParams()
     truth = dataclasses.replace(PLACEMENT, member=11)     # men 27 cm above the shoulder
@@ -160,6 +221,17 @@ def test_the_survey_obstacle_pass_leaves_out_the_targets_and_keeps_look_alikes()
     far = dataclasses.replace(near, centre=np.array([0.3, 0.0, 0.5]))
     grown = beside_targets_grown([near, far], [men])
     assert grown[0].half_extents[0] > near.half_extents[0]
+    np.testing.assert_allclose(grown[1].half_extents, far.half_extents)
+    # Seen from a camera, only where the target may hide it: away from the camera (+z)
+    # and toward the men (-y); its faces toward the camera and away from the men stay.
+    camera = np.array([0.0, 0.07, 0.0])          # its ray to the box along +z
+    grown = beside_targets_grown([near, far], [men], camera)
+    lo, hi = grown[0].corners().min(axis=0), grown[0].corners().max(axis=0)
+    lo0, hi0 = near.corners().min(axis=0), near.corners().max(axis=0)
+    np.testing.assert_allclose([lo[2], hi[1]], [lo0[2], hi0[1]], atol=1e-12)
+    np.testing.assert_allclose([hi[2] - hi0[2], lo0[1] - lo[1]], [OCCLUDED_M, OCCLUDED_M],
+                               atol=1e-12)
+    np.testing.assert_allclose([lo[0], hi[0]], [lo0[0], hi0[0]], atol=1e-12)
     np.testing.assert_allclose(grown[1].half_extents, far.half_extents)
 
 
@@ -209,9 +281,11 @@ def test_the_box_behind_a_thick_kote_is_the_forearm_not_the_kote():
         assert half <= FOREARM_HALF_M, m
 
 
-def _surveyed(member: int, placement_seed: int):
+def _surveyed(member: int, placement_seed: int, per_member: bool = False):
     """(survey, scenario) of a family member at the sweep's first placement of
-    `placement_seed`, surveyed by the simulated camera with the true calibration."""
+    `placement_seed` (``per_member``: its own first placement, as the sweep's
+    --placement-per-member draws), surveyed by the simulated camera with the true
+    calibration."""
     import math
 
     from shunjun_drake.app.bout_survey import survey_look
@@ -219,10 +293,9 @@ def _surveyed(member: int, placement_seed: int):
     from shunjun_drake.app.sweep import SweepOptions, draw_placements, opponent_scenario
     from shunjun_drake.calibration import apply_calibration
     from shunjun_drake.station.scenario import controller_robot, load_scenario
-    from tests.test_bout import true_calibration
-
     scenario = opponent_scenario(load_scenario("sim_camera"), member, draw_placements(
-        SweepOptions(placements=1, placement_seed=placement_seed))[0])
+        SweepOptions(placements=1, placement_seed=placement_seed,
+                     placement_per_member=per_member), member)[0])
     cal = true_calibration(scenario.robot)
     robot = apply_calibration(controller_robot(scenario), cal)
     return survey_look(scenario, CalibrationStep(cal, robot, 0, math.nan, math.nan, math.nan,
