@@ -20,7 +20,7 @@ from shunjun_drake.app.sweep import (
     read_results,
     run_sweep,
 )
-from shunjun_drake.app.sweep_report import plot_hit_rates, summarize, table
+from shunjun_drake.app.sweep_report import plot_hit_rates, summarize, table, unstruck_targets
 from shunjun_drake.calibration import save_calibration
 from shunjun_drake.errors import ConfigError
 from shunjun_drake.scene.opponent import OpponentPlacement
@@ -78,6 +78,14 @@ def test_results_are_written_as_they_come_and_resume_skips_the_done(tmp_path, ca
     figures = summarize(run.lines, ["men"], wall_s=60.0, ran=run.ran, workers=0)
     assert figures["hit_rate"] == 0.5 and figures["by_placement"] == {"0": 1.0, "1": 0.0}
     assert figures["bouts_per_minute"] == 2.0 and figures["bouts_every_technique_hit"] == 2
+    assert figures["bouts_every_target_hit"] == 2 and figures["unstruck_targets"] == {"men": 2}
+    # A target counts as struck by any technique at it (a tsuki strikes the men), not
+    # by a hit elsewhere; one the camera did not see is not counted.
+    line = {"targets_seen": ["do", "men"], "strikes": [
+        {"technique": "tsuki", "result": "valid_hit"}, {"technique": "kote", "result": "valid_hit"},
+        {"technique": "do", "result": "wrong_part"}]}
+    assert unstruck_targets(line) == ["do"]
+    assert unstruck_targets({**line, "targets_seen": ["men"]}) == []
     assert "men" in table(run.lines, ["men"])
     png = plot_hit_rates(run.lines, ["men"], tmp_path / "s.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

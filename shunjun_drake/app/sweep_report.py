@@ -15,6 +15,7 @@ from pathlib import Path
 from matplotlib.figure import Figure
 
 from shunjun_drake.atomic import atomic_path
+from shunjun_drake.rules import TECHNIQUE_TARGET
 
 #: The strike results a bout line can hold (hits.StrikeOutcome's, and unplanned).
 RESULTS = ("valid_hit", "wrong_part", "foul", "miss", "unplanned")
@@ -22,6 +23,13 @@ RESULTS = ("valid_hit", "wrong_part", "foul", "miss", "unplanned")
 
 def _rate(num: int, den: int) -> float | None:
     return round(num / den, 4) if den else None
+
+
+def unstruck_targets(line: dict) -> list[str]:
+    """The targets a bout's camera saw that none of its valid hits struck."""
+    struck = {TECHNIQUE_TARGET.get(s["technique"]) for s in line.get("strikes", ())
+              if s["result"] == "valid_hit"}
+    return sorted(set(line.get("targets_seen", ())) - struck)
 
 
 def summarize(lines: list[dict], techniques, *, wall_s: float, ran: int, workers: int) -> dict:
@@ -50,6 +58,11 @@ def summarize(lines: list[dict], techniques, *, wall_s: float, ran: int, workers
         "hit_rate": _rate(counts["valid_hit"], counts["asked"]),
         # Bouts in which every technique landed a valid hit at least once.
         "bouts_every_technique_hit": sum(1 for line in bouts if not line["never_hit"]),
+        # Bouts in which every target the camera saw was struck validly at least once
+        # (by any technique at it: a tsuki strikes the men) -- the issue's figure.
+        "bouts_every_target_hit": sum(1 for line in bouts if not unstruck_targets(line)),
+        "unstruck_targets": dict(sorted(collections.Counter(
+            k for line in bouts for k in unstruck_targets(line)).items())),
         "targets_missed": sum(len(line["targets_missed"]) for line in bouts),
         "by_technique": {k: {"asked": c["asked"], "valid_hit": c["valid_hit"],
                              "hit_rate": _rate(c["valid_hit"], c["asked"])}
