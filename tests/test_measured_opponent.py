@@ -18,7 +18,7 @@ from shunjun_drake.app.bout_survey import (
 )
 from shunjun_drake.geometry import ObstacleBox
 from shunjun_drake.planning.model import PlanningModel
-from shunjun_drake.planning.planner import steadied_plan, surveyed_aim, try_plan_strike
+from shunjun_drake.planning.planner import surveyed_aim, try_plan_strike
 from shunjun_drake.planning.stance import (
     STANCE_CLEARANCE_M,
     STANCES,
@@ -26,7 +26,7 @@ from shunjun_drake.planning.stance import (
     opponent_clearance,
     with_home,
 )
-from shunjun_drake.planning.strike import PlannerOptions, StrikeRequest, Unreachable
+from shunjun_drake.planning.strike import StrikeRequest, Unreachable
 from shunjun_drake.planning.techniques import technique_spec, thrust_axes
 from shunjun_drake.planning.waypoints import load_waypoints
 from shunjun_drake.robot import CHUDAN_RAD, RobotParams
@@ -179,23 +179,6 @@ def test_a_target_seen_near_the_surveyed_centre_is_aimed_at_the_survey():
     assert surveyed_aim(measured, seen, 0.0) is seen
     shipped = PlanningModel(RobotParams(), opponent=truth)
     assert surveyed_aim(shipped, seen, 0.01) is seen
-    # A plan with a follow-through keeps the frame's aim; one without (a rest-to-rest
-    # touch, contact_speed_m_s 0) is made again at the survey's centre.
-    waypoints = load_waypoints(robot=measured.robot)
-    waypoints = with_home(waypoints, clear_stance(measured, waypoints)[1])
-    for options, aims in ((PlannerOptions(), [seen.target_A]),
-                          (PlannerOptions(contact_speed_m_s=0.0), [seen.target_A, list(do)])):
-        calls = []
-
-        def plan(r, options=options, calls=calls):
-            calls.append(list(r.target_A))
-            return try_plan_strike(r, model=measured, options=options, waypoints=waypoints)
-
-        out = steadied_plan(seen, plan, model=measured, within_m=0.01)
-        assert not isinstance(out, Unreachable), out.message
-        assert (out.figures["follow_through_depth_m"] > 0) == (len(aims) == 1)
-        np.testing.assert_allclose(calls, aims, atol=1e-12)
-        np.testing.assert_allclose(out.request.target_A, aims[-1], atol=1e-12)
 
 
 def test_a_tsuki_at_a_high_men_is_aimed_at_it():
@@ -239,16 +222,10 @@ def test_the_survey_obstacle_pass_leaves_out_the_targets_and_keeps_look_alikes()
     grown = beside_targets_grown([near, far], [men])
     assert grown[0].half_extents[0] > near.half_extents[0]
     np.testing.assert_allclose(grown[1].half_extents, far.half_extents)
-    # Beside the men, on every side even seen from a camera (strikes at the men come from
-    # under the camera's view); beside the kote, only where the kote may hide it: away
-    # from the camera (+z) and toward the kote (-y); its faces toward the camera and away
-    # from the kote stay.
+    # Seen from a camera, only where the target may hide it: away from the camera (+z)
+    # and toward the men (-y); its faces toward the camera and away from the men stay.
     camera = np.array([0.0, 0.07, 0.0])          # its ray to the box along +z
-    np.testing.assert_allclose(beside_targets_grown([near], [men], camera)[0].half_extents,
-                               near.half_extents + OCCLUDED_M)
-    kote = dataclasses.replace(men, kind="kote", shape="cylinder", radius_m=0.04,
-                               length_m=0.05, axis_A=(1.0, 0.0, 0.0))
-    grown = beside_targets_grown([near, far], [kote], camera)
+    grown = beside_targets_grown([near, far], [men], camera)
     lo, hi = grown[0].corners().min(axis=0), grown[0].corners().max(axis=0)
     lo0, hi0 = near.corners().min(axis=0), near.corners().max(axis=0)
     np.testing.assert_allclose([lo[2], hi[1]], [lo0[2], hi0[1]], atol=1e-12)

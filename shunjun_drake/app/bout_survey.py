@@ -75,9 +75,8 @@ FOREARM_HALF_M = 0.018
 #: A strike at a measured opponent takes the valid part at most this fraction of the
 #: target's radius into it (measured_planner_options).
 FOLLOW_THROUGH_OF_RADIUS = 0.5
-#: A strike with no follow-through at a measured opponent is made again at the survey's
-#: centre of its target when the frame's lies within this of it
-#: (PlannerOptions.survey_aim_m) [m].
+#: A strike at a still measured opponent is aimed at the survey's centre of its target
+#: when the frame's lies within this of it (PlannerOptions.survey_aim_m) [m].
 SURVEY_AIM_M = 0.01
 #: The colour every other point is given for the obstacle pass (no target colour).
 GREY = 128.0
@@ -252,16 +251,14 @@ def beside_targets_grown(boxes, targets, camera_A=None) -> list:
     """The boxes, each within NEAR_TARGET_M of a measured target's surface grown by
     OCCLUDED_M: a part beside a target (the kote's tsuba and forearm) may go on hidden
     behind it, where the camera cannot see how far. With the camera's position
-    `camera_A` only where the target may hide it (`grown_toward`), unless the target is
-    the men; without, on every side. (A men and a tsuki come at the men from below and
-    in front, under the camera's view: the neck and body under its chin grown only where
-    the men hides them let member 7's tsuki plan touch its body, a foul.)"""
+    `camera_A` only where the target may hide it (`grown_toward`); without, on every
+    side."""
     out = []
     for box in boxes:
         near = [t for t in targets
                 if float(box.distance(np.asarray(t.centre_A))) - max(t.radius_m, 0.5 * t.length_m)
                 <= NEAR_TARGET_M]
-        if near and (camera_A is None or any(t.kind == "men" for t in near)):
+        if near and camera_A is None:
             box = dataclasses.replace(box, half_extents=box.half_extents + OCCLUDED_M,
                                       margin_m=box.margin_m + OCCLUDED_M)
         elif near:
@@ -299,8 +296,7 @@ def measured_planner_options(options: PlannerOptions) -> PlannerOptions:
     FOLLOW_THROUGH_OF_RADIUS of the target's radius into it (a shinai pressed on past a
     short kote slides off it into the tsuba or forearm beside it; the strikes land
     slower for it: the shorter follow-through leaves less room to stop from the contact
-    speed); a plan with no follow-through is made at the survey's centre of its target
-    (SURVEY_AIM_M)."""
+    speed)."""
     return dataclasses.replace(options, follow_through_meets="target",
                                max_penetration_of_radius=FOLLOW_THROUGH_OF_RADIUS,
                                survey_aim_m=SURVEY_AIM_M)
