@@ -113,18 +113,6 @@ def surveyed_aim(model: PlanningModel, request: StrikeRequest, within_m: float
     return dataclasses.replace(request, target_A=[float(v) for v in centre])
 
 
-def steadied_plan(request: StrikeRequest, plan, *, model: PlanningModel, within_m: float):
-    """``plan(request)``, made again aimed at the model's surveyed centre of its target
-    (`surveyed_aim`) when it has no follow-through (PlannerOptions.survey_aim_m): a
-    StrikePlan or Unreachable."""
-    out = plan(request)
-    if within_m <= 0 or not isinstance(out, StrikePlan) or \
-            out.figures.get("follow_through_depth_m", 0.0) > 0:
-        return out
-    aimed = surveyed_aim(model, request, within_m)
-    return out if aimed is request else plan(aimed)
-
-
 def try_plan_strike(request: StrikeRequest, *, model: PlanningModel,
                     waypoints: WaypointSet | None = None, previous=None,
                     parametrizer=None, options: PlannerOptions | None = None,

@@ -111,15 +111,12 @@ class PlannerOptions:
     # meeting ~46 % of them (its wrist and forearm under the kote; the real shinai: a
     # foul), a men or tsuki 10-15 %.
     max_hidden_risk: float = field(default=0.25, metadata=spec(0.0, 1.0))
-    # A plan with no follow-through lands by its aim depth alone (ik.depth_m): when its
-    # request's target lies within this of the model's own centre of that target (a
-    # surveyed opponent's: scene/measured.py), it is made again aimed at that centre [m]
-    # (planner.steadied_plan). The survey, made with our arm out of the camera's view, is
-    # steadier than one frame of the bout, in which the arm hides part of the target:
-    # member 2's do, seen 4 mm off along the swing's normal, was missed three times in
-    # a bout. Plans with a follow-through keep the frame's aim (its depth makes up for
-    # the error; aimed at the survey instead, 5 kotes that the frames' aims hit found no
-    # plan). 0: never. Farther off, the opponent has moved.
+    # A request whose target lies within this of the model's own centre of that target
+    # (a surveyed opponent's: scene/measured.py) is aimed at the model's centre [m]: the
+    # survey, made with our arm out of the camera's view, is steadier than one frame of
+    # the bout, in which the arm hides part of the target (member 2's do, seen 4 mm off
+    # along a swing's normal with no follow-through to make up for it: 3 misses in a
+    # bout). 0: the request's target as given. Farther off, the opponent has moved.
     survey_aim_m: float = field(default=0.0, metadata=spec(0.0, 0.5, "m"))
 
 

@@ -13,7 +13,7 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from shunjun_drake.errors import ConfigError, UnreachableTargetError
 from shunjun_drake.geometry import ObstacleSet
 from shunjun_drake.planning.model import PlanningModel
-from shunjun_drake.planning.planner import steadied_plan, try_plan_strike, warm_up
+from shunjun_drake.planning.planner import surveyed_aim, try_plan_strike, warm_up
 from shunjun_drake.planning.probability import (
     ProbabilityOptions,
     StrikeUncertainty,
@@ -150,12 +150,10 @@ class StrikePlanner(LeafSystem):
     def _plan(self, context, request: StrikeRequest, previous: dict, obstacles):
         """One plan of `request` (StrikePlan or Unreachable); planning/moving.py's planner
         aims at where a moving target will be instead."""
-        return steadied_plan(
-            request, lambda r: try_plan_strike(r, model=self._model, waypoints=self._waypoints,
-                                               previous=previous,
-                                               parametrizer=self._parametrizer,
-                                               options=self._options, obstacles=obstacles),
-            model=self._model, within_m=self._options.survey_aim_m)
+        request = surveyed_aim(self._model, request, self._options.survey_aim_m)
+        return try_plan_strike(request, model=self._model, waypoints=self._waypoints,
+                               previous=previous, parametrizer=self._parametrizer,
+                               options=self._options, obstacles=obstacles)
 
     def _calc_position(self, context, output: BasicVector):
         status = context.get_abstract_state(int(self._status)).get_value()
