@@ -75,8 +75,8 @@ FOREARM_HALF_M = 0.018
 #: A strike at a measured opponent takes the valid part at most this fraction of the
 #: target's radius into it (measured_planner_options).
 FOLLOW_THROUGH_OF_RADIUS = 0.5
-#: A strike at a still measured opponent is aimed at the survey's centre of its target
-#: when the frame's lies within this of it (PlannerOptions.survey_aim_m) [m].
+#: A strike at a measured opponent is aimed at the survey's centre of its target when the
+#: frame's lies within this of it (it stands where surveyed; PlannerOptions.survey_aim_m) [m].
 SURVEY_AIM_M = 0.01
 #: The colour every other point is given for the obstacle pass (no target colour).
 GREY = 128.0

@@ -15,7 +15,12 @@ import numpy as np
 
 from shunjun_drake.planning.kernels import sticks_met
 from shunjun_drake.planning.opponent_path import OpponentPath
-from shunjun_drake.planning.seen import POINT_SPACING_M, arm_capsules, swept_points
+from shunjun_drake.planning.seen import (
+    POINT_SPACING_M,
+    arm_capsules,
+    sample_slack,
+    swept_points,
+)
 
 #: Spacing of the swing's samples [s].
 CHECK_DT_S = 0.005
@@ -32,10 +37,7 @@ def hidden_risk(model, traj, *, clearance_m: float = 0.0,
         return 0.0
     _, X = swept_points(model, traj, CHECK_DT_S, opponent_path, POINT_STRIDE)   # (N, P, 3)
     radius = arm_capsules(model)[2][::POINT_STRIDE]
-    step = np.linalg.norm(np.diff(X, axis=0), axis=2)                      # (N-1, P)
-    zero = np.zeros((1, X.shape[1]))
-    slack = 0.5 * np.maximum(np.vstack([step, zero]), np.vstack([zero, step]))
-    radii = radius[None, :] + slack + 0.5 * (POINT_STRIDE - 1) * POINT_SPACING_M
+    radii = radius[None, :] + sample_slack(X) + 0.5 * (POINT_STRIDE - 1) * POINT_SPACING_M
     return float(sticks_met_by(sticks, X.reshape(-1, 3), radii.reshape(-1), clearance_m).mean())
 
 

@@ -96,6 +96,15 @@ def swept_points(model, traj, dt_s: float, opponent_path: OpponentPath | None = 
     return t, X
 
 
+def sample_slack(X: np.ndarray) -> np.ndarray:
+    """(N, P): half the farther each of the swept points X (N, P, 3) moves to its
+    neighbouring sample, before or after [m]: how much a point's radius grows so that
+    what the swing passes between samples is met too."""
+    step = np.linalg.norm(np.diff(X, axis=0), axis=2)                       # (N-1, P)
+    zero = np.zeros((1, X.shape[1]))
+    return 0.5 * np.maximum(np.vstack([step, zero]), np.vstack([zero, step]))
+
+
 def unexplained_boxes(model, obstacles: ObstacleSet) -> tuple:
     """The seen boxes the planning model's fitted opponent does not explain.
 
@@ -142,8 +151,7 @@ def check_seen_obstacles(model, traj, obstacles: ObstacleSet, *,
         return REPORT_CAP_M
     t, X = swept_points(model, traj, dt_s, opponent_path)
     local, body, radius, geometry = arm_capsules(model)
-    step = np.linalg.norm(np.diff(X, axis=0), axis=2).max(axis=1)
-    slack = 0.5 * np.maximum(np.concatenate([step, [0.0]]), np.concatenate([[0.0], step]))
+    slack = sample_slack(X).max(axis=1)                 # the farthest point's, per sample
     closest = REPORT_CAP_M
     groups = [np.flatnonzero(geometry == g) for g in range(int(geometry.max()) + 1)]
     for k, box in enumerate(obstacles.boxes):
